@@ -1,0 +1,270 @@
+//! Per-instance outcome tables and their per-cell summary, through polars
+//! (MODEL.md §8). This is the only module that touches polars.
+
+use std::path::Path;
+
+use polars::prelude::*;
+
+use crate::Real;
+use crate::faults::FaultKind;
+use crate::sim::{ErrCols, Instance, Outcome};
+use crate::study::{Study, value_label};
+
+const JOINTS4: [&str; 4] = ["q1", "q2", "q3", "xyz"];
+const JOINTS3: [&str; 3] = ["q1", "q2", "q3"];
+
+/// The error and torque columns that get a mean and a p95 per cell.
+pub fn error_columns() -> Vec<String> {
+    let mut out = Vec::new();
+    for base in ["rms_err_pre", "rms_err_post", "max_err_post", "rms_meas_err_post"] {
+        out.extend(JOINTS4.iter().map(|j| format!("{base}_{j}")));
+    }
+    for base in ["tau_rms", "tau_peak", "tau_tv"] {
+        out.extend(JOINTS3.iter().map(|j| format!("{base}_{j}")));
+    }
+    out
+}
+
+fn joints_label(mask: u32) -> String {
+    (0..3).filter(|j| mask & (1 << j) != 0).map(|j| (j + 1).to_string()).collect::<Vec<_>>().join(",")
+}
+
+/// One row per instance: identity, swept values, realised parameters, and
+/// every outcome column. `outcomes[i]` belongs to `instances[i]`.
+pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> PolarsResult<DataFrame> {
+    assert_eq!(instances.len(), outcomes.len());
+    let n = outcomes.len();
+    let ts = study.context.ts;
+    let mut cols: Vec<Column> = Vec::new();
+    let o = outcomes;
+    let mut push = |c: Column| cols.push(c);
+    push(Column::new("index".into(), o.iter().map(|r| r.index).collect::<Vec<u32>>()));
+    push(Column::new("cell".into(), o.iter().map(|r| r.cell).collect::<Vec<u32>>()));
+    push(Column::new("replicate".into(), o.iter().map(|r| r.replicate).collect::<Vec<u32>>()));
+    push(Column::new(
+        "case".into(),
+        o.iter().map(|r| study.cells[r.cell as usize].case.clone()).collect::<Vec<String>>(),
+    ));
+    for (i, key) in study.sweep_keys.iter().enumerate() {
+        let values: Vec<&toml::Value> = o.iter().map(|r| &study.cells[r.cell as usize].swept[i].1).collect();
+        let numeric = values.iter().all(|v| v.is_integer() || v.is_float());
+        if numeric {
+            let xs: Vec<f64> = values.iter().map(|v| v.as_float().unwrap_or_else(|| v.as_integer().unwrap() as f64)).collect();
+            push(Column::new(key.as_str().into(), xs));
+        } else {
+            push(Column::new(key.as_str().into(), values.iter().map(|v| value_label(v)).collect::<Vec<String>>()));
+        }
+    }
+    let inst = instances;
+    push(Column::new(
+        "rule".into(),
+        inst.iter().map(|i| study.cells[i.cell as usize].rule_name().to_string()).collect::<Vec<String>>(),
+    ));
+    push(Column::new("h".into(), inst.iter().map(|i| i.detector.h).collect::<Vec<u32>>()));
+    push(Column::new("lambda".into(), inst.iter().map(|i| i.detector.lambda).collect::<Vec<f64>>()));
+    push(Column::new(
+        "fault_type".into(),
+        inst.iter().map(|i| i.fault.kind().name().to_string()).collect::<Vec<String>>(),
+    ));
+    push(Column::new(
+        "fault_joints".into(),
+        inst.iter()
+            .map(|i| (i.fault.kind() != FaultKind::None).then(|| joints_label(i.fault.joint_mask)))
+            .collect::<Vec<Option<String>>>(),
+    ));
+    push(Column::new(
+        "fault_magnitude".into(),
+        inst.iter().map(|i| (i.fault.kind() != FaultKind::None).then_some(i.fault.magnitude)).collect::<Vec<_>>(),
+    ));
+    push(Column::new("fault_onset".into(), inst.iter().map(|i| i.fault.onset).collect::<Vec<f64>>()));
+    push(Column::new("payload".into(), inst.iter().map(|i| i.plant.payload).collect::<Vec<f64>>()));
+    push(Column::new("noise_sigma_q1".into(), inst.iter().map(|i| i.noise_sigma[0]).collect::<Vec<f64>>()));
+
+    push(Column::new("alarm_time".into(), o.iter().map(|r| r.alarm_time).collect::<Vec<_>>()));
+    push(Column::new("alarm_step".into(), o.iter().map(|r| r.alarm_step).collect::<Vec<_>>()));
+    push(Column::new("false_alarm".into(), o.iter().map(|r| r.false_alarm).collect::<Vec<bool>>()));
+    push(Column::new("detected".into(), o.iter().map(|r| r.detected).collect::<Vec<bool>>()));
+    push(Column::new("detection_delay".into(), o.iter().map(|r| r.detection_delay).collect::<Vec<_>>()));
+    push(Column::new("isolated_joint".into(), o.iter().map(|r| r.isolated_joint).collect::<Vec<_>>()));
+    push(Column::new("isolation_correct".into(), o.iter().map(|r| r.isolation_correct).collect::<Vec<_>>()));
+    push(Column::new(
+        "switch_time".into(),
+        o.iter().map(|r| r.switch_step.map(|k| k as Real * ts)).collect::<Vec<_>>(),
+    ));
+    let err_groups: [(&str, fn(&Outcome) -> &ErrCols); 4] = [
+        ("rms_err_pre", |r| &r.rms_err_pre),
+        ("rms_err_post", |r| &r.rms_err_post),
+        ("max_err_post", |r| &r.max_err_post),
+        ("rms_meas_err_post", |r| &r.rms_meas_err_post),
+    ];
+    for (base, get) in err_groups {
+        for (j, name) in JOINTS4.iter().enumerate() {
+            push(Column::new(format!("{base}_{name}").into(), o.iter().map(|r| get(r)[j]).collect::<Vec<_>>()));
+        }
+    }
+    let tau_groups: [(&str, fn(&Outcome) -> &[Option<Real>; 3]); 3] =
+        [("tau_rms", |r| &r.tau_rms), ("tau_peak", |r| &r.tau_peak), ("tau_tv", |r| &r.tau_tv)];
+    for (base, get) in tau_groups {
+        for (j, name) in JOINTS3.iter().enumerate() {
+            push(Column::new(format!("{base}_{name}").into(), o.iter().map(|r| get(r)[j]).collect::<Vec<_>>()));
+        }
+    }
+    push(Column::new("diverged".into(), o.iter().map(|r| r.diverged).collect::<Vec<bool>>()));
+    push(Column::new("diverged_step".into(), o.iter().map(|r| r.diverged_step).collect::<Vec<_>>()));
+    push(Column::new(
+        "fault_free_exposure".into(),
+        o.iter().map(|r| r.fault_free_exposure).collect::<Vec<f64>>(),
+    ));
+    DataFrame::new(n, cols)
+}
+
+/// The 95 % Wilson score interval for x successes in n trials.
+pub fn wilson_interval(x: f64, n: f64) -> (f64, f64) {
+    if n <= 0.0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let z = 1.959_963_984_540_054;
+    let p = x / n;
+    let z2n = z * z / n;
+    let centre = (p + z2n / 2.0) / (1.0 + z2n);
+    let half = z * (p * (1.0 - p) / n + z2n / (4.0 * n)).sqrt() / (1.0 + z2n);
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+fn u32_col(df: &DataFrame, name: &str) -> PolarsResult<Vec<f64>> {
+    let s = df.column(name)?.cast(&DataType::Float64)?;
+    Ok(s.f64()?.iter().map(|v| v.unwrap_or(0.0)).collect())
+}
+
+/// Per cell: counts, false-alarm probability with its Wilson interval, false
+/// alarms per hour, detection probability with its interval, delay mean /
+/// median / p95, isolation accuracy, and mean / p95 of every error column.
+/// Nulls (diverged runs, windows that do not apply) are left out of every
+/// mean, never counted as NaN.
+pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame> {
+    let mut aggs = vec![col("case").first().alias("case")];
+    aggs.extend(study.sweep_keys.iter().map(|k| col(k.as_str()).first().alias(k.as_str())));
+    aggs.extend([
+        col("rule").first(),
+        col("fault_type").first(),
+        len().cast(DataType::UInt32).alias("n_runs"),
+        col("diverged").cast(DataType::UInt32).sum().alias("n_diverged"),
+        col("false_alarm").cast(DataType::UInt32).sum().alias("n_false_alarm"),
+        col("fault_free_exposure").sum().alias("fault_free_hours"),
+        col("fault_type").neq(lit("none")).cast(DataType::UInt32).sum().alias("n_faulty"),
+        col("detected").cast(DataType::UInt32).sum().alias("n_detected"),
+        col("detection_delay").mean().alias("delay_mean"),
+        col("detection_delay").median().alias("delay_median"),
+        col("detection_delay").quantile(lit(0.95), QuantileMethod::Linear).alias("delay_p95"),
+        col("isolation_correct").cast(DataType::Float64).mean().alias("isolation_accuracy"),
+    ]);
+    for c in error_columns() {
+        aggs.push(col(c.as_str()).mean().alias(format!("{c}_mean")));
+        aggs.push(col(c.as_str()).quantile(lit(0.95), QuantileMethod::Linear).alias(format!("{c}_p95")));
+    }
+    let mut df = runs
+        .clone()
+        .lazy()
+        .group_by([col("cell")])
+        .agg(aggs)
+        .with_column(col("fault_free_hours") / lit(3600.0))
+        .sort(["cell"], SortMultipleOptions::default())
+        .collect()?;
+
+    let n_runs = u32_col(&df, "n_runs")?;
+    let n_fa = u32_col(&df, "n_false_alarm")?;
+    let hours = u32_col(&df, "fault_free_hours")?;
+    let n_faulty = u32_col(&df, "n_faulty")?;
+    let n_det = u32_col(&df, "n_detected")?;
+    let ratio = |x: f64, n: f64| (n > 0.0).then(|| x / n);
+    let fa: Vec<_> = n_fa.iter().zip(&n_runs).map(|(&x, &n)| ratio(x, n)).collect();
+    let fa_ci: Vec<_> = n_fa.iter().zip(&n_runs).map(|(&x, &n)| wilson_interval(x, n)).collect();
+    let per_hour: Vec<_> = n_fa.iter().zip(&hours).map(|(&x, &h)| ratio(x, h)).collect();
+    let det: Vec<_> = n_det.iter().zip(&n_faulty).map(|(&x, &n)| ratio(x, n)).collect();
+    let det_ci: Vec<_> = n_det.iter().zip(&n_faulty).map(|(&x, &n)| wilson_interval(x, n)).collect();
+    let finite = |v: f64| v.is_finite().then_some(v);
+    let at = df.get_column_index("n_false_alarm").unwrap() + 1;
+    let new_cols = [
+        Column::new("false_alarm_prob".into(), fa),
+        Column::new("false_alarm_prob_lo".into(), fa_ci.iter().map(|c| finite(c.0)).collect::<Vec<_>>()),
+        Column::new("false_alarm_prob_hi".into(), fa_ci.iter().map(|c| finite(c.1)).collect::<Vec<_>>()),
+        Column::new("false_alarms_per_hour".into(), per_hour),
+        Column::new("detection_prob".into(), det),
+        Column::new("detection_prob_lo".into(), det_ci.iter().map(|c| finite(c.0)).collect::<Vec<_>>()),
+        Column::new("detection_prob_hi".into(), det_ci.iter().map(|c| finite(c.1)).collect::<Vec<_>>()),
+    ];
+    for (i, c) in new_cols.into_iter().enumerate() {
+        df.insert_column(at + i, c)?;
+    }
+    Ok(df)
+}
+
+/// Writes a frame as Parquet, atomically.
+pub fn write_parquet(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
+    let mut buf = Vec::new();
+    ParquetWriter::new(&mut buf).finish(df)?;
+    crate::io::write_atomic(path, &buf)?;
+    Ok(())
+}
+
+/// Writes a frame as CSV, atomically.
+pub fn write_csv(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
+    let mut buf = Vec::new();
+    CsvWriter::new(&mut buf).finish(df)?;
+    crate::io::write_atomic(path, &buf)?;
+    Ok(())
+}
+
+/// Reads a Parquet file back (tests and the summary printer use it).
+pub fn read_parquet(path: &Path) -> anyhow::Result<DataFrame> {
+    let f = std::fs::File::open(path)?;
+    Ok(ParquetReader::new(f).finish()?)
+}
+
+fn fmt_opt(v: Option<f64>, prec: usize) -> String {
+    match v {
+        Some(x) if x.is_finite() => format!("{x:.prec$}"),
+        _ => "-".into(),
+    }
+}
+
+/// A compact text table of the summary, one line per cell.
+pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<String> {
+    let get = |name: &str| -> anyhow::Result<Vec<Option<f64>>> {
+        let s = summary.column(name)?.cast(&DataType::Float64)?;
+        Ok(s.f64()?.iter().collect())
+    };
+    let cells: Vec<u32> = summary.column("cell")?.u32()?.iter().map(|v| v.unwrap_or(0)).collect();
+    let cols = [
+        ("n", get("n_runs")?, 0),
+        ("diverged", get("n_diverged")?, 0),
+        ("P(FA)", get("false_alarm_prob")?, 3),
+        ("FA lo", get("false_alarm_prob_lo")?, 3),
+        ("FA hi", get("false_alarm_prob_hi")?, 3),
+        ("FA/h", get("false_alarms_per_hour")?, 1),
+        ("P(det)", get("detection_prob")?, 3),
+        ("delay s", get("delay_mean")?, 3),
+        ("p95 s", get("delay_p95")?, 3),
+        ("isol", get("isolation_accuracy")?, 3),
+        ("rms_pre_xyz m", get("rms_err_pre_xyz_mean")?, 6),
+        ("rms_post_xyz m", get("rms_err_post_xyz_mean")?, 6),
+        ("meas_post_xyz m", get("rms_meas_err_post_xyz_mean")?, 6),
+        ("tv_tau1 N·m", get("tau_tv_q1_mean")?, 2),
+    ];
+    let labels: Vec<String> = cells.iter().map(|&c| study.cell_label(c as usize)).collect();
+    let w0 = labels.iter().map(|l| l.chars().count()).max().unwrap_or(4).max(4);
+    let mut out = format!("{:<w0$}", "cell");
+    for (name, _, _) in &cols {
+        out.push_str(&format!("  {name:>10}"));
+    }
+    out.push('\n');
+    for (row, label) in labels.iter().enumerate() {
+        out.push_str(&format!("{label:<w0$}"));
+        for (name, values, prec) in &cols {
+            let w = name.chars().count().max(10);
+            out.push_str(&format!("  {:>w$}", fmt_opt(values[row], *prec)));
+        }
+        out.push('\n');
+    }
+    Ok(out)
+}

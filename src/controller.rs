@@ -1,0 +1,177 @@
+//! The switched time-delay controller (MODEL.md §5, the paper's eqs. 16–18).
+
+use bytemuck::{Pod, Zeroable};
+use serde::{Deserialize, Serialize};
+
+use crate::Real;
+use crate::model::{GRAVITY, Vec3};
+
+/// The discontinuous term of the sliding law.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum Law {
+    /// K sign(s), sign(0) = +1 (the paper's).
+    Sign = 0,
+    /// K sat(s / φ), a boundary layer of width φ.
+    Sat = 1,
+}
+
+/// What switches the gain from K1 to K2 (the switch latches).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum SwitchRule {
+    /// The detector's first alarm (default).
+    Detector = 0,
+    /// The paper's |e_i| > α on any joint, on the measured error.
+    Tracking = 1,
+    /// Whichever of the two comes first.
+    Either = 2,
+    /// Never switch (the paper's Cases 1 and 2).
+    Never = 3,
+}
+
+impl Law {
+    pub fn from_u32(v: u32) -> Law {
+        if v == 1 { Law::Sat } else { Law::Sign }
+    }
+}
+
+impl SwitchRule {
+    pub fn from_u32(v: u32) -> SwitchRule {
+        match v {
+            1 => SwitchRule::Tracking,
+            2 => SwitchRule::Either,
+            3 => SwitchRule::Never,
+            _ => SwitchRule::Detector,
+        }
+    }
+}
+
+/// One gain set. All per-joint arrays are diagonals.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct Gains {
+    /// M̄, the constant inertia estimate.
+    pub mbar: [Real; 3],
+    /// K_d, 1/s.
+    pub kd: [Real; 3],
+    /// K1, the low sliding gain (before the switch).
+    pub k1: [Real; 3],
+    /// K2, the high sliding gain (after the switch).
+    pub k2: [Real; 3],
+    /// Torque limits |τ_i| ≤ limit_i; infinity for none.
+    pub torque_limit: [Real; 3],
+    /// α of the tracking switch rule, rad or m.
+    pub alpha: Real,
+    /// φ of the sat law.
+    pub phi: Real,
+    /// Nominal m3 for the start-up gravity hold, kg.
+    pub m3_nominal: Real,
+    /// [`Law`] as u32.
+    pub law: u32,
+    /// [`SwitchRule`] as u32.
+    pub switching: u32,
+}
+
+impl Default for Gains {
+    /// The paper's gains for Cases 1–3.
+    fn default() -> Self {
+        Gains {
+            mbar: [0.03; 3],
+            kd: [1.9; 3],
+            k1: [1.5; 3],
+            k2: [6.1; 3],
+            torque_limit: [Real::INFINITY; 3],
+            alpha: 0.2,
+            phi: 0.05,
+            m3_nominal: 0.1,
+            law: Law::Sign as u32,
+            switching: SwitchRule::Detector as u32,
+        }
+    }
+}
+
+/// sign with sign(0) = +1.
+#[inline]
+pub fn sign(s: Real) -> Real {
+    if s >= 0.0 { 1.0 } else { -1.0 }
+}
+
+/// The controller's memory between steps.
+#[derive(Clone, Debug)]
+pub struct Tdc {
+    pub gains: Gains,
+    pub ts: Real,
+    /// τ_{k−1} after clamping.
+    tau_prev: Vec3,
+    /// q_m,k−1 and q_m,k−2.
+    qm_prev: [Vec3; 2],
+    /// Steps seen so far.
+    k: u32,
+    /// The latched switch: K2 from now on.
+    pub switched: bool,
+}
+
+/// What one step of the controller produced.
+#[derive(Clone, Copy, Debug)]
+pub struct ControlOutput {
+    pub tau: Vec3,
+    pub s: Vec3,
+}
+
+impl Tdc {
+    pub fn new(gains: Gains, ts: Real) -> Self {
+        Tdc { gains, ts, tau_prev: Vec3::zeros(), qm_prev: [Vec3::zeros(); 2], k: 0, switched: false }
+    }
+
+    /// Whether the tracking rule wants the switch now: |e_i| > α on any joint.
+    pub fn tracking_alarm(&self, e: &Vec3) -> bool {
+        e.iter().any(|x| x.abs() > self.gains.alpha)
+    }
+
+    /// τ_k from the measurement and reference at step k. `switch_now` latches
+    /// the switch before τ_k is computed (an alarm at k switches τ_k itself).
+    pub fn step(
+        &mut self,
+        qm: &Vec3,
+        qdm: &Vec3,
+        q_ref: &Vec3,
+        qd_ref: &Vec3,
+        qdd_ref: &Vec3,
+        switch_now: bool,
+    ) -> ControlOutput {
+        let g = &self.gains;
+        if switch_now {
+            self.switched = true;
+        }
+        let mbar = Vec3::from(g.mbar);
+        let kd = Vec3::from(g.kd);
+        let gain = Vec3::from(if self.switched { g.k2 } else { g.k1 });
+        let e = q_ref - qm;
+        let ed = qd_ref - qdm;
+        let s = ed + kd.component_mul(&e);
+        let switching = match Law::from_u32(g.law) {
+            Law::Sign => s.map(sign),
+            Law::Sat => s.map(|x| (x / g.phi).clamp(-1.0, 1.0)),
+        };
+        let desired = qdd_ref + kd.component_mul(&ed) + gain.component_mul(&switching);
+        let base = if self.k < 2 {
+            // No delayed sample yet: hold gravity with the nominal payload.
+            Vec3::new(0.0, 0.0, g.m3_nominal * GRAVITY)
+        } else {
+            let qdd_est = (qm - self.qm_prev[0] * 2.0 + self.qm_prev[1]) / (self.ts * self.ts);
+            self.tau_prev - mbar.component_mul(&qdd_est)
+        };
+        let mut tau = base + mbar.component_mul(&desired);
+        for j in 0..3 {
+            let lim = g.torque_limit[j];
+            tau[j] = tau[j].clamp(-lim, lim);
+        }
+        self.tau_prev = tau;
+        self.qm_prev = [*qm, self.qm_prev[0]];
+        self.k += 1;
+        ControlOutput { tau, s }
+    }
+}

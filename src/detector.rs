@@ -1,0 +1,135 @@
+//! Decision rules on the residual (MODEL.md §7): threshold with h consecutive
+//! steps, the classifier with h consecutive steps, and CUSUM.
+
+use bytemuck::{Pod, Zeroable};
+use serde::{Deserialize, Serialize};
+
+use crate::Real;
+use crate::mlp::ClassifierWeights;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum Rule {
+    /// |r_j| > λ σ̂_r,j for h consecutive steps on one channel.
+    Threshold = 0,
+    /// Score i of the classifier net the largest for h consecutive steps.
+    Classifier = 1,
+    /// g_j = max(0, g_j + |r_j|/σ̂_r,j − ν) > H on one channel.
+    Cusum = 2,
+}
+
+impl Rule {
+    pub fn from_u32(v: u32) -> Rule {
+        match v {
+            1 => Rule::Classifier,
+            2 => Rule::Cusum,
+            _ => Rule::Threshold,
+        }
+    }
+}
+
+/// One detector setting.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct DetectorParams {
+    /// [`Rule`] as u32.
+    pub rule: u32,
+    /// h, consecutive steps (threshold and classifier).
+    pub h: u32,
+    /// The first armed step, k_arm = first k with k t_s ≥ t_arm.
+    pub arm_step: u32,
+    pub _pad: u32,
+    /// λ, in units of σ̂_r.
+    pub lambda: Real,
+    /// ν, CUSUM drift per step, in units of σ̂_r.
+    pub cusum_drift: Real,
+    /// H, CUSUM threshold.
+    pub cusum_threshold: Real,
+    /// σ̂_r per channel (q1, q2, q3, q̇1, q̇2, q̇3).
+    pub sigma_r: [Real; 6],
+}
+
+/// An alarm: the step and the joint it names (1-based).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Alarm {
+    pub step: u32,
+    pub joint: u32,
+}
+
+/// The joint (1-based) that channel j names: j mod 3 + 1.
+pub fn channel_joint(channel: usize) -> u32 {
+    (channel % 3) as u32 + 1
+}
+
+/// Per-instance detector memory. The first alarm latches.
+#[derive(Clone, Debug)]
+pub struct Detector {
+    pub params: DetectorParams,
+    /// Run lengths per channel (threshold) or per class (classifier, 1..=3).
+    counts: [u32; 6],
+    cusum: [Real; 6],
+    pub alarm: Option<Alarm>,
+}
+
+impl Detector {
+    pub fn new(params: DetectorParams) -> Self {
+        Detector { params, counts: [0; 6], cusum: [0.0; 6], alarm: None }
+    }
+
+    /// Feeds the residual r_k of step k (k ≥ 1). Returns the alarm if it
+    /// fires at this step; later calls return None once one has latched.
+    pub fn update(&mut self, k: u32, r: &[Real; 6], classifier: Option<&ClassifierWeights>) -> Option<Alarm> {
+        if self.alarm.is_some() || k < self.params.arm_step || k == 0 {
+            return None;
+        }
+        let p = self.params;
+        let mut z = [0.0; 6];
+        for j in 0..6 {
+            z[j] = r[j] / p.sigma_r[j];
+        }
+        let fired: Option<u32> = match Rule::from_u32(p.rule) {
+            Rule::Threshold => {
+                let mut fired = None;
+                for j in 0..6 {
+                    self.counts[j] = if z[j].abs() > p.lambda { self.counts[j] + 1 } else { 0 };
+                    if fired.is_none() && self.counts[j] >= p.h {
+                        fired = Some(channel_joint(j));
+                    }
+                }
+                fired
+            }
+            Rule::Classifier => {
+                let class = classifier.expect("classifier rule without classifier weights").classify(&z);
+                let mut fired = None;
+                for c in 1..4 {
+                    self.counts[c] = if class == c { self.counts[c] + 1 } else { 0 };
+                    if fired.is_none() && self.counts[c] >= p.h {
+                        fired = Some(c as u32);
+                    }
+                }
+                fired
+            }
+            Rule::Cusum => {
+                let mut fired = None;
+                for j in 0..6 {
+                    self.cusum[j] = (self.cusum[j] + z[j].abs() - p.cusum_drift).max(0.0);
+                    if fired.is_none() && self.cusum[j] > p.cusum_threshold {
+                        fired = Some(channel_joint(j));
+                    }
+                }
+                fired
+            }
+        };
+        self.alarm = fired.map(|joint| Alarm { step: k, joint });
+        self.alarm
+    }
+}
+
+/// The analytic expected number of i.i.d. samples up to and including the
+/// first run of h consecutive exceedances, each with probability p:
+/// (1 − p^h) / ((1 − p) p^h).
+pub fn expected_run_length(p: Real, h: u32) -> Real {
+    let ph = p.powi(h as i32);
+    (1.0 - ph) / ((1.0 - p) * ph)
+}

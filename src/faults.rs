@@ -1,0 +1,169 @@
+//! Sensor and actuator faults and the measurement they corrupt (MODEL.md §2, §4).
+
+use bytemuck::{Pod, Zeroable};
+use serde::{Deserialize, Serialize};
+
+use crate::Real;
+use crate::model::Vec3;
+use crate::rng;
+
+/// What goes wrong, from the onset step on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum FaultKind {
+    /// No fault: a false-alarm run.
+    None = 0,
+    /// Δq = b.
+    Bias = 1,
+    /// Δq = ρ (t_k − t_f).
+    Drift = 2,
+    /// The measurement freezes at its value of step k_f − 1.
+    Stuck = 3,
+    /// Extra white noise of σ_f on the measurement.
+    Noise = 4,
+    /// The joint delivers (1 − γ) of the commanded torque.
+    LossOfEffectiveness = 5,
+}
+
+impl FaultKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            FaultKind::None => "none",
+            FaultKind::Bias => "bias",
+            FaultKind::Drift => "drift",
+            FaultKind::Stuck => "stuck",
+            FaultKind::Noise => "noise",
+            FaultKind::LossOfEffectiveness => "loss_of_effectiveness",
+        }
+    }
+
+    pub fn from_u32(v: u32) -> FaultKind {
+        match v {
+            1 => FaultKind::Bias,
+            2 => FaultKind::Drift,
+            3 => FaultKind::Stuck,
+            4 => FaultKind::Noise,
+            5 => FaultKind::LossOfEffectiveness,
+            _ => FaultKind::None,
+        }
+    }
+}
+
+/// One instance's fault, resolved to numbers (random draws already made).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct FaultParams {
+    /// [`FaultKind`] as u32.
+    pub kind: u32,
+    /// Bit j set: joint j + 1 is faulty.
+    pub joint_mask: u32,
+    /// k_f, the first control step with t_k ≥ t_f (computed once, in f64).
+    pub onset_step: u32,
+    pub _pad: u32,
+    /// b (rad or m), ρ (rad/s or m/s), σ_f (rad or m) or γ (1), by kind.
+    pub magnitude: Real,
+    /// t_f, s. For a fault-free run, the onset that splits its pre/post windows.
+    pub onset: Real,
+}
+
+impl FaultParams {
+    pub fn kind(&self) -> FaultKind {
+        FaultKind::from_u32(self.kind)
+    }
+
+    pub fn hits(&self, joint: usize) -> bool {
+        self.kind() != FaultKind::None && self.joint_mask & (1 << joint) != 0
+    }
+
+    pub fn active(&self, k: u32) -> bool {
+        self.kind() != FaultKind::None && k >= self.onset_step
+    }
+
+    /// The torque the joints deliver for a commanded τ.
+    pub fn applied_torque(&self, tau: &Vec3, k: u32) -> Vec3 {
+        let mut out = *tau;
+        if self.kind() == FaultKind::LossOfEffectiveness && self.active(k) {
+            for j in 0..3 {
+                if self.hits(j) {
+                    out[j] *= 1.0 - self.magnitude;
+                }
+            }
+        }
+        out
+    }
+}
+
+/// The first step k with k t_s ≥ t (the rule of MODEL.md §4, evaluated in f64).
+pub fn first_step_at(t: Real, ts: Real) -> u32 {
+    if t <= 0.0 {
+        return 0;
+    }
+    let mut k = (t / ts).floor().max(0.0) as u32;
+    while k > 0 && (k - 1) as Real * ts >= t {
+        k -= 1;
+    }
+    while (k as Real * ts) < t {
+        k += 1;
+    }
+    k
+}
+
+/// The measurement chain of one instance: noise, sensor fault, and the
+/// backward-difference velocity.
+#[derive(Clone, Debug)]
+pub struct Sensor {
+    pub seed: u64,
+    pub instance: u32,
+    /// σ per joint, rad or m.
+    pub noise_sigma: [Real; 3],
+    pub fault: FaultParams,
+    pub ts: Real,
+    /// q_m at k − 1, for the velocity and for a stuck fault.
+    prev: Option<Vec3>,
+    /// The frozen value of a stuck sensor.
+    frozen: Option<Vec3>,
+}
+
+impl Sensor {
+    pub fn new(seed: u64, instance: u32, noise_sigma: [Real; 3], fault: FaultParams, ts: Real) -> Self {
+        Sensor { seed, instance, noise_sigma, fault, ts, prev: None, frozen: None }
+    }
+
+    /// q_m,k = q_k + Δq_k + n_k and q̇_m,k; at k = 0 the velocity is the true one.
+    pub fn measure(&mut self, k: u32, q: &Vec3, qd_true: &Vec3) -> (Vec3, Vec3) {
+        let f = self.fault;
+        let t = k as Real * self.ts;
+        let mut qm = Vec3::zeros();
+        for j in 0..3 {
+            let mut v = q[j];
+            if self.noise_sigma[j] > 0.0 {
+                v += self.noise_sigma[j] * rng::normal(self.seed, self.instance, k, rng::MEAS_NOISE + j as u32);
+            }
+            if f.hits(j) && f.active(k) {
+                match f.kind() {
+                    FaultKind::Bias => v += f.magnitude,
+                    FaultKind::Drift => v += f.magnitude * (t - f.onset),
+                    FaultKind::Noise => {
+                        v += f.magnitude * rng::normal(self.seed, self.instance, k, rng::FAULT_NOISE + j as u32)
+                    }
+                    FaultKind::None | FaultKind::Stuck | FaultKind::LossOfEffectiveness => {}
+                }
+            }
+            qm[j] = v;
+        }
+        if f.kind() == FaultKind::Stuck && f.active(k) {
+            // Frozen at q_m,k_f−1; with k_f = 0 at the fault-free q_m,0.
+            let frozen = *self.frozen.get_or_insert(self.prev.unwrap_or(qm));
+            for j in (0..3).filter(|&j| f.hits(j)) {
+                qm[j] = frozen[j];
+            }
+        }
+        let qdm = match self.prev {
+            Some(p) => (qm - p) / self.ts,
+            None => *qd_true,
+        };
+        self.prev = Some(qm);
+        (qm, qdm)
+    }
+}

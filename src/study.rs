@@ -1,0 +1,941 @@
+//! Study files (TOML) and their expansion into a flat list of instances.
+//!
+//! A study is a base configuration, optional named `[[case]]`s that override
+//! parts of it, and an optional `[sweep]` whose every leaf is a list of values:
+//! the cells are every case crossed with every combination of the sweep, and
+//! each cell runs `replicates` instances. The backends never see TOML: they
+//! get [`Instance`]s and a [`Context`].
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use toml::Value;
+
+use crate::Real;
+use crate::controller::{Gains, Law, SwitchRule};
+use crate::detector::{DetectorParams, Rule};
+use crate::faults::{FaultKind, FaultParams, first_step_at};
+use crate::mlp::{ClassifierWeights, PredictorWeights};
+use crate::model::PlantParams;
+use crate::rng;
+use crate::sim::{Context, Generator, Instance, NO_CLASSIFIER};
+use crate::trajectory::{Reference, Sphere};
+
+/// The control period t_s of MODEL.md §2, s.
+pub const CONTROL_PERIOD: Real = 0.01;
+
+/// A refusal: which file, which cell, which field and why.
+#[derive(Debug, thiserror::Error)]
+#[error("{file}: {cell}field `{field}`: {reason}")]
+pub struct StudyError {
+    pub file: String,
+    /// "case \"Case 2\", detector.h = 0: " or empty.
+    pub cell: String,
+    pub field: String,
+    pub reason: String,
+}
+
+/// A number that is fixed or drawn per instance.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(untagged, expecting = "a number, { uniform = [lo, hi] } or { log_uniform = [lo, hi] }")]
+pub enum Param {
+    Fixed(Real),
+    Uniform {
+        uniform: [Real; 2],
+    },
+    LogUniform {
+        log_uniform: [Real; 2],
+    },
+}
+
+impl Param {
+    fn draw(&self, u: Real) -> Real {
+        match *self {
+            Param::Fixed(v) => v,
+            Param::Uniform { uniform: [a, b] } => a + (b - a) * u,
+            Param::LogUniform { log_uniform: [a, b] } => (a.ln() + (b.ln() - a.ln()) * u).exp(),
+        }
+    }
+
+    fn range(&self) -> [Real; 2] {
+        match *self {
+            Param::Fixed(v) => [v, v],
+            Param::Uniform { uniform } => uniform,
+            Param::LogUniform { log_uniform } => log_uniform,
+        }
+    }
+
+    fn check(&self, field: &str, ok: impl Fn(Real) -> Result<(), String>) -> Result<(), (String, String)> {
+        let [a, b] = self.range();
+        let fail = |reason: String| (field.to_string(), reason);
+        if !a.is_finite() || !b.is_finite() {
+            return Err(fail("must be finite".into()));
+        }
+        if a > b {
+            return Err(fail(format!("the range [{a}, {b}] is empty (lo > hi)")));
+        }
+        if let Param::LogUniform { .. } = self {
+            if a <= 0.0 {
+                return Err(fail(format!("a log-uniform range must be positive, got lo = {a}")));
+            }
+        }
+        ok(a).and_then(|_| ok(b)).map_err(fail)
+    }
+}
+
+/// The faulty joints, fixed or one drawn per instance.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(untagged, expecting = "a list of joints such as [1, 2], or { one_of = [1, 2, 3] }")]
+pub enum Joints {
+    List(Vec<u32>),
+    OneOf { one_of: Vec<u32> },
+}
+
+/// A per-joint value: one number for all three joints, or three.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(untagged, expecting = "a number or a list of three numbers")]
+pub enum PerJoint {
+    All(Real),
+    Each([Real; 3]),
+}
+
+impl PerJoint {
+    pub fn get(&self) -> [Real; 3] {
+        match *self {
+            PerJoint::All(v) => [v; 3],
+            PerJoint::Each(v) => v,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Start {
+    OnReference,
+    Rest,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StudySection {
+    #[serde(default)]
+    name: Option<String>,
+    seed: u64,
+    #[serde(default = "one")]
+    replicates: u32,
+    #[serde(default = "default_episode")]
+    episode: Real,
+    #[serde(default = "default_substeps")]
+    substeps: u32,
+    #[serde(default = "default_t_arm")]
+    t_arm: Real,
+    /// Instances to mark for full traces (by global index); used by the
+    /// trace writer of later work, accepted now so study files are stable.
+    #[serde(default)]
+    trace: Vec<u32>,
+}
+
+fn one() -> u32 {
+    1
+}
+fn default_episode() -> Real {
+    10.0
+}
+fn default_substeps() -> u32 {
+    10
+}
+fn default_t_arm() -> Real {
+    0.5
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TrajectorySection {
+    #[serde(default = "d_radius")]
+    radius: Real,
+    #[serde(default = "d_center")]
+    center: [Real; 3],
+    #[serde(default = "d_theta0")]
+    theta0: Real,
+    #[serde(default)]
+    phi0: Real,
+    #[serde(default = "d_omega_theta")]
+    omega_theta: Real,
+    #[serde(default = "d_omega_phi")]
+    omega_phi: Real,
+    #[serde(default = "default_start")]
+    start: Start,
+}
+
+fn default_start() -> Start {
+    Start::OnReference
+}
+
+fn d_radius() -> Real {
+    Sphere::default().radius
+}
+fn d_center() -> [Real; 3] {
+    Sphere::default().center
+}
+fn d_theta0() -> Real {
+    Sphere::default().theta0
+}
+fn d_omega_theta() -> Real {
+    Sphere::default().omega_theta
+}
+fn d_omega_phi() -> Real {
+    Sphere::default().omega_phi
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlantSection {
+    #[serde(default = "zero_param")]
+    payload: Param,
+    #[serde(default = "zero3")]
+    friction: PerJoint,
+    #[serde(default = "zero3")]
+    disturbance_offset: PerJoint,
+    #[serde(default = "zero3")]
+    disturbance_amplitude: PerJoint,
+    #[serde(default = "zero3")]
+    disturbance_freq: PerJoint,
+}
+
+fn zero_param() -> Param {
+    Param::Fixed(0.0)
+}
+fn zero3() -> PerJoint {
+    PerJoint::All(0.0)
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NoiseSection {
+    #[serde(default = "zero3")]
+    sigma: PerJoint,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ControllerSection {
+    #[serde(default = "d_law")]
+    law: Law,
+    #[serde(default = "d_phi")]
+    phi: Real,
+    #[serde(default = "d_mbar")]
+    mbar: PerJoint,
+    #[serde(default = "d_kd")]
+    kd: PerJoint,
+    #[serde(default = "d_k1")]
+    k1: PerJoint,
+    #[serde(default = "d_k2")]
+    k2: PerJoint,
+    #[serde(default = "d_alpha")]
+    alpha: Real,
+    #[serde(default = "d_switching")]
+    switching: SwitchRule,
+    #[serde(default)]
+    torque_limit: Option<PerJoint>,
+}
+
+fn d_law() -> Law {
+    Law::Sign
+}
+fn d_phi() -> Real {
+    Gains::default().phi
+}
+fn d_mbar() -> PerJoint {
+    PerJoint::Each(Gains::default().mbar)
+}
+fn d_kd() -> PerJoint {
+    PerJoint::Each(Gains::default().kd)
+}
+fn d_k1() -> PerJoint {
+    PerJoint::Each(Gains::default().k1)
+}
+fn d_k2() -> PerJoint {
+    PerJoint::Each(Gains::default().k2)
+}
+fn d_alpha() -> Real {
+    Gains::default().alpha
+}
+fn d_switching() -> SwitchRule {
+    SwitchRule::Detector
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ResidualSection {
+    /// A weights file (relative to the study file), or `builtin:absolute` /
+    /// `builtin:increment` for the shipped nets.
+    #[serde(default = "d_weights")]
+    weights: String,
+    #[serde(default = "d_generator")]
+    generator: Generator,
+    #[serde(default = "d_window")]
+    window: u32,
+}
+
+fn d_weights() -> String {
+    "builtin:absolute".into()
+}
+fn d_generator() -> Generator {
+    Generator::SeriesParallel
+}
+fn d_window() -> u32 {
+    50
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DetectorSection {
+    #[serde(default = "d_rule")]
+    rule: Rule,
+    #[serde(default = "d_h")]
+    h: u32,
+    #[serde(default = "d_lambda")]
+    lambda: Real,
+    #[serde(default = "d_cusum_drift")]
+    cusum_drift: Real,
+    #[serde(default = "d_cusum_threshold")]
+    cusum_threshold: Real,
+    #[serde(default)]
+    classifier: Option<String>,
+}
+
+fn d_rule() -> Rule {
+    Rule::Threshold
+}
+fn d_h() -> u32 {
+    3
+}
+fn d_lambda() -> Real {
+    5.0
+}
+fn d_cusum_drift() -> Real {
+    1.0
+}
+fn d_cusum_threshold() -> Real {
+    20.0
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FaultSection {
+    #[serde(rename = "type", default = "d_fault_type")]
+    kind: FaultKind,
+    #[serde(default = "d_joints")]
+    joints: Joints,
+    #[serde(default = "zero_param")]
+    magnitude: Param,
+    #[serde(default)]
+    onset: Option<Param>,
+}
+
+fn d_fault_type() -> FaultKind {
+    FaultKind::None
+}
+fn d_joints() -> Joints {
+    Joints::List(vec![1])
+}
+
+/// One cell's configuration, after its case and sweep values are merged in.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CellConfig {
+    study: StudySection,
+    #[serde(default = "empty_table")]
+    trajectory: TrajectorySection,
+    #[serde(default = "empty_table")]
+    plant: PlantSection,
+    #[serde(default = "empty_table")]
+    noise: NoiseSection,
+    #[serde(default = "empty_table")]
+    controller: ControllerSection,
+    #[serde(default = "empty_table")]
+    residual: ResidualSection,
+    #[serde(default = "empty_table")]
+    detector: DetectorSection,
+    #[serde(default = "empty_table")]
+    fault: FaultSection,
+}
+
+/// A section's defaults: the section deserialized from an empty table.
+fn empty_table<T: serde::de::DeserializeOwned>() -> T {
+    Value::Table(toml::Table::new()).try_into().expect("every section has defaults for all fields")
+}
+
+/// One grid cell: its label and its resolved configuration.
+#[derive(Clone, Debug)]
+pub struct Cell {
+    pub case: String,
+    /// (swept field path, value) in the sweep's order.
+    pub swept: Vec<(String, Value)>,
+    config: CellConfig,
+    trajectory: u32,
+    predictor: u32,
+    classifier: u32,
+}
+
+impl Cell {
+    pub fn fault_kind(&self) -> FaultKind {
+        self.config.fault.kind
+    }
+    pub fn rule(&self) -> Rule {
+        self.config.detector.rule
+    }
+}
+
+/// A study ready to run.
+#[derive(Clone, Debug)]
+pub struct Study {
+    pub name: String,
+    pub path: PathBuf,
+    pub seed: u64,
+    pub replicates: u32,
+    pub episode: Real,
+    pub t_arm: Real,
+    pub cells: Vec<Cell>,
+    /// The swept field paths, the columns that tell cells apart.
+    pub sweep_keys: Vec<String>,
+    pub context: Context,
+    pub trace: Vec<u32>,
+}
+
+fn merge(base: &mut Value, over: &Value) {
+    match (base, over) {
+        (Value::Table(b), Value::Table(o)) => {
+            for (k, v) in o {
+                match b.get_mut(k) {
+                    Some(slot @ Value::Table(_)) if v.is_table() => merge(slot, v),
+                    _ => {
+                        b.insert(k.clone(), v.clone());
+                    }
+                }
+            }
+        }
+        (b, o) => *b = o.clone(),
+    }
+}
+
+/// Sets the value at a dotted path, creating tables on the way.
+fn set_path(root: &mut Value, path: &str, value: Value) {
+    let mut node = root;
+    let parts: Vec<&str> = path.split('.').collect();
+    for part in &parts[..parts.len() - 1] {
+        let table = node.as_table_mut().expect("sweep paths go through tables");
+        node = table.entry(part.to_string()).or_insert_with(|| Value::Table(toml::Table::new()));
+        if !node.is_table() {
+            *node = Value::Table(toml::Table::new());
+        }
+    }
+    node.as_table_mut().unwrap().insert(parts[parts.len() - 1].to_string(), value);
+}
+
+/// The sweep's leaves as (dotted path, values).
+fn sweep_leaves(prefix: &str, table: &toml::Table, out: &mut Vec<(String, Vec<Value>)>) -> Result<(), (String, String)> {
+    for (k, v) in table {
+        let path = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+        match v {
+            Value::Table(t) => sweep_leaves(&path, t, out)?,
+            Value::Array(values) if !values.is_empty() => out.push((path, values.clone())),
+            Value::Array(_) => return Err((format!("sweep.{path}"), "a swept field needs at least one value".into())),
+            _ => {
+                return Err((
+                    format!("sweep.{path}"),
+                    "a swept field takes a list of values, e.g. [1, 2, 3]".into(),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A short text for a swept value: strings bare, the rest as TOML writes them.
+pub fn value_label(v: &Value) -> String {
+    match v {
+        Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+/// Embedded default weights, regenerated by `scara-mc train`.
+pub const BUILTIN_ABSOLUTE: &str = include_str!("../weights/paper_absolute.json");
+pub const BUILTIN_INCREMENT: &str = include_str!("../weights/paper_increment.json");
+pub const BUILTIN_CLASSIFIER: &str = include_str!("../weights/classifier.json");
+
+fn load_predictor(spec: &str, base_dir: &Path) -> Result<(String, PredictorWeights), String> {
+    let parse = |text: &str, name: &str| -> Result<PredictorWeights, String> {
+        let w: PredictorWeights = serde_json::from_str(text).map_err(|e| format!("{name}: {e}"))?;
+        w.validate().map_err(|e| format!("{name}: {e}"))?;
+        Ok(w)
+    };
+    match spec {
+        "builtin:absolute" => Ok((spec.into(), parse(BUILTIN_ABSOLUTE, spec)?)),
+        "builtin:increment" => Ok((spec.into(), parse(BUILTIN_INCREMENT, spec)?)),
+        path => {
+            let p = base_dir.join(path);
+            let w = PredictorWeights::load(&p).map_err(|e| e.to_string())?;
+            Ok((p.display().to_string(), w))
+        }
+    }
+}
+
+fn load_classifier(spec: &str, base_dir: &Path) -> Result<(String, ClassifierWeights), String> {
+    if spec == "builtin:classifier" {
+        let w: ClassifierWeights = serde_json::from_str(BUILTIN_CLASSIFIER).map_err(|e| e.to_string())?;
+        return Ok((spec.into(), w));
+    }
+    let p = base_dir.join(spec);
+    let w = ClassifierWeights::load(&p).map_err(|e| e.to_string())?;
+    Ok((p.display().to_string(), w))
+}
+
+impl Study {
+    /// Reads, validates and expands a study file. Nothing runs on a bad file.
+    pub fn load(path: &Path) -> Result<Study, StudyError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| StudyError {
+            file: file.clone(),
+            cell: String::new(),
+            field: "(file)".into(),
+            reason: format!("cannot read: {e}"),
+        })?;
+        let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let default_name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        Study::parse(&text, &file, &base_dir, &default_name)
+    }
+
+    /// As [`Study::load`], from text; `file` names it in errors and
+    /// `base_dir` anchors relative weights paths.
+    pub fn parse(text: &str, file: &str, base_dir: &Path, default_name: &str) -> Result<Study, StudyError> {
+        let err = |cell: &str, field: &str, reason: String| StudyError {
+            file: file.to_string(),
+            cell: cell.to_string(),
+            field: field.to_string(),
+            reason,
+        };
+        let mut root: toml::Table = toml::from_str(text).map_err(|e| {
+            let msg = e.message().to_string();
+            let at = e.span().map(|s| line_col(text, s.start)).unwrap_or_default();
+            err("", "(syntax)", format!("{msg}{at}"))
+        })?;
+        let cases = match root.remove("case") {
+            None => vec![(String::from("base"), Value::Table(toml::Table::new()))],
+            Some(Value::Array(items)) => {
+                let mut out = Vec::new();
+                for (i, mut item) in items.into_iter().enumerate() {
+                    let Some(t) = item.as_table_mut() else {
+                        return Err(err("", &format!("case[{i}]"), "each case is a table ([[case]])".into()));
+                    };
+                    let name = match t.remove("name") {
+                        Some(Value::String(s)) => s,
+                        Some(_) => return Err(err("", &format!("case[{i}].name"), "must be a string".into())),
+                        None => format!("case {}", i + 1),
+                    };
+                    out.push((name, item));
+                }
+                if out.is_empty() {
+                    return Err(err("", "case", "lists no cases".into()));
+                }
+                out
+            }
+            Some(_) => return Err(err("", "case", "write cases as [[case]] tables".into())),
+        };
+        let mut leaves = Vec::new();
+        if let Some(sweep) = root.remove("sweep") {
+            let Value::Table(t) = sweep else {
+                return Err(err("", "sweep", "must be a table of field = [values]".into()));
+            };
+            sweep_leaves("", &t, &mut leaves).map_err(|(f, r)| err("", &f, r))?;
+        }
+        let sweep_keys: Vec<String> = leaves.iter().map(|(k, _)| k.clone()).collect();
+        let combos = leaves.iter().fold(vec![Vec::<(String, Value)>::new()], |acc, (k, values)| {
+            acc.iter()
+                .flat_map(|prefix| {
+                    values.iter().map(move |v| {
+                        let mut p = prefix.clone();
+                        p.push((k.clone(), v.clone()));
+                        p
+                    })
+                })
+                .collect()
+        });
+
+        let base = Value::Table(root);
+        let mut cells = Vec::new();
+        let mut references: Vec<(Sphere, Reference)> = Vec::new();
+        let mut predictors: Vec<(String, PredictorWeights)> = Vec::new();
+        let mut classifiers: Vec<(String, ClassifierWeights)> = Vec::new();
+        for (case_name, over) in &cases {
+            for combo in &combos {
+                let mut v = base.clone();
+                merge(&mut v, over);
+                for (k, val) in combo {
+                    set_path(&mut v, k, val.clone());
+                }
+                let mut parts = Vec::new();
+                if cases.len() > 1 {
+                    parts.push(format!("case {case_name:?}"));
+                }
+                parts.extend(combo.iter().map(|(k, val)| format!("{k} = {val}")));
+                let label = if parts.is_empty() { String::new() } else { format!("{}: ", parts.join(", ")) };
+                let config: CellConfig = serde_path_to_error::deserialize(v).map_err(|e| {
+                    let field = e.path().to_string();
+                    err(&label, &field, e.into_inner().to_string())
+                })?;
+                validate(&config).map_err(|(f, r)| err(&label, &f, r))?;
+
+                let steps = (config.study.episode / CONTROL_PERIOD).round() as usize;
+                let sphere = config.trajectory.to_sphere();
+                let trajectory = match references.iter().position(|(s, _)| *s == sphere) {
+                    Some(i) => i,
+                    None => {
+                        let plant = PlantParams::default();
+                        let r = Reference::build(&sphere, plant.a1, plant.a2, CONTROL_PERIOD, steps)
+                            .map_err(|e| err(&label, "trajectory", e.to_string()))?;
+                        references.push((sphere, r));
+                        references.len() - 1
+                    }
+                };
+                let (wname, w) = load_predictor(&config.residual.weights, base_dir)
+                    .map_err(|e| err(&label, "residual.weights", e))?;
+                let predictor = match predictors.iter().position(|(n, _)| *n == wname) {
+                    Some(i) => i,
+                    None => {
+                        predictors.push((wname, w));
+                        predictors.len() - 1
+                    }
+                };
+                let classifier = match (&config.detector.rule, &config.detector.classifier) {
+                    (Rule::Classifier, Some(spec)) => {
+                        let (cname, c) =
+                            load_classifier(spec, base_dir).map_err(|e| err(&label, "detector.classifier", e))?;
+                        match classifiers.iter().position(|(n, _)| *n == cname) {
+                            Some(i) => i as u32,
+                            None => {
+                                classifiers.push((cname, c));
+                                classifiers.len() as u32 - 1
+                            }
+                        }
+                    }
+                    (Rule::Classifier, None) => {
+                        return Err(err(
+                            &label,
+                            "detector.classifier",
+                            "the classifier rule needs a classifier weights file (or \"builtin:classifier\")".into(),
+                        ));
+                    }
+                    _ => NO_CLASSIFIER,
+                };
+                cells.push(Cell {
+                    case: case_name.clone(),
+                    swept: combo.clone(),
+                    config,
+                    trajectory: trajectory as u32,
+                    predictor: predictor as u32,
+                    classifier,
+                });
+            }
+        }
+        let first = &cells[0].config.study;
+        // Study-wide settings must not differ between cells.
+        for c in &cells {
+            let s = &c.config.study;
+            if s.seed != first.seed || s.replicates != first.replicates || s.episode != first.episode || s.substeps != first.substeps {
+                return Err(err(
+                    "",
+                    "study",
+                    "seed, replicates, episode and substeps are study-wide: cases and sweeps may not change them".into(),
+                ));
+            }
+        }
+        let total = cells.len() as u64 * first.replicates as u64;
+        if total > u32::MAX as u64 {
+            return Err(err("", "study.replicates", format!("{total} instances exceed the limit of {}", u32::MAX)));
+        }
+        let context = Context {
+            seed: first.seed,
+            ts: CONTROL_PERIOD,
+            steps: (first.episode / CONTROL_PERIOD).round() as u32,
+            substeps: first.substeps,
+            references: references.into_iter().map(|(_, r)| r).collect(),
+            predictors: predictors.into_iter().map(|(_, w)| w).collect(),
+            classifiers: classifiers.into_iter().map(|(_, w)| w).collect(),
+        };
+        Ok(Study {
+            name: first.name.clone().unwrap_or_else(|| default_name.to_string()),
+            path: PathBuf::from(file),
+            seed: first.seed,
+            replicates: first.replicates,
+            episode: first.episode,
+            t_arm: first.t_arm,
+            trace: first.trace.clone(),
+            cells,
+            sweep_keys,
+            context,
+        })
+    }
+
+    pub fn instance_count(&self) -> usize {
+        self.cells.len() * self.replicates as usize
+    }
+
+    /// The instance with global index `index`: cell-major, replicate-minor.
+    /// Per-instance draws come from the setup stream of the index.
+    pub fn instance(&self, index: u32) -> Instance {
+        let cell_idx = index / self.replicates;
+        let cell = &self.cells[cell_idx as usize];
+        let c = &cell.config;
+        let ts = CONTROL_PERIOD;
+        let seed = self.seed;
+        let u = |channel: u32| rng::uniform(seed, index, rng::SETUP_STEP, channel);
+
+        let mut plant = PlantParams::default();
+        plant.payload = c.plant.payload.draw(u(rng::DRAW_PAYLOAD));
+        plant.friction = c.plant.friction.get();
+        plant.dist_offset = c.plant.disturbance_offset.get();
+        plant.dist_amplitude = c.plant.disturbance_amplitude.get();
+        plant.dist_freq = c.plant.disturbance_freq.get();
+
+        let ctl = &c.controller;
+        let gains = Gains {
+            mbar: ctl.mbar.get(),
+            kd: ctl.kd.get(),
+            k1: ctl.k1.get(),
+            k2: ctl.k2.get(),
+            torque_limit: ctl.torque_limit.map(|t| t.get()).unwrap_or([Real::INFINITY; 3]),
+            alpha: ctl.alpha,
+            phi: ctl.phi,
+            m3_nominal: PlantParams::default().m3,
+            law: ctl.law as u32,
+            switching: ctl.switching as u32,
+        };
+
+        let f = &c.fault;
+        let onset = match f.onset {
+            Some(p) => p.draw(u(rng::DRAW_ONSET)),
+            None => 0.5 * self.episode,
+        };
+        let joint_mask = match &f.joints {
+            Joints::List(js) => js.iter().fold(0, |m, j| m | 1 << (j - 1)),
+            Joints::OneOf { one_of } => {
+                let pick = ((u(rng::DRAW_JOINTS) * one_of.len() as Real) as usize).min(one_of.len() - 1);
+                1 << (one_of[pick] - 1)
+            }
+        };
+        let fault = FaultParams {
+            kind: f.kind as u32,
+            joint_mask,
+            onset_step: first_step_at(onset, ts),
+            _pad: 0,
+            magnitude: f.magnitude.draw(u(rng::DRAW_MAGNITUDE)),
+            onset,
+        };
+
+        let d = &c.detector;
+        let sigma_r = self.context.predictors[cell.predictor as usize].sigma_r;
+        let detector = DetectorParams {
+            rule: d.rule as u32,
+            h: d.h,
+            arm_step: first_step_at(c.study.t_arm, ts),
+            _pad: 0,
+            lambda: d.lambda,
+            cusum_drift: d.cusum_drift,
+            cusum_threshold: d.cusum_threshold,
+            sigma_r,
+        };
+
+        Instance {
+            plant,
+            gains,
+            fault,
+            detector,
+            noise_sigma: c.noise.sigma.get(),
+            index,
+            cell: cell_idx,
+            replicate: index % self.replicates,
+            trajectory: cell.trajectory,
+            predictor: cell.predictor,
+            classifier: cell.classifier,
+            generator: c.residual.generator as u32,
+            window: c.residual.window,
+            start_at_rest: (c.trajectory.start == Start::Rest) as u32,
+            _pad: 0,
+        }
+    }
+
+    pub fn instances(&self) -> Vec<Instance> {
+        (0..self.instance_count() as u32).map(|i| self.instance(i)).collect()
+    }
+
+    /// Human-readable label of a cell: its case and swept values.
+    pub fn cell_label(&self, cell: usize) -> String {
+        let c = &self.cells[cell];
+        let mut parts = vec![c.case.clone()];
+        parts.extend(c.swept.iter().map(|(k, v)| format!("{k}={}", value_label(v))));
+        parts.join(" ")
+    }
+}
+
+impl TrajectorySection {
+    fn to_sphere(&self) -> Sphere {
+        Sphere {
+            radius: self.radius,
+            center: self.center,
+            theta0: self.theta0,
+            phi0: self.phi0,
+            omega_theta: self.omega_theta,
+            omega_phi: self.omega_phi,
+        }
+    }
+}
+
+fn line_col(text: &str, offset: usize) -> String {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before.len() - before.rfind('\n').map(|i| i + 1).unwrap_or(0) + 1;
+    format!(" (line {line}, column {col})")
+}
+
+type Check = Result<(), (String, String)>;
+
+fn positive(field: &str, v: Real) -> Check {
+    if v.is_finite() && v > 0.0 { Ok(()) } else { Err((field.into(), format!("must be a positive number, got {v}"))) }
+}
+
+fn non_negative(field: &str, v: Real) -> Check {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err((field.into(), format!("must be zero or positive, got {v}")))
+    }
+}
+
+fn each(field: &str, v: &PerJoint, check: fn(&str, Real) -> Check) -> Check {
+    v.get().iter().try_for_each(|&x| check(field, x))
+}
+
+fn validate(c: &CellConfig) -> Check {
+    let s = &c.study;
+    let fail = |f: &str, r: String| Err((f.to_string(), r));
+    if s.replicates == 0 {
+        return fail("study.replicates", "must be at least 1".into());
+    }
+    positive("study.episode", s.episode)?;
+    let k = s.episode / CONTROL_PERIOD;
+    if (k - k.round()).abs() > 1e-6 {
+        return fail("study.episode", format!("must be a whole number of control periods ({CONTROL_PERIOD} s), got {}", s.episode));
+    }
+    if !(1..=1000).contains(&s.substeps) {
+        return fail("study.substeps", format!("must be between 1 and 1000, got {}", s.substeps));
+    }
+    non_negative("study.t_arm", s.t_arm)?;
+    if s.t_arm >= s.episode {
+        return fail("study.t_arm", format!("must be below the episode length {} s", s.episode));
+    }
+
+    let t = &c.trajectory;
+    positive("trajectory.radius", t.radius)?;
+    for (name, v) in [("trajectory.theta0", t.theta0), ("trajectory.phi0", t.phi0), ("trajectory.omega_theta", t.omega_theta), ("trajectory.omega_phi", t.omega_phi)] {
+        if !v.is_finite() {
+            return fail(name, "must be finite".into());
+        }
+    }
+    if t.center.iter().any(|v| !v.is_finite()) {
+        return fail("trajectory.center", "must be finite".into());
+    }
+
+    let m3 = PlantParams::default().m3;
+    c.plant.payload.check("plant.payload", |v| {
+        if v > -m3 { Ok(()) } else { Err(format!("must exceed −m3 = −{m3} kg (the quill needs positive mass), got {v}")) }
+    })?;
+    each("plant.friction", &c.plant.friction, non_negative)?;
+    for (name, v) in [("plant.disturbance_offset", &c.plant.disturbance_offset), ("plant.disturbance_amplitude", &c.plant.disturbance_amplitude)] {
+        if v.get().iter().any(|x| !x.is_finite()) {
+            return fail(name, "must be finite".into());
+        }
+    }
+    each("plant.disturbance_freq", &c.plant.disturbance_freq, non_negative)?;
+    each("noise.sigma", &c.noise.sigma, non_negative)?;
+
+    let ctl = &c.controller;
+    each("controller.mbar", &ctl.mbar, positive)?;
+    each("controller.kd", &ctl.kd, non_negative)?;
+    each("controller.k1", &ctl.k1, non_negative)?;
+    each("controller.k2", &ctl.k2, non_negative)?;
+    positive("controller.alpha", ctl.alpha)?;
+    positive("controller.phi", ctl.phi)?;
+    if let Some(l) = &ctl.torque_limit {
+        each("controller.torque_limit", l, positive)?;
+    }
+
+    if c.residual.window == 0 {
+        return fail("residual.window", "must be at least 1 step".into());
+    }
+    let d = &c.detector;
+    if d.h == 0 {
+        return fail("detector.h", "must be at least 1 (h = 0 would alarm on no evidence)".into());
+    }
+    positive("detector.lambda", d.lambda)?;
+    non_negative("detector.cusum_drift", d.cusum_drift)?;
+    positive("detector.cusum_threshold", d.cusum_threshold)?;
+
+    let f = &c.fault;
+    let joints = match &f.joints {
+        Joints::List(j) => j,
+        Joints::OneOf { one_of } => one_of,
+    };
+    if joints.is_empty() {
+        return fail("fault.joints", "names no joint".into());
+    }
+    if let Some(j) = joints.iter().find(|j| !(1..=3).contains(*j)) {
+        return fail("fault.joints", format!("joint {j} does not exist: joints are 1, 2 and 3"));
+    }
+    let mut sorted = joints.clone();
+    sorted.sort();
+    sorted.dedup();
+    if sorted.len() != joints.len() {
+        return fail("fault.joints", "lists a joint twice".into());
+    }
+    match f.kind {
+        FaultKind::None | FaultKind::Stuck => f.magnitude.check("fault.magnitude", |_| Ok(()))?,
+        FaultKind::Bias | FaultKind::Drift => f.magnitude.check("fault.magnitude", |_| Ok(()))?,
+        FaultKind::Noise => f.magnitude.check("fault.magnitude", |v| {
+            if v >= 0.0 { Ok(()) } else { Err(format!("a noise fault's σ_f must be zero or positive, got {v}")) }
+        })?,
+        FaultKind::LossOfEffectiveness => f.magnitude.check("fault.magnitude", |v| {
+            if (0.0..=1.0).contains(&v) { Ok(()) } else { Err(format!("a loss of effectiveness γ must lie in [0, 1], got {v}")) }
+        })?,
+    }
+    if let Some(onset) = &f.onset {
+        let episode = s.episode;
+        onset.check("fault.onset", |v| {
+            if (0.0..episode).contains(&v) { Ok(()) } else { Err(format!("must lie in [0, {episode}) s, the episode, got {v}")) }
+        })?;
+    }
+    Ok(())
+}
+
+/// Swept values grouped by key, for the columns of the run table.
+pub fn swept_columns(study: &Study) -> BTreeMap<String, Vec<Value>> {
+    let mut out: BTreeMap<String, Vec<Value>> = BTreeMap::new();
+    for cell in &study.cells {
+        for (k, v) in &cell.swept {
+            out.entry(k.clone()).or_default().push(v.clone());
+        }
+    }
+    out
+}
+
+impl Cell {
+    pub fn rule_name(&self) -> &'static str {
+        match self.config.detector.rule {
+            Rule::Threshold => "threshold",
+            Rule::Classifier => "classifier",
+            Rule::Cusum => "cusum",
+        }
+    }
+}

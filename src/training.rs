@@ -1,0 +1,338 @@
+//! Training the residual generator and the fault classifier on simulated
+//! runs (MODEL.md §6, §7): fault-free runs on four spherical paths, validated
+//! on a fifth; the classifier on labelled faulty runs.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::Real;
+use crate::controller::{Gains, SwitchRule};
+use crate::detector::DetectorParams;
+use crate::faults::{FaultKind, FaultParams, first_step_at};
+use crate::mlp::{self, ClassifierWeights, Loss, Mlp, PredictorWeights, Target, TrainSettings};
+use crate::model::PlantParams;
+use crate::sim::{self, Context, Generator, Instance, NO_CLASSIFIER};
+use crate::study::CONTROL_PERIOD;
+use crate::trajectory::{Reference, Sphere};
+
+/// `studies/training.toml`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingFile {
+    pub training: TrainingSection,
+    pub classifier: ClassifierSection,
+    /// Five or more paths: those with `validation = true` validate, the rest train.
+    pub trajectory: Vec<TrainingPath>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingSection {
+    pub seed: u64,
+    pub episode: Real,
+    pub substeps: u32,
+    pub hidden: usize,
+    pub epochs: usize,
+    pub batch: usize,
+    pub learning_rate: Real,
+    /// Residual spread is measured from this time on (the detector's t_arm), s.
+    pub t_arm: Real,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClassifierSection {
+    pub hidden: usize,
+    pub epochs: usize,
+    pub batch: usize,
+    pub learning_rate: Real,
+    pub onset: Real,
+    /// Magnitudes per fault kind: every kind × joint × magnitude is one run.
+    pub bias: Vec<Real>,
+    pub drift: Vec<Real>,
+    pub stuck: Vec<Real>,
+    pub noise: Vec<Real>,
+    pub loss_of_effectiveness: Vec<Real>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingPath {
+    #[serde(default)]
+    pub validation: bool,
+    pub sphere: Sphere,
+}
+
+/// What `train` produced.
+pub struct Trained {
+    pub absolute: PredictorWeights,
+    pub increment: PredictorWeights,
+    pub classifier: ClassifierWeights,
+}
+
+/// A placeholder predictor for runs whose residual is not used.
+fn untrained_predictor() -> PredictorWeights {
+    PredictorWeights {
+        format: mlp::WEIGHTS_FORMAT.into(),
+        version: mlp::WEIGHTS_VERSION,
+        target: Target::Increment,
+        net: Mlp::new(9, 1, 6, 0),
+        sigma_r: [1.0; 6],
+        train_rmse: [0.0; 6],
+        validation_rmse: [0.0; 6],
+        training: serde_json::Value::Null,
+    }
+}
+
+/// One closed-loop run of the paper's controller (K1, never switching),
+/// returning every step's record.
+fn closed_loop_run(
+    reference: &Reference,
+    cfg: &TrainingSection,
+    predictor: &PredictorWeights,
+    fault: FaultParams,
+    index: u32,
+) -> Vec<sim::StepRecord> {
+    let ctx = Context {
+        seed: cfg.seed,
+        ts: CONTROL_PERIOD,
+        steps: reference.rows.len() as u32,
+        substeps: cfg.substeps,
+        references: vec![reference.clone()],
+        predictors: vec![predictor.clone()],
+        classifiers: vec![],
+    };
+    let inst = Instance {
+        plant: PlantParams::default(),
+        gains: Gains { switching: SwitchRule::Never as u32, ..Gains::default() },
+        fault,
+        detector: DetectorParams {
+            rule: 0,
+            h: u32::MAX,
+            arm_step: u32::MAX,
+            _pad: 0,
+            lambda: 1.0,
+            cusum_drift: 0.0,
+            cusum_threshold: 1.0,
+            sigma_r: predictor.sigma_r,
+        },
+        noise_sigma: [0.0; 3],
+        index,
+        cell: 0,
+        replicate: 0,
+        trajectory: 0,
+        predictor: 0,
+        classifier: NO_CLASSIFIER,
+        generator: Generator::SeriesParallel as u32,
+        window: 1,
+        start_at_rest: 0,
+        _pad: 0,
+    };
+    let mut rows = Vec::with_capacity(reference.rows.len());
+    sim::simulate(&inst, &ctx, Some(&mut |r: &sim::StepRecord| rows.push(*r)));
+    rows
+}
+
+fn no_fault(onset: Real) -> FaultParams {
+    FaultParams {
+        kind: FaultKind::None as u32,
+        joint_mask: 0,
+        onset_step: first_step_at(onset, CONTROL_PERIOD),
+        _pad: 0,
+        magnitude: 0.0,
+        onset,
+    }
+}
+
+fn measured(r: &sim::StepRecord) -> [Real; 6] {
+    [r.qm.x, r.qm.y, r.qm.z, r.qdm.x, r.qdm.y, r.qdm.z]
+}
+
+/// (input, target) pairs of one run for a predictor of `target` kind.
+fn predictor_samples(run: &[sim::StepRecord], target: Target) -> (Vec<Vec<Real>>, Vec<Vec<Real>>) {
+    let mut xs = Vec::new();
+    let mut ys = Vec::new();
+    for w in run.windows(2) {
+        let (now, next) = (&w[0], &w[1]);
+        let m = measured(now);
+        let mn = measured(next);
+        xs.push(vec![m[0], m[1], m[2], m[3], m[4], m[5], now.tau.x, now.tau.y, now.tau.z]);
+        ys.push(match target {
+            Target::Absolute => mn.to_vec(),
+            Target::Increment => (0..6).map(|c| mn[c] - m[c]).collect(),
+        });
+    }
+    (xs, ys)
+}
+
+/// Per-channel RMS of measured (q, q̇)_{k+1} − predicted, over steps from `from`.
+fn prediction_rmse(w: &PredictorWeights, runs: &[Vec<sim::StepRecord>], from: usize) -> [Real; 6] {
+    let mut sq = [0.0; 6];
+    let mut n = 0usize;
+    for run in runs {
+        for (k, pair) in run.windows(2).enumerate() {
+            if k + 1 < from {
+                continue;
+            }
+            let m = measured(&pair[0]);
+            let pred = w.predict(&m, &[pair[0].tau.x, pair[0].tau.y, pair[0].tau.z]);
+            let mn = measured(&pair[1]);
+            for c in 0..6 {
+                sq[c] += (mn[c] - pred[c]).powi(2);
+            }
+            n += 1;
+        }
+    }
+    sq.map(|s| (s / n as Real).sqrt())
+}
+
+fn train_predictor(
+    file: &TrainingFile,
+    train_runs: &[Vec<sim::StepRecord>],
+    val_runs: &[Vec<sim::StepRecord>],
+    target: Target,
+) -> PredictorWeights {
+    let cfg = &file.training;
+    let (mut xs, mut ys) = (Vec::new(), Vec::new());
+    for run in train_runs {
+        let (x, y) = predictor_samples(run, target);
+        xs.extend(x);
+        ys.extend(y);
+    }
+    let settings = TrainSettings {
+        hidden: cfg.hidden,
+        epochs: cfg.epochs,
+        batch: cfg.batch,
+        learning_rate: cfg.learning_rate,
+        seed: cfg.seed,
+    };
+    let net = mlp::train(&xs, &ys, 6, Loss::MeanSquared, &settings);
+    let mut w = PredictorWeights {
+        format: mlp::WEIGHTS_FORMAT.into(),
+        version: mlp::WEIGHTS_VERSION,
+        target,
+        net,
+        sigma_r: [1.0; 6],
+        train_rmse: [0.0; 6],
+        validation_rmse: [0.0; 6],
+        training: serde_json::to_value(file).expect("training file serializes"),
+    };
+    let arm = first_step_at(cfg.t_arm, CONTROL_PERIOD) as usize;
+    w.train_rmse = prediction_rmse(&w, train_runs, 1);
+    w.validation_rmse = prediction_rmse(&w, val_runs, 1);
+    // σ̂_r: RMS of the fault-free residual on the validation run while armed.
+    w.sigma_r = prediction_rmse(&w, val_runs, arm).map(|s| s.max(1e-12));
+    w
+}
+
+/// Labelled (r / σ̂_r, class) samples of faulty and fault-free runs.
+fn classifier_samples(
+    file: &TrainingFile,
+    refs: &[&Reference],
+    predictor: &PredictorWeights,
+    first_index: u32,
+) -> (Vec<Vec<Real>>, Vec<Vec<Real>>) {
+    let c = &file.classifier;
+    let cfg = &file.training;
+    let onset_step = first_step_at(c.onset, CONTROL_PERIOD);
+    let arm = first_step_at(cfg.t_arm, CONTROL_PERIOD);
+    let mut faults = vec![no_fault(c.onset)];
+    let kinds = [
+        (FaultKind::Bias, &c.bias),
+        (FaultKind::Drift, &c.drift),
+        (FaultKind::Stuck, &c.stuck),
+        (FaultKind::Noise, &c.noise),
+        (FaultKind::LossOfEffectiveness, &c.loss_of_effectiveness),
+    ];
+    for (kind, mags) in kinds {
+        for j in 0..3 {
+            for &m in mags {
+                faults.push(FaultParams { kind: kind as u32, joint_mask: 1 << j, magnitude: m, ..no_fault(c.onset) });
+            }
+        }
+    }
+    let (mut xs, mut ys) = (Vec::new(), Vec::new());
+    let mut index = first_index;
+    for r in refs {
+        for f in &faults {
+            let run = closed_loop_run(r, cfg, predictor, *f, index);
+            index += 1;
+            let label = if f.kind() == FaultKind::None { 0.0 } else { (f.joint_mask.trailing_zeros() + 1) as Real };
+            for rec in run.iter().filter(|rec| rec.k >= arm) {
+                let Some(res) = rec.residual else { continue };
+                xs.push((0..6).map(|ch| res[ch] / predictor.sigma_r[ch]).collect());
+                ys.push(vec![if rec.k >= onset_step { label } else { 0.0 }]);
+            }
+        }
+    }
+    (xs, ys)
+}
+
+fn accuracy(w: &ClassifierWeights, xs: &[Vec<Real>], ys: &[Vec<Real>]) -> Real {
+    let hits = xs
+        .iter()
+        .zip(ys)
+        .filter(|(x, y)| w.classify(&std::array::from_fn(|i| x[i])) == y[0] as usize)
+        .count();
+    hits as Real / xs.len() as Real
+}
+
+/// Reads a training file, refusing unknown fields with their path.
+pub fn load_training_file(path: &Path) -> anyhow::Result<TrainingFile> {
+    let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
+    let de = toml::Deserializer::parse(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let file: TrainingFile = serde_path_to_error::deserialize(de)
+        .map_err(|e| anyhow::anyhow!("{}: field `{}`: {}", path.display(), e.path(), e.inner()))?;
+    if !file.trajectory.iter().any(|t| t.validation) || file.trajectory.iter().all(|t| t.validation) {
+        anyhow::bail!("{}: field `trajectory`: needs training paths and at least one with validation = true", path.display());
+    }
+    Ok(file)
+}
+
+/// Trains the absolute and increment predictors and the classifier.
+/// Deterministic: the same file gives the same weights, bit for bit.
+pub fn train(file: &TrainingFile) -> anyhow::Result<Trained> {
+    let cfg = &file.training;
+    let steps = (cfg.episode / CONTROL_PERIOD).round() as usize;
+    let plant = PlantParams::default();
+    let mut train_refs = Vec::new();
+    let mut val_refs = Vec::new();
+    for (i, t) in file.trajectory.iter().enumerate() {
+        let r = Reference::build(&t.sphere, plant.a1, plant.a2, CONTROL_PERIOD, steps)
+            .map_err(|e| anyhow::anyhow!("training field `trajectory[{i}]`: {e}"))?;
+        if t.validation { val_refs.push(r) } else { train_refs.push(r) }
+    }
+    let placeholder = untrained_predictor();
+    let onset = 0.5 * cfg.episode;
+    let runs = |refs: &[Reference]| -> Vec<Vec<sim::StepRecord>> {
+        refs.iter().enumerate().map(|(i, r)| closed_loop_run(r, cfg, &placeholder, no_fault(onset), i as u32)).collect()
+    };
+    let train_runs = runs(&train_refs);
+    let val_runs = runs(&val_refs);
+    let absolute = train_predictor(file, &train_runs, &val_runs, Target::Absolute);
+    let increment = train_predictor(file, &train_runs, &val_runs, Target::Increment);
+
+    let c = &file.classifier;
+    let (xs, ys) = classifier_samples(file, &train_refs.iter().collect::<Vec<_>>(), &absolute, 1000);
+    let (vx, vy) = classifier_samples(file, &val_refs.iter().collect::<Vec<_>>(), &absolute, 2000);
+    let settings = TrainSettings {
+        hidden: c.hidden,
+        epochs: c.epochs,
+        batch: c.batch,
+        learning_rate: c.learning_rate,
+        seed: cfg.seed.wrapping_add(1),
+    };
+    let net = mlp::train(&xs, &ys, 4, Loss::CrossEntropy, &settings);
+    let mut classifier = ClassifierWeights {
+        format: mlp::WEIGHTS_FORMAT.into(),
+        version: mlp::WEIGHTS_VERSION,
+        net,
+        train_accuracy: 0.0,
+        validation_accuracy: 0.0,
+        training: serde_json::json!({ "predictor": "builtin:absolute", "file": file }),
+    };
+    classifier.train_accuracy = accuracy(&classifier, &xs, &ys);
+    classifier.validation_accuracy = accuracy(&classifier, &vx, &vy);
+    Ok(Trained { absolute, increment, classifier })
+}
