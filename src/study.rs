@@ -522,6 +522,7 @@ impl Study {
             let at = e.span().map(|s| line_col(text, s.start)).unwrap_or_default();
             err("", "(syntax)", format!("{msg}{at}"))
         })?;
+        let explicit_cases = root.contains_key("case");
         let cases = match root.remove("case") {
             None => vec![(String::from("base"), Value::Table(toml::Table::new()))],
             Some(Value::Array(items)) => {
@@ -577,7 +578,7 @@ impl Study {
                     set_path(&mut v, k, val.clone());
                 }
                 let mut parts = Vec::new();
-                if cases.len() > 1 {
+                if explicit_cases {
                     parts.push(format!("case {case_name:?}"));
                 }
                 parts.extend(combo.iter().map(|(k, val)| format!("{k} = {val}")));

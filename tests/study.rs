@@ -1,0 +1,171 @@
+use scara_mc::sim;
+use scara_mc::study::Study;
+
+use crate::{repo, scratch};
+
+const BASE: &str = r#"
+[study]
+seed = 11
+replicates = 40
+[noise]
+sigma = 1e-5
+[plant]
+payload = { uniform = [0.0, 0.05] }
+[fault]
+type = "bias"
+joints = { one_of = [1, 2, 3] }
+magnitude = { log_uniform = [1e-4, 1e-2] }
+onset = { uniform = [2.0, 8.0] }
+[residual]
+weights = "builtin:increment"
+[sweep]
+detector.h = [1, 3]
+fault.type = ["bias", "drift", "none"]
+"#;
+
+fn parse(text: &str) -> Result<Study, String> {
+    Study::parse(text, "test.toml", &repo().join("studies"), "test").map_err(|e| e.to_string())
+}
+
+fn refused(text: &str) -> String {
+    match parse(text) {
+        Ok(_) => panic!("accepted a bad study:\n{text}"),
+        Err(e) => e,
+    }
+}
+
+#[test]
+fn a_sweep_crosses_every_value_and_draws_stay_in_their_ranges() {
+    let study = parse(BASE).unwrap();
+    assert_eq!(study.cells.len(), 6);
+    assert_eq!(study.instance_count(), 240);
+    let instances = study.instances();
+    let mut joints_seen = [0; 3];
+    for i in &instances {
+        assert!((0.0..=0.05).contains(&i.plant.payload));
+        if i.fault.kind() != scara_mc::faults::FaultKind::None {
+            assert!((1e-4..=1e-2).contains(&i.fault.magnitude));
+            assert_eq!(i.fault.joint_mask.count_ones(), 1);
+            joints_seen[i.fault.joint_mask.trailing_zeros() as usize] += 1;
+        }
+        assert!((2.0..=8.0).contains(&i.fault.onset));
+        assert_eq!(i.fault.onset_step, scara_mc::faults::first_step_at(i.fault.onset, 0.01));
+    }
+    assert!(joints_seen.iter().all(|&n| n > 30), "one_of picks every joint: {joints_seen:?}");
+    let hs: Vec<u32> = study.cells.iter().map(|c| study.instance(c_index(&study, c)).detector.h).collect();
+    assert_eq!(hs, vec![1, 1, 1, 3, 3, 3]);
+}
+
+fn c_index(study: &Study, cell: &scara_mc::study::Cell) -> u32 {
+    let pos = study.cells.iter().position(|c| std::ptr::eq(c, cell)).unwrap();
+    pos as u32 * study.replicates
+}
+
+#[test]
+fn outcomes_do_not_depend_on_batching() {
+    let study = parse(BASE).unwrap();
+    let instances = study.instances();
+    let whole = sim::run_batch(&instances, &study.context, &|_| {});
+    let mut pieces = Vec::new();
+    let mut at = 0;
+    for len in [7, 1, 53, 100, 79] {
+        pieces.extend(sim::run_batch(&instances[at..at + len], &study.context, &|_| {}));
+        at += len;
+    }
+    assert_eq!(at, instances.len());
+    assert_eq!(whole, pieces);
+    // Re-expanding a single instance by its index gives the same arm.
+    assert_eq!(study.instance(123), instances[123]);
+}
+
+#[test]
+fn the_same_seed_twice_gives_identical_files() {
+    let dir = scratch("same_seed");
+    let path = dir.join("study.toml");
+    std::fs::write(&path, BASE.replace("replicates = 40", "replicates = 5").replace("builtin:increment", "builtin:absolute")).unwrap();
+    let study = Study::load(&path).unwrap();
+    let mut files = Vec::new();
+    for run in ["a", "b"] {
+        let out = dir.join(run);
+        let opts = scara_mc::runner::RunOptions { out: out.clone(), threads: 2, force: false, progress: false };
+        scara_mc::runner::run_study(&study, &opts).unwrap();
+        files.push(["runs.parquet", "summary.parquet", "summary.csv"].map(|f| std::fs::read(out.join(f)).unwrap()));
+    }
+    assert_eq!(files[0], files[1]);
+    // A different seed changes the draws.
+    let other = Study::parse(&BASE.replace("seed = 11", "seed = 12"), "x", &dir, "x").unwrap();
+    assert_ne!(other.instance(0), Study::parse(BASE, "x", &dir, "x").unwrap().instance(0));
+}
+
+#[test]
+fn running_into_a_folder_with_results_needs_force() {
+    let dir = scratch("force");
+    let study = Study::load(&repo().join("studies/paper.toml")).unwrap();
+    let opts = scara_mc::runner::RunOptions { out: dir.clone(), threads: 1, force: false, progress: false };
+    scara_mc::runner::run_study(&study, &opts).unwrap();
+    let err = scara_mc::runner::run_study(&study, &opts).err().unwrap().to_string();
+    assert!(err.contains("already holds results") && err.contains("--force"), "{err}");
+    scara_mc::runner::run_study(&study, &scara_mc::runner::RunOptions { force: true, ..opts }).unwrap();
+}
+
+#[test]
+fn each_kind_of_bad_study_is_refused_with_its_field_and_reason() {
+    let ok = "[study]\nseed = 1\n";
+    assert!(parse(ok).is_ok());
+    let cases: &[(&str, &[&str])] = &[
+        ("[study]\nseed = 1\n[detector]\nhh = 3\n", &["field `detector", "unknown field `hh`"]),
+        ("[study]\nseed = 1\n[detector]\nh = 0\n", &["field `detector.h`", "at least 1"]),
+        ("[study]\nseed = 1\n[detector]\nh = \"three\"\n", &["field `detector.h`", "invalid type"]),
+        ("[study]\nseed = 1\n[noise]\nsigma = -0.1\n", &["field `noise.sigma`", "zero or positive"]),
+        ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\nonset = 12.0\n", &["field `fault.onset`", "[0, 10)"]),
+        ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\nonset = { uniform = [5.0, 11.0] }\n", &["field `fault.onset`"]),
+        ("[study]\nseed = 1\n[trajectory]\ncenter = [1.8, 0.0, 0.5]\n", &["field `trajectory`", "leaves the workspace at t ="]),
+        ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\njoints = [4]\n", &["field `fault.joints`", "joint 4 does not exist"]),
+        ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\njoints = [1, 1]\n", &["field `fault.joints`", "twice"]),
+        ("[study]\nseed = 1\n[fault]\ntype = \"gremlin\"\n", &["field `fault.type`", "unknown variant `gremlin`"]),
+        ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\nmagnitude = { log_uniform = [0.0, 1.0] }\n", &["field `fault.magnitude`", "positive"]),
+        ("[study]\nseed = 1\n[fault]\ntype = \"loss_of_effectiveness\"\nmagnitude = 1.5\n", &["field `fault.magnitude`", "[0, 1]"]),
+        ("[study]\nseed = 1\n[fault]\nmagnitude = { normal = [0, 1] }\n", &["field `fault.magnitude`", "uniform"]),
+        ("[noise]\nsigma = 0.0\n", &["field `study`", "missing field"]),
+        ("[study]\nseed = 1\nepisode = 10.005\n", &["field `study.episode`", "whole number of control periods"]),
+        ("[study]\nseed = 1\nt_arm = 10.0\n", &["field `study.t_arm`", "below the episode length"]),
+        ("[study]\nseed = 1\n[residual]\nweights = \"no/such.json\"\n", &["field `residual.weights`", "reading weights file"]),
+        ("[study]\nseed = 1\n[residual]\nwindow = 0\n", &["field `residual.window`"]),
+        ("[study]\nseed = 1\n[detector]\nrule = \"classifier\"\n", &["field `detector.classifier`", "needs a classifier"]),
+        ("[study]\nseed = 1\n[controller]\nmbar = [0.03, 0.0, 0.03]\n", &["field `controller.mbar`", "positive"]),
+        ("[study]\nseed = 1\n[controller]\nk2 = [1.0, 2.0]\n", &["field `controller.k2`"]),
+        ("[study]\nseed = 1\n[plant]\npayload = -0.2\n", &["field `plant.payload`", "m3"]),
+        ("[study]\nseed = 1\n[sweep]\ndetector.h = 3\n", &["field `sweep.detector.h`", "list of values"]),
+        ("[study]\nseed = 1\n[sweep]\ndetector.h = [1, 0]\n", &["detector.h = 0: field `detector.h`", "at least 1"]),
+        ("[study]\nseed = 1\n[sweep]\nstudy.seed = [1, 2]\n", &["field `study`", "study-wide"]),
+        ("[study]\nseed = 1\n[[case]]\nname = \"A\"\nfault.onset = -1.0\n", &["case \"A\": field `fault.onset`"]),
+        ("[study\nseed = 1\n", &["field `(syntax)`", "line 1"]),
+    ];
+    for (text, wants) in cases {
+        let msg = refused(text);
+        assert!(msg.starts_with("test.toml: "), "{msg}");
+        for want in *wants {
+            assert!(msg.contains(want), "message {msg:?} lacks {want:?}");
+        }
+    }
+}
+
+#[test]
+fn a_weights_file_of_the_wrong_shape_is_refused() {
+    let dir = scratch("bad_weights");
+    let good: serde_json::Value = serde_json::from_str(scara_mc::study::BUILTIN_ABSOLUTE).unwrap();
+    let mut bad = good.clone();
+    bad["net"]["outputs"] = 5.into();
+    std::fs::write(dir.join("w.json"), bad.to_string()).unwrap();
+    let mut short = good.clone();
+    short["net"]["b1"].as_array_mut().unwrap().pop();
+    std::fs::write(dir.join("short.json"), short.to_string()).unwrap();
+    std::fs::write(dir.join("junk.json"), "{ not json").unwrap();
+    let study = |w: &str| Study::parse(&format!("[study]\nseed = 1\n[residual]\nweights = \"{w}\"\n"), "t.toml", &dir, "t");
+    let msg = study("w.json").unwrap_err().to_string();
+    assert!(msg.contains("field `residual.weights`") && msg.contains("needs 9 and 6"), "{msg}");
+    let msg = study("short.json").unwrap_err().to_string();
+    assert!(msg.contains("`b1` has 14 values, its shape needs 15"), "{msg}");
+    let msg = study("junk.json").unwrap_err().to_string();
+    assert!(msg.contains("junk.json"), "{msg}");
+}
