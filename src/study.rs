@@ -377,6 +377,8 @@ pub struct Cell {
     trajectory: u32,
     predictor: u32,
     classifier: u32,
+    /// σ̂_r of this cell's predictor as its generator feeds it.
+    sigma_r: [Real; 6],
 }
 
 impl Cell {
@@ -570,6 +572,7 @@ impl Study {
         let mut references: Vec<(Sphere, Reference)> = Vec::new();
         let mut predictors: Vec<(String, PredictorWeights)> = Vec::new();
         let mut classifiers: Vec<(String, ClassifierWeights)> = Vec::new();
+        let mut sigmas: Vec<((usize, Generator, u32), [Real; 6])> = Vec::new();
         for (case_name, over) in &cases {
             for combo in &combos {
                 let mut v = base.clone();
@@ -631,6 +634,22 @@ impl Study {
                     }
                     _ => NO_CLASSIFIER,
                 };
+                let res = &config.residual;
+                let key = (predictor, res.generator, if res.generator == Generator::Parallel { res.window } else { 1 });
+                let sigma_r = match sigmas.iter().find(|(k, _)| *k == key) {
+                    Some((_, s)) => *s,
+                    None => {
+                        let w = &predictors[predictor].1;
+                        let s = if key.1 == Generator::SeriesParallel {
+                            w.sigma_r
+                        } else {
+                            crate::training::calibrate_sigma_r(w, key.1, key.2)
+                                .map_err(|e| err(&label, "residual.generator", e))?
+                        };
+                        sigmas.push((key, s));
+                        s
+                    }
+                };
                 cells.push(Cell {
                     case: case_name.clone(),
                     swept: combo.clone(),
@@ -638,6 +657,7 @@ impl Study {
                     trajectory: trajectory as u32,
                     predictor: predictor as u32,
                     classifier,
+                    sigma_r,
                 });
             }
         }
@@ -737,7 +757,7 @@ impl Study {
         };
 
         let d = &c.detector;
-        let sigma_r = self.context.predictors[cell.predictor as usize].sigma_r;
+        let sigma_r = cell.sigma_r;
         let detector = DetectorParams {
             rule: d.rule as u32,
             h: d.h,

@@ -93,6 +93,8 @@ fn closed_loop_run(
     predictor: &PredictorWeights,
     fault: FaultParams,
     index: u32,
+    generator: Generator,
+    window: u32,
 ) -> Vec<sim::StepRecord> {
     let ctx = Context {
         seed: cfg.seed,
@@ -124,8 +126,8 @@ fn closed_loop_run(
         trajectory: 0,
         predictor: 0,
         classifier: NO_CLASSIFIER,
-        generator: Generator::SeriesParallel as u32,
-        window: 1,
+        generator: generator as u32,
+        window,
         start_at_rest: 0,
         _pad: 0,
     };
@@ -256,7 +258,7 @@ fn classifier_samples(
     let mut index = first_index;
     for r in refs {
         for f in &faults {
-            let run = closed_loop_run(r, cfg, predictor, *f, index);
+            let run = closed_loop_run(r, cfg, predictor, *f, index, Generator::SeriesParallel, 1);
             index += 1;
             let label = if f.kind() == FaultKind::None { 0.0 } else { (f.joint_mask.trailing_zeros() + 1) as Real };
             for rec in run.iter().filter(|rec| rec.k >= arm) {
@@ -306,7 +308,7 @@ pub fn train(file: &TrainingFile) -> anyhow::Result<Trained> {
     let placeholder = untrained_predictor();
     let onset = 0.5 * cfg.episode;
     let runs = |refs: &[Reference]| -> Vec<Vec<sim::StepRecord>> {
-        refs.iter().enumerate().map(|(i, r)| closed_loop_run(r, cfg, &placeholder, no_fault(onset), i as u32)).collect()
+        refs.iter().enumerate().map(|(i, r)| closed_loop_run(r, cfg, &placeholder, no_fault(onset), i as u32, Generator::SeriesParallel, 1)).collect()
     };
     let train_runs = runs(&train_refs);
     let val_runs = runs(&val_refs);
@@ -335,4 +337,31 @@ pub fn train(file: &TrainingFile) -> anyhow::Result<Trained> {
     classifier.train_accuracy = accuracy(&classifier, &xs, &ys);
     classifier.validation_accuracy = accuracy(&classifier, &vx, &vy);
     Ok(Trained { absolute, increment, classifier })
+}
+
+/// σ̂_r of `w` fed by `generator` with window W: the RMS, per channel, of the
+/// fault-free residual over the armed part of the validation run recorded in
+/// the weights file. For series-parallel this is the stored σ̂_r itself.
+pub fn calibrate_sigma_r(w: &PredictorWeights, generator: Generator, window: u32) -> Result<[Real; 6], String> {
+    let file: TrainingFile = serde_json::from_value(w.training.clone())
+        .map_err(|e| format!("the weights file has no usable training record to calibrate σ̂_r from ({e})"))?;
+    let cfg = &file.training;
+    let steps = (cfg.episode / CONTROL_PERIOD).round() as usize;
+    let plant = PlantParams::default();
+    let arm = first_step_at(cfg.t_arm, CONTROL_PERIOD);
+    let mut sq = [0.0; 6];
+    let mut n = 0usize;
+    for (i, t) in file.trajectory.iter().enumerate().filter(|(_, t)| t.validation) {
+        let r = Reference::build(&t.sphere, plant.a1, plant.a2, CONTROL_PERIOD, steps).map_err(|e| e.to_string())?;
+        let run = closed_loop_run(&r, cfg, w, no_fault(0.5 * cfg.episode), i as u32, generator, window);
+        for rec in run.iter().filter(|rec| rec.k >= arm) {
+            if let Some(res) = rec.residual {
+                for c in 0..6 {
+                    sq[c] += res[c] * res[c];
+                }
+                n += 1;
+            }
+        }
+    }
+    Ok(sq.map(|s| (s / n.max(1) as Real).sqrt().max(1e-12)))
 }

@@ -34,3 +34,20 @@ mod erased {
         }
     }
 }
+
+/// σ̂_r measured in the closed loop for the series-parallel generator equals
+/// the spread stored by training (two code paths, one quantity); the parallel
+/// generator's spread grows with its window.
+#[test]
+fn calibrated_residual_spread_matches_the_stored_one() {
+    use scara_mc::sim::Generator;
+    let w: scara_mc::mlp::PredictorWeights = serde_json::from_str(scara_mc::study::BUILTIN_INCREMENT).unwrap();
+    let sp = training::calibrate_sigma_r(&w, Generator::SeriesParallel, 1).unwrap();
+    for c in 0..6 {
+        assert!((sp[c] / w.sigma_r[c] - 1.0).abs() < 1e-12, "channel {c}: {} vs {}", sp[c], w.sigma_r[c]);
+    }
+    let w1 = training::calibrate_sigma_r(&w, Generator::Parallel, 1).unwrap();
+    assert_eq!(w1, sp, "a window of one re-anchors every step");
+    let w50 = training::calibrate_sigma_r(&w, Generator::Parallel, 50).unwrap();
+    assert!((0..3).all(|c| w50[c] > 2.0 * sp[c]), "{w50:?} vs {sp:?}");
+}
