@@ -10,7 +10,8 @@ use crate::detector::DetectorParams;
 use crate::faults::{FaultKind, FaultParams, first_step_at};
 use crate::mlp::PredictorWeights;
 use crate::model::PlantParams;
-use crate::sim::{self, Context, Generator, Instance, NO_CLASSIFIER};
+use crate::runner::Engine;
+use crate::sim::{Context, Generator, Instance, NO_CLASSIFIER};
 use crate::study::{BUILTIN_ABSOLUTE, CONTROL_PERIOD};
 use crate::trajectory::{Reference, Sphere};
 
@@ -88,14 +89,14 @@ pub fn bench_instances(n: usize, steps: u32) -> (Vec<Instance>, Context) {
     (instances, ctx)
 }
 
-/// Times the f64 reference path on `threads` threads (0: all cores).
-pub fn bench_cpu(n: usize, steps: u32, threads: usize) -> anyhow::Result<BenchResult> {
+/// Times one CPU engine on `threads` threads (0: all cores).
+pub fn bench_cpu(engine: Engine, n: usize, steps: u32, threads: usize) -> anyhow::Result<BenchResult> {
     let (instances, ctx) = bench_instances(n, steps);
     let pool = crate::runner::thread_pool(threads)?;
     let threads = pool.current_num_threads();
     let start = Instant::now();
-    let outcomes = pool.install(|| sim::run_batch(&instances, &ctx, &|_| {}));
+    let outcomes = pool.install(|| engine.run(&instances, &ctx, &|_| {}));
     let seconds = start.elapsed().as_secs_f64();
     assert_eq!(outcomes.len(), n);
-    Ok(BenchResult { backend: "cpu-f64", threads, instances: n, steps, seconds })
+    Ok(BenchResult { backend: engine.name(), threads, instances: n, steps, seconds })
 }

@@ -23,6 +23,8 @@ pub mod model;
 pub mod rng;
 pub mod runner;
 pub mod sim;
+pub mod simd;
+pub mod batch;
 pub mod study;
 pub mod training;
 pub mod trajectory;

@@ -21,6 +21,24 @@ enum Backend {
     Cpu,
 }
 
+/// Working precision of the CPU path.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Precision {
+    /// The f64 reference path.
+    F64,
+    /// The f32 lane-batched path (the GPU's mirror; faster).
+    F32,
+}
+
+impl Precision {
+    fn engine(self) -> runner::Engine {
+        match self {
+            Precision::F64 => runner::Engine::CpuF64,
+            Precision::F32 => runner::Engine::CpuF32,
+        }
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Run a study and write runs.parquet, summary.parquet and summary.csv to DIR.
@@ -37,6 +55,9 @@ enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        /// f64 (reference, default) or f32 (lane-batched).
+        #[arg(long, value_enum, default_value = "f64")]
+        precision: Precision,
     },
     /// Train the residual generators and the classifier from a training file.
     Train {
@@ -54,6 +75,9 @@ enum Command {
         instances: usize,
         #[arg(long, default_value_t = 1000)]
         steps: u32,
+        /// Which CPU precisions to time (default both).
+        #[arg(long, value_enum)]
+        precision: Option<Precision>,
     },
     /// Inverse dynamics of the states in IN.csv (q1..q3, qd1..qd3, qdd1..qdd3).
     Dynamics {
@@ -82,17 +106,18 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Run { study, out, threads, force, quiet } => {
+        Command::Run { study, out, threads, force, quiet, precision } => {
             let study = Study::load(&study)?;
             eprintln!(
-                "{}: {} cells × {} replicates = {} instances, {} steps each, backend cpu (f64 reference)",
+                "{}: {} cells × {} replicates = {} instances, {} steps each, backend {}",
                 study.name,
                 study.cells.len(),
                 study.replicates,
                 study.instance_count(),
-                study.context.steps
+                study.context.steps,
+                precision.engine().name()
             );
-            let opts = runner::RunOptions { out: out.clone(), threads, force, progress: !quiet };
+            let opts = runner::RunOptions { engine: precision.engine(), out: out.clone(), threads, force, progress: !quiet };
             let report = runner::run_study(&study, &opts)?;
             print!("{}", report.summary_text);
             eprintln!("{} instances in {:.2} s; results in {}", report.instances, report.seconds, out.display());
@@ -120,10 +145,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 trained.classifier.validation_accuracy
             );
         }
-        Command::Bench { backend: Backend::Cpu, instances, steps } => {
+        Command::Bench { backend: Backend::Cpu, instances, steps, precision } => {
             println!("backend   threads  instances  steps   seconds   instance-steps/s");
-            for threads in [1, 0] {
-                let r = bench::bench_cpu(instances, steps, threads)?;
+            let precisions = match precision {
+                Some(p) => vec![p],
+                None => vec![Precision::F64, Precision::F32],
+            };
+            for (p, threads) in precisions.iter().flat_map(|&p| [(p, 1), (p, 0)]) {
+                let r = bench::bench_cpu(p.engine(), instances, steps, threads)?;
                 println!(
                     "{:<9} {:>7}  {:>9}  {:>5}  {:>8.3}   {:>16.0}",
                     r.backend,

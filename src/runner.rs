@@ -10,9 +10,37 @@ use crate::aggregate;
 use crate::sim::{self, Outcome};
 use crate::study::Study;
 
+/// Which engine advances the instances.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Engine {
+    /// The f64 reference path ([`sim`]).
+    #[default]
+    CpuF64,
+    /// The f32 lane-batched path ([`crate::batch`]), the GPU's mirror.
+    CpuF32,
+}
+
+impl Engine {
+    pub fn name(self) -> &'static str {
+        match self {
+            Engine::CpuF64 => "cpu-f64",
+            Engine::CpuF32 => "cpu-f32",
+        }
+    }
+
+    /// Outcomes of `instances`, in their order, on the current rayon pool.
+    pub fn run(self, instances: &[sim::Instance], ctx: &sim::Context, progress: &(dyn Fn(usize) + Sync)) -> Vec<Outcome> {
+        match self {
+            Engine::CpuF64 => sim::run_batch(instances, ctx, progress),
+            Engine::CpuF32 => crate::batch::run_batch32(instances, ctx, progress),
+        }
+    }
+}
+
 /// How a run is carried out.
 #[derive(Clone, Debug)]
 pub struct RunOptions {
+    pub engine: Engine,
     pub out: PathBuf,
     /// Worker threads; 0 means all cores.
     pub threads: usize,
@@ -35,7 +63,7 @@ pub fn thread_pool(threads: usize) -> anyhow::Result<rayon::ThreadPool> {
 }
 
 /// Simulates every instance of the study, in instance order.
-pub fn simulate_study(study: &Study, threads: usize, progress: bool) -> anyhow::Result<Vec<Outcome>> {
+pub fn simulate_study(study: &Study, engine: Engine, threads: usize, progress: bool) -> anyhow::Result<Vec<Outcome>> {
     let instances = study.instances();
     let bar = if progress {
         let b = ProgressBar::new(instances.len() as u64);
@@ -49,7 +77,7 @@ pub fn simulate_study(study: &Study, threads: usize, progress: bool) -> anyhow::
         ProgressBar::hidden()
     };
     let pool = thread_pool(threads)?;
-    let outcomes = pool.install(|| sim::run_batch(&instances, &study.context, &|n| bar.inc(n as u64)));
+    let outcomes = pool.install(|| engine.run(&instances, &study.context, &|n| bar.inc(n as u64)));
     bar.finish_and_clear();
     Ok(outcomes)
 }
@@ -72,7 +100,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
     let start = Instant::now();
     let instances = study.instances();
-    let outcomes = simulate_study(study, opts.threads, opts.progress)?;
+    let outcomes = simulate_study(study, opts.engine, opts.threads, opts.progress)?;
     let sim_seconds = start.elapsed().as_secs_f64();
 
     let mut runs = aggregate::runs_frame(study, &instances, &outcomes)?;
@@ -89,7 +117,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         "version": env!("CARGO_PKG_VERSION"),
         "study": study.name,
         "seed": study.seed,
-        "backend": "cpu-f64",
+        "backend": opts.engine.name(),
         "threads": threads,
         "instances": instances.len(),
         "cells": study.cells.len(),

@@ -125,10 +125,10 @@ pub struct StepRecord {
 
 /// Running sums of one error window.
 #[derive(Clone, Copy, Default)]
-struct Window {
-    n: u32,
-    sq: [Real; 4],
-    max: [Real; 4],
+pub(crate) struct Window {
+    pub n: u32,
+    pub sq: [Real; 4],
+    pub max: [Real; 4],
 }
 
 impl Window {
@@ -259,13 +259,47 @@ pub fn simulate(inst: &Instance, ctx: &Context, mut observe: Option<&mut dyn FnM
         plant.integrate(&mut truth, &applied, t, ts, ctx.substeps);
     }
 
-    let alarm = detector.alarm;
+    let acc = Accumulated {
+        alarm: detector.alarm,
+        switch_step,
+        diverged_step,
+        pre,
+        post,
+        meas_post,
+        tau_sq,
+        tau_peak,
+        tau_tv,
+        exposure_steps,
+    };
+    finish(inst, ctx.steps, ts, &acc)
+}
+
+/// What a backend accumulated over one instance's episode.
+pub(crate) struct Accumulated {
+    pub alarm: Option<Alarm>,
+    pub switch_step: Option<u32>,
+    pub diverged_step: Option<u32>,
+    pub pre: Window,
+    pub post: Window,
+    pub meas_post: Window,
+    pub tau_sq: [Real; 3],
+    pub tau_peak: [Real; 3],
+    pub tau_tv: [Real; 3],
+    pub exposure_steps: u32,
+}
+
+/// The outcome columns from the accumulators: one definition for every backend.
+pub(crate) fn finish(inst: &Instance, steps: u32, ts: Real, acc: &Accumulated) -> Outcome {
+    let fault = inst.fault;
+    let k_f = fault.onset_step;
+    let alarm = acc.alarm;
     let faulty = fault.kind() != FaultKind::None;
     let detected = faulty && alarm.is_some_and(|a| a.step >= k_f);
     let alarm_time = alarm.map(|a| a.step as Real * ts);
+    let diverged_step = acc.diverged_step;
     let diverged = diverged_step.is_some();
     let pre_done = !diverged || diverged_step.is_some_and(|k| k >= k_f);
-    let k_run = diverged_step.unwrap_or(ctx.steps).max(1) as Real;
+    let k_run = diverged_step.unwrap_or(steps).max(1) as Real;
     let (none3, none4) = ([None; 3], [None; 4]);
     Outcome {
         index: inst.index,
@@ -278,17 +312,17 @@ pub fn simulate(inst: &Instance, ctx: &Context, mut observe: Option<&mut dyn FnM
         detection_delay: if detected { alarm_time.map(|t| t - fault.onset) } else { None },
         isolated_joint: alarm.map(|a| a.joint),
         isolation_correct: if detected { alarm.map(|a| fault.hits(a.joint as usize - 1)) } else { None },
-        switch_step,
-        rms_err_pre: if pre_done { pre.rms() } else { none4 },
-        rms_err_post: if diverged { none4 } else { post.rms() },
-        max_err_post: if diverged { none4 } else { post.peak() },
-        rms_meas_err_post: if diverged { none4 } else { meas_post.rms() },
-        tau_rms: if diverged { none3 } else { std::array::from_fn(|j| Some((tau_sq[j] / k_run).sqrt())) },
-        tau_peak: if diverged { none3 } else { tau_peak.map(Some) },
-        tau_tv: if diverged { none3 } else { tau_tv.map(Some) },
+        switch_step: acc.switch_step,
+        rms_err_pre: if pre_done { acc.pre.rms() } else { none4 },
+        rms_err_post: if diverged { none4 } else { acc.post.rms() },
+        max_err_post: if diverged { none4 } else { acc.post.peak() },
+        rms_meas_err_post: if diverged { none4 } else { acc.meas_post.rms() },
+        tau_rms: if diverged { none3 } else { std::array::from_fn(|j| Some((acc.tau_sq[j] / k_run).sqrt())) },
+        tau_peak: if diverged { none3 } else { acc.tau_peak.map(Some) },
+        tau_tv: if diverged { none3 } else { acc.tau_tv.map(Some) },
         diverged,
         diverged_step,
-        fault_free_exposure: exposure_steps as Real * ts,
+        fault_free_exposure: acc.exposure_steps as Real * ts,
     }
 }
 

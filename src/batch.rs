@@ -1,0 +1,675 @@
+//! The f32 engine: the step of [`crate::sim`] for [`LANES`] instances at a
+//! time, structure-of-arrays, in single precision. It is the CPU mirror of
+//! the GPU shader (same operations in the same order) and the fast CPU path;
+//! the f64 [`crate::sim`] stays the accuracy reference. Parity between the
+//! two is held by tests to MODEL.md §9.
+//!
+//! Lanes of one block share the predictor and classifier (instances are
+//! grouped by them); everything else is per lane. Per-lane choices (fault
+//! kind, control law, rule, switching) are computed for all lanes and
+//! selected, so the code has no per-lane branches.
+
+use crate::Real;
+use crate::controller::{Law, SwitchRule};
+use crate::detector::{Alarm, Rule};
+use crate::faults::FaultKind;
+use crate::mlp::{ClassifierWeights, Mlp, PredictorWeights, Target};
+use crate::model::GRAVITY;
+use crate::rng;
+use crate::sim::{Accumulated, Context, DIVERGENCE_LIMIT, Generator, Instance, NO_CLASSIFIER, Outcome, Window, finish};
+use crate::simd::{LANES, M, V, ln1, sin_cos, sin_cos1, tanh};
+
+const NONE: u32 = u32::MAX;
+
+/// An MLP in f32 with precomputed reciprocal spreads.
+#[derive(Clone, Debug)]
+pub struct Mlp32 {
+    pub inputs: usize,
+    pub hidden: usize,
+    pub outputs: usize,
+    pub w1: Vec<f32>,
+    pub b1: Vec<f32>,
+    pub w2: Vec<f32>,
+    pub b2: Vec<f32>,
+    pub in_mean: Vec<f32>,
+    pub in_inv_std: Vec<f32>,
+    pub out_mean: Vec<f32>,
+    pub out_std: Vec<f32>,
+}
+
+impl Mlp32 {
+    pub fn from_f64(m: &Mlp) -> Mlp32 {
+        let f = |v: &Vec<Real>| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+        Mlp32 {
+            inputs: m.inputs,
+            hidden: m.hidden,
+            outputs: m.outputs,
+            w1: f(&m.w1),
+            b1: f(&m.b1),
+            w2: f(&m.w2),
+            b2: f(&m.b2),
+            in_mean: f(&m.in_mean),
+            in_inv_std: m.in_std.iter().map(|&s| (1.0 / s) as f32).collect(),
+            out_mean: f(&m.out_mean),
+            out_std: f(&m.out_std),
+        }
+    }
+
+    /// Lane-wise forward pass: `x` raw inputs, `out` de-normalised outputs.
+    #[inline(always)]
+    fn forward(&self, x: &[V], out: &mut [V]) {
+        let mut xn = [V::zero(); 16];
+        for i in 0..self.inputs {
+            xn[i] = (x[i] - self.in_mean[i]) * self.in_inv_std[i];
+        }
+        let mut h = [V::zero(); crate::mlp::MAX_HIDDEN];
+        for j in 0..self.hidden {
+            let row = &self.w1[j * self.inputs..(j + 1) * self.inputs];
+            let mut acc = V::splat(self.b1[j]);
+            for i in 0..self.inputs {
+                acc += xn[i] * row[i];
+            }
+            h[j] = tanh(acc);
+        }
+        for o in 0..self.outputs {
+            let row = &self.w2[o * self.hidden..(o + 1) * self.hidden];
+            let mut acc = V::splat(self.b2[o]);
+            for j in 0..self.hidden {
+                acc += h[j] * row[j];
+            }
+            out[o] = acc * self.out_std[o] + self.out_mean[o];
+        }
+    }
+}
+
+/// One reference row in f32.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RefRow32 {
+    pub q: [f32; 3],
+    pub qd: [f32; 3],
+    pub qdd: [f32; 3],
+    pub xyz: [f32; 3],
+}
+
+/// The study context converted once to f32.
+pub struct Context32 {
+    pub seed: u64,
+    pub ts: f32,
+    pub steps: u32,
+    pub substeps: u32,
+    pub references: Vec<Vec<RefRow32>>,
+    pub predictors: Vec<(Mlp32, bool)>,
+    pub classifiers: Vec<Mlp32>,
+}
+
+impl Context32 {
+    pub fn new(ctx: &Context) -> Context32 {
+        let f3 = |v: &crate::model::Vec3| [v.x as f32, v.y as f32, v.z as f32];
+        Context32 {
+            seed: ctx.seed,
+            ts: ctx.ts as f32,
+            steps: ctx.steps,
+            substeps: ctx.substeps,
+            references: ctx
+                .references
+                .iter()
+                .map(|r| r.rows.iter().map(|row| RefRow32 { q: f3(&row.q), qd: f3(&row.qd), qdd: f3(&row.qdd), xyz: f3(&row.xyz) }).collect())
+                .collect(),
+            predictors: ctx.predictors.iter().map(|p: &PredictorWeights| (Mlp32::from_f64(&p.net), p.target == Target::Increment)).collect(),
+            classifiers: ctx.classifiers.iter().map(|c: &ClassifierWeights| Mlp32::from_f64(&c.net)).collect(),
+        }
+    }
+}
+
+/// Per-lane parameters of one block, in f32.
+struct Lanes {
+    a1: V,
+    a2: V,
+    /// M11 = m_a + 2β c2, M12 = m_c + β c2, M22 = m_c, M33 = m3 + payload.
+    m_a: V,
+    m_c: V,
+    beta: V,
+    m33: V,
+    gravity3: V,
+    friction: [V; 3],
+    dist_offset: [V; 3],
+    dist_amplitude: [V; 3],
+    dist_omega: [V; 3],
+    mbar: [V; 3],
+    kd: [V; 3],
+    k1: [V; 3],
+    k2: [V; 3],
+    torque_limit: [V; 3],
+    alpha: V,
+    inv_phi: V,
+    sat: M,
+    gravity_nominal: V,
+    switching: [u32; LANES],
+    kind: [u32; LANES],
+    joint_mask: [u32; LANES],
+    onset_step: [u32; LANES],
+    magnitude: V,
+    onset: V,
+    rule: [u32; LANES],
+    h: V,
+    arm_step: [u32; LANES],
+    lambda: V,
+    cusum_drift: V,
+    cusum_threshold: V,
+    inv_sigma: [V; 6],
+    noise_sigma: [V; 3],
+    index: [u32; LANES],
+    trajectory: [u32; LANES],
+    parallel: M,
+    window: [u32; LANES],
+    start_at_rest: M,
+}
+
+fn lanes_of(block: &[Instance; LANES]) -> Lanes {
+    let v = |f: &dyn Fn(&Instance) -> Real| V::from_fn(|l| f(&block[l]) as f32);
+    let v3 = |f: &dyn Fn(&Instance, usize) -> Real| [0, 1, 2].map(|j| V::from_fn(|l| f(&block[l], j) as f32));
+    let u = |f: &dyn Fn(&Instance) -> u32| std::array::from_fn(|l| f(&block[l]));
+    let m = |f: &dyn Fn(&Instance) -> bool| M(std::array::from_fn(|l| f(&block[l])));
+    let m3t = |i: &Instance| i.plant.m3 + i.plant.payload;
+    // β = a1 (m2 lc2 + m3 a2) and the constant parts of M, in f64, rounded once.
+    let beta = |i: &Instance| i.plant.a1 * (i.plant.m2 * i.plant.lc2 + m3t(i) * i.plant.a2);
+    let m_c = |i: &Instance| {
+        let p = &i.plant;
+        p.i2 + p.i3 + p.m2 * p.lc2 * p.lc2 + m3t(i) * p.a2 * p.a2
+    };
+    let m_a = |i: &Instance| {
+        let p = &i.plant;
+        p.i1 + p.i2 + p.i3 + p.m1 * p.lc1 * p.lc1 + p.m2 * (p.a1 * p.a1 + p.lc2 * p.lc2) + m3t(i) * (p.a1 * p.a1 + p.a2 * p.a2)
+    };
+    Lanes {
+        a1: v(&|i| i.plant.a1),
+        a2: v(&|i| i.plant.a2),
+        m_a: v(&m_a),
+        m_c: v(&m_c),
+        beta: v(&beta),
+        m33: v(&m3t),
+        gravity3: v(&|i| m3t(i) * GRAVITY),
+        friction: v3(&|i, j| i.plant.friction[j]),
+        dist_offset: v3(&|i, j| i.plant.dist_offset[j]),
+        dist_amplitude: v3(&|i, j| i.plant.dist_amplitude[j]),
+        dist_omega: v3(&|i, j| std::f64::consts::TAU * i.plant.dist_freq[j]),
+        mbar: v3(&|i, j| i.gains.mbar[j]),
+        kd: v3(&|i, j| i.gains.kd[j]),
+        k1: v3(&|i, j| i.gains.k1[j]),
+        k2: v3(&|i, j| i.gains.k2[j]),
+        torque_limit: v3(&|i, j| i.gains.torque_limit[j]),
+        alpha: v(&|i| i.gains.alpha),
+        inv_phi: v(&|i| 1.0 / i.gains.phi),
+        sat: m(&|i| Law::from_u32(i.gains.law) == Law::Sat),
+        gravity_nominal: v(&|i| i.gains.m3_nominal * GRAVITY),
+        switching: u(&|i| i.gains.switching),
+        kind: u(&|i| i.fault.kind),
+        joint_mask: u(&|i| i.fault.joint_mask),
+        onset_step: u(&|i| i.fault.onset_step),
+        magnitude: v(&|i| i.fault.magnitude),
+        onset: v(&|i| i.fault.onset),
+        rule: u(&|i| i.detector.rule),
+        h: v(&|i| i.detector.h as Real),
+        arm_step: u(&|i| i.detector.arm_step),
+        lambda: v(&|i| i.detector.lambda),
+        cusum_drift: v(&|i| i.detector.cusum_drift),
+        cusum_threshold: v(&|i| i.detector.cusum_threshold),
+        inv_sigma: [0, 1, 2, 3, 4, 5].map(|c| V::from_fn(|l| (1.0 / block[l].detector.sigma_r[c]) as f32)),
+        noise_sigma: v3(&|i, j| i.noise_sigma[j]),
+        index: u(&|i| i.index),
+        trajectory: u(&|i| i.trajectory),
+        parallel: m(&|i| i.generator == Generator::Parallel as u32),
+        window: u(&|i| i.window.max(1)),
+        start_at_rest: m(&|i| i.start_at_rest != 0),
+    }
+}
+
+/// A standard normal number in f32 from the same Philox words as the f64
+/// path, with the polynomial ln and cos.
+#[inline(always)]
+pub fn normal32(seed: u64, instance: u32, step: u32, channel: u32) -> f32 {
+    let w = rng::raw(seed, instance, step, channel);
+    let scale = 1.0 / 4_294_967_296.0;
+    let u1 = (w[0] as f32 + 0.5) * scale;
+    let u2 = (w[1] as f32 + 0.5) * scale;
+    let (_, c) = sin_cos1(std::f32::consts::TAU * u2);
+    (-2.0 * ln1(u1)).sqrt() * c
+}
+
+#[inline(always)]
+fn lane_mask(f: impl Fn(usize) -> bool) -> M {
+    M(std::array::from_fn(f))
+}
+
+/// The planar forward kinematics and the three joint errors plus the
+/// task-space distance, lane-wise.
+#[inline(always)]
+fn errors(p: &Lanes, rq: &[V; 3], rxyz: &[V; 3], q: &[V; 3]) -> [V; 4] {
+    let (s1, c1) = sin_cos(q[0]);
+    let (s12, c12) = sin_cos(q[0] + q[1]);
+    let x = p.a1 * c1 + p.a2 * c12;
+    let y = p.a1 * s1 + p.a2 * s12;
+    let (dx, dy, dz) = (rxyz[0] - x, rxyz[1] - y, rxyz[2] - q[2]);
+    [(rq[0] - q[0]).abs(), (rq[1] - q[1]).abs(), (rq[2] - q[2]).abs(), (dx * dx + dy * dy + dz * dz).sqrt()]
+}
+
+/// q̈ from the equation of motion, lane-wise, in the order of the f64 path.
+#[inline(always)]
+fn accel(p: &Lanes, q: &[V; 3], qd: &[V; 3], tau: &[V; 3], t: f32, disturbed: bool) -> [V; 3] {
+    let (s2, c2) = sin_cos(q[1]);
+    let m11 = p.m_a + p.beta * c2 * 2.0;
+    let m12 = p.m_c + p.beta * c2;
+    let m22 = p.m_c;
+    let bs2 = p.beta * s2;
+    let cor = [-bs2 * (qd[0] * qd[1] * 2.0 + qd[1] * qd[1]), bs2 * qd[0] * qd[0], V::zero()];
+    let grav = [V::zero(), V::zero(), p.gravity3];
+    let mut r = [V::zero(); 3];
+    for j in 0..3 {
+        let mut bias = cor[j] + grav[j] + p.friction[j] * qd[j];
+        if disturbed {
+            let (s, _) = sin_cos(p.dist_omega[j] * t);
+            bias += p.dist_offset[j] + p.dist_amplitude[j] * s;
+        }
+        r[j] = tau[j] - bias;
+    }
+    let det = m11 * m22 - m12 * m12;
+    [(m22 * r[0] - m12 * r[1]) / det, (m11 * r[1] - m12 * r[0]) / det, r[2] / p.m33]
+}
+
+/// Per-block mutable state.
+struct State {
+    q: [V; 3],
+    qd: [V; 3],
+    tau_prev: [V; 3],
+    qm_prev: [V; 3],
+    qm_prev2: [V; 3],
+    pred: [V; 6],
+    frozen: [V; 3],
+    frozen_set: M,
+    switched: M,
+    counts: [V; 6],
+    cusum: [V; 6],
+    alarm_step: [u32; LANES],
+    alarm_joint: [u32; LANES],
+    switch_step: [u32; LANES],
+    diverged_step: [u32; LANES],
+    alive: M,
+    // Accumulators.
+    pre_n: V,
+    pre_sq: [V; 4],
+    post_n: V,
+    post_sq: [V; 4],
+    post_max: [V; 4],
+    meas_sq: [V; 4],
+    tau_sq: [V; 3],
+    tau_peak: [V; 3],
+    tau_tv: [V; 3],
+    exposure: V,
+}
+
+/// Simulates one block of LANES instances (all with the same predictor and
+/// classifier) and returns their outcomes in lane order. Inlined into each
+/// target-feature wrapper so every one gets its own vector code.
+#[inline(always)]
+fn simulate_block(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
+    let p = lanes_of(block);
+    let (net, increment) = &ctx.predictors[block[0].predictor as usize];
+    let classifier = (block[0].classifier != NO_CLASSIFIER).then(|| &ctx.classifiers[block[0].classifier as usize]);
+    let ts = ctx.ts;
+    let seed = ctx.seed;
+    let refs: [&[RefRow32]; LANES] = std::array::from_fn(|l| ctx.references[p.trajectory[l] as usize].as_slice());
+    let gather = |k: usize, f: fn(&RefRow32) -> [f32; 3]| -> [V; 3] {
+        let rows: [[f32; 3]; LANES] = std::array::from_fn(|l| f(&refs[l][k]));
+        [0, 1, 2].map(|j| V::from_fn(|l| rows[l][j]))
+    };
+    let any_noise = p.noise_sigma.iter().any(|s| s.0.iter().any(|&x| x > 0.0));
+    let any_fault_noise = p.kind.iter().any(|&k| k == FaultKind::Noise as u32);
+    let disturbed = p.dist_amplitude.iter().any(|s| s.0.iter().any(|&x| x != 0.0));
+    let any_cusum = p.rule.iter().any(|&r| r == Rule::Cusum as u32);
+    let any_parallel = p.parallel.any();
+    let g_nom = [V::zero(), V::zero(), p.gravity_nominal];
+
+    let q0 = gather(0, |r| r.q);
+    let qd0 = gather(0, |r| r.qd);
+    let mut s = State {
+        q: q0,
+        qd: [0, 1, 2].map(|j| p.start_at_rest.select(V::zero(), qd0[j])),
+        tau_prev: [V::zero(); 3],
+        qm_prev: [V::zero(); 3],
+        qm_prev2: [V::zero(); 3],
+        pred: [V::zero(); 6],
+        frozen: [V::zero(); 3],
+        frozen_set: M::splat(false),
+        switched: M::splat(false),
+        counts: [V::zero(); 6],
+        cusum: [V::zero(); 6],
+        alarm_step: [NONE; LANES],
+        alarm_joint: [0; LANES],
+        switch_step: [NONE; LANES],
+        diverged_step: [NONE; LANES],
+        alive: M::splat(true),
+        pre_n: V::zero(),
+        pre_sq: [V::zero(); 4],
+        post_n: V::zero(),
+        post_sq: [V::zero(); 4],
+        post_max: [V::zero(); 4],
+        meas_sq: [V::zero(); 4],
+        tau_sq: [V::zero(); 3],
+        tau_peak: [V::zero(); 3],
+        tau_tv: [V::zero(); 3],
+        exposure: V::zero(),
+    };
+    let one = V::splat(1.0);
+
+    for k in 0..ctx.steps {
+        let ku = k as usize;
+        let t = k as f32 * ts;
+        let rq = gather(ku, |r| r.q);
+        let rqd = gather(ku, |r| r.qd);
+        let rqdd = gather(ku, |r| r.qdd);
+        let rxyz = gather(ku, |r| r.xyz);
+
+        // 1. Divergence, then the true-error windows.
+        let err = errors(&p, &rq, &rxyz, &s.q);
+        let bad = lane_mask(|l| {
+            let finite = s.q.iter().chain(s.qd.iter()).all(|v| v.0[l].is_finite());
+            !finite || (0..3).any(|j| !(err[j].0[l] <= DIVERGENCE_LIMIT[j] as f32))
+        });
+        for l in 0..LANES {
+            if s.alive.0[l] && bad.0[l] {
+                s.diverged_step[l] = k;
+            }
+        }
+        s.alive = s.alive.and(bad.not());
+        if !s.alive.any() {
+            break;
+        }
+        let in_pre = lane_mask(|l| s.alive.0[l] && k >= p.arm_step[l] && k < p.onset_step[l]);
+        let in_post = lane_mask(|l| s.alive.0[l] && k >= p.onset_step[l]);
+        s.pre_n += in_pre.select(one, V::zero());
+        s.post_n += in_post.select(one, V::zero());
+        for i in 0..4 {
+            let sq = err[i] * err[i];
+            s.pre_sq[i] += in_pre.select(sq, V::zero());
+            s.post_sq[i] += in_post.select(sq, V::zero());
+            s.post_max[i] = in_post.select(s.post_max[i].max(err[i]), s.post_max[i]);
+        }
+
+        // 2. Measurement: noise, sensor fault, backward-difference velocity.
+        let active = lane_mask(|l| p.kind[l] != FaultKind::None as u32 && k >= p.onset_step[l]);
+        let mut qm = s.q;
+        for j in 0..3 {
+            if any_noise {
+                let n = V::from_fn(|l| normal32(seed, p.index[l], k, rng::MEAS_NOISE + j as u32));
+                qm[j] = qm[j] + p.noise_sigma[j] * n;
+            }
+            let hit = lane_mask(|l| active.0[l] && p.joint_mask[l] & (1 << j) != 0);
+            let is = |kind: FaultKind| lane_mask(|l| hit.0[l] && p.kind[l] == kind as u32);
+            qm[j] = is(FaultKind::Bias).select(qm[j] + p.magnitude, qm[j]);
+            qm[j] = is(FaultKind::Drift).select(qm[j] + p.magnitude * (V::splat(t) - p.onset), qm[j]);
+            if any_fault_noise {
+                let n = V::from_fn(|l| normal32(seed, p.index[l], k, rng::FAULT_NOISE + j as u32));
+                qm[j] = is(FaultKind::Noise).select(qm[j] + p.magnitude * n, qm[j]);
+            }
+        }
+        let stuck = lane_mask(|l| active.0[l] && p.kind[l] == FaultKind::Stuck as u32);
+        if stuck.any() {
+            let first = stuck.and(s.frozen_set.not());
+            for j in 0..3 {
+                let source = if k == 0 { qm[j] } else { s.qm_prev[j] };
+                s.frozen[j] = first.select(source, s.frozen[j]);
+                let hit = lane_mask(|l| stuck.0[l] && p.joint_mask[l] & (1 << j) != 0);
+                qm[j] = hit.select(s.frozen[j], qm[j]);
+            }
+            s.frozen_set = s.frozen_set.or(stuck);
+        }
+        let qdm: [V; 3] = if k == 0 { s.qd } else { [0, 1, 2].map(|j| (qm[j] - s.qm_prev[j]) / ts) };
+        let measured = [qm[0], qm[1], qm[2], qdm[0], qdm[1], qdm[2]];
+
+        // 3–4. Residual and decision rule.
+        let watching = lane_mask(|l| s.alive.0[l] && k >= 1 && k >= p.arm_step[l] && s.alarm_step[l] == NONE);
+        let mut fired = [0u32; LANES];
+        if k >= 1 && watching.any() {
+            let r: [V; 6] = std::array::from_fn(|c| measured[c] - s.pred[c]);
+            let z: [V; 6] = std::array::from_fn(|c| r[c] * p.inv_sigma[c]);
+            for c in 0..6 {
+                let over = z[c].abs().gt(p.lambda);
+                let next = over.select(s.counts[c] + one, V::zero());
+                let use_threshold = lane_mask(|l| watching.0[l] && p.rule[l] == Rule::Threshold as u32);
+                s.counts[c] = use_threshold.select(next, s.counts[c]);
+                let reached = s.counts[c].ge(p.h);
+                for l in 0..LANES {
+                    if use_threshold.0[l] && reached.0[l] && fired[l] == 0 {
+                        fired[l] = (c % 3) as u32 + 1;
+                    }
+                }
+            }
+            if any_cusum {
+                for c in 0..6 {
+                    let use_cusum = lane_mask(|l| watching.0[l] && p.rule[l] == Rule::Cusum as u32);
+                    let g = (s.cusum[c] + z[c].abs() - p.cusum_drift).max(V::zero());
+                    s.cusum[c] = use_cusum.select(g, s.cusum[c]);
+                    let over = s.cusum[c].gt(p.cusum_threshold);
+                    for l in 0..LANES {
+                        if use_cusum.0[l] && over.0[l] && fired[l] == 0 {
+                            fired[l] = (c % 3) as u32 + 1;
+                        }
+                    }
+                }
+            }
+            if let Some(cls) = classifier {
+                let use_cls = lane_mask(|l| watching.0[l] && p.rule[l] == Rule::Classifier as u32);
+                let mut scores = [V::zero(); 4];
+                cls.forward(&z, &mut scores);
+                for l in 0..LANES {
+                    if !use_cls.0[l] {
+                        continue;
+                    }
+                    let mut best = 0;
+                    for c in 1..4 {
+                        if scores[c].0[l] > scores[best].0[l] {
+                            best = c;
+                        }
+                    }
+                    for c in 1..4 {
+                        let n = if best == c { s.counts[c].0[l] + 1.0 } else { 0.0 };
+                        s.counts[c].0[l] = n;
+                        if fired[l] == 0 && n >= p.h.0[l] {
+                            fired[l] = c as u32;
+                        }
+                    }
+                }
+            }
+        }
+        for l in 0..LANES {
+            if fired[l] != 0 {
+                s.alarm_step[l] = k;
+                s.alarm_joint[l] = fired[l];
+            }
+            let fault_free_end = if p.kind[l] == FaultKind::None as u32 { u32::MAX } else { p.onset_step[l] };
+            if watching.0[l] && k < fault_free_end {
+                s.exposure.0[l] += 1.0;
+            }
+        }
+
+        // 5–6. Switching and the TDC.
+        let e: [V; 3] = [0, 1, 2].map(|j| rq[j] - qm[j]);
+        let tracking = lane_mask(|l| (0..3).any(|j| e[j].0[l].abs() > p.alpha.0[l]));
+        let switch_now = lane_mask(|l| {
+            let alarm = fired[l] != 0;
+            match SwitchRule::from_u32(p.switching[l]) {
+                SwitchRule::Detector => alarm,
+                SwitchRule::Tracking => tracking.0[l],
+                SwitchRule::Either => alarm || tracking.0[l],
+                SwitchRule::Never => false,
+            }
+        });
+        for l in 0..LANES {
+            if switch_now.0[l] && s.alive.0[l] && s.switch_step[l] == NONE {
+                s.switch_step[l] = k;
+            }
+        }
+        s.switched = s.switched.or(switch_now);
+        let mut tau = [V::zero(); 3];
+        for j in 0..3 {
+            let gain = s.switched.select(p.k2[j], p.k1[j]);
+            let ed = rqd[j] - qdm[j];
+            let sv = ed + p.kd[j] * e[j];
+            let sign = sv.ge(V::zero()).select(one, -one);
+            let sat = (sv * p.inv_phi).max(-one).min(one);
+            let sw = p.sat.select(sat, sign);
+            let desired = rqdd[j] + p.kd[j] * ed + gain * sw;
+            let base = if k < 2 {
+                g_nom[j]
+            } else {
+                let qdd_est = (qm[j] - s.qm_prev[j] * 2.0 + s.qm_prev2[j]) / (ts * ts);
+                s.tau_prev[j] - p.mbar[j] * qdd_est
+            };
+            let lim = p.torque_limit[j];
+            tau[j] = (base + p.mbar[j] * desired).max(-lim).min(lim);
+            let live = s.alive;
+            s.tau_sq[j] += live.select(tau[j] * tau[j], V::zero());
+            s.tau_peak[j] = live.select(s.tau_peak[j].max(tau[j].abs()), s.tau_peak[j]);
+            if k >= 1 {
+                s.tau_tv[j] += live.select((tau[j] - s.tau_prev[j]).abs(), V::zero());
+            }
+        }
+        let merr = errors(&p, &rq, &rxyz, &qm);
+        for i in 0..4 {
+            s.meas_sq[i] += in_post.select(merr[i] * merr[i], V::zero());
+        }
+
+        // 7. Prediction for k + 1.
+        let mut state_in = measured;
+        if any_parallel && k >= 1 {
+            let free = lane_mask(|l| p.parallel.0[l] && k % p.window[l] != 0);
+            for c in 0..6 {
+                state_in[c] = free.select(s.pred[c], measured[c]);
+            }
+        }
+        let x = [state_in[0], state_in[1], state_in[2], state_in[3], state_in[4], state_in[5], tau[0], tau[1], tau[2]];
+        let mut y = [V::zero(); 6];
+        net.forward(&x, &mut y);
+        if *increment {
+            for c in 0..6 {
+                y[c] += state_in[c];
+            }
+        }
+        s.pred = y;
+
+        // 8. Actuator fault, then RK4 with the torque held.
+        let mut applied = tau;
+        for j in 0..3 {
+            let loe = lane_mask(|l| active.0[l] && p.kind[l] == FaultKind::LossOfEffectiveness as u32 && p.joint_mask[l] & (1 << j) != 0);
+            applied[j] = loe.select(tau[j] * (one - p.magnitude), tau[j]);
+        }
+        let h = ts / ctx.substeps as f32;
+        for i in 0..ctx.substeps {
+            let t0 = t + i as f32 * h;
+            let (q, qd) = (s.q, s.qd);
+            let add = |a: &[V; 3], b: &[V; 3], c: f32| -> [V; 3] { [0, 1, 2].map(|j| a[j] + b[j] * c) };
+            let a1 = accel(&p, &q, &qd, &applied, t0, disturbed);
+            let (q2, qd2) = (add(&q, &qd, 0.5 * h), add(&qd, &a1, 0.5 * h));
+            let a2 = accel(&p, &q2, &qd2, &applied, t0 + 0.5 * h, disturbed);
+            let (q3, qd3) = (add(&q, &qd2, 0.5 * h), add(&qd, &a2, 0.5 * h));
+            let a3 = accel(&p, &q3, &qd3, &applied, t0 + 0.5 * h, disturbed);
+            let (q4, qd4) = (add(&q, &qd3, h), add(&qd, &a3, h));
+            let a4 = accel(&p, &q4, &qd4, &applied, t0 + h, disturbed);
+            for j in 0..3 {
+                s.q[j] = q[j] + (qd[j] + qd2[j] * 2.0 + qd3[j] * 2.0 + qd4[j]) * (h / 6.0);
+                s.qd[j] = qd[j] + (a1[j] + a2[j] * 2.0 + a3[j] * 2.0 + a4[j]) * (h / 6.0);
+            }
+        }
+        s.tau_prev = tau;
+        s.qm_prev2 = s.qm_prev;
+        s.qm_prev = qm;
+    }
+
+    (0..LANES)
+        .map(|l| {
+            let w = |n: V, sq: &[V; 4], max: Option<&[V; 4]>| Window {
+                n: n.0[l] as u32,
+                sq: std::array::from_fn(|i| sq[i].0[l] as Real),
+                max: std::array::from_fn(|i| max.map_or(0.0, |m| m[i].0[l] as Real)),
+            };
+            let acc = Accumulated {
+                alarm: (s.alarm_step[l] != NONE).then(|| Alarm { step: s.alarm_step[l], joint: s.alarm_joint[l] }),
+                switch_step: (s.switch_step[l] != NONE).then_some(s.switch_step[l]),
+                diverged_step: (s.diverged_step[l] != NONE).then_some(s.diverged_step[l]),
+                pre: w(s.pre_n, &s.pre_sq, None),
+                post: w(s.post_n, &s.post_sq, Some(&s.post_max)),
+                meas_post: w(s.post_n, &s.meas_sq, None),
+                tau_sq: std::array::from_fn(|j| s.tau_sq[j].0[l] as Real),
+                tau_peak: std::array::from_fn(|j| s.tau_peak[j].0[l] as Real),
+                tau_tv: std::array::from_fn(|j| s.tau_tv[j].0[l] as Real),
+                exposure_steps: s.exposure.0[l] as u32,
+            };
+            finish(&block[l], ctx.steps, ctx.ts as Real, &acc)
+        })
+        .collect()
+}
+
+/// Runs instances through the f32 engine in parallel (rayon), returning the
+/// outcomes in instance order. `progress` gets the count after each block.
+pub fn run_batch32(instances: &[Instance], ctx: &Context, progress: &(dyn Fn(usize) + Sync)) -> Vec<Outcome> {
+    use rayon::prelude::*;
+    let ctx32 = Context32::new(ctx);
+    // Blocks share a predictor and a classifier; keep instance order within groups.
+    let mut order: Vec<usize> = (0..instances.len()).collect();
+    order.sort_by_key(|&i| (instances[i].predictor, instances[i].classifier, i));
+    let mut blocks: Vec<Vec<usize>> = Vec::new();
+    for &i in &order {
+        let key = (instances[i].predictor, instances[i].classifier);
+        match blocks.last_mut() {
+            Some(b) if b.len() < LANES && (instances[b[0]].predictor, instances[b[0]].classifier) == key => b.push(i),
+            _ => blocks.push(vec![i]),
+        }
+    }
+    let results: Vec<(Vec<usize>, Vec<Outcome>)> = blocks
+        .into_par_iter()
+        .map(|members| {
+            // Pad a short block with copies of its last instance; their outcomes are dropped.
+            let block: [Instance; LANES] = std::array::from_fn(|l| instances[members[l.min(members.len() - 1)]]);
+            let mut out = simulate_block_dispatch(&block, &ctx32);
+            out.truncate(members.len());
+            progress(members.len());
+            (members, out)
+        })
+        .collect();
+    let mut slots: Vec<Option<Outcome>> = vec![None; instances.len()];
+    for (members, outs) in results {
+        for (i, o) in members.into_iter().zip(outs) {
+            slots[i] = Some(o);
+        }
+    }
+    slots.into_iter().map(|o| o.expect("every instance ran")).collect()
+}
+
+/// Runs the block with the widest vector instructions this CPU has. The
+/// arithmetic is identical on every path (no FMA), only the width differs.
+fn simulate_block_dispatch(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F, checked just above.
+            return unsafe { simulate_block_avx512(block, ctx) };
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { simulate_block_avx2(block, ctx) };
+        }
+    }
+    simulate_block(block, ctx)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2")]
+unsafe fn simulate_block_avx512(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
+    simulate_block(block, ctx)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn simulate_block_avx2(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
+    simulate_block(block, ctx)
+}

@@ -1,0 +1,293 @@
+//! f32 lane vectors for the batched engine, and the polynomial math (sin/cos,
+//! exp, tanh, ln) it uses instead of libm so that it vectorizes and so that a
+//! shader can run the very same operations.
+//!
+//! `V` is a fixed array of lanes with element-wise operators; LLVM turns the
+//! lane loops into SIMD instructions. No fused multiply-add is used anywhere:
+//! every lane sees the same correctly rounded IEEE operations, so results do
+//! not depend on the vector width the CPU offers.
+
+use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
+
+/// Lanes per vector: one AVX-512 register of f32.
+pub const LANES: usize = 16;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C, align(64))]
+pub struct V(pub [f32; LANES]);
+
+/// A per-lane condition.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C, align(16))]
+pub struct M(pub [bool; LANES]);
+
+macro_rules! lanewise {
+    ($trait:ident, $f:ident, $op:tt) => {
+        impl $trait for V {
+            type Output = V;
+            #[inline(always)]
+            fn $f(self, o: V) -> V {
+                let mut r = [0.0; LANES];
+                for i in 0..LANES {
+                    r[i] = self.0[i] $op o.0[i];
+                }
+                V(r)
+            }
+        }
+        impl $trait<f32> for V {
+            type Output = V;
+            #[inline(always)]
+            fn $f(self, o: f32) -> V {
+                let mut r = [0.0; LANES];
+                for i in 0..LANES {
+                    r[i] = self.0[i] $op o;
+                }
+                V(r)
+            }
+        }
+    };
+}
+lanewise!(Add, add, +);
+lanewise!(Sub, sub, -);
+lanewise!(Mul, mul, *);
+lanewise!(Div, div, /);
+
+impl Neg for V {
+    type Output = V;
+    #[inline(always)]
+    fn neg(self) -> V {
+        self.map(|x| -x)
+    }
+}
+
+impl AddAssign for V {
+    #[inline(always)]
+    fn add_assign(&mut self, o: V) {
+        *self = *self + o;
+    }
+}
+impl SubAssign for V {
+    #[inline(always)]
+    fn sub_assign(&mut self, o: V) {
+        *self = *self - o;
+    }
+}
+impl MulAssign<f32> for V {
+    #[inline(always)]
+    fn mul_assign(&mut self, o: f32) {
+        *self = *self * o;
+    }
+}
+
+impl V {
+    #[inline(always)]
+    pub fn splat(x: f32) -> V {
+        V([x; LANES])
+    }
+    #[inline(always)]
+    pub fn zero() -> V {
+        V([0.0; LANES])
+    }
+    #[inline(always)]
+    pub fn map(self, f: impl Fn(f32) -> f32) -> V {
+        let mut r = [0.0; LANES];
+        for i in 0..LANES {
+            r[i] = f(self.0[i]);
+        }
+        V(r)
+    }
+    #[inline(always)]
+    pub fn zip(self, o: V, f: impl Fn(f32, f32) -> f32) -> V {
+        let mut r = [0.0; LANES];
+        for i in 0..LANES {
+            r[i] = f(self.0[i], o.0[i]);
+        }
+        V(r)
+    }
+    #[inline(always)]
+    pub fn from_fn(f: impl Fn(usize) -> f32) -> V {
+        V(std::array::from_fn(f))
+    }
+    #[inline(always)]
+    pub fn abs(self) -> V {
+        self.map(f32::abs)
+    }
+    #[inline(always)]
+    pub fn sqrt(self) -> V {
+        self.map(f32::sqrt)
+    }
+    #[inline(always)]
+    pub fn max(self, o: V) -> V {
+        self.zip(o, |a, b| if a > b { a } else { b })
+    }
+    #[inline(always)]
+    pub fn min(self, o: V) -> V {
+        self.zip(o, |a, b| if a < b { a } else { b })
+    }
+    #[inline(always)]
+    pub fn gt(self, o: V) -> M {
+        M(std::array::from_fn(|i| self.0[i] > o.0[i]))
+    }
+    #[inline(always)]
+    pub fn ge(self, o: V) -> M {
+        M(std::array::from_fn(|i| self.0[i] >= o.0[i]))
+    }
+    #[inline(always)]
+    pub fn lt(self, o: V) -> M {
+        M(std::array::from_fn(|i| self.0[i] < o.0[i]))
+    }
+}
+
+impl M {
+    #[inline(always)]
+    pub fn splat(b: bool) -> M {
+        M([b; LANES])
+    }
+    #[inline(always)]
+    pub fn select(self, a: V, b: V) -> V {
+        V(std::array::from_fn(|i| if self.0[i] { a.0[i] } else { b.0[i] }))
+    }
+    #[inline(always)]
+    pub fn and(self, o: M) -> M {
+        M(std::array::from_fn(|i| self.0[i] & o.0[i]))
+    }
+    #[inline(always)]
+    pub fn or(self, o: M) -> M {
+        M(std::array::from_fn(|i| self.0[i] | o.0[i]))
+    }
+    #[inline(always)]
+    pub fn not(self) -> M {
+        M(std::array::from_fn(|i| !self.0[i]))
+    }
+    #[inline(always)]
+    pub fn any(self) -> bool {
+        self.0.iter().any(|&b| b)
+    }
+}
+
+// Cephes single-precision coefficients.
+const PIO2_1: f32 = 1.570_312_5;
+const PIO2_2: f32 = 4.837_513e-4;
+const PIO2_3: f32 = 7.549_79e-8;
+const TWO_OVER_PI: f32 = std::f32::consts::FRAC_2_PI;
+
+/// sin x and cos x: quadrant reduction in three parts (Cody–Waite), then
+/// minimax polynomials on [−π/4, π/4]. About 1 ulp for |x| < 10⁴.
+#[inline(always)]
+pub fn sin_cos1(x: f32) -> (f32, f32) {
+    let j = (x * TWO_OVER_PI).round_ties_even();
+    let r = ((x - j * PIO2_1) - j * PIO2_2) - j * PIO2_3;
+    let z = r * r;
+    let s = r + r * z * (-1.666_665_5e-1 + z * (8.332_161e-3 + z * -1.951_529_6e-4));
+    let c = 1.0 - 0.5 * z + z * z * (4.166_664_6e-2 + z * (-1.388_731_6e-3 + z * 2.443_315_7e-5));
+    let q = (j as i32) & 3;
+    let (sin, cos) = match q {
+        0 => (s, c),
+        1 => (c, -s),
+        2 => (-s, -c),
+        _ => (-c, s),
+    };
+    (sin, cos)
+}
+
+#[inline(always)]
+pub fn sin_cos(x: V) -> (V, V) {
+    let mut s = [0.0; LANES];
+    let mut c = [0.0; LANES];
+    for i in 0..LANES {
+        let (a, b) = sin_cos1(x.0[i]);
+        s[i] = a;
+        c[i] = b;
+    }
+    (V(s), V(c))
+}
+
+/// eˣ for x in [−87, 88]: n = round(x / ln 2), a degree-6 polynomial on the
+/// remainder, and 2ⁿ assembled in the exponent bits.
+#[inline(always)]
+pub fn exp1(x: f32) -> f32 {
+    let x = x.clamp(-87.0, 88.0);
+    let n = (x * std::f32::consts::LOG2_E).round_ties_even();
+    let r = (x - n * 0.693_359_4) - n * -2.121_944_4e-4;
+    let p = ((((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 1.666_666_5e-1)
+        * r
+        + 5.000_000_1e-1)
+        * r)
+        * r
+        + r
+        + 1.0;
+    p * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
+
+/// tanh x: a polynomial below |x| = 0.625, 1 − 2 / (e^{2|x|} + 1) above.
+#[inline(always)]
+pub fn tanh1(x: f32) -> f32 {
+    let a = x.abs();
+    let z = x * x;
+    let small = ((((-5.704_988_7e-3 * z + 2.063_908_9e-2) * z - 5.373_971_6e-2) * z + 1.333_144_2e-1) * z
+        - 3.333_328_2e-1)
+        * z
+        * x
+        + x;
+    let big = 1.0 - 2.0 / (exp1(2.0 * a.min(9.0)) + 1.0);
+    if a < 0.625 { small } else { big.copysign(x) }
+}
+
+#[inline(always)]
+pub fn tanh(x: V) -> V {
+    x.map(tanh1)
+}
+
+/// ln x for positive normal x (Cephes logf).
+#[inline(always)]
+pub fn ln1(x: f32) -> f32 {
+    let bits = x.to_bits();
+    let mut e = ((bits >> 23) & 0xff) as i32 - 126;
+    let mut m = f32::from_bits((bits & 0x807f_ffff) | 0x3f00_0000); // [0.5, 1)
+    if m < std::f32::consts::FRAC_1_SQRT_2 {
+        e -= 1;
+        m = m + m - 1.0;
+    } else {
+        m -= 1.0;
+    }
+    let z = m * m;
+    let p = ((((((((7.037_683_6e-2 * m - 1.151_461e-1) * m + 1.167_699_9e-1) * m - 1.242_014_1e-1) * m
+        + 1.424_932_3e-1)
+        * m
+        - 1.666_805_8e-1)
+        * m
+        + 2.000_071_4e-1)
+        * m
+        - 2.499_999_4e-1)
+        * m
+        + 3.333_333e-1)
+        * m
+        * z;
+    let ef = e as f32;
+    let y = p + ef * -2.121_944_4e-4 - 0.5 * z;
+    m + y + ef * 0.693_359_4
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn polynomial_math_matches_libm() {
+        let mut worst = [0.0f64; 5];
+        for i in 0..200_000 {
+            let x = -20.0 + 40.0 * (i as f64 / 200_000.0);
+            let (s, c) = sin_cos1(x as f32);
+            worst[0] = worst[0].max((s as f64 - x.sin()).abs());
+            worst[1] = worst[1].max((c as f64 - x.cos()).abs());
+            let t = tanh1(x as f32) as f64;
+            worst[2] = worst[2].max((t - x.tanh()).abs());
+            let ex = (x / 4.0).clamp(-80.0, 80.0);
+            worst[3] = worst[3].max(((exp1(ex as f32) as f64) / ex.exp() - 1.0).abs());
+            let u = (i as f64 + 0.5) / 200_000.0;
+            worst[4] = worst[4].max((ln1(u as f32) as f64 - u.ln()).abs() / u.ln().abs().max(1.0));
+        }
+        assert!(worst.iter().all(|&w| w < 5e-7), "{worst:?}");
+    }
+}
