@@ -17,7 +17,7 @@ use crate::mlp::{ClassifierWeights, Mlp, PredictorWeights, Target};
 use crate::model::GRAVITY;
 use crate::rng;
 use crate::sim::{Accumulated, Context, DIVERGENCE_LIMIT, Generator, Instance, NO_CLASSIFIER, Outcome, Window, finish};
-use crate::simd::{LANES, M, V, ln1, sin_cos, sin_cos1, tanh};
+use crate::simd::{LANES, M, V, normal_lanes, sin_cos, tanh};
 
 const NONE: u32 = u32::MAX;
 
@@ -224,18 +224,6 @@ fn lanes_of(block: &[Instance; LANES]) -> Lanes {
     }
 }
 
-/// A standard normal number in f32 from the same Philox words as the f64
-/// path, with the polynomial ln and cos.
-#[inline(always)]
-pub fn normal32(seed: u64, instance: u32, step: u32, channel: u32) -> f32 {
-    let w = rng::raw(seed, instance, step, channel);
-    let scale = 1.0 / 4_294_967_296.0;
-    let u1 = (w[0] as f32 + 0.5) * scale;
-    let u2 = (w[1] as f32 + 0.5) * scale;
-    let (_, c) = sin_cos1(std::f32::consts::TAU * u2);
-    (-2.0 * ln1(u1)).sqrt() * c
-}
-
 #[inline(always)]
 fn lane_mask(f: impl Fn(usize) -> bool) -> M {
     M(std::array::from_fn(f))
@@ -400,7 +388,7 @@ fn simulate_block(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
         let mut qm = s.q;
         for j in 0..3 {
             if any_noise {
-                let n = V::from_fn(|l| normal32(seed, p.index[l], k, rng::MEAS_NOISE + j as u32));
+                let n = normal_lanes(seed, &p.index, k, rng::MEAS_NOISE + j as u32);
                 qm[j] = qm[j] + p.noise_sigma[j] * n;
             }
             let hit = lane_mask(|l| active.0[l] && p.joint_mask[l] & (1 << j) != 0);
@@ -408,7 +396,7 @@ fn simulate_block(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
             qm[j] = is(FaultKind::Bias).select(qm[j] + p.magnitude, qm[j]);
             qm[j] = is(FaultKind::Drift).select(qm[j] + p.magnitude * (V::splat(t) - p.onset), qm[j]);
             if any_fault_noise {
-                let n = V::from_fn(|l| normal32(seed, p.index[l], k, rng::FAULT_NOISE + j as u32));
+                let n = normal_lanes(seed, &p.index, k, rng::FAULT_NOISE + j as u32);
                 qm[j] = is(FaultKind::Noise).select(qm[j] + p.magnitude * n, qm[j]);
             }
         }

@@ -180,13 +180,13 @@ pub fn sin_cos1(x: f32) -> (f32, f32) {
     let z = r * r;
     let s = r + r * z * (-1.666_665_5e-1 + z * (8.332_161e-3 + z * -1.951_529_6e-4));
     let c = 1.0 - 0.5 * z + z * z * (4.166_664_6e-2 + z * (-1.388_731_6e-3 + z * 2.443_315_7e-5));
-    let q = (j as i32) & 3;
-    let (sin, cos) = match q {
-        0 => (s, c),
-        1 => (c, -s),
-        2 => (-s, -c),
-        _ => (-c, s),
-    };
+    // Quadrant q: (sin, cos) = (s, c), (c, −s), (−s, −c), (−c, s); branch-free
+    // so that the lane loops vectorize.
+    let q = j as i32;
+    let swap = q & 1 != 0;
+    let (a, b) = if swap { (c, s) } else { (s, c) };
+    let sin = f32::from_bits(a.to_bits() ^ (((q & 2) as u32) << 30));
+    let cos = f32::from_bits(b.to_bits() ^ ((((q + 1) & 2) as u32) << 30));
     (sin, cos)
 }
 
@@ -231,7 +231,8 @@ pub fn tanh1(x: f32) -> f32 {
         * x
         + x;
     let big = 1.0 - 2.0 / (exp1(2.0 * a.min(9.0)) + 1.0);
-    if a < 0.625 { small } else { big.copysign(x) }
+    let big = f32::from_bits(big.to_bits() | (x.to_bits() & 0x8000_0000));
+    if a < 0.625 { small } else { big }
 }
 
 #[inline(always)]
@@ -243,14 +244,11 @@ pub fn tanh(x: V) -> V {
 #[inline(always)]
 pub fn ln1(x: f32) -> f32 {
     let bits = x.to_bits();
-    let mut e = ((bits >> 23) & 0xff) as i32 - 126;
-    let mut m = f32::from_bits((bits & 0x807f_ffff) | 0x3f00_0000); // [0.5, 1)
-    if m < std::f32::consts::FRAC_1_SQRT_2 {
-        e -= 1;
-        m = m + m - 1.0;
-    } else {
-        m -= 1.0;
-    }
+    let e0 = ((bits >> 23) & 0xff) as i32 - 126;
+    let m0 = f32::from_bits((bits & 0x807f_ffff) | 0x3f00_0000); // [0.5, 1)
+    let low = m0 < std::f32::consts::FRAC_1_SQRT_2;
+    let e = if low { e0 - 1 } else { e0 };
+    let m = if low { m0 + m0 - 1.0 } else { m0 - 1.0 };
     let z = m * m;
     let p = ((((((((7.037_683_6e-2 * m - 1.151_461e-1) * m + 1.167_699_9e-1) * m - 1.242_014_1e-1) * m
         + 1.424_932_3e-1)
@@ -290,4 +288,47 @@ mod tests {
         }
         assert!(worst.iter().all(|&w| w < 5e-7), "{worst:?}");
     }
+}
+
+/// Philox4x32-10 on LANES counters at once (lane-wise, so it vectorizes);
+/// counter (instance[l], step, channel, 0). Words 0 and 1 of each output.
+#[inline(always)]
+pub fn philox_lanes(seed: u64, instance: &[u32; LANES], step: u32, channel: u32) -> ([u32; LANES], [u32; LANES]) {
+    let mut c0 = *instance;
+    let mut c1 = [step; LANES];
+    let mut c2 = [channel; LANES];
+    let mut c3 = [0u32; LANES];
+    let mut k0 = seed as u32;
+    let mut k1 = (seed >> 32) as u32;
+    for round in 0..10 {
+        if round > 0 {
+            k0 = k0.wrapping_add(0x9E37_79B9);
+            k1 = k1.wrapping_add(0xBB67_AE85);
+        }
+        for l in 0..LANES {
+            let (hi0, lo0) = crate::rng::mulhilo32(0xD251_1F53, c0[l]);
+            let (hi1, lo1) = crate::rng::mulhilo32(0xCD9E_8D57, c2[l]);
+            let n0 = hi1 ^ c1[l] ^ k0;
+            let n2 = hi0 ^ c3[l] ^ k1;
+            c0[l] = n0;
+            c1[l] = lo1;
+            c2[l] = n2;
+            c3[l] = lo0;
+        }
+    }
+    (c0, c1)
+}
+
+/// Standard normal numbers for LANES instances: Box–Muller's cosine branch
+/// on Philox words 0 and 1, u = (x + ½) / 2³², in f32.
+#[inline(always)]
+pub fn normal_lanes(seed: u64, instance: &[u32; LANES], step: u32, channel: u32) -> V {
+    let (w0, w1) = philox_lanes(seed, instance, step, channel);
+    let scale = 1.0 / 4_294_967_296.0;
+    V::from_fn(|l| {
+        let u1 = (w0[l] as f32 + 0.5) * scale;
+        let u2 = (w1[l] as f32 + 0.5) * scale;
+        let (_, c) = sin_cos1(std::f32::consts::TAU * u2);
+        (-2.0 * ln1(u1)).sqrt() * c
+    })
 }

@@ -4,6 +4,7 @@ mod cli;
 mod closed_loop;
 mod detector;
 mod model;
+mod parity;
 mod rng;
 mod study;
 mod training;

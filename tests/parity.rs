@@ -1,0 +1,206 @@
+//! The f32 lane-batched engine against the f64 reference (MODEL.md §9).
+
+use scara_mc::batch::run_batch32;
+use scara_mc::sim::{Outcome, run_batch};
+use scara_mc::study::Study;
+
+use crate::repo;
+
+/// Every fault type, noise, payload variation, every decision rule, both
+/// control laws, both generators and several h.
+pub const MIXED: &str = r#"
+[study]
+seed = 77
+replicates = 10
+[noise]
+sigma = 2e-5
+[plant]
+payload = { uniform = [0.0, 0.05] }
+[residual]
+weights = "builtin:increment"
+[detector]
+classifier = "builtin:classifier"
+lambda = 4.0
+cusum_drift = 2.0
+cusum_threshold = 30.0
+[fault]
+joints = { one_of = [1, 2, 3] }
+onset = { uniform = [2.0, 8.0] }
+
+[[case]]
+name = "none"
+fault.type = "none"
+[[case]]
+name = "bias"
+fault.type = "bias"
+fault.magnitude = { log_uniform = [1e-4, 1e-2] }
+[[case]]
+name = "drift"
+fault.type = "drift"
+fault.magnitude = { log_uniform = [1e-3, 1e-1] }
+controller.switching = "either"
+[[case]]
+name = "stuck"
+fault.type = "stuck"
+controller.law = "sat"
+controller.phi = 0.5
+[[case]]
+name = "noise"
+fault.type = "noise"
+fault.magnitude = { log_uniform = [1e-4, 1e-2] }
+residual.generator = "parallel"
+residual.window = 20
+[[case]]
+name = "loe"
+fault.type = "loss_of_effectiveness"
+fault.magnitude = { uniform = [0.1, 0.9] }
+residual.weights = "builtin:absolute"
+
+[sweep]
+detector.rule = ["threshold", "cusum", "classifier"]
+detector.h = [1, 3]
+"#;
+
+pub fn mixed_study(replicates: u32) -> Study {
+    let text = MIXED.replace("replicates = 10", &format!("replicates = {replicates}"));
+    Study::parse(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap()
+}
+
+fn rel(a: Option<f64>, b: Option<f64>) -> f64 {
+    match (a, b) {
+        (Some(a), Some(b)) => (a - b).abs() / a.abs().max(b.abs()).max(1e-300),
+        (None, None) => 0.0,
+        _ => f64::INFINITY,
+    }
+}
+
+/// The largest relative difference over an instance's error and torque columns.
+pub fn worst_column_difference(a: &Outcome, b: &Outcome) -> f64 {
+    let mut w: f64 = 0.0;
+    for j in 0..4 {
+        w = w.max(rel(a.rms_err_pre[j], b.rms_err_pre[j]));
+        w = w.max(rel(a.rms_err_post[j], b.rms_err_post[j]));
+        w = w.max(rel(a.max_err_post[j], b.max_err_post[j]));
+        w = w.max(rel(a.rms_meas_err_post[j], b.rms_meas_err_post[j]));
+    }
+    for j in 0..3 {
+        w = w.max(rel(a.tau_rms[j], b.tau_rms[j]));
+        w = w.max(rel(a.tau_peak[j], b.tau_peak[j]));
+        w = w.max(rel(a.tau_tv[j], b.tau_tv[j]));
+    }
+    w
+}
+
+/// Per-instance agreement: the counts the §9 rules are stated in.
+pub struct Agreement {
+    pub n: usize,
+    pub alarm_same: usize,
+    pub columns_within_1pct: usize,
+}
+
+pub fn agreement(a: &[Outcome], b: &[Outcome]) -> Agreement {
+    assert_eq!(a.len(), b.len());
+    let mut r = Agreement { n: a.len(), alarm_same: 0, columns_within_1pct: 0 };
+    for (x, y) in a.iter().zip(b) {
+        assert_eq!(x.index, y.index);
+        if x.alarm_step == y.alarm_step && x.isolated_joint == y.isolated_joint {
+            r.alarm_same += 1;
+        }
+        if worst_column_difference(x, y) <= 1e-2 {
+            r.columns_within_1pct += 1;
+        }
+    }
+    r
+}
+
+/// Means with a 95 % interval half-width of the task-space post-fault error.
+fn mean_ci(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len() as f64;
+    let m = xs.iter().sum::<f64>() / n;
+    let sd = (xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+    (m, 1.96 * sd / n.sqrt())
+}
+
+#[test]
+fn f32_engine_agrees_with_the_f64_reference() {
+    let study = mixed_study(10);
+    let instances = study.instances();
+    let reference = run_batch(&instances, &study.context, &|_| {});
+    let fast = run_batch32(&instances, &study.context, &|_| {});
+    let a = agreement(&reference, &fast);
+    eprintln!(
+        "f32 vs f64 on {} instances: alarm step and joint identical for {}, every column within 1 % for {}",
+        a.n, a.alarm_same, a.columns_within_1pct
+    );
+    assert!(a.alarm_same as f64 >= 0.99 * a.n as f64, "alarm agreement {}/{}", a.alarm_same, a.n);
+    assert!(a.columns_within_1pct as f64 >= 0.99 * a.n as f64, "column agreement {}/{}", a.columns_within_1pct, a.n);
+    // Study-level: the detection and false-alarm rates and the mean error of
+    // each engine lie in the other's 95 % interval.
+    let rate = |o: &[Outcome], f: fn(&Outcome) -> bool| o.iter().filter(|x| f(x)).count() as f64;
+    let n = reference.len() as f64;
+    for f in [|o: &Outcome| o.false_alarm, |o: &Outcome| o.detected] {
+        let (lo, hi) = scara_mc::aggregate::wilson_interval(rate(&reference, f), n);
+        let p = rate(&fast, f) / n;
+        assert!(lo <= p && p <= hi, "{p} outside [{lo}, {hi}]");
+    }
+    let errs = |o: &[Outcome]| o.iter().filter_map(|x| x.rms_err_post[3]).collect::<Vec<f64>>();
+    let (m64, half) = mean_ci(&errs(&reference));
+    let (m32, _) = mean_ci(&errs(&fast));
+    assert!((m64 - m32).abs() <= half, "mean post error {m32} vs {m64} ± {half}");
+}
+
+#[test]
+fn f32_engine_does_not_depend_on_block_composition() {
+    let study = mixed_study(3);
+    let instances = study.instances();
+    let whole = run_batch32(&instances, &study.context, &|_| {});
+    let mut pieces = Vec::new();
+    for chunk in instances.chunks(37) {
+        pieces.extend(run_batch32(chunk, &study.context, &|_| {}));
+    }
+    assert_eq!(whole, pieces);
+}
+
+#[test]
+#[ignore]
+fn print_parity_details() {
+    let study = mixed_study(10);
+    let instances = study.instances();
+    let reference = run_batch(&instances, &study.context, &|_| {});
+    let fast = run_batch32(&instances, &study.context, &|_| {});
+    for (x, y) in reference.iter().zip(&fast) {
+        let w = worst_column_difference(x, y);
+        if w > 1e-2 {
+            eprintln!(
+                "{:>4} {:<40} worst {:.3e} pre {:?}/{:?} post {:?}/{:?} tv {:?}/{:?} alarm {:?}/{:?} div {:?}/{:?}",
+                x.index,
+                study.cell_label(x.cell as usize),
+                w,
+                x.rms_err_pre[3],
+                y.rms_err_pre[3],
+                x.rms_err_post[3],
+                y.rms_err_post[3],
+                x.tau_tv[0],
+                y.tau_tv[0],
+                x.alarm_step,
+                y.alarm_step,
+                x.diverged_step,
+                y.diverged_step
+            );
+        }
+    }
+}
+
+#[test]
+#[ignore]
+fn print_parity_quiet_regime() {
+    let text = MIXED.replace("lambda = 4.0", "lambda = 40.0").replace("cusum_threshold = 30.0", "cusum_threshold = 3000.0");
+    let study = Study::parse(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
+    let instances = study.instances();
+    let reference = run_batch(&instances, &study.context, &|_| {});
+    let fast = run_batch32(&instances, &study.context, &|_| {});
+    let a = agreement(&reference, &fast);
+    let mut ws: Vec<f64> = reference.iter().zip(&fast).map(|(x, y)| worst_column_difference(x, y)).collect();
+    ws.sort_by(f64::total_cmp);
+    eprintln!("quiet: alarms {}/{} cols {}/{}; worst-diff quantiles 50% {:.2e} 90% {:.2e} 99% {:.2e}", a.alarm_same, a.n, a.columns_within_1pct, a.n, ws[ws.len() / 2], ws[ws.len() * 9 / 10], ws[ws.len() * 99 / 100]);
+}
