@@ -82,13 +82,61 @@ impl Mlp32 {
     }
 }
 
-/// One reference row in f32.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct RefRow32 {
-    pub q: [f32; 3],
-    pub qd: [f32; 3],
-    pub qdd: [f32; 3],
-    pub xyz: [f32; 3],
+/// One path in f32, in the form the deviation-state engine needs. Every
+/// difference of reference values is taken in f64 here, once, so the engine
+/// never subtracts two large f32 numbers.
+#[derive(Clone, Debug, Default)]
+pub struct Track32 {
+    /// q_ref,k split as hi + lo (both f32), so differences stay exact.
+    pub q_hi: Vec<[f32; 3]>,
+    pub q_lo: Vec<[f32; 3]>,
+    pub qd: Vec<[f32; 3]>,
+    pub qdd: Vec<[f32; 3]>,
+    /// q̇_ref,k − (q_ref,k − q_ref,k−1) / t_s (0 at k = 0).
+    pub vel_corr: Vec<[f32; 3]>,
+    /// (q_ref,k − 2 q_ref,k−1 + q_ref,k−2) / t_s² (0 for k < 2).
+    pub acc_corr: Vec<[f32; 3]>,
+    /// (q, q̇)_ref,k+1 − (q, q̇)_ref,k (0 at the last step).
+    pub inc: Vec<[f32; 6]>,
+    /// (q, q̇, q̈)_ref at every RK4 stage time t_k + i h/2, i = 0 … 2S−1,
+    /// row k·2S + i, and one final row at K t_s.
+    pub fine: Vec<[f32; 9]>,
+}
+
+impl Track32 {
+    fn new(r: &crate::trajectory::Reference, substeps: u32) -> Track32 {
+        let n = r.rows.len();
+        let ts = r.ts;
+        let f3 = |v: crate::model::Vec3| [v.x as f32, v.y as f32, v.z as f32];
+        let q = |k: usize| r.rows[k].q;
+        let mut t = Track32::default();
+        for k in 0..n {
+            let hi = f3(q(k));
+            t.q_hi.push(hi);
+            t.q_lo.push(std::array::from_fn(|j| (q(k)[j] - hi[j] as f64) as f32));
+            t.qd.push(f3(r.rows[k].qd));
+            t.qdd.push(f3(r.rows[k].qdd));
+            t.vel_corr.push(if k >= 1 { f3(r.rows[k].qd - (q(k) - q(k - 1)) / ts) } else { [0.0; 3] });
+            t.acc_corr.push(if k >= 2 { f3((q(k) - q(k - 1) * 2.0 + q(k - 2)) / (ts * ts)) } else { [0.0; 3] });
+            t.inc.push(if k + 1 < n {
+                let (a, b) = (&r.rows[k], &r.rows[k + 1]);
+                let dq = b.q - a.q;
+                let dqd = b.qd - a.qd;
+                [dq.x, dq.y, dq.z, dqd.x, dqd.y, dqd.z].map(|x| x as f32)
+            } else {
+                [0.0; 6]
+            });
+        }
+        let per_step = 2 * substeps as usize;
+        let h = ts / substeps as f64;
+        for i in 0..=n * per_step {
+            let time = i as f64 * 0.5 * h;
+            let j = r.at(time);
+            let row = [j.q.x, j.q.y, j.q.z, j.qd.x, j.qd.y, j.qd.z, j.qdd.x, j.qdd.y, j.qdd.z];
+            t.fine.push(row.map(|x| x as f32));
+        }
+        t
+    }
 }
 
 /// The study context converted once to f32.
@@ -97,24 +145,19 @@ pub struct Context32 {
     pub ts: f32,
     pub steps: u32,
     pub substeps: u32,
-    pub references: Vec<Vec<RefRow32>>,
+    pub tracks: Vec<Track32>,
     pub predictors: Vec<(Mlp32, bool)>,
     pub classifiers: Vec<Mlp32>,
 }
 
 impl Context32 {
     pub fn new(ctx: &Context) -> Context32 {
-        let f3 = |v: &crate::model::Vec3| [v.x as f32, v.y as f32, v.z as f32];
         Context32 {
             seed: ctx.seed,
             ts: ctx.ts as f32,
             steps: ctx.steps,
             substeps: ctx.substeps,
-            references: ctx
-                .references
-                .iter()
-                .map(|r| r.rows.iter().map(|row| RefRow32 { q: f3(&row.q), qd: f3(&row.qd), qdd: f3(&row.qdd), xyz: f3(&row.xyz) }).collect())
-                .collect(),
+            tracks: ctx.references.iter().map(|r| Track32::new(r, ctx.substeps)).collect(),
             predictors: ctx.predictors.iter().map(|p: &PredictorWeights| (Mlp32::from_f64(&p.net), p.target == Target::Increment)).collect(),
             classifiers: ctx.classifiers.iter().map(|c: &ClassifierWeights| Mlp32::from_f64(&c.net)).collect(),
         }
@@ -229,16 +272,20 @@ fn lane_mask(f: impl Fn(usize) -> bool) -> M {
     M(std::array::from_fn(f))
 }
 
-/// The planar forward kinematics and the three joint errors plus the
-/// task-space distance, lane-wise.
+/// |q_ref − q| per joint and |FK(q_ref) − FK(q)| for q = q_ref + d, with the
+/// task-space difference from cos(a + d) − cos a = −2 sin(a + d/2) sin(d/2)
+/// (and its sine twin), so a small d is not lost against a large a.
 #[inline(always)]
-fn errors(p: &Lanes, rq: &[V; 3], rxyz: &[V; 3], q: &[V; 3]) -> [V; 4] {
-    let (s1, c1) = sin_cos(q[0]);
-    let (s12, c12) = sin_cos(q[0] + q[1]);
-    let x = p.a1 * c1 + p.a2 * c12;
-    let y = p.a1 * s1 + p.a2 * s12;
-    let (dx, dy, dz) = (rxyz[0] - x, rxyz[1] - y, rxyz[2] - q[2]);
-    [(rq[0] - q[0]).abs(), (rq[1] - q[1]).abs(), (rq[2] - q[2]).abs(), (dx * dx + dy * dy + dz * dz).sqrt()]
+fn errors(p: &Lanes, q_ref: &[V; 3], d: &[V; 3]) -> [V; 4] {
+    let d12 = d[0] + d[1];
+    let (s1m, c1m) = sin_cos(q_ref[0] + d[0] * 0.5);
+    let (s12m, c12m) = sin_cos(q_ref[0] + q_ref[1] + d12 * 0.5);
+    let (sh1, _) = sin_cos(d[0] * 0.5);
+    let (sh12, _) = sin_cos(d12 * 0.5);
+    let dx = (p.a1 * s1m * sh1 + p.a2 * s12m * sh12) * -2.0;
+    let dy = (p.a1 * c1m * sh1 + p.a2 * c12m * sh12) * 2.0;
+    let dz = d[2];
+    [d[0].abs(), d[1].abs(), d[2].abs(), (dx * dx + dy * dy + dz * dz).sqrt()]
 }
 
 /// q̈ from the equation of motion, lane-wise, in the order of the f64 path.
@@ -264,16 +311,36 @@ fn accel(p: &Lanes, q: &[V; 3], qd: &[V; 3], tau: &[V; 3], t: f32, disturbed: bo
     [(m22 * r[0] - m12 * r[1]) / det, (m11 * r[1] - m12 * r[0]) / det, r[2] / p.m33]
 }
 
-/// Per-block mutable state.
+/// δq̈ = q̈(q_ref + δq, q̇_ref + δq̇, τ) − q̈_ref for one RK4 stage, with
+/// `r` the reference (q, q̇, q̈) at the stage time.
+#[inline(always)]
+fn deviation_accel(p: &Lanes, r: &[V; 9], dq: &[V; 3], dqd: &[V; 3], tau: &[V; 3], time: f32, disturbed: bool) -> [V; 3] {
+    let q = [r[0] + dq[0], r[1] + dq[1], r[2] + dq[2]];
+    let qd = [r[3] + dqd[0], r[4] + dqd[1], r[5] + dqd[2]];
+    let a = accel(p, &q, &qd, tau, time, disturbed);
+    [a[0] - r[6], a[1] - r[7], a[2] - r[8]]
+}
+
+#[inline(always)]
+fn add3(a: &[V; 3], b: &[V; 3], c: f32) -> [V; 3] {
+    [a[0] + b[0] * c, a[1] + b[1] * c, a[2] + b[2] * c]
+}
+
+/// Per-block mutable state. Positions and velocities are deviations from
+/// the reference at the current time (δq = q − q_ref): small numbers, so
+/// f32 keeps their digits where the absolute values would lose them.
 struct State {
-    q: [V; 3],
-    qd: [V; 3],
+    dq: [V; 3],
+    dqd: [V; 3],
     tau_prev: [V; 3],
-    qm_prev: [V; 3],
-    qm_prev2: [V; 3],
-    pred: [V; 6],
+    /// δq_m at k − 1 and k − 2 (each relative to its own step's reference).
+    dqm_prev: [V; 3],
+    dqm_prev2: [V; 3],
+    /// Prediction for this step, relative to this step's reference.
+    dpred: [V; 6],
+    /// A stuck sensor's frozen δq_m and the step it belongs to.
     frozen: [V; 3],
-    frozen_set: M,
+    frozen_step: [u32; LANES],
     switched: M,
     counts: [V; 6],
     cusum: [V; 6],
@@ -305,10 +372,23 @@ fn simulate_block(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
     let classifier = (block[0].classifier != NO_CLASSIFIER).then(|| &ctx.classifiers[block[0].classifier as usize]);
     let ts = ctx.ts;
     let seed = ctx.seed;
-    let refs: [&[RefRow32]; LANES] = std::array::from_fn(|l| ctx.references[p.trajectory[l] as usize].as_slice());
-    let gather = |k: usize, f: fn(&RefRow32) -> [f32; 3]| -> [V; 3] {
-        let rows: [[f32; 3]; LANES] = std::array::from_fn(|l| f(&refs[l][k]));
-        [0, 1, 2].map(|j| V::from_fn(|l| rows[l][j]))
+    let tracks: [&Track32; LANES] = std::array::from_fn(|l| &ctx.tracks[p.trajectory[l] as usize]);
+    let one_track = p.trajectory.iter().all(|&t| t == p.trajectory[0]);
+    // Lane-wise reference values; a broadcast when the block shares one path.
+    let gather3 = |f: &dyn Fn(&Track32) -> [f32; 3]| -> [V; 3] {
+        if one_track {
+            f(tracks[0]).map(V::splat)
+        } else {
+            let rows: [[f32; 3]; LANES] = std::array::from_fn(|l| f(tracks[l]));
+            [0, 1, 2].map(|j| V::from_fn(|l| rows[l][j]))
+        }
+    };
+    let fine = |i: usize| -> [V; 9] {
+        if one_track {
+            tracks[0].fine[i].map(V::splat)
+        } else {
+            std::array::from_fn(|c| V::from_fn(|l| tracks[l].fine[i][c]))
+        }
     };
     let any_noise = p.noise_sigma.iter().any(|s| s.0.iter().any(|&x| x > 0.0));
     let any_fault_noise = p.kind.iter().any(|&k| k == FaultKind::Noise as u32);
@@ -316,18 +396,17 @@ fn simulate_block(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
     let any_cusum = p.rule.iter().any(|&r| r == Rule::Cusum as u32);
     let any_parallel = p.parallel.any();
     let g_nom = [V::zero(), V::zero(), p.gravity_nominal];
+    let qd0 = gather3(&|t| t.qd[0]);
 
-    let q0 = gather(0, |r| r.q);
-    let qd0 = gather(0, |r| r.qd);
     let mut s = State {
-        q: q0,
-        qd: [0, 1, 2].map(|j| p.start_at_rest.select(V::zero(), qd0[j])),
+        dq: [V::zero(); 3],
+        dqd: [0, 1, 2].map(|j| p.start_at_rest.select(-qd0[j], V::zero())),
         tau_prev: [V::zero(); 3],
-        qm_prev: [V::zero(); 3],
-        qm_prev2: [V::zero(); 3],
-        pred: [V::zero(); 6],
+        dqm_prev: [V::zero(); 3],
+        dqm_prev2: [V::zero(); 3],
+        dpred: [V::zero(); 6],
         frozen: [V::zero(); 3],
-        frozen_set: M::splat(false),
+        frozen_step: [NONE; LANES],
         switched: M::splat(false),
         counts: [V::zero(); 6],
         cusum: [V::zero(); 6],
@@ -348,19 +427,19 @@ fn simulate_block(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
         exposure: V::zero(),
     };
     let one = V::splat(1.0);
+    let per_step = 2 * ctx.substeps as usize;
 
     for k in 0..ctx.steps {
         let ku = k as usize;
         let t = k as f32 * ts;
-        let rq = gather(ku, |r| r.q);
-        let rqd = gather(ku, |r| r.qd);
-        let rqdd = gather(ku, |r| r.qdd);
-        let rxyz = gather(ku, |r| r.xyz);
+        let rq = gather3(&|t| t.q_hi[ku]);
+        let rqd = gather3(&|t| t.qd[ku]);
+        let rqdd = gather3(&|t| t.qdd[ku]);
 
         // 1. Divergence, then the true-error windows.
-        let err = errors(&p, &rq, &rxyz, &s.q);
+        let err = errors(&p, &rq, &s.dq);
         let bad = lane_mask(|l| {
-            let finite = s.q.iter().chain(s.qd.iter()).all(|v| v.0[l].is_finite());
+            let finite = s.dq.iter().chain(s.dqd.iter()).all(|v| v.0[l].is_finite());
             !finite || (0..3).any(|j| !(err[j].0[l] <= DIVERGENCE_LIMIT[j] as f32))
         });
         for l in 0..LANES {
@@ -383,47 +462,60 @@ fn simulate_block(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
             s.post_max[i] = in_post.select(s.post_max[i].max(err[i]), s.post_max[i]);
         }
 
-        // 2. Measurement: noise, sensor fault, backward-difference velocity.
+        // 2. Measurement (as δq_m = q_m − q_ref,k): noise, sensor fault,
+        //    backward-difference velocity.
         let active = lane_mask(|l| p.kind[l] != FaultKind::None as u32 && k >= p.onset_step[l]);
-        let mut qm = s.q;
+        let mut dqm = s.dq;
         for j in 0..3 {
             if any_noise {
                 let n = normal_lanes(seed, &p.index, k, rng::MEAS_NOISE + j as u32);
-                qm[j] = qm[j] + p.noise_sigma[j] * n;
+                dqm[j] = dqm[j] + p.noise_sigma[j] * n;
             }
             let hit = lane_mask(|l| active.0[l] && p.joint_mask[l] & (1 << j) != 0);
             let is = |kind: FaultKind| lane_mask(|l| hit.0[l] && p.kind[l] == kind as u32);
-            qm[j] = is(FaultKind::Bias).select(qm[j] + p.magnitude, qm[j]);
-            qm[j] = is(FaultKind::Drift).select(qm[j] + p.magnitude * (V::splat(t) - p.onset), qm[j]);
+            dqm[j] = is(FaultKind::Bias).select(dqm[j] + p.magnitude, dqm[j]);
+            dqm[j] = is(FaultKind::Drift).select(dqm[j] + p.magnitude * (V::splat(t) - p.onset), dqm[j]);
             if any_fault_noise {
                 let n = normal_lanes(seed, &p.index, k, rng::FAULT_NOISE + j as u32);
-                qm[j] = is(FaultKind::Noise).select(qm[j] + p.magnitude * n, qm[j]);
+                dqm[j] = is(FaultKind::Noise).select(dqm[j] + p.magnitude * n, dqm[j]);
             }
         }
         let stuck = lane_mask(|l| active.0[l] && p.kind[l] == FaultKind::Stuck as u32);
         if stuck.any() {
-            let first = stuck.and(s.frozen_set.not());
-            for j in 0..3 {
-                let source = if k == 0 { qm[j] } else { s.qm_prev[j] };
-                s.frozen[j] = first.select(source, s.frozen[j]);
-                let hit = lane_mask(|l| stuck.0[l] && p.joint_mask[l] & (1 << j) != 0);
-                qm[j] = hit.select(s.frozen[j], qm[j]);
+            for l in 0..LANES {
+                if !stuck.0[l] {
+                    continue;
+                }
+                if s.frozen_step[l] == NONE {
+                    // Frozen at q_m,k_f−1; with k_f = 0 at the fault-free q_m,0.
+                    let (src, step) = if k == 0 { (dqm, 0) } else { (s.dqm_prev, k - 1) };
+                    for j in 0..3 {
+                        s.frozen[j].0[l] = src[j].0[l];
+                    }
+                    s.frozen_step[l] = step;
+                }
+                let (f, tr) = (s.frozen_step[l] as usize, tracks[l]);
+                for j in (0..3).filter(|&j| p.joint_mask[l] & (1 << j) != 0) {
+                    // q_m = q_m,frozen: relative to this step's reference.
+                    let shift = (tr.q_hi[f][j] - tr.q_hi[ku][j]) + (tr.q_lo[f][j] - tr.q_lo[ku][j]);
+                    dqm[j].0[l] = s.frozen[j].0[l] + shift;
+                }
             }
-            s.frozen_set = s.frozen_set.or(stuck);
         }
-        let qdm: [V; 3] = if k == 0 { s.qd } else { [0, 1, 2].map(|j| (qm[j] - s.qm_prev[j]) / ts) };
-        let measured = [qm[0], qm[1], qm[2], qdm[0], qdm[1], qdm[2]];
+        let vel_corr = gather3(&|t| t.vel_corr[ku]);
+        let dqdm: [V; 3] = if k == 0 { s.dqd } else { [0, 1, 2].map(|j| (dqm[j] - s.dqm_prev[j]) / ts - vel_corr[j]) };
+        let dmeasured = [dqm[0], dqm[1], dqm[2], dqdm[0], dqdm[1], dqdm[2]];
 
         // 3–4. Residual and decision rule.
         let watching = lane_mask(|l| s.alive.0[l] && k >= 1 && k >= p.arm_step[l] && s.alarm_step[l] == NONE);
         let mut fired = [0u32; LANES];
         if k >= 1 && watching.any() {
-            let r: [V; 6] = std::array::from_fn(|c| measured[c] - s.pred[c]);
+            let r: [V; 6] = std::array::from_fn(|c| dmeasured[c] - s.dpred[c]);
             let z: [V; 6] = std::array::from_fn(|c| r[c] * p.inv_sigma[c]);
+            let use_threshold = lane_mask(|l| watching.0[l] && p.rule[l] == Rule::Threshold as u32);
             for c in 0..6 {
                 let over = z[c].abs().gt(p.lambda);
                 let next = over.select(s.counts[c] + one, V::zero());
-                let use_threshold = lane_mask(|l| watching.0[l] && p.rule[l] == Rule::Threshold as u32);
                 s.counts[c] = use_threshold.select(next, s.counts[c]);
                 let reached = s.counts[c].ge(p.h);
                 for l in 0..LANES {
@@ -433,8 +525,8 @@ fn simulate_block(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
                 }
             }
             if any_cusum {
+                let use_cusum = lane_mask(|l| watching.0[l] && p.rule[l] == Rule::Cusum as u32);
                 for c in 0..6 {
-                    let use_cusum = lane_mask(|l| watching.0[l] && p.rule[l] == Rule::Cusum as u32);
                     let g = (s.cusum[c] + z[c].abs() - p.cusum_drift).max(V::zero());
                     s.cusum[c] = use_cusum.select(g, s.cusum[c]);
                     let over = s.cusum[c].gt(p.cusum_threshold);
@@ -480,9 +572,8 @@ fn simulate_block(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
             }
         }
 
-        // 5–6. Switching and the TDC.
-        let e: [V; 3] = [0, 1, 2].map(|j| rq[j] - qm[j]);
-        let tracking = lane_mask(|l| (0..3).any(|j| e[j].0[l].abs() > p.alpha.0[l]));
+        // 5–6. Switching and the TDC (e = −δq_m, ė = −δq̇_m).
+        let tracking = lane_mask(|l| (0..3).any(|j| dqm[j].0[l].abs() > p.alpha.0[l]));
         let switch_now = lane_mask(|l| {
             let alarm = fired[l] != 0;
             match SwitchRule::from_u32(p.switching[l]) {
@@ -498,11 +589,13 @@ fn simulate_block(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
             }
         }
         s.switched = s.switched.or(switch_now);
+        let acc_corr = gather3(&|t| t.acc_corr[ku]);
         let mut tau = [V::zero(); 3];
         for j in 0..3 {
             let gain = s.switched.select(p.k2[j], p.k1[j]);
-            let ed = rqd[j] - qdm[j];
-            let sv = ed + p.kd[j] * e[j];
+            let e = -dqm[j];
+            let ed = -dqdm[j];
+            let sv = ed + p.kd[j] * e;
             let sign = sv.ge(V::zero()).select(one, -one);
             let sat = (sv * p.inv_phi).max(-one).min(one);
             let sw = p.sat.select(sat, sign);
@@ -510,7 +603,7 @@ fn simulate_block(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
             let base = if k < 2 {
                 g_nom[j]
             } else {
-                let qdd_est = (qm[j] - s.qm_prev[j] * 2.0 + s.qm_prev2[j]) / (ts * ts);
+                let qdd_est = (dqm[j] - s.dqm_prev[j] * 2.0 + s.dqm_prev2[j]) / (ts * ts) + acc_corr[j];
                 s.tau_prev[j] - p.mbar[j] * qdd_est
             };
             let lim = p.torque_limit[j];
@@ -522,57 +615,68 @@ fn simulate_block(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
                 s.tau_tv[j] += live.select((tau[j] - s.tau_prev[j]).abs(), V::zero());
             }
         }
-        let merr = errors(&p, &rq, &rxyz, &qm);
+        let merr = errors(&p, &rq, &dqm);
         for i in 0..4 {
             s.meas_sq[i] += in_post.select(merr[i] * merr[i], V::zero());
         }
 
-        // 7. Prediction for k + 1.
-        let mut state_in = measured;
+        // 7. Prediction for k + 1, kept relative to the reference at k + 1.
+        let mut dstate = dmeasured;
         if any_parallel && k >= 1 {
             let free = lane_mask(|l| p.parallel.0[l] && k % p.window[l] != 0);
             for c in 0..6 {
-                state_in[c] = free.select(s.pred[c], measured[c]);
+                dstate[c] = free.select(s.dpred[c], dmeasured[c]);
             }
         }
-        let x = [state_in[0], state_in[1], state_in[2], state_in[3], state_in[4], state_in[5], tau[0], tau[1], tau[2]];
+        let refs6 = [rq[0], rq[1], rq[2], rqd[0], rqd[1], rqd[2]];
+        let lo = gather3(&|t| t.q_lo[ku]);
+        let inc: [V; 6] = if one_track {
+            tracks[0].inc[ku].map(V::splat)
+        } else {
+            std::array::from_fn(|c| V::from_fn(|l| tracks[l].inc[ku][c]))
+        };
+        let x: [V; 9] = std::array::from_fn(|i| if i < 6 { refs6[i] + dstate[i] } else { tau[i - 6] });
         let mut y = [V::zero(); 6];
         net.forward(&x, &mut y);
-        if *increment {
-            for c in 0..6 {
-                y[c] += state_in[c];
-            }
+        for c in 0..6 {
+            s.dpred[c] = if *increment {
+                dstate[c] + y[c] - inc[c]
+            } else {
+                let below = if c < 3 { lo[c] } else { V::zero() };
+                ((y[c] - refs6[c]) - below) - inc[c]
+            };
         }
-        s.pred = y;
 
-        // 8. Actuator fault, then RK4 with the torque held.
+        // 8. Actuator fault, then RK4 on the deviation with the torque held.
         let mut applied = tau;
         for j in 0..3 {
             let loe = lane_mask(|l| active.0[l] && p.kind[l] == FaultKind::LossOfEffectiveness as u32 && p.joint_mask[l] & (1 << j) != 0);
             applied[j] = loe.select(tau[j] * (one - p.magnitude), tau[j]);
         }
         let h = ts / ctx.substeps as f32;
-        for i in 0..ctx.substeps {
+        for i in 0..ctx.substeps as usize {
+            let row = ku * per_step + 2 * i;
+            let (r0, r1, r2) = (fine(row), fine(row + 1), fine(row + 2));
             let t0 = t + i as f32 * h;
-            let (q, qd) = (s.q, s.qd);
-            let add = |a: &[V; 3], b: &[V; 3], c: f32| -> [V; 3] { [0, 1, 2].map(|j| a[j] + b[j] * c) };
-            let a1 = accel(&p, &q, &qd, &applied, t0, disturbed);
-            let (q2, qd2) = (add(&q, &qd, 0.5 * h), add(&qd, &a1, 0.5 * h));
-            let a2 = accel(&p, &q2, &qd2, &applied, t0 + 0.5 * h, disturbed);
-            let (q3, qd3) = (add(&q, &qd2, 0.5 * h), add(&qd, &a2, 0.5 * h));
-            let a3 = accel(&p, &q3, &qd3, &applied, t0 + 0.5 * h, disturbed);
-            let (q4, qd4) = (add(&q, &qd3, h), add(&qd, &a3, h));
-            let a4 = accel(&p, &q4, &qd4, &applied, t0 + h, disturbed);
+            let (q, qd) = (s.dq, s.dqd);
+            let a1 = deviation_accel(&p, &r0, &q, &qd, &applied, t0, disturbed);
+            let (q2, qd2) = (add3(&q, &qd, 0.5 * h), add3(&qd, &a1, 0.5 * h));
+            let a2 = deviation_accel(&p, &r1, &q2, &qd2, &applied, t0 + 0.5 * h, disturbed);
+            let (q3, qd3) = (add3(&q, &qd2, 0.5 * h), add3(&qd, &a2, 0.5 * h));
+            let a3 = deviation_accel(&p, &r1, &q3, &qd3, &applied, t0 + 0.5 * h, disturbed);
+            let (q4, qd4) = (add3(&q, &qd3, h), add3(&qd, &a3, h));
+            let a4 = deviation_accel(&p, &r2, &q4, &qd4, &applied, t0 + h, disturbed);
             for j in 0..3 {
-                s.q[j] = q[j] + (qd[j] + qd2[j] * 2.0 + qd3[j] * 2.0 + qd4[j]) * (h / 6.0);
-                s.qd[j] = qd[j] + (a1[j] + a2[j] * 2.0 + a3[j] * 2.0 + a4[j]) * (h / 6.0);
+                s.dq[j] = q[j] + (qd[j] + qd2[j] * 2.0 + qd3[j] * 2.0 + qd4[j]) * (h / 6.0);
+                s.dqd[j] = qd[j] + (a1[j] + a2[j] * 2.0 + a3[j] * 2.0 + a4[j]) * (h / 6.0);
             }
         }
         s.tau_prev = tau;
-        s.qm_prev2 = s.qm_prev;
-        s.qm_prev = qm;
+        // Each δq_m stays relative to its own step's reference; the
+        // corrections vel_corr and acc_corr carry the reference's differences.
+        s.dqm_prev2 = s.dqm_prev;
+        s.dqm_prev = dqm;
     }
-
     (0..LANES)
         .map(|l| {
             let w = |n: V, sq: &[V; 4], max: Option<&[V; 4]>| Window {

@@ -100,3 +100,70 @@ pub fn bench_cpu(engine: Engine, n: usize, steps: u32, threads: usize) -> anyhow
     assert_eq!(outcomes.len(), n);
     Ok(BenchResult { backend: engine.name(), threads, instances: n, steps, seconds })
 }
+
+/// Floating-point operations of one instance-step of the f32 engine, counted
+/// from its code (sin/cos 25, tanh 20, ln 25 each; see the README):
+/// RK4 3620, two error evaluations 240, the 9-15-6 MLP 780, three noise
+/// samples 180, detector, controller and measurement 95.
+pub const FLOPS_PER_INSTANCE_STEP: f64 = 4915.0;
+
+/// GFLOP/s of a plain multiply-add loop on `threads` threads: many
+/// independent FMA chains on 16-lane vectors, the best this CPU does with the
+/// same instructions. Counts 2 flops per fused multiply-add.
+pub fn fma_peak_gflops(threads: usize) -> anyhow::Result<f64> {
+    use rayon::prelude::*;
+    const CHAINS: usize = 12;
+    const ITERS: usize = 20_000_000;
+    let pool = crate::runner::thread_pool(threads)?;
+    let n = pool.current_num_threads();
+    let start = Instant::now();
+    let sinks: Vec<f32> = pool.install(|| (0..n).into_par_iter().map(|i| fma_loop(i as f32, ITERS)).collect());
+    let seconds = start.elapsed().as_secs_f64();
+    assert!(sinks.iter().all(|x| x.is_finite()));
+    Ok((n * CHAINS * ITERS * crate::simd::LANES * 2) as f64 / seconds / 1e9)
+}
+
+fn fma_loop(seed: f32, iters: usize) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has AVX-512F and FMA, checked just above.
+            return unsafe { fma_loop_avx512(seed, iters) };
+        }
+    }
+    fma_loop_generic(seed, iters)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn fma_loop_avx512(seed: f32, iters: usize) -> f32 {
+    use std::arch::x86_64::*;
+    // 12 independent chains in registers hide the FMA latency.
+    let mut acc = [_mm512_set1_ps(seed); 12];
+    for (i, a) in acc.iter_mut().enumerate() {
+        *a = _mm512_add_ps(*a, _mm512_set1_ps(i as f32 * 1e-3));
+    }
+    let m = _mm512_set1_ps(std::hint::black_box(0.999_999));
+    let b = _mm512_set1_ps(std::hint::black_box(1e-7));
+    for _ in 0..iters {
+        for a in acc.iter_mut() {
+            *a = _mm512_fmadd_ps(*a, m, b);
+        }
+    }
+    let mut sum = 0.0;
+    for a in acc {
+        sum += _mm512_reduce_add_ps(a);
+    }
+    sum
+}
+
+/// The portable fallback: 16-lane chains the compiler may vectorize.
+fn fma_loop_generic(seed: f32, iters: usize) -> f32 {
+    let mut acc = [seed; 16 * 12];
+    for _ in 0..iters {
+        for x in acc.iter_mut() {
+            *x = x.mul_add(0.999_999, 1e-7);
+        }
+    }
+    acc.iter().sum()
+}

@@ -275,18 +275,20 @@ mod tests {
     fn polynomial_math_matches_libm() {
         let mut worst = [0.0f64; 5];
         for i in 0..200_000 {
-            let x = -20.0 + 40.0 * (i as f64 / 200_000.0);
+            // Compare at the f32 input itself, so only the function's own error counts.
+            let x = (-20.0 + 40.0 * (i as f64 / 200_000.0)) as f32 as f64;
             let (s, c) = sin_cos1(x as f32);
             worst[0] = worst[0].max((s as f64 - x.sin()).abs());
             worst[1] = worst[1].max((c as f64 - x.cos()).abs());
             let t = tanh1(x as f32) as f64;
             worst[2] = worst[2].max((t - x.tanh()).abs());
-            let ex = (x / 4.0).clamp(-80.0, 80.0);
+            let ex = ((x / 4.0).clamp(-80.0, 80.0) as f32) as f64;
             worst[3] = worst[3].max(((exp1(ex as f32) as f64) / ex.exp() - 1.0).abs());
-            let u = (i as f64 + 0.5) / 200_000.0;
+            let u = ((i as f64 + 0.5) / 200_000.0) as f32 as f64;
             worst[4] = worst[4].max((ln1(u as f32) as f64 - u.ln()).abs() / u.ln().abs().max(1.0));
         }
-        assert!(worst.iter().all(|&w| w < 5e-7), "{worst:?}");
+        // sin, cos, tanh: absolute; exp: relative; ln: relative above 1.
+        assert!(worst.iter().all(|&w| w < 4e-7), "{worst:?}");
     }
 }
 

@@ -98,6 +98,10 @@ pub struct JointRef {
 pub struct Reference {
     pub ts: Real,
     pub rows: Vec<JointRef>,
+    /// The path sampled, for engines that need it between control steps.
+    pub sphere: Sphere,
+    pub a1: Real,
+    pub a2: Real,
 }
 
 /// The path leaves the reachable annulus.
@@ -165,6 +169,19 @@ impl Reference {
             prev_q1 = Some(q.x);
             rows.push(joint_reference(a1, a2, &tp, q));
         }
-        Ok(Reference { ts, rows })
+        Ok(Reference { ts, rows, sphere: *sphere, a1, a2 })
+    }
+}
+
+impl Reference {
+    /// The joint reference at any time t in [0, (K − 1) t_s], q1 unwrapped to
+    /// the branch of the control step at or before t.
+    pub fn at(&self, t: Real) -> JointRef {
+        let k = ((t / self.ts).floor().max(0.0) as usize).min(self.rows.len() - 1);
+        let tp = self.sphere.task(t);
+        let mut q = inverse_kinematics(self.a1, self.a2, &tp.p);
+        let prev = self.rows[k].q.x;
+        q.x += std::f64::consts::TAU * ((prev - q.x) / std::f64::consts::TAU).round();
+        joint_reference(self.a1, self.a2, &tp, q)
     }
 }

@@ -161,39 +161,10 @@ fn f32_engine_does_not_depend_on_block_composition() {
     assert_eq!(whole, pieces);
 }
 
+/// Without false alarms the controller stays on K1 and chatters less: the
+/// two engines then agree more tightly still.
 #[test]
-#[ignore]
-fn print_parity_details() {
-    let study = mixed_study(10);
-    let instances = study.instances();
-    let reference = run_batch(&instances, &study.context, &|_| {});
-    let fast = run_batch32(&instances, &study.context, &|_| {});
-    for (x, y) in reference.iter().zip(&fast) {
-        let w = worst_column_difference(x, y);
-        if w > 1e-2 {
-            eprintln!(
-                "{:>4} {:<40} worst {:.3e} pre {:?}/{:?} post {:?}/{:?} tv {:?}/{:?} alarm {:?}/{:?} div {:?}/{:?}",
-                x.index,
-                study.cell_label(x.cell as usize),
-                w,
-                x.rms_err_pre[3],
-                y.rms_err_pre[3],
-                x.rms_err_post[3],
-                y.rms_err_post[3],
-                x.tau_tv[0],
-                y.tau_tv[0],
-                x.alarm_step,
-                y.alarm_step,
-                x.diverged_step,
-                y.diverged_step
-            );
-        }
-    }
-}
-
-#[test]
-#[ignore]
-fn print_parity_quiet_regime() {
+fn f32_engine_agrees_in_the_quiet_regime() {
     let text = MIXED.replace("lambda = 4.0", "lambda = 40.0").replace("cusum_threshold = 30.0", "cusum_threshold = 3000.0");
     let study = Study::parse(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
     let instances = study.instances();
@@ -202,5 +173,12 @@ fn print_parity_quiet_regime() {
     let a = agreement(&reference, &fast);
     let mut ws: Vec<f64> = reference.iter().zip(&fast).map(|(x, y)| worst_column_difference(x, y)).collect();
     ws.sort_by(f64::total_cmp);
-    eprintln!("quiet: alarms {}/{} cols {}/{}; worst-diff quantiles 50% {:.2e} 90% {:.2e} 99% {:.2e}", a.alarm_same, a.n, a.columns_within_1pct, a.n, ws[ws.len() / 2], ws[ws.len() * 9 / 10], ws[ws.len() * 99 / 100]);
+    eprintln!(
+        "quiet regime: alarms {}/{}, columns within 1 %: {}/{}; worst-column difference median {:.2e}, p90 {:.2e}",
+        a.alarm_same, a.n, a.columns_within_1pct, a.n, ws[ws.len() / 2], ws[ws.len() * 9 / 10]
+    );
+    assert!(a.alarm_same as f64 >= 0.99 * a.n as f64);
+    assert!(a.columns_within_1pct as f64 >= 0.99 * a.n as f64);
+    // Typical instances agree to well under the 3.5e-3 MODEL.md §9 quotes.
+    assert!(ws[ws.len() / 2] < 1e-3, "median {}", ws[ws.len() / 2]);
 }
