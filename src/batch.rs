@@ -11,7 +11,7 @@
 
 use crate::Real;
 use crate::controller::{Law, SwitchRule};
-use crate::detector::{Alarm, Rule};
+use crate::detector::{Alarm, Rule, channel_joint};
 use crate::faults::FaultKind;
 use crate::mlp::{ClassifierWeights, Mlp, PredictorWeights, Target};
 use crate::model::GRAVITY;
@@ -321,6 +321,17 @@ fn deviation_accel(p: &Lanes, r: &[V; 9], dq: &[V; 3], dqd: &[V; 3], tau: &[V; 3
     [a[0] - r[6], a[1] - r[7], a[2] - r[8]]
 }
 
+/// Records `joint` as the alarm of each lane where `when` holds and no
+/// lower channel fired at this step.
+#[inline(always)]
+fn first_fire(fired: &mut [u32; LANES], when: M, joint: u32) {
+    for l in 0..LANES {
+        if when.0[l] && fired[l] == 0 {
+            fired[l] = joint;
+        }
+    }
+}
+
 #[inline(always)]
 fn add3(a: &[V; 3], b: &[V; 3], c: f32) -> [V; 3] {
     [a[0] + b[0] * c, a[1] + b[1] * c, a[2] + b[2] * c]
@@ -517,24 +528,14 @@ fn simulate_block(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
                 let over = z[c].abs().gt(p.lambda);
                 let next = over.select(s.counts[c] + one, V::zero());
                 s.counts[c] = use_threshold.select(next, s.counts[c]);
-                let reached = s.counts[c].ge(p.h);
-                for l in 0..LANES {
-                    if use_threshold.0[l] && reached.0[l] && fired[l] == 0 {
-                        fired[l] = (c % 3) as u32 + 1;
-                    }
-                }
+                first_fire(&mut fired, use_threshold.and(s.counts[c].ge(p.h)), channel_joint(c));
             }
             if any_cusum {
                 let use_cusum = lane_mask(|l| watching.0[l] && p.rule[l] == Rule::Cusum as u32);
                 for c in 0..6 {
                     let g = (s.cusum[c] + z[c].abs() - p.cusum_drift).max(V::zero());
                     s.cusum[c] = use_cusum.select(g, s.cusum[c]);
-                    let over = s.cusum[c].gt(p.cusum_threshold);
-                    for l in 0..LANES {
-                        if use_cusum.0[l] && over.0[l] && fired[l] == 0 {
-                            fired[l] = (c % 3) as u32 + 1;
-                        }
-                    }
+                    first_fire(&mut fired, use_cusum.and(s.cusum[c].gt(p.cusum_threshold)), channel_joint(c));
                 }
             }
             if let Some(cls) = classifier {

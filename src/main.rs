@@ -95,6 +95,13 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // Die quietly when stdout is closed early (`scara-mc bench | head`), as
+    // command-line tools do, instead of panicking on the broken pipe.
+    #[cfg(unix)]
+    // SAFETY: restoring the default disposition of SIGPIPE at start-up, before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
