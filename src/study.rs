@@ -130,10 +130,6 @@ struct StudySection {
     substeps: u32,
     #[serde(default = "default_t_arm")]
     t_arm: Real,
-    /// Instances to mark for full traces (by global index); used by the
-    /// trace writer of later work, accepted now so study files are stable.
-    #[serde(default)]
-    trace: Vec<u32>,
 }
 
 fn one() -> u32 {
@@ -403,7 +399,6 @@ pub struct Study {
     /// The swept field paths, the columns that tell cells apart.
     pub sweep_keys: Vec<String>,
     pub context: Context,
-    pub trace: Vec<u32>,
 }
 
 fn merge(base: &mut Value, over: &Value) {
@@ -693,7 +688,6 @@ impl Study {
             replicates: first.replicates,
             episode: first.episode,
             t_arm: first.t_arm,
-            trace: first.trace.clone(),
             cells,
             sweep_keys,
             context,

@@ -182,3 +182,25 @@ fn f32_engine_agrees_in_the_quiet_regime() {
     // Typical instances agree to well under the 3.5e-3 MODEL.md §9 quotes.
     assert!(ws[ws.len() / 2] < 1e-3, "median {}", ws[ws.len() / 2]);
 }
+
+/// `run --precision f32` writes the same tables, and on the noise-free paper
+/// study the two engines agree on every alarm and to 1e-3 on every error.
+#[test]
+fn a_study_runs_end_to_end_on_the_f32_engine() {
+    use scara_mc::runner::{Engine, RunOptions, run_study};
+    let study = Study::load(&repo().join("studies/paper_variants.toml")).unwrap();
+    let dir = crate::scratch("f32_run");
+    let opts = RunOptions { engine: Engine::CpuF32, out: dir.clone(), threads: 2, force: false, progress: false };
+    run_study(&study, &opts).unwrap();
+    let meta = std::fs::read_to_string(dir.join("run.json")).unwrap();
+    assert!(meta.contains("\"backend\": \"cpu-f32\""), "{meta}");
+    let runs = scara_mc::aggregate::read_parquet(&dir.join("runs.parquet")).unwrap();
+    assert_eq!(runs.height(), study.instance_count());
+    let instances = study.instances();
+    let a = run_batch(&instances, &study.context, &|_| {});
+    let b = run_batch32(&instances, &study.context, &|_| {});
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!((x.alarm_step, x.isolated_joint), (y.alarm_step, y.isolated_joint));
+        assert!(worst_column_difference(x, y) < 1e-3, "instance {}: {}", x.index, worst_column_difference(x, y));
+    }
+}
