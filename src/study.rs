@@ -6,7 +6,6 @@
 //! each cell runs `replicates` instances. The backends never see TOML: they
 //! get [`Instance`]s and a [`Context`].
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
@@ -375,15 +374,6 @@ pub struct Cell {
     classifier: u32,
     /// σ̂_r of this cell's predictor as its generator feeds it.
     sigma_r: [Real; 6],
-}
-
-impl Cell {
-    pub fn fault_kind(&self) -> FaultKind {
-        self.config.fault.kind
-    }
-    pub fn rule(&self) -> Rule {
-        self.config.detector.rule
-    }
 }
 
 /// A study ready to run.
@@ -916,8 +906,9 @@ fn validate(c: &CellConfig) -> Check {
         return fail("fault.joints", "lists a joint twice".into());
     }
     match f.kind {
-        FaultKind::None | FaultKind::Stuck => f.magnitude.check("fault.magnitude", |_| Ok(()))?,
-        FaultKind::Bias | FaultKind::Drift => f.magnitude.check("fault.magnitude", |_| Ok(()))?,
+        FaultKind::None | FaultKind::Stuck | FaultKind::Bias | FaultKind::Drift => {
+            f.magnitude.check("fault.magnitude", |_| Ok(()))?
+        }
         FaultKind::Noise => f.magnitude.check("fault.magnitude", |v| {
             if v >= 0.0 { Ok(()) } else { Err(format!("a noise fault's σ_f must be zero or positive, got {v}")) }
         })?,
@@ -934,16 +925,6 @@ fn validate(c: &CellConfig) -> Check {
     Ok(())
 }
 
-/// Swept values grouped by key, for the columns of the run table.
-pub fn swept_columns(study: &Study) -> BTreeMap<String, Vec<Value>> {
-    let mut out: BTreeMap<String, Vec<Value>> = BTreeMap::new();
-    for cell in &study.cells {
-        for (k, v) in &cell.swept {
-            out.entry(k.clone()).or_default().push(v.clone());
-        }
-    }
-    out
-}
 
 impl Cell {
     pub fn rule_name(&self) -> &'static str {
