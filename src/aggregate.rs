@@ -131,9 +131,15 @@ pub fn wilson_interval(x: f64, n: f64) -> (f64, f64) {
     ((centre - half).max(0.0), (centre + half).min(1.0))
 }
 
-fn u32_col(df: &DataFrame, name: &str) -> PolarsResult<Vec<f64>> {
+/// A numeric column as f64, nulls kept.
+fn f64_column(df: &DataFrame, name: &str) -> PolarsResult<Vec<Option<f64>>> {
     let s = df.column(name)?.cast(&DataType::Float64)?;
-    Ok(s.f64()?.iter().map(|v| v.unwrap_or(0.0)).collect())
+    Ok(s.f64()?.iter().collect())
+}
+
+/// A count or sum column as f64, a null (empty group) read as zero.
+fn count_column(df: &DataFrame, name: &str) -> PolarsResult<Vec<f64>> {
+    Ok(f64_column(df, name)?.into_iter().map(|v| v.unwrap_or(0.0)).collect())
 }
 
 /// Per cell: counts, false-alarm probability with its Wilson interval, false
@@ -171,11 +177,11 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
         .sort(["cell"], SortMultipleOptions::default())
         .collect()?;
 
-    let n_runs = u32_col(&df, "n_runs")?;
-    let n_fa = u32_col(&df, "n_false_alarm")?;
-    let hours = u32_col(&df, "fault_free_hours")?;
-    let n_faulty = u32_col(&df, "n_faulty")?;
-    let n_det = u32_col(&df, "n_detected")?;
+    let n_runs = count_column(&df, "n_runs")?;
+    let n_fa = count_column(&df, "n_false_alarm")?;
+    let hours = count_column(&df, "fault_free_hours")?;
+    let n_faulty = count_column(&df, "n_faulty")?;
+    let n_det = count_column(&df, "n_detected")?;
     let ratio = |x: f64, n: f64| (n > 0.0).then(|| x / n);
     let fa: Vec<_> = n_fa.iter().zip(&n_runs).map(|(&x, &n)| ratio(x, n)).collect();
     let fa_ci: Vec<_> = n_fa.iter().zip(&n_runs).map(|(&x, &n)| wilson_interval(x, n)).collect();
@@ -230,10 +236,7 @@ fn fmt_opt(v: Option<f64>, prec: usize) -> String {
 
 /// A compact text table of the summary, one line per cell.
 pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<String> {
-    let get = |name: &str| -> anyhow::Result<Vec<Option<f64>>> {
-        let s = summary.column(name)?.cast(&DataType::Float64)?;
-        Ok(s.f64()?.iter().collect())
-    };
+    let get = |name: &str| f64_column(summary, name);
     let cells: Vec<u32> = summary.column("cell")?.u32()?.iter().map(|v| v.unwrap_or(0)).collect();
     let cols = [
         ("n", get("n_runs")?, 0),

@@ -62,9 +62,14 @@ pub fn thread_pool(threads: usize) -> anyhow::Result<rayon::ThreadPool> {
     Ok(rayon::ThreadPoolBuilder::new().num_threads(threads).build()?)
 }
 
-/// Simulates every instance of the study, in instance order.
-pub fn simulate_study(study: &Study, engine: Engine, threads: usize, progress: bool) -> anyhow::Result<Vec<Outcome>> {
-    let instances = study.instances();
+/// Simulates the study's instances, in their order.
+pub fn simulate_study(
+    study: &Study,
+    instances: &[sim::Instance],
+    engine: Engine,
+    threads: usize,
+    progress: bool,
+) -> anyhow::Result<Vec<Outcome>> {
     let bar = if progress {
         let b = ProgressBar::new(instances.len() as u64);
         b.set_style(
@@ -77,7 +82,7 @@ pub fn simulate_study(study: &Study, engine: Engine, threads: usize, progress: b
         ProgressBar::hidden()
     };
     let pool = thread_pool(threads)?;
-    let outcomes = pool.install(|| engine.run(&instances, &study.context, &|n| bar.inc(n as u64)));
+    let outcomes = pool.install(|| engine.run(instances, &study.context, &|n| bar.inc(n as u64)));
     bar.finish_and_clear();
     Ok(outcomes)
 }
@@ -100,7 +105,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
     let start = Instant::now();
     let instances = study.instances();
-    let outcomes = simulate_study(study, opts.engine, opts.threads, opts.progress)?;
+    let outcomes = simulate_study(study, &instances, opts.engine, opts.threads, opts.progress)?;
     let sim_seconds = start.elapsed().as_secs_f64();
 
     let mut runs = aggregate::runs_frame(study, &instances, &outcomes)?;

@@ -5,13 +5,11 @@
 use bytemuck::{Pod, Zeroable};
 
 use crate::Real;
-use crate::controller::{SwitchRule, Tdc};
-use crate::detector::{Alarm, Detector};
+use crate::controller::{Gains, SwitchRule, Tdc};
+use crate::detector::{Alarm, Detector, DetectorParams};
 use crate::faults::{FaultKind, FaultParams, Sensor};
 use crate::mlp::{ClassifierWeights, PredictorWeights};
 use crate::model::{JointState, PlantParams, Vec3};
-use crate::controller::Gains;
-use crate::detector::DetectorParams;
 use crate::trajectory::{Reference, forward_kinematics};
 
 /// How the predictor is fed (MODEL.md §6).

@@ -453,27 +453,29 @@ pub const BUILTIN_ABSOLUTE: &str = include_str!("../weights/paper_absolute.json"
 pub const BUILTIN_INCREMENT: &str = include_str!("../weights/paper_increment.json");
 pub const BUILTIN_CLASSIFIER: &str = include_str!("../weights/classifier.json");
 
+/// A shipped weights file, parsed and validated like one read from disk.
+fn parse_builtin<T: serde::de::DeserializeOwned>(text: &str, name: &str, validate: fn(&T) -> Result<(), String>) -> Result<T, String> {
+    let w: T = serde_json::from_str(text).map_err(|e| format!("{name}: {e}"))?;
+    validate(&w).map_err(|e| format!("{name}: {e}"))?;
+    Ok(w)
+}
+
 fn load_predictor(spec: &str, base_dir: &Path) -> Result<(String, PredictorWeights), String> {
-    let parse = |text: &str, name: &str| -> Result<PredictorWeights, String> {
-        let w: PredictorWeights = serde_json::from_str(text).map_err(|e| format!("{name}: {e}"))?;
-        w.validate().map_err(|e| format!("{name}: {e}"))?;
-        Ok(w)
-    };
-    match spec {
-        "builtin:absolute" => Ok((spec.into(), parse(BUILTIN_ABSOLUTE, spec)?)),
-        "builtin:increment" => Ok((spec.into(), parse(BUILTIN_INCREMENT, spec)?)),
+    let text = match spec {
+        "builtin:absolute" => BUILTIN_ABSOLUTE,
+        "builtin:increment" => BUILTIN_INCREMENT,
         path => {
             let p = base_dir.join(path);
             let w = PredictorWeights::load(&p).map_err(|e| e.to_string())?;
-            Ok((p.display().to_string(), w))
+            return Ok((p.display().to_string(), w));
         }
-    }
+    };
+    Ok((spec.into(), parse_builtin(text, spec, PredictorWeights::validate)?))
 }
 
 fn load_classifier(spec: &str, base_dir: &Path) -> Result<(String, ClassifierWeights), String> {
     if spec == "builtin:classifier" {
-        let w: ClassifierWeights = serde_json::from_str(BUILTIN_CLASSIFIER).map_err(|e| e.to_string())?;
-        return Ok((spec.into(), w));
+        return Ok((spec.into(), parse_builtin(BUILTIN_CLASSIFIER, spec, ClassifierWeights::validate)?));
     }
     let p = base_dir.join(spec);
     let w = ClassifierWeights::load(&p).map_err(|e| e.to_string())?;
