@@ -10,16 +10,16 @@
 //! selected, so the code has no per-lane branches.
 
 use crate::Real;
-use crate::controller::{Law, SwitchRule};
+use crate::controller::SwitchRule;
 use crate::detector::{Alarm, Rule, channel_joint};
 use crate::faults::FaultKind;
 use crate::mlp::{ClassifierWeights, Mlp, PredictorWeights, Target};
-use crate::model::GRAVITY;
+use crate::layout::Params32;
 use crate::rng;
-use crate::sim::{Accumulated, Context, DIVERGENCE_LIMIT, Generator, Instance, NO_CLASSIFIER, Outcome, Window, finish};
+use crate::sim::{Accumulated, Context, DIVERGENCE_LIMIT, Instance, NO_CLASSIFIER, Outcome, Window, finish};
 use crate::simd::{LANES, M, V, normal_lanes, sin_cos, tanh};
 
-const NONE: u32 = u32::MAX;
+const NONE: u32 = crate::layout::NO_STEP;
 
 /// An MLP in f32 with precomputed reciprocal spreads.
 #[derive(Clone, Debug)]
@@ -104,7 +104,7 @@ pub struct Track32 {
 }
 
 impl Track32 {
-    fn new(r: &crate::trajectory::Reference, substeps: u32) -> Track32 {
+    pub(crate) fn new(r: &crate::trajectory::Reference, substeps: u32) -> Track32 {
         let n = r.rows.len();
         let ts = r.ts;
         let f3 = |v: crate::model::Vec3| [v.x as f32, v.y as f32, v.z as f32];
@@ -206,64 +206,58 @@ struct Lanes {
     parallel: M,
     window: [u32; LANES],
     start_at_rest: M,
+    /// Some lane has a nonzero disturbance.
+    disturbed: bool,
 }
 
+/// Gathers the lanes of a block from the f32 constants both backends share.
 fn lanes_of(block: &[Instance; LANES]) -> Lanes {
-    let v = |f: &dyn Fn(&Instance) -> Real| V::from_fn(|l| f(&block[l]) as f32);
-    let v3 = |f: &dyn Fn(&Instance, usize) -> Real| [0, 1, 2].map(|j| V::from_fn(|l| f(&block[l], j) as f32));
-    let u = |f: &dyn Fn(&Instance) -> u32| std::array::from_fn(|l| f(&block[l]));
-    let m = |f: &dyn Fn(&Instance) -> bool| M(std::array::from_fn(|l| f(&block[l])));
-    let m3t = |i: &Instance| i.plant.m3 + i.plant.payload;
-    // β = a1 (m2 lc2 + m3 a2) and the constant parts of M, in f64, rounded once.
-    let beta = |i: &Instance| i.plant.a1 * (i.plant.m2 * i.plant.lc2 + m3t(i) * i.plant.a2);
-    let m_c = |i: &Instance| {
-        let p = &i.plant;
-        p.i2 + p.i3 + p.m2 * p.lc2 * p.lc2 + m3t(i) * p.a2 * p.a2
-    };
-    let m_a = |i: &Instance| {
-        let p = &i.plant;
-        p.i1 + p.i2 + p.i3 + p.m1 * p.lc1 * p.lc1 + p.m2 * (p.a1 * p.a1 + p.lc2 * p.lc2) + m3t(i) * (p.a1 * p.a1 + p.a2 * p.a2)
-    };
+    let ps: [Params32; LANES] = std::array::from_fn(|l| Params32::from_instance(&block[l]));
+    let v = |f: &dyn Fn(&Params32) -> f32| V::from_fn(|l| f(&ps[l]));
+    let v3 = |f: &dyn Fn(&Params32) -> [f32; 3]| [0, 1, 2].map(|j| V::from_fn(|l| f(&ps[l])[j]));
+    let u = |f: &dyn Fn(&Params32) -> u32| std::array::from_fn(|l| f(&ps[l]));
+    let m = |f: &dyn Fn(&Params32) -> bool| M(std::array::from_fn(|l| f(&ps[l])));
     Lanes {
-        a1: v(&|i| i.plant.a1),
-        a2: v(&|i| i.plant.a2),
-        m_a: v(&m_a),
-        m_c: v(&m_c),
-        beta: v(&beta),
-        m33: v(&m3t),
-        gravity3: v(&|i| m3t(i) * GRAVITY),
-        friction: v3(&|i, j| i.plant.friction[j]),
-        dist_offset: v3(&|i, j| i.plant.dist_offset[j]),
-        dist_amplitude: v3(&|i, j| i.plant.dist_amplitude[j]),
-        dist_omega: v3(&|i, j| std::f64::consts::TAU * i.plant.dist_freq[j]),
-        mbar: v3(&|i, j| i.gains.mbar[j]),
-        kd: v3(&|i, j| i.gains.kd[j]),
-        k1: v3(&|i, j| i.gains.k1[j]),
-        k2: v3(&|i, j| i.gains.k2[j]),
-        torque_limit: v3(&|i, j| i.gains.torque_limit[j]),
-        alpha: v(&|i| i.gains.alpha),
-        inv_phi: v(&|i| 1.0 / i.gains.phi),
-        sat: m(&|i| Law::from_u32(i.gains.law) == Law::Sat),
-        gravity_nominal: v(&|i| i.gains.m3_nominal * GRAVITY),
-        switching: u(&|i| i.gains.switching),
-        kind: u(&|i| i.fault.kind),
-        joint_mask: u(&|i| i.fault.joint_mask),
-        onset_step: u(&|i| i.fault.onset_step),
-        magnitude: v(&|i| i.fault.magnitude),
-        onset: v(&|i| i.fault.onset),
-        rule: u(&|i| i.detector.rule),
-        h: v(&|i| i.detector.h as Real),
-        arm_step: u(&|i| i.detector.arm_step),
-        lambda: v(&|i| i.detector.lambda),
-        cusum_drift: v(&|i| i.detector.cusum_drift),
-        cusum_threshold: v(&|i| i.detector.cusum_threshold),
-        inv_sigma: [0, 1, 2, 3, 4, 5].map(|c| V::from_fn(|l| (1.0 / block[l].detector.sigma_r[c]) as f32)),
-        noise_sigma: v3(&|i, j| i.noise_sigma[j]),
-        index: u(&|i| i.index),
-        trajectory: u(&|i| i.trajectory),
-        parallel: m(&|i| i.generator == Generator::Parallel as u32),
-        window: u(&|i| i.window.max(1)),
-        start_at_rest: m(&|i| i.start_at_rest != 0),
+        a1: v(&|p| p.a1),
+        a2: v(&|p| p.a2),
+        m_a: v(&|p| p.m_a),
+        m_c: v(&|p| p.m_c),
+        beta: v(&|p| p.beta),
+        m33: v(&|p| p.m33),
+        gravity3: v(&|p| p.gravity3),
+        friction: v3(&|p| p.friction),
+        dist_offset: v3(&|p| p.dist_offset),
+        dist_amplitude: v3(&|p| p.dist_amplitude),
+        dist_omega: v3(&|p| p.dist_omega),
+        mbar: v3(&|p| p.mbar),
+        kd: v3(&|p| p.kd),
+        k1: v3(&|p| p.k1),
+        k2: v3(&|p| p.k2),
+        torque_limit: v3(&|p| p.torque_limit),
+        alpha: v(&|p| p.alpha),
+        inv_phi: v(&|p| p.inv_phi),
+        sat: m(&|p| p.sat != 0),
+        gravity_nominal: v(&|p| p.gravity_nominal),
+        switching: u(&|p| p.switching),
+        kind: u(&|p| p.kind),
+        joint_mask: u(&|p| p.joint_mask),
+        onset_step: u(&|p| p.onset_step),
+        magnitude: v(&|p| p.magnitude),
+        onset: v(&|p| p.onset),
+        rule: u(&|p| p.rule),
+        h: v(&|p| p.h),
+        arm_step: u(&|p| p.arm_step),
+        lambda: v(&|p| p.lambda),
+        cusum_drift: v(&|p| p.cusum_drift),
+        cusum_threshold: v(&|p| p.cusum_threshold),
+        inv_sigma: [0, 1, 2, 3, 4, 5].map(|c| V::from_fn(|l| ps[l].inv_sigma[c])),
+        noise_sigma: v3(&|p| p.noise_sigma),
+        index: u(&|p| p.index),
+        trajectory: u(&|p| p.trajectory),
+        parallel: m(&|p| p.parallel != 0),
+        window: u(&|p| p.window),
+        start_at_rest: m(&|p| p.start_at_rest != 0),
+        disturbed: ps.iter().any(Params32::disturbed),
     }
 }
 
@@ -403,7 +397,7 @@ fn simulate_block(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
     };
     let any_noise = p.noise_sigma.iter().any(|s| s.0.iter().any(|&x| x > 0.0));
     let any_fault_noise = p.kind.iter().any(|&k| k == FaultKind::Noise as u32);
-    let disturbed = p.dist_amplitude.iter().any(|s| s.0.iter().any(|&x| x != 0.0));
+    let disturbed = p.disturbed;
     let any_cusum = p.rule.iter().any(|&r| r == Rule::Cusum as u32);
     let any_parallel = p.parallel.any();
     let g_nom = [V::zero(), V::zero(), p.gravity_nominal];

@@ -101,6 +101,35 @@ pub fn bench_cpu(engine: Engine, n: usize, steps: u32, threads: usize) -> anyhow
     Ok(BenchResult { backend: engine.name(), threads, instances: n, steps, seconds })
 }
 
+/// A GPU measurement with its dispatch configuration and time split.
+pub struct GpuBench {
+    pub instances: usize,
+    pub steps: u32,
+    /// End to end: tables, upload, dispatches, readback, outcomes.
+    pub seconds: f64,
+    pub config: crate::gpu::DispatchConfig,
+    pub timing: crate::gpu::Timing,
+}
+
+impl GpuBench {
+    pub fn instance_steps_per_second(&self) -> f64 {
+        self.instances as f64 * self.steps as f64 / self.seconds
+    }
+}
+
+/// Times the GPU path on the benchmark instances, after one small warm-up
+/// run (pipeline compilation is not counted).
+pub fn bench_gpu(gpu: &crate::gpu::Gpu, n: usize, steps: u32) -> anyhow::Result<GpuBench> {
+    let (warm, warm_ctx) = bench_instances(64, 4);
+    gpu.run(&warm, &warm_ctx, &|_| {})?;
+    let (instances, ctx) = bench_instances(n, steps);
+    let start = Instant::now();
+    let run = gpu.run(&instances, &ctx, &|_| {})?;
+    let seconds = start.elapsed().as_secs_f64();
+    assert_eq!(run.outcomes.len(), n);
+    Ok(GpuBench { instances: n, steps, seconds, config: run.config, timing: run.timing })
+}
+
 /// Floating-point operations of one instance-step of the f32 engine, counted
 /// from its code (sin/cos 25, tanh 20, ln 25 each; see the README):
 /// RK4 3620, two error evaluations 240, the 9-15-6 MLP 780, three noise

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context as _;
 use clap::{Parser, Subcommand, ValueEnum};
 
-use scara_mc::{bench, inspect, mlp, runner, study::Study, training};
+use scara_mc::{bench, gpu, inspect, mlp, runner, study::Study, training};
 
 #[derive(Parser)]
 #[command(name = "scara-mc", version, about = "Monte Carlo studies of fault detection and fault-tolerant control on SCARA arms")]
@@ -16,9 +16,33 @@ struct Cli {
     command: Command,
 }
 
+/// Where `run` simulates.
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum Backend {
+enum RunBackend {
+    /// A hardware GPU when there is one, else the CPU.
+    Auto,
+    /// Any GPU adapter, software ones (llvmpipe) included; fails if none.
+    Gpu,
     Cpu,
+}
+
+impl RunBackend {
+    fn choice(self) -> runner::BackendChoice {
+        match self {
+            RunBackend::Auto => runner::BackendChoice::Auto,
+            RunBackend::Gpu => runner::BackendChoice::Gpu,
+            RunBackend::Cpu => runner::BackendChoice::Cpu,
+        }
+    }
+}
+
+/// What `bench` times.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum BenchBackend {
+    Cpu,
+    Gpu,
+    /// Both, in one run.
+    Both,
 }
 
 /// Working precision of the CPU path.
@@ -55,10 +79,18 @@ enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
-        /// f64 (reference, default) or f32 (lane-batched).
+        /// auto: a hardware GPU when there is one, else the CPU.
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: RunBackend,
+        /// Use the GPU adapter whose name contains NAME (see `scara-mc adapters`).
+        #[arg(long, value_name = "NAME")]
+        adapter: Option<String>,
+        /// Precision of the CPU path: f64 (reference, default) or f32 (lane-batched).
         #[arg(long, value_enum, default_value = "f64")]
         precision: Precision,
     },
+    /// List the GPU adapters wgpu finds, best first.
+    Adapters,
     /// Train the residual generators and the classifier from a training file.
     Train {
         #[arg(long, default_value = "studies/training.toml")]
@@ -69,8 +101,11 @@ enum Command {
     },
     /// Instance-steps per second of the simulation loop.
     Bench {
-        #[arg(long, value_enum, default_value = "cpu")]
-        backend: Backend,
+        #[arg(long, value_enum, default_value = "both")]
+        backend: BenchBackend,
+        /// The GPU adapter whose name contains NAME.
+        #[arg(long, value_name = "NAME")]
+        adapter: Option<String>,
         #[arg(long, default_value_t = 16_384)]
         instances: usize,
         #[arg(long, default_value_t = 1000)]
@@ -78,6 +113,9 @@ enum Command {
         /// Which CPU precisions to time (default both).
         #[arg(long, value_enum)]
         precision: Option<Precision>,
+        /// CPU threads to time with, 0 for all cores (default: 1, then all).
+        #[arg(long)]
+        threads: Option<usize>,
     },
     /// Inverse dynamics of the states in IN.csv (q1..q3, qd1..qd3, qdd1..qdd3).
     Dynamics {
@@ -113,18 +151,18 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Run { study, out, threads, force, quiet, precision } => {
+        Command::Run { study, out, threads, force, quiet, backend, adapter, precision } => {
             let study = Study::load(&study)?;
+            let (backend, line) = runner::Backend::select(backend.choice(), precision.engine(), adapter.as_deref())?;
             eprintln!(
-                "{}: {} cells × {} replicates = {} instances, {} steps each, backend {}",
+                "{}: {} cells × {} replicates = {} instances, {} steps each; {line}",
                 study.name,
                 study.cells.len(),
                 study.replicates,
                 study.instance_count(),
                 study.context.steps,
-                precision.engine().name()
             );
-            let opts = runner::RunOptions { engine: precision.engine(), out: out.clone(), threads, force, progress: !quiet };
+            let opts = runner::RunOptions { backend, out: out.clone(), threads, force, progress: !quiet };
             let report = runner::run_study(&study, &opts)?;
             print!("{}", report.summary_text);
             eprintln!("{} instances in {:.2} s; results in {}", report.instances, report.seconds, out.display());
@@ -152,13 +190,30 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 trained.classifier.validation_accuracy
             );
         }
-        Command::Bench { backend: Backend::Cpu, instances, steps, precision } => {
+        Command::Adapters => {
+            let list = gpu::adapters();
+            if list.is_empty() {
+                println!("no GPU adapter found");
+            }
+            for a in list {
+                let info = a.get_info();
+                println!("{:<40} {:?} {:?} {} {}", info.name, info.backend, info.device_type, info.driver, info.driver_info);
+            }
+        }
+        Command::Bench { backend, adapter, instances, steps, precision, threads } => {
+            if backend != BenchBackend::Cpu {
+                bench_gpu(adapter.as_deref(), instances, steps)?;
+            }
+            if backend == BenchBackend::Gpu {
+                return Ok(());
+            }
             println!("backend   threads  instances  steps   seconds   instance-steps/s");
             let precisions = match precision {
                 Some(p) => vec![p],
                 None => vec![Precision::F64, Precision::F32],
             };
-            for (p, threads) in precisions.iter().flat_map(|&p| [(p, 1), (p, 0)]) {
+            let counts = threads.map_or(vec![1, 0], |t| vec![t]);
+            for (p, threads) in precisions.iter().flat_map(|&p| counts.iter().map(move |&t| (p, t))) {
                 let r = bench::bench_cpu(p.engine(), instances, steps, threads)?;
                 println!(
                     "{:<9} {:>7}  {:>9}  {:>5}  {:>8.3}   {:>16.0}",
@@ -193,5 +248,38 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             eprintln!("{n} rows -> {}", output.display());
         }
     }
+    Ok(())
+}
+
+/// Times the GPU path and prints the adapter, the dispatch configuration,
+/// the time split and the fraction of the adapter's measured FMA rate.
+fn bench_gpu(adapter: Option<&str>, instances: usize, steps: u32) -> anyhow::Result<()> {
+    let g = gpu::Gpu::open(adapter)?;
+    println!("gpu adapter: {} [{}]", g.adapter, g.adapter.driver);
+    let r = bench::bench_gpu(&g, instances, steps)?;
+    let c = &r.config;
+    println!(
+        "gpu       {} instances × {} steps in {:.3} s: {:.0} instance-steps/s",
+        r.instances,
+        r.steps,
+        r.seconds,
+        r.instance_steps_per_second()
+    );
+    println!(
+        "          workgroup {}, {} batch(es) of up to {} instances, {} dispatches of {}–{} steps",
+        c.workgroup, c.batches, c.max_batch, c.dispatches, c.min_steps_per_dispatch, c.max_steps_per_dispatch
+    );
+    let t = &r.timing;
+    let stamps = t.compute_timestamps.map_or("no timestamp queries".to_string(), |s| format!("{s:.3} s by timestamps"));
+    println!("          upload {:.3} s, compute {:.3} s ({stamps}), readback {:.3} s", t.upload, t.compute, t.readback);
+    let gflops = r.instance_steps_per_second() * bench::FLOPS_PER_INSTANCE_STEP / 1e9;
+    let peak = g.fma_peak_gflops()?;
+    println!(
+        "          {:.1} GFLOP/s at {} flops per instance-step; an FMA loop on this adapter reaches {:.1} GFLOP/s: {:.1} %",
+        gflops,
+        bench::FLOPS_PER_INSTANCE_STEP,
+        peak,
+        100.0 * gflops / peak
+    );
     Ok(())
 }

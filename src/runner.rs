@@ -1,12 +1,15 @@
-//! Running a study on the CPU reference path and writing its output folder.
+//! Running a study on a backend (CPU f64, CPU f32 or GPU) and writing its
+//! output folder.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context as _, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::aggregate;
+use crate::gpu::{self, Gpu};
 use crate::sim::{self, Outcome};
 use crate::study::Study;
 
@@ -37,10 +40,68 @@ impl Engine {
     }
 }
 
+/// What advances a study's instances.
+#[derive(Clone)]
+pub enum Backend {
+    Cpu(Engine),
+    Gpu(Arc<Gpu>),
+}
+
+impl Default for Backend {
+    fn default() -> Backend {
+        Backend::Cpu(Engine::default())
+    }
+}
+
+/// The backend a user asks for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BackendChoice {
+    /// A hardware GPU when there is one, else the CPU path.
+    Auto,
+    /// Any adapter wgpu offers (a software one such as llvmpipe included).
+    Gpu,
+    Cpu,
+}
+
+impl Backend {
+    /// Resolves a choice: `cpu` is the CPU `engine`; `gpu` opens the adapter
+    /// named like `adapter` (or the best one) and fails if there is none;
+    /// `auto` takes a hardware GPU when one opens, else the CPU `engine`.
+    /// Also returns a line saying what was chosen and why.
+    pub fn select(choice: BackendChoice, engine: Engine, adapter: Option<&str>) -> anyhow::Result<(Backend, String)> {
+        match choice {
+            BackendChoice::Cpu => Ok((Backend::Cpu(engine), format!("backend {}", engine.name()))),
+            BackendChoice::Gpu => {
+                let g = Gpu::open(adapter)?;
+                let line = format!("backend gpu on {}", g.adapter);
+                Ok((Backend::Gpu(Arc::new(g)), line))
+            }
+            BackendChoice::Auto => match Gpu::open(adapter) {
+                Ok(g) if g.adapter.is_hardware() || adapter.is_some() => {
+                    let line = format!("backend gpu on {} (auto)", g.adapter);
+                    Ok((Backend::Gpu(Arc::new(g)), line))
+                }
+                Ok(g) => Ok((
+                    Backend::Cpu(engine),
+                    format!("backend {} (auto: the only adapter, {}, is a software one)", engine.name(), g.adapter),
+                )),
+                Err(e) => Ok((Backend::Cpu(engine), format!("backend {} (auto: {e})", engine.name()))),
+            },
+        }
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Backend::Cpu(e) => e.name(),
+            Backend::Gpu(_) => "gpu",
+        }
+    }
+}
+
 /// How a run is carried out.
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub struct RunOptions {
-    pub engine: Engine,
+    pub backend: Backend,
     pub out: PathBuf,
     /// Worker threads; 0 means all cores.
     pub threads: usize,
@@ -62,14 +123,21 @@ pub fn thread_pool(threads: usize) -> anyhow::Result<rayon::ThreadPool> {
     Ok(rayon::ThreadPoolBuilder::new().num_threads(threads).build()?)
 }
 
+/// What a simulation reports beside its outcomes.
+#[derive(Default)]
+pub struct SimulationInfo {
+    /// For the GPU: the adapter, the dispatch configuration and the time split.
+    pub gpu: Option<(gpu::AdapterSummary, gpu::DispatchConfig, gpu::Timing)>,
+}
+
 /// Simulates the study's instances, in their order.
 pub fn simulate_study(
     study: &Study,
     instances: &[sim::Instance],
-    engine: Engine,
+    backend: &Backend,
     threads: usize,
     progress: bool,
-) -> anyhow::Result<Vec<Outcome>> {
+) -> anyhow::Result<(Vec<Outcome>, SimulationInfo)> {
     let bar = if progress {
         let b = ProgressBar::new(instances.len() as u64);
         b.set_style(
@@ -81,10 +149,19 @@ pub fn simulate_study(
     } else {
         ProgressBar::hidden()
     };
-    let pool = thread_pool(threads)?;
-    let outcomes = pool.install(|| engine.run(instances, &study.context, &|n| bar.inc(n as u64)));
+    let result = match backend {
+        Backend::Cpu(engine) => {
+            let pool = thread_pool(threads)?;
+            let outcomes = pool.install(|| engine.run(instances, &study.context, &|n| bar.inc(n as u64)));
+            (outcomes, SimulationInfo::default())
+        }
+        Backend::Gpu(g) => {
+            let run = g.run(instances, &study.context, &|n| bar.inc(n as u64))?;
+            (run.outcomes, SimulationInfo { gpu: Some((g.adapter.clone(), run.config, run.timing)) })
+        }
+    };
     bar.finish_and_clear();
-    Ok(outcomes)
+    Ok(result)
 }
 
 fn refuse_existing(out: &Path, force: bool) -> anyhow::Result<()> {
@@ -105,7 +182,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
     let start = Instant::now();
     let instances = study.instances();
-    let outcomes = simulate_study(study, &instances, opts.engine, opts.threads, opts.progress)?;
+    let (outcomes, info) = simulate_study(study, &instances, &opts.backend, opts.threads, opts.progress)?;
     let sim_seconds = start.elapsed().as_secs_f64();
 
     let mut runs = aggregate::runs_frame(study, &instances, &outcomes)?;
@@ -117,18 +194,23 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     crate::io::write_atomic(&opts.out.join("study.toml"), &study_text)?;
     let threads = if opts.threads == 0 { rayon::current_num_threads() } else { opts.threads };
     let steps = instances.len() as f64 * study.context.steps as f64;
-    let meta = serde_json::json!({
+    let mut meta = serde_json::json!({
         "tool": "scara-mc",
         "version": env!("CARGO_PKG_VERSION"),
         "study": study.name,
         "seed": study.seed,
-        "backend": opts.engine.name(),
+        "backend": opts.backend.name(),
         "threads": threads,
         "instances": instances.len(),
         "cells": study.cells.len(),
         "simulation_seconds": sim_seconds,
         "instance_steps_per_second": steps / sim_seconds,
     });
+    if let Some((adapter, config, timing)) = &info.gpu {
+        meta["adapter"] = serde_json::to_value(adapter)?;
+        meta["dispatch"] = serde_json::to_value(config)?;
+        meta["gpu_seconds"] = serde_json::to_value(timing)?;
+    }
     let meta_text = serde_json::to_string_pretty(&meta)? + "\n";
     crate::io::write_atomic(&opts.out.join("run.json"), meta_text.as_bytes())?;
     let diverged = outcomes.iter().filter(|o| o.diverged).count();

@@ -187,10 +187,10 @@ fn f32_engine_agrees_in_the_quiet_regime() {
 /// study the two engines agree on every alarm and to 1e-3 on every error.
 #[test]
 fn a_study_runs_end_to_end_on_the_f32_engine() {
-    use scara_mc::runner::{Engine, RunOptions, run_study};
+    use scara_mc::runner::{Backend, Engine, RunOptions, run_study};
     let study = Study::load(&repo().join("studies/paper_variants.toml")).unwrap();
     let dir = crate::scratch("f32_run");
-    let opts = RunOptions { engine: Engine::CpuF32, out: dir.clone(), threads: 2, force: false, progress: false };
+    let opts = RunOptions { backend: Backend::Cpu(Engine::CpuF32), out: dir.clone(), threads: 2, force: false, progress: false };
     run_study(&study, &opts).unwrap();
     let meta = std::fs::read_to_string(dir.join("run.json")).unwrap();
     assert!(meta.contains("\"backend\": \"cpu-f32\""), "{meta}");

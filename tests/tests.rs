@@ -3,6 +3,7 @@
 mod cli;
 mod closed_loop;
 mod detector;
+mod gpu;
 mod model;
 mod parity;
 mod rng;

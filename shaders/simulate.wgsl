@@ -1,0 +1,710 @@
+// One invocation advances one instance through control steps
+// [g.step_begin, g.step_end) of MODEL.md §1–8, in f32.
+//
+// This is the mirror of the f32 CPU engine (src/batch.rs): the same
+// deviation-state form (δq = q − q_ref, every reference difference taken in
+// f64 on the host), the same operations in the same order, the polynomial
+// sin/cos/tanh/ln of src/simd.rs and the 32-bit Philox of src/rng.rs. The
+// structs are src/layout.rs, field for field (a test holds the offsets).
+//
+// The MLP weights are copied once per workgroup into workgroup memory; the
+// layer sizes are pipeline-overridable constants.
+
+override WORKGROUP: u32 = 64u;
+// The predictor: INPUTS (q_m, q̇_m, τ) → HIDDEN tanh units → OUTPUTS (q, q̇).
+override INPUTS: u32 = 9u;
+override HIDDEN: u32 = 15u;
+override OUTPUTS: u32 = 6u;
+// true: the net predicts the increment (q, q̇)_{k+1} − (q, q̇)_k.
+override INCREMENT: bool = false;
+// The classifier: 6 normalised residuals → CLS_HIDDEN → 4 scores.
+override CLS_HIDDEN: u32 = 15u;
+// Capacity of the private input and output vectors (the spec fixes 9 and 6).
+const MAX_IN: u32 = 9u;
+const MAX_OUT: u32 = 6u;
+
+// Words of one net in the weights buffer: w1, b1, w2, b2, in_mean,
+// in_inv_std, out_mean, out_std.
+override PRED_WORDS: u32 = HIDDEN * INPUTS + HIDDEN + OUTPUTS * HIDDEN + OUTPUTS + 2u * INPUTS + 2u * OUTPUTS;
+override CLS_WORDS: u32 = CLS_HIDDEN * 6u + CLS_HIDDEN + 4u * CLS_HIDDEN + 4u + 2u * 6u + 2u * 4u;
+override WEIGHT_WORDS: u32 = PRED_WORDS + CLS_WORDS;
+
+const NO_STEP: u32 = 0xffffffffu;
+// FaultKind, Rule, SwitchRule (src/faults.rs, src/detector.rs, src/controller.rs).
+const FAULT_NONE: u32 = 0u;
+const FAULT_BIAS: u32 = 1u;
+const FAULT_DRIFT: u32 = 2u;
+const FAULT_STUCK: u32 = 3u;
+const FAULT_NOISE: u32 = 4u;
+const FAULT_LOE: u32 = 5u;
+const RULE_THRESHOLD: u32 = 0u;
+const RULE_CLASSIFIER: u32 = 1u;
+const RULE_CUSUM: u32 = 2u;
+const SWITCH_DETECTOR: u32 = 0u;
+const SWITCH_TRACKING: u32 = 1u;
+const SWITCH_EITHER: u32 = 2u;
+// Random-number channels (src/rng.rs).
+const CH_MEAS_NOISE: u32 = 0u;
+const CH_FAULT_NOISE: u32 = 3u;
+// True error beyond which an instance has diverged (src/sim.rs).
+const DIVERGENCE_LIMIT: f32 = 1.0;
+
+struct Params {
+    a1: f32,
+    a2: f32,
+    m_a: f32,
+    m_c: f32,
+    beta: f32,
+    m33: f32,
+    gravity3: f32,
+    gravity_nominal: f32,
+    friction: array<f32, 3>,
+    dist_offset: array<f32, 3>,
+    dist_amplitude: array<f32, 3>,
+    dist_omega: array<f32, 3>,
+    mbar: array<f32, 3>,
+    kd: array<f32, 3>,
+    k1: array<f32, 3>,
+    k2: array<f32, 3>,
+    torque_limit: array<f32, 3>,
+    alpha: f32,
+    inv_phi: f32,
+    magnitude: f32,
+    onset: f32,
+    h: f32,
+    lambda: f32,
+    cusum_drift: f32,
+    cusum_threshold: f32,
+    inv_sigma: array<f32, 6>,
+    noise_sigma: array<f32, 3>,
+    sat: u32,
+    switching: u32,
+    kind: u32,
+    joint_mask: u32,
+    onset_step: u32,
+    rule: u32,
+    arm_step: u32,
+    index: u32,
+    trajectory: u32,
+    parallel: u32,
+    window: u32,
+    start_at_rest: u32,
+}
+
+struct State {
+    dq: array<f32, 3>,
+    dqd: array<f32, 3>,
+    tau_prev: array<f32, 3>,
+    dqm_prev: array<f32, 3>,
+    dqm_prev2: array<f32, 3>,
+    frozen: array<f32, 3>,
+    dpred: array<f32, 6>,
+    counts: array<f32, 6>,
+    cusum: array<f32, 6>,
+    pre_sq: array<f32, 4>,
+    post_sq: array<f32, 4>,
+    post_max: array<f32, 4>,
+    meas_sq: array<f32, 4>,
+    tau_sq: array<f32, 3>,
+    tau_peak: array<f32, 3>,
+    tau_tv: array<f32, 3>,
+    pre_n: f32,
+    post_n: f32,
+    exposure: f32,
+    frozen_step: u32,
+    switched: u32,
+    alarm_step: u32,
+    alarm_joint: u32,
+    switch_step: u32,
+    diverged_step: u32,
+    alive: u32,
+    _pad: u32,
+}
+
+struct StepRow {
+    q_hi: array<f32, 3>,
+    q_lo: array<f32, 3>,
+    qd: array<f32, 3>,
+    qdd: array<f32, 3>,
+    vel_corr: array<f32, 3>,
+    acc_corr: array<f32, 3>,
+    inc: array<f32, 6>,
+}
+
+struct Globals {
+    seed_lo: u32,
+    seed_hi: u32,
+    ts: f32,
+    steps: u32,
+    substeps: u32,
+    fine_rows: u32,
+    count: u32,
+    step_begin: u32,
+    step_end: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+@group(0) @binding(0) var<uniform> g: Globals;
+@group(0) @binding(1) var<storage, read> params: array<Params>;
+@group(0) @binding(2) var<storage, read_write> states: array<State>;
+@group(0) @binding(3) var<storage, read> step_rows: array<StepRow>;
+// (q, q̇, q̈)_ref at every RK4 stage time, 9 floats per row.
+@group(0) @binding(4) var<storage, read> fine: array<f32>;
+// The predictor's words, then the classifier's.
+@group(0) @binding(5) var<storage, read> weights: array<f32>;
+
+var<workgroup> wmem: array<f32, WEIGHT_WORDS>;
+
+fn v3(a: array<f32, 3>) -> vec3<f32> {
+    return vec3<f32>(a[0], a[1], a[2]);
+}
+
+fn a3(v: vec3<f32>) -> array<f32, 3> {
+    return array<f32, 3>(v.x, v.y, v.z);
+}
+
+fn finite(x: f32) -> bool {
+    // By the bits: a compiler may fold x == x away.
+    return (bitcast<u32>(x) & 0x7f800000u) != 0x7f800000u;
+}
+
+// ---- Philox4x32-10 in 32-bit integer operations (src/rng.rs) ----
+
+// (hi, lo) of the 64-bit product, from 16-bit halves.
+fn mulhilo(a: u32, b: u32) -> vec2<u32> {
+    let a_lo = a & 0xffffu;
+    let a_hi = a >> 16u;
+    let b_lo = b & 0xffffu;
+    let b_hi = b >> 16u;
+    let ll = a_lo * b_lo;
+    let lh = a_lo * b_hi;
+    let hl = a_hi * b_lo;
+    let hh = a_hi * b_hi;
+    let mid = (ll >> 16u) + (lh & 0xffffu) + (hl & 0xffffu);
+    let lo = (mid << 16u) | (ll & 0xffffu);
+    let hi = hh + (lh >> 16u) + (hl >> 16u) + (mid >> 16u);
+    return vec2<u32>(hi, lo);
+}
+
+// Words 0 and 1 of Philox4x32-10 at counter (instance, step, channel, 0).
+fn philox(instance: u32, step: u32, channel: u32) -> vec2<u32> {
+    var c0 = instance;
+    var c1 = step;
+    var c2 = channel;
+    var c3 = 0u;
+    var k0 = g.seed_lo;
+    var k1 = g.seed_hi;
+    for (var round = 0u; round < 10u; round++) {
+        if round > 0u {
+            k0 = k0 + 0x9e3779b9u;
+            k1 = k1 + 0xbb67ae85u;
+        }
+        let p0 = mulhilo(0xd2511f53u, c0);
+        let p1 = mulhilo(0xcd9e8d57u, c2);
+        let n0 = p1.x ^ c1 ^ k0;
+        let n2 = p0.x ^ c3 ^ k1;
+        c0 = n0;
+        c1 = p1.y;
+        c2 = n2;
+        c3 = p0.y;
+    }
+    return vec2<u32>(c0, c1);
+}
+
+// ---- Polynomial math (src/simd.rs), same coefficients, same order ----
+
+const PIO2_1: f32 = 1.5703125;
+const PIO2_2: f32 = 4.837513e-4;
+const PIO2_3: f32 = 7.54979e-8;
+const TWO_OVER_PI: f32 = 0.63661977236758134308;
+const TAU: f32 = 6.28318530717958647693;
+
+// (sin x, cos x).
+fn sin_cos(x: f32) -> vec2<f32> {
+    let j = round(x * TWO_OVER_PI);
+    let r = ((x - j * PIO2_1) - j * PIO2_2) - j * PIO2_3;
+    let z = r * r;
+    let s = r + r * z * (-1.6666655e-1 + z * (8.332161e-3 + z * -1.9515296e-4));
+    let c = 1.0 - 0.5 * z + z * z * (4.1666646e-2 + z * (-1.3887316e-3 + z * 2.4433157e-5));
+    let q = i32(j);
+    let swap = (q & 1) != 0;
+    let a = select(s, c, swap);
+    let b = select(c, s, swap);
+    let sn = bitcast<f32>(bitcast<u32>(a) ^ (u32(q & 2) << 30u));
+    let cs = bitcast<f32>(bitcast<u32>(b) ^ (u32((q + 1) & 2) << 30u));
+    return vec2<f32>(sn, cs);
+}
+
+fn exp1(x_in: f32) -> f32 {
+    let x = clamp(x_in, -87.0, 88.0);
+    let n = round(x * 1.44269504088896340736);
+    let r = (x - n * 0.6933594) - n * -2.1219444e-4;
+    let p = ((((((1.9875691e-4 * r + 1.3981999e-3) * r + 8.333452e-3) * r + 4.1665796e-2) * r
+        + 1.6666665e-1)
+        * r
+        + 5.0000001e-1)
+        * r)
+        * r
+        + r
+        + 1.0;
+    return p * bitcast<f32>(u32(i32(n) + 127) << 23u);
+}
+
+fn tanh1(x: f32) -> f32 {
+    let a = abs(x);
+    let z = x * x;
+    let small = ((((-5.7049887e-3 * z + 2.0639089e-2) * z - 5.3739716e-2) * z + 1.3331442e-1) * z
+        - 3.3333282e-1)
+        * z
+        * x
+        + x;
+    let big0 = 1.0 - 2.0 / (exp1(2.0 * min(a, 9.0)) + 1.0);
+    let big = bitcast<f32>(bitcast<u32>(big0) | (bitcast<u32>(x) & 0x80000000u));
+    return select(big, small, a < 0.625);
+}
+
+fn ln1(x: f32) -> f32 {
+    let bits = bitcast<u32>(x);
+    let e0 = i32((bits >> 23u) & 0xffu) - 126;
+    let m0 = bitcast<f32>((bits & 0x807fffffu) | 0x3f000000u);
+    let low = m0 < 0.70710678118654752440;
+    let e = select(e0, e0 - 1, low);
+    let m = select(m0 - 1.0, m0 + m0 - 1.0, low);
+    let z = m * m;
+    let p = ((((((((7.0376836e-2 * m - 1.151461e-1) * m + 1.1676999e-1) * m - 1.2420141e-1) * m
+        + 1.4249323e-1)
+        * m
+        - 1.6668058e-1)
+        * m
+        + 2.0000714e-1)
+        * m
+        - 2.4999994e-1)
+        * m
+        + 3.333333e-1)
+        * m
+        * z;
+    let ef = f32(e);
+    let y = p + ef * -2.1219444e-4 - 0.5 * z;
+    return m + y + ef * 0.6933594;
+}
+
+// A standard normal number: Box–Muller's cosine branch, u = (x + ½) / 2³².
+fn normal(instance: u32, step: u32, channel: u32) -> f32 {
+    let w = philox(instance, step, channel);
+    let scale = 1.0 / 4294967296.0;
+    let u1 = (f32(w.x) + 0.5) * scale;
+    let u2 = (f32(w.y) + 0.5) * scale;
+    let c = sin_cos(TAU * u2).y;
+    return sqrt(-2.0 * ln1(u1)) * c;
+}
+
+// ---- The MLPs, from workgroup memory ----
+
+// Raw inputs x → de-normalised outputs, for the net at word `base` with
+// n_in inputs, n_hid tanh units and n_out outputs. The second layer is
+// accumulated while the hidden units are formed, in the same order of
+// additions as a layer-by-layer pass.
+fn forward(base: u32, n_in: u32, n_hid: u32, n_out: u32, x: array<f32, MAX_IN>) -> array<f32, MAX_OUT> {
+    let w1 = base;
+    let b1 = w1 + n_hid * n_in;
+    let w2 = b1 + n_hid;
+    let b2 = w2 + n_out * n_hid;
+    let in_mean = b2 + n_out;
+    let in_inv_std = in_mean + n_in;
+    let out_mean = in_inv_std + n_in;
+    let out_std = out_mean + n_out;
+    var xn: array<f32, MAX_IN>;
+    for (var i = 0u; i < n_in; i++) {
+        xn[i] = (x[i] - wmem[in_mean + i]) * wmem[in_inv_std + i];
+    }
+    var acc: array<f32, MAX_OUT>;
+    for (var o = 0u; o < n_out; o++) {
+        acc[o] = wmem[b2 + o];
+    }
+    for (var j = 0u; j < n_hid; j++) {
+        var a = wmem[b1 + j];
+        for (var i = 0u; i < n_in; i++) {
+            a = a + xn[i] * wmem[w1 + j * n_in + i];
+        }
+        let hj = tanh1(a);
+        for (var o = 0u; o < n_out; o++) {
+            acc[o] = acc[o] + hj * wmem[w2 + o * n_hid + j];
+        }
+    }
+    var out: array<f32, MAX_OUT>;
+    for (var o = 0u; o < n_out; o++) {
+        out[o] = acc[o] * wmem[out_std + o] + wmem[out_mean + o];
+    }
+    return out;
+}
+
+// ---- Plant ----
+
+// |q_ref − q| per joint and |FK(q_ref) − FK(q)| for q = q_ref + d, with
+// cos(a + d) − cos a = −2 sin(a + d/2) sin(d/2) and its sine twin.
+fn errors(p: Params, q_ref: vec3<f32>, d: vec3<f32>) -> vec4<f32> {
+    let d12 = d.x + d.y;
+    let sc1m = sin_cos(q_ref.x + d.x * 0.5);
+    let sc12m = sin_cos(q_ref.x + q_ref.y + d12 * 0.5);
+    let sh1 = sin_cos(d.x * 0.5).x;
+    let sh12 = sin_cos(d12 * 0.5).x;
+    let dx = (p.a1 * sc1m.x * sh1 + p.a2 * sc12m.x * sh12) * -2.0;
+    let dy = (p.a1 * sc1m.y * sh1 + p.a2 * sc12m.y * sh12) * 2.0;
+    let dz = d.z;
+    return vec4<f32>(abs(d.x), abs(d.y), abs(d.z), sqrt(dx * dx + dy * dy + dz * dz));
+}
+
+// q̈ from the equation of motion, in the order of src/batch.rs.
+fn accel(p: Params, q: vec3<f32>, qd: vec3<f32>, tau: vec3<f32>, t: f32, disturbed: bool) -> vec3<f32> {
+    let sc2 = sin_cos(q.y);
+    let m11 = p.m_a + p.beta * sc2.y * 2.0;
+    let m12 = p.m_c + p.beta * sc2.y;
+    let m22 = p.m_c;
+    let bs2 = p.beta * sc2.x;
+    let cor = vec3<f32>(-bs2 * (qd.x * qd.y * 2.0 + qd.y * qd.y), bs2 * qd.x * qd.x, 0.0);
+    let grav = vec3<f32>(0.0, 0.0, p.gravity3);
+    var r: vec3<f32>;
+    for (var j = 0u; j < 3u; j++) {
+        var bias = cor[j] + grav[j] + p.friction[j] * qd[j];
+        if disturbed {
+            let s = sin_cos(p.dist_omega[j] * t).x;
+            bias = bias + (p.dist_offset[j] + p.dist_amplitude[j] * s);
+        }
+        r[j] = tau[j] - bias;
+    }
+    let det = m11 * m22 - m12 * m12;
+    return vec3<f32>((m22 * r.x - m12 * r.y) / det, (m11 * r.y - m12 * r.x) / det, r.z / p.m33);
+}
+
+fn fine_row(tr: u32, row: u32) -> array<f32, 9> {
+    let b = (tr * g.fine_rows + row) * 9u;
+    return array<f32, 9>(fine[b], fine[b + 1u], fine[b + 2u], fine[b + 3u], fine[b + 4u], fine[b + 5u],
+        fine[b + 6u], fine[b + 7u], fine[b + 8u]);
+}
+
+// δq̈ for one RK4 stage, `r` the reference (q, q̇, q̈) at the stage time.
+fn deviation_accel(p: Params, r: array<f32, 9>, dq: vec3<f32>, dqd: vec3<f32>, tau: vec3<f32>, time: f32, disturbed: bool) -> vec3<f32> {
+    let q = vec3<f32>(r[0] + dq.x, r[1] + dq.y, r[2] + dq.z);
+    let qd = vec3<f32>(r[3] + dqd.x, r[4] + dqd.y, r[5] + dqd.z);
+    let a = accel(p, q, qd, tau, time, disturbed);
+    return vec3<f32>(a.x - r[6], a.y - r[7], a.z - r[8]);
+}
+
+fn hits(p: Params, j: u32) -> bool {
+    return (p.joint_mask & (1u << j)) != 0u;
+}
+
+@compute @workgroup_size(WORKGROUP)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    for (var i = lid; i < WEIGHT_WORDS; i += WORKGROUP) {
+        wmem[i] = weights[i];
+    }
+    workgroupBarrier();
+    let n = gid.x;
+    if n >= g.count {
+        return;
+    }
+    let p = params[n];
+    let tr = p.trajectory;
+    let ts = g.ts;
+    let row0 = tr * g.steps;
+    var s: State;
+    if g.step_begin == 0u {
+        let qd0 = v3(step_rows[row0].qd);
+        let dqd0 = select(vec3<f32>(0.0), -qd0, p.start_at_rest != 0u);
+        s.dqd = a3(dqd0);
+        s.frozen_step = NO_STEP;
+        s.alarm_step = NO_STEP;
+        s.switch_step = NO_STEP;
+        s.diverged_step = NO_STEP;
+        s.alive = 1u;
+    } else {
+        s = states[n];
+    }
+    if s.alive == 0u {
+        states[n] = s;
+        return;
+    }
+
+    var dq = v3(s.dq);
+    var dqd = v3(s.dqd);
+    var tau_prev = v3(s.tau_prev);
+    var dqm_prev = v3(s.dqm_prev);
+    var dqm_prev2 = v3(s.dqm_prev2);
+    var frozen = v3(s.frozen);
+    var dpred = s.dpred;
+    var counts = s.counts;
+    var cusum = s.cusum;
+    var pre_sq = vec4<f32>(s.pre_sq[0], s.pre_sq[1], s.pre_sq[2], s.pre_sq[3]);
+    var post_sq = vec4<f32>(s.post_sq[0], s.post_sq[1], s.post_sq[2], s.post_sq[3]);
+    var post_max = vec4<f32>(s.post_max[0], s.post_max[1], s.post_max[2], s.post_max[3]);
+    var meas_sq = vec4<f32>(s.meas_sq[0], s.meas_sq[1], s.meas_sq[2], s.meas_sq[3]);
+    var tau_sq = v3(s.tau_sq);
+    var tau_peak = v3(s.tau_peak);
+    var tau_tv = v3(s.tau_tv);
+
+    let noisy = p.noise_sigma[0] != 0.0 || p.noise_sigma[1] != 0.0 || p.noise_sigma[2] != 0.0;
+    var disturbed = false;
+    for (var j = 0u; j < 3u; j++) {
+        disturbed = disturbed || p.dist_amplitude[j] != 0.0 || p.dist_offset[j] != 0.0;
+    }
+    let g_nom = vec3<f32>(0.0, 0.0, p.gravity_nominal);
+    let fault_free_end = select(p.onset_step, NO_STEP, p.kind == FAULT_NONE);
+    let per_step = 2u * g.substeps;
+    let hstep = ts / f32(g.substeps);
+    let one = vec4<f32>(1.0);
+
+    let end = min(g.step_end, g.steps);
+    for (var k = g.step_begin; k < end; k++) {
+        let t = f32(k) * ts;
+        let row = step_rows[row0 + k];
+        let rq = v3(row.q_hi);
+        let rqd = v3(row.qd);
+        let rqdd = v3(row.qdd);
+
+        // 1. Divergence, then the true-error windows.
+        let err = errors(p, rq, dq);
+        var ok = true;
+        for (var j = 0u; j < 3u; j++) {
+            ok = ok && finite(dq[j]) && finite(dqd[j]) && err[j] <= DIVERGENCE_LIMIT;
+        }
+        if !ok {
+            s.diverged_step = k;
+            s.alive = 0u;
+            break;
+        }
+        let in_pre = k >= p.arm_step && k < p.onset_step;
+        let in_post = k >= p.onset_step;
+        if in_pre {
+            s.pre_n = s.pre_n + 1.0;
+            pre_sq = pre_sq + err * err;
+        }
+        if in_post {
+            s.post_n = s.post_n + 1.0;
+            post_sq = post_sq + err * err;
+            post_max = max(post_max, err);
+        }
+
+        // 2. Measurement as δq_m = q_m − q_ref,k: noise, sensor fault,
+        //    backward-difference velocity.
+        let fault_on = p.kind != FAULT_NONE && k >= p.onset_step;
+        var dqm = dq;
+        for (var j = 0u; j < 3u; j++) {
+            if noisy {
+                dqm[j] = dqm[j] + p.noise_sigma[j] * normal(p.index, k, CH_MEAS_NOISE + j);
+            }
+            if fault_on && hits(p, j) {
+                if p.kind == FAULT_BIAS {
+                    dqm[j] = dqm[j] + p.magnitude;
+                } else if p.kind == FAULT_DRIFT {
+                    dqm[j] = dqm[j] + p.magnitude * (t - p.onset);
+                } else if p.kind == FAULT_NOISE {
+                    dqm[j] = dqm[j] + p.magnitude * normal(p.index, k, CH_FAULT_NOISE + j);
+                }
+            }
+        }
+        if fault_on && p.kind == FAULT_STUCK {
+            if s.frozen_step == NO_STEP {
+                // Frozen at q_m,k_f−1; with k_f = 0 at the fault-free q_m,0.
+                if k == 0u {
+                    frozen = dqm;
+                    s.frozen_step = 0u;
+                } else {
+                    frozen = dqm_prev;
+                    s.frozen_step = k - 1u;
+                }
+            }
+            let rf = step_rows[row0 + s.frozen_step];
+            for (var j = 0u; j < 3u; j++) {
+                if hits(p, j) {
+                    let shift = (rf.q_hi[j] - row.q_hi[j]) + (rf.q_lo[j] - row.q_lo[j]);
+                    dqm[j] = frozen[j] + shift;
+                }
+            }
+        }
+        var dqdm = dqd;
+        if k > 0u {
+            dqdm = (dqm - dqm_prev) / ts - v3(row.vel_corr);
+        }
+        let dmeasured = array<f32, 6>(dqm.x, dqm.y, dqm.z, dqdm.x, dqdm.y, dqdm.z);
+
+        // 3–4. Residual and decision rule.
+        let watching = k >= 1u && k >= p.arm_step && s.alarm_step == NO_STEP;
+        var fired = 0u;
+        if watching {
+            var z: array<f32, 6>;
+            for (var c = 0u; c < 6u; c++) {
+                z[c] = (dmeasured[c] - dpred[c]) * p.inv_sigma[c];
+            }
+            if p.rule == RULE_THRESHOLD {
+                for (var c = 0u; c < 6u; c++) {
+                    counts[c] = select(0.0, counts[c] + 1.0, abs(z[c]) > p.lambda);
+                    if fired == 0u && counts[c] >= p.h {
+                        fired = c % 3u + 1u;
+                    }
+                }
+            } else if p.rule == RULE_CUSUM {
+                for (var c = 0u; c < 6u; c++) {
+                    cusum[c] = max(cusum[c] + abs(z[c]) - p.cusum_drift, 0.0);
+                    if fired == 0u && cusum[c] > p.cusum_threshold {
+                        fired = c % 3u + 1u;
+                    }
+                }
+            } else if p.rule == RULE_CLASSIFIER {
+                var zin: array<f32, MAX_IN>;
+                for (var c = 0u; c < 6u; c++) {
+                    zin[c] = z[c];
+                }
+                let scores = forward(PRED_WORDS, 6u, CLS_HIDDEN, 4u, zin);
+                var best = 0u;
+                for (var c = 1u; c < 4u; c++) {
+                    if scores[c] > scores[best] {
+                        best = c;
+                    }
+                }
+                for (var c = 1u; c < 4u; c++) {
+                    let m = select(0.0, counts[c] + 1.0, best == c);
+                    counts[c] = m;
+                    if fired == 0u && m >= p.h {
+                        fired = c;
+                    }
+                }
+            }
+        }
+        if fired != 0u {
+            s.alarm_step = k;
+            s.alarm_joint = fired;
+        }
+        if watching && k < fault_free_end {
+            s.exposure = s.exposure + 1.0;
+        }
+
+        // 5–6. Switching and the TDC (e = −δq_m, ė = −δq̇_m).
+        let alpha = vec3<f32>(p.alpha);
+        let tracking = any(abs(dqm) > alpha);
+        let alarm = fired != 0u;
+        var switch_now = false;
+        if p.switching == SWITCH_DETECTOR {
+            switch_now = alarm;
+        } else if p.switching == SWITCH_TRACKING {
+            switch_now = tracking;
+        } else if p.switching == SWITCH_EITHER {
+            switch_now = alarm || tracking;
+        }
+        if switch_now && s.switch_step == NO_STEP {
+            s.switch_step = k;
+        }
+        if switch_now {
+            s.switched = 1u;
+        }
+        let acc_corr = v3(row.acc_corr);
+        var tau: vec3<f32>;
+        for (var j = 0u; j < 3u; j++) {
+            let gain = select(p.k1[j], p.k2[j], s.switched != 0u);
+            let e = -dqm[j];
+            let ed = -dqdm[j];
+            let sv = ed + p.kd[j] * e;
+            let sgn = select(-1.0, 1.0, sv >= 0.0);
+            let sat = min(max(sv * p.inv_phi, -1.0), 1.0);
+            let sw = select(sgn, sat, p.sat != 0u);
+            let desired = rqdd[j] + p.kd[j] * ed + gain * sw;
+            var base: f32;
+            if k < 2u {
+                base = g_nom[j];
+            } else {
+                let qdd_est = (dqm[j] - dqm_prev[j] * 2.0 + dqm_prev2[j]) / (ts * ts) + acc_corr[j];
+                base = tau_prev[j] - p.mbar[j] * qdd_est;
+            }
+            let lim = p.torque_limit[j];
+            tau[j] = min(max(base + p.mbar[j] * desired, -lim), lim);
+        }
+        tau_sq = tau_sq + tau * tau;
+        tau_peak = max(tau_peak, abs(tau));
+        if k >= 1u {
+            tau_tv = tau_tv + abs(tau - tau_prev);
+        }
+        if in_post {
+            let merr = errors(p, rq, dqm);
+            meas_sq = meas_sq + merr * merr;
+        }
+
+        // 7. Prediction for k + 1, kept relative to the reference at k + 1.
+        var dstate = dmeasured;
+        if p.parallel != 0u && k >= 1u && k % p.window != 0u {
+            dstate = dpred;
+        }
+        let refs6 = array<f32, 6>(rq.x, rq.y, rq.z, rqd.x, rqd.y, rqd.z);
+        var x: array<f32, MAX_IN>;
+        for (var i = 0u; i < 6u; i++) {
+            x[i] = refs6[i] + dstate[i];
+        }
+        x[6] = tau.x;
+        x[7] = tau.y;
+        x[8] = tau.z;
+        let y = forward(0u, INPUTS, HIDDEN, OUTPUTS, x);
+        for (var c = 0u; c < 6u; c++) {
+            if INCREMENT {
+                dpred[c] = dstate[c] + y[c] - row.inc[c];
+            } else {
+                let below = select(0.0, row.q_lo[c % 3u], c < 3u);
+                dpred[c] = ((y[c] - refs6[c]) - below) - row.inc[c];
+            }
+        }
+
+        // 8. Actuator fault, then RK4 on the deviation with the torque held.
+        var applied = tau;
+        if fault_on && p.kind == FAULT_LOE {
+            for (var j = 0u; j < 3u; j++) {
+                if hits(p, j) {
+                    applied[j] = tau[j] * (1.0 - p.magnitude);
+                }
+            }
+        }
+        let half = 0.5 * hstep;
+        let sixth = hstep / 6.0;
+        for (var i = 0u; i < g.substeps; i++) {
+            let fr = k * per_step + 2u * i;
+            let r0 = fine_row(tr, fr);
+            let r1 = fine_row(tr, fr + 1u);
+            let r2 = fine_row(tr, fr + 2u);
+            let t0 = t + f32(i) * hstep;
+            let q = dq;
+            let qd = dqd;
+            let k1 = deviation_accel(p, r0, q, qd, applied, t0, disturbed);
+            let q2 = q + qd * half;
+            let qd2 = qd + k1 * half;
+            let k2 = deviation_accel(p, r1, q2, qd2, applied, t0 + half, disturbed);
+            let q3 = q + qd2 * half;
+            let qd3 = qd + k2 * half;
+            let k3 = deviation_accel(p, r1, q3, qd3, applied, t0 + half, disturbed);
+            let q4 = q + qd3 * hstep;
+            let qd4 = qd + k3 * hstep;
+            let k4 = deviation_accel(p, r2, q4, qd4, applied, t0 + hstep, disturbed);
+            dq = q + (qd + qd2 * 2.0 + qd3 * 2.0 + qd4) * sixth;
+            dqd = qd + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * sixth;
+        }
+        tau_prev = tau;
+        dqm_prev2 = dqm_prev;
+        dqm_prev = dqm;
+    }
+
+    s.dq = a3(dq);
+    s.dqd = a3(dqd);
+    s.tau_prev = a3(tau_prev);
+    s.dqm_prev = a3(dqm_prev);
+    s.dqm_prev2 = a3(dqm_prev2);
+    s.frozen = a3(frozen);
+    s.dpred = dpred;
+    s.counts = counts;
+    s.cusum = cusum;
+    s.pre_sq = array<f32, 4>(pre_sq.x, pre_sq.y, pre_sq.z, pre_sq.w);
+    s.post_sq = array<f32, 4>(post_sq.x, post_sq.y, post_sq.z, post_sq.w);
+    s.post_max = array<f32, 4>(post_max.x, post_max.y, post_max.z, post_max.w);
+    s.meas_sq = array<f32, 4>(meas_sq.x, meas_sq.y, meas_sq.z, meas_sq.w);
+    s.tau_sq = a3(tau_sq);
+    s.tau_peak = a3(tau_peak);
+    s.tau_tv = a3(tau_tv);
+    states[n] = s;
+}

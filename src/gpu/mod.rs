@@ -1,0 +1,613 @@
+//! The GPU path: `shaders/simulate.wgsl` advances every instance of a batch
+//! in parallel through wgpu (Vulkan, Metal, DX12), a chunk of control steps
+//! per dispatch, and only the per-instance accumulators come back.
+//!
+//! Instances are grouped by (predictor, classifier), because a workgroup
+//! holds one set of weights, and each group is cut into batches that fit the
+//! adapter's buffer limits and its 65,535 workgroups per dimension. Results
+//! do not depend on the batching: every instance's numbers are its own
+//! (no atomics, no reductions across invocations).
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use bytemuck::Zeroable;
+use wgpu::util::DeviceExt;
+
+use crate::Real;
+use crate::batch::{Mlp32, Track32};
+use crate::detector::Alarm;
+use crate::layout::{Globals32, NO_STEP, Params32, State32, StepRow32};
+use crate::mlp::Target;
+use crate::sim::{Accumulated, Context, Instance, NO_CLASSIFIER, Outcome, Window, finish};
+
+/// The shader source, compiled into the binary.
+pub const SHADER: &str = include_str!("../../shaders/simulate.wgsl");
+
+/// Invocations per workgroup (the shader's `WORKGROUP` override).
+pub const WORKGROUP: u32 = 64;
+
+/// Why the GPU path could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    #[error("no GPU adapter found (wgpu saw none on Vulkan, Metal, DX12 or GL); install a driver (e.g. Debian's mesa-vulkan-drivers) or use --backend cpu")]
+    NoAdapter,
+    #[error("no adapter named like `{wanted}`; adapters found: {available}")]
+    NoSuchAdapter { wanted: String, available: String },
+    #[error("requesting a device from {adapter}: {source}")]
+    Device { adapter: String, source: wgpu::RequestDeviceError },
+    #[error("the GPU path needs a predictor with 9 inputs and 6 outputs and a classifier with 6 inputs and 4 outputs; got {0}")]
+    Shape(String),
+    #[error("reading results back from the GPU: {0}")]
+    Readback(String),
+    #[error("the GPU reported an error: {0}")]
+    Validation(String),
+}
+
+/// What a run records about the adapter.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct AdapterSummary {
+    pub name: String,
+    pub backend: String,
+    pub device_type: String,
+    pub driver: String,
+}
+
+impl AdapterSummary {
+    fn of(info: &wgpu::AdapterInfo) -> AdapterSummary {
+        let driver = format!("{} {}", info.driver, info.driver_info).trim().to_string();
+        AdapterSummary {
+            name: info.name.clone(),
+            backend: format!("{:?}", info.backend),
+            device_type: format!("{:?}", info.device_type),
+            driver,
+        }
+    }
+
+    /// A hardware GPU (not a software rasterizer such as llvmpipe).
+    pub fn is_hardware(&self) -> bool {
+        matches!(self.device_type.as_str(), "DiscreteGpu" | "IntegratedGpu" | "VirtualGpu")
+    }
+}
+
+impl std::fmt::Display for AdapterSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} ({}, {})", self.name, self.backend, self.device_type)
+    }
+}
+
+/// Every adapter wgpu finds, best first: hardware before software, then
+/// Vulkan/Metal/DX12 before GL.
+pub fn adapters() -> Vec<wgpu::Adapter> {
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
+    let mut list = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+    list.retain(|a| a.get_downlevel_capabilities().flags.contains(wgpu::DownlevelFlags::COMPUTE_SHADERS));
+    list.sort_by_key(|a| {
+        let info = a.get_info();
+        let kind = match info.device_type {
+            wgpu::DeviceType::DiscreteGpu => 0,
+            wgpu::DeviceType::IntegratedGpu => 1,
+            wgpu::DeviceType::VirtualGpu => 2,
+            wgpu::DeviceType::Cpu => 3,
+            wgpu::DeviceType::Other => 4,
+        };
+        (kind, info.backend == wgpu::Backend::Gl)
+    });
+    list
+}
+
+/// An open device with the simulation shader compiled.
+pub struct Gpu {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    pub adapter: AdapterSummary,
+    limits: wgpu::Limits,
+    timestamps: bool,
+    module: wgpu::ShaderModule,
+    /// Compiled pipelines by net shape (predictor inputs, hidden, outputs,
+    /// increment, classifier hidden).
+    pipelines: std::sync::Mutex<HashMap<[u32; 5], wgpu::ComputePipeline>>,
+    /// Largest batch a run may use (tests lower it to check that batching
+    /// does not change results).
+    pub batch_limit: usize,
+    /// Target wall time of one dispatch, s: short enough for watchdogs and
+    /// a moving progress bar, long enough to hide the submission overhead.
+    pub dispatch_seconds: f64,
+}
+
+/// How a run was cut into batches and dispatches.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct DispatchConfig {
+    pub workgroup: u32,
+    pub batches: usize,
+    pub max_batch: usize,
+    pub dispatches: usize,
+    /// Control steps per dispatch, smallest and largest used.
+    pub min_steps_per_dispatch: u32,
+    pub max_steps_per_dispatch: u32,
+}
+
+/// Where the time went, s.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct Timing {
+    /// Building the f32 tables and writing them to the device.
+    pub upload: f64,
+    /// Dispatches, wall clock (submit to completion).
+    pub compute: f64,
+    /// The same, from the adapter's timestamp queries where it has them.
+    pub compute_timestamps: Option<f64>,
+    /// Copying the accumulators back and mapping them.
+    pub readback: f64,
+}
+
+/// A finished GPU run.
+pub struct GpuRun {
+    pub outcomes: Vec<Outcome>,
+    pub config: DispatchConfig,
+    pub timing: Timing,
+}
+
+impl Gpu {
+    /// Opens the first adapter whose name contains `name` (any case), or
+    /// the best adapter when `name` is `None`.
+    pub fn open(name: Option<&str>) -> Result<Gpu, GpuError> {
+        let list = adapters();
+        let adapter = match name {
+            None => list.into_iter().next().ok_or(GpuError::NoAdapter)?,
+            Some(wanted) => {
+                let names: Vec<String> = list.iter().map(|a| AdapterSummary::of(&a.get_info()).to_string()).collect();
+                let lower = wanted.to_lowercase();
+                list.into_iter().find(|a| a.get_info().name.to_lowercase().contains(&lower)).ok_or_else(|| {
+                    GpuError::NoSuchAdapter {
+                        wanted: wanted.to_string(),
+                        available: if names.is_empty() { "none".into() } else { names.join("; ") },
+                    }
+                })?
+            }
+        };
+        Gpu::from_adapter(adapter)
+    }
+
+    fn from_adapter(adapter: wgpu::Adapter) -> Result<Gpu, GpuError> {
+        let summary = AdapterSummary::of(&adapter.get_info());
+        let limits = adapter.limits();
+        let timestamps = adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
+        let features = if timestamps { wgpu::Features::TIMESTAMP_QUERY } else { wgpu::Features::empty() };
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("scara-mc"),
+            required_features: features,
+            required_limits: limits.clone(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        }))
+        .map_err(|source| GpuError::Device { adapter: summary.to_string(), source })?;
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("simulate.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(SHADER.into()),
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(GpuError::Validation(e.to_string()));
+        }
+        let mut gpu = Gpu {
+            device,
+            queue,
+            adapter: summary,
+            limits,
+            timestamps,
+            module,
+            pipelines: Default::default(),
+            batch_limit: 0,
+            dispatch_seconds: 0.2,
+        };
+        gpu.batch_limit = gpu.max_batch();
+        Ok(gpu)
+    }
+
+    /// The most instances one batch may hold on this device.
+    pub fn max_batch(&self) -> usize {
+        let per = std::mem::size_of::<State32>().max(std::mem::size_of::<Params32>()) as u64;
+        let by_binding = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size) / per;
+        let by_grid = self.limits.max_compute_workgroups_per_dimension as u64 * WORKGROUP as u64;
+        // 2^22 instances: 1.2 GB of state, a bound on host memory for the readback too.
+        by_binding.min(by_grid).min(1 << 22) as usize
+    }
+
+    /// Simulates `instances` and returns their outcomes in order.
+    /// `progress` gets a count of instances' worth of finished work after
+    /// every dispatch; the counts add up to `instances.len()`.
+    pub fn run(&self, instances: &[Instance], ctx: &Context, progress: &dyn Fn(usize)) -> Result<GpuRun, GpuError> {
+        let start = Instant::now();
+        let tables = Tables::new(ctx)?;
+        let (step_rows, fine) = (self.storage("step rows", bytemuck::cast_slice(&tables.step_rows)), self.storage("stages", bytemuck::cast_slice(&tables.fine)));
+        let mut timing = Timing { upload: start.elapsed().as_secs_f64(), ..Timing::default() };
+        let mut config = DispatchConfig { workgroup: WORKGROUP, min_steps_per_dispatch: u32::MAX, ..DispatchConfig::default() };
+        let mut slots: Vec<Option<Outcome>> = vec![None; instances.len()];
+        // Steps per dispatch, adapted to the measured speed (results do not depend on it).
+        let mut chunk_steps = 8u32;
+
+        for (key, members) in groups(instances, self.batch_limit.clamp(1, self.max_batch())) {
+            let words = tables.weights(key)?;
+            let pipeline = &self.pipeline(&tables, key)?;
+            let t0 = Instant::now();
+            let params: Vec<Params32> = members.iter().map(|&i| Params32::from_instance(&instances[i])).collect();
+            let params_buf = self.storage("params", bytemuck::cast_slice(&params));
+            let weights_buf = self.storage("weights", bytemuck::cast_slice(&words));
+            let state_bytes = (members.len() * std::mem::size_of::<State32>()) as u64;
+            let states = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("states"),
+                size: state_bytes,
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+                mapped_at_creation: false,
+            });
+            let globals_buf = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("globals"),
+                size: std::mem::size_of::<Globals32>() as u64,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("simulate"),
+                layout: &pipeline.get_bind_group_layout(0),
+                entries: &[
+                    entry(0, &globals_buf),
+                    entry(1, &params_buf),
+                    entry(2, &states),
+                    entry(3, &step_rows),
+                    entry(4, &fine),
+                    entry(5, &weights_buf),
+                ],
+            });
+            timing.upload += t0.elapsed().as_secs_f64();
+
+            let t1 = Instant::now();
+            let groups_x = (members.len() as u32).div_ceil(WORKGROUP);
+            let mut done = 0u32;
+            let mut reported = 0usize;
+            while done < ctx.steps {
+                let n = chunk_steps.min(ctx.steps - done);
+                let globals = Globals32 {
+                    seed_lo: ctx.seed as u32,
+                    seed_hi: (ctx.seed >> 32) as u32,
+                    ts: ctx.ts as f32,
+                    steps: ctx.steps,
+                    substeps: ctx.substeps,
+                    fine_rows: tables.fine_rows,
+                    count: members.len() as u32,
+                    step_begin: done,
+                    step_end: done + n,
+                    _pad0: 0,
+                    _pad1: 0,
+                    _pad2: 0,
+                };
+                self.queue.write_buffer(&globals_buf, 0, bytemuck::bytes_of(&globals));
+                let tc = Instant::now();
+                let gpu_seconds = self.dispatch(pipeline, &bind, groups_x)?;
+                let wall = tc.elapsed().as_secs_f64();
+                if let Some(s) = gpu_seconds {
+                    *timing.compute_timestamps.get_or_insert(0.0) += s;
+                }
+                config.dispatches += 1;
+                config.min_steps_per_dispatch = config.min_steps_per_dispatch.min(n);
+                config.max_steps_per_dispatch = config.max_steps_per_dispatch.max(n);
+                done += n;
+                let now = members.len() * done as usize / ctx.steps as usize;
+                progress(now - reported);
+                reported = now;
+                // Aim the next dispatch at `dispatch_seconds`, growing at most 4× at a time.
+                let per_step = wall / n as f64;
+                let want = (self.dispatch_seconds / per_step.max(1e-9)).clamp(1.0, 4.0 * n as f64);
+                chunk_steps = (want as u32).clamp(1, ctx.steps);
+            }
+            timing.compute += t1.elapsed().as_secs_f64();
+
+            let t2 = Instant::now();
+            let back = self.read_states(&states, state_bytes)?;
+            for (&i, s) in members.iter().zip(&back) {
+                slots[i] = Some(finish(&instances[i], ctx.steps, ctx.ts, &accumulated(s)));
+            }
+            timing.readback += t2.elapsed().as_secs_f64();
+            config.batches += 1;
+            config.max_batch = config.max_batch.max(members.len());
+        }
+        if config.dispatches == 0 {
+            config.min_steps_per_dispatch = 0;
+        }
+        let outcomes = slots.into_iter().map(|o| o.expect("every instance ran")).collect();
+        Ok(GpuRun { outcomes, config, timing })
+    }
+
+    fn storage(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
+        // A binding may not be empty: pad to one word.
+        let pad = [0u8; 4];
+        let contents = if bytes.is_empty() { &pad[..] } else { bytes };
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents,
+            usage: wgpu::BufferUsages::STORAGE,
+        })
+    }
+
+    /// The pipeline for a (predictor, classifier) pair, compiled once per shape.
+    fn pipeline(&self, tables: &Tables, key: (u32, u32)) -> Result<wgpu::ComputePipeline, GpuError> {
+        let (pred, increment) = &tables.predictors[key.0 as usize];
+        let cls_hidden = if key.1 == NO_CLASSIFIER { 1 } else { tables.classifiers[key.1 as usize].hidden };
+        let shape = [pred.inputs as u32, pred.hidden as u32, pred.outputs as u32, *increment as u32, cls_hidden as u32];
+        let mut cache = self.pipelines.lock().expect("pipeline cache lock");
+        if let Some(p) = cache.get(&shape) {
+            return Ok(p.clone());
+        }
+        let constants = [
+            ("WORKGROUP", WORKGROUP as f64),
+            ("INPUTS", pred.inputs as f64),
+            ("HIDDEN", pred.hidden as f64),
+            ("OUTPUTS", pred.outputs as f64),
+            ("INCREMENT", if *increment { 1.0 } else { 0.0 }),
+            ("CLS_HIDDEN", cls_hidden as f64),
+        ];
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("simulate"),
+            layout: None,
+            module: &self.module,
+            entry_point: Some("main"),
+            compilation_options: wgpu::PipelineCompilationOptions { constants: &constants, zero_initialize_workgroup_memory: false },
+            cache: None,
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(GpuError::Validation(e.to_string()));
+        }
+        cache.insert(shape, pipeline.clone());
+        Ok(pipeline)
+    }
+
+    /// One dispatch, waited for; its duration by timestamps where available.
+    fn dispatch(&self, pipeline: &wgpu::ComputePipeline, bind: &wgpu::BindGroup, groups_x: u32) -> Result<Option<f64>, GpuError> {
+        let queries = self.timestamps.then(|| {
+            let set = self.device.create_query_set(&wgpu::QuerySetDescriptor { label: Some("dispatch"), ty: wgpu::QueryType::Timestamp, count: 2 });
+            let resolve = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("timestamps"),
+                size: 16,
+                usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                mapped_at_creation: false,
+            });
+            let read = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("timestamps read"),
+                size: 16,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            (set, resolve, read)
+        });
+        let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("simulate") });
+        {
+            let timestamp_writes = queries.as_ref().map(|(set, _, _)| wgpu::ComputePassTimestampWrites {
+                query_set: set,
+                beginning_of_pass_write_index: Some(0),
+                end_of_pass_write_index: Some(1),
+            });
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("simulate"), timestamp_writes });
+            pass.set_pipeline(pipeline);
+            pass.set_bind_group(0, bind, &[]);
+            pass.dispatch_workgroups(groups_x, 1, 1);
+        }
+        if let Some((set, resolve, read)) = &queries {
+            encoder.resolve_query_set(set, 0..2, resolve, 0);
+            encoder.copy_buffer_to_buffer(resolve, 0, read, 0, 16);
+        }
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        self.queue.submit([encoder.finish()]);
+        self.wait()?;
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(GpuError::Validation(e.to_string()));
+        }
+        let Some((_, _, read)) = queries else { return Ok(None) };
+        let bytes = self.map(&read, 16)?;
+        let t = |i: usize| u64::from_le_bytes(bytes[8 * i..8 * i + 8].try_into().expect("8 bytes"));
+        let ticks = t(1).saturating_sub(t(0)) as f64;
+        Ok(Some(ticks * self.queue.get_timestamp_period() as f64 * 1e-9))
+    }
+
+    fn wait(&self) -> Result<(), GpuError> {
+        self.device
+            .poll(wgpu::PollType::Wait { submission_index: None, timeout: None })
+            .map(|_| ())
+            .map_err(|e| GpuError::Readback(e.to_string()))
+    }
+
+    /// Copies `buffer` into host memory (through a mappable staging buffer).
+    fn read_states(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<State32>, GpuError> {
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("states read"),
+            size,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
+        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
+        self.queue.submit([encoder.finish()]);
+        let bytes = self.map(&staging, size)?;
+        let mut states = vec![State32::zeroed(); bytes.len() / std::mem::size_of::<State32>()];
+        bytemuck::cast_slice_mut::<State32, u8>(&mut states).copy_from_slice(&bytes);
+        Ok(states)
+    }
+
+    fn map(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<u8>, GpuError> {
+        let (tx, rx) = std::sync::mpsc::channel();
+        buffer.map_async(wgpu::MapMode::Read, 0..size, move |r| {
+            let _ = tx.send(r);
+        });
+        self.wait()?;
+        rx.recv()
+            .map_err(|e| GpuError::Readback(e.to_string()))?
+            .map_err(|e| GpuError::Readback(e.to_string()))?;
+        let bytes = buffer.get_mapped_range(0..size).map_err(|e| GpuError::Readback(e.to_string()))?.to_vec();
+        buffer.unmap();
+        Ok(bytes)
+    }
+}
+
+fn entry(binding: u32, buffer: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
+    wgpu::BindGroupEntry { binding, resource: buffer.as_entire_binding() }
+}
+
+/// Instance indices grouped by (predictor, classifier), in instance order
+/// within a group, cut into batches of at most `max` instances.
+fn groups(instances: &[Instance], max: usize) -> Vec<((u32, u32), Vec<usize>)> {
+    let mut by_key: Vec<((u32, u32), Vec<usize>)> = Vec::new();
+    for (i, inst) in instances.iter().enumerate() {
+        let key = (inst.predictor, inst.classifier);
+        match by_key.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, v)) => v.push(i),
+            None => by_key.push((key, vec![i])),
+        }
+    }
+    by_key
+        .into_iter()
+        .flat_map(|(key, members)| members.chunks(max.max(1)).map(|c| (key, c.to_vec())).collect::<Vec<_>>())
+        .collect()
+}
+
+/// The study's tables in the shader's f32 layout.
+struct Tables {
+    step_rows: Vec<StepRow32>,
+    fine: Vec<f32>,
+    fine_rows: u32,
+    predictors: Vec<(Mlp32, bool)>,
+    classifiers: Vec<Mlp32>,
+}
+
+impl Tables {
+    fn new(ctx: &Context) -> Result<Tables, GpuError> {
+        let mut step_rows = Vec::new();
+        let mut fine = Vec::new();
+        let fine_rows = ctx.steps * 2 * ctx.substeps + 1;
+        for r in &ctx.references {
+            assert_eq!(r.rows.len(), ctx.steps as usize, "a reference has one row per control step");
+            let t = Track32::new(r, ctx.substeps);
+            for k in 0..r.rows.len() {
+                step_rows.push(StepRow32 {
+                    q_hi: t.q_hi[k],
+                    q_lo: t.q_lo[k],
+                    qd: t.qd[k],
+                    qdd: t.qdd[k],
+                    vel_corr: t.vel_corr[k],
+                    acc_corr: t.acc_corr[k],
+                    inc: t.inc[k],
+                });
+            }
+            debug_assert_eq!(t.fine.len(), fine_rows as usize);
+            fine.extend(t.fine.iter().flatten());
+        }
+        let predictors: Vec<(Mlp32, bool)> =
+            ctx.predictors.iter().map(|p| (Mlp32::from_f64(&p.net), p.target == Target::Increment)).collect();
+        let classifiers: Vec<Mlp32> = ctx.classifiers.iter().map(|c| Mlp32::from_f64(&c.net)).collect();
+        for (m, _) in &predictors {
+            if m.inputs != 9 || m.outputs != 6 {
+                return Err(GpuError::Shape(format!("a predictor with {} inputs and {} outputs", m.inputs, m.outputs)));
+            }
+        }
+        for m in &classifiers {
+            if m.inputs != 6 || m.outputs != 4 {
+                return Err(GpuError::Shape(format!("a classifier with {} inputs and {} outputs", m.inputs, m.outputs)));
+            }
+        }
+        Ok(Tables { step_rows, fine, fine_rows, predictors, classifiers })
+    }
+
+    /// The predictor's words, then the classifier's (zeros when there is none).
+    fn weights(&self, key: (u32, u32)) -> Result<Vec<f32>, GpuError> {
+        let mut words = pack(&self.predictors[key.0 as usize].0);
+        if key.1 == NO_CLASSIFIER {
+            // CLS_HIDDEN = 1: 6 + 1 + 4 + 4 + 12 + 8 words, never read.
+            words.extend([0.0; 35]);
+        } else {
+            words.extend(pack(&self.classifiers[key.1 as usize]));
+        }
+        Ok(words)
+    }
+}
+
+/// One net as the shader reads it: w1, b1, w2, b2, in_mean, in_inv_std,
+/// out_mean, out_std.
+fn pack(m: &Mlp32) -> Vec<f32> {
+    [&m.w1, &m.b1, &m.w2, &m.b2, &m.in_mean, &m.in_inv_std, &m.out_mean, &m.out_std].into_iter().flatten().copied().collect()
+}
+
+/// The accumulators of one instance's state, as [`finish`] takes them.
+fn accumulated(s: &State32) -> Accumulated {
+    let step = |k: u32| (k != NO_STEP).then_some(k);
+    let window = |n: f32, sq: &[f32; 4], max: Option<&[f32; 4]>| Window {
+        n: n as u32,
+        sq: sq.map(|x| x as Real),
+        max: max.map_or([0.0; 4], |m| m.map(|x| x as Real)),
+    };
+    Accumulated {
+        alarm: step(s.alarm_step).map(|k| Alarm { step: k, joint: s.alarm_joint }),
+        switch_step: step(s.switch_step),
+        diverged_step: step(s.diverged_step),
+        pre: window(s.pre_n, &s.pre_sq, None),
+        post: window(s.post_n, &s.post_sq, Some(&s.post_max)),
+        meas_post: window(s.post_n, &s.meas_sq, None),
+        tau_sq: s.tau_sq.map(|x| x as Real),
+        tau_peak: s.tau_peak.map(|x| x as Real),
+        tau_tv: s.tau_tv.map(|x| x as Real),
+        exposure_steps: s.exposure as u32,
+    }
+}
+
+/// The FMA microbenchmark (`shaders/fma_peak.wgsl`).
+const FMA_SHADER: &str = include_str!("../../shaders/fma_peak.wgsl");
+
+impl Gpu {
+    /// GFLOP/s of a plain FMA loop on this adapter (2 flops per FMA): the
+    /// yardstick for the simulation's flop rate. Grows the work until one
+    /// dispatch takes at least 0.2 s.
+    pub fn fma_peak_gflops(&self) -> Result<f64, GpuError> {
+        let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("fma_peak.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(FMA_SHADER.into()),
+        });
+        let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("fma_peak"),
+            layout: None,
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        let max_groups = self.limits.max_compute_workgroups_per_dimension.min(16_384);
+        let threads = max_groups as u64 * 256;
+        let sink = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("sink"),
+            size: threads * 4,
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        });
+        let settings = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("settings"),
+            size: 16,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("fma_peak"),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &[entry(0, &settings), entry(1, &sink)],
+        });
+        let mut iterations = 16u32;
+        loop {
+            let words: [u32; 4] = [iterations, 0.999_999_9f32.to_bits(), 1e-7f32.to_bits(), 0];
+            self.queue.write_buffer(&settings, 0, bytemuck::cast_slice(&words));
+            let start = Instant::now();
+            let gpu = self.dispatch(&pipeline, &bind, max_groups)?;
+            let seconds = gpu.unwrap_or_else(|| start.elapsed().as_secs_f64());
+            if seconds >= 0.2 || iterations >= 1 << 24 {
+                return Ok(threads as f64 * iterations as f64 * 64.0 / seconds / 1e9);
+            }
+            let grow = (0.25 / seconds.max(1e-6)).clamp(2.0, 64.0);
+            iterations = (iterations as f64 * grow) as u32;
+        }
+    }
+}

@@ -1,0 +1,230 @@
+//! The GPU path: the shader's struct layouts against the Rust ones, and the
+//! GPU against the f32 CPU engine (MODEL.md §9). On a machine without an
+//! adapter these tests skip, except under CI=true, where they fail: CI
+//! installs Mesa's lavapipe so the real WGSL runs there.
+
+use std::mem::{offset_of, size_of};
+
+use scara_mc::batch::run_batch32;
+use scara_mc::gpu::{Gpu, SHADER};
+use scara_mc::layout::{Globals32, Params32, State32, StepRow32};
+use scara_mc::sim::Outcome;
+use scara_mc::study::Study;
+
+use crate::parity::{MIXED, agreement, worst_column_difference};
+use crate::repo;
+
+/// The adapter, or None (skip) outside CI.
+fn open_gpu() -> Option<Gpu> {
+    match Gpu::open(None) {
+        Ok(g) => {
+            eprintln!("GPU tests on {}", g.adapter);
+            Some(g)
+        }
+        Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => panic!("CI=true and no GPU adapter opens: {e}"),
+        Err(e) => {
+            eprintln!("skipping a GPU test: {e}");
+            None
+        }
+    }
+}
+
+/// (field, offset) of a Rust struct, in declaration order.
+macro_rules! fields {
+    ($t:ty { $($f:ident),* $(,)? }) => {
+        vec![$((stringify!($f).to_string(), offset_of!($t, $f) as u32)),*]
+    };
+}
+
+/// (field, offset) and size of the shader's struct `name`, as naga lays it out.
+fn wgsl_struct(module: &naga::Module, name: &str) -> (Vec<(String, u32)>, u32) {
+    let ty = module.types.iter().find(|(_, t)| t.name.as_deref() == Some(name)).unwrap_or_else(|| panic!("no struct {name}"));
+    match &ty.1.inner {
+        naga::TypeInner::Struct { members, span } => {
+            (members.iter().map(|m| (m.name.clone().unwrap_or_default(), m.offset)).collect(), *span)
+        }
+        other => panic!("{name} is {other:?}"),
+    }
+}
+
+#[test]
+fn shader_structs_match_the_rust_layout() {
+    let module = naga::front::wgsl::parse_str(SHADER).expect("the shader parses");
+    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
+        .validate(&module)
+        .expect("the shader validates");
+    let params = fields!(Params32 {
+        a1, a2, m_a, m_c, beta, m33, gravity3, gravity_nominal, friction, dist_offset, dist_amplitude, dist_omega,
+        mbar, kd, k1, k2, torque_limit, alpha, inv_phi, magnitude, onset, h, lambda, cusum_drift, cusum_threshold,
+        inv_sigma, noise_sigma, sat, switching, kind, joint_mask, onset_step, rule, arm_step, index, trajectory,
+        parallel, window, start_at_rest,
+    });
+    let state = fields!(State32 {
+        dq, dqd, tau_prev, dqm_prev, dqm_prev2, frozen, dpred, counts, cusum, pre_sq, post_sq, post_max, meas_sq,
+        tau_sq, tau_peak, tau_tv, pre_n, post_n, exposure, frozen_step, switched, alarm_step, alarm_joint,
+        switch_step, diverged_step, alive, _pad,
+    });
+    let rows = fields!(StepRow32 { q_hi, q_lo, qd, qdd, vel_corr, acc_corr, inc });
+    let globals = fields!(Globals32 { seed_lo, seed_hi, ts, steps, substeps, fine_rows, count, step_begin, step_end, _pad0, _pad1, _pad2 });
+    for (name, rust, size) in [
+        ("Params", params, size_of::<Params32>()),
+        ("State", state, size_of::<State32>()),
+        ("StepRow", rows, size_of::<StepRow32>()),
+        ("Globals", globals, size_of::<Globals32>()),
+    ] {
+        let (wgsl, span) = wgsl_struct(&module, name);
+        assert_eq!(rust, wgsl, "{name}: Rust (field, offset) against WGSL");
+        assert_eq!(size as u32, span, "{name}: size");
+    }
+}
+
+/// A GPU parity study: the CPU parity study's cases (every fault type,
+/// noise, payload, all three rules, both laws and both generators) with
+/// h ∈ {1, 2, 5} and 38 replicates per cell: 2,052 instances.
+fn gpu_parity_study() -> Study {
+    let text = MIXED.replace("replicates = 10", "replicates = 38").replace("detector.h = [1, 3]", "detector.h = [1, 2, 5]");
+    Study::parse(&text, "gpu_parity.toml", &repo().join("studies"), "gpu_parity").unwrap()
+}
+
+/// The order-statistic 95 % interval of the q-quantile of `xs`.
+fn quantile_interval(xs: &mut [f64], q: f64) -> (f64, f64) {
+    xs.sort_by(f64::total_cmp);
+    let n = xs.len() as f64;
+    let half = 1.96 * (n * q * (1.0 - q)).sqrt();
+    let lo = ((n * q - half).floor().max(0.0) as usize).min(xs.len() - 1);
+    let hi = ((n * q + half).ceil() as usize).min(xs.len() - 1);
+    (xs[lo], xs[hi])
+}
+
+fn quantile(xs: &mut [f64], q: f64) -> f64 {
+    xs.sort_by(f64::total_cmp);
+    let pos = q * (xs.len() - 1) as f64;
+    let (i, f) = (pos.floor() as usize, pos.fract());
+    if i + 1 < xs.len() { xs[i] * (1.0 - f) + xs[i + 1] * f } else { xs[i] }
+}
+
+/// Every §8 aggregate of `b` lies in the 95 % interval of the same aggregate
+/// of `a`: Wilson for rates, normal for means, order statistics for the
+/// median and p95, Poisson for false alarms per hour.
+fn aggregates_agree(label: &str, a: &[&Outcome], b: &[&Outcome]) {
+    let n = a.len() as f64;
+    let count = |o: &[&Outcome], f: &dyn Fn(&Outcome) -> bool| o.iter().filter(|x| f(x)).count() as f64;
+    let rates: [(&str, &dyn Fn(&Outcome) -> bool); 3] =
+        [("false alarm", &|o| o.false_alarm), ("detected", &|o| o.detected), ("isolated", &|o| o.isolation_correct == Some(true))];
+    for (name, f) in rates {
+        let (lo, hi) = scara_mc::aggregate::wilson_interval(count(a, f), n);
+        let p = count(b, f) / n;
+        assert!(lo <= p && p <= hi, "{label}: {name} rate {p} outside [{lo}, {hi}]");
+    }
+    let hours = |o: &[&Outcome]| o.iter().map(|x| x.fault_free_exposure).sum::<f64>() / 3600.0;
+    let fa = count(a, &|o| o.false_alarm);
+    let per_hour = |o: &[&Outcome]| count(o, &|x| x.false_alarm) / hours(o).max(1e-12);
+    let half = 1.96 * fa.sqrt().max(1.0) / hours(a).max(1e-12);
+    assert!((per_hour(a) - per_hour(b)).abs() <= half, "{label}: false alarms per hour {} vs {} ± {half}", per_hour(b), per_hour(a));
+    let columns: [(&str, &dyn Fn(&Outcome) -> Option<f64>); 8] = [
+        ("detection_delay", &|o| o.detection_delay),
+        ("rms_err_pre_xyz", &|o| o.rms_err_pre[3]),
+        ("rms_err_post_xyz", &|o| o.rms_err_post[3]),
+        ("max_err_post_xyz", &|o| o.max_err_post[3]),
+        ("rms_meas_err_post_xyz", &|o| o.rms_meas_err_post[3]),
+        ("tau_rms_q1", &|o| o.tau_rms[0]),
+        ("tau_peak_q2", &|o| o.tau_peak[1]),
+        ("tau_tv_q1", &|o| o.tau_tv[0]),
+    ];
+    for (name, f) in columns {
+        let mut xa: Vec<f64> = a.iter().filter_map(|o| f(o)).collect();
+        let mut xb: Vec<f64> = b.iter().filter_map(|o| f(o)).collect();
+        if xa.len() < 10 || xb.is_empty() {
+            continue;
+        }
+        let m = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
+        let (ma, mb) = (m(&xa), m(&xb));
+        let sd = (xa.iter().map(|x| (x - ma).powi(2)).sum::<f64>() / (xa.len() - 1) as f64).sqrt();
+        let half = 1.96 * sd / (xa.len() as f64).sqrt();
+        assert!((ma - mb).abs() <= half.max(1e-12 * ma.abs()), "{label}: mean {name} {mb} vs {ma} ± {half}");
+        for q in [0.5, 0.95] {
+            let (lo, hi) = quantile_interval(&mut xa, q);
+            let v = quantile(&mut xb, q);
+            assert!(lo <= v && v <= hi, "{label}: q{q} of {name} {v} outside [{lo}, {hi}]");
+        }
+    }
+}
+
+fn in_cells<'a>(o: &'a [Outcome], cells: &[u32]) -> Vec<&'a Outcome> {
+    o.iter().filter(|x| cells.contains(&x.cell)).collect()
+}
+
+#[test]
+fn gpu_agrees_with_the_f32_cpu_engine() {
+    let Some(gpu) = open_gpu() else { return };
+    let study = gpu_parity_study();
+    let instances = study.instances();
+    assert!(instances.len() >= 2000);
+    let start = std::time::Instant::now();
+    let run = gpu.run(&instances, &study.context, &|_| {}).unwrap();
+    let gpu_seconds = start.elapsed().as_secs_f64();
+    let cpu = run_batch32(&instances, &study.context, &|_| {});
+    let a = agreement(&cpu, &run.outcomes);
+    let mut ws: Vec<f64> = cpu.iter().zip(&run.outcomes).map(|(x, y)| worst_column_difference(x, y)).collect();
+    let outside: Vec<(u32, f64)> =
+        cpu.iter().zip(&ws).filter(|(_, w)| **w > 1e-2).map(|(o, w)| (o.index, *w)).collect();
+    ws.sort_by(f64::total_cmp);
+    eprintln!(
+        "GPU ({}) vs CPU f32 on {} instances ({gpu_seconds:.1} s on the GPU path): alarm step and joint identical for {}, \
+         every column within 1 % for {}; worst-column difference median {:.2e}, p99 {:.2e}, max {:.2e}; \
+         beyond 1 % (a sign(s) flip decorrelates the chattering): {} instances {:?}",
+        gpu.adapter,
+        a.n,
+        a.alarm_same,
+        a.columns_within_1pct,
+        ws[ws.len() / 2],
+        ws[ws.len() * 99 / 100],
+        ws[ws.len() - 1],
+        outside.len(),
+        &outside[..outside.len().min(10)],
+    );
+    assert!(a.alarm_same as f64 >= 0.99 * a.n as f64, "alarm agreement {}/{}", a.alarm_same, a.n);
+    assert!(a.columns_within_1pct as f64 >= 0.99 * a.n as f64, "column agreement {}/{}", a.columns_within_1pct, a.n);
+    let all = |o: &[Outcome]| -> Vec<u32> { o.iter().map(|x| x.cell).collect() };
+    aggregates_agree("all", &in_cells(&cpu, &all(&cpu)), &in_cells(&run.outcomes, &all(&cpu)));
+    for case in ["none", "bias", "drift", "stuck", "noise", "loe"] {
+        let cells: Vec<u32> = study.cells.iter().enumerate().filter(|(_, c)| c.case == case).map(|(i, _)| i as u32).collect();
+        aggregates_agree(case, &in_cells(&cpu, &cells), &in_cells(&run.outcomes, &cells));
+    }
+}
+
+/// Batches and dispatch lengths change nothing: each instance's numbers
+/// are its own, so the outcomes are bit-identical however the work is cut.
+#[test]
+fn gpu_results_do_not_depend_on_batching() {
+    let Some(mut gpu) = open_gpu() else { return };
+    let text = MIXED.replace("replicates = 10", "replicates = 2");
+    let study = Study::parse(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
+    let instances = study.instances();
+    let whole = gpu.run(&instances, &study.context, &|_| {}).unwrap();
+    gpu.batch_limit = 16;
+    gpu.dispatch_seconds = 1e-3;
+    let cut = gpu.run(&instances, &study.context, &|_| {}).unwrap();
+    assert!(cut.config.batches > whole.config.batches && cut.config.dispatches > whole.config.dispatches);
+    assert_eq!(whole.outcomes, cut.outcomes);
+}
+
+/// The same GPU study twice gives bit-identical output files.
+#[test]
+fn gpu_runs_are_bit_identical() {
+    use scara_mc::runner::{Backend, RunOptions, run_study};
+    let Some(gpu) = open_gpu() else { return };
+    let study = Study::load(&repo().join("studies/paper_variants.toml")).unwrap();
+    let backend = Backend::Gpu(std::sync::Arc::new(gpu));
+    let dirs = [crate::scratch("gpu_run_a"), crate::scratch("gpu_run_b")];
+    for d in &dirs {
+        let opts = RunOptions { backend: backend.clone(), out: d.clone(), threads: 1, force: false, progress: false };
+        run_study(&study, &opts).unwrap();
+    }
+    for f in ["runs.parquet", "summary.parquet", "summary.csv"] {
+        let (a, b) = (std::fs::read(dirs[0].join(f)).unwrap(), std::fs::read(dirs[1].join(f)).unwrap());
+        assert!(a == b, "{f} differs between two GPU runs");
+    }
+    let meta = std::fs::read_to_string(dirs[0].join("run.json")).unwrap();
+    assert!(meta.contains("\"backend\": \"gpu\"") && meta.contains("\"adapter\""), "{meta}");
+}
