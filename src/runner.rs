@@ -182,16 +182,21 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
     let start = Instant::now();
     let instances = study.instances();
+    let expand_seconds = start.elapsed().as_secs_f64();
     let (outcomes, info) = simulate_study(study, &instances, &opts.backend, opts.threads, opts.progress)?;
-    let sim_seconds = start.elapsed().as_secs_f64();
+    let sim_seconds = start.elapsed().as_secs_f64() - expand_seconds;
 
+    let t_tables = Instant::now();
     let mut runs = aggregate::runs_frame(study, &instances, &outcomes)?;
     let mut summary = aggregate::summary_frame(study, &runs)?;
+    let tables_seconds = t_tables.elapsed().as_secs_f64();
+    let t_write = Instant::now();
     aggregate::write_parquet(&mut runs, &opts.out.join("runs.parquet"))?;
     aggregate::write_parquet(&mut summary, &opts.out.join("summary.parquet"))?;
     aggregate::write_csv(&mut summary, &opts.out.join("summary.csv"))?;
     let study_text = std::fs::read(&study.path).with_context(|| format!("re-reading {}", study.path.display()))?;
     crate::io::write_atomic(&opts.out.join("study.toml"), &study_text)?;
+    let write_seconds = t_write.elapsed().as_secs_f64();
     let threads = if opts.threads == 0 { rayon::current_num_threads() } else { opts.threads };
     let steps = instances.len() as f64 * study.context.steps as f64;
     let mut meta = serde_json::json!({
@@ -204,6 +209,11 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         "instances": instances.len(),
         "cells": study.cells.len(),
         "simulation_seconds": sim_seconds,
+        // Where the rest of the wall time went: expanding the study into
+        // instances, building the polars tables, writing the files.
+        "expand_seconds": expand_seconds,
+        "tables_seconds": tables_seconds,
+        "write_seconds": write_seconds,
         "instance_steps_per_second": steps / sim_seconds,
     });
     if let Some((adapter, config, timing)) = &info.gpu {

@@ -79,8 +79,9 @@ fn shader_structs_match_the_rust_layout() {
 }
 
 /// A GPU parity study: the CPU parity study's cases (every fault type,
-/// noise, payload, all three rules, both laws and both generators) with
-/// h ∈ {1, 2, 5} and 38 replicates per cell: 2,052 instances.
+/// noise, payload, all three rules, both laws, both generators, every
+/// switching rule, disturbances, friction, torque limits, a start at rest)
+/// with h ∈ {1, 2, 5} and 38 replicates per cell: 2,736 instances.
 fn gpu_parity_study() -> Study {
     let text = MIXED.replace("replicates = 10", "replicates = 38").replace("detector.h = [1, 3]", "detector.h = [1, 2, 5]");
     Study::parse(&text, "gpu_parity.toml", &repo().join("studies"), "gpu_parity").unwrap()
@@ -187,7 +188,7 @@ fn gpu_agrees_with_the_f32_cpu_engine() {
     assert!(a.columns_within_1pct as f64 >= 0.99 * a.n as f64, "column agreement {}/{}", a.columns_within_1pct, a.n);
     let all = |o: &[Outcome]| -> Vec<u32> { o.iter().map(|x| x.cell).collect() };
     aggregates_agree("all", &in_cells(&cpu, &all(&cpu)), &in_cells(&run.outcomes, &all(&cpu)));
-    for case in ["none", "bias", "drift", "stuck", "noise", "loe"] {
+    for case in ["none", "bias", "drift", "stuck", "noise", "loe", "plant", "offset"] {
         let cells: Vec<u32> = study.cells.iter().enumerate().filter(|(_, c)| c.case == case).map(|(i, _)| i as u32).collect();
         aggregates_agree(case, &in_cells(&cpu, &cells), &in_cells(&run.outcomes, &cells));
     }

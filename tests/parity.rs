@@ -7,7 +7,9 @@ use scara_mc::study::Study;
 use crate::repo;
 
 /// Every fault type, noise, payload variation, every decision rule, both
-/// control laws, both generators and several h.
+/// control laws, both generators, every switching rule, friction,
+/// disturbances (an offset alone too), torque limits, a start at rest and
+/// several h.
 pub const MIXED: &str = r#"
 [study]
 seed = 77
@@ -55,6 +57,23 @@ name = "loe"
 fault.type = "loss_of_effectiveness"
 fault.magnitude = { uniform = [0.1, 0.9] }
 residual.weights = "builtin:absolute"
+[[case]]
+name = "plant"
+fault.type = "bias"
+fault.magnitude = { log_uniform = [1e-4, 1e-2] }
+plant.friction = [0.05, 0.05, 0.5]
+plant.disturbance_offset = [0.01, 0.0, 0.02]
+plant.disturbance_amplitude = [0.02, 0.01, 0.0]
+plant.disturbance_freq = [0.5, 1.0, 0.0]
+controller.torque_limit = [0.5, 0.5, 2.0]
+controller.switching = "tracking"
+[[case]]
+name = "offset"
+fault.type = "drift"
+fault.magnitude = { log_uniform = [1e-3, 1e-1] }
+plant.disturbance_offset = [0.01, 0.0, 0.0]
+trajectory.start = "rest"
+controller.switching = "never"
 
 [sweep]
 detector.rule = ["threshold", "cusum", "classifier"]
