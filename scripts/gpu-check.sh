@@ -8,43 +8,62 @@
 #      × 1,000 steps, and a 10^6-instance study end to end,
 #   4. prints a short table.
 # Output also goes to ${OUT:-gpu-check-out}/ (logs, bench output, run.json).
+# SIZES and STUDY override the instance counts and the end-to-end study
+# (e.g. SIZES="1000 2000" for a try on lavapipe).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="${OUT:-gpu-check-out}"
+sizes="${SIZES:-10000 100000 1000000}"
+study="${STUDY:-studies/million.toml}"
 mkdir -p "$out"
 export CI=true   # GPU tests fail rather than skip when no adapter opens
 
-echo "== build"
-cargo build --release --bins --tests 2>&1 | tail -3
-bin="${CARGO_TARGET_DIR:-target}/release/scara-mc"
+if [ -d device-pack ] && [ -z "${BIN:-}" ]; then
+    # Prebuilt by scripts/device-pack.sh (a machine without crates.io access).
+    mkdir -p /tmp/scara-mc-bin
+    gunzip -c device-pack/scara-mc.gz > /tmp/scara-mc-bin/scara-mc
+    gunzip -c device-pack/tests.gz > /tmp/scara-mc-bin/tests
+    chmod +x /tmp/scara-mc-bin/*
+    BIN=/tmp/scara-mc-bin/scara-mc
+    TEST_BIN=/tmp/scara-mc-bin/tests
+fi
+if [ -z "${BIN:-}" ]; then
+    echo "== build"
+    cargo build --release --bins --tests 2>&1 | tail -3
+    BIN="${CARGO_TARGET_DIR:-target}/release/scara-mc"
+    TEST_BIN=$(ls -t "${CARGO_TARGET_DIR:-target}"/release/deps/tests-* | grep -v '\.d$' | head -1)
+fi
+bin="$BIN"
 "$bin" adapters | tee "$out/adapters.txt"
 
 echo "== GPU tests"
-timeout 240 cargo test --release --test tests gpu:: -- --nocapture --test-threads 1 2>&1 | tee "$out/gpu-tests.log" | grep -E "GPU|test result|panicked|FAILED" || true
+export SCARA_MC_REPO="$PWD" SCARA_MC_SCRATCH="$out/scratch"
+timeout 240 "$TEST_BIN" gpu:: --nocapture --test-threads 1 2>&1 | tee "$out/gpu-tests.log" | grep -E "GPU|test result|panicked|FAILED" || true
 
 echo "== benchmarks (1,000 steps)"
-for n in 10000 100000 1000000; do
-    # The CPU path only at 10^4 and 10^5 instances: 10^6 would take minutes.
+for n in $sizes; do
+    # The CPU path only below 10^6 instances: 10^6 would take minutes.
     backend=both
-    if [ "$n" = 1000000 ]; then backend=gpu; fi
+    if [ "$n" -ge 1000000 ]; then backend=gpu; fi
     timeout 120 "$bin" bench --backend "$backend" --precision f32 --threads 0 --instances "$n" --steps 1000 \
         | tee "$out/bench-$n.txt"
 done
 
-echo "== 10^6-instance study end to end"
-rm -rf "$out/million"
+echo "== $study end to end"
+rm -rf "$out/study"
 start=$(date +%s.%N)
-timeout 120 "$bin" run studies/million.toml --backend gpu --out "$out/million" --quiet > "$out/million.txt"
+timeout 120 "$bin" run "$study" --backend gpu --out "$out/study" --quiet > "$out/study.txt"
 end=$(date +%s.%N)
-study_s=$(echo "$end - $start" | bc)
+study_s=$(awk -v a="$start" -v b="$end" 'BEGIN { printf "%.2f", b - a }')
 
 echo
 echo "== summary"
 printf "%-10s %-12s %s\n" instances backend instance-steps/s
-for n in 10000 100000 1000000; do
+for n in $sizes; do
     awk -v n="$n" '/^gpu  /{print n, "gpu", $(NF-1)} /^cpu-f32/{print n, "cpu-f32", $NF}' "$out/bench-$n.txt" \
         | while read -r a b c; do printf "%-10s %-12s %s\n" "$a" "$b" "$c"; done
 done
 grep -h "FMA loop on this adapter" "$out"/bench-*.txt | tail -1
-echo "10^6-instance study (studies/million.toml), end to end incl. aggregation: ${study_s} s"
+echo "$study end to end (process start to files written): ${study_s} s; split in $out/study/run.json:"
+grep -E '"(expand|simulation|tables|write)_seconds"' "$out/study/run.json"
 grep -E "test result|GPU \(" "$out/gpu-tests.log" || true

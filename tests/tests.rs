@@ -13,14 +13,16 @@ mod trajectory;
 
 use std::path::PathBuf;
 
-/// The repository root (tests read the shipped studies and weights).
+/// The repository root (tests read the shipped studies and weights);
+/// SCARA_MC_REPO overrides it for a test binary run elsewhere.
 pub fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    std::env::var_os("SCARA_MC_REPO").map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from)
 }
 
-/// A fresh empty folder under the target directory.
+/// A fresh empty folder under the target directory (or SCARA_MC_SCRATCH).
 pub fn scratch(name: &str) -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let base = std::env::var_os("SCARA_MC_SCRATCH").map_or_else(|| PathBuf::from(env!("CARGO_TARGET_TMPDIR")), PathBuf::from);
+    let dir = base.join(name);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir
