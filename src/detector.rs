@@ -77,6 +77,15 @@ impl Detector {
         Detector { params, counts: [0; 6], cusum: [0.0; 6], alarm: None }
     }
 
+    /// What the rule accumulates per channel: run lengths (threshold; the
+    /// classifier's per class in 1..=3) or CUSUM sums.
+    pub fn state(&self) -> [Real; 6] {
+        match Rule::from_u32(self.params.rule) {
+            Rule::Cusum => self.cusum,
+            _ => self.counts.map(Real::from),
+        }
+    }
+
     /// Feeds the residual r_k of step k (k ≥ 1). Returns the alarm if it
     /// fires at this step; later calls return None once one has latched.
     pub fn update(&mut self, k: u32, r: &[Real; 6], classifier: Option<&ClassifierWeights>) -> Option<Alarm> {

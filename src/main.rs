@@ -91,6 +91,10 @@ enum Command {
     },
     /// List the GPU adapters wgpu finds, best first.
     Adapters,
+    /// Write the figures of a study's output folder to DIR/figures (SVG and PNG).
+    Plot { dir: PathBuf },
+    /// Write a self-contained HTML report of a study's output folder to DIR/report.html.
+    Report { dir: PathBuf },
     /// Train the residual generators and the classifier from a training file.
     Train {
         #[arg(long, default_value = "studies/training.toml")]
@@ -189,6 +193,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 trained.classifier.train_accuracy,
                 trained.classifier.validation_accuracy
             );
+        }
+        Command::Plot { dir } => {
+            for f in scara_mc::plots::plot_dir(&dir)? {
+                println!("{}", f.display());
+            }
+        }
+        Command::Report { dir } => {
+            let path = scara_mc::report::write_report(&dir)?;
+            println!("{}", path.display());
         }
         Command::Adapters => {
             let list = gpu::adapters();

@@ -176,7 +176,8 @@ fn refuse_existing(out: &Path, force: bool) -> anyhow::Result<()> {
 }
 
 /// Runs the study and writes `runs.parquet`, `summary.parquet`,
-/// `summary.csv`, `study.toml` (the study as run) and `run.json`.
+/// `summary.csv`, `traces.parquet` (when the study traces), `study.toml`
+/// (the study as run) and `run.json`.
 pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> {
     refuse_existing(&opts.out, opts.force)?;
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
@@ -194,6 +195,10 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     aggregate::write_parquet(&mut runs, &opts.out.join("runs.parquet"))?;
     aggregate::write_parquet(&mut summary, &opts.out.join("summary.parquet"))?;
     aggregate::write_csv(&mut summary, &opts.out.join("summary.csv"))?;
+    if study.trace > 0 {
+        let mut traces = crate::traces::trace_frame(study, &instances)?;
+        aggregate::write_parquet(&mut traces, &opts.out.join("traces.parquet"))?;
+    }
     let study_text = std::fs::read(&study.path).with_context(|| format!("re-reading {}", study.path.display()))?;
     crate::io::write_atomic(&opts.out.join("study.toml"), &study_text)?;
     let write_seconds = t_write.elapsed().as_secs_f64();

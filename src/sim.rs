@@ -119,6 +119,8 @@ pub struct StepRecord {
     pub prediction: [Real; 6],
     pub switched: bool,
     pub alarm: Option<Alarm>,
+    /// The decision rule's per-channel state after this step ([`Detector::state`]).
+    pub detector_state: [Real; 6],
 }
 
 /// Running sums of one error window.
@@ -250,6 +252,7 @@ pub fn simulate(inst: &Instance, ctx: &Context, mut observe: Option<&mut dyn FnM
                 prediction: pred,
                 switched: tdc.switched,
                 alarm,
+                detector_state: detector.state(),
             });
         }
 

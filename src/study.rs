@@ -129,6 +129,9 @@ struct StudySection {
     substeps: u32,
     #[serde(default = "default_t_arm")]
     t_arm: Real,
+    /// Trace the first `trace` replicates of every cell (traces.parquet).
+    #[serde(default)]
+    trace: u32,
 }
 
 fn one() -> u32 {
@@ -383,6 +386,8 @@ pub struct Study {
     pub path: PathBuf,
     pub seed: u64,
     pub replicates: u32,
+    /// Replicates traced per cell (the first ones).
+    pub trace: u32,
     pub episode: Real,
     pub t_arm: Real,
     pub cells: Vec<Cell>,
@@ -652,13 +657,25 @@ impl Study {
         // Study-wide settings must not differ between cells.
         for c in &cells {
             let s = &c.config.study;
-            if s.seed != first.seed || s.replicates != first.replicates || s.episode != first.episode || s.substeps != first.substeps {
+            if s.seed != first.seed
+                || s.replicates != first.replicates
+                || s.episode != first.episode
+                || s.substeps != first.substeps
+                || s.trace != first.trace
+            {
                 return Err(err(
                     "",
                     "study",
-                    "seed, replicates, episode and substeps are study-wide: cases and sweeps may not change them".into(),
+                    "seed, replicates, episode, substeps and trace are study-wide: cases and sweeps may not change them".into(),
                 ));
             }
+        }
+        if first.trace > first.replicates {
+            return Err(err(
+                "",
+                "study.trace",
+                format!("traces {} replicates per cell, but a cell has only {}", first.trace, first.replicates),
+            ));
         }
         let total = cells.len() as u64 * first.replicates as u64;
         if total > u32::MAX as u64 {
@@ -678,6 +695,7 @@ impl Study {
             path: PathBuf::from(file),
             seed: first.seed,
             replicates: first.replicates,
+            trace: first.trace,
             episode: first.episode,
             t_arm: first.t_arm,
             cells,

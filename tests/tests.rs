@@ -6,6 +6,8 @@ mod detector;
 mod gpu;
 mod model;
 mod parity;
+mod properties;
+mod report;
 mod rng;
 mod study;
 mod training;

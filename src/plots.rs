@@ -1,0 +1,686 @@
+//! Figures of a study's output folder, as SVG and PNG (plotters): traces
+//! (the paper's Figs. 3–13 counterparts), the detector's operating
+//! characteristic with the analytic i.i.d. baseline, power curves, and the
+//! gain trade-off. Each figure is built as data ([`Figure`]) first, so the
+//! report can embed the same figures.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context as _, anyhow};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use polars::prelude::*;
+
+use crate::Real;
+use crate::detector::expected_run_length;
+use crate::study::CONTROL_PERIOD;
+
+/// How a line is drawn.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Style {
+    Solid,
+    Dashed,
+    /// Filled markers joined by a line.
+    LineMarkers,
+    Markers,
+    /// Hollow markers (e.g. upper bounds).
+    Hollow,
+}
+
+#[derive(Clone, Debug)]
+pub struct Line {
+    pub label: Option<String>,
+    pub points: Vec<(f64, f64)>,
+    pub color: usize,
+    pub style: Style,
+}
+
+impl Line {
+    pub fn new(label: impl Into<String>, points: Vec<(f64, f64)>, color: usize, style: Style) -> Line {
+        Line { label: Some(label.into()), points, color, style }
+    }
+    fn unlabelled(points: Vec<(f64, f64)>, color: usize, style: Style) -> Line {
+        Line { label: None, points, color, style }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct Axis {
+    pub label: String,
+    pub log: bool,
+}
+
+fn lin(label: &str) -> Axis {
+    Axis { label: label.into(), log: false }
+}
+fn log(label: &str) -> Axis {
+    Axis { label: label.into(), log: true }
+}
+
+#[derive(Clone, Debug)]
+pub struct Panel {
+    pub title: String,
+    pub x: Axis,
+    pub y: Axis,
+    pub lines: Vec<Line>,
+    /// Text at data coordinates.
+    pub notes: Vec<(f64, f64, String)>,
+}
+
+impl Panel {
+    fn new(title: impl Into<String>, x: Axis, y: Axis) -> Panel {
+        Panel { title: title.into(), x, y, lines: Vec::new(), notes: Vec::new() }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct Figure {
+    /// File stem.
+    pub name: String,
+    pub title: String,
+    pub panels: Vec<Panel>,
+    pub columns: usize,
+}
+
+const PALETTE: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+
+/// The embedded font (DejaVu Sans, see assets/DejaVuSans-LICENSE.txt): the
+/// PNGs need glyphs, and no system font lookup is wanted.
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let font: &'static [u8] = include_bytes!("../assets/DejaVuSans.ttf");
+        if plotters::style::register_font("sans-serif", FontStyle::Normal, font).is_err() {
+            panic!("the embedded font does not parse");
+        }
+    });
+}
+
+fn plot_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+    anyhow!("drawing a figure: {e:?}")
+}
+
+fn tick(v: f64, log: bool) -> String {
+    if log {
+        let x = 10f64.powf(v.round());
+        if (0.01..100_000.0).contains(&x) { format!("{}", (x * 1e4).round() / 1e4) } else { format!("{x:.0e}") }
+    } else {
+        let a = v.abs();
+        if a < 1e-15 { "0".to_string() } else if !(1e-3..1e5).contains(&a) { format!("{v:.1e}") } else { format!("{}", (v * 1e6).round() / 1e6) }
+    }
+}
+
+fn axis_value(v: f64, log: bool) -> Option<f64> {
+    let t = if log { (v > 0.0).then(|| v.log10())? } else { v };
+    t.is_finite().then_some(t)
+}
+
+fn range(values: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in values {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if !lo.is_finite() {
+        return 0.0..1.0;
+    }
+    let pad = if hi > lo { 0.06 * (hi - lo) } else { 0.5 * lo.abs().max(1e-9) };
+    (lo - pad)..(hi + pad)
+}
+
+/// The plotted range of an axis and how many labels it gets: a log axis
+/// spans whole decades and is labelled at each.
+fn axis_range(values: impl Iterator<Item = f64>, log: bool) -> (std::ops::Range<f64>, usize) {
+    let r = range(values);
+    if !log {
+        return (r, 8);
+    }
+    let (lo, hi) = (r.start.floor(), r.end.ceil().max(r.start.floor() + 1.0));
+    (lo..hi, (hi - lo) as usize + 1)
+}
+
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, fig: &Figure) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE).map_err(plot_err)?;
+    let root = root.titled(&fig.title, ("sans-serif", 22)).map_err(plot_err)?;
+    let columns = fig.columns.max(1);
+    let rows = fig.panels.len().div_ceil(columns);
+    let areas = root.split_evenly((rows, columns));
+    for (panel, area) in fig.panels.iter().zip(areas) {
+        let (xl, yl) = (panel.x.log, panel.y.log);
+        let pts = |l: &Line| -> Vec<(f64, f64)> {
+            l.points.iter().filter_map(|&(x, y)| Some((axis_value(x, xl)?, axis_value(y, yl)?))).collect()
+        };
+        let all: Vec<(f64, f64)> = panel.lines.iter().flat_map(pts).collect();
+        let (xr, nx) = axis_range(all.iter().map(|p| p.0), xl);
+        let (yr, ny) = axis_range(all.iter().map(|p| p.1), yl);
+        let mut chart = ChartBuilder::on(&area)
+            .caption(&panel.title, ("sans-serif", 16))
+            .margin(10)
+            .x_label_area_size(42)
+            .y_label_area_size(78)
+            .build_cartesian_2d(xr, yr)
+            .map_err(plot_err)?;
+        chart
+            .configure_mesh()
+            .x_desc(panel.x.label.as_str())
+            .y_desc(panel.y.label.as_str())
+            .x_labels(nx)
+            .y_labels(ny)
+            .x_label_formatter(&|v| tick(*v, xl))
+            .y_label_formatter(&|v| tick(*v, yl))
+            .label_style(("sans-serif", 13))
+            .axis_desc_style(("sans-serif", 14))
+            .light_line_style(WHITE.mix(0.0))
+            .draw()
+            .map_err(plot_err)?;
+        for line in &panel.lines {
+            let p = pts(line);
+            let c = PALETTE[line.color % PALETTE.len()];
+            // Thick lines get long miter spikes at the sharp turns of a dense
+            // time series: keep those one pixel wide.
+            let w = if p.len() > 200 { 1 } else { 2 };
+            let anno = match line.style {
+                Style::Solid => chart.draw_series(LineSeries::new(p, c.stroke_width(w))),
+                Style::Dashed => chart.draw_series(DashedLineSeries::new(p, 7, 5, c.stroke_width(w))),
+                Style::LineMarkers => {
+                    chart.draw_series(LineSeries::new(p.clone(), c.stroke_width(2))).map_err(plot_err)?;
+                    chart.draw_series(p.into_iter().map(|q| Circle::new(q, 4, c.filled())))
+                }
+                Style::Markers => chart.draw_series(p.into_iter().map(|q| Circle::new(q, 4, c.filled()))),
+                Style::Hollow => chart.draw_series(p.into_iter().map(|q| TriangleMarker::new(q, 6, c.stroke_width(2)))),
+            }
+            .map_err(plot_err)?;
+            if let Some(label) = &line.label {
+                let style = line.style;
+                anno.label(label.as_str()).legend(move |(x, y)| -> DynElement<'static, DB, (i32, i32)> {
+                    match style {
+                        Style::Markers => Circle::new((x + 9, y), 4, c.filled()).into_dyn(),
+                        Style::Hollow => TriangleMarker::new((x + 9, y), 6, c.stroke_width(2)).into_dyn(),
+                        _ => PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)).into_dyn(),
+                    }
+                });
+            }
+        }
+        for (x, y, text) in &panel.notes {
+            if let (Some(x), Some(y)) = (axis_value(*x, xl), axis_value(*y, yl)) {
+                chart.draw_series(std::iter::once(Text::new(text.clone(), (x, y), ("sans-serif", 12)))).map_err(plot_err)?;
+            }
+        }
+        if panel.lines.iter().any(|l| l.label.is_some()) {
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 13))
+                .position(SeriesLabelPosition::UpperRight)
+                .draw()
+                .map_err(plot_err)?;
+        }
+    }
+    root.present().map_err(plot_err)?;
+    Ok(())
+}
+
+/// Pixel size of a figure: 560 × 400 per panel.
+fn size(fig: &Figure) -> (u32, u32) {
+    let columns = fig.columns.max(1) as u32;
+    let rows = fig.panels.len().div_ceil(fig.columns.max(1)) as u32;
+    (560 * columns, 400 * rows + 40)
+}
+
+/// The figure as an SVG document.
+pub fn svg(fig: &Figure) -> anyhow::Result<String> {
+    register_font();
+    let mut out = String::new();
+    draw(SVGBackend::with_string(&mut out, size(fig)).into_drawing_area(), fig)?;
+    Ok(out)
+}
+
+/// Writes `dir/NAME.svg` and `dir/NAME.png`.
+pub fn save(fig: &Figure, dir: &Path) -> anyhow::Result<[PathBuf; 2]> {
+    register_font();
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let svg_path = dir.join(format!("{}.svg", fig.name));
+    crate::io::write_atomic(&svg_path, svg(fig)?.as_bytes())?;
+    let png_path = dir.join(format!("{}.png", fig.name));
+    // Drawn to a temporary file, then renamed: never a half-written PNG.
+    let tmp = dir.join(format!(".{}.tmp{}.png", fig.name, std::process::id()));
+    draw(BitMapBackend::new(&tmp, size(fig)).into_drawing_area(), fig)?;
+    std::fs::rename(&tmp, &png_path).with_context(|| format!("writing {}", png_path.display()))?;
+    Ok([svg_path, png_path])
+}
+
+// ---- Reading the output folder ----
+
+fn f64s(df: &DataFrame, name: &str) -> anyhow::Result<Vec<Option<f64>>> {
+    let c = anyhow::Context::with_context(df.column(name), || format!("column `{name}`"))?.cast(&DataType::Float64)?;
+    Ok(c.f64()?.iter().collect())
+}
+
+fn strs(df: &DataFrame, name: &str) -> anyhow::Result<Vec<String>> {
+    let c = anyhow::Context::with_context(df.column(name), || format!("column `{name}`"))?.cast(&DataType::String)?;
+    Ok(c.str()?.iter().map(|s| s.unwrap_or("").to_string()).collect())
+}
+
+fn bools(df: &DataFrame, name: &str) -> anyhow::Result<Vec<bool>> {
+    let c = anyhow::Context::with_context(df.column(name), || format!("column `{name}`"))?.cast(&DataType::Boolean)?;
+    Ok(c.bool()?.iter().map(|b| b.unwrap_or(false)).collect())
+}
+
+/// Every figure the folder's data supports.
+pub fn figures(dir: &Path) -> anyhow::Result<Vec<Figure>> {
+    let study = std::fs::read_to_string(dir.join("run.json")).ok().and_then(|t| {
+        serde_json::from_str::<serde_json::Value>(&t).ok().and_then(|v| v["study"].as_str().map(String::from))
+    });
+    let study = study.unwrap_or_else(|| dir.display().to_string());
+    let mut out = Vec::new();
+    let traces = dir.join("traces.parquet");
+    if traces.exists() {
+        out.extend(trace_figures(&study, &crate::aggregate::read_parquet(&traces)?)?);
+    }
+    let runs = crate::aggregate::read_parquet(&dir.join("runs.parquet"))
+        .with_context(|| format!("{} holds no study output (runs.parquet)", dir.display()))?;
+    out.extend(detector_figures(&study, &runs)?);
+    out.extend(gain_figures(&study, &runs)?);
+    Ok(out)
+}
+
+/// Writes every figure to `dir/figures/`; returns the files written.
+pub fn plot_dir(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let figs = figures(dir)?;
+    let mut files = Vec::new();
+    for f in &figs {
+        files.extend(save(f, &dir.join("figures"))?);
+    }
+    Ok(files)
+}
+
+/// Traced instances drawn, at most (the rest stay in traces.parquet).
+pub const MAX_TRACE_FIGURES: usize = 12;
+
+fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
+    let index = f64s(df, "index")?;
+    let labels = strs(df, "cell_label")?;
+    let col = |n: &str| f64s(df, n);
+    let t = col("t")?;
+    let alarm = bools(df, "alarm")?;
+    let mut order: Vec<u32> = Vec::new();
+    for i in index.iter().flatten() {
+        if order.last() != Some(&(*i as u32)) && !order.contains(&(*i as u32)) {
+            order.push(*i as u32);
+        }
+    }
+    let mut figs = Vec::new();
+    for &inst in order.iter().take(MAX_TRACE_FIGURES) {
+        let rows: Vec<usize> = (0..index.len()).filter(|&r| index[r] == Some(inst as f64)).collect();
+        let label = &labels[rows[0]];
+        let series = |y: &[Option<f64>], x: &[Option<f64>]| -> Vec<(f64, f64)> {
+            rows.iter().filter_map(|&r| Some((x[r]?, y[r]?))).collect()
+        };
+        let alarm_t = rows.iter().find(|&&r| alarm[r]).and_then(|&r| t[r]);
+        let title = |what: &str| format!("{study} · {label} · instance {inst}: {what}");
+        let with_alarm = |p: &mut Panel, ys: &[&[Option<f64>]]| {
+            if let Some(ta) = alarm_t {
+                let v: Vec<f64> = ys.iter().flat_map(|y| rows.iter().filter_map(|&r| y[r])).collect();
+                let (lo, hi) = v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+                if lo.is_finite() {
+                    p.lines.push(Line::new(format!("alarm at {ta:.2} s"), vec![(ta, lo), (ta, hi)], 7, Style::Dashed));
+                }
+            }
+        };
+
+        // Task space, seen from above: desired, true, the MLP's prediction.
+        let (xr, yr, xt, yt, xp, yp) = (col("x_ref")?, col("y_ref")?, col("x")?, col("y")?, col("x_pred")?, col("y_pred")?);
+        let mut p = Panel::new("path in the x–y plane", lin("x (m)"), lin("y (m)"));
+        p.lines.push(Line::new("desired", series(&yr, &xr), 0, Style::Solid));
+        p.lines.push(Line::new("true", series(&yt, &xt), 1, Style::Dashed));
+        p.lines.push(Line::new("MLP prediction", series(&yp, &xp), 2, Style::Dashed));
+        let mut q = Panel::new("task-space error |FK(q_ref) − FK(q)|", lin("t (s)"), lin("error (mm)"));
+        let (zr, zt) = (col("z_ref")?, col("z")?);
+        let err: Vec<Option<f64>> = (0..t.len())
+            .map(|r| Some(1e3 * ((xr[r]? - xt[r]?).powi(2) + (yr[r]? - yt[r]?).powi(2) + (zr[r]? - zt[r]?).powi(2)).sqrt()))
+            .collect();
+        q.lines.push(Line::new("true error", series(&err, &t), 1, Style::Solid));
+        with_alarm(&mut q, &[&err]);
+        figs.push(Figure { name: format!("trace_{inst}_task"), title: title("task-space tracking"), panels: vec![p, q], columns: 2 });
+
+        // x, y, z against time.
+        let mut panels = Vec::new();
+        for axis in ["x", "y", "z"] {
+            let (d, tr, pr) = (col(&format!("{axis}_ref"))?, col(axis)?, col(&format!("{axis}_pred"))?);
+            let mut p = Panel::new(format!("{axis} against time"), lin("t (s)"), lin(&format!("{axis} (m)")));
+            p.lines.push(Line::new("desired", series(&d, &t), 0, Style::Solid));
+            p.lines.push(Line::new("true", series(&tr, &t), 1, Style::Dashed));
+            p.lines.push(Line::new("MLP prediction", series(&pr, &t), 2, Style::Dashed));
+            panels.push(p);
+        }
+        figs.push(Figure { name: format!("trace_{inst}_xyz"), title: title("x, y, z tracking"), panels, columns: 3 });
+
+        // Torques.
+        let mut panels = Vec::new();
+        for (j, unit) in [("q1", "N·m"), ("q2", "N·m"), ("q3", "N")] {
+            let tau = col(&format!("tau_{j}"))?;
+            let mut p = Panel::new(format!("joint {} command", &j[1..]), lin("t (s)"), lin(&format!("τ{} ({unit})", &j[1..])));
+            p.lines.push(Line::new("τ commanded", series(&tau, &t), 0, Style::Solid));
+            with_alarm(&mut p, &[&tau]);
+            panels.push(p);
+        }
+        figs.push(Figure { name: format!("trace_{inst}_torque"), title: title("control torques"), panels, columns: 3 });
+
+        // Residuals with the threshold ±λσ̂_r.
+        let mut panels = Vec::new();
+        for (c, unit) in [("q1", "rad"), ("q2", "rad"), ("q3", "m"), ("qd1", "rad/s"), ("qd2", "rad/s"), ("qd3", "m/s")] {
+            let r = col(&format!("residual_{c}"))?;
+            let th = col(&format!("threshold_{c}"))?;
+            let neg: Vec<Option<f64>> = th.iter().map(|v| v.map(|x| -x)).collect();
+            let mut p = Panel::new(format!("residual {c}"), lin("t (s)"), lin(&format!("r ({unit})")));
+            p.lines.push(Line::new("residual", series(&r, &t), 0, Style::Solid));
+            p.lines.push(Line::new("±λ σ̂_r", series(&th, &t), 1, Style::Dashed));
+            p.lines.push(Line::unlabelled(series(&neg, &t), 1, Style::Dashed));
+            with_alarm(&mut p, &[&r, &th, &neg]);
+            panels.push(p);
+        }
+        figs.push(Figure { name: format!("trace_{inst}_residual"), title: title("residuals and threshold"), panels, columns: 3 });
+    }
+    Ok(figs)
+}
+
+/// erfc(x) for x ≥ 0 (Numerical Recipes' Chebyshev fit, relative error < 1.2e-7).
+pub fn erfc(x: f64) -> f64 {
+    let z = x.abs();
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let r = t
+        * (-z * z - 1.265_512_23
+            + t * (1.000_023_68
+                + t * (0.374_091_96
+                    + t * (0.096_784_18
+                        + t * (-0.186_288_06
+                            + t * (0.278_868_07 + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77)))))))))
+            .exp();
+    if x >= 0.0 { r } else { 2.0 - r }
+}
+
+/// False alarms per hour of the threshold rule on i.i.d. standard normal
+/// residuals in 6 independent channels: each exceeds λ with
+/// p = erfc(λ/√2), and the first run of h in any of 6 channels comes after
+/// about ARL(p, h)/6 steps (MODEL.md §7).
+pub fn iid_false_alarms_per_hour(lambda: Real, h: u32) -> Real {
+    let p = erfc(lambda / std::f64::consts::SQRT_2);
+    6.0 * 3600.0 / (expected_run_length(p, h) * CONTROL_PERIOD)
+}
+
+/// The 95 % upper bound on a rate with no events in `hours` (rule of three).
+fn zero_event_bound(hours: f64) -> f64 {
+    3.0 / hours
+}
+
+fn sorted_distinct(v: impl Iterator<Item = f64>) -> Vec<f64> {
+    let mut d: Vec<f64> = v.filter(|x| x.is_finite()).collect();
+    d.sort_by(f64::total_cmp);
+    d.dedup();
+    d
+}
+
+/// Groups of magnitudes: the distinct values when few, else 8 log bins.
+/// Returns (representative magnitude, bin index) per row.
+fn magnitude_bins(mags: &[f64]) -> (Vec<f64>, Vec<usize>) {
+    let d = sorted_distinct(mags.iter().copied());
+    if d.len() <= 12 {
+        let idx = mags.iter().map(|m| d.iter().position(|x| x == m).unwrap_or(0)).collect();
+        return (d, idx);
+    }
+    let (lo, hi) = (d[0].max(1e-300).log10(), d[d.len() - 1].max(1e-300).log10());
+    let n = 8;
+    let width = ((hi - lo) / n as f64).max(1e-12);
+    let idx: Vec<usize> = mags.iter().map(|m| (((m.max(1e-300).log10() - lo) / width) as usize).min(n - 1)).collect();
+    let centres = (0..n).map(|b| 10f64.powf(lo + (b as f64 + 0.5) * width)).collect();
+    (centres, idx)
+}
+
+/// The detector figures, one set per combination of the swept fields other
+/// than h, λ and the fault's (e.g. one per residual generator).
+fn detector_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
+    let names: Vec<String> = runs.get_column_names().into_iter().map(|n| n.to_string()).collect();
+    let others: Vec<&String> = names
+        .iter()
+        .filter(|n| n.contains('.') && !["detector.h", "detector.lambda"].contains(&n.as_str()) && !n.starts_with("fault."))
+        .collect();
+    if others.is_empty() {
+        return detector_group(study, "", runs);
+    }
+    let cols: Vec<Vec<String>> = others.iter().map(|n| strs(runs, n)).collect::<anyhow::Result<_>>()?;
+    let key = |r: usize| others.iter().zip(&cols).map(|(n, c)| format!("{n}={}", c[r])).collect::<Vec<_>>().join(", ");
+    let mut groups: BTreeMap<String, Vec<u32>> = BTreeMap::new();
+    for r in 0..runs.height() {
+        groups.entry(key(r)).or_default().push(r as u32);
+    }
+    let mut figs = Vec::new();
+    for (n, (label, rows)) in groups.into_iter().enumerate() {
+        let idx = IdxCa::from_vec("rows".into(), rows);
+        let part = runs.take(&idx)?;
+        let mut f = detector_group(&format!("{study} · {label}"), &format!("_{n}"), &part)?;
+        figs.append(&mut f);
+    }
+    Ok(figs)
+}
+
+/// The operating characteristic and power curves, when the rows vary h or
+/// λ and hold fault-free and faulty runs.
+fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
+    let h: Vec<f64> = f64s(runs, "h")?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect();
+    let lambda: Vec<f64> = f64s(runs, "lambda")?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect();
+    let rule = strs(runs, "rule")?;
+    let kind = strs(runs, "fault_type")?;
+    let hs = sorted_distinct(h.iter().copied());
+    let lambdas = sorted_distinct(lambda.iter().copied());
+    let threshold_rows: Vec<usize> = (0..h.len()).filter(|&r| rule[r] == "threshold").collect();
+    let has_free = threshold_rows.iter().any(|&r| kind[r] == "none");
+    let has_faulty = threshold_rows.iter().any(|&r| kind[r] != "none");
+    if (hs.len() < 2 && lambdas.len() < 2) || !has_free || !has_faulty {
+        return Ok(Vec::new());
+    }
+    let fa = bools(runs, "false_alarm")?;
+    let detected = bools(runs, "detected")?;
+    let delay = f64s(runs, "detection_delay")?;
+    let exposure = f64s(runs, "fault_free_exposure")?;
+    let magnitude: Vec<f64> = f64s(runs, "fault_magnitude")?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect();
+
+    // Per (h, λ): false alarms per hour (fault-free runs) and mean delay (faulty runs).
+    let mut oc = Panel::new(
+        "mean delay (detected runs) against false alarms",
+        log("false alarms per hour"),
+        lin("mean detection delay (s)"),
+    );
+    let mut roc = Panel::new("detection probability against false alarms", log("false alarms per hour"), lin("detection probability"));
+    let mut rate = Panel::new("false alarms per hour against λ", lin("λ (units of σ̂_r)"), log("false alarms per hour"));
+    let (h_first, h_last) = (hs[0], hs[hs.len() - 1]);
+    for (c, &hv) in hs.iter().enumerate() {
+        // (x = false alarms per hour, is an upper bound, λ, mean delay, detection probability)
+        let mut pts: Vec<(f64, bool, f64, Option<f64>, f64)> = Vec::new();
+        for &lv in &lambdas {
+            let here = |r: &usize| h[*r] == hv && lambda[*r] == lv;
+            let free: Vec<usize> = threshold_rows.iter().filter(|r| here(r) && kind[**r] == "none").copied().collect();
+            let faulty: Vec<usize> = threshold_rows.iter().filter(|r| here(r) && kind[**r] != "none").copied().collect();
+            if free.is_empty() || faulty.is_empty() {
+                continue;
+            }
+            let hours: f64 = free.iter().filter_map(|&r| exposure[r]).sum::<f64>() / 3600.0;
+            let n_fa = free.iter().filter(|&&r| fa[r]).count() as f64;
+            let delays: Vec<f64> = faulty.iter().filter(|&&r| detected[r]).filter_map(|&r| delay[r]).collect();
+            let mean = (!delays.is_empty()).then(|| delays.iter().sum::<f64>() / delays.len() as f64);
+            let p_det = faulty.iter().filter(|&&r| detected[r]).count() as f64 / faulty.len() as f64;
+            let (x, bound) = if n_fa > 0.0 { (n_fa / hours, false) } else { (zero_event_bound(hours), true) };
+            pts.push((x, bound, lv, mean, p_det));
+        }
+        let pick = |bound: bool, y: &dyn Fn(&(f64, bool, f64, Option<f64>, f64)) -> Option<f64>| -> Vec<(f64, f64)> {
+            pts.iter().filter(|p| p.1 == bound).filter_map(|p| Some((p.0, y(p)?))).collect()
+        };
+        let by_x = |mut v: Vec<(f64, f64)>| {
+            v.sort_by(|a, b| a.0.total_cmp(&b.0));
+            v
+        };
+        for (panel, y) in [
+            (&mut oc, &(|p: &(f64, bool, f64, Option<f64>, f64)| p.3) as &dyn Fn(&(f64, bool, f64, Option<f64>, f64)) -> Option<f64>),
+            (&mut roc, &|p: &(f64, bool, f64, Option<f64>, f64)| Some(p.4)),
+        ] {
+            let all: Vec<(f64, f64)> = pts.iter().filter_map(|p| Some((p.0, y(p)?))).collect();
+            panel.lines.push(Line::new(format!("h = {hv}"), by_x(all), c, Style::Solid));
+            panel.lines.push(Line::unlabelled(pick(false, y), c, Style::Markers));
+            panel.lines.push(Line::unlabelled(pick(true, y), c, Style::Hollow));
+            if hv == h_first || hv == h_last {
+                for p in &pts {
+                    if let Some(v) = y(p) {
+                        panel.notes.push((p.0, v, format!(" λ={}", p.2)));
+                    }
+                }
+            }
+        }
+        let fa_pts: Vec<(f64, f64)> = pts.iter().filter(|p| !p.1).map(|p| (p.2, p.0)).collect();
+        let fa_bound: Vec<(f64, f64)> = pts.iter().filter(|p| p.1).map(|p| (p.2, p.0)).collect();
+        rate.lines.push(Line::new(format!("h = {hv}"), fa_pts, c, Style::LineMarkers));
+        rate.lines.push(Line::unlabelled(fa_bound, c, Style::Hollow));
+        let (l0, l1) = (lambdas[0], lambdas[lambdas.len() - 1]);
+        let analytic: Vec<(f64, f64)> = (0..=40)
+            .map(|i| l0 + (l1 - l0) * i as f64 / 40.0)
+            .map(|l| (l, iid_false_alarms_per_hour(l, hv as u32)))
+            .filter(|p| p.1 > 1e-3)
+            .collect();
+        rate.lines.push(Line::unlabelled(analytic, c, Style::Dashed));
+    }
+    rate.lines.push(Line::new("dashed: i.i.d. N(0,1) baseline", Vec::new(), 7, Style::Dashed));
+    rate.lines.push(Line::new("▽: none seen (95 % bound)", Vec::new(), 7, Style::Hollow));
+    let mut figs = vec![Figure {
+        name: format!("operating_characteristic{suffix}"),
+        title: format!("{study}: threshold detector, points along λ"),
+        panels: vec![oc, roc, rate],
+        columns: 3,
+    }];
+
+    // Power curves: detection probability against magnitude, per fault type, at the middle λ.
+    let lmid = lambdas[lambdas.len() / 2];
+    let mut panels = Vec::new();
+    let kinds: Vec<String> = {
+        let mut k: Vec<String> = threshold_rows.iter().map(|&r| kind[r].clone()).filter(|k| k != "none").collect();
+        k.sort();
+        k.dedup();
+        k
+    };
+    for k in &kinds {
+        let rows: Vec<usize> = threshold_rows.iter().filter(|&&r| &kind[r] == k && lambda[r] == lmid).copied().collect();
+        let mags: Vec<f64> = rows.iter().map(|&r| magnitude[r]).collect();
+        let (centres, bin) = magnitude_bins(&mags);
+        let mut p = Panel::new(format!("{k} faults, λ = {lmid}"), log("fault magnitude (SI)"), lin("detection probability"));
+        for (c, &hv) in hs.iter().enumerate() {
+            let mut pts = Vec::new();
+            for (b, &m) in centres.iter().enumerate() {
+                let sel: Vec<usize> = rows.iter().zip(&bin).filter(|(r, bb)| **bb == b && h[**r] == hv).map(|(r, _)| *r).collect();
+                if sel.is_empty() {
+                    continue;
+                }
+                let n = sel.len() as f64;
+                let x = sel.iter().filter(|&&r| detected[r]).count() as f64;
+                let (lo, hi) = crate::aggregate::wilson_interval(x, n);
+                pts.push((m, x / n));
+                p.lines.push(Line::unlabelled(vec![(m, lo), (m, hi)], c, Style::Solid));
+            }
+            p.lines.push(Line::new(format!("h = {hv}"), pts, c, Style::LineMarkers));
+        }
+        panels.push(p);
+    }
+    if !panels.is_empty() {
+        let columns = panels.len().min(3);
+        figs.push(Figure {
+            name: format!("power{suffix}"),
+            title: format!("{study}: detection probability against fault magnitude (bars: 95 % Wilson intervals)"),
+            panels,
+            columns,
+        });
+    }
+    Ok(figs)
+}
+
+/// Post-fault error against chattering along a swept K2 (or φ), per fault
+/// magnitude.
+fn gain_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
+    let names: Vec<&str> = runs.get_column_names().into_iter().map(|n| n.as_str()).collect();
+    let Some(param) = ["controller.k2", "controller.phi"].into_iter().find(|n| names.contains(n)) else {
+        return Ok(Vec::new());
+    };
+    let gain: Vec<f64> = f64s(runs, param)?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect();
+    let kind = strs(runs, "fault_type")?;
+    let magnitude: Vec<f64> = f64s(runs, "fault_magnitude")?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect();
+    let err = f64s(runs, "rms_err_post_xyz")?;
+    let tv = f64s(runs, "tau_tv_q1")?;
+    let law = strs(runs, "case")?;
+    // Groups: (fault type, magnitude bin, case).
+    let mut groups: BTreeMap<(String, usize, String), Vec<usize>> = BTreeMap::new();
+    let mut centre_of: BTreeMap<(String, usize), f64> = BTreeMap::new();
+    let mut kinds: Vec<String> = kind.clone();
+    kinds.sort();
+    kinds.dedup();
+    for k in &kinds {
+        let rows: Vec<usize> = (0..kind.len()).filter(|&r| &kind[r] == k).collect();
+        let mags: Vec<f64> = rows.iter().map(|&r| magnitude[r]).collect();
+        let (centres, bin) = magnitude_bins(&mags);
+        for (r, b) in rows.iter().zip(bin) {
+            groups.entry((k.clone(), b, law[*r].clone())).or_default().push(*r);
+            centre_of.insert((k.clone(), b), centres.get(b).copied().unwrap_or(f64::NAN));
+        }
+    }
+    let short = param.trim_start_matches("controller.");
+    // One panel per fault (type, magnitude), one line per case.
+    let mut panels: BTreeMap<(String, usize), Panel> = BTreeMap::new();
+    let cases: Vec<String> = {
+        let mut c: Vec<String> = groups.keys().map(|k| k.2.clone()).collect();
+        c.sort();
+        c.dedup();
+        c
+    };
+    for ((k, b, l), rows) in &groups {
+        let m = centre_of.get(&(k.clone(), *b)).copied().unwrap_or(f64::NAN);
+        let title = if k == "none" { "no fault".to_string() } else { format!("{k} fault, magnitude {m:.3e}") };
+        let p = panels.entry((k.clone(), *b)).or_insert_with(|| {
+            Panel::new(title, lin("torque total variation, joint 1 (N·m)"), lin("RMS true task-space error after t_f (mm)"))
+        });
+        let gains = sorted_distinct(rows.iter().map(|&r| gain[r]));
+        let mut pts = Vec::new();
+        for (gi, &g) in gains.iter().enumerate() {
+            let sel: Vec<usize> = rows.iter().filter(|&&r| gain[r] == g).copied().collect();
+            let mean = |v: &[Option<f64>]| {
+                let x: Vec<f64> = sel.iter().filter_map(|&r| v[r]).collect();
+                (!x.is_empty()).then(|| x.iter().sum::<f64>() / x.len() as f64)
+            };
+            if let (Some(t), Some(e)) = (mean(&tv), mean(&err)) {
+                pts.push((t, 1e3 * e));
+                if gi == 0 || gi + 1 == gains.len() {
+                    p.notes.push((t, 1e3 * e, format!(" {short}={g}")));
+                }
+            }
+        }
+        let c = cases.iter().position(|x| x == l).unwrap_or(0);
+        p.lines.push(Line::new(l.clone(), pts, c, Style::LineMarkers));
+    }
+    let panels: Vec<Panel> = panels.into_values().collect();
+    let columns = panels.len().min(3);
+    Ok(vec![Figure {
+        name: "gains".into(),
+        title: format!("{study}: tracking against chattering along {short} (cell means)"),
+        panels,
+        columns,
+    }])
+}
