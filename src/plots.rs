@@ -584,7 +584,11 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
         let rows: Vec<usize> = threshold_rows.iter().filter(|&&r| &kind[r] == k && lambda[r] == lmid).copied().collect();
         let mags: Vec<f64> = rows.iter().map(|&r| magnitude[r]).collect();
         let (centres, bin) = magnitude_bins(&mags);
-        let mut p = Panel::new(format!("{k} faults, λ = {lmid}"), log("fault magnitude (SI)"), lin("detection probability"));
+        let mut p = Panel::new(
+            format!("{k} faults, λ = {lmid} (bars: 95 % Wilson)"),
+            log("fault magnitude (rad, m; per s for drift)"),
+            lin("detection probability"),
+        );
         for (c, &hv) in hs.iter().enumerate() {
             let mut pts = Vec::new();
             for (b, &m) in centres.iter().enumerate() {
@@ -606,7 +610,7 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
         let columns = panels.len().min(3);
         figs.push(Figure {
             name: format!("power{suffix}"),
-            title: format!("{study}: detection probability against fault magnitude (bars: 95 % Wilson intervals)"),
+            title: format!("{study}: power curves"),
             panels,
             columns,
         });
