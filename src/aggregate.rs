@@ -271,3 +271,69 @@ pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<Stri
     }
     Ok(out)
 }
+
+/// Groups of magnitudes: the distinct values when few, else 8 log bins.
+/// Returns (representative magnitude, bin index) per row.
+pub fn magnitude_bins(mags: &[f64]) -> (Vec<f64>, Vec<usize>) {
+    let d = crate::plots::sorted_distinct(mags.iter().copied());
+    if d.len() <= 12 {
+        let idx = mags.iter().map(|m| d.iter().position(|x| x == m).unwrap_or(0)).collect();
+        return (d, idx);
+    }
+    let (lo, hi) = (d[0].max(1e-300).log10(), d[d.len() - 1].max(1e-300).log10());
+    let n = 8;
+    let width = ((hi - lo) / n as f64).max(1e-12);
+    let idx: Vec<usize> = mags.iter().map(|m| (((m.max(1e-300).log10() - lo) / width) as usize).min(n - 1)).collect();
+    let centres = (0..n).map(|b| 10f64.powf(lo + (b as f64 + 0.5) * width)).collect();
+    (centres, idx)
+}
+
+/// Detection by fault magnitude: one row per (swept fields, fault type,
+/// rule, h, λ, magnitude bin) of the faulty runs, with the detection
+/// probability and its 95 % Wilson interval and the mean and p95 delay.
+/// None when the study has no faulty runs.
+pub fn power_table(runs: &DataFrame) -> anyhow::Result<Option<DataFrame>> {
+    let kind: Vec<String> = runs.column("fault_type")?.str()?.iter().map(|s| s.unwrap_or("").to_string()).collect();
+    let mag: Vec<f64> = runs.column("fault_magnitude")?.cast(&DataType::Float64)?.f64()?.iter().map(|v| v.unwrap_or(f64::NAN)).collect();
+    let mut centre: Vec<Option<f64>> = vec![None; runs.height()];
+    let mut kinds: Vec<&String> = kind.iter().filter(|k| k.as_str() != "none").collect();
+    kinds.sort();
+    kinds.dedup();
+    if kinds.is_empty() {
+        return Ok(None);
+    }
+    for k in kinds {
+        let rows: Vec<usize> = (0..kind.len()).filter(|&r| &kind[r] == k).collect();
+        let (centres, bin) = magnitude_bins(&rows.iter().map(|&r| mag[r]).collect::<Vec<f64>>());
+        for (r, b) in rows.into_iter().zip(bin) {
+            centre[r] = centres.get(b).copied();
+        }
+    }
+    let mut df = runs.clone();
+    df.with_column(Column::new("magnitude".into(), centre))?;
+    let swept: Vec<String> =
+        runs.get_column_names().into_iter().map(|n| n.to_string()).filter(|n| n.contains('.') && !n.starts_with("fault.") && n != "detector.h" && n != "detector.lambda")
+        .collect();
+    let mut keys: Vec<Expr> = swept.iter().map(|n| col(n.as_str())).collect();
+    keys.extend(["fault_type", "rule", "h", "lambda", "magnitude"].map(col));
+    let mut table = df
+        .lazy()
+        .filter(col("fault_type").neq(lit("none")))
+        .group_by(keys.clone())
+        .agg([
+            len().cast(DataType::UInt32).alias("n_runs"),
+            col("detected").cast(DataType::UInt32).sum().alias("n_detected"),
+            col("detection_delay").mean().alias("delay_mean"),
+            col("detection_delay").quantile(lit(0.95), QuantileMethod::Linear).alias("delay_p95"),
+        ])
+        .sort_by_exprs(keys, SortMultipleOptions::default())
+        .collect()?;
+    let n = count_column(&table, "n_runs")?;
+    let x = count_column(&table, "n_detected")?;
+    let (p, (lo, hi)): (Vec<f64>, (Vec<f64>, Vec<f64>)) =
+        n.iter().zip(&x).map(|(&n, &x)| (x / n, wilson_interval(x, n))).unzip();
+    table.with_column(Column::new("detection_prob".into(), p))?;
+    table.with_column(Column::new("detection_prob_lo".into(), lo))?;
+    table.with_column(Column::new("detection_prob_hi".into(), hi))?;
+    Ok(Some(table))
+}

@@ -300,10 +300,17 @@ pub fn figures(dir: &Path) -> anyhow::Result<Vec<Figure>> {
     Ok(out)
 }
 
-/// Writes every figure to `dir/figures/`; returns the files written.
+/// Writes every figure to `dir/figures/` and, for a study with faults,
+/// the power table `dir/power.csv`; returns the files written.
 pub fn plot_dir(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let figs = figures(dir)?;
     let mut files = Vec::new();
+    let runs = crate::aggregate::read_parquet(&dir.join("runs.parquet"))?;
+    if let Some(mut table) = crate::aggregate::power_table(&runs)? {
+        let path = dir.join("power.csv");
+        crate::aggregate::write_csv(&mut table, &path)?;
+        files.push(path);
+    }
     for f in &figs {
         files.extend(save(f, &dir.join("figures"))?);
     }
@@ -429,27 +436,11 @@ fn zero_event_bound(hours: f64) -> f64 {
     3.0 / hours
 }
 
-fn sorted_distinct(v: impl Iterator<Item = f64>) -> Vec<f64> {
+pub(crate) fn sorted_distinct(v: impl Iterator<Item = f64>) -> Vec<f64> {
     let mut d: Vec<f64> = v.filter(|x| x.is_finite()).collect();
     d.sort_by(f64::total_cmp);
     d.dedup();
     d
-}
-
-/// Groups of magnitudes: the distinct values when few, else 8 log bins.
-/// Returns (representative magnitude, bin index) per row.
-fn magnitude_bins(mags: &[f64]) -> (Vec<f64>, Vec<usize>) {
-    let d = sorted_distinct(mags.iter().copied());
-    if d.len() <= 12 {
-        let idx = mags.iter().map(|m| d.iter().position(|x| x == m).unwrap_or(0)).collect();
-        return (d, idx);
-    }
-    let (lo, hi) = (d[0].max(1e-300).log10(), d[d.len() - 1].max(1e-300).log10());
-    let n = 8;
-    let width = ((hi - lo) / n as f64).max(1e-12);
-    let idx: Vec<usize> = mags.iter().map(|m| (((m.max(1e-300).log10() - lo) / width) as usize).min(n - 1)).collect();
-    let centres = (0..n).map(|b| 10f64.powf(lo + (b as f64 + 0.5) * width)).collect();
-    (centres, idx)
 }
 
 /// The detector figures, one set per combination of the swept fields other
@@ -583,7 +574,7 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
     for k in &kinds {
         let rows: Vec<usize> = threshold_rows.iter().filter(|&&r| &kind[r] == k && lambda[r] == lmid).copied().collect();
         let mags: Vec<f64> = rows.iter().map(|&r| magnitude[r]).collect();
-        let (centres, bin) = magnitude_bins(&mags);
+        let (centres, bin) = crate::aggregate::magnitude_bins(&mags);
         let mut p = Panel::new(
             format!("{k} faults, λ = {lmid} (bars: 95 % Wilson)"),
             log("fault magnitude (rad, m; per s for drift)"),
@@ -640,7 +631,7 @@ fn gain_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
     for k in &kinds {
         let rows: Vec<usize> = (0..kind.len()).filter(|&r| &kind[r] == k).collect();
         let mags: Vec<f64> = rows.iter().map(|&r| magnitude[r]).collect();
-        let (centres, bin) = magnitude_bins(&mags);
+        let (centres, bin) = crate::aggregate::magnitude_bins(&mags);
         for (r, b) in rows.iter().zip(bin) {
             groups.entry((k.clone(), b, law[*r].clone())).or_default().push(*r);
             centre_of.insert((k.clone(), b), centres.get(b).copied().unwrap_or(f64::NAN));

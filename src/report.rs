@@ -84,6 +84,9 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
         let svg = plots::svg(f)?;
         write!(h, "<figure id=\"{}\">{}<figcaption>{}</figcaption></figure>", escape(&f.name), inline_svg(&svg), escape(&f.title))?;
     }
+    if dir.join("power.csv").exists() {
+        h.push_str("<p>Detection probability and delay by fault magnitude, per h and λ: <code>power.csv</code> beside this file.</p>");
+    }
     write!(h, "<h2>Study file</h2><pre>{}</pre>", escape(&study_text))?;
     write!(h, "<h2>run.json</h2><pre>{}</pre>", escape(&meta_text))?;
     h.push_str("</body></html>\n");

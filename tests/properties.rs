@@ -145,6 +145,16 @@ fn study_output_obeys_the_detector_sanity_properties() {
     );
     // Not vacuous: the study has false alarms, delays and a power curve that rises.
     assert!(fa_seen >= 4 && delay_pairs >= 4 && responsive >= 2);
+    // The power table: at σ = 1e-6, h = 1, λ = 6 a 1e-2 rad bias is seen on
+    // its onset step (its velocity spike, 1 rad/s, is far above λσ̂_r).
+    let table = scara_mc::aggregate::power_table(&runs).unwrap().unwrap();
+    let (ts, th, tl, tm, tp) =
+        (column(&table, "noise.sigma"), column(&table, "h"), column(&table, "lambda"), column(&table, "magnitude"), column(&table, "detection_prob"));
+    let delay_mean = column(&table, "delay_mean");
+    let row = (0..table.height())
+        .find(|&r| ts[r] == Some(1e-6) && th[r] == Some(1.0) && tl[r] == Some(6.0) && tm[r] == Some(1e-2))
+        .expect("a power-table row for σ = 1e-6, h = 1, λ = 6, 1e-2");
+    assert!(tp[row].unwrap() >= 0.9 && delay_mean[row].unwrap() <= 0.011, "{:?} {:?}", tp[row], delay_mean[row]);
     // The same output draws the operating characteristic and power curves,
     // one set per noise level.
     let names: Vec<String> = scara_mc::plots::figures(&out).unwrap().into_iter().map(|f| f.name).collect();

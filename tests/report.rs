@@ -49,8 +49,10 @@ fn traces_hold_the_paper_cases_step_by_step() {
 #[test]
 fn plot_and_report_write_every_figure() {
     let dir = paper_output("report_figures");
-    let files = scara_mc::plots::plot_dir(&dir).unwrap();
-    // Four figures per traced case, each as SVG and PNG.
+    let mut files = scara_mc::plots::plot_dir(&dir).unwrap();
+    // The power table (the study has faults), then four figures per traced
+    // case, each as SVG and PNG.
+    assert_eq!(files.remove(0), dir.join("power.csv"));
     assert_eq!(files.len(), 3 * 4 * 2, "{files:?}");
     for f in &files {
         let bytes = std::fs::read(f).unwrap();

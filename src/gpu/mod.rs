@@ -235,18 +235,8 @@ impl Gpu {
             let params_buf = self.storage("params", bytemuck::cast_slice(&params));
             let weights_buf = self.storage("weights", bytemuck::cast_slice(&words));
             let state_bytes = (members.len() * std::mem::size_of::<State32>()) as u64;
-            let states = self.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("states"),
-                size: state_bytes,
-                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-                mapped_at_creation: false,
-            });
-            let globals_buf = self.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("globals"),
-                size: std::mem::size_of::<Globals32>() as u64,
-                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            });
+            let states = self.buffer("states", state_bytes, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC);
+            let globals_buf = self.buffer("globals", std::mem::size_of::<Globals32>() as u64, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST);
             let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("simulate"),
                 layout: &pipeline.get_bind_group_layout(0),
@@ -318,6 +308,10 @@ impl Gpu {
         Ok(GpuRun { outcomes, config, timing })
     }
 
+    fn buffer(&self, label: &str, size: u64, usage: wgpu::BufferUsages) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false })
+    }
+
     fn storage(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
         // A binding may not be empty: pad to one word.
         let pad = [0u8; 4];
@@ -366,18 +360,8 @@ impl Gpu {
     fn dispatch(&self, pipeline: &wgpu::ComputePipeline, bind: &wgpu::BindGroup, groups_x: u32) -> Result<Option<f64>, GpuError> {
         let queries = self.timestamps.then(|| {
             let set = self.device.create_query_set(&wgpu::QuerySetDescriptor { label: Some("dispatch"), ty: wgpu::QueryType::Timestamp, count: 2 });
-            let resolve = self.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("timestamps"),
-                size: 16,
-                usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
-                mapped_at_creation: false,
-            });
-            let read = self.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("timestamps read"),
-                size: 16,
-                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            });
+            let resolve = self.buffer("timestamps", 16, wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC);
+            let read = self.buffer("timestamps read", 16, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
             (set, resolve, read)
         });
         let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("simulate") });
@@ -418,12 +402,7 @@ impl Gpu {
 
     /// Copies `buffer` into host memory (through a mappable staging buffer).
     fn read_states(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<State32>, GpuError> {
-        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("states read"),
-            size,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let staging = self.buffer("states read", size, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
         let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
         encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
         self.queue.submit([encoder.finish()]);
@@ -579,18 +558,8 @@ impl Gpu {
         });
         let max_groups = self.limits.max_compute_workgroups_per_dimension.min(16_384);
         let threads = max_groups as u64 * 256;
-        let sink = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("sink"),
-            size: threads * 4,
-            usage: wgpu::BufferUsages::STORAGE,
-            mapped_at_creation: false,
-        });
-        let settings = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("settings"),
-            size: 16,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let sink = self.buffer("sink", threads * 4, wgpu::BufferUsages::STORAGE);
+        let settings = self.buffer("settings", 16, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST);
         let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("fma_peak"),
             layout: &pipeline.get_bind_group_layout(0),
