@@ -22,6 +22,7 @@ pub mod io;
 pub mod layout;
 pub mod mlp;
 pub mod model;
+pub mod output;
 pub mod plots;
 pub mod report;
 pub mod rng;

@@ -73,9 +73,18 @@ enum Command {
         /// Worker threads (default: all cores).
         #[arg(long, default_value_t = 0)]
         threads: usize,
-        /// Overwrite results already in DIR.
-        #[arg(long)]
+        /// Start over in a DIR that holds an earlier run (its files are removed).
+        #[arg(long, conflicts_with = "resume")]
         force: bool,
+        /// Continue the run in DIR: compute only the chunks it lacks.
+        #[arg(long)]
+        resume: bool,
+        /// Instances per chunk (default 65,536 on the CPU, 1,048,576 on a GPU).
+        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+        chunk: Option<u64>,
+        /// Run shard K of N (1-based) of the chunks; merge with `aggregate`.
+        #[arg(long, value_name = "K/N", value_parser = parse_shard)]
+        shard: Option<(u64, u64)>,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -88,6 +97,17 @@ enum Command {
         /// Precision of the CPU path: f64 (reference, default) or f32 (lane-batched).
         #[arg(long, value_enum, default_value = "f64")]
         precision: Precision,
+    },
+    /// Merge shard folders (`run --shard K/N`) into the files one run writes.
+    Aggregate {
+        /// Shard folders (a shell glob works: out/shard-*).
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        /// Replace what an earlier run wrote to OUT.
+        #[arg(long)]
+        force: bool,
     },
     /// List the GPU adapters wgpu finds, best first.
     Adapters,
@@ -146,6 +166,10 @@ fn main() -> ExitCode {
     }
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.is::<runner::Interrupted>() => {
+            eprintln!("{e}");
+            ExitCode::from(130)
+        }
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
@@ -153,9 +177,20 @@ fn main() -> ExitCode {
     }
 }
 
+/// `K/N` with 1 ≤ K ≤ N.
+fn parse_shard(s: &str) -> Result<(u64, u64), String> {
+    let (k, n) = s.split_once('/').ok_or_else(|| format!("`{s}`: expected K/N, e.g. 2/8"))?;
+    let k: u64 = k.trim().parse().map_err(|_| format!("`{s}`: K is not a whole number"))?;
+    let n: u64 = n.trim().parse().map_err(|_| format!("`{s}`: N is not a whole number"))?;
+    if n == 0 || k == 0 || k > n {
+        return Err(format!("`{s}`: K must be in 1..=N"));
+    }
+    Ok((k, n))
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Run { study, out, threads, force, quiet, backend, adapter, precision } => {
+        Command::Run { study, out, threads, force, resume, chunk, shard, quiet, backend, adapter, precision } => {
             let study = Study::load(&study)?;
             let (backend, line) = runner::Backend::select(backend.choice(), precision.engine(), adapter.as_deref())?;
             eprintln!(
@@ -166,10 +201,27 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 study.instance_count(),
                 study.context.steps,
             );
-            let opts = runner::RunOptions { backend, out: out.clone(), threads, force, progress: !quiet };
+            let opts = runner::RunOptions {
+                threads,
+                force,
+                resume,
+                chunk,
+                shard: shard.unwrap_or((1, 1)),
+                progress: !quiet,
+                ..runner::RunOptions::new(backend, out.clone())
+            };
+            runner::install_interrupt_handler();
             let report = runner::run_study(&study, &opts)?;
             print!("{}", report.summary_text);
-            eprintln!("{} instances in {:.2} s; results in {}", report.instances, report.seconds, out.display());
+            if !report.note.is_empty() {
+                eprintln!("{}", report.note);
+            }
+            eprintln!("{} instances computed in {:.2} s; results in {}", report.instances, report.seconds, out.display());
+        }
+        Command::Aggregate { dirs, out, force } => {
+            let report = runner::aggregate_shards(&dirs, &out, force)?;
+            print!("{}", report.summary_text);
+            eprintln!("{} shards merged in {:.2} s; results in {}", dirs.len(), report.seconds, out.display());
         }
         Command::Train { config, out } => {
             let file = training::load_training_file(&config)?;

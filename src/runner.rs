@@ -10,6 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::aggregate;
 use crate::gpu::{self, Gpu};
+use crate::output;
 use crate::sim::{self, Outcome};
 use crate::study::Study;
 
@@ -105,17 +106,78 @@ pub struct RunOptions {
     pub out: PathBuf,
     /// Worker threads; 0 means all cores.
     pub threads: usize,
-    /// Overwrite an output folder that already holds results.
+    /// Start over in an output folder that already holds a run.
     pub force: bool,
+    /// Continue the run in the output folder: compute only missing chunks.
+    pub resume: bool,
+    /// Instances per chunk (None: 65,536 on the CPU, 1,048,576 on a GPU;
+    /// a resumed run keeps its folder's).
+    pub chunk: Option<u64>,
+    /// (K, N): run only shard K of N (1-based).
+    pub shard: (u64, u64),
     /// Show a progress bar on stderr.
     pub progress: bool,
+    /// Stop as if interrupted after this many chunks (tests of resume).
+    pub stop_after: Option<usize>,
+}
+
+impl RunOptions {
+    pub fn new(backend: Backend, out: impl Into<PathBuf>) -> RunOptions {
+        RunOptions {
+            backend,
+            out: out.into(),
+            threads: 0,
+            force: false,
+            resume: false,
+            chunk: None,
+            shard: (1, 1),
+            progress: false,
+            stop_after: None,
+        }
+    }
 }
 
 /// What a finished run reports.
+#[derive(Debug)]
 pub struct RunReport {
     pub instances: usize,
     pub seconds: f64,
+    /// The printed summary; empty for a shard (its folder holds parts only).
     pub summary_text: String,
+    pub note: String,
+}
+
+/// A run stopped before all its chunks were done (Ctrl-C, SIGTERM).
+#[derive(Debug, thiserror::Error)]
+#[error("interrupted after {done} of {total} chunks; the finished ones are kept in {dir}. Resume with: scara-mc run STUDY --out {dir} --resume")]
+pub struct Interrupted {
+    pub dir: String,
+    pub done: usize,
+    pub total: usize,
+}
+
+static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    // A second signal ends the process at once.
+    if INTERRUPTED.swap(true, std::sync::atomic::Ordering::SeqCst) {
+        // SAFETY: _exit is async-signal-safe.
+        unsafe { libc::_exit(130) };
+    }
+}
+
+/// SIGINT and SIGTERM finish the chunk in flight, then stop the run.
+pub fn install_interrupt_handler() {
+    #[cfg(unix)]
+    // SAFETY: the handler only touches an atomic (and _exit), both async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+}
+
+fn interrupted() -> bool {
+    INTERRUPTED.load(std::sync::atomic::Ordering::SeqCst)
 }
 
 /// A rayon pool with `threads` workers (0: one per core).
@@ -130,28 +192,29 @@ pub struct SimulationInfo {
     pub gpu: Option<(gpu::AdapterSummary, gpu::DispatchConfig, gpu::Timing)>,
 }
 
-/// Simulates the study's instances, in their order.
-pub fn simulate_study(
+fn progress_bar(len: u64, show: bool) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let b = ProgressBar::new(len);
+    b.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} instances, eta {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    b
+}
+
+/// Simulates `instances`, in their order, reporting progress to `bar`.
+pub fn simulate(
     study: &Study,
     instances: &[sim::Instance],
     backend: &Backend,
-    threads: usize,
-    progress: bool,
+    pool: &rayon::ThreadPool,
+    bar: &ProgressBar,
 ) -> anyhow::Result<(Vec<Outcome>, SimulationInfo)> {
-    let bar = if progress {
-        let b = ProgressBar::new(instances.len() as u64);
-        b.set_style(
-            ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} instances, eta {eta}")
-                .expect("valid template")
-                .progress_chars("=> "),
-        );
-        b
-    } else {
-        ProgressBar::hidden()
-    };
-    let result = match backend {
+    Ok(match backend {
         Backend::Cpu(engine) => {
-            let pool = thread_pool(threads)?;
             let outcomes = pool.install(|| engine.run(instances, &study.context, &|n| bar.inc(n as u64)));
             (outcomes, SimulationInfo::default())
         }
@@ -159,67 +222,132 @@ pub fn simulate_study(
             let run = g.run(instances, &study.context, &|n| bar.inc(n as u64))?;
             (run.outcomes, SimulationInfo { gpu: Some((g.adapter.clone(), run.config, run.timing)) })
         }
+    })
+}
+
+/// Prepares the output folder: a fresh manifest, or (with `resume`) the
+/// folder's own after checking that it is the same run.
+fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::Result<output::Manifest> {
+    let out = &opts.out;
+    let default_chunk = match opts.backend {
+        Backend::Cpu(_) => 65_536,
+        Backend::Gpu(_) => 1 << 20,
     };
-    bar.finish_and_clear();
-    Ok(result)
+    let (k, n) = opts.shard;
+    if n == 0 || k == 0 || k > n {
+        bail!("--shard {k}/{n}: K must be in 1..=N");
+    }
+    let mut fresh = output::Manifest::new(study, study_text, opts.chunk.unwrap_or(default_chunk), opts.shard, opts.backend.name());
+    if let Backend::Gpu(g) = &opts.backend {
+        fresh.adapter = Some(serde_json::to_value(&g.adapter)?);
+    }
+    let has_run = out.join(output::MANIFEST).exists();
+    if opts.resume {
+        if !has_run {
+            bail!("{} holds no run to resume (no {}); run without --resume", out.display(), output::MANIFEST);
+        }
+        let mut m = output::Manifest::load(out)?;
+        // The chunk size is the folder's; everything else must match.
+        fresh.chunk_size = m.chunk_size;
+        fresh.chunks = m.chunks;
+        if let Some(why) = m.mismatch(&fresh) {
+            bail!("cannot resume the run in {}: it differs from this one in {why}", out.display());
+        }
+        if m.shard != opts.shard {
+            bail!("cannot resume the run in {}: it is shard {}/{}, this is {k}/{n}", out.display(), m.shard.0, m.shard.1);
+        }
+        m.done.retain(|&c| output::part_path(out, c).exists());
+        return Ok(m);
+    }
+    if out.exists() {
+        let non_empty = std::fs::read_dir(out)?.next().is_some();
+        if non_empty && !opts.force {
+            let what = if has_run { "a run" } else { "files" };
+            bail!(
+                "{} already holds {what}; pass --resume to continue a run, or --force to start over (it removes the earlier run's files)",
+                out.display()
+            );
+        }
+        if opts.force {
+            output::clear(out)?;
+        }
+    }
+    std::fs::create_dir_all(out.join("parts")).with_context(|| format!("creating {}", out.display()))?;
+    Ok(fresh)
 }
 
-fn refuse_existing(out: &Path, force: bool) -> anyhow::Result<()> {
-    if force || !out.exists() {
-        return Ok(());
-    }
-    let holds_results = ["runs.parquet", "summary.parquet", "summary.csv"].iter().any(|f| out.join(f).exists());
-    if holds_results {
-        bail!("{} already holds results; pass --force to overwrite them", out.display());
-    }
-    Ok(())
-}
-
-/// Runs the study and writes `runs.parquet`, `summary.parquet`,
-/// `summary.csv`, `traces.parquet` (when the study traces), `study.toml`
-/// (the study as run) and `run.json`.
+/// Runs the study chunk by chunk into `opts.out`: each chunk's
+/// `parts/runs-NNNNNN.parquet` and the manifest are written as it finishes;
+/// when every chunk is there (and this is not a shard of several) the final
+/// `runs.parquet`, `summary.parquet`, `summary.csv`, `traces.parquet` (when
+/// the study traces), `study.toml` and `run.json` follow. SIGINT/SIGTERM
+/// (after [`install_interrupt_handler`]) stop after the chunk in flight with
+/// an [`Interrupted`] error.
 pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> {
-    refuse_existing(&opts.out, opts.force)?;
-    std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
     let start = Instant::now();
-    let instances = study.instances();
-    let expand_seconds = start.elapsed().as_secs_f64();
-    let (outcomes, info) = simulate_study(study, &instances, &opts.backend, opts.threads, opts.progress)?;
-    let sim_seconds = start.elapsed().as_secs_f64() - expand_seconds;
-
-    let t_tables = Instant::now();
-    let mut runs = aggregate::runs_frame(study, &instances, &outcomes)?;
-    let mut summary = aggregate::summary_frame(study, &runs)?;
-    let tables_seconds = t_tables.elapsed().as_secs_f64();
-    let t_write = Instant::now();
-    aggregate::write_parquet(&mut runs, &opts.out.join("runs.parquet"))?;
-    aggregate::write_parquet(&mut summary, &opts.out.join("summary.parquet"))?;
-    aggregate::write_csv(&mut summary, &opts.out.join("summary.csv"))?;
-    if study.trace > 0 {
-        let mut traces = crate::traces::trace_frame(study, &instances)?;
-        aggregate::write_parquet(&mut traces, &opts.out.join("traces.parquet"))?;
-    }
     let study_text = std::fs::read(&study.path).with_context(|| format!("re-reading {}", study.path.display()))?;
-    crate::io::write_atomic(&opts.out.join("study.toml"), &study_text)?;
-    let write_seconds = t_write.elapsed().as_secs_f64();
-    let threads = if opts.threads == 0 { rayon::current_num_threads() } else { opts.threads };
-    let steps = instances.len() as f64 * study.context.steps as f64;
+    let mut manifest = open_folder(study, &study_text, opts)?;
+    let out = &opts.out;
+    crate::io::write_atomic(&out.join("study.toml"), &study_text)?;
+    manifest.save(out)?;
+
+    let todo: Vec<u64> = manifest.own_chunks().filter(|c| !manifest.done.contains(c)).collect();
+    let own_total = manifest.own_chunks().count();
+    let todo_instances: u64 = todo.iter().map(|&c| manifest.range(c).len() as u64).sum();
+    let bar = progress_bar(todo_instances, opts.progress);
+    let pool = thread_pool(opts.threads)?;
+    let mut info = SimulationInfo::default();
+    let mut sim_seconds = 0.0;
+    for (i, &c) in todo.iter().enumerate() {
+        if interrupted() || opts.stop_after.is_some_and(|n| i >= n) {
+            bar.abandon();
+            return Err(Interrupted { dir: out.display().to_string(), done: manifest.done.len(), total: own_total }.into());
+        }
+        let t = Instant::now();
+        let instances: Vec<sim::Instance> = manifest.range(c).map(|i| study.instance(i)).collect();
+        let (outcomes, chunk_info) = simulate(study, &instances, &opts.backend, &pool, &bar)?;
+        sim_seconds += t.elapsed().as_secs_f64();
+        if chunk_info.gpu.is_some() {
+            info = chunk_info;
+        }
+        let mut part = aggregate::runs_frame(study, &instances, &outcomes)?;
+        aggregate::write_parquet(&mut part, &output::part_path(out, c))?;
+        manifest.done.push(c);
+        manifest.done.sort_unstable();
+        manifest.save(out)?;
+    }
+    bar.finish_and_clear();
+    let computed = todo_instances as usize;
+    if manifest.shard.1 > 1 {
+        let note = format!(
+            "shard {}/{} done ({} chunks); merge the shards with: scara-mc aggregate DIR... --out OUT",
+            manifest.shard.0,
+            manifest.shard.1,
+            own_total
+        );
+        return Ok(RunReport { instances: computed, seconds: start.elapsed().as_secs_f64(), summary_text: String::new(), note });
+    }
+    let parts: Vec<PathBuf> = (0..manifest.chunks).map(|c| output::part_path(out, c)).collect();
+    let (summary_text, diverged, tables_seconds) = write_results(study, &parts, out)?;
+    let threads = pool.current_num_threads();
+    let steps = computed as f64 * study.context.steps as f64;
     let mut meta = serde_json::json!({
         "tool": "scara-mc",
         "version": env!("CARGO_PKG_VERSION"),
+        "git_commit": output::GIT_COMMIT,
         "study": study.name,
         "seed": study.seed,
         "backend": opts.backend.name(),
         "threads": threads,
-        "instances": instances.len(),
+        "instances": study.instance_count(),
         "cells": study.cells.len(),
+        "chunks": manifest.chunks,
+        "chunk_size": manifest.chunk_size,
+        // This invocation's work: all chunks, or those a resume computed.
+        "instances_computed": computed,
         "simulation_seconds": sim_seconds,
-        // Where the rest of the wall time went: expanding the study into
-        // instances, building the polars tables, writing the files.
-        "expand_seconds": expand_seconds,
+        "instance_steps_per_second": if sim_seconds > 0.0 { steps / sim_seconds } else { 0.0 },
         "tables_seconds": tables_seconds,
-        "write_seconds": write_seconds,
-        "instance_steps_per_second": steps / sim_seconds,
     });
     if let Some((adapter, config, timing)) = &info.gpu {
         meta["adapter"] = serde_json::to_value(adapter)?;
@@ -227,14 +355,112 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         meta["gpu_seconds"] = serde_json::to_value(timing)?;
     }
     let meta_text = serde_json::to_string_pretty(&meta)? + "\n";
-    crate::io::write_atomic(&opts.out.join("run.json"), meta_text.as_bytes())?;
-    let diverged = outcomes.iter().filter(|o| o.diverged).count();
-    let mut summary_text = aggregate::format_summary(study, &summary)?;
+    crate::io::write_atomic(&out.join("run.json"), meta_text.as_bytes())?;
+    let _ = diverged;
+    Ok(RunReport { instances: computed, seconds: start.elapsed().as_secs_f64(), summary_text, note: String::new() })
+}
+
+/// The final files from the parts (and traces from the study); returns the
+/// printed summary, the number of diverged runs and the seconds it took.
+pub fn write_results(study: &Study, parts: &[PathBuf], out: &Path) -> anyhow::Result<(String, usize, f64)> {
+    let t = Instant::now();
+    let (summary, diverged) = output::finalize(study, parts, out)?;
+    if study.trace > 0 {
+        let instances: Vec<sim::Instance> = (0..study.cells.len() as u32)
+            .flat_map(|c| (0..study.trace).map(move |r| c * study.replicates + r))
+            .map(|i| study.instance(i))
+            .collect();
+        let mut traces = crate::traces::trace_frame(study, &instances)?;
+        aggregate::write_parquet(&mut traces, &out.join("traces.parquet"))?;
+    }
+    let mut text = aggregate::format_summary(study, &summary)?;
     if diverged > 0 {
-        summary_text.push_str(&format!(
+        text.push_str(&format!(
             "{diverged} of {} instances diverged (see `diverged_step` in runs.parquet); they are left out of the error means\n",
-            instances.len()
+            study.instance_count()
         ));
     }
-    Ok(RunReport { instances: instances.len(), seconds: start.elapsed().as_secs_f64(), summary_text })
+    Ok((text, diverged, t.elapsed().as_secs_f64()))
+}
+
+/// Merges shard folders (`--shard K/N` runs of one study) into `out`: the
+/// same final files one uninterrupted run writes. Refuses shards of
+/// different runs, a chunk present twice, and missing chunks, naming them.
+pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool) -> anyhow::Result<RunReport> {
+    let start = Instant::now();
+    if dirs.is_empty() {
+        bail!("aggregate needs at least one shard folder");
+    }
+    let manifests: Vec<output::Manifest> = dirs.iter().map(|d| output::Manifest::load(d)).collect::<anyhow::Result<_>>()?;
+    let first = &manifests[0];
+    for (d, m) in dirs.iter().zip(&manifests).skip(1) {
+        if let Some(why) = first.mismatch(m) {
+            bail!("{} and {} are not shards of one run: {why}", dirs[0].display(), d.display());
+        }
+    }
+    let mut owner: Vec<Option<usize>> = vec![None; first.chunks as usize];
+    for (i, m) in manifests.iter().enumerate() {
+        for &c in &m.done {
+            if !output::part_path(&dirs[i], c).exists() {
+                bail!("{} lists chunk {c} as done but its part is missing; resume that shard", dirs[i].display());
+            }
+            if let Some(j) = owner[c as usize] {
+                bail!("chunk {c} is in both {} (shard {}/{}) and {} (shard {}/{}): overlapping shards", dirs[j].display(), manifests[j].shard.0, manifests[j].shard.1, dirs[i].display(), m.shard.0, m.shard.1);
+            }
+            owner[c as usize] = Some(i);
+        }
+    }
+    let missing: Vec<u64> = (0..first.chunks).filter(|&c| owner[c as usize].is_none()).collect();
+    if !missing.is_empty() {
+        let n = first.shard.1;
+        let mut shards: Vec<u64> = missing.iter().map(|c| c % n + 1).collect();
+        shards.sort_unstable();
+        shards.dedup();
+        let list: Vec<String> = missing.iter().take(10).map(|c| c.to_string()).collect();
+        bail!(
+            "{} of {} chunks are missing (chunks {}{}), from shard(s) {} of {n}: run or resume those shards, or name their folders",
+            missing.len(),
+            first.chunks,
+            list.join(", "),
+            if missing.len() > 10 { ", …" } else { "" },
+            shards.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ")
+        );
+    }
+    // The study: from where it was read when the text still matches, else the shard's copy.
+    let copy = dirs[0].join("study.toml");
+    let path = if std::fs::read(&first.study_path).is_ok_and(|t| output::sha256(&t) == first.study_sha256) { first.study_path.clone() } else { copy };
+    let study = Study::load(&path)?;
+    let study_text = std::fs::read(&path)?;
+    if out.exists() && std::fs::read_dir(out)?.next().is_some() {
+        if !force {
+            bail!("{} is not empty; pass --force to replace what an earlier run wrote there", out.display());
+        }
+        output::clear(out)?;
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let parts: Vec<PathBuf> = (0..first.chunks).map(|c| output::part_path(&dirs[owner[c as usize].expect("checked")], c)).collect();
+    let (summary_text, _, tables_seconds) = write_results(&study, &parts, out)?;
+    crate::io::write_atomic(&out.join("study.toml"), &study_text)?;
+    let mut merged = first.clone();
+    merged.shard = (1, 1);
+    merged.done = (0..first.chunks).collect();
+    merged.sources = dirs.to_vec();
+    merged.save(out)?;
+    let meta = serde_json::json!({
+        "tool": "scara-mc",
+        "version": env!("CARGO_PKG_VERSION"),
+        "git_commit": output::GIT_COMMIT,
+        "study": study.name,
+        "seed": study.seed,
+        "backend": first.backend,
+        "adapters": manifests.iter().map(|m| m.adapter.clone()).collect::<Vec<_>>(),
+        "instances": study.instance_count(),
+        "cells": study.cells.len(),
+        "chunks": first.chunks,
+        "chunk_size": first.chunk_size,
+        "shards": dirs,
+        "tables_seconds": tables_seconds,
+    });
+    crate::io::write_atomic(&out.join("run.json"), (serde_json::to_string_pretty(&meta)? + "\n").as_bytes())?;
+    Ok(RunReport { instances: study.instance_count(), seconds: start.elapsed().as_secs_f64(), summary_text, note: String::new() })
 }

@@ -219,7 +219,7 @@ fn gpu_runs_are_bit_identical() {
     let backend = Backend::Gpu(std::sync::Arc::new(gpu));
     let dirs = [crate::scratch("gpu_run_a"), crate::scratch("gpu_run_b")];
     for d in &dirs {
-        let opts = RunOptions { backend: backend.clone(), out: d.clone(), threads: 1, force: false, progress: false };
+        let opts = RunOptions { threads: 1, ..RunOptions::new(backend.clone(), d.clone()) };
         run_study(&study, &opts).unwrap();
     }
     for f in ["runs.parquet", "summary.parquet", "summary.csv"] {

@@ -209,7 +209,7 @@ fn a_study_runs_end_to_end_on_the_f32_engine() {
     use scara_mc::runner::{Backend, Engine, RunOptions, run_study};
     let study = Study::load(&repo().join("studies/paper_variants.toml")).unwrap();
     let dir = crate::scratch("f32_run");
-    let opts = RunOptions { backend: Backend::Cpu(Engine::CpuF32), out: dir.clone(), threads: 2, force: false, progress: false };
+    let opts = RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), dir.clone()) };
     run_study(&study, &opts).unwrap();
     let meta = std::fs::read_to_string(dir.join("run.json")).unwrap();
     assert!(meta.contains("\"backend\": \"cpu-f32\""), "{meta}");

@@ -49,7 +49,7 @@ fn study_output_obeys_the_detector_sanity_properties() {
     std::fs::write(dir.join("study.toml"), STUDY).unwrap();
     let study = Study::load(&dir.join("study.toml")).unwrap();
     let out = dir.join("out");
-    let opts = RunOptions { backend: Backend::Cpu(Engine::CpuF32), out: out.clone(), threads: 0, force: false, progress: false };
+    let opts = RunOptions { threads: 0, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out.clone()) };
     run_study(&study, &opts).unwrap();
     let runs = scara_mc::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
     let (sigma, h, lambda, mag) = (column(&runs, "noise.sigma"), column(&runs, "h"), column(&runs, "lambda"), column(&runs, "fault_magnitude"));

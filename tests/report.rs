@@ -19,7 +19,7 @@ fn paper_output(name: &str) -> std::path::PathBuf {
     let study = Study::load(&repo().join("studies/paper.toml")).unwrap();
     assert_eq!(study.trace, 1);
     let dir = crate::scratch(name);
-    let opts = RunOptions { backend: Default::default(), out: dir.clone(), threads: 0, force: false, progress: false };
+    let opts = RunOptions { threads: 0, ..RunOptions::new(Default::default(), dir.clone()) };
     run_study(&study, &opts).unwrap();
     dir
 }

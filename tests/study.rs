@@ -87,7 +87,7 @@ fn the_same_seed_twice_gives_identical_files() {
     let mut files = Vec::new();
     for run in ["a", "b"] {
         let out = dir.join(run);
-        let opts = scara_mc::runner::RunOptions { backend: Default::default(), out: out.clone(), threads: 2, force: false, progress: false };
+        let opts = scara_mc::runner::RunOptions { threads: 2, ..scara_mc::runner::RunOptions::new(Default::default(), out.clone()) };
         scara_mc::runner::run_study(&study, &opts).unwrap();
         files.push(["runs.parquet", "summary.parquet", "summary.csv"].map(|f| std::fs::read(out.join(f)).unwrap()));
     }
@@ -98,13 +98,13 @@ fn the_same_seed_twice_gives_identical_files() {
 }
 
 #[test]
-fn running_into_a_folder_with_results_needs_force() {
+fn running_into_a_folder_with_a_run_needs_force_or_resume() {
     let dir = scratch("force");
     let study = Study::load(&repo().join("studies/paper.toml")).unwrap();
-    let opts = scara_mc::runner::RunOptions { backend: Default::default(), out: dir.clone(), threads: 1, force: false, progress: false };
+    let opts = scara_mc::runner::RunOptions { threads: 1, ..scara_mc::runner::RunOptions::new(Default::default(), dir.clone()) };
     scara_mc::runner::run_study(&study, &opts).unwrap();
     let err = scara_mc::runner::run_study(&study, &opts).err().unwrap().to_string();
-    assert!(err.contains("already holds results") && err.contains("--force"), "{err}");
+    assert!(err.contains("already holds a run") && err.contains("--force") && err.contains("--resume"), "{err}");
     scara_mc::runner::run_study(&study, &scara_mc::runner::RunOptions { force: true, ..opts }).unwrap();
 }
 

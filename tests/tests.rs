@@ -8,6 +8,7 @@ mod model;
 mod parity;
 mod properties;
 mod report;
+mod resume;
 mod rng;
 mod study;
 mod training;

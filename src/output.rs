@@ -1,0 +1,221 @@
+//! A study's output folder as a set of chunks: `parts/runs-NNNNNN.parquet`
+//! (one per chunk of instances, written as it completes), `manifest.json`
+//! (what ran, with what, and which chunks are done) and, once every chunk
+//! is there, the final `runs.parquet` and summaries, built by streaming the
+//! parts in order so memory stays bounded whatever the study's size.
+//!
+//! Every file is written atomically (temporary file, fsync, rename): an
+//! interruption leaves whole parts and a manifest that lists only parts that
+//! exist. The final files depend only on the parts, so a resumed run, or
+//! shards merged by `aggregate`, give the same bytes as one uninterrupted run.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context as _, bail};
+use polars::prelude::*;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::aggregate;
+use crate::study::Study;
+
+pub const MANIFEST: &str = "manifest.json";
+const FORMAT: &str = "scara-mc-output";
+
+/// The commit this binary was built from (build.rs).
+pub const GIT_COMMIT: &str = env!("SCARA_MC_GIT_COMMIT");
+
+/// What an output folder holds and how it was made.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    pub format: String,
+    pub tool_version: String,
+    pub git_commit: String,
+    pub study: String,
+    /// Where the study file was read from, and the SHA-256 of its text.
+    pub study_path: PathBuf,
+    pub study_sha256: String,
+    pub seed: u64,
+    pub instances: u64,
+    pub chunk_size: u64,
+    pub chunks: u64,
+    /// (K, N): this folder runs the chunks c with c mod N = K − 1.
+    pub shard: (u64, u64),
+    pub backend: String,
+    pub adapter: Option<serde_json::Value>,
+    /// Chunks whose part is written, ascending.
+    pub done: Vec<u64>,
+    /// For a folder made by `aggregate`: the shard folders its parts are in.
+    #[serde(default)]
+    pub sources: Vec<PathBuf>,
+}
+
+impl Manifest {
+    pub fn new(study: &Study, study_text: &[u8], chunk_size: u64, shard: (u64, u64), backend: &str) -> Manifest {
+        let instances = study.instance_count() as u64;
+        Manifest {
+            format: FORMAT.into(),
+            tool_version: env!("CARGO_PKG_VERSION").into(),
+            git_commit: GIT_COMMIT.into(),
+            study: study.name.clone(),
+            study_path: study.path.clone(),
+            study_sha256: sha256(study_text),
+            seed: study.seed,
+            instances,
+            chunk_size,
+            chunks: instances.div_ceil(chunk_size.max(1)),
+            shard,
+            backend: backend.into(),
+            adapter: None,
+            done: Vec::new(),
+            sources: Vec::new(),
+        }
+    }
+
+    /// The chunks this folder is responsible for.
+    pub fn own_chunks(&self) -> impl Iterator<Item = u64> + '_ {
+        (0..self.chunks).filter(|c| c % self.shard.1 == self.shard.0 - 1)
+    }
+
+    /// The instance indices of chunk `c`.
+    pub fn range(&self, c: u64) -> std::ops::Range<u32> {
+        let start = c * self.chunk_size;
+        start as u32..((c + 1) * self.chunk_size).min(self.instances) as u32
+    }
+
+    pub fn load(dir: &Path) -> anyhow::Result<Manifest> {
+        let path = dir.join(MANIFEST);
+        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        let m: Manifest = serde_json::from_str(&text).with_context(|| format!("{}: not a scara-mc manifest", path.display()))?;
+        if m.format != FORMAT {
+            bail!("{}: format `{}`, expected `{FORMAT}`", path.display(), m.format);
+        }
+        Ok(m)
+    }
+
+    pub fn save(&self, dir: &Path) -> anyhow::Result<()> {
+        let text = serde_json::to_string_pretty(self)? + "\n";
+        crate::io::write_atomic(&dir.join(MANIFEST), text.as_bytes())?;
+        Ok(())
+    }
+
+    /// Why `other` cannot continue or join this run: every field that
+    /// differs, named; None when they agree.
+    pub fn mismatch(&self, other: &Manifest) -> Option<String> {
+        let mut diffs = Vec::new();
+        let mut check = |what: &str, a: String, b: String| {
+            if a != b {
+                diffs.push(format!("{what}: {a} here, {b} there"));
+            }
+        };
+        check("study file (SHA-256)", self.study_sha256.clone(), other.study_sha256.clone());
+        check("seed", self.seed.to_string(), other.seed.to_string());
+        check("tool version", self.tool_version.clone(), other.tool_version.clone());
+        check("git commit", self.git_commit.clone(), other.git_commit.clone());
+        check("instances", self.instances.to_string(), other.instances.to_string());
+        check("chunk size", self.chunk_size.to_string(), other.chunk_size.to_string());
+        check("backend", self.backend.clone(), other.backend.clone());
+        (!diffs.is_empty()).then(|| diffs.join("; "))
+    }
+}
+
+pub fn sha256(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+pub fn part_path(dir: &Path, chunk: u64) -> PathBuf {
+    dir.join("parts").join(format!("runs-{chunk:06}.parquet"))
+}
+
+/// The files a run writes into its folder (what `--force` clears).
+pub const OWN_FILES: [&str; 10] = [
+    MANIFEST,
+    "runs.parquet",
+    "summary.parquet",
+    "summary.csv",
+    "traces.parquet",
+    "study.toml",
+    "run.json",
+    "power.csv",
+    "report.html",
+    "figures",
+];
+
+/// Removes what an earlier run wrote (its parts included); other files stay.
+pub fn clear(dir: &Path) -> anyhow::Result<()> {
+    for name in OWN_FILES.iter().chain(&["parts"]) {
+        let p = dir.join(name);
+        if p.is_dir() {
+            std::fs::remove_dir_all(&p).with_context(|| format!("removing {}", p.display()))?;
+        } else if p.exists() {
+            std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// Writes the final files into `out` from the parts, in chunk order:
+/// `runs.parquet` (one row group per part), `summary.parquet` and
+/// `summary.csv` (cells are contiguous in instance order, so each is
+/// summarised as soon as its last part has been read). Returns the summary
+/// and the number of diverged runs.
+pub fn finalize(study: &Study, parts: &[PathBuf], out: &Path) -> anyhow::Result<(DataFrame, usize)> {
+    let runs_path = out.join("runs.parquet");
+    let tmp = out.join(format!(".runs.parquet.tmp{}", std::process::id()));
+    let mut summaries: Vec<DataFrame> = Vec::new();
+    let mut pending: Option<DataFrame> = None;
+    let mut diverged = 0usize;
+    {
+        let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        let mut writer: Option<polars::io::parquet::write::BatchedWriter<std::fs::File>> = None;
+        let mut file = Some(file);
+        for (i, path) in parts.iter().enumerate() {
+            let part = aggregate::read_parquet(path)?;
+            if writer.is_none() {
+                writer = Some(ParquetWriter::new(file.take().expect("one file")).batched(part.schema())?);
+            }
+            writer.as_mut().expect("writer").write_batch(&part)?;
+            diverged += part.column("diverged")?.bool()?.sum().unwrap_or(0) as usize;
+            let mut rows = match pending.take() {
+                Some(mut p) => {
+                    p.vstack_mut(&part)?;
+                    p
+                }
+                None => part,
+            };
+            rows.rechunk_mut();
+            let last = i + 1 == parts.len();
+            let cells = rows.column("cell")?.u32()?.clone();
+            let max_cell = cells.max().unwrap_or(0);
+            // Rows of the last cell may continue in the next part.
+            let (done, rest) = if last {
+                (rows, None)
+            } else {
+                let mask = cells.lt(max_cell);
+                let keep = cells.equal(max_cell);
+                (rows.filter(&mask)?, Some(rows.filter(&keep)?))
+            };
+            if done.height() > 0 {
+                summaries.push(aggregate::summary_frame(study, &done)?);
+            }
+            pending = rest;
+        }
+        match writer {
+            Some(w) => {
+                w.finish()?;
+            }
+            None => bail!("no parts to aggregate"),
+        }
+    }
+    let f = std::fs::File::open(&tmp)?;
+    f.sync_all()?;
+    std::fs::rename(&tmp, &runs_path).with_context(|| format!("writing {}", runs_path.display()))?;
+    let mut summary = summaries.remove(0);
+    for s in &summaries {
+        summary.vstack_mut(s)?;
+    }
+    summary.rechunk_mut();
+    aggregate::write_parquet(&mut summary, &out.join("summary.parquet"))?;
+    aggregate::write_csv(&mut summary, &out.join("summary.csv"))?;
+    Ok((summary, diverged))
+}

@@ -1,0 +1,197 @@
+//! Losing nothing: chunked output, resume after an interruption (in-process,
+//! SIGINT, SIGTERM and kill -9), refusals, and shards merged by `aggregate`
+//! (run as Slurm would run deploy/slurm/*.sbatch, as local processes).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use scara_mc::runner::{Backend, Engine, Interrupted, RunOptions, run_study};
+use scara_mc::study::Study;
+
+use crate::parity::MIXED;
+use crate::scratch;
+
+const FINAL: [&str; 3] = ["runs.parquet", "summary.parquet", "summary.csv"];
+
+/// The mixed parity study (every fault type, rule, law, generator) with
+/// `replicates` per cell, written to `dir/study.toml`.
+fn study_file(dir: &Path, replicates: u32) -> PathBuf {
+    let path = dir.join("study.toml");
+    std::fs::write(&path, MIXED.replace("replicates = 10", &format!("replicates = {replicates}"))).unwrap();
+    path
+}
+
+fn opts(out: &Path, chunk: u64) -> RunOptions {
+    RunOptions { chunk: Some(chunk), threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out) }
+}
+
+fn assert_same_results(a: &Path, b: &Path) {
+    for f in FINAL {
+        let (x, y) = (std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap());
+        assert!(x == y, "{f} differs between {} and {}", a.display(), b.display());
+    }
+}
+
+#[test]
+fn a_resumed_run_writes_the_same_bytes_as_an_uninterrupted_one() {
+    let dir = scratch("resume_in_process");
+    let study = Study::load(&study_file(&dir, 2)).unwrap();
+    let whole = dir.join("whole");
+    run_study(&study, &opts(&whole, 10)).unwrap();
+    let manifest = scara_mc::output::Manifest::load(&whole).unwrap();
+    assert_eq!(manifest.chunks, study.instance_count().div_ceil(10) as u64);
+
+    let cut = dir.join("cut");
+    let err = run_study(&study, &RunOptions { stop_after: Some(3), ..opts(&cut, 10) }).unwrap_err();
+    let stop = err.downcast_ref::<Interrupted>().expect("an interruption");
+    assert_eq!(stop.done, 3);
+    assert!(err.to_string().contains("--resume"));
+    assert!(!cut.join("runs.parquet").exists(), "no final files before every chunk is done");
+    assert_eq!(scara_mc::output::Manifest::load(&cut).unwrap().done, vec![0, 1, 2]);
+    // A part from a chunk the manifest does not list (killed between the two
+    // writes) is simply recomputed.
+    std::fs::copy(scara_mc::output::part_path(&whole, 5), scara_mc::output::part_path(&cut, 5)).unwrap();
+    let report = run_study(&study, &RunOptions { resume: true, ..opts(&cut, 10) }).unwrap();
+    assert_eq!(report.instances, study.instance_count() - 30, "only the missing chunks are computed");
+    assert_same_results(&whole, &cut);
+}
+
+#[test]
+fn runs_are_refused_where_they_would_lose_or_mix_work() {
+    let dir = scratch("resume_refusals");
+    let path = study_file(&dir, 1);
+    let study = Study::load(&path).unwrap();
+    let out = dir.join("out");
+    let _ = run_study(&study, &RunOptions { stop_after: Some(1), ..opts(&out, 8) });
+    // Non-empty folder without --resume or --force.
+    let msg = run_study(&study, &opts(&out, 8)).unwrap_err().to_string();
+    assert!(msg.contains("already holds a run") && msg.contains("--resume") && msg.contains("--force"), "{msg}");
+    // A different seed, and a different backend, name what differs.
+    std::fs::write(&path, std::fs::read_to_string(&path).unwrap().replace("seed = 77", "seed = 78")).unwrap();
+    let other = Study::load(&path).unwrap();
+    let msg = run_study(&other, &RunOptions { resume: true, ..opts(&out, 8) }).unwrap_err().to_string();
+    assert!(msg.contains("seed: 77 here, 78 there") && msg.contains("study file (SHA-256)"), "{msg}");
+    let f64_opts = RunOptions { resume: true, backend: Backend::Cpu(Engine::CpuF64), ..opts(&out, 8) };
+    let msg = run_study(&study, &f64_opts).unwrap_err().to_string();
+    assert!(msg.contains("backend: cpu-f32 here, cpu-f64 there"), "{msg}");
+    // Nothing to resume in an empty folder; a folder with stray files needs --force.
+    let msg = run_study(&study, &RunOptions { resume: true, ..opts(&dir.join("empty"), 8) }).unwrap_err().to_string();
+    assert!(msg.contains("no run to resume"), "{msg}");
+    let stray = dir.join("stray");
+    std::fs::create_dir_all(&stray).unwrap();
+    std::fs::write(stray.join("notes.txt"), "mine").unwrap();
+    let msg = run_study(&study, &opts(&stray, 8)).unwrap_err().to_string();
+    assert!(msg.contains("already holds files"), "{msg}");
+    run_study(&study, &RunOptions { force: true, ..opts(&stray, 8) }).unwrap();
+    assert!(stray.join("notes.txt").exists(), "--force removes only the tool's own files");
+}
+
+fn binary() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_scara-mc"))
+}
+
+/// Starts `run`, waits until `chunks` parts are listed in the manifest,
+/// sends `signal`, and returns the exit code (None when killed).
+fn interrupt(study: &Path, out: &Path, signal: i32, chunks: usize) -> (Option<i32>, String) {
+    let child = binary()
+        .args(["run", "--quiet", "--precision", "f64", "--backend", "cpu", "--threads", "1", "--chunk", "64", "--out"])
+        .arg(out)
+        .arg(study)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    loop {
+        let done = scara_mc::output::Manifest::load(out).map(|m| m.done.len()).unwrap_or(0);
+        if done >= chunks {
+            break;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "no chunk finished within a minute");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // SAFETY: sending a signal to our own child process.
+    unsafe { libc::kill(child.id() as i32, signal) };
+    let out = child.wait_with_output().unwrap();
+    (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+#[test]
+fn sigint_sigterm_and_kill_lose_nothing() {
+    let dir = scratch("resume_signals");
+    // 960 instances in 15 chunks of 64: a chunk takes a good fraction of a second.
+    let study = study_file(&dir, 20);
+    let whole = dir.join("whole");
+    let st = binary()
+        .args(["run", "--quiet", "--precision", "f64", "--backend", "cpu", "--threads", "1", "--chunk", "64", "--out"])
+        .arg(&whole)
+        .arg(&study)
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    for (name, signal) in [("int", libc::SIGINT), ("term", libc::SIGTERM), ("kill", libc::SIGKILL)] {
+        let out = dir.join(name);
+        let (code, stderr) = interrupt(&study, &out, signal, 2);
+        let m = scara_mc::output::Manifest::load(&out).unwrap();
+        assert!(m.done.len() >= 2 && (m.done.len() as u64) < m.chunks, "{name}: {} of {} chunks", m.done.len(), m.chunks);
+        if signal == libc::SIGKILL {
+            assert_eq!(code, None, "{name}");
+        } else {
+            // The chunk in flight is finished and flushed, and the message says how to resume.
+            assert_eq!(code, Some(130), "{name}: {stderr}");
+            assert!(stderr.contains("--resume"), "{name}: {stderr}");
+        }
+        let st = binary().args(["run", "--quiet", "--precision", "f64", "--backend", "cpu", "--resume", "--out"]).arg(&out).arg(&study).output().unwrap();
+        assert!(st.status.success(), "{name}: {}", String::from_utf8_lossy(&st.stderr));
+        assert_same_results(&whole, &out);
+    }
+}
+
+/// Runs deploy/slurm/sweep.sbatch once per array task with the variables
+/// Slurm sets, then aggregate.sbatch, as local processes.
+fn slurm_array(study: &Path, out: &Path, tasks: u32, skip: Option<u32>) -> std::process::Output {
+    let repo = crate::repo();
+    for id in (1..=tasks).filter(|&t| Some(t) != skip) {
+        let st = Command::new("bash")
+            .arg(repo.join("deploy/slurm/sweep.sbatch"))
+            .env("SCARA_MC", env!("CARGO_BIN_EXE_scara-mc"))
+            .env("STUDY", study)
+            .env("OUT", out)
+            .env("CHUNK", "8")
+            .env("SCARA_MC_ARGS", "--backend cpu --precision f64")
+            .env("SLURM_ARRAY_TASK_ID", id.to_string())
+            .env("SLURM_ARRAY_TASK_MIN", "1")
+            .env("SLURM_ARRAY_TASK_COUNT", tasks.to_string())
+            .env("SLURM_CPUS_PER_TASK", "1")
+            .output()
+            .unwrap();
+        assert!(st.status.success(), "task {id}: {}", String::from_utf8_lossy(&st.stderr));
+    }
+    Command::new("bash").arg(repo.join("deploy/slurm/aggregate.sbatch")).env("SCARA_MC", env!("CARGO_BIN_EXE_scara-mc")).env("OUT", out).output().unwrap()
+}
+
+#[test]
+fn shards_merge_into_the_files_of_one_run() {
+    let dir = scratch("shards");
+    let path = study_file(&dir, 2);
+    let study = Study::load(&path).unwrap();
+    let whole = dir.join("whole");
+    run_study(&study, &RunOptions { backend: Backend::Cpu(Engine::CpuF64), ..opts(&whole, 8) }).unwrap();
+
+    let out = dir.join("array");
+    let agg = slurm_array(&path, &out, 4, None);
+    assert!(agg.status.success(), "{}", String::from_utf8_lossy(&agg.stderr));
+    assert_same_results(&whole, &out.join("all"));
+    let m = scara_mc::output::Manifest::load(&out.join("shard-3")).unwrap();
+    assert_eq!(m.shard, (3, 4));
+    assert!(m.done.iter().all(|c| c % 4 == 2));
+
+    // A missing shard is named, and so is an overlap.
+    let gap = dir.join("gap");
+    let agg = slurm_array(&path, &gap, 4, Some(2));
+    let msg = String::from_utf8_lossy(&agg.stderr);
+    assert!(!agg.status.success() && msg.contains("chunks are missing") && msg.contains("from shard(s) 2 of 4"), "{msg}");
+    let dup = binary().arg("aggregate").arg(out.join("shard-1")).arg(out.join("shard-1")).arg("--out").arg(dir.join("dup")).output().unwrap();
+    let msg = String::from_utf8_lossy(&dup.stderr);
+    assert!(!dup.status.success() && msg.contains("overlapping shards") && msg.contains("chunk 0 is in both"), "{msg}");
+}
