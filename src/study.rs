@@ -24,6 +24,13 @@ use crate::trajectory::{Reference, Sphere};
 /// The control period t_s of MODEL.md §2, s.
 pub const CONTROL_PERIOD: Real = 0.01;
 
+/// The longest episode a study may ask for, s (360,000 control steps: the
+/// reference tables of one path then take about 40 MB).
+pub const MAX_EPISODE: Real = 3600.0;
+
+/// The most cells a study may have (cases × sweep combinations).
+pub const MAX_CELLS: u64 = 1_000_000;
+
 /// A refusal: which file, which cell, which field and why.
 #[derive(Debug, thiserror::Error)]
 #[error("{file}: {cell}field `{field}`: {reason}")]
@@ -547,6 +554,10 @@ impl Study {
             sweep_leaves("", &t, &mut leaves).map_err(|(f, r)| err("", &f, r))?;
         }
         let sweep_keys: Vec<String> = leaves.iter().map(|(k, _)| k.clone()).collect();
+        let n_cells = leaves.iter().fold(cases.len() as u64, |n, (_, v)| n.saturating_mul(v.len() as u64));
+        if n_cells > MAX_CELLS {
+            return Err(err("", "sweep", format!("{n_cells} cells (cases × sweep values) exceed the limit of {MAX_CELLS}")));
+        }
         let combos = leaves.iter().fold(vec![Vec::<(String, Value)>::new()], |acc, (k, values)| {
             acc.iter()
                 .flat_map(|prefix| {
@@ -850,6 +861,9 @@ fn validate(c: &CellConfig) -> Check {
         return fail("study.replicates", "must be at least 1".into());
     }
     positive("study.episode", s.episode)?;
+    if s.episode > MAX_EPISODE {
+        return fail("study.episode", format!("must be at most {MAX_EPISODE} s, got {}", s.episode));
+    }
     let k = s.episode / CONTROL_PERIOD;
     if (k - k.round()).abs() > 1e-6 {
         return fail("study.episode", format!("must be a whole number of control periods ({CONTROL_PERIOD} s), got {}", s.episode));

@@ -140,6 +140,13 @@ fn each_kind_of_bad_study_is_refused_with_its_field_and_reason() {
         ("[study]\nseed = 1\n[sweep]\nstudy.seed = [1, 2]\n", &["field `study`", "study-wide"]),
         ("[study]\nseed = 1\n[[case]]\nname = \"A\"\nfault.onset = -1.0\n", &["case \"A\": field `fault.onset`"]),
         ("[study\nseed = 1\n", &["field `(syntax)`", "line 1"]),
+        ("[study]\nseed = 1\nepisode = 1e6\n", &["field `study.episode`", "at most 3600 s"]),
+        (
+            "[study]\nseed = 1\n[sweep]\ndetector.h = [1,2,3,4,5,6,7,8,9,10,11]\ndetector.lambda = [1,2,3,4,5,6,7,8,9,10,11]\n\
+             noise.sigma = [0,1,2,3,4,5,6,7,8,9,10]\ncontroller.k1 = [1,2,3,4,5,6,7,8,9,10,11]\n\
+             controller.k2 = [1,2,3,4,5,6,7,8,9,10,11]\ncontroller.kd = [1,2,3,4,5,6,7,8,9,10,11]\n",
+            &["field `sweep`", "1771561 cells", "limit of 1000000"],
+        ),
     ];
     for (text, wants) in cases {
         let msg = refused(text);

@@ -3,6 +3,7 @@
 mod cli;
 mod closed_loop;
 mod detector;
+mod fuzz;
 mod gpu;
 mod model;
 mod parity;
