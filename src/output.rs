@@ -35,6 +35,10 @@ pub struct Manifest {
     /// Where the study file was read from, and the SHA-256 of its text.
     pub study_path: PathBuf,
     pub study_sha256: String,
+    /// SHA-256 of the nets the study loaded (predictors, then classifiers):
+    /// a weights file changed behind a study's back is caught too.
+    #[serde(default)]
+    pub weights_sha256: String,
     pub seed: u64,
     pub instances: u64,
     pub chunk_size: u64,
@@ -60,6 +64,7 @@ impl Manifest {
             study: study.name.clone(),
             study_path: study.path.clone(),
             study_sha256: sha256(study_text),
+            weights_sha256: weights_sha256(study),
             seed: study.seed,
             instances,
             chunk_size,
@@ -90,6 +95,9 @@ impl Manifest {
         if m.format != FORMAT {
             bail!("{}: format `{}`, expected `{FORMAT}`", path.display(), m.format);
         }
+        if m.chunk_size == 0 || m.shard.1 == 0 || m.shard.0 == 0 || m.shard.0 > m.shard.1 || m.done.iter().any(|&c| c >= m.chunks) {
+            bail!("{}: inconsistent chunking or shard (chunk size {}, shard {}/{}, done chunks beyond {})", path.display(), m.chunk_size, m.shard.0, m.shard.1, m.chunks);
+        }
         Ok(m)
     }
 
@@ -109,14 +117,30 @@ impl Manifest {
             }
         };
         check("study file (SHA-256)", self.study_sha256.clone(), other.study_sha256.clone());
+        check("weights (SHA-256)", self.weights_sha256.clone(), other.weights_sha256.clone());
         check("seed", self.seed.to_string(), other.seed.to_string());
         check("tool version", self.tool_version.clone(), other.tool_version.clone());
         check("git commit", self.git_commit.clone(), other.git_commit.clone());
         check("instances", self.instances.to_string(), other.instances.to_string());
         check("chunk size", self.chunk_size.to_string(), other.chunk_size.to_string());
         check("backend", self.backend.clone(), other.backend.clone());
+        // Two GPU models may round sin/cos differently: their parts would not mix.
+        let adapter = |m: &Manifest| m.adapter.as_ref().map_or("none".to_string(), |a| format!("{} [{}]", a["name"], a["driver"]));
+        check("GPU adapter", adapter(self), adapter(other));
         (!diffs.is_empty()).then(|| diffs.join("; "))
     }
+}
+
+/// The SHA-256 of every net a study uses, in its context's order.
+pub fn weights_sha256(study: &Study) -> String {
+    let mut h = Sha256::new();
+    for p in &study.context.predictors {
+        h.update(serde_json::to_vec(p).expect("weights serialise"));
+    }
+    for c in &study.context.classifiers {
+        h.update(serde_json::to_vec(c).expect("weights serialise"));
+    }
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
 pub fn sha256(bytes: &[u8]) -> String {
@@ -141,8 +165,20 @@ pub const OWN_FILES: [&str; 10] = [
     "figures",
 ];
 
-/// Removes what an earlier run wrote (its parts included); other files stay.
+/// Whether `name` is a file or folder this tool writes (temporary files included).
+pub fn is_own(name: &str) -> bool {
+    OWN_FILES.contains(&name) || name == "parts" || (name.starts_with('.') && name.contains(".tmp"))
+}
+
+/// Removes what an earlier run wrote (its parts and temporary files
+/// included); other files stay.
 pub fn clear(dir: &Path) -> anyhow::Result<()> {
+    for e in std::fs::read_dir(dir)? {
+        let name = e?.file_name().to_string_lossy().into_owned();
+        if name.starts_with('.') && name.contains(".tmp") {
+            std::fs::remove_file(dir.join(&name)).with_context(|| format!("removing {name}"))?;
+        }
+    }
     for name in OWN_FILES.iter().chain(&["parts"]) {
         let p = dir.join(name);
         if p.is_dir() {
@@ -163,48 +199,59 @@ pub fn finalize(study: &Study, parts: &[PathBuf], out: &Path) -> anyhow::Result<
     let runs_path = out.join("runs.parquet");
     let tmp = out.join(format!(".runs.parquet.tmp{}", std::process::id()));
     let mut summaries: Vec<DataFrame> = Vec::new();
-    let mut pending: Option<DataFrame> = None;
+    // Rows of the cell still open (it may continue in the next part).
+    let mut pending: Vec<DataFrame> = Vec::new();
+    let mut pending_cell: Option<u32> = None;
     let mut diverged = 0usize;
+    let summarise = |frames: &mut Vec<DataFrame>, out: &mut Vec<DataFrame>| -> anyhow::Result<()> {
+        if frames.is_empty() {
+            return Ok(());
+        }
+        let mut rows = frames.remove(0);
+        for f in frames.drain(..) {
+            rows.vstack_mut(&f)?;
+        }
+        rows.rechunk_mut();
+        out.push(aggregate::summary_frame(study, &rows)?);
+        Ok(())
+    };
     {
         let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
         let mut writer: Option<polars::io::parquet::write::BatchedWriter<std::fs::File>> = None;
         let mut file = Some(file);
         for (i, path) in parts.iter().enumerate() {
-            let part = aggregate::read_parquet(path)?;
+            let part = aggregate::read_parquet(path).with_context(|| format!("reading the part {}", path.display()))?;
             if writer.is_none() {
                 writer = Some(ParquetWriter::new(file.take().expect("one file")).batched(part.schema())?);
             }
             writer.as_mut().expect("writer").write_batch(&part)?;
             diverged += part.column("diverged")?.bool()?.sum().unwrap_or(0) as usize;
-            let mut rows = match pending.take() {
-                Some(mut p) => {
-                    p.vstack_mut(&part)?;
-                    p
-                }
-                None => part,
-            };
-            rows.rechunk_mut();
-            let last = i + 1 == parts.len();
-            let cells = rows.column("cell")?.u32()?.clone();
-            let max_cell = cells.max().unwrap_or(0);
-            // Rows of the last cell may continue in the next part.
-            let (done, rest) = if last {
-                (rows, None)
-            } else {
-                let mask = cells.lt(max_cell);
-                let keep = cells.equal(max_cell);
-                (rows.filter(&mask)?, Some(rows.filter(&keep)?))
-            };
-            if done.height() > 0 {
-                summaries.push(aggregate::summary_frame(study, &done)?);
+            let cells = part.column("cell")?.u32()?.clone();
+            let (Some(first), Some(last)) = (cells.min(), cells.max()) else { continue };
+            if pending_cell.is_some_and(|c| c != first) {
+                // The open cell ended with the previous part.
+                summarise(&mut pending, &mut summaries)?;
             }
-            pending = rest;
+            if first == last {
+                pending.push(part);
+            } else {
+                pending.push(part.filter(&cells.lt(last))?);
+                summarise(&mut pending, &mut summaries)?;
+                pending.push(part.filter(&cells.equal(last))?);
+            }
+            pending_cell = Some(last);
+            if i + 1 == parts.len() {
+                summarise(&mut pending, &mut summaries)?;
+            }
         }
         match writer {
             Some(w) => {
                 w.finish()?;
             }
-            None => bail!("no parts to aggregate"),
+            None => {
+                let _ = std::fs::remove_file(&tmp);
+                bail!("no parts to aggregate");
+            }
         }
     }
     let f = std::fs::File::open(&tmp)?;

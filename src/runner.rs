@@ -237,6 +237,9 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
     if n == 0 || k == 0 || k > n {
         bail!("--shard {k}/{n}: K must be in 1..=N");
     }
+    if opts.chunk == Some(0) {
+        bail!("--chunk must be at least 1");
+    }
     let mut fresh = output::Manifest::new(study, study_text, opts.chunk.unwrap_or(default_chunk), opts.shard, opts.backend.name());
     if let Backend::Gpu(g) = &opts.backend {
         fresh.adapter = Some(serde_json::to_value(&g.adapter)?);
@@ -260,7 +263,16 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
         return Ok(m);
     }
     if out.exists() {
-        let non_empty = std::fs::read_dir(out)?.next().is_some();
+        // A folder holding only what a run killed before its first manifest
+        // wrote (an empty parts/, a temporary file) counts as empty.
+        let mut names = Vec::new();
+        for e in std::fs::read_dir(out)? {
+            names.push(e?.file_name().to_string_lossy().into_owned());
+        }
+        let leftover = |n: &String| n == "parts" || n == "study.toml" || (n.starts_with('.') && n.contains(".tmp"));
+        let parts_empty = std::fs::read_dir(out.join("parts")).map_or(true, |mut d| d.next().is_none());
+        let only_leftovers = !has_run && parts_empty && names.iter().all(leftover);
+        let non_empty = !names.is_empty() && !only_leftovers;
         if non_empty && !opts.force {
             let what = if has_run { "a run" } else { "files" };
             bail!(
@@ -268,7 +280,7 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
                 out.display()
             );
         }
-        if opts.force {
+        if opts.force || only_leftovers {
             output::clear(out)?;
         }
     }
@@ -288,8 +300,8 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     let study_text = std::fs::read(&study.path).with_context(|| format!("re-reading {}", study.path.display()))?;
     let mut manifest = open_folder(study, &study_text, opts)?;
     let out = &opts.out;
-    crate::io::write_atomic(&out.join("study.toml"), &study_text)?;
     manifest.save(out)?;
+    crate::io::write_atomic(&out.join("study.toml"), &study_text)?;
 
     let todo: Vec<u64> = manifest.own_chunks().filter(|c| !manifest.done.contains(c)).collect();
     let own_total = manifest.own_chunks().count();
@@ -429,8 +441,15 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool) -> anyhow::Re
     // The study: from where it was read when the text still matches, else the shard's copy.
     let copy = dirs[0].join("study.toml");
     let path = if std::fs::read(&first.study_path).is_ok_and(|t| output::sha256(&t) == first.study_sha256) { first.study_path.clone() } else { copy };
-    let study = Study::load(&path)?;
+    let study = Study::load(&path).with_context(|| format!("loading the shards' study from {}", path.display()))?;
+    if output::weights_sha256(&study) != first.weights_sha256 {
+        bail!("the weights {} loads now differ from those the shards ran with (SHA-256); restore them", path.display());
+    }
     let study_text = std::fs::read(&path)?;
+    let canon = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
+    if let Some(d) = dirs.iter().find(|d| canon(out).starts_with(canon(d))) {
+        bail!("--out {} is (inside) the shard folder {}: write the merged results elsewhere", out.display(), d.display());
+    }
     if out.exists() && std::fs::read_dir(out)?.next().is_some() {
         if !force {
             bail!("{} is not empty; pass --force to replace what an earlier run wrote there", out.display());

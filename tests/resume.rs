@@ -194,4 +194,42 @@ fn shards_merge_into_the_files_of_one_run() {
     let dup = binary().arg("aggregate").arg(out.join("shard-1")).arg(out.join("shard-1")).arg("--out").arg(dir.join("dup")).output().unwrap();
     let msg = String::from_utf8_lossy(&dup.stderr);
     assert!(!dup.status.success() && msg.contains("overlapping shards") && msg.contains("chunk 0 is in both"), "{msg}");
+    // Merging into one of the shards would destroy it.
+    let into = binary().arg("aggregate").arg(out.join("shard-1")).arg(out.join("shard-2")).arg("--out").arg(out.join("shard-1")).arg("--force").output().unwrap();
+    let msg = String::from_utf8_lossy(&into.stderr);
+    assert!(!into.status.success() && msg.contains("is (inside) the shard folder"), "{msg}");
+    assert!(scara_mc::output::Manifest::load(&out.join("shard-1")).is_ok(), "the shard survives");
+}
+
+/// Chunks smaller than a cell (parts wholly inside one cell, cells across
+/// several parts): the streamed summary equals the summary of all runs at
+/// once, and a folder left by a run killed before its first manifest is
+/// taken as empty.
+#[test]
+fn the_streamed_summary_equals_the_whole_one() {
+    let dir = scratch("resume_streamed_summary");
+    let study = Study::load(&study_file(&dir, 12)).unwrap();
+    let out = dir.join("out");
+    std::fs::create_dir_all(out.join("parts")).unwrap();
+    std::fs::write(out.join("study.toml"), "left by a killed run").unwrap();
+    run_study(&study, &opts(&out, 5)).unwrap();
+    let runs = scara_mc::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
+    assert_eq!(runs.height(), study.instance_count());
+    let whole = scara_mc::aggregate::summary_frame(&study, &runs).unwrap();
+    let streamed = scara_mc::aggregate::read_parquet(&out.join("summary.parquet")).unwrap();
+    assert_eq!(whole.shape(), streamed.shape());
+    for c in whole.columns() {
+        let name = c.name().as_str();
+        let (a, b) = (c.as_materialized_series(), streamed.column(name).unwrap().as_materialized_series());
+        if let (Ok(x), Ok(y)) = (a.cast(&polars::prelude::DataType::Float64), b.cast(&polars::prelude::DataType::Float64)) {
+            for (u, v) in x.f64().unwrap().iter().zip(y.f64().unwrap().iter()) {
+                match (u, v) {
+                    (Some(u), Some(v)) => assert!((u - v).abs() <= 1e-12 * u.abs().max(v.abs()).max(1e-300), "{name}: {u} vs {v}"),
+                    (u, v) => assert_eq!(u.is_some(), v.is_some(), "{name}"),
+                }
+            }
+        } else {
+            assert!(a.equals_missing(b), "{name}");
+        }
+    }
 }
