@@ -403,6 +403,10 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool) -> anyhow::Re
     if dirs.is_empty() {
         bail!("aggregate needs at least one shard folder");
     }
+    let canon = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
+    if let Some(d) = dirs.iter().find(|d| canon(out).starts_with(canon(d))) {
+        bail!("--out {} is (inside) the shard folder {}: write the merged results elsewhere", out.display(), d.display());
+    }
     let manifests: Vec<output::Manifest> = dirs.iter().map(|d| output::Manifest::load(d)).collect::<anyhow::Result<_>>()?;
     let first = &manifests[0];
     for (d, m) in dirs.iter().zip(&manifests).skip(1) {
@@ -446,10 +450,6 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool) -> anyhow::Re
         bail!("the weights {} loads now differ from those the shards ran with (SHA-256); restore them", path.display());
     }
     let study_text = std::fs::read(&path)?;
-    let canon = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
-    if let Some(d) = dirs.iter().find(|d| canon(out).starts_with(canon(d))) {
-        bail!("--out {} is (inside) the shard folder {}: write the merged results elsewhere", out.display(), d.display());
-    }
     if out.exists() && std::fs::read_dir(out)?.next().is_some() {
         if !force {
             bail!("{} is not empty; pass --force to replace what an earlier run wrote there", out.display());
