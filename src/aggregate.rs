@@ -205,10 +205,20 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
     Ok(df)
 }
 
-/// Writes a frame as Parquet, atomically.
+/// Writes a frame as Parquet (zstd), atomically.
 pub fn write_parquet(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
+    write_parquet_with(df, path, ParquetCompression::Zstd(None))
+}
+
+/// Writes a chunk's part: LZ4, which is several times cheaper to write and
+/// read back than zstd; the final runs.parquet is zstd again.
+pub fn write_part(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
+    write_parquet_with(df, path, ParquetCompression::Lz4Raw)
+}
+
+fn write_parquet_with(df: &mut DataFrame, path: &Path, compression: ParquetCompression) -> anyhow::Result<()> {
     let mut buf = Vec::new();
-    ParquetWriter::new(&mut buf).finish(df)?;
+    ParquetWriter::new(&mut buf).with_compression(compression).finish(df)?;
     crate::io::write_atomic(path, &buf)?;
     Ok(())
 }

@@ -298,7 +298,7 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
 pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> {
     let start = Instant::now();
     let study_text = std::fs::read(&study.path).with_context(|| format!("re-reading {}", study.path.display()))?;
-    let mut manifest = open_folder(study, &study_text, opts)?;
+    let manifest = open_folder(study, &study_text, opts)?;
     let out = &opts.out;
     manifest.save(out)?;
     crate::io::write_atomic(&out.join("study.toml"), &study_text)?;
@@ -306,27 +306,62 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     let todo: Vec<u64> = manifest.own_chunks().filter(|c| !manifest.done.contains(c)).collect();
     let own_total = manifest.own_chunks().count();
     let todo_instances: u64 = todo.iter().map(|&c| manifest.range(c).len() as u64).sum();
+    let ranges: Vec<std::ops::Range<u32>> = todo.iter().map(|&c| manifest.range(c)).collect();
     let bar = progress_bar(todo_instances, opts.progress);
     let pool = thread_pool(opts.threads)?;
     let mut info = SimulationInfo::default();
     let mut sim_seconds = 0.0;
-    for (i, &c) in todo.iter().enumerate() {
-        if interrupted() || opts.stop_after.is_some_and(|n| i >= n) {
-            bar.abandon();
-            return Err(Interrupted { dir: out.display().to_string(), done: manifest.done.len(), total: own_total }.into());
+    // A writer thread turns each finished chunk into its part and records it
+    // in the manifest while the next chunk simulates (one chunk in flight
+    // at most, so memory stays bounded).
+    let (stopped, manifest) = std::thread::scope(|scope| -> anyhow::Result<(bool, output::Manifest)> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(u64, Vec<sim::Instance>, Vec<Outcome>)>(1);
+        let mut manifest = manifest;
+        let writer = scope.spawn(move || -> anyhow::Result<output::Manifest> {
+            for (c, instances, outcomes) in rx {
+                let mut part = aggregate::runs_frame(study, &instances, &outcomes)?;
+                aggregate::write_part(&mut part, &output::part_path(out, c))?;
+                manifest.done.push(c);
+                manifest.done.sort_unstable();
+                manifest.save(out)?;
+            }
+            Ok(manifest)
+        });
+        let mut stopped = false;
+        let mut failed = None;
+        for (i, &c) in todo.iter().enumerate() {
+            if interrupted() || opts.stop_after.is_some_and(|n| i >= n) {
+                stopped = true;
+                break;
+            }
+            let t = Instant::now();
+            let instances: Vec<sim::Instance> = ranges[i].clone().map(|i| study.instance(i)).collect();
+            match simulate(study, &instances, &opts.backend, &pool, &bar) {
+                Ok((outcomes, chunk_info)) => {
+                    sim_seconds += t.elapsed().as_secs_f64();
+                    if chunk_info.gpu.is_some() {
+                        info = chunk_info;
+                    }
+                    if tx.send((c, instances, outcomes)).is_err() {
+                        break; // the writer failed: its error is reported below
+                    }
+                }
+                Err(e) => {
+                    failed = Some(e);
+                    break;
+                }
+            }
         }
-        let t = Instant::now();
-        let instances: Vec<sim::Instance> = manifest.range(c).map(|i| study.instance(i)).collect();
-        let (outcomes, chunk_info) = simulate(study, &instances, &opts.backend, &pool, &bar)?;
-        sim_seconds += t.elapsed().as_secs_f64();
-        if chunk_info.gpu.is_some() {
-            info = chunk_info;
+        drop(tx);
+        let manifest = writer.join().expect("the writer thread does not panic")?;
+        if let Some(e) = failed {
+            return Err(e);
         }
-        let mut part = aggregate::runs_frame(study, &instances, &outcomes)?;
-        aggregate::write_parquet(&mut part, &output::part_path(out, c))?;
-        manifest.done.push(c);
-        manifest.done.sort_unstable();
-        manifest.save(out)?;
+        Ok((stopped, manifest))
+    })?;
+    if stopped {
+        bar.abandon();
+        return Err(Interrupted { dir: out.display().to_string(), done: manifest.done.len(), total: own_total }.into());
     }
     bar.finish_and_clear();
     let computed = todo_instances as usize;
