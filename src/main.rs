@@ -65,9 +65,11 @@ impl Precision {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run a study and write runs.parquet, summary.parquet and summary.csv to DIR.
+    /// Run a study chunk by chunk into DIR (parts, manifest), then write runs.parquet, summary.parquet and summary.csv.
     Run {
+        /// The study file (TOML).
         study: PathBuf,
+        /// The output folder (DIR).
         #[arg(long)]
         out: PathBuf,
         /// Worker threads (default: all cores).
