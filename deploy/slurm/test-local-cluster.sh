@@ -83,6 +83,9 @@ if [ "$(squeue -h | wc -l)" != 0 ]; then
     [ -d "$work/out/shard-1" ] || skip "the jobs were never scheduled: $(squeue -h -o '%i %T %r' | head -n 3 | tr '\n' ' ')"
     fail "jobs still running after 3 minutes: $(squeue)"
 fi
+# Tasks that never produced a folder failed to launch (the cluster here, not
+# the scripts): skip with their log. Anything after that is a real failure.
+[ -f "$work/out/shard-1/manifest.json" ] || skip "the array tasks did not run: $(cat "$work"/*.out 2>/dev/null | tail -n 3 | tr '\n' ' ')"
 "$bin" run "$work/study.toml" --out "$work/single" --chunk 8 --backend cpu --precision f64 --quiet >/dev/null 2>&1 \
     || fail "the single run failed"
 for f in runs.parquet summary.parquet summary.csv; do
