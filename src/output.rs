@@ -215,45 +215,66 @@ pub fn finalize(study: &Study, parts: &[PathBuf], out: &Path) -> anyhow::Result<
         out.push(aggregate::summary_frame(study, &rows)?);
         Ok(())
     };
-    {
-        let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        let mut writer: Option<polars::io::parquet::write::BatchedWriter<std::fs::File>> = None;
-        let mut file = Some(file);
-        for (i, path) in parts.iter().enumerate() {
-            let part = aggregate::read_parquet(path).with_context(|| format!("reading the part {}", path.display()))?;
-            if writer.is_none() {
-                writer = Some(ParquetWriter::new(file.take().expect("one file")).batched(part.schema())?);
+    if parts.is_empty() {
+        bail!("no parts to aggregate");
+    }
+    // A writer thread encodes runs.parquet while this one summarises; a
+    // bounded channel keeps at most two parts in memory.
+    std::thread::scope(|scope| -> anyhow::Result<()> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<DataFrame>(1);
+        let tmp_path = &tmp;
+        let writer = scope.spawn(move || -> anyhow::Result<()> {
+            let file = std::fs::File::create(tmp_path).with_context(|| format!("creating {}", tmp_path.display()))?;
+            let mut file = Some(file);
+            let mut writer: Option<polars::io::parquet::write::BatchedWriter<std::fs::File>> = None;
+            for part in rx {
+                if writer.is_none() {
+                    writer = Some(ParquetWriter::new(file.take().expect("one file")).batched(part.schema())?);
+                }
+                writer.as_mut().expect("writer").write_batch(&part)?;
             }
-            writer.as_mut().expect("writer").write_batch(&part)?;
-            diverged += part.column("diverged")?.bool()?.sum().unwrap_or(0) as usize;
-            let cells = part.column("cell")?.u32()?.clone();
-            let (Some(first), Some(last)) = (cells.min(), cells.max()) else { continue };
-            if pending_cell.is_some_and(|c| c != first) {
-                // The open cell ended with the previous part.
-                summarise(&mut pending, &mut summaries)?;
-            }
-            if first == last {
-                pending.push(part);
-            } else {
-                pending.push(part.filter(&cells.lt(last))?);
-                summarise(&mut pending, &mut summaries)?;
-                pending.push(part.filter(&cells.equal(last))?);
-            }
-            pending_cell = Some(last);
-            if i + 1 == parts.len() {
-                summarise(&mut pending, &mut summaries)?;
-            }
-        }
-        match writer {
-            Some(w) => {
+            if let Some(w) = writer {
                 w.finish()?;
             }
-            None => {
-                let _ = std::fs::remove_file(&tmp);
-                bail!("no parts to aggregate");
+            Ok(())
+        });
+        let mut result = Ok(());
+        for path in parts {
+            let step = (|| -> anyhow::Result<()> {
+                let part = aggregate::read_parquet(path).with_context(|| format!("reading the part {}", path.display()))?;
+                if tx.send(part.clone()).is_err() {
+                    return Ok(()); // the writer failed: its error is reported below
+                }
+                diverged += part.column("diverged")?.bool()?.sum().unwrap_or(0) as usize;
+                let cells = part.column("cell")?.u32()?.clone();
+                let (Some(first), Some(last)) = (cells.min(), cells.max()) else { return Ok(()) };
+                if pending_cell.is_some_and(|c| c != first) {
+                    // The open cell ended with the previous part.
+                    summarise(&mut pending, &mut summaries)?;
+                }
+                if first == last {
+                    pending.push(part);
+                } else {
+                    pending.push(part.filter(&cells.lt(last))?);
+                    summarise(&mut pending, &mut summaries)?;
+                    pending.push(part.filter(&cells.equal(last))?);
+                }
+                pending_cell = Some(last);
+                Ok(())
+            })();
+            if step.is_err() {
+                result = step;
+                break;
             }
         }
-    }
+        drop(tx);
+        writer.join().expect("the writer thread does not panic")?;
+        result?;
+        summarise(&mut pending, &mut summaries)
+    })
+    .inspect_err(|_| {
+        let _ = std::fs::remove_file(&tmp);
+    })?;
     let f = std::fs::File::open(&tmp)?;
     f.sync_all()?;
     std::fs::rename(&tmp, &runs_path).with_context(|| format!("writing {}", runs_path.display()))?;
