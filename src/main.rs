@@ -238,7 +238,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             eprintln!("{} instances computed in {:.2} s; results in {}", report.instances, report.seconds, out.display());
         }
         Command::Aggregate { dirs, out, force } => {
-            let report = runner::aggregate_shards(&dirs, &out, force)?;
+            let report = runner::aggregate_shards(&dirs, &out, force, true)?;
             print!("{}", report.summary_text);
             eprintln!("{} shards merged in {:.2} s; results in {}", dirs.len(), report.seconds, out.display());
         }

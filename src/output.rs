@@ -195,7 +195,7 @@ pub fn clear(dir: &Path) -> anyhow::Result<()> {
 /// `summary.csv` (cells are contiguous in instance order, so each is
 /// summarised as soon as its last part has been read). Returns the summary
 /// and the number of diverged runs.
-pub fn finalize(study: &Study, parts: &[PathBuf], out: &Path) -> anyhow::Result<(DataFrame, usize)> {
+pub fn finalize(study: &Study, parts: &[PathBuf], out: &Path, bar: &indicatif::ProgressBar) -> anyhow::Result<(DataFrame, usize)> {
     let runs_path = out.join("runs.parquet");
     let tmp = out.join(format!(".runs.parquet.tmp{}", std::process::id()));
     let mut summaries: Vec<DataFrame> = Vec::new();
@@ -260,6 +260,7 @@ pub fn finalize(study: &Study, parts: &[PathBuf], out: &Path) -> anyhow::Result<
                     pending.push(part.filter(&cells.equal(last))?);
                 }
                 pending_cell = Some(last);
+                bar.inc(1);
                 Ok(())
             })();
             if step.is_err() {

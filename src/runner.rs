@@ -375,7 +375,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         return Ok(RunReport { instances: computed, seconds: start.elapsed().as_secs_f64(), summary_text: String::new(), note });
     }
     let parts: Vec<PathBuf> = (0..manifest.chunks).map(|c| output::part_path(out, c)).collect();
-    let (summary_text, diverged, tables_seconds) = write_results(study, &parts, out)?;
+    let (summary_text, diverged, tables_seconds) = write_results(study, &parts, out, opts.progress)?;
     let threads = pool.current_num_threads();
     let steps = computed as f64 * study.context.steps as f64;
     let mut meta = serde_json::json!({
@@ -409,9 +409,22 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
 
 /// The final files from the parts (and traces from the study); returns the
 /// printed summary, the number of diverged runs and the seconds it took.
-pub fn write_results(study: &Study, parts: &[PathBuf], out: &Path) -> anyhow::Result<(String, usize, f64)> {
+pub fn write_results(study: &Study, parts: &[PathBuf], out: &Path, progress: bool) -> anyhow::Result<(String, usize, f64)> {
     let t = Instant::now();
-    let (summary, diverged) = output::finalize(study, parts, out)?;
+    // Long for big studies (about 2 s per 10^6 instances on 2 cores): say so.
+    let bar = if progress && parts.len() > 1 {
+        let b = ProgressBar::new(parts.len() as u64);
+        b.set_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} parts into runs.parquet and the summary")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        b
+    } else {
+        ProgressBar::hidden()
+    };
+    let (summary, diverged) = output::finalize(study, parts, out, &bar)?;
+    bar.finish_and_clear();
     if study.trace > 0 {
         let instances: Vec<sim::Instance> = (0..study.cells.len() as u32)
             .flat_map(|c| (0..study.trace).map(move |r| c * study.replicates + r))
@@ -433,7 +446,7 @@ pub fn write_results(study: &Study, parts: &[PathBuf], out: &Path) -> anyhow::Re
 /// Merges shard folders (`--shard K/N` runs of one study) into `out`: the
 /// same final files one uninterrupted run writes. Refuses shards of
 /// different runs, a chunk present twice, and missing chunks, naming them.
-pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool) -> anyhow::Result<RunReport> {
+pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: bool) -> anyhow::Result<RunReport> {
     let start = Instant::now();
     if dirs.is_empty() {
         bail!("aggregate needs at least one shard folder");
@@ -493,7 +506,7 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool) -> anyhow::Re
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let parts: Vec<PathBuf> = (0..first.chunks).map(|c| output::part_path(&dirs[owner[c as usize].expect("checked")], c)).collect();
-    let (summary_text, _, tables_seconds) = write_results(&study, &parts, out)?;
+    let (summary_text, _, tables_seconds) = write_results(&study, &parts, out, progress)?;
     crate::io::write_atomic(&out.join("study.toml"), &study_text)?;
     let mut merged = first.clone();
     merged.shard = (1, 1);
