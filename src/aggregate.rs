@@ -237,6 +237,32 @@ pub fn read_parquet(path: &Path) -> anyhow::Result<DataFrame> {
     Ok(ParquetReader::new(f).finish()?)
 }
 
+/// The columns of runs.parquet the figures and the power table read: the
+/// swept fields and the detector and outcome columns they use. Reading only
+/// these keeps `plot` and `report` light on a 10^7-row study.
+pub fn read_runs_for_figures(path: &Path) -> anyhow::Result<DataFrame> {
+    const USED: [&str; 13] = [
+        "cell",
+        "case",
+        "rule",
+        "h",
+        "lambda",
+        "fault_type",
+        "fault_magnitude",
+        "false_alarm",
+        "detected",
+        "detection_delay",
+        "fault_free_exposure",
+        "rms_err_post_xyz",
+        "tau_tv_q1",
+    ];
+    let mut reader = ParquetReader::new(std::fs::File::open(path)?);
+    let schema = reader.schema()?;
+    let columns: Vec<String> =
+        schema.iter_names().map(|n| n.to_string()).filter(|n| n.contains('.') || USED.contains(&n.as_str())).collect();
+    Ok(ParquetReader::new(std::fs::File::open(path)?).with_columns(Some(columns)).finish()?)
+}
+
 fn fmt_opt(v: Option<f64>, prec: usize) -> String {
     match v {
         Some(x) if x.is_finite() => format!("{x:.prec$}"),

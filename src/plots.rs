@@ -293,7 +293,7 @@ pub fn figures(dir: &Path) -> anyhow::Result<Vec<Figure>> {
     if traces.exists() {
         out.extend(trace_figures(&study, &crate::aggregate::read_parquet(&traces)?)?);
     }
-    let runs = crate::aggregate::read_parquet(&dir.join("runs.parquet"))
+    let runs = crate::aggregate::read_runs_for_figures(&dir.join("runs.parquet"))
         .with_context(|| format!("{} holds no study output (runs.parquet)", dir.display()))?;
     out.extend(detector_figures(&study, &runs)?);
     out.extend(gain_figures(&study, &runs)?);
@@ -305,7 +305,7 @@ pub fn figures(dir: &Path) -> anyhow::Result<Vec<Figure>> {
 pub fn plot_dir(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let figs = figures(dir)?;
     let mut files = Vec::new();
-    let runs = crate::aggregate::read_parquet(&dir.join("runs.parquet"))?;
+    let runs = crate::aggregate::read_runs_for_figures(&dir.join("runs.parquet"))?;
     if let Some(mut table) = crate::aggregate::power_table(&runs)? {
         let path = dir.join("power.csv");
         crate::aggregate::write_csv(&mut table, &path)?;
