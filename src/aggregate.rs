@@ -132,7 +132,8 @@ pub fn wilson_interval(x: f64, n: f64) -> (f64, f64) {
 }
 
 /// A numeric column as f64, nulls kept.
-fn f64_column(df: &DataFrame, name: &str) -> PolarsResult<Vec<Option<f64>>> {
+/// A numeric or boolean column as f64 (nulls kept).
+pub fn f64_column(df: &DataFrame, name: &str) -> PolarsResult<Vec<Option<f64>>> {
     let s = df.column(name)?.cast(&DataType::Float64)?;
     Ok(s.f64()?.iter().collect())
 }
@@ -330,7 +331,7 @@ pub fn magnitude_bins(mags: &[f64]) -> (Vec<f64>, Vec<usize>) {
 /// None when the study has no faulty runs.
 pub fn power_table(runs: &DataFrame) -> anyhow::Result<Option<DataFrame>> {
     let kind: Vec<String> = runs.column("fault_type")?.str()?.iter().map(|s| s.unwrap_or("").to_string()).collect();
-    let mag: Vec<f64> = runs.column("fault_magnitude")?.cast(&DataType::Float64)?.f64()?.iter().map(|v| v.unwrap_or(f64::NAN)).collect();
+    let mag: Vec<f64> = f64_column(runs, "fault_magnitude")?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect();
     let mut centre: Vec<Option<f64>> = vec![None; runs.height()];
     let mut kinds: Vec<&String> = kind.iter().filter(|k| k.as_str() != "none").collect();
     kinds.sort();

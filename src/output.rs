@@ -140,11 +140,15 @@ pub fn weights_sha256(study: &Study) -> String {
     for c in &study.context.classifiers {
         h.update(serde_json::to_vec(c).expect("weights serialise"));
     }
-    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+    hex(&h.finalize())
 }
 
 pub fn sha256(bytes: &[u8]) -> String {
-    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+    hex(&Sha256::digest(bytes))
+}
+
+fn hex(digest: &[u8]) -> String {
+    digest.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 pub fn part_path(dir: &Path, chunk: u64) -> PathBuf {
@@ -167,7 +171,12 @@ pub const OWN_FILES: [&str; 10] = [
 
 /// Whether `name` is a file or folder this tool writes (temporary files included).
 pub fn is_own(name: &str) -> bool {
-    OWN_FILES.contains(&name) || name == "parts" || (name.starts_with('.') && name.contains(".tmp"))
+    OWN_FILES.contains(&name) || name == "parts" || is_temp(name)
+}
+
+/// A temporary file of an atomic write ([`crate::io::write_atomic`], finalize).
+pub fn is_temp(name: &str) -> bool {
+    name.starts_with('.') && name.contains(".tmp")
 }
 
 /// Removes what an earlier run wrote (its parts and temporary files
@@ -175,7 +184,7 @@ pub fn is_own(name: &str) -> bool {
 pub fn clear(dir: &Path) -> anyhow::Result<()> {
     for e in std::fs::read_dir(dir)? {
         let name = e?.file_name().to_string_lossy().into_owned();
-        if name.starts_with('.') && name.contains(".tmp") {
+        if is_temp(&name) {
             std::fs::remove_file(dir.join(&name)).with_context(|| format!("removing {name}"))?;
         }
     }

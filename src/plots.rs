@@ -268,8 +268,7 @@ pub fn save(fig: &Figure, dir: &Path) -> anyhow::Result<[PathBuf; 2]> {
 // ---- Reading the output folder ----
 
 fn f64s(df: &DataFrame, name: &str) -> anyhow::Result<Vec<Option<f64>>> {
-    let c = anyhow::Context::with_context(df.column(name), || format!("column `{name}`"))?.cast(&DataType::Float64)?;
-    Ok(c.f64()?.iter().collect())
+    anyhow::Context::with_context(crate::aggregate::f64_column(df, name), || format!("column `{name}`"))
 }
 
 fn strs(df: &DataFrame, name: &str) -> anyhow::Result<Vec<String>> {
@@ -284,6 +283,16 @@ fn bools(df: &DataFrame, name: &str) -> anyhow::Result<Vec<bool>> {
 
 /// Every figure the folder's data supports.
 pub fn figures(dir: &Path) -> anyhow::Result<Vec<Figure>> {
+    figures_of(dir, &read_runs(dir)?)
+}
+
+fn read_runs(dir: &Path) -> anyhow::Result<DataFrame> {
+    crate::aggregate::read_runs_for_figures(&dir.join("runs.parquet"))
+        .with_context(|| format!("{} holds no study output (runs.parquet)", dir.display()))
+}
+
+/// The figures of `dir`, with its runs.parquet already read.
+fn figures_of(dir: &Path, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
     let study = std::fs::read_to_string(dir.join("run.json")).ok().and_then(|t| {
         serde_json::from_str::<serde_json::Value>(&t).ok().and_then(|v| v["study"].as_str().map(String::from))
     });
@@ -293,19 +302,17 @@ pub fn figures(dir: &Path) -> anyhow::Result<Vec<Figure>> {
     if traces.exists() {
         out.extend(trace_figures(&study, &crate::aggregate::read_parquet(&traces)?)?);
     }
-    let runs = crate::aggregate::read_runs_for_figures(&dir.join("runs.parquet"))
-        .with_context(|| format!("{} holds no study output (runs.parquet)", dir.display()))?;
-    out.extend(detector_figures(&study, &runs)?);
-    out.extend(gain_figures(&study, &runs)?);
+    out.extend(detector_figures(&study, runs)?);
+    out.extend(gain_figures(&study, runs)?);
     Ok(out)
 }
 
 /// Writes every figure to `dir/figures/` and, for a study with faults,
 /// the power table `dir/power.csv`; returns the files written.
 pub fn plot_dir(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
-    let figs = figures(dir)?;
+    let runs = read_runs(dir)?;
+    let figs = figures_of(dir, &runs)?;
     let mut files = Vec::new();
-    let runs = crate::aggregate::read_runs_for_figures(&dir.join("runs.parquet"))?;
     if let Some(mut table) = crate::aggregate::power_table(&runs)? {
         let path = dir.join("power.csv");
         crate::aggregate::write_csv(&mut table, &path)?;
@@ -328,7 +335,7 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
     let alarm = bools(df, "alarm")?;
     let mut order: Vec<u32> = Vec::new();
     for i in index.iter().flatten() {
-        if order.last() != Some(&(*i as u32)) && !order.contains(&(*i as u32)) {
+        if !order.contains(&(*i as u32)) {
             order.push(*i as u32);
         }
     }

@@ -192,13 +192,14 @@ pub struct SimulationInfo {
     pub gpu: Option<(gpu::AdapterSummary, gpu::DispatchConfig, gpu::Timing)>,
 }
 
-fn progress_bar(len: u64, show: bool) -> ProgressBar {
+/// A bar on stderr counting `len` units named by `unit` (hidden unless `show`).
+fn progress_bar(len: u64, show: bool, unit: &str) -> ProgressBar {
     if !show {
         return ProgressBar::hidden();
     }
     let b = ProgressBar::new(len);
     b.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} instances, eta {eta}")
+        ProgressStyle::with_template(&format!("{{elapsed_precise}} [{{bar:40}}] {{pos}}/{{len}} {unit}, eta {{eta}}"))
             .expect("valid template")
             .progress_chars("=> "),
     );
@@ -269,7 +270,7 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
         for e in std::fs::read_dir(out)? {
             names.push(e?.file_name().to_string_lossy().into_owned());
         }
-        let leftover = |n: &String| n == "parts" || n == "study.toml" || (n.starts_with('.') && n.contains(".tmp"));
+        let leftover = |n: &String| n == "parts" || n == "study.toml" || output::is_temp(n);
         let parts_empty = std::fs::read_dir(out.join("parts")).map_or(true, |mut d| d.next().is_none());
         let only_leftovers = !has_run && parts_empty && names.iter().all(leftover);
         let non_empty = !names.is_empty() && !only_leftovers;
@@ -307,7 +308,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     let own_total = manifest.own_chunks().count();
     let todo_instances: u64 = todo.iter().map(|&c| manifest.range(c).len() as u64).sum();
     let ranges: Vec<std::ops::Range<u32>> = todo.iter().map(|&c| manifest.range(c)).collect();
-    let bar = progress_bar(todo_instances, opts.progress);
+    let bar = progress_bar(todo_instances, opts.progress, "instances");
     let pool = thread_pool(opts.threads)?;
     let mut info = SimulationInfo::default();
     let mut sim_seconds = 0.0;
@@ -375,27 +376,16 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         return Ok(RunReport { instances: computed, seconds: start.elapsed().as_secs_f64(), summary_text: String::new(), note });
     }
     let parts: Vec<PathBuf> = (0..manifest.chunks).map(|c| output::part_path(out, c)).collect();
-    let (summary_text, diverged, tables_seconds) = write_results(study, &parts, out, opts.progress)?;
+    let (summary_text, tables_seconds) = write_results(study, &parts, out, opts.progress)?;
     let threads = pool.current_num_threads();
     let steps = computed as f64 * study.context.steps as f64;
-    let mut meta = serde_json::json!({
-        "tool": "scara-mc",
-        "version": env!("CARGO_PKG_VERSION"),
-        "git_commit": output::GIT_COMMIT,
-        "study": study.name,
-        "seed": study.seed,
-        "backend": opts.backend.name(),
-        "threads": threads,
-        "instances": study.instance_count(),
-        "cells": study.cells.len(),
-        "chunks": manifest.chunks,
-        "chunk_size": manifest.chunk_size,
-        // This invocation's work: all chunks, or those a resume computed.
-        "instances_computed": computed,
-        "simulation_seconds": sim_seconds,
-        "instance_steps_per_second": if sim_seconds > 0.0 { steps / sim_seconds } else { 0.0 },
-        "tables_seconds": tables_seconds,
-    });
+    let mut meta = run_meta(study, &manifest, tables_seconds);
+    meta["backend"] = opts.backend.name().into();
+    meta["threads"] = threads.into();
+    // This invocation's work: all chunks, or those a resume computed.
+    meta["instances_computed"] = computed.into();
+    meta["simulation_seconds"] = sim_seconds.into();
+    meta["instance_steps_per_second"] = (if sim_seconds > 0.0 { steps / sim_seconds } else { 0.0 }).into();
     if let Some((adapter, config, timing)) = &info.gpu {
         meta["adapter"] = serde_json::to_value(adapter)?;
         meta["dispatch"] = serde_json::to_value(config)?;
@@ -403,26 +393,31 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     }
     let meta_text = serde_json::to_string_pretty(&meta)? + "\n";
     crate::io::write_atomic(&out.join("run.json"), meta_text.as_bytes())?;
-    let _ = diverged;
     Ok(RunReport { instances: computed, seconds: start.elapsed().as_secs_f64(), summary_text, note: String::new() })
 }
 
+/// What every run.json says: the tool, the study and its chunking.
+fn run_meta(study: &Study, manifest: &output::Manifest, tables_seconds: f64) -> serde_json::Value {
+    serde_json::json!({
+        "tool": "scara-mc",
+        "version": env!("CARGO_PKG_VERSION"),
+        "git_commit": output::GIT_COMMIT,
+        "study": study.name,
+        "seed": study.seed,
+        "instances": study.instance_count(),
+        "cells": study.cells.len(),
+        "chunks": manifest.chunks,
+        "chunk_size": manifest.chunk_size,
+        "tables_seconds": tables_seconds,
+    })
+}
+
 /// The final files from the parts (and traces from the study); returns the
-/// printed summary, the number of diverged runs and the seconds it took.
-pub fn write_results(study: &Study, parts: &[PathBuf], out: &Path, progress: bool) -> anyhow::Result<(String, usize, f64)> {
+/// printed summary (with the count of diverged runs) and the seconds it took.
+pub fn write_results(study: &Study, parts: &[PathBuf], out: &Path, progress: bool) -> anyhow::Result<(String, f64)> {
     let t = Instant::now();
     // Long for big studies (about 2 s per 10^6 instances on 2 cores): say so.
-    let bar = if progress && parts.len() > 1 {
-        let b = ProgressBar::new(parts.len() as u64);
-        b.set_style(
-            ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} parts into runs.parquet and the summary")
-                .expect("valid template")
-                .progress_chars("=> "),
-        );
-        b
-    } else {
-        ProgressBar::hidden()
-    };
+    let bar = progress_bar(parts.len() as u64, progress && parts.len() > 1, "parts into runs.parquet and the summary");
     let (summary, diverged) = output::finalize(study, parts, out, &bar)?;
     bar.finish_and_clear();
     if study.trace > 0 {
@@ -440,7 +435,7 @@ pub fn write_results(study: &Study, parts: &[PathBuf], out: &Path, progress: boo
             study.instance_count()
         ));
     }
-    Ok((text, diverged, t.elapsed().as_secs_f64()))
+    Ok((text, t.elapsed().as_secs_f64()))
 }
 
 /// Merges shard folders (`--shard K/N` runs of one study) into `out`: the
@@ -506,28 +501,17 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let parts: Vec<PathBuf> = (0..first.chunks).map(|c| output::part_path(&dirs[owner[c as usize].expect("checked")], c)).collect();
-    let (summary_text, _, tables_seconds) = write_results(&study, &parts, out, progress)?;
+    let (summary_text, tables_seconds) = write_results(&study, &parts, out, progress)?;
     crate::io::write_atomic(&out.join("study.toml"), &study_text)?;
     let mut merged = first.clone();
     merged.shard = (1, 1);
     merged.done = (0..first.chunks).collect();
     merged.sources = dirs.to_vec();
     merged.save(out)?;
-    let meta = serde_json::json!({
-        "tool": "scara-mc",
-        "version": env!("CARGO_PKG_VERSION"),
-        "git_commit": output::GIT_COMMIT,
-        "study": study.name,
-        "seed": study.seed,
-        "backend": first.backend,
-        "adapters": manifests.iter().map(|m| m.adapter.clone()).collect::<Vec<_>>(),
-        "instances": study.instance_count(),
-        "cells": study.cells.len(),
-        "chunks": first.chunks,
-        "chunk_size": first.chunk_size,
-        "shards": dirs,
-        "tables_seconds": tables_seconds,
-    });
+    let mut meta = run_meta(&study, first, tables_seconds);
+    meta["backend"] = first.backend.clone().into();
+    meta["adapters"] = serde_json::to_value(manifests.iter().map(|m| m.adapter.clone()).collect::<Vec<_>>())?;
+    meta["shards"] = serde_json::to_value(dirs)?;
     crate::io::write_atomic(&out.join("run.json"), (serde_json::to_string_pretty(&meta)? + "\n").as_bytes())?;
     Ok(RunReport { instances: study.instance_count(), seconds: start.elapsed().as_secs_f64(), summary_text, note: String::new() })
 }

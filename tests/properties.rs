@@ -39,8 +39,7 @@ detector.lambda = [6.0, 8.0]
 "#;
 
 fn column(df: &polars::prelude::DataFrame, name: &str) -> Vec<Option<f64>> {
-    use polars::prelude::*;
-    df.column(name).unwrap().cast(&DataType::Float64).unwrap().f64().unwrap().iter().collect()
+    scara_mc::aggregate::f64_column(df, name).unwrap()
 }
 
 #[test]

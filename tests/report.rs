@@ -10,8 +10,7 @@ use scara_mc::study::Study;
 use crate::repo;
 
 fn column(df: &polars::prelude::DataFrame, name: &str) -> Vec<f64> {
-    use polars::prelude::*;
-    df.column(name).unwrap().cast(&DataType::Float64).unwrap().f64().unwrap().iter().map(|v| v.unwrap_or(f64::NAN)).collect()
+    scara_mc::aggregate::f64_column(df, name).unwrap().into_iter().map(|v| v.unwrap_or(f64::NAN)).collect()
 }
 
 /// Runs studies/paper.toml (every case traced) into a fresh folder.

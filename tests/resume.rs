@@ -91,13 +91,17 @@ fn binary() -> Command {
     Command::new(env!("CARGO_BIN_EXE_scara-mc"))
 }
 
+/// `scara-mc run` of the signal test: f64 on one thread, chunks of 64.
+fn cli_run(study: &Path, out: &Path) -> Command {
+    let mut c = binary();
+    c.args(["run", "--quiet", "--precision", "f64", "--backend", "cpu", "--threads", "1", "--chunk", "64", "--out"]).arg(out).arg(study);
+    c
+}
+
 /// Starts `run`, waits until `chunks` parts are listed in the manifest,
 /// sends `signal`, and returns the exit code (None when killed).
 fn interrupt(study: &Path, out: &Path, signal: i32, chunks: usize) -> (Option<i32>, String) {
-    let child = binary()
-        .args(["run", "--quiet", "--precision", "f64", "--backend", "cpu", "--threads", "1", "--chunk", "64", "--out"])
-        .arg(out)
-        .arg(study)
+    let child = cli_run(study, out)
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
@@ -122,12 +126,7 @@ fn sigint_sigterm_and_kill_lose_nothing() {
     // 960 instances in 15 chunks of 64: a chunk takes a good fraction of a second.
     let study = study_file(&dir, 20);
     let whole = dir.join("whole");
-    let st = binary()
-        .args(["run", "--quiet", "--precision", "f64", "--backend", "cpu", "--threads", "1", "--chunk", "64", "--out"])
-        .arg(&whole)
-        .arg(&study)
-        .output()
-        .unwrap();
+    let st = cli_run(&study, &whole).output().unwrap();
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     for (name, signal) in [("int", libc::SIGINT), ("term", libc::SIGTERM), ("kill", libc::SIGKILL)] {
         let out = dir.join(name);
