@@ -49,7 +49,8 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
         let values: Vec<&toml::Value> = o.iter().map(|r| &study.cells[r.cell as usize].swept[i].1).collect();
         let numeric = values.iter().all(|v| v.is_integer() || v.is_float());
         if numeric {
-            let xs: Vec<f64> = values.iter().map(|v| v.as_float().unwrap_or_else(|| v.as_integer().unwrap() as f64)).collect();
+            let xs: Vec<f64> =
+                values.iter().map(|v| v.as_float().unwrap_or_else(|| v.as_integer().unwrap() as f64)).collect();
             push(Column::new(key.as_str().into(), xs));
         } else {
             push(Column::new(key.as_str().into(), values.iter().map(|v| value_label(v)).collect::<Vec<String>>()));
@@ -111,10 +112,7 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
     }
     push(Column::new("diverged".into(), o.iter().map(|r| r.diverged).collect::<Vec<bool>>()));
     push(Column::new("diverged_step".into(), o.iter().map(|r| r.diverged_step).collect::<Vec<_>>()));
-    push(Column::new(
-        "fault_free_exposure".into(),
-        o.iter().map(|r| r.fault_free_exposure).collect::<Vec<f64>>(),
-    ));
+    push(Column::new("fault_free_exposure".into(), o.iter().map(|r| r.fault_free_exposure).collect::<Vec<f64>>()));
     DataFrame::new(n, cols)
 }
 
@@ -348,8 +346,11 @@ pub fn power_table(runs: &DataFrame) -> anyhow::Result<Option<DataFrame>> {
     }
     let mut df = runs.clone();
     df.with_column(Column::new("magnitude".into(), centre))?;
-    let swept: Vec<String> =
-        runs.get_column_names().into_iter().map(|n| n.to_string()).filter(|n| n.contains('.') && !n.starts_with("fault.") && n != "detector.h" && n != "detector.lambda")
+    let swept: Vec<String> = runs
+        .get_column_names()
+        .into_iter()
+        .map(|n| n.to_string())
+        .filter(|n| n.contains('.') && !n.starts_with("fault.") && n != "detector.h" && n != "detector.lambda")
         .collect();
     let mut keys: Vec<Expr> = swept.iter().map(|n| col(n.as_str())).collect();
     keys.extend(["fault_type", "rule", "h", "lambda", "magnitude"].map(col));

@@ -13,8 +13,8 @@ use crate::Real;
 use crate::controller::SwitchRule;
 use crate::detector::{Alarm, Rule, channel_joint};
 use crate::faults::FaultKind;
-use crate::mlp::{ClassifierWeights, Mlp, PredictorWeights, Target};
 use crate::layout::Params32;
+use crate::mlp::{ClassifierWeights, Mlp, PredictorWeights, Target};
 use crate::rng;
 use crate::sim::{Accumulated, Context, DIVERGENCE_LIMIT, Instance, NO_CLASSIFIER, Outcome, Window, finish};
 use crate::simd::{LANES, M, V, normal_lanes, sin_cos, tanh};
@@ -158,7 +158,11 @@ impl Context32 {
             steps: ctx.steps,
             substeps: ctx.substeps,
             tracks: ctx.references.iter().map(|r| Track32::new(r, ctx.substeps)).collect(),
-            predictors: ctx.predictors.iter().map(|p: &PredictorWeights| (Mlp32::from_f64(&p.net), p.target == Target::Increment)).collect(),
+            predictors: ctx
+                .predictors
+                .iter()
+                .map(|p: &PredictorWeights| (Mlp32::from_f64(&p.net), p.target == Target::Increment))
+                .collect(),
             classifiers: ctx.classifiers.iter().map(|c: &ClassifierWeights| Mlp32::from_f64(&c.net)).collect(),
         }
     }
@@ -308,7 +312,15 @@ fn accel(p: &Lanes, q: &[V; 3], qd: &[V; 3], tau: &[V; 3], t: f32, disturbed: bo
 /// δq̈ = q̈(q_ref + δq, q̇_ref + δq̇, τ) − q̈_ref for one RK4 stage, with
 /// `r` the reference (q, q̇, q̈) at the stage time.
 #[inline(always)]
-fn deviation_accel(p: &Lanes, r: &[V; 9], dq: &[V; 3], dqd: &[V; 3], tau: &[V; 3], time: f32, disturbed: bool) -> [V; 3] {
+fn deviation_accel(
+    p: &Lanes,
+    r: &[V; 9],
+    dq: &[V; 3],
+    dqd: &[V; 3],
+    tau: &[V; 3],
+    time: f32,
+    disturbed: bool,
+) -> [V; 3] {
     let q = [r[0] + dq[0], r[1] + dq[1], r[2] + dq[2]];
     let qd = [r[3] + dqd[0], r[4] + dqd[1], r[5] + dqd[2]];
     let a = accel(p, &q, &qd, tau, time, disturbed);
@@ -645,7 +657,9 @@ fn simulate_block(block: &[Instance; LANES], ctx: &Context32) -> Vec<Outcome> {
         // 8. Actuator fault, then RK4 on the deviation with the torque held.
         let mut applied = tau;
         for j in 0..3 {
-            let loe = lane_mask(|l| active.0[l] && p.kind[l] == FaultKind::LossOfEffectiveness as u32 && p.joint_mask[l] & (1 << j) != 0);
+            let loe = lane_mask(|l| {
+                active.0[l] && p.kind[l] == FaultKind::LossOfEffectiveness as u32 && p.joint_mask[l] & (1 << j) != 0
+            });
             applied[j] = loe.select(tau[j] * (one - p.magnitude), tau[j]);
         }
         let h = ts / ctx.substeps as f32;

@@ -42,7 +42,13 @@ pub fn dynamics_csv(input: &Path, output: &Path) -> anyhow::Result<usize> {
         let mut v = [0.0; 9];
         for (i, &col) in index.iter().enumerate() {
             v[i] = fields[col].parse().with_context(|| {
-                format!("{}: line {}: column `{}`: not a number: {:?}", input.display(), lineno + 1, DYNAMICS_INPUT[i], fields[col])
+                format!(
+                    "{}: line {}: column `{}`: not a number: {:?}",
+                    input.display(),
+                    lineno + 1,
+                    DYNAMICS_INPUT[i],
+                    fields[col]
+                )
             })?;
         }
         let q = Vec3::new(v[0], v[1], v[2]);
@@ -67,7 +73,11 @@ pub fn trajectory_csv(study: &Study, output: &Path) -> anyhow::Result<usize> {
     let mut out = String::from("t,q1,q2,q3,qd1,qd2,qd3,qdd1,qdd2,qdd3,X,Y,Z\n");
     for (k, r) in reference.rows.iter().enumerate() {
         let t = k as f64 * reference.ts;
-        let all = std::iter::once(t).chain(r.q.iter().copied()).chain(r.qd.iter().copied()).chain(r.qdd.iter().copied()).chain(r.xyz.iter().copied());
+        let all = std::iter::once(t)
+            .chain(r.q.iter().copied())
+            .chain(r.qd.iter().copied())
+            .chain(r.qdd.iter().copied())
+            .chain(r.xyz.iter().copied());
         let row: Vec<String> = all.map(|x| format!("{x:?}")).collect();
         writeln!(out, "{}", row.join(",")).unwrap();
     }

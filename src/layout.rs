@@ -81,7 +81,12 @@ impl Params32 {
         Params32 {
             a1: f(p.a1),
             a2: f(p.a2),
-            m_a: f(p.i1 + p.i2 + p.i3 + p.m1 * p.lc1 * p.lc1 + p.m2 * (p.a1 * p.a1 + p.lc2 * p.lc2) + m3 * (p.a1 * p.a1 + p.a2 * p.a2)),
+            m_a: f(p.i1
+                + p.i2
+                + p.i3
+                + p.m1 * p.lc1 * p.lc1
+                + p.m2 * (p.a1 * p.a1 + p.lc2 * p.lc2)
+                + m3 * (p.a1 * p.a1 + p.a2 * p.a2)),
             m_c: f(p.i2 + p.i3 + p.m2 * p.lc2 * p.lc2 + m3 * p.a2 * p.a2),
             beta: f(p.a1 * (p.m2 * p.lc2 + m3 * p.a2)),
             m33: f(m3),

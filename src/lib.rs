@@ -12,6 +12,7 @@
 pub type Real = f64;
 
 pub mod aggregate;
+pub mod batch;
 pub mod bench;
 pub mod controller;
 pub mod detector;
@@ -29,7 +30,6 @@ pub mod rng;
 pub mod runner;
 pub mod sim;
 pub mod simd;
-pub mod batch;
 pub mod study;
 pub mod traces;
 pub mod training;

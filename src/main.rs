@@ -10,7 +10,11 @@ use clap::{Parser, Subcommand, ValueEnum};
 use scara_mc::{bench, gpu, inspect, mlp, runner, study::Study, training};
 
 #[derive(Parser)]
-#[command(name = "scara-mc", version, about = "Monte Carlo studies of fault detection and fault-tolerant control on SCARA arms")]
+#[command(
+    name = "scara-mc",
+    version,
+    about = "Monte Carlo studies of fault detection and fault-tolerant control on SCARA arms"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -189,7 +193,9 @@ fn quiet_mesa() {
         use std::os::unix::fs::PermissionsExt;
         // SAFETY: getuid has no preconditions.
         let dir = std::env::temp_dir().join(format!("scara-mc-runtime-{}", unsafe { libc::getuid() }));
-        if std::fs::create_dir_all(&dir).is_ok() && std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).is_ok() {
+        if std::fs::create_dir_all(&dir).is_ok()
+            && std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).is_ok()
+        {
             // SAFETY: called at the start of main, before any other thread exists.
             unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
         }
@@ -235,7 +241,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if !report.note.is_empty() {
                 eprintln!("{}", report.note);
             }
-            eprintln!("{} instances computed in {:.2} s; results in {}", report.instances, report.seconds, out.display());
+            eprintln!(
+                "{} instances computed in {:.2} s; results in {}",
+                report.instances,
+                report.seconds,
+                out.display()
+            );
         }
         Command::Aggregate { dirs, out, force } => {
             let report = runner::aggregate_shards(&dirs, &out, force, true)?;
@@ -253,7 +264,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 println!("{name} ({:?} target) -> {}", w.target, path.display());
                 println!("  {:>10} {:>14} {:>14} {:>14}", "channel", "train RMSE", "val RMSE", "sigma_r");
                 for c in 0..6 {
-                    println!("  {:>10} {:>14.6e} {:>14.6e} {:>14.6e}", channels[c], w.train_rmse[c], w.validation_rmse[c], w.sigma_r[c]);
+                    println!(
+                        "  {:>10} {:>14.6e} {:>14.6e} {:>14.6e}",
+                        channels[c], w.train_rmse[c], w.validation_rmse[c], w.sigma_r[c]
+                    );
                 }
             }
             let path = out.join("classifier.json");
@@ -281,7 +295,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             for a in list {
                 let info = a.get_info();
-                println!("{:<40} {:?} {:?} {} {}", info.name, info.backend, info.device_type, info.driver, info.driver_info);
+                println!(
+                    "{:<40} {:?} {:?} {} {}",
+                    info.name, info.backend, info.device_type, info.driver, info.driver_info
+                );
             }
         }
         Command::Bench { backend, adapter, instances, steps, precision, threads } => {

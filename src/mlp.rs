@@ -178,10 +178,9 @@ pub fn train(inputs: &[Vec<Real>], targets: &[Vec<Real>], outputs: usize, loss: 
     let xs: Vec<Vec<Real>> =
         inputs.iter().map(|x| (0..n_in).map(|i| (x[i] - net.in_mean[i]) / net.in_std[i]).collect()).collect();
     let ys: Vec<Vec<Real>> = match loss {
-        Loss::MeanSquared => targets
-            .iter()
-            .map(|y| (0..outputs).map(|o| (y[o] - net.out_mean[o]) / net.out_std[o]).collect())
-            .collect(),
+        Loss::MeanSquared => {
+            targets.iter().map(|y| (0..outputs).map(|o| (y[o] - net.out_mean[o]) / net.out_std[o]).collect()).collect()
+        }
         Loss::CrossEntropy => targets.to_vec(),
     };
 

@@ -83,21 +83,13 @@ impl MassMatrix {
     }
 
     pub fn mul(&self, v: &Vec3) -> Vec3 {
-        Vec3::new(
-            self.m11 * v.x + self.m12 * v.y,
-            self.m12 * v.x + self.m22 * v.y,
-            self.m33 * v.z,
-        )
+        Vec3::new(self.m11 * v.x + self.m12 * v.y, self.m12 * v.x + self.m22 * v.y, self.m33 * v.z)
     }
 
     /// M⁻¹ v, with the 2×2 block inverted in closed form.
     pub fn solve(&self, v: &Vec3) -> Vec3 {
         let det = self.m11 * self.m22 - self.m12 * self.m12;
-        Vec3::new(
-            (self.m22 * v.x - self.m12 * v.y) / det,
-            (self.m11 * v.y - self.m12 * v.x) / det,
-            v.z / self.m33,
-        )
+        Vec3::new((self.m22 * v.x - self.m12 * v.y) / det, (self.m11 * v.y - self.m12 * v.x) / det, v.z / self.m33)
     }
 }
 
@@ -140,8 +132,7 @@ impl PlantParams {
 
     pub fn disturbance(&self, t: Real) -> Vec3 {
         Vec3::from_fn(|i, _| {
-            self.dist_offset[i]
-                + self.dist_amplitude[i] * (std::f64::consts::TAU * self.dist_freq[i] * t).sin()
+            self.dist_offset[i] + self.dist_amplitude[i] * (std::f64::consts::TAU * self.dist_freq[i] * t).sin()
         })
     }
 

@@ -91,12 +91,25 @@ impl Manifest {
     pub fn load(dir: &Path) -> anyhow::Result<Manifest> {
         let path = dir.join(MANIFEST);
         let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-        let m: Manifest = serde_json::from_str(&text).with_context(|| format!("{}: not a scara-mc manifest", path.display()))?;
+        let m: Manifest =
+            serde_json::from_str(&text).with_context(|| format!("{}: not a scara-mc manifest", path.display()))?;
         if m.format != FORMAT {
             bail!("{}: format `{}`, expected `{FORMAT}`", path.display(), m.format);
         }
-        if m.chunk_size == 0 || m.shard.1 == 0 || m.shard.0 == 0 || m.shard.0 > m.shard.1 || m.done.iter().any(|&c| c >= m.chunks) {
-            bail!("{}: inconsistent chunking or shard (chunk size {}, shard {}/{}, done chunks beyond {})", path.display(), m.chunk_size, m.shard.0, m.shard.1, m.chunks);
+        if m.chunk_size == 0
+            || m.shard.1 == 0
+            || m.shard.0 == 0
+            || m.shard.0 > m.shard.1
+            || m.done.iter().any(|&c| c >= m.chunks)
+        {
+            bail!(
+                "{}: inconsistent chunking or shard (chunk size {}, shard {}/{}, done chunks beyond {})",
+                path.display(),
+                m.chunk_size,
+                m.shard.0,
+                m.shard.1,
+                m.chunks
+            );
         }
         Ok(m)
     }
@@ -125,7 +138,9 @@ impl Manifest {
         check("chunk size", self.chunk_size.to_string(), other.chunk_size.to_string());
         check("backend", self.backend.clone(), other.backend.clone());
         // Two GPU models may round sin/cos differently: their parts would not mix.
-        let adapter = |m: &Manifest| m.adapter.as_ref().map_or("none".to_string(), |a| format!("{} [{}]", a["name"], a["driver"]));
+        let adapter = |m: &Manifest| {
+            m.adapter.as_ref().map_or("none".to_string(), |a| format!("{} [{}]", a["name"], a["driver"]))
+        };
         check("GPU adapter", adapter(self), adapter(other));
         (!diffs.is_empty()).then(|| diffs.join("; "))
     }
@@ -204,7 +219,12 @@ pub fn clear(dir: &Path) -> anyhow::Result<()> {
 /// `summary.csv` (cells are contiguous in instance order, so each is
 /// summarised as soon as its last part has been read). Returns the summary
 /// and the number of diverged runs.
-pub fn finalize(study: &Study, parts: &[PathBuf], out: &Path, bar: &indicatif::ProgressBar) -> anyhow::Result<(DataFrame, usize)> {
+pub fn finalize(
+    study: &Study,
+    parts: &[PathBuf],
+    out: &Path,
+    bar: &indicatif::ProgressBar,
+) -> anyhow::Result<(DataFrame, usize)> {
     let runs_path = out.join("runs.parquet");
     let tmp = out.join(format!(".runs.parquet.tmp{}", std::process::id()));
     let mut summaries: Vec<DataFrame> = Vec::new();
@@ -250,7 +270,8 @@ pub fn finalize(study: &Study, parts: &[PathBuf], out: &Path, bar: &indicatif::P
         let mut result = Ok(());
         for path in parts {
             let step = (|| -> anyhow::Result<()> {
-                let part = aggregate::read_parquet(path).with_context(|| format!("reading the part {}", path.display()))?;
+                let part =
+                    aggregate::read_parquet(path).with_context(|| format!("reading the part {}", path.display()))?;
                 if tx.send(part.clone()).is_err() {
                     return Ok(()); // the writer failed: its error is reported below
                 }

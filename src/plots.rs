@@ -118,7 +118,13 @@ fn tick(v: f64, log: bool) -> String {
         if (0.01..100_000.0).contains(&x) { format!("{}", (x * 1e4).round() / 1e4) } else { format!("{x:.0e}") }
     } else {
         let a = v.abs();
-        if a < 1e-15 { "0".to_string() } else if !(1e-3..1e5).contains(&a) { format!("{v:.1e}") } else { format!("{}", (v * 1e6).round() / 1e6) }
+        if a < 1e-15 {
+            "0".to_string()
+        } else if !(1e-3..1e5).contains(&a) {
+            format!("{v:.1e}")
+        } else {
+            format!("{}", (v * 1e6).round() / 1e6)
+        }
     }
 }
 
@@ -218,7 +224,9 @@ where
         }
         for (x, y, text) in &panel.notes {
             if let (Some(x), Some(y)) = (axis_value(*x, xl), axis_value(*y, yl)) {
-                chart.draw_series(std::iter::once(Text::new(text.clone(), (x, y), ("sans-serif", 12)))).map_err(plot_err)?;
+                chart
+                    .draw_series(std::iter::once(Text::new(text.clone(), (x, y), ("sans-serif", 12))))
+                    .map_err(plot_err)?;
             }
         }
         if panel.lines.iter().any(|l| l.label.is_some()) {
@@ -359,7 +367,8 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
         };
 
         // Task space, seen from above: desired, true, the MLP's prediction.
-        let (xr, yr, xt, yt, xp, yp) = (col("x_ref")?, col("y_ref")?, col("x")?, col("y")?, col("x_pred")?, col("y_pred")?);
+        let (xr, yr, xt, yt, xp, yp) =
+            (col("x_ref")?, col("y_ref")?, col("x")?, col("y")?, col("x_pred")?, col("y_pred")?);
         let mut p = Panel::new("path in the x–y plane", lin("x (m)"), lin("y (m)"));
         p.lines.push(Line::new("desired", series(&yr, &xr), 0, Style::Solid));
         p.lines.push(Line::new("true", series(&yt, &xt), 1, Style::Dashed));
@@ -367,11 +376,18 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
         let mut q = Panel::new("task-space error |FK(q_ref) − FK(q)|", lin("t (s)"), lin("error (mm)"));
         let (zr, zt) = (col("z_ref")?, col("z")?);
         let err: Vec<Option<f64>> = (0..t.len())
-            .map(|r| Some(1e3 * ((xr[r]? - xt[r]?).powi(2) + (yr[r]? - yt[r]?).powi(2) + (zr[r]? - zt[r]?).powi(2)).sqrt()))
+            .map(|r| {
+                Some(1e3 * ((xr[r]? - xt[r]?).powi(2) + (yr[r]? - yt[r]?).powi(2) + (zr[r]? - zt[r]?).powi(2)).sqrt())
+            })
             .collect();
         q.lines.push(Line::new("true error", series(&err, &t), 1, Style::Solid));
         with_alarm(&mut q, &[&err]);
-        figs.push(Figure { name: format!("trace_{inst}_task"), title: title("task-space tracking"), panels: vec![p, q], columns: 2 });
+        figs.push(Figure {
+            name: format!("trace_{inst}_task"),
+            title: title("task-space tracking"),
+            panels: vec![p, q],
+            columns: 2,
+        });
 
         // x, y, z against time.
         let mut panels = Vec::new();
@@ -389,7 +405,8 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
         let mut panels = Vec::new();
         for (j, unit) in [("q1", "N·m"), ("q2", "N·m"), ("q3", "N")] {
             let tau = col(&format!("tau_{j}"))?;
-            let mut p = Panel::new(format!("joint {} command", &j[1..]), lin("t (s)"), lin(&format!("τ{} ({unit})", &j[1..])));
+            let mut p =
+                Panel::new(format!("joint {} command", &j[1..]), lin("t (s)"), lin(&format!("τ{} ({unit})", &j[1..])));
             p.lines.push(Line::new("τ commanded", series(&tau, &t), 0, Style::Solid));
             with_alarm(&mut p, &[&tau]);
             panels.push(p);
@@ -398,7 +415,8 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
 
         // Residuals with the threshold ±λσ̂_r.
         let mut panels = Vec::new();
-        for (c, unit) in [("q1", "rad"), ("q2", "rad"), ("q3", "m"), ("qd1", "rad/s"), ("qd2", "rad/s"), ("qd3", "m/s")] {
+        for (c, unit) in [("q1", "rad"), ("q2", "rad"), ("q3", "m"), ("qd1", "rad/s"), ("qd2", "rad/s"), ("qd3", "m/s")]
+        {
             let r = col(&format!("residual_{c}"))?;
             let th = col(&format!("threshold_{c}"))?;
             let neg: Vec<Option<f64>> = th.iter().map(|v| v.map(|x| -x)).collect();
@@ -409,7 +427,12 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
             with_alarm(&mut p, &[&r, &th, &neg]);
             panels.push(p);
         }
-        figs.push(Figure { name: format!("trace_{inst}_residual"), title: title("residuals and threshold"), panels, columns: 3 });
+        figs.push(Figure {
+            name: format!("trace_{inst}_residual"),
+            title: title("residuals and threshold"),
+            panels,
+            columns: 3,
+        });
     }
     Ok(figs)
 }
@@ -424,7 +447,9 @@ pub fn erfc(x: f64) -> f64 {
                 + t * (0.374_091_96
                     + t * (0.096_784_18
                         + t * (-0.186_288_06
-                            + t * (0.278_868_07 + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77)))))))))
+                            + t * (0.278_868_07
+                                + t * (-1.135_203_98
+                                    + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77)))))))))
             .exp();
     if x >= 0.0 { r } else { 2.0 - r }
 }
@@ -456,7 +481,9 @@ fn detector_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>
     let names: Vec<String> = runs.get_column_names().into_iter().map(|n| n.to_string()).collect();
     let others: Vec<&String> = names
         .iter()
-        .filter(|n| n.contains('.') && !["detector.h", "detector.lambda"].contains(&n.as_str()) && !n.starts_with("fault."))
+        .filter(|n| {
+            n.contains('.') && !["detector.h", "detector.lambda"].contains(&n.as_str()) && !n.starts_with("fault.")
+        })
         .collect();
     if others.is_empty() {
         return detector_group(study, "", runs);
@@ -504,7 +531,11 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
         log("false alarms per hour"),
         lin("mean detection delay (s)"),
     );
-    let mut roc = Panel::new("detection probability against false alarms", log("false alarms per hour"), lin("detection probability"));
+    let mut roc = Panel::new(
+        "detection probability against false alarms",
+        log("false alarms per hour"),
+        lin("detection probability"),
+    );
     let mut rate = Panel::new("false alarms per hour against λ", lin("λ (units of σ̂_r)"), log("false alarms per hour"));
     let (h_first, h_last) = (hs[0], hs[hs.len() - 1]);
     for (c, &hv) in hs.iter().enumerate() {
@@ -513,7 +544,8 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
         for &lv in &lambdas {
             let here = |r: &usize| h[*r] == hv && lambda[*r] == lv;
             let free: Vec<usize> = threshold_rows.iter().filter(|r| here(r) && kind[**r] == "none").copied().collect();
-            let faulty: Vec<usize> = threshold_rows.iter().filter(|r| here(r) && kind[**r] != "none").copied().collect();
+            let faulty: Vec<usize> =
+                threshold_rows.iter().filter(|r| here(r) && kind[**r] != "none").copied().collect();
             if free.is_empty() || faulty.is_empty() {
                 continue;
             }
@@ -533,7 +565,11 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
             v
         };
         for (panel, y) in [
-            (&mut oc, &(|p: &(f64, bool, f64, Option<f64>, f64)| p.3) as &dyn Fn(&(f64, bool, f64, Option<f64>, f64)) -> Option<f64>),
+            (
+                &mut oc,
+                &(|p: &(f64, bool, f64, Option<f64>, f64)| p.3)
+                    as &dyn Fn(&(f64, bool, f64, Option<f64>, f64)) -> Option<f64>,
+            ),
             (&mut roc, &|p: &(f64, bool, f64, Option<f64>, f64)| Some(p.4)),
         ] {
             let all: Vec<(f64, f64)> = pts.iter().filter_map(|p| Some((p.0, y(p)?))).collect();
@@ -579,7 +615,8 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
         k
     };
     for k in &kinds {
-        let rows: Vec<usize> = threshold_rows.iter().filter(|&&r| &kind[r] == k && lambda[r] == lmid).copied().collect();
+        let rows: Vec<usize> =
+            threshold_rows.iter().filter(|&&r| &kind[r] == k && lambda[r] == lmid).copied().collect();
         let mags: Vec<f64> = rows.iter().map(|&r| magnitude[r]).collect();
         let (centres, bin) = crate::aggregate::magnitude_bins(&mags);
         let mut p = Panel::new(
@@ -590,7 +627,8 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
         for (c, &hv) in hs.iter().enumerate() {
             let mut pts = Vec::new();
             for (b, &m) in centres.iter().enumerate() {
-                let sel: Vec<usize> = rows.iter().zip(&bin).filter(|(r, bb)| **bb == b && h[**r] == hv).map(|(r, _)| *r).collect();
+                let sel: Vec<usize> =
+                    rows.iter().zip(&bin).filter(|(r, bb)| **bb == b && h[**r] == hv).map(|(r, _)| *r).collect();
                 if sel.is_empty() {
                     continue;
                 }
@@ -606,12 +644,7 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
     }
     if !panels.is_empty() {
         let columns = panels.len().min(3);
-        figs.push(Figure {
-            name: format!("power{suffix}"),
-            title: format!("{study}: power curves"),
-            panels,
-            columns,
-        });
+        figs.push(Figure { name: format!("power{suffix}"), title: format!("{study}: power curves"), panels, columns });
     }
     Ok(figs)
 }
@@ -657,7 +690,11 @@ fn gain_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
         let m = centre_of.get(&(k.clone(), *b)).copied().unwrap_or(f64::NAN);
         let title = if k == "none" { "no fault".to_string() } else { format!("{k} fault, magnitude {m:.3e}") };
         let p = panels.entry((k.clone(), *b)).or_insert_with(|| {
-            Panel::new(title, lin("torque total variation, joint 1 (N·m)"), lin("RMS true task-space error after t_f (mm)"))
+            Panel::new(
+                title,
+                lin("torque total variation, joint 1 (N·m)"),
+                lin("RMS true task-space error after t_f (mm)"),
+            )
         });
         let gains = sorted_distinct(rows.iter().map(|&r| gain[r]));
         let mut pts = Vec::new();

@@ -27,7 +27,8 @@ figcaption{font-size:14px;color:#444}pre{background:#f7f7f7;padding:1em;overflow
 
 /// Writes `DIR/report.html` and returns its path.
 pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
-    let meta_text = std::fs::read_to_string(dir.join("run.json")).with_context(|| format!("{} holds no run.json", dir.display()))?;
+    let meta_text = std::fs::read_to_string(dir.join("run.json"))
+        .with_context(|| format!("{} holds no run.json", dir.display()))?;
     let meta: serde_json::Value = serde_json::from_str(&meta_text).context("parsing run.json")?;
     let study_text = std::fs::read_to_string(dir.join("study.toml")).unwrap_or_default();
     let summary = crate::aggregate::read_parquet(&dir.join("summary.parquet"))?;
@@ -35,7 +36,11 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
 
     let name = meta["study"].as_str().unwrap_or("study");
     let mut h = String::new();
-    write!(h, "<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{} — scara-mc report</title><style>{STYLE}</style></head><body>", escape(name))?;
+    write!(
+        h,
+        "<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{} — scara-mc report</title><style>{STYLE}</style></head><body>",
+        escape(name)
+    )?;
     write!(h, "<h1>{}</h1>", escape(name))?;
     h.push_str("<table class=\"meta\">");
     let adapter = meta.get("adapter").map(|a| {
@@ -82,7 +87,13 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
     h.push_str("</p>");
     for f in &figures {
         let svg = plots::svg(f)?;
-        write!(h, "<figure id=\"{}\">{}<figcaption>{}</figcaption></figure>", escape(&f.name), inline_svg(&svg), escape(&f.title))?;
+        write!(
+            h,
+            "<figure id=\"{}\">{}<figcaption>{}</figcaption></figure>",
+            escape(&f.name),
+            inline_svg(&svg),
+            escape(&f.title)
+        )?;
     }
     if dir.join("power.csv").exists() {
         h.push_str("<p>Detection probability and delay by fault magnitude, per h and λ: <code>power.csv</code> beside this file.</p>");

@@ -62,10 +62,7 @@ pub fn philox4x32_10(counter: [u32; 4], key: [u32; 2]) -> [u32; 4] {
 /// The four raw words for one (seed, instance, step, channel).
 #[inline]
 pub fn raw(seed: u64, instance: u32, step: u32, channel: u32) -> [u32; 4] {
-    philox4x32_10(
-        [instance, step, channel, 0],
-        [seed as u32, (seed >> 32) as u32],
-    )
+    philox4x32_10([instance, step, channel, 0], [seed as u32, (seed >> 32) as u32])
 }
 
 /// Maps a word to the open interval (0, 1): (x + ½) / 2³².

@@ -33,7 +33,12 @@ impl Engine {
     }
 
     /// Outcomes of `instances`, in their order, on the current rayon pool.
-    pub fn run(self, instances: &[sim::Instance], ctx: &sim::Context, progress: &(dyn Fn(usize) + Sync)) -> Vec<Outcome> {
+    pub fn run(
+        self,
+        instances: &[sim::Instance],
+        ctx: &sim::Context,
+        progress: &(dyn Fn(usize) + Sync),
+    ) -> Vec<Outcome> {
         match self {
             Engine::CpuF64 => sim::run_batch(instances, ctx, progress),
             Engine::CpuF32 => crate::batch::run_batch32(instances, ctx, progress),
@@ -149,7 +154,9 @@ pub struct RunReport {
 
 /// A run stopped before all its chunks were done (Ctrl-C, SIGTERM).
 #[derive(Debug, thiserror::Error)]
-#[error("interrupted after {done} of {total} chunks; the finished ones are kept in {dir}. Resume with: scara-mc run STUDY --out {dir} --resume")]
+#[error(
+    "interrupted after {done} of {total} chunks; the finished ones are kept in {dir}. Resume with: scara-mc run STUDY --out {dir} --resume"
+)]
 pub struct Interrupted {
     pub dir: String,
     pub done: usize,
@@ -241,7 +248,8 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
     if opts.chunk == Some(0) {
         bail!("--chunk must be at least 1");
     }
-    let mut fresh = output::Manifest::new(study, study_text, opts.chunk.unwrap_or(default_chunk), opts.shard, opts.backend.name());
+    let mut fresh =
+        output::Manifest::new(study, study_text, opts.chunk.unwrap_or(default_chunk), opts.shard, opts.backend.name());
     if let Backend::Gpu(g) = &opts.backend {
         fresh.adapter = Some(serde_json::to_value(&g.adapter)?);
     }
@@ -258,7 +266,12 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
             bail!("cannot resume the run in {}: it differs from this one in {why}", out.display());
         }
         if m.shard != opts.shard {
-            bail!("cannot resume the run in {}: it is shard {}/{}, this is {k}/{n}", out.display(), m.shard.0, m.shard.1);
+            bail!(
+                "cannot resume the run in {}: it is shard {}/{}, this is {k}/{n}",
+                out.display(),
+                m.shard.0,
+                m.shard.1
+            );
         }
         m.done.retain(|&c| output::part_path(out, c).exists());
         return Ok(m);
@@ -369,11 +382,14 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     if manifest.shard.1 > 1 {
         let note = format!(
             "shard {}/{} done ({} chunks); merge the shards with: scara-mc aggregate DIR... --out OUT",
-            manifest.shard.0,
-            manifest.shard.1,
-            own_total
+            manifest.shard.0, manifest.shard.1, own_total
         );
-        return Ok(RunReport { instances: computed, seconds: start.elapsed().as_secs_f64(), summary_text: String::new(), note });
+        return Ok(RunReport {
+            instances: computed,
+            seconds: start.elapsed().as_secs_f64(),
+            summary_text: String::new(),
+            note,
+        });
     }
     let parts: Vec<PathBuf> = (0..manifest.chunks).map(|c| output::part_path(out, c)).collect();
     let (summary_text, tables_seconds) = write_results(study, &parts, out, opts.progress)?;
@@ -448,9 +464,14 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     }
     let canon = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
     if let Some(d) = dirs.iter().find(|d| canon(out).starts_with(canon(d))) {
-        bail!("--out {} is (inside) the shard folder {}: write the merged results elsewhere", out.display(), d.display());
+        bail!(
+            "--out {} is (inside) the shard folder {}: write the merged results elsewhere",
+            out.display(),
+            d.display()
+        );
     }
-    let manifests: Vec<output::Manifest> = dirs.iter().map(|d| output::Manifest::load(d)).collect::<anyhow::Result<_>>()?;
+    let manifests: Vec<output::Manifest> =
+        dirs.iter().map(|d| output::Manifest::load(d)).collect::<anyhow::Result<_>>()?;
     let first = &manifests[0];
     for (d, m) in dirs.iter().zip(&manifests).skip(1) {
         if let Some(why) = first.mismatch(m) {
@@ -464,7 +485,15 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
                 bail!("{} lists chunk {c} as done but its part is missing; resume that shard", dirs[i].display());
             }
             if let Some(j) = owner[c as usize] {
-                bail!("chunk {c} is in both {} (shard {}/{}) and {} (shard {}/{}): overlapping shards", dirs[j].display(), manifests[j].shard.0, manifests[j].shard.1, dirs[i].display(), m.shard.0, m.shard.1);
+                bail!(
+                    "chunk {c} is in both {} (shard {}/{}) and {} (shard {}/{}): overlapping shards",
+                    dirs[j].display(),
+                    manifests[j].shard.0,
+                    manifests[j].shard.1,
+                    dirs[i].display(),
+                    m.shard.0,
+                    m.shard.1
+                );
             }
             owner[c as usize] = Some(i);
         }
@@ -487,7 +516,11 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     }
     // The study: from where it was read when the text still matches, else the shard's copy.
     let copy = dirs[0].join("study.toml");
-    let path = if std::fs::read(&first.study_path).is_ok_and(|t| output::sha256(&t) == first.study_sha256) { first.study_path.clone() } else { copy };
+    let path = if std::fs::read(&first.study_path).is_ok_and(|t| output::sha256(&t) == first.study_sha256) {
+        first.study_path.clone()
+    } else {
+        copy
+    };
     let study = Study::load(&path).with_context(|| format!("loading the shards' study from {}", path.display()))?;
     if output::weights_sha256(&study) != first.weights_sha256 {
         bail!("the weights {} loads now differ from those the shards ran with (SHA-256); restore them", path.display());
@@ -500,7 +533,8 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
         output::clear(out)?;
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let parts: Vec<PathBuf> = (0..first.chunks).map(|c| output::part_path(&dirs[owner[c as usize].expect("checked")], c)).collect();
+    let parts: Vec<PathBuf> =
+        (0..first.chunks).map(|c| output::part_path(&dirs[owner[c as usize].expect("checked")], c)).collect();
     let (summary_text, tables_seconds) = write_results(&study, &parts, out, progress)?;
     crate::io::write_atomic(&out.join("study.toml"), &study_text)?;
     let mut merged = first.clone();
@@ -513,5 +547,10 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     meta["adapters"] = serde_json::to_value(manifests.iter().map(|m| m.adapter.clone()).collect::<Vec<_>>())?;
     meta["shards"] = serde_json::to_value(dirs)?;
     crate::io::write_atomic(&out.join("run.json"), (serde_json::to_string_pretty(&meta)? + "\n").as_bytes())?;
-    Ok(RunReport { instances: study.instance_count(), seconds: start.elapsed().as_secs_f64(), summary_text, note: String::new() })
+    Ok(RunReport {
+        instances: study.instance_count(),
+        seconds: start.elapsed().as_secs_f64(),
+        summary_text,
+        note: String::new(),
+    })
 }

@@ -168,7 +168,8 @@ pub fn simulate(inst: &Instance, ctx: &Context, mut observe: Option<&mut dyn FnM
     let k_f = fault.onset_step;
     let k_arm = inst.detector.arm_step;
     let switching = SwitchRule::from_u32(inst.gains.switching);
-    let generator = if inst.generator == Generator::Parallel as u32 { Generator::Parallel } else { Generator::SeriesParallel };
+    let generator =
+        if inst.generator == Generator::Parallel as u32 { Generator::Parallel } else { Generator::SeriesParallel };
     let window = inst.window.max(1);
 
     let r0 = &reference.rows[0];

@@ -47,12 +47,8 @@ pub struct StudyError {
 #[serde(untagged, expecting = "a number, { uniform = [lo, hi] } or { log_uniform = [lo, hi] }")]
 pub enum Param {
     Fixed(Real),
-    Uniform {
-        uniform: [Real; 2],
-    },
-    LogUniform {
-        log_uniform: [Real; 2],
-    },
+    Uniform { uniform: [Real; 2] },
+    LogUniform { log_uniform: [Real; 2] },
 }
 
 impl Param {
@@ -434,7 +430,11 @@ fn set_path(root: &mut Value, path: &str, value: Value) {
 }
 
 /// The sweep's leaves as (dotted path, values).
-fn sweep_leaves(prefix: &str, table: &toml::Table, out: &mut Vec<(String, Vec<Value>)>) -> Result<(), (String, String)> {
+fn sweep_leaves(
+    prefix: &str,
+    table: &toml::Table,
+    out: &mut Vec<(String, Vec<Value>)>,
+) -> Result<(), (String, String)> {
     for (k, v) in table {
         let path = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
         match v {
@@ -442,10 +442,7 @@ fn sweep_leaves(prefix: &str, table: &toml::Table, out: &mut Vec<(String, Vec<Va
             Value::Array(values) if !values.is_empty() => out.push((path, values.clone())),
             Value::Array(_) => return Err((format!("sweep.{path}"), "a swept field needs at least one value".into())),
             _ => {
-                return Err((
-                    format!("sweep.{path}"),
-                    "a swept field takes a list of values, e.g. [1, 2, 3]".into(),
-                ));
+                return Err((format!("sweep.{path}"), "a swept field takes a list of values, e.g. [1, 2, 3]".into()));
             }
         }
     }
@@ -466,7 +463,11 @@ pub const BUILTIN_INCREMENT: &str = include_str!("../weights/paper_increment.jso
 pub const BUILTIN_CLASSIFIER: &str = include_str!("../weights/classifier.json");
 
 /// A shipped weights file, parsed and validated like one read from disk.
-fn parse_builtin<T: serde::de::DeserializeOwned>(text: &str, name: &str, validate: fn(&T) -> Result<(), String>) -> Result<T, String> {
+fn parse_builtin<T: serde::de::DeserializeOwned>(
+    text: &str,
+    name: &str,
+    validate: fn(&T) -> Result<(), String>,
+) -> Result<T, String> {
     let w: T = serde_json::from_str(text).map_err(|e| format!("{name}: {e}"))?;
     validate(&w).map_err(|e| format!("{name}: {e}"))?;
     Ok(w)
@@ -556,7 +557,11 @@ impl Study {
         let sweep_keys: Vec<String> = leaves.iter().map(|(k, _)| k.clone()).collect();
         let n_cells = leaves.iter().fold(cases.len() as u64, |n, (_, v)| n.saturating_mul(v.len() as u64));
         if n_cells > MAX_CELLS {
-            return Err(err("", "sweep", format!("{n_cells} cells (cases × sweep values) exceed the limit of {MAX_CELLS}")));
+            return Err(err(
+                "",
+                "sweep",
+                format!("{n_cells} cells (cases × sweep values) exceed the limit of {MAX_CELLS}"),
+            ));
         }
         let combos = leaves.iter().fold(vec![Vec::<(String, Value)>::new()], |acc, (k, values)| {
             acc.iter()
@@ -843,11 +848,7 @@ fn positive(field: &str, v: Real) -> Check {
 }
 
 fn non_negative(field: &str, v: Real) -> Check {
-    if v.is_finite() && v >= 0.0 {
-        Ok(())
-    } else {
-        Err((field.into(), format!("must be zero or positive, got {v}")))
-    }
+    if v.is_finite() && v >= 0.0 { Ok(()) } else { Err((field.into(), format!("must be zero or positive, got {v}"))) }
 }
 
 fn each(field: &str, v: &PerJoint, check: fn(&str, Real) -> Check) -> Check {
@@ -866,7 +867,10 @@ fn validate(c: &CellConfig) -> Check {
     }
     let k = s.episode / CONTROL_PERIOD;
     if (k - k.round()).abs() > 1e-6 {
-        return fail("study.episode", format!("must be a whole number of control periods ({CONTROL_PERIOD} s), got {}", s.episode));
+        return fail(
+            "study.episode",
+            format!("must be a whole number of control periods ({CONTROL_PERIOD} s), got {}", s.episode),
+        );
     }
     if !(1..=1000).contains(&s.substeps) {
         return fail("study.substeps", format!("must be between 1 and 1000, got {}", s.substeps));
@@ -878,7 +882,12 @@ fn validate(c: &CellConfig) -> Check {
 
     let t = &c.trajectory;
     positive("trajectory.radius", t.radius)?;
-    for (name, v) in [("trajectory.theta0", t.theta0), ("trajectory.phi0", t.phi0), ("trajectory.omega_theta", t.omega_theta), ("trajectory.omega_phi", t.omega_phi)] {
+    for (name, v) in [
+        ("trajectory.theta0", t.theta0),
+        ("trajectory.phi0", t.phi0),
+        ("trajectory.omega_theta", t.omega_theta),
+        ("trajectory.omega_phi", t.omega_phi),
+    ] {
         if !v.is_finite() {
             return fail(name, "must be finite".into());
         }
@@ -889,10 +898,17 @@ fn validate(c: &CellConfig) -> Check {
 
     let m3 = PlantParams::default().m3;
     c.plant.payload.check("plant.payload", |v| {
-        if v > -m3 { Ok(()) } else { Err(format!("must exceed −m3 = −{m3} kg (the quill needs positive mass), got {v}")) }
+        if v > -m3 {
+            Ok(())
+        } else {
+            Err(format!("must exceed −m3 = −{m3} kg (the quill needs positive mass), got {v}"))
+        }
     })?;
     each("plant.friction", &c.plant.friction, non_negative)?;
-    for (name, v) in [("plant.disturbance_offset", &c.plant.disturbance_offset), ("plant.disturbance_amplitude", &c.plant.disturbance_amplitude)] {
+    for (name, v) in [
+        ("plant.disturbance_offset", &c.plant.disturbance_offset),
+        ("plant.disturbance_amplitude", &c.plant.disturbance_amplitude),
+    ] {
         if v.get().iter().any(|x| !x.is_finite()) {
             return fail(name, "must be finite".into());
         }
@@ -947,18 +963,25 @@ fn validate(c: &CellConfig) -> Check {
             if v >= 0.0 { Ok(()) } else { Err(format!("a noise fault's σ_f must be zero or positive, got {v}")) }
         })?,
         FaultKind::LossOfEffectiveness => f.magnitude.check("fault.magnitude", |v| {
-            if (0.0..=1.0).contains(&v) { Ok(()) } else { Err(format!("a loss of effectiveness γ must lie in [0, 1], got {v}")) }
+            if (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("a loss of effectiveness γ must lie in [0, 1], got {v}"))
+            }
         })?,
     }
     if let Some(onset) = &f.onset {
         let episode = s.episode;
         onset.check("fault.onset", |v| {
-            if (0.0..episode).contains(&v) { Ok(()) } else { Err(format!("must lie in [0, {episode}) s, the episode, got {v}")) }
+            if (0.0..episode).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("must lie in [0, {episode}) s, the episode, got {v}"))
+            }
         })?;
     }
     Ok(())
 }
-
 
 impl Cell {
     pub fn rule_name(&self) -> &'static str {

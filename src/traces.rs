@@ -55,7 +55,8 @@ pub fn trace_frame(study: &Study, instances: &[Instance]) -> PolarsResult<DataFr
     // step's position (made at the step before; none at k = 0).
     let fk = |i: &Instance, q: &crate::model::Vec3| forward_kinematics(i.plant.a1, i.plant.a2, q);
     let predicted = |n: usize, rs: &Vec<StepRecord>| {
-        (n > 0).then(|| crate::model::Vec3::new(rs[n - 1].prediction[0], rs[n - 1].prediction[1], rs[n - 1].prediction[2]))
+        (n > 0)
+            .then(|| crate::model::Vec3::new(rs[n - 1].prediction[0], rs[n - 1].prediction[1], rs[n - 1].prediction[2]))
     };
     for (a, axis) in ["x", "y", "z"].iter().enumerate() {
         push(&format!("{axis}_ref"), rows().map(|(_, _, r, _)| Some(r.reference.xyz[a])).collect());

@@ -272,11 +272,7 @@ fn classifier_samples(
 }
 
 fn accuracy(w: &ClassifierWeights, xs: &[Vec<Real>], ys: &[Vec<Real>]) -> Real {
-    let hits = xs
-        .iter()
-        .zip(ys)
-        .filter(|(x, y)| w.classify(&std::array::from_fn(|i| x[i])) == y[0] as usize)
-        .count();
+    let hits = xs.iter().zip(ys).filter(|(x, y)| w.classify(&std::array::from_fn(|i| x[i])) == y[0] as usize).count();
     hits as Real / xs.len() as Real
 }
 
@@ -287,7 +283,10 @@ pub fn load_training_file(path: &Path) -> anyhow::Result<TrainingFile> {
     let file: TrainingFile = serde_path_to_error::deserialize(de)
         .map_err(|e| anyhow::anyhow!("{}: field `{}`: {}", path.display(), e.path(), e.inner()))?;
     if !file.trajectory.iter().any(|t| t.validation) || file.trajectory.iter().all(|t| t.validation) {
-        anyhow::bail!("{}: field `trajectory`: needs training paths and at least one with validation = true", path.display());
+        anyhow::bail!(
+            "{}: field `trajectory`: needs training paths and at least one with validation = true",
+            path.display()
+        );
     }
     Ok(file)
 }
@@ -308,7 +307,12 @@ pub fn train(file: &TrainingFile) -> anyhow::Result<Trained> {
     let placeholder = untrained_predictor();
     let onset = 0.5 * cfg.episode;
     let runs = |refs: &[Reference]| -> Vec<Vec<sim::StepRecord>> {
-        refs.iter().enumerate().map(|(i, r)| closed_loop_run(r, cfg, &placeholder, no_fault(onset), i as u32, Generator::SeriesParallel, 1)).collect()
+        refs.iter()
+            .enumerate()
+            .map(|(i, r)| {
+                closed_loop_run(r, cfg, &placeholder, no_fault(onset), i as u32, Generator::SeriesParallel, 1)
+            })
+            .collect()
     };
     let train_runs = runs(&train_refs);
     let val_runs = runs(&val_refs);

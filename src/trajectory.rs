@@ -55,11 +55,7 @@ impl Sphere {
         let (sp, cp) = (self.phi0 + wp * t).sin_cos();
         TaskPoint {
             p: Vec3::new(r * st * cp + x0, r * st * sp + y0, r * ct + z0),
-            v: Vec3::new(
-                r * (wt * ct * cp - wp * st * sp),
-                r * (wt * ct * sp + wp * st * cp),
-                -r * wt * st,
-            ),
+            v: Vec3::new(r * (wt * ct * cp - wp * st * sp), r * (wt * ct * sp + wp * st * cp), -r * wt * st),
             a: Vec3::new(
                 r * (-(wt * wt + wp * wp) * st * cp - 2.0 * wt * wp * ct * sp),
                 r * (-(wt * wt + wp * wp) * st * sp + 2.0 * wt * wp * ct * cp),
@@ -106,9 +102,7 @@ pub struct Reference {
 
 /// The path leaves the reachable annulus.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error(
-    "the path leaves the workspace at t = {time} s: planar radius {radius:.4} m is outside [{min:.2}, {max:.2}] m"
-)]
+#[error("the path leaves the workspace at t = {time} s: planar radius {radius:.4} m is outside [{min:.2}, {max:.2}] m")]
 pub struct OutsideWorkspace {
     pub time: Real,
     pub radius: Real,
@@ -145,13 +139,7 @@ impl Reference {
     /// Samples the path at t_k = k t_s for k = 0 … steps−1, unwrapping q1
     /// so it is continuous. Refuses a path whose planar radius leaves
     /// [|a1 − a2| + 0.05, a1 + a2 − 0.05] at any sample.
-    pub fn build(
-        sphere: &Sphere,
-        a1: Real,
-        a2: Real,
-        ts: Real,
-        steps: usize,
-    ) -> Result<Reference, OutsideWorkspace> {
+    pub fn build(sphere: &Sphere, a1: Real, a2: Real, ts: Real, steps: usize) -> Result<Reference, OutsideWorkspace> {
         let (min, max) = ((a1 - a2).abs() + WORKSPACE_MARGIN, a1 + a2 - WORKSPACE_MARGIN);
         let mut rows = Vec::with_capacity(steps);
         let mut prev_q1: Option<Real> = None;

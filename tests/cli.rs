@@ -14,7 +14,11 @@ fn scara() -> Command {
 fn dynamics_command_writes_inverse_dynamics_and_the_mass_matrix() {
     let dir = scratch("cli_dynamics");
     let input = dir.join("in.csv");
-    std::fs::write(&input, "q1,q2,q3,qd1,qd2,qd3,qdd1,qdd2,qdd3\n0.1,0.7,0.3,1.0,-0.5,0.2,2.0,-1.0,0.5\n-2,2.5,0,0,0,0,0,0,0\n").unwrap();
+    std::fs::write(
+        &input,
+        "q1,q2,q3,qd1,qd2,qd3,qdd1,qdd2,qdd3\n0.1,0.7,0.3,1.0,-0.5,0.2,2.0,-1.0,0.5\n-2,2.5,0,0,0,0,0,0,0\n",
+    )
+    .unwrap();
     let output = dir.join("out.csv");
     let st = scara().args(["dynamics", "--input"]).arg(&input).arg("--output").arg(&output).status().unwrap();
     assert!(st.success());

@@ -49,7 +49,10 @@ fn h_consecutive_rule_matches_the_analytic_expected_run_length() {
         let mean = lens.iter().sum::<f64>() / trials as f64;
         let sd = (lens.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (trials - 1) as f64).sqrt();
         let half = 3.29 * sd / (trials as f64).sqrt(); // 99.9 % interval
-        assert!((mean - expected).abs() < half, "h = {h}, λ = {lambda}: mean {mean:.3} vs analytic {expected:.3} ± {half:.3}");
+        assert!(
+            (mean - expected).abs() < half,
+            "h = {h}, λ = {lambda}: mean {mean:.3} vs analytic {expected:.3} ± {half:.3}"
+        );
     }
 }
 

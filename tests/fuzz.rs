@@ -11,9 +11,30 @@ use scara_mc::study::Study;
 use crate::{repo, scratch};
 
 const TOKENS: [&str; 24] = [
-    "-1", "0", "1e309", "-1e309", "nan", "inf", "4294967295", "18446744073709551616", "\"x\"", "[", "]", "{", "}", "=",
-    "\n", ",", "[[case]]\n", "[sweep]\n", "detector.h = [0, 1]\n", "replicates = 4294967295\n", "episode = 1e9\n",
-    "{ uniform = [1.0, 0.0] }", "{ log_uniform = [0.0, 1.0] }", "\u{1F916}",
+    "-1",
+    "0",
+    "1e309",
+    "-1e309",
+    "nan",
+    "inf",
+    "4294967295",
+    "18446744073709551616",
+    "\"x\"",
+    "[",
+    "]",
+    "{",
+    "}",
+    "=",
+    "\n",
+    ",",
+    "[[case]]\n",
+    "[sweep]\n",
+    "detector.h = [0, 1]\n",
+    "replicates = 4294967295\n",
+    "episode = 1e9\n",
+    "{ uniform = [1.0, 0.0] }",
+    "{ log_uniform = [0.0, 1.0] }",
+    "\u{1F916}",
 ];
 
 fn mutate(rng: &mut StdRng, text: &str) -> String {

@@ -38,7 +38,11 @@ macro_rules! fields {
 
 /// (field, offset) and size of the shader's struct `name`, as naga lays it out.
 fn wgsl_struct(module: &naga::Module, name: &str) -> (Vec<(String, u32)>, u32) {
-    let ty = module.types.iter().find(|(_, t)| t.name.as_deref() == Some(name)).unwrap_or_else(|| panic!("no struct {name}"));
+    let ty = module
+        .types
+        .iter()
+        .find(|(_, t)| t.name.as_deref() == Some(name))
+        .unwrap_or_else(|| panic!("no struct {name}"));
     match &ty.1.inner {
         naga::TypeInner::Struct { members, span } => {
             (members.iter().map(|m| (m.name.clone().unwrap_or_default(), m.offset)).collect(), *span)
@@ -54,18 +58,90 @@ fn shader_structs_match_the_rust_layout() {
         .validate(&module)
         .expect("the shader validates");
     let params = fields!(Params32 {
-        a1, a2, m_a, m_c, beta, m33, gravity3, gravity_nominal, friction, dist_offset, dist_amplitude, dist_omega,
-        mbar, kd, k1, k2, torque_limit, alpha, inv_phi, magnitude, onset, h, lambda, cusum_drift, cusum_threshold,
-        inv_sigma, noise_sigma, sat, switching, kind, joint_mask, onset_step, rule, arm_step, index, trajectory,
-        parallel, window, start_at_rest,
+        a1,
+        a2,
+        m_a,
+        m_c,
+        beta,
+        m33,
+        gravity3,
+        gravity_nominal,
+        friction,
+        dist_offset,
+        dist_amplitude,
+        dist_omega,
+        mbar,
+        kd,
+        k1,
+        k2,
+        torque_limit,
+        alpha,
+        inv_phi,
+        magnitude,
+        onset,
+        h,
+        lambda,
+        cusum_drift,
+        cusum_threshold,
+        inv_sigma,
+        noise_sigma,
+        sat,
+        switching,
+        kind,
+        joint_mask,
+        onset_step,
+        rule,
+        arm_step,
+        index,
+        trajectory,
+        parallel,
+        window,
+        start_at_rest,
     });
     let state = fields!(State32 {
-        dq, dqd, tau_prev, dqm_prev, dqm_prev2, frozen, dpred, counts, cusum, pre_sq, post_sq, post_max, meas_sq,
-        tau_sq, tau_peak, tau_tv, pre_n, post_n, exposure, frozen_step, switched, alarm_step, alarm_joint,
-        switch_step, diverged_step, alive, _pad,
+        dq,
+        dqd,
+        tau_prev,
+        dqm_prev,
+        dqm_prev2,
+        frozen,
+        dpred,
+        counts,
+        cusum,
+        pre_sq,
+        post_sq,
+        post_max,
+        meas_sq,
+        tau_sq,
+        tau_peak,
+        tau_tv,
+        pre_n,
+        post_n,
+        exposure,
+        frozen_step,
+        switched,
+        alarm_step,
+        alarm_joint,
+        switch_step,
+        diverged_step,
+        alive,
+        _pad,
     });
     let rows = fields!(StepRow32 { q_hi, q_lo, qd, qdd, vel_corr, acc_corr, inc });
-    let globals = fields!(Globals32 { seed_lo, seed_hi, ts, steps, substeps, fine_rows, count, step_begin, step_end, _pad0, _pad1, _pad2 });
+    let globals = fields!(Globals32 {
+        seed_lo,
+        seed_hi,
+        ts,
+        steps,
+        substeps,
+        fine_rows,
+        count,
+        step_begin,
+        step_end,
+        _pad0,
+        _pad1,
+        _pad2
+    });
     for (name, rust, size) in [
         ("Params", params, size_of::<Params32>()),
         ("State", state, size_of::<State32>()),
@@ -83,7 +159,8 @@ fn shader_structs_match_the_rust_layout() {
 /// switching rule, disturbances, friction, torque limits, a start at rest)
 /// with h ∈ {1, 2, 5} and 38 replicates per cell: 2,736 instances.
 fn gpu_parity_study() -> Study {
-    let text = MIXED.replace("replicates = 10", "replicates = 38").replace("detector.h = [1, 3]", "detector.h = [1, 2, 5]");
+    let text =
+        MIXED.replace("replicates = 10", "replicates = 38").replace("detector.h = [1, 3]", "detector.h = [1, 2, 5]");
     Study::parse(&text, "gpu_parity.toml", &repo().join("studies"), "gpu_parity").unwrap()
 }
 
@@ -110,8 +187,11 @@ fn quantile(xs: &mut [f64], q: f64) -> f64 {
 fn aggregates_agree(label: &str, a: &[&Outcome], b: &[&Outcome]) {
     let n = a.len() as f64;
     let count = |o: &[&Outcome], f: &dyn Fn(&Outcome) -> bool| o.iter().filter(|x| f(x)).count() as f64;
-    let rates: [(&str, &dyn Fn(&Outcome) -> bool); 3] =
-        [("false alarm", &|o| o.false_alarm), ("detected", &|o| o.detected), ("isolated", &|o| o.isolation_correct == Some(true))];
+    let rates: [(&str, &dyn Fn(&Outcome) -> bool); 3] = [
+        ("false alarm", &|o| o.false_alarm),
+        ("detected", &|o| o.detected),
+        ("isolated", &|o| o.isolation_correct == Some(true)),
+    ];
     for (name, f) in rates {
         let (lo, hi) = scara_mc::aggregate::wilson_interval(count(a, f), n);
         let p = count(b, f) / n;
@@ -121,7 +201,12 @@ fn aggregates_agree(label: &str, a: &[&Outcome], b: &[&Outcome]) {
     let fa = count(a, &|o| o.false_alarm);
     let per_hour = |o: &[&Outcome]| count(o, &|x| x.false_alarm) / hours(o).max(1e-12);
     let half = 1.96 * fa.sqrt().max(1.0) / hours(a).max(1e-12);
-    assert!((per_hour(a) - per_hour(b)).abs() <= half, "{label}: false alarms per hour {} vs {} ± {half}", per_hour(b), per_hour(a));
+    assert!(
+        (per_hour(a) - per_hour(b)).abs() <= half,
+        "{label}: false alarms per hour {} vs {} ± {half}",
+        per_hour(b),
+        per_hour(a)
+    );
     let columns: [(&str, &dyn Fn(&Outcome) -> Option<f64>); 8] = [
         ("detection_delay", &|o| o.detection_delay),
         ("rms_err_pre_xyz", &|o| o.rms_err_pre[3]),
@@ -189,7 +274,8 @@ fn gpu_agrees_with_the_f32_cpu_engine() {
     let all = |o: &[Outcome]| -> Vec<u32> { o.iter().map(|x| x.cell).collect() };
     aggregates_agree("all", &in_cells(&cpu, &all(&cpu)), &in_cells(&run.outcomes, &all(&cpu)));
     for case in ["none", "bias", "drift", "stuck", "noise", "loe", "plant", "offset"] {
-        let cells: Vec<u32> = study.cells.iter().enumerate().filter(|(_, c)| c.case == case).map(|(i, _)| i as u32).collect();
+        let cells: Vec<u32> =
+            study.cells.iter().enumerate().filter(|(_, c)| c.case == case).map(|(i, _)| i as u32).collect();
         aggregates_agree(case, &in_cells(&cpu, &cells), &in_cells(&run.outcomes, &cells));
     }
 }

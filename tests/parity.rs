@@ -184,7 +184,8 @@ fn f32_engine_does_not_depend_on_block_composition() {
 /// two engines then agree more tightly still.
 #[test]
 fn f32_engine_agrees_in_the_quiet_regime() {
-    let text = MIXED.replace("lambda = 4.0", "lambda = 40.0").replace("cusum_threshold = 30.0", "cusum_threshold = 3000.0");
+    let text =
+        MIXED.replace("lambda = 4.0", "lambda = 40.0").replace("cusum_threshold = 30.0", "cusum_threshold = 3000.0");
     let study = Study::parse(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
     let instances = study.instances();
     let reference = run_batch(&instances, &study.context, &|_| {});
@@ -194,7 +195,12 @@ fn f32_engine_agrees_in_the_quiet_regime() {
     ws.sort_by(f64::total_cmp);
     eprintln!(
         "quiet regime: alarms {}/{}, columns within 1 %: {}/{}; worst-column difference median {:.2e}, p90 {:.2e}",
-        a.alarm_same, a.n, a.columns_within_1pct, a.n, ws[ws.len() / 2], ws[ws.len() * 9 / 10]
+        a.alarm_same,
+        a.n,
+        a.columns_within_1pct,
+        a.n,
+        ws[ws.len() / 2],
+        ws[ws.len() * 9 / 10]
     );
     assert!(a.alarm_same as f64 >= 0.99 * a.n as f64);
     assert!(a.columns_within_1pct as f64 >= 0.99 * a.n as f64);

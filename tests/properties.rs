@@ -9,7 +9,6 @@ use std::collections::BTreeMap;
 use scara_mc::runner::{Backend, Engine, RunOptions, run_study};
 use scara_mc::study::Study;
 
-
 /// A small h_tradeoff: series-parallel, two noise levels, fixed bias
 /// magnitudes over three decades.
 const STUDY: &str = r#"
@@ -51,12 +50,16 @@ fn study_output_obeys_the_detector_sanity_properties() {
     let opts = RunOptions { threads: 0, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out.clone()) };
     run_study(&study, &opts).unwrap();
     let runs = scara_mc::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
-    let (sigma, h, lambda, mag) = (column(&runs, "noise.sigma"), column(&runs, "h"), column(&runs, "lambda"), column(&runs, "fault_magnitude"));
-    let (fa, det, delay, exposure) =
-        (column(&runs, "false_alarm"), column(&runs, "detected"), column(&runs, "detection_delay"), column(&runs, "fault_free_exposure"));
-    let kind: Vec<String> = {
-        runs.column("fault_type").unwrap().str().unwrap().iter().map(|s| s.unwrap().to_string()).collect()
-    };
+    let (sigma, h, lambda, mag) =
+        (column(&runs, "noise.sigma"), column(&runs, "h"), column(&runs, "lambda"), column(&runs, "fault_magnitude"));
+    let (fa, det, delay, exposure) = (
+        column(&runs, "false_alarm"),
+        column(&runs, "detected"),
+        column(&runs, "detection_delay"),
+        column(&runs, "fault_free_exposure"),
+    );
+    let kind: Vec<String> =
+        { runs.column("fault_type").unwrap().str().unwrap().iter().map(|s| s.unwrap().to_string()).collect() };
     let key = |x: Option<f64>| (x.unwrap() * 1e9).round() as i64;
 
     // Per (σ, λ, h): false alarms and exposure (fault-free), delays (bias).
@@ -98,7 +101,13 @@ fn study_output_obeys_the_detector_sanity_properties() {
         // Poisson: rate(h2) ≤ rate(h1) + 1.96 σ of the difference.
         let (r1, r2) = (x.fa / x.hours, y.fa / y.hours);
         let half = 1.96 * (x.fa.max(1.0) / (x.hours * x.hours) + y.fa.max(1.0) / (y.hours * y.hours)).sqrt();
-        assert!(r2 <= r1 + half, "σ,λ={:?}: false alarms per hour rise from {r1:.1} (h={}) to {r2:.1} (h={}) beyond ±{half:.1}", (a.0, a.1), a.2, b.2);
+        assert!(
+            r2 <= r1 + half,
+            "σ,λ={:?}: false alarms per hour rise from {r1:.1} (h={}) to {r2:.1} (h={}) beyond ±{half:.1}",
+            (a.0, a.1),
+            a.2,
+            b.2
+        );
         pairs += 1;
         fa_seen += (x.fa > 0.0) as usize;
         // The delay property holds where detections are the fault's: where
@@ -113,7 +122,13 @@ fn study_output_obeys_the_detector_sanity_properties() {
                 (m, d.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0) / n)
             };
             let ((m1, v1), (m2, v2)) = (stats(&x.delays), stats(&y.delays));
-            assert!(m2 >= m1 - 1.96 * (v1 + v2).sqrt(), "σ,λ={:?}: mean delay falls from {m1:.3} s (h={}) to {m2:.3} s (h={})", (a.0, a.1), a.2, b.2);
+            assert!(
+                m2 >= m1 - 1.96 * (v1 + v2).sqrt(),
+                "σ,λ={:?}: mean delay falls from {m1:.3} s (h={}) to {m2:.3} s (h={})",
+                (a.0, a.1),
+                a.2,
+                b.2
+            );
             delay_pairs += 1;
         }
     }
@@ -147,8 +162,13 @@ fn study_output_obeys_the_detector_sanity_properties() {
     // The power table: at σ = 1e-6, h = 1, λ = 6 a 1e-2 rad bias is seen on
     // its onset step (its velocity spike, 1 rad/s, is far above λσ̂_r).
     let table = scara_mc::aggregate::power_table(&runs).unwrap().unwrap();
-    let (ts, th, tl, tm, tp) =
-        (column(&table, "noise.sigma"), column(&table, "h"), column(&table, "lambda"), column(&table, "magnitude"), column(&table, "detection_prob"));
+    let (ts, th, tl, tm, tp) = (
+        column(&table, "noise.sigma"),
+        column(&table, "h"),
+        column(&table, "lambda"),
+        column(&table, "magnitude"),
+        column(&table, "detection_prob"),
+    );
     let delay_mean = column(&table, "delay_mean");
     let row = (0..table.height())
         .find(|&r| ts[r] == Some(1e-6) && th[r] == Some(1.0) && tl[r] == Some(6.0) && tm[r] == Some(1e-2))

@@ -73,7 +73,8 @@ fn plot_and_report_write_every_figure() {
 /// Loads the report in headless Chromium: no console errors, every figure
 /// in the rendered page, a non-blank screenshot.
 fn check_in_chromium(report: &Path, figures: usize) {
-    let Some(browser) = ["chromium", "chromium-browser"].into_iter().find(|b| Command::new(b).arg("--version").output().is_ok())
+    let Some(browser) =
+        ["chromium", "chromium-browser"].into_iter().find(|b| Command::new(b).arg("--version").output().is_ok())
     else {
         assert!(std::env::var("CI").map_or(true, |v| v != "true"), "CI=true and no chromium to check the report in");
         eprintln!("skipping the browser check: no chromium");

@@ -94,17 +94,16 @@ fn binary() -> Command {
 /// `scara-mc run` of the signal test: f64 on one thread, chunks of 64.
 fn cli_run(study: &Path, out: &Path) -> Command {
     let mut c = binary();
-    c.args(["run", "--quiet", "--precision", "f64", "--backend", "cpu", "--threads", "1", "--chunk", "64", "--out"]).arg(out).arg(study);
+    c.args(["run", "--quiet", "--precision", "f64", "--backend", "cpu", "--threads", "1", "--chunk", "64", "--out"])
+        .arg(out)
+        .arg(study);
     c
 }
 
 /// Starts `run`, waits until `chunks` parts are listed in the manifest,
 /// sends `signal`, and returns the exit code (None when killed).
 fn interrupt(study: &Path, out: &Path, signal: i32, chunks: usize) -> (Option<i32>, String) {
-    let child = cli_run(study, out)
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = cli_run(study, out).stderr(Stdio::piped()).spawn().unwrap();
     let start = Instant::now();
     loop {
         let done = scara_mc::output::Manifest::load(out).map(|m| m.done.len()).unwrap_or(0);
@@ -132,7 +131,12 @@ fn sigint_sigterm_and_kill_lose_nothing() {
         let out = dir.join(name);
         let (code, stderr) = interrupt(&study, &out, signal, 2);
         let m = scara_mc::output::Manifest::load(&out).unwrap();
-        assert!(m.done.len() >= 2 && (m.done.len() as u64) < m.chunks, "{name}: {} of {} chunks", m.done.len(), m.chunks);
+        assert!(
+            m.done.len() >= 2 && (m.done.len() as u64) < m.chunks,
+            "{name}: {} of {} chunks",
+            m.done.len(),
+            m.chunks
+        );
         if signal == libc::SIGKILL {
             assert_eq!(code, None, "{name}");
         } else {
@@ -140,7 +144,12 @@ fn sigint_sigterm_and_kill_lose_nothing() {
             assert_eq!(code, Some(130), "{name}: {stderr}");
             assert!(stderr.contains("--resume"), "{name}: {stderr}");
         }
-        let st = binary().args(["run", "--quiet", "--precision", "f64", "--backend", "cpu", "--resume", "--out"]).arg(&out).arg(&study).output().unwrap();
+        let st = binary()
+            .args(["run", "--quiet", "--precision", "f64", "--backend", "cpu", "--resume", "--out"])
+            .arg(&out)
+            .arg(&study)
+            .output()
+            .unwrap();
         assert!(st.status.success(), "{name}: {}", String::from_utf8_lossy(&st.stderr));
         assert_same_results(&whole, &out);
     }
@@ -166,7 +175,12 @@ fn slurm_array(study: &Path, out: &Path, tasks: u32, skip: Option<u32>) -> std::
             .unwrap();
         assert!(st.status.success(), "task {id}: {}", String::from_utf8_lossy(&st.stderr));
     }
-    Command::new("bash").arg(repo.join("deploy/slurm/aggregate.sbatch")).env("SCARA_MC", env!("CARGO_BIN_EXE_scara-mc")).env("OUT", out).output().unwrap()
+    Command::new("bash")
+        .arg(repo.join("deploy/slurm/aggregate.sbatch"))
+        .env("SCARA_MC", env!("CARGO_BIN_EXE_scara-mc"))
+        .env("OUT", out)
+        .output()
+        .unwrap()
 }
 
 #[test]
@@ -189,12 +203,30 @@ fn shards_merge_into_the_files_of_one_run() {
     let gap = dir.join("gap");
     let agg = slurm_array(&path, &gap, 4, Some(2));
     let msg = String::from_utf8_lossy(&agg.stderr);
-    assert!(!agg.status.success() && msg.contains("chunks are missing") && msg.contains("from shard(s) 2 of 4"), "{msg}");
-    let dup = binary().arg("aggregate").arg(out.join("shard-1")).arg(out.join("shard-1")).arg("--out").arg(dir.join("dup")).output().unwrap();
+    assert!(
+        !agg.status.success() && msg.contains("chunks are missing") && msg.contains("from shard(s) 2 of 4"),
+        "{msg}"
+    );
+    let dup = binary()
+        .arg("aggregate")
+        .arg(out.join("shard-1"))
+        .arg(out.join("shard-1"))
+        .arg("--out")
+        .arg(dir.join("dup"))
+        .output()
+        .unwrap();
     let msg = String::from_utf8_lossy(&dup.stderr);
     assert!(!dup.status.success() && msg.contains("overlapping shards") && msg.contains("chunk 0 is in both"), "{msg}");
     // Merging into one of the shards would destroy it.
-    let into = binary().arg("aggregate").arg(out.join("shard-1")).arg(out.join("shard-2")).arg("--out").arg(out.join("shard-1")).arg("--force").output().unwrap();
+    let into = binary()
+        .arg("aggregate")
+        .arg(out.join("shard-1"))
+        .arg(out.join("shard-2"))
+        .arg("--out")
+        .arg(out.join("shard-1"))
+        .arg("--force")
+        .output()
+        .unwrap();
     let msg = String::from_utf8_lossy(&into.stderr);
     assert!(!into.status.success() && msg.contains("is (inside) the shard folder"), "{msg}");
     assert!(scara_mc::output::Manifest::load(&out.join("shard-1")).is_ok(), "the shard survives");
@@ -220,10 +252,14 @@ fn the_streamed_summary_equals_the_whole_one() {
     for c in whole.columns() {
         let name = c.name().as_str();
         let (a, b) = (c.as_materialized_series(), streamed.column(name).unwrap().as_materialized_series());
-        if let (Ok(x), Ok(y)) = (a.cast(&polars::prelude::DataType::Float64), b.cast(&polars::prelude::DataType::Float64)) {
+        if let (Ok(x), Ok(y)) =
+            (a.cast(&polars::prelude::DataType::Float64), b.cast(&polars::prelude::DataType::Float64))
+        {
             for (u, v) in x.f64().unwrap().iter().zip(y.f64().unwrap().iter()) {
                 match (u, v) {
-                    (Some(u), Some(v)) => assert!((u - v).abs() <= 1e-12 * u.abs().max(v.abs()).max(1e-300), "{name}: {u} vs {v}"),
+                    (Some(u), Some(v)) => {
+                        assert!((u - v).abs() <= 1e-12 * u.abs().max(v.abs()).max(1e-300), "{name}: {u} vs {v}")
+                    }
                     (u, v) => assert_eq!(u.is_some(), v.is_some(), "{name}"),
                 }
             }

@@ -82,12 +82,19 @@ fn outcomes_do_not_depend_on_batching() {
 fn the_same_seed_twice_gives_identical_files() {
     let dir = scratch("same_seed");
     let path = dir.join("study.toml");
-    std::fs::write(&path, BASE.replace("replicates = 40", "replicates = 5").replace("builtin:increment", "builtin:absolute")).unwrap();
+    std::fs::write(
+        &path,
+        BASE.replace("replicates = 40", "replicates = 5").replace("builtin:increment", "builtin:absolute"),
+    )
+    .unwrap();
     let study = Study::load(&path).unwrap();
     let mut files = Vec::new();
     for run in ["a", "b"] {
         let out = dir.join(run);
-        let opts = scara_mc::runner::RunOptions { threads: 2, ..scara_mc::runner::RunOptions::new(Default::default(), out.clone()) };
+        let opts = scara_mc::runner::RunOptions {
+            threads: 2,
+            ..scara_mc::runner::RunOptions::new(Default::default(), out.clone())
+        };
         scara_mc::runner::run_study(&study, &opts).unwrap();
         files.push(["runs.parquet", "summary.parquet", "summary.csv"].map(|f| std::fs::read(out.join(f)).unwrap()));
     }
@@ -101,7 +108,10 @@ fn the_same_seed_twice_gives_identical_files() {
 fn running_into_a_folder_with_a_run_needs_force_or_resume() {
     let dir = scratch("force");
     let study = Study::load(&repo().join("studies/paper.toml")).unwrap();
-    let opts = scara_mc::runner::RunOptions { threads: 1, ..scara_mc::runner::RunOptions::new(Default::default(), dir.clone()) };
+    let opts = scara_mc::runner::RunOptions {
+        threads: 1,
+        ..scara_mc::runner::RunOptions::new(Default::default(), dir.clone())
+    };
     scara_mc::runner::run_study(&study, &opts).unwrap();
     let err = scara_mc::runner::run_study(&study, &opts).err().unwrap().to_string();
     assert!(err.contains("already holds a run") && err.contains("--force") && err.contains("--resume"), "{err}");
@@ -119,19 +129,37 @@ fn each_kind_of_bad_study_is_refused_with_its_field_and_reason() {
         ("[study]\nseed = 1\n[noise]\nsigma = -0.1\n", &["field `noise.sigma`", "zero or positive"]),
         ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\nonset = 12.0\n", &["field `fault.onset`", "[0, 10)"]),
         ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\nonset = { uniform = [5.0, 11.0] }\n", &["field `fault.onset`"]),
-        ("[study]\nseed = 1\n[trajectory]\ncenter = [1.8, 0.0, 0.5]\n", &["field `trajectory`", "leaves the workspace at t ="]),
-        ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\njoints = [4]\n", &["field `fault.joints`", "joint 4 does not exist"]),
+        (
+            "[study]\nseed = 1\n[trajectory]\ncenter = [1.8, 0.0, 0.5]\n",
+            &["field `trajectory`", "leaves the workspace at t ="],
+        ),
+        (
+            "[study]\nseed = 1\n[fault]\ntype = \"bias\"\njoints = [4]\n",
+            &["field `fault.joints`", "joint 4 does not exist"],
+        ),
         ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\njoints = [1, 1]\n", &["field `fault.joints`", "twice"]),
         ("[study]\nseed = 1\n[fault]\ntype = \"gremlin\"\n", &["field `fault.type`", "unknown variant `gremlin`"]),
-        ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\nmagnitude = { log_uniform = [0.0, 1.0] }\n", &["field `fault.magnitude`", "positive"]),
-        ("[study]\nseed = 1\n[fault]\ntype = \"loss_of_effectiveness\"\nmagnitude = 1.5\n", &["field `fault.magnitude`", "[0, 1]"]),
+        (
+            "[study]\nseed = 1\n[fault]\ntype = \"bias\"\nmagnitude = { log_uniform = [0.0, 1.0] }\n",
+            &["field `fault.magnitude`", "positive"],
+        ),
+        (
+            "[study]\nseed = 1\n[fault]\ntype = \"loss_of_effectiveness\"\nmagnitude = 1.5\n",
+            &["field `fault.magnitude`", "[0, 1]"],
+        ),
         ("[study]\nseed = 1\n[fault]\nmagnitude = { normal = [0, 1] }\n", &["field `fault.magnitude`", "uniform"]),
         ("[noise]\nsigma = 0.0\n", &["field `study`", "missing field"]),
         ("[study]\nseed = 1\nepisode = 10.005\n", &["field `study.episode`", "whole number of control periods"]),
         ("[study]\nseed = 1\nt_arm = 10.0\n", &["field `study.t_arm`", "below the episode length"]),
-        ("[study]\nseed = 1\n[residual]\nweights = \"no/such.json\"\n", &["field `residual.weights`", "reading weights file"]),
+        (
+            "[study]\nseed = 1\n[residual]\nweights = \"no/such.json\"\n",
+            &["field `residual.weights`", "reading weights file"],
+        ),
         ("[study]\nseed = 1\n[residual]\nwindow = 0\n", &["field `residual.window`"]),
-        ("[study]\nseed = 1\n[detector]\nrule = \"classifier\"\n", &["field `detector.classifier`", "needs a classifier"]),
+        (
+            "[study]\nseed = 1\n[detector]\nrule = \"classifier\"\n",
+            &["field `detector.classifier`", "needs a classifier"],
+        ),
         ("[study]\nseed = 1\n[controller]\nmbar = [0.03, 0.0, 0.03]\n", &["field `controller.mbar`", "positive"]),
         ("[study]\nseed = 1\n[controller]\nk2 = [1.0, 2.0]\n", &["field `controller.k2`"]),
         ("[study]\nseed = 1\n[plant]\npayload = -0.2\n", &["field `plant.payload`", "m3"]),
@@ -168,7 +196,8 @@ fn a_weights_file_of_the_wrong_shape_is_refused() {
     short["net"]["b1"].as_array_mut().unwrap().pop();
     std::fs::write(dir.join("short.json"), short.to_string()).unwrap();
     std::fs::write(dir.join("junk.json"), "{ not json").unwrap();
-    let study = |w: &str| Study::parse(&format!("[study]\nseed = 1\n[residual]\nweights = \"{w}\"\n"), "t.toml", &dir, "t");
+    let study =
+        |w: &str| Study::parse(&format!("[study]\nseed = 1\n[residual]\nweights = \"{w}\"\n"), "t.toml", &dir, "t");
     let msg = study("w.json").unwrap_err().to_string();
     assert!(msg.contains("field `residual.weights`") && msg.contains("needs 9 and 6"), "{msg}");
     let msg = study("short.json").unwrap_err().to_string();

@@ -25,7 +25,8 @@ pub fn repo() -> PathBuf {
 
 /// A fresh empty folder under the target directory (or SCARA_MC_SCRATCH).
 pub fn scratch(name: &str) -> PathBuf {
-    let base = std::env::var_os("SCARA_MC_SCRATCH").map_or_else(|| PathBuf::from(env!("CARGO_TARGET_TMPDIR")), PathBuf::from);
+    let base =
+        std::env::var_os("SCARA_MC_SCRATCH").map_or_else(|| PathBuf::from(env!("CARGO_TARGET_TMPDIR")), PathBuf::from);
     let dir = base.join(name);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();

@@ -25,7 +25,18 @@ fn analytic_joint_rates_agree_with_finite_differences() {
     let h = 1e-4;
     for i in 1..200 {
         let t = i as f64 * 0.05;
-        let r = Reference::build(&Sphere { theta0: sphere.theta0 + sphere.omega_theta * (t - h), phi0: sphere.phi0 + sphere.omega_phi * (t - h), ..sphere }, 1.0, 1.0, h, 3).unwrap();
+        let r = Reference::build(
+            &Sphere {
+                theta0: sphere.theta0 + sphere.omega_theta * (t - h),
+                phi0: sphere.phi0 + sphere.omega_phi * (t - h),
+                ..sphere
+            },
+            1.0,
+            1.0,
+            h,
+            3,
+        )
+        .unwrap();
         let [a, b, c] = [r.rows[0], r.rows[1], r.rows[2]];
         let qd_fd: Vec3 = (c.q - a.q) / (2.0 * h);
         let qdd_fd: Vec3 = (c.q - b.q * 2.0 + a.q) / (h * h);
@@ -39,7 +50,14 @@ fn analytic_joint_rates_agree_with_finite_differences() {
 #[test]
 fn q1_is_unwrapped_to_stay_continuous() {
     // A circle around the base: atan2 jumps by 2π once a turn, q1 must not.
-    let sphere = Sphere { radius: 0.4, center: [0.0, 0.0, 0.5], theta0: std::f64::consts::FRAC_PI_2, phi0: 3.0, omega_theta: 0.0, omega_phi: 1.0 };
+    let sphere = Sphere {
+        radius: 0.4,
+        center: [0.0, 0.0, 0.5],
+        theta0: std::f64::consts::FRAC_PI_2,
+        phi0: 3.0,
+        omega_theta: 0.0,
+        omega_phi: 1.0,
+    };
     let r = Reference::build(&sphere, 1.0, 0.8, TS, 2000).unwrap();
     for w in r.rows.windows(2) {
         assert!((w[1].q.x - w[0].q.x).abs() < 0.05);

@@ -30,13 +30,17 @@ pub const WORKGROUP: u32 = 64;
 /// Why the GPU path could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum GpuError {
-    #[error("no GPU adapter found (wgpu saw none on Vulkan, Metal, DX12 or GL); install a driver (e.g. Debian's mesa-vulkan-drivers) or use --backend cpu")]
+    #[error(
+        "no GPU adapter found (wgpu saw none on Vulkan, Metal, DX12 or GL); install a driver (e.g. Debian's mesa-vulkan-drivers) or use --backend cpu"
+    )]
     NoAdapter,
     #[error("no adapter named like `{wanted}`; adapters found: {available}")]
     NoSuchAdapter { wanted: String, available: String },
     #[error("requesting a device from {adapter}: {source}")]
     Device { adapter: String, source: wgpu::RequestDeviceError },
-    #[error("the GPU path needs a predictor with 9 inputs and 6 outputs and a classifier with 6 inputs and 4 outputs; got {0}")]
+    #[error(
+        "the GPU path needs a predictor with 9 inputs and 6 outputs and a classifier with 6 inputs and 4 outputs; got {0}"
+    )]
     Shape(String),
     #[error("reading results back from the GPU: {0}")]
     Readback(String),
@@ -220,9 +224,13 @@ impl Gpu {
     pub fn run(&self, instances: &[Instance], ctx: &Context, progress: &dyn Fn(usize)) -> Result<GpuRun, GpuError> {
         let start = Instant::now();
         let tables = Tables::new(ctx)?;
-        let (step_rows, fine) = (self.storage("step rows", bytemuck::cast_slice(&tables.step_rows)), self.storage("stages", bytemuck::cast_slice(&tables.fine)));
+        let (step_rows, fine) = (
+            self.storage("step rows", bytemuck::cast_slice(&tables.step_rows)),
+            self.storage("stages", bytemuck::cast_slice(&tables.fine)),
+        );
         let mut timing = Timing { upload: start.elapsed().as_secs_f64(), ..Timing::default() };
-        let mut config = DispatchConfig { workgroup: WORKGROUP, min_steps_per_dispatch: u32::MAX, ..DispatchConfig::default() };
+        let mut config =
+            DispatchConfig { workgroup: WORKGROUP, min_steps_per_dispatch: u32::MAX, ..DispatchConfig::default() };
         let mut slots: Vec<Option<Outcome>> = vec![None; instances.len()];
         // Steps per dispatch, adapted to the measured speed (results do not depend on it).
         let mut chunk_steps = 8u32;
@@ -236,7 +244,11 @@ impl Gpu {
             let weights_buf = self.storage("weights", bytemuck::cast_slice(&words));
             let state_bytes = (members.len() * std::mem::size_of::<State32>()) as u64;
             let states = self.buffer("states", state_bytes, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC);
-            let globals_buf = self.buffer("globals", std::mem::size_of::<Globals32>() as u64, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST);
+            let globals_buf = self.buffer(
+                "globals",
+                std::mem::size_of::<Globals32>() as u64,
+                wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            );
             let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("simulate"),
                 layout: &pipeline.get_bind_group_layout(0),
@@ -309,7 +321,12 @@ impl Gpu {
     }
 
     fn buffer(&self, label: &str, size: u64, usage: wgpu::BufferUsages) -> wgpu::Buffer {
-        self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false })
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size,
+            usage,
+            mapped_at_creation: false,
+        })
     }
 
     fn storage(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
@@ -346,7 +363,10 @@ impl Gpu {
             layout: None,
             module: &self.module,
             entry_point: Some("main"),
-            compilation_options: wgpu::PipelineCompilationOptions { constants: &constants, zero_initialize_workgroup_memory: false },
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants: &constants,
+                zero_initialize_workgroup_memory: false,
+            },
             cache: None,
         });
         if let Some(e) = pollster::block_on(scope.pop()) {
@@ -357,21 +377,33 @@ impl Gpu {
     }
 
     /// One dispatch, waited for; its duration by timestamps where available.
-    fn dispatch(&self, pipeline: &wgpu::ComputePipeline, bind: &wgpu::BindGroup, groups_x: u32) -> Result<Option<f64>, GpuError> {
+    fn dispatch(
+        &self,
+        pipeline: &wgpu::ComputePipeline,
+        bind: &wgpu::BindGroup,
+        groups_x: u32,
+    ) -> Result<Option<f64>, GpuError> {
         let queries = self.timestamps.then(|| {
-            let set = self.device.create_query_set(&wgpu::QuerySetDescriptor { label: Some("dispatch"), ty: wgpu::QueryType::Timestamp, count: 2 });
-            let resolve = self.buffer("timestamps", 16, wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC);
+            let set = self.device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("dispatch"),
+                ty: wgpu::QueryType::Timestamp,
+                count: 2,
+            });
+            let resolve =
+                self.buffer("timestamps", 16, wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC);
             let read = self.buffer("timestamps read", 16, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
             (set, resolve, read)
         });
-        let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("simulate") });
+        let mut encoder =
+            self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("simulate") });
         {
             let timestamp_writes = queries.as_ref().map(|(set, _, _)| wgpu::ComputePassTimestampWrites {
                 query_set: set,
                 beginning_of_pass_write_index: Some(0),
                 end_of_pass_write_index: Some(1),
             });
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("simulate"), timestamp_writes });
+            let mut pass =
+                encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("simulate"), timestamp_writes });
             pass.set_pipeline(pipeline);
             pass.set_bind_group(0, bind, &[]);
             pass.dispatch_workgroups(groups_x, 1, 1);
@@ -403,7 +435,8 @@ impl Gpu {
     /// Copies `buffer` into host memory (through a mappable staging buffer).
     fn read_states(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<State32>, GpuError> {
         let staging = self.buffer("states read", size, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
-        let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
+        let mut encoder =
+            self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
         encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
         self.queue.submit([encoder.finish()]);
         let bytes = self.map(&staging, size)?;
@@ -418,9 +451,7 @@ impl Gpu {
             let _ = tx.send(r);
         });
         self.wait()?;
-        rx.recv()
-            .map_err(|e| GpuError::Readback(e.to_string()))?
-            .map_err(|e| GpuError::Readback(e.to_string()))?;
+        rx.recv().map_err(|e| GpuError::Readback(e.to_string()))?.map_err(|e| GpuError::Readback(e.to_string()))?;
         let bytes = buffer.get_mapped_range(0..size).map_err(|e| GpuError::Readback(e.to_string()))?.to_vec();
         buffer.unmap();
         Ok(bytes)
@@ -489,7 +520,10 @@ impl Tables {
         }
         for m in &classifiers {
             if m.inputs != 6 || m.outputs != 4 {
-                return Err(GpuError::Shape(format!("a classifier with {} inputs and {} outputs", m.inputs, m.outputs)));
+                return Err(GpuError::Shape(format!(
+                    "a classifier with {} inputs and {} outputs",
+                    m.inputs, m.outputs
+                )));
             }
         }
         Ok(Tables { step_rows, fine, fine_rows, predictors, classifiers })
@@ -511,7 +545,11 @@ impl Tables {
 /// One net as the shader reads it: w1, b1, w2, b2, in_mean, in_inv_std,
 /// out_mean, out_std.
 fn pack(m: &Mlp32) -> Vec<f32> {
-    [&m.w1, &m.b1, &m.w2, &m.b2, &m.in_mean, &m.in_inv_std, &m.out_mean, &m.out_std].into_iter().flatten().copied().collect()
+    [&m.w1, &m.b1, &m.w2, &m.b2, &m.in_mean, &m.in_inv_std, &m.out_mean, &m.out_std]
+        .into_iter()
+        .flatten()
+        .copied()
+        .collect()
 }
 
 /// The accumulators of one instance's state, as [`finish`] takes them.
