@@ -14,7 +14,7 @@ out="${2:-$(mktemp -d)}"
 mkdir -p "$out"
 cd "$(dirname "$0")/.."
 runs=("cpu f64" "cpu f32")
-if [ "${WITH_GPU:-1}" = 1 ] && "$bin" adapters 2>/dev/null | grep -q .; then runs+=("gpu f32"); fi
+if [ "${WITH_GPU:-1}" = 1 ] && [ -n "$("$bin" adapters 2>/dev/null)" ]; then runs+=("gpu f32"); fi
 for study in paper gains mixed; do
     for r in "${runs[@]}"; do
         set -- $r

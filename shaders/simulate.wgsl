@@ -1,11 +1,14 @@
 // One invocation advances one instance through control steps
 // [g.step_begin, g.step_end) of MODEL.md §1–8, in f32.
 //
-// This is the mirror of the f32 CPU engine (src/batch.rs): the same
-// deviation-state form (δq = q − q_ref, every reference difference taken in
-// f64 on the host), the same operations in the same order, the polynomial
-// sin/cos/tanh/ln of src/simd.rs and the 32-bit Philox of src/rng.rs. The
-// structs are src/layout.rs, field for field (a test holds the offsets).
+// This is the mirror of the f32 lanes engine (src/engine/lanes.rs): the
+// same deviation-state form (δq = q − q_ref, every reference difference
+// taken in f64 on the host), the same stages in the same order with the same
+// operations (docs/ARCHITECTURE.md has the stage table), the polynomial
+// sin/cos/tanh/ln of src/engine/simd.rs and the 32-bit Philox of
+// src/model/rng.rs. The structs are src/engine/layout.rs, field for field,
+// and every tag and limit below is held against its Rust value by a test
+// (tests/gpu.rs).
 //
 // The MLP weights are copied once per workgroup into workgroup memory; the
 // layer sizes are pipeline-overridable constants.
@@ -30,7 +33,7 @@ override CLS_WORDS: u32 = CLS_HIDDEN * 6u + CLS_HIDDEN + 4u * CLS_HIDDEN + 4u + 
 override WEIGHT_WORDS: u32 = PRED_WORDS + CLS_WORDS;
 
 const NO_STEP: u32 = 0xffffffffu;
-// FaultKind, Rule, SwitchRule (src/faults.rs, src/detector.rs, src/controller.rs).
+// FaultKind, Rule, SwitchRule (src/model/faults.rs, detector.rs, controller.rs).
 const FAULT_NONE: u32 = 0u;
 const FAULT_BIAS: u32 = 1u;
 const FAULT_DRIFT: u32 = 2u;
@@ -43,11 +46,12 @@ const RULE_CUSUM: u32 = 2u;
 const SWITCH_DETECTOR: u32 = 0u;
 const SWITCH_TRACKING: u32 = 1u;
 const SWITCH_EITHER: u32 = 2u;
-// Random-number channels (src/rng.rs).
+// Random-number channels (src/model/rng.rs).
 const CH_MEAS_NOISE: u32 = 0u;
 const CH_FAULT_NOISE: u32 = 3u;
-// True error beyond which an instance has diverged (src/sim.rs).
-const DIVERGENCE_LIMIT: f32 = 1.0;
+// True error beyond which an instance has diverged, per joint: rad, rad, m
+// (src/model/instance.rs).
+const DIVERGENCE_LIMIT = array<f32, 3>(1.0, 1.0, 1.0);
 
 struct Params {
     a1: f32,
@@ -170,7 +174,7 @@ fn finite(x: f32) -> bool {
     return (bitcast<u32>(x) & 0x7f800000u) != 0x7f800000u;
 }
 
-// ---- Philox4x32-10 in 32-bit integer operations (src/rng.rs) ----
+// ---- Philox4x32-10 in 32-bit integer operations (src/model/rng.rs) ----
 
 // (hi, lo) of the 64-bit product, from 16-bit halves.
 fn mulhilo(a: u32, b: u32) -> vec2<u32> {
@@ -213,7 +217,7 @@ fn philox(instance: u32, step: u32, channel: u32) -> vec2<u32> {
     return vec2<u32>(c0, c1);
 }
 
-// ---- Polynomial math (src/simd.rs), same coefficients, same order ----
+// ---- Polynomial math (src/engine/simd.rs), same coefficients, same order ----
 
 const PIO2_1: f32 = 1.5703125;
 const PIO2_2: f32 = 4.837513e-4;
@@ -356,7 +360,7 @@ fn errors(p: Params, q_ref: vec3<f32>, d: vec3<f32>) -> vec4<f32> {
     return vec4<f32>(abs(d.x), abs(d.y), abs(d.z), sqrt(dx * dx + dy * dy + dz * dz));
 }
 
-// q̈ from the equation of motion, in the order of src/batch.rs.
+// q̈ from the equation of motion, in the order of src/engine/lanes.rs.
 fn accel(p: Params, q: vec3<f32>, qd: vec3<f32>, tau: vec3<f32>, t: f32, disturbed: bool) -> vec3<f32> {
     let sc2 = sin_cos(q.y);
     let m11 = p.m_a + p.beta * sc2.y * 2.0;
@@ -396,6 +400,341 @@ fn hits(p: Params, j: u32) -> bool {
     return (p.joint_mask & (1u << j)) != 0u;
 }
 
+// ---- The step, stage by stage (the order of src/engine/lanes.rs) ----
+
+// One instance's State while a dispatch runs, with vectors for its arrays.
+struct Live {
+    dq: vec3<f32>,
+    dqd: vec3<f32>,
+    tau_prev: vec3<f32>,
+    dqm_prev: vec3<f32>,
+    dqm_prev2: vec3<f32>,
+    frozen: vec3<f32>,
+    dpred: array<f32, 6>,
+    counts: array<f32, 6>,
+    cusum: array<f32, 6>,
+    pre_sq: vec4<f32>,
+    post_sq: vec4<f32>,
+    post_max: vec4<f32>,
+    meas_sq: vec4<f32>,
+    tau_sq: vec3<f32>,
+    tau_peak: vec3<f32>,
+    tau_tv: vec3<f32>,
+    s: State,
+}
+
+fn a4(a: array<f32, 4>) -> vec4<f32> {
+    return vec4<f32>(a[0], a[1], a[2], a[3]);
+}
+
+fn b4(v: vec4<f32>) -> array<f32, 4> {
+    return array<f32, 4>(v.x, v.y, v.z, v.w);
+}
+
+fn load(s: State) -> Live {
+    return Live(v3(s.dq), v3(s.dqd), v3(s.tau_prev), v3(s.dqm_prev), v3(s.dqm_prev2), v3(s.frozen), s.dpred,
+        s.counts, s.cusum, a4(s.pre_sq), a4(s.post_sq), a4(s.post_max), a4(s.meas_sq), v3(s.tau_sq),
+        v3(s.tau_peak), v3(s.tau_tv), s);
+}
+
+fn store(l: Live) -> State {
+    var s = l.s;
+    s.dq = a3(l.dq);
+    s.dqd = a3(l.dqd);
+    s.tau_prev = a3(l.tau_prev);
+    s.dqm_prev = a3(l.dqm_prev);
+    s.dqm_prev2 = a3(l.dqm_prev2);
+    s.frozen = a3(l.frozen);
+    s.dpred = l.dpred;
+    s.counts = l.counts;
+    s.cusum = l.cusum;
+    s.pre_sq = b4(l.pre_sq);
+    s.post_sq = b4(l.post_sq);
+    s.post_max = b4(l.post_max);
+    s.meas_sq = b4(l.meas_sq);
+    s.tau_sq = a3(l.tau_sq);
+    s.tau_peak = a3(l.tau_peak);
+    s.tau_tv = a3(l.tau_tv);
+    return s;
+}
+
+// The state at k = 0 (State32::initial).
+fn initial(p: Params, qd_ref0: vec3<f32>) -> State {
+    var s: State;
+    s.dqd = a3(select(vec3<f32>(0.0), -qd_ref0, p.start_at_rest != 0u));
+    s.frozen_step = NO_STEP;
+    s.alarm_step = NO_STEP;
+    s.switch_step = NO_STEP;
+    s.diverged_step = NO_STEP;
+    s.alive = 1u;
+    return s;
+}
+
+// Stage 1, errors: the divergence check on the true state at t_k, then the
+// true-error windows. False once the instance has stopped.
+fn errors_stage(p: Params, l: ptr<function, Live>, k: u32, rq: vec3<f32>) -> bool {
+    let err = errors(p, rq, (*l).dq);
+    var ok = true;
+    for (var j = 0u; j < 3u; j++) {
+        ok = ok && finite((*l).dq[j]) && finite((*l).dqd[j]) && err[j] <= DIVERGENCE_LIMIT[j];
+    }
+    if !ok {
+        (*l).s.diverged_step = k;
+        (*l).s.alive = 0u;
+        return false;
+    }
+    if k >= p.arm_step && k < p.onset_step {
+        (*l).s.pre_n = (*l).s.pre_n + 1.0;
+        (*l).pre_sq = (*l).pre_sq + err * err;
+    }
+    if k >= p.onset_step {
+        (*l).s.post_n = (*l).s.post_n + 1.0;
+        (*l).post_sq = (*l).post_sq + err * err;
+        (*l).post_max = max((*l).post_max, err);
+    }
+    return true;
+}
+
+// (δq_m, δq̇_m) of one step.
+struct Measured {
+    dqm: vec3<f32>,
+    dqdm: vec3<f32>,
+}
+
+// Stage 2, measure: δq_m = q_m − q_ref,k with noise and the sensor fault,
+// and the backward-difference velocity δq̇_m.
+fn measure(p: Params, l: ptr<function, Live>, k: u32, row: StepRow) -> Measured {
+    let t = f32(k) * g.ts;
+    let noisy = p.noise_sigma[0] != 0.0 || p.noise_sigma[1] != 0.0 || p.noise_sigma[2] != 0.0;
+    let fault_on = p.kind != FAULT_NONE && k >= p.onset_step;
+    var dqm = (*l).dq;
+    for (var j = 0u; j < 3u; j++) {
+        if noisy {
+            dqm[j] = dqm[j] + p.noise_sigma[j] * normal(p.index, k, CH_MEAS_NOISE + j);
+        }
+        if fault_on && hits(p, j) {
+            if p.kind == FAULT_BIAS {
+                dqm[j] = dqm[j] + p.magnitude;
+            } else if p.kind == FAULT_DRIFT {
+                dqm[j] = dqm[j] + p.magnitude * (t - p.onset);
+            } else if p.kind == FAULT_NOISE {
+                dqm[j] = dqm[j] + p.magnitude * normal(p.index, k, CH_FAULT_NOISE + j);
+            }
+        }
+    }
+    if fault_on && p.kind == FAULT_STUCK {
+        if (*l).s.frozen_step == NO_STEP {
+            // Frozen at q_m,k_f−1; with k_f = 0 at the fault-free q_m,0.
+            if k == 0u {
+                (*l).frozen = dqm;
+                (*l).s.frozen_step = 0u;
+            } else {
+                (*l).frozen = (*l).dqm_prev;
+                (*l).s.frozen_step = k - 1u;
+            }
+        }
+        let rf = step_rows[p.trajectory * g.steps + (*l).s.frozen_step];
+        for (var j = 0u; j < 3u; j++) {
+            if hits(p, j) {
+                // q_m = q_m,frozen: relative to this step's reference.
+                let shift = (rf.q_hi[j] - row.q_hi[j]) + (rf.q_lo[j] - row.q_lo[j]);
+                dqm[j] = (*l).frozen[j] + shift;
+            }
+        }
+    }
+    var dqdm = (*l).dqd;
+    if k > 0u {
+        dqdm = (dqm - (*l).dqm_prev) / g.ts - v3(row.vel_corr);
+    }
+    return Measured(dqm, dqdm);
+}
+
+// Stage 3, decide: the residual r_k and the decision rule on z = r/σ̂_r,
+// then the fault-free exposure. Returns the joint the alarm names at this
+// step (0: none).
+fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>) -> u32 {
+    let watching = k >= 1u && k >= p.arm_step && (*l).s.alarm_step == NO_STEP;
+    var fired = 0u;
+    if watching {
+        var z: array<f32, 6>;
+        for (var c = 0u; c < 6u; c++) {
+            z[c] = (dm[c] - (*l).dpred[c]) * p.inv_sigma[c];
+        }
+        if p.rule == RULE_THRESHOLD {
+            for (var c = 0u; c < 6u; c++) {
+                (*l).counts[c] = select(0.0, (*l).counts[c] + 1.0, abs(z[c]) > p.lambda);
+                if fired == 0u && (*l).counts[c] >= p.h {
+                    fired = c % 3u + 1u;
+                }
+            }
+        } else if p.rule == RULE_CUSUM {
+            for (var c = 0u; c < 6u; c++) {
+                (*l).cusum[c] = max((*l).cusum[c] + abs(z[c]) - p.cusum_drift, 0.0);
+                if fired == 0u && (*l).cusum[c] > p.cusum_threshold {
+                    fired = c % 3u + 1u;
+                }
+            }
+        } else if p.rule == RULE_CLASSIFIER {
+            var zin: array<f32, MAX_IN>;
+            for (var c = 0u; c < 6u; c++) {
+                zin[c] = z[c];
+            }
+            let scores = forward(PRED_WORDS, 6u, CLS_HIDDEN, 4u, zin);
+            var best = 0u;
+            for (var c = 1u; c < 4u; c++) {
+                if scores[c] > scores[best] {
+                    best = c;
+                }
+            }
+            for (var c = 1u; c < 4u; c++) {
+                let m = select(0.0, (*l).counts[c] + 1.0, best == c);
+                (*l).counts[c] = m;
+                if fired == 0u && m >= p.h {
+                    fired = c;
+                }
+            }
+        }
+    }
+    if fired != 0u {
+        (*l).s.alarm_step = k;
+        (*l).s.alarm_joint = fired;
+    }
+    let fault_free_end = select(p.onset_step, NO_STEP, p.kind == FAULT_NONE);
+    if watching && k < fault_free_end {
+        (*l).s.exposure = (*l).s.exposure + 1.0;
+    }
+    return fired;
+}
+
+// Stage 4, switch: whether the rule switches to K2 now; latches.
+fn switch_gain(p: Params, l: ptr<function, Live>, k: u32, dqm: vec3<f32>, fired: u32) {
+    let tracking = any(abs(dqm) > vec3<f32>(p.alpha));
+    let alarm = fired != 0u;
+    var switch_now = false;
+    if p.switching == SWITCH_DETECTOR {
+        switch_now = alarm;
+    } else if p.switching == SWITCH_TRACKING {
+        switch_now = tracking;
+    } else if p.switching == SWITCH_EITHER {
+        switch_now = alarm || tracking;
+    }
+    if switch_now {
+        if (*l).s.switch_step == NO_STEP {
+            (*l).s.switch_step = k;
+        }
+        (*l).s.switched = 1u;
+    }
+}
+
+// Stage 5, control: τ_k of the switched TDC (e = −δq_m, ė = −δq̇_m),
+// clamped, with the torque and measured-error accumulators.
+fn control(p: Params, l: ptr<function, Live>, k: u32, row: StepRow, m: Measured) -> vec3<f32> {
+    let ts = g.ts;
+    let g_nom = vec3<f32>(0.0, 0.0, p.gravity_nominal);
+    let rqdd = v3(row.qdd);
+    let acc_corr = v3(row.acc_corr);
+    var tau: vec3<f32>;
+    for (var j = 0u; j < 3u; j++) {
+        let gain = select(p.k1[j], p.k2[j], (*l).s.switched != 0u);
+        let e = -m.dqm[j];
+        let ed = -m.dqdm[j];
+        let sv = ed + p.kd[j] * e;
+        let sgn = select(-1.0, 1.0, sv >= 0.0);
+        let sat = min(max(sv * p.inv_phi, -1.0), 1.0);
+        let sw = select(sgn, sat, p.sat != 0u);
+        let desired = rqdd[j] + p.kd[j] * ed + gain * sw;
+        var base: f32;
+        if k < 2u {
+            base = g_nom[j];
+        } else {
+            let qdd_est = (m.dqm[j] - (*l).dqm_prev[j] * 2.0 + (*l).dqm_prev2[j]) / (ts * ts) + acc_corr[j];
+            base = (*l).tau_prev[j] - p.mbar[j] * qdd_est;
+        }
+        let lim = p.torque_limit[j];
+        tau[j] = min(max(base + p.mbar[j] * desired, -lim), lim);
+    }
+    (*l).tau_sq = (*l).tau_sq + tau * tau;
+    (*l).tau_peak = max((*l).tau_peak, abs(tau));
+    if k >= 1u {
+        (*l).tau_tv = (*l).tau_tv + abs(tau - (*l).tau_prev);
+    }
+    if k >= p.onset_step {
+        let merr = errors(p, v3(row.q_hi), m.dqm);
+        (*l).meas_sq = (*l).meas_sq + merr * merr;
+    }
+    return tau;
+}
+
+// Stage 6, predict: the residual generator's (q, q̇) for k + 1, kept
+// relative to the reference at k + 1.
+fn predict(p: Params, l: ptr<function, Live>, k: u32, row: StepRow, dm: array<f32, 6>, tau: vec3<f32>) {
+    var dstate = dm;
+    if p.parallel != 0u && k >= 1u && k % p.window != 0u {
+        dstate = (*l).dpred;
+    }
+    let refs6 = array<f32, 6>(row.q_hi[0], row.q_hi[1], row.q_hi[2], row.qd[0], row.qd[1], row.qd[2]);
+    var x: array<f32, MAX_IN>;
+    for (var i = 0u; i < 6u; i++) {
+        x[i] = refs6[i] + dstate[i];
+    }
+    x[6] = tau.x;
+    x[7] = tau.y;
+    x[8] = tau.z;
+    let y = forward(0u, INPUTS, HIDDEN, OUTPUTS, x);
+    for (var c = 0u; c < 6u; c++) {
+        if INCREMENT {
+            (*l).dpred[c] = dstate[c] + y[c] - row.inc[c];
+        } else {
+            let below = select(0.0, row.q_lo[c % 3u], c < 3u);
+            (*l).dpred[c] = ((y[c] - refs6[c]) - below) - row.inc[c];
+        }
+    }
+}
+
+// Stage 7, integrate: the actuator fault, then RK4 on the deviation over
+// [t_k, t_k+1] with the torque held; then the histories move one step.
+fn integrate(p: Params, l: ptr<function, Live>, k: u32, dqm: vec3<f32>, tau: vec3<f32>, disturbed: bool) {
+    var applied = tau;
+    if p.kind == FAULT_LOE && k >= p.onset_step {
+        for (var j = 0u; j < 3u; j++) {
+            if hits(p, j) {
+                applied[j] = tau[j] * (1.0 - p.magnitude);
+            }
+        }
+    }
+    let t = f32(k) * g.ts;
+    let hstep = g.ts / f32(g.substeps);
+    let half = 0.5 * hstep;
+    let sixth = hstep / 6.0;
+    let tr = p.trajectory;
+    for (var i = 0u; i < g.substeps; i++) {
+        let fr = k * 2u * g.substeps + 2u * i;
+        let r0 = fine_row(tr, fr);
+        let r1 = fine_row(tr, fr + 1u);
+        let r2 = fine_row(tr, fr + 2u);
+        let t0 = t + f32(i) * hstep;
+        let q = (*l).dq;
+        let qd = (*l).dqd;
+        let k1 = deviation_accel(p, r0, q, qd, applied, t0, disturbed);
+        let q2 = q + qd * half;
+        let qd2 = qd + k1 * half;
+        let k2 = deviation_accel(p, r1, q2, qd2, applied, t0 + half, disturbed);
+        let q3 = q + qd2 * half;
+        let qd3 = qd + k2 * half;
+        let k3 = deviation_accel(p, r1, q3, qd3, applied, t0 + half, disturbed);
+        let q4 = q + qd3 * hstep;
+        let qd4 = qd + k3 * hstep;
+        let k4 = deviation_accel(p, r2, q4, qd4, applied, t0 + hstep, disturbed);
+        (*l).dq = q + (qd + qd2 * 2.0 + qd3 * 2.0 + qd4) * sixth;
+        (*l).dqd = qd + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * sixth;
+    }
+    (*l).tau_prev = tau;
+    // Each δq_m stays relative to its own step's reference; the
+    // corrections vel_corr and acc_corr carry the reference's differences.
+    (*l).dqm_prev2 = (*l).dqm_prev;
+    (*l).dqm_prev = dqm;
+}
+
 @compute @workgroup_size(WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     for (var i = lid; i < WEIGHT_WORDS; i += WORKGROUP) {
@@ -407,304 +746,35 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation
         return;
     }
     let p = params[n];
-    let tr = p.trajectory;
-    let ts = g.ts;
-    let row0 = tr * g.steps;
-    var s: State;
+    let row0 = p.trajectory * g.steps;
+    var start: State;
     if g.step_begin == 0u {
-        let qd0 = v3(step_rows[row0].qd);
-        let dqd0 = select(vec3<f32>(0.0), -qd0, p.start_at_rest != 0u);
-        s.dqd = a3(dqd0);
-        s.frozen_step = NO_STEP;
-        s.alarm_step = NO_STEP;
-        s.switch_step = NO_STEP;
-        s.diverged_step = NO_STEP;
-        s.alive = 1u;
+        start = initial(p, v3(step_rows[row0].qd));
     } else {
-        s = states[n];
+        start = states[n];
     }
-    if s.alive == 0u {
-        states[n] = s;
+    if start.alive == 0u {
+        states[n] = start;
         return;
     }
-
-    var dq = v3(s.dq);
-    var dqd = v3(s.dqd);
-    var tau_prev = v3(s.tau_prev);
-    var dqm_prev = v3(s.dqm_prev);
-    var dqm_prev2 = v3(s.dqm_prev2);
-    var frozen = v3(s.frozen);
-    var dpred = s.dpred;
-    var counts = s.counts;
-    var cusum = s.cusum;
-    var pre_sq = vec4<f32>(s.pre_sq[0], s.pre_sq[1], s.pre_sq[2], s.pre_sq[3]);
-    var post_sq = vec4<f32>(s.post_sq[0], s.post_sq[1], s.post_sq[2], s.post_sq[3]);
-    var post_max = vec4<f32>(s.post_max[0], s.post_max[1], s.post_max[2], s.post_max[3]);
-    var meas_sq = vec4<f32>(s.meas_sq[0], s.meas_sq[1], s.meas_sq[2], s.meas_sq[3]);
-    var tau_sq = v3(s.tau_sq);
-    var tau_peak = v3(s.tau_peak);
-    var tau_tv = v3(s.tau_tv);
-
-    let noisy = p.noise_sigma[0] != 0.0 || p.noise_sigma[1] != 0.0 || p.noise_sigma[2] != 0.0;
+    var l = load(start);
     var disturbed = false;
     for (var j = 0u; j < 3u; j++) {
         disturbed = disturbed || p.dist_amplitude[j] != 0.0 || p.dist_offset[j] != 0.0;
     }
-    let g_nom = vec3<f32>(0.0, 0.0, p.gravity_nominal);
-    let fault_free_end = select(p.onset_step, NO_STEP, p.kind == FAULT_NONE);
-    let per_step = 2u * g.substeps;
-    let hstep = ts / f32(g.substeps);
-    let one = vec4<f32>(1.0);
-
     let end = min(g.step_end, g.steps);
     for (var k = g.step_begin; k < end; k++) {
-        let t = f32(k) * ts;
         let row = step_rows[row0 + k];
-        let rq = v3(row.q_hi);
-        let rqd = v3(row.qd);
-        let rqdd = v3(row.qdd);
-
-        // 1. Divergence, then the true-error windows.
-        let err = errors(p, rq, dq);
-        var ok = true;
-        for (var j = 0u; j < 3u; j++) {
-            ok = ok && finite(dq[j]) && finite(dqd[j]) && err[j] <= DIVERGENCE_LIMIT;
-        }
-        if !ok {
-            s.diverged_step = k;
-            s.alive = 0u;
+        if !errors_stage(p, &l, k, v3(row.q_hi)) {
             break;
         }
-        let in_pre = k >= p.arm_step && k < p.onset_step;
-        let in_post = k >= p.onset_step;
-        if in_pre {
-            s.pre_n = s.pre_n + 1.0;
-            pre_sq = pre_sq + err * err;
-        }
-        if in_post {
-            s.post_n = s.post_n + 1.0;
-            post_sq = post_sq + err * err;
-            post_max = max(post_max, err);
-        }
-
-        // 2. Measurement as δq_m = q_m − q_ref,k: noise, sensor fault,
-        //    backward-difference velocity.
-        let fault_on = p.kind != FAULT_NONE && k >= p.onset_step;
-        var dqm = dq;
-        for (var j = 0u; j < 3u; j++) {
-            if noisy {
-                dqm[j] = dqm[j] + p.noise_sigma[j] * normal(p.index, k, CH_MEAS_NOISE + j);
-            }
-            if fault_on && hits(p, j) {
-                if p.kind == FAULT_BIAS {
-                    dqm[j] = dqm[j] + p.magnitude;
-                } else if p.kind == FAULT_DRIFT {
-                    dqm[j] = dqm[j] + p.magnitude * (t - p.onset);
-                } else if p.kind == FAULT_NOISE {
-                    dqm[j] = dqm[j] + p.magnitude * normal(p.index, k, CH_FAULT_NOISE + j);
-                }
-            }
-        }
-        if fault_on && p.kind == FAULT_STUCK {
-            if s.frozen_step == NO_STEP {
-                // Frozen at q_m,k_f−1; with k_f = 0 at the fault-free q_m,0.
-                if k == 0u {
-                    frozen = dqm;
-                    s.frozen_step = 0u;
-                } else {
-                    frozen = dqm_prev;
-                    s.frozen_step = k - 1u;
-                }
-            }
-            let rf = step_rows[row0 + s.frozen_step];
-            for (var j = 0u; j < 3u; j++) {
-                if hits(p, j) {
-                    let shift = (rf.q_hi[j] - row.q_hi[j]) + (rf.q_lo[j] - row.q_lo[j]);
-                    dqm[j] = frozen[j] + shift;
-                }
-            }
-        }
-        var dqdm = dqd;
-        if k > 0u {
-            dqdm = (dqm - dqm_prev) / ts - v3(row.vel_corr);
-        }
-        let dmeasured = array<f32, 6>(dqm.x, dqm.y, dqm.z, dqdm.x, dqdm.y, dqdm.z);
-
-        // 3–4. Residual and decision rule.
-        let watching = k >= 1u && k >= p.arm_step && s.alarm_step == NO_STEP;
-        var fired = 0u;
-        if watching {
-            var z: array<f32, 6>;
-            for (var c = 0u; c < 6u; c++) {
-                z[c] = (dmeasured[c] - dpred[c]) * p.inv_sigma[c];
-            }
-            if p.rule == RULE_THRESHOLD {
-                for (var c = 0u; c < 6u; c++) {
-                    counts[c] = select(0.0, counts[c] + 1.0, abs(z[c]) > p.lambda);
-                    if fired == 0u && counts[c] >= p.h {
-                        fired = c % 3u + 1u;
-                    }
-                }
-            } else if p.rule == RULE_CUSUM {
-                for (var c = 0u; c < 6u; c++) {
-                    cusum[c] = max(cusum[c] + abs(z[c]) - p.cusum_drift, 0.0);
-                    if fired == 0u && cusum[c] > p.cusum_threshold {
-                        fired = c % 3u + 1u;
-                    }
-                }
-            } else if p.rule == RULE_CLASSIFIER {
-                var zin: array<f32, MAX_IN>;
-                for (var c = 0u; c < 6u; c++) {
-                    zin[c] = z[c];
-                }
-                let scores = forward(PRED_WORDS, 6u, CLS_HIDDEN, 4u, zin);
-                var best = 0u;
-                for (var c = 1u; c < 4u; c++) {
-                    if scores[c] > scores[best] {
-                        best = c;
-                    }
-                }
-                for (var c = 1u; c < 4u; c++) {
-                    let m = select(0.0, counts[c] + 1.0, best == c);
-                    counts[c] = m;
-                    if fired == 0u && m >= p.h {
-                        fired = c;
-                    }
-                }
-            }
-        }
-        if fired != 0u {
-            s.alarm_step = k;
-            s.alarm_joint = fired;
-        }
-        if watching && k < fault_free_end {
-            s.exposure = s.exposure + 1.0;
-        }
-
-        // 5–6. Switching and the TDC (e = −δq_m, ė = −δq̇_m).
-        let alpha = vec3<f32>(p.alpha);
-        let tracking = any(abs(dqm) > alpha);
-        let alarm = fired != 0u;
-        var switch_now = false;
-        if p.switching == SWITCH_DETECTOR {
-            switch_now = alarm;
-        } else if p.switching == SWITCH_TRACKING {
-            switch_now = tracking;
-        } else if p.switching == SWITCH_EITHER {
-            switch_now = alarm || tracking;
-        }
-        if switch_now && s.switch_step == NO_STEP {
-            s.switch_step = k;
-        }
-        if switch_now {
-            s.switched = 1u;
-        }
-        let acc_corr = v3(row.acc_corr);
-        var tau: vec3<f32>;
-        for (var j = 0u; j < 3u; j++) {
-            let gain = select(p.k1[j], p.k2[j], s.switched != 0u);
-            let e = -dqm[j];
-            let ed = -dqdm[j];
-            let sv = ed + p.kd[j] * e;
-            let sgn = select(-1.0, 1.0, sv >= 0.0);
-            let sat = min(max(sv * p.inv_phi, -1.0), 1.0);
-            let sw = select(sgn, sat, p.sat != 0u);
-            let desired = rqdd[j] + p.kd[j] * ed + gain * sw;
-            var base: f32;
-            if k < 2u {
-                base = g_nom[j];
-            } else {
-                let qdd_est = (dqm[j] - dqm_prev[j] * 2.0 + dqm_prev2[j]) / (ts * ts) + acc_corr[j];
-                base = tau_prev[j] - p.mbar[j] * qdd_est;
-            }
-            let lim = p.torque_limit[j];
-            tau[j] = min(max(base + p.mbar[j] * desired, -lim), lim);
-        }
-        tau_sq = tau_sq + tau * tau;
-        tau_peak = max(tau_peak, abs(tau));
-        if k >= 1u {
-            tau_tv = tau_tv + abs(tau - tau_prev);
-        }
-        if in_post {
-            let merr = errors(p, rq, dqm);
-            meas_sq = meas_sq + merr * merr;
-        }
-
-        // 7. Prediction for k + 1, kept relative to the reference at k + 1.
-        var dstate = dmeasured;
-        if p.parallel != 0u && k >= 1u && k % p.window != 0u {
-            dstate = dpred;
-        }
-        let refs6 = array<f32, 6>(rq.x, rq.y, rq.z, rqd.x, rqd.y, rqd.z);
-        var x: array<f32, MAX_IN>;
-        for (var i = 0u; i < 6u; i++) {
-            x[i] = refs6[i] + dstate[i];
-        }
-        x[6] = tau.x;
-        x[7] = tau.y;
-        x[8] = tau.z;
-        let y = forward(0u, INPUTS, HIDDEN, OUTPUTS, x);
-        for (var c = 0u; c < 6u; c++) {
-            if INCREMENT {
-                dpred[c] = dstate[c] + y[c] - row.inc[c];
-            } else {
-                let below = select(0.0, row.q_lo[c % 3u], c < 3u);
-                dpred[c] = ((y[c] - refs6[c]) - below) - row.inc[c];
-            }
-        }
-
-        // 8. Actuator fault, then RK4 on the deviation with the torque held.
-        var applied = tau;
-        if fault_on && p.kind == FAULT_LOE {
-            for (var j = 0u; j < 3u; j++) {
-                if hits(p, j) {
-                    applied[j] = tau[j] * (1.0 - p.magnitude);
-                }
-            }
-        }
-        let half = 0.5 * hstep;
-        let sixth = hstep / 6.0;
-        for (var i = 0u; i < g.substeps; i++) {
-            let fr = k * per_step + 2u * i;
-            let r0 = fine_row(tr, fr);
-            let r1 = fine_row(tr, fr + 1u);
-            let r2 = fine_row(tr, fr + 2u);
-            let t0 = t + f32(i) * hstep;
-            let q = dq;
-            let qd = dqd;
-            let k1 = deviation_accel(p, r0, q, qd, applied, t0, disturbed);
-            let q2 = q + qd * half;
-            let qd2 = qd + k1 * half;
-            let k2 = deviation_accel(p, r1, q2, qd2, applied, t0 + half, disturbed);
-            let q3 = q + qd2 * half;
-            let qd3 = qd + k2 * half;
-            let k3 = deviation_accel(p, r1, q3, qd3, applied, t0 + half, disturbed);
-            let q4 = q + qd3 * hstep;
-            let qd4 = qd + k3 * hstep;
-            let k4 = deviation_accel(p, r2, q4, qd4, applied, t0 + hstep, disturbed);
-            dq = q + (qd + qd2 * 2.0 + qd3 * 2.0 + qd4) * sixth;
-            dqd = qd + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * sixth;
-        }
-        tau_prev = tau;
-        dqm_prev2 = dqm_prev;
-        dqm_prev = dqm;
+        let m = measure(p, &l, k, row);
+        let dm = array<f32, 6>(m.dqm.x, m.dqm.y, m.dqm.z, m.dqdm.x, m.dqdm.y, m.dqdm.z);
+        let fired = decide(p, &l, k, dm);
+        switch_gain(p, &l, k, m.dqm, fired);
+        let tau = control(p, &l, k, row, m);
+        predict(p, &l, k, row, dm, tau);
+        integrate(p, &l, k, m.dqm, tau, disturbed);
     }
-
-    s.dq = a3(dq);
-    s.dqd = a3(dqd);
-    s.tau_prev = a3(tau_prev);
-    s.dqm_prev = a3(dqm_prev);
-    s.dqm_prev2 = a3(dqm_prev2);
-    s.frozen = a3(frozen);
-    s.dpred = dpred;
-    s.counts = counts;
-    s.cusum = cusum;
-    s.pre_sq = array<f32, 4>(pre_sq.x, pre_sq.y, pre_sq.z, pre_sq.w);
-    s.post_sq = array<f32, 4>(post_sq.x, post_sq.y, post_sq.z, post_sq.w);
-    s.post_max = array<f32, 4>(post_max.x, post_max.y, post_max.z, post_max.w);
-    s.meas_sq = array<f32, 4>(meas_sq.x, meas_sq.y, meas_sq.z, meas_sq.w);
-    s.tau_sq = a3(tau_sq);
-    s.tau_peak = a3(tau_peak);
-    s.tau_tv = a3(tau_tv);
-    states[n] = s;
+    states[n] = store(l);
 }

@@ -5,15 +5,15 @@
 use std::time::Instant;
 
 use crate::Real;
-use crate::controller::Gains;
-use crate::detector::DetectorParams;
-use crate::faults::{FaultKind, FaultParams, first_step_at};
-use crate::mlp::PredictorWeights;
-use crate::model::PlantParams;
-use crate::runner::Engine;
-use crate::sim::{Context, Generator, Instance, NO_CLASSIFIER};
-use crate::study::{BUILTIN_ABSOLUTE, CONTROL_PERIOD};
-use crate::trajectory::{Reference, Sphere};
+use crate::engine::Engine;
+use crate::model::CONTROL_PERIOD;
+use crate::model::detector::DetectorParams;
+use crate::model::faults::{FaultKind, FaultParams, first_step_at};
+use crate::model::instance::{Context, Instance};
+use crate::model::mlp::PredictorWeights;
+use crate::model::plant::PlantParams;
+use crate::model::trajectory::{Reference, Sphere};
+use crate::study::BUILTIN_ABSOLUTE;
 
 /// One benchmark measurement.
 #[derive(Clone, Debug)]
@@ -44,36 +44,18 @@ pub fn bench_instances(n: usize, steps: u32) -> (Vec<Instance>, Context) {
             let onset = horizon * (0.3 + 0.4 * (index as Real / n.max(1) as Real));
             Instance {
                 plant,
-                gains: Gains::default(),
                 fault: FaultParams {
-                    kind: FaultKind::Bias as u32,
+                    kind: FaultKind::Bias,
                     joint_mask: 0b011,
                     onset_step: first_step_at(onset, CONTROL_PERIOD),
-                    _pad: 0,
                     magnitude: 0.01_f64.to_radians(),
                     onset,
                 },
-                detector: DetectorParams {
-                    rule: 0,
-                    h: 3,
-                    arm_step: 50,
-                    _pad: 0,
-                    lambda: 5.0,
-                    cusum_drift: 1.0,
-                    cusum_threshold: 20.0,
-                    sigma_r: predictor.sigma_r,
-                },
+                detector: DetectorParams { sigma_r: predictor.sigma_r, ..DetectorParams::default() },
                 noise_sigma: [1e-5; 3],
                 index,
-                cell: 0,
                 replicate: index,
-                trajectory: 0,
-                predictor: 0,
-                classifier: NO_CLASSIFIER,
-                generator: Generator::SeriesParallel as u32,
-                window: 1,
-                start_at_rest: 0,
-                _pad: 0,
+                ..Instance::default()
             }
         })
         .collect();
@@ -107,8 +89,8 @@ pub struct GpuBench {
     pub steps: u32,
     /// End to end: tables, upload, dispatches, readback, outcomes.
     pub seconds: f64,
-    pub config: crate::gpu::DispatchConfig,
-    pub timing: crate::gpu::Timing,
+    pub config: crate::engine::gpu::DispatchConfig,
+    pub timing: crate::engine::gpu::Timing,
 }
 
 impl GpuBench {
@@ -119,7 +101,7 @@ impl GpuBench {
 
 /// Times the GPU path on the benchmark instances, after one small warm-up
 /// run (pipeline compilation is not counted).
-pub fn bench_gpu(gpu: &crate::gpu::Gpu, n: usize, steps: u32) -> anyhow::Result<GpuBench> {
+pub fn bench_gpu(gpu: &crate::engine::gpu::Gpu, n: usize, steps: u32) -> anyhow::Result<GpuBench> {
     let (warm, warm_ctx) = bench_instances(64, 4);
     gpu.run(&warm, &warm_ctx, &|_| {})?;
     let (instances, ctx) = bench_instances(n, steps);
@@ -149,7 +131,7 @@ pub fn fma_peak_gflops(threads: usize) -> anyhow::Result<f64> {
     let sinks: Vec<f32> = pool.install(|| (0..n).into_par_iter().map(|i| fma_loop(i as f32, ITERS)).collect());
     let seconds = start.elapsed().as_secs_f64();
     assert!(sinks.iter().all(|x| x.is_finite()));
-    Ok((n * CHAINS * ITERS * crate::simd::LANES * 2) as f64 / seconds / 1e9)
+    Ok((n * CHAINS * ITERS * crate::engine::simd::LANES * 2) as f64 / seconds / 1e9)
 }
 
 fn fma_loop(seed: f32, iters: usize) -> f32 {

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use anyhow::{Context as _, bail};
 
-use crate::model::{PlantParams, Vec3};
+use crate::model::plant::{PlantParams, Vec3};
 use crate::study::Study;
 
 const DYNAMICS_INPUT: [&str; 9] = ["q1", "q2", "q3", "qd1", "qd2", "qd3", "qdd1", "qdd2", "qdd3"];

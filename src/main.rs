@@ -7,7 +7,10 @@ use std::process::ExitCode;
 use anyhow::Context as _;
 use clap::{Parser, Subcommand, ValueEnum};
 
-use scara_mc::{bench, gpu, inspect, mlp, runner, study::Study, training};
+use scara_mc::engine::{self, gpu};
+use scara_mc::model::mlp;
+use scara_mc::results::{plots, report};
+use scara_mc::{bench, inspect, runner, study::Study, train};
 
 #[derive(Parser)]
 #[command(
@@ -31,11 +34,11 @@ enum RunBackend {
 }
 
 impl RunBackend {
-    fn choice(self) -> runner::BackendChoice {
+    fn choice(self) -> engine::BackendChoice {
         match self {
-            RunBackend::Auto => runner::BackendChoice::Auto,
-            RunBackend::Gpu => runner::BackendChoice::Gpu,
-            RunBackend::Cpu => runner::BackendChoice::Cpu,
+            RunBackend::Auto => engine::BackendChoice::Auto,
+            RunBackend::Gpu => engine::BackendChoice::Gpu,
+            RunBackend::Cpu => engine::BackendChoice::Cpu,
         }
     }
 }
@@ -59,10 +62,10 @@ enum Precision {
 }
 
 impl Precision {
-    fn engine(self) -> runner::Engine {
+    fn engine(self) -> engine::Engine {
         match self {
-            Precision::F64 => runner::Engine::CpuF64,
-            Precision::F32 => runner::Engine::CpuF32,
+            Precision::F64 => engine::Engine::CpuF64,
+            Precision::F32 => engine::Engine::CpuF32,
         }
     }
 }
@@ -217,7 +220,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Run { study, out, threads, force, resume, chunk, shard, quiet, backend, adapter, precision } => {
             let study = Study::load(&study)?;
-            let (backend, line) = runner::Backend::select(backend.choice(), precision.engine(), adapter.as_deref())?;
+            let (backend, line) = engine::Backend::select(backend.choice(), precision.engine(), adapter.as_deref())?;
             eprintln!(
                 "{}: {} cells × {} replicates = {} instances, {} steps each; {line}",
                 study.name,
@@ -254,8 +257,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             eprintln!("{} shards merged in {:.2} s; results in {}", dirs.len(), report.seconds, out.display());
         }
         Command::Train { config, out } => {
-            let file = training::load_training_file(&config)?;
-            let trained = training::train(&file)?;
+            let file = train::load_training_file(&config)?;
+            let trained = train::train(&file)?;
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             let channels = ["q1", "q2", "q3", "qd1", "qd2", "qd3"];
             for (name, w) in [("paper_absolute", &trained.absolute), ("paper_increment", &trained.increment)] {
@@ -280,12 +283,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             );
         }
         Command::Plot { dir } => {
-            for f in scara_mc::plots::plot_dir(&dir)? {
+            for f in plots::plot_dir(&dir)? {
                 println!("{}", f.display());
             }
         }
         Command::Report { dir } => {
-            let path = scara_mc::report::write_report(&dir)?;
+            let path = report::write_report(&dir)?;
             println!("{}", path.display());
         }
         Command::Adapters => {

@@ -2,107 +2,15 @@
 //! output folder.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context as _, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::aggregate;
-use crate::gpu::{self, Gpu};
-use crate::output;
-use crate::sim::{self, Outcome};
+use crate::engine::{Backend, Prepared, gpu};
+use crate::model::instance::{Instance, Outcome};
+use crate::results::{aggregate, folder};
 use crate::study::Study;
-
-/// Which engine advances the instances.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub enum Engine {
-    /// The f64 reference path ([`sim`]).
-    #[default]
-    CpuF64,
-    /// The f32 lane-batched path ([`crate::batch`]), the GPU's mirror.
-    CpuF32,
-}
-
-impl Engine {
-    pub fn name(self) -> &'static str {
-        match self {
-            Engine::CpuF64 => "cpu-f64",
-            Engine::CpuF32 => "cpu-f32",
-        }
-    }
-
-    /// Outcomes of `instances`, in their order, on the current rayon pool.
-    pub fn run(
-        self,
-        instances: &[sim::Instance],
-        ctx: &sim::Context,
-        progress: &(dyn Fn(usize) + Sync),
-    ) -> Vec<Outcome> {
-        match self {
-            Engine::CpuF64 => sim::run_batch(instances, ctx, progress),
-            Engine::CpuF32 => crate::batch::run_batch32(instances, ctx, progress),
-        }
-    }
-}
-
-/// What advances a study's instances.
-#[derive(Clone)]
-pub enum Backend {
-    Cpu(Engine),
-    Gpu(Arc<Gpu>),
-}
-
-impl Default for Backend {
-    fn default() -> Backend {
-        Backend::Cpu(Engine::default())
-    }
-}
-
-/// The backend a user asks for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum BackendChoice {
-    /// A hardware GPU when there is one, else the CPU path.
-    Auto,
-    /// Any adapter wgpu offers (a software one such as llvmpipe included).
-    Gpu,
-    Cpu,
-}
-
-impl Backend {
-    /// Resolves a choice: `cpu` is the CPU `engine`; `gpu` opens the adapter
-    /// named like `adapter` (or the best one) and fails if there is none;
-    /// `auto` takes a hardware GPU when one opens, else the CPU `engine`.
-    /// Also returns a line saying what was chosen and why.
-    pub fn select(choice: BackendChoice, engine: Engine, adapter: Option<&str>) -> anyhow::Result<(Backend, String)> {
-        match choice {
-            BackendChoice::Cpu => Ok((Backend::Cpu(engine), format!("backend {}", engine.name()))),
-            BackendChoice::Gpu => {
-                let g = Gpu::open(adapter)?;
-                let line = format!("backend gpu on {}", g.adapter);
-                Ok((Backend::Gpu(Arc::new(g)), line))
-            }
-            BackendChoice::Auto => match Gpu::open(adapter) {
-                Ok(g) if g.adapter.is_hardware() || adapter.is_some() => {
-                    let line = format!("backend gpu on {} (auto)", g.adapter);
-                    Ok((Backend::Gpu(Arc::new(g)), line))
-                }
-                Ok(g) => Ok((
-                    Backend::Cpu(engine),
-                    format!("backend {} (auto: the only adapter, {}, is a software one)", engine.name(), g.adapter),
-                )),
-                Err(e) => Ok((Backend::Cpu(engine), format!("backend {} (auto: {e})", engine.name()))),
-            },
-        }
-    }
-
-    pub fn name(&self) -> &'static str {
-        match self {
-            Backend::Cpu(e) => e.name(),
-            Backend::Gpu(_) => "gpu",
-        }
-    }
-}
 
 /// How a run is carried out.
 #[derive(Clone)]
@@ -193,12 +101,6 @@ pub fn thread_pool(threads: usize) -> anyhow::Result<rayon::ThreadPool> {
 }
 
 /// What a simulation reports beside its outcomes.
-#[derive(Default)]
-pub struct SimulationInfo {
-    /// For the GPU: the adapter, the dispatch configuration and the time split.
-    pub gpu: Option<(gpu::AdapterSummary, gpu::DispatchConfig, gpu::Timing)>,
-}
-
 /// A bar on stderr counting `len` units named by `unit` (hidden unless `show`).
 fn progress_bar(len: u64, show: bool, unit: &str) -> ProgressBar {
     if !show {
@@ -213,29 +115,20 @@ fn progress_bar(len: u64, show: bool, unit: &str) -> ProgressBar {
     b
 }
 
-/// Simulates `instances`, in their order, reporting progress to `bar`.
+/// Simulates `instances`, in their order, on the prepared backend, with
+/// progress to `bar`.
 pub fn simulate(
-    study: &Study,
-    instances: &[sim::Instance],
-    backend: &Backend,
+    prepared: &Prepared,
+    instances: &[Instance],
     pool: &rayon::ThreadPool,
     bar: &ProgressBar,
-) -> anyhow::Result<(Vec<Outcome>, SimulationInfo)> {
-    Ok(match backend {
-        Backend::Cpu(engine) => {
-            let outcomes = pool.install(|| engine.run(instances, &study.context, &|n| bar.inc(n as u64)));
-            (outcomes, SimulationInfo::default())
-        }
-        Backend::Gpu(g) => {
-            let run = g.run(instances, &study.context, &|n| bar.inc(n as u64))?;
-            (run.outcomes, SimulationInfo { gpu: Some((g.adapter.clone(), run.config, run.timing)) })
-        }
-    })
+) -> anyhow::Result<(Vec<Outcome>, Option<gpu::RunInfo>)> {
+    Ok(pool.install(|| prepared.run(instances, &|n| bar.inc(n as u64)))?)
 }
 
 /// Prepares the output folder: a fresh manifest, or (with `resume`) the
 /// folder's own after checking that it is the same run.
-fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::Result<output::Manifest> {
+fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::Result<folder::Manifest> {
     let out = &opts.out;
     let default_chunk = match opts.backend {
         Backend::Cpu(_) => 65_536,
@@ -249,16 +142,16 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
         bail!("--chunk must be at least 1");
     }
     let mut fresh =
-        output::Manifest::new(study, study_text, opts.chunk.unwrap_or(default_chunk), opts.shard, opts.backend.name());
+        folder::Manifest::new(study, study_text, opts.chunk.unwrap_or(default_chunk), opts.shard, opts.backend.name());
     if let Backend::Gpu(g) = &opts.backend {
         fresh.adapter = Some(serde_json::to_value(&g.adapter)?);
     }
-    let has_run = out.join(output::MANIFEST).exists();
+    let has_run = out.join(folder::MANIFEST).exists();
     if opts.resume {
         if !has_run {
-            bail!("{} holds no run to resume (no {}); run without --resume", out.display(), output::MANIFEST);
+            bail!("{} holds no run to resume (no {}); run without --resume", out.display(), folder::MANIFEST);
         }
-        let mut m = output::Manifest::load(out)?;
+        let mut m = folder::Manifest::load(out)?;
         // The chunk size is the folder's; everything else must match.
         fresh.chunk_size = m.chunk_size;
         fresh.chunks = m.chunks;
@@ -273,7 +166,7 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
                 m.shard.1
             );
         }
-        m.done.retain(|&c| output::part_path(out, c).exists());
+        m.done.retain(|&c| folder::part_path(out, c).exists());
         return Ok(m);
     }
     if out.exists() {
@@ -283,7 +176,7 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
         for e in std::fs::read_dir(out)? {
             names.push(e?.file_name().to_string_lossy().into_owned());
         }
-        let leftover = |n: &String| n == "parts" || n == "study.toml" || output::is_temp(n);
+        let leftover = |n: &String| n == "parts" || n == "study.toml" || folder::is_temp(n);
         let parts_empty = std::fs::read_dir(out.join("parts")).map_or(true, |mut d| d.next().is_none());
         let only_leftovers = !has_run && parts_empty && names.iter().all(leftover);
         let non_empty = !names.is_empty() && !only_leftovers;
@@ -295,7 +188,7 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
             );
         }
         if opts.force || only_leftovers {
-            output::clear(out)?;
+            folder::clear(out)?;
         }
     }
     std::fs::create_dir_all(out.join("parts")).with_context(|| format!("creating {}", out.display()))?;
@@ -323,18 +216,22 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     let ranges: Vec<std::ops::Range<u32>> = todo.iter().map(|&c| manifest.range(c)).collect();
     let bar = progress_bar(todo_instances, opts.progress, "instances");
     let pool = thread_pool(opts.threads)?;
-    let mut info = SimulationInfo::default();
+    let mut info: Option<gpu::RunInfo> = None;
+    // The f32 tables are built once for every chunk of this run.
+    let t_prepare = Instant::now();
+    let prepared = opts.backend.prepare(&study.context)?;
+    let prepare_seconds = t_prepare.elapsed().as_secs_f64();
     let mut sim_seconds = 0.0;
     // A writer thread turns each finished chunk into its part and records it
     // in the manifest while the next chunk simulates (one chunk in flight
     // at most, so memory stays bounded).
-    let (stopped, manifest) = std::thread::scope(|scope| -> anyhow::Result<(bool, output::Manifest)> {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<(u64, Vec<sim::Instance>, Vec<Outcome>)>(1);
+    let (stopped, manifest) = std::thread::scope(|scope| -> anyhow::Result<(bool, folder::Manifest)> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(u64, Vec<Instance>, Vec<Outcome>)>(1);
         let mut manifest = manifest;
-        let writer = scope.spawn(move || -> anyhow::Result<output::Manifest> {
+        let writer = scope.spawn(move || -> anyhow::Result<folder::Manifest> {
             for (c, instances, outcomes) in rx {
                 let mut part = aggregate::runs_frame(study, &instances, &outcomes)?;
-                aggregate::write_part(&mut part, &output::part_path(out, c))?;
+                aggregate::write_part(&mut part, &folder::part_path(out, c))?;
                 manifest.done.push(c);
                 manifest.done.sort_unstable();
                 manifest.save(out)?;
@@ -349,11 +246,11 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
                 break;
             }
             let t = Instant::now();
-            let instances: Vec<sim::Instance> = ranges[i].clone().map(|i| study.instance(i)).collect();
-            match simulate(study, &instances, &opts.backend, &pool, &bar) {
+            let instances: Vec<Instance> = ranges[i].clone().map(|i| study.instance(i)).collect();
+            match simulate(&prepared, &instances, &pool, &bar) {
                 Ok((outcomes, chunk_info)) => {
                     sim_seconds += t.elapsed().as_secs_f64();
-                    if chunk_info.gpu.is_some() {
+                    if chunk_info.is_some() {
                         info = chunk_info;
                     }
                     if tx.send((c, instances, outcomes)).is_err() {
@@ -391,7 +288,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
             note,
         });
     }
-    let parts: Vec<PathBuf> = (0..manifest.chunks).map(|c| output::part_path(out, c)).collect();
+    let parts: Vec<PathBuf> = (0..manifest.chunks).map(|c| folder::part_path(out, c)).collect();
     let (summary_text, tables_seconds) = write_results(study, &parts, out, opts.progress)?;
     let threads = pool.current_num_threads();
     let steps = computed as f64 * study.context.steps as f64;
@@ -402,10 +299,11 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     meta["instances_computed"] = computed.into();
     meta["simulation_seconds"] = sim_seconds.into();
     meta["instance_steps_per_second"] = (if sim_seconds > 0.0 { steps / sim_seconds } else { 0.0 }).into();
-    if let Some((adapter, config, timing)) = &info.gpu {
-        meta["adapter"] = serde_json::to_value(adapter)?;
-        meta["dispatch"] = serde_json::to_value(config)?;
-        meta["gpu_seconds"] = serde_json::to_value(timing)?;
+    meta["prepare_seconds"] = prepare_seconds.into();
+    if let Some(gpu) = &info {
+        meta["adapter"] = serde_json::to_value(&gpu.adapter)?;
+        meta["dispatch"] = serde_json::to_value(&gpu.config)?;
+        meta["gpu_seconds"] = serde_json::to_value(&gpu.timing)?;
     }
     let meta_text = serde_json::to_string_pretty(&meta)? + "\n";
     crate::io::write_atomic(&out.join("run.json"), meta_text.as_bytes())?;
@@ -413,11 +311,11 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
 }
 
 /// What every run.json says: the tool, the study and its chunking.
-fn run_meta(study: &Study, manifest: &output::Manifest, tables_seconds: f64) -> serde_json::Value {
+fn run_meta(study: &Study, manifest: &folder::Manifest, tables_seconds: f64) -> serde_json::Value {
     serde_json::json!({
         "tool": "scara-mc",
         "version": env!("CARGO_PKG_VERSION"),
-        "git_commit": output::GIT_COMMIT,
+        "git_commit": folder::GIT_COMMIT,
         "study": study.name,
         "seed": study.seed,
         "instances": study.instance_count(),
@@ -434,14 +332,14 @@ pub fn write_results(study: &Study, parts: &[PathBuf], out: &Path, progress: boo
     let t = Instant::now();
     // Long for big studies (about 2 s per 10^6 instances on 2 cores): say so.
     let bar = progress_bar(parts.len() as u64, progress && parts.len() > 1, "parts into runs.parquet and the summary");
-    let (summary, diverged) = output::finalize(study, parts, out, &bar)?;
+    let (summary, diverged) = folder::finalize(study, parts, out, &bar)?;
     bar.finish_and_clear();
     if study.trace > 0 {
-        let instances: Vec<sim::Instance> = (0..study.cells.len() as u32)
+        let instances: Vec<Instance> = (0..study.cells.len() as u32)
             .flat_map(|c| (0..study.trace).map(move |r| c * study.replicates + r))
             .map(|i| study.instance(i))
             .collect();
-        let mut traces = crate::traces::trace_frame(study, &instances)?;
+        let mut traces = crate::results::traces::trace_frame(study, &instances)?;
         aggregate::write_parquet(&mut traces, &out.join("traces.parquet"))?;
     }
     let mut text = aggregate::format_summary(study, &summary)?;
@@ -470,8 +368,8 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
             d.display()
         );
     }
-    let manifests: Vec<output::Manifest> =
-        dirs.iter().map(|d| output::Manifest::load(d)).collect::<anyhow::Result<_>>()?;
+    let manifests: Vec<folder::Manifest> =
+        dirs.iter().map(|d| folder::Manifest::load(d)).collect::<anyhow::Result<_>>()?;
     let first = &manifests[0];
     for (d, m) in dirs.iter().zip(&manifests).skip(1) {
         if let Some(why) = first.mismatch(m) {
@@ -481,7 +379,7 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     let mut owner: Vec<Option<usize>> = vec![None; first.chunks as usize];
     for (i, m) in manifests.iter().enumerate() {
         for &c in &m.done {
-            if !output::part_path(&dirs[i], c).exists() {
+            if !folder::part_path(&dirs[i], c).exists() {
                 bail!("{} lists chunk {c} as done but its part is missing; resume that shard", dirs[i].display());
             }
             if let Some(j) = owner[c as usize] {
@@ -516,13 +414,13 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     }
     // The study: from where it was read when the text still matches, else the shard's copy.
     let copy = dirs[0].join("study.toml");
-    let path = if std::fs::read(&first.study_path).is_ok_and(|t| output::sha256(&t) == first.study_sha256) {
+    let path = if std::fs::read(&first.study_path).is_ok_and(|t| folder::sha256(&t) == first.study_sha256) {
         first.study_path.clone()
     } else {
         copy
     };
     let study = Study::load(&path).with_context(|| format!("loading the shards' study from {}", path.display()))?;
-    if output::weights_sha256(&study) != first.weights_sha256 {
+    if folder::weights_sha256(&study) != first.weights_sha256 {
         bail!("the weights {} loads now differ from those the shards ran with (SHA-256); restore them", path.display());
     }
     let study_text = std::fs::read(&path)?;
@@ -530,11 +428,11 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
         if !force {
             bail!("{} is not empty; pass --force to replace what an earlier run wrote there", out.display());
         }
-        output::clear(out)?;
+        folder::clear(out)?;
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let parts: Vec<PathBuf> =
-        (0..first.chunks).map(|c| output::part_path(&dirs[owner[c as usize].expect("checked")], c)).collect();
+        (0..first.chunks).map(|c| folder::part_path(&dirs[owner[c as usize].expect("checked")], c)).collect();
     let (summary_text, tables_seconds) = write_results(&study, &parts, out, progress)?;
     crate::io::write_atomic(&out.join("study.toml"), &study_text)?;
     let mut merged = first.clone();

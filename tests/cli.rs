@@ -1,6 +1,6 @@
 use std::process::Command;
 
-use scara_mc::model::{PlantParams, Vec3};
+use scara_mc::model::plant::{PlantParams, Vec3};
 
 use crate::{repo, scratch};
 

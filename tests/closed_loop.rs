@@ -1,6 +1,7 @@
-use scara_mc::controller::SwitchRule;
-use scara_mc::faults::{FaultKind, first_step_at};
-use scara_mc::sim::{self, Generator, Instance, Outcome, StepRecord};
+use scara_mc::engine::reference::{self as sim, StepRecord};
+use scara_mc::model::controller::SwitchRule;
+use scara_mc::model::faults::{FaultKind, first_step_at};
+use scara_mc::model::instance::{Generator, Instance, Outcome};
 use scara_mc::study::Study;
 
 use crate::repo;
@@ -21,13 +22,13 @@ fn run_traced(study: &Study, inst: &Instance) -> (Outcome, Vec<StepRecord>) {
 fn fault_free_closed_loop_with_the_paper_gains_tracks() {
     let study = paper();
     let case1 = study.instance(0);
-    assert_eq!(case1.fault.kind(), FaultKind::None);
+    assert_eq!(case1.fault.kind, FaultKind::None);
     let (out, rows) = run_traced(&study, &case1);
     assert!(!out.diverged);
     let worst = rows
         .iter()
         .filter(|r| r.t >= 0.5)
-        .map(|r| (r.reference.xyz - scara_mc::trajectory::forward_kinematics(1.0, 1.0, &r.truth.q)).norm())
+        .map(|r| (r.reference.xyz - scara_mc::model::trajectory::forward_kinematics(1.0, 1.0, &r.truth.q)).norm())
         .fold(0.0, f64::max);
     assert!(worst < 0.01, "peak task-space error {worst} m");
     assert!(out.rms_err_pre[3].unwrap() < 3e-3 && out.rms_err_post[3].unwrap() < 3e-3, "{out:?}");
@@ -40,8 +41,8 @@ fn parallel_generator_with_window_one_is_the_series_parallel_one() {
     let mut a = study.instance(2);
     a.noise_sigma = [1e-4; 3];
     let mut b = a;
-    a.generator = Generator::SeriesParallel as u32;
-    b.generator = Generator::Parallel as u32;
+    a.generator = Generator::SeriesParallel;
+    b.generator = Generator::Parallel;
     b.window = 1;
     assert_eq!(run_traced(&study, &a).0, run_traced(&study, &b).0);
     // A longer window changes the residual, hence the outcome differs in general.
@@ -65,7 +66,7 @@ fn a_large_bias_fires_at_its_onset_step_and_switches_that_steps_torque() {
     let study = Study::parse(&text, "bias.toml", &repo().join("studies"), "bias").unwrap();
     let switching = study.instance(2);
     let mut never = switching;
-    never.gains.switching = SwitchRule::Never as u32;
+    never.gains.switching = SwitchRule::Never;
     let k_f = first_step_at(5.0, 0.01);
     let (out, rows_s) = run_traced(&study, &switching);
     assert_eq!(out.alarm_step, Some(k_f));
@@ -87,7 +88,7 @@ fn a_large_bias_fires_at_its_onset_step_and_switches_that_steps_torque() {
 fn a_stuck_sensor_holds_its_last_measurement() {
     let study = paper();
     let mut inst = study.instance(1);
-    inst.fault.kind = FaultKind::Stuck as u32;
+    inst.fault.kind = FaultKind::Stuck;
     inst.fault.joint_mask = 0b100;
     inst.noise_sigma = [1e-4; 3];
     let (_, rows) = run_traced(&study, &inst);
@@ -105,7 +106,7 @@ fn a_stuck_sensor_holds_its_last_measurement() {
 fn losing_the_quill_actuator_diverges_and_nulls_the_post_columns() {
     let study = paper();
     let mut inst = study.instance(1);
-    inst.fault.kind = FaultKind::LossOfEffectiveness as u32;
+    inst.fault.kind = FaultKind::LossOfEffectiveness;
     inst.fault.joint_mask = 0b100;
     inst.fault.magnitude = 1.0;
     let (out, _) = run_traced(&study, &inst);

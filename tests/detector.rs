@@ -1,5 +1,6 @@
-use scara_mc::detector::{Detector, DetectorParams, Rule, expected_run_length};
-use scara_mc::rng::normal;
+use scara_mc::model::detector::{Detector, DetectorParams, Rule};
+use scara_mc::model::rng::normal;
+use scara_mc::results::stats::expected_run_length;
 
 /// P(|Z| > λ) for a standard normal Z, by Simpson's rule on the density.
 fn two_sided_tail(lambda: f64) -> f64 {
@@ -14,16 +15,7 @@ fn two_sided_tail(lambda: f64) -> f64 {
 }
 
 fn params(rule: Rule, h: u32, lambda: f64) -> DetectorParams {
-    DetectorParams {
-        rule: rule as u32,
-        h,
-        arm_step: 1,
-        _pad: 0,
-        lambda,
-        cusum_drift: 0.0,
-        cusum_threshold: 1.0,
-        sigma_r: [1.0; 6],
-    }
+    DetectorParams { rule, h, arm_step: 1, lambda, cusum_drift: 0.0, cusum_threshold: 1.0, sigma_r: [1.0; 6] }
 }
 
 /// Steps to the first alarm when only channel 0 carries i.i.d. N(0, 1).

@@ -5,7 +5,7 @@
 
 use rand::{RngExt, SeedableRng, rngs::StdRng};
 
-use scara_mc::mlp::{ClassifierWeights, PredictorWeights};
+use scara_mc::model::mlp::{ClassifierWeights, PredictorWeights};
 use scara_mc::study::Study;
 
 use crate::{repo, scratch};

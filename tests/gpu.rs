@@ -5,10 +5,10 @@
 
 use std::mem::{offset_of, size_of};
 
-use scara_mc::batch::run_batch32;
-use scara_mc::gpu::{Gpu, SHADER};
-use scara_mc::layout::{Globals32, Params32, State32, StepRow32};
-use scara_mc::sim::Outcome;
+use scara_mc::engine::gpu::{Gpu, SHADER};
+use scara_mc::engine::lanes::run_batch as run_batch32;
+use scara_mc::engine::layout::{Globals32, Params32, State32, StepRow32};
+use scara_mc::model::instance::Outcome;
 use scara_mc::study::Study;
 
 use crate::parity::{MIXED, agreement, worst_column_difference};
@@ -193,7 +193,7 @@ fn aggregates_agree(label: &str, a: &[&Outcome], b: &[&Outcome]) {
         ("isolated", &|o| o.isolation_correct == Some(true)),
     ];
     for (name, f) in rates {
-        let (lo, hi) = scara_mc::aggregate::wilson_interval(count(a, f), n);
+        let (lo, hi) = scara_mc::results::stats::wilson_interval(count(a, f), n);
         let p = count(b, f) / n;
         assert!(lo <= p && p <= hi, "{label}: {name} rate {p} outside [{lo}, {hi}]");
     }
@@ -299,7 +299,8 @@ fn gpu_results_do_not_depend_on_batching() {
 /// The same GPU study twice gives bit-identical output files.
 #[test]
 fn gpu_runs_are_bit_identical() {
-    use scara_mc::runner::{Backend, RunOptions, run_study};
+    use scara_mc::engine::Backend;
+    use scara_mc::runner::{RunOptions, run_study};
     let Some(gpu) = open_gpu() else { return };
     let study = Study::load(&repo().join("studies/paper_variants.toml")).unwrap();
     let backend = Backend::Gpu(std::sync::Arc::new(gpu));

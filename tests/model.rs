@@ -1,6 +1,6 @@
 use nalgebra::Vector3;
 use rand::{RngExt, SeedableRng, rngs::StdRng};
-use scara_mc::model::{JointState, PlantParams, Vec3};
+use scara_mc::model::plant::{JointState, PlantParams, Vec3};
 
 fn random_state(rng: &mut StdRng) -> (Vec3, Vec3) {
     let q = Vector3::new(rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0), rng.random_range(-1.0..1.0));

@@ -1,7 +1,8 @@
 //! The f32 lane-batched engine against the f64 reference (MODEL.md §9).
 
-use scara_mc::batch::run_batch32;
-use scara_mc::sim::{Outcome, run_batch};
+use scara_mc::engine::lanes::run_batch as run_batch32;
+use scara_mc::engine::reference::run_batch;
+use scara_mc::model::instance::Outcome;
 use scara_mc::study::Study;
 
 use crate::repo;
@@ -158,7 +159,7 @@ fn f32_engine_agrees_with_the_f64_reference() {
     let rate = |o: &[Outcome], f: fn(&Outcome) -> bool| o.iter().filter(|x| f(x)).count() as f64;
     let n = reference.len() as f64;
     for f in [|o: &Outcome| o.false_alarm, |o: &Outcome| o.detected] {
-        let (lo, hi) = scara_mc::aggregate::wilson_interval(rate(&reference, f), n);
+        let (lo, hi) = scara_mc::results::stats::wilson_interval(rate(&reference, f), n);
         let p = rate(&fast, f) / n;
         assert!(lo <= p && p <= hi, "{p} outside [{lo}, {hi}]");
     }
@@ -212,14 +213,15 @@ fn f32_engine_agrees_in_the_quiet_regime() {
 /// study the two engines agree on every alarm and to 1e-3 on every error.
 #[test]
 fn a_study_runs_end_to_end_on_the_f32_engine() {
-    use scara_mc::runner::{Backend, Engine, RunOptions, run_study};
+    use scara_mc::engine::{Backend, Engine};
+    use scara_mc::runner::{RunOptions, run_study};
     let study = Study::load(&repo().join("studies/paper_variants.toml")).unwrap();
     let dir = crate::scratch("f32_run");
     let opts = RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), dir.clone()) };
     run_study(&study, &opts).unwrap();
     let meta = std::fs::read_to_string(dir.join("run.json")).unwrap();
     assert!(meta.contains("\"backend\": \"cpu-f32\""), "{meta}");
-    let runs = scara_mc::aggregate::read_parquet(&dir.join("runs.parquet")).unwrap();
+    let runs = scara_mc::results::aggregate::read_parquet(&dir.join("runs.parquet")).unwrap();
     assert_eq!(runs.height(), study.instance_count());
     let instances = study.instances();
     let a = run_batch(&instances, &study.context, &|_| {});

@@ -6,7 +6,8 @@
 
 use std::collections::BTreeMap;
 
-use scara_mc::runner::{Backend, Engine, RunOptions, run_study};
+use scara_mc::engine::{Backend, Engine};
+use scara_mc::runner::{RunOptions, run_study};
 use scara_mc::study::Study;
 
 /// A small h_tradeoff: series-parallel, two noise levels, fixed bias
@@ -38,7 +39,7 @@ detector.lambda = [6.0, 8.0]
 "#;
 
 fn column(df: &polars::prelude::DataFrame, name: &str) -> Vec<Option<f64>> {
-    scara_mc::aggregate::f64_column(df, name).unwrap()
+    scara_mc::results::aggregate::f64_column(df, name).unwrap()
 }
 
 #[test]
@@ -49,7 +50,7 @@ fn study_output_obeys_the_detector_sanity_properties() {
     let out = dir.join("out");
     let opts = RunOptions { threads: 0, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out.clone()) };
     run_study(&study, &opts).unwrap();
-    let runs = scara_mc::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
+    let runs = scara_mc::results::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
     let (sigma, h, lambda, mag) =
         (column(&runs, "noise.sigma"), column(&runs, "h"), column(&runs, "lambda"), column(&runs, "fault_magnitude"));
     let (fa, det, delay, exposure) = (
@@ -161,7 +162,7 @@ fn study_output_obeys_the_detector_sanity_properties() {
     assert!(fa_seen >= 4 && delay_pairs >= 4 && responsive >= 2);
     // The power table: at σ = 1e-6, h = 1, λ = 6 a 1e-2 rad bias is seen on
     // its onset step (its velocity spike, 1 rad/s, is far above λσ̂_r).
-    let table = scara_mc::aggregate::power_table(&runs).unwrap().unwrap();
+    let table = scara_mc::results::aggregate::power_table(&runs).unwrap().unwrap();
     let (ts, th, tl, tm, tp) = (
         column(&table, "noise.sigma"),
         column(&table, "h"),
@@ -176,7 +177,7 @@ fn study_output_obeys_the_detector_sanity_properties() {
     assert!(tp[row].unwrap() >= 0.9 && delay_mean[row].unwrap() <= 0.011, "{:?} {:?}", tp[row], delay_mean[row]);
     // The same output draws the operating characteristic and power curves,
     // one set per noise level.
-    let names: Vec<String> = scara_mc::plots::figures(&out).unwrap().into_iter().map(|f| f.name).collect();
+    let names: Vec<String> = scara_mc::results::plots::figures(&out).unwrap().into_iter().map(|f| f.name).collect();
     for want in ["operating_characteristic_0", "operating_characteristic_1", "power_0", "power_1"] {
         assert!(names.iter().any(|n| n == want), "{names:?}");
     }

@@ -10,7 +10,7 @@ use scara_mc::study::Study;
 use crate::repo;
 
 fn column(df: &polars::prelude::DataFrame, name: &str) -> Vec<f64> {
-    scara_mc::aggregate::f64_column(df, name).unwrap().into_iter().map(|v| v.unwrap_or(f64::NAN)).collect()
+    scara_mc::results::aggregate::f64_column(df, name).unwrap().into_iter().map(|v| v.unwrap_or(f64::NAN)).collect()
 }
 
 /// Runs studies/paper.toml (every case traced) into a fresh folder.
@@ -26,7 +26,7 @@ fn paper_output(name: &str) -> std::path::PathBuf {
 #[test]
 fn traces_hold_the_paper_cases_step_by_step() {
     let dir = paper_output("report_traces");
-    let t = scara_mc::aggregate::read_parquet(&dir.join("traces.parquet")).unwrap();
+    let t = scara_mc::results::aggregate::read_parquet(&dir.join("traces.parquet")).unwrap();
     assert_eq!(t.height(), 3 * 1000, "three cases × 1,000 steps");
     let (index, k) = (column(&t, "index"), column(&t, "k"));
     let (q1, qm1, q2, qm2) = (column(&t, "q_q1"), column(&t, "q_meas_q1"), column(&t, "q_q2"), column(&t, "q_meas_q2"));
@@ -48,7 +48,7 @@ fn traces_hold_the_paper_cases_step_by_step() {
 #[test]
 fn plot_and_report_write_every_figure() {
     let dir = paper_output("report_figures");
-    let mut files = scara_mc::plots::plot_dir(&dir).unwrap();
+    let mut files = scara_mc::results::plots::plot_dir(&dir).unwrap();
     // The power table (the study has faults), then four figures per traced
     // case, each as SVG and PNG.
     assert_eq!(files.remove(0), dir.join("power.csv"));
@@ -62,7 +62,7 @@ fn plot_and_report_write_every_figure() {
             assert!(text.contains("<svg") && text.contains("Case"), "{}", f.display());
         }
     }
-    let report = scara_mc::report::write_report(&dir).unwrap();
+    let report = scara_mc::results::report::write_report(&dir).unwrap();
     let html = std::fs::read_to_string(&report).unwrap();
     assert_eq!(html.matches("<figure").count(), 12);
     assert_eq!(html.matches("<svg").count(), 12);

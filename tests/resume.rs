@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use scara_mc::runner::{Backend, Engine, Interrupted, RunOptions, run_study};
+use scara_mc::engine::{Backend, Engine};
+use scara_mc::runner::{Interrupted, RunOptions, run_study};
 use scara_mc::study::Study;
 
 use crate::parity::MIXED;
@@ -39,7 +40,7 @@ fn a_resumed_run_writes_the_same_bytes_as_an_uninterrupted_one() {
     let study = Study::load(&study_file(&dir, 2)).unwrap();
     let whole = dir.join("whole");
     run_study(&study, &opts(&whole, 10)).unwrap();
-    let manifest = scara_mc::output::Manifest::load(&whole).unwrap();
+    let manifest = scara_mc::results::folder::Manifest::load(&whole).unwrap();
     assert_eq!(manifest.chunks, study.instance_count().div_ceil(10) as u64);
 
     let cut = dir.join("cut");
@@ -48,10 +49,11 @@ fn a_resumed_run_writes_the_same_bytes_as_an_uninterrupted_one() {
     assert_eq!(stop.done, 3);
     assert!(err.to_string().contains("--resume"));
     assert!(!cut.join("runs.parquet").exists(), "no final files before every chunk is done");
-    assert_eq!(scara_mc::output::Manifest::load(&cut).unwrap().done, vec![0, 1, 2]);
+    assert_eq!(scara_mc::results::folder::Manifest::load(&cut).unwrap().done, vec![0, 1, 2]);
     // A part from a chunk the manifest does not list (killed between the two
     // writes) is simply recomputed.
-    std::fs::copy(scara_mc::output::part_path(&whole, 5), scara_mc::output::part_path(&cut, 5)).unwrap();
+    std::fs::copy(scara_mc::results::folder::part_path(&whole, 5), scara_mc::results::folder::part_path(&cut, 5))
+        .unwrap();
     let report = run_study(&study, &RunOptions { resume: true, ..opts(&cut, 10) }).unwrap();
     assert_eq!(report.instances, study.instance_count() - 30, "only the missing chunks are computed");
     assert_same_results(&whole, &cut);
@@ -106,7 +108,7 @@ fn interrupt(study: &Path, out: &Path, signal: i32, chunks: usize) -> (Option<i3
     let child = cli_run(study, out).stderr(Stdio::piped()).spawn().unwrap();
     let start = Instant::now();
     loop {
-        let done = scara_mc::output::Manifest::load(out).map(|m| m.done.len()).unwrap_or(0);
+        let done = scara_mc::results::folder::Manifest::load(out).map(|m| m.done.len()).unwrap_or(0);
         if done >= chunks {
             break;
         }
@@ -130,7 +132,7 @@ fn sigint_sigterm_and_kill_lose_nothing() {
     for (name, signal) in [("int", libc::SIGINT), ("term", libc::SIGTERM), ("kill", libc::SIGKILL)] {
         let out = dir.join(name);
         let (code, stderr) = interrupt(&study, &out, signal, 2);
-        let m = scara_mc::output::Manifest::load(&out).unwrap();
+        let m = scara_mc::results::folder::Manifest::load(&out).unwrap();
         assert!(
             m.done.len() >= 2 && (m.done.len() as u64) < m.chunks,
             "{name}: {} of {} chunks",
@@ -195,7 +197,7 @@ fn shards_merge_into_the_files_of_one_run() {
     let agg = slurm_array(&path, &out, 4, None);
     assert!(agg.status.success(), "{}", String::from_utf8_lossy(&agg.stderr));
     assert_same_results(&whole, &out.join("all"));
-    let m = scara_mc::output::Manifest::load(&out.join("shard-3")).unwrap();
+    let m = scara_mc::results::folder::Manifest::load(&out.join("shard-3")).unwrap();
     assert_eq!(m.shard, (3, 4));
     assert!(m.done.iter().all(|c| c % 4 == 2));
 
@@ -229,7 +231,7 @@ fn shards_merge_into_the_files_of_one_run() {
         .unwrap();
     let msg = String::from_utf8_lossy(&into.stderr);
     assert!(!into.status.success() && msg.contains("is (inside) the shard folder"), "{msg}");
-    assert!(scara_mc::output::Manifest::load(&out.join("shard-1")).is_ok(), "the shard survives");
+    assert!(scara_mc::results::folder::Manifest::load(&out.join("shard-1")).is_ok(), "the shard survives");
 }
 
 /// Chunks smaller than a cell (parts wholly inside one cell, cells across
@@ -244,10 +246,10 @@ fn the_streamed_summary_equals_the_whole_one() {
     std::fs::create_dir_all(out.join("parts")).unwrap();
     std::fs::write(out.join("study.toml"), "left by a killed run").unwrap();
     run_study(&study, &opts(&out, 5)).unwrap();
-    let runs = scara_mc::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
+    let runs = scara_mc::results::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
     assert_eq!(runs.height(), study.instance_count());
-    let whole = scara_mc::aggregate::summary_frame(&study, &runs).unwrap();
-    let streamed = scara_mc::aggregate::read_parquet(&out.join("summary.parquet")).unwrap();
+    let whole = scara_mc::results::aggregate::summary_frame(&study, &runs).unwrap();
+    let streamed = scara_mc::results::aggregate::read_parquet(&out.join("summary.parquet")).unwrap();
     assert_eq!(whole.shape(), streamed.shape());
     for c in whole.columns() {
         let name = c.name().as_str();

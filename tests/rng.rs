@@ -1,4 +1,4 @@
-use scara_mc::rng::{normal, philox4x32_10};
+use scara_mc::model::rng::{normal, philox4x32_10};
 
 /// Known-answer vectors of Random123 (kat_vectors, philox4x32 10).
 #[test]

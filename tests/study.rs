@@ -1,4 +1,4 @@
-use scara_mc::sim;
+use scara_mc::engine::reference as sim;
 use scara_mc::study::Study;
 
 use crate::{repo, scratch};
@@ -43,13 +43,13 @@ fn a_sweep_crosses_every_value_and_draws_stay_in_their_ranges() {
     let mut joints_seen = [0; 3];
     for i in &instances {
         assert!((0.0..=0.05).contains(&i.plant.payload));
-        if i.fault.kind() != scara_mc::faults::FaultKind::None {
+        if i.fault.kind != scara_mc::model::faults::FaultKind::None {
             assert!((1e-4..=1e-2).contains(&i.fault.magnitude));
             assert_eq!(i.fault.joint_mask.count_ones(), 1);
             joints_seen[i.fault.joint_mask.trailing_zeros() as usize] += 1;
         }
         assert!((2.0..=8.0).contains(&i.fault.onset));
-        assert_eq!(i.fault.onset_step, scara_mc::faults::first_step_at(i.fault.onset, 0.01));
+        assert_eq!(i.fault.onset_step, scara_mc::model::faults::first_step_at(i.fault.onset, 0.01));
     }
     assert!(joints_seen.iter().all(|&n| n > 30), "one_of picks every joint: {joints_seen:?}");
     let hs: Vec<u32> = study.cells.iter().map(|c| study.instance(c_index(&study, c)).detector.h).collect();

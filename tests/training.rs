@@ -1,4 +1,4 @@
-use scara_mc::training;
+use scara_mc::train;
 
 use crate::repo;
 
@@ -6,8 +6,8 @@ use crate::repo;
 /// weights byte for byte.
 #[test]
 fn retraining_with_the_same_seed_reproduces_the_shipped_weights() {
-    let file = training::load_training_file(&repo().join("studies/training.toml")).unwrap();
-    let trained = training::train(&file).unwrap();
+    let file = train::load_training_file(&repo().join("studies/training.toml")).unwrap();
+    let trained = train::train(&file).unwrap();
     let text = |v: &dyn erased::Ser| v.json();
     for (name, json) in [
         ("paper_absolute", text(&trained.absolute)),
@@ -40,14 +40,14 @@ mod erased {
 /// generator's spread grows with its window.
 #[test]
 fn calibrated_residual_spread_matches_the_stored_one() {
-    use scara_mc::sim::Generator;
-    let w: scara_mc::mlp::PredictorWeights = serde_json::from_str(scara_mc::study::BUILTIN_INCREMENT).unwrap();
-    let sp = training::calibrate_sigma_r(&w, Generator::SeriesParallel, 1).unwrap();
+    use scara_mc::model::instance::Generator;
+    let w: scara_mc::model::mlp::PredictorWeights = serde_json::from_str(scara_mc::study::BUILTIN_INCREMENT).unwrap();
+    let sp = train::calibrate_sigma_r(&w, Generator::SeriesParallel, 1).unwrap();
     for c in 0..6 {
         assert!((sp[c] / w.sigma_r[c] - 1.0).abs() < 1e-12, "channel {c}: {} vs {}", sp[c], w.sigma_r[c]);
     }
-    let w1 = training::calibrate_sigma_r(&w, Generator::Parallel, 1).unwrap();
+    let w1 = train::calibrate_sigma_r(&w, Generator::Parallel, 1).unwrap();
     assert_eq!(w1, sp, "a window of one re-anchors every step");
-    let w50 = training::calibrate_sigma_r(&w, Generator::Parallel, 50).unwrap();
+    let w50 = train::calibrate_sigma_r(&w, Generator::Parallel, 50).unwrap();
     assert!((0..3).all(|c| w50[c] > 2.0 * sp[c]), "{w50:?} vs {sp:?}");
 }

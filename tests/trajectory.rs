@@ -1,5 +1,5 @@
-use scara_mc::model::Vec3;
-use scara_mc::trajectory::{Reference, Sphere, forward_kinematics, inverse_kinematics};
+use scara_mc::model::plant::Vec3;
+use scara_mc::model::trajectory::{Reference, Sphere, forward_kinematics, inverse_kinematics};
 
 const TS: f64 = 0.01;
 

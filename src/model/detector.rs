@@ -1,15 +1,14 @@
 //! Decision rules on the residual (MODEL.md §7): threshold with h consecutive
 //! steps, the classifier with h consecutive steps, and CUSUM.
 
-use bytemuck::{Pod, Zeroable};
 use serde::{Deserialize, Serialize};
 
 use crate::Real;
-use crate::mlp::ClassifierWeights;
+use crate::model::mlp::ClassifierWeights;
 
+/// A decision rule. The discriminants are the shader's tags (held by a test).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-#[repr(u32)]
 pub enum Rule {
     /// |r_j| > λ σ̂_r,j for h consecutive steps on one channel.
     Threshold = 0,
@@ -19,27 +18,14 @@ pub enum Rule {
     Cusum = 2,
 }
 
-impl Rule {
-    pub fn from_u32(v: u32) -> Rule {
-        match v {
-            1 => Rule::Classifier,
-            2 => Rule::Cusum,
-            _ => Rule::Threshold,
-        }
-    }
-}
-
 /// One detector setting.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DetectorParams {
-    /// [`Rule`] as u32.
-    pub rule: u32,
+    pub rule: Rule,
     /// h, consecutive steps (threshold and classifier).
     pub h: u32,
     /// The first armed step, k_arm = first k with k t_s ≥ t_arm.
     pub arm_step: u32,
-    pub _pad: u32,
     /// λ, in units of σ̂_r.
     pub lambda: Real,
     /// ν, CUSUM drift per step, in units of σ̂_r.
@@ -48,6 +34,22 @@ pub struct DetectorParams {
     pub cusum_threshold: Real,
     /// σ̂_r per channel (q1, q2, q3, q̇1, q̇2, q̇3).
     pub sigma_r: [Real; 6],
+}
+
+impl Default for DetectorParams {
+    /// The threshold rule with the paper's h = 3, λ = 5, armed from 0.5 s
+    /// (step 50), CUSUM ν = 1, H = 20, and unit spreads.
+    fn default() -> Self {
+        DetectorParams {
+            rule: Rule::Threshold,
+            h: 3,
+            arm_step: 50,
+            lambda: 5.0,
+            cusum_drift: 1.0,
+            cusum_threshold: 20.0,
+            sigma_r: [1.0; 6],
+        }
+    }
 }
 
 /// An alarm: the step and the joint it names (1-based).
@@ -80,7 +82,7 @@ impl Detector {
     /// What the rule accumulates per channel: run lengths (threshold; the
     /// classifier's per class in 1..=3) or CUSUM sums.
     pub fn state(&self) -> [Real; 6] {
-        match Rule::from_u32(self.params.rule) {
+        match self.params.rule {
             Rule::Cusum => self.cusum,
             _ => self.counts.map(Real::from),
         }
@@ -97,7 +99,7 @@ impl Detector {
         for j in 0..6 {
             z[j] = r[j] / p.sigma_r[j];
         }
-        let fired: Option<u32> = match Rule::from_u32(p.rule) {
+        let fired: Option<u32> = match p.rule {
             Rule::Threshold => {
                 let mut fired = None;
                 for j in 0..6 {
@@ -133,12 +135,4 @@ impl Detector {
         self.alarm = fired.map(|joint| Alarm { step: k, joint });
         self.alarm
     }
-}
-
-/// The analytic expected number of i.i.d. samples up to and including the
-/// first run of h consecutive exceedances, each with probability p:
-/// (1 − p^h) / ((1 − p) p^h).
-pub fn expected_run_length(p: Real, h: u32) -> Real {
-    let ph = p.powi(h as i32);
-    (1.0 - ph) / ((1.0 - p) * ph)
 }

@@ -6,8 +6,9 @@ use std::path::Path;
 use polars::prelude::*;
 
 use crate::Real;
-use crate::faults::FaultKind;
-use crate::sim::{ErrCols, Instance, Outcome};
+use crate::model::faults::FaultKind;
+use crate::model::instance::{ErrCols, Instance, Outcome};
+use crate::results::stats::{magnitude_bins, wilson_interval};
 use crate::study::{Study, value_label};
 
 const JOINTS4: [&str; 4] = ["q1", "q2", "q3", "xyz"];
@@ -65,17 +66,17 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
     push(Column::new("lambda".into(), inst.iter().map(|i| i.detector.lambda).collect::<Vec<f64>>()));
     push(Column::new(
         "fault_type".into(),
-        inst.iter().map(|i| i.fault.kind().name().to_string()).collect::<Vec<String>>(),
+        inst.iter().map(|i| i.fault.kind.name().to_string()).collect::<Vec<String>>(),
     ));
     push(Column::new(
         "fault_joints".into(),
         inst.iter()
-            .map(|i| (i.fault.kind() != FaultKind::None).then(|| joints_label(i.fault.joint_mask)))
+            .map(|i| (i.fault.kind != FaultKind::None).then(|| joints_label(i.fault.joint_mask)))
             .collect::<Vec<Option<String>>>(),
     ));
     push(Column::new(
         "fault_magnitude".into(),
-        inst.iter().map(|i| (i.fault.kind() != FaultKind::None).then_some(i.fault.magnitude)).collect::<Vec<_>>(),
+        inst.iter().map(|i| (i.fault.kind != FaultKind::None).then_some(i.fault.magnitude)).collect::<Vec<_>>(),
     ));
     push(Column::new("fault_onset".into(), inst.iter().map(|i| i.fault.onset).collect::<Vec<f64>>()));
     push(Column::new("payload".into(), inst.iter().map(|i| i.plant.payload).collect::<Vec<f64>>()));
@@ -114,19 +115,6 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
     push(Column::new("diverged_step".into(), o.iter().map(|r| r.diverged_step).collect::<Vec<_>>()));
     push(Column::new("fault_free_exposure".into(), o.iter().map(|r| r.fault_free_exposure).collect::<Vec<f64>>()));
     DataFrame::new(n, cols)
-}
-
-/// The 95 % Wilson score interval for x successes in n trials.
-pub fn wilson_interval(x: f64, n: f64) -> (f64, f64) {
-    if n <= 0.0 {
-        return (f64::NAN, f64::NAN);
-    }
-    let z = 1.959_963_984_540_054;
-    let p = x / n;
-    let z2n = z * z / n;
-    let centre = (p + z2n / 2.0) / (1.0 + z2n);
-    let half = z * (p * (1.0 - p) / n + z2n / (4.0 * n)).sqrt() / (1.0 + z2n);
-    ((centre - half).max(0.0), (centre + half).min(1.0))
 }
 
 /// A numeric column as f64, nulls kept.
@@ -305,22 +293,6 @@ pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<Stri
         out.push('\n');
     }
     Ok(out)
-}
-
-/// Groups of magnitudes: the distinct values when few, else 8 log bins.
-/// Returns (representative magnitude, bin index) per row.
-pub fn magnitude_bins(mags: &[f64]) -> (Vec<f64>, Vec<usize>) {
-    let d = crate::plots::sorted_distinct(mags.iter().copied());
-    if d.len() <= 12 {
-        let idx = mags.iter().map(|m| d.iter().position(|x| x == m).unwrap_or(0)).collect();
-        return (d, idx);
-    }
-    let (lo, hi) = (d[0].max(1e-300).log10(), d[d.len() - 1].max(1e-300).log10());
-    let n = 8;
-    let width = ((hi - lo) / n as f64).max(1e-12);
-    let idx: Vec<usize> = mags.iter().map(|m| (((m.max(1e-300).log10() - lo) / width) as usize).min(n - 1)).collect();
-    let centres = (0..n).map(|b| 10f64.powf(lo + (b as f64 + 0.5) * width)).collect();
-    (centres, idx)
 }
 
 /// Detection by fault magnitude: one row per (swept fields, fault type,

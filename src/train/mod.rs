@@ -7,14 +7,15 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::Real;
-use crate::controller::{Gains, SwitchRule};
-use crate::detector::DetectorParams;
-use crate::faults::{FaultKind, FaultParams, first_step_at};
-use crate::mlp::{self, ClassifierWeights, Loss, Mlp, PredictorWeights, Target, TrainSettings};
-use crate::model::PlantParams;
-use crate::sim::{self, Context, Generator, Instance, NO_CLASSIFIER};
-use crate::study::CONTROL_PERIOD;
-use crate::trajectory::{Reference, Sphere};
+use crate::engine::reference as sim;
+use crate::model::CONTROL_PERIOD;
+use crate::model::controller::{Gains, SwitchRule};
+use crate::model::detector::DetectorParams;
+use crate::model::faults::{FaultKind, FaultParams, first_step_at};
+use crate::model::instance::{Context, Generator, Instance};
+use crate::model::mlp::{self, ClassifierWeights, Loss, Mlp, PredictorWeights, Target, TrainSettings};
+use crate::model::plant::PlantParams;
+use crate::model::trajectory::{Reference, Sphere};
 
 /// `studies/training.toml`.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -106,30 +107,22 @@ fn closed_loop_run(
         classifiers: vec![],
     };
     let inst = Instance {
-        plant: PlantParams::default(),
-        gains: Gains { switching: SwitchRule::Never as u32, ..Gains::default() },
+        gains: Gains { switching: SwitchRule::Never, ..Gains::default() },
         fault,
+        // Never armed: the runs feed training, not detection.
         detector: DetectorParams {
-            rule: 0,
             h: u32::MAX,
             arm_step: u32::MAX,
-            _pad: 0,
             lambda: 1.0,
             cusum_drift: 0.0,
             cusum_threshold: 1.0,
             sigma_r: predictor.sigma_r,
+            ..DetectorParams::default()
         },
-        noise_sigma: [0.0; 3],
         index,
-        cell: 0,
-        replicate: 0,
-        trajectory: 0,
-        predictor: 0,
-        classifier: NO_CLASSIFIER,
-        generator: generator as u32,
+        generator,
         window,
-        start_at_rest: 0,
-        _pad: 0,
+        ..Instance::default()
     };
     let mut rows = Vec::with_capacity(reference.rows.len());
     sim::simulate(&inst, &ctx, Some(&mut |r: &sim::StepRecord| rows.push(*r)));
@@ -137,14 +130,7 @@ fn closed_loop_run(
 }
 
 fn no_fault(onset: Real) -> FaultParams {
-    FaultParams {
-        kind: FaultKind::None as u32,
-        joint_mask: 0,
-        onset_step: first_step_at(onset, CONTROL_PERIOD),
-        _pad: 0,
-        magnitude: 0.0,
-        onset,
-    }
+    FaultParams::none(onset, first_step_at(onset, CONTROL_PERIOD))
 }
 
 fn measured(r: &sim::StepRecord) -> [Real; 6] {
@@ -250,7 +236,7 @@ fn classifier_samples(
     for (kind, mags) in kinds {
         for j in 0..3 {
             for &m in mags {
-                faults.push(FaultParams { kind: kind as u32, joint_mask: 1 << j, magnitude: m, ..no_fault(c.onset) });
+                faults.push(FaultParams { kind, joint_mask: 1 << j, magnitude: m, ..no_fault(c.onset) });
             }
         }
     }
@@ -260,7 +246,7 @@ fn classifier_samples(
         for f in &faults {
             let run = closed_loop_run(r, cfg, predictor, *f, index, Generator::SeriesParallel, 1);
             index += 1;
-            let label = if f.kind() == FaultKind::None { 0.0 } else { (f.joint_mask.trailing_zeros() + 1) as Real };
+            let label = if f.kind == FaultKind::None { 0.0 } else { (f.joint_mask.trailing_zeros() + 1) as Real };
             for rec in run.iter().filter(|rec| rec.k >= arm) {
                 let Some(res) = rec.residual else { continue };
                 xs.push((0..6).map(|ch| res[ch] / predictor.sigma_r[ch]).collect());

@@ -16,7 +16,7 @@ use polars::prelude::*;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::aggregate;
+use crate::results::aggregate;
 use crate::study::Study;
 
 pub const MANIFEST: &str = "manifest.json";

@@ -14,12 +14,10 @@ use std::time::Instant;
 use bytemuck::Zeroable;
 use wgpu::util::DeviceExt;
 
-use crate::Real;
-use crate::batch::{Mlp32, Track32};
-use crate::detector::Alarm;
-use crate::layout::{Globals32, NO_STEP, Params32, State32, StepRow32};
-use crate::mlp::Target;
-use crate::sim::{Accumulated, Context, Instance, NO_CLASSIFIER, Outcome, Window, finish};
+use super::groups_by_nets;
+use super::layout::{Globals32, Params32, State32};
+use super::tables::Tables32;
+use crate::model::instance::{Context, Instance, Outcome};
 
 /// The shader source, compiled into the binary.
 pub const SHADER: &str = include_str!("../../shaders/simulate.wgsl");
@@ -151,6 +149,15 @@ pub struct GpuRun {
     pub timing: Timing,
 }
 
+/// What a run records of the GPU: the adapter, the dispatch configuration
+/// and the time split.
+#[derive(Clone, Debug)]
+pub struct RunInfo {
+    pub adapter: AdapterSummary,
+    pub config: DispatchConfig,
+    pub timing: Timing,
+}
+
 impl Gpu {
     /// Opens the first adapter whose name contains `name` (any case), or
     /// the best adapter when `name` is `None`.
@@ -218,12 +225,25 @@ impl Gpu {
         by_binding.min(by_grid).min(1 << 22) as usize
     }
 
-    /// Simulates `instances` and returns their outcomes in order.
-    /// `progress` gets a count of instances' worth of finished work after
-    /// every dispatch; the counts add up to `instances.len()`.
+    /// Simulates `instances` and returns their outcomes in order (builds
+    /// the study's f32 tables first; a run of many chunks prepares them once
+    /// through [`super::Backend::prepare`]).
     pub fn run(&self, instances: &[Instance], ctx: &Context, progress: &dyn Fn(usize)) -> Result<GpuRun, GpuError> {
+        let tables = Tables32::new(ctx);
+        check_shapes(&tables)?;
+        self.run_with(instances, &tables, progress)
+    }
+
+    /// Simulates `instances` on the study's f32 `tables`. `progress` gets a
+    /// count of instances' worth of finished work after every dispatch; the
+    /// counts add up to `instances.len()`.
+    pub fn run_with(
+        &self,
+        instances: &[Instance],
+        tables: &Tables32,
+        progress: &dyn Fn(usize),
+    ) -> Result<GpuRun, GpuError> {
         let start = Instant::now();
-        let tables = Tables::new(ctx)?;
         let (step_rows, fine) = (
             self.storage("step rows", bytemuck::cast_slice(&tables.step_rows)),
             self.storage("stages", bytemuck::cast_slice(&tables.fine)),
@@ -235,9 +255,9 @@ impl Gpu {
         // Steps per dispatch, adapted to the measured speed (results do not depend on it).
         let mut chunk_steps = 8u32;
 
-        for (key, members) in groups(instances, self.batch_limit.clamp(1, self.max_batch())) {
-            let words = tables.weights(key)?;
-            let pipeline = &self.pipeline(&tables, key)?;
+        for (key, members) in groups_by_nets(instances, self.batch_limit.clamp(1, self.max_batch())) {
+            let words = weights(tables, key);
+            let pipeline = &self.pipeline(tables, key)?;
             let t0 = Instant::now();
             let params: Vec<Params32> = members.iter().map(|&i| Params32::from_instance(&instances[i])).collect();
             let params_buf = self.storage("params", bytemuck::cast_slice(&params));
@@ -267,14 +287,14 @@ impl Gpu {
             let groups_x = (members.len() as u32).div_ceil(WORKGROUP);
             let mut done = 0u32;
             let mut reported = 0usize;
-            while done < ctx.steps {
-                let n = chunk_steps.min(ctx.steps - done);
+            while done < tables.steps {
+                let n = chunk_steps.min(tables.steps - done);
                 let globals = Globals32 {
-                    seed_lo: ctx.seed as u32,
-                    seed_hi: (ctx.seed >> 32) as u32,
-                    ts: ctx.ts as f32,
-                    steps: ctx.steps,
-                    substeps: ctx.substeps,
+                    seed_lo: tables.seed as u32,
+                    seed_hi: (tables.seed >> 32) as u32,
+                    ts: tables.ts,
+                    steps: tables.steps,
+                    substeps: tables.substeps,
                     fine_rows: tables.fine_rows,
                     count: members.len() as u32,
                     step_begin: done,
@@ -294,20 +314,20 @@ impl Gpu {
                 config.min_steps_per_dispatch = config.min_steps_per_dispatch.min(n);
                 config.max_steps_per_dispatch = config.max_steps_per_dispatch.max(n);
                 done += n;
-                let now = members.len() * done as usize / ctx.steps as usize;
+                let now = members.len() * done as usize / tables.steps as usize;
                 progress(now - reported);
                 reported = now;
                 // Aim the next dispatch at `dispatch_seconds`, growing at most 4× at a time.
                 let per_step = wall / n as f64;
                 let want = (self.dispatch_seconds / per_step.max(1e-9)).clamp(1.0, 4.0 * n as f64);
-                chunk_steps = (want as u32).clamp(1, ctx.steps);
+                chunk_steps = (want as u32).clamp(1, tables.steps);
             }
             timing.compute += t1.elapsed().as_secs_f64();
 
             let t2 = Instant::now();
             let back = self.read_states(&states, state_bytes)?;
             for (&i, s) in members.iter().zip(&back) {
-                slots[i] = Some(finish(&instances[i], ctx.steps, ctx.ts, &accumulated(s)));
+                slots[i] = Some(tables.outcome(&instances[i], s, tables.ts64));
             }
             timing.readback += t2.elapsed().as_secs_f64();
             config.batches += 1;
@@ -341,9 +361,9 @@ impl Gpu {
     }
 
     /// The pipeline for a (predictor, classifier) pair, compiled once per shape.
-    fn pipeline(&self, tables: &Tables, key: (u32, u32)) -> Result<wgpu::ComputePipeline, GpuError> {
-        let (pred, increment) = &tables.predictors[key.0 as usize];
-        let cls_hidden = if key.1 == NO_CLASSIFIER { 1 } else { tables.classifiers[key.1 as usize].hidden };
+    fn pipeline(&self, tables: &Tables32, key: (u32, Option<u32>)) -> Result<wgpu::ComputePipeline, GpuError> {
+        let (pred, increment) = (&tables.predictors[key.0 as usize].mlp, &tables.predictors[key.0 as usize].increment);
+        let cls_hidden = key.1.map_or(1, |c| tables.classifiers[c as usize].hidden);
         let shape = [pred.inputs as u32, pred.hidden as u32, pred.outputs as u32, *increment as u32, cls_hidden as u32];
         let mut cache = self.pipelines.lock().expect("pipeline cache lock");
         if let Some(p) = cache.get(&shape) {
@@ -462,116 +482,30 @@ fn entry(binding: u32, buffer: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
     wgpu::BindGroupEntry { binding, resource: buffer.as_entire_binding() }
 }
 
-/// Instance indices grouped by (predictor, classifier), in instance order
-/// within a group, cut into batches of at most `max` instances.
-fn groups(instances: &[Instance], max: usize) -> Vec<((u32, u32), Vec<usize>)> {
-    let mut by_key: Vec<((u32, u32), Vec<usize>)> = Vec::new();
-    for (i, inst) in instances.iter().enumerate() {
-        let key = (inst.predictor, inst.classifier);
-        match by_key.iter_mut().find(|(k, _)| *k == key) {
-            Some((_, v)) => v.push(i),
-            None => by_key.push((key, vec![i])),
+/// The GPU path's fixed net shapes: 9 → 6 predictors, 6 → 4 classifiers.
+pub fn check_shapes(tables: &Tables32) -> Result<(), GpuError> {
+    for m in tables.predictors.iter().map(|p| &p.mlp) {
+        if m.inputs != 9 || m.outputs != 6 {
+            return Err(GpuError::Shape(format!("a predictor with {} inputs and {} outputs", m.inputs, m.outputs)));
         }
     }
-    by_key
-        .into_iter()
-        .flat_map(|(key, members)| members.chunks(max.max(1)).map(|c| (key, c.to_vec())).collect::<Vec<_>>())
-        .collect()
-}
-
-/// The study's tables in the shader's f32 layout.
-struct Tables {
-    step_rows: Vec<StepRow32>,
-    fine: Vec<f32>,
-    fine_rows: u32,
-    predictors: Vec<(Mlp32, bool)>,
-    classifiers: Vec<Mlp32>,
-}
-
-impl Tables {
-    fn new(ctx: &Context) -> Result<Tables, GpuError> {
-        let mut step_rows = Vec::new();
-        let mut fine = Vec::new();
-        let fine_rows = ctx.steps * 2 * ctx.substeps + 1;
-        for r in &ctx.references {
-            assert_eq!(r.rows.len(), ctx.steps as usize, "a reference has one row per control step");
-            let t = Track32::new(r, ctx.substeps);
-            for k in 0..r.rows.len() {
-                step_rows.push(StepRow32 {
-                    q_hi: t.q_hi[k],
-                    q_lo: t.q_lo[k],
-                    qd: t.qd[k],
-                    qdd: t.qdd[k],
-                    vel_corr: t.vel_corr[k],
-                    acc_corr: t.acc_corr[k],
-                    inc: t.inc[k],
-                });
-            }
-            debug_assert_eq!(t.fine.len(), fine_rows as usize);
-            fine.extend(t.fine.iter().flatten());
+    for m in &tables.classifiers {
+        if m.inputs != 6 || m.outputs != 4 {
+            return Err(GpuError::Shape(format!("a classifier with {} inputs and {} outputs", m.inputs, m.outputs)));
         }
-        let predictors: Vec<(Mlp32, bool)> =
-            ctx.predictors.iter().map(|p| (Mlp32::from_f64(&p.net), p.target == Target::Increment)).collect();
-        let classifiers: Vec<Mlp32> = ctx.classifiers.iter().map(|c| Mlp32::from_f64(&c.net)).collect();
-        for (m, _) in &predictors {
-            if m.inputs != 9 || m.outputs != 6 {
-                return Err(GpuError::Shape(format!("a predictor with {} inputs and {} outputs", m.inputs, m.outputs)));
-            }
-        }
-        for m in &classifiers {
-            if m.inputs != 6 || m.outputs != 4 {
-                return Err(GpuError::Shape(format!(
-                    "a classifier with {} inputs and {} outputs",
-                    m.inputs, m.outputs
-                )));
-            }
-        }
-        Ok(Tables { step_rows, fine, fine_rows, predictors, classifiers })
     }
-
-    /// The predictor's words, then the classifier's (zeros when there is none).
-    fn weights(&self, key: (u32, u32)) -> Result<Vec<f32>, GpuError> {
-        let mut words = pack(&self.predictors[key.0 as usize].0);
-        if key.1 == NO_CLASSIFIER {
-            // CLS_HIDDEN = 1: 6 + 1 + 4 + 4 + 12 + 8 words, never read.
-            words.extend([0.0; 35]);
-        } else {
-            words.extend(pack(&self.classifiers[key.1 as usize]));
-        }
-        Ok(words)
-    }
+    Ok(())
 }
 
-/// One net as the shader reads it: w1, b1, w2, b2, in_mean, in_inv_std,
-/// out_mean, out_std.
-fn pack(m: &Mlp32) -> Vec<f32> {
-    [&m.w1, &m.b1, &m.w2, &m.b2, &m.in_mean, &m.in_inv_std, &m.out_mean, &m.out_std]
-        .into_iter()
-        .flatten()
-        .copied()
-        .collect()
-}
-
-/// The accumulators of one instance's state, as [`finish`] takes them.
-fn accumulated(s: &State32) -> Accumulated {
-    let step = |k: u32| (k != NO_STEP).then_some(k);
-    let window = |n: f32, sq: &[f32; 4], max: Option<&[f32; 4]>| Window {
-        n: n as u32,
-        sq: sq.map(|x| x as Real),
-        max: max.map_or([0.0; 4], |m| m.map(|x| x as Real)),
-    };
-    Accumulated {
-        alarm: step(s.alarm_step).map(|k| Alarm { step: k, joint: s.alarm_joint }),
-        switch_step: step(s.switch_step),
-        diverged_step: step(s.diverged_step),
-        pre: window(s.pre_n, &s.pre_sq, None),
-        post: window(s.post_n, &s.post_sq, Some(&s.post_max)),
-        meas_post: window(s.post_n, &s.meas_sq, None),
-        tau_sq: s.tau_sq.map(|x| x as Real),
-        tau_peak: s.tau_peak.map(|x| x as Real),
-        tau_tv: s.tau_tv.map(|x| x as Real),
-        exposure_steps: s.exposure as u32,
+/// The predictor's words, then the classifier's (zeros when there is none).
+fn weights(tables: &Tables32, key: (u32, Option<u32>)) -> Vec<f32> {
+    let mut words = tables.predictors[key.0 as usize].mlp.words();
+    match key.1 {
+        // CLS_HIDDEN = 1: 6 + 1 + 4 + 4 + 12 + 8 words, never read.
+        None => words.extend([0.0; 35]),
+        Some(c) => words.extend(tables.classifiers[c as usize].words()),
     }
+    words
 }
 
 /// The FMA microbenchmark (`shaders/fma_peak.wgsl`).

@@ -1,7 +1,6 @@
 //! The RRP SCARA plant (MODEL.md §1): mass matrix, Coriolis/centrifugal and
 //! gravity terms, forward and inverse dynamics, and the RK4 integrator.
 
-use bytemuck::{Pod, Zeroable};
 use nalgebra::{Matrix3, Vector3};
 
 use crate::Real;
@@ -13,8 +12,7 @@ pub const GRAVITY: Real = 9.81;
 pub type Vec3 = Vector3<Real>;
 
 /// Physical parameters of one arm. The controller never sees `payload`.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PlantParams {
     /// Link lengths, m.
     pub a1: Real,

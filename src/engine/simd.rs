@@ -308,8 +308,8 @@ pub fn philox_lanes(seed: u64, instance: &[u32; LANES], step: u32, channel: u32)
             k1 = k1.wrapping_add(0xBB67_AE85);
         }
         for l in 0..LANES {
-            let (hi0, lo0) = crate::rng::mulhilo32(0xD251_1F53, c0[l]);
-            let (hi1, lo1) = crate::rng::mulhilo32(0xCD9E_8D57, c2[l]);
+            let (hi0, lo0) = crate::model::rng::mulhilo32(0xD251_1F53, c0[l]);
+            let (hi1, lo1) = crate::model::rng::mulhilo32(0xCD9E_8D57, c2[l]);
             let n0 = hi1 ^ c1[l] ^ k0;
             let n2 = hi0 ^ c3[l] ^ k1;
             c0[l] = n0;

@@ -1,16 +1,15 @@
 //! Sensor and actuator faults and the measurement they corrupt (MODEL.md §2, §4).
 
-use bytemuck::{Pod, Zeroable};
 use serde::{Deserialize, Serialize};
 
 use crate::Real;
-use crate::model::Vec3;
-use crate::rng;
+use crate::model::plant::Vec3;
+use crate::model::rng;
 
-/// What goes wrong, from the onset step on.
+/// What goes wrong, from the onset step on. The discriminants are the
+/// shader's tags (`FAULT_*` in shaders/simulate.wgsl, held by a test).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-#[repr(u32)]
 pub enum FaultKind {
     /// No fault: a false-alarm run.
     None = 0,
@@ -37,30 +36,16 @@ impl FaultKind {
             FaultKind::LossOfEffectiveness => "loss_of_effectiveness",
         }
     }
-
-    pub fn from_u32(v: u32) -> FaultKind {
-        match v {
-            1 => FaultKind::Bias,
-            2 => FaultKind::Drift,
-            3 => FaultKind::Stuck,
-            4 => FaultKind::Noise,
-            5 => FaultKind::LossOfEffectiveness,
-            _ => FaultKind::None,
-        }
-    }
 }
 
 /// One instance's fault, resolved to numbers (random draws already made).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FaultParams {
-    /// [`FaultKind`] as u32.
-    pub kind: u32,
+    pub kind: FaultKind,
     /// Bit j set: joint j + 1 is faulty.
     pub joint_mask: u32,
     /// k_f, the first control step with t_k ≥ t_f (computed once, in f64).
     pub onset_step: u32,
-    pub _pad: u32,
     /// b (rad or m), ρ (rad/s or m/s), σ_f (rad or m) or γ (1), by kind.
     pub magnitude: Real,
     /// t_f, s. For a fault-free run, the onset that splits its pre/post windows.
@@ -68,22 +53,23 @@ pub struct FaultParams {
 }
 
 impl FaultParams {
-    pub fn kind(&self) -> FaultKind {
-        FaultKind::from_u32(self.kind)
+    /// No fault; `onset` (and its step) only splits the run's error windows.
+    pub fn none(onset: Real, onset_step: u32) -> FaultParams {
+        FaultParams { kind: FaultKind::None, joint_mask: 0, onset_step, magnitude: 0.0, onset }
     }
 
     pub fn hits(&self, joint: usize) -> bool {
-        self.kind() != FaultKind::None && self.joint_mask & (1 << joint) != 0
+        self.kind != FaultKind::None && self.joint_mask & (1 << joint) != 0
     }
 
     pub fn active(&self, k: u32) -> bool {
-        self.kind() != FaultKind::None && k >= self.onset_step
+        self.kind != FaultKind::None && k >= self.onset_step
     }
 
     /// The torque the joints deliver for a commanded τ.
     pub fn applied_torque(&self, tau: &Vec3, k: u32) -> Vec3 {
         let mut out = *tau;
-        if self.kind() == FaultKind::LossOfEffectiveness && self.active(k) {
+        if self.kind == FaultKind::LossOfEffectiveness && self.active(k) {
             for j in 0..3 {
                 if self.hits(j) {
                     out[j] *= 1.0 - self.magnitude;
@@ -141,7 +127,7 @@ impl Sensor {
                 v += self.noise_sigma[j] * rng::normal(self.seed, self.instance, k, rng::MEAS_NOISE + j as u32);
             }
             if f.hits(j) && f.active(k) {
-                match f.kind() {
+                match f.kind {
                     FaultKind::Bias => v += f.magnitude,
                     FaultKind::Drift => v += f.magnitude * (t - f.onset),
                     FaultKind::Noise => {
@@ -152,7 +138,7 @@ impl Sensor {
             }
             qm[j] = v;
         }
-        if f.kind() == FaultKind::Stuck && f.active(k) {
+        if f.kind == FaultKind::Stuck && f.active(k) {
             // Frozen at q_m,k_f−1; with k_f = 0 at the fault-free q_m,0.
             let frozen = *self.frozen.get_or_insert(self.prev.unwrap_or(qm));
             for j in (0..3).filter(|&j| f.hits(j)) {

@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::Real;
-use crate::model::Vec3;
+use crate::model::plant::Vec3;
 
 /// A path on a sphere: X = R sin θ cos ϑ + x0, Y = R sin θ sin ϑ + y0,
 /// Z = R cos θ + z0 with θ = θ0 + ω_θ t and ϑ = ϑ0 + ω_ϑ t.

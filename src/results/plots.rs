@@ -13,8 +13,8 @@ use plotters::prelude::*;
 use polars::prelude::*;
 
 use crate::Real;
-use crate::detector::expected_run_length;
-use crate::study::CONTROL_PERIOD;
+use crate::model::CONTROL_PERIOD;
+use crate::results::stats::{erfc, expected_run_length, sorted_distinct};
 
 /// How a line is drawn.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -101,7 +101,7 @@ const PALETTE: [RGBColor; 10] = [
 fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
-        let font: &'static [u8] = include_bytes!("../assets/DejaVuSans.ttf");
+        let font: &'static [u8] = include_bytes!("../../assets/DejaVuSans.ttf");
         if plotters::style::register_font("sans-serif", FontStyle::Normal, font).is_err() {
             panic!("the embedded font does not parse");
         }
@@ -276,7 +276,7 @@ pub fn save(fig: &Figure, dir: &Path) -> anyhow::Result<[PathBuf; 2]> {
 // ---- Reading the output folder ----
 
 fn f64s(df: &DataFrame, name: &str) -> anyhow::Result<Vec<Option<f64>>> {
-    anyhow::Context::with_context(crate::aggregate::f64_column(df, name), || format!("column `{name}`"))
+    anyhow::Context::with_context(crate::results::aggregate::f64_column(df, name), || format!("column `{name}`"))
 }
 
 fn strs(df: &DataFrame, name: &str) -> anyhow::Result<Vec<String>> {
@@ -295,7 +295,7 @@ pub fn figures(dir: &Path) -> anyhow::Result<Vec<Figure>> {
 }
 
 fn read_runs(dir: &Path) -> anyhow::Result<DataFrame> {
-    crate::aggregate::read_runs_for_figures(&dir.join("runs.parquet"))
+    crate::results::aggregate::read_runs_for_figures(&dir.join("runs.parquet"))
         .with_context(|| format!("{} holds no study output (runs.parquet)", dir.display()))
 }
 
@@ -308,7 +308,7 @@ fn figures_of(dir: &Path, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
     let mut out = Vec::new();
     let traces = dir.join("traces.parquet");
     if traces.exists() {
-        out.extend(trace_figures(&study, &crate::aggregate::read_parquet(&traces)?)?);
+        out.extend(trace_figures(&study, &crate::results::aggregate::read_parquet(&traces)?)?);
     }
     out.extend(detector_figures(&study, runs)?);
     out.extend(gain_figures(&study, runs)?);
@@ -321,9 +321,9 @@ pub fn plot_dir(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let runs = read_runs(dir)?;
     let figs = figures_of(dir, &runs)?;
     let mut files = Vec::new();
-    if let Some(mut table) = crate::aggregate::power_table(&runs)? {
+    if let Some(mut table) = crate::results::aggregate::power_table(&runs)? {
         let path = dir.join("power.csv");
-        crate::aggregate::write_csv(&mut table, &path)?;
+        crate::results::aggregate::write_csv(&mut table, &path)?;
         files.push(path);
     }
     for f in &figs {
@@ -437,23 +437,6 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
     Ok(figs)
 }
 
-/// erfc(x) for x ≥ 0 (Numerical Recipes' Chebyshev fit, relative error < 1.2e-7).
-pub fn erfc(x: f64) -> f64 {
-    let z = x.abs();
-    let t = 1.0 / (1.0 + 0.5 * z);
-    let r = t
-        * (-z * z - 1.265_512_23
-            + t * (1.000_023_68
-                + t * (0.374_091_96
-                    + t * (0.096_784_18
-                        + t * (-0.186_288_06
-                            + t * (0.278_868_07
-                                + t * (-1.135_203_98
-                                    + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77)))))))))
-            .exp();
-    if x >= 0.0 { r } else { 2.0 - r }
-}
-
 /// False alarms per hour of the threshold rule on i.i.d. standard normal
 /// residuals in 6 independent channels: each exceeds λ with
 /// p = erfc(λ/√2), and the first run of h in any of 6 channels comes after
@@ -466,13 +449,6 @@ pub fn iid_false_alarms_per_hour(lambda: Real, h: u32) -> Real {
 /// The 95 % upper bound on a rate with no events in `hours` (rule of three).
 fn zero_event_bound(hours: f64) -> f64 {
     3.0 / hours
-}
-
-pub(crate) fn sorted_distinct(v: impl Iterator<Item = f64>) -> Vec<f64> {
-    let mut d: Vec<f64> = v.filter(|x| x.is_finite()).collect();
-    d.sort_by(f64::total_cmp);
-    d.dedup();
-    d
 }
 
 /// The detector figures, one set per combination of the swept fields other
@@ -618,7 +594,7 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
         let rows: Vec<usize> =
             threshold_rows.iter().filter(|&&r| &kind[r] == k && lambda[r] == lmid).copied().collect();
         let mags: Vec<f64> = rows.iter().map(|&r| magnitude[r]).collect();
-        let (centres, bin) = crate::aggregate::magnitude_bins(&mags);
+        let (centres, bin) = crate::results::stats::magnitude_bins(&mags);
         let mut p = Panel::new(
             format!("{k} faults, λ = {lmid} (bars: 95 % Wilson)"),
             log("fault magnitude (rad, m; per s for drift)"),
@@ -634,7 +610,7 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
                 }
                 let n = sel.len() as f64;
                 let x = sel.iter().filter(|&&r| detected[r]).count() as f64;
-                let (lo, hi) = crate::aggregate::wilson_interval(x, n);
+                let (lo, hi) = crate::results::stats::wilson_interval(x, n);
                 pts.push((m, x / n));
                 p.lines.push(Line::unlabelled(vec![(m, lo), (m, hi)], c, Style::Solid));
             }
@@ -671,7 +647,7 @@ fn gain_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
     for k in &kinds {
         let rows: Vec<usize> = (0..kind.len()).filter(|&r| &kind[r] == k).collect();
         let mags: Vec<f64> = rows.iter().map(|&r| magnitude[r]).collect();
-        let (centres, bin) = crate::aggregate::magnitude_bins(&mags);
+        let (centres, bin) = crate::results::stats::magnitude_bins(&mags);
         for (r, b) in rows.iter().zip(bin) {
             groups.entry((k.clone(), b, law[*r].clone())).or_default().push(*r);
             centre_of.insert((k.clone(), b), centres.get(b).copied().unwrap_or(f64::NAN));

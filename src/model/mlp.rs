@@ -6,7 +6,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::Real;
-use crate::rng::Stream;
+use crate::model::rng::Stream;
 
 /// Widest hidden layer the stack buffers of inference hold.
 pub const MAX_HIDDEN: usize = 64;

@@ -12,9 +12,10 @@ use polars::prelude::*;
 use rayon::prelude::*;
 
 use crate::Real;
-use crate::sim::{self, Instance, StepRecord};
+use crate::engine::reference::{self as sim, StepRecord};
+use crate::model::instance::Instance;
+use crate::model::trajectory::forward_kinematics;
 use crate::study::Study;
-use crate::trajectory::forward_kinematics;
 
 /// The instances of `instances` that the study traces.
 pub fn traced<'a>(study: &Study, instances: &'a [Instance]) -> Vec<&'a Instance> {
@@ -53,10 +54,11 @@ pub fn trace_frame(study: &Study, instances: &[Instance]) -> PolarsResult<DataFr
     }
     // Task space: desired, true, measured, and the MLP's prediction of this
     // step's position (made at the step before; none at k = 0).
-    let fk = |i: &Instance, q: &crate::model::Vec3| forward_kinematics(i.plant.a1, i.plant.a2, q);
+    let fk = |i: &Instance, q: &crate::model::plant::Vec3| forward_kinematics(i.plant.a1, i.plant.a2, q);
     let predicted = |n: usize, rs: &Vec<StepRecord>| {
-        (n > 0)
-            .then(|| crate::model::Vec3::new(rs[n - 1].prediction[0], rs[n - 1].prediction[1], rs[n - 1].prediction[2]))
+        (n > 0).then(|| {
+            crate::model::plant::Vec3::new(rs[n - 1].prediction[0], rs[n - 1].prediction[1], rs[n - 1].prediction[2])
+        })
     };
     for (a, axis) in ["x", "y", "z"].iter().enumerate() {
         push(&format!("{axis}_ref"), rows().map(|(_, _, r, _)| Some(r.reference.xyz[a])).collect());

@@ -1,15 +1,15 @@
 //! The switched time-delay controller (MODEL.md §5, the paper's eqs. 16–18).
 
-use bytemuck::{Pod, Zeroable};
 use serde::{Deserialize, Serialize};
 
 use crate::Real;
-use crate::model::{GRAVITY, Vec3};
+use crate::model::plant::{GRAVITY, Vec3};
 
 /// The discontinuous term of the sliding law.
+/// The discriminants of [`Law`] and [`SwitchRule`] are the shader's tags
+/// (held by a test).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-#[repr(u32)]
 pub enum Law {
     /// K sign(s), sign(0) = +1 (the paper's).
     Sign = 0,
@@ -20,7 +20,6 @@ pub enum Law {
 /// What switches the gain from K1 to K2 (the switch latches).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-#[repr(u32)]
 pub enum SwitchRule {
     /// The detector's first alarm (default).
     Detector = 0,
@@ -32,26 +31,8 @@ pub enum SwitchRule {
     Never = 3,
 }
 
-impl Law {
-    pub fn from_u32(v: u32) -> Law {
-        if v == 1 { Law::Sat } else { Law::Sign }
-    }
-}
-
-impl SwitchRule {
-    pub fn from_u32(v: u32) -> SwitchRule {
-        match v {
-            1 => SwitchRule::Tracking,
-            2 => SwitchRule::Either,
-            3 => SwitchRule::Never,
-            _ => SwitchRule::Detector,
-        }
-    }
-}
-
 /// One gain set. All per-joint arrays are diagonals.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Gains {
     /// M̄, the constant inertia estimate.
     pub mbar: [Real; 3],
@@ -69,10 +50,8 @@ pub struct Gains {
     pub phi: Real,
     /// Nominal m3 for the start-up gravity hold, kg.
     pub m3_nominal: Real,
-    /// [`Law`] as u32.
-    pub law: u32,
-    /// [`SwitchRule`] as u32.
-    pub switching: u32,
+    pub law: Law,
+    pub switching: SwitchRule,
 }
 
 impl Default for Gains {
@@ -87,8 +66,8 @@ impl Default for Gains {
             alpha: 0.2,
             phi: 0.05,
             m3_nominal: 0.1,
-            law: Law::Sign as u32,
-            switching: SwitchRule::Detector as u32,
+            law: Law::Sign,
+            switching: SwitchRule::Detector,
         }
     }
 }
@@ -152,7 +131,7 @@ impl Tdc {
         let e = q_ref - qm;
         let ed = qd_ref - qdm;
         let s = ed + kd.component_mul(&e);
-        let switching = match Law::from_u32(g.law) {
+        let switching = match g.law {
             Law::Sign => s.map(sign),
             Law::Sat => s.map(|x| (x / g.phi).clamp(-1.0, 1.0)),
         };

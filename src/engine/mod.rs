@@ -1,0 +1,176 @@
+//! The engines that advance instances through the model, and the choice
+//! between them.
+//!
+//! - [`reference`]: f64, one instance at a time through the model's own
+//!   types; the accuracy oracle.
+//! - [`lanes`]: f32, [`simd::LANES`] instances at a time on the CPU; the
+//!   shader's mirror and the fast CPU path.
+//! - [`gpu`]: `shaders/simulate.wgsl` through wgpu.
+//!
+//! The last two share one f32 host side: [`layout`] (the structs the shader
+//! reads) and [`tables`] (the reference paths and nets in f32, built once
+//! per run, and the one conversion of a final state into an outcome).
+//! docs/ARCHITECTURE.md maps each stage of a step to its function in each
+//! engine.
+
+use std::sync::Arc;
+
+use crate::model::instance::{Context, Instance, Outcome};
+
+pub mod gpu;
+pub mod lanes;
+pub mod layout;
+pub mod reference;
+pub mod simd;
+pub mod tables;
+
+use gpu::{Gpu, GpuError};
+use tables::Tables32;
+
+/// Which CPU engine advances the instances.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Engine {
+    /// The f64 reference engine ([`reference`]).
+    #[default]
+    CpuF64,
+    /// The f32 lanes engine ([`lanes`]), the GPU's mirror.
+    CpuF32,
+}
+
+impl Engine {
+    pub fn name(self) -> &'static str {
+        match self {
+            Engine::CpuF64 => "cpu-f64",
+            Engine::CpuF32 => "cpu-f32",
+        }
+    }
+
+    /// Outcomes of `instances`, in their order, on the current rayon pool.
+    pub fn run(self, instances: &[Instance], ctx: &Context, progress: &(dyn Fn(usize) + Sync)) -> Vec<Outcome> {
+        match self {
+            Engine::CpuF64 => reference::run_batch(instances, ctx, progress),
+            Engine::CpuF32 => lanes::run_batch(instances, ctx, progress),
+        }
+    }
+}
+
+/// What advances a study's instances.
+#[derive(Clone)]
+pub enum Backend {
+    Cpu(Engine),
+    Gpu(Arc<Gpu>),
+}
+
+impl Default for Backend {
+    fn default() -> Backend {
+        Backend::Cpu(Engine::default())
+    }
+}
+
+/// The backend a user asks for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BackendChoice {
+    /// A hardware GPU when there is one, else the CPU engine.
+    Auto,
+    /// Any adapter wgpu offers (a software one such as llvmpipe included).
+    Gpu,
+    Cpu,
+}
+
+impl Backend {
+    /// Resolves a choice: `cpu` is the CPU `engine`; `gpu` opens the adapter
+    /// named like `adapter` (or the best one) and fails if there is none;
+    /// `auto` takes a hardware GPU when one opens, else the CPU `engine`.
+    /// Also returns a line saying what was chosen and why.
+    pub fn select(choice: BackendChoice, engine: Engine, adapter: Option<&str>) -> anyhow::Result<(Backend, String)> {
+        match choice {
+            BackendChoice::Cpu => Ok((Backend::Cpu(engine), format!("backend {}", engine.name()))),
+            BackendChoice::Gpu => {
+                let g = Gpu::open(adapter)?;
+                let line = format!("backend gpu on {}", g.adapter);
+                Ok((Backend::Gpu(Arc::new(g)), line))
+            }
+            BackendChoice::Auto => match Gpu::open(adapter) {
+                Ok(g) if g.adapter.is_hardware() || adapter.is_some() => {
+                    let line = format!("backend gpu on {} (auto)", g.adapter);
+                    Ok((Backend::Gpu(Arc::new(g)), line))
+                }
+                Ok(g) => Ok((
+                    Backend::Cpu(engine),
+                    format!("backend {} (auto: the only adapter, {}, is a software one)", engine.name(), g.adapter),
+                )),
+                Err(e) => Ok((Backend::Cpu(engine), format!("backend {} (auto: {e})", engine.name()))),
+            },
+        }
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Backend::Cpu(e) => e.name(),
+            Backend::Gpu(_) => "gpu",
+        }
+    }
+
+    /// The backend with what it needs of the study built once: the f32
+    /// tables for the lanes engine and the GPU, reused for every chunk.
+    pub fn prepare<'a>(&'a self, ctx: &'a Context) -> Result<Prepared<'a>, GpuError> {
+        let tables = match self {
+            Backend::Cpu(Engine::CpuF64) => None,
+            Backend::Cpu(Engine::CpuF32) => Some(Tables32::new(ctx)),
+            Backend::Gpu(_) => {
+                let t = Tables32::new(ctx);
+                gpu::check_shapes(&t)?;
+                Some(t)
+            }
+        };
+        Ok(Prepared { backend: self, ctx, tables })
+    }
+}
+
+/// A backend ready to run chunks of one study ([`Backend::prepare`]).
+pub struct Prepared<'a> {
+    backend: &'a Backend,
+    ctx: &'a Context,
+    tables: Option<Tables32>,
+}
+
+impl Prepared<'_> {
+    /// Outcomes of `instances`, in their order (CPU engines on the current
+    /// rayon pool), and what the GPU recorded of its dispatches.
+    pub fn run(
+        &self,
+        instances: &[Instance],
+        progress: &(dyn Fn(usize) + Sync),
+    ) -> Result<(Vec<Outcome>, Option<gpu::RunInfo>), GpuError> {
+        let tables = || self.tables.as_ref().expect("prepared with f32 tables");
+        Ok(match self.backend {
+            Backend::Cpu(Engine::CpuF64) => (reference::run_batch(instances, self.ctx, progress), None),
+            Backend::Cpu(Engine::CpuF32) => (lanes::run(instances, tables(), progress), None),
+            Backend::Gpu(g) => {
+                let run = g.run_with(instances, tables(), progress)?;
+                (
+                    run.outcomes,
+                    Some(gpu::RunInfo { adapter: g.adapter.clone(), config: run.config, timing: run.timing }),
+                )
+            }
+        })
+    }
+}
+
+/// Instance indices grouped by their nets (predictor, classifier), in
+/// instance order within a group, cut into pieces of at most `max`: a block
+/// of the lanes engine or a GPU batch shares one set of weights.
+pub fn groups_by_nets(instances: &[Instance], max: usize) -> Vec<((u32, Option<u32>), Vec<usize>)> {
+    let mut by_key: Vec<((u32, Option<u32>), Vec<usize>)> = Vec::new();
+    for (i, inst) in instances.iter().enumerate() {
+        let key = (inst.predictor, inst.classifier);
+        match by_key.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, v)) => v.push(i),
+            None => by_key.push((key, vec![i])),
+        }
+    }
+    by_key
+        .into_iter()
+        .flat_map(|(key, members)| members.chunks(max.max(1)).map(|c| (key, c.to_vec())).collect::<Vec<_>>())
+        .collect()
+}

@@ -1,0 +1,199 @@
+//! The backend-neutral description of one simulated arm ([`Instance`]), the
+//! study-wide [`Context`] it points into, and its per-instance [`Outcome`]
+//! (docs/MODEL.md §10), with the one function every engine uses to turn its
+//! accumulators into outcome columns.
+
+use crate::Real;
+use crate::model::controller::Gains;
+use crate::model::detector::{Alarm, DetectorParams};
+use crate::model::faults::{FaultKind, FaultParams};
+use crate::model::mlp::{ClassifierWeights, PredictorWeights};
+use crate::model::plant::PlantParams;
+use crate::model::trajectory::Reference;
+
+/// How the predictor is fed (MODEL.md §6).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Generator {
+    /// State inputs are the measurements at k (the paper's one-step predictor).
+    #[default]
+    SeriesParallel,
+    /// State inputs are the net's own previous prediction, re-anchored to the
+    /// measurement at every step k with k mod W = 0.
+    Parallel,
+}
+
+/// True error beyond which an instance is declared diverged: rad on the
+/// revolute joints, m on the prismatic one.
+pub const DIVERGENCE_LIMIT: [Real; 3] = [1.0, 1.0, 1.0];
+
+/// Everything that makes one simulated arm, flat and backend-neutral.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Instance {
+    pub plant: PlantParams,
+    pub gains: Gains,
+    pub fault: FaultParams,
+    pub detector: DetectorParams,
+    /// Measurement noise σ per joint, rad or m.
+    pub noise_sigma: [Real; 3],
+    /// Global index in the study: the random-number key.
+    pub index: u32,
+    /// Grid cell and replicate within it.
+    pub cell: u32,
+    pub replicate: u32,
+    /// Indices into the [`Context`] tables.
+    pub trajectory: u32,
+    pub predictor: u32,
+    pub classifier: Option<u32>,
+    pub generator: Generator,
+    /// The parallel generator's re-anchoring window W, steps (≥ 1).
+    pub window: u32,
+    /// Start at rest on the path (q̇(0) = 0) instead of on the reference.
+    pub start_at_rest: bool,
+}
+
+impl Default for Instance {
+    /// The paper's arm, gains and detector on path 0 with predictor 0, no
+    /// fault, no noise.
+    fn default() -> Self {
+        Instance {
+            plant: PlantParams::default(),
+            gains: Gains::default(),
+            fault: FaultParams::none(0.0, 0),
+            detector: DetectorParams::default(),
+            noise_sigma: [0.0; 3],
+            index: 0,
+            cell: 0,
+            replicate: 0,
+            trajectory: 0,
+            predictor: 0,
+            classifier: None,
+            generator: Generator::SeriesParallel,
+            window: 1,
+            start_at_rest: false,
+        }
+    }
+}
+
+/// Study-wide settings and the shared tables instances point into.
+#[derive(Clone, Debug)]
+pub struct Context {
+    pub seed: u64,
+    /// Control period t_s, s.
+    pub ts: Real,
+    /// Control steps per episode, K = T / t_s.
+    pub steps: u32,
+    pub substeps: u32,
+    pub references: Vec<Reference>,
+    pub predictors: Vec<PredictorWeights>,
+    pub classifiers: Vec<ClassifierWeights>,
+}
+
+/// Per-joint (q1, q2, q3) and task-space (xyz) values of an error column.
+pub type ErrCols = [Option<Real>; 4];
+
+/// The per-instance outcome columns of MODEL.md §8.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outcome {
+    pub index: u32,
+    pub cell: u32,
+    pub replicate: u32,
+    pub alarm_step: Option<u32>,
+    pub alarm_time: Option<Real>,
+    pub false_alarm: bool,
+    pub detected: bool,
+    pub detection_delay: Option<Real>,
+    pub isolated_joint: Option<u32>,
+    pub isolation_correct: Option<bool>,
+    /// The step at which the controller switched to K2 (by any rule).
+    pub switch_step: Option<u32>,
+    pub rms_err_pre: ErrCols,
+    pub rms_err_post: ErrCols,
+    pub max_err_post: ErrCols,
+    pub rms_meas_err_post: ErrCols,
+    pub tau_rms: [Option<Real>; 3],
+    pub tau_peak: [Option<Real>; 3],
+    pub tau_tv: [Option<Real>; 3],
+    pub diverged: bool,
+    pub diverged_step: Option<u32>,
+    /// Armed, fault-free time the detector watched, up to its first alarm, s.
+    pub fault_free_exposure: Real,
+}
+
+/// Running sums of one error window.
+#[derive(Clone, Copy, Default)]
+pub struct Window {
+    pub n: u32,
+    pub sq: [Real; 4],
+    pub max: [Real; 4],
+}
+
+impl Window {
+    pub fn add(&mut self, e: &[Real; 4]) {
+        self.n += 1;
+        for i in 0..4 {
+            self.sq[i] += e[i] * e[i];
+            self.max[i] = self.max[i].max(e[i].abs());
+        }
+    }
+
+    fn rms(&self) -> ErrCols {
+        std::array::from_fn(|i| (self.n > 0).then(|| (self.sq[i] / self.n as Real).sqrt()))
+    }
+
+    fn peak(&self) -> ErrCols {
+        std::array::from_fn(|i| (self.n > 0).then_some(self.max[i]))
+    }
+}
+
+/// What a backend accumulated over one instance's episode.
+pub struct Accumulated {
+    pub alarm: Option<Alarm>,
+    pub switch_step: Option<u32>,
+    pub diverged_step: Option<u32>,
+    pub pre: Window,
+    pub post: Window,
+    pub meas_post: Window,
+    pub tau_sq: [Real; 3],
+    pub tau_peak: [Real; 3],
+    pub tau_tv: [Real; 3],
+    pub exposure_steps: u32,
+}
+
+/// The outcome columns from the accumulators: one definition for every backend.
+pub fn finish(inst: &Instance, steps: u32, ts: Real, acc: &Accumulated) -> Outcome {
+    let fault = inst.fault;
+    let k_f = fault.onset_step;
+    let alarm = acc.alarm;
+    let faulty = fault.kind != FaultKind::None;
+    let detected = faulty && alarm.is_some_and(|a| a.step >= k_f);
+    let alarm_time = alarm.map(|a| a.step as Real * ts);
+    let diverged_step = acc.diverged_step;
+    let diverged = diverged_step.is_some();
+    let pre_done = !diverged || diverged_step.is_some_and(|k| k >= k_f);
+    let k_run = diverged_step.unwrap_or(steps).max(1) as Real;
+    let (none3, none4) = ([None; 3], [None; 4]);
+    Outcome {
+        index: inst.index,
+        cell: inst.cell,
+        replicate: inst.replicate,
+        alarm_step: alarm.map(|a| a.step),
+        alarm_time,
+        false_alarm: alarm.is_some_and(|a| !faulty || a.step < k_f),
+        detected,
+        detection_delay: if detected { alarm_time.map(|t| t - fault.onset) } else { None },
+        isolated_joint: alarm.map(|a| a.joint),
+        isolation_correct: if detected { alarm.map(|a| fault.hits(a.joint as usize - 1)) } else { None },
+        switch_step: acc.switch_step,
+        rms_err_pre: if pre_done { acc.pre.rms() } else { none4 },
+        rms_err_post: if diverged { none4 } else { acc.post.rms() },
+        max_err_post: if diverged { none4 } else { acc.post.peak() },
+        rms_meas_err_post: if diverged { none4 } else { acc.meas_post.rms() },
+        tau_rms: if diverged { none3 } else { std::array::from_fn(|j| Some((acc.tau_sq[j] / k_run).sqrt())) },
+        tau_peak: if diverged { none3 } else { acc.tau_peak.map(Some) },
+        tau_tv: if diverged { none3 } else { acc.tau_tv.map(Some) },
+        diverged,
+        diverged_step,
+        fault_free_exposure: acc.exposure_steps as Real * ts,
+    }
+}

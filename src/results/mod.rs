@@ -1,0 +1,10 @@
+//! What a run leaves behind: the output folder and its manifest
+//! ([`folder`]), the per-instance and summary tables ([`aggregate`]), the
+//! statistics they use ([`stats`]), traces, figures and the HTML report.
+
+pub mod aggregate;
+pub mod folder;
+pub mod plots;
+pub mod report;
+pub mod stats;
+pub mod traces;
