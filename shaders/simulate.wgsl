@@ -1,5 +1,5 @@
 // One invocation advances one instance through control steps
-// [g.step_begin, g.step_end) of MODEL.md §1–8, in f32.
+// [g.step_begin, g.step_end) of docs/MODEL.md §1–10, in f32.
 //
 // This is the mirror of the f32 lanes engine (src/engine/lanes.rs): the
 // same deviation-state form (δq = q − q_ref, every reference difference
@@ -22,14 +22,18 @@ override OUTPUTS: u32 = 6u;
 override INCREMENT: bool = false;
 // The classifier: 6 normalised residuals → CLS_HIDDEN → 4 scores.
 override CLS_HIDDEN: u32 = 15u;
-// Capacity of the private input and output vectors (the spec fixes 9 and 6).
+// Capacity of the private input and output vectors (the model fixes 9 and 6: src/engine/gpu.rs PREDICTOR_SHAPE).
 const MAX_IN: u32 = 9u;
 const MAX_OUT: u32 = 6u;
+// The classifier's inputs (the six normalised residuals) and scores
+// ({no fault, joint 1, joint 2, joint 3}).
+const CLS_IN: u32 = 6u;
+const CLS_OUT: u32 = 4u;
 
 // Words of one net in the weights buffer: w1, b1, w2, b2, in_mean,
 // in_inv_std, out_mean, out_std.
 override PRED_WORDS: u32 = HIDDEN * INPUTS + HIDDEN + OUTPUTS * HIDDEN + OUTPUTS + 2u * INPUTS + 2u * OUTPUTS;
-override CLS_WORDS: u32 = CLS_HIDDEN * 6u + CLS_HIDDEN + 4u * CLS_HIDDEN + 4u + 2u * 6u + 2u * 4u;
+override CLS_WORDS: u32 = CLS_HIDDEN * CLS_IN + CLS_HIDDEN + CLS_OUT * CLS_HIDDEN + CLS_OUT + 2u * CLS_IN + 2u * CLS_OUT;
 override WEIGHT_WORDS: u32 = PRED_WORDS + CLS_WORDS;
 
 const NO_STEP: u32 = 0xffffffffu;
@@ -579,14 +583,14 @@ fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>) -> u32 {
             for (var c = 0u; c < 6u; c++) {
                 zin[c] = z[c];
             }
-            let scores = forward(PRED_WORDS, 6u, CLS_HIDDEN, 4u, zin);
+            let scores = forward(PRED_WORDS, CLS_IN, CLS_HIDDEN, CLS_OUT, zin);
             var best = 0u;
-            for (var c = 1u; c < 4u; c++) {
+            for (var c = 1u; c < CLS_OUT; c++) {
                 if scores[c] > scores[best] {
                     best = c;
                 }
             }
-            for (var c = 1u; c < 4u; c++) {
+            for (var c = 1u; c < CLS_OUT; c++) {
                 let m = select(0.0, (*l).counts[c] + 1.0, best == c);
                 (*l).counts[c] = m;
                 if fired == 0u && m >= p.h {

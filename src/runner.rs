@@ -100,7 +100,6 @@ pub fn thread_pool(threads: usize) -> anyhow::Result<rayon::ThreadPool> {
     Ok(rayon::ThreadPoolBuilder::new().num_threads(threads).build()?)
 }
 
-/// What a simulation reports beside its outcomes.
 /// A bar on stderr counting `len` units named by `unit` (hidden unless `show`).
 fn progress_bar(len: u64, show: bool, unit: &str) -> ProgressBar {
     if !show {

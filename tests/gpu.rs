@@ -1,5 +1,5 @@
 //! The GPU path: the shader's struct layouts against the Rust ones, and the
-//! GPU against the f32 CPU engine (MODEL.md §9). On a machine without an
+//! GPU against the f32 CPU engine (docs/MODEL.md §13). On a machine without an
 //! adapter these tests skip, except under CI=true, where they fail: CI
 //! installs Mesa's lavapipe so the real WGSL runs there.
 
@@ -49,6 +49,103 @@ fn wgsl_struct(module: &naga::Module, name: &str) -> (Vec<(String, u32)>, u32) {
         }
         other => panic!("{name} is {other:?}"),
     }
+}
+
+/// The numbers a `const` of the shader holds (one for a scalar, each
+/// component of an array), from naga's parse.
+fn wgsl_const(module: &naga::Module, name: &str) -> Vec<f64> {
+    let (_, c) = module
+        .constants
+        .iter()
+        .find(|(_, c)| c.name.as_deref() == Some(name))
+        .unwrap_or_else(|| panic!("the shader has no const {name}"));
+    fn value(module: &naga::Module, e: naga::Handle<naga::Expression>) -> Vec<f64> {
+        use naga::{Expression, Literal};
+        match &module.global_expressions[e] {
+            Expression::Literal(l) => vec![match *l {
+                Literal::U32(v) => v as f64,
+                Literal::I32(v) => v as f64,
+                Literal::F32(v) => v as f64,
+                Literal::F64(v) => v,
+                Literal::AbstractInt(v) => v as f64,
+                Literal::AbstractFloat(v) => v,
+                ref other => panic!("unexpected literal {other:?}"),
+            }],
+            Expression::Compose { components, .. } => components.iter().flat_map(|&c| value(module, c)).collect(),
+            other => panic!("const initialiser {other:?}"),
+        }
+    }
+    value(module, c.init)
+}
+
+/// Every tag and limit the shader spells out equals its Rust value: enum
+/// discriminants, random-number channels, "no step" and the divergence
+/// limits. A new variant or a changed limit that is not mirrored fails here.
+#[test]
+fn shader_constants_match_the_rust_values() {
+    use scara_mc::engine::gpu::{CLASSIFIER_SHAPE, PREDICTOR_SHAPE};
+    use scara_mc::engine::layout::NO_STEP;
+    use scara_mc::model::controller::SwitchRule;
+    use scara_mc::model::detector::Rule;
+    use scara_mc::model::faults::FaultKind;
+    use scara_mc::model::instance::DIVERGENCE_LIMIT;
+    use scara_mc::model::rng;
+    // Exhaustive matches: a variant added in Rust does not compile here
+    // until it has its shader tag.
+    let fault_tag = |k: FaultKind| match k {
+        FaultKind::None => "FAULT_NONE",
+        FaultKind::Bias => "FAULT_BIAS",
+        FaultKind::Drift => "FAULT_DRIFT",
+        FaultKind::Stuck => "FAULT_STUCK",
+        FaultKind::Noise => "FAULT_NOISE",
+        FaultKind::LossOfEffectiveness => "FAULT_LOE",
+    };
+    let rule_tag = |r: Rule| match r {
+        Rule::Threshold => "RULE_THRESHOLD",
+        Rule::Classifier => "RULE_CLASSIFIER",
+        Rule::Cusum => "RULE_CUSUM",
+    };
+    // `never` is the shader's fall-through: it has no tag.
+    let switch_tag = |r: SwitchRule| match r {
+        SwitchRule::Detector => Some("SWITCH_DETECTOR"),
+        SwitchRule::Tracking => Some("SWITCH_TRACKING"),
+        SwitchRule::Either => Some("SWITCH_EITHER"),
+        SwitchRule::Never => None,
+    };
+    let faults = [
+        FaultKind::None,
+        FaultKind::Bias,
+        FaultKind::Drift,
+        FaultKind::Stuck,
+        FaultKind::Noise,
+        FaultKind::LossOfEffectiveness,
+    ];
+    let rules = [Rule::Threshold, Rule::Classifier, Rule::Cusum];
+    let switches = [SwitchRule::Detector, SwitchRule::Tracking, SwitchRule::Either, SwitchRule::Never];
+    let mut expected: Vec<(&str, Vec<f64>)> = vec![
+        ("NO_STEP", vec![NO_STEP as f64]),
+        ("CH_MEAS_NOISE", vec![rng::MEAS_NOISE as f64]),
+        ("CH_FAULT_NOISE", vec![rng::FAULT_NOISE as f64]),
+        ("DIVERGENCE_LIMIT", DIVERGENCE_LIMIT.to_vec()),
+        ("MAX_IN", vec![PREDICTOR_SHAPE.0 as f64]),
+        ("MAX_OUT", vec![PREDICTOR_SHAPE.1 as f64]),
+        ("CLS_IN", vec![CLASSIFIER_SHAPE.0 as f64]),
+        ("CLS_OUT", vec![CLASSIFIER_SHAPE.1 as f64]),
+    ];
+    expected.extend(faults.iter().map(|&k| (fault_tag(k), vec![k as u32 as f64])));
+    expected.extend(rules.iter().map(|&r| (rule_tag(r), vec![r as u32 as f64])));
+    expected.extend(switches.iter().filter_map(|&r| Some((switch_tag(r)?, vec![r as u32 as f64]))));
+    let module = naga::front::wgsl::parse_str(SHADER).expect("the shader parses");
+    for (name, want) in &expected {
+        assert_eq!(&wgsl_const(&module, name), want, "shader const {name}");
+    }
+    // And the shader has no tag that Rust lacks.
+    let count = |prefix: &str| {
+        module.constants.iter().filter(|(_, c)| c.name.as_deref().is_some_and(|n| n.starts_with(prefix))).count()
+    };
+    assert_eq!(count("FAULT_"), faults.len());
+    assert_eq!(count("RULE_"), rules.len());
+    assert_eq!(count("SWITCH_"), switches.iter().filter_map(|&r| switch_tag(r)).count());
 }
 
 #[test]
@@ -181,13 +278,16 @@ fn quantile(xs: &mut [f64], q: f64) -> f64 {
     if i + 1 < xs.len() { xs[i] * (1.0 - f) + xs[i + 1] * f } else { xs[i] }
 }
 
-/// Every §8 aggregate of `b` lies in the 95 % interval of the same aggregate
+/// Reads one value of an outcome.
+type Pick<'a, T> = &'a dyn Fn(&Outcome) -> T;
+
+/// Every docs/MODEL.md §11 aggregate of `b` lies in the 95 % interval of the same aggregate
 /// of `a`: Wilson for rates, normal for means, order statistics for the
 /// median and p95, Poisson for false alarms per hour.
 fn aggregates_agree(label: &str, a: &[&Outcome], b: &[&Outcome]) {
     let n = a.len() as f64;
     let count = |o: &[&Outcome], f: &dyn Fn(&Outcome) -> bool| o.iter().filter(|x| f(x)).count() as f64;
-    let rates: [(&str, &dyn Fn(&Outcome) -> bool); 3] = [
+    let rates: [(&str, Pick<bool>); 3] = [
         ("false alarm", &|o| o.false_alarm),
         ("detected", &|o| o.detected),
         ("isolated", &|o| o.isolation_correct == Some(true)),
@@ -207,7 +307,7 @@ fn aggregates_agree(label: &str, a: &[&Outcome], b: &[&Outcome]) {
         per_hour(b),
         per_hour(a)
     );
-    let columns: [(&str, &dyn Fn(&Outcome) -> Option<f64>); 8] = [
+    let columns: [(&str, Pick<Option<f64>>); 8] = [
         ("detection_delay", &|o| o.detection_delay),
         ("rms_err_pre_xyz", &|o| o.rms_err_pre[3]),
         ("rms_err_post_xyz", &|o| o.rms_err_post[3]),

@@ -1,4 +1,4 @@
-//! The f32 lane-batched engine against the f64 reference (MODEL.md §9).
+//! The f32 lane-batched engine against the f64 reference (docs/MODEL.md §13).
 
 use scara_mc::engine::lanes::run_batch as run_batch32;
 use scara_mc::engine::reference::run_batch;
@@ -111,7 +111,7 @@ pub fn worst_column_difference(a: &Outcome, b: &Outcome) -> f64 {
     w
 }
 
-/// Per-instance agreement: the counts the §9 rules are stated in.
+/// Per-instance agreement: the counts the docs/MODEL.md §13 rules are stated in.
 pub struct Agreement {
     pub n: usize,
     pub alarm_same: usize,
@@ -205,7 +205,7 @@ fn f32_engine_agrees_in_the_quiet_regime() {
     );
     assert!(a.alarm_same as f64 >= 0.99 * a.n as f64);
     assert!(a.columns_within_1pct as f64 >= 0.99 * a.n as f64);
-    // Typical instances agree to well under the 3.5e-3 MODEL.md §9 quotes.
+    // Typical instances agree to well under 1e-3 (a sign flip moves a column by percents).
     assert!(ws[ws.len() / 2] < 1e-3, "median {}", ws[ws.len() / 2]);
 }
 

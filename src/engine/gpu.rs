@@ -14,9 +14,9 @@ use std::time::Instant;
 use bytemuck::Zeroable;
 use wgpu::util::DeviceExt;
 
-use super::groups_by_nets;
 use super::layout::{Globals32, Params32, State32};
 use super::tables::Tables32;
+use super::{NetKey, groups_by_nets};
 use crate::model::instance::{Context, Instance, Outcome};
 
 /// The shader source, compiled into the binary.
@@ -361,7 +361,7 @@ impl Gpu {
     }
 
     /// The pipeline for a (predictor, classifier) pair, compiled once per shape.
-    fn pipeline(&self, tables: &Tables32, key: (u32, Option<u32>)) -> Result<wgpu::ComputePipeline, GpuError> {
+    fn pipeline(&self, tables: &Tables32, key: NetKey) -> Result<wgpu::ComputePipeline, GpuError> {
         let (pred, increment) = (&tables.predictors[key.0 as usize].mlp, &tables.predictors[key.0 as usize].increment);
         let cls_hidden = key.1.map_or(1, |c| tables.classifiers[c as usize].hidden);
         let shape = [pred.inputs as u32, pred.hidden as u32, pred.outputs as u32, *increment as u32, cls_hidden as u32];
@@ -482,15 +482,21 @@ fn entry(binding: u32, buffer: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
     wgpu::BindGroupEntry { binding, resource: buffer.as_entire_binding() }
 }
 
-/// The GPU path's fixed net shapes: 9 → 6 predictors, 6 → 4 classifiers.
+/// (inputs, outputs) of the predictor the shader runs: (q_m, q̇_m, τ) → (q, q̇)
+/// (its `MAX_IN`, `MAX_OUT`).
+pub const PREDICTOR_SHAPE: (usize, usize) = (9, 6);
+/// (inputs, outputs) of the classifier: z → 4 scores (its `CLS_IN`, `CLS_OUT`).
+pub const CLASSIFIER_SHAPE: (usize, usize) = (6, 4);
+
+/// The GPU path's fixed net shapes ([`PREDICTOR_SHAPE`], [`CLASSIFIER_SHAPE`]).
 pub fn check_shapes(tables: &Tables32) -> Result<(), GpuError> {
     for m in tables.predictors.iter().map(|p| &p.mlp) {
-        if m.inputs != 9 || m.outputs != 6 {
+        if (m.inputs, m.outputs) != PREDICTOR_SHAPE {
             return Err(GpuError::Shape(format!("a predictor with {} inputs and {} outputs", m.inputs, m.outputs)));
         }
     }
     for m in &tables.classifiers {
-        if m.inputs != 6 || m.outputs != 4 {
+        if (m.inputs, m.outputs) != CLASSIFIER_SHAPE {
             return Err(GpuError::Shape(format!("a classifier with {} inputs and {} outputs", m.inputs, m.outputs)));
         }
     }
@@ -498,11 +504,14 @@ pub fn check_shapes(tables: &Tables32) -> Result<(), GpuError> {
 }
 
 /// The predictor's words, then the classifier's (zeros when there is none).
-fn weights(tables: &Tables32, key: (u32, Option<u32>)) -> Vec<f32> {
+fn weights(tables: &Tables32, key: NetKey) -> Vec<f32> {
     let mut words = tables.predictors[key.0 as usize].mlp.words();
     match key.1 {
-        // CLS_HIDDEN = 1: 6 + 1 + 4 + 4 + 12 + 8 words, never read.
-        None => words.extend([0.0; 35]),
+        // A placeholder net with CLS_HIDDEN = 1, never read.
+        None => {
+            let (i, o) = CLASSIFIER_SHAPE;
+            words.extend(std::iter::repeat_n(0.0, i + 1 + o + o + 2 * i + 2 * o))
+        }
         Some(c) => words.extend(tables.classifiers[c as usize].words()),
     }
     words

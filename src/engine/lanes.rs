@@ -10,7 +10,7 @@
 //! kind, control law, rule, switching) are computed for all lanes and
 //! selected, so the code has no per-lane branches in the arithmetic.
 
-use super::layout::{NO_STEP, Params, Params32, State, State32, StepRow32, from_lanes, to_lanes};
+use super::layout::{LaneParams, LaneState, NO_STEP, Params32, State32, StepRow32, from_lanes, to_lanes};
 use super::simd::{LANES, M, V, normal_lanes, sin_cos, tanh};
 use super::tables::{Mlp32, Net32, Tables32};
 use crate::Real;
@@ -22,11 +22,6 @@ use crate::model::rng;
 
 /// u32 words per lane.
 type U = [u32; LANES];
-
-/// A block's constants: [`Params32`] of each lane, transposed.
-type LaneParams = Params<V, U>;
-/// A block's state: [`State32`] of each lane, transposed.
-type LaneState = State<V, U>;
 
 #[inline(always)]
 fn lane_mask(f: impl Fn(usize) -> bool) -> M {
@@ -218,10 +213,24 @@ fn errors_stage(b: &Block, s: &mut LaneState, k: u32, r: &Ref) -> Option<M> {
     Some(in_post)
 }
 
+/// (δq_m, δq̇_m) of one step, lane-wise.
+struct Measured {
+    dqm: [V; 3],
+    dqdm: [V; 3],
+}
+
+impl Measured {
+    /// The residual generator's six channels (q1, q2, q3, q̇1, q̇2, q̇3).
+    #[inline(always)]
+    fn channels(&self) -> [V; 6] {
+        [self.dqm[0], self.dqm[1], self.dqm[2], self.dqdm[0], self.dqdm[1], self.dqdm[2]]
+    }
+}
+
 /// Stage 2, measure: δq_m = q_m − q_ref,k with noise and the sensor fault,
-/// and the backward-difference velocity δq̇_m. Returns (δq_m, δq̇_m).
+/// and the backward-difference velocity δq̇_m.
 #[inline(always)]
-fn measure(b: &Block, s: &mut LaneState, k: u32, seed: u64, ts: f32) -> ([V; 3], [V; 3]) {
+fn measure(b: &Block, s: &mut LaneState, k: u32, seed: u64, ts: f32) -> Measured {
     let p = &b.p;
     let t = k as f32 * ts;
     let active = lane_mask(|l| p.kind[l] != FaultKind::None as u32 && k >= p.onset_step[l]);
@@ -229,7 +238,7 @@ fn measure(b: &Block, s: &mut LaneState, k: u32, seed: u64, ts: f32) -> ([V; 3],
     for j in 0..3 {
         if b.any_noise {
             let n = normal_lanes(seed, &p.index, k, rng::MEAS_NOISE + j as u32);
-            dqm[j] = dqm[j] + p.noise_sigma[j] * n;
+            dqm[j] += p.noise_sigma[j] * n;
         }
         let hit = lane_mask(|l| active.0[l] && p.joint_mask[l] & (1 << j) != 0);
         let is = |kind: FaultKind| lane_mask(|l| hit.0[l] && p.kind[l] == kind as u32);
@@ -261,7 +270,7 @@ fn measure(b: &Block, s: &mut LaneState, k: u32, seed: u64, ts: f32) -> ([V; 3],
     }
     let vel_corr = b.gather(k, |r| r.vel_corr);
     let dqdm: [V; 3] = if k == 0 { s.dqd } else { [0, 1, 2].map(|j| (dqm[j] - s.dqm_prev[j]) / ts - vel_corr[j]) };
-    (dqm, dqdm)
+    Measured { dqm, dqdm }
 }
 
 /// Stage 3, decide: the residual r_k and the decision rule on z = r/σ̂_r,
@@ -350,7 +359,8 @@ fn switch_gain(b: &Block, s: &mut LaneState, k: u32, dqm: &[V; 3], fired: &U) {
 /// Stage 5, control: τ_k of the switched TDC (e = −δq_m, ė = −δq̇_m),
 /// clamped, with the torque and measured-error accumulators.
 #[inline(always)]
-fn control(b: &Block, s: &mut LaneState, k: u32, ts: f32, r: &Ref, dqm: &[V; 3], dqdm: &[V; 3], in_post: M) -> [V; 3] {
+fn control(b: &Block, s: &mut LaneState, k: u32, ts: f32, r: &Ref, m: &Measured, in_post: M) -> [V; 3] {
+    let (dqm, dqdm) = (&m.dqm, &m.dqdm);
     let p = &b.p;
     let one = V::splat(1.0);
     let g_nom = [V::zero(), V::zero(), p.gravity_nominal];
@@ -394,7 +404,7 @@ fn predict(b: &Block, s: &mut LaneState, k: u32, r: &Ref, dmeasured: &[V; 6], ta
     let p = &b.p;
     let mut dstate = *dmeasured;
     if b.any_parallel && k >= 1 {
-        let free = lane_mask(|l| p.parallel[l] != 0 && k % p.window[l] != 0);
+        let free = lane_mask(|l| p.parallel[l] != 0 && !k.is_multiple_of(p.window[l]));
         for c in 0..6 {
             dstate[c] = free.select(s.dpred[c], dmeasured[c]);
         }
@@ -470,9 +480,9 @@ fn simulate_block(block: &[Instance; LANES], tables: &Tables32) -> [State32; LAN
         net: &tables.predictors[block[0].predictor as usize],
         classifier: block[0].classifier.map(|c| &tables.classifiers[c as usize]),
         any_noise: p.noise_sigma.iter().any(|s| s.0.iter().any(|&x| x > 0.0)),
-        any_fault_noise: p.kind.iter().any(|&k| k == FaultKind::Noise as u32),
+        any_fault_noise: p.kind.contains(&(FaultKind::Noise as u32)),
         disturbed: params.iter().any(Params32::disturbed),
-        any_cusum: p.rule.iter().any(|&r| r == Rule::Cusum as u32),
+        any_cusum: p.rule.contains(&(Rule::Cusum as u32)),
         any_parallel: p.parallel.iter().any(|&x| x != 0),
         p,
     };
@@ -487,13 +497,13 @@ fn simulate_block(block: &[Instance; LANES], tables: &Tables32) -> [State32; LAN
         let [q, qd, qdd] = [b.gather(k, |r| r.q_hi), b.gather(k, |r| r.qd), b.gather(k, |r| r.qdd)];
         let r = Ref { q, qd, qdd };
         let Some(in_post) = errors_stage(&b, &mut s, k, &r) else { break };
-        let (dqm, dqdm) = measure(&b, &mut s, k, seed, ts);
-        let dmeasured = [dqm[0], dqm[1], dqm[2], dqdm[0], dqdm[1], dqdm[2]];
-        let fired = decide(&b, &mut s, k, &dmeasured);
-        switch_gain(&b, &mut s, k, &dqm, &fired);
-        let tau = control(&b, &mut s, k, ts, &r, &dqm, &dqdm, in_post);
-        predict(&b, &mut s, k, &r, &dmeasured, &tau);
-        integrate(&b, &mut s, k, ts, tables.substeps, &dqm, &tau);
+        let m = measure(&b, &mut s, k, seed, ts);
+        let dm = m.channels();
+        let fired = decide(&b, &mut s, k, &dm);
+        switch_gain(&b, &mut s, k, &m.dqm, &fired);
+        let tau = control(&b, &mut s, k, ts, &r, &m, in_post);
+        predict(&b, &mut s, k, &r, &dm, &tau);
+        integrate(&b, &mut s, k, ts, tables.substeps, &m.dqm, &tau);
     }
     from_lanes(&s)
 }

@@ -82,7 +82,8 @@ pub struct Params<F, U> {
 pub type Params32 = Params<f32, u32>;
 /// One instance's state in f32, as the shader keeps it.
 pub type State32 = State<f32, u32>;
-/// A block of [`LANES`] instances' constants and state.
+/// A block of [`LANES`] instances' constants and state: [`Params32`] and
+/// [`State32`] of each lane, transposed.
 pub type LaneParams = Params<V, [u32; LANES]>;
 pub type LaneState = State<V, [u32; LANES]>;
 
@@ -97,7 +98,8 @@ macro_rules! pod {
 pod!(Params32, State32, LaneParams, LaneState);
 const _: () = assert!(std::mem::size_of::<LaneParams>() == LANES * std::mem::size_of::<Params32>());
 const _: () = assert!(std::mem::size_of::<LaneState>() == LANES * std::mem::size_of::<State32>());
-const _: () = assert!(std::mem::size_of::<Params32>() % 4 == 0 && std::mem::size_of::<State32>() % 4 == 0);
+const _: () =
+    assert!(std::mem::size_of::<Params32>().is_multiple_of(4) && std::mem::size_of::<State32>().is_multiple_of(4));
 
 impl Params32 {
     /// The f32 constants of `i`; sums of f64 parameters are formed in f64

@@ -157,11 +157,14 @@ impl Prepared<'_> {
     }
 }
 
+/// The nets an instance uses: (predictor, classifier) indices into the context.
+pub type NetKey = (u32, Option<u32>);
+
 /// Instance indices grouped by their nets (predictor, classifier), in
 /// instance order within a group, cut into pieces of at most `max`: a block
 /// of the lanes engine or a GPU batch shares one set of weights.
-pub fn groups_by_nets(instances: &[Instance], max: usize) -> Vec<((u32, Option<u32>), Vec<usize>)> {
-    let mut by_key: Vec<((u32, Option<u32>), Vec<usize>)> = Vec::new();
+pub fn groups_by_nets(instances: &[Instance], max: usize) -> Vec<(NetKey, Vec<usize>)> {
+    let mut by_key: Vec<(NetKey, Vec<usize>)> = Vec::new();
     for (i, inst) in instances.iter().enumerate() {
         let key = (inst.predictor, inst.classifier);
         match by_key.iter_mut().find(|(k, _)| *k == key) {

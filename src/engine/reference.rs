@@ -1,6 +1,6 @@
 //! The f64 reference engine: one instance at a time, end to end, through
 //! the model's own types (plant, sensor, residual generator, detector and
-//! controller), stage by stage in the order of docs/MODEL.md §8; the f32
+//! controller), stage by stage in the order of docs/MODEL.md §10; the f32
 //! lanes engine and the shader have the same stages (docs/ARCHITECTURE.md).
 //! It is the accuracy oracle the other two are held to.
 
@@ -165,7 +165,7 @@ impl<'a> Run<'a> {
     fn predict(&mut self, k: u32, measured: &[Real; 6], tau: &Vec3) -> [Real; 6] {
         let window = self.inst.window.max(1);
         let state_in = match (self.inst.generator, self.prediction) {
-            (Generator::Parallel, Some(p)) if k % window != 0 => p,
+            (Generator::Parallel, Some(p)) if !k.is_multiple_of(window) => p,
             _ => *measured,
         };
         let pred = self.predictor.predict(&state_in, &[tau.x, tau.y, tau.z]);

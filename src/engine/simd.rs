@@ -138,6 +138,14 @@ impl V {
     }
 }
 
+impl std::ops::Not for M {
+    type Output = M;
+    #[inline(always)]
+    fn not(self) -> M {
+        M(std::array::from_fn(|i| !self.0[i]))
+    }
+}
+
 impl M {
     #[inline(always)]
     pub fn splat(b: bool) -> M {
@@ -154,10 +162,6 @@ impl M {
     #[inline(always)]
     pub fn or(self, o: M) -> M {
         M(std::array::from_fn(|i| self.0[i] | o.0[i]))
-    }
-    #[inline(always)]
-    pub fn not(self) -> M {
-        M(std::array::from_fn(|i| !self.0[i]))
     }
     #[inline(always)]
     pub fn any(self) -> bool {
@@ -267,31 +271,6 @@ pub fn ln1(x: f32) -> f32 {
     m + y + ef * 0.693_359_4
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn polynomial_math_matches_libm() {
-        let mut worst = [0.0f64; 5];
-        for i in 0..200_000 {
-            // Compare at the f32 input itself, so only the function's own error counts.
-            let x = (-20.0 + 40.0 * (i as f64 / 200_000.0)) as f32 as f64;
-            let (s, c) = sin_cos1(x as f32);
-            worst[0] = worst[0].max((s as f64 - x.sin()).abs());
-            worst[1] = worst[1].max((c as f64 - x.cos()).abs());
-            let t = tanh1(x as f32) as f64;
-            worst[2] = worst[2].max((t - x.tanh()).abs());
-            let ex = ((x / 4.0).clamp(-80.0, 80.0) as f32) as f64;
-            worst[3] = worst[3].max(((exp1(ex as f32) as f64) / ex.exp() - 1.0).abs());
-            let u = ((i as f64 + 0.5) / 200_000.0) as f32 as f64;
-            worst[4] = worst[4].max((ln1(u as f32) as f64 - u.ln()).abs() / u.ln().abs().max(1.0));
-        }
-        // sin, cos, tanh: absolute; exp: relative; ln: relative above 1.
-        assert!(worst.iter().all(|&w| w < 4e-7), "{worst:?}");
-    }
-}
-
 /// Philox4x32-10 on LANES counters at once (lane-wise, so it vectorizes);
 /// counter (instance[l], step, channel, 0). Words 0 and 1 of each output.
 #[inline(always)]
@@ -333,4 +312,29 @@ pub fn normal_lanes(seed: u64, instance: &[u32; LANES], step: u32, channel: u32)
         let (_, c) = sin_cos1(std::f32::consts::TAU * u2);
         (-2.0 * ln1(u1)).sqrt() * c
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn polynomial_math_matches_libm() {
+        let mut worst = [0.0f64; 5];
+        for i in 0..200_000 {
+            // Compare at the f32 input itself, so only the function's own error counts.
+            let x = (-20.0 + 40.0 * (i as f64 / 200_000.0)) as f32 as f64;
+            let (s, c) = sin_cos1(x as f32);
+            worst[0] = worst[0].max((s as f64 - x.sin()).abs());
+            worst[1] = worst[1].max((c as f64 - x.cos()).abs());
+            let t = tanh1(x as f32) as f64;
+            worst[2] = worst[2].max((t - x.tanh()).abs());
+            let ex = ((x / 4.0).clamp(-80.0, 80.0) as f32) as f64;
+            worst[3] = worst[3].max(((exp1(ex as f32) as f64) / ex.exp() - 1.0).abs());
+            let u = ((i as f64 + 0.5) / 200_000.0) as f32 as f64;
+            worst[4] = worst[4].max((ln1(u as f32) as f64 - u.ln()).abs() / u.ln().abs().max(1.0));
+        }
+        // sin, cos, tanh: absolute; exp: relative; ln: relative above 1.
+        assert!(worst.iter().all(|&w| w < 4e-7), "{worst:?}");
+    }
 }

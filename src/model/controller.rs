@@ -1,4 +1,4 @@
-//! The switched time-delay controller (MODEL.md §5, the paper's eqs. 16–18).
+//! The switched time-delay controller (docs/MODEL.md §5, the paper's eqs. 16–18).
 
 use serde::{Deserialize, Serialize};
 

@@ -1,4 +1,4 @@
-//! Decision rules on the residual (MODEL.md §7): threshold with h consecutive
+//! Decision rules on the residual (docs/MODEL.md §7): threshold with h consecutive
 //! steps, the classifier with h consecutive steps, and CUSUM.
 
 use serde::{Deserialize, Serialize};

@@ -1,4 +1,4 @@
-//! Sensor and actuator faults and the measurement they corrupt (MODEL.md §2, §4).
+//! Sensor and actuator faults and the measurement they corrupt (docs/MODEL.md §2, §4).
 
 use serde::{Deserialize, Serialize};
 
@@ -80,7 +80,7 @@ impl FaultParams {
     }
 }
 
-/// The first step k with k t_s ≥ t (the rule of MODEL.md §4, evaluated in f64).
+/// The first step k with k t_s ≥ t (the rule of docs/MODEL.md §4, evaluated in f64).
 pub fn first_step_at(t: Real, ts: Real) -> u32 {
     if t <= 0.0 {
         return 0;

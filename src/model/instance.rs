@@ -11,7 +11,7 @@ use crate::model::mlp::{ClassifierWeights, PredictorWeights};
 use crate::model::plant::PlantParams;
 use crate::model::trajectory::Reference;
 
-/// How the predictor is fed (MODEL.md §6).
+/// How the predictor is fed (docs/MODEL.md §6).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Generator {
@@ -92,7 +92,7 @@ pub struct Context {
 /// Per-joint (q1, q2, q3) and task-space (xyz) values of an error column.
 pub type ErrCols = [Option<Real>; 4];
 
-/// The per-instance outcome columns of MODEL.md §8.
+/// The per-instance outcome columns of docs/MODEL.md §10.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Outcome {
     pub index: u32,

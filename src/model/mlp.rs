@@ -1,4 +1,4 @@
-//! The one-hidden-layer perceptron (MODEL.md §6): inference, seeded training
+//! The one-hidden-layer perceptron (docs/MODEL.md §6): inference, seeded training
 //! with Adam, and the versioned weights files.
 
 use std::path::Path;

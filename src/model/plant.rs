@@ -1,4 +1,4 @@
-//! The RRP SCARA plant (MODEL.md §1): mass matrix, Coriolis/centrifugal and
+//! The RRP SCARA plant (docs/MODEL.md §1): mass matrix, Coriolis/centrifugal and
 //! gravity terms, forward and inverse dynamics, and the RK4 integrator.
 
 use nalgebra::{Matrix3, Vector3};
@@ -40,7 +40,7 @@ pub struct PlantParams {
 }
 
 impl Default for PlantParams {
-    /// The paper's arm (MODEL.md §1 table).
+    /// The paper's arm (docs/MODEL.md §1 table).
     fn default() -> Self {
         PlantParams {
             a1: 1.0,

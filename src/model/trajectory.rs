@@ -1,4 +1,4 @@
-//! The spherical task-space reference (MODEL.md §3), its closed-form inverse
+//! The spherical task-space reference (docs/MODEL.md §3), its closed-form inverse
 //! kinematics and analytic joint velocities and accelerations.
 
 use serde::{Deserialize, Serialize};
@@ -26,7 +26,7 @@ pub struct Sphere {
 }
 
 impl Default for Sphere {
-    /// The paper's path (MODEL.md §3).
+    /// The paper's path (docs/MODEL.md §3).
     fn default() -> Self {
         Sphere {
             radius: 0.3,

@@ -1,5 +1,6 @@
 //! Per-instance outcome tables and their per-cell summary, through polars
-//! (MODEL.md §8). This is the only module that touches polars.
+//! (docs/MODEL.md §10 and §11), and the Parquet/CSV readers and writers the
+//! other result modules use.
 
 use std::path::Path;
 
@@ -7,7 +8,7 @@ use polars::prelude::*;
 
 use crate::Real;
 use crate::model::faults::FaultKind;
-use crate::model::instance::{ErrCols, Instance, Outcome};
+use crate::model::instance::{Instance, Outcome};
 use crate::results::stats::{magnitude_bins, wilson_interval};
 use crate::study::{Study, value_label};
 
@@ -30,8 +31,12 @@ fn joints_label(mask: u32) -> String {
     (0..3).filter(|j| mask & (1 << j) != 0).map(|j| (j + 1).to_string()).collect::<Vec<_>>().join(",")
 }
 
+/// Reads one group of per-joint columns from an outcome.
+type ColumnsOf<const N: usize> = fn(&Outcome) -> &[Option<Real>; N];
+
 /// One row per instance: identity, swept values, realised parameters, and
 /// every outcome column. `outcomes[i]` belongs to `instances[i]`.
+
 pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> PolarsResult<DataFrame> {
     assert_eq!(instances.len(), outcomes.len());
     let n = outcomes.len();
@@ -93,7 +98,7 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
         "switch_time".into(),
         o.iter().map(|r| r.switch_step.map(|k| k as Real * ts)).collect::<Vec<_>>(),
     ));
-    let err_groups: [(&str, fn(&Outcome) -> &ErrCols); 4] = [
+    let err_groups: [(&str, ColumnsOf<4>); 4] = [
         ("rms_err_pre", |r| &r.rms_err_pre),
         ("rms_err_post", |r| &r.rms_err_post),
         ("max_err_post", |r| &r.max_err_post),
@@ -104,7 +109,7 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
             push(Column::new(format!("{base}_{name}").into(), o.iter().map(|r| get(r)[j]).collect::<Vec<_>>()));
         }
     }
-    let tau_groups: [(&str, fn(&Outcome) -> &[Option<Real>; 3]); 3] =
+    let tau_groups: [(&str, ColumnsOf<3>); 3] =
         [("tau_rms", |r| &r.tau_rms), ("tau_peak", |r| &r.tau_peak), ("tau_tv", |r| &r.tau_tv)];
     for (base, get) in tau_groups {
         for (j, name) in JOINTS3.iter().enumerate() {

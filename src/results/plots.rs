@@ -440,7 +440,7 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
 /// False alarms per hour of the threshold rule on i.i.d. standard normal
 /// residuals in 6 independent channels: each exceeds λ with
 /// p = erfc(λ/√2), and the first run of h in any of 6 channels comes after
-/// about ARL(p, h)/6 steps (MODEL.md §7).
+/// about ARL(p, h)/6 steps (docs/MODEL.md §7).
 pub fn iid_false_alarms_per_hour(lambda: Real, h: u32) -> Real {
     let p = erfc(lambda / std::f64::consts::SQRT_2);
     6.0 * 3600.0 / (expected_run_length(p, h) * CONTROL_PERIOD)
@@ -450,6 +450,10 @@ pub fn iid_false_alarms_per_hour(lambda: Real, h: u32) -> Real {
 fn zero_event_bound(hours: f64) -> f64 {
     3.0 / hours
 }
+
+/// One point of an operating characteristic: (false alarms per hour, drawn
+/// at its bound, λ, mean delay, detection probability).
+type OcPoint = (f64, bool, f64, Option<f64>, f64);
 
 /// The detector figures, one set per combination of the swept fields other
 /// than h, λ and the fault's (e.g. one per residual generator).
@@ -533,7 +537,7 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
             let (x, bound) = if n_fa > 0.0 { (n_fa / hours, false) } else { (zero_event_bound(hours), true) };
             pts.push((x, bound, lv, mean, p_det));
         }
-        let pick = |bound: bool, y: &dyn Fn(&(f64, bool, f64, Option<f64>, f64)) -> Option<f64>| -> Vec<(f64, f64)> {
+        let pick = |bound: bool, y: &dyn Fn(&OcPoint) -> Option<f64>| -> Vec<(f64, f64)> {
             pts.iter().filter(|p| p.1 == bound).filter_map(|p| Some((p.0, y(p)?))).collect()
         };
         let by_x = |mut v: Vec<(f64, f64)>| {

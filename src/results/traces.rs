@@ -6,7 +6,7 @@
 //! per-instance accumulators, and a handful of traced instances costs the
 //! CPU nothing. For a run on the f32 or GPU backend, a traced instance's
 //! outcome in runs.parquet may therefore differ from its trace by a sign(s)
-//! flip (MODEL.md §9); its alarm is the same in all but rare cases.
+//! flip (docs/MODEL.md §13); its alarm is the same in all but rare cases.
 
 use polars::prelude::*;
 use rayon::prelude::*;
@@ -62,7 +62,7 @@ pub fn trace_frame(study: &Study, instances: &[Instance]) -> PolarsResult<DataFr
     };
     for (a, axis) in ["x", "y", "z"].iter().enumerate() {
         push(&format!("{axis}_ref"), rows().map(|(_, _, r, _)| Some(r.reference.xyz[a])).collect());
-        push(&format!("{axis}"), rows().map(|(i, _, r, _)| Some(fk(i, &r.truth.q)[a])).collect());
+        push(axis, rows().map(|(i, _, r, _)| Some(fk(i, &r.truth.q)[a])).collect());
         push(&format!("{axis}_meas"), rows().map(|(i, _, r, _)| Some(fk(i, &r.qm)[a])).collect());
         push(&format!("{axis}_pred"), rows().map(|(i, n, _, rs)| predicted(n, rs).map(|q| fk(i, &q)[a])).collect());
     }

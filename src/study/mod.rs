@@ -76,10 +76,10 @@ impl Param {
         if a > b {
             return Err(fail(format!("the range [{a}, {b}] is empty (lo > hi)")));
         }
-        if let Param::LogUniform { .. } = self {
-            if a <= 0.0 {
-                return Err(fail(format!("a log-uniform range must be positive, got lo = {a}")));
-            }
+        if let Param::LogUniform { .. } = self
+            && a <= 0.0
+        {
+            return Err(fail(format!("a log-uniform range must be positive, got lo = {a}")));
         }
         ok(a).and_then(|_| ok(b)).map_err(fail)
     }

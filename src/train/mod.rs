@@ -1,5 +1,5 @@
 //! Training the residual generator and the fault classifier on simulated
-//! runs (MODEL.md §6, §7): fault-free runs on four spherical paths, validated
+//! runs (docs/MODEL.md §6, §7): fault-free runs on four spherical paths, validated
 //! on a fifth; the classifier on labelled faulty runs.
 
 use std::path::Path;
