@@ -14,6 +14,7 @@ pub type Real = f64;
 
 pub mod bench;
 pub mod engine;
+pub mod error;
 pub mod inspect;
 pub mod io;
 pub mod model;

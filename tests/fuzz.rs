@@ -125,11 +125,12 @@ fn the_weights_loader_never_panics_and_names_the_field() {
             Ok(None) => {}
             Ok(Some(msg)) => {
                 refused += 1;
-                assert!(msg.starts_with(&format!("weights file {}: ", path.display())), "{msg}");
-                named += msg.contains('`') as usize;
+                // One shape for every refusal: the file, then the field.
+                assert!(msg.starts_with(&format!("{}: field `", path.display())), "{msg}");
+                named += !msg.contains("field `(syntax)`") as usize;
             }
         }
     }
-    eprintln!("1500 mutated weights files: {refused} refused, {named} of them naming a field");
+    eprintln!("1500 mutated weights files: {refused} refused, {named} of them naming a field (the rest: not JSON)");
     assert!(refused > 500);
 }

@@ -153,7 +153,7 @@ fn each_kind_of_bad_study_is_refused_with_its_field_and_reason() {
         ("[study]\nseed = 1\nt_arm = 10.0\n", &["field `study.t_arm`", "below the episode length"]),
         (
             "[study]\nseed = 1\n[residual]\nweights = \"no/such.json\"\n",
-            &["field `residual.weights`", "reading weights file"],
+            &["field `residual.weights`", "no/such.json: field `(file)`: cannot read"],
         ),
         ("[study]\nseed = 1\n[residual]\nwindow = 0\n", &["field `residual.window`"]),
         (
@@ -201,7 +201,7 @@ fn a_weights_file_of_the_wrong_shape_is_refused() {
     let msg = study("w.json").unwrap_err().to_string();
     assert!(msg.contains("field `residual.weights`") && msg.contains("needs 9 and 6"), "{msg}");
     let msg = study("short.json").unwrap_err().to_string();
-    assert!(msg.contains("`b1` has 14 values, its shape needs 15"), "{msg}");
+    assert!(msg.contains("field `net.b1`: has 14 values, its shape needs 15"), "{msg}");
     let msg = study("junk.json").unwrap_err().to_string();
     assert!(msg.contains("junk.json"), "{msg}");
 }

@@ -6,6 +6,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::Real;
+use crate::error::{FieldError, InputError};
 use crate::model::rng::Stream;
 
 /// Widest hidden layer the stack buffers of inference hold.
@@ -88,15 +89,20 @@ impl Mlp {
 
     /// Refuses a net whose arrays do not match its stated shape, or whose
     /// numbers are not finite, or whose spreads are not positive.
-    pub fn check(&self, inputs: usize, outputs: usize) -> Result<(), String> {
+    /// The net's shape and values, for a use with `inputs` and `outputs`;
+    /// fields are named relative to the net.
+    pub fn check(&self, inputs: usize, outputs: usize) -> Result<(), FieldError> {
         if self.inputs != inputs || self.outputs != outputs {
-            return Err(format!(
-                "the net has {} inputs and {} outputs; this use needs {inputs} and {outputs}",
-                self.inputs, self.outputs
+            return Err(FieldError::new(
+                "inputs",
+                format!(
+                    "the net has {} inputs and {} outputs; this use needs {inputs} and {outputs}",
+                    self.inputs, self.outputs
+                ),
             ));
         }
         if self.hidden == 0 || self.hidden > MAX_HIDDEN {
-            return Err(format!("hidden width {} is outside 1..={MAX_HIDDEN}", self.hidden));
+            return Err(FieldError::new("hidden", format!("hidden width {} is outside 1..={MAX_HIDDEN}", self.hidden)));
         }
         let shapes = [
             ("w1", self.w1.len(), self.hidden * self.inputs),
@@ -110,15 +116,18 @@ impl Mlp {
         ];
         for (name, got, want) in shapes {
             if got != want {
-                return Err(format!("`{name}` has {got} values, its shape needs {want}"));
+                return Err(FieldError::new(name, format!("has {got} values, its shape needs {want}")));
             }
         }
         let all = [&self.w1, &self.b1, &self.w2, &self.b2, &self.in_mean, &self.in_std, &self.out_mean, &self.out_std];
-        if all.iter().any(|v| v.iter().any(|x| !x.is_finite())) {
-            return Err("a weight or normalisation value is not finite".into());
+        let names = ["w1", "b1", "w2", "b2", "in_mean", "in_std", "out_mean", "out_std"];
+        if let Some((name, _)) = names.iter().zip(all).find(|(_, v)| v.iter().any(|x| !x.is_finite())) {
+            return Err(FieldError::new(*name, "a weight or normalisation value is not finite"));
         }
-        if self.in_std.iter().chain(&self.out_std).any(|&s| s <= 0.0) {
-            return Err("a normalisation standard deviation is not positive".into());
+        for (name, v) in [("in_std", &self.in_std), ("out_std", &self.out_std)] {
+            if v.iter().any(|&s| s <= 0.0) {
+                return Err(FieldError::new(name, "a normalisation standard deviation is not positive"));
+            }
         }
         Ok(())
     }
@@ -336,51 +345,51 @@ pub struct ClassifierWeights {
     pub training: serde_json::Value,
 }
 
-/// Errors of reading a weights file, each naming the file.
-#[derive(Debug, thiserror::Error)]
-pub enum WeightsError {
-    #[error("reading weights file {path}: {source}")]
-    Io { path: String, source: std::io::Error },
-    #[error("weights file {path}: {reason}")]
-    Invalid { path: String, reason: String },
-}
-
-fn check_header(format: &str, version: u32) -> Result<(), String> {
+fn check_header(format: &str, version: u32) -> Result<(), FieldError> {
     if format != WEIGHTS_FORMAT {
-        return Err(format!("`format` is {format:?}, expected {WEIGHTS_FORMAT:?}"));
+        return Err(FieldError::new("format", format!("is {format:?}, expected {WEIGHTS_FORMAT:?}")));
     }
     if version != WEIGHTS_VERSION {
-        return Err(format!("`version` is {version}; this tool reads version {WEIGHTS_VERSION}"));
+        return Err(FieldError::new("version", format!("is {version}; this tool reads version {WEIGHTS_VERSION}")));
     }
     Ok(())
 }
 
-fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, WeightsError> {
-    let p = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| WeightsError::Io { path: p.clone(), source })?;
-    let de = &mut serde_json::Deserializer::from_str(&text);
-    serde_path_to_error::deserialize(de).map_err(|e| WeightsError::Invalid {
-        path: p,
-        reason: if e.path().to_string() == "." {
-            e.inner().to_string()
-        } else {
-            format!("field `{}`: {}", e.path(), e.inner())
-        },
-    })
+/// Parses and validates weights from JSON text; `file` names it in errors.
+pub fn parse_weights<T: serde::de::DeserializeOwned>(
+    text: &str,
+    file: &str,
+    validate: fn(&T) -> Result<(), FieldError>,
+) -> Result<T, InputError> {
+    let de = &mut serde_json::Deserializer::from_str(text);
+    let w: T = serde_path_to_error::deserialize(de).map_err(|e| {
+        let field = if e.path().to_string() == "." { "(syntax)".to_string() } else { e.path().to_string() };
+        FieldError::new(field, e.inner().to_string()).in_file(file, "")
+    })?;
+    validate(&w).map_err(|e| e.in_file(file, ""))?;
+    Ok(w)
+}
+
+/// Reads, parses and validates a weights file.
+fn read_weights<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    validate: fn(&T) -> Result<(), FieldError>,
+) -> Result<T, InputError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| InputError::unreadable(&file, &e))?;
+    parse_weights(&text, &file, validate)
 }
 
 impl PredictorWeights {
-    pub fn load(path: &Path) -> Result<PredictorWeights, WeightsError> {
-        let w: PredictorWeights = read_json(path)?;
-        w.validate().map_err(|reason| WeightsError::Invalid { path: path.display().to_string(), reason })?;
-        Ok(w)
+    pub fn load(path: &Path) -> Result<PredictorWeights, InputError> {
+        read_weights(path, PredictorWeights::validate)
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), FieldError> {
         check_header(&self.format, self.version)?;
-        self.net.check(9, 6).map_err(|e| format!("field `net`: {e}"))?;
+        self.net.check(9, 6).map_err(|e| e.within("net"))?;
         if self.sigma_r.iter().any(|s| !s.is_finite() || *s <= 0.0) {
-            return Err("field `sigma_r`: every residual spread must be finite and positive".into());
+            return Err(FieldError::new("sigma_r", "every residual spread must be finite and positive"));
         }
         Ok(())
     }
@@ -400,15 +409,13 @@ impl PredictorWeights {
 }
 
 impl ClassifierWeights {
-    pub fn load(path: &Path) -> Result<ClassifierWeights, WeightsError> {
-        let w: ClassifierWeights = read_json(path)?;
-        w.validate().map_err(|reason| WeightsError::Invalid { path: path.display().to_string(), reason })?;
-        Ok(w)
+    pub fn load(path: &Path) -> Result<ClassifierWeights, InputError> {
+        read_weights(path, ClassifierWeights::validate)
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), FieldError> {
         check_header(&self.format, self.version)?;
-        self.net.check(6, 4).map_err(|e| format!("field `net`: {e}"))
+        self.net.check(6, 4).map_err(|e| e.within("net"))
     }
 
     /// The class with the largest score (the lowest index on a tie) for a

@@ -36,7 +36,6 @@ type ColumnsOf<const N: usize> = fn(&Outcome) -> &[Option<Real>; N];
 
 /// One row per instance: identity, swept values, realised parameters, and
 /// every outcome column. `outcomes[i]` belongs to `instances[i]`.
-
 pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> PolarsResult<DataFrame> {
     assert_eq!(instances.len(), outcomes.len());
     let n = outcomes.len();

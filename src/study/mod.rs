@@ -12,11 +12,12 @@ use serde::Deserialize;
 use toml::Value;
 
 use crate::Real;
+use crate::error::{FieldError, InputError};
 use crate::model::controller::{Gains, Law, SwitchRule};
 use crate::model::detector::{DetectorParams, Rule};
 use crate::model::faults::{FaultKind, FaultParams, first_step_at};
 use crate::model::instance::{Context, Generator, Instance};
-use crate::model::mlp::{ClassifierWeights, PredictorWeights};
+use crate::model::mlp::{ClassifierWeights, PredictorWeights, parse_weights};
 use crate::model::plant::PlantParams;
 use crate::model::rng;
 use crate::model::trajectory::{Reference, Sphere};
@@ -30,16 +31,9 @@ pub const MAX_EPISODE: Real = 3600.0;
 /// The most cells a study may have (cases × sweep combinations).
 pub const MAX_CELLS: u64 = 1_000_000;
 
-/// A refusal: which file, which cell, which field and why.
-#[derive(Debug, thiserror::Error)]
-#[error("{file}: {cell}field `{field}`: {reason}")]
-pub struct StudyError {
-    pub file: String,
-    /// "case \"Case 2\", detector.h = 0: " or empty.
-    pub cell: String,
-    pub field: String,
-    pub reason: String,
-}
+/// A refused study file: which file, which cell, which field and why (the
+/// crate's one input-error type).
+pub type StudyError = InputError;
 
 /// A number that is fixed or drawn per instance.
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
@@ -67,9 +61,9 @@ impl Param {
         }
     }
 
-    fn check(&self, field: &str, ok: impl Fn(Real) -> Result<(), String>) -> Result<(), (String, String)> {
+    fn check(&self, field: &str, ok: impl Fn(Real) -> Result<(), String>) -> Check {
         let [a, b] = self.range();
-        let fail = |reason: String| (field.to_string(), reason);
+        let fail = |reason: String| FieldError::new(field, reason);
         if !a.is_finite() || !b.is_finite() {
             return Err(fail("must be finite".into()));
         }
@@ -149,196 +143,163 @@ fn default_t_arm() -> Real {
     0.5
 }
 
+// Each section's defaults are its `Default` impl, built from the model's own
+// defaults (the paper's arm, path, gains and detector): one definition each.
+
 #[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 struct TrajectorySection {
-    #[serde(default = "d_radius")]
     radius: Real,
-    #[serde(default = "d_center")]
     center: [Real; 3],
-    #[serde(default = "d_theta0")]
     theta0: Real,
-    #[serde(default)]
     phi0: Real,
-    #[serde(default = "d_omega_theta")]
     omega_theta: Real,
-    #[serde(default = "d_omega_phi")]
     omega_phi: Real,
-    #[serde(default = "default_start")]
     start: Start,
 }
 
-fn default_start() -> Start {
-    Start::OnReference
-}
-
-fn d_radius() -> Real {
-    Sphere::default().radius
-}
-fn d_center() -> [Real; 3] {
-    Sphere::default().center
-}
-fn d_theta0() -> Real {
-    Sphere::default().theta0
-}
-fn d_omega_theta() -> Real {
-    Sphere::default().omega_theta
-}
-fn d_omega_phi() -> Real {
-    Sphere::default().omega_phi
+impl Default for TrajectorySection {
+    fn default() -> Self {
+        let s = Sphere::default();
+        TrajectorySection {
+            radius: s.radius,
+            center: s.center,
+            theta0: s.theta0,
+            phi0: s.phi0,
+            omega_theta: s.omega_theta,
+            omega_phi: s.omega_phi,
+            start: Start::OnReference,
+        }
+    }
 }
 
 #[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 struct PlantSection {
-    #[serde(default = "zero_param")]
     payload: Param,
-    #[serde(default = "zero3")]
     friction: PerJoint,
-    #[serde(default = "zero3")]
     disturbance_offset: PerJoint,
-    #[serde(default = "zero3")]
     disturbance_amplitude: PerJoint,
-    #[serde(default = "zero3")]
     disturbance_freq: PerJoint,
 }
 
-fn zero_param() -> Param {
-    Param::Fixed(0.0)
-}
-fn zero3() -> PerJoint {
-    PerJoint::All(0.0)
+impl Default for PlantSection {
+    /// The paper's arm: no payload, friction or disturbance.
+    fn default() -> Self {
+        let p = PlantParams::default();
+        PlantSection {
+            payload: Param::Fixed(p.payload),
+            friction: PerJoint::Each(p.friction),
+            disturbance_offset: PerJoint::Each(p.dist_offset),
+            disturbance_amplitude: PerJoint::Each(p.dist_amplitude),
+            disturbance_freq: PerJoint::Each(p.dist_freq),
+        }
+    }
 }
 
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 struct NoiseSection {
-    #[serde(default = "zero3")]
+    /// σ per joint; the default is the paper's noise-free case.
     sigma: PerJoint,
 }
 
+impl Default for PerJoint {
+    fn default() -> Self {
+        PerJoint::All(0.0)
+    }
+}
+
 #[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 struct ControllerSection {
-    #[serde(default = "d_law")]
     law: Law,
-    #[serde(default = "d_phi")]
     phi: Real,
-    #[serde(default = "d_mbar")]
     mbar: PerJoint,
-    #[serde(default = "d_kd")]
     kd: PerJoint,
-    #[serde(default = "d_k1")]
     k1: PerJoint,
-    #[serde(default = "d_k2")]
     k2: PerJoint,
-    #[serde(default = "d_alpha")]
     alpha: Real,
-    #[serde(default = "d_switching")]
     switching: SwitchRule,
-    #[serde(default)]
     torque_limit: Option<PerJoint>,
 }
 
-fn d_law() -> Law {
-    Law::Sign
-}
-fn d_phi() -> Real {
-    Gains::default().phi
-}
-fn d_mbar() -> PerJoint {
-    PerJoint::Each(Gains::default().mbar)
-}
-fn d_kd() -> PerJoint {
-    PerJoint::Each(Gains::default().kd)
-}
-fn d_k1() -> PerJoint {
-    PerJoint::Each(Gains::default().k1)
-}
-fn d_k2() -> PerJoint {
-    PerJoint::Each(Gains::default().k2)
-}
-fn d_alpha() -> Real {
-    Gains::default().alpha
-}
-fn d_switching() -> SwitchRule {
-    SwitchRule::Detector
+impl Default for ControllerSection {
+    /// The paper's gains, switched by the detector, no torque limits.
+    fn default() -> Self {
+        let g = Gains::default();
+        ControllerSection {
+            law: g.law,
+            phi: g.phi,
+            mbar: PerJoint::Each(g.mbar),
+            kd: PerJoint::Each(g.kd),
+            k1: PerJoint::Each(g.k1),
+            k2: PerJoint::Each(g.k2),
+            alpha: g.alpha,
+            switching: g.switching,
+            torque_limit: None,
+        }
+    }
 }
 
 #[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 struct ResidualSection {
     /// A weights file (relative to the study file), or `builtin:absolute` /
     /// `builtin:increment` for the shipped nets.
-    #[serde(default = "d_weights")]
     weights: String,
-    #[serde(default = "d_generator")]
     generator: Generator,
-    #[serde(default = "d_window")]
+    /// The parallel generator's re-anchoring window W, steps.
     window: u32,
 }
 
-fn d_weights() -> String {
-    "builtin:absolute".into()
-}
-fn d_generator() -> Generator {
-    Generator::SeriesParallel
-}
-fn d_window() -> u32 {
-    50
+impl Default for ResidualSection {
+    /// The paper's absolute-state net, series-parallel; W = 50 for `parallel`.
+    fn default() -> Self {
+        ResidualSection { weights: "builtin:absolute".into(), generator: Generator::default(), window: 50 }
+    }
 }
 
 #[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 struct DetectorSection {
-    #[serde(default = "d_rule")]
     rule: Rule,
-    #[serde(default = "d_h")]
     h: u32,
-    #[serde(default = "d_lambda")]
     lambda: Real,
-    #[serde(default = "d_cusum_drift")]
     cusum_drift: Real,
-    #[serde(default = "d_cusum_threshold")]
     cusum_threshold: Real,
-    #[serde(default)]
     classifier: Option<String>,
 }
 
-fn d_rule() -> Rule {
-    Rule::Threshold
-}
-fn d_h() -> u32 {
-    3
-}
-fn d_lambda() -> Real {
-    5.0
-}
-fn d_cusum_drift() -> Real {
-    1.0
-}
-fn d_cusum_threshold() -> Real {
-    20.0
+impl Default for DetectorSection {
+    fn default() -> Self {
+        let d = DetectorParams::default();
+        DetectorSection {
+            rule: d.rule,
+            h: d.h,
+            lambda: d.lambda,
+            cusum_drift: d.cusum_drift,
+            cusum_threshold: d.cusum_threshold,
+            classifier: None,
+        }
+    }
 }
 
 #[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 struct FaultSection {
-    #[serde(rename = "type", default = "d_fault_type")]
+    #[serde(rename = "type")]
     kind: FaultKind,
-    #[serde(default = "d_joints")]
     joints: Joints,
-    #[serde(default = "zero_param")]
     magnitude: Param,
-    #[serde(default)]
     onset: Option<Param>,
 }
 
-fn d_fault_type() -> FaultKind {
-    FaultKind::None
-}
-fn d_joints() -> Joints {
-    Joints::List(vec![1])
+impl Default for FaultSection {
+    /// No fault; joint 1 when a type is given without joints.
+    fn default() -> Self {
+        FaultSection { kind: FaultKind::None, joints: Joints::List(vec![1]), magnitude: Param::Fixed(0.0), onset: None }
+    }
 }
 
 /// One cell's configuration, after its case and sweep values are merged in.
@@ -346,25 +307,20 @@ fn d_joints() -> Joints {
 #[serde(deny_unknown_fields)]
 struct CellConfig {
     study: StudySection,
-    #[serde(default = "empty_table")]
+    #[serde(default)]
     trajectory: TrajectorySection,
-    #[serde(default = "empty_table")]
+    #[serde(default)]
     plant: PlantSection,
-    #[serde(default = "empty_table")]
+    #[serde(default)]
     noise: NoiseSection,
-    #[serde(default = "empty_table")]
+    #[serde(default)]
     controller: ControllerSection,
-    #[serde(default = "empty_table")]
+    #[serde(default)]
     residual: ResidualSection,
-    #[serde(default = "empty_table")]
+    #[serde(default)]
     detector: DetectorSection,
-    #[serde(default = "empty_table")]
+    #[serde(default)]
     fault: FaultSection,
-}
-
-/// A section's defaults: the section deserialized from an empty table.
-fn empty_table<T: serde::de::DeserializeOwned>() -> T {
-    Value::Table(toml::Table::new()).try_into().expect("every section has defaults for all fields")
 }
 
 /// One grid cell: its label and its resolved configuration.
@@ -429,19 +385,20 @@ fn set_path(root: &mut Value, path: &str, value: Value) {
 }
 
 /// The sweep's leaves as (dotted path, values).
-fn sweep_leaves(
-    prefix: &str,
-    table: &toml::Table,
-    out: &mut Vec<(String, Vec<Value>)>,
-) -> Result<(), (String, String)> {
+fn sweep_leaves(prefix: &str, table: &toml::Table, out: &mut Vec<(String, Vec<Value>)>) -> Check {
     for (k, v) in table {
         let path = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
         match v {
             Value::Table(t) => sweep_leaves(&path, t, out)?,
             Value::Array(values) if !values.is_empty() => out.push((path, values.clone())),
-            Value::Array(_) => return Err((format!("sweep.{path}"), "a swept field needs at least one value".into())),
+            Value::Array(_) => {
+                return Err(FieldError::new(format!("sweep.{path}"), "a swept field needs at least one value"));
+            }
             _ => {
-                return Err((format!("sweep.{path}"), "a swept field takes a list of values, e.g. [1, 2, 3]".into()));
+                return Err(FieldError::new(
+                    format!("sweep.{path}"),
+                    "a swept field takes a list of values, e.g. [1, 2, 3]",
+                ));
             }
         }
     }
@@ -461,49 +418,33 @@ pub const BUILTIN_ABSOLUTE: &str = include_str!("../../weights/paper_absolute.js
 pub const BUILTIN_INCREMENT: &str = include_str!("../../weights/paper_increment.json");
 pub const BUILTIN_CLASSIFIER: &str = include_str!("../../weights/classifier.json");
 
-/// A shipped weights file, parsed and validated like one read from disk.
-fn parse_builtin<T: serde::de::DeserializeOwned>(
-    text: &str,
-    name: &str,
-    validate: fn(&T) -> Result<(), String>,
-) -> Result<T, String> {
-    let w: T = serde_json::from_str(text).map_err(|e| format!("{name}: {e}"))?;
-    validate(&w).map_err(|e| format!("{name}: {e}"))?;
-    Ok(w)
-}
-
-fn load_predictor(spec: &str, base_dir: &Path) -> Result<(String, PredictorWeights), String> {
+/// The predictor a study names: a shipped one (parsed and validated like a
+/// file) or a weights file relative to the study.
+fn load_predictor(spec: &str, base_dir: &Path) -> Result<(String, PredictorWeights), InputError> {
     let text = match spec {
         "builtin:absolute" => BUILTIN_ABSOLUTE,
         "builtin:increment" => BUILTIN_INCREMENT,
         path => {
             let p = base_dir.join(path);
-            let w = PredictorWeights::load(&p).map_err(|e| e.to_string())?;
-            return Ok((p.display().to_string(), w));
+            return Ok((p.display().to_string(), PredictorWeights::load(&p)?));
         }
     };
-    Ok((spec.into(), parse_builtin(text, spec, PredictorWeights::validate)?))
+    Ok((spec.into(), parse_weights(text, spec, PredictorWeights::validate)?))
 }
 
-fn load_classifier(spec: &str, base_dir: &Path) -> Result<(String, ClassifierWeights), String> {
+fn load_classifier(spec: &str, base_dir: &Path) -> Result<(String, ClassifierWeights), InputError> {
     if spec == "builtin:classifier" {
-        return Ok((spec.into(), parse_builtin(BUILTIN_CLASSIFIER, spec, ClassifierWeights::validate)?));
+        return Ok((spec.into(), parse_weights(BUILTIN_CLASSIFIER, spec, ClassifierWeights::validate)?));
     }
     let p = base_dir.join(spec);
-    let w = ClassifierWeights::load(&p).map_err(|e| e.to_string())?;
-    Ok((p.display().to_string(), w))
+    Ok((p.display().to_string(), ClassifierWeights::load(&p)?))
 }
 
 impl Study {
     /// Reads, validates and expands a study file. Nothing runs on a bad file.
     pub fn load(path: &Path) -> Result<Study, StudyError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| StudyError {
-            file: file.clone(),
-            cell: String::new(),
-            field: "(file)".into(),
-            reason: format!("cannot read: {e}"),
-        })?;
+        let text = std::fs::read_to_string(path).map_err(|e| InputError::unreadable(&file, &e))?;
         let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let default_name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
         Study::parse(&text, &file, &base_dir, &default_name)
@@ -512,12 +453,7 @@ impl Study {
     /// As [`Study::load`], from text; `file` names it in errors and
     /// `base_dir` anchors relative weights paths.
     pub fn parse(text: &str, file: &str, base_dir: &Path, default_name: &str) -> Result<Study, StudyError> {
-        let err = |cell: &str, field: &str, reason: String| StudyError {
-            file: file.to_string(),
-            cell: cell.to_string(),
-            field: field.to_string(),
-            reason,
-        };
+        let err = |cell: &str, field: &str, reason: String| FieldError::new(field, reason).in_file(file, cell);
         let mut root: toml::Table = toml::from_str(text).map_err(|e| {
             let msg = e.message().to_string();
             let at = e.span().map(|s| line_col(text, s.start)).unwrap_or_default();
@@ -551,7 +487,7 @@ impl Study {
             let Value::Table(t) = sweep else {
                 return Err(err("", "sweep", "must be a table of field = [values]".into()));
             };
-            sweep_leaves("", &t, &mut leaves).map_err(|(f, r)| err("", &f, r))?;
+            sweep_leaves("", &t, &mut leaves).map_err(|e| e.in_file(file, ""))?;
         }
         let sweep_keys: Vec<String> = leaves.iter().map(|(k, _)| k.clone()).collect();
         let n_cells = leaves.iter().fold(cases.len() as u64, |n, (_, v)| n.saturating_mul(v.len() as u64));
@@ -597,7 +533,7 @@ impl Study {
                     let field = e.path().to_string();
                     err(&label, &field, e.into_inner().to_string())
                 })?;
-                validate(&config).map_err(|(f, r)| err(&label, &f, r))?;
+                validate(&config).map_err(|e| e.in_file(file, &label))?;
 
                 let steps = (config.study.episode / CONTROL_PERIOD).round() as usize;
                 let sphere = config.trajectory.to_sphere();
@@ -612,7 +548,7 @@ impl Study {
                     }
                 };
                 let (wname, w) = load_predictor(&config.residual.weights, base_dir)
-                    .map_err(|e| err(&label, "residual.weights", e))?;
+                    .map_err(|e| err(&label, "residual.weights", e.to_string()))?;
                 let predictor = match predictors.iter().position(|(n, _)| *n == wname) {
                     Some(i) => i,
                     None => {
@@ -622,8 +558,8 @@ impl Study {
                 };
                 let classifier = match (&config.detector.rule, &config.detector.classifier) {
                     (Rule::Classifier, Some(spec)) => {
-                        let (cname, c) =
-                            load_classifier(spec, base_dir).map_err(|e| err(&label, "detector.classifier", e))?;
+                        let (cname, c) = load_classifier(spec, base_dir)
+                            .map_err(|e| err(&label, "detector.classifier", e.to_string()))?;
                         match classifiers.iter().position(|(n, _)| *n == cname) {
                             Some(i) => Some(i as u32),
                             None => {
@@ -837,14 +773,22 @@ fn line_col(text: &str, offset: usize) -> String {
     format!(" (line {line}, column {col})")
 }
 
-type Check = Result<(), (String, String)>;
+type Check = Result<(), FieldError>;
 
 fn positive(field: &str, v: Real) -> Check {
-    if v.is_finite() && v > 0.0 { Ok(()) } else { Err((field.into(), format!("must be a positive number, got {v}"))) }
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(FieldError::new(field, format!("must be a positive number, got {v}")))
+    }
 }
 
 fn non_negative(field: &str, v: Real) -> Check {
-    if v.is_finite() && v >= 0.0 { Ok(()) } else { Err((field.into(), format!("must be zero or positive, got {v}"))) }
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(FieldError::new(field, format!("must be zero or positive, got {v}")))
+    }
 }
 
 fn each(field: &str, v: &PerJoint, check: fn(&str, Real) -> Check) -> Check {
@@ -853,7 +797,7 @@ fn each(field: &str, v: &PerJoint, check: fn(&str, Real) -> Check) -> Check {
 
 fn validate(c: &CellConfig) -> Check {
     let s = &c.study;
-    let fail = |f: &str, r: String| Err((f.to_string(), r));
+    let fail = |f: &str, r: String| Err(FieldError::new(f, r));
     if s.replicates == 0 {
         return fail("study.replicates", "must be at least 1".into());
     }
