@@ -327,7 +327,7 @@ impl Gpu {
             let t2 = Instant::now();
             let back = self.read_states(&states, state_bytes)?;
             for (&i, s) in members.iter().zip(&back) {
-                slots[i] = Some(tables.outcome(&instances[i], s, tables.ts64));
+                slots[i] = Some(tables.outcome(&instances[i], s));
             }
             timing.readback += t2.elapsed().as_secs_f64();
             config.batches += 1;

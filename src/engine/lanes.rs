@@ -13,7 +13,6 @@
 use super::layout::{LaneParams, LaneState, NO_STEP, Params32, State32, StepRow32, from_lanes, to_lanes};
 use super::simd::{LANES, M, V, normal_lanes, sin_cos, tanh};
 use super::tables::{Mlp32, Net32, Tables32};
-use crate::Real;
 use crate::model::controller::SwitchRule;
 use crate::model::detector::{Rule, channel_joint};
 use crate::model::faults::FaultKind;
@@ -525,7 +524,7 @@ pub fn run(instances: &[Instance], tables: &Tables32, progress: &(dyn Fn(usize) 
     let mut slots: Vec<Option<Outcome>> = vec![None; instances.len()];
     for (members, states) in results {
         for (&i, s) in members.iter().zip(&states) {
-            slots[i] = Some(tables.outcome(&instances[i], s, tables.ts as Real));
+            slots[i] = Some(tables.outcome(&instances[i], s));
         }
     }
     slots.into_iter().map(|o| o.expect("every instance ran")).collect()

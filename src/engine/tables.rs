@@ -124,9 +124,11 @@ impl Tables32 {
         &self.fine[path as usize * self.fine_rows as usize + i]
     }
 
-    /// The outcome columns of one instance's final state.
-    pub fn outcome(&self, inst: &Instance, s: &State32, ts: Real) -> Outcome {
-        finish(inst, self.steps, ts, &accumulated(s))
+    /// The outcome columns of one instance's final state. Times are steps
+    /// times the f64 t_s, as on the f64 engine: the f32 clock is the
+    /// engines' business, not the outcomes'.
+    pub fn outcome(&self, inst: &Instance, s: &State32) -> Outcome {
+        finish(inst, self.steps, self.ts64, &accumulated(s))
     }
 }
 
