@@ -1,69 +1,118 @@
 #!/usr/bin/env bash
-# One check of the GPU path on a machine with a GPU (sized for ~8 minutes
-# on an NVIDIA H100 with a warm or vendored cargo build):
-#   1. builds the release binary and the tests,
-#   2. runs the GPU tests (layout, parity against the f32 CPU engine,
-#      batching, bit-identical reruns) on the machine's best adapter,
-#   3. times the GPU and the f32 CPU path at 10^4, 10^5 and 10^6 instances
-#      × 1,000 steps, and a 10^6-instance study end to end,
-#   4. prints a short table.
-# Output also goes to ${OUT:-gpu-check-out}/ (logs, bench output, run.json).
-# SIZES and STUDY override the instance counts and the end-to-end study
-# (e.g. SIZES="1000 2000" for a try on lavapipe).
-set -euo pipefail
+# The GPU check: one command, sized for one 10-minute device call, that
+# keeps going past a failed step and leaves its figures in a few files.
+#
+# Here, once:   scripts/device-pack.sh          (binaries + Vulkan loader debs)
+# There:        bash scripts/gpu-check.sh        (device call: carry ["device-pack"],
+#                                                  timeout_s 590)
+# Rehearsal on lavapipe here, the same script at small sizes:
+#   SIZES="2000 4000" STUDY_REPLICATES=400 OUT=/tmp/gpu-check bash scripts/gpu-check.sh
+#
+# Steps, each under its own timeout (they add up to under 570 s):
+#   loader    bring the Vulkan loader (device-pack/gl/*.deb) if the machine
+#             has none, and name the NVIDIA ICD where there is one;
+#   adapters  what wgpu finds;
+#   tests     the GPU tests (layout, constants, parity with the f32 CPU
+#             engine, batching, bit-identical reruns);
+#   bench     the GPU at each of SIZES instances x 1,000 steps (kernel-only
+#             rate by timestamps beside the end-to-end one) and the f32 CPU
+#             engine in the same run below 10^6 instances;
+#   study     studies/million.toml (10^6 instances x 1,000 steps) end to
+#             end, with run.json's split.
+# Files in $OUT (default gpu-check-out/): summary.txt (one line per step and
+# the figures), log.txt (everything), run.json (the study's), tests.log.
+set -uo pipefail
 cd "$(dirname "$0")/.."
 out="${OUT:-gpu-check-out}"
 sizes="${SIZES:-10000 100000 1000000}"
-study="${STUDY:-studies/million.toml}"
 mkdir -p "$out"
-export CI=true   # GPU tests fail rather than skip when no adapter opens
+log="$out/log.txt"
+summary="$out/summary.txt"
+: >"$log"
+: >"$summary"
+export CI=true # the GPU tests fail rather than skip when no adapter opens
 
-if [ -d device-pack ] && [ -z "${BIN:-}" ]; then
-    # Prebuilt by scripts/device-pack.sh (a machine without crates.io access).
+note() { echo "$*" | tee -a "$summary"; }
+# step NAME SECONDS COMMAND...: runs it under a timeout, logs it, records PASS/FAIL.
+step() {
+    local name="$1" secs="$2"
+    shift 2
+    echo "== $name ($*)" >>"$log"
+    local t0 rc
+    t0=$(date +%s.%N)
+    timeout "$secs" "$@" >>"$log" 2>&1
+    rc=$?
+    local dt
+    dt=$(awk -v a="$t0" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f", b - a }')
+    if [ $rc -eq 0 ]; then note "PASS $name (${dt} s)"; else note "FAIL $name (rc $rc after ${dt} s; see log.txt)"; fi
+    return $rc
+}
+
+# -- loader: the Vulkan loader and GL dispatch libraries, where missing.
+if ! ldconfig -p 2>/dev/null | grep -q libvulkan.so.1; then
+    if ls device-pack/gl/*.deb >/dev/null 2>&1; then
+        for f in device-pack/gl/*.deb; do dpkg -x "$f" /; done
+        ldconfig
+        note "loader: unpacked $(ls device-pack/gl/*.deb | wc -l) packages from device-pack/gl"
+    else
+        note "loader: none on this machine and no device-pack/gl (run scripts/device-pack.sh here first)"
+    fi
+fi
+icd=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
+if [ -f "$icd" ]; then
+    export VK_DRIVER_FILES="$icd" VK_ICD_FILENAMES="$icd"
+    egl=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
+    [ -f "$egl" ] && export __EGL_VENDOR_LIBRARY_FILENAMES="$egl"
+    note "loader: NVIDIA ICD $icd"
+fi
+command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader 2>&1 | sed 's/^/gpu: /' | tee -a "$summary"
+
+# -- binaries: the pack if there is one (no registry there), else a build.
+if [ -f device-pack/scara-mc.gz ] && [ -z "${BIN:-}" ]; then
     mkdir -p /tmp/scara-mc-bin
-    gunzip -c device-pack/scara-mc.gz > /tmp/scara-mc-bin/scara-mc
-    gunzip -c device-pack/tests.gz > /tmp/scara-mc-bin/tests
+    gunzip -c device-pack/scara-mc.gz >/tmp/scara-mc-bin/scara-mc
+    gunzip -c device-pack/tests.gz >/tmp/scara-mc-bin/tests
     chmod +x /tmp/scara-mc-bin/*
     BIN=/tmp/scara-mc-bin/scara-mc
     TEST_BIN=/tmp/scara-mc-bin/tests
 fi
 if [ -z "${BIN:-}" ]; then
-    echo "== build"
-    cargo build --release --bins --tests 2>&1 | tail -3
+    step build 900 cargo build --release --bins --tests
     BIN="${CARGO_TARGET_DIR:-target}/release/scara-mc"
     TEST_BIN=$(ls -t "${CARGO_TARGET_DIR:-target}"/release/deps/tests-* | grep -v '\.d$' | head -1)
 fi
-bin="$BIN"
-"$bin" adapters | tee "$out/adapters.txt"
 
-echo "== GPU tests"
+step adapters 30 "$BIN" adapters
+grep -E "Vulkan|Metal|Dx12|Gl" "$log" | grep -v "^==" | sed 's/^/adapter: /' >>"$summary"
+
 export SCARA_MC_REPO="$PWD" SCARA_MC_SCRATCH="$out/scratch"
-timeout 240 "$TEST_BIN" gpu:: --nocapture --test-threads 1 2>&1 | tee "$out/gpu-tests.log" | grep -E "GPU|test result|panicked|FAILED" || true
+step tests 120 "$TEST_BIN" gpu:: --nocapture --test-threads 1
+grep -E "^test .*(ok|FAILED)$|GPU|llvmpipe|NVIDIA" "$log" >"$out/tests.log" 2>/dev/null
+grep -E "test result" "$log" | tail -1 | tee -a "$summary"
 
-echo "== benchmarks (1,000 steps)"
 for n in $sizes; do
-    # The CPU path only below 10^6 instances: 10^6 would take minutes.
     backend=both
-    if [ "$n" -ge 1000000 ]; then backend=gpu; fi
-    timeout 120 "$bin" bench --backend "$backend" --precision f32 --threads 0 --instances "$n" --steps 1000 \
-        | tee "$out/bench-$n.txt"
+    if [ "$n" -ge 1000000 ]; then backend=gpu; fi # the CPU would take minutes there
+    mark=$(wc -l <"$log")
+    step "bench $n" 80 "$BIN" bench --backend "$backend" --precision f32 --threads 0 --instances "$n" --steps 1000
+    tail -n +"$mark" "$log" | grep -E "^(gpu |kernel |cpu-f32)|FMA loop on this adapter" | sed "s/^/bench $n: /" >>"$summary"
 done
 
-echo "== $study end to end"
+# The end-to-end study: 10^6 instances unless STUDY_REPLICATES shrinks it.
+study=studies/million.toml
+if [ -n "${STUDY_REPLICATES:-}" ]; then
+    study="$out/million-small.toml"
+    sed "s/^replicates = .*/replicates = $STUDY_REPLICATES/" studies/million.toml >"$study"
+fi
 rm -rf "$out/study"
-start=$(date +%s.%N)
-timeout 120 "$bin" run "$study" --backend gpu --out "$out/study" --quiet > "$out/study.txt"
-end=$(date +%s.%N)
-study_s=$(awk -v a="$start" -v b="$end" 'BEGIN { printf "%.2f", b - a }')
+if step "study $(grep '^replicates' "$study")" 170 "$BIN" run "$study" --backend gpu --out "$out/study" --quiet; then
+    cp "$out/study/run.json" "$out/run.json"
+    grep -E '"(instances_computed|prepare_seconds|simulation_seconds|tables_seconds|expand_seconds|write_seconds|wall_seconds|instance_steps_per_second)"' \
+        "$out/run.json" | sed 's/^ */study: /' >>"$summary"
+fi
+rm -rf "$out/study" "$out/scratch" "$out/million-small.toml"
 
 echo
-echo "== summary"
-printf "%-10s %-12s %s\n" instances backend instance-steps/s
-for n in $sizes; do
-    awk -v n="$n" '/^gpu  /{print n, "gpu", $(NF-1)} /^cpu-f32/{print n, "cpu-f32", $NF}' "$out/bench-$n.txt" \
-        | while read -r a b c; do printf "%-10s %-12s %s\n" "$a" "$b" "$c"; done
-done
-grep -h "FMA loop on this adapter" "$out"/bench-*.txt | tail -1
-echo "$study end to end (process start to files written): ${study_s} s; split in $out/study/run.json:"
-grep -E '"(expand|simulation|tables|write)_seconds"' "$out/study/run.json"
-grep -E "test result|GPU \(" "$out/gpu-tests.log" || true
+echo "== summary ($summary)"
+cat "$summary"
+! grep -q "^FAIL" "$summary"

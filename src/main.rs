@@ -376,6 +376,14 @@ fn bench_gpu(adapter: Option<&str>, instances: usize, steps: u32) -> anyhow::Res
     let t = &r.timing;
     let stamps = t.compute_timestamps.map_or("no timestamp queries".to_string(), |s| format!("{s:.3} s by timestamps"));
     println!("          upload {:.3} s, compute {:.3} s ({stamps}), readback {:.3} s", t.upload, t.compute, t.readback);
+    if let Some(s) = t.compute_timestamps.filter(|&s| s > 0.0) {
+        let work = r.instances as f64 * r.steps as f64;
+        println!(
+            "kernel    {:.0} instance-steps/s by timestamps (the shader alone), against {:.0} end to end",
+            work / s,
+            r.instance_steps_per_second()
+        );
+    }
     let gflops = r.instance_steps_per_second() * bench::FLOPS_PER_INSTANCE_STEP / 1e9;
     let peak = g.fma_peak_gflops()?;
     println!(
