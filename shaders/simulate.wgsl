@@ -50,9 +50,11 @@ const RULE_CUSUM: u32 = 2u;
 const SWITCH_DETECTOR: u32 = 0u;
 const SWITCH_TRACKING: u32 = 1u;
 const SWITCH_EITHER: u32 = 2u;
+const SWITCH_ORACLE: u32 = 4u;
 // Random-number channels (src/model/rng.rs).
 const CH_MEAS_NOISE: u32 = 0u;
 const CH_FAULT_NOISE: u32 = 3u;
+const CH_IID_RESIDUAL: u32 = 6u;
 // True error beyond which an instance has diverged, per joint: rad, rad, m
 // (src/model/instance.rs).
 const DIVERGENCE_LIMIT = array<f32, 3>(1.0, 1.0, 1.0);
@@ -92,11 +94,13 @@ struct Params {
     onset_step: u32,
     rule: u32,
     arm_step: u32,
-    index: u32,
+    rng_key: u32,
     trajectory: u32,
     parallel: u32,
     window: u32,
     start_at_rest: u32,
+    oracle_step: u32,
+    iid: u32,
 }
 
 struct State {
@@ -514,7 +518,7 @@ fn measure(p: Params, l: ptr<function, Live>, k: u32, row: StepRow) -> Measured 
     var dqm = (*l).dq;
     for (var j = 0u; j < 3u; j++) {
         if noisy {
-            dqm[j] = dqm[j] + p.noise_sigma[j] * normal(p.index, k, CH_MEAS_NOISE + j);
+            dqm[j] = dqm[j] + p.noise_sigma[j] * normal(p.rng_key, k, CH_MEAS_NOISE + j);
         }
         if fault_on && hits(p, j) {
             if p.kind == FAULT_BIAS {
@@ -522,7 +526,7 @@ fn measure(p: Params, l: ptr<function, Live>, k: u32, row: StepRow) -> Measured 
             } else if p.kind == FAULT_DRIFT {
                 dqm[j] = dqm[j] + p.magnitude * (t - p.onset);
             } else if p.kind == FAULT_NOISE {
-                dqm[j] = dqm[j] + p.magnitude * normal(p.index, k, CH_FAULT_NOISE + j);
+                dqm[j] = dqm[j] + p.magnitude * normal(p.rng_key, k, CH_FAULT_NOISE + j);
             }
         }
     }
@@ -562,7 +566,12 @@ fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>) -> u32 {
     if watching {
         var z: array<f32, 6>;
         for (var c = 0u; c < 6u; c++) {
-            z[c] = (dm[c] - (*l).dpred[c]) * p.inv_sigma[c];
+            if p.iid != 0u {
+                // The null model: z i.i.d. N(0, 1).
+                z[c] = normal(p.rng_key, k, CH_IID_RESIDUAL + c);
+            } else {
+                z[c] = (dm[c] - (*l).dpred[c]) * p.inv_sigma[c];
+            }
         }
         if p.rule == RULE_THRESHOLD {
             for (var c = 0u; c < 6u; c++) {
@@ -621,6 +630,8 @@ fn switch_gain(p: Params, l: ptr<function, Live>, k: u32, dqm: vec3<f32>, fired:
         switch_now = tracking;
     } else if p.switching == SWITCH_EITHER {
         switch_now = alarm || tracking;
+    } else if p.switching == SWITCH_ORACLE {
+        switch_now = k >= p.oracle_step;
     }
     if switch_now {
         if (*l).s.switch_step == NO_STEP {

@@ -54,6 +54,7 @@ pub fn bench_instances(n: usize, steps: u32) -> (Vec<Instance>, Context) {
                 detector: DetectorParams { sigma_r: predictor.sigma_r, ..DetectorParams::default() },
                 noise_sigma: [1e-5; 3],
                 index,
+                rng_key: index,
                 replicate: index,
                 ..Instance::default()
             }

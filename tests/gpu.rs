@@ -110,6 +110,7 @@ fn shader_constants_match_the_rust_values() {
         SwitchRule::Detector => Some("SWITCH_DETECTOR"),
         SwitchRule::Tracking => Some("SWITCH_TRACKING"),
         SwitchRule::Either => Some("SWITCH_EITHER"),
+        SwitchRule::Oracle => Some("SWITCH_ORACLE"),
         SwitchRule::Never => None,
     };
     let faults = [
@@ -121,11 +122,13 @@ fn shader_constants_match_the_rust_values() {
         FaultKind::LossOfEffectiveness,
     ];
     let rules = [Rule::Threshold, Rule::Classifier, Rule::Cusum];
-    let switches = [SwitchRule::Detector, SwitchRule::Tracking, SwitchRule::Either, SwitchRule::Never];
+    let switches =
+        [SwitchRule::Detector, SwitchRule::Tracking, SwitchRule::Either, SwitchRule::Never, SwitchRule::Oracle];
     let mut expected: Vec<(&str, Vec<f64>)> = vec![
         ("NO_STEP", vec![NO_STEP as f64]),
         ("CH_MEAS_NOISE", vec![rng::MEAS_NOISE as f64]),
         ("CH_FAULT_NOISE", vec![rng::FAULT_NOISE as f64]),
+        ("CH_IID_RESIDUAL", vec![rng::IID_RESIDUAL as f64]),
         ("DIVERGENCE_LIMIT", DIVERGENCE_LIMIT.to_vec()),
         ("MAX_IN", vec![PREDICTOR_SHAPE.0 as f64]),
         ("MAX_OUT", vec![PREDICTOR_SHAPE.1 as f64]),
@@ -189,11 +192,13 @@ fn shader_structs_match_the_rust_layout() {
         onset_step,
         rule,
         arm_step,
-        index,
+        rng_key,
         trajectory,
         parallel,
         window,
         start_at_rest,
+        oracle_step,
+        iid,
     });
     let state = fields!(State32 {
         dq,

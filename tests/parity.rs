@@ -15,6 +15,9 @@ pub const MIXED: &str = r#"
 [study]
 seed = 77
 replicates = 10
+# Independent cells: parity is judged per instance, on as many different
+# plants, faults and noise sequences as the study holds.
+common_random_numbers = false
 [noise]
 sigma = 2e-5
 [plant]
@@ -75,6 +78,17 @@ fault.magnitude = { log_uniform = [1e-3, 1e-1] }
 plant.disturbance_offset = [0.01, 0.0, 0.0]
 trajectory.start = "rest"
 controller.switching = "never"
+
+[[case]]
+name = "oracle"
+fault.type = "bias"
+fault.magnitude = { log_uniform = [1e-4, 1e-2] }
+controller.switching = "oracle"
+controller.oracle_delay = 0.3
+[[case]]
+name = "iid"
+fault.type = "none"
+residual.generator = "iid"
 
 [sweep]
 detector.rule = ["threshold", "cusum", "classifier"]

@@ -6,12 +6,14 @@ mod detector;
 mod fuzz;
 mod gpu;
 mod model;
+mod null_model;
 mod parity;
 mod properties;
 mod report;
 mod resume;
 mod rng;
 mod study;
+mod switching;
 mod training;
 mod trajectory;
 

@@ -71,6 +71,7 @@ struct Block<'a> {
     disturbed: bool,
     any_cusum: bool,
     any_parallel: bool,
+    any_iid: bool,
 }
 
 impl Block<'_> {
@@ -236,7 +237,7 @@ fn measure(b: &Block, s: &mut LaneState, k: u32, seed: u64, ts: f32) -> Measured
     let mut dqm = s.dq;
     for j in 0..3 {
         if b.any_noise {
-            let n = normal_lanes(seed, &p.index, k, rng::MEAS_NOISE + j as u32);
+            let n = normal_lanes(seed, &p.rng_key, k, rng::MEAS_NOISE + j as u32);
             dqm[j] += p.noise_sigma[j] * n;
         }
         let hit = lane_mask(|l| active.0[l] && p.joint_mask[l] & (1 << j) != 0);
@@ -244,7 +245,7 @@ fn measure(b: &Block, s: &mut LaneState, k: u32, seed: u64, ts: f32) -> Measured
         dqm[j] = is(FaultKind::Bias).select(dqm[j] + p.magnitude, dqm[j]);
         dqm[j] = is(FaultKind::Drift).select(dqm[j] + p.magnitude * (V::splat(t) - p.onset), dqm[j]);
         if b.any_fault_noise {
-            let n = normal_lanes(seed, &p.index, k, rng::FAULT_NOISE + j as u32);
+            let n = normal_lanes(seed, &p.rng_key, k, rng::FAULT_NOISE + j as u32);
             dqm[j] = is(FaultKind::Noise).select(dqm[j] + p.magnitude * n, dqm[j]);
         }
     }
@@ -276,14 +277,21 @@ fn measure(b: &Block, s: &mut LaneState, k: u32, seed: u64, ts: f32) -> Measured
 /// then the fault-free exposure. Returns the joint each lane's alarm names
 /// at this step (0: none).
 #[inline(always)]
-fn decide(b: &Block, s: &mut LaneState, k: u32, dmeasured: &[V; 6]) -> U {
+fn decide(b: &Block, s: &mut LaneState, k: u32, seed: u64, dmeasured: &[V; 6]) -> U {
     let p = &b.p;
     let one = V::splat(1.0);
     let watching = lane_mask(|l| s.alive[l] != 0 && k >= 1 && k >= p.arm_step[l] && s.alarm_step[l] == NO_STEP);
     let mut fired = [0u32; LANES];
     if k >= 1 && watching.any() {
         let r: [V; 6] = std::array::from_fn(|c| dmeasured[c] - s.dpred[c]);
-        let z: [V; 6] = std::array::from_fn(|c| r[c] * p.inv_sigma[c]);
+        let mut z: [V; 6] = std::array::from_fn(|c| r[c] * p.inv_sigma[c]);
+        if b.any_iid {
+            // The null model: z i.i.d. N(0, 1).
+            let iid = mask(&p.iid);
+            for c in 0..6 {
+                z[c] = iid.select(normal_lanes(seed, &p.rng_key, k, rng::IID_RESIDUAL + c as u32), z[c]);
+            }
+        }
         let use_threshold = lane_mask(|l| watching.0[l] && p.rule[l] == Rule::Threshold as u32);
         for c in 0..6 {
             let over = z[c].abs().gt(p.lambda);
@@ -344,6 +352,7 @@ fn switch_gain(b: &Block, s: &mut LaneState, k: u32, dqm: &[V; 3], fired: &U) {
             x if x == SwitchRule::Detector as u32 => alarm,
             x if x == SwitchRule::Tracking as u32 => tracking.0[l],
             x if x == SwitchRule::Either as u32 => alarm || tracking.0[l],
+            x if x == SwitchRule::Oracle as u32 => k >= p.oracle_step[l],
             _ => false,
         }
     });
@@ -483,6 +492,7 @@ fn simulate_block(block: &[Instance; LANES], tables: &Tables32) -> [State32; LAN
         disturbed: params.iter().any(Params32::disturbed),
         any_cusum: p.rule.contains(&(Rule::Cusum as u32)),
         any_parallel: p.parallel.iter().any(|&x| x != 0),
+        any_iid: p.iid.iter().any(|&x| x != 0),
         p,
     };
     let initial: [State32; LANES] = std::array::from_fn(|l| {
@@ -498,7 +508,7 @@ fn simulate_block(block: &[Instance; LANES], tables: &Tables32) -> [State32; LAN
         let Some(in_post) = errors_stage(&b, &mut s, k, &r) else { break };
         let m = measure(&b, &mut s, k, seed, ts);
         let dm = m.channels();
-        let fired = decide(&b, &mut s, k, &dm);
+        let fired = decide(&b, &mut s, k, seed, &dm);
         switch_gain(&b, &mut s, k, &m.dqm, &fired);
         let tau = control(&b, &mut s, k, ts, &r, &m, in_post);
         predict(&b, &mut s, k, &r, &dm, &tau);

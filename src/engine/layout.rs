@@ -69,13 +69,18 @@ pub struct Params<F, U> {
     pub onset_step: U,
     pub rule: U,
     pub arm_step: U,
-    pub index: U,
+    /// The random-number key (docs/MODEL.md §9).
+    pub rng_key: U,
     pub trajectory: U,
     /// 1 for the parallel generator.
     pub parallel: U,
     /// W ≥ 1.
     pub window: U,
     pub start_at_rest: U,
+    /// The `oracle` rule's switching step (NO_STEP in a fault-free run).
+    pub oracle_step: U,
+    /// 1 for the `iid` null model (z drawn, not computed).
+    pub iid: U,
 }
 
 /// One instance's constants in f32, as the shader reads them.
@@ -149,11 +154,13 @@ impl Params32 {
             onset_step: i.fault.onset_step,
             rule: i.detector.rule as u32,
             arm_step: i.detector.arm_step,
-            index: i.index,
+            rng_key: i.rng_key,
             trajectory: i.trajectory,
             parallel: (i.generator == Generator::Parallel) as u32,
             window: i.window.max(1),
             start_at_rest: i.start_at_rest as u32,
+            oracle_step: i.gains.oracle_step.unwrap_or(NO_STEP),
+            iid: (i.generator == Generator::Iid) as u32,
         }
     }
 

@@ -11,6 +11,7 @@ use crate::model::faults::{FaultKind, Sensor};
 use crate::model::instance::{Accumulated, Context, DIVERGENCE_LIMIT, Generator, Instance, Outcome, Window, finish};
 use crate::model::mlp::{ClassifierWeights, PredictorWeights};
 use crate::model::plant::{JointState, Vec3};
+use crate::model::rng;
 use crate::model::trajectory::{JointRef, Reference, forward_kinematics};
 
 /// What an observer sees of one step (for traces and training data).
@@ -43,6 +44,7 @@ fn errors(a1: Real, a2: Real, q_ref: &Vec3, xyz_ref: &Vec3, q: &Vec3) -> [Real; 
 /// One instance in flight: the model's objects and the outcome accumulators.
 struct Run<'a> {
     inst: &'a Instance,
+    seed: u64,
     ts: Real,
     substeps: u32,
     predictor: &'a PredictorWeights,
@@ -65,12 +67,13 @@ impl<'a> Run<'a> {
         let fault = inst.fault;
         Run {
             inst,
+            seed: ctx.seed,
             ts: ctx.ts,
             substeps: ctx.substeps,
             predictor: &ctx.predictors[inst.predictor as usize],
             classifier: inst.classifier.map(|c| &ctx.classifiers[c as usize]),
             truth: JointState { q: r0.q, qd: if inst.start_at_rest { Vec3::zeros() } else { r0.qd } },
-            sensor: Sensor::new(ctx.seed, inst.index, inst.noise_sigma, fault, ctx.ts),
+            sensor: Sensor::new(ctx.seed, inst.rng_key, inst.noise_sigma, fault, ctx.ts),
             tdc: Tdc::new(inst.gains, ctx.ts),
             detector: Detector::new(inst.detector),
             prediction: None,
@@ -117,8 +120,17 @@ impl<'a> Run<'a> {
     /// Stage 3, decide: the residual r_k and the decision rule, then the
     /// fault-free exposure. Returns the residual and an alarm fired now.
     fn decide(&mut self, k: u32, measured: &[Real; 6]) -> (Option<[Real; 6]>, Option<Alarm>) {
-        let residual = self.prediction.map(|p| std::array::from_fn(|c| measured[c] - p[c]));
-        let alarm = residual.and_then(|r| self.detector.update(k, &r, self.classifier));
+        let mut residual: Option<[Real; 6]> = self.prediction.map(|p| std::array::from_fn(|c| measured[c] - p[c]));
+        let alarm = if self.inst.generator == Generator::Iid {
+            // The null model: z i.i.d. N(0, 1), from k = 1 like any residual.
+            let key = self.inst.rng_key;
+            let z: [Real; 6] = std::array::from_fn(|c| rng::normal(self.seed, key, k, rng::IID_RESIDUAL + c as u32));
+            let sigma = self.inst.detector.sigma_r;
+            residual = residual.map(|_| std::array::from_fn(|c| z[c] * sigma[c]));
+            residual.and_then(|_| self.detector.update_z(k, &z, self.classifier))
+        } else {
+            residual.and_then(|r| self.detector.update(k, &r, self.classifier))
+        };
         let armed = k >= self.inst.detector.arm_step && k >= 1;
         if armed && k < self.fault_free_end && self.detector.alarm.is_none_or(|a| a.step == k) {
             self.acc.exposure_steps += 1;
@@ -134,6 +146,7 @@ impl<'a> Run<'a> {
             SwitchRule::Tracking => self.tdc.tracking_alarm(e_meas),
             SwitchRule::Either => alarm.is_some() || self.tdc.tracking_alarm(e_meas),
             SwitchRule::Never => false,
+            SwitchRule::Oracle => self.inst.gains.oracle_step.is_some_and(|ko| k >= ko),
         };
         if switch_now && self.acc.switch_step.is_none() {
             self.acc.switch_step = Some(k);

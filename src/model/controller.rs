@@ -29,6 +29,9 @@ pub enum SwitchRule {
     Either = 2,
     /// Never switch (the paper's Cases 1 and 2).
     Never = 3,
+    /// An ideal detector: K2 from the first step at or after t_f + d
+    /// ([`Gains::oracle_step`]); never in a fault-free run.
+    Oracle = 4,
 }
 
 /// One gain set. All per-joint arrays are diagonals.
@@ -52,6 +55,9 @@ pub struct Gains {
     pub m3_nominal: Real,
     pub law: Law,
     pub switching: SwitchRule,
+    /// The step the `oracle` rule switches at: the first k with
+    /// k t_s ≥ t_f + d (None in a fault-free run), computed once in f64.
+    pub oracle_step: Option<u32>,
 }
 
 impl Default for Gains {
@@ -68,6 +74,7 @@ impl Default for Gains {
             m3_nominal: 0.1,
             law: Law::Sign,
             switching: SwitchRule::Detector,
+            oracle_step: None,
         }
     }
 }

@@ -91,14 +91,17 @@ impl Detector {
     /// Feeds the residual r_k of step k (k ≥ 1). Returns the alarm if it
     /// fires at this step; later calls return None once one has latched.
     pub fn update(&mut self, k: u32, r: &[Real; 6], classifier: Option<&ClassifierWeights>) -> Option<Alarm> {
+        let z = std::array::from_fn(|j| r[j] / self.params.sigma_r[j]);
+        self.update_z(k, &z, classifier)
+    }
+
+    /// As [`Detector::update`], from the normalised residual z = r/σ̂_r.
+    pub fn update_z(&mut self, k: u32, z: &[Real; 6], classifier: Option<&ClassifierWeights>) -> Option<Alarm> {
         if self.alarm.is_some() || k < self.params.arm_step || k == 0 {
             return None;
         }
         let p = self.params;
-        let mut z = [0.0; 6];
-        for j in 0..6 {
-            z[j] = r[j] / p.sigma_r[j];
-        }
+        let z = *z;
         let fired: Option<u32> = match p.rule {
             Rule::Threshold => {
                 let mut fired = None;

@@ -21,6 +21,10 @@ pub enum Generator {
     /// State inputs are the net's own previous prediction, re-anchored to the
     /// measurement at every step k with k mod W = 0.
     Parallel,
+    /// A null model for checking the statistics: the normalised residual
+    /// z = r/σ̂_r is i.i.d. N(0, 1) per channel and step from the counter
+    /// generator (channels `rng::IID_RESIDUAL` + c); plant and controller run.
+    Iid,
 }
 
 /// True error beyond which an instance is declared diverged: rad on the
@@ -36,8 +40,13 @@ pub struct Instance {
     pub detector: DetectorParams,
     /// Measurement noise σ per joint, rad or m.
     pub noise_sigma: [Real; 3],
-    /// Global index in the study: the random-number key.
+    /// Global index in the study.
     pub index: u32,
+    /// The random-number key of every draw and noise sample: the replicate
+    /// (common random numbers: replicate r meets the same plant, fault and
+    /// noise in every cell), or the global index where a study asks for
+    /// independent cells.
+    pub rng_key: u32,
     /// Grid cell and replicate within it.
     pub cell: u32,
     pub replicate: u32,
@@ -63,6 +72,7 @@ impl Default for Instance {
             detector: DetectorParams::default(),
             noise_sigma: [0.0; 3],
             index: 0,
+            rng_key: 0,
             cell: 0,
             replicate: 0,
             trajectory: 0,

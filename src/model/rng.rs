@@ -20,6 +20,8 @@ pub const SETUP_STEP: u32 = u32::MAX;
 /// `FAULT_NOISE + j` (j = 0, 1, 2).
 pub const MEAS_NOISE: u32 = 0;
 pub const FAULT_NOISE: u32 = 3;
+/// 6–11: the i.i.d. N(0, 1) residual z_c of the `iid` null model.
+pub const IID_RESIDUAL: u32 = 6;
 
 /// Channels of the setup stream (step = [`SETUP_STEP`]).
 pub const DRAW_MAGNITUDE: u32 = 0;

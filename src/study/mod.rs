@@ -128,6 +128,16 @@ struct StudySection {
     /// Trace the first `trace` replicates of every cell (traces.parquet).
     #[serde(default)]
     trace: u32,
+    /// Key every draw and noise sample by the replicate (true, the default:
+    /// replicate r meets the same plant, fault and noise in every cell, so
+    /// cells are paired) or by the global instance index (false:
+    /// independent cells).
+    #[serde(default = "yes")]
+    common_random_numbers: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 fn one() -> u32 {
@@ -221,6 +231,8 @@ struct ControllerSection {
     k2: PerJoint,
     alpha: Real,
     switching: SwitchRule,
+    /// d of the `oracle` rule: it switches at the first step at or after t_f + d, s.
+    oracle_delay: Real,
     torque_limit: Option<PerJoint>,
 }
 
@@ -237,6 +249,7 @@ impl Default for ControllerSection {
             k2: PerJoint::Each(g.k2),
             alpha: g.alpha,
             switching: g.switching,
+            oracle_delay: 0.0,
             torque_limit: None,
         }
     }
@@ -583,7 +596,8 @@ impl Study {
                     Some((_, s)) => *s,
                     None => {
                         let w = &predictors[predictor].1;
-                        let s = if key.1 == Generator::SeriesParallel {
+                        // The i.i.d. null model draws z itself: its σ̂_r only scales traces.
+                        let s = if key.1 != Generator::Parallel {
                             w.sigma_r
                         } else {
                             crate::train::calibrate_sigma_r(w, key.1, key.2)
@@ -660,14 +674,17 @@ impl Study {
     }
 
     /// The instance with global index `index`: cell-major, replicate-minor.
-    /// Per-instance draws come from the setup stream of the index.
+    /// Per-instance draws come from the setup stream of its random-number
+    /// key: the replicate (common random numbers) or the index.
     pub fn instance(&self, index: u32) -> Instance {
         let cell_idx = index / self.replicates;
+        let replicate = index % self.replicates;
         let cell = &self.cells[cell_idx as usize];
         let c = &cell.config;
         let ts = CONTROL_PERIOD;
         let seed = self.seed;
-        let u = |channel: u32| rng::uniform(seed, index, rng::SETUP_STEP, channel);
+        let rng_key = if c.study.common_random_numbers { replicate } else { index };
+        let u = |channel: u32| rng::uniform(seed, rng_key, rng::SETUP_STEP, channel);
 
         let mut plant = PlantParams::default();
         plant.payload = c.plant.payload.draw(u(rng::DRAW_PAYLOAD));
@@ -688,12 +705,17 @@ impl Study {
             m3_nominal: PlantParams::default().m3,
             law: ctl.law,
             switching: ctl.switching,
+            oracle_step: None,
         };
 
         let f = &c.fault;
         let onset = match f.onset {
             Some(p) => p.draw(u(rng::DRAW_ONSET)),
             None => 0.5 * self.episode,
+        };
+        let gains = Gains {
+            oracle_step: (f.kind != FaultKind::None).then(|| first_step_at(onset + ctl.oracle_delay, ts)),
+            ..gains
         };
         let joint_mask = match &f.joints {
             Joints::List(js) => js.iter().fold(0, |m, j| m | 1 << (j - 1)),
@@ -729,8 +751,9 @@ impl Study {
             detector,
             noise_sigma: c.noise.sigma.get(),
             index,
+            rng_key,
             cell: cell_idx,
-            replicate: index % self.replicates,
+            replicate,
             trajectory: cell.trajectory,
             predictor: cell.predictor,
             classifier: cell.classifier,
@@ -863,6 +886,7 @@ fn validate(c: &CellConfig) -> Check {
     each("controller.k2", &ctl.k2, non_negative)?;
     positive("controller.alpha", ctl.alpha)?;
     positive("controller.phi", ctl.phi)?;
+    non_negative("controller.oracle_delay", ctl.oracle_delay)?;
     if let Some(l) = &ctl.torque_limit {
         each("controller.torque_limit", l, positive)?;
     }

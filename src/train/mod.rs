@@ -120,6 +120,7 @@ fn closed_loop_run(
             ..DetectorParams::default()
         },
         index,
+        rng_key: index,
         generator,
         window,
         ..Instance::default()

@@ -1,0 +1,128 @@
+//! The `iid` null model (docs/MODEL.md §6): with z i.i.d. N(0, 1) the
+//! threshold rule's per-episode false-alarm probability has an exact value,
+//! computed here from the h-run Markov chain over the armed steps and six
+//! independent channels, and every engine must agree with it within its
+//! 99 % Clopper–Pearson interval.
+
+use scara_mc::engine::lanes::run_batch as run_batch32;
+use scara_mc::engine::reference::run_batch;
+use scara_mc::model::instance::Outcome;
+use scara_mc::study::Study;
+
+use crate::repo;
+
+const NULL: &str = r#"
+[study]
+seed = 314
+replicates = 3000
+episode = 1.5
+[residual]
+generator = "iid"
+[controller]
+switching = "never"
+[sweep]
+detector.h = [1, 2, 3]
+detector.lambda = [2.0, 2.5, 3.5]
+"#;
+
+/// P(|z| > λ) for z ~ N(0, 1), by Simpson's rule on the density (an
+/// independent check of the erfc the figures use).
+fn exceedance(lambda: f64) -> f64 {
+    let n = 20_000;
+    let h = lambda / n as f64;
+    let pdf = |x: f64| (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt();
+    let mut s = pdf(0.0) + pdf(lambda);
+    for i in 1..n {
+        s += pdf(i as f64 * h) * if i % 2 == 1 { 4.0 } else { 2.0 };
+    }
+    1.0 - 2.0 * s * h / 3.0
+}
+
+/// The exact probability of at least one run of h exceedances within
+/// `steps` steps on any of `channels` independent channels: the chain over
+/// the current run length 0 … h−1 with "fired" absorbing.
+fn exact_false_alarm_prob(p: f64, h: u32, steps: u32, channels: i32) -> f64 {
+    let mut run = vec![0.0; h as usize];
+    run[0] = 1.0;
+    for _ in 0..steps {
+        let mut next = vec![0.0; h as usize];
+        for (len, &mass) in run.iter().enumerate() {
+            next[0] += mass * (1.0 - p);
+            if len + 1 < h as usize {
+                next[len + 1] += mass * p;
+            }
+        }
+        run = next;
+    }
+    let quiet: f64 = run.iter().sum();
+    1.0 - quiet.powi(channels)
+}
+
+/// P(X ≥ k) for X ~ Binomial(n, p), from ln n! sums.
+fn upper_tail(n: u32, k: u32, p: f64) -> f64 {
+    let ln_fact: Vec<f64> = std::iter::once(0.0)
+        .chain((1..=n).scan(0.0, |acc, i| {
+            *acc += (i as f64).ln();
+            Some(*acc)
+        }))
+        .collect();
+    let ln_pmf = |i: u32| {
+        let (i, m) = (i as usize, n as usize);
+        ln_fact[m] - ln_fact[i] - ln_fact[m - i] + i as f64 * p.ln() + (m - i) as f64 * (1.0 - p).ln()
+    };
+    (k..=n).map(|i| ln_pmf(i).exp()).sum()
+}
+
+/// The Clopper–Pearson interval at `confidence` for x successes in n, by
+/// bisection on the exact binomial tails: P(X ≥ x | lo) = P(X ≤ x | hi) = (1 − c)/2.
+fn clopper_pearson(x: u32, n: u32, confidence: f64) -> (f64, f64) {
+    let a = (1.0 - confidence) / 2.0;
+    // The p where g (decreasing in p) crosses `level`.
+    let root = |g: &dyn Fn(f64) -> f64, level: f64| {
+        let (mut lo, mut hi) = (0.0_f64, 1.0_f64);
+        for _ in 0..100 {
+            let mid = 0.5 * (lo + hi);
+            if g(mid) > level { lo = mid } else { hi = mid }
+        }
+        0.5 * (lo + hi)
+    };
+    // P(X < x) = 1 − a at the lower bound, P(X ≤ x) = a at the upper.
+    let lower = if x == 0 { 0.0 } else { root(&|p| 1.0 - upper_tail(n, x, p), 1.0 - a) };
+    let upper = if x == n { 1.0 } else { root(&|p| 1.0 - upper_tail(n, x + 1, p), a) };
+    (lower, upper)
+}
+
+#[test]
+fn clopper_pearson_matches_known_intervals() {
+    // Standard tabulated values (e.g. 0 of 10: upper 0.3085; 5 of 10: 0.1871–0.8129).
+    let (lo, hi) = clopper_pearson(0, 10, 0.95);
+    assert!(lo == 0.0 && (hi - 0.308_5).abs() < 1e-4, "{hi}");
+    let (lo, hi) = clopper_pearson(5, 10, 0.95);
+    assert!((lo - 0.187_1).abs() < 1e-4 && (hi - 0.812_9).abs() < 1e-4, "{lo} {hi}");
+}
+
+fn check(name: &str, study: &Study, outcomes: &[Outcome]) {
+    let armed = study.context.steps - 50; // k = 50 … K − 1 (t_arm = 0.5 s)
+    let n = study.replicates;
+    for cell in 0..study.cells.len() as u32 {
+        let runs: Vec<&Outcome> = outcomes.iter().filter(|o| o.cell == cell).collect();
+        let x = runs.iter().filter(|o| o.false_alarm).count() as u32;
+        let inst = study.instance(cell * n);
+        let (h, lambda) = (inst.detector.h, inst.detector.lambda);
+        let exact = exact_false_alarm_prob(exceedance(lambda), h, armed, 6);
+        let (lo, hi) = clopper_pearson(x, n, 0.99);
+        eprintln!("{name}: h = {h}, λ = {lambda}: {x}/{n} false alarms, exact {exact:.4}, 99 % CP [{lo:.4}, {hi:.4}]");
+        assert!(lo <= exact && exact <= hi, "{name}: h = {h}, λ = {lambda}: exact {exact} outside [{lo}, {hi}]");
+        assert!(runs.iter().all(|o| o.alarm_step.is_none_or(|k| k >= 50)), "nothing before arming");
+    }
+}
+
+#[test]
+fn iid_false_alarm_probability_matches_the_exact_markov_chain() {
+    let study = Study::parse(NULL, "null.toml", &repo().join("studies"), "null").unwrap();
+    let instances = study.instances();
+    check("f32", &study, &run_batch32(&instances, &study.context, &|_| {}));
+    let text = NULL.replace("replicates = 3000", "replicates = 1000");
+    let small = Study::parse(&text, "null.toml", &repo().join("studies"), "null").unwrap();
+    check("f64", &small, &run_batch(&small.instances(), &small.context, &|_| {}));
+}
