@@ -9,7 +9,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 use scara_mc::engine::{self, gpu};
 use scara_mc::model::mlp;
-use scara_mc::results::{plots, report};
+use scara_mc::results::{compare, plots, report};
 use scara_mc::{bench, inspect, runner, study::Study, train};
 
 #[derive(Parser)]
@@ -124,6 +124,23 @@ enum Command {
     Plot { dir: PathBuf },
     /// Write a self-contained HTML report of a study's output folder to DIR/report.html.
     Report { dir: PathBuf },
+    /// Paired comparison of two sets of runs of DIR, replicate by replicate: B − A per column with a t and a
+    /// bootstrap interval, the Wilcoxon signed-rank and (booleans) exact McNemar p-values; writes DIR/compare.csv.
+    Compare {
+        dir: PathBuf,
+        /// The runs of side A: FIELD=VALUE[,FIELD=VALUE...] over runs.parquet columns (e.g. case=never).
+        #[arg(long)]
+        a: compare::Filter,
+        /// The runs of side B, disjoint from A.
+        #[arg(long)]
+        b: compare::Filter,
+        /// Pair A and B only within equal values of these fields (and the same replicate).
+        #[arg(long, value_delimiter = ',')]
+        by: Vec<String>,
+        /// Columns to compare (default: post-fault errors, joint-1 torque, false_alarm, detected).
+        #[arg(long, value_delimiter = ',')]
+        columns: Vec<String>,
+    },
     /// Train the residual generators and the classifier from a training file.
     Train {
         #[arg(long, default_value = "studies/training.toml")]
@@ -286,6 +303,38 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             for f in plots::plot_dir(&dir)? {
                 println!("{}", f.display());
             }
+        }
+        Command::Compare { dir, a, b, by, columns } => {
+            let columns: Vec<String> = if columns.is_empty() {
+                compare::DEFAULT_COLUMNS.iter().map(|c| c.to_string()).collect()
+            } else {
+                columns
+            };
+            let rows = compare::compare(&dir, &a, &b, &by, &columns)?;
+            let opt = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4e}"));
+            println!("B = {b} against A = {a}; mean B − A with 95 % t and bootstrap intervals");
+            println!(
+                "{:<28} {:<24} {:>7} {:>11} {:>25} {:>25} {:>10} {:>8} {:>10}",
+                "by", "column", "pairs", "mean B−A", "t interval", "bootstrap", "p Wilcox", "B lower", "p McNemar"
+            );
+            for r in &rows {
+                println!(
+                    "{:<28} {:<24} {:>7} {:>11} {:>25} {:>25} {:>10} {:>8} {:>10}",
+                    r.by.join(","),
+                    r.column,
+                    r.n_pairs,
+                    opt(r.mean_diff),
+                    format!("[{}, {}]", opt(r.mean_diff_lo), opt(r.mean_diff_hi)),
+                    format!("[{}, {}]", opt(r.boot_lo), opt(r.boot_hi)),
+                    opt(r.p_wilcoxon),
+                    r.frac_b_lower.map_or("-".into(), |f| format!("{f:.3}")),
+                    opt(r.p_mcnemar)
+                );
+                if r.n_dropped > 0 {
+                    println!("{:<28} {:<24} ({} pairs left out: a diverged run or a null value)", "", "", r.n_dropped);
+                }
+            }
+            println!("{}", dir.join("compare.csv").display());
         }
         Command::Report { dir } => {
             let path = report::write_report(&dir)?;

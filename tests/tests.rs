@@ -2,6 +2,7 @@
 
 mod cli;
 mod closed_loop;
+mod compare;
 mod detector;
 mod fuzz;
 mod gpu;

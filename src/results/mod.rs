@@ -3,6 +3,7 @@
 //! statistics they use ([`stats`]), traces, figures and the HTML report.
 
 pub mod aggregate;
+pub mod compare;
 pub mod folder;
 pub mod plots;
 pub mod report;

@@ -63,3 +63,156 @@ pub fn expected_run_length(p: f64, h: u32) -> f64 {
     let ph = p.powi(h as i32);
     (1.0 - ph) / ((1.0 - p) * ph)
 }
+
+/// Mean of `d` with its two-sided t interval at `confidence`, the t
+/// statistic for mean 0 and its two-sided p-value (as `scipy.stats.ttest_rel`
+/// gives them for paired samples with d = b − a). None below two values.
+pub fn paired_t(d: &[f64], confidence: f64) -> Option<PairedT> {
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    let n = d.len();
+    if n < 2 {
+        return None;
+    }
+    let mean = d.iter().sum::<f64>() / n as f64;
+    let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+    let se = (var / n as f64).sqrt();
+    let t = StudentsT::new(0.0, 1.0, (n - 1) as f64).ok()?;
+    let q = t.inverse_cdf(0.5 + confidence / 2.0);
+    if !(se > 0.0) {
+        // Every difference equal: no spread, no test (scipy gives NaN).
+        return Some(PairedT { mean, lo: mean, hi: mean, t: f64::NAN, p: f64::NAN });
+    }
+    let stat = mean / se;
+    Some(PairedT { mean, lo: mean - q * se, hi: mean + q * se, t: stat, p: 2.0 * t.sf(stat.abs()) })
+}
+
+/// What [`paired_t`] returns.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PairedT {
+    pub mean: f64,
+    pub lo: f64,
+    pub hi: f64,
+    pub t: f64,
+    pub p: f64,
+}
+
+/// The two-sided p-value of the Wilcoxon signed-rank test on the paired
+/// differences `d`, as `scipy.stats.wilcoxon(d)` computes it by default
+/// (zero_method "wilcox", no continuity correction, method "auto"): zeros
+/// are dropped; above 50 differences the normal approximation with the tie
+/// correction; up to 50 without ties or zeros the exact null distribution;
+/// up to 13 with ties or zeros the exact permutation (sign-flip)
+/// distribution; otherwise the normal approximation. None without a nonzero
+/// difference.
+pub fn wilcoxon_p(d: &[f64]) -> Option<f64> {
+    let nz: Vec<f64> = d.iter().copied().filter(|&x| x != 0.0).collect();
+    let n = nz.len();
+    if n == 0 {
+        return None;
+    }
+    let ranks = average_ranks(&nz.iter().map(|x| x.abs()).collect::<Vec<_>>());
+    let r_plus: f64 = nz.iter().zip(&ranks).filter(|(x, _)| **x > 0.0).map(|(_, r)| r).sum();
+    let ties = tie_sizes(&nz.iter().map(|x| x.abs()).collect::<Vec<_>>());
+    let has_ties = ties.iter().any(|&t| t > 1);
+    let zeros = d.len() - n;
+    if d.len() <= 50 && !has_ties && zeros == 0 {
+        let (cdf, sf) = signed_rank_tails(n, r_plus);
+        return Some((2.0 * cdf.min(sf)).min(1.0));
+    }
+    if d.len() <= 50 && d.len() <= 13 {
+        return Some(sign_flip_p(&nz, &ranks, r_plus));
+    }
+    let nf = n as f64;
+    let mn = nf * (nf + 1.0) * 0.25;
+    let tie_correct: f64 = ties.iter().map(|&t| (t * t * t - t) as f64).sum();
+    let se = ((nf * (nf + 1.0) * (2.0 * nf + 1.0) - tie_correct / 2.0) / 24.0).sqrt();
+    let z = (r_plus - mn) / se;
+    Some(2.0 * normal_sf(z.abs()))
+}
+
+/// The upper tail of the standard normal, 1 − Φ(x).
+pub fn normal_sf(x: f64) -> f64 {
+    use statrs::distribution::{ContinuousCDF, Normal};
+    Normal::standard().sf(x)
+}
+
+/// Average ranks (1-based) of `v`, ties sharing the mean of their ranks.
+fn average_ranks(v: &[f64]) -> Vec<f64> {
+    let mut order: Vec<usize> = (0..v.len()).collect();
+    order.sort_by(|&a, &b| v[a].total_cmp(&v[b]));
+    let mut ranks = vec![0.0; v.len()];
+    let mut i = 0;
+    while i < order.len() {
+        let mut j = i;
+        while j + 1 < order.len() && v[order[j + 1]] == v[order[i]] {
+            j += 1;
+        }
+        let r = (i + j) as f64 / 2.0 + 1.0;
+        for &k in &order[i..=j] {
+            ranks[k] = r;
+        }
+        i = j + 1;
+    }
+    ranks
+}
+
+/// Sizes of the groups of equal values of `v`.
+fn tie_sizes(v: &[f64]) -> Vec<u64> {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < s.len() {
+        let j = s[i..].iter().take_while(|&&x| x == s[i]).count();
+        out.push(j as u64);
+        i += j;
+    }
+    out
+}
+
+/// (P(T ≤ ⌈r⌉), P(T ≥ ⌊r⌋)) for the signed-rank statistic T of n distinct
+/// ranks under the null: the counts of subsets of {1 … n} by their sum.
+fn signed_rank_tails(n: usize, r: f64) -> (f64, f64) {
+    let max = n * (n + 1) / 2;
+    let mut counts = vec![0.0_f64; max + 1];
+    counts[0] = 1.0;
+    for k in 1..=n {
+        for s in (k..=max).rev() {
+            counts[s] += counts[s - k];
+        }
+    }
+    let total = 2f64.powi(n as i32);
+    let (lo, hi) = (r.ceil() as usize, r.floor() as usize);
+    let cdf = counts[..=lo.min(max)].iter().sum::<f64>() / total;
+    let sf = counts[hi.min(max + 1)..].iter().sum::<f64>() / total;
+    (cdf, sf)
+}
+
+/// The exact sign-flip permutation p-value of r_plus (two-sided, scipy's
+/// `permutation_test` comparison with a relative tolerance of 1e-14).
+fn sign_flip_p(nz: &[f64], ranks: &[f64], r_plus: f64) -> f64 {
+    let n = nz.len();
+    let gamma = (1e-14 * r_plus).abs();
+    let (mut le, mut ge) = (0u64, 0u64);
+    for mask in 0u64..(1 << n) {
+        let t: f64 = (0..n).filter(|&i| mask & (1 << i) != 0).map(|i| ranks[i]).sum();
+        le += (t <= r_plus + gamma) as u64;
+        ge += (t >= r_plus - gamma) as u64;
+    }
+    let total = (1u64 << n) as f64;
+    (2.0 * (le as f64 / total).min(ge as f64 / total)).min(1.0)
+}
+
+/// The exact two-sided McNemar p-value for `b` pairs that went one way and
+/// `c` the other: a binomial test of b against Bin(b + c, ½).
+pub fn mcnemar_exact(b: u64, c: u64) -> f64 {
+    let n = b + c;
+    if n == 0 {
+        return 1.0;
+    }
+    let k = b.min(c);
+    let ln_half = 0.5f64.ln();
+    let ln_choose = |i: u64| -> f64 { (1..=i).map(|j| ((n - i + j) as f64 / j as f64).ln()).sum() };
+    let tail: f64 = (0..=k).map(|i| (ln_choose(i) + n as f64 * ln_half).exp()).sum();
+    (2.0 * tail).min(1.0)
+}

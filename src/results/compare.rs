@@ -1,0 +1,228 @@
+//! Paired comparisons of two sets of cells (`scara-mc compare`): with common
+//! random numbers replicate r of cell A and of cell B met the same plant,
+//! fault and noise, so each column is compared replicate by replicate.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::{Context as _, bail};
+use polars::prelude::*;
+
+use super::aggregate::{f64_column, read_parquet, write_csv};
+use super::stats::{mcnemar_exact, paired_t, wilcoxon_p};
+use crate::model::rng::Stream;
+
+/// The columns compared when none are named.
+pub const DEFAULT_COLUMNS: [&str; 7] = [
+    "rms_err_post_xyz",
+    "max_err_post_xyz",
+    "rms_meas_err_post_xyz",
+    "tau_tv_q1",
+    "tau_rms_q1",
+    "false_alarm",
+    "detected",
+];
+
+/// `field=value` conditions, all of which a row must meet.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Filter(pub Vec<(String, String)>);
+
+impl std::str::FromStr for Filter {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Filter, String> {
+        let parts = s.split(',').map(|c| {
+            let (k, v) = c.split_once('=').ok_or(format!("`{c}`: a condition is FIELD=VALUE"))?;
+            Ok((k.trim().to_string(), v.trim().to_string()))
+        });
+        Ok(Filter(parts.collect::<Result<_, String>>()?))
+    }
+}
+
+impl std::fmt::Display for Filter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s: Vec<String> = self.0.iter().map(|(k, v)| format!("{k}={v}")).collect();
+        write!(f, "{}", s.join(","))
+    }
+}
+
+/// A column's values as text, the way a filter or `--by` names them.
+fn labels(df: &DataFrame, name: &str) -> anyhow::Result<Vec<String>> {
+    let c = anyhow::Context::with_context(df.column(name), || format!("runs.parquet has no column `{name}`"))?;
+    let s = c.cast(&DataType::String)?;
+    Ok(s.str()?.iter().map(|v| v.unwrap_or("null").to_string()).collect())
+}
+
+fn matches(df: &DataFrame, filter: &Filter) -> anyhow::Result<Vec<bool>> {
+    let mut keep = vec![true; df.height()];
+    for (field, want) in &filter.0 {
+        let values = labels(df, field)?;
+        let want_num = want.parse::<f64>().ok();
+        for (k, v) in keep.iter_mut().zip(&values) {
+            let same = v == want || want_num.is_some_and(|w| v.parse::<f64>().ok() == Some(w));
+            *k &= same;
+        }
+    }
+    Ok(keep)
+}
+
+/// One row of compare.csv.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Comparison {
+    pub by: Vec<String>,
+    pub column: String,
+    pub n_pairs: usize,
+    /// Pairs left out because either run diverged (or the column is null).
+    pub n_dropped: usize,
+    pub mean_diff: Option<f64>,
+    pub mean_diff_lo: Option<f64>,
+    pub mean_diff_hi: Option<f64>,
+    pub p_ttest: Option<f64>,
+    pub boot_lo: Option<f64>,
+    pub boot_hi: Option<f64>,
+    pub p_wilcoxon: Option<f64>,
+    pub frac_b_lower: Option<f64>,
+    /// Boolean columns: the exact McNemar p-value on the discordant pairs.
+    pub p_mcnemar: Option<f64>,
+}
+
+/// The 95 % percentile bootstrap interval of the mean of `d` (2,000
+/// resamples from the counter generator, seed fixed: the same input gives
+/// the same interval).
+fn bootstrap(d: &[f64]) -> Option<(f64, f64)> {
+    if d.len() < 2 {
+        return None;
+    }
+    let mut s = Stream::new(0x626f_6f74, d.len() as u32);
+    let mut means: Vec<f64> = (0..2000)
+        .map(|_| (0..d.len()).map(|_| d[s.below(d.len() as u32) as usize]).sum::<f64>() / d.len() as f64)
+        .collect();
+    means.sort_by(f64::total_cmp);
+    Some((means[49], means[1949]))
+}
+
+/// Compares every column of B against A over pairs (same `by` values, same
+/// replicate) and writes `out/compare.csv`.
+pub fn compare(
+    dir: &Path,
+    a: &Filter,
+    b: &Filter,
+    by: &[String],
+    columns: &[String],
+) -> anyhow::Result<Vec<Comparison>> {
+    let runs =
+        read_parquet(&dir.join("runs.parquet")).with_context(|| format!("reading {}/runs.parquet", dir.display()))?;
+    let (in_a, in_b) = (matches(&runs, a)?, matches(&runs, b)?);
+    if !in_a.iter().any(|&x| x) || !in_b.iter().any(|&x| x) {
+        bail!("no run matches --a {a} or --b {b} (fields are runs.parquet columns, e.g. case or a swept field)");
+    }
+    if in_a.iter().zip(&in_b).any(|(&x, &y)| x && y) {
+        bail!("a run matches both --a {a} and --b {b}: the two sides must be disjoint");
+    }
+    let replicate = labels(&runs, "replicate")?;
+    let by_values: Vec<Vec<String>> = by.iter().map(|f| labels(&runs, f)).collect::<anyhow::Result<_>>()?;
+    let key = |i: usize| -> (Vec<String>, String) {
+        (by_values.iter().map(|v| v[i].clone()).collect(), replicate[i].clone())
+    };
+    // (by values, replicate) → row in A; then the B rows that find a partner.
+    let mut a_rows: BTreeMap<(Vec<String>, String), usize> = BTreeMap::new();
+    for i in (0..runs.height()).filter(|&i| in_a[i]) {
+        if a_rows.insert(key(i), i).is_some() {
+            bail!(
+                "--a {a} holds two runs of one replicate{}: add the field that tells them apart to --by",
+                by_hint(by)
+            );
+        }
+    }
+    let mut groups: BTreeMap<Vec<String>, Vec<(usize, usize)>> = BTreeMap::new();
+    let mut seen_b = std::collections::BTreeSet::new();
+    for j in (0..runs.height()).filter(|&j| in_b[j]) {
+        let k = key(j);
+        if !seen_b.insert(k.clone()) {
+            bail!(
+                "--b {b} holds two runs of one replicate{}: add the field that tells them apart to --by",
+                by_hint(by)
+            );
+        }
+        if let Some(&i) = a_rows.get(&k) {
+            groups.entry(k.0).or_default().push((i, j));
+        }
+    }
+    if groups.is_empty() {
+        bail!("no replicate of --a {a} has a partner in --b {b}");
+    }
+    let diverged: Vec<bool> = runs.column("diverged")?.bool()?.iter().map(|v| v.unwrap_or(false)).collect();
+    let mut out = Vec::new();
+    for column in columns {
+        let is_bool = matches!(runs.column(column).map(|c| c.dtype().clone()), Ok(DataType::Boolean));
+        let values = anyhow::Context::with_context(f64_column(&runs, column), || format!("column `{column}`"))?;
+        for (by_key, pairs) in &groups {
+            let mut da = Vec::new();
+            let mut dropped = 0;
+            let mut xs = Vec::new();
+            for &(i, j) in pairs {
+                match (values[i], values[j]) {
+                    (Some(x), Some(y)) if !diverged[i] && !diverged[j] => {
+                        da.push(y - x);
+                        xs.push((x, y));
+                    }
+                    _ => dropped += 1,
+                }
+            }
+            let t = paired_t(&da, 0.95);
+            let boot = bootstrap(&da);
+            let (n01, n10) = (
+                xs.iter().filter(|(x, y)| *x == 0.0 && *y == 1.0).count() as u64,
+                xs.iter().filter(|(x, y)| *x == 1.0 && *y == 0.0).count() as u64,
+            );
+            out.push(Comparison {
+                by: by_key.clone(),
+                column: column.clone(),
+                n_pairs: da.len(),
+                n_dropped: dropped,
+                mean_diff: (!da.is_empty()).then(|| da.iter().sum::<f64>() / da.len() as f64),
+                mean_diff_lo: t.map(|t| t.lo),
+                mean_diff_hi: t.map(|t| t.hi),
+                p_ttest: t.map(|t| t.p).filter(|p| p.is_finite()),
+                boot_lo: boot.map(|b| b.0),
+                boot_hi: boot.map(|b| b.1),
+                p_wilcoxon: wilcoxon_p(&da),
+                frac_b_lower: (!da.is_empty())
+                    .then(|| da.iter().filter(|&&d| d < 0.0).count() as f64 / da.len() as f64),
+                p_mcnemar: is_bool.then(|| mcnemar_exact(n01, n10)),
+            });
+        }
+    }
+    let mut table = frame(a, b, by, &out)?;
+    write_csv(&mut table, &dir.join("compare.csv"))?;
+    Ok(out)
+}
+
+fn by_hint(by: &[String]) -> String {
+    if by.is_empty() { String::new() } else { format!(" within --by {}", by.join(",")) }
+}
+
+/// compare.csv: a, b, the --by fields, then the statistics.
+fn frame(a: &Filter, b: &Filter, by: &[String], rows: &[Comparison]) -> PolarsResult<DataFrame> {
+    let n = rows.len();
+    let mut cols =
+        vec![Column::new("a".into(), vec![a.to_string(); n]), Column::new("b".into(), vec![b.to_string(); n])];
+    for (k, f) in by.iter().enumerate() {
+        cols.push(Column::new(f.as_str().into(), rows.iter().map(|r| r.by[k].clone()).collect::<Vec<_>>()));
+    }
+    let f = |name: &str, get: fn(&Comparison) -> Option<f64>| {
+        Column::new(name.into(), rows.iter().map(get).collect::<Vec<_>>())
+    };
+    cols.push(Column::new("column".into(), rows.iter().map(|r| r.column.clone()).collect::<Vec<_>>()));
+    cols.push(Column::new("n_pairs".into(), rows.iter().map(|r| r.n_pairs as u64).collect::<Vec<_>>()));
+    cols.push(Column::new("n_dropped".into(), rows.iter().map(|r| r.n_dropped as u64).collect::<Vec<_>>()));
+    cols.push(f("mean_diff", |r| r.mean_diff));
+    cols.push(f("mean_diff_lo", |r| r.mean_diff_lo));
+    cols.push(f("mean_diff_hi", |r| r.mean_diff_hi));
+    cols.push(f("p_ttest", |r| r.p_ttest));
+    cols.push(f("boot_lo", |r| r.boot_lo));
+    cols.push(f("boot_hi", |r| r.boot_hi));
+    cols.push(f("p_wilcoxon", |r| r.p_wilcoxon));
+    cols.push(f("frac_b_lower", |r| r.frac_b_lower));
+    cols.push(f("p_mcnemar", |r| r.p_mcnemar));
+    DataFrame::new(n, cols)
+}

@@ -1,0 +1,186 @@
+//! `scara-mc compare` and its statistics, held to scipy's (1.17) values on
+//! fixed vectors computed with it (`ttest_rel(d, zeros)`, its
+//! `confidence_interval(0.95)`, `wilcoxon(d)`, `binomtest(b, b + c, 0.5)`),
+//! and to a direct pairing of runs.parquet.
+
+use scara_mc::engine::{Backend, Engine};
+use scara_mc::results::compare::{Filter, compare};
+use scara_mc::results::stats::{mcnemar_exact, paired_t, wilcoxon_p};
+use scara_mc::runner::{RunOptions, run_study};
+use scara_mc::study::Study;
+
+use crate::{repo, scratch};
+
+/// A vector d_i = ((i·mul) mod m)/div − off, i < n, and what scipy gives for it.
+struct Scipy {
+    name: &'static str,
+    n: u64,
+    mul: u64,
+    m: u64,
+    div: f64,
+    off: f64,
+    /// `ttest_rel(d, zeros)`: statistic, p-value, 95 % interval.
+    t: f64,
+    p_t: f64,
+    lo: f64,
+    hi: f64,
+    /// `wilcoxon(d).pvalue`.
+    p_w: f64,
+}
+
+/// The four branches of scipy's default Wilcoxon: the normal approximation
+/// above 50; exact without ties or zeros; sign-flip permutation up to 13
+/// with ties or zeros; the normal approximation otherwise.
+const SCIPY: [Scipy; 4] = [
+    Scipy {
+        name: "asym60",
+        n: 60,
+        mul: 37,
+        m: 101,
+        div: 7.0,
+        off: 7.0,
+        t: 0.13614963750849332,
+        p_t: 0.892166481527208,
+        lo: -1.010971300469497,
+        hi: 1.1585903480885449,
+        p_w: 0.853284956867773,
+    },
+    Scipy {
+        name: "exact20",
+        n: 20,
+        mul: 37,
+        m: 101,
+        div: 7.0,
+        off: 6.05,
+        t: 0.8849390948237236,
+        p_t: 0.38725175291721226,
+        lo: -1.1993920654949823,
+        hi: 2.9565349226378395,
+        p_w: 0.40909767150878906,
+    },
+    Scipy {
+        name: "perm10",
+        n: 10,
+        mul: 3,
+        m: 7,
+        div: 2.0,
+        off: 1.0,
+        t: 1.3987572123604708,
+        p_t: 0.19538901886445115,
+        lo: -0.3086310986667603,
+        hi: 1.3086310986667602,
+        p_w: 0.2421875,
+    },
+    Scipy {
+        name: "ties30",
+        n: 30,
+        mul: 5,
+        m: 11,
+        div: 4.0,
+        off: 1.25,
+        t: 0.05593486031585598,
+        p_t: 0.9557773027359382,
+        lo: -0.29637075021784115,
+        hi: 0.31303741688450787,
+        p_w: 0.9230806862457587,
+    },
+];
+
+fn close(a: f64, b: f64, what: &str) {
+    assert!((a - b).abs() <= 1e-9 * b.abs().max(1e-3), "{what}: {a} vs scipy {b}");
+}
+
+#[test]
+fn paired_statistics_match_scipy() {
+    for Scipy { name, n, mul, m, div, off, t, p_t, lo, hi, p_w } in SCIPY {
+        let d: Vec<f64> = (0..n).map(|i| ((i * mul) % m) as f64 / div - off).collect();
+        let r = paired_t(&d, 0.95).unwrap();
+        close(r.t, t, &format!("{name} t"));
+        close(r.p, p_t, &format!("{name} p"));
+        close(r.lo, lo, &format!("{name} ci lo"));
+        close(r.hi, hi, &format!("{name} ci hi"));
+        close(wilcoxon_p(&d).unwrap(), p_w, &format!("{name} wilcoxon"));
+    }
+    for (b, c, p) in [(3, 11, 0.057373046875), (10, 10, 1.0), (0, 5, 0.0625), (40, 25, 0.08168153394154003)] {
+        close(mcnemar_exact(b, c), p, &format!("McNemar {b}/{c}"));
+    }
+}
+
+const STUDY: &str = r#"
+[study]
+seed = 9
+replicates = 24
+episode = 4.0
+[noise]
+sigma = 1e-6
+[residual]
+weights = "builtin:increment"
+[detector]
+h = 1
+lambda = 6.0
+[fault]
+type = "bias"
+joints = { one_of = [1, 2] }
+magnitude = { log_uniform = [1e-3, 1e-2] }
+onset = { uniform = [1.5, 2.5] }
+[[case]]
+name = "never"
+controller.switching = "never"
+[[case]]
+name = "oracle"
+controller.switching = "oracle"
+[sweep]
+controller.k2 = [3.0, 10.0]
+"#;
+
+#[test]
+fn compare_pairs_replicates_and_agrees_with_a_direct_pairing() {
+    let study = Study::parse(STUDY, "cmp.toml", &repo().join("studies"), "cmp").unwrap();
+    let dir = scratch("compare");
+    std::fs::write(dir.join("cmp.toml"), STUDY).unwrap();
+    let study = Study { path: dir.join("cmp.toml"), ..study };
+    let out = dir.join("out");
+    run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out.clone()) })
+        .unwrap();
+    let by = vec!["controller.k2".to_string()];
+    let cols = vec!["rms_err_post_xyz".to_string(), "detected".to_string()];
+    let rows = compare(&out, &"case=never".parse().unwrap(), &"case=oracle".parse().unwrap(), &by, &cols).unwrap();
+    assert_eq!(rows.len(), 4, "two columns × two K2 groups");
+    // The same pairs, formed by hand from runs.parquet.
+    let runs = scara_mc::results::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
+    let err = scara_mc::results::aggregate::f64_column(&runs, "rms_err_post_xyz").unwrap();
+    let k2 = scara_mc::results::aggregate::f64_column(&runs, "controller.k2").unwrap();
+    let case: Vec<String> =
+        runs.column("case").unwrap().str().unwrap().iter().map(|s| s.unwrap().to_string()).collect();
+    let rep = scara_mc::results::aggregate::f64_column(&runs, "replicate").unwrap();
+    for r in rows.iter().filter(|r| r.column == "rms_err_post_xyz") {
+        let g: f64 = r.by[0].parse().unwrap();
+        let mut d = Vec::new();
+        for i in 0..runs.height() {
+            if case[i] == "never" && k2[i] == Some(g) {
+                let j =
+                    (0..runs.height()).find(|&j| case[j] == "oracle" && k2[j] == Some(g) && rep[j] == rep[i]).unwrap();
+                d.push(err[j].unwrap() - err[i].unwrap());
+            }
+        }
+        assert_eq!(r.n_pairs, study.replicates as usize);
+        assert_eq!(r.n_pairs + r.n_dropped, d.len());
+        close(r.mean_diff.unwrap(), d.iter().sum::<f64>() / d.len() as f64, "mean difference");
+        let (lo, hi) = (r.mean_diff_lo.unwrap(), r.mean_diff_hi.unwrap());
+        assert!(lo < r.mean_diff.unwrap() && r.mean_diff.unwrap() < hi);
+        assert!(r.boot_lo.unwrap() <= r.mean_diff.unwrap() && r.mean_diff.unwrap() <= r.boot_hi.unwrap());
+    }
+    // Neither side can alarm differently (the oracle does not touch the detector
+    // before its first alarm, and a bias of ≥ 1e-3 rad alarms on k_f): no discordant pair.
+    for r in rows.iter().filter(|r| r.column == "detected") {
+        assert_eq!((r.mean_diff, r.p_mcnemar), (Some(0.0), Some(1.0)));
+    }
+    let csv = std::fs::read_to_string(out.join("compare.csv")).unwrap();
+    assert!(csv.starts_with("a,b,controller.k2,column,n_pairs,n_dropped,mean_diff,mean_diff_lo,mean_diff_hi"), "{csv}");
+    // Bad requests are refused with a reason.
+    let err = compare(&out, &"case=never".parse().unwrap(), &"case=never".parse().unwrap(), &by, &cols).unwrap_err();
+    assert!(err.to_string().contains("disjoint"), "{err}");
+    let err = compare(&out, &"case=never".parse().unwrap(), &"case=oracle".parse().unwrap(), &[], &cols).unwrap_err();
+    assert!(err.to_string().contains("two runs of one replicate"), "{err}");
+    assert!("case".parse::<Filter>().is_err());
+}
