@@ -184,3 +184,33 @@ fn compare_pairs_replicates_and_agrees_with_a_direct_pairing() {
     assert!(err.to_string().contains("two runs of one replicate"), "{err}");
     assert!("case".parse::<Filter>().is_err());
 }
+
+/// The summary's intervals against scipy's `beta.ppf` (Clopper–Pearson) and
+/// `chi2.ppf` (Garwood) at 95 %.
+#[test]
+fn rate_and_proportion_intervals_match_scipy() {
+    use scara_mc::results::stats::{clopper_pearson, garwood};
+    let cp = [
+        (0.0, 10.0, 0.0, 0.3084971078187607),
+        (5.0, 10.0, 0.18708602844739855, 0.8129139715526015),
+        (3.0, 1000.0, 0.0006190999316495715, 0.008742023238478303),
+        (997.0, 1000.0, 0.9912579767615217, 0.9993809000683505),
+        (10.0, 10.0, 0.6915028921812392, 1.0),
+    ];
+    for (x, n, lo, hi) in cp {
+        let (a, b) = clopper_pearson(x, n, 0.95);
+        close(a, lo, &format!("CP {x}/{n} lo"));
+        close(b, hi, &format!("CP {x}/{n} hi"));
+    }
+    let gw = [
+        (0.0, 1.0, 0.0, 3.6888794541139354),
+        (5.0, 2.5, 0.6493945560473684, 4.667332831729068),
+        (1.0, 0.01, 2.5317807984289895, 557.1643390938898),
+        (200.0, 3.0, 57.74696089381911, 76.57399388848329),
+    ];
+    for (x, t, lo, hi) in gw {
+        let (a, b) = garwood(x, t, 0.95);
+        close(a, lo, &format!("Garwood {x} in {t} h lo"));
+        close(b, hi, &format!("Garwood {x} in {t} h hi"));
+    }
+}

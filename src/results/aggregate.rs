@@ -9,7 +9,7 @@ use polars::prelude::*;
 use crate::Real;
 use crate::model::faults::FaultKind;
 use crate::model::instance::{Instance, Outcome};
-use crate::results::stats::{magnitude_bins, wilson_interval};
+use crate::results::stats::{clopper_pearson, garwood, magnitude_bins};
 use crate::study::{Study, value_label};
 
 const JOINTS4: [&str; 4] = ["q1", "q2", "q3", "xyz"];
@@ -133,8 +133,9 @@ fn count_column(df: &DataFrame, name: &str) -> PolarsResult<Vec<f64>> {
     Ok(f64_column(df, name)?.into_iter().map(|v| v.unwrap_or(0.0)).collect())
 }
 
-/// Per cell: counts, false-alarm probability with its Wilson interval, false
-/// alarms per hour, detection probability with its interval, delay mean /
+/// Per cell: counts, false-alarm probability with its Clopper–Pearson
+/// interval, false alarms per hour of fault-free exposure with its exact
+/// (Garwood) Poisson interval, detection probability with its interval, delay mean /
 /// median / p95, isolation accuracy, and mean / p95 of every error column.
 /// Nulls (diverged runs, windows that do not apply) are left out of every
 /// mean, never counted as NaN.
@@ -147,7 +148,7 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
         len().cast(DataType::UInt32).alias("n_runs"),
         col("diverged").cast(DataType::UInt32).sum().alias("n_diverged"),
         col("false_alarm").cast(DataType::UInt32).sum().alias("n_false_alarm"),
-        col("fault_free_exposure").sum().alias("fault_free_hours"),
+        col("fault_free_exposure").sum().alias("fault_free_exposure_hours"),
         col("fault_type").neq(lit("none")).cast(DataType::UInt32).sum().alias("n_faulty"),
         col("detected").cast(DataType::UInt32).sum().alias("n_detected"),
         col("detection_delay").mean().alias("delay_mean"),
@@ -164,21 +165,22 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
         .lazy()
         .group_by([col("cell")])
         .agg(aggs)
-        .with_column(col("fault_free_hours") / lit(3600.0))
+        .with_column(col("fault_free_exposure_hours") / lit(3600.0))
         .sort(["cell"], SortMultipleOptions::default())
         .collect()?;
 
     let n_runs = count_column(&df, "n_runs")?;
     let n_fa = count_column(&df, "n_false_alarm")?;
-    let hours = count_column(&df, "fault_free_hours")?;
+    let hours = count_column(&df, "fault_free_exposure_hours")?;
     let n_faulty = count_column(&df, "n_faulty")?;
     let n_det = count_column(&df, "n_detected")?;
     let ratio = |x: f64, n: f64| (n > 0.0).then(|| x / n);
     let fa: Vec<_> = n_fa.iter().zip(&n_runs).map(|(&x, &n)| ratio(x, n)).collect();
-    let fa_ci: Vec<_> = n_fa.iter().zip(&n_runs).map(|(&x, &n)| wilson_interval(x, n)).collect();
+    let fa_ci: Vec<_> = n_fa.iter().zip(&n_runs).map(|(&x, &n)| clopper_pearson(x, n, 0.95)).collect();
     let per_hour: Vec<_> = n_fa.iter().zip(&hours).map(|(&x, &h)| ratio(x, h)).collect();
+    let per_hour_ci: Vec<_> = n_fa.iter().zip(&hours).map(|(&x, &h)| garwood(x, h, 0.95)).collect();
     let det: Vec<_> = n_det.iter().zip(&n_faulty).map(|(&x, &n)| ratio(x, n)).collect();
-    let det_ci: Vec<_> = n_det.iter().zip(&n_faulty).map(|(&x, &n)| wilson_interval(x, n)).collect();
+    let det_ci: Vec<_> = n_det.iter().zip(&n_faulty).map(|(&x, &n)| clopper_pearson(x, n, 0.95)).collect();
     let finite = |v: f64| v.is_finite().then_some(v);
     let at = df.get_column_index("n_false_alarm").unwrap() + 1;
     let new_cols = [
@@ -186,6 +188,8 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
         Column::new("false_alarm_prob_lo".into(), fa_ci.iter().map(|c| finite(c.0)).collect::<Vec<_>>()),
         Column::new("false_alarm_prob_hi".into(), fa_ci.iter().map(|c| finite(c.1)).collect::<Vec<_>>()),
         Column::new("false_alarms_per_hour".into(), per_hour),
+        Column::new("false_alarms_per_hour_lo".into(), per_hour_ci.iter().map(|c| finite(c.0)).collect::<Vec<_>>()),
+        Column::new("false_alarms_per_hour_hi".into(), per_hour_ci.iter().map(|c| finite(c.1)).collect::<Vec<_>>()),
         Column::new("detection_prob".into(), det),
         Column::new("detection_prob_lo".into(), det_ci.iter().map(|c| finite(c.0)).collect::<Vec<_>>()),
         Column::new("detection_prob_hi".into(), det_ci.iter().map(|c| finite(c.1)).collect::<Vec<_>>()),
@@ -301,7 +305,7 @@ pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<Stri
 
 /// Detection by fault magnitude: one row per (swept fields, fault type,
 /// rule, h, λ, magnitude bin) of the faulty runs, with the detection
-/// probability and its 95 % Wilson interval and the mean and p95 delay.
+/// probability and its 95 % Clopper–Pearson interval and the mean and p95 delay.
 /// None when the study has no faulty runs.
 pub fn power_table(runs: &DataFrame) -> anyhow::Result<Option<DataFrame>> {
     let kind: Vec<String> = runs.column("fault_type")?.str()?.iter().map(|s| s.unwrap_or("").to_string()).collect();
@@ -345,7 +349,7 @@ pub fn power_table(runs: &DataFrame) -> anyhow::Result<Option<DataFrame>> {
     let n = count_column(&table, "n_runs")?;
     let x = count_column(&table, "n_detected")?;
     let (p, (lo, hi)): (Vec<f64>, (Vec<f64>, Vec<f64>)) =
-        n.iter().zip(&x).map(|(&n, &x)| (x / n, wilson_interval(x, n))).unzip();
+        n.iter().zip(&x).map(|(&n, &x)| (x / n, clopper_pearson(x, n, 0.95))).unzip();
     table.with_column(Column::new("detection_prob".into(), p))?;
     table.with_column(Column::new("detection_prob_lo".into(), lo))?;
     table.with_column(Column::new("detection_prob_hi".into(), hi))?;

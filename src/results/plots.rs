@@ -446,9 +446,10 @@ pub fn iid_false_alarms_per_hour(lambda: Real, h: u32) -> Real {
     6.0 * 3600.0 / (expected_run_length(p, h) * CONTROL_PERIOD)
 }
 
-/// The 95 % upper bound on a rate with no events in `hours` (rule of three).
+/// The upper end of the 95 % exact (Garwood) interval of a rate with no
+/// events in `hours`, where such a cell is drawn (3.689 / hours).
 fn zero_event_bound(hours: f64) -> f64 {
-    3.0 / hours
+    crate::results::stats::garwood(0.0, hours, 0.95).1
 }
 
 /// One point of an operating characteristic: (false alarms per hour, drawn
@@ -600,7 +601,7 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
         let mags: Vec<f64> = rows.iter().map(|&r| magnitude[r]).collect();
         let (centres, bin) = crate::results::stats::magnitude_bins(&mags);
         let mut p = Panel::new(
-            format!("{k} faults, λ = {lmid} (bars: 95 % Wilson)"),
+            format!("{k} faults, λ = {lmid} (bars: 95 % Clopper–Pearson)"),
             log("fault magnitude (rad, m; per s for drift)"),
             lin("detection probability"),
         );
@@ -614,7 +615,7 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
                 }
                 let n = sel.len() as f64;
                 let x = sel.iter().filter(|&&r| detected[r]).count() as f64;
-                let (lo, hi) = crate::results::stats::wilson_interval(x, n);
+                let (lo, hi) = crate::results::stats::clopper_pearson(x, n, 0.95);
                 pts.push((m, x / n));
                 p.lines.push(Line::unlabelled(vec![(m, lo), (m, hi)], c, Style::Solid));
             }

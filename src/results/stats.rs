@@ -216,3 +216,33 @@ pub fn mcnemar_exact(b: u64, c: u64) -> f64 {
     let tail: f64 = (0..=k).map(|i| (ln_choose(i) + n as f64 * ln_half).exp()).sum();
     (2.0 * tail).min(1.0)
 }
+
+/// The Clopper–Pearson ("exact") interval at `confidence` for x successes
+/// in n trials: the beta quantiles B(α/2; x, n − x + 1) and
+/// B(1 − α/2; x + 1, n − x). NaN for n = 0.
+pub fn clopper_pearson(x: f64, n: f64, confidence: f64) -> (f64, f64) {
+    use statrs::distribution::{Beta, ContinuousCDF};
+    if n <= 0.0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let a = 1.0 - confidence;
+    let lo = if x <= 0.0 { 0.0 } else { Beta::new(x, n - x + 1.0).map_or(f64::NAN, |b| b.inverse_cdf(a / 2.0)) };
+    let hi = if x >= n { 1.0 } else { Beta::new(x + 1.0, n - x).map_or(f64::NAN, |b| b.inverse_cdf(1.0 - a / 2.0)) };
+    (lo, hi)
+}
+
+/// The exact (Garwood) interval at `confidence` for a Poisson rate with x
+/// events in `exposure` (any unit of time; the rate is per that unit):
+/// χ²(α/2; 2x)/2 and χ²(1 − α/2; 2x + 2)/2, over the exposure. NaN without
+/// exposure.
+pub fn garwood(x: f64, exposure: f64, confidence: f64) -> (f64, f64) {
+    use statrs::distribution::{ContinuousCDF, Gamma};
+    if !(exposure > 0.0) {
+        return (f64::NAN, f64::NAN);
+    }
+    let a = 1.0 - confidence;
+    // χ²(p; 2k)/2 is the p-quantile of Gamma(shape k, rate 1).
+    let q = |k: f64, p: f64| Gamma::new(k, 1.0).map_or(f64::NAN, |g| g.inverse_cdf(p));
+    let lo = if x <= 0.0 { 0.0 } else { q(x, a / 2.0) };
+    (lo / exposure, q(x + 1.0, 1.0 - a / 2.0) / exposure)
+}
