@@ -3,7 +3,7 @@ use scara_mc::model::rng::normal;
 use scara_mc::results::stats::expected_run_length;
 
 /// P(|Z| > λ) for a standard normal Z, by Simpson's rule on the density.
-fn two_sided_tail(lambda: f64) -> f64 {
+pub fn two_sided_tail(lambda: f64) -> f64 {
     let n = 20_000;
     let h = lambda / n as f64;
     let pdf = |x: f64| (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt();

@@ -9,6 +9,7 @@ use scara_mc::engine::reference::run_batch;
 use scara_mc::model::instance::Outcome;
 use scara_mc::study::Study;
 
+use crate::detector::two_sided_tail;
 use crate::repo;
 
 const NULL: &str = r#"
@@ -24,19 +25,6 @@ switching = "never"
 detector.h = [1, 2, 3]
 detector.lambda = [2.0, 2.5, 3.5]
 "#;
-
-/// P(|z| > λ) for z ~ N(0, 1), by Simpson's rule on the density (an
-/// independent check of the erfc the figures use).
-fn exceedance(lambda: f64) -> f64 {
-    let n = 20_000;
-    let h = lambda / n as f64;
-    let pdf = |x: f64| (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt();
-    let mut s = pdf(0.0) + pdf(lambda);
-    for i in 1..n {
-        s += pdf(i as f64 * h) * if i % 2 == 1 { 4.0 } else { 2.0 };
-    }
-    1.0 - 2.0 * s * h / 3.0
-}
 
 /// The exact probability of at least one run of h exceedances within
 /// `steps` steps on any of `channels` independent channels: the chain over
@@ -109,7 +97,7 @@ fn check(name: &str, study: &Study, outcomes: &[Outcome]) {
         let x = runs.iter().filter(|o| o.false_alarm).count() as u32;
         let inst = study.instance(cell * n);
         let (h, lambda) = (inst.detector.h, inst.detector.lambda);
-        let exact = exact_false_alarm_prob(exceedance(lambda), h, armed, 6);
+        let exact = exact_false_alarm_prob(two_sided_tail(lambda), h, armed, 6);
         let (lo, hi) = clopper_pearson(x, n, 0.99);
         eprintln!("{name}: h = {h}, λ = {lambda}: {x}/{n} false alarms, exact {exact:.4}, 99 % CP [{lo:.4}, {hi:.4}]");
         assert!(lo <= exact && exact <= hi, "{name}: h = {h}, λ = {lambda}: exact {exact} outside [{lo}, {hi}]");
