@@ -214,3 +214,82 @@ fn rate_and_proportion_intervals_match_scipy() {
         close(b, hi, &format!("Garwood {x} in {t} h hi"));
     }
 }
+
+const OUTCOMES: &str = r#"
+[study]
+seed = 21
+replicates = 40
+episode = 4.0
+[noise]
+sigma = 1e-5
+[residual]
+weights = "builtin:increment"
+[detector]
+h = 2
+[fault]
+type = "bias"
+joints = { one_of = [1, 2, 3] }
+magnitude = { log_uniform = [1e-6, 1e-2] }
+onset = { uniform = [1.0, 3.0] }
+[[case]]
+name = "fault-free"
+fault.type = "none"
+[[case]]
+name = "bias"
+[sweep]
+detector.lambda = [6.0, 12.0]
+"#;
+
+/// The summary splits the post-fault true error by outcome (false alarm,
+/// quiet fault-free, detected, missed) as P(outcome) × mean given it: the
+/// four shares add up to the cell mean, and each equals the same sum formed
+/// from runs.parquet.
+#[test]
+fn the_post_fault_error_decomposes_by_outcome() {
+    let dir = scratch("outcomes");
+    std::fs::write(dir.join("o.toml"), OUTCOMES).unwrap();
+    let study = Study::load(&dir.join("o.toml")).unwrap();
+    let out = dir.join("out");
+    run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out.clone()) })
+        .unwrap();
+    let summary = scara_mc::results::aggregate::read_parquet(&out.join("summary.parquet")).unwrap();
+    let runs = scara_mc::results::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
+    let col = |df: &polars::prelude::DataFrame, c: &str| scara_mc::results::aggregate::f64_column(df, c).unwrap();
+    let (cell, err, fa, det) =
+        (col(&runs, "cell"), col(&runs, "rms_err_post_xyz"), col(&runs, "false_alarm"), col(&runs, "detected"));
+    let faulty: Vec<bool> =
+        runs.column("fault_type").unwrap().str().unwrap().iter().map(|s| s.unwrap() != "none").collect();
+    let classes = ["false_alarm", "fault_free", "detected", "missed"];
+    let class_of = |i: usize| -> usize {
+        if fa[i] == Some(1.0) {
+            0
+        } else if !faulty[i] {
+            1
+        } else if det[i] == Some(1.0) {
+            2
+        } else {
+            3
+        }
+    };
+    let mut seen = [0usize; 4];
+    for (row, c) in col(&summary, "cell").iter().enumerate() {
+        let mean = col(&summary, "rms_err_post_xyz_mean")[row].unwrap();
+        let rows: Vec<usize> = (0..runs.height()).filter(|&i| cell[i] == *c && err[i].is_some()).collect();
+        let mut total = 0.0;
+        let mut p_total = 0.0;
+        for (k, name) in classes.iter().enumerate() {
+            let share = col(&summary, &format!("rms_err_post_xyz_share_{name}"))[row].unwrap();
+            let p = col(&summary, &format!("p_{name}"))[row].unwrap();
+            let mine: Vec<usize> = rows.iter().copied().filter(|&i| class_of(i) == k).collect();
+            seen[k] += mine.len();
+            let direct = mine.iter().map(|&i| err[i].unwrap()).sum::<f64>() / rows.len() as f64;
+            assert!((share - direct).abs() <= 1e-12 * mean, "cell {c:?} {name}: {share} vs {direct}");
+            assert!((p - mine.len() as f64 / rows.len() as f64).abs() < 1e-15);
+            total += share;
+            p_total += p;
+        }
+        assert!((total - mean).abs() <= 1e-12 * mean, "cell {c:?}: shares add to {total}, mean {mean}");
+        assert!((p_total - 1.0).abs() < 1e-12);
+    }
+    assert!(seen.iter().all(|&n| n > 0), "every outcome occurs somewhere: {seen:?}");
+}

@@ -160,6 +160,19 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
         aggs.push(col(c.as_str()).mean().alias(format!("{c}_mean")));
         aggs.push(col(c.as_str()).quantile(lit(0.95), QuantileMethod::Linear).alias(format!("{c}_p95")));
     }
+    // The post-fault true error split by outcome: P(outcome) × mean given it,
+    // over the runs that have the column; the four shares add up to its mean.
+    let err = col("rms_err_post_xyz");
+    let has = err.clone().is_not_null();
+    let n_has = has.clone().cast(DataType::Float64).sum();
+    for (name, when) in outcome_classes() {
+        let sel = has.clone().and(when);
+        // No run with the column (all diverged): null, never NaN.
+        let p = sel.clone().cast(DataType::Float64).sum() / n_has.clone();
+        let share = err.clone().filter(sel).sum() / n_has.clone();
+        aggs.push(p.fill_nan(lit(NULL)).alias(format!("p_{name}")));
+        aggs.push(share.fill_nan(lit(NULL)).alias(format!("rms_err_post_xyz_share_{name}")));
+    }
     let mut df = runs
         .clone()
         .lazy()
@@ -198,6 +211,20 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
         df.insert_column(at + i, c)?;
     }
     Ok(df)
+}
+
+/// The four outcomes of a run, mutually exclusive: a false alarm (any alarm
+/// before the onset, or in a fault-free run), a quiet fault-free run, a
+/// detection, a missed fault.
+fn outcome_classes() -> [(&'static str, Expr); 4] {
+    let faulty = col("fault_type").neq(lit("none"));
+    let fa = col("false_alarm");
+    [
+        ("false_alarm", fa.clone()),
+        ("fault_free", fa.clone().not().and(faulty.clone().not())),
+        ("detected", col("detected")),
+        ("missed", fa.not().and(faulty).and(col("detected").not())),
+    ]
 }
 
 /// Writes a frame as Parquet (zstd), atomically.
