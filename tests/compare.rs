@@ -293,3 +293,24 @@ fn the_post_fault_error_decomposes_by_outcome() {
     }
     assert!(seen.iter().all(|&n| n > 0), "every outcome occurs somewhere: {seen:?}");
 }
+
+/// The delay's distribution-free quantile intervals against
+/// `scipy.stats.quantile_test(x, q, p).confidence_interval(0.95)`.
+#[test]
+fn quantile_intervals_match_scipy() {
+    use scara_mc::results::stats::quantile_interval;
+    // (n, mul, m, div, p, lo, hi) for x_i = ((i·mul) mod m)/div; None = scipy's NaN.
+    type Case = (u64, u64, u64, f64, f64, Option<f64>, Option<f64>);
+    let cases: [Case; 6] = [
+        (40, 37, 101, 7.0, 0.5, Some(4.714285714285714), Some(9.571428571428571)),
+        (40, 37, 101, 7.0, 0.95, Some(12.428571428571429), None),
+        (200, 37, 101, 7.0, 0.95, Some(13.142857142857142), Some(14.142857142857142)),
+        (7, 3, 11, 2.0, 0.5, Some(0.0), Some(4.5)),
+        (1000, 53, 997, 3.0, 0.95, Some(310.6666666666667), Some(320.0)),
+        (3, 3, 11, 2.0, 0.5, None, None),
+    ];
+    for (n, mul, m, div, p, lo, hi) in cases {
+        let x: Vec<f64> = (0..n).map(|i| ((i * mul) % m) as f64 / div).collect();
+        assert_eq!(quantile_interval(&x, p, 0.95), (lo, hi), "n = {n}, p = {p}");
+    }
+}

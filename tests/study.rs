@@ -125,6 +125,14 @@ fn each_kind_of_bad_study_is_refused_with_its_field_and_reason() {
     let cases: &[(&str, &[&str])] = &[
         ("[study]\nseed = 1\n[detector]\nhh = 3\n", &["field `detector", "unknown field `hh`"]),
         ("[study]\nseed = 1\n[detector]\nh = 0\n", &["field `detector.h`", "at least 1"]),
+        (
+            "[study]\nseed = 1\n[controller]\nswitching = \"oracle\"\noracle_delay = 1e12\n",
+            &["field `controller.oracle_delay`", "at most 3600"],
+        ),
+        (
+            "[study]\nseed = 1\n[controller]\noracle_delay = -1.0\n",
+            &["field `controller.oracle_delay`", "zero or positive"],
+        ),
         ("[study]\nseed = 1\n[detector]\nh = \"three\"\n", &["field `detector.h`", "invalid type"]),
         ("[study]\nseed = 1\n[noise]\nsigma = -0.1\n", &["field `noise.sigma`", "zero or positive"]),
         ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\nonset = 12.0\n", &["field `fault.onset`", "[0, 10)"]),

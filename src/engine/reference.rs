@@ -1,6 +1,6 @@
 //! The f64 reference engine: one instance at a time, end to end, through
 //! the model's own types (plant, sensor, residual generator, detector and
-//! controller), stage by stage in the order of docs/MODEL.md §10; the f32
+//! controller), stage by stage in the order of docs/MODEL.md §8; the f32
 //! lanes engine and the shader have the same stages (docs/ARCHITECTURE.md).
 //! It is the accuracy oracle the other two are held to.
 

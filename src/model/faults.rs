@@ -89,7 +89,8 @@ pub fn first_step_at(t: Real, ts: Real) -> u32 {
     while k > 0 && (k - 1) as Real * ts >= t {
         k -= 1;
     }
-    while (k as Real * ts) < t {
+    // Saturates at u32::MAX (no step reaches it) rather than wrapping.
+    while k < u32::MAX && (k as Real * ts) < t {
         k += 1;
     }
     k

@@ -9,7 +9,7 @@ use polars::prelude::*;
 use crate::Real;
 use crate::model::faults::FaultKind;
 use crate::model::instance::{Instance, Outcome};
-use crate::results::stats::{clopper_pearson, garwood, magnitude_bins};
+use crate::results::stats::{clopper_pearson, garwood, magnitude_bins, paired_t, quantile_interval};
 use crate::study::{Study, value_label};
 
 const JOINTS4: [&str; 4] = ["q1", "q2", "q3", "xyz"];
@@ -208,6 +208,33 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
         Column::new("detection_prob_hi".into(), det_ci.iter().map(|c| finite(c.1)).collect::<Vec<_>>()),
     ];
     for (i, c) in new_cols.into_iter().enumerate() {
+        df.insert_column(at + i, c)?;
+    }
+    // Intervals for the delay: t for the mean, order statistics (distribution-free)
+    // for the median and p95, per cell over its detected runs.
+    let mut delays: std::collections::BTreeMap<u32, Vec<f64>> = Default::default();
+    let cells = runs.column("cell")?.u32()?;
+    for (c, d) in cells.iter().zip(runs.column("detection_delay")?.f64()?.iter()) {
+        if let (Some(c), Some(d)) = (c, d) {
+            delays.entry(c).or_default().push(d);
+        }
+    }
+    let order: Vec<u32> = df.column("cell")?.u32()?.iter().map(|c| c.unwrap_or(0)).collect();
+    let none: Vec<f64> = Vec::new();
+    let per_cell = |f: &dyn Fn(&[f64]) -> Option<f64>| -> Vec<Option<f64>> {
+        order.iter().map(|c| f(delays.get(c).unwrap_or(&none))).collect()
+    };
+    let t = |d: &[f64]| paired_t(d, 0.95);
+    let at = df.get_column_index("delay_p95").expect("the summary has delay_p95") + 1;
+    let delay_cols = [
+        Column::new("delay_mean_lo".into(), per_cell(&|d| t(d).map(|t| t.lo))),
+        Column::new("delay_mean_hi".into(), per_cell(&|d| t(d).map(|t| t.hi))),
+        Column::new("delay_median_lo".into(), per_cell(&|d| quantile_interval(d, 0.5, 0.95).0)),
+        Column::new("delay_median_hi".into(), per_cell(&|d| quantile_interval(d, 0.5, 0.95).1)),
+        Column::new("delay_p95_lo".into(), per_cell(&|d| quantile_interval(d, 0.95, 0.95).0)),
+        Column::new("delay_p95_hi".into(), per_cell(&|d| quantile_interval(d, 0.95, 0.95).1)),
+    ];
+    for (i, c) in delay_cols.into_iter().enumerate() {
         df.insert_column(at + i, c)?;
     }
     Ok(df)

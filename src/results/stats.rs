@@ -246,3 +246,35 @@ pub fn garwood(x: f64, exposure: f64, confidence: f64) -> (f64, f64) {
     let lo = if x <= 0.0 { 0.0 } else { q(x, a / 2.0) };
     (lo / exposure, q(x + 1.0, 1.0 - a / 2.0) / exposure)
 }
+
+/// The distribution-free interval at `confidence` for the q-quantile of
+/// the sample `x`, from its order statistics as `scipy.stats.quantile_test`
+/// gives it (two-sided): with B ~ Bin(n, q) and a = (1 − c)/2,
+/// [x_(ppf_B(a) − 1), x_(isf_B(a))] (0-based, sorted); an end is None where
+/// the sample is too small for it.
+pub fn quantile_interval(x: &[f64], q: f64, confidence: f64) -> (Option<f64>, Option<f64>) {
+    let n = x.len();
+    if n == 0 {
+        return (None, None);
+    }
+    let mut s = x.to_vec();
+    s.sort_by(f64::total_cmp);
+    let a = (1.0 - confidence) / 2.0;
+    // The binomial CDF, k = 0 … n, from the pmf recursion in logs.
+    let mut cdf = Vec::with_capacity(n + 1);
+    let (ln_q, ln_1q) = (q.ln(), (1.0 - q).ln());
+    let mut ln_pmf = n as f64 * ln_1q;
+    let mut acc = 0.0;
+    for k in 0..=n {
+        acc += ln_pmf.exp();
+        cdf.push(acc.min(1.0));
+        if k < n {
+            ln_pmf += ((n - k) as f64 / (k + 1) as f64).ln() + ln_q - ln_1q;
+        }
+    }
+    let ppf = cdf.iter().position(|&c| c >= a).unwrap_or(n);
+    let isf = cdf.iter().position(|&c| 1.0 - c <= a).unwrap_or(n);
+    let lo = ppf.checked_sub(1).map(|i| s[i]);
+    let hi = (isf < n).then(|| s[isf]);
+    (lo, hi)
+}

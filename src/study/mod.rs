@@ -887,6 +887,9 @@ fn validate(c: &CellConfig) -> Check {
     positive("controller.alpha", ctl.alpha)?;
     positive("controller.phi", ctl.phi)?;
     non_negative("controller.oracle_delay", ctl.oracle_delay)?;
+    if ctl.oracle_delay > MAX_EPISODE {
+        return fail("controller.oracle_delay", format!("must be at most {MAX_EPISODE} s, got {}", ctl.oracle_delay));
+    }
     if let Some(l) = &ctl.torque_limit {
         each("controller.torque_limit", l, positive)?;
     }
