@@ -213,3 +213,14 @@ fn a_weights_file_of_the_wrong_shape_is_refused() {
     let msg = study("junk.json").unwrap_err().to_string();
     assert!(msg.contains("junk.json"), "{msg}");
 }
+
+#[test]
+fn every_shipped_study_loads() {
+    for entry in std::fs::read_dir(repo().join("studies")).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|x| x == "toml") && path.file_name().unwrap() != "training.toml" {
+            let study = Study::load(&path).unwrap_or_else(|e| panic!("{e}"));
+            assert!(study.instance_count() > 0, "{}", path.display());
+        }
+    }
+}
