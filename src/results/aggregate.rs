@@ -221,18 +221,18 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
     }
     let order: Vec<u32> = df.column("cell")?.u32()?.iter().map(|c| c.unwrap_or(0)).collect();
     let none: Vec<f64> = Vec::new();
-    let per_cell = |f: &dyn Fn(&[f64]) -> Option<f64>| -> Vec<Option<f64>> {
-        order.iter().map(|c| f(delays.get(c).unwrap_or(&none))).collect()
-    };
-    let t = |d: &[f64]| paired_t(d, 0.95);
     let at = df.get_column_index("delay_p95").expect("the summary has delay_p95") + 1;
+    let cell_delays: Vec<&[f64]> = order.iter().map(|c| delays.get(c).map_or(&none[..], |v| &v[..])).collect();
+    let mean: Vec<_> = cell_delays.iter().map(|d| paired_t(d, 0.95)).collect();
+    let median: Vec<_> = cell_delays.iter().map(|d| quantile_interval(d, 0.5, 0.95)).collect();
+    let p95: Vec<_> = cell_delays.iter().map(|d| quantile_interval(d, 0.95, 0.95)).collect();
     let delay_cols = [
-        Column::new("delay_mean_lo".into(), per_cell(&|d| t(d).map(|t| t.lo))),
-        Column::new("delay_mean_hi".into(), per_cell(&|d| t(d).map(|t| t.hi))),
-        Column::new("delay_median_lo".into(), per_cell(&|d| quantile_interval(d, 0.5, 0.95).0)),
-        Column::new("delay_median_hi".into(), per_cell(&|d| quantile_interval(d, 0.5, 0.95).1)),
-        Column::new("delay_p95_lo".into(), per_cell(&|d| quantile_interval(d, 0.95, 0.95).0)),
-        Column::new("delay_p95_hi".into(), per_cell(&|d| quantile_interval(d, 0.95, 0.95).1)),
+        Column::new("delay_mean_lo".into(), mean.iter().map(|t| t.map(|t| t.lo)).collect::<Vec<_>>()),
+        Column::new("delay_mean_hi".into(), mean.iter().map(|t| t.map(|t| t.hi)).collect::<Vec<_>>()),
+        Column::new("delay_median_lo".into(), median.iter().map(|q| q.0).collect::<Vec<_>>()),
+        Column::new("delay_median_hi".into(), median.iter().map(|q| q.1).collect::<Vec<_>>()),
+        Column::new("delay_p95_lo".into(), p95.iter().map(|q| q.0).collect::<Vec<_>>()),
+        Column::new("delay_p95_hi".into(), p95.iter().map(|q| q.1).collect::<Vec<_>>()),
     ];
     for (i, c) in delay_cols.into_iter().enumerate() {
         df.insert_column(at + i, c)?;

@@ -211,9 +211,15 @@ pub fn mcnemar_exact(b: u64, c: u64) -> f64 {
         return 1.0;
     }
     let k = b.min(c);
-    let ln_half = 0.5f64.ln();
-    let ln_choose = |i: u64| -> f64 { (1..=i).map(|j| ((n - i + j) as f64 / j as f64).ln()).sum() };
-    let tail: f64 = (0..=k).map(|i| (ln_choose(i) + n as f64 * ln_half).exp()).sum();
+    // P(X = i) = C(n, i) / 2^n, C(n, i) built up in logs term by term.
+    let (mut ln_choose, mut tail) = (0.0_f64, 0.0);
+    let ln_2n = n as f64 * 0.5f64.ln();
+    for i in 0..=k {
+        if i > 0 {
+            ln_choose += ((n - i + 1) as f64 / i as f64).ln();
+        }
+        tail += (ln_choose + ln_2n).exp();
+    }
     (2.0 * tail).min(1.0)
 }
 
