@@ -330,8 +330,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     r.frac_b_lower.map_or("-".into(), |f| format!("{f:.3}")),
                     opt(r.p_mcnemar)
                 );
-                if r.n_dropped > 0 {
-                    println!("{:<28} {:<24} ({} pairs left out: a diverged run or a null value)", "", "", r.n_dropped);
+                if r.n_dropped > 0 || r.n_diverged > 0 {
+                    println!(
+                        "{:<28} {:<24} ({} pairs with a diverged run; {} left out for a null value)",
+                        "", "", r.n_diverged, r.n_dropped
+                    );
                 }
             }
             println!("{}", dir.join("compare.csv").display());

@@ -176,13 +176,25 @@ fn compare_pairs_replicates_and_agrees_with_a_direct_pairing() {
         assert_eq!((r.mean_diff, r.p_mcnemar), (Some(0.0), Some(1.0)));
     }
     let csv = std::fs::read_to_string(out.join("compare.csv")).unwrap();
-    assert!(csv.starts_with("a,b,controller.k2,column,n_pairs,n_dropped,mean_diff,mean_diff_lo,mean_diff_hi"), "{csv}");
+    assert!(
+        csv.starts_with("a,b,controller.k2,column,n_pairs,n_dropped,n_diverged,mean_diff,mean_diff_lo,mean_diff_hi"),
+        "{csv}"
+    );
     // Bad requests are refused with a reason.
     let err = compare(&out, &"case=never".parse().unwrap(), &"case=never".parse().unwrap(), &by, &cols).unwrap_err();
     assert!(err.to_string().contains("disjoint"), "{err}");
     let err = compare(&out, &"case=never".parse().unwrap(), &"case=oracle".parse().unwrap(), &[], &cols).unwrap_err();
     assert!(err.to_string().contains("two runs of one replicate"), "{err}");
     assert!("case".parse::<Filter>().is_err());
+    // Independent cells met different draws: nothing pairs, and compare says so.
+    let text = STUDY.replace("replicates = 24", "replicates = 24\ncommon_random_numbers = false");
+    std::fs::write(dir.join("indep.toml"), &text).unwrap();
+    let indep = Study::load(&dir.join("indep.toml")).unwrap();
+    let out2 = dir.join("indep");
+    run_study(&indep, &RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out2.clone()) })
+        .unwrap();
+    let err = compare(&out2, &"case=never".parse().unwrap(), &"case=oracle".parse().unwrap(), &by, &cols).unwrap_err();
+    assert!(err.to_string().contains("common_random_numbers = false"), "{err}");
 }
 
 /// The summary's intervals against scipy's `beta.ppf` (Clopper–Pearson) and

@@ -287,7 +287,7 @@ fn quantile(xs: &mut [f64], q: f64) -> f64 {
 type Pick<'a, T> = &'a dyn Fn(&Outcome) -> T;
 
 /// Every docs/MODEL.md §11 aggregate of `b` lies in the 95 % interval of the same aggregate
-/// of `a`: Wilson for rates, normal for means, order statistics for the
+/// of `a`: Clopper–Pearson for rates, normal for means, order statistics for the
 /// median and p95, Poisson for false alarms per hour.
 fn aggregates_agree(label: &str, a: &[&Outcome], b: &[&Outcome]) {
     let n = a.len() as f64;
@@ -298,7 +298,7 @@ fn aggregates_agree(label: &str, a: &[&Outcome], b: &[&Outcome]) {
         ("isolated", &|o| o.isolation_correct == Some(true)),
     ];
     for (name, f) in rates {
-        let (lo, hi) = scara_mc::results::stats::wilson_interval(count(a, f), n);
+        let (lo, hi) = scara_mc::results::stats::clopper_pearson(count(a, f), n, 0.95);
         let p = count(b, f) / n;
         assert!(lo <= p && p <= hi, "{label}: {name} rate {p} outside [{lo}, {hi}]");
     }

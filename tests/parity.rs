@@ -173,7 +173,7 @@ fn f32_engine_agrees_with_the_f64_reference() {
     let rate = |o: &[Outcome], f: fn(&Outcome) -> bool| o.iter().filter(|x| f(x)).count() as f64;
     let n = reference.len() as f64;
     for f in [|o: &Outcome| o.false_alarm, |o: &Outcome| o.detected] {
-        let (lo, hi) = scara_mc::results::stats::wilson_interval(rate(&reference, f), n);
+        let (lo, hi) = scara_mc::results::stats::clopper_pearson(rate(&reference, f), n, 0.95);
         let p = rate(&fast, f) / n;
         assert!(lo <= p && p <= hi, "{p} outside [{lo}, {hi}]");
     }

@@ -72,6 +72,8 @@ struct Block<'a> {
     any_cusum: bool,
     any_parallel: bool,
     any_iid: bool,
+    /// Each lane's switching rule, as the model's enum (an exhaustive match).
+    switching: [SwitchRule; LANES],
 }
 
 impl Block<'_> {
@@ -348,12 +350,12 @@ fn switch_gain(b: &Block, s: &mut LaneState, k: u32, dqm: &[V; 3], fired: &U) {
     let tracking = lane_mask(|l| (0..3).any(|j| dqm[j].0[l].abs() > p.alpha.0[l]));
     let switch_now = lane_mask(|l| {
         let alarm = fired[l] != 0;
-        match p.switching[l] {
-            x if x == SwitchRule::Detector as u32 => alarm,
-            x if x == SwitchRule::Tracking as u32 => tracking.0[l],
-            x if x == SwitchRule::Either as u32 => alarm || tracking.0[l],
-            x if x == SwitchRule::Oracle as u32 => k >= p.oracle_step[l],
-            _ => false,
+        match b.switching[l] {
+            SwitchRule::Detector => alarm,
+            SwitchRule::Tracking => tracking.0[l],
+            SwitchRule::Either => alarm || tracking.0[l],
+            SwitchRule::Never => false,
+            SwitchRule::Oracle => k >= p.oracle_step[l],
         }
     });
     for l in (0..LANES).filter(|&l| switch_now.0[l]) {
@@ -493,6 +495,7 @@ fn simulate_block(block: &[Instance; LANES], tables: &Tables32) -> [State32; LAN
         any_cusum: p.rule.contains(&(Rule::Cusum as u32)),
         any_parallel: p.parallel.iter().any(|&x| x != 0),
         any_iid: p.iid.iter().any(|&x| x != 0),
+        switching: std::array::from_fn(|l| block[l].gains.switching),
         p,
     };
     let initial: [State32; LANES] = std::array::from_fn(|l| {

@@ -101,7 +101,8 @@ pub fn first_step_at(t: Real, ts: Real) -> u32 {
 #[derive(Clone, Debug)]
 pub struct Sensor {
     pub seed: u64,
-    pub instance: u32,
+    /// The random-number key ([`crate::model::instance::Instance::rng_key`]).
+    pub key: u32,
     /// σ per joint, rad or m.
     pub noise_sigma: [Real; 3],
     pub fault: FaultParams,
@@ -113,8 +114,8 @@ pub struct Sensor {
 }
 
 impl Sensor {
-    pub fn new(seed: u64, instance: u32, noise_sigma: [Real; 3], fault: FaultParams, ts: Real) -> Self {
-        Sensor { seed, instance, noise_sigma, fault, ts, prev: None, frozen: None }
+    pub fn new(seed: u64, key: u32, noise_sigma: [Real; 3], fault: FaultParams, ts: Real) -> Self {
+        Sensor { seed, key, noise_sigma, fault, ts, prev: None, frozen: None }
     }
 
     /// q_m,k = q_k + Δq_k + n_k and q̇_m,k; at k = 0 the velocity is the true one.
@@ -125,14 +126,14 @@ impl Sensor {
         for j in 0..3 {
             let mut v = q[j];
             if self.noise_sigma[j] > 0.0 {
-                v += self.noise_sigma[j] * rng::normal(self.seed, self.instance, k, rng::MEAS_NOISE + j as u32);
+                v += self.noise_sigma[j] * rng::normal(self.seed, self.key, k, rng::MEAS_NOISE + j as u32);
             }
             if f.hits(j) && f.active(k) {
                 match f.kind {
                     FaultKind::Bias => v += f.magnitude,
                     FaultKind::Drift => v += f.magnitude * (t - f.onset),
                     FaultKind::Noise => {
-                        v += f.magnitude * rng::normal(self.seed, self.instance, k, rng::FAULT_NOISE + j as u32)
+                        v += f.magnitude * rng::normal(self.seed, self.key, k, rng::FAULT_NOISE + j as u32)
                     }
                     FaultKind::None | FaultKind::Stuck | FaultKind::LossOfEffectiveness => {}
                 }

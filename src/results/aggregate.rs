@@ -46,6 +46,8 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
     push(Column::new("index".into(), o.iter().map(|r| r.index).collect::<Vec<u32>>()));
     push(Column::new("cell".into(), o.iter().map(|r| r.cell).collect::<Vec<u32>>()));
     push(Column::new("replicate".into(), o.iter().map(|r| r.replicate).collect::<Vec<u32>>()));
+    // The random-number key: runs with equal keys met the same draws (paired).
+    push(Column::new("rng_key".into(), instances.iter().map(|i| i.rng_key).collect::<Vec<u32>>()));
     push(Column::new(
         "case".into(),
         o.iter().map(|r| study.cells[r.cell as usize].case.clone()).collect::<Vec<String>>(),
@@ -121,7 +123,6 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
     DataFrame::new(n, cols)
 }
 
-/// A numeric column as f64, nulls kept.
 /// A numeric or boolean column as f64 (nulls kept).
 pub fn f64_column(df: &DataFrame, name: &str) -> PolarsResult<Vec<Option<f64>>> {
     let s = df.column(name)?.cast(&DataType::Float64)?;

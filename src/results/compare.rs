@@ -71,8 +71,11 @@ pub struct Comparison {
     pub by: Vec<String>,
     pub column: String,
     pub n_pairs: usize,
-    /// Pairs left out because either run diverged (or the column is null).
+    /// Pairs left out because the column is null in either run (a diverged
+    /// run has no post-fault or torque columns).
     pub n_dropped: usize,
+    /// Pairs in which either run diverged (counted whether or not dropped).
+    pub n_diverged: usize,
     pub mean_diff: Option<f64>,
     pub mean_diff_lo: Option<f64>,
     pub mean_diff_hi: Option<f64>,
@@ -97,7 +100,13 @@ fn bootstrap(d: &[f64]) -> Option<(f64, f64)> {
         .map(|_| (0..d.len()).map(|_| d[s.below(d.len() as u32) as usize]).sum::<f64>() / d.len() as f64)
         .collect();
     means.sort_by(f64::total_cmp);
-    Some((means[49], means[1949]))
+    // The 2.5 % and 97.5 % points, interpolated linearly (numpy's default).
+    let at = |q: f64| {
+        let pos = q * (means.len() - 1) as f64;
+        let (i, f) = (pos.floor() as usize, pos.fract());
+        means[i] + (means[(i + 1).min(means.len() - 1)] - means[i]) * f
+    };
+    Some((at(0.025), at(0.975)))
 }
 
 /// Compares every column of B against A over pairs (same `by` values, same
@@ -118,7 +127,9 @@ pub fn compare(
     if in_a.iter().zip(&in_b).any(|(&x, &y)| x && y) {
         bail!("a run matches both --a {a} and --b {b}: the two sides must be disjoint");
     }
-    let replicate = labels(&runs, "replicate")?;
+    // Pairs are runs that met the same draws: equal rng keys (the replicate
+    // under common random numbers; with independent cells nothing pairs).
+    let replicate = labels(&runs, "rng_key")?;
     let by_values: Vec<Vec<String>> = by.iter().map(|f| labels(&runs, f)).collect::<anyhow::Result<_>>()?;
     let key = |i: usize| -> (Vec<String>, String) {
         (by_values.iter().map(|v| v[i].clone()).collect(), replicate[i].clone())
@@ -148,7 +159,9 @@ pub fn compare(
         }
     }
     if groups.is_empty() {
-        bail!("no replicate of --a {a} has a partner in --b {b}");
+        bail!(
+            "no run of --a {a} met the same draws as a run of --b {b} (a study with common_random_numbers = false has no pairs)"
+        );
     }
     let diverged: Vec<bool> = runs.column("diverged")?.bool()?.iter().map(|v| v.unwrap_or(false)).collect();
     let mut out = Vec::new();
@@ -161,13 +174,14 @@ pub fn compare(
             let mut xs = Vec::new();
             for &(i, j) in pairs {
                 match (values[i], values[j]) {
-                    (Some(x), Some(y)) if !diverged[i] && !diverged[j] => {
+                    (Some(x), Some(y)) => {
                         da.push(y - x);
                         xs.push((x, y));
                     }
                     _ => dropped += 1,
                 }
             }
+            let n_diverged = pairs.iter().filter(|&&(i, j)| diverged[i] || diverged[j]).count();
             let t = paired_t(&da, 0.95);
             let boot = bootstrap(&da);
             let (n01, n10) = (
@@ -179,6 +193,7 @@ pub fn compare(
                 column: column.clone(),
                 n_pairs: da.len(),
                 n_dropped: dropped,
+                n_diverged,
                 mean_diff: (!da.is_empty()).then(|| da.iter().sum::<f64>() / da.len() as f64),
                 mean_diff_lo: t.map(|t| t.lo),
                 mean_diff_hi: t.map(|t| t.hi),
@@ -215,6 +230,7 @@ fn frame(a: &Filter, b: &Filter, by: &[String], rows: &[Comparison]) -> PolarsRe
     cols.push(Column::new("column".into(), rows.iter().map(|r| r.column.clone()).collect::<Vec<_>>()));
     cols.push(Column::new("n_pairs".into(), rows.iter().map(|r| r.n_pairs as u64).collect::<Vec<_>>()));
     cols.push(Column::new("n_dropped".into(), rows.iter().map(|r| r.n_dropped as u64).collect::<Vec<_>>()));
+    cols.push(Column::new("n_diverged".into(), rows.iter().map(|r| r.n_diverged as u64).collect::<Vec<_>>()));
     cols.push(f("mean_diff", |r| r.mean_diff));
     cols.push(f("mean_diff_lo", |r| r.mean_diff_lo));
     cols.push(f("mean_diff_hi", |r| r.mean_diff_hi));

@@ -14,7 +14,7 @@ use polars::prelude::*;
 
 use crate::Real;
 use crate::model::CONTROL_PERIOD;
-use crate::results::stats::{erfc, expected_run_length, sorted_distinct};
+use crate::results::stats::{expected_run_length, normal_sf, sorted_distinct};
 
 /// How a line is drawn.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -439,10 +439,10 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
 
 /// False alarms per hour of the threshold rule on i.i.d. standard normal
 /// residuals in 6 independent channels: each exceeds λ with
-/// p = erfc(λ/√2), and the first run of h in any of 6 channels comes after
+/// p = 2 (1 − Φ(λ)), and the first run of h in any of 6 channels comes after
 /// about ARL(p, h)/6 steps (docs/MODEL.md §7).
 pub fn iid_false_alarms_per_hour(lambda: Real, h: u32) -> Real {
-    let p = erfc(lambda / std::f64::consts::SQRT_2);
+    let p = 2.0 * normal_sf(lambda);
     6.0 * 3600.0 / (expected_run_length(p, h) * CONTROL_PERIOD)
 }
 

@@ -627,11 +627,12 @@ impl Study {
                 || s.episode != first.episode
                 || s.substeps != first.substeps
                 || s.trace != first.trace
+                || s.common_random_numbers != first.common_random_numbers
             {
                 return Err(err(
                     "",
                     "study",
-                    "seed, replicates, episode, substeps and trace are study-wide: cases and sweeps may not change them".into(),
+                    "seed, replicates, episode, substeps, trace and common_random_numbers are study-wide: cases and sweeps may not change them".into(),
                 ));
             }
         }
