@@ -304,6 +304,28 @@ fn the_post_fault_error_decomposes_by_outcome() {
         assert!((p_total - 1.0).abs() < 1e-12);
     }
     assert!(seen.iter().all(|&n| n > 0), "every outcome occurs somewhere: {seen:?}");
+
+    // An alarm within [t_f, t_f + D] (D = 1 s by default): a detection in
+    // time in a faulty run, the same window's false alarm in a fault-free one.
+    let (at, onset, delay) = (col(&runs, "alarm_time"), col(&runs, "fault_onset"), col(&runs, "detection_delay"));
+    let in_time = col(&runs, "alarm_within_deadline");
+    let mut windows = [0usize; 2];
+    for i in 0..runs.height() {
+        let direct = at[i].is_some_and(|t| t >= onset[i].unwrap() && t <= onset[i].unwrap() + 1.0);
+        assert_eq!(in_time[i] == Some(1.0), direct, "run {i}");
+        if direct {
+            windows[faulty[i] as usize] += 1;
+            if faulty[i] {
+                assert!(det[i] == Some(1.0) && delay[i].unwrap() <= 1.0);
+            }
+        }
+    }
+    assert!(windows[0] > 0 && windows[1] > 0, "both kinds of window alarm occur: {windows:?}");
+    for (row, c) in col(&summary, "cell").iter().enumerate() {
+        let rows: Vec<usize> = (0..runs.height()).filter(|&i| cell[i] == *c).collect();
+        let p = rows.iter().filter(|&&i| in_time[i] == Some(1.0)).count() as f64 / rows.len() as f64;
+        assert!((col(&summary, "alarm_within_deadline_prob")[row].unwrap() - p).abs() < 1e-15);
+    }
 }
 
 /// The delay's distribution-free quantile intervals against

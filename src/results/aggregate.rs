@@ -93,6 +93,12 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
     push(Column::new("false_alarm".into(), o.iter().map(|r| r.false_alarm).collect::<Vec<bool>>()));
     push(Column::new("detected".into(), o.iter().map(|r| r.detected).collect::<Vec<bool>>()));
     push(Column::new("detection_delay".into(), o.iter().map(|r| r.detection_delay).collect::<Vec<_>>()));
+    // The first alarm within [t_f, t_f + D]: a detection in time in a faulty
+    // run, its baseline (an alarm in the same window) in a fault-free one.
+    let in_time = |(i, r): (&Instance, &Outcome)| {
+        r.alarm_step.is_some_and(|k| k >= i.fault.onset_step && k as Real * ts <= i.fault.onset + study.deadline)
+    };
+    push(Column::new("alarm_within_deadline".into(), inst.iter().zip(o).map(in_time).collect::<Vec<bool>>()));
     push(Column::new("isolated_joint".into(), o.iter().map(|r| r.isolated_joint).collect::<Vec<_>>()));
     push(Column::new("isolation_correct".into(), o.iter().map(|r| r.isolation_correct).collect::<Vec<_>>()));
     push(Column::new(
@@ -152,6 +158,7 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
         col("fault_free_exposure").sum().alias("fault_free_exposure_hours"),
         col("fault_type").neq(lit("none")).cast(DataType::UInt32).sum().alias("n_faulty"),
         col("detected").cast(DataType::UInt32).sum().alias("n_detected"),
+        col("alarm_within_deadline").cast(DataType::UInt32).sum().alias("n_alarm_within_deadline"),
         col("detection_delay").mean().alias("delay_mean"),
         col("detection_delay").median().alias("delay_median"),
         col("detection_delay").quantile(lit(0.95), QuantileMethod::Linear).alias("delay_p95"),
@@ -195,6 +202,9 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
     let per_hour_ci: Vec<_> = n_fa.iter().zip(&hours).map(|(&x, &h)| garwood(x, h, 0.95)).collect();
     let det: Vec<_> = n_det.iter().zip(&n_faulty).map(|(&x, &n)| ratio(x, n)).collect();
     let det_ci: Vec<_> = n_det.iter().zip(&n_faulty).map(|(&x, &n)| clopper_pearson(x, n, 0.95)).collect();
+    let n_in_time = count_column(&df, "n_alarm_within_deadline")?;
+    let in_time: Vec<_> = n_in_time.iter().zip(&n_runs).map(|(&x, &n)| ratio(x, n)).collect();
+    let in_time_ci: Vec<_> = n_in_time.iter().zip(&n_runs).map(|(&x, &n)| clopper_pearson(x, n, 0.95)).collect();
     let finite = |v: f64| v.is_finite().then_some(v);
     let at = df.get_column_index("n_false_alarm").unwrap() + 1;
     let new_cols = [
@@ -207,6 +217,9 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
         Column::new("detection_prob".into(), det),
         Column::new("detection_prob_lo".into(), det_ci.iter().map(|c| finite(c.0)).collect::<Vec<_>>()),
         Column::new("detection_prob_hi".into(), det_ci.iter().map(|c| finite(c.1)).collect::<Vec<_>>()),
+        Column::new("alarm_within_deadline_prob".into(), in_time),
+        Column::new("alarm_within_deadline_prob_lo".into(), in_time_ci.iter().map(|c| finite(c.0)).collect::<Vec<_>>()),
+        Column::new("alarm_within_deadline_prob_hi".into(), in_time_ci.iter().map(|c| finite(c.1)).collect::<Vec<_>>()),
     ];
     for (i, c) in new_cols.into_iter().enumerate() {
         df.insert_column(at + i, c)?;

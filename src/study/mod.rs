@@ -134,6 +134,14 @@ struct StudySection {
     /// independent cells).
     #[serde(default = "yes")]
     common_random_numbers: bool,
+    /// D, s: an alarm within [t_f, t_f + D] counts toward
+    /// `alarm_within_deadline` (detection in time, or its fault-free baseline).
+    #[serde(default = "default_deadline")]
+    deadline: Real,
+}
+
+fn default_deadline() -> Real {
+    1.0
 }
 
 fn yes() -> bool {
@@ -359,6 +367,8 @@ pub struct Study {
     pub replicates: u32,
     /// Replicates traced per cell (the first ones).
     pub trace: u32,
+    /// D of `alarm_within_deadline`, s.
+    pub deadline: Real,
     pub episode: Real,
     pub t_arm: Real,
     pub cells: Vec<Cell>,
@@ -628,11 +638,12 @@ impl Study {
                 || s.substeps != first.substeps
                 || s.trace != first.trace
                 || s.common_random_numbers != first.common_random_numbers
+                || s.deadline != first.deadline
             {
                 return Err(err(
                     "",
                     "study",
-                    "seed, replicates, episode, substeps, trace and common_random_numbers are study-wide: cases and sweeps may not change them".into(),
+                    "seed, replicates, episode, substeps, trace, common_random_numbers and deadline are study-wide: cases and sweeps may not change them".into(),
                 ));
             }
         }
@@ -662,6 +673,7 @@ impl Study {
             seed: first.seed,
             replicates: first.replicates,
             trace: first.trace,
+            deadline: first.deadline,
             episode: first.episode,
             t_arm: first.t_arm,
             cells,
@@ -826,6 +838,7 @@ fn validate(c: &CellConfig) -> Check {
         return fail("study.replicates", "must be at least 1".into());
     }
     positive("study.episode", s.episode)?;
+    positive("study.deadline", s.deadline)?;
     if s.episode > MAX_EPISODE {
         return fail("study.episode", format!("must be at most {MAX_EPISODE} s, got {}", s.episode));
     }
