@@ -74,6 +74,10 @@ struct Block<'a> {
     any_iid: bool,
     /// Each lane's switching rule, as the model's enum (an exhaustive match).
     switching: [SwitchRule; LANES],
+    /// Per-lane constants as masks, formed once per block: the sat law, the
+    /// i.i.d. null model.
+    sat: M,
+    iid: M,
 }
 
 impl Block<'_> {
@@ -289,7 +293,7 @@ fn decide(b: &Block, s: &mut LaneState, k: u32, seed: u64, dmeasured: &[V; 6]) -
         let mut z: [V; 6] = std::array::from_fn(|c| r[c] * p.inv_sigma[c]);
         if b.any_iid {
             // The null model: z i.i.d. N(0, 1).
-            let iid = mask(&p.iid);
+            let iid = b.iid;
             for c in 0..6 {
                 z[c] = iid.select(normal_lanes(seed, &p.rng_key, k, rng::IID_RESIDUAL + c as u32), z[c]);
             }
@@ -375,7 +379,7 @@ fn control(b: &Block, s: &mut LaneState, k: u32, ts: f32, r: &Ref, m: &Measured,
     let one = V::splat(1.0);
     let g_nom = [V::zero(), V::zero(), p.gravity_nominal];
     let acc_corr = b.gather(k, |r| r.acc_corr);
-    let (switched, sat_law, live) = (mask(&s.switched), mask(&p.sat), mask(&s.alive));
+    let (switched, sat_law, live) = (mask(&s.switched), b.sat, mask(&s.alive));
     let mut tau = [V::zero(); 3];
     for j in 0..3 {
         let gain = switched.select(p.k2[j], p.k1[j]);
@@ -496,6 +500,8 @@ fn simulate_block(block: &[Instance; LANES], tables: &Tables32) -> [State32; LAN
         any_parallel: p.parallel.iter().any(|&x| x != 0),
         any_iid: p.iid.iter().any(|&x| x != 0),
         switching: std::array::from_fn(|l| block[l].gains.switching),
+        sat: mask(&p.sat),
+        iid: mask(&p.iid),
         p,
     };
     let initial: [State32; LANES] = std::array::from_fn(|l| {

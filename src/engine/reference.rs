@@ -123,11 +123,11 @@ impl<'a> Run<'a> {
         let mut residual: Option<[Real; 6]> = self.prediction.map(|p| std::array::from_fn(|c| measured[c] - p[c]));
         let alarm = if self.inst.generator == Generator::Iid {
             // The null model: z i.i.d. N(0, 1), from k = 1 like any residual.
-            let key = self.inst.rng_key;
-            let z: [Real; 6] = std::array::from_fn(|c| rng::normal(self.seed, key, k, rng::IID_RESIDUAL + c as u32));
-            let sigma = self.inst.detector.sigma_r;
-            residual = residual.map(|_| std::array::from_fn(|c| z[c] * sigma[c]));
-            residual.and_then(|_| self.detector.update_z(k, &z, self.classifier))
+            let (seed, key, sigma) = (self.seed, self.inst.rng_key, self.inst.detector.sigma_r);
+            let z: Option<[Real; 6]> =
+                residual.map(|_| std::array::from_fn(|c| rng::normal(seed, key, k, rng::IID_RESIDUAL + c as u32)));
+            residual = z.map(|z| std::array::from_fn(|c| z[c] * sigma[c]));
+            z.and_then(|z| self.detector.update_z(k, &z, self.classifier))
         } else {
             residual.and_then(|r| self.detector.update(k, &r, self.classifier))
         };

@@ -80,16 +80,15 @@ pub fn wilcoxon_p(d: &[f64]) -> Option<f64> {
     if n == 0 {
         return None;
     }
-    let ranks = average_ranks(&nz.iter().map(|x| x.abs()).collect::<Vec<_>>());
+    let (ranks, ties) = average_ranks(&nz.iter().map(|x| x.abs()).collect::<Vec<_>>());
     let r_plus: f64 = nz.iter().zip(&ranks).filter(|(x, _)| **x > 0.0).map(|(_, r)| r).sum();
-    let ties = tie_sizes(&nz.iter().map(|x| x.abs()).collect::<Vec<_>>());
     let has_ties = ties.iter().any(|&t| t > 1);
     let zeros = d.len() - n;
     if d.len() <= 50 && !has_ties && zeros == 0 {
         let (cdf, sf) = signed_rank_tails(n, r_plus);
         return Some((2.0 * cdf.min(sf)).min(1.0));
     }
-    if d.len() <= 50 && d.len() <= 13 {
+    if d.len() <= 13 {
         return Some(sign_flip_p(&nz, &ranks, r_plus));
     }
     let nf = n as f64;
@@ -106,11 +105,13 @@ pub fn normal_sf(x: f64) -> f64 {
     Normal::standard().sf(x)
 }
 
-/// Average ranks (1-based) of `v`, ties sharing the mean of their ranks.
-fn average_ranks(v: &[f64]) -> Vec<f64> {
+/// Average ranks (1-based) of `v`, ties sharing the mean of their ranks,
+/// and the sizes of the groups of equal values.
+fn average_ranks(v: &[f64]) -> (Vec<f64>, Vec<u64>) {
     let mut order: Vec<usize> = (0..v.len()).collect();
     order.sort_by(|&a, &b| v[a].total_cmp(&v[b]));
     let mut ranks = vec![0.0; v.len()];
+    let mut ties = Vec::new();
     let mut i = 0;
     while i < order.len() {
         let mut j = i;
@@ -121,23 +122,10 @@ fn average_ranks(v: &[f64]) -> Vec<f64> {
         for &k in &order[i..=j] {
             ranks[k] = r;
         }
+        ties.push((j - i + 1) as u64);
         i = j + 1;
     }
-    ranks
-}
-
-/// Sizes of the groups of equal values of `v`.
-fn tie_sizes(v: &[f64]) -> Vec<u64> {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    let mut out = Vec::new();
-    let mut i = 0;
-    while i < s.len() {
-        let j = s[i..].iter().take_while(|&&x| x == s[i]).count();
-        out.push(j as u64);
-        i += j;
-    }
-    out
+    (ranks, ties)
 }
 
 /// (P(T ≤ ⌈r⌉), P(T ≥ ⌊r⌋)) for the signed-rank statistic T of n distinct

@@ -706,6 +706,11 @@ impl Study {
         plant.dist_amplitude = c.plant.disturbance_amplitude.get();
         plant.dist_freq = c.plant.disturbance_freq.get();
 
+        let f = &c.fault;
+        let onset = match f.onset {
+            Some(p) => p.draw(u(rng::DRAW_ONSET)),
+            None => 0.5 * self.episode,
+        };
         let ctl = &c.controller;
         let gains = Gains {
             mbar: ctl.mbar.get(),
@@ -718,18 +723,9 @@ impl Study {
             m3_nominal: PlantParams::default().m3,
             law: ctl.law,
             switching: ctl.switching,
-            oracle_step: None,
+            oracle_step: (f.kind != FaultKind::None).then(|| first_step_at(onset + ctl.oracle_delay, ts)),
         };
 
-        let f = &c.fault;
-        let onset = match f.onset {
-            Some(p) => p.draw(u(rng::DRAW_ONSET)),
-            None => 0.5 * self.episode,
-        };
-        let gains = Gains {
-            oracle_step: (f.kind != FaultKind::None).then(|| first_step_at(onset + ctl.oracle_delay, ts)),
-            ..gains
-        };
         let joint_mask = match &f.joints {
             Joints::List(js) => js.iter().fold(0, |m, j| m | 1 << (j - 1)),
             Joints::OneOf { one_of } => {
