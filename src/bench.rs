@@ -68,6 +68,7 @@ pub fn bench_instances(n: usize, steps: u32) -> (Vec<Instance>, Context) {
         references: vec![reference],
         predictors: vec![predictor],
         classifiers: vec![],
+        evaluate: None,
     };
     (instances, ctx)
 }

@@ -8,8 +8,9 @@ use anyhow::{Context as _, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::engine::{Backend, Prepared, gpu};
+use crate::model::detector::Rule;
 use crate::model::instance::{Instance, Outcome};
-use crate::results::{aggregate, folder};
+use crate::results::{aggregate, detection, folder};
 use crate::study::Study;
 
 /// How a run is carried out.
@@ -133,6 +134,15 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
         Backend::Cpu(_) => 65_536,
         Backend::Gpu(_) => 1 << 20,
     };
+    // A chunk's alarm rows (instances × evaluated settings) stay near 4 million.
+    let default_chunk = match &study.context.evaluate {
+        Some(g) => {
+            let most =
+                [Rule::Threshold, Rule::Classifier, Rule::Cusum].map(|r| g.len(r)).into_iter().max().unwrap_or(1);
+            (default_chunk / most.max(1) as u64 * 64).clamp(1024, default_chunk)
+        }
+        None => default_chunk,
+    };
     let (k, n) = opts.shard;
     if n == 0 || k == 0 || k > n {
         bail!("--shard {k}/{n}: K must be in 1..=N");
@@ -165,7 +175,10 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
                 m.shard.1
             );
         }
-        m.done.retain(|&c| folder::part_path(out, c).exists());
+        let evaluates = study.context.evaluate.is_some();
+        m.done.retain(|&c| {
+            folder::part_path(out, c).exists() && (!evaluates || detection::alarms_part_path(out, c).exists())
+        });
         return Ok(m);
     }
     if out.exists() {
@@ -231,6 +244,9 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
             for (c, instances, outcomes) in rx {
                 let mut part = aggregate::runs_frame(study, &instances, &outcomes)?;
                 aggregate::write_part(&mut part, &folder::part_path(out, c))?;
+                if let Some(mut alarms) = detection::alarms_frame(study, &instances, &outcomes)? {
+                    aggregate::write_part(&mut alarms, &detection::alarms_part_path(out, c))?;
+                }
                 manifest.done.push(c);
                 manifest.done.sort_unstable();
                 manifest.save(out)?;

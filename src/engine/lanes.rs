@@ -15,6 +15,7 @@ use super::simd::{LANES, M, V, normal_lanes, sin_cos, tanh};
 use super::tables::{Mlp32, Net32, Tables32};
 use crate::model::controller::SwitchRule;
 use crate::model::detector::{Rule, channel_joint};
+use crate::model::evaluate::Evaluator;
 use crate::model::faults::FaultKind;
 use crate::model::instance::{Context, DIVERGENCE_LIMIT, Instance, Outcome};
 use crate::model::rng;
@@ -283,12 +284,15 @@ fn measure(b: &Block, s: &mut LaneState, k: u32, seed: u64, ts: f32) -> Measured
 /// then the fault-free exposure. Returns the joint each lane's alarm names
 /// at this step (0: none).
 #[inline(always)]
-fn decide(b: &Block, s: &mut LaneState, k: u32, seed: u64, dmeasured: &[V; 6]) -> U {
+fn decide(b: &Block, s: &mut LaneState, k: u32, seed: u64, dmeasured: &[V; 6], evals: &mut Evals) -> U {
     let p = &b.p;
     let one = V::splat(1.0);
-    let watching = lane_mask(|l| s.alive[l] != 0 && k >= 1 && k >= p.arm_step[l] && s.alarm_step[l] == NO_STEP);
+    let armed = lane_mask(|l| s.alive[l] != 0 && k >= 1 && k >= p.arm_step[l]);
+    let watching = lane_mask(|l| armed.0[l] && s.alarm_step[l] == NO_STEP);
+    // Lanes whose evaluated settings still wait for an alarm (`[evaluate]`).
+    let evaluating = lane_mask(|l| armed.0[l] && evals[l].as_ref().is_some_and(|e| !e.done()));
     let mut fired = [0u32; LANES];
-    if k >= 1 && watching.any() {
+    if k >= 1 && (watching.any() || evaluating.any()) {
         let r: [V; 6] = std::array::from_fn(|c| dmeasured[c] - s.dpred[c]);
         let mut z: [V; 6] = std::array::from_fn(|c| r[c] * p.inv_sigma[c]);
         if b.any_iid {
@@ -313,17 +317,20 @@ fn decide(b: &Block, s: &mut LaneState, k: u32, seed: u64, dmeasured: &[V; 6]) -
                 first_fire(&mut fired, use_cusum.and(s.cusum[c].gt(p.cusum_threshold)), channel_joint(c));
             }
         }
+        let mut classes = [0usize; LANES];
         if let Some(cls) = b.classifier {
             let use_cls = lane_mask(|l| watching.0[l] && p.rule[l] == Rule::Classifier as u32);
             let mut scores = [V::zero(); 4];
             forward(cls, &z, &mut scores);
-            for l in (0..LANES).filter(|&l| use_cls.0[l]) {
-                let mut best = 0;
+            for l in 0..LANES {
                 for c in 1..4 {
-                    if scores[c].0[l] > scores[best].0[l] {
-                        best = c;
+                    if scores[c].0[l] > scores[classes[l]].0[l] {
+                        classes[l] = c;
                     }
                 }
+            }
+            for l in (0..LANES).filter(|&l| use_cls.0[l]) {
+                let best = classes[l];
                 for c in 1..4 {
                     let n = if best == c { s.counts[c].0[l] + 1.0 } else { 0.0 };
                     s.counts[c].0[l] = n;
@@ -332,6 +339,10 @@ fn decide(b: &Block, s: &mut LaneState, k: u32, seed: u64, dmeasured: &[V; 6]) -
                     }
                 }
             }
+        }
+        for l in (0..LANES).filter(|&l| evaluating.0[l]) {
+            let zl: [f32; 6] = std::array::from_fn(|c| z[c].0[l]);
+            evals[l].as_mut().expect("an evaluating lane has an evaluator").feed(k, &zl, classes[l]);
         }
     }
     for l in 0..LANES {
@@ -346,6 +357,9 @@ fn decide(b: &Block, s: &mut LaneState, k: u32, seed: u64, dmeasured: &[V; 6]) -
     }
     fired
 }
+
+/// Each lane's one-pass evaluation (`[evaluate]`), if the study has one.
+type Evals = [Option<Evaluator<f32>>; LANES];
 
 /// Stage 4, switch: whether each lane's rule switches to K2 now; latches.
 #[inline(always)]
@@ -485,7 +499,7 @@ fn integrate(b: &Block, s: &mut LaneState, k: u32, ts: f32, substeps: u32, dqm: 
 /// classifier) and returns each lane's final state. Inlined into each
 /// target-feature wrapper so every one gets its own vector code.
 #[inline(always)]
-fn simulate_block(block: &[Instance; LANES], tables: &Tables32) -> [State32; LANES] {
+fn simulate_block(block: &[Instance; LANES], tables: &Tables32, evals: &mut Evals) -> [State32; LANES] {
     let params: [Params32; LANES] = std::array::from_fn(|l| Params32::from_instance(&block[l]));
     let p: LaneParams = to_lanes(&params);
     let b = Block {
@@ -517,7 +531,7 @@ fn simulate_block(block: &[Instance; LANES], tables: &Tables32) -> [State32; LAN
         let Some(in_post) = errors_stage(&b, &mut s, k, &r) else { break };
         let m = measure(&b, &mut s, k, seed, ts);
         let dm = m.channels();
-        let fired = decide(&b, &mut s, k, seed, &dm);
+        let fired = decide(&b, &mut s, k, seed, &dm, evals);
         switch_gain(&b, &mut s, k, &m.dqm, &fired);
         let tau = control(&b, &mut s, k, ts, &r, &m, in_post);
         predict(&b, &mut s, k, &r, &dm, &tau);
@@ -530,20 +544,26 @@ fn simulate_block(block: &[Instance; LANES], tables: &Tables32) -> [State32; LAN
 /// outcomes in instance order. `progress` gets the count after each block.
 pub fn run(instances: &[Instance], tables: &Tables32, progress: &(dyn Fn(usize) + Sync)) -> Vec<Outcome> {
     use rayon::prelude::*;
-    let results: Vec<(Vec<usize>, [State32; LANES])> = super::groups_by_nets(instances, LANES)
+    let results: Vec<(Vec<usize>, [State32; LANES], Evals)> = super::groups_by_nets(instances, LANES)
         .into_par_iter()
         .map(|(_, members)| {
             // Pad a short block with copies of its last instance; their states are dropped.
             let block: [Instance; LANES] = std::array::from_fn(|l| instances[members[l.min(members.len() - 1)]]);
-            let states = simulate_block_dispatch(&block, tables);
+            let mut evals: Evals = std::array::from_fn(|l| {
+                let d = &block[l].detector;
+                tables.evaluate.as_ref().map(|g| Evaluator::new(g, d.rule, d.cusum_drift))
+            });
+            let states = simulate_block_dispatch(&block, tables, &mut evals);
             progress(members.len());
-            (members, states)
+            (members, states, evals)
         })
         .collect();
     let mut slots: Vec<Option<Outcome>> = vec![None; instances.len()];
-    for (members, states) in results {
-        for (&i, s) in members.iter().zip(&states) {
-            slots[i] = Some(tables.outcome(&instances[i], s));
+    for (members, states, evals) in results {
+        for ((&i, s), ev) in members.iter().zip(&states).zip(evals) {
+            let mut o = tables.outcome(&instances[i], s);
+            o.evaluated = ev.map(|e| e.alarms).unwrap_or_default();
+            slots[i] = Some(o);
         }
     }
     slots.into_iter().map(|o| o.expect("every instance ran")).collect()
@@ -551,31 +571,31 @@ pub fn run(instances: &[Instance], tables: &Tables32, progress: &(dyn Fn(usize) 
 
 /// Runs the block with the widest vector instructions this CPU has. The
 /// arithmetic is identical on every path (no FMA), only the width differs.
-fn simulate_block_dispatch(block: &[Instance; LANES], tables: &Tables32) -> [State32; LANES] {
+fn simulate_block_dispatch(block: &[Instance; LANES], tables: &Tables32, evals: &mut Evals) -> [State32; LANES] {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU supports AVX-512F, checked just above.
-            return unsafe { simulate_block_avx512(block, tables) };
+            return unsafe { simulate_block_avx512(block, tables, evals) };
         }
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2, checked just above.
-            return unsafe { simulate_block_avx2(block, tables) };
+            return unsafe { simulate_block_avx2(block, tables, evals) };
         }
     }
-    simulate_block(block, tables)
+    simulate_block(block, tables, evals)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2")]
-unsafe fn simulate_block_avx512(block: &[Instance; LANES], tables: &Tables32) -> [State32; LANES] {
-    simulate_block(block, tables)
+unsafe fn simulate_block_avx512(block: &[Instance; LANES], tables: &Tables32, evals: &mut Evals) -> [State32; LANES] {
+    simulate_block(block, tables, evals)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn simulate_block_avx2(block: &[Instance; LANES], tables: &Tables32) -> [State32; LANES] {
-    simulate_block(block, tables)
+unsafe fn simulate_block_avx2(block: &[Instance; LANES], tables: &Tables32, evals: &mut Evals) -> [State32; LANES] {
+    simulate_block(block, tables, evals)
 }
 
 /// [`run`] with the f32 tables built from `ctx` for this call alone.

@@ -6,7 +6,8 @@
 
 use crate::Real;
 use crate::model::controller::{SwitchRule, Tdc};
-use crate::model::detector::{Alarm, Detector};
+use crate::model::detector::{Alarm, Detector, Rule};
+use crate::model::evaluate::Evaluator;
 use crate::model::faults::{FaultKind, Sensor};
 use crate::model::instance::{Accumulated, Context, DIVERGENCE_LIMIT, Generator, Instance, Outcome, Window, finish};
 use crate::model::mlp::{ClassifierWeights, PredictorWeights};
@@ -53,6 +54,8 @@ struct Run<'a> {
     sensor: Sensor,
     tdc: Tdc,
     detector: Detector,
+    /// Every evaluated setting's rule memory (`[evaluate]`).
+    evaluator: Option<Evaluator<Real>>,
     /// The prediction for this step, made at the step before.
     prediction: Option<[Real; 6]>,
     tau_prev: Option<Vec3>,
@@ -76,6 +79,7 @@ impl<'a> Run<'a> {
             sensor: Sensor::new(ctx.seed, inst.rng_key, inst.noise_sigma, fault, ctx.ts),
             tdc: Tdc::new(inst.gains, ctx.ts),
             detector: Detector::new(inst.detector),
+            evaluator: ctx.evaluate.as_ref().map(|g| Evaluator::new(g, inst.detector.rule, inst.detector.cusum_drift)),
             prediction: None,
             tau_prev: None,
             fault_free_end: if fault.kind == FaultKind::None { ctx.steps } else { fault.onset_step },
@@ -90,6 +94,7 @@ impl<'a> Run<'a> {
                 tau_peak: [0.0; 3],
                 tau_tv: [0.0; 3],
                 exposure_steps: 0,
+                evaluated: Vec::new(),
             },
         }
     }
@@ -121,17 +126,28 @@ impl<'a> Run<'a> {
     /// fault-free exposure. Returns the residual and an alarm fired now.
     fn decide(&mut self, k: u32, measured: &[Real; 6]) -> (Option<[Real; 6]>, Option<Alarm>) {
         let mut residual: Option<[Real; 6]> = self.prediction.map(|p| std::array::from_fn(|c| measured[c] - p[c]));
-        let alarm = if self.inst.generator == Generator::Iid {
+        let sigma = self.inst.detector.sigma_r;
+        let z: Option<[Real; 6]> = if self.inst.generator == Generator::Iid {
             // The null model: z i.i.d. N(0, 1), from k = 1 like any residual.
-            let (seed, key, sigma) = (self.seed, self.inst.rng_key, self.inst.detector.sigma_r);
+            let (seed, key) = (self.seed, self.inst.rng_key);
             let z: Option<[Real; 6]> =
                 residual.map(|_| std::array::from_fn(|c| rng::normal(seed, key, k, rng::IID_RESIDUAL + c as u32)));
             residual = z.map(|z| std::array::from_fn(|c| z[c] * sigma[c]));
-            z.and_then(|z| self.detector.update_z(k, &z, self.classifier))
+            z
         } else {
-            residual.and_then(|r| self.detector.update(k, &r, self.classifier))
+            residual.map(|r| std::array::from_fn(|j| r[j] / sigma[j]))
         };
+        let alarm = z.and_then(|z| self.detector.update_z(k, &z, self.classifier));
         let armed = k >= self.inst.detector.arm_step && k >= 1;
+        if let (Some(ev), Some(z), true) = (self.evaluator.as_mut(), z, armed) {
+            if !ev.done() {
+                let class = match (self.inst.detector.rule, self.classifier) {
+                    (Rule::Classifier, Some(c)) => c.classify(&z),
+                    _ => 0,
+                };
+                ev.feed(k, &z, class);
+            }
+        }
         if armed && k < self.fault_free_end && self.detector.alarm.is_none_or(|a| a.step == k) {
             self.acc.exposure_steps += 1;
         }
@@ -227,6 +243,9 @@ pub fn simulate(inst: &Instance, ctx: &Context, mut observe: Option<&mut dyn FnM
             });
         }
         run.integrate(k, &tau);
+    }
+    if let Some(ev) = run.evaluator {
+        run.acc.evaluated = ev.alarms;
     }
     finish(inst, ctx.steps, ctx.ts, &run.acc)
 }

@@ -83,6 +83,8 @@ pub struct Tables32 {
     pub fine_rows: u32,
     pub predictors: Vec<Net32>,
     pub classifiers: Vec<Mlp32>,
+    /// The settings evaluated in one pass, if any (docs/MODEL.md §7).
+    pub evaluate: Option<crate::model::evaluate::EvalGrid>,
 }
 
 impl Tables32 {
@@ -103,6 +105,7 @@ impl Tables32 {
                 .map(|p| Net32 { mlp: Mlp32::from_f64(&p.net), increment: p.target == Target::Increment })
                 .collect(),
             classifiers: ctx.classifiers.iter().map(|c| Mlp32::from_f64(&c.net)).collect(),
+            evaluate: ctx.evaluate.clone(),
         };
         for r in &ctx.references {
             assert_eq!(r.rows.len(), ctx.steps as usize, "a reference has one row per control step");
@@ -196,5 +199,6 @@ fn accumulated(s: &State32) -> Accumulated {
         tau_peak: s.tau_peak.map(|x| x as Real),
         tau_tv: s.tau_tv.map(|x| x as Real),
         exposure_steps: s.exposure as u32,
+        evaluated: Vec::new(),
     }
 }

@@ -6,6 +6,7 @@
 use crate::Real;
 use crate::model::controller::Gains;
 use crate::model::detector::{Alarm, DetectorParams};
+use crate::model::evaluate::{EvalAlarm, EvalGrid};
 use crate::model::faults::{FaultKind, FaultParams};
 use crate::model::mlp::{ClassifierWeights, PredictorWeights};
 use crate::model::plant::PlantParams;
@@ -97,6 +98,9 @@ pub struct Context {
     pub references: Vec<Reference>,
     pub predictors: Vec<PredictorWeights>,
     pub classifiers: Vec<ClassifierWeights>,
+    /// The detector settings evaluated on every instance in one pass
+    /// (`[evaluate]`), if any.
+    pub evaluate: Option<EvalGrid>,
 }
 
 /// Per-joint (q1, q2, q3) and task-space (xyz) values of an error column.
@@ -128,6 +132,9 @@ pub struct Outcome {
     pub diverged_step: Option<u32>,
     /// Armed, fault-free time the detector watched, up to its first alarm, s.
     pub fault_free_exposure: Real,
+    /// The first alarm of every evaluated setting ([`EvalGrid::setting`]
+    /// order); empty when the study evaluates none.
+    pub evaluated: Vec<EvalAlarm>,
 }
 
 /// Running sums of one error window.
@@ -168,6 +175,7 @@ pub struct Accumulated {
     pub tau_peak: [Real; 3],
     pub tau_tv: [Real; 3],
     pub exposure_steps: u32,
+    pub evaluated: Vec<EvalAlarm>,
 }
 
 /// The outcome columns from the accumulators: one definition for every backend.
@@ -205,5 +213,6 @@ pub fn finish(inst: &Instance, steps: u32, ts: Real, acc: &Accumulated) -> Outco
         diverged,
         diverged_step,
         fault_free_exposure: acc.exposure_steps as Real * ts,
+        evaluated: acc.evaluated.clone(),
     }
 }

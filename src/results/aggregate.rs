@@ -48,20 +48,9 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
     push(Column::new("replicate".into(), o.iter().map(|r| r.replicate).collect::<Vec<u32>>()));
     // The random-number key: runs with equal keys met the same draws (paired).
     push(Column::new("rng_key".into(), instances.iter().map(|i| i.rng_key).collect::<Vec<u32>>()));
-    push(Column::new(
-        "case".into(),
-        o.iter().map(|r| study.cells[r.cell as usize].case.clone()).collect::<Vec<String>>(),
-    ));
-    for (i, key) in study.sweep_keys.iter().enumerate() {
-        let values: Vec<&toml::Value> = o.iter().map(|r| &study.cells[r.cell as usize].swept[i].1).collect();
-        let numeric = values.iter().all(|v| v.is_integer() || v.is_float());
-        if numeric {
-            let xs: Vec<f64> =
-                values.iter().map(|v| v.as_float().unwrap_or_else(|| v.as_integer().unwrap() as f64)).collect();
-            push(Column::new(key.as_str().into(), xs));
-        } else {
-            push(Column::new(key.as_str().into(), values.iter().map(|v| value_label(v)).collect::<Vec<String>>()));
-        }
+    let cells: Vec<u32> = o.iter().map(|r| r.cell).collect();
+    for c in cell_identity(study, &cells) {
+        push(c);
     }
     let inst = instances;
     push(Column::new(
@@ -129,6 +118,43 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
     DataFrame::new(n, cols)
 }
 
+/// The case and the swept values of each of `cells` (one row each): the
+/// columns that say which cell a row belongs to.
+pub fn cell_identity(study: &Study, cells: &[u32]) -> Vec<Column> {
+    let mut out = vec![Column::new(
+        "case".into(),
+        cells.iter().map(|&c| study.cells[c as usize].case.clone()).collect::<Vec<String>>(),
+    )];
+    for (i, key) in study.sweep_keys.iter().enumerate() {
+        let values: Vec<&toml::Value> = cells.iter().map(|&c| &study.cells[c as usize].swept[i].1).collect();
+        let numeric = values.iter().all(|v| v.is_integer() || v.is_float());
+        if numeric {
+            let xs: Vec<f64> =
+                values.iter().map(|v| v.as_float().unwrap_or_else(|| v.as_integer().unwrap() as f64)).collect();
+            out.push(Column::new(key.as_str().into(), xs));
+        } else {
+            out.push(Column::new(key.as_str().into(), values.iter().map(|v| value_label(v)).collect::<Vec<String>>()));
+        }
+    }
+    out
+}
+
+/// One row per cell: `cell`, its identity ([`cell_identity`]), `rule` and `fault_type`.
+pub fn cells_frame(study: &Study) -> PolarsResult<DataFrame> {
+    let cells: Vec<u32> = (0..study.cells.len() as u32).collect();
+    let mut cols = vec![Column::new("cell".into(), cells.clone())];
+    cols.extend(cell_identity(study, &cells));
+    cols.push(Column::new(
+        "rule".into(),
+        study.cells.iter().map(|c| c.rule_name().to_string()).collect::<Vec<String>>(),
+    ));
+    cols.push(Column::new(
+        "fault_type".into(),
+        cells.iter().map(|&c| study.instance(c * study.replicates).fault.kind.name().to_string()).collect::<Vec<_>>(),
+    ));
+    DataFrame::new(cells.len(), cols)
+}
+
 /// A numeric or boolean column as f64 (nulls kept).
 pub fn f64_column(df: &DataFrame, name: &str) -> PolarsResult<Vec<Option<f64>>> {
     let s = df.column(name)?.cast(&DataType::Float64)?;
@@ -147,26 +173,10 @@ fn count_column(df: &DataFrame, name: &str) -> PolarsResult<Vec<f64>> {
 /// Nulls (diverged runs, windows that do not apply) are left out of every
 /// mean, never counted as NaN.
 pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame> {
-    let mut aggs = vec![col("case").first().alias("case")];
-    aggs.extend(study.sweep_keys.iter().map(|k| col(k.as_str()).first().alias(k.as_str())));
-    aggs.extend([
-        col("rule").first(),
-        col("fault_type").first(),
-        len().cast(DataType::UInt32).alias("n_runs"),
-        col("diverged").cast(DataType::UInt32).sum().alias("n_diverged"),
-        col("false_alarm").cast(DataType::UInt32).sum().alias("n_false_alarm"),
-        col("fault_free_exposure").sum().alias("fault_free_exposure_hours"),
-        col("fault_type").neq(lit("none")).cast(DataType::UInt32).sum().alias("n_faulty"),
-        col("detected").cast(DataType::UInt32).sum().alias("n_detected"),
-        col("alarm_within_deadline").cast(DataType::UInt32).sum().alias("n_alarm_within_deadline"),
-        col("detection_delay").mean().alias("delay_mean"),
-        col("detection_delay").median().alias("delay_median"),
-        col("detection_delay").quantile(lit(0.95), QuantileMethod::Linear).alias("delay_p95"),
-        col("isolation_correct").cast(DataType::Float64).mean().alias("isolation_accuracy"),
-    ]);
+    let mut trailing = Vec::new();
     for c in error_columns() {
-        aggs.push(col(c.as_str()).mean().alias(format!("{c}_mean")));
-        aggs.push(col(c.as_str()).quantile(lit(0.95), QuantileMethod::Linear).alias(format!("{c}_p95")));
+        trailing.push(col(c.as_str()).mean().alias(format!("{c}_mean")));
+        trailing.push(col(c.as_str()).quantile(lit(0.95), QuantileMethod::Linear).alias(format!("{c}_p95")));
     }
     // The post-fault true error split by outcome: P(outcome) × mean given it,
     // over the runs that have the column; the four shares add up to its mean.
@@ -178,16 +188,52 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
         // No run with the column (all diverged): null, never NaN.
         let p = sel.clone().cast(DataType::Float64).sum() / n_has.clone();
         let share = err.clone().filter(sel).sum() / n_has.clone();
-        aggs.push(p.fill_nan(lit(NULL)).alias(format!("p_{name}")));
-        aggs.push(share.fill_nan(lit(NULL)).alias(format!("rms_err_post_xyz_share_{name}")));
+        trailing.push(p.fill_nan(lit(NULL)).alias(format!("p_{name}")));
+        trailing.push(share.fill_nan(lit(NULL)).alias(format!("rms_err_post_xyz_share_{name}")));
     }
+    let mut leading = vec![col("case").first().alias("case")];
+    leading.extend(study.sweep_keys.iter().map(|k| col(k.as_str()).first().alias(k.as_str())));
+    leading.extend([col("rule").first(), col("fault_type").first()]);
+    let faulty = col("fault_type").neq(lit("none"));
+    detection_stats(runs.clone().lazy(), &["cell"], leading, faulty, trailing)
+}
+
+/// The detection statistics of the summary, per group of `keys` (sorted by
+/// them): the `leading` aggregates (a cell's identity), the counts, every
+/// probability and rate with its interval, the delay with its intervals,
+/// isolation accuracy, then the `trailing` aggregates. `runs` holds the
+/// outcome columns of runs.parquet (or of alarms.parquet); `faulty` says
+/// which of its rows had a fault.
+pub fn detection_stats(
+    runs: LazyFrame,
+    keys: &[&str],
+    leading: Vec<Expr>,
+    faulty: Expr,
+    trailing: Vec<Expr>,
+) -> PolarsResult<DataFrame> {
+    const DELAYS: &str = "__delays";
+    let mut aggs = leading;
+    aggs.extend([
+        len().cast(DataType::UInt32).alias("n_runs"),
+        col("diverged").cast(DataType::UInt32).sum().alias("n_diverged"),
+        col("false_alarm").cast(DataType::UInt32).sum().alias("n_false_alarm"),
+        col("fault_free_exposure").sum().alias("fault_free_exposure_hours"),
+        faulty.cast(DataType::UInt32).sum().alias("n_faulty"),
+        col("detected").cast(DataType::UInt32).sum().alias("n_detected"),
+        col("alarm_within_deadline").cast(DataType::UInt32).sum().alias("n_alarm_within_deadline"),
+        col("detection_delay").mean().alias("delay_mean"),
+        col("detection_delay").median().alias("delay_median"),
+        col("detection_delay").quantile(lit(0.95), QuantileMethod::Linear).alias("delay_p95"),
+        col("isolation_correct").cast(DataType::Float64).mean().alias("isolation_accuracy"),
+        col("detection_delay").drop_nulls().alias(DELAYS),
+    ]);
+    aggs.extend(trailing);
+    let key_exprs: Vec<Expr> = keys.iter().map(|k| col(*k)).collect();
     let mut df = runs
-        .clone()
-        .lazy()
-        .group_by([col("cell")])
+        .group_by(key_exprs)
         .agg(aggs)
         .with_column(col("fault_free_exposure_hours") / lit(3600.0))
-        .sort(["cell"], SortMultipleOptions::default())
+        .sort(keys.iter().map(|k| k.to_string()).collect::<Vec<_>>(), SortMultipleOptions::default())
         .collect()?;
 
     let n_runs = count_column(&df, "n_runs")?;
@@ -206,7 +252,7 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
     let in_time: Vec<_> = n_in_time.iter().zip(&n_runs).map(|(&x, &n)| ratio(x, n)).collect();
     let in_time_ci: Vec<_> = n_in_time.iter().zip(&n_runs).map(|(&x, &n)| clopper_pearson(x, n, 0.95)).collect();
     let finite = |v: f64| v.is_finite().then_some(v);
-    let at = df.get_column_index("n_false_alarm").unwrap() + 1;
+    let at = df.get_column_index("n_false_alarm").expect("aggregated above") + 1;
     let new_cols = [
         Column::new("false_alarm_prob".into(), fa),
         Column::new("false_alarm_prob_lo".into(), fa_ci.iter().map(|c| finite(c.0)).collect::<Vec<_>>()),
@@ -225,21 +271,21 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
         df.insert_column(at + i, c)?;
     }
     // Intervals for the delay: t for the mean, order statistics (distribution-free)
-    // for the median and p95, per cell over its detected runs.
-    let mut delays: std::collections::BTreeMap<u32, Vec<f64>> = Default::default();
-    let cells = runs.column("cell")?.u32()?;
-    for (c, d) in cells.iter().zip(runs.column("detection_delay")?.f64()?.iter()) {
-        if let (Some(c), Some(d)) = (c, d) {
-            delays.entry(c).or_default().push(d);
-        }
+    // for the median and p95, per group over its detected runs.
+    let groups = df.column(DELAYS)?.list()?.clone();
+    let mut cell_delays: Vec<Vec<f64>> = Vec::with_capacity(groups.len());
+    for g in groups.amortized_iter() {
+        let v = match g {
+            Some(s) => s.as_ref().cast(&DataType::Float64)?.f64()?.into_no_null_iter().collect(),
+            None => Vec::new(),
+        };
+        cell_delays.push(v);
     }
-    let order: Vec<u32> = df.column("cell")?.u32()?.iter().map(|c| c.unwrap_or(0)).collect();
-    let none: Vec<f64> = Vec::new();
-    let at = df.get_column_index("delay_p95").expect("the summary has delay_p95") + 1;
-    let cell_delays: Vec<&[f64]> = order.iter().map(|c| delays.get(c).map_or(&none[..], |v| &v[..])).collect();
+    df.drop_in_place(DELAYS)?;
     let mean: Vec<_> = cell_delays.iter().map(|d| paired_t(d, 0.95)).collect();
     let median: Vec<_> = cell_delays.iter().map(|d| quantile_interval(d, 0.5, 0.95)).collect();
     let p95: Vec<_> = cell_delays.iter().map(|d| quantile_interval(d, 0.95, 0.95)).collect();
+    let at = df.get_column_index("delay_p95").expect("the summary has delay_p95") + 1;
     let delay_cols = [
         Column::new("delay_mean_lo".into(), mean.iter().map(|t| t.map(|t| t.lo)).collect::<Vec<_>>()),
         Column::new("delay_mean_hi".into(), mean.iter().map(|t| t.map(|t| t.hi)).collect::<Vec<_>>()),

@@ -16,7 +16,7 @@ use polars::prelude::*;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::results::aggregate;
+use crate::results::{aggregate, detection};
 use crate::study::Study;
 
 pub const MANIFEST: &str = "manifest.json";
@@ -171,9 +171,13 @@ pub fn part_path(dir: &Path, chunk: u64) -> PathBuf {
 }
 
 /// The files a run writes into its folder (what `--force` clears).
-pub const OWN_FILES: [&str; 10] = [
+pub const OWN_FILES: [&str; 14] = [
     MANIFEST,
     "runs.parquet",
+    detection::ALARMS,
+    detection::DETECTION,
+    detection::DETECTION_CSV,
+    "calibration.csv",
     "summary.parquet",
     "summary.csv",
     "traces.parquet",
@@ -217,7 +221,9 @@ pub fn clear(dir: &Path) -> anyhow::Result<()> {
 /// Writes the final files into `out` from the parts, in chunk order:
 /// `runs.parquet` (one row group per part), `summary.parquet` and
 /// `summary.csv` (cells are contiguous in instance order, so each is
-/// summarised as soon as its last part has been read). Returns the summary
+/// summarised as soon as its last part has been read), and, when the study
+/// evaluates settings in one pass, `alarms.parquet`, `detection.parquet` and
+/// `detection.csv` from the alarm parts beside them. Returns the summary
 /// and the number of diverged runs.
 pub fn finalize(
     study: &Study,
@@ -225,13 +231,52 @@ pub fn finalize(
     out: &Path,
     bar: &indicatif::ProgressBar,
 ) -> anyhow::Result<(DataFrame, usize)> {
-    let runs_path = out.join("runs.parquet");
-    let tmp = out.join(format!(".runs.parquet.tmp{}", std::process::id()));
+    let mut diverged = 0usize;
+    let mut count = |part: &DataFrame| -> anyhow::Result<()> {
+        diverged += part.column("diverged")?.bool()?.sum().unwrap_or(0) as usize;
+        bar.inc(1);
+        Ok(())
+    };
+    let mut summary =
+        merge_parts(parts, &out.join("runs.parquet"), &|rows| aggregate::summary_frame(study, rows), &mut count)?;
+    aggregate::write_parquet(&mut summary, &out.join("summary.parquet"))?;
+    aggregate::write_csv(&mut summary, &out.join("summary.csv"))?;
+    if study.context.evaluate.is_some() {
+        let alarm_parts: Vec<PathBuf> = parts
+            .iter()
+            .map(|p| {
+                p.with_file_name(p.file_name().expect("a part file").to_string_lossy().replacen("runs-", "alarms-", 1))
+            })
+            .collect();
+        let mut detection = merge_parts(
+            &alarm_parts,
+            &out.join(detection::ALARMS),
+            &|rows| detection::detection_frame(study, rows),
+            &mut |_| Ok(()),
+        )?;
+        aggregate::write_parquet(&mut detection, &out.join(detection::DETECTION))?;
+        aggregate::write_csv(&mut detection, &out.join(detection::DETECTION_CSV))?;
+    }
+    Ok((summary, diverged))
+}
+
+/// Concatenates `parts` (in order) into the Parquet file `dest`, and
+/// summarises each cell with `per_cell` as soon as its last row has been
+/// read (cells are contiguous in instance order), so at most one cell and two
+/// parts are in memory. `on_part` sees every part. Returns the summaries,
+/// stacked in cell order.
+fn merge_parts(
+    parts: &[PathBuf],
+    dest: &Path,
+    per_cell: &(dyn Fn(&DataFrame) -> PolarsResult<DataFrame> + Sync),
+    on_part: &mut dyn FnMut(&DataFrame) -> anyhow::Result<()>,
+) -> anyhow::Result<DataFrame> {
+    let name = dest.file_name().expect("a file name").to_string_lossy().into_owned();
+    let tmp = dest.with_file_name(format!(".{name}.tmp{}", std::process::id()));
     let mut summaries: Vec<DataFrame> = Vec::new();
     // Rows of the cell still open (it may continue in the next part).
     let mut pending: Vec<DataFrame> = Vec::new();
     let mut pending_cell: Option<u32> = None;
-    let mut diverged = 0usize;
     let summarise = |frames: &mut Vec<DataFrame>, out: &mut Vec<DataFrame>| -> anyhow::Result<()> {
         if frames.is_empty() {
             return Ok(());
@@ -241,13 +286,13 @@ pub fn finalize(
             rows.vstack_mut(&f)?;
         }
         rows.rechunk_mut();
-        out.push(aggregate::summary_frame(study, &rows)?);
+        out.push(per_cell(&rows)?);
         Ok(())
     };
     if parts.is_empty() {
         bail!("no parts to aggregate");
     }
-    // A writer thread encodes runs.parquet while this one summarises; a
+    // A writer thread encodes the file while this one summarises; a
     // bounded channel keeps at most two parts in memory.
     std::thread::scope(|scope| -> anyhow::Result<()> {
         let (tx, rx) = std::sync::mpsc::sync_channel::<DataFrame>(1);
@@ -275,7 +320,7 @@ pub fn finalize(
                 if tx.send(part.clone()).is_err() {
                     return Ok(()); // the writer failed: its error is reported below
                 }
-                diverged += part.column("diverged")?.bool()?.sum().unwrap_or(0) as usize;
+                on_part(&part)?;
                 let cells = part.column("cell")?.u32()?.clone();
                 let (Some(first), Some(last)) = (cells.min(), cells.max()) else { return Ok(()) };
                 if pending_cell.is_some_and(|c| c != first) {
@@ -290,7 +335,6 @@ pub fn finalize(
                     pending.push(part.filter(&cells.equal(last))?);
                 }
                 pending_cell = Some(last);
-                bar.inc(1);
                 Ok(())
             })();
             if step.is_err() {
@@ -308,13 +352,11 @@ pub fn finalize(
     })?;
     let f = std::fs::File::open(&tmp)?;
     f.sync_all()?;
-    std::fs::rename(&tmp, &runs_path).with_context(|| format!("writing {}", runs_path.display()))?;
+    std::fs::rename(&tmp, dest).with_context(|| format!("writing {}", dest.display()))?;
     let mut summary = summaries.remove(0);
     for s in &summaries {
         summary.vstack_mut(s)?;
     }
     summary.rechunk_mut();
-    aggregate::write_parquet(&mut summary, &out.join("summary.parquet"))?;
-    aggregate::write_csv(&mut summary, &out.join("summary.csv"))?;
-    Ok((summary, diverged))
+    Ok(summary)
 }

@@ -15,6 +15,7 @@ use crate::Real;
 use crate::error::{FieldError, InputError};
 use crate::model::controller::{Gains, Law, SwitchRule};
 use crate::model::detector::{DetectorParams, Rule};
+use crate::model::evaluate::EvalGrid;
 use crate::model::faults::{FaultKind, FaultParams, first_step_at};
 use crate::model::instance::{Context, Generator, Instance};
 use crate::model::mlp::{ClassifierWeights, PredictorWeights, parse_weights};
@@ -323,6 +324,105 @@ impl Default for FaultSection {
     }
 }
 
+/// A list of evaluated values: written out, or `{ from, to, step }`.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(untagged, expecting = "a list of numbers or { from = a, to = b, step = s }")]
+enum Grid {
+    List(Vec<Real>),
+    Range { from: Real, to: Real, step: Real },
+}
+
+/// The most values one `[evaluate]` list may expand to.
+const MAX_EVALUATED: usize = 10_000;
+
+impl Grid {
+    /// The values, ascending and without repeats.
+    fn values(&self, field: &str) -> Result<Vec<Real>, FieldError> {
+        let mut v = match *self {
+            Grid::List(ref v) => v.clone(),
+            Grid::Range { from, to, step } => {
+                if !(from.is_finite() && to.is_finite() && step.is_finite() && step > 0.0 && to >= from) {
+                    return Err(FieldError::new(
+                        field,
+                        format!(
+                            "a range needs finite from ≤ to and step > 0, got from = {from}, to = {to}, step = {step}"
+                        ),
+                    ));
+                }
+                // The last value within rounding of `to` is kept.
+                let n = ((to - from) / step + 1e-9).floor() as usize + 1;
+                if n > MAX_EVALUATED {
+                    return Err(FieldError::new(field, format!("expands to {n} values, more than {MAX_EVALUATED}")));
+                }
+                (0..n).map(|i| from + i as Real * step).collect()
+            }
+        };
+        if v.is_empty() {
+            return Err(FieldError::new(field, "lists no value"));
+        }
+        if v.len() > MAX_EVALUATED {
+            return Err(FieldError::new(field, format!("lists {} values, more than {MAX_EVALUATED}", v.len())));
+        }
+        v.sort_by(|a, b| a.total_cmp(b));
+        v.dedup();
+        Ok(v)
+    }
+}
+
+/// `[evaluate]`: detector settings every instance evaluates in one pass.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EvaluateSection {
+    h: Option<Grid>,
+    lambda: Option<Grid>,
+    cusum_threshold: Option<Grid>,
+}
+
+impl EvaluateSection {
+    /// The grid, checked against the rules and switching of the study's cells.
+    fn grid(&self, cells: &[Cell]) -> Result<EvalGrid, FieldError> {
+        let list = |g: &Option<Grid>, field: &str| g.as_ref().map(|g| g.values(field)).transpose();
+        let h = list(&self.h, "evaluate.h")?.unwrap_or_default();
+        if let Some(&bad) = h.iter().find(|&&x| !(x >= 1.0 && x.fract() == 0.0 && x <= 100_000.0)) {
+            return Err(FieldError::new(
+                "evaluate.h",
+                format!("values are whole numbers of steps in 1..=100000, got {bad}"),
+            ));
+        }
+        let lambda = list(&self.lambda, "evaluate.lambda")?.unwrap_or_default();
+        let cusum_threshold = list(&self.cusum_threshold, "evaluate.cusum_threshold")?.unwrap_or_default();
+        for (field, v) in [("evaluate.lambda", &lambda), ("evaluate.cusum_threshold", &cusum_threshold)] {
+            if let Some(&bad) = v.iter().find(|&&x| !(x.is_finite() && x > 0.0)) {
+                return Err(FieldError::new(field, format!("values must be positive, got {bad}")));
+            }
+        }
+        for c in cells {
+            let sw = c.config.controller.switching;
+            if matches!(sw, SwitchRule::Detector | SwitchRule::Either) {
+                return Err(FieldError::new(
+                    "evaluate",
+                    format!(
+                        "cell {:?} switches on the detector (controller.switching = {sw:?}): its trajectory after the first alarm depends on the detector setting, so one pass cannot stand for separate runs; use switching \"never\", \"tracking\" or \"oracle\"",
+                        c.label()
+                    ),
+                ));
+            }
+            let need: &[(&str, bool)] = match c.config.detector.rule {
+                Rule::Threshold => &[("evaluate.h", !h.is_empty()), ("evaluate.lambda", !lambda.is_empty())],
+                Rule::Classifier => &[("evaluate.h", !h.is_empty())],
+                Rule::Cusum => &[("evaluate.cusum_threshold", !cusum_threshold.is_empty())],
+            };
+            if let Some((field, _)) = need.iter().find(|(_, has)| !has) {
+                return Err(FieldError::new(
+                    *field,
+                    format!("cell {:?} uses the {} rule, which evaluates this list: give it", c.label(), c.rule_name()),
+                ));
+            }
+        }
+        Ok(EvalGrid { h: h.into_iter().map(|x| x as u32).collect(), lambda, cusum_threshold })
+    }
+}
+
 /// One cell's configuration, after its case and sweep values are merged in.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -512,6 +612,14 @@ impl Study {
             };
             sweep_leaves("", &t, &mut leaves).map_err(|e| e.in_file(file, ""))?;
         }
+        let evaluate: Option<EvaluateSection> = match root.remove("evaluate") {
+            None => None,
+            Some(v) => Some(serde_path_to_error::deserialize(v).map_err(|e| {
+                let path = e.path().to_string();
+                let field = if path == "." { "evaluate".to_string() } else { format!("evaluate.{path}") };
+                err("", &field, e.into_inner().to_string())
+            })?),
+        };
         let sweep_keys: Vec<String> = leaves.iter().map(|(k, _)| k.clone()).collect();
         let n_cells = leaves.iter().fold(cases.len() as u64, |n, (_, v)| n.saturating_mul(v.len() as u64));
         if n_cells > MAX_CELLS {
@@ -658,6 +766,10 @@ impl Study {
         if total > u32::MAX as u64 {
             return Err(err("", "study.replicates", format!("{total} instances exceed the limit of {}", u32::MAX)));
         }
+        let evaluate = match &evaluate {
+            Some(e) => Some(e.grid(&cells).map_err(|e| e.in_file(file, ""))?),
+            None => None,
+        };
         let context = Context {
             seed: first.seed,
             ts: CONTROL_PERIOD,
@@ -666,6 +778,7 @@ impl Study {
             references: references.into_iter().map(|(_, r)| r).collect(),
             predictors: predictors.into_iter().map(|(_, w)| w).collect(),
             classifiers: classifiers.into_iter().map(|(_, w)| w).collect(),
+            evaluate,
         };
         Ok(Study {
             name: first.name.clone().unwrap_or_else(|| default_name.to_string()),
@@ -778,10 +891,7 @@ impl Study {
 
     /// Human-readable label of a cell: its case and swept values.
     pub fn cell_label(&self, cell: usize) -> String {
-        let c = &self.cells[cell];
-        let mut parts = vec![c.case.clone()];
-        parts.extend(c.swept.iter().map(|(k, v)| format!("{k}={}", value_label(v))));
-        parts.join(" ")
+        self.cells[cell].label()
     }
 }
 
@@ -961,6 +1071,13 @@ fn validate(c: &CellConfig) -> Check {
 }
 
 impl Cell {
+    /// The cell's case and swept values, as error messages name it.
+    fn label(&self) -> String {
+        let mut parts = vec![self.case.clone()];
+        parts.extend(self.swept.iter().map(|(k, v)| format!("{k}={}", value_label(v))));
+        parts.join(" ")
+    }
+
     pub fn rule_name(&self) -> &'static str {
         match self.config.detector.rule {
             Rule::Threshold => "threshold",

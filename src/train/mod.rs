@@ -105,6 +105,7 @@ fn closed_loop_run(
         references: vec![reference.clone()],
         predictors: vec![predictor.clone()],
         classifiers: vec![],
+        evaluate: None,
     };
     let inst = Instance {
         gains: Gains { switching: SwitchRule::Never, ..Gains::default() },

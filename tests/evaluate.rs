@@ -1,0 +1,202 @@
+//! One-pass detector evaluation (docs/MODEL.md §7): the first alarm of
+//! every evaluated setting equals that of a separate run with that setting
+//! and switching `detector`, to the step and the channel, on both CPU engines.
+
+use rayon::prelude::*;
+use scara_mc::engine::lanes::run_batch as run_batch32;
+use scara_mc::engine::reference::{self as sim, run_batch};
+use scara_mc::model::controller::SwitchRule;
+use scara_mc::model::detector::{Rule, channel_joint};
+use scara_mc::model::evaluate::EvalGrid;
+use scara_mc::model::instance::{Instance, Outcome};
+use scara_mc::study::Study;
+
+use crate::repo;
+
+/// Every fault type, both residual generators, the three rules; 36 cells ×
+/// 30 replicates = 1,080 instances that never switch.
+const MIXED: &str = r#"
+[study]
+seed = 31
+replicates = 30
+episode = 3.0
+[noise]
+sigma = 1e-6
+[plant]
+payload = { uniform = [0.0, 0.005] }
+[residual]
+weights = "builtin:increment"
+window = 25
+[controller]
+switching = "never"
+[detector]
+classifier = "builtin:classifier"
+[fault]
+joints = { one_of = [1, 2, 3] }
+onset = { uniform = [1.0, 2.0] }
+[[case]]
+fault.type = "none"
+[[case]]
+fault.type = "bias"
+fault.magnitude = { log_uniform = [1e-5, 1e-2] }
+[[case]]
+fault.type = "drift"
+fault.magnitude = { log_uniform = [1e-4, 1e-1] }
+[[case]]
+fault.type = "stuck"
+[[case]]
+fault.type = "noise"
+fault.magnitude = { log_uniform = [1e-6, 1e-3] }
+[[case]]
+fault.type = "loss_of_effectiveness"
+fault.magnitude = { uniform = [0.2, 0.9] }
+[sweep]
+residual.generator = ["series_parallel", "parallel"]
+detector.rule = ["threshold", "classifier", "cusum"]
+[evaluate]
+h = [1, 2, 3, 5, 8]
+lambda = [2.5, 3.0, 4.0, 6.0, 10.0]
+cusum_threshold = [2.0, 5.0, 10.0, 30.0]
+"#;
+
+fn mixed() -> Study {
+    Study::parse(MIXED, "mixed-evaluate.toml", &repo().join("studies"), "mixed-evaluate").unwrap()
+}
+
+/// The separate run of setting `i`: the same instance, that detector
+/// setting, switching on its alarm.
+fn separate(grid: &EvalGrid, inst: &Instance, i: usize) -> Instance {
+    let s = grid.setting(inst.detector.rule, i);
+    let mut sep = *inst;
+    sep.gains.switching = SwitchRule::Detector;
+    sep.detector.h = s.h.unwrap_or(sep.detector.h);
+    sep.detector.lambda = s.lambda.unwrap_or(sep.detector.lambda);
+    sep.detector.cusum_threshold = s.cusum_threshold.unwrap_or(sep.detector.cusum_threshold);
+    sep
+}
+
+/// The channel that fired at a separate run's alarm step, from its decision
+/// rule's state there: the lowest one over the threshold (threshold, CUSUM),
+/// the class (classifier).
+fn fired_channel(inst: &Instance, state: &[f64; 6], joint: u32) -> u8 {
+    let d = &inst.detector;
+    match d.rule {
+        Rule::Threshold => (0..6).find(|&j| state[j] >= d.h as f64).expect("a channel reached h") as u8,
+        Rule::Cusum => (0..6).find(|&j| state[j] > d.cusum_threshold).expect("a channel is over H") as u8,
+        Rule::Classifier => joint as u8,
+    }
+}
+
+struct Tally {
+    compared: usize,
+    alarmed: usize,
+}
+
+/// Compares every (instance, setting) of `one_pass` with `separate`'s alarm
+/// (step, joint and, when known, channel).
+fn compare(
+    study: &Study,
+    instances: &[Instance],
+    one_pass: &[Outcome],
+    separate: &[(usize, usize, Option<(u32, u32, Option<u8>)>)],
+) -> Tally {
+    let grid = study.context.evaluate.as_ref().unwrap();
+    let mut tally = Tally { compared: 0, alarmed: 0 };
+    for &(n, i, alarm) in separate {
+        let inst = &instances[n];
+        let got = one_pass[n].evaluated[i].get();
+        let what = format!(
+            "instance {} cell {} setting {:?}",
+            inst.index,
+            study.cell_label(inst.cell as usize),
+            grid.setting(inst.detector.rule, i)
+        );
+        assert_eq!(got.map(|a| a.0), alarm.map(|a| a.0), "alarm step, {what}");
+        if let (Some((_, ch)), Some((_, joint, channel))) = (got, alarm) {
+            let named = if inst.detector.rule == Rule::Classifier { ch as u32 } else { channel_joint(ch as usize) };
+            assert_eq!(named, joint, "isolated joint, {what}");
+            if let Some(c) = channel {
+                assert_eq!(ch, c, "channel, {what}");
+            }
+            tally.alarmed += 1;
+        }
+        tally.compared += 1;
+    }
+    tally
+}
+
+fn pairs(study: &Study, instances: &[Instance]) -> Vec<(usize, usize)> {
+    let grid = study.context.evaluate.as_ref().unwrap();
+    (0..instances.len()).flat_map(|n| (0..grid.len(instances[n].detector.rule)).map(move |i| (n, i))).collect()
+}
+
+/// A meaningful comparison: thousands of settings, both alarmed and quiet ones.
+fn check_coverage(t: &Tally) {
+    assert!(t.compared >= 10_000, "{} settings compared", t.compared);
+    assert!(t.alarmed * 5 >= t.compared && t.alarmed * 5 <= 4 * t.compared, "{} of {} alarmed", t.alarmed, t.compared);
+}
+
+#[test]
+fn one_pass_equals_separate_runs_on_f64() {
+    let study = mixed();
+    let ctx = &study.context;
+    let grid = ctx.evaluate.as_ref().unwrap();
+    let instances = study.instances();
+    assert!(instances.len() >= 1000);
+    let one_pass = run_batch(&instances, ctx, &|_| {});
+    let separate: Vec<_> = pairs(&study, &instances)
+        .into_par_iter()
+        .map(|(n, i)| {
+            let sep = separate(grid, &instances[n], i);
+            let mut channel = None;
+            let o = sim::simulate(
+                &sep,
+                ctx,
+                Some(&mut |r: &sim::StepRecord| {
+                    if let Some(a) = r.alarm {
+                        channel = Some(fired_channel(&sep, &r.detector_state, a.joint));
+                    }
+                }),
+            );
+            (n, i, o.alarm_step.map(|k| (k, o.isolated_joint.unwrap(), channel)))
+        })
+        .collect();
+    let t = compare(&study, &instances, &one_pass, &separate);
+    check_coverage(&t);
+}
+
+#[test]
+fn one_pass_equals_separate_runs_on_f32() {
+    let study = mixed();
+    let ctx = &study.context;
+    let grid = ctx.evaluate.as_ref().unwrap();
+    let instances = study.instances();
+    let one_pass = run_batch32(&instances, ctx, &|_| {});
+    let todo = pairs(&study, &instances);
+    let seps: Vec<Instance> = todo.iter().map(|&(n, i)| separate(grid, &instances[n], i)).collect();
+    let outs = run_batch32(&seps, ctx, &|_| {});
+    let separate: Vec<_> = todo
+        .iter()
+        .zip(&outs)
+        .map(|(&(n, i), o)| (n, i, o.alarm_step.map(|k| (k, o.isolated_joint.unwrap(), None))))
+        .collect();
+    let t = compare(&study, &instances, &one_pass, &separate);
+    check_coverage(&t);
+}
+
+/// Evaluating settings changes nothing else: every outcome column of a run
+/// with `[evaluate]` equals that of the same run without it.
+#[test]
+fn evaluation_leaves_the_run_itself_alone() {
+    let study = mixed();
+    let mut plain = study.clone();
+    plain.context.evaluate = None;
+    let instances = study.instances();
+    let a = run_batch(&instances, &study.context, &|_| {});
+    let b = run_batch(&instances, &plain.context, &|_| {});
+    for (x, y) in a.iter().zip(&b) {
+        let mut x = x.clone();
+        x.evaluated.clear();
+        assert_eq!(&x, y);
+    }
+}
