@@ -153,9 +153,15 @@ struct Globals {
     count: u32,
     step_begin: u32,
     step_end: u32,
+    // One-pass evaluation: words per instance in `evals` (0: none), the
+    // lengths of the h, λ and H lists in `eval_grid`, and the longest h.
+    eval_stride: u32,
+    eval_h: u32,
+    eval_lambda: u32,
+    eval_cusum: u32,
+    eval_h_max: u32,
     _pad0: u32,
     _pad1: u32,
-    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> g: Globals;
@@ -166,6 +172,22 @@ struct Globals {
 @group(0) @binding(4) var<storage, read> fine: array<f32>;
 // The predictor's words, then the classifier's.
 @group(0) @binding(5) var<storage, read> weights: array<f32>;
+
+// The evaluated settings (docs/MODEL.md §7): h values, then λ, then H, ascending.
+@group(0) @binding(6) var<storage, read> eval_grid: array<f32>;
+// Per instance `eval_stride` words: the evaluation's memory and each
+// setting's first alarm (k · 8 + channel, NO_STEP while quiet); the layout
+// is the EV_ offsets below, the same as the host's (gpu.rs).
+@group(0) @binding(7) var<storage, read_write> evals: array<u32>;
+
+const EV_ARMED: u32 = 0u;
+const EV_HEAD: u32 = 1u;
+const EV_REMAINING: u32 = 2u;
+// Run lengths of classes 1..3, CUSUM sums per channel, then the ring of |z|
+// (6 words per armed step, eval_h_max steps), the alarmed count per h, the alarms.
+const EV_COUNTS: u32 = 3u;
+const EV_CUSUM: u32 = 6u;
+const EV_RING: u32 = 12u;
 
 var<workgroup> wmem: array<f32, WEIGHT_WORDS>;
 
@@ -560,10 +582,12 @@ fn measure(p: Params, l: ptr<function, Live>, k: u32, row: StepRow) -> Measured 
 // Stage 3, decide: the residual r_k and the decision rule on z = r/σ̂_r,
 // then the fault-free exposure. Returns the joint the alarm names at this
 // step (0: none).
-fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>) -> u32 {
-    let watching = k >= 1u && k >= p.arm_step && (*l).s.alarm_step == NO_STEP;
+fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>, n: u32) -> u32 {
+    let armed = k >= 1u && k >= p.arm_step;
+    let watching = armed && (*l).s.alarm_step == NO_STEP;
+    let evaluating = armed && g.eval_stride != 0u && evals[n * g.eval_stride + EV_REMAINING] != 0u;
     var fired = 0u;
-    if watching {
+    if watching || evaluating {
         var z: array<f32, 6>;
         for (var c = 0u; c < 6u; c++) {
             if p.iid != 0u {
@@ -573,21 +597,23 @@ fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>) -> u32 {
                 z[c] = (dm[c] - (*l).dpred[c]) * p.inv_sigma[c];
             }
         }
-        if p.rule == RULE_THRESHOLD {
+        if p.rule == RULE_THRESHOLD && watching {
             for (var c = 0u; c < 6u; c++) {
                 (*l).counts[c] = select(0.0, (*l).counts[c] + 1.0, abs(z[c]) > p.lambda);
                 if fired == 0u && (*l).counts[c] >= p.h {
                     fired = c % 3u + 1u;
                 }
             }
-        } else if p.rule == RULE_CUSUM {
+        } else if p.rule == RULE_CUSUM && watching {
             for (var c = 0u; c < 6u; c++) {
                 (*l).cusum[c] = max((*l).cusum[c] + abs(z[c]) - p.cusum_drift, 0.0);
                 if fired == 0u && (*l).cusum[c] > p.cusum_threshold {
                     fired = c % 3u + 1u;
                 }
             }
-        } else if p.rule == RULE_CLASSIFIER {
+        }
+        var picked = 0u;
+        if p.rule == RULE_CLASSIFIER {
             var zin: array<f32, MAX_IN>;
             for (var c = 0u; c < 6u; c++) {
                 zin[c] = z[c];
@@ -599,13 +625,17 @@ fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>) -> u32 {
                     best = c;
                 }
             }
-            for (var c = 1u; c < CLS_OUT; c++) {
+            for (var c = 1u; c < CLS_OUT && watching; c++) {
                 let m = select(0.0, (*l).counts[c] + 1.0, best == c);
                 (*l).counts[c] = m;
                 if fired == 0u && m >= p.h {
                     fired = c;
                 }
             }
+            picked = best;
+        }
+        if evaluating {
+            evaluate(p, n, k, z, picked);
         }
     }
     if fired != 0u {
@@ -617,6 +647,100 @@ fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>) -> u32 {
         (*l).s.exposure = (*l).s.exposure + 1.0;
     }
     return fired;
+}
+
+// One-pass evaluation of every listed setting on this step's z (the
+// lanes engine's `Evaluator`): the alarmed settings of one h form a prefix
+// of the ascending list, so only the first quiet one is tested each time.
+fn evaluate(p: Params, n: u32, k: u32, z: array<f32, 6>, picked: u32) {
+    let b = n * g.eval_stride;
+    let armed = evals[b + EV_ARMED] + 1u;
+    evals[b + EV_ARMED] = armed;
+    var left = evals[b + EV_REMAINING];
+    let prefix = b + EV_RING + 6u * g.eval_h_max;
+    let alarms = prefix + max(g.eval_h, 1u);
+    if p.rule == RULE_THRESHOLD {
+        // Channel c exceeds λ for h steps ⇔ min |z_c| over the last h armed steps > λ.
+        let w = g.eval_h_max;
+        let head = (evals[b + EV_HEAD] + 1u) % w;
+        evals[b + EV_HEAD] = head;
+        for (var c = 0u; c < 6u; c++) {
+            let a = abs(z[c]);
+            // A NaN exceeds nothing.
+            evals[b + EV_RING + head * 6u + c] = bitcast<u32>(select(-1.0, a, a >= 0.0));
+        }
+        var m = array<f32, 6>(3.4e38, 3.4e38, 3.4e38, 3.4e38, 3.4e38, 3.4e38);
+        var depth = 0u;
+        for (var hi = 0u; hi < g.eval_h; hi++) {
+            let h = u32(eval_grid[hi]);
+            if h > armed {
+                break;
+            }
+            for (; depth < h; depth++) {
+                let row = b + EV_RING + ((head + w - depth) % w) * 6u;
+                for (var c = 0u; c < 6u; c++) {
+                    m[c] = min(m[c], bitcast<f32>(evals[row + c]));
+                }
+            }
+            var li = evals[prefix + hi];
+            for (; li < g.eval_lambda; li++) {
+                let lambda = eval_grid[g.eval_h + li];
+                var ch = 6u;
+                for (var c = 6u; c > 0u; c--) {
+                    ch = select(ch, c - 1u, m[c - 1u] > lambda);
+                }
+                if ch == 6u {
+                    break;
+                }
+                evals[alarms + hi * g.eval_lambda + li] = k * 8u + ch;
+                left -= 1u;
+            }
+            evals[prefix + hi] = li;
+        }
+    } else if p.rule == RULE_CUSUM {
+        var gmax = array<f32, 6>();
+        for (var c = 0u; c < 6u; c++) {
+            let s = max(bitcast<f32>(evals[b + EV_CUSUM + c]) + abs(z[c]) - p.cusum_drift, 0.0);
+            evals[b + EV_CUSUM + c] = bitcast<u32>(s);
+            gmax[c] = s;
+        }
+        var i = evals[prefix];
+        for (; i < g.eval_cusum; i++) {
+            let big_h = eval_grid[g.eval_h + g.eval_lambda + i];
+            var ch = 6u;
+            for (var c = 6u; c > 0u; c--) {
+                ch = select(ch, c - 1u, gmax[c - 1u] > big_h);
+            }
+            if ch == 6u {
+                break;
+            }
+            evals[alarms + i] = k * 8u + ch;
+            left -= 1u;
+        }
+        evals[prefix] = i;
+    } else {
+        var counts: array<u32, 3>;
+        for (var c = 1u; c < CLS_OUT; c++) {
+            let r = select(0u, evals[b + EV_COUNTS + c - 1u] + 1u, picked == c);
+            evals[b + EV_COUNTS + c - 1u] = r;
+            counts[c - 1u] = r;
+        }
+        var i = evals[prefix];
+        for (; i < g.eval_h; i++) {
+            let h = u32(eval_grid[i]);
+            var cls = 0u;
+            for (var c = 3u; c > 0u; c--) {
+                cls = select(cls, c, counts[c - 1u] >= h);
+            }
+            if cls == 0u {
+                break;
+            }
+            evals[alarms + i] = k * 8u + cls;
+            left -= 1u;
+        }
+        evals[prefix] = i;
+    }
+    evals[b + EV_REMAINING] = left;
 }
 
 // Stage 4, switch: whether the rule switches to K2 now; latches.
@@ -785,7 +909,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation
         }
         let m = measure(p, &l, k, row);
         let dm = array<f32, 6>(m.dqm.x, m.dqm.y, m.dqm.z, m.dqdm.x, m.dqdm.y, m.dqdm.z);
-        let fired = decide(p, &l, k, dm);
+        let fired = decide(p, &l, k, dm, n);
         switch_gain(p, &l, k, m.dqm, fired);
         let tau = control(p, &l, k, row, m);
         predict(p, &l, k, row, dm, tau);

@@ -200,3 +200,39 @@ fn evaluation_leaves_the_run_itself_alone() {
         assert_eq!(&x, y);
     }
 }
+
+/// The GPU's one pass equals its own separate runs, to the step and the
+/// channel's joint, and agrees with the f32 CPU engine's one pass; batching
+/// changes nothing.
+#[test]
+fn one_pass_equals_separate_runs_on_the_gpu() {
+    let Some(mut gpu) = crate::gpu::open_gpu() else { return };
+    let study = mixed();
+    let ctx = &study.context;
+    let grid = ctx.evaluate.as_ref().unwrap();
+    let instances = study.instances();
+    let one_pass = gpu.run(&instances, ctx, &|_| {}).unwrap().outcomes;
+    let todo = pairs(&study, &instances);
+    let seps: Vec<Instance> = todo.iter().map(|&(n, i)| separate(grid, &instances[n], i)).collect();
+    let outs = gpu.run(&seps, ctx, &|_| {}).unwrap().outcomes;
+    let separate: Vec<_> = todo
+        .iter()
+        .zip(&outs)
+        .map(|(&(n, i), o)| (n, i, o.alarm_step.map(|k| (k, o.isolated_joint.unwrap(), None))))
+        .collect();
+    let t = compare(&study, &instances, &one_pass, &separate);
+    check_coverage(&t);
+    // Against the f32 CPU engine (the same arithmetic; a rare rounding flip
+    // may move an alarm): at least 99 % of the settings agree.
+    let cpu = run_batch32(&instances, ctx, &|_| {});
+    let same: usize = cpu
+        .iter()
+        .zip(&one_pass)
+        .map(|(a, b)| a.evaluated.iter().zip(&b.evaluated).filter(|(x, y)| x == y).count())
+        .sum();
+    assert!(same * 100 >= 99 * t.compared, "GPU and CPU f32 one-pass alarms agree on {same} of {}", t.compared);
+    gpu.batch_limit = 64;
+    gpu.dispatch_seconds = 1e-3;
+    let cut = gpu.run(&instances, ctx, &|_| {}).unwrap().outcomes;
+    assert_eq!(cut, one_pass);
+}

@@ -15,7 +15,7 @@ use crate::parity::{MIXED, agreement, worst_column_difference};
 use crate::repo;
 
 /// The adapter, or None (skip) outside CI.
-fn open_gpu() -> Option<Gpu> {
+pub fn open_gpu() -> Option<Gpu> {
     match Gpu::open(None) {
         Ok(g) => {
             eprintln!("GPU tests on {}", g.adapter);
@@ -240,9 +240,13 @@ fn shader_structs_match_the_rust_layout() {
         count,
         step_begin,
         step_end,
+        eval_stride,
+        eval_h,
+        eval_lambda,
+        eval_cusum,
+        eval_h_max,
         _pad0,
-        _pad1,
-        _pad2
+        _pad1
     });
     for (name, rust, size) in [
         ("Params", params, size_of::<Params32>()),

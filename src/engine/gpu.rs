@@ -14,9 +14,11 @@ use std::time::Instant;
 use bytemuck::Zeroable;
 use wgpu::util::DeviceExt;
 
-use super::layout::{Globals32, Params32, State32};
+use super::layout::{Globals32, NO_STEP, Params32, State32};
 use super::tables::Tables32;
 use super::{NetKey, groups_by_nets};
+use crate::model::detector::Rule;
+use crate::model::evaluate::{EvalAlarm, EvalGrid};
 use crate::model::instance::{Context, Instance, Outcome};
 
 /// The shader source, compiled into the binary.
@@ -255,7 +257,17 @@ impl Gpu {
         // Steps per dispatch, adapted to the measured speed (results do not depend on it).
         let mut chunk_steps = 8u32;
 
-        for (key, members) in groups_by_nets(instances, self.batch_limit.clamp(1, self.max_batch())) {
+        let eval = EvalLayout::of(tables.evaluate.as_ref());
+        let grid_buf = self.storage("evaluated settings", bytemuck::cast_slice(&eval.grid));
+        // The evaluation buffer is one binding too: it bounds the batch.
+        let eval_cap = match eval.stride {
+            0 => usize::MAX,
+            w => {
+                (self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size) / (4 * w as u64)) as usize
+            }
+        };
+        let batch = self.batch_limit.clamp(1, self.max_batch()).min(eval_cap.max(1));
+        for (key, members) in groups_by_nets(instances, batch) {
             let words = weights(tables, key);
             let pipeline = &self.pipeline(tables, key)?;
             let t0 = Instant::now();
@@ -264,6 +276,8 @@ impl Gpu {
             let weights_buf = self.storage("weights", bytemuck::cast_slice(&words));
             let state_bytes = (members.len() * std::mem::size_of::<State32>()) as u64;
             let states = self.buffer("states", state_bytes, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC);
+            let eval_init: Vec<u32> = members.iter().flat_map(|&i| eval.initial(instances[i].detector.rule)).collect();
+            let evals = self.storage_rw("evaluation", bytemuck::cast_slice(&eval_init));
             let globals_buf = self.buffer(
                 "globals",
                 std::mem::size_of::<Globals32>() as u64,
@@ -279,6 +293,8 @@ impl Gpu {
                     entry(3, &step_rows),
                     entry(4, &fine),
                     entry(5, &weights_buf),
+                    entry(6, &grid_buf),
+                    entry(7, &evals),
                 ],
             });
             timing.upload += t0.elapsed().as_secs_f64();
@@ -299,9 +315,13 @@ impl Gpu {
                     count: members.len() as u32,
                     step_begin: done,
                     step_end: done + n,
+                    eval_stride: eval.stride,
+                    eval_h: eval.n_h,
+                    eval_lambda: eval.n_lambda,
+                    eval_cusum: eval.n_cusum,
+                    eval_h_max: eval.h_max,
                     _pad0: 0,
                     _pad1: 0,
-                    _pad2: 0,
                 };
                 self.queue.write_buffer(&globals_buf, 0, bytemuck::bytes_of(&globals));
                 let tc = Instant::now();
@@ -326,8 +346,19 @@ impl Gpu {
 
             let t2 = Instant::now();
             let back = self.read_states(&states, state_bytes)?;
-            for (&i, s) in members.iter().zip(&back) {
-                slots[i] = Some(tables.outcome(&instances[i], s));
+            let alarms: Vec<u32> = if eval.stride > 0 {
+                let bytes = self.read_buffer(&evals, (eval_init.len() * 4) as u64)?;
+                bytes.chunks_exact(4).map(|c| u32::from_le_bytes(c.try_into().expect("4 bytes"))).collect()
+            } else {
+                Vec::new()
+            };
+            for (m, (&i, s)) in members.iter().zip(&back).enumerate() {
+                let mut o = tables.outcome(&instances[i], s);
+                if eval.stride > 0 {
+                    let words = &alarms[m * eval.stride as usize..(m + 1) * eval.stride as usize];
+                    o.evaluated = eval.alarms(words, instances[i].detector.rule);
+                }
+                slots[i] = Some(o);
             }
             timing.readback += t2.elapsed().as_secs_f64();
             config.batches += 1;
@@ -346,6 +377,17 @@ impl Gpu {
             size,
             usage,
             mapped_at_creation: false,
+        })
+    }
+
+    /// A storage buffer the shader writes and the host reads back.
+    fn storage_rw(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
+        let pad = [0u8; 4];
+        let contents = if bytes.is_empty() { &pad[..] } else { bytes };
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
         })
     }
 
@@ -452,14 +494,19 @@ impl Gpu {
             .map_err(|e| GpuError::Readback(e.to_string()))
     }
 
-    /// Copies `buffer` into host memory (through a mappable staging buffer).
-    fn read_states(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<State32>, GpuError> {
-        let staging = self.buffer("states read", size, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
+    /// Copies `size` bytes of `buffer` into host memory (through a mappable staging buffer).
+    fn read_buffer(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<u8>, GpuError> {
+        let staging = self.buffer("readback", size, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
         let mut encoder =
             self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
         encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
         self.queue.submit([encoder.finish()]);
-        let bytes = self.map(&staging, size)?;
+        self.map(&staging, size)
+    }
+
+    /// The final states in `buffer`.
+    fn read_states(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<State32>, GpuError> {
+        let bytes = self.read_buffer(buffer, size)?;
         let mut states = vec![State32::zeroed(); bytes.len() / std::mem::size_of::<State32>()];
         bytemuck::cast_slice_mut::<State32, u8>(&mut states).copy_from_slice(&bytes);
         Ok(states)
@@ -475,6 +522,74 @@ impl Gpu {
         let bytes = buffer.get_mapped_range(0..size).map_err(|e| GpuError::Readback(e.to_string()))?.to_vec();
         buffer.unmap();
         Ok(bytes)
+    }
+}
+
+/// The evaluation buffer's layout, as the shader's `EV_` offsets read it:
+/// per instance [armed steps, ring head, settings left, class run lengths
+/// (3), CUSUM sums (6), ring of |z| (6 · h_max), alarmed count per h (n_h),
+/// first alarms (the most settings any rule has)].
+struct EvalLayout {
+    stride: u32,
+    n_h: u32,
+    n_lambda: u32,
+    n_cusum: u32,
+    h_max: u32,
+    /// h values, then λ, then H, as f32.
+    grid: Vec<f32>,
+    grid_src: Option<EvalGrid>,
+}
+
+const EV_RING: u32 = 12;
+
+impl EvalLayout {
+    fn of(grid: Option<&EvalGrid>) -> EvalLayout {
+        let Some(g) = grid else {
+            return EvalLayout {
+                stride: 0,
+                n_h: 0,
+                n_lambda: 0,
+                n_cusum: 0,
+                h_max: 1,
+                grid: Vec::new(),
+                grid_src: None,
+            };
+        };
+        let (n_h, n_lambda, n_cusum) = (g.h.len() as u32, g.lambda.len() as u32, g.cusum_threshold.len() as u32);
+        let h_max = g.h_max();
+        let most = (n_h * n_lambda).max(n_h).max(n_cusum);
+        let values = g.h.iter().map(|&h| h as f32).chain(g.lambda.iter().chain(&g.cusum_threshold).map(|&x| x as f32));
+        EvalLayout {
+            stride: EV_RING + 6 * h_max + n_h.max(1) + most,
+            n_h,
+            n_lambda,
+            n_cusum,
+            h_max,
+            grid: values.collect(),
+            grid_src: Some(g.clone()),
+        }
+    }
+
+    fn alarms_at(&self) -> usize {
+        (EV_RING + 6 * self.h_max + self.n_h.max(1)) as usize
+    }
+
+    /// One instance's words before its first step.
+    fn initial(&self, rule: Rule) -> Vec<u32> {
+        let Some(g) = &self.grid_src else { return Vec::new() };
+        let mut w = vec![0u32; self.stride as usize];
+        w[2] = g.len(rule) as u32;
+        w[self.alarms_at()..].fill(NO_STEP);
+        w
+    }
+
+    /// The first alarm of each of `rule`'s settings from an instance's words.
+    fn alarms(&self, words: &[u32], rule: Rule) -> Vec<EvalAlarm> {
+        let n = self.grid_src.as_ref().map_or(0, |g| g.len(rule));
+        words[self.alarms_at()..self.alarms_at() + n]
+            .iter()
+            .map(|&w| if w == NO_STEP { EvalAlarm::QUIET } else { EvalAlarm { step: w / 8, channel: (w % 8) as u8 } })
+            .collect()
     }
 }
 

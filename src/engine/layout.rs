@@ -258,10 +258,16 @@ pub struct Globals32 {
     /// The control steps this dispatch advances: [step_begin, step_end).
     pub step_begin: u32,
     pub step_end: u32,
+    /// One-pass evaluation: words per instance of the evaluation buffer (0:
+    /// none), the lengths of the h, λ and H lists, and the longest h.
+    pub eval_stride: u32,
+    pub eval_h: u32,
+    pub eval_lambda: u32,
+    pub eval_cusum: u32,
+    pub eval_h_max: u32,
     // Uniform buffers round structs to 16 bytes (and disallow u32 arrays).
     pub _pad0: u32,
     pub _pad1: u32,
-    pub _pad2: u32,
 }
 
 /// Reinterprets `LANES` structs of 4-byte words as one struct of lane
