@@ -9,7 +9,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 use scara_mc::engine::{self, gpu};
 use scara_mc::model::mlp;
-use scara_mc::results::{compare, plots, report};
+use scara_mc::results::{calibrate, compare, plots, report};
 use scara_mc::{bench, inspect, runner, study::Study, train};
 
 #[derive(Parser)]
@@ -140,6 +140,20 @@ enum Command {
         /// Columns to compare (default: post-fault errors, joint-1 torque, false_alarm, detected).
         #[arg(long, value_delimiter = ',')]
         columns: Vec<String>,
+    },
+    /// The threshold each h needs for a false-alarm target, from a one-pass evaluation (a study with
+    /// [evaluate]): λ*(h) per group of cells, detection at it; writes DIR/calibration.csv.
+    Calibrate {
+        dir: PathBuf,
+        /// Target false alarms per hour of armed fault-free operation.
+        #[arg(long, conflicts_with = "target_fap", required_unless_present = "target_fap")]
+        target_fa_per_hour: Option<f64>,
+        /// Target false-alarm probability per episode.
+        #[arg(long)]
+        target_fap: Option<f64>,
+        /// Confidence of the one-sided upper bound that must meet the target.
+        #[arg(long, default_value_t = 0.95)]
+        confidence: f64,
     },
     /// Train the residual generators and the classifier from a training file.
     Train {
@@ -338,6 +352,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 }
             }
             println!("{}", dir.join("compare.csv").display());
+        }
+        Command::Calibrate { dir, target_fa_per_hour, target_fap, confidence } => {
+            let target = match (target_fa_per_hour, target_fap) {
+                (Some(r), _) => calibrate::Target::PerHour(r),
+                (None, Some(p)) => calibrate::Target::PerEpisode(p),
+                (None, None) => unreachable!("clap requires one target"),
+            };
+            let rows = calibrate::calibrate(&dir, target, confidence)?;
+            print!("{}", calibrate::format_rows(&rows, target, confidence));
+            println!("{}", dir.join("calibration.csv").display());
         }
         Command::Report { dir } => {
             let path = report::write_report(&dir)?;

@@ -114,3 +114,70 @@ fn iid_false_alarm_probability_matches_the_exact_markov_chain() {
     let small = Study::parse(&text, "null.toml", &repo().join("studies"), "null").unwrap();
     check("f64", &small, &run_batch(&small.instances(), &small.context, &|_| {}));
 }
+
+/// One pass over the i.i.d. null model: every (h, λ) of the evaluated grid
+/// against the exact chain, from the detection table a run writes. Each
+/// setting is held to its Clopper–Pearson interval at 99 %, Bonferroni-
+/// adjusted over the settings so the test as a whole fails by chance with
+/// probability at most 1 %.
+const NULL_EVALUATED: &str = r#"
+[study]
+seed = 2718
+replicates = 10000
+episode = 1.5
+[residual]
+generator = "iid"
+[controller]
+switching = "never"
+[evaluate]
+h = [1, 2, 3, 4]
+lambda = { from = 1.0, to = 4.5, step = 0.1 }
+"#;
+
+#[test]
+fn one_pass_false_alarm_probabilities_match_the_exact_chain_and_calibrate_recovers_lambda() {
+    use scara_mc::engine::{Backend, Engine};
+    use scara_mc::results::aggregate::{f64_column, read_parquet};
+    use scara_mc::results::calibrate::{Target, calibrate};
+    use scara_mc::runner::{RunOptions, run_study};
+    let dir = crate::scratch("null_evaluated");
+    let path = dir.join("null_evaluated.toml");
+    std::fs::write(&path, NULL_EVALUATED).unwrap();
+    let study = Study::load(&path).unwrap();
+    let out = dir.join("out");
+    run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), &out) }).unwrap();
+    let det = read_parquet(&out.join("detection.parquet")).unwrap();
+    let col = |name: &str| f64_column(&det, name).unwrap();
+    let (hs, lambdas, xs, ns) = (col("h"), col("lambda"), col("n_false_alarm"), col("n_runs"));
+    let armed = study.context.steps - 50;
+    let m = det.height();
+    assert_eq!(m, 4 * 36);
+    let confidence = 1.0 - 0.01 / m as f64;
+    for i in 0..m {
+        let (h, lambda) = (hs[i].unwrap() as u32, lambdas[i].unwrap());
+        let (x, n) = (xs[i].unwrap() as u32, ns[i].unwrap() as u32);
+        // (1 − quiet⁶ can round a hair below zero.)
+        let exact = exact_false_alarm_prob(two_sided_tail(lambda), h, armed, 6).max(0.0);
+        let (lo, hi) = clopper_pearson(x, n, confidence);
+        assert!(lo <= exact && exact <= hi, "h = {h}, λ = {lambda}: {x}/{n}, exact {exact} outside [{lo}, {hi}]");
+    }
+    // calibrate: the smallest grid λ whose exact probability meets the target,
+    // give or take the grid step (its bound is an upper confidence bound).
+    let target = 0.05;
+    let rows = calibrate(&out, Target::PerEpisode(target), 0.95).unwrap();
+    assert_eq!(rows.len(), 4);
+    for r in &rows {
+        let h = r.h.unwrap();
+        let grid: Vec<f64> = (0..36).map(|i| 1.0 + 0.1 * i as f64).collect();
+        let exact = grid
+            .iter()
+            .copied()
+            .find(|&l| exact_false_alarm_prob(two_sided_tail(l), h, armed, 6) <= target)
+            .expect("the grid reaches the target");
+        assert!(exact > grid[0], "h = {h}: the target lies inside the grid");
+        let star = r.lambda_star.expect("a λ qualifies");
+        eprintln!("h = {h}: calibrated λ* = {star}, exact {exact:.1}");
+        assert!((star - exact).abs() <= 0.1 + 1e-9, "h = {h}: λ* = {star}, exact {exact}");
+    }
+    assert!(out.join("calibration.csv").exists());
+}

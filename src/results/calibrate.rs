@@ -260,7 +260,10 @@ pub fn calibrate(dir: &Path, target: Target, confidence: f64) -> anyhow::Result<
                 });
                 let mut row = base.clone();
                 row.fault_case = Some(case.to_string());
-                row.fault_type = faulty.iter().find(|&&i| t.str("case", i) == Some(case)).and_then(|&i| t.str("fault_type", i).map(str::to_string));
+                row.fault_type = faulty
+                    .iter()
+                    .find(|&&i| t.str("case", i) == Some(case))
+                    .and_then(|&i| t.str("fault_type", i).map(str::to_string));
                 if let Some(i) = at {
                     row.detection = DETECTION_COLUMNS.map(|c| t.num(c, i));
                 }
@@ -295,4 +298,43 @@ fn write_rows(rows: &[CalibrationRow], group_fields: &[String], path: &Path) -> 
     cols.push(Column::new("note".into(), rows.iter().map(|r| r.note.clone()).collect::<Vec<_>>()));
     let mut df = DataFrame::new(rows.len(), cols)?;
     write_csv(&mut df, path)
+}
+
+/// The printed table: one line per group, h and faulty case.
+pub fn format_rows(rows: &[CalibrationRow], target: Target, confidence: f64) -> String {
+    let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
+    let what = match target {
+        Target::PerHour(r) => format!("{r} false alarms per hour"),
+        Target::PerEpisode(p) => format!("a false-alarm probability of {p} per episode"),
+    };
+    let mut out = format!(
+        "λ*(h): the smallest evaluated threshold whose one-sided {:.0} % upper bound meets {what}; detection at λ* with 95 % intervals\n",
+        confidence * 100.0
+    );
+    out += &format!(
+        "{:<40} {:>4} {:>8} {:>9} {:>9} {:<12} {:>7} {:>17} {:>9} {:>19} {:>8}\n",
+        "group", "h", "λ*", "FA/h", "FA/h hi", "fault", "P(det)", "95 % interval", "delay s", "95 % interval", "p95 s"
+    );
+    for r in rows {
+        let group: Vec<String> = r.group.iter().map(|(k, v)| format!("{k}={v}")).chain([r.rule.clone()]).collect();
+        let d = &r.detection;
+        out += &format!(
+            "{:<40} {:>4} {:>8} {:>9} {:>9} {:<12} {:>7} {:>17} {:>9} {:>19} {:>8}\n",
+            group.join(" "),
+            r.h.map_or("-".into(), |h| h.to_string()),
+            opt(r.lambda_star, 3),
+            opt(r.false_alarms_per_hour, 2),
+            opt(r.false_alarms_per_hour_hi, 2),
+            r.fault_case.clone().unwrap_or_else(|| "-".into()),
+            opt(d[0], 3),
+            format!("[{}, {}]", opt(d[1], 3), opt(d[2], 3)),
+            opt(d[3], 3),
+            format!("[{}, {}]", opt(d[4], 3), opt(d[5], 3)),
+            opt(d[7], 3),
+        );
+        if !r.note.is_empty() {
+            out += &format!("{:<40} {:>4} {}\n", "", "", r.note);
+        }
+    }
+    out
 }

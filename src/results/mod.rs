@@ -4,6 +4,7 @@
 //! statistics they use ([`stats`]), traces, figures and the HTML report.
 
 pub mod aggregate;
+pub mod calibrate;
 pub mod compare;
 pub mod detection;
 pub mod folder;

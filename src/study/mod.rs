@@ -354,7 +354,8 @@ impl Grid {
                 if n > MAX_EVALUATED {
                     return Err(FieldError::new(field, format!("expands to {n} values, more than {MAX_EVALUATED}")));
                 }
-                (0..n).map(|i| from + i as Real * step).collect()
+                // Rounded to 1e-12 so 2.0 + 3 × 0.1 reads 2.3, not 2.3000000000000003.
+                (0..n).map(|i| ((from + i as Real * step) * 1e12).round() / 1e12).collect()
             }
         };
         if v.is_empty() {
