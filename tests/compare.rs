@@ -326,6 +326,38 @@ fn the_post_fault_error_decomposes_by_outcome() {
         let p = rows.iter().filter(|&&i| in_time[i] == Some(1.0)).count() as f64 / rows.len() as f64;
         assert!((col(&summary, "alarm_within_deadline_prob")[row].unwrap() - p).abs() < 1e-15);
     }
+    // The excess detection probability: a bias cell's in-time alarm
+    // probability minus that of the fault-free cell with the same λ.
+    let p_in = col(&summary, "alarm_within_deadline_prob");
+    let excess = col(&summary, "excess_detection_prob");
+    let lambda = col(&summary, "detector.lambda");
+    let kind: Vec<String> =
+        summary.column("fault_type").unwrap().str().unwrap().iter().map(|s| s.unwrap().to_string()).collect();
+    for row in 0..summary.height() {
+        if kind[row] == "none" {
+            assert_eq!(excess[row], None, "fault-free rows have no excess");
+            continue;
+        }
+        let base = (0..summary.height()).find(|&j| kind[j] == "none" && lambda[j] == lambda[row]).unwrap();
+        let want = p_in[row].unwrap() - p_in[base].unwrap();
+        assert!((excess[row].unwrap() - want).abs() < 1e-15, "row {row}: {:?} vs {want}", excess[row]);
+    }
+}
+
+/// Newcombe's interval for a difference of independent proportions (his
+/// method 10) against the published examples (Newcombe 1998, Statistics in
+/// Medicine 17:873, Table II): 56/70 − 48/80, 9/10 − 3/10, 5/56 − 0/29.
+#[test]
+fn newcombe_difference_matches_the_published_examples() {
+    use scara_mc::results::stats::newcombe_difference;
+    for (x1, n1, x2, n2, lo, hi) in [
+        (56.0, 70.0, 48.0, 80.0, 0.0524, 0.3339),
+        (9.0, 10.0, 3.0, 10.0, 0.1705, 0.8090),
+        (5.0, 56.0, 0.0, 29.0, -0.0381, 0.1926),
+    ] {
+        let (a, b) = newcombe_difference(x1, n1, x2, n2, 0.95);
+        assert!((a - lo).abs() < 5e-5 && (b - hi).abs() < 5e-5, "{x1}/{n1} − {x2}/{n2}: ({a}, {b}) vs ({lo}, {hi})");
+    }
 }
 
 /// The delay's distribution-free quantile intervals against

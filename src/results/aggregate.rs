@@ -9,7 +9,9 @@ use polars::prelude::*;
 use crate::Real;
 use crate::model::faults::FaultKind;
 use crate::model::instance::{Instance, Outcome};
-use crate::results::stats::{clopper_pearson, garwood, magnitude_bins, paired_t, quantile_interval};
+use crate::results::stats::{
+    clopper_pearson, garwood, magnitude_bins, newcombe_difference, paired_t, quantile_interval,
+};
 use crate::study::{Study, value_label};
 
 const JOINTS4: [&str; 4] = ["q1", "q2", "q3", "xyz"];
@@ -298,6 +300,82 @@ pub fn detection_stats(
         df.insert_column(at + i, c)?;
     }
     Ok(df)
+}
+
+/// Each cell's fault-free partner: the one fault-free cell whose instances
+/// are its own but for the fault (compared on the first replicate with the
+/// fault, the drawn payload and the identity fields cleared); None where the
+/// group has no fault-free cell or several.
+pub fn fault_free_partners(study: &Study) -> Vec<Option<u32>> {
+    let first: Vec<Instance> = (0..study.cells.len() as u32).map(|c| study.instance(c * study.replicates)).collect();
+    let key = |i: usize| {
+        let mut x = first[i];
+        x.fault = crate::model::faults::FaultParams::none(0.0, 0);
+        x.gains.oracle_step = None;
+        x.plant.payload = 0.0;
+        (x.index, x.cell, x.replicate, x.rng_key) = (0, 0, 0, 0);
+        x
+    };
+    let keys: Vec<Instance> = (0..first.len()).map(key).collect();
+    let free: Vec<bool> = first.iter().map(|x| x.fault.kind == FaultKind::None).collect();
+    (0..study.cells.len())
+        .map(|i| {
+            let k = &keys[i];
+            let mut found = (0..study.cells.len()).filter(|&j| free[j] && keys[j] == *k);
+            match (found.next(), found.next()) {
+                (Some(j), None) => Some(j as u32),
+                _ => None,
+            }
+        })
+        .collect()
+}
+
+/// Adds `excess_detection_prob` (with `_lo`, `_hi`) after
+/// `alarm_within_deadline_prob_hi`: a faulty row's probability of an alarm
+/// within [t_f, t_f + D] minus that of its fault-free partner's row with the
+/// same `keys` (the same window's false-alarm baseline), so late false alarms
+/// are not counted as detections. The interval is Newcombe's for two
+/// independent proportions (conservative under the positive pairing of
+/// common random numbers). Null for fault-free rows and rows without a partner.
+pub fn add_excess_detection(df: &mut DataFrame, study: &Study, keys: &[&str]) -> PolarsResult<()> {
+    let partners = fault_free_partners(study);
+    let cells: Vec<Option<u32>> = df.column("cell")?.u32()?.iter().collect();
+    let key_cols: Vec<Vec<Option<f64>>> = keys.iter().map(|k| f64_column(df, k)).collect::<PolarsResult<_>>()?;
+    let x = count_column(df, "n_alarm_within_deadline")?;
+    let n = count_column(df, "n_runs")?;
+    let row_key = |i: usize| -> Vec<Option<u64>> { key_cols.iter().map(|c| c[i].map(f64::to_bits)).collect() };
+    let mut index: std::collections::HashMap<(u32, Vec<Option<u64>>), usize> = Default::default();
+    for (i, c) in cells.iter().enumerate() {
+        if let Some(c) = c {
+            index.insert((*c, row_key(i)), i);
+        }
+    }
+    let mut cols: [Vec<Option<f64>>; 3] = Default::default();
+    for (i, c) in cells.iter().enumerate() {
+        let base = c
+            .and_then(|c| partners[c as usize].filter(|&p| p != c))
+            .and_then(|p| index.get(&(p, row_key(i))).copied())
+            .filter(|&j| n[i] > 0.0 && n[j] > 0.0);
+        let (d, lo, hi) = match base {
+            Some(j) => {
+                let (lo, hi) = newcombe_difference(x[i], n[i], x[j], n[j], 0.95);
+                (Some(x[i] / n[i] - x[j] / n[j]), Some(lo), Some(hi))
+            }
+            None => (None, None, None),
+        };
+        cols[0].push(d);
+        cols[1].push(lo);
+        cols[2].push(hi);
+    }
+    let at = df.get_column_index("alarm_within_deadline_prob_hi").expect("a detection table") + 1;
+    for (k, (name, v)) in ["excess_detection_prob", "excess_detection_prob_lo", "excess_detection_prob_hi"]
+        .into_iter()
+        .zip(cols)
+        .enumerate()
+    {
+        df.insert_column(at + k, Column::new(name.into(), v))?;
+    }
+    Ok(())
 }
 
 /// The four outcomes of a run, mutually exclusive: a false alarm (any alarm

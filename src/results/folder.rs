@@ -239,6 +239,7 @@ pub fn finalize(
     };
     let mut summary =
         merge_parts(parts, &out.join("runs.parquet"), &|rows| aggregate::summary_frame(study, rows), &mut count)?;
+    aggregate::add_excess_detection(&mut summary, study, &[])?;
     aggregate::write_parquet(&mut summary, &out.join("summary.parquet"))?;
     aggregate::write_csv(&mut summary, &out.join("summary.csv"))?;
     if study.context.evaluate.is_some() {
@@ -254,6 +255,7 @@ pub fn finalize(
             &|rows| detection::detection_frame(study, rows),
             &mut |_| Ok(()),
         )?;
+        aggregate::add_excess_detection(&mut detection, study, &detection::SETTING_KEYS)?;
         aggregate::write_parquet(&mut detection, &out.join(detection::DETECTION))?;
         aggregate::write_csv(&mut detection, &out.join(detection::DETECTION_CSV))?;
     }

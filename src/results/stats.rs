@@ -195,6 +195,34 @@ pub fn clopper_pearson(x: f64, n: f64, confidence: f64) -> (f64, f64) {
     (lo, hi)
 }
 
+/// The Wilson score interval at `confidence` for x successes in n (the
+/// building block of [`newcombe_difference`]). NaN for n = 0.
+fn wilson(x: f64, n: f64, confidence: f64) -> (f64, f64) {
+    use statrs::distribution::{ContinuousCDF, Normal};
+    if n <= 0.0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let z = Normal::standard().inverse_cdf(0.5 + confidence / 2.0);
+    let (z2, p) = (z * z, x / n);
+    let centre = (x + z2 / 2.0) / (n + z2);
+    let half = z / (n + z2) * (n * p * (1.0 - p) + z2 / 4.0).sqrt();
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+/// The interval at `confidence` for p1 − p2 of two independent proportions
+/// x1/n1 and x2/n2, Newcombe's hybrid score method (his method 10, from the
+/// two Wilson intervals). NaN where either sample is empty.
+pub fn newcombe_difference(x1: f64, n1: f64, x2: f64, n2: f64, confidence: f64) -> (f64, f64) {
+    if n1 <= 0.0 || n2 <= 0.0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let (p1, p2) = (x1 / n1, x2 / n2);
+    let (l1, u1) = wilson(x1, n1, confidence);
+    let (l2, u2) = wilson(x2, n2, confidence);
+    let d = p1 - p2;
+    (d - ((p1 - l1).powi(2) + (u2 - p2).powi(2)).sqrt(), d + ((u1 - p1).powi(2) + (p2 - l2).powi(2)).sqrt())
+}
+
 /// The exact (Garwood) interval at `confidence` for a Poisson rate with x
 /// events in `exposure` (any unit of time; the rate is per that unit):
 /// χ²(α/2; 2x)/2 and χ²(1 − α/2; 2x + 2)/2, over the exposure. NaN without
