@@ -62,13 +62,13 @@ pub struct CalibrationRow {
     pub false_alarms_per_hour_hi: Option<f64>,
     pub false_alarm_prob: Option<f64>,
     pub false_alarm_prob_hi: Option<f64>,
-    pub detection: [Option<f64>; 8],
+    pub detection: [Option<f64>; 11],
     /// Why there is no λ*: what the target needs.
     pub note: String,
 }
 
 /// The detection columns reported at λ*, in calibration.csv's order.
-pub const DETECTION_COLUMNS: [&str; 8] = [
+pub const DETECTION_COLUMNS: [&str; 11] = [
     "detection_prob",
     "detection_prob_lo",
     "detection_prob_hi",
@@ -77,6 +77,9 @@ pub const DETECTION_COLUMNS: [&str; 8] = [
     "delay_mean_hi",
     "delay_median",
     "delay_p95",
+    "excess_detection_prob",
+    "excess_detection_prob_lo",
+    "excess_detection_prob_hi",
 ];
 
 /// The rows of a detection table, read once.
@@ -157,13 +160,30 @@ pub fn calibrate(dir: &Path, target: Target, confidence: f64) -> anyhow::Result<
         );
     }
     let df = read_parquet(&path).with_context(|| format!("reading {}", path.display()))?;
-    // The swept fields sit between `case` and `rule`.
+    let (rows, group_fields) = calibrate_table(&df, target, confidence)?;
+    write_rows(&rows, &group_fields, &dir.join("calibration.csv"))?;
+    Ok(rows)
+}
+
+/// The fields that tell groups apart in a detection table: the swept fields
+/// (between `case` and `rule`) outside `fault.`.
+pub fn group_fields(df: &DataFrame) -> anyhow::Result<Vec<String>> {
     let names: Vec<String> = df.get_column_names().iter().map(|c| c.to_string()).collect();
     let (Some(a), Some(b)) = (names.iter().position(|c| c == "case"), names.iter().position(|c| c == "rule")) else {
-        bail!("{} lacks the `case` and `rule` columns of a detection table", path.display());
+        bail!("the table lacks the `case` and `rule` columns of a detection table");
     };
-    let group_fields: Vec<String> = names[a + 1..b].iter().filter(|c| !c.starts_with("fault.")).cloned().collect();
-    let t = read_table(&df, &group_fields)?;
+    Ok(names[a + 1..b].iter().filter(|c| !c.starts_with("fault.")).cloned().collect())
+}
+
+/// [`calibrate`] on a detection table in memory; returns the rows and the group fields.
+pub fn calibrate_table(
+    df: &DataFrame,
+    target: Target,
+    confidence: f64,
+) -> anyhow::Result<(Vec<CalibrationRow>, Vec<String>)> {
+    // The swept fields sit between `case` and `rule`.
+    let group_fields = group_fields(df)?;
+    let t = read_table(df, &group_fields)?;
 
     // Rows by (group, rule) → fault-free rows and faulty rows.
     type Key = (Vec<Option<String>>, String);
@@ -242,7 +262,7 @@ pub fn calibrate(dir: &Path, target: Target, confidence: f64) -> anyhow::Result<
                 false_alarms_per_hour_hi: fa_hi.map(|v| v.0),
                 false_alarm_prob: fa("false_alarm_prob"),
                 false_alarm_prob_hi: fa_hi.map(|v| v.1),
-                detection: [None; 8],
+                detection: [None; 11],
                 note,
             };
             let faulty_cases: std::collections::BTreeSet<&str> =
@@ -271,8 +291,7 @@ pub fn calibrate(dir: &Path, target: Target, confidence: f64) -> anyhow::Result<
             }
         }
     }
-    write_rows(&rows, &group_fields, &dir.join("calibration.csv"))?;
-    Ok(rows)
+    Ok((rows, group_fields))
 }
 
 fn write_rows(rows: &[CalibrationRow], group_fields: &[String], path: &Path) -> anyhow::Result<()> {

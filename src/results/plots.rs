@@ -310,6 +310,10 @@ fn figures_of(dir: &Path, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
     if traces.exists() {
         out.extend(trace_figures(&study, &crate::results::aggregate::read_parquet(&traces)?)?);
     }
+    let detection = dir.join(crate::results::detection::DETECTION);
+    if detection.exists() {
+        out.extend(evaluation_figures(&study, &crate::results::aggregate::read_parquet(&detection)?)?);
+    }
     out.extend(detector_figures(&study, runs)?);
     out.extend(gain_figures(&study, runs)?);
     Ok(out)
@@ -626,6 +630,182 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
     if !panels.is_empty() {
         let columns = panels.len().min(3);
         figs.push(Figure { name: format!("power{suffix}"), title: format!("{study}: power curves"), panels, columns });
+    }
+    Ok(figs)
+}
+
+/// The false-alarm targets (per hour) the matched-rate figures sweep.
+const TARGETS_PER_HOUR: [f64; 13] = [0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0];
+
+/// The one-pass evaluation's figures (detection.parquet), per group of
+/// cells: detection at the calibrated λ*(h) against the false-alarm target
+/// (the operating characteristic at matched false-alarm rate), and the
+/// per-episode false-alarm probability against λ beside the exact i.i.d.
+/// chain and the chain with the exceedance probability the h = 1 runs show.
+fn evaluation_figures(study: &str, det: &DataFrame) -> anyhow::Result<Vec<Figure>> {
+    use crate::results::calibrate::{Target, calibrate_table, group_fields};
+    let fields = group_fields(det)?;
+    let label_of = |df: &DataFrame, r: usize| -> anyhow::Result<String> {
+        let mut parts = Vec::new();
+        for f in &fields {
+            parts.push(format!("{f}={}", strs(df, f)?[r]));
+        }
+        Ok(parts.join(", "))
+    };
+    let threshold = det.clone().lazy().filter(col("rule").eq(lit("threshold"))).collect()?;
+    if threshold.height() == 0 {
+        return Ok(Vec::new());
+    }
+    let mut labels: Vec<String> =
+        (0..threshold.height()).map(|r| label_of(&threshold, r)).collect::<anyhow::Result<_>>()?;
+    let all_labels = labels.clone();
+    labels.sort();
+    labels.dedup();
+    // λ*(h) and detection at it, for every target.
+    let mut calibrated = Vec::new();
+    for &t in &TARGETS_PER_HOUR {
+        calibrated.push((t, calibrate_table(&threshold, Target::PerHour(t), 0.95)?.0));
+    }
+    let mut figs = Vec::new();
+    for (g, label) in labels.iter().enumerate() {
+        let suffix = if labels.len() > 1 { format!("_{g}") } else { String::new() };
+        let title = if label.is_empty() { study.to_string() } else { format!("{study} · {label}") };
+        let rows: Vec<u32> = (0..threshold.height() as u32).filter(|&r| &all_labels[r as usize] == label).collect();
+        let part = threshold.take(&IdxCa::from_vec("rows".into(), rows))?;
+        let row_label = |r: &crate::results::calibrate::CalibrationRow| {
+            r.group.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(", ")
+        };
+        let kind = strs(&part, "fault_type")?;
+        let case = strs(&part, "case")?;
+        let mut faulty: Vec<String> =
+            (0..part.height()).filter(|&r| kind[r] != "none").map(|r| case[r].clone()).collect();
+        faulty.sort();
+        faulty.dedup();
+        let hs = sorted_distinct(f64s(&part, "h")?.into_iter().flatten());
+        let mut panels = Vec::new();
+        for fc in &faulty {
+            let mut p_det = Panel::new(
+                format!("{fc}: detection probability at λ*(h) (dashed: 95 % CP)"),
+                log("false alarms per hour, target"),
+                lin("detection probability"),
+            );
+            let mut p_delay = Panel::new(
+                format!("{fc}: mean delay at λ*(h) (dashed: 95 % t)"),
+                log("false alarms per hour, target"),
+                lin("mean detection delay (s)"),
+            );
+            let mut p_excess = Panel::new(
+                format!("{fc}: excess P(alarm within D) at λ*(h)"),
+                log("false alarms per hour, target"),
+                lin("in-time alarm probability − fault-free baseline"),
+            );
+            for (c, &hv) in hs.iter().enumerate() {
+                let mut pts: [Vec<(f64, f64)>; 11] = Default::default();
+                for (t, rows) in &calibrated {
+                    let Some(r) = rows.iter().find(|r| {
+                        row_label(r) == *label && r.h == Some(hv as u32) && r.fault_case.as_deref() == Some(fc.as_str())
+                    }) else {
+                        continue;
+                    };
+                    for (k, v) in r.detection.iter().enumerate() {
+                        if let Some(v) = v {
+                            pts[k].push((*t, *v));
+                        }
+                    }
+                }
+                let [d, dlo, dhi, m, mlo, mhi, _, _, e, elo, ehi] = pts;
+                p_excess.lines.push(Line::new(format!("h = {hv}"), e, c, Style::LineMarkers));
+                p_excess.lines.push(Line::unlabelled(elo, c, Style::Dashed));
+                p_excess.lines.push(Line::unlabelled(ehi, c, Style::Dashed));
+                p_det.lines.push(Line::new(format!("h = {hv}"), d, c, Style::LineMarkers));
+                p_det.lines.push(Line::unlabelled(dlo, c, Style::Dashed));
+                p_det.lines.push(Line::unlabelled(dhi, c, Style::Dashed));
+                p_delay.lines.push(Line::new(format!("h = {hv}"), m, c, Style::LineMarkers));
+                p_delay.lines.push(Line::unlabelled(mlo, c, Style::Dashed));
+                p_delay.lines.push(Line::unlabelled(mhi, c, Style::Dashed));
+            }
+            panels.push(p_det);
+            panels.push(p_excess);
+            panels.push(p_delay);
+        }
+        if !panels.is_empty() {
+            figs.push(Figure {
+                name: format!("matched_false_alarms{suffix}"),
+                title: format!("{title}: detection at λ*(h) per false-alarm target"),
+                panels,
+                columns: 3,
+            });
+        }
+        // Per-episode false-alarm probability against λ, fault-free cell.
+        let free = part.clone().lazy().filter(col("fault_type").eq(lit("none"))).collect()?;
+        if free.height() == 0 {
+            continue;
+        }
+        let (h, lambda, x, n, hours) = (
+            f64s(&free, "h")?,
+            f64s(&free, "lambda")?,
+            f64s(&free, "n_false_alarm")?,
+            f64s(&free, "n_runs")?,
+            f64s(&free, "fault_free_exposure_hours")?,
+        );
+        // Armed steps per episode: the exposure of the quietest setting.
+        let armed = (0..free.height())
+            .filter_map(|r| Some(hours[r]? * 3600.0 / n[r]? / CONTROL_PERIOD))
+            .fold(0.0f64, f64::max)
+            .round() as u32;
+        let mut panel = Panel::new(
+            "false-alarm probability per episode against λ (fault-free)",
+            log("λ (units of σ̂_r)"),
+            log("false alarms per episode"),
+        );
+        let lambdas = sorted_distinct(lambda.iter().flatten().copied());
+        // The exceedance probability per channel and step the h = 1 runs imply, per λ.
+        let p_measured = |l: f64| -> Option<f64> {
+            let r = (0..free.height()).find(|&r| h[r] == Some(1.0) && lambda[r] == Some(l))?;
+            let fa = x[r]? / n[r]?;
+            // 1 − P = (1 − p)^(6 · armed) for h = 1.
+            (fa < 1.0).then(|| -((-fa).ln_1p() / (6.0 * armed as f64)).exp_m1())
+        };
+        for (c, &hv) in hs.iter().enumerate() {
+            let mut seen = Vec::new();
+            let mut bound = Vec::new();
+            for r in (0..free.height()).filter(|&r| h[r] == Some(hv)) {
+                let (Some(l), Some(xr), Some(nr)) = (lambda[r], x[r], n[r]) else { continue };
+                if xr > 0.0 {
+                    seen.push((l, xr / nr));
+                } else {
+                    bound.push((l, crate::results::stats::clopper_pearson(0.0, nr, 0.95).1));
+                }
+            }
+            seen.sort_by(|a, b| a.0.total_cmp(&b.0));
+            panel.lines.push(Line::new(format!("h = {hv}"), seen, c, Style::LineMarkers));
+            panel.lines.push(Line::unlabelled(bound, c, Style::Hollow));
+            let iid: Vec<(f64, f64)> = lambdas
+                .iter()
+                .map(|&l| (l, crate::results::stats::iid_false_alarm_prob(2.0 * normal_sf(l), hv as u32, armed, 6)))
+                .filter(|p| p.1 > 1e-9)
+                .collect();
+            panel.lines.push(Line::unlabelled(iid, c, Style::Dashed));
+            if hv > 1.0 {
+                let fitted: Vec<(f64, f64)> = lambdas
+                    .iter()
+                    .filter_map(|&l| {
+                        Some((l, crate::results::stats::iid_false_alarm_prob(p_measured(l)?, hv as u32, armed, 6)))
+                    })
+                    .filter(|p| p.1 > 1e-9)
+                    .collect();
+                panel.lines.push(Line::unlabelled(fitted, c, Style::Solid));
+            }
+        }
+        panel.lines.push(Line::new("dashed: exact i.i.d. N(0,1) chain", Vec::new(), 7, Style::Dashed));
+        panel.lines.push(Line::new("solid: the chain with p from the h = 1 runs", Vec::new(), 7, Style::Solid));
+        panel.lines.push(Line::new("▽: none seen (95 % bound)", Vec::new(), 7, Style::Hollow));
+        figs.push(Figure {
+            name: format!("false_alarms_vs_lambda{suffix}"),
+            title: format!("{title}: false alarms against the i.i.d. model"),
+            panels: vec![panel],
+            columns: 1,
+        });
     }
     Ok(figs)
 }
