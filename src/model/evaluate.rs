@@ -188,8 +188,21 @@ impl<F: Sample> Evaluator<F> {
     fn feed_threshold(&mut self, k: u32, z: &[F; 6]) {
         let w = self.ring.len();
         self.head = (self.head + 1) % w;
-        self.ring[self.head] = z.map(|x| if x.is_nan() { F::NEG_INFINITY } else { x.abs() });
+        let now = z.map(|x| if x.is_nan() { F::NEG_INFINITY } else { x.abs() });
+        self.ring[self.head] = now;
         let nl = self.thresholds.len();
+        // A window's minimum is at most this step's |z|: when no channel
+        // exceeds the lowest threshold still waiting (that of the longest h
+        // that has one), nothing can fire now.
+        let mut lowest = F::INFINITY;
+        for (hi, &a) in self.alarmed.iter().enumerate() {
+            if a < nl && self.thresholds[a] < lowest && self.hs[hi] <= self.n_armed {
+                lowest = self.thresholds[a];
+            }
+        }
+        if !now.iter().any(|&x| x > lowest) {
+            return;
+        }
         let mut m = [F::INFINITY; 6];
         let mut depth = 0usize;
         for (hi, &h) in self.hs.iter().enumerate() {

@@ -22,6 +22,12 @@ pub const DETECTION_CSV: &str = "detection.csv";
 /// The columns that tell the settings of one cell apart.
 pub const SETTING_KEYS: [&str; 3] = ["h", "lambda", "cusum_threshold"];
 
+/// The columns of alarms.parquet; the parts also hold what each alarm means
+/// for the run (the detection table's inputs), which follows from these and
+/// runs.parquet.
+pub const ALARM_COLUMNS: [&str; 9] =
+    ["index", "cell", "replicate", "h", "lambda", "cusum_threshold", "alarm_step", "alarm_channel", "isolated_joint"];
+
 pub fn alarms_part_path(dir: &Path, chunk: u64) -> PathBuf {
     dir.join("parts").join(format!("alarms-{chunk:06}.parquet"))
 }

@@ -237,8 +237,13 @@ pub fn finalize(
         bar.inc(1);
         Ok(())
     };
-    let mut summary =
-        merge_parts(parts, &out.join("runs.parquet"), &|rows| aggregate::summary_frame(study, rows), &mut count)?;
+    let mut summary = merge_parts(
+        parts,
+        &out.join("runs.parquet"),
+        None,
+        &|rows| aggregate::summary_frame(study, rows),
+        &mut count,
+    )?;
     aggregate::add_excess_detection(&mut summary, study, &[])?;
     aggregate::write_parquet(&mut summary, &out.join("summary.parquet"))?;
     aggregate::write_csv(&mut summary, &out.join("summary.csv"))?;
@@ -252,6 +257,7 @@ pub fn finalize(
         let mut detection = merge_parts(
             &alarm_parts,
             &out.join(detection::ALARMS),
+            Some(&detection::ALARM_COLUMNS),
             &|rows| detection::detection_frame(study, rows),
             &mut |_| Ok(()),
         )?;
@@ -262,7 +268,8 @@ pub fn finalize(
     Ok((summary, diverged))
 }
 
-/// Concatenates `parts` (in order) into the Parquet file `dest`, and
+/// Concatenates `parts` (in order) into the Parquet file `dest` (only the
+/// columns `keep` when given), and
 /// summarises each cell with `per_cell` as soon as its last row has been
 /// read (cells are contiguous in instance order), so at most one cell and two
 /// parts are in memory. `on_part` sees every part. Returns the summaries,
@@ -270,6 +277,7 @@ pub fn finalize(
 fn merge_parts(
     parts: &[PathBuf],
     dest: &Path,
+    keep: Option<&[&str]>,
     per_cell: &(dyn Fn(&DataFrame) -> PolarsResult<DataFrame> + Sync),
     on_part: &mut dyn FnMut(&DataFrame) -> anyhow::Result<()>,
 ) -> anyhow::Result<DataFrame> {
@@ -319,7 +327,11 @@ fn merge_parts(
             let step = (|| -> anyhow::Result<()> {
                 let part =
                     aggregate::read_parquet(path).with_context(|| format!("reading the part {}", path.display()))?;
-                if tx.send(part.clone()).is_err() {
+                let written = match keep {
+                    Some(cols) => part.select(cols.iter().copied())?,
+                    None => part.clone(),
+                };
+                if tx.send(written).is_err() {
                     return Ok(()); // the writer failed: its error is reported below
                 }
                 on_part(&part)?;
