@@ -87,6 +87,9 @@ fn fired_channel(inst: &Instance, state: &[f64; 6], joint: u32) -> u8 {
     }
 }
 
+/// A separate run's alarm for (instance, setting): (step, joint, channel if known).
+type SeparateAlarm = (usize, usize, Option<(u32, u32, Option<u8>)>);
+
 struct Tally {
     compared: usize,
     alarmed: usize,
@@ -94,12 +97,7 @@ struct Tally {
 
 /// Compares every (instance, setting) of `one_pass` with `separate`'s alarm
 /// (step, joint and, when known, channel).
-fn compare(
-    study: &Study,
-    instances: &[Instance],
-    one_pass: &[Outcome],
-    separate: &[(usize, usize, Option<(u32, u32, Option<u8>)>)],
-) -> Tally {
+fn compare(study: &Study, instances: &[Instance], one_pass: &[Outcome], separate: &[SeparateAlarm]) -> Tally {
     let grid = study.context.evaluate.as_ref().unwrap();
     let mut tally = Tally { compared: 0, alarmed: 0 };
     for &(n, i, alarm) in separate {
@@ -235,4 +233,32 @@ fn one_pass_equals_separate_runs_on_the_gpu() {
     gpu.dispatch_seconds = 1e-3;
     let cut = gpu.run(&instances, ctx, &|_| {}).unwrap().outcomes;
     assert_eq!(cut, one_pass);
+}
+
+/// A one-pass run interrupted and resumed writes the same alarm and
+/// detection files as an uninterrupted one; a done chunk whose alarm part
+/// is missing is computed again.
+#[test]
+fn a_resumed_one_pass_run_writes_the_same_bytes() {
+    use scara_mc::engine::{Backend, Engine};
+    use scara_mc::results::detection::alarms_part_path;
+    use scara_mc::runner::{RunOptions, run_study};
+    let dir = crate::scratch("evaluate_resume");
+    let path = dir.join("study.toml");
+    std::fs::write(&path, MIXED.replace("replicates = 30", "replicates = 4")).unwrap();
+    let study = Study::load(&path).unwrap();
+    let opts = |out: &std::path::Path| RunOptions {
+        chunk: Some(20),
+        threads: 2,
+        ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out)
+    };
+    let (whole, cut) = (dir.join("whole"), dir.join("cut"));
+    run_study(&study, &opts(&whole)).unwrap();
+    run_study(&study, &RunOptions { stop_after: Some(3), ..opts(&cut) }).unwrap_err();
+    std::fs::remove_file(alarms_part_path(&cut, 1)).unwrap();
+    let report = run_study(&study, &RunOptions { resume: true, ..opts(&cut) }).unwrap();
+    assert_eq!(report.instances, study.instance_count() - 40, "chunks 0 and 2 are kept, chunk 1 is redone");
+    for f in ["runs.parquet", "summary.csv", "alarms.parquet", "detection.parquet", "detection.csv"] {
+        assert!(std::fs::read(whole.join(f)).unwrap() == std::fs::read(cut.join(f)).unwrap(), "{f} differs");
+    }
 }

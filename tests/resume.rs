@@ -248,7 +248,9 @@ fn the_streamed_summary_equals_the_whole_one() {
     run_study(&study, &opts(&out, 5)).unwrap();
     let runs = scara_mc::results::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
     assert_eq!(runs.height(), study.instance_count());
-    let whole = scara_mc::results::aggregate::summary_frame(&study, &runs).unwrap();
+    let mut whole = scara_mc::results::aggregate::summary_frame(&study, &runs).unwrap();
+    // The excess detection probability pairs cells, so it is added once all are summarised.
+    scara_mc::results::aggregate::add_excess_detection(&mut whole, &study, &[]).unwrap();
     let streamed = scara_mc::results::aggregate::read_parquet(&out.join("summary.parquet")).unwrap();
     assert_eq!(whole.shape(), streamed.shape());
     for c in whole.columns() {

@@ -139,14 +139,14 @@ impl<'a> Run<'a> {
         };
         let alarm = z.and_then(|z| self.detector.update_z(k, &z, self.classifier));
         let armed = k >= self.inst.detector.arm_step && k >= 1;
-        if let (Some(ev), Some(z), true) = (self.evaluator.as_mut(), z, armed) {
-            if !ev.done() {
-                let class = match (self.inst.detector.rule, self.classifier) {
-                    (Rule::Classifier, Some(c)) => c.classify(&z),
-                    _ => 0,
-                };
-                ev.feed(k, &z, class);
-            }
+        if let (Some(ev), Some(z), true) = (self.evaluator.as_mut(), z, armed)
+            && !ev.done()
+        {
+            let class = match (self.inst.detector.rule, self.classifier) {
+                (Rule::Classifier, Some(c)) => c.classify(&z),
+                _ => 0,
+            };
+            ev.feed(k, &z, class);
         }
         if armed && k < self.fault_free_end && self.detector.alarm.is_none_or(|a| a.step == k) {
             self.acc.exposure_steps += 1;

@@ -226,21 +226,21 @@ pub fn calibrate_table(
             };
             let star = cands.iter().copied().find(|&i| upper(i) <= target.value());
             let mut note = String::new();
-            if star.is_none() {
-                if let Some(&last) = cands.last() {
-                    let x = t.num("n_false_alarm", last).unwrap_or(0.0);
-                    let n = t.num("n_runs", last).unwrap_or(0.0);
-                    let hours = t.num("fault_free_exposure_hours", last).unwrap_or(0.0);
-                    let lam = t.num(thr, last).unwrap_or(f64::NAN);
-                    note = match episodes_needed(target, x, n, hours, confidence) {
-                        Some(more) => format!(
-                            "no evaluated {thr} qualifies: at the largest ({lam}), {x} false alarms in {n} episodes; the target needs about {more} more fault-free episodes"
-                        ),
-                        None => format!(
-                            "no evaluated {thr} qualifies: even the largest ({lam}) alarms more often than the target ({x} in {n} episodes); evaluate larger values"
-                        ),
-                    };
-                }
+            if star.is_none()
+                && let Some(&last) = cands.last()
+            {
+                let x = t.num("n_false_alarm", last).unwrap_or(0.0);
+                let n = t.num("n_runs", last).unwrap_or(0.0);
+                let hours = t.num("fault_free_exposure_hours", last).unwrap_or(0.0);
+                let lam = t.num(thr, last).unwrap_or(f64::NAN);
+                note = match episodes_needed(target, x, n, hours, confidence) {
+                    Some(more) => format!(
+                        "no evaluated {thr} qualifies: at the largest ({lam}), {x} false alarms in {n} episodes; the target needs about {more} more fault-free episodes"
+                    ),
+                    None => format!(
+                        "no evaluated {thr} qualifies: even the largest ({lam}) alarms more often than the target ({x} in {n} episodes); evaluate larger values"
+                    ),
+                };
             }
             let fa = |name: &str| star.and_then(|i| t.num(name, i));
             let two_sided = 2.0 * confidence - 1.0;

@@ -237,13 +237,8 @@ pub fn finalize(
         bar.inc(1);
         Ok(())
     };
-    let mut summary = merge_parts(
-        parts,
-        &out.join("runs.parquet"),
-        None,
-        &|rows| aggregate::summary_frame(study, rows),
-        &mut count,
-    )?;
+    let mut summary =
+        merge_parts(parts, &out.join("runs.parquet"), None, &|rows| aggregate::summary_frame(study, rows), &mut count)?;
     aggregate::add_excess_detection(&mut summary, study, &[])?;
     aggregate::write_parquet(&mut summary, &out.join("summary.parquet"))?;
     aggregate::write_csv(&mut summary, &out.join("summary.csv"))?;
