@@ -428,8 +428,9 @@ pub fn read_parquet(path: &Path) -> anyhow::Result<DataFrame> {
 /// swept fields and the detector and outcome columns they use. Reading only
 /// these keeps `plot` and `report` light on a 10^7-row study.
 pub fn read_runs_for_figures(path: &Path) -> anyhow::Result<DataFrame> {
-    const USED: [&str; 13] = [
+    const USED: [&str; 14] = [
         "cell",
+        "rng_key",
         "case",
         "rule",
         "h",

@@ -814,6 +814,9 @@ fn evaluation_figures(study: &str, det: &DataFrame) -> anyhow::Result<Vec<Figure
 /// magnitude.
 fn gain_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
     let names: Vec<&str> = runs.get_column_names().into_iter().map(|n| n.as_str()).collect();
+    if names.contains(&"controller.switching") {
+        return switching_figures(study, runs); // paired against never switching instead
+    }
     let Some(param) = ["controller.k2", "controller.phi"].into_iter().find(|n| names.contains(n)) else {
         return Ok(Vec::new());
     };
@@ -883,4 +886,152 @@ fn gain_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
         panels,
         columns,
     }])
+}
+
+/// A study that sweeps `controller.switching` with `never` among its
+/// values: the regret of every other rule against never switching, paired
+/// replicate by replicate (equal `rng_key`, the same fault, law, φ, K2 and
+/// oracle delay), as the mean difference of the RMS true task-space error
+/// after the fault with its 95 % t interval: against K2 per fault case and
+/// law (oracle at delay 0 and the detector), and against the oracle delay
+/// per fault case and law at each K2.
+fn switching_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
+    let switching = strs(runs, "controller.switching")?;
+    if !switching.iter().any(|s| s == "never") {
+        return Ok(Vec::new());
+    }
+    let names: Vec<String> = runs.get_column_names().into_iter().map(|n| n.to_string()).collect();
+    let has = |n: &str| names.iter().any(|x| x == n);
+    let num = |n: &str| -> anyhow::Result<Vec<f64>> {
+        Ok(if has(n) {
+            f64s(runs, n)?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect()
+        } else {
+            vec![f64::NAN; runs.height()]
+        })
+    };
+    let (k2, delay, phi) = (num("controller.k2")?, num("controller.oracle_delay")?, num("controller.phi")?);
+    let law =
+        if has("controller.law") { strs(runs, "controller.law")? } else { vec!["sign".to_string(); runs.height()] };
+    let case = strs(runs, "case")?;
+    let key = f64s(runs, "rng_key")?;
+    let err = f64s(runs, "rms_err_post_xyz")?;
+    // The law as drawn: the sign law ignores φ.
+    let law_label = |r: usize| if law[r] == "sat" { format!("sat φ = {}", phi[r]) } else { law[r].clone() };
+    let bits = |x: f64| x.to_bits();
+    type Group = (String, String, u64, u64);
+    let group = |r: usize| -> Group { (case[r].clone(), law_label(r), bits(k2[r]), bits(delay[r])) };
+    let mut never: std::collections::HashMap<(Group, u64), f64> = Default::default();
+    for r in 0..runs.height() {
+        if let (true, Some(k), Some(e)) = (switching[r] == "never", key[r], err[r]) {
+            never.insert((group(r), k as u64), e);
+        }
+    }
+    // Paired differences per (group, rule).
+    let mut diffs: BTreeMap<(Group, String), Vec<f64>> = BTreeMap::new();
+    for r in 0..runs.height() {
+        if switching[r] == "never" {
+            continue;
+        }
+        let (Some(k), Some(e)) = (key[r], err[r]) else { continue };
+        if let Some(base) = never.get(&(group(r), k as u64)) {
+            diffs.entry((group(r), switching[r].clone())).or_default().push(1e3 * (e - base));
+        }
+    }
+    let stat = |d: &Vec<f64>| crate::results::stats::paired_t(d, 0.95);
+    let mut cases: Vec<String> = case.clone();
+    cases.sort();
+    cases.dedup();
+    let mut laws: Vec<String> = (0..runs.height()).map(law_label).collect();
+    laws.sort();
+    laws.dedup();
+    let k2s = sorted_distinct(k2.iter().copied());
+    let delays = sorted_distinct(delay.iter().copied());
+    let first_delay = delays.first().copied().unwrap_or(f64::NAN);
+    let mut figs = Vec::new();
+    // Regret against K2.
+    let mut panels = Vec::new();
+    for c in &cases {
+        for (li, l) in laws.iter().enumerate() {
+            let mut p = Panel::new(format!("{c}, {l}"), log("K2"), lin("Δ RMS true error after t_f vs never (mm)"));
+            for (ri, rule) in ["oracle", "detector", "tracking", "either"].iter().enumerate() {
+                let mut mean = Vec::new();
+                let mut band = (Vec::new(), Vec::new());
+                for &g in &k2s {
+                    let d0 = if delays.is_empty() { f64::NAN } else { first_delay };
+                    let gk: Group = (c.clone(), l.clone(), bits(g), bits(d0));
+                    if let Some(t) = diffs.get(&(gk, rule.to_string())).and_then(stat) {
+                        mean.push((g, t.mean));
+                        band.0.push((g, t.lo));
+                        band.1.push((g, t.hi));
+                    }
+                }
+                if mean.is_empty() {
+                    continue;
+                }
+                p.lines.push(Line::new(*rule, mean, ri, Style::LineMarkers));
+                p.lines.push(Line::unlabelled(band.0, ri, Style::Dashed));
+                p.lines.push(Line::unlabelled(band.1, ri, Style::Dashed));
+            }
+            p.lines.push(Line::unlabelled(k2s.iter().map(|&g| (g, 0.0)).collect(), 7, Style::Solid));
+            let _ = li;
+            if p.lines.len() > 1 {
+                panels.push(p);
+            }
+        }
+    }
+    if k2s.len() > 1 && !panels.is_empty() {
+        figs.push(Figure {
+            name: "regret_vs_k2".into(),
+            title: format!(
+                "{study}: switching against never, paired (dashed: 95 % t); oracle at delay {first_delay} s"
+            ),
+            columns: laws.len().clamp(1, 3),
+            panels,
+        });
+    }
+    // Regret of the oracle against its delay.
+    if delays.len() > 1 {
+        let mut panels = Vec::new();
+        for c in &cases {
+            for l in &laws {
+                let mut p = Panel::new(
+                    format!("{c}, {l}"),
+                    lin("oracle delay d (s)"),
+                    lin("Δ RMS true error after t_f vs never (mm)"),
+                );
+                for (gi, &g) in k2s.iter().enumerate() {
+                    let mut mean = Vec::new();
+                    let mut band = (Vec::new(), Vec::new());
+                    for &d in &delays {
+                        let gk: Group = (c.clone(), l.clone(), bits(g), bits(d));
+                        if let Some(t) = diffs.get(&(gk, "oracle".to_string())).and_then(stat) {
+                            mean.push((d, t.mean));
+                            band.0.push((d, t.lo));
+                            band.1.push((d, t.hi));
+                        }
+                    }
+                    if mean.is_empty() {
+                        continue;
+                    }
+                    p.lines.push(Line::new(format!("K2 = {g}"), mean, gi, Style::LineMarkers));
+                    p.lines.push(Line::unlabelled(band.0, gi, Style::Dashed));
+                    p.lines.push(Line::unlabelled(band.1, gi, Style::Dashed));
+                }
+                if !p.lines.is_empty() {
+                    panels.push(p);
+                }
+            }
+        }
+        if !panels.is_empty() {
+            figs.push(Figure {
+                name: "regret_vs_oracle_delay".into(),
+                title: format!(
+                    "{study}: the oracle switched d s after the onset, against never (paired, dashed: 95 % t)"
+                ),
+                columns: laws.len().clamp(1, 3),
+                panels,
+            });
+        }
+    }
+    Ok(figs)
 }
