@@ -189,3 +189,59 @@ fn the_oracle_switches_on_the_same_step_in_every_engine() {
         assert_eq!(y.switch_step, inst.gains.oracle_step);
     }
 }
+
+/// The regret figure's points are paired means: for each K2, the mean over
+/// replicates of (oracle − never) in the RMS true error after the fault,
+/// computed here directly from runs.parquet.
+#[test]
+fn the_regret_figure_is_the_paired_mean() {
+    use scara_mc::engine::{Backend, Engine};
+    use scara_mc::results::aggregate::{f64_column, read_parquet};
+    use scara_mc::runner::{RunOptions, run_study};
+    let dir = crate::scratch("regret_figure");
+    let text = r#"
+[study]
+seed = 3
+replicates = 12
+episode = 6.0
+[noise]
+sigma = 1e-6
+[residual]
+weights = "builtin:increment"
+[fault]
+type = "bias"
+joints = { one_of = [1, 2] }
+magnitude = { log_uniform = [1e-3, 1e-2] }
+onset = { uniform = [2.0, 4.0] }
+[sweep]
+controller.switching = ["never", "oracle"]
+controller.k2 = [3.0, 12.0]
+"#;
+    std::fs::write(dir.join("s.toml"), text).unwrap();
+    let study = Study::load(&dir.join("s.toml")).unwrap();
+    let out = dir.join("out");
+    run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), &out) }).unwrap();
+    let runs = read_parquet(&out.join("runs.parquet")).unwrap();
+    let col = |n: &str| f64_column(&runs, n).unwrap();
+    let (k2, key, err) = (col("controller.k2"), col("rng_key"), col("rms_err_post_xyz"));
+    let sw: Vec<String> =
+        runs.column("controller.switching").unwrap().str().unwrap().iter().map(|s| s.unwrap().to_string()).collect();
+    let figs = scara_mc::results::plots::figures(&out).unwrap();
+    let fig = figs.iter().find(|f| f.name == "regret_vs_k2").expect("a regret figure");
+    let line = fig.panels[0].lines.iter().find(|l| l.label.as_deref() == Some("oracle")).unwrap();
+    assert_eq!(line.points.len(), 2);
+    for &(g, mean) in &line.points {
+        let mut d = Vec::new();
+        for r in 0..runs.height() {
+            if sw[r] == "oracle" && k2[r] == Some(g) {
+                let base = (0..runs.height())
+                    .find(|&b| sw[b] == "never" && k2[b] == Some(g) && key[b] == key[r])
+                    .expect("a never run of the same replicate");
+                d.push(1e3 * (err[r].unwrap() - err[base].unwrap()));
+            }
+        }
+        assert_eq!(d.len(), 12);
+        let direct = d.iter().sum::<f64>() / d.len() as f64;
+        assert!((mean - direct).abs() < 1e-9 * direct.abs().max(1.0), "K2 = {g}: {mean} vs {direct}");
+    }
+}

@@ -973,7 +973,6 @@ fn switching_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure
                 p.lines.push(Line::unlabelled(band.1, ri, Style::Dashed));
             }
             p.lines.push(Line::unlabelled(k2s.iter().map(|&g| (g, 0.0)).collect(), 7, Style::Solid));
-            let _ = li;
             if p.lines.len() > 1 {
                 panels.push(p);
             }
