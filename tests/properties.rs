@@ -162,7 +162,7 @@ fn study_output_obeys_the_detector_sanity_properties() {
     assert!(fa_seen >= 4 && delay_pairs >= 4 && responsive >= 2);
     // The power table: at σ = 1e-6, h = 1, λ = 6 a 1e-2 rad bias is seen on
     // its onset step (its velocity spike, 1 rad/s, is far above λσ̂_r).
-    let table = scara_mc::results::aggregate::power_table(&runs).unwrap().unwrap();
+    let table = scara_mc::results::aggregate::power_table(&out).unwrap().unwrap();
     let (ts, th, tl, tm, tp) = (
         column(&table, "noise.sigma"),
         column(&table, "h"),

@@ -2,6 +2,7 @@
 //! (docs/MODEL.md §10 and §11), and the Parquet/CSV readers and writers the
 //! other result modules use.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use polars::prelude::*;
@@ -195,7 +196,7 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
     }
     let mut leading = vec![col("case").first().alias("case")];
     leading.extend(study.sweep_keys.iter().map(|k| col(k.as_str()).first().alias(k.as_str())));
-    leading.extend([col("rule").first(), col("fault_type").first()]);
+    leading.extend([col("rule").first(), col("fault_type").first(), col("h").first(), col("lambda").first()]);
     let faulty = col("fault_type").neq(lit("none"));
     detection_stats(runs.clone().lazy(), &["cell"], leading, faulty, trailing)
 }
@@ -424,33 +425,6 @@ pub fn read_parquet(path: &Path) -> anyhow::Result<DataFrame> {
     Ok(ParquetReader::new(f).finish()?)
 }
 
-/// The columns of runs.parquet the figures and the power table read: the
-/// swept fields and the detector and outcome columns they use. Reading only
-/// these keeps `plot` and `report` light on a 10^7-row study.
-pub fn read_runs_for_figures(path: &Path) -> anyhow::Result<DataFrame> {
-    const USED: [&str; 14] = [
-        "cell",
-        "rng_key",
-        "case",
-        "rule",
-        "h",
-        "lambda",
-        "fault_type",
-        "fault_magnitude",
-        "false_alarm",
-        "detected",
-        "detection_delay",
-        "fault_free_exposure",
-        "rms_err_post_xyz",
-        "tau_tv_q1",
-    ];
-    let mut reader = ParquetReader::new(std::fs::File::open(path)?);
-    let schema = reader.schema()?;
-    let columns: Vec<String> =
-        schema.iter_names().map(|n| n.to_string()).filter(|n| n.contains('.') || USED.contains(&n.as_str())).collect();
-    Ok(ParquetReader::new(std::fs::File::open(path)?).with_columns(Some(columns)).finish()?)
-}
-
 fn fmt_opt(v: Option<f64>, prec: usize) -> String {
     match v {
         Some(x) if x.is_finite() => format!("{x:.prec$}"),
@@ -496,55 +470,125 @@ pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<Stri
     Ok(out)
 }
 
-/// Detection by fault magnitude: one row per (swept fields, fault type,
-/// rule, h, λ, magnitude bin) of the faulty runs, with the detection
-/// probability and its 95 % Clopper–Pearson interval and the mean and p95 delay.
-/// None when the study has no faulty runs.
-pub fn power_table(runs: &DataFrame) -> anyhow::Result<Option<DataFrame>> {
-    let kind: Vec<String> = runs.column("fault_type")?.str()?.iter().map(|s| s.unwrap_or("").to_string()).collect();
-    let mag: Vec<f64> = f64_column(runs, "fault_magnitude")?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect();
-    let mut centre: Vec<Option<f64>> = vec![None; runs.height()];
+/// The power table of an output folder (power.csv): faulty runs grouped by
+/// the swept fields outside `fault.`, `detector.h` and `detector.lambda`,
+/// then fault type, rule, h, λ and magnitude group (the distinct values of a
+/// fault type when at most 12, else 8 log bins), with the runs, detections,
+/// detection probability and its 95 % Clopper–Pearson interval, and the mean
+/// and p95 delay. The identity comes from summary.parquet (per cell), the
+/// magnitudes, detections and delays from runs.parquet column by column.
+pub fn power_table(dir: &Path) -> anyhow::Result<Option<DataFrame>> {
+    use crate::results::plots::{CellTable, RunColumns};
+    let cells = CellTable::read(dir)?;
+    let kind = cells.strs("fault_type")?;
+    if kind.iter().all(|k| k == "none") {
+        return Ok(None);
+    }
+    let runs = RunColumns::read(&dir.join("runs.parquet"), &["fault_magnitude", "detected", "detection_delay"])?;
+    let (cell, mag, detected, delay) =
+        (&runs.cell, runs.get("fault_magnitude"), runs.get("detected"), runs.get("detection_delay"));
+    // The key of a cell: its swept fields outside fault., detector.h, detector.lambda; fault type; rule; h; λ.
+    let swept: Vec<String> = cells
+        .names()
+        .into_iter()
+        .filter(|n| n.contains('.') && !n.starts_with("fault.") && n != "detector.h" && n != "detector.lambda")
+        .collect();
+    let mut key_cols: Vec<String> = swept.clone();
+    key_cols.extend(["fault_type", "rule", "h", "lambda"].map(String::from));
+    let labels: Vec<Vec<String>> = key_cols.iter().map(|n| cells.strs(n)).collect::<anyhow::Result<_>>()?;
+    let key_of = |c: usize| -> Vec<String> { labels.iter().map(|l| l[c].clone()).collect() };
+    let mut key_ids: BTreeMap<Vec<String>, usize> = BTreeMap::new();
+    let mut cell_key = vec![usize::MAX; cells.len()];
+    let mut first_cell = Vec::new();
+    for c in 0..cells.len() {
+        if kind[c] == "none" {
+            continue;
+        }
+        let n = key_ids.len();
+        let id = *key_ids.entry(key_of(c)).or_insert_with(|| {
+            first_cell.push(c);
+            n
+        });
+        cell_key[c] = id;
+    }
+    // Magnitude groups per fault type, over all its runs.
+    let mut centre = vec![f64::NAN; cell.len()];
     let mut kinds: Vec<&String> = kind.iter().filter(|k| k.as_str() != "none").collect();
     kinds.sort();
     kinds.dedup();
-    if kinds.is_empty() {
-        return Ok(None);
-    }
     for k in kinds {
-        let rows: Vec<usize> = (0..kind.len()).filter(|&r| &kind[r] == k).collect();
+        let rows: Vec<usize> = (0..cell.len()).filter(|&r| kind[cell[r] as usize] == *k).collect();
         let (centres, bin) = magnitude_bins(&rows.iter().map(|&r| mag[r]).collect::<Vec<f64>>());
         for (r, b) in rows.into_iter().zip(bin) {
-            centre[r] = centres.get(b).copied();
+            centre[r] = centres.get(b).copied().unwrap_or(f64::NAN);
         }
     }
-    let mut df = runs.clone();
-    df.with_column(Column::new("magnitude".into(), centre))?;
-    let swept: Vec<String> = runs
-        .get_column_names()
-        .into_iter()
-        .map(|n| n.to_string())
-        .filter(|n| n.contains('.') && !n.starts_with("fault.") && n != "detector.h" && n != "detector.lambda")
-        .collect();
-    let mut keys: Vec<Expr> = swept.iter().map(|n| col(n.as_str())).collect();
-    keys.extend(["fault_type", "rule", "h", "lambda", "magnitude"].map(col));
-    let mut table = df
-        .lazy()
-        .filter(col("fault_type").neq(lit("none")))
-        .group_by(keys.clone())
-        .agg([
-            len().cast(DataType::UInt32).alias("n_runs"),
-            col("detected").cast(DataType::UInt32).sum().alias("n_detected"),
-            col("detection_delay").mean().alias("delay_mean"),
-            col("detection_delay").quantile(lit(0.95), QuantileMethod::Linear).alias("delay_p95"),
-        ])
-        .sort_by_exprs(keys, SortMultipleOptions::default())
-        .collect()?;
-    let n = count_column(&table, "n_runs")?;
-    let x = count_column(&table, "n_detected")?;
+    // (key, magnitude) → runs, detections, delays.
+    let mut groups: BTreeMap<(usize, u64), (f64, f64, Vec<f64>)> = BTreeMap::new();
+    for r in 0..cell.len() {
+        let id = cell_key[cell[r] as usize];
+        if id == usize::MAX {
+            continue;
+        }
+        let g = groups.entry((id, centre[r].to_bits())).or_default();
+        g.0 += 1.0;
+        g.1 += detected[r];
+        if !delay[r].is_nan() {
+            g.2.push(delay[r]);
+        }
+    }
+    let mut rows: Vec<(usize, f64, f64, f64, Vec<f64>)> =
+        groups.into_iter().map(|((id, m), (n, x, d))| (id, f64::from_bits(m), n, x, d)).collect();
+    // Sorted by the key's fields (numbers as numbers), then magnitude.
+    let sort_key = |id: usize| -> Vec<(f64, String)> {
+        let k = key_of(first_cell[id]);
+        k.into_iter().map(|v| (v.parse::<f64>().unwrap_or(f64::NAN), v)).collect()
+    };
+    rows.sort_by(|a, b| {
+        let (ka, kb) = (sort_key(a.0), sort_key(b.0));
+        for ((xa, sa), (xb, sb)) in ka.iter().zip(&kb) {
+            let o = if xa.is_nan() || xb.is_nan() { sa.cmp(sb) } else { xa.total_cmp(xb) };
+            if o != std::cmp::Ordering::Equal {
+                return o;
+            }
+        }
+        a.1.total_cmp(&b.1)
+    });
+    let mut cols: Vec<Column> = Vec::new();
+    let summary_cells: Vec<usize> = rows.iter().map(|r| first_cell[r.0]).collect();
+    for (i, name) in key_cols.iter().enumerate() {
+        let numeric = ["h", "lambda"].contains(&name.as_str())
+            || (i < swept.len() && summary_cells.iter().all(|&c| labels[i][c].parse::<f64>().is_ok()));
+        if numeric {
+            let v: Vec<f64> = summary_cells.iter().map(|&c| labels[i][c].parse::<f64>().unwrap_or(f64::NAN)).collect();
+            cols.push(Column::new(name.as_str().into(), v));
+        } else {
+            let v: Vec<String> = summary_cells.iter().map(|&c| labels[i][c].clone()).collect();
+            cols.push(Column::new(name.as_str().into(), v));
+        }
+    }
+    let quantile = |d: &[f64], q: f64| -> Option<f64> {
+        if d.is_empty() {
+            return None;
+        }
+        let mut s = d.to_vec();
+        s.sort_by(f64::total_cmp);
+        let pos = q * (s.len() - 1) as f64;
+        let (i, f) = (pos.floor() as usize, pos - pos.floor());
+        Some(if i + 1 < s.len() { s[i] + f * (s[i + 1] - s[i]) } else { s[i] })
+    };
+    cols.push(Column::new("magnitude".into(), rows.iter().map(|r| r.1).collect::<Vec<f64>>()));
+    cols.push(Column::new("n_runs".into(), rows.iter().map(|r| r.2 as u32).collect::<Vec<u32>>()));
+    cols.push(Column::new("n_detected".into(), rows.iter().map(|r| r.3 as u32).collect::<Vec<u32>>()));
+    cols.push(Column::new(
+        "delay_mean".into(),
+        rows.iter().map(|r| (!r.4.is_empty()).then(|| r.4.iter().sum::<f64>() / r.4.len() as f64)).collect::<Vec<_>>(),
+    ));
+    cols.push(Column::new("delay_p95".into(), rows.iter().map(|r| quantile(&r.4, 0.95)).collect::<Vec<_>>()));
     let (p, (lo, hi)): (Vec<f64>, (Vec<f64>, Vec<f64>)) =
-        n.iter().zip(&x).map(|(&n, &x)| (x / n, clopper_pearson(x, n, 0.95))).unzip();
-    table.with_column(Column::new("detection_prob".into(), p))?;
-    table.with_column(Column::new("detection_prob_lo".into(), lo))?;
-    table.with_column(Column::new("detection_prob_hi".into(), hi))?;
-    Ok(Some(table))
+        rows.iter().map(|r| (r.3 / r.2, clopper_pearson(r.3, r.2, 0.95))).unzip();
+    cols.push(Column::new("detection_prob".into(), p));
+    cols.push(Column::new("detection_prob_lo".into(), lo));
+    cols.push(Column::new("detection_prob_hi".into(), hi));
+    Ok(Some(DataFrame::new(rows.len(), cols)?))
 }

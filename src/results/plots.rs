@@ -291,16 +291,79 @@ fn bools(df: &DataFrame, name: &str) -> anyhow::Result<Vec<bool>> {
 
 /// Every figure the folder's data supports.
 pub fn figures(dir: &Path) -> anyhow::Result<Vec<Figure>> {
-    figures_of(dir, &read_runs(dir)?)
+    figures_of(dir, &CellTable::read(dir)?)
 }
 
-fn read_runs(dir: &Path) -> anyhow::Result<DataFrame> {
-    crate::results::aggregate::read_runs_for_figures(&dir.join("runs.parquet"))
-        .with_context(|| format!("{} holds no study output (runs.parquet)", dir.display()))
+/// Per cell, from summary.parquet: the cell's identity (case, swept fields,
+/// rule, fault type, h, λ) and its counts. The figures take everything that
+/// is constant within a cell from here, and only numbers from runs.parquet.
+pub struct CellTable {
+    df: DataFrame,
 }
 
-/// The figures of `dir`, with its runs.parquet already read.
-fn figures_of(dir: &Path, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
+impl CellTable {
+    pub fn read(dir: &Path) -> anyhow::Result<CellTable> {
+        let path = dir.join("summary.parquet");
+        let df = crate::results::aggregate::read_parquet(&path)
+            .with_context(|| format!("{} holds no study output (summary.parquet)", dir.display()))?;
+        Ok(CellTable { df })
+    }
+
+    pub fn len(&self) -> usize {
+        self.df.height()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.df.height() == 0
+    }
+
+    pub fn names(&self) -> Vec<String> {
+        self.df.get_column_names().into_iter().map(|n| n.to_string()).collect()
+    }
+
+    /// A column as labels (numbers printed), one per cell.
+    pub fn strs(&self, name: &str) -> anyhow::Result<Vec<String>> {
+        strs(&self.df, name)
+    }
+
+    /// A column as numbers, NaN for null, one per cell.
+    pub fn nums(&self, name: &str) -> anyhow::Result<Vec<f64>> {
+        Ok(f64s(&self.df, name)?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect())
+    }
+}
+
+/// The per-run columns a figure needs, read from runs.parquet one column at
+/// a time: `cell`, and each named column as f64 (null → NaN, booleans as 0
+/// or 1). Twelve bytes a run for the first column, eight for each further
+/// one: a 10^7-run folder stays in a few hundred MB.
+pub struct RunColumns {
+    pub cell: Vec<u32>,
+    cols: BTreeMap<String, Vec<f64>>,
+}
+
+impl RunColumns {
+    pub fn read(path: &Path, names: &[&str]) -> anyhow::Result<RunColumns> {
+        let column = |name: &str| -> anyhow::Result<DataFrame> {
+            let f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+            Ok(ParquetReader::new(f).with_columns(Some(vec![name.to_string()])).finish()?)
+        };
+        let cell: Vec<u32> = column("cell")?.column("cell")?.u32()?.into_no_null_iter().collect();
+        let mut cols = BTreeMap::new();
+        for &n in names {
+            let df = column(n)?;
+            let c = df.column(n)?.cast(&DataType::Float64)?;
+            cols.insert(n.to_string(), c.f64()?.iter().map(|v| v.unwrap_or(f64::NAN)).collect());
+        }
+        Ok(RunColumns { cell, cols })
+    }
+
+    pub fn get(&self, name: &str) -> &[f64] {
+        &self.cols[name]
+    }
+}
+
+/// The figures of `dir`, with its per-cell table already read.
+fn figures_of(dir: &Path, cells: &CellTable) -> anyhow::Result<Vec<Figure>> {
     let study = std::fs::read_to_string(dir.join("run.json")).ok().and_then(|t| {
         serde_json::from_str::<serde_json::Value>(&t).ok().and_then(|v| v["study"].as_str().map(String::from))
     });
@@ -314,18 +377,18 @@ fn figures_of(dir: &Path, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
     if detection.exists() {
         out.extend(evaluation_figures(&study, &crate::results::aggregate::read_parquet(&detection)?)?);
     }
-    out.extend(detector_figures(&study, runs)?);
-    out.extend(gain_figures(&study, runs)?);
+    out.extend(detector_figures(&study, cells, dir)?);
+    out.extend(gain_figures(&study, cells, dir)?);
     Ok(out)
 }
 
 /// Writes every figure to `dir/figures/` and, for a study with faults,
 /// the power table `dir/power.csv`; returns the files written.
 pub fn plot_dir(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
-    let runs = read_runs(dir)?;
-    let figs = figures_of(dir, &runs)?;
+    let cells = CellTable::read(dir)?;
+    let figs = figures_of(dir, &cells)?;
     let mut files = Vec::new();
-    if let Some(mut table) = crate::results::aggregate::power_table(&runs)? {
+    if let Some(mut table) = crate::results::aggregate::power_table(dir)? {
         let path = dir.join("power.csv");
         crate::results::aggregate::write_csv(&mut table, &path)?;
         files.push(path);
@@ -462,55 +525,60 @@ type OcPoint = (f64, bool, f64, Option<f64>, f64);
 
 /// The detector figures, one set per combination of the swept fields other
 /// than h, λ and the fault's (e.g. one per residual generator).
-fn detector_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
-    let names: Vec<String> = runs.get_column_names().into_iter().map(|n| n.to_string()).collect();
-    let others: Vec<&String> = names
-        .iter()
+fn detector_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Result<Vec<Figure>> {
+    let others: Vec<String> = cells
+        .names()
+        .into_iter()
         .filter(|n| {
             n.contains('.') && !["detector.h", "detector.lambda"].contains(&n.as_str()) && !n.starts_with("fault.")
         })
         .collect();
-    if others.is_empty() {
-        return detector_group(study, "", runs);
+    let cols: Vec<Vec<String>> = others.iter().map(|n| cells.strs(n)).collect::<anyhow::Result<_>>()?;
+    let key = |c: usize| others.iter().zip(&cols).map(|(n, v)| format!("{n}={}", v[c])).collect::<Vec<_>>().join(", ");
+    let mut groups: BTreeMap<String, Vec<usize>> = BTreeMap::new();
+    for c in 0..cells.len() {
+        groups.entry(key(c)).or_default().push(c);
     }
-    let cols: Vec<Vec<String>> = others.iter().map(|n| strs(runs, n)).collect::<anyhow::Result<_>>()?;
-    let key = |r: usize| others.iter().zip(&cols).map(|(n, c)| format!("{n}={}", c[r])).collect::<Vec<_>>().join(", ");
-    let mut groups: BTreeMap<String, Vec<u32>> = BTreeMap::new();
-    for r in 0..runs.height() {
-        groups.entry(key(r)).or_default().push(r as u32);
-    }
+    let mut runs: Option<RunColumns> = None;
     let mut figs = Vec::new();
-    for (n, (label, rows)) in groups.into_iter().enumerate() {
-        let idx = IdxCa::from_vec("rows".into(), rows);
-        let part = runs.take(&idx)?;
-        let mut f = detector_group(&format!("{study} · {label}"), &format!("_{n}"), &part)?;
-        figs.append(&mut f);
+    let single = groups.len() == 1;
+    for (n, (label, members)) in groups.into_iter().enumerate() {
+        let (title, suffix) =
+            if single { (study.to_string(), String::new()) } else { (format!("{study} · {label}"), format!("_{n}")) };
+        figs.append(&mut detector_group(&title, &suffix, cells, &members, dir, &mut runs)?);
     }
     Ok(figs)
 }
 
-/// The operating characteristic and power curves, when the rows vary h or
-/// λ and hold fault-free and faulty runs.
-fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
-    let h: Vec<f64> = f64s(runs, "h")?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect();
-    let lambda: Vec<f64> = f64s(runs, "lambda")?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect();
-    let rule = strs(runs, "rule")?;
-    let kind = strs(runs, "fault_type")?;
-    let hs = sorted_distinct(h.iter().copied());
-    let lambdas = sorted_distinct(lambda.iter().copied());
-    let threshold_rows: Vec<usize> = (0..h.len()).filter(|&r| rule[r] == "threshold").collect();
-    let has_free = threshold_rows.iter().any(|&r| kind[r] == "none");
-    let has_faulty = threshold_rows.iter().any(|&r| kind[r] != "none");
+/// The operating characteristic (from the summary's per-cell counts) and
+/// power curves (per run), when the cells `members` vary h or λ and hold
+/// fault-free and faulty runs. `runs` is read on first need.
+fn detector_group(
+    study: &str,
+    suffix: &str,
+    cells: &CellTable,
+    members: &[usize],
+    dir: &Path,
+    runs: &mut Option<RunColumns>,
+) -> anyhow::Result<Vec<Figure>> {
+    let (h, lambda, rule, kind) =
+        (cells.nums("h")?, cells.nums("lambda")?, cells.strs("rule")?, cells.strs("fault_type")?);
+    let threshold: Vec<usize> = members.iter().copied().filter(|&c| rule[c] == "threshold").collect();
+    let hs = sorted_distinct(threshold.iter().map(|&c| h[c]));
+    let lambdas = sorted_distinct(threshold.iter().map(|&c| lambda[c]));
+    let has_free = threshold.iter().any(|&c| kind[c] == "none");
+    let has_faulty = threshold.iter().any(|&c| kind[c] != "none");
     if (hs.len() < 2 && lambdas.len() < 2) || !has_free || !has_faulty {
         return Ok(Vec::new());
     }
-    let fa = bools(runs, "false_alarm")?;
-    let detected = bools(runs, "detected")?;
-    let delay = f64s(runs, "detection_delay")?;
-    let exposure = f64s(runs, "fault_free_exposure")?;
-    let magnitude: Vec<f64> = f64s(runs, "fault_magnitude")?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect();
+    let count = |name: &str| -> anyhow::Result<Vec<f64>> {
+        Ok(cells.nums(name)?.into_iter().map(|v| if v.is_nan() { 0.0 } else { v }).collect())
+    };
+    let (n_fa, hours, n_det, n_faulty) =
+        (count("n_false_alarm")?, count("fault_free_exposure_hours")?, count("n_detected")?, count("n_faulty")?);
+    let delay_mean = cells.nums("delay_mean")?;
 
-    // Per (h, λ): false alarms per hour (fault-free runs) and mean delay (faulty runs).
+    // Per (h, λ): false alarms per hour (fault-free cells) and mean delay (faulty cells).
     let mut oc = Panel::new(
         "mean delay (detected runs) against false alarms",
         log("false alarms per hour"),
@@ -525,21 +593,21 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
     let (h_first, h_last) = (hs[0], hs[hs.len() - 1]);
     for (c, &hv) in hs.iter().enumerate() {
         // (x = false alarms per hour, is an upper bound, λ, mean delay, detection probability)
-        let mut pts: Vec<(f64, bool, f64, Option<f64>, f64)> = Vec::new();
+        let mut pts: Vec<OcPoint> = Vec::new();
         for &lv in &lambdas {
-            let here = |r: &usize| h[*r] == hv && lambda[*r] == lv;
-            let free: Vec<usize> = threshold_rows.iter().filter(|r| here(r) && kind[**r] == "none").copied().collect();
-            let faulty: Vec<usize> =
-                threshold_rows.iter().filter(|r| here(r) && kind[**r] != "none").copied().collect();
+            let here: Vec<usize> = threshold.iter().copied().filter(|&x| h[x] == hv && lambda[x] == lv).collect();
+            let (free, faulty): (Vec<usize>, Vec<usize>) = here.iter().partition(|&&x| kind[x] == "none");
             if free.is_empty() || faulty.is_empty() {
                 continue;
             }
-            let hours: f64 = free.iter().filter_map(|&r| exposure[r]).sum::<f64>() / 3600.0;
-            let n_fa = free.iter().filter(|&&r| fa[r]).count() as f64;
-            let delays: Vec<f64> = faulty.iter().filter(|&&r| detected[r]).filter_map(|&r| delay[r]).collect();
-            let mean = (!delays.is_empty()).then(|| delays.iter().sum::<f64>() / delays.len() as f64);
-            let p_det = faulty.iter().filter(|&&r| detected[r]).count() as f64 / faulty.len() as f64;
-            let (x, bound) = if n_fa > 0.0 { (n_fa / hours, false) } else { (zero_event_bound(hours), true) };
+            let hrs: f64 = free.iter().map(|&x| hours[x]).sum();
+            let fa: f64 = free.iter().map(|&x| n_fa[x]).sum();
+            let det: f64 = faulty.iter().map(|&x| n_det[x]).sum();
+            let total: f64 = faulty.iter().map(|&x| n_faulty[x]).sum();
+            let delay_sum: f64 = faulty.iter().filter(|&&x| n_det[x] > 0.0).map(|&x| delay_mean[x] * n_det[x]).sum();
+            let mean = (det > 0.0).then(|| delay_sum / det);
+            let p_det = if total > 0.0 { det / total } else { f64::NAN };
+            let (x, bound) = if fa > 0.0 { (fa / hrs, false) } else { (zero_event_bound(hrs), true) };
             pts.push((x, bound, lv, mean, p_det));
         }
         let pick = |bound: bool, y: &dyn Fn(&OcPoint) -> Option<f64>| -> Vec<(f64, f64)> {
@@ -549,14 +617,9 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
             v.sort_by(|a, b| a.0.total_cmp(&b.0));
             v
         };
-        for (panel, y) in [
-            (
-                &mut oc,
-                &(|p: &(f64, bool, f64, Option<f64>, f64)| p.3)
-                    as &dyn Fn(&(f64, bool, f64, Option<f64>, f64)) -> Option<f64>,
-            ),
-            (&mut roc, &|p: &(f64, bool, f64, Option<f64>, f64)| Some(p.4)),
-        ] {
+        for (panel, y) in
+            [(&mut oc, &(|p: &OcPoint| p.3) as &dyn Fn(&OcPoint) -> Option<f64>), (&mut roc, &|p: &OcPoint| Some(p.4))]
+        {
             let all: Vec<(f64, f64)> = pts.iter().filter_map(|p| Some((p.0, y(p)?))).collect();
             panel.lines.push(Line::new(format!("h = {hv}"), by_x(all), c, Style::Solid));
             panel.lines.push(Line::unlabelled(pick(false, y), c, Style::Markers));
@@ -591,17 +654,23 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
     }];
 
     // Power curves: detection probability against magnitude, per fault type, at the middle λ.
+    if runs.is_none() {
+        *runs = Some(RunColumns::read(&dir.join("runs.parquet"), &["fault_magnitude", "detected"])?);
+    }
+    let runs = runs.as_ref().expect("read above");
+    let (cell, magnitude, detected) = (&runs.cell, runs.get("fault_magnitude"), runs.get("detected"));
     let lmid = lambdas[lambdas.len() / 2];
     let mut panels = Vec::new();
-    let kinds: Vec<String> = {
-        let mut k: Vec<String> = threshold_rows.iter().map(|&r| kind[r].clone()).filter(|k| k != "none").collect();
-        k.sort();
-        k.dedup();
-        k
-    };
+    let mut kinds: Vec<String> = threshold.iter().map(|&c| kind[c].clone()).filter(|k| k != "none").collect();
+    kinds.sort();
+    kinds.dedup();
+    let mut in_group = vec![false; cells.len()];
+    for &c in &threshold {
+        in_group[c] = lambda[c] == lmid;
+    }
     for k in &kinds {
         let rows: Vec<usize> =
-            threshold_rows.iter().filter(|&&r| &kind[r] == k && lambda[r] == lmid).copied().collect();
+            (0..cell.len()).filter(|&r| in_group[cell[r] as usize] && kind[cell[r] as usize] == *k).collect();
         let mags: Vec<f64> = rows.iter().map(|&r| magnitude[r]).collect();
         let (centres, bin) = crate::results::stats::magnitude_bins(&mags);
         let mut p = Panel::new(
@@ -612,13 +681,16 @@ fn detector_group(study: &str, suffix: &str, runs: &DataFrame) -> anyhow::Result
         for (c, &hv) in hs.iter().enumerate() {
             let mut pts = Vec::new();
             for (b, &m) in centres.iter().enumerate() {
-                let sel: Vec<usize> =
-                    rows.iter().zip(&bin).filter(|(r, bb)| **bb == b && h[**r] == hv).map(|(r, _)| *r).collect();
-                if sel.is_empty() {
+                let (mut n, mut x) = (0.0, 0.0);
+                for (r, bb) in rows.iter().zip(&bin) {
+                    if *bb == b && h[cell[*r] as usize] == hv {
+                        n += 1.0;
+                        x += detected[*r];
+                    }
+                }
+                if n == 0.0 {
                     continue;
                 }
-                let n = sel.len() as f64;
-                let x = sel.iter().filter(|&&r| detected[r]).count() as f64;
                 let (lo, hi) = crate::results::stats::clopper_pearson(x, n, 0.95);
                 pts.push((m, x / n));
                 p.lines.push(Line::unlabelled(vec![(m, lo), (m, hi)], c, Style::Solid));
@@ -812,32 +884,30 @@ fn evaluation_figures(study: &str, det: &DataFrame) -> anyhow::Result<Vec<Figure
 
 /// Post-fault error against chattering along a swept K2 (or φ), per fault
 /// magnitude.
-fn gain_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
-    let names: Vec<&str> = runs.get_column_names().into_iter().map(|n| n.as_str()).collect();
-    if names.contains(&"controller.switching") {
-        return switching_figures(study, runs); // paired against never switching instead
+fn gain_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Result<Vec<Figure>> {
+    let names = cells.names();
+    if names.iter().any(|n| n == "controller.switching") {
+        return switching_figures(study, cells, dir); // paired against never switching instead
     }
-    let Some(param) = ["controller.k2", "controller.phi"].into_iter().find(|n| names.contains(n)) else {
+    let Some(param) = ["controller.k2", "controller.phi"].into_iter().find(|n| names.iter().any(|x| x == n)) else {
         return Ok(Vec::new());
     };
-    let gain: Vec<f64> = f64s(runs, param)?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect();
-    let kind = strs(runs, "fault_type")?;
-    let magnitude: Vec<f64> = f64s(runs, "fault_magnitude")?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect();
-    let err = f64s(runs, "rms_err_post_xyz")?;
-    let tv = f64s(runs, "tau_tv_q1")?;
-    let law = strs(runs, "case")?;
+    let runs = RunColumns::read(&dir.join("runs.parquet"), &["fault_magnitude", "rms_err_post_xyz", "tau_tv_q1"])?;
+    let (cell, magnitude, err, tv) =
+        (&runs.cell, runs.get("fault_magnitude"), runs.get("rms_err_post_xyz"), runs.get("tau_tv_q1"));
+    let (gain_of, kind_of, case_of) = (cells.nums(param)?, cells.strs("fault_type")?, cells.strs("case")?);
     // Groups: (fault type, magnitude bin, case).
     let mut groups: BTreeMap<(String, usize, String), Vec<usize>> = BTreeMap::new();
     let mut centre_of: BTreeMap<(String, usize), f64> = BTreeMap::new();
-    let mut kinds: Vec<String> = kind.clone();
+    let mut kinds: Vec<String> = kind_of.clone();
     kinds.sort();
     kinds.dedup();
     for k in &kinds {
-        let rows: Vec<usize> = (0..kind.len()).filter(|&r| &kind[r] == k).collect();
+        let rows: Vec<usize> = (0..cell.len()).filter(|&r| kind_of[cell[r] as usize] == *k).collect();
         let mags: Vec<f64> = rows.iter().map(|&r| magnitude[r]).collect();
         let (centres, bin) = crate::results::stats::magnitude_bins(&mags);
         for (r, b) in rows.iter().zip(bin) {
-            groups.entry((k.clone(), b, law[*r].clone())).or_default().push(*r);
+            groups.entry((k.clone(), b, case_of[cell[*r] as usize].clone())).or_default().push(*r);
             centre_of.insert((k.clone(), b), centres.get(b).copied().unwrap_or(f64::NAN));
         }
     }
@@ -850,6 +920,7 @@ fn gain_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
         c.dedup();
         c
     };
+    let gain = |r: usize| gain_of[cell[r] as usize];
     for ((k, b, l), rows) in &groups {
         let m = centre_of.get(&(k.clone(), *b)).copied().unwrap_or(f64::NAN);
         let title = if k == "none" { "no fault".to_string() } else { format!("{k} fault, magnitude {m:.3e}") };
@@ -860,15 +931,15 @@ fn gain_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
                 lin("RMS true task-space error after t_f (mm)"),
             )
         });
-        let gains = sorted_distinct(rows.iter().map(|&r| gain[r]));
+        let gains = sorted_distinct(rows.iter().map(|&r| gain(r)));
         let mut pts = Vec::new();
         for (gi, &g) in gains.iter().enumerate() {
-            let sel: Vec<usize> = rows.iter().filter(|&&r| gain[r] == g).copied().collect();
-            let mean = |v: &[Option<f64>]| {
-                let x: Vec<f64> = sel.iter().filter_map(|&r| v[r]).collect();
+            let sel: Vec<usize> = rows.iter().filter(|&&r| gain(r) == g).copied().collect();
+            let mean = |v: &[f64]| {
+                let x: Vec<f64> = sel.iter().map(|&r| v[r]).filter(|x| !x.is_nan()).collect();
                 (!x.is_empty()).then(|| x.iter().sum::<f64>() / x.len() as f64)
             };
-            if let (Some(t), Some(e)) = (mean(&tv), mean(&err)) {
+            if let (Some(t), Some(e)) = (mean(tv), mean(err)) {
                 pts.push((t, 1e3 * e));
                 if gi == 0 || gi + 1 == gains.len() {
                     p.notes.push((t, 1e3 * e, format!(" {short}={g}")));
@@ -895,53 +966,49 @@ fn gain_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
 /// after the fault with its 95 % t interval: against K2 per fault case and
 /// law (oracle at delay 0 and the detector), and against the oracle delay
 /// per fault case and law at each K2.
-fn switching_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure>> {
-    let switching = strs(runs, "controller.switching")?;
+fn switching_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Result<Vec<Figure>> {
+    let switching = cells.strs("controller.switching")?;
     if !switching.iter().any(|s| s == "never") {
         return Ok(Vec::new());
     }
-    let names: Vec<String> = runs.get_column_names().into_iter().map(|n| n.to_string()).collect();
+    let names = cells.names();
     let has = |n: &str| names.iter().any(|x| x == n);
-    let num = |n: &str| -> anyhow::Result<Vec<f64>> {
-        Ok(if has(n) {
-            f64s(runs, n)?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect()
-        } else {
-            vec![f64::NAN; runs.height()]
-        })
-    };
+    let num =
+        |n: &str| -> anyhow::Result<Vec<f64>> { if has(n) { cells.nums(n) } else { Ok(vec![f64::NAN; cells.len()]) } };
     let (k2, delay, phi) = (num("controller.k2")?, num("controller.oracle_delay")?, num("controller.phi")?);
-    let law =
-        if has("controller.law") { strs(runs, "controller.law")? } else { vec!["sign".to_string(); runs.height()] };
-    let case = strs(runs, "case")?;
-    let key = f64s(runs, "rng_key")?;
-    let err = f64s(runs, "rms_err_post_xyz")?;
+    let law = if has("controller.law") { cells.strs("controller.law")? } else { vec!["sign".to_string(); cells.len()] };
+    let case = cells.strs("case")?;
+    let runs = RunColumns::read(&dir.join("runs.parquet"), &["rng_key", "rms_err_post_xyz"])?;
+    let (cell, key, err) = (&runs.cell, runs.get("rng_key"), runs.get("rms_err_post_xyz"));
     // The law as drawn: the sign law ignores φ.
-    let law_label = |r: usize| if law[r] == "sat" { format!("sat φ = {}", phi[r]) } else { law[r].clone() };
+    let law_label = |c: usize| if law[c] == "sat" { format!("sat φ = {}", phi[c]) } else { law[c].clone() };
     let bits = |x: f64| x.to_bits();
     type Group = (String, String, u64, u64);
-    let group = |r: usize| -> Group { (case[r].clone(), law_label(r), bits(k2[r]), bits(delay[r])) };
-    let mut never: std::collections::HashMap<(Group, u64), f64> = Default::default();
-    for r in 0..runs.height() {
-        if let (true, Some(k), Some(e)) = (switching[r] == "never", key[r], err[r]) {
-            never.insert((group(r), k as u64), e);
+    let group_of: Vec<Group> =
+        (0..cells.len()).map(|c| (case[c].clone(), law_label(c), bits(k2[c]), bits(delay[c]))).collect();
+    let mut never: std::collections::HashMap<(&Group, u64), f64> = Default::default();
+    for r in 0..cell.len() {
+        let c = cell[r] as usize;
+        if switching[c] == "never" && !err[r].is_nan() {
+            never.insert((&group_of[c], key[r] as u64), err[r]);
         }
     }
     // Paired differences per (group, rule).
     let mut diffs: BTreeMap<(Group, String), Vec<f64>> = BTreeMap::new();
-    for r in 0..runs.height() {
-        if switching[r] == "never" {
+    for r in 0..cell.len() {
+        let c = cell[r] as usize;
+        if switching[c] == "never" || err[r].is_nan() {
             continue;
         }
-        let (Some(k), Some(e)) = (key[r], err[r]) else { continue };
-        if let Some(base) = never.get(&(group(r), k as u64)) {
-            diffs.entry((group(r), switching[r].clone())).or_default().push(1e3 * (e - base));
+        if let Some(base) = never.get(&(&group_of[c], key[r] as u64)) {
+            diffs.entry((group_of[c].clone(), switching[c].clone())).or_default().push(1e3 * (err[r] - base));
         }
     }
     let stat = |d: &Vec<f64>| crate::results::stats::paired_t(d, 0.95);
     let mut cases: Vec<String> = case.clone();
     cases.sort();
     cases.dedup();
-    let mut laws: Vec<String> = (0..runs.height()).map(law_label).collect();
+    let mut laws: Vec<String> = (0..cells.len()).map(law_label).collect();
     laws.sort();
     laws.dedup();
     let k2s = sorted_distinct(k2.iter().copied());
@@ -951,7 +1018,7 @@ fn switching_figures(study: &str, runs: &DataFrame) -> anyhow::Result<Vec<Figure
     // Regret against K2.
     let mut panels = Vec::new();
     for c in &cases {
-        for (li, l) in laws.iter().enumerate() {
+        for l in &laws {
             let mut p = Panel::new(format!("{c}, {l}"), log("K2"), lin("Δ RMS true error after t_f vs never (mm)"));
             for (ri, rule) in ["oracle", "detector", "tracking", "either"].iter().enumerate() {
                 let mut mean = Vec::new();
