@@ -342,6 +342,49 @@ fn the_post_fault_error_decomposes_by_outcome() {
         let want = p_in[row].unwrap() - p_in[base].unwrap();
         assert!((excess[row].unwrap() - want).abs() < 1e-15, "row {row}: {:?} vs {want}", excess[row]);
     }
+    // Time to the first false alarm per cell: the Kaplan–Meier median and
+    // the early/late split of the hazard, formed here from runs.parquet.
+    let exposure = col(&runs, "fault_free_exposure");
+    let (km, early, late, p_hazard) = (
+        col(&summary, "fa_km_median_s"),
+        col(&summary, "false_alarms_per_hour_early"),
+        col(&summary, "false_alarms_per_hour_late"),
+        col(&summary, "hazard_constant_p"),
+    );
+    let mut tested = 0;
+    for (row, c) in col(&summary, "cell").iter().enumerate() {
+        let rows: Vec<usize> = (0..runs.height()).filter(|&i| cell[i] == *c).collect();
+        let t: Vec<f64> = rows.iter().map(|&i| exposure[i].unwrap()).collect();
+        let e: Vec<bool> = rows.iter().map(|&i| fa[i] == Some(1.0)).collect();
+        // Product-limit survival over the distinct event times.
+        let mut times: Vec<f64> = t.clone();
+        times.sort_by(f64::total_cmp);
+        times.dedup();
+        let mut s = 1.0;
+        let mut median = None;
+        for &u in &times {
+            let deaths = (0..t.len()).filter(|&i| t[i] == u && e[i]).count() as f64;
+            let at_risk = t.iter().filter(|&&x| x >= u).count() as f64;
+            s *= 1.0 - deaths / at_risk;
+            if s <= 0.5 && median.is_none() {
+                median = Some(u);
+            }
+        }
+        assert_eq!(km[row], median, "cell {c:?}: Kaplan–Meier median");
+        let tau = 0.5 * t.iter().copied().fold(0.0, f64::max);
+        let t1: f64 = t.iter().map(|&x| x.min(tau)).sum();
+        let t2: f64 = t.iter().map(|&x| (x - tau).max(0.0)).sum();
+        let e1 = (0..t.len()).filter(|&i| e[i] && t[i] <= tau).count() as u64;
+        let e2 = (0..t.len()).filter(|&i| e[i] && t[i] > tau).count() as u64;
+        if e1 + e2 > 0 && t2 > 0.0 {
+            assert!((early[row].unwrap() - 3600.0 * e1 as f64 / t1).abs() < 1e-9 * early[row].unwrap().max(1.0));
+            assert!((late[row].unwrap() - 3600.0 * e2 as f64 / t2).abs() < 1e-9 * late[row].unwrap().max(1.0));
+            let want = scara_mc::results::stats::binomial_two_sided_p(e1, e1 + e2, t1 / (t1 + t2));
+            assert!((p_hazard[row].unwrap() - want).abs() < 1e-12);
+            tested += 1;
+        }
+    }
+    assert!(tested > 0, "some cell has false alarms to test the hazard on");
 }
 
 /// Newcombe's interval for a difference of independent proportions (his

@@ -215,6 +215,8 @@ pub fn detection_stats(
     trailing: Vec<Expr>,
 ) -> PolarsResult<DataFrame> {
     const DELAYS: &str = "__delays";
+    const EXPOSURES: &str = "__exposures";
+    const EVENTS: &str = "__events";
     let mut aggs = leading;
     aggs.extend([
         len().cast(DataType::UInt32).alias("n_runs"),
@@ -229,6 +231,8 @@ pub fn detection_stats(
         col("detection_delay").quantile(lit(0.95), QuantileMethod::Linear).alias("delay_p95"),
         col("isolation_correct").cast(DataType::Float64).mean().alias("isolation_accuracy"),
         col("detection_delay").drop_nulls().alias(DELAYS),
+        col("fault_free_exposure").alias(EXPOSURES),
+        col("false_alarm").alias(EVENTS),
     ]);
     aggs.extend(trailing);
     let key_exprs: Vec<Expr> = keys.iter().map(|k| col(*k)).collect();
@@ -285,6 +289,39 @@ pub fn detection_stats(
         cell_delays.push(v);
     }
     df.drop_in_place(DELAYS)?;
+    // Time to the first false alarm: Kaplan–Meier median and a test of a
+    // constant hazard (early against late armed time), per group.
+    let (exposures, events) = (df.column(EXPOSURES)?.list()?.clone(), df.column(EVENTS)?.list()?.clone());
+    // (Kaplan–Meier median, (early rate, late rate, p)) per group.
+    type Survival = (Option<f64>, Option<(f64, f64, f64)>);
+    let mut survival: Vec<Survival> = Vec::with_capacity(df.height());
+    for (t, e) in exposures.amortized_iter().zip(events.amortized_iter()) {
+        let (Some(t), Some(e)) = (t, e) else {
+            survival.push((None, None));
+            continue;
+        };
+        let t: Vec<f64> = t.as_ref().cast(&DataType::Float64)?.f64()?.iter().map(|v| v.unwrap_or(0.0)).collect();
+        let e: Vec<bool> = e.as_ref().bool()?.iter().map(|v| v.unwrap_or(false)).collect();
+        survival.push((crate::results::stats::km_median(&t, &e), crate::results::stats::hazard_split(&t, &e)));
+    }
+    df.drop_in_place(EXPOSURES)?;
+    df.drop_in_place(EVENTS)?;
+    let at = df.get_column_index("false_alarms_per_hour_hi").expect("inserted above") + 1;
+    let hazard_cols = [
+        Column::new("fa_km_median_s".into(), survival.iter().map(|s| s.0).collect::<Vec<_>>()),
+        Column::new(
+            "false_alarms_per_hour_early".into(),
+            survival.iter().map(|s| s.1.map(|h| 3600.0 * h.0)).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "false_alarms_per_hour_late".into(),
+            survival.iter().map(|s| s.1.map(|h| 3600.0 * h.1)).collect::<Vec<_>>(),
+        ),
+        Column::new("hazard_constant_p".into(), survival.iter().map(|s| s.1.map(|h| h.2)).collect::<Vec<_>>()),
+    ];
+    for (i, c) in hazard_cols.into_iter().enumerate() {
+        df.insert_column(at + i, c)?;
+    }
     let mean: Vec<_> = cell_delays.iter().map(|d| paired_t(d, 0.95)).collect();
     let median: Vec<_> = cell_delays.iter().map(|d| quantile_interval(d, 0.5, 0.95)).collect();
     let p95: Vec<_> = cell_delays.iter().map(|d| quantile_interval(d, 0.95, 0.95)).collect();
@@ -466,6 +503,20 @@ pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<Stri
             out.push_str(&format!("  {:>w$}", fmt_opt(values[row], *prec)));
         }
         out.push('\n');
+    }
+    // Where false alarms per hour mislead: the hazard is not constant.
+    let p = f64_column(summary, "hazard_constant_p")?;
+    let (early, late) =
+        (f64_column(summary, "false_alarms_per_hour_early")?, f64_column(summary, "false_alarms_per_hour_late")?);
+    for r in 0..summary.height() {
+        if let (Some(p), Some(a), Some(b)) = (p[r], early[r], late[r])
+            && p < 0.01
+        {
+            out.push_str(&format!(
+                "warning: cell {}: the false-alarm hazard is not constant (first half of the armed time {a:.3} per hour, second half {b:.3}; p = {p:.2e}): false alarms per hour depend on which part of the episode is watched\n",
+                study.cell_label(r)
+            ));
+        }
     }
     Ok(out)
 }

@@ -245,6 +245,68 @@ pub fn newcombe_difference(x1: f64, n1: f64, x2: f64, n2: f64, confidence: f64) 
     (d - ((p1 - l1).powi(2) + (u2 - p2).powi(2)).sqrt(), d + ((u1 - p1).powi(2) + (p2 - l2).powi(2)).sqrt())
 }
 
+/// The two-sided exact binomial test of x successes in n at success
+/// probability p, as `scipy.stats.binomtest(x, n, p).pvalue` computes it:
+/// the total probability of the outcomes no more likely than x (with
+/// scipy's relative tolerance 1e-7).
+pub fn binomial_two_sided_p(x: u64, n: u64, p: f64) -> f64 {
+    use statrs::distribution::{Binomial, Discrete};
+    let Ok(b) = Binomial::new(p, n) else { return f64::NAN };
+    let d = b.pmf(x);
+    let total: f64 = (0..=n).map(|k| b.pmf(k)).filter(|&q| q <= d * (1.0 + 1e-7)).sum();
+    total.min(1.0)
+}
+
+/// The Kaplan–Meier median of survival data (time, event: false when
+/// censored): the first time at which the product-limit survival falls to
+/// 0.5 or below; None if it never does.
+pub fn km_median(times: &[f64], events: &[bool]) -> Option<f64> {
+    let mut order: Vec<usize> = (0..times.len()).collect();
+    order.sort_by(|&a, &b| times[a].total_cmp(&times[b]));
+    let mut at_risk = times.len() as f64;
+    let mut survival = 1.0;
+    let mut i = 0;
+    while i < order.len() {
+        let t = times[order[i]];
+        let (mut deaths, mut leaving) = (0.0, 0.0);
+        while i < order.len() && times[order[i]] == t {
+            deaths += events[order[i]] as u8 as f64;
+            leaving += 1.0;
+            i += 1;
+        }
+        if deaths > 0.0 {
+            survival *= 1.0 - deaths / at_risk;
+            if survival <= 0.5 {
+                return Some(t);
+            }
+        }
+        at_risk -= leaving;
+    }
+    None
+}
+
+/// A test of a constant false-alarm hazard over the armed time: the
+/// exposure is split at half the longest one, τ; with E₁ events in T₁ of
+/// exposure before τ and E₂ in T₂ after, a constant hazard makes E₁ given
+/// E₁ + E₂ binomial with p = T₁ / (T₁ + T₂). Returns (rate before, rate
+/// after, both per unit of `times`, and the two-sided exact p-value); None
+/// without events or exposure on both sides.
+pub fn hazard_split(times: &[f64], events: &[bool]) -> Option<(f64, f64, f64)> {
+    let tau = 0.5 * times.iter().copied().fold(0.0, f64::max);
+    let (mut e1, mut t1, mut e2, mut t2) = (0u64, 0.0, 0u64, 0.0);
+    for (&t, &e) in times.iter().zip(events) {
+        t1 += t.min(tau);
+        t2 += (t - tau).max(0.0);
+        if e {
+            if t <= tau { e1 += 1 } else { e2 += 1 }
+        }
+    }
+    if e1 + e2 == 0 || !(t1 > 0.0 && t2 > 0.0) {
+        return None;
+    }
+    Some((e1 as f64 / t1, e2 as f64 / t2, binomial_two_sided_p(e1, e1 + e2, t1 / (t1 + t2))))
+}
+
 /// The exact (Garwood) interval at `confidence` for a Poisson rate with x
 /// events in `exposure` (any unit of time; the rate is per that unit):
 /// χ²(α/2; 2x)/2 and χ²(1 − α/2; 2x + 2)/2, over the exposure. NaN without
@@ -291,6 +353,35 @@ pub fn quantile_interval(x: &[f64], q: f64, confidence: f64) -> (Option<f64>, Op
     let lo = ppf.checked_sub(1).map(|i| s[i]);
     let hi = (isf < n).then(|| s[isf]);
     (lo, hi)
+}
+
+#[cfg(test)]
+mod survival_tests {
+    use super::{binomial_two_sided_p, km_median};
+
+    /// `scipy.stats.binomtest(x, n, p).pvalue` for these cases.
+    #[test]
+    fn the_binomial_test_matches_scipy() {
+        for (x, n, p, want) in [
+            (3, 10, 0.5, 0.34375),
+            (7, 20, 0.3, 0.6294979666766769),
+            (0, 50, 0.1, 0.008373696343230033),
+            (40, 100, 0.55, 0.003355997948845983),
+            (120, 200, 0.5, 0.005685155996750306),
+        ] {
+            let got = binomial_two_sided_p(x, n, p);
+            assert!((got - want).abs() < 1e-9 * want.max(1e-3), "{x}/{n} at {p}: {got} vs {want}");
+        }
+    }
+
+    /// By hand: events at 1, 3, 4 and censoring at 2, 5 give S = 0.8,
+    /// 0.533, 0.267 at 1, 3, 4: the median is 4.
+    #[test]
+    fn the_kaplan_meier_median_by_hand() {
+        let t = [1.0, 2.0, 3.0, 4.0, 5.0];
+        assert_eq!(km_median(&t, &[true, false, true, true, false]), Some(4.0));
+        assert_eq!(km_median(&t, &[false, false, true, false, false]), None);
+    }
 }
 
 #[cfg(test)]
