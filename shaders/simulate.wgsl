@@ -123,6 +123,11 @@ struct State {
     pre_n: f32,
     post_n: f32,
     exposure: f32,
+    z_sum: array<f32, 6>,
+    z_sq: array<f32, 6>,
+    z_lag: array<f32, 6>,
+    z_prev: array<f32, 6>,
+    z_n: f32,
     frozen_step: u32,
     switched: u32,
     alarm_step: u32,
@@ -586,8 +591,11 @@ fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>, n: u32) 
     let armed = k >= 1u && k >= p.arm_step;
     let watching = armed && (*l).s.alarm_step == NO_STEP;
     let evaluating = armed && g.eval_stride != 0u && evals[n * g.eval_stride + EV_REMAINING] != 0u;
+    let fault_free_end = select(p.onset_step, NO_STEP, p.kind == FAULT_NONE);
+    // The residual's consistency is measured on every armed fault-free step.
+    let consistent = armed && k < fault_free_end;
     var fired = 0u;
-    if watching || evaluating {
+    if watching || evaluating || consistent {
         var z: array<f32, 6>;
         for (var c = 0u; c < 6u; c++) {
             if p.iid != 0u {
@@ -637,12 +645,22 @@ fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>, n: u32) 
         if evaluating {
             evaluate(p, n, k, z, picked);
         }
+        if consistent {
+            for (var c = 0u; c < 6u; c++) {
+                (*l).s.z_sum[c] = (*l).s.z_sum[c] + z[c];
+                (*l).s.z_sq[c] = (*l).s.z_sq[c] + z[c] * z[c];
+                if (*l).s.z_n > 0.0 {
+                    (*l).s.z_lag[c] = (*l).s.z_lag[c] + z[c] * (*l).s.z_prev[c];
+                }
+                (*l).s.z_prev[c] = z[c];
+            }
+            (*l).s.z_n = (*l).s.z_n + 1.0;
+        }
     }
     if fired != 0u {
         (*l).s.alarm_step = k;
         (*l).s.alarm_joint = fired;
     }
-    let fault_free_end = select(p.onset_step, NO_STEP, p.kind == FAULT_NONE);
     if watching && k < fault_free_end {
         (*l).s.exposure = (*l).s.exposure + 1.0;
     }

@@ -229,6 +229,19 @@ fn one_pass_equals_separate_runs_on_the_gpu() {
         .map(|(a, b)| a.evaluated.iter().zip(&b.evaluated).filter(|(x, y)| x == y).count())
         .sum();
     assert!(same * 100 >= 99 * t.compared, "GPU and CPU f32 one-pass alarms agree on {same} of {}", t.compared);
+    // The residual consistency columns too (to f32 rounding, for 99 % of runs).
+    let close = |a: Option<f64>, b: Option<f64>| match (a, b) {
+        (Some(a), Some(b)) => (a - b).abs() <= 1e-3 * a.abs().max(1.0),
+        (a, b) => a.is_none() && b.is_none(),
+    };
+    let agree = cpu
+        .iter()
+        .zip(&one_pass)
+        .filter(|(a, b)| {
+            a.z_steps == b.z_steps && (0..6).all(|c| close(a.z_rms[c], b.z_rms[c]) && close(a.z_lag1[c], b.z_lag1[c]))
+        })
+        .count();
+    assert!(agree * 100 >= 99 * cpu.len(), "consistency columns agree on {agree} of {} runs", cpu.len());
     gpu.batch_limit = 64;
     gpu.dispatch_seconds = 1e-3;
     let cut = gpu.run(&instances, ctx, &|_| {}).unwrap().outcomes;

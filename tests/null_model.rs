@@ -181,3 +181,37 @@ fn one_pass_false_alarm_probabilities_match_the_exact_chain_and_calibrate_recove
     }
     assert!(out.join("calibration.csv").exists());
 }
+
+/// Residual consistency on the null model: z is i.i.d. N(0, 1), so per
+/// channel the pooled mean of z² is 1 within its sampling error (√(2/N) for
+/// N steps) and the lag-1 autocorrelation 0 (1/√N); the f64 and f32 engines
+/// give the same per-run columns to f32 rounding.
+#[test]
+fn residual_consistency_is_one_and_white_on_the_null_model() {
+    let text = NULL.replace("replicates = 3000", "replicates = 1000");
+    let study = Study::parse(&text, "null.toml", &repo().join("studies"), "null").unwrap();
+    let instances = study.instances();
+    let (a, b) = (run_batch(&instances, &study.context, &|_| {}), run_batch32(&instances, &study.context, &|_| {}));
+    let armed = study.context.steps - 50;
+    for c in 0..6 {
+        let (mut n, mut sq, mut lag) = (0.0, 0.0, 0.0);
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(x.z_steps, armed, "every armed step of a fault-free run counts");
+            assert_eq!(x.z_steps, y.z_steps);
+            let (r, l) = (x.z_rms[c].unwrap(), x.z_lag1[c].unwrap());
+            assert!((r - y.z_rms[c].unwrap()).abs() < 1e-5 * r, "rms f64 {r} vs f32 {:?}", y.z_rms[c]);
+            assert!((l - y.z_lag1[c].unwrap()).abs() < 1e-4, "lag-1 f64 {l} vs f32 {:?}", y.z_lag1[c]);
+            // Common random numbers: every cell sees the same z, so one cell
+            // holds all the independent samples.
+            if x.cell == 0 {
+                n += x.z_steps as f64;
+                sq += x.z_steps as f64 * r * r;
+                lag += x.z_steps as f64 * l;
+            }
+        }
+        let (ms, lag1) = (sq / n, lag / n);
+        assert!((ms - 1.0).abs() < 4.0 * (2.0 / n).sqrt(), "channel {c}: mean z² {ms} over {n} steps");
+        // Each run's lag-1 estimate is biased by about −1/steps; allow for it.
+        assert!((lag1 + 1.0 / armed as f64).abs() < 4.0 / n.sqrt() + 1.0 / armed as f64, "channel {c}: lag-1 {lag1}");
+    }
+}

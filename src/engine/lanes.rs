@@ -291,8 +291,11 @@ fn decide(b: &Block, s: &mut LaneState, k: u32, seed: u64, dmeasured: &[V; 6], e
     let watching = lane_mask(|l| armed.0[l] && s.alarm_step[l] == NO_STEP);
     // Lanes whose evaluated settings still wait for an alarm (`[evaluate]`).
     let evaluating = lane_mask(|l| armed.0[l] && evals[l].as_ref().is_some_and(|e| !e.done()));
+    let fault_free_end = |l: usize| if p.kind[l] == FaultKind::None as u32 { u32::MAX } else { p.onset_step[l] };
+    // The residual's consistency is measured on every armed fault-free step.
+    let consistent = lane_mask(|l| armed.0[l] && k < fault_free_end(l));
     let mut fired = [0u32; LANES];
-    if k >= 1 && (watching.any() || evaluating.any()) {
+    if k >= 1 && (watching.any() || evaluating.any() || consistent.any()) {
         let r: [V; 6] = std::array::from_fn(|c| dmeasured[c] - s.dpred[c]);
         let mut z: [V; 6] = std::array::from_fn(|c| r[c] * p.inv_sigma[c]);
         if b.any_iid {
@@ -344,14 +347,23 @@ fn decide(b: &Block, s: &mut LaneState, k: u32, seed: u64, dmeasured: &[V; 6], e
             let zl: [f32; 6] = std::array::from_fn(|c| z[c].0[l]);
             evals[l].as_mut().expect("an evaluating lane has an evaluator").feed(k, &zl, classes[l]);
         }
+        if consistent.any() {
+            let lagged = lane_mask(|l| consistent.0[l] && s.z_n.0[l] > 0.0);
+            for c in 0..6 {
+                s.z_sum[c] = consistent.select(s.z_sum[c] + z[c], s.z_sum[c]);
+                s.z_sq[c] = consistent.select(s.z_sq[c] + z[c] * z[c], s.z_sq[c]);
+                s.z_lag[c] = lagged.select(s.z_lag[c] + z[c] * s.z_prev[c], s.z_lag[c]);
+                s.z_prev[c] = consistent.select(z[c], s.z_prev[c]);
+            }
+            s.z_n = consistent.select(s.z_n + one, s.z_n);
+        }
     }
     for l in 0..LANES {
         if fired[l] != 0 {
             s.alarm_step[l] = k;
             s.alarm_joint[l] = fired[l];
         }
-        let fault_free_end = if p.kind[l] == FaultKind::None as u32 { u32::MAX } else { p.onset_step[l] };
-        if watching.0[l] && k < fault_free_end {
+        if watching.0[l] && k < fault_free_end(l) {
             s.exposure.0[l] += 1.0;
         }
     }

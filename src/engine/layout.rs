@@ -198,6 +198,13 @@ pub struct State<F, U> {
     pub pre_n: F,
     pub post_n: F,
     pub exposure: F,
+    /// Residual consistency over the armed fault-free steps: Σz, Σz²,
+    /// Σ z_k z_(k−1) per channel, the last z and the number of steps.
+    pub z_sum: [F; 6],
+    pub z_sq: [F; 6],
+    pub z_lag: [F; 6],
+    pub z_prev: [F; 6],
+    pub z_n: F,
     pub frozen_step: U,
     pub switched: U,
     pub alarm_step: U,

@@ -9,7 +9,9 @@ use crate::model::controller::{SwitchRule, Tdc};
 use crate::model::detector::{Alarm, Detector, Rule};
 use crate::model::evaluate::Evaluator;
 use crate::model::faults::{FaultKind, Sensor};
-use crate::model::instance::{Accumulated, Context, DIVERGENCE_LIMIT, Generator, Instance, Outcome, Window, finish};
+use crate::model::instance::{
+    Accumulated, Consistency, Context, DIVERGENCE_LIMIT, Generator, Instance, Outcome, Window, finish,
+};
 use crate::model::mlp::{ClassifierWeights, PredictorWeights};
 use crate::model::plant::{JointState, Vec3};
 use crate::model::rng;
@@ -58,6 +60,8 @@ struct Run<'a> {
     evaluator: Option<Evaluator<Real>>,
     /// The prediction for this step, made at the step before.
     prediction: Option<[Real; 6]>,
+    /// z of the last armed fault-free step (for the lag-1 sum).
+    z_prev: [Real; 6],
     tau_prev: Option<Vec3>,
     /// The exposure counts armed steps before this one (the fault's onset).
     fault_free_end: u32,
@@ -81,6 +85,7 @@ impl<'a> Run<'a> {
             detector: Detector::new(inst.detector),
             evaluator: ctx.evaluate.as_ref().map(|g| Evaluator::new(g, inst.detector.rule, inst.detector.cusum_drift)),
             prediction: None,
+            z_prev: [0.0; 6],
             tau_prev: None,
             fault_free_end: if fault.kind == FaultKind::None { ctx.steps } else { fault.onset_step },
             acc: Accumulated {
@@ -95,6 +100,7 @@ impl<'a> Run<'a> {
                 tau_tv: [0.0; 3],
                 exposure_steps: 0,
                 evaluated: Vec::new(),
+                consistency: Consistency::default(),
             },
         }
     }
@@ -139,6 +145,18 @@ impl<'a> Run<'a> {
         };
         let alarm = z.and_then(|z| self.detector.update_z(k, &z, self.classifier));
         let armed = k >= self.inst.detector.arm_step && k >= 1;
+        if let (Some(z), true) = (z, armed && k < self.fault_free_end) {
+            let acc = &mut self.acc.consistency;
+            for c in 0..6 {
+                acc.sum[c] += z[c];
+                acc.sq[c] += z[c] * z[c];
+                if acc.n > 0 {
+                    acc.lag[c] += z[c] * self.z_prev[c];
+                }
+            }
+            self.z_prev = z;
+            acc.n += 1;
+        }
         if let (Some(ev), Some(z), true) = (self.evaluator.as_mut(), z, armed)
             && !ev.done()
         {

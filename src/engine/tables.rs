@@ -9,7 +9,7 @@
 use super::layout::{NO_STEP, State32, StepRow32};
 use crate::Real;
 use crate::model::detector::Alarm;
-use crate::model::instance::{Accumulated, Context, Instance, Outcome, Window, finish};
+use crate::model::instance::{Accumulated, Consistency, Context, Instance, Outcome, Window, finish};
 use crate::model::mlp::{Mlp, Target};
 use crate::model::plant::Vec3;
 use crate::model::trajectory::Reference;
@@ -200,5 +200,11 @@ fn accumulated(s: &State32) -> Accumulated {
         tau_tv: s.tau_tv.map(|x| x as Real),
         exposure_steps: s.exposure as u32,
         evaluated: Vec::new(),
+        consistency: Consistency {
+            n: s.z_n as u32,
+            sum: s.z_sum.map(|x| x as Real),
+            sq: s.z_sq.map(|x| x as Real),
+            lag: s.z_lag.map(|x| x as Real),
+        },
     }
 }

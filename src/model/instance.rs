@@ -135,6 +135,11 @@ pub struct Outcome {
     /// The first alarm of every evaluated setting ([`EvalGrid::setting`]
     /// order); empty when the study evaluates none.
     pub evaluated: Vec<EvalAlarm>,
+    /// Armed fault-free steps the residual consistency is measured on, and
+    /// per channel the RMS of z and its lag-1 autocorrelation there.
+    pub z_steps: u32,
+    pub z_rms: [Option<Real>; 6],
+    pub z_lag1: [Option<Real>; 6],
 }
 
 /// Running sums of one error window.
@@ -176,6 +181,35 @@ pub struct Accumulated {
     pub tau_tv: [Real; 3],
     pub exposure_steps: u32,
     pub evaluated: Vec<EvalAlarm>,
+    pub consistency: Consistency,
+}
+
+/// Running sums of the normalised residual z over the armed fault-free
+/// steps, per channel: Σz, Σz², Σ z_k z_(k−1), and the steps.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Consistency {
+    pub n: u32,
+    pub sum: [Real; 6],
+    pub sq: [Real; 6],
+    pub lag: [Real; 6],
+}
+
+impl Consistency {
+    /// The RMS of z per channel (1 where σ̂_r fits) and its lag-1
+    /// autocorrelation (0 for white residuals):
+    /// (Σ z_k z_(k−1) / (n − 1) − m²) / (Σz²/n − m²), m = Σz/n.
+    pub fn columns(&self) -> ([Option<Real>; 6], [Option<Real>; 6]) {
+        let n = self.n as Real;
+        let rms = std::array::from_fn(|c| (self.n > 0).then(|| (self.sq[c] / n).sqrt()));
+        let lag = std::array::from_fn(|c| {
+            (self.n > 1).then(|| {
+                let m = self.sum[c] / n;
+                let var = self.sq[c] / n - m * m;
+                (self.lag[c] / (n - 1.0) - m * m) / var
+            })
+        });
+        (rms, lag)
+    }
 }
 
 /// The outcome columns from the accumulators: one definition for every backend.
@@ -191,6 +225,7 @@ pub fn finish(inst: &Instance, steps: u32, ts: Real, acc: &Accumulated) -> Outco
     let pre_done = !diverged || diverged_step.is_some_and(|k| k >= k_f);
     let k_run = diverged_step.unwrap_or(steps).max(1) as Real;
     let (none3, none4) = ([None; 3], [None; 4]);
+    let (z_rms, z_lag1) = acc.consistency.columns();
     Outcome {
         index: inst.index,
         cell: inst.cell,
@@ -214,5 +249,8 @@ pub fn finish(inst: &Instance, steps: u32, ts: Real, acc: &Accumulated) -> Outco
         diverged_step,
         fault_free_exposure: acc.exposure_steps as Real * ts,
         evaluated: acc.evaluated.clone(),
+        z_steps: acc.consistency.n,
+        z_rms,
+        z_lag1,
     }
 }

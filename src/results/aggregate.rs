@@ -17,6 +17,8 @@ use crate::study::{Study, value_label};
 
 const JOINTS4: [&str; 4] = ["q1", "q2", "q3", "xyz"];
 const JOINTS3: [&str; 3] = ["q1", "q2", "q3"];
+/// The residual's channels, in order.
+pub const CHANNELS: [&str; 6] = ["q1", "q2", "q3", "qd1", "qd2", "qd3"];
 
 /// The error and torque columns that get a mean and a p95 per cell.
 pub fn error_columns() -> Vec<String> {
@@ -118,6 +120,13 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
     push(Column::new("diverged".into(), o.iter().map(|r| r.diverged).collect::<Vec<bool>>()));
     push(Column::new("diverged_step".into(), o.iter().map(|r| r.diverged_step).collect::<Vec<_>>()));
     push(Column::new("fault_free_exposure".into(), o.iter().map(|r| r.fault_free_exposure).collect::<Vec<f64>>()));
+    push(Column::new("z_steps".into(), o.iter().map(|r| r.z_steps).collect::<Vec<u32>>()));
+    for (c, name) in CHANNELS.iter().enumerate() {
+        push(Column::new(format!("z_rms_{name}").into(), o.iter().map(|r| r.z_rms[c]).collect::<Vec<_>>()));
+    }
+    for (c, name) in CHANNELS.iter().enumerate() {
+        push(Column::new(format!("z_lag1_{name}").into(), o.iter().map(|r| r.z_lag1[c]).collect::<Vec<_>>()));
+    }
     DataFrame::new(n, cols)
 }
 
@@ -193,6 +202,20 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
         let share = err.clone().filter(sel).sum() / n_has.clone();
         trailing.push(p.fill_nan(lit(NULL)).alias(format!("p_{name}")));
         trailing.push(share.fill_nan(lit(NULL)).alias(format!("rms_err_post_xyz_share_{name}")));
+    }
+    // Residual consistency over the armed fault-free steps of the cell's
+    // runs: the pooled RMS of z (√(Σ n_i rms_i² / Σ n_i)) and the
+    // step-weighted mean of the runs' lag-1 autocorrelations.
+    for c in CHANNELS {
+        let (rms, lag, n) =
+            (col(format!("z_rms_{c}")), col(format!("z_lag1_{c}")), col("z_steps").cast(DataType::Float64));
+        let has = rms.clone().is_not_null();
+        let weight = n.clone().filter(has.clone()).sum();
+        let pooled = (n.clone() * rms.clone() * rms).filter(has).sum() / weight;
+        trailing.push(pooled.sqrt().fill_nan(lit(NULL)).alias(format!("z_rms_{c}")));
+        let has_lag = lag.clone().is_not_null();
+        let lag_mean = (n.clone() * lag).filter(has_lag.clone()).sum() / n.filter(has_lag).sum();
+        trailing.push(lag_mean.fill_nan(lit(NULL)).alias(format!("z_lag1_{c}")));
     }
     let mut leading = vec![col("case").first().alias("case")];
     leading.extend(study.sweep_keys.iter().map(|k| col(k.as_str()).first().alias(k.as_str())));
