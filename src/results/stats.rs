@@ -261,8 +261,12 @@ pub fn binomial_two_sided_p(x: u64, n: u64, p: f64) -> f64 {
 /// censored): the first time at which the product-limit survival falls to
 /// 0.5 or below; None if it never does.
 pub fn km_median(times: &[f64], events: &[bool]) -> Option<f64> {
+    // Without an event the survival never falls.
+    if !events.iter().any(|&e| e) {
+        return None;
+    }
     let mut order: Vec<usize> = (0..times.len()).collect();
-    order.sort_by(|&a, &b| times[a].total_cmp(&times[b]));
+    order.sort_unstable_by(|&a, &b| times[a].total_cmp(&times[b]));
     let mut at_risk = times.len() as f64;
     let mut survival = 1.0;
     let mut i = 0;
