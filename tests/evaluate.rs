@@ -170,16 +170,26 @@ fn one_pass_equals_separate_runs_on_f32() {
     let grid = ctx.evaluate.as_ref().unwrap();
     let instances = study.instances();
     let one_pass = run_batch32(&instances, ctx, &|_| {});
-    let todo = pairs(&study, &instances);
-    let seps: Vec<Instance> = todo.iter().map(|&(n, i)| separate(grid, &instances[n], i)).collect();
-    let outs = run_batch32(&seps, ctx, &|_| {});
-    let separate: Vec<_> = todo
-        .iter()
-        .zip(&outs)
-        .map(|(&(n, i), o)| (n, i, o.alarm_step.map(|k| (k, o.isolated_joint.unwrap(), None))))
-        .collect();
+    let separate = separate_runs(&study, grid, &instances, |x| run_batch32(x, ctx, &|_| {}));
     let t = compare(&study, &instances, &one_pass, &separate);
     check_coverage(&t);
+}
+
+/// Every (instance, setting)'s separate run on an engine that reports the
+/// alarm step and joint (not the channel).
+fn separate_runs(
+    study: &Study,
+    grid: &EvalGrid,
+    instances: &[Instance],
+    run: impl Fn(&[Instance]) -> Vec<Outcome>,
+) -> Vec<SeparateAlarm> {
+    let todo = pairs(study, instances);
+    let seps: Vec<Instance> = todo.iter().map(|&(n, i)| separate(grid, &instances[n], i)).collect();
+    let outs = run(&seps);
+    todo.iter()
+        .zip(&outs)
+        .map(|(&(n, i), o)| (n, i, o.alarm_step.map(|k| (k, o.isolated_joint.unwrap(), None))))
+        .collect()
 }
 
 /// Evaluating settings changes nothing else: every outcome column of a run
@@ -210,14 +220,7 @@ fn one_pass_equals_separate_runs_on_the_gpu() {
     let grid = ctx.evaluate.as_ref().unwrap();
     let instances = study.instances();
     let one_pass = gpu.run(&instances, ctx, &|_| {}).unwrap().outcomes;
-    let todo = pairs(&study, &instances);
-    let seps: Vec<Instance> = todo.iter().map(|&(n, i)| separate(grid, &instances[n], i)).collect();
-    let outs = gpu.run(&seps, ctx, &|_| {}).unwrap().outcomes;
-    let separate: Vec<_> = todo
-        .iter()
-        .zip(&outs)
-        .map(|(&(n, i), o)| (n, i, o.alarm_step.map(|k| (k, o.isolated_joint.unwrap(), None))))
-        .collect();
+    let separate = separate_runs(&study, grid, &instances, |x| gpu.run(x, ctx, &|_| {}).unwrap().outcomes);
     let t = compare(&study, &instances, &one_pass, &separate);
     check_coverage(&t);
     // Against the f32 CPU engine (the same arithmetic; a rare rounding flip
