@@ -459,7 +459,7 @@ pub fn write_parquet(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
 }
 
 /// Writes a chunk's part: LZ4, which is several times cheaper to write and
-/// read back than zstd; the final runs.parquet is zstd again.
+/// read back than zstd; the merged runs.parquet and alarms.parquet are LZ4 too.
 pub fn write_part(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
     write_parquet_with(df, path, ParquetCompression::Lz4Raw)
 }

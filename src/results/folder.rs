@@ -308,7 +308,11 @@ fn merge_parts(
             let mut writer: Option<polars::io::parquet::write::BatchedWriter<std::fs::File>> = None;
             for part in rx {
                 if writer.is_none() {
-                    writer = Some(ParquetWriter::new(file.take().expect("one file")).batched(part.schema())?);
+                    // LZ4: several times cheaper to encode than zstd, for files a
+                    // little larger (runs.parquet is the bulk of a big run).
+                    let w =
+                        ParquetWriter::new(file.take().expect("one file")).with_compression(ParquetCompression::Lz4Raw);
+                    writer = Some(w.batched(part.schema())?);
                 }
                 writer.as_mut().expect("writer").write_batch(&part)?;
             }
