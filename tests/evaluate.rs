@@ -130,6 +130,7 @@ fn pairs(study: &Study, instances: &[Instance]) -> Vec<(usize, usize)> {
 
 /// A meaningful comparison: thousands of settings, both alarmed and quiet ones.
 fn check_coverage(t: &Tally) {
+    eprintln!("{} (instance, setting) pairs compared, {} of them alarmed", t.compared, t.alarmed);
     assert!(t.compared >= 10_000, "{} settings compared", t.compared);
     assert!(t.alarmed * 5 >= t.compared && t.alarmed * 5 <= 4 * t.compared, "{} of {} alarmed", t.alarmed, t.compared);
 }
