@@ -382,24 +382,18 @@ impl Gpu {
 
     /// A storage buffer the shader writes and the host reads back.
     fn storage_rw(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
-        let pad = [0u8; 4];
-        let contents = if bytes.is_empty() { &pad[..] } else { bytes };
-        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(label),
-            contents,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-        })
+        self.storage_with(label, bytes, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC)
     }
 
     fn storage(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
+        self.storage_with(label, bytes, wgpu::BufferUsages::STORAGE)
+    }
+
+    fn storage_with(&self, label: &str, bytes: &[u8], usage: wgpu::BufferUsages) -> wgpu::Buffer {
         // A binding may not be empty: pad to one word.
         let pad = [0u8; 4];
         let contents = if bytes.is_empty() { &pad[..] } else { bytes };
-        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(label),
-            contents,
-            usage: wgpu::BufferUsages::STORAGE,
-        })
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage })
     }
 
     /// The pipeline for a (predictor, classifier) pair, compiled once per shape.
