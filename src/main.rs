@@ -460,6 +460,12 @@ fn bench_gpu(adapter: Option<&str>, instances: usize, steps: u32) -> anyhow::Res
             r.instance_steps_per_second()
         );
     }
+    match gpu::spirv_size() {
+        Ok((words, instructions)) => {
+            println!("shader    {instructions} SPIR-V instructions ({words} words, naga's Vulkan output)")
+        }
+        Err(e) => println!("shader    SPIR-V size unavailable: {e}"),
+    }
     let gflops = r.instance_steps_per_second() * bench::FLOPS_PER_INSTANCE_STEP / 1e9;
     let peak = g.fma_peak_gflops()?;
     println!(

@@ -587,6 +587,32 @@ impl EvalLayout {
     }
 }
 
+/// The simulation shader as naga writes it for Vulkan, for the paper's net
+/// shape (its override defaults): (SPIR-V words, instructions). The size
+/// the shader's instruction diet is measured by, independent of the adapter.
+pub fn spirv_size() -> Result<(usize, usize), String> {
+    let module = naga::front::wgsl::parse_str(SHADER).map_err(|e| e.to_string())?;
+    let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
+        .validate(&module)
+        .map_err(|e| e.to_string())?;
+    let mut constants = naga::back::PipelineConstants::default();
+    constants.insert("WORKGROUP".into(), WORKGROUP as f64);
+    let stage = naga::ShaderStage::Compute;
+    let (module, info) =
+        naga::back::pipeline_constants::process_overrides(&module, &info, Some((stage, "main")), &constants)
+            .map_err(|e| e.to_string())?;
+    let pipeline = naga::back::spv::PipelineOptions { shader_stage: stage, entry_point: "main".into() };
+    let words = naga::back::spv::write_vec(&module, &info, &naga::back::spv::Options::default(), Some(&pipeline))
+        .map_err(|e| e.to_string())?;
+    // After the 5-word header each instruction's first word holds its length in its high half.
+    let (mut at, mut instructions) = (5, 0);
+    while at < words.len() {
+        at += ((words[at] >> 16) as usize).max(1);
+        instructions += 1;
+    }
+    Ok((words.len(), instructions))
+}
+
 fn entry(binding: u32, buffer: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
     wgpu::BindGroupEntry { binding, resource: buffer.as_entire_binding() }
 }
