@@ -22,6 +22,12 @@ override OUTPUTS: u32 = 6u;
 override INCREMENT: bool = false;
 // The classifier: 6 normalised residuals → CLS_HIDDEN → 4 scores.
 override CLS_HIDDEN: u32 = 15u;
+// Features a group of instances may not use at all (set per dispatch group
+// by the host, so the compiler drops what no instance of the group needs).
+override HAS_EVAL: bool = true;
+override HAS_CUSUM: bool = true;
+override HAS_CLASSIFIER: bool = true;
+override HAS_DISTURBANCE: bool = true;
 // Capacity of the private input and output vectors (the model fixes 9 and 6: src/engine/gpu.rs PREDICTOR_SHAPE).
 const MAX_IN: u32 = 9u;
 const MAX_OUT: u32 = 6u;
@@ -590,7 +596,7 @@ fn measure(p: Params, l: ptr<function, Live>, k: u32, row: StepRow) -> Measured 
 fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>, n: u32) -> u32 {
     let armed = k >= 1u && k >= p.arm_step;
     let watching = armed && (*l).s.alarm_step == NO_STEP;
-    let evaluating = armed && g.eval_stride != 0u && evals[n * g.eval_stride + EV_REMAINING] != 0u;
+    let evaluating = HAS_EVAL && armed && g.eval_stride != 0u && evals[n * g.eval_stride + EV_REMAINING] != 0u;
     let fault_free_end = select(p.onset_step, NO_STEP, p.kind == FAULT_NONE);
     // The residual's consistency is measured on every armed fault-free step.
     let consistent = armed && k < fault_free_end;
@@ -612,7 +618,7 @@ fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>, n: u32) 
                     fired = c % 3u + 1u;
                 }
             }
-        } else if p.rule == RULE_CUSUM && watching {
+        } else if HAS_CUSUM && p.rule == RULE_CUSUM && watching {
             for (var c = 0u; c < 6u; c++) {
                 (*l).cusum[c] = max((*l).cusum[c] + abs(z[c]) - p.cusum_drift, 0.0);
                 if fired == 0u && (*l).cusum[c] > p.cusum_threshold {
@@ -621,7 +627,7 @@ fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>, n: u32) 
             }
         }
         var picked = 0u;
-        if p.rule == RULE_CLASSIFIER {
+        if HAS_CLASSIFIER && p.rule == RULE_CLASSIFIER {
             var zin: array<f32, MAX_IN>;
             for (var c = 0u; c < 6u; c++) {
                 zin[c] = z[c];
@@ -916,7 +922,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation
     }
     var l = load(start);
     var disturbed = false;
-    for (var j = 0u; j < 3u; j++) {
+    for (var j = 0u; j < 3u && HAS_DISTURBANCE; j++) {
         disturbed = disturbed || p.dist_amplitude[j] != 0.0 || p.dist_offset[j] != 0.0;
     }
     let end = min(g.step_end, g.steps);

@@ -110,7 +110,7 @@ pub struct Gpu {
     module: wgpu::ShaderModule,
     /// Compiled pipelines by net shape (predictor inputs, hidden, outputs,
     /// increment, classifier hidden).
-    pipelines: std::sync::Mutex<HashMap<[u32; 5], wgpu::ComputePipeline>>,
+    pipelines: std::sync::Mutex<HashMap<[u32; 9], wgpu::ComputePipeline>>,
     /// Largest batch a run may use (tests lower it to check that batching
     /// does not change results).
     pub batch_limit: usize,
@@ -269,9 +269,15 @@ impl Gpu {
         let batch = self.batch_limit.clamp(1, self.max_batch()).min(eval_cap.max(1));
         for (key, members) in groups_by_nets(instances, batch) {
             let words = weights(tables, key);
-            let pipeline = &self.pipeline(tables, key)?;
             let t0 = Instant::now();
             let params: Vec<Params32> = members.iter().map(|&i| Params32::from_instance(&instances[i])).collect();
+            let features = Features {
+                eval: eval.stride > 0,
+                cusum: params.iter().any(|p| p.rule == Rule::Cusum as u32),
+                classifier: key.1.is_some(),
+                disturbance: params.iter().any(Params32::disturbed),
+            };
+            let pipeline = &self.pipeline(tables, key, features)?;
             let params_buf = self.storage("params", bytemuck::cast_slice(&params));
             let weights_buf = self.storage("weights", bytemuck::cast_slice(&words));
             let state_bytes = (members.len() * std::mem::size_of::<State32>()) as u64;
@@ -397,10 +403,20 @@ impl Gpu {
     }
 
     /// The pipeline for a (predictor, classifier) pair, compiled once per shape.
-    fn pipeline(&self, tables: &Tables32, key: NetKey) -> Result<wgpu::ComputePipeline, GpuError> {
+    fn pipeline(&self, tables: &Tables32, key: NetKey, features: Features) -> Result<wgpu::ComputePipeline, GpuError> {
         let (pred, increment) = (&tables.predictors[key.0 as usize].mlp, &tables.predictors[key.0 as usize].increment);
         let cls_hidden = key.1.map_or(1, |c| tables.classifiers[c as usize].hidden);
-        let shape = [pred.inputs as u32, pred.hidden as u32, pred.outputs as u32, *increment as u32, cls_hidden as u32];
+        let shape = [
+            pred.inputs as u32,
+            pred.hidden as u32,
+            pred.outputs as u32,
+            *increment as u32,
+            cls_hidden as u32,
+            features.eval as u32,
+            features.cusum as u32,
+            features.classifier as u32,
+            features.disturbance as u32,
+        ];
         let mut cache = self.pipelines.lock().expect("pipeline cache lock");
         if let Some(p) = cache.get(&shape) {
             return Ok(p.clone());
@@ -412,6 +428,10 @@ impl Gpu {
             ("OUTPUTS", pred.outputs as f64),
             ("INCREMENT", if *increment { 1.0 } else { 0.0 }),
             ("CLS_HIDDEN", cls_hidden as f64),
+            ("HAS_EVAL", features.eval as u8 as f64),
+            ("HAS_CUSUM", features.cusum as u8 as f64),
+            ("HAS_CLASSIFIER", features.classifier as u8 as f64),
+            ("HAS_DISTURBANCE", features.disturbance as u8 as f64),
         ];
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
         let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
@@ -519,6 +539,17 @@ impl Gpu {
     }
 }
 
+/// What a dispatch group of instances uses at all: the shader's `HAS_`
+/// overrides, so a pipeline compiled for a group leaves out what none of
+/// its instances needs (a pipeline per combination, cached).
+#[derive(Clone, Copy, Debug)]
+struct Features {
+    eval: bool,
+    cusum: bool,
+    classifier: bool,
+    disturbance: bool,
+}
+
 /// The evaluation buffer's layout, as the shader's `EV_` offsets read it:
 /// per instance [armed steps, ring head, settings left, class run lengths
 /// (3), CUSUM sums (6), ring of |z| (6 · h_max), alarmed count per h (n_h),
@@ -588,15 +619,19 @@ impl EvalLayout {
 }
 
 /// The simulation shader as naga writes it for Vulkan, for the paper's net
-/// shape (its override defaults): (SPIR-V words, instructions). The size
+/// shape, with every optional feature (evaluation, CUSUM, classifier,
+/// disturbance) or none: (SPIR-V words, instructions). The size
 /// the shader's instruction diet is measured by, independent of the adapter.
-pub fn spirv_size() -> Result<(usize, usize), String> {
+pub fn spirv_size(all_features: bool) -> Result<(usize, usize), String> {
     let module = naga::front::wgsl::parse_str(SHADER).map_err(|e| e.to_string())?;
     let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
         .validate(&module)
         .map_err(|e| e.to_string())?;
     let mut constants = naga::back::PipelineConstants::default();
     constants.insert("WORKGROUP".into(), WORKGROUP as f64);
+    for f in ["HAS_EVAL", "HAS_CUSUM", "HAS_CLASSIFIER", "HAS_DISTURBANCE"] {
+        constants.insert(f.into(), all_features as u8 as f64);
+    }
     let stage = naga::ShaderStage::Compute;
     let (module, info) =
         naga::back::pipeline_constants::process_overrides(&module, &info, Some((stage, "main")), &constants)
