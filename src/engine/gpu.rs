@@ -11,7 +11,6 @@
 use std::collections::HashMap;
 use std::time::Instant;
 
-use bytemuck::Zeroable;
 use wgpu::util::DeviceExt;
 
 use super::layout::{Globals32, NO_STEP, Params32, State32};
@@ -353,8 +352,7 @@ impl Gpu {
             let t2 = Instant::now();
             let back = self.read_states(&states, state_bytes)?;
             let alarms: Vec<u32> = if eval.stride > 0 {
-                let bytes = self.read_buffer(&evals, (eval_init.len() * 4) as u64)?;
-                bytes.chunks_exact(4).map(|c| u32::from_le_bytes(c.try_into().expect("4 bytes"))).collect()
+                self.read_buffer::<u32>(&evals, (eval_init.len() * 4) as u64)?
             } else {
                 Vec::new()
             };
@@ -495,8 +493,8 @@ impl Gpu {
             return Err(GpuError::Validation(e.to_string()));
         }
         let Some((_, _, read)) = queries else { return Ok(None) };
-        let bytes = self.map(&read, 16)?;
-        let t = |i: usize| u64::from_le_bytes(bytes[8 * i..8 * i + 8].try_into().expect("8 bytes"));
+        let stamps: Vec<u64> = self.map(&read, 16)?;
+        let t = |i: usize| stamps[i];
         let ticks = t(1).saturating_sub(t(0)) as f64;
         Ok(Some(ticks * self.queue.get_timestamp_period() as f64 * 1e-9))
     }
@@ -508,8 +506,9 @@ impl Gpu {
             .map_err(|e| GpuError::Readback(e.to_string()))
     }
 
-    /// Copies `size` bytes of `buffer` into host memory (through a mappable staging buffer).
-    fn read_buffer(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<u8>, GpuError> {
+    /// `size` bytes of `buffer` as a vector of `T`, through a mappable
+    /// staging buffer and one copy out of the mapping.
+    fn read_buffer<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<T>, GpuError> {
         let staging = self.buffer("readback", size, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
         let mut encoder =
             self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
@@ -520,22 +519,23 @@ impl Gpu {
 
     /// The final states in `buffer`.
     fn read_states(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<State32>, GpuError> {
-        let bytes = self.read_buffer(buffer, size)?;
-        let mut states = vec![State32::zeroed(); bytes.len() / std::mem::size_of::<State32>()];
-        bytemuck::cast_slice_mut::<State32, u8>(&mut states).copy_from_slice(&bytes);
-        Ok(states)
+        self.read_buffer(buffer, size)
     }
 
-    fn map(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<u8>, GpuError> {
+    fn map<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<T>, GpuError> {
         let (tx, rx) = std::sync::mpsc::channel();
         buffer.map_async(wgpu::MapMode::Read, 0..size, move |r| {
             let _ = tx.send(r);
         });
         self.wait()?;
         rx.recv().map_err(|e| GpuError::Readback(e.to_string()))?.map_err(|e| GpuError::Readback(e.to_string()))?;
-        let bytes = buffer.get_mapped_range(0..size).map_err(|e| GpuError::Readback(e.to_string()))?.to_vec();
+        let out = {
+            let view = buffer.get_mapped_range(0..size).map_err(|e| GpuError::Readback(e.to_string()))?;
+            // A mapping is aligned for any Pod type of 4-byte words.
+            bytemuck::try_cast_slice::<u8, T>(&view).map_err(|e| GpuError::Readback(e.to_string()))?.to_vec()
+        };
         buffer.unmap();
-        Ok(bytes)
+        Ok(out)
     }
 }
 
