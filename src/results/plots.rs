@@ -826,7 +826,11 @@ fn evaluation_figures(study: &str, det: &DataFrame) -> anyhow::Result<Vec<Figure
             .fold(0.0f64, f64::max)
             .round() as u32;
         let mut panel = Panel::new(
-            "false-alarm probability per episode against λ (fault-free)",
+            if label.is_empty() {
+                "false alarms per episode against λ (fault-free)".to_string()
+            } else {
+                format!("{label}, fault-free")
+            },
             log("λ (units of σ̂_r)"),
             log("false alarms per episode"),
         );
@@ -874,7 +878,7 @@ fn evaluation_figures(study: &str, det: &DataFrame) -> anyhow::Result<Vec<Figure
         panel.lines.push(Line::new("▽: none seen (95 % bound)", Vec::new(), 7, Style::Hollow));
         figs.push(Figure {
             name: format!("false_alarms_vs_lambda{suffix}"),
-            title: format!("{title}: false alarms against the i.i.d. model"),
+            title: format!("{study}: false alarms and the i.i.d. model"),
             panels: vec![panel],
             columns: 1,
         });
