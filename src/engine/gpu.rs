@@ -357,12 +357,13 @@ impl Gpu {
                 Vec::new()
             };
             for (m, (&i, s)) in members.iter().zip(&back).enumerate() {
-                let mut o = tables.outcome(&instances[i], s);
-                if eval.stride > 0 {
+                let evaluated = if eval.stride > 0 {
                     let words = &alarms[m * eval.stride as usize..(m + 1) * eval.stride as usize];
-                    o.evaluated = eval.alarms(words, instances[i].detector.rule);
-                }
-                slots[i] = Some(o);
+                    eval.alarms(words, instances[i].detector.rule)
+                } else {
+                    Vec::new()
+                };
+                slots[i] = Some(tables.outcome(&instances[i], s, evaluated));
             }
             timing.readback += t2.elapsed().as_secs_f64();
             config.batches += 1;

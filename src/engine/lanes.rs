@@ -573,9 +573,7 @@ pub fn run(instances: &[Instance], tables: &Tables32, progress: &(dyn Fn(usize) 
     let mut slots: Vec<Option<Outcome>> = vec![None; instances.len()];
     for (members, states, evals) in results {
         for ((&i, s), ev) in members.iter().zip(&states).zip(evals) {
-            let mut o = tables.outcome(&instances[i], s);
-            o.evaluated = ev.map(|e| e.alarms).unwrap_or_default();
-            slots[i] = Some(o);
+            slots[i] = Some(tables.outcome(&instances[i], s, ev.map(|e| e.alarms).unwrap_or_default()));
         }
     }
     slots.into_iter().map(|o| o.expect("every instance ran")).collect()

@@ -141,7 +141,7 @@ impl<'a> Run<'a> {
             residual = z.map(|z| std::array::from_fn(|c| z[c] * sigma[c]));
             z
         } else {
-            residual.map(|r| std::array::from_fn(|j| r[j] / sigma[j]))
+            residual.map(|r| self.inst.detector.normalise(&r))
         };
         let alarm = z.and_then(|z| self.detector.update_z(k, &z, self.classifier));
         let armed = k >= self.inst.detector.arm_step && k >= 1;
@@ -265,7 +265,7 @@ pub fn simulate(inst: &Instance, ctx: &Context, mut observe: Option<&mut dyn FnM
     if let Some(ev) = run.evaluator {
         run.acc.evaluated = ev.alarms;
     }
-    finish(inst, ctx.steps, ctx.ts, &run.acc)
+    finish(inst, ctx.steps, ctx.ts, run.acc)
 }
 
 /// Runs instances in parallel on the current rayon pool; `progress` is

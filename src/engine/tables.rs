@@ -9,6 +9,7 @@
 use super::layout::{NO_STEP, State32, StepRow32};
 use crate::Real;
 use crate::model::detector::Alarm;
+use crate::model::evaluate::EvalAlarm;
 use crate::model::instance::{Accumulated, Consistency, Context, Instance, Outcome, Window, finish};
 use crate::model::mlp::{Mlp, Target};
 use crate::model::plant::Vec3;
@@ -127,11 +128,12 @@ impl Tables32 {
         &self.fine[path as usize * self.fine_rows as usize + i]
     }
 
-    /// The outcome columns of one instance's final state. Times are steps
+    /// The outcome columns of one instance's final state (with its one-pass
+    /// alarms, empty without `[evaluate]`). Times are steps
     /// times the f64 t_s, as on the f64 engine: the f32 clock is the
     /// engines' business, not the outcomes'.
-    pub fn outcome(&self, inst: &Instance, s: &State32) -> Outcome {
-        finish(inst, self.steps, self.ts64, &accumulated(s))
+    pub fn outcome(&self, inst: &Instance, s: &State32, evaluated: Vec<EvalAlarm>) -> Outcome {
+        finish(inst, self.steps, self.ts64, accumulated(s, evaluated))
     }
 }
 
@@ -181,7 +183,7 @@ fn stage_rows(r: &Reference, substeps: u32) -> Vec<[f32; 9]> {
 }
 
 /// The accumulators of one instance's final state, as [`finish`] takes them.
-fn accumulated(s: &State32) -> Accumulated {
+fn accumulated(s: &State32, evaluated: Vec<EvalAlarm>) -> Accumulated {
     let step = |k: u32| (k != NO_STEP).then_some(k);
     let window = |n: f32, sq: &[f32; 4], max: Option<&[f32; 4]>| Window {
         n: n as u32,
@@ -199,7 +201,7 @@ fn accumulated(s: &State32) -> Accumulated {
         tau_peak: s.tau_peak.map(|x| x as Real),
         tau_tv: s.tau_tv.map(|x| x as Real),
         exposure_steps: s.exposure as u32,
-        evaluated: Vec::new(),
+        evaluated,
         consistency: Consistency {
             n: s.z_n as u32,
             sum: s.z_sum.map(|x| x as Real),

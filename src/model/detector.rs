@@ -52,6 +52,13 @@ impl Default for DetectorParams {
     }
 }
 
+impl DetectorParams {
+    /// The normalised residual z = r/σ̂_r the rules watch.
+    pub fn normalise(&self, r: &[Real; 6]) -> [Real; 6] {
+        std::array::from_fn(|j| r[j] / self.sigma_r[j])
+    }
+}
+
 /// An alarm: the step and the joint it names (1-based).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Alarm {
@@ -91,7 +98,7 @@ impl Detector {
     /// Feeds the residual r_k of step k (k ≥ 1). Returns the alarm if it
     /// fires at this step; later calls return None once one has latched.
     pub fn update(&mut self, k: u32, r: &[Real; 6], classifier: Option<&ClassifierWeights>) -> Option<Alarm> {
-        let z = std::array::from_fn(|j| r[j] / self.params.sigma_r[j]);
+        let z = self.params.normalise(r);
         self.update_z(k, &z, classifier)
     }
 

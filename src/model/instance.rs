@@ -212,14 +212,43 @@ impl Consistency {
     }
 }
 
+/// What a first alarm means for a run with `fault` (docs/MODEL.md §10): the
+/// one definition behind runs.parquet's and alarms.parquet's columns.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AlarmMeaning {
+    pub false_alarm: bool,
+    pub detected: bool,
+    pub detection_delay: Option<Real>,
+    pub isolation_correct: Option<bool>,
+}
+
+impl AlarmMeaning {
+    pub fn of(fault: &FaultParams, alarm: Option<Alarm>, ts: Real) -> AlarmMeaning {
+        let faulty = fault.kind != FaultKind::None;
+        let k_f = fault.onset_step;
+        let detected = faulty && alarm.is_some_and(|a| a.step >= k_f);
+        let when = alarm.filter(|_| detected);
+        AlarmMeaning {
+            false_alarm: alarm.is_some_and(|a| !faulty || a.step < k_f),
+            detected,
+            detection_delay: when.map(|a| a.step as Real * ts - fault.onset),
+            isolation_correct: when.map(|a| fault.hits(a.joint as usize - 1)),
+        }
+    }
+}
+
+/// Whether an alarm at `step` falls in [t_f, t_f + D]: a detection in time in
+/// a faulty run, its baseline (an alarm in the same window) in a fault-free one.
+pub fn alarm_within_deadline(fault: &FaultParams, step: Option<u32>, ts: Real, deadline: Real) -> bool {
+    step.is_some_and(|k| k >= fault.onset_step && k as Real * ts <= fault.onset + deadline)
+}
+
 /// The outcome columns from the accumulators: one definition for every backend.
-pub fn finish(inst: &Instance, steps: u32, ts: Real, acc: &Accumulated) -> Outcome {
+pub fn finish(inst: &Instance, steps: u32, ts: Real, acc: Accumulated) -> Outcome {
     let fault = inst.fault;
     let k_f = fault.onset_step;
     let alarm = acc.alarm;
-    let faulty = fault.kind != FaultKind::None;
-    let detected = faulty && alarm.is_some_and(|a| a.step >= k_f);
-    let alarm_time = alarm.map(|a| a.step as Real * ts);
+    let meaning = AlarmMeaning::of(&fault, alarm, ts);
     let diverged_step = acc.diverged_step;
     let diverged = diverged_step.is_some();
     let pre_done = !diverged || diverged_step.is_some_and(|k| k >= k_f);
@@ -231,12 +260,12 @@ pub fn finish(inst: &Instance, steps: u32, ts: Real, acc: &Accumulated) -> Outco
         cell: inst.cell,
         replicate: inst.replicate,
         alarm_step: alarm.map(|a| a.step),
-        alarm_time,
-        false_alarm: alarm.is_some_and(|a| !faulty || a.step < k_f),
-        detected,
-        detection_delay: if detected { alarm_time.map(|t| t - fault.onset) } else { None },
+        alarm_time: alarm.map(|a| a.step as Real * ts),
+        false_alarm: meaning.false_alarm,
+        detected: meaning.detected,
+        detection_delay: meaning.detection_delay,
         isolated_joint: alarm.map(|a| a.joint),
-        isolation_correct: if detected { alarm.map(|a| fault.hits(a.joint as usize - 1)) } else { None },
+        isolation_correct: meaning.isolation_correct,
         switch_step: acc.switch_step,
         rms_err_pre: if pre_done { acc.pre.rms() } else { none4 },
         rms_err_post: if diverged { none4 } else { acc.post.rms() },
@@ -248,7 +277,7 @@ pub fn finish(inst: &Instance, steps: u32, ts: Real, acc: &Accumulated) -> Outco
         diverged,
         diverged_step,
         fault_free_exposure: acc.exposure_steps as Real * ts,
-        evaluated: acc.evaluated.clone(),
+        evaluated: acc.evaluated,
         z_steps: acc.consistency.n,
         z_rms,
         z_lag1,

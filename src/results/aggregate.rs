@@ -9,7 +9,7 @@ use polars::prelude::*;
 
 use crate::Real;
 use crate::model::faults::FaultKind;
-use crate::model::instance::{Instance, Outcome};
+use crate::model::instance::{Instance, Outcome, alarm_within_deadline};
 use crate::results::stats::{
     clopper_pearson, garwood, magnitude_bins, newcombe_difference, paired_t, quantile_interval,
 };
@@ -87,11 +87,7 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
     push(Column::new("false_alarm".into(), o.iter().map(|r| r.false_alarm).collect::<Vec<bool>>()));
     push(Column::new("detected".into(), o.iter().map(|r| r.detected).collect::<Vec<bool>>()));
     push(Column::new("detection_delay".into(), o.iter().map(|r| r.detection_delay).collect::<Vec<_>>()));
-    // The first alarm within [t_f, t_f + D]: a detection in time in a faulty
-    // run, its baseline (an alarm in the same window) in a fault-free one.
-    let in_time = |(i, r): (&Instance, &Outcome)| {
-        r.alarm_step.is_some_and(|k| k >= i.fault.onset_step && k as Real * ts <= i.fault.onset + study.deadline)
-    };
+    let in_time = |(i, r): (&Instance, &Outcome)| alarm_within_deadline(&i.fault, r.alarm_step, ts, study.deadline);
     push(Column::new("alarm_within_deadline".into(), inst.iter().zip(o).map(in_time).collect::<Vec<bool>>()));
     push(Column::new("isolated_joint".into(), o.iter().map(|r| r.isolated_joint).collect::<Vec<_>>()));
     push(Column::new("isolation_correct".into(), o.iter().map(|r| r.isolation_correct).collect::<Vec<_>>()));

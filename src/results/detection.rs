@@ -8,10 +8,11 @@ use std::path::{Path, PathBuf};
 use polars::prelude::*;
 
 use crate::Real;
+use crate::model::detector::Alarm;
 use crate::model::detector::{Rule, channel_joint};
 use crate::model::evaluate::EvalGrid;
 use crate::model::faults::FaultKind;
-use crate::model::instance::{Instance, Outcome};
+use crate::model::instance::{AlarmMeaning, Instance, Outcome, alarm_within_deadline};
 use crate::results::aggregate::{cells_frame, detection_stats};
 use crate::study::Study;
 
@@ -81,8 +82,8 @@ impl Rows {
         r
     }
 
-    /// The rows of one instance. The meaning of an alarm is that of
-    /// [`crate::model::instance::finish`], the exposure that of the engines:
+    /// The rows of one instance. The meaning of an alarm is runs.parquet's
+    /// ([`AlarmMeaning`]), the exposure that of the engines:
     /// armed steps before the fault's onset (the episode's end when there is
     /// none) and the divergence step, up to and including the alarm.
     fn push_instance(&mut self, grid: &EvalGrid, inst: &Instance, o: &Outcome, ts: Real, steps: u32, deadline: Real) {
@@ -98,7 +99,8 @@ impl Rows {
             let alarm = a.get();
             let joint =
                 alarm.map(|(_, ch)| if rule == Rule::Classifier { ch as u32 } else { channel_joint(ch as usize) });
-            let detected = faulty && alarm.is_some_and(|(k, _)| k >= k_f);
+            let meaning =
+                AlarmMeaning::of(&fault, alarm.zip(joint).map(|((step, _), joint)| Alarm { step, joint }), ts);
             let end = alarm.map_or(watch_end, |(k, _)| watch_end.min(k + 1));
             self.index.push(o.index);
             self.cell.push(o.cell);
@@ -109,12 +111,11 @@ impl Rows {
             self.alarm_step.push(alarm.map(|a| a.0));
             self.alarm_channel.push(alarm.map(|a| a.1 as u32));
             self.isolated_joint.push(joint);
-            self.false_alarm.push(alarm.is_some_and(|(k, _)| !faulty || k < k_f));
-            self.detected.push(detected);
-            self.detection_delay.push(alarm.filter(|_| detected).map(|(k, _)| k as Real * ts - fault.onset));
-            self.isolation_correct.push(joint.filter(|_| detected).map(|j| fault.hits(j as usize - 1)));
-            self.alarm_within_deadline
-                .push(alarm.is_some_and(|(k, _)| k >= k_f && k as Real * ts <= fault.onset + deadline));
+            self.false_alarm.push(meaning.false_alarm);
+            self.detected.push(meaning.detected);
+            self.detection_delay.push(meaning.detection_delay);
+            self.isolation_correct.push(meaning.isolation_correct);
+            self.alarm_within_deadline.push(alarm_within_deadline(&fault, alarm.map(|a| a.0), ts, deadline));
             self.fault_free_exposure.push(end.saturating_sub(first_armed) as Real * ts);
             self.faulty.push(faulty);
             self.diverged.push(o.diverged);
