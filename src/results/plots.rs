@@ -72,6 +72,13 @@ impl Panel {
     fn new(title: impl Into<String>, x: Axis, y: Axis) -> Panel {
         Panel { title: title.into(), x, y, lines: Vec::new(), notes: Vec::new() }
     }
+
+    /// A labelled line with markers and its interval as two dashed lines.
+    fn band(&mut self, label: impl Into<String>, color: usize, [mean, lo, hi]: [Vec<(f64, f64)>; 3]) {
+        self.lines.push(Line::new(label, mean, color, Style::LineMarkers));
+        self.lines.push(Line::unlabelled(lo, color, Style::Dashed));
+        self.lines.push(Line::unlabelled(hi, color, Style::Dashed));
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -786,15 +793,9 @@ fn evaluation_figures(study: &str, det: &DataFrame) -> anyhow::Result<Vec<Figure
                     }
                 }
                 let [d, dlo, dhi, m, mlo, mhi, _, _, e, elo, ehi] = pts;
-                p_excess.lines.push(Line::new(format!("h = {hv}"), e, c, Style::LineMarkers));
-                p_excess.lines.push(Line::unlabelled(elo, c, Style::Dashed));
-                p_excess.lines.push(Line::unlabelled(ehi, c, Style::Dashed));
-                p_det.lines.push(Line::new(format!("h = {hv}"), d, c, Style::LineMarkers));
-                p_det.lines.push(Line::unlabelled(dlo, c, Style::Dashed));
-                p_det.lines.push(Line::unlabelled(dhi, c, Style::Dashed));
-                p_delay.lines.push(Line::new(format!("h = {hv}"), m, c, Style::LineMarkers));
-                p_delay.lines.push(Line::unlabelled(mlo, c, Style::Dashed));
-                p_delay.lines.push(Line::unlabelled(mhi, c, Style::Dashed));
+                p_excess.band(format!("h = {hv}"), c, [e, elo, ehi]);
+                p_det.band(format!("h = {hv}"), c, [d, dlo, dhi]);
+                p_delay.band(format!("h = {hv}"), c, [m, mlo, mhi]);
             }
             panels.push(p_det);
             panels.push(p_excess);
@@ -1008,7 +1009,20 @@ fn switching_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Resu
             diffs.entry((group_of[c].clone(), switching[c].clone())).or_default().push(1e3 * (err[r] - base));
         }
     }
-    let stat = |d: &Vec<f64>| crate::results::stats::paired_t(d, 0.95);
+    // (mean, lo, hi) of the paired differences of `rule` along `xs`, the group at x from `at`.
+    let series = |xs: &[f64], at: &dyn Fn(f64) -> Group, rule: &str| -> [Vec<(f64, f64)>; 3] {
+        let mut out: [Vec<(f64, f64)>; 3] = Default::default();
+        for &x in xs {
+            if let Some(t) =
+                diffs.get(&(at(x), rule.to_string())).and_then(|d| crate::results::stats::paired_t(d, 0.95))
+            {
+                out[0].push((x, t.mean));
+                out[1].push((x, t.lo));
+                out[2].push((x, t.hi));
+            }
+        }
+        out
+    };
     let mut cases: Vec<String> = case.clone();
     cases.sort();
     cases.dedup();
@@ -1025,23 +1039,11 @@ fn switching_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Resu
         for l in &laws {
             let mut p = Panel::new(format!("{c}, {l}"), log("K2"), lin("Δ RMS true error after t_f vs never (mm)"));
             for (ri, rule) in ["oracle", "detector", "tracking", "either"].iter().enumerate() {
-                let mut mean = Vec::new();
-                let mut band = (Vec::new(), Vec::new());
-                for &g in &k2s {
-                    let d0 = if delays.is_empty() { f64::NAN } else { first_delay };
-                    let gk: Group = (c.clone(), l.clone(), bits(g), bits(d0));
-                    if let Some(t) = diffs.get(&(gk, rule.to_string())).and_then(stat) {
-                        mean.push((g, t.mean));
-                        band.0.push((g, t.lo));
-                        band.1.push((g, t.hi));
-                    }
+                let d0 = if delays.is_empty() { f64::NAN } else { first_delay };
+                let pts = series(&k2s, &|g| (c.clone(), l.clone(), bits(g), bits(d0)), rule);
+                if !pts[0].is_empty() {
+                    p.band(*rule, ri, pts);
                 }
-                if mean.is_empty() {
-                    continue;
-                }
-                p.lines.push(Line::new(*rule, mean, ri, Style::LineMarkers));
-                p.lines.push(Line::unlabelled(band.0, ri, Style::Dashed));
-                p.lines.push(Line::unlabelled(band.1, ri, Style::Dashed));
             }
             p.lines.push(Line::unlabelled(k2s.iter().map(|&g| (g, 0.0)).collect(), 7, Style::Solid));
             if p.lines.len() > 1 {
@@ -1070,22 +1072,10 @@ fn switching_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Resu
                     lin("Δ RMS true error after t_f vs never (mm)"),
                 );
                 for (gi, &g) in k2s.iter().enumerate() {
-                    let mut mean = Vec::new();
-                    let mut band = (Vec::new(), Vec::new());
-                    for &d in &delays {
-                        let gk: Group = (c.clone(), l.clone(), bits(g), bits(d));
-                        if let Some(t) = diffs.get(&(gk, "oracle".to_string())).and_then(stat) {
-                            mean.push((d, t.mean));
-                            band.0.push((d, t.lo));
-                            band.1.push((d, t.hi));
-                        }
+                    let pts = series(&delays, &|d| (c.clone(), l.clone(), bits(g), bits(d)), "oracle");
+                    if !pts[0].is_empty() {
+                        p.band(format!("K2 = {g}"), gi, pts);
                     }
-                    if mean.is_empty() {
-                        continue;
-                    }
-                    p.lines.push(Line::new(format!("K2 = {g}"), mean, gi, Style::LineMarkers));
-                    p.lines.push(Line::unlabelled(band.0, gi, Style::Dashed));
-                    p.lines.push(Line::unlabelled(band.1, gi, Style::Dashed));
                 }
                 if !p.lines.is_empty() {
                     panels.push(p);
