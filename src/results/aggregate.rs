@@ -374,11 +374,26 @@ pub fn fault_free_partners(study: &Study) -> Vec<Option<u32>> {
         x
     };
     let keys: Vec<Instance> = (0..first.len()).map(key).collect();
-    let free: Vec<bool> = first.iter().map(|x| x.fault.kind == FaultKind::None).collect();
+    // Fault-free cells bucketed by a hash of their key, so a study of many
+    // cells is not compared all against all (a -0.0 written where another
+    // cell has 0.0 would hash apart: such cells are then not paired).
+    let hash = |x: &Instance| {
+        use std::hash::{Hash, Hasher};
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        format!("{x:?}").hash(&mut h);
+        h.finish()
+    };
+    let mut free: std::collections::HashMap<u64, Vec<usize>> = Default::default();
+    for (j, x) in first.iter().enumerate() {
+        if x.fault.kind == FaultKind::None {
+            free.entry(hash(&keys[j])).or_default().push(j);
+        }
+    }
     (0..study.cells.len())
         .map(|i| {
             let k = &keys[i];
-            let mut found = (0..study.cells.len()).filter(|&j| free[j] && keys[j] == *k);
+            let bucket = free.get(&hash(k)).map_or(&[][..], |v| &v[..]);
+            let mut found = bucket.iter().copied().filter(|&j| keys[j] == *k);
             match (found.next(), found.next()) {
                 (Some(j), None) => Some(j as u32),
                 _ => None,
