@@ -126,23 +126,53 @@ pub fn simulate(
     Ok(pool.install(|| prepared.run(instances, &|n| bar.inc(n as u64)))?)
 }
 
+/// Instances per chunk when the user names none: 65,536 on the CPU,
+/// 1,048,576 on a GPU, fewer where the study evaluates many settings (a
+/// chunk's alarm rows, instances × settings, stay near 4 million).
+pub fn default_chunk(study: &Study, backend: &Backend) -> u64 {
+    let size = match backend {
+        Backend::Cpu(_) => 65_536,
+        Backend::Gpu(_) => 1 << 20,
+    };
+    match &study.context.evaluate {
+        Some(g) => {
+            let most =
+                [Rule::Threshold, Rule::Classifier, Rule::Cusum].map(|r| g.len(r)).into_iter().max().unwrap_or(1);
+            (size / most.max(1) as u64 * 64).clamp(1024, size)
+        }
+        None => size,
+    }
+}
+
+/// Simulates every instance of `study` chunk by chunk as `run` does
+/// (expansion from the study included) and drops the outcomes: the
+/// simulation's own time, the peer a run's wall time is compared with to
+/// give its host share. Returns the seconds taken.
+pub fn simulate_study(study: &Study, backend: &Backend, threads: usize, chunk: Option<u64>) -> anyhow::Result<f64> {
+    let chunk = chunk.unwrap_or_else(|| default_chunk(study, backend)).max(1);
+    let pool = thread_pool(threads)?;
+    let start = Instant::now();
+    let prepared = backend.prepare(&study.context)?;
+    let total = study.instance_count() as u64;
+    let bar = ProgressBar::hidden();
+    for first in (0..total).step_by(chunk as usize) {
+        let instances = expand(study, first as u32..(first + chunk).min(total) as u32, &pool);
+        simulate(&prepared, &instances, &pool, &bar)?;
+    }
+    Ok(start.elapsed().as_secs_f64())
+}
+
+/// The instances of `range`, expanded from the study on the pool's workers.
+fn expand(study: &Study, range: std::ops::Range<u32>, pool: &rayon::ThreadPool) -> Vec<Instance> {
+    use rayon::prelude::*;
+    pool.install(|| range.into_par_iter().map(|i| study.instance(i)).collect())
+}
+
 /// Prepares the output folder: a fresh manifest, or (with `resume`) the
 /// folder's own after checking that it is the same run.
 fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::Result<folder::Manifest> {
     let out = &opts.out;
-    let default_chunk = match opts.backend {
-        Backend::Cpu(_) => 65_536,
-        Backend::Gpu(_) => 1 << 20,
-    };
-    // A chunk's alarm rows (instances × evaluated settings) stay near 4 million.
-    let default_chunk = match &study.context.evaluate {
-        Some(g) => {
-            let most =
-                [Rule::Threshold, Rule::Classifier, Rule::Cusum].map(|r| g.len(r)).into_iter().max().unwrap_or(1);
-            (default_chunk / most.max(1) as u64 * 64).clamp(1024, default_chunk)
-        }
-        None => default_chunk,
-    };
+    let default_chunk = default_chunk(study, &opts.backend);
     let (k, n) = opts.shard;
     if n == 0 || k == 0 || k > n {
         bail!("--shard {k}/{n}: K must be in 1..=N");
@@ -176,9 +206,13 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
             );
         }
         let evaluates = study.context.evaluate.is_some();
-        m.done.retain(|&c| {
-            folder::part_path(out, c).exists() && (!evaluates || detection::alarms_part_path(out, c).exists())
-        });
+        // Parts are written without waiting for the disk: one a crash of the
+        // machine left missing or damaged is computed again.
+        let intact = |c: u64| {
+            folder::part_rows(&folder::part_path(out, c)) == Some(m.range(c).len())
+                && (!evaluates || folder::part_rows(&detection::alarms_part_path(out, c)).is_some())
+        };
+        m.done = m.done.iter().copied().filter(|&c| intact(c)).collect();
         return Ok(m);
     }
     if out.exists() {
@@ -234,57 +268,65 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     let prepared = opts.backend.prepare(&study.context)?;
     let prepare_seconds = t_prepare.elapsed().as_secs_f64();
     let mut sim_seconds = 0.0;
-    // A writer thread turns each finished chunk into its part and records it
-    // in the manifest while the next chunk simulates (one chunk in flight
-    // at most, so memory stays bounded).
-    let (stopped, manifest) = std::thread::scope(|scope| -> anyhow::Result<(bool, folder::Manifest)> {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<(u64, Vec<Instance>, Vec<Outcome>)>(1);
-        let mut manifest = manifest;
-        let writer = scope.spawn(move || -> anyhow::Result<folder::Manifest> {
-            for (c, instances, outcomes) in rx {
-                let mut part = aggregate::runs_frame(study, &instances, &outcomes)?;
-                aggregate::write_part(&mut part, &folder::part_path(out, c))?;
-                if let Some(mut alarms) = detection::alarms_frame(study, &instances, &outcomes)? {
-                    aggregate::write_part(&mut alarms, &detection::alarms_part_path(out, c))?;
-                }
-                manifest.done.push(c);
-                manifest.done.sort_unstable();
-                manifest.save(out)?;
-            }
-            Ok(manifest)
+    // Each finished chunk becomes its part (and is recorded in the manifest)
+    // while the next chunk simulates: both are jobs of the one worker pool,
+    // so the writing fills the workers' gaps instead of competing with them
+    // as a thread of its own would (one chunk in flight at most, so memory
+    // stays bounded).
+    let mut manifest = manifest;
+    // A run that writes every part of the study itself, in order, also
+    // summarises each cell as its rows go by; the final files then need no
+    // second reading of the parts.
+    let whole = manifest.done.is_empty() && manifest.shard.1 == 1;
+    let mut summaries = if whole { Some(folder::Summaries::new(study, Some(out))?) } else { None };
+    let mut write = |(c, instances, outcomes): (u64, Vec<Instance>, Vec<Outcome>)| -> anyhow::Result<()> {
+        let mut part = aggregate::runs_frame(study, &instances, &outcomes)?;
+        let part_bytes = aggregate::write_part(&mut part, &folder::part_path(out, c))?;
+        let mut alarms = detection::alarms_frame(study, &instances, &outcomes)?;
+        let alarm_bytes = match alarms.as_mut() {
+            Some(a) => Some(aggregate::write_part(a, &detection::alarms_part_path(out, c))?),
+            None => None,
+        };
+        if let Some(s) = summaries.as_mut() {
+            s.push((&part, part_bytes), alarms.as_ref().zip(alarm_bytes))?;
+        }
+        manifest.done.push(c);
+        manifest.done.sort_unstable();
+        manifest.save(out)
+    };
+    let mut stopped = false;
+    let mut unwritten: Option<(u64, Vec<Instance>, Vec<Outcome>)> = None;
+    for (i, &c) in todo.iter().enumerate() {
+        if interrupted() || opts.stop_after.is_some_and(|n| i >= n) {
+            stopped = true;
+            break;
+        }
+        let t = Instant::now();
+        let instances = expand(study, ranges[i].clone(), &pool);
+        let previous = unwritten.take();
+        let (simulated, written) = pool.install(|| {
+            rayon::join(
+                || {
+                    let r = simulate(&prepared, &instances, &pool, &bar);
+                    (r, t.elapsed().as_secs_f64())
+                },
+                || previous.map(&mut write).transpose(),
+            )
         });
-        let mut stopped = false;
-        let mut failed = None;
-        for (i, &c) in todo.iter().enumerate() {
-            if interrupted() || opts.stop_after.is_some_and(|n| i >= n) {
-                stopped = true;
-                break;
-            }
-            let t = Instant::now();
-            let instances: Vec<Instance> = ranges[i].clone().map(|i| study.instance(i)).collect();
-            match simulate(&prepared, &instances, &pool, &bar) {
-                Ok((outcomes, chunk_info)) => {
-                    sim_seconds += t.elapsed().as_secs_f64();
-                    if chunk_info.is_some() {
-                        info = chunk_info;
-                    }
-                    if tx.send((c, instances, outcomes)).is_err() {
-                        break; // the writer failed: its error is reported below
-                    }
-                }
-                Err(e) => {
-                    failed = Some(e);
-                    break;
-                }
-            }
+        written?;
+        let ((outcomes, chunk_info), seconds) = match simulated {
+            (Ok(r), s) => (r, s),
+            (Err(e), _) => return Err(e),
+        };
+        sim_seconds += seconds;
+        if chunk_info.is_some() {
+            info = chunk_info;
         }
-        drop(tx);
-        let manifest = writer.join().expect("the writer thread does not panic")?;
-        if let Some(e) = failed {
-            return Err(e);
-        }
-        Ok((stopped, manifest))
-    })?;
+        unwritten = Some((c, instances, outcomes));
+    }
+    if let Some(last) = unwritten {
+        write(last)?;
+    }
     if stopped {
         bar.abandon();
         return Err(Interrupted { dir: out.display().to_string(), done: manifest.done.len(), total: own_total }.into());
@@ -304,7 +346,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         });
     }
     let parts: Vec<PathBuf> = (0..manifest.chunks).map(|c| folder::part_path(out, c)).collect();
-    let (summary_text, tables_seconds) = write_results(study, &parts, out, opts.progress)?;
+    let (summary_text, tables_seconds) = write_results(study, &parts, out, opts.progress, summaries)?;
     let threads = pool.current_num_threads();
     let steps = computed as f64 * study.context.steps as f64;
     let mut meta = run_meta(study, &manifest, tables_seconds);
@@ -315,6 +357,8 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     meta["simulation_seconds"] = sim_seconds.into();
     meta["instance_steps_per_second"] = (if sim_seconds > 0.0 { steps / sim_seconds } else { 0.0 }).into();
     meta["prepare_seconds"] = prepare_seconds.into();
+    // Start to finish, the final files included (run.json itself aside).
+    meta["wall_seconds"] = start.elapsed().as_secs_f64().into();
     if let Some(gpu) = &info {
         meta["adapter"] = serde_json::to_value(&gpu.adapter)?;
         meta["dispatch"] = serde_json::to_value(&gpu.config)?;
@@ -343,11 +387,17 @@ fn run_meta(study: &Study, manifest: &folder::Manifest, tables_seconds: f64) -> 
 
 /// The final files from the parts (and traces from the study); returns the
 /// printed summary (with the count of diverged runs) and the seconds it took.
-pub fn write_results(study: &Study, parts: &[PathBuf], out: &Path, progress: bool) -> anyhow::Result<(String, f64)> {
+pub fn write_results(
+    study: &Study,
+    parts: &[PathBuf],
+    out: &Path,
+    progress: bool,
+    known: Option<folder::Summaries>,
+) -> anyhow::Result<(String, f64)> {
     let t = Instant::now();
     // Long for big studies (about 2 s per 10^6 instances on 2 cores): say so.
     let bar = progress_bar(parts.len() as u64, progress && parts.len() > 1, "parts into runs.parquet and the summary");
-    let (summary, diverged) = folder::finalize(study, parts, out, &bar)?;
+    let (summary, diverged) = folder::finalize(study, parts, out, &bar, known)?;
     bar.finish_and_clear();
     if study.trace > 0 {
         let instances: Vec<Instance> = (0..study.cells.len() as u32)
@@ -448,7 +498,7 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let parts: Vec<PathBuf> =
         (0..first.chunks).map(|c| folder::part_path(&dirs[owner[c as usize].expect("checked")], c)).collect();
-    let (summary_text, tables_seconds) = write_results(&study, &parts, out, progress)?;
+    let (summary_text, tables_seconds) = write_results(&study, &parts, out, progress, None)?;
     crate::io::write_atomic(&out.join("study.toml"), &study_text)?;
     let mut merged = first.clone();
     merged.shard = (1, 1);

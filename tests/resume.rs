@@ -60,6 +60,25 @@ fn a_resumed_run_writes_the_same_bytes_as_an_uninterrupted_one() {
 }
 
 #[test]
+fn a_part_a_crash_cut_short_is_computed_again() {
+    // Parts are written without a sync: after a crash of the machine one the
+    // manifest lists may be short or empty, and resume must not trust it.
+    let dir = scratch("resume_damaged");
+    let study = Study::load(&study_file(&dir, 2)).unwrap();
+    let whole = dir.join("whole");
+    run_study(&study, &opts(&whole, 10)).unwrap();
+    let cut = dir.join("cut");
+    run_study(&study, &RunOptions { stop_after: Some(3), ..opts(&cut, 10) }).unwrap_err();
+    let part = |c| scara_mc::results::folder::part_path(&cut, c);
+    let bytes = std::fs::read(part(1)).unwrap();
+    std::fs::write(part(1), &bytes[..bytes.len() / 2]).unwrap();
+    std::fs::write(part(2), b"").unwrap();
+    let report = run_study(&study, &RunOptions { resume: true, ..opts(&cut, 10) }).unwrap();
+    assert_eq!(report.instances, study.instance_count() - 10, "only chunk 0 is kept");
+    assert_same_results(&whole, &cut);
+}
+
+#[test]
 fn runs_are_refused_where_they_would_lose_or_mix_work() {
     let dir = scratch("resume_refusals");
     let path = study_file(&dir, 1);

@@ -36,8 +36,37 @@ fn joints_label(mask: u32) -> String {
     (0..3).filter(|j| mask & (1 << j) != 0).map(|j| (j + 1).to_string()).collect::<Vec<_>>().join(",")
 }
 
-/// Reads one group of per-joint columns from an outcome.
-type ColumnsOf<const N: usize> = fn(&Outcome) -> &[Option<Real>; N];
+/// A column of `n` values read straight from an iterator (no intermediate
+/// vector of options: a part has tens of such columns).
+fn optional<T: PolarsNumericType>(name: &str, values: impl Iterator<Item = Option<T::Native>>) -> Column {
+    ChunkedArray::<T>::from_iter_options(name.into(), values).into_column()
+}
+
+fn required<T: PolarsNumericType>(name: &str, values: impl Iterator<Item = T::Native>) -> Column {
+    ChunkedArray::<T>::from_iter_values(name.into(), values).into_column()
+}
+
+fn flags(name: &str, values: impl Iterator<Item = bool>) -> Column {
+    BooleanChunked::from_iter_values(name.into(), values).into_column()
+}
+
+/// The `N` columns `names` of optional floats, filled row by row (one pass
+/// over the outcomes, not one per column): `values` gives a row's, in the
+/// order of `names`.
+fn float_columns<const N: usize>(
+    names: &[String],
+    outcomes: &[Outcome],
+    values: impl Fn(&Outcome) -> [Option<Real>; N],
+) -> Vec<Column> {
+    assert_eq!(names.len(), N, "one name per column");
+    let mut data: Vec<Vec<Option<Real>>> = (0..N).map(|_| Vec::with_capacity(outcomes.len())).collect();
+    for r in outcomes {
+        for (column, v) in data.iter_mut().zip(values(r)) {
+            column.push(v);
+        }
+    }
+    names.iter().zip(data).map(|(name, column)| optional::<Float64Type>(name, column.into_iter())).collect()
+}
 
 /// One row per instance: identity, swept values, realised parameters, and
 /// every outcome column. `outcomes[i]` belongs to `instances[i]`.
@@ -45,84 +74,81 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
     assert_eq!(instances.len(), outcomes.len());
     let n = outcomes.len();
     let ts = study.context.ts;
-    let mut cols: Vec<Column> = Vec::new();
-    let o = outcomes;
-    let mut push = |c: Column| cols.push(c);
-    push(Column::new("index".into(), o.iter().map(|r| r.index).collect::<Vec<u32>>()));
-    push(Column::new("cell".into(), o.iter().map(|r| r.cell).collect::<Vec<u32>>()));
-    push(Column::new("replicate".into(), o.iter().map(|r| r.replicate).collect::<Vec<u32>>()));
+    let (o, inst) = (outcomes, instances);
+    let mut cols: Vec<Column> = Vec::with_capacity(72);
+    cols.push(required::<UInt32Type>("index", o.iter().map(|r| r.index)));
+    cols.push(required::<UInt32Type>("cell", o.iter().map(|r| r.cell)));
+    cols.push(required::<UInt32Type>("replicate", o.iter().map(|r| r.replicate)));
     // The random-number key: runs with equal keys met the same draws (paired).
-    push(Column::new("rng_key".into(), instances.iter().map(|i| i.rng_key).collect::<Vec<u32>>()));
-    let cells: Vec<u32> = o.iter().map(|r| r.cell).collect();
-    for c in cell_identity(study, &cells) {
-        push(c);
-    }
-    let inst = instances;
-    push(Column::new(
+    cols.push(required::<UInt32Type>("rng_key", inst.iter().map(|i| i.rng_key)));
+    // The cell's identity and rule: built once per cell of the chunk, then
+    // gathered row by row (no string per row).
+    let first = o.iter().map(|r| r.cell).min().unwrap_or(0);
+    let last = o.iter().map(|r| r.cell).max().unwrap_or(0);
+    let present: Vec<u32> = (first..=last).collect();
+    let rows = IdxCa::from_vec("".into(), o.iter().map(|r| (r.cell - first) as IdxSize).collect());
+    let mut per_cell = cell_identity(study, &present);
+    per_cell.push(Column::new(
         "rule".into(),
-        inst.iter().map(|i| study.cells[i.cell as usize].rule_name().to_string()).collect::<Vec<String>>(),
+        present.iter().map(|&c| study.cells[c as usize].rule_name()).collect::<Vec<&str>>(),
     ));
-    push(Column::new("h".into(), inst.iter().map(|i| i.detector.h).collect::<Vec<u32>>()));
-    push(Column::new("lambda".into(), inst.iter().map(|i| i.detector.lambda).collect::<Vec<f64>>()));
-    push(Column::new(
-        "fault_type".into(),
-        inst.iter().map(|i| i.fault.kind.name().to_string()).collect::<Vec<String>>(),
-    ));
-    push(Column::new(
+    for c in &per_cell {
+        cols.push(c.take(&rows)?);
+    }
+    cols.push(required::<UInt32Type>("h", inst.iter().map(|i| i.detector.h)));
+    cols.push(required::<Float64Type>("lambda", inst.iter().map(|i| i.detector.lambda)));
+    cols.push(Column::new("fault_type".into(), inst.iter().map(|i| i.fault.kind.name()).collect::<Vec<&str>>()));
+    let labels: Vec<String> = (0..8).map(joints_label).collect();
+    cols.push(Column::new(
         "fault_joints".into(),
         inst.iter()
-            .map(|i| (i.fault.kind != FaultKind::None).then(|| joints_label(i.fault.joint_mask)))
-            .collect::<Vec<Option<String>>>(),
+            .map(|i| (i.fault.kind != FaultKind::None).then(|| labels[(i.fault.joint_mask & 7) as usize].as_str()))
+            .collect::<Vec<Option<&str>>>(),
     ));
-    push(Column::new(
-        "fault_magnitude".into(),
-        inst.iter().map(|i| (i.fault.kind != FaultKind::None).then_some(i.fault.magnitude)).collect::<Vec<_>>(),
-    ));
-    push(Column::new("fault_onset".into(), inst.iter().map(|i| i.fault.onset).collect::<Vec<f64>>()));
-    push(Column::new("payload".into(), inst.iter().map(|i| i.plant.payload).collect::<Vec<f64>>()));
-    push(Column::new("noise_sigma_q1".into(), inst.iter().map(|i| i.noise_sigma[0]).collect::<Vec<f64>>()));
+    let faulty = |i: &Instance| i.fault.kind != FaultKind::None;
+    cols.push(optional::<Float64Type>("fault_magnitude", inst.iter().map(|i| faulty(i).then_some(i.fault.magnitude))));
+    cols.push(required::<Float64Type>("fault_onset", inst.iter().map(|i| i.fault.onset)));
+    cols.push(required::<Float64Type>("payload", inst.iter().map(|i| i.plant.payload)));
+    cols.push(required::<Float64Type>("noise_sigma_q1", inst.iter().map(|i| i.noise_sigma[0])));
 
-    push(Column::new("alarm_time".into(), o.iter().map(|r| r.alarm_time).collect::<Vec<_>>()));
-    push(Column::new("alarm_step".into(), o.iter().map(|r| r.alarm_step).collect::<Vec<_>>()));
-    push(Column::new("false_alarm".into(), o.iter().map(|r| r.false_alarm).collect::<Vec<bool>>()));
-    push(Column::new("detected".into(), o.iter().map(|r| r.detected).collect::<Vec<bool>>()));
-    push(Column::new("detection_delay".into(), o.iter().map(|r| r.detection_delay).collect::<Vec<_>>()));
+    cols.push(optional::<Float64Type>("alarm_time", o.iter().map(|r| r.alarm_time)));
+    cols.push(optional::<UInt32Type>("alarm_step", o.iter().map(|r| r.alarm_step)));
+    cols.push(flags("false_alarm", o.iter().map(|r| r.false_alarm)));
+    cols.push(flags("detected", o.iter().map(|r| r.detected)));
+    cols.push(optional::<Float64Type>("detection_delay", o.iter().map(|r| r.detection_delay)));
     let in_time = |(i, r): (&Instance, &Outcome)| alarm_within_deadline(&i.fault, r.alarm_step, ts, study.deadline);
-    push(Column::new("alarm_within_deadline".into(), inst.iter().zip(o).map(in_time).collect::<Vec<bool>>()));
-    push(Column::new("isolated_joint".into(), o.iter().map(|r| r.isolated_joint).collect::<Vec<_>>()));
-    push(Column::new("isolation_correct".into(), o.iter().map(|r| r.isolation_correct).collect::<Vec<_>>()));
-    push(Column::new(
-        "switch_time".into(),
-        o.iter().map(|r| r.switch_step.map(|k| k as Real * ts)).collect::<Vec<_>>(),
-    ));
-    let err_groups: [(&str, ColumnsOf<4>); 4] = [
-        ("rms_err_pre", |r| &r.rms_err_pre),
-        ("rms_err_post", |r| &r.rms_err_post),
-        ("max_err_post", |r| &r.max_err_post),
-        ("rms_meas_err_post", |r| &r.rms_meas_err_post),
-    ];
-    for (base, get) in err_groups {
-        for (j, name) in JOINTS4.iter().enumerate() {
-            push(Column::new(format!("{base}_{name}").into(), o.iter().map(|r| get(r)[j]).collect::<Vec<_>>()));
-        }
-    }
-    let tau_groups: [(&str, ColumnsOf<3>); 3] =
-        [("tau_rms", |r| &r.tau_rms), ("tau_peak", |r| &r.tau_peak), ("tau_tv", |r| &r.tau_tv)];
-    for (base, get) in tau_groups {
-        for (j, name) in JOINTS3.iter().enumerate() {
-            push(Column::new(format!("{base}_{name}").into(), o.iter().map(|r| get(r)[j]).collect::<Vec<_>>()));
-        }
-    }
-    push(Column::new("diverged".into(), o.iter().map(|r| r.diverged).collect::<Vec<bool>>()));
-    push(Column::new("diverged_step".into(), o.iter().map(|r| r.diverged_step).collect::<Vec<_>>()));
-    push(Column::new("fault_free_exposure".into(), o.iter().map(|r| r.fault_free_exposure).collect::<Vec<f64>>()));
-    push(Column::new("z_steps".into(), o.iter().map(|r| r.z_steps).collect::<Vec<u32>>()));
-    for (c, name) in CHANNELS.iter().enumerate() {
-        push(Column::new(format!("z_rms_{name}").into(), o.iter().map(|r| r.z_rms[c]).collect::<Vec<_>>()));
-    }
-    for (c, name) in CHANNELS.iter().enumerate() {
-        push(Column::new(format!("z_lag1_{name}").into(), o.iter().map(|r| r.z_lag1[c]).collect::<Vec<_>>()));
-    }
+    cols.push(flags("alarm_within_deadline", inst.iter().zip(o).map(in_time)));
+    cols.push(optional::<UInt32Type>("isolated_joint", o.iter().map(|r| r.isolated_joint)));
+    cols.push(
+        BooleanChunked::from_iter(o.iter().map(|r| r.isolation_correct))
+            .with_name("isolation_correct".into())
+            .into_column(),
+    );
+    cols.push(optional::<Float64Type>("switch_time", o.iter().map(|r| r.switch_step.map(|k| k as Real * ts))));
+    // The error and torque columns in one pass over the outcomes (a pass per
+    // column re-reads every outcome once per column).
+    cols.extend(float_columns::<25>(&error_columns(), o, |r| {
+        let mut v = [None; 25];
+        v[0..4].copy_from_slice(&r.rms_err_pre);
+        v[4..8].copy_from_slice(&r.rms_err_post);
+        v[8..12].copy_from_slice(&r.max_err_post);
+        v[12..16].copy_from_slice(&r.rms_meas_err_post);
+        v[16..19].copy_from_slice(&r.tau_rms);
+        v[19..22].copy_from_slice(&r.tau_peak);
+        v[22..25].copy_from_slice(&r.tau_tv);
+        v
+    }));
+    cols.push(flags("diverged", o.iter().map(|r| r.diverged)));
+    cols.push(optional::<UInt32Type>("diverged_step", o.iter().map(|r| r.diverged_step)));
+    cols.push(required::<Float64Type>("fault_free_exposure", o.iter().map(|r| r.fault_free_exposure)));
+    cols.push(required::<UInt32Type>("z_steps", o.iter().map(|r| r.z_steps)));
+    let z_names: Vec<String> = ["z_rms", "z_lag1"].iter().flat_map(|b| CHANNELS.map(|c| format!("{b}_{c}"))).collect();
+    cols.extend(float_columns::<12>(&z_names, o, |r| {
+        let mut v = [None; 12];
+        v[0..6].copy_from_slice(&r.z_rms);
+        v[6..12].copy_from_slice(&r.z_lag1);
+        v
+    }));
     DataFrame::new(n, cols)
 }
 
@@ -131,7 +157,7 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
 pub fn cell_identity(study: &Study, cells: &[u32]) -> Vec<Column> {
     let mut out = vec![Column::new(
         "case".into(),
-        cells.iter().map(|&c| study.cells[c as usize].case.clone()).collect::<Vec<String>>(),
+        cells.iter().map(|&c| study.cells[c as usize].case.as_str()).collect::<Vec<&str>>(),
     )];
     for (i, key) in study.sweep_keys.iter().enumerate() {
         let values: Vec<&toml::Value> = cells.iter().map(|&c| &study.cells[c as usize].swept[i].1).collect();
@@ -469,10 +495,46 @@ pub fn write_parquet(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
     write_parquet_with(df, path, ParquetCompression::Zstd(None))
 }
 
-/// Writes a chunk's part: LZ4, which is several times cheaper to write and
-/// read back than zstd; the merged runs.parquet and alarms.parquet are LZ4 too.
-pub fn write_part(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
-    write_parquet_with(df, path, ParquetCompression::Lz4Raw)
+/// Writes a chunk's part and returns its bytes: LZ4, which is several times
+/// cheaper to write and read back than zstd; the merged runs.parquet and
+/// alarms.parquet are its pages copied.
+pub fn write_part(df: &mut DataFrame, path: &Path) -> anyhow::Result<polars_buffer::Buffer<u8>> {
+    let bytes = part_bytes(df)?;
+    crate::io::write_atomic_unsynced(path, &bytes)?;
+    Ok(bytes.into())
+}
+
+/// A part as Parquet, encoded on this thread (the worker pool is busy
+/// simulating the next chunk). Float columns are stored plain: polars would
+/// first estimate each one's cardinality for a dictionary that outcomes,
+/// distinct in nearly every row, never get; LZ4 still shrinks the constant
+/// ones.
+fn part_bytes(df: &mut DataFrame) -> anyhow::Result<Vec<u8>> {
+    use polars_parquet::write::{
+        CompressionOptions, Encoding, FileWriter, StatisticsOptions, Version, WriteOptions, row_group_iter,
+        to_parquet_schema,
+    };
+    df.rechunk_mut();
+    let schema = df.schema().to_arrow(CompatLevel::newest());
+    let encodings: Vec<Vec<Encoding>> = schema
+        .iter_values()
+        .map(|f| vec![if f.dtype == ArrowDataType::Float64 { Encoding::Plain } else { Encoding::RleDictionary }])
+        .collect();
+    let options = WriteOptions {
+        statistics: StatisticsOptions::default(),
+        version: Version::V1,
+        compression: CompressionOptions::Lz4Raw,
+        data_page_size: None,
+    };
+    let fields = to_parquet_schema(&schema)?.fields().to_vec();
+    let mut buf = Vec::new();
+    let mut writer = FileWriter::try_new(&mut buf, schema, options)?;
+    for batch in df.iter_chunks(CompatLevel::newest(), false) {
+        let rows = batch.height() as u64;
+        writer.write(rows, row_group_iter(batch, encodings.clone().into(), fields.clone(), options))?;
+    }
+    writer.end(None)?;
+    Ok(buf)
 }
 
 fn write_parquet_with(df: &mut DataFrame, path: &Path, compression: ParquetCompression) -> anyhow::Result<()> {

@@ -9,14 +9,16 @@
 //! exist. The final files depend only on the parts, so a resumed run, or
 //! shards merged by `aggregate`, give the same bytes as one uninterrupted run.
 
+use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, bail};
+use indicatif::ProgressBar;
 use polars::prelude::*;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::results::{aggregate, detection};
+use crate::results::{aggregate, detection, pages};
 use crate::study::Study;
 
 pub const MANIFEST: &str = "manifest.json";
@@ -193,6 +195,13 @@ pub fn is_own(name: &str) -> bool {
     OWN_FILES.contains(&name) || name == "parts" || is_temp(name)
 }
 
+/// The row count in a part's Parquet footer; None when the file is
+/// missing or its footer cannot be read (a part a crash cut short).
+pub fn part_rows(path: &Path) -> Option<usize> {
+    let mut file = std::fs::File::open(path).ok()?;
+    polars_parquet::parquet::read::read_metadata(&mut file).ok().map(|m| m.num_rows)
+}
+
 /// A temporary file of an atomic write ([`crate::io::write_atomic`], finalize).
 pub fn is_temp(name: &str) -> bool {
     name.starts_with('.') && name.contains(".tmp")
@@ -218,44 +227,233 @@ pub fn clear(dir: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Summarises one cell's rows.
+type PerCell<'a> = dyn Fn(&DataFrame) -> PolarsResult<DataFrame> + Send + Sync + 'a;
+
+/// Summarises rows cell by cell as they stream in, in instance order: a
+/// cell is summarised with `per_cell` as soon as a row of the next one
+/// arrives (cells are contiguous in instance order), so at most one cell's
+/// rows are held.
+pub struct CellSummaries<'a> {
+    per_cell: Box<PerCell<'a>>,
+    /// Rows of the cell still open (it may continue in the next part).
+    pending: Vec<DataFrame>,
+    pending_cell: Option<u32>,
+    done: Vec<DataFrame>,
+}
+
+impl<'a> CellSummaries<'a> {
+    pub fn new(per_cell: impl Fn(&DataFrame) -> PolarsResult<DataFrame> + Send + Sync + 'a) -> CellSummaries<'a> {
+        CellSummaries { per_cell: Box::new(per_cell), pending: Vec::new(), pending_cell: None, done: Vec::new() }
+    }
+
+    /// Takes the next rows (a part, in instance order).
+    pub fn push(&mut self, part: &DataFrame) -> anyhow::Result<()> {
+        let cells = part.column("cell")?.u32()?.clone();
+        let (Some(first), Some(last)) = (cells.min(), cells.max()) else { return Ok(()) };
+        if self.pending_cell.is_some_and(|c| c != first) {
+            // The open cell ended with the previous part.
+            self.summarise()?;
+        }
+        if first == last {
+            self.pending.push(part.clone());
+        } else {
+            self.pending.push(part.filter(&cells.lt(last))?);
+            self.summarise()?;
+            self.pending.push(part.filter(&cells.equal(last))?);
+        }
+        self.pending_cell = Some(last);
+        Ok(())
+    }
+
+    fn summarise(&mut self) -> anyhow::Result<()> {
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        let mut rows = self.pending.remove(0);
+        for f in self.pending.drain(..) {
+            rows.vstack_mut(&f)?;
+        }
+        rows.rechunk_mut();
+        self.done.push((self.per_cell)(&rows)?);
+        Ok(())
+    }
+
+    /// The summaries, stacked in cell order.
+    pub fn finish(mut self) -> anyhow::Result<DataFrame> {
+        self.summarise()?;
+        let mut frames = self.done.into_iter();
+        let Some(mut summary) = frames.next() else { bail!("no rows to summarise") };
+        for s in frames {
+            summary.vstack_mut(&s)?;
+        }
+        summary.rechunk_mut();
+        Ok(summary)
+    }
+}
+
+/// A final Parquet file built part by part (their pages copied, see
+/// [`pages::PageConcat`]) in a temporary file beside `dest`, renamed into
+/// place only when complete.
+pub struct GrowingFile {
+    tmp: PathBuf,
+    dest: PathBuf,
+    /// None once finished.
+    concat: Option<pages::PageConcat<std::io::BufWriter<std::fs::File>>>,
+}
+
+impl GrowingFile {
+    pub fn create(dest: &Path, keep: Option<&[&str]>) -> anyhow::Result<GrowingFile> {
+        let name = dest.file_name().expect("a file name").to_string_lossy().into_owned();
+        let tmp = dest.with_file_name(format!(".{name}.tmp{}", std::process::id()));
+        let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        let concat = pages::PageConcat::new(std::io::BufWriter::with_capacity(1 << 20, file), keep);
+        Ok(GrowingFile { tmp, dest: dest.to_path_buf(), concat: Some(concat) })
+    }
+
+    /// Appends a part (a whole Parquet file's bytes).
+    pub fn append(&mut self, part: polars_buffer::Buffer<u8>) -> anyhow::Result<()> {
+        self.concat.as_mut().expect("not finished").append(part)
+    }
+
+    /// Writes the footer, syncs the file and renames it into place.
+    pub fn finish(mut self) -> anyhow::Result<()> {
+        let concat = self.concat.take().expect("not finished");
+        let Some(w) = concat.finish()? else { bail!("no parts for {}", self.dest.display()) };
+        let file = w.into_inner().map_err(|e| e.into_error())?;
+        file.sync_all()?;
+        std::fs::rename(&self.tmp, &self.dest).with_context(|| format!("writing {}", self.dest.display()))?;
+        Ok(())
+    }
+}
+
+impl Drop for GrowingFile {
+    /// An unfinished file (a failed or interrupted run) is removed.
+    fn drop(&mut self) {
+        if self.concat.is_some() {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
+}
+
+/// What [`finalize`] needs besides the parts, gathered as the parts are
+/// made by a run that writes every part itself, in order: each cell's
+/// summary (and each setting's detection rows), the count of diverged runs,
+/// and `runs.parquet` (and `alarms.parquet`) growing part by part. The
+/// final files then need no second reading of the parts.
+pub struct Summaries<'a> {
+    runs: CellSummaries<'a>,
+    alarms: Option<CellSummaries<'a>>,
+    diverged: usize,
+    /// runs.parquet and alarms.parquet as they grow (None: finalize copies the parts).
+    files: Option<(GrowingFile, Option<GrowingFile>)>,
+}
+
+impl<'a> Summaries<'a> {
+    /// Summaries only; with `out`, the final files in `out` grow too.
+    pub fn new(study: &'a Study, out: Option<&Path>) -> anyhow::Result<Summaries<'a>> {
+        let evaluates = study.context.evaluate.is_some();
+        let files = match out {
+            Some(dir) => {
+                let runs = GrowingFile::create(&dir.join("runs.parquet"), None)?;
+                let alarms = match evaluates {
+                    true => Some(GrowingFile::create(&dir.join(detection::ALARMS), Some(&detection::ALARM_COLUMNS))?),
+                    false => None,
+                };
+                Some((runs, alarms))
+            }
+            None => None,
+        };
+        Ok(Summaries {
+            runs: CellSummaries::new(|rows| aggregate::summary_frame(study, rows)),
+            alarms: evaluates.then(|| CellSummaries::new(|rows| detection::detection_frame(study, rows))),
+            diverged: 0,
+            files,
+        })
+    }
+
+    /// Takes the next chunk's runs part and its alarms part (when the study
+    /// evaluates settings), each as a frame and as its file's bytes.
+    pub fn push(
+        &mut self,
+        runs: (&DataFrame, polars_buffer::Buffer<u8>),
+        alarms: Option<(&DataFrame, polars_buffer::Buffer<u8>)>,
+    ) -> anyhow::Result<()> {
+        self.push_runs(runs.0)?;
+        if let Some((runs_file, alarms_file)) = self.files.as_mut() {
+            runs_file.append(runs.1)?;
+            if let (Some(f), Some((_, bytes))) = (alarms_file.as_mut(), alarms.as_ref()) {
+                f.append(bytes.clone())?;
+            }
+        }
+        match alarms {
+            Some((a, _)) => self.push_alarms(a),
+            None => Ok(()),
+        }
+    }
+
+    fn push_runs(&mut self, runs: &DataFrame) -> anyhow::Result<()> {
+        self.diverged += runs.column("diverged")?.bool()?.sum().unwrap_or(0) as usize;
+        self.runs.push(runs)
+    }
+
+    fn push_alarms(&mut self, alarms: &DataFrame) -> anyhow::Result<()> {
+        match self.alarms.as_mut() {
+            Some(s) => s.push(alarms),
+            None => Ok(()),
+        }
+    }
+}
+
 /// Writes the final files into `out` from the parts, in chunk order:
 /// `runs.parquet` (one row group per part), `summary.parquet` and
-/// `summary.csv` (cells are contiguous in instance order, so each is
-/// summarised as soon as its last part has been read), and, when the study
-/// evaluates settings in one pass, `alarms.parquet`, `detection.parquet` and
-/// `detection.csv` from the alarm parts beside them. Returns the summary
-/// and the number of diverged runs.
+/// `summary.csv`, and, when the study evaluates settings in one pass,
+/// `alarms.parquet`, `detection.parquet` and `detection.csv` from the alarm
+/// parts beside them. With `known` (gathered while the parts were made,
+/// with the files grown in `out`) the files only get their footers;
+/// otherwise the parts are read back, summarised and their pages copied. Returns the summary and the number of diverged runs.
 pub fn finalize(
     study: &Study,
     parts: &[PathBuf],
     out: &Path,
-    bar: &indicatif::ProgressBar,
+    bar: &ProgressBar,
+    known: Option<Summaries>,
 ) -> anyhow::Result<(DataFrame, usize)> {
-    let mut diverged = 0usize;
-    let mut count = |part: &DataFrame| -> anyhow::Result<()> {
-        diverged += part.column("diverged")?.bool()?.sum().unwrap_or(0) as usize;
-        bar.inc(1);
-        Ok(())
+    let alarm_parts: Vec<PathBuf> = parts
+        .iter()
+        .map(|p| {
+            p.with_file_name(p.file_name().expect("a part file").to_string_lossy().replacen("runs-", "alarms-", 1))
+        })
+        .collect();
+    let evaluates = study.context.evaluate.is_some();
+    let alarms_file = out.join(detection::ALARMS);
+    let alarm_columns = Some(&detection::ALARM_COLUMNS[..]);
+    let summaries = match known {
+        Some(mut s) => {
+            let (runs, alarms) = s.files.take().context("summaries gathered without their files")?;
+            runs.finish()?;
+            if let Some(a) = alarms {
+                a.finish()?;
+            }
+            s
+        }
+        None => {
+            let mut s = Summaries::new(study, None)?;
+            copy_parts(parts, &out.join("runs.parquet"), None, &mut |p| s.push_runs(p), bar)?;
+            if evaluates {
+                let read = &mut |p: &DataFrame| s.push_alarms(p);
+                copy_parts(&alarm_parts, &alarms_file, alarm_columns, read, &ProgressBar::hidden())?;
+            }
+            s
+        }
     };
-    let mut summary =
-        merge_parts(parts, &out.join("runs.parquet"), None, &|rows| aggregate::summary_frame(study, rows), &mut count)?;
+    let diverged = summaries.diverged;
+    let mut summary = summaries.runs.finish()?;
     aggregate::add_excess_detection(&mut summary, study, &[])?;
     aggregate::write_parquet(&mut summary, &out.join("summary.parquet"))?;
     aggregate::write_csv(&mut summary, &out.join("summary.csv"))?;
-    if study.context.evaluate.is_some() {
-        let alarm_parts: Vec<PathBuf> = parts
-            .iter()
-            .map(|p| {
-                p.with_file_name(p.file_name().expect("a part file").to_string_lossy().replacen("runs-", "alarms-", 1))
-            })
-            .collect();
-        let mut detection = merge_parts(
-            &alarm_parts,
-            &out.join(detection::ALARMS),
-            Some(&detection::ALARM_COLUMNS),
-            &|rows| detection::detection_frame(study, rows),
-            &mut |_| Ok(()),
-        )?;
+    if let Some(alarms) = summaries.alarms {
+        let mut detection = alarms.finish()?;
         aggregate::add_excess_detection(&mut detection, study, &detection::SETTING_KEYS)?;
         aggregate::write_parquet(&mut detection, &out.join(detection::DETECTION))?;
         aggregate::write_csv(&mut detection, &out.join(detection::DETECTION_CSV))?;
@@ -264,90 +462,44 @@ pub fn finalize(
 }
 
 /// Concatenates `parts` (in order) into the Parquet file `dest` (only the
-/// columns `keep` when given), and
-/// summarises each cell with `per_cell` as soon as its last row has been
-/// read (cells are contiguous in instance order), so at most one cell and two
-/// parts are in memory. `on_part` sees every part. Returns the summaries,
-/// stacked in cell order.
-fn merge_parts(
+/// columns `keep` when given) by copying their pages on a thread of its
+/// own, while this one decodes each part for `read`. A bounded channel
+/// keeps at most two parts in memory.
+fn copy_parts(
     parts: &[PathBuf],
     dest: &Path,
     keep: Option<&[&str]>,
-    per_cell: &(dyn Fn(&DataFrame) -> PolarsResult<DataFrame> + Sync),
-    on_part: &mut dyn FnMut(&DataFrame) -> anyhow::Result<()>,
-) -> anyhow::Result<DataFrame> {
-    let name = dest.file_name().expect("a file name").to_string_lossy().into_owned();
-    let tmp = dest.with_file_name(format!(".{name}.tmp{}", std::process::id()));
-    let mut summaries: Vec<DataFrame> = Vec::new();
-    // Rows of the cell still open (it may continue in the next part).
-    let mut pending: Vec<DataFrame> = Vec::new();
-    let mut pending_cell: Option<u32> = None;
-    let summarise = |frames: &mut Vec<DataFrame>, out: &mut Vec<DataFrame>| -> anyhow::Result<()> {
-        if frames.is_empty() {
-            return Ok(());
-        }
-        let mut rows = frames.remove(0);
-        for f in frames.drain(..) {
-            rows.vstack_mut(&f)?;
-        }
-        rows.rechunk_mut();
-        out.push(per_cell(&rows)?);
-        Ok(())
-    };
+    read: &mut dyn FnMut(&DataFrame) -> anyhow::Result<()>,
+    bar: &ProgressBar,
+) -> anyhow::Result<()> {
     if parts.is_empty() {
         bail!("no parts to aggregate");
     }
-    // A writer thread encodes the file while this one summarises; a
-    // bounded channel keeps at most two parts in memory.
+    let file = GrowingFile::create(dest, keep)?;
     std::thread::scope(|scope| -> anyhow::Result<()> {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<DataFrame>(1);
-        let tmp_path = &tmp;
+        let (tx, rx) = std::sync::mpsc::sync_channel::<polars_buffer::Buffer<u8>>(1);
         let writer = scope.spawn(move || -> anyhow::Result<()> {
-            let file = std::fs::File::create(tmp_path).with_context(|| format!("creating {}", tmp_path.display()))?;
-            let mut file = Some(file);
-            let mut writer: Option<polars::io::parquet::write::BatchedWriter<std::fs::File>> = None;
-            for part in rx {
-                if writer.is_none() {
-                    // LZ4: several times cheaper to encode than zstd, for files a
-                    // little larger (runs.parquet is the bulk of a big run).
-                    let w =
-                        ParquetWriter::new(file.take().expect("one file")).with_compression(ParquetCompression::Lz4Raw);
-                    writer = Some(w.batched(part.schema())?);
-                }
-                writer.as_mut().expect("writer").write_batch(&part)?;
+            let mut file = file;
+            for bytes in rx {
+                file.append(bytes)?;
             }
-            if let Some(w) = writer {
-                w.finish()?;
-            }
-            Ok(())
+            file.finish()
         });
         let mut result = Ok(());
         for path in parts {
             let step = (|| -> anyhow::Result<()> {
-                let part =
-                    aggregate::read_parquet(path).with_context(|| format!("reading the part {}", path.display()))?;
-                let written = match keep {
-                    Some(cols) => part.select(cols.iter().copied())?,
-                    None => part.clone(),
-                };
-                if tx.send(written).is_err() {
+                let bytes = polars_buffer::Buffer::from(
+                    std::fs::read(path).with_context(|| format!("reading the part {}", path.display()))?,
+                );
+                let part = ParquetReader::new(Cursor::new(bytes.as_slice()))
+                    .finish()
+                    .map_err(anyhow::Error::from)
+                    .with_context(|| format!("reading the part {}", path.display()))?;
+                if tx.send(bytes).is_err() {
                     return Ok(()); // the writer failed: its error is reported below
                 }
-                on_part(&part)?;
-                let cells = part.column("cell")?.u32()?.clone();
-                let (Some(first), Some(last)) = (cells.min(), cells.max()) else { return Ok(()) };
-                if pending_cell.is_some_and(|c| c != first) {
-                    // The open cell ended with the previous part.
-                    summarise(&mut pending, &mut summaries)?;
-                }
-                if first == last {
-                    pending.push(part);
-                } else {
-                    pending.push(part.filter(&cells.lt(last))?);
-                    summarise(&mut pending, &mut summaries)?;
-                    pending.push(part.filter(&cells.equal(last))?);
-                }
-                pending_cell = Some(last);
+                read(&part)?;
+                bar.inc(1);
                 Ok(())
             })();
             if step.is_err() {
@@ -356,20 +508,7 @@ fn merge_parts(
             }
         }
         drop(tx);
-        writer.join().expect("the writer thread does not panic")?;
-        result?;
-        summarise(&mut pending, &mut summaries)
+        let written = writer.join().expect("the writer thread does not panic");
+        result.and(written)
     })
-    .inspect_err(|_| {
-        let _ = std::fs::remove_file(&tmp);
-    })?;
-    let f = std::fs::File::open(&tmp)?;
-    f.sync_all()?;
-    std::fs::rename(&tmp, dest).with_context(|| format!("writing {}", dest.display()))?;
-    let mut summary = summaries.remove(0);
-    for s in &summaries {
-        summary.vstack_mut(s)?;
-    }
-    summary.rechunk_mut();
-    Ok(summary)
 }

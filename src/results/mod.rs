@@ -8,6 +8,7 @@ pub mod calibrate;
 pub mod compare;
 pub mod detection;
 pub mod folder;
+pub mod pages;
 pub mod plots;
 pub mod report;
 pub mod stats;

@@ -1,0 +1,191 @@
+//! Parquet files of one schema concatenated page by page: each part of a
+//! run becomes row groups of the final file with its compressed pages copied
+//! as they are (no decoding, no re-encoding, no recompression), so merging
+//! 10^6 runs costs about a copy of their bytes instead of a second encode.
+
+use std::io::{Cursor, Write};
+
+use anyhow::{Context as _, bail};
+use polars::prelude::{ArrowSchema, PlSmallStr, PolarsError};
+use polars_buffer::Buffer;
+use polars_parquet::arrow::read::infer_schema;
+use polars_parquet::parquet::FallibleStreamingIterator;
+use polars_parquet::parquet::metadata::{ColumnDescriptor, FileMetadata};
+use polars_parquet::parquet::page::CompressedPage;
+use polars_parquet::parquet::read::{PageReader, read_metadata};
+use polars_parquet::parquet::write::{DynIter, DynStreamingIterator};
+use polars_parquet::write::{CompressionOptions, FileWriter, StatisticsOptions, Version, WriteOptions};
+
+/// Appends whole Parquet files (held in memory) to one output file.
+pub struct PageConcat<W: Write> {
+    dest: Option<W>,
+    /// Only these columns (all when None), by name.
+    keep: Option<Vec<String>>,
+    writer: Option<FileWriter<W>>,
+    /// The leaf columns copied from each file, by index, and their descriptors.
+    columns: Vec<usize>,
+    descriptors: Vec<ColumnDescriptor>,
+}
+
+impl<W: Write> PageConcat<W> {
+    pub fn new(dest: W, keep: Option<&[&str]>) -> PageConcat<W> {
+        PageConcat {
+            dest: Some(dest),
+            keep: keep.map(|k| k.iter().map(|s| s.to_string()).collect()),
+            writer: None,
+            columns: Vec::new(),
+            descriptors: Vec::new(),
+        }
+    }
+
+    /// Appends the row groups of the Parquet file `bytes`; every file must
+    /// have the first one's columns (the kept ones, in order).
+    pub fn append(&mut self, bytes: Buffer<u8>) -> anyhow::Result<()> {
+        let meta = read_metadata(&mut Cursor::new(bytes.clone())).context("reading a part's Parquet footer")?;
+        if meta.schema_descr.columns().len() != meta.schema_descr.fields().len() {
+            bail!("page-by-page concatenation handles flat schemas only");
+        }
+        if self.writer.is_none() {
+            self.start(&meta)?;
+        }
+        let leaves = meta.schema_descr.columns();
+        let same = self.columns.iter().zip(&self.descriptors).all(|(&i, d)| {
+            leaves.get(i).is_some_and(|l| l.path_in_schema == d.path_in_schema && l.descriptor == d.descriptor)
+        });
+        if !same {
+            bail!("a part's columns differ from the first part's: they are not parts of one run");
+        }
+        let writer = self.writer.as_mut().expect("started");
+        for group in &meta.row_groups {
+            let chunks = group.parquet_columns();
+            let columns = self.columns.iter().map(|&i| {
+                let mut reader = Cursor::new(bytes.clone());
+                reader.set_position(chunks[i].byte_range().start);
+                let pages =
+                    CopiedPages { reader: PageReader::new(reader, &chunks[i], Vec::new(), usize::MAX), page: None };
+                Ok(DynStreamingIterator::new(pages))
+            });
+            writer.write(group.num_rows() as u64, DynIter::new(columns))?;
+        }
+        Ok(())
+    }
+
+    /// The writer for the first file's (kept) columns; its ARROW:schema
+    /// entry is the first file's, restricted to them.
+    fn start(&mut self, meta: &FileMetadata) -> anyhow::Result<()> {
+        let schema = infer_schema(meta)?;
+        let names: Vec<PlSmallStr> = match &self.keep {
+            Some(k) => k.iter().map(|s| PlSmallStr::from(s.as_str())).collect(),
+            None => schema.iter_names().cloned().collect(),
+        };
+        let leaves = meta.schema_descr.columns();
+        let mut kept = ArrowSchema::default();
+        for name in &names {
+            let Some((index, _, field)) = schema.get_full(name) else {
+                bail!("the parts have no column {name}");
+            };
+            kept.insert(name.clone(), field.clone());
+            self.columns.push(index);
+            self.descriptors.push(leaves[index].clone());
+        }
+        let options = WriteOptions {
+            statistics: StatisticsOptions::default(),
+            version: Version::V1,
+            compression: CompressionOptions::Lz4Raw,
+            data_page_size: None,
+        };
+        let writer = FileWriter::try_new(self.dest.take().expect("one destination"), kept, options)?;
+        self.writer = Some(writer);
+        Ok(())
+    }
+
+    /// Writes the footer and returns the destination; None if no file was appended.
+    pub fn finish(mut self) -> anyhow::Result<Option<W>> {
+        let Some(mut writer) = self.writer.take() else { return Ok(None) };
+        writer.end(None)?;
+        Ok(Some(writer.into_inner()))
+    }
+}
+
+/// One column chunk's pages as read, for the writer.
+struct CopiedPages {
+    reader: PageReader,
+    page: Option<CompressedPage>,
+}
+
+impl FallibleStreamingIterator for CopiedPages {
+    type Item = CompressedPage;
+    type Error = PolarsError;
+
+    fn advance(&mut self) -> Result<(), PolarsError> {
+        self.page = self.reader.next().transpose()?;
+        // A page read back lacks its row count, which the writer needs; in a
+        // flat column it is the page's value count.
+        if let Some(CompressedPage::Data(d)) = &mut self.page {
+            d.num_rows = Some(d.num_values());
+        }
+        Ok(())
+    }
+
+    fn get(&self) -> Option<&CompressedPage> {
+        self.page.as_ref()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use polars::prelude::*;
+
+    use super::PageConcat;
+
+    fn parquet(df: &mut DataFrame) -> Vec<u8> {
+        let mut buf = Vec::new();
+        ParquetWriter::new(&mut buf).with_compression(ParquetCompression::Lz4Raw).finish(df).unwrap();
+        buf
+    }
+
+    fn concat(files: &[Vec<u8>], keep: Option<&[&str]>) -> DataFrame {
+        let mut c = PageConcat::new(Vec::new(), keep);
+        for f in files {
+            c.append(polars_buffer::Buffer::from(f.clone())).unwrap();
+        }
+        let bytes = c.finish().unwrap().expect("files were appended");
+        ParquetReader::new(std::io::Cursor::new(bytes)).finish().unwrap()
+    }
+
+    /// Parts with nulls, strings, flags and dictionary-friendly columns.
+    fn part(first: u32, n: u32) -> DataFrame {
+        let idx: Vec<u32> = (first..first + n).collect();
+        let x: Vec<Option<f64>> = idx.iter().map(|&i| (i % 3 != 0).then(|| (i as f64).sqrt())).collect();
+        let name: Vec<Option<&str>> =
+            idx.iter().map(|&i| (i % 5 != 0).then_some(["a", "bb"][i as usize % 2])).collect();
+        let flag: Vec<bool> = idx.iter().map(|&i| i % 7 == 0).collect();
+        let cell: Vec<u32> = idx.iter().map(|&i| i / 1000).collect();
+        df!("index" => idx, "x" => x, "name" => name, "flag" => flag, "cell" => cell).unwrap()
+    }
+
+    #[test]
+    fn copied_pages_read_back_as_the_stacked_parts() {
+        let parts = [part(0, 3000), part(3000, 1), part(3001, 2500)];
+        let files: Vec<Vec<u8>> = parts.iter().map(|p| parquet(&mut p.clone())).collect();
+        let mut stacked = parts[0].clone();
+        for p in &parts[1..] {
+            stacked.vstack_mut(p).unwrap();
+        }
+        let all = concat(&files, None);
+        assert!(all.equals_missing(&stacked), "{all}\n{stacked}");
+        let some = concat(&files, Some(&["flag", "index", "x"]));
+        let expected = stacked.select(["flag", "index", "x"]).unwrap();
+        assert!(some.equals_missing(&expected), "{some}\n{expected}");
+        assert_eq!(some.schema(), expected.schema());
+    }
+
+    #[test]
+    fn parts_of_other_columns_are_refused() {
+        let mut c = PageConcat::new(Vec::new(), None);
+        c.append(polars_buffer::Buffer::from(parquet(&mut part(0, 10)))).unwrap();
+        let mut other = part(10, 10).drop("x").unwrap();
+        let err = c.append(polars_buffer::Buffer::from(parquet(&mut other))).unwrap_err().to_string();
+        assert!(err.contains("differ"), "{err}");
+    }
+}
