@@ -17,8 +17,9 @@
 #   bench     the GPU at each of SIZES instances x 1,000 steps (kernel-only
 #             rate by timestamps beside the end-to-end one) and the f32 CPU
 #             engine in the same run below 10^6 instances;
-#   study     studies/million.toml (10^6 instances x 1,000 steps) end to
-#             end, with run.json's split.
+#   study     studies/million.toml (10^6 instances x 1,000 steps): first
+#             simulated alone (`bench --study`), then run end to end, with
+#             run.json's split; wall_seconds minus the first is the host share.
 # Files in $OUT (default gpu-check-out/): summary.txt (one line per step and
 # the figures), log.txt (everything), run.json (the study's), tests.log.
 set -uo pipefail
@@ -105,7 +106,12 @@ if [ -n "${STUDY_REPLICATES:-}" ]; then
     sed "s/^replicates = .*/replicates = $STUDY_REPLICATES/" studies/million.toml >"$study"
 fi
 rm -rf "$out/study"
-if step "study $(grep '^replicates' "$study")" 170 "$BIN" run "$study" --backend gpu --out "$out/study" --quiet; then
+# The simulation alone (expansion included, nothing written): the run's wall
+# time minus this is its host share.
+mark=$(wc -l <"$log")
+step "study simulation only" 50 "$BIN" bench --study "$study" --backend gpu
+tail -n +"$mark" "$log" | grep -E "^gpu " | sed "s/^/study simulation only: /" >>"$summary"
+if step "study $(grep '^replicates' "$study")" 120 "$BIN" run "$study" --backend gpu --out "$out/study" --quiet; then
     cp "$out/study/run.json" "$out/run.json"
     grep -E '"(instances_computed|prepare_seconds|simulation_seconds|tables_seconds|expand_seconds|write_seconds|wall_seconds|instance_steps_per_second)"' \
         "$out/run.json" | sed 's/^ */study: /' >>"$summary"

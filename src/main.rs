@@ -180,6 +180,14 @@ enum Command {
         /// CPU threads to time with, 0 for all cores (default: 1, then all).
         #[arg(long)]
         threads: Option<usize>,
+        /// Time this study's own instances instead (chunk by chunk as `run`
+        /// does, outputs dropped): the simulation alone, to hold a run's wall
+        /// time against. --instances and --steps do not apply.
+        #[arg(long, value_name = "STUDY")]
+        study: Option<PathBuf>,
+        /// Instances per chunk with --study (default: as `run`).
+        #[arg(long, value_name = "N")]
+        chunk: Option<u64>,
     },
     /// Inverse dynamics of the states in IN.csv (q1..q3, qd1..qd3, qdd1..qdd3).
     Dynamics {
@@ -203,6 +211,11 @@ fn main() -> ExitCode {
     // SAFETY: restoring the default disposition of SIGPIPE at start-up, before any thread exists.
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
     }
     quiet_mesa();
     match run(Cli::parse()) {
@@ -380,7 +393,29 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 );
             }
         }
-        Command::Bench { backend, adapter, instances, steps, precision, threads } => {
+        Command::Bench { backend, adapter, study: Some(path), chunk, precision, threads, .. } => {
+            let study = Study::load(&path)?;
+            let mut backends = Vec::new();
+            if backend != BenchBackend::Gpu {
+                let precisions = precision.map_or(vec![Precision::F64, Precision::F32], |p| vec![p]);
+                backends.extend(precisions.into_iter().map(|p| engine::Backend::Cpu(p.engine())));
+            }
+            if backend != BenchBackend::Cpu {
+                backends.push(engine::Backend::Gpu(std::sync::Arc::new(gpu::Gpu::open(adapter.as_deref())?)));
+            }
+            let steps = study.instance_count() as f64 * study.context.steps as f64;
+            println!(
+                "{}: {} instances × {} steps, simulated chunk by chunk as `run` does (no output written)",
+                study.name,
+                study.instance_count(),
+                study.context.steps
+            );
+            for b in &backends {
+                let seconds = runner::simulate_study(&study, b, threads.unwrap_or(0), chunk)?;
+                println!("{:<9} {:>8.3} s   {:>16.0} instance-steps/s", b.name(), seconds, steps / seconds);
+            }
+        }
+        Command::Bench { backend, adapter, instances, steps, precision, threads, study: None, .. } => {
             if backend != BenchBackend::Cpu {
                 bench_gpu(adapter.as_deref(), instances, steps)?;
             }
