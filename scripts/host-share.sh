@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# A run's host share: its wall time minus the simulation alone, measured in
+# alternating pairs on the same machine (`bench --study`: the study's
+# instances expanded and simulated chunk by chunk as `run` does, nothing
+# written; then `run` of the same study into a scratch folder).
+#
+#   scripts/host-share.sh [STUDY] [PAIRS] [run options...]
+#   scripts/host-share.sh studies/million_short.toml 3 --backend cpu --precision f32
+set -euo pipefail
+cd "$(dirname "$0")/.."
+study="${1:-studies/million_short.toml}"
+pairs="${2:-3}"
+shift $(($# < 2 ? $# : 2))
+opts=("$@")
+[ ${#opts[@]} -gt 0 ] || opts=(--backend cpu --precision f32)
+bin="${BIN:-${CARGO_TARGET_DIR:-target}/release/scara-mc}"
+out=$(mktemp -d)
+trap 'rm -rf "$out"' EXIT
+bench_opts=()
+for ((i = 0; i < ${#opts[@]}; i++)); do
+    case "${opts[$i]}" in --backend | --precision | --threads | --adapter | --chunk) bench_opts+=("${opts[$i]}" "${opts[$((i + 1))]}"); i=$((i + 1)) ;; esac
+done
+echo "study $study; options ${opts[*]}"
+printf "%-6s %14s %12s %12s\n" pair simulation_s run_wall_s host_share_s
+for ((k = 1; k <= pairs; k++)); do
+    sim=$("$bin" bench --study "$study" "${bench_opts[@]}" | awk 'NR > 1 { print $2; exit }')
+    rm -rf "$out/run"
+    "$bin" run "$study" --out "$out/run" --quiet "${opts[@]}" >/dev/null 2>&1
+    wall=$(grep '"wall_seconds"' "$out/run/run.json" | tr -dc '0-9.')
+    printf "%-6s %14.3f %12.3f %12.3f\n" "$k" "$sim" "$wall" "$(echo "$wall - $sim" | bc -l)"
+done
