@@ -498,11 +498,11 @@ fn bench_gpu(adapter: Option<&str>, instances: usize, steps: u32) -> anyhow::Res
             r.instance_steps_per_second()
         );
     }
-    match (gpu::spirv_size(false), gpu::spirv_size(true)) {
-        (Ok((w0, i0)), Ok((w1, i1))) => println!(
-            "shader    {i0} SPIR-V instructions ({w0} words) as this bench's group runs it, {i1} ({w1}) with evaluation, CUSUM, classifier and disturbance (naga's Vulkan output)"
+    match gpu::spirv_size() {
+        Ok((words, instructions)) => println!(
+            "shader    {instructions} SPIR-V instructions ({words} words) as naga writes it for Vulkan, before the driver prunes the branches a group's override constants turn off"
         ),
-        (Err(e), _) | (_, Err(e)) => println!("shader    SPIR-V size unavailable: {e}"),
+        Err(e) => println!("shader    SPIR-V size unavailable: {e}"),
     }
     let gflops = r.instance_steps_per_second() * bench::FLOPS_PER_INSTANCE_STEP / 1e9;
     let peak = g.fma_peak_gflops()?;

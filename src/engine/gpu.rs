@@ -620,10 +620,11 @@ impl EvalLayout {
 }
 
 /// The simulation shader as naga writes it for Vulkan, for the paper's net
-/// shape, with every optional feature (evaluation, CUSUM, classifier,
-/// disturbance) or none: (SPIR-V words, instructions). The size
-/// the shader's instruction diet is measured by, independent of the adapter.
-pub fn spirv_size(all_features: bool) -> Result<(usize, usize), String> {
+/// shape: (SPIR-V words, instructions). The size the shader's instruction
+/// diet is measured by, independent of the adapter. naga substitutes the
+/// override constants but keeps the branches they turn off (the driver
+/// prunes those), so the count is the same for every group of features.
+pub fn spirv_size() -> Result<(usize, usize), String> {
     let module = naga::front::wgsl::parse_str(SHADER).map_err(|e| e.to_string())?;
     let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
         .validate(&module)
@@ -631,7 +632,7 @@ pub fn spirv_size(all_features: bool) -> Result<(usize, usize), String> {
     let mut constants = naga::back::PipelineConstants::default();
     constants.insert("WORKGROUP".into(), WORKGROUP as f64);
     for f in ["HAS_EVAL", "HAS_CUSUM", "HAS_CLASSIFIER", "HAS_DISTURBANCE"] {
-        constants.insert(f.into(), all_features as u8 as f64);
+        constants.insert(f.into(), 1.0);
     }
     let stage = naga::ShaderStage::Compute;
     let (module, info) =
