@@ -72,15 +72,32 @@ fn float_columns<const N: usize>(
 /// every outcome column. `outcomes[i]` belongs to `instances[i]`.
 pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> PolarsResult<DataFrame> {
     assert_eq!(instances.len(), outcomes.len());
-    let n = outcomes.len();
-    let ts = study.context.ts;
-    let (o, inst) = (outcomes, instances);
+    // Four independent groups of columns, built in parallel on the current
+    // rayon pool (the writing job runs beside the simulation).
+    let groups: [ColumnGroup; 4] = [identity_columns, alarm_columns, error_columns_of, end_columns];
+    let built: Vec<PolarsResult<Vec<Column>>> = {
+        use rayon::prelude::*;
+        groups.par_iter().map(|g| g(study, instances, outcomes)).collect()
+    };
     let mut cols: Vec<Column> = Vec::with_capacity(72);
-    cols.push(required::<UInt32Type>("index", o.iter().map(|r| r.index)));
-    cols.push(required::<UInt32Type>("cell", o.iter().map(|r| r.cell)));
-    cols.push(required::<UInt32Type>("replicate", o.iter().map(|r| r.replicate)));
-    // The random-number key: runs with equal keys met the same draws (paired).
-    cols.push(required::<UInt32Type>("rng_key", inst.iter().map(|i| i.rng_key)));
+    for g in built {
+        cols.extend(g?);
+    }
+    DataFrame::new(outcomes.len(), cols)
+}
+
+/// A group of runs.parquet's columns.
+type ColumnGroup = fn(&Study, &[Instance], &[Outcome]) -> PolarsResult<Vec<Column>>;
+
+/// Identity, swept values and the instance's realised parameters.
+fn identity_columns(study: &Study, inst: &[Instance], o: &[Outcome]) -> PolarsResult<Vec<Column>> {
+    let mut cols = vec![
+        required::<UInt32Type>("index", o.iter().map(|r| r.index)),
+        required::<UInt32Type>("cell", o.iter().map(|r| r.cell)),
+        required::<UInt32Type>("replicate", o.iter().map(|r| r.replicate)),
+        // The random-number key: runs with equal keys met the same draws (paired).
+        required::<UInt32Type>("rng_key", inst.iter().map(|i| i.rng_key)),
+    ];
     // The cell's identity and rule: built once per cell of the chunk, then
     // gathered row by row (no string per row).
     let first = o.iter().map(|r| r.cell).min().unwrap_or(0);
@@ -110,24 +127,32 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
     cols.push(required::<Float64Type>("fault_onset", inst.iter().map(|i| i.fault.onset)));
     cols.push(required::<Float64Type>("payload", inst.iter().map(|i| i.plant.payload)));
     cols.push(required::<Float64Type>("noise_sigma_q1", inst.iter().map(|i| i.noise_sigma[0])));
+    Ok(cols)
+}
 
-    cols.push(optional::<Float64Type>("alarm_time", o.iter().map(|r| r.alarm_time)));
-    cols.push(optional::<UInt32Type>("alarm_step", o.iter().map(|r| r.alarm_step)));
-    cols.push(flags("false_alarm", o.iter().map(|r| r.false_alarm)));
-    cols.push(flags("detected", o.iter().map(|r| r.detected)));
-    cols.push(optional::<Float64Type>("detection_delay", o.iter().map(|r| r.detection_delay)));
+/// The first alarm and what it means for the run.
+fn alarm_columns(study: &Study, inst: &[Instance], o: &[Outcome]) -> PolarsResult<Vec<Column>> {
+    let ts = study.context.ts;
     let in_time = |(i, r): (&Instance, &Outcome)| alarm_within_deadline(&i.fault, r.alarm_step, ts, study.deadline);
-    cols.push(flags("alarm_within_deadline", inst.iter().zip(o).map(in_time)));
-    cols.push(optional::<UInt32Type>("isolated_joint", o.iter().map(|r| r.isolated_joint)));
-    cols.push(
-        BooleanChunked::from_iter(o.iter().map(|r| r.isolation_correct))
-            .with_name("isolation_correct".into())
-            .into_column(),
-    );
-    cols.push(optional::<Float64Type>("switch_time", o.iter().map(|r| r.switch_step.map(|k| k as Real * ts))));
-    // The error and torque columns in one pass over the outcomes (a pass per
-    // column re-reads every outcome once per column).
-    cols.extend(float_columns::<25>(&error_columns(), o, |r| {
+    let isolation_correct = BooleanChunked::from_iter(o.iter().map(|r| r.isolation_correct));
+    Ok(vec![
+        optional::<Float64Type>("alarm_time", o.iter().map(|r| r.alarm_time)),
+        optional::<UInt32Type>("alarm_step", o.iter().map(|r| r.alarm_step)),
+        flags("false_alarm", o.iter().map(|r| r.false_alarm)),
+        flags("detected", o.iter().map(|r| r.detected)),
+        optional::<Float64Type>("detection_delay", o.iter().map(|r| r.detection_delay)),
+        flags("alarm_within_deadline", inst.iter().zip(o).map(in_time)),
+        optional::<UInt32Type>("isolated_joint", o.iter().map(|r| r.isolated_joint)),
+        isolation_correct.with_name("isolation_correct".into()).into_column(),
+        optional::<Float64Type>("switch_time", o.iter().map(|r| r.switch_step.map(|k| k as Real * ts))),
+    ])
+}
+
+/// The error and torque columns ([`error_columns`]).
+fn error_columns_of(_: &Study, _: &[Instance], o: &[Outcome]) -> PolarsResult<Vec<Column>> {
+    // In one pass over the outcomes (a pass per column re-reads every
+    // outcome once per column).
+    Ok(float_columns::<25>(&error_columns(), o, |r| {
         let mut v = [None; 25];
         v[0..4].copy_from_slice(&r.rms_err_pre);
         v[4..8].copy_from_slice(&r.rms_err_post);
@@ -137,11 +162,17 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
         v[19..22].copy_from_slice(&r.tau_peak);
         v[22..25].copy_from_slice(&r.tau_tv);
         v
-    }));
-    cols.push(flags("diverged", o.iter().map(|r| r.diverged)));
-    cols.push(optional::<UInt32Type>("diverged_step", o.iter().map(|r| r.diverged_step)));
-    cols.push(required::<Float64Type>("fault_free_exposure", o.iter().map(|r| r.fault_free_exposure)));
-    cols.push(required::<UInt32Type>("z_steps", o.iter().map(|r| r.z_steps)));
+    }))
+}
+
+/// Divergence, fault-free exposure and the residual consistency.
+fn end_columns(_: &Study, _: &[Instance], o: &[Outcome]) -> PolarsResult<Vec<Column>> {
+    let mut cols = vec![
+        flags("diverged", o.iter().map(|r| r.diverged)),
+        optional::<UInt32Type>("diverged_step", o.iter().map(|r| r.diverged_step)),
+        required::<Float64Type>("fault_free_exposure", o.iter().map(|r| r.fault_free_exposure)),
+        required::<UInt32Type>("z_steps", o.iter().map(|r| r.z_steps)),
+    ];
     let z_names: Vec<String> = ["z_rms", "z_lag1"].iter().flat_map(|b| CHANNELS.map(|c| format!("{b}_{c}"))).collect();
     cols.extend(float_columns::<12>(&z_names, o, |r| {
         let mut v = [None; 12];
@@ -149,7 +180,7 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
         v[6..12].copy_from_slice(&r.z_lag1);
         v
     }));
-    DataFrame::new(n, cols)
+    Ok(cols)
 }
 
 /// The case and the swept values of each of `cells` (one row each): the
@@ -499,42 +530,9 @@ pub fn write_parquet(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
 /// cheaper to write and read back than zstd; the merged runs.parquet and
 /// alarms.parquet are its pages copied.
 pub fn write_part(df: &mut DataFrame, path: &Path) -> anyhow::Result<polars_buffer::Buffer<u8>> {
-    let bytes = part_bytes(df)?;
+    let bytes = crate::results::pages::part_bytes(df)?;
     crate::io::write_atomic_unsynced(path, &bytes)?;
     Ok(bytes.into())
-}
-
-/// A part as Parquet, encoded on this thread (the worker pool is busy
-/// simulating the next chunk). Float columns are stored plain: polars would
-/// first estimate each one's cardinality for a dictionary that outcomes,
-/// distinct in nearly every row, never get; LZ4 still shrinks the constant
-/// ones.
-fn part_bytes(df: &mut DataFrame) -> anyhow::Result<Vec<u8>> {
-    use polars_parquet::write::{
-        CompressionOptions, Encoding, FileWriter, StatisticsOptions, Version, WriteOptions, row_group_iter,
-        to_parquet_schema,
-    };
-    df.rechunk_mut();
-    let schema = df.schema().to_arrow(CompatLevel::newest());
-    let encodings: Vec<Vec<Encoding>> = schema
-        .iter_values()
-        .map(|f| vec![if f.dtype == ArrowDataType::Float64 { Encoding::Plain } else { Encoding::RleDictionary }])
-        .collect();
-    let options = WriteOptions {
-        statistics: StatisticsOptions::default(),
-        version: Version::V1,
-        compression: CompressionOptions::Lz4Raw,
-        data_page_size: None,
-    };
-    let fields = to_parquet_schema(&schema)?.fields().to_vec();
-    let mut buf = Vec::new();
-    let mut writer = FileWriter::try_new(&mut buf, schema, options)?;
-    for batch in df.iter_chunks(CompatLevel::newest(), false) {
-        let rows = batch.height() as u64;
-        writer.write(rows, row_group_iter(batch, encodings.clone().into(), fields.clone(), options))?;
-    }
-    writer.end(None)?;
-    Ok(buf)
 }
 
 fn write_parquet_with(df: &mut DataFrame, path: &Path, compression: ParquetCompression) -> anyhow::Result<()> {

@@ -307,7 +307,8 @@ impl GrowingFile {
         let name = dest.file_name().expect("a file name").to_string_lossy().into_owned();
         let tmp = dest.with_file_name(format!(".{name}.tmp{}", std::process::id()));
         let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        let concat = pages::PageConcat::new(std::io::BufWriter::with_capacity(1 << 20, file), keep);
+        // Pages larger than the buffer go straight to the file, uncopied.
+        let concat = pages::PageConcat::new(std::io::BufWriter::with_capacity(1 << 16, file), keep);
         Ok(GrowingFile { tmp, dest: dest.to_path_buf(), concat: Some(concat) })
     }
 

@@ -1,20 +1,25 @@
-//! Parquet files of one schema concatenated page by page: each part of a
-//! run becomes row groups of the final file with its compressed pages copied
-//! as they are (no decoding, no re-encoding, no recompression), so merging
-//! 10^6 runs costs about a copy of their bytes instead of a second encode.
+//! The Parquet layer of a run's files: parts encoded column-parallel, and
+//! files of one schema concatenated page by page (each part becomes row
+//! groups of the final file with its compressed pages copied as they are:
+//! no decoding, no re-encoding, no recompression), so merging 10^6 runs
+//! costs about a copy of their bytes instead of a second encode.
 
 use std::io::{Cursor, Write};
 
 use anyhow::{Context as _, bail};
-use polars::prelude::{ArrowSchema, PlSmallStr, PolarsError};
+use polars::prelude::{ArrowDataType, ArrowSchema, CompatLevel, DataFrame, PlSmallStr, PolarsError, SchemaExt};
 use polars_buffer::Buffer;
 use polars_parquet::arrow::read::infer_schema;
 use polars_parquet::parquet::FallibleStreamingIterator;
 use polars_parquet::parquet::metadata::{ColumnDescriptor, FileMetadata};
 use polars_parquet::parquet::page::CompressedPage;
 use polars_parquet::parquet::read::{PageReader, read_metadata};
+use polars_parquet::parquet::write::compress;
 use polars_parquet::parquet::write::{DynIter, DynStreamingIterator};
-use polars_parquet::write::{CompressionOptions, FileWriter, StatisticsOptions, Version, WriteOptions};
+use polars_parquet::write::{
+    CompressionOptions, Encoding, FileWriter, StatisticsOptions, Version, WriteOptions, array_to_columns,
+    to_parquet_schema,
+};
 
 /// Appends whole Parquet files (held in memory) to one output file.
 pub struct PageConcat<W: Write> {
@@ -104,6 +109,76 @@ impl<W: Write> PageConcat<W> {
         let Some(mut writer) = self.writer.take() else { return Ok(None) };
         writer.end(None)?;
         Ok(Some(writer.into_inner()))
+    }
+}
+
+/// A part as Parquet (LZ4, one row group per chunk of the frame), its
+/// columns encoded and compressed in parallel on the current rayon pool: the
+/// writing job runs beside the simulation, and its columns fill whichever
+/// worker is free. Float columns are stored plain: polars would first
+/// estimate each one's cardinality for a dictionary that outcomes, distinct
+/// in nearly every row, never get; LZ4 still shrinks the constant ones. The
+/// bytes equal those of polars' own writer for these frames.
+pub fn part_bytes(df: &mut DataFrame) -> anyhow::Result<Vec<u8>> {
+    use rayon::prelude::*;
+    df.rechunk_mut();
+    let schema = df.schema().to_arrow(CompatLevel::newest());
+    let encodings: Vec<Vec<Encoding>> = schema
+        .iter_values()
+        .map(|f| vec![if f.dtype == ArrowDataType::Float64 { Encoding::Plain } else { Encoding::RleDictionary }])
+        .collect();
+    let options = WriteOptions {
+        statistics: StatisticsOptions::default(),
+        version: Version::V1,
+        compression: CompressionOptions::Lz4Raw,
+        data_page_size: None,
+    };
+    let fields = to_parquet_schema(&schema)?.fields().to_vec();
+    let mut buf = Vec::new();
+    let mut writer = FileWriter::try_new(&mut buf, schema, options)?;
+    for batch in df.iter_chunks(CompatLevel::newest(), false) {
+        let rows = batch.height() as u64;
+        let columns: Vec<Vec<CompressedPage>> = batch
+            .columns()
+            .par_iter()
+            .zip(&fields)
+            .zip(&encodings)
+            .map(|((array, field), encoding)| -> anyhow::Result<Vec<CompressedPage>> {
+                let mut pages = Vec::new();
+                for leaf in array_to_columns(array, field.clone(), options, encoding)? {
+                    for page in leaf {
+                        pages.push(compress(page?, Vec::new(), options.compression)?);
+                    }
+                }
+                Ok(pages)
+            })
+            .collect::<anyhow::Result<_>>()?;
+        let group = columns
+            .into_iter()
+            .map(|pages| Ok(DynStreamingIterator::new(EncodedPages { pages: pages.into_iter(), page: None })));
+        writer.write(rows, DynIter::new(group))?;
+    }
+    writer.end(None)?;
+    Ok(buf)
+}
+
+/// One column chunk's pages as encoded, for the writer.
+struct EncodedPages {
+    pages: std::vec::IntoIter<CompressedPage>,
+    page: Option<CompressedPage>,
+}
+
+impl FallibleStreamingIterator for EncodedPages {
+    type Item = CompressedPage;
+    type Error = PolarsError;
+
+    fn advance(&mut self) -> Result<(), PolarsError> {
+        self.page = self.pages.next();
+        Ok(())
+    }
+
+    fn get(&self) -> Option<&CompressedPage> {
+        self.page.as_ref()
     }
 }
 
