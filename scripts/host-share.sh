@@ -21,11 +21,14 @@ for ((i = 0; i < ${#opts[@]}; i++)); do
     case "${opts[$i]}" in --backend | --precision | --threads | --adapter | --chunk) bench_opts+=("${opts[$i]}" "${opts[$((i + 1))]}"); i=$((i + 1)) ;; esac
 done
 echo "study $study; options ${opts[*]}"
-printf "%-6s %14s %12s %12s\n" pair simulation_s run_wall_s host_share_s
+# in_run_sim_s: run.json's simulation_seconds, the simulation's share of the
+# run as it ran beside the writing (so slowed by it where cores are shared).
+printf "%-6s %14s %12s %12s %14s\n" pair simulation_s run_wall_s host_share_s in_run_sim_s
 for ((k = 1; k <= pairs; k++)); do
     sim=$("$bin" bench --study "$study" "${bench_opts[@]}" | awk 'NR > 1 { print $2; exit }')
     rm -rf "$out/run"
     "$bin" run "$study" --out "$out/run" --quiet "${opts[@]}" >/dev/null 2>&1
     wall=$(grep '"wall_seconds"' "$out/run/run.json" | tr -dc '0-9.')
-    printf "%-6s %14.3f %12.3f %12.3f\n" "$k" "$sim" "$wall" "$(echo "$wall - $sim" | bc -l)"
+    in_run=$(grep '"simulation_seconds"' "$out/run/run.json" | tr -dc '0-9.')
+    printf "%-6s %14.3f %12.3f %12.3f %14.3f\n" "$k" "$sim" "$wall" "$(echo "$wall - $sim" | bc -l)" "$in_run"
 done
