@@ -274,7 +274,9 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
     leading.extend(study.sweep_keys.iter().map(|k| col(k.as_str()).first().alias(k.as_str())));
     leading.extend([col("rule").first(), col("fault_type").first(), col("h").first(), col("lambda").first()]);
     let faulty = col("fault_type").neq(lit("none"));
-    detection_stats(runs.clone().lazy(), &["cell"], leading, faulty, trailing)
+    let cells = runs.column("cell")?.u32()?;
+    let one_cell = cells.min() == cells.max();
+    detection_stats(runs.clone().lazy(), &["cell"], one_cell, leading, faulty, trailing)
 }
 
 /// The detection statistics of the summary, per group of `keys` (sorted by
@@ -282,10 +284,14 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
 /// probability and rate with its interval, the delay with its intervals,
 /// isolation accuracy, then the `trailing` aggregates. `runs` holds the
 /// outcome columns of runs.parquet (or of alarms.parquet); `faulty` says
-/// which of its rows had a fault.
+/// which of its rows had a fault. With `one_group` (the caller knows that
+/// every row has the same keys) the statistics are one selection over the
+/// rows instead of a grouping: the same row, without gathering every column
+/// by the group's row indices once per statistic.
 pub fn detection_stats(
     runs: LazyFrame,
     keys: &[&str],
+    one_group: bool,
     leading: Vec<Expr>,
     faulty: Expr,
     trailing: Vec<Expr>,
@@ -306,15 +312,24 @@ pub fn detection_stats(
         col("detection_delay").median().alias("delay_median"),
         col("detection_delay").quantile(lit(0.95), QuantileMethod::Linear).alias("delay_p95"),
         col("isolation_correct").cast(DataType::Float64).mean().alias("isolation_accuracy"),
-        col("detection_delay").drop_nulls().alias(DELAYS),
-        col("fault_free_exposure").alias(EXPOSURES),
-        col("false_alarm").alias(EVENTS),
+    ]);
+    // Whole columns, as lists: a list per group, or the one group's imploded.
+    let list = |e: Expr| if one_group { e.implode(true) } else { e };
+    aggs.extend([
+        list(col("detection_delay").drop_nulls()).alias(DELAYS),
+        list(col("fault_free_exposure")).alias(EXPOSURES),
+        list(col("false_alarm")).alias(EVENTS),
     ]);
     aggs.extend(trailing);
-    let key_exprs: Vec<Expr> = keys.iter().map(|k| col(*k)).collect();
-    let mut df = runs
-        .group_by(key_exprs)
-        .agg(aggs)
+    let grouped = if one_group {
+        let mut exprs: Vec<Expr> = keys.iter().map(|k| col(*k).first()).collect();
+        exprs.extend(aggs);
+        runs.select(exprs)
+    } else {
+        let key_exprs: Vec<Expr> = keys.iter().map(|k| col(*k)).collect();
+        runs.group_by(key_exprs).agg(aggs)
+    };
+    let mut df = grouped
         .with_column(col("fault_free_exposure_hours") / lit(3600.0))
         .sort(keys.iter().map(|k| k.to_string()).collect::<Vec<_>>(), SortMultipleOptions::default())
         .collect()?;

@@ -155,7 +155,7 @@ impl Rows {
 pub fn detection_frame(study: &Study, alarms: &DataFrame) -> PolarsResult<DataFrame> {
     let mut keys = vec!["cell"];
     keys.extend(SETTING_KEYS);
-    let stats = detection_stats(alarms.clone().lazy(), &keys, Vec::new(), col("faulty"), Vec::new())?;
+    let stats = detection_stats(alarms.clone().lazy(), &keys, false, Vec::new(), col("faulty"), Vec::new())?;
     let cells = cells_frame(study)?;
     let identity: Vec<String> = cells.get_column_names().iter().map(|c| c.to_string()).collect();
     let mut order: Vec<Expr> = identity.iter().map(|c| col(c.as_str())).collect();
