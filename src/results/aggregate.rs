@@ -59,13 +59,35 @@ fn float_columns<const N: usize>(
     values: impl Fn(&Outcome) -> [Option<Real>; N],
 ) -> Vec<Column> {
     assert_eq!(names.len(), N, "one name per column");
-    let mut data: Vec<Vec<Option<Real>>> = (0..N).map(|_| Vec::with_capacity(outcomes.len())).collect();
-    for r in outcomes {
-        for (column, v) in data.iter_mut().zip(values(r)) {
-            column.push(v);
+    let n = outcomes.len();
+    let mut data: Vec<Vec<Real>> = (0..N).map(|_| Vec::with_capacity(n)).collect();
+    // Which rows hold a value, kept only for the columns that have a null.
+    let mut valid: Vec<Option<Vec<bool>>> = vec![None; N];
+    for (row, r) in outcomes.iter().enumerate() {
+        for ((column, valid), v) in data.iter_mut().zip(&mut valid).zip(values(r)) {
+            column.push(v.unwrap_or(0.0));
+            match (v, valid.as_mut()) {
+                (Some(_), None) => {}
+                (v, Some(mask)) => mask.push(v.is_some()),
+                (None, None) => {
+                    let mut mask = Vec::with_capacity(n);
+                    mask.resize(row, true);
+                    mask.push(false);
+                    *valid = Some(mask);
+                }
+            }
         }
     }
-    names.iter().zip(data).map(|(name, column)| optional::<Float64Type>(name, column.into_iter())).collect()
+    names
+        .iter()
+        .zip(data)
+        .zip(valid)
+        .map(|((name, column), valid)| match valid {
+            // A column without nulls is taken as it is.
+            None => Float64Chunked::from_vec(name.as_str().into(), column).into_column(),
+            Some(mask) => optional::<Float64Type>(name, column.into_iter().zip(mask).map(|(x, ok)| ok.then_some(x))),
+        })
+        .collect()
 }
 
 /// One row per instance: identity, swept values, realised parameters, and
