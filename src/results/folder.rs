@@ -298,6 +298,8 @@ impl<'a> CellSummaries<'a> {
 pub struct GrowingFile {
     tmp: PathBuf,
     dest: PathBuf,
+    /// The file again, to start its write-back as it grows.
+    handle: std::fs::File,
     /// None once finished.
     concat: Option<pages::PageConcat<std::io::BufWriter<std::fs::File>>>,
 }
@@ -307,14 +309,24 @@ impl GrowingFile {
         let name = dest.file_name().expect("a file name").to_string_lossy().into_owned();
         let tmp = dest.with_file_name(format!(".{name}.tmp{}", std::process::id()));
         let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        let handle = file.try_clone()?;
         // Pages larger than the buffer go straight to the file, uncopied.
         let concat = pages::PageConcat::new(std::io::BufWriter::with_capacity(1 << 16, file), keep);
-        Ok(GrowingFile { tmp, dest: dest.to_path_buf(), concat: Some(concat) })
+        Ok(GrowingFile { tmp, dest: dest.to_path_buf(), handle, concat: Some(concat) })
     }
 
     /// Appends a part (a whole Parquet file's bytes).
     pub fn append(&mut self, part: polars_buffer::Buffer<u8>) -> anyhow::Result<()> {
-        self.concat.as_mut().expect("not finished").append(part)
+        self.concat.as_mut().expect("not finished").append(part)?;
+        // Start writing what is there to disk, without waiting for it, so
+        // that the sync in `finish` has little left to do.
+        #[cfg(target_os = "linux")]
+        {
+            use std::os::fd::AsRawFd;
+            // SAFETY: a valid open descriptor; the call only schedules write-back.
+            unsafe { libc::sync_file_range(self.handle.as_raw_fd(), 0, 0, libc::SYNC_FILE_RANGE_WRITE) };
+        }
+        Ok(())
     }
 
     /// Writes the footer, syncs the file and renames it into place.
