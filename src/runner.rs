@@ -213,6 +213,13 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
                 && (!evaluates || folder::part_rows(&detection::alarms_part_path(out, c)).is_some())
         };
         m.done = m.done.iter().copied().filter(|&c| intact(c)).collect();
+        // What a killed run was writing (its final files grow under temporary names).
+        for e in std::fs::read_dir(out)? {
+            let name = e?.file_name().to_string_lossy().into_owned();
+            if folder::is_temp(&name) {
+                std::fs::remove_file(out.join(&name)).with_context(|| format!("removing {name}"))?;
+            }
+        }
         return Ok(m);
     }
     if out.exists() {

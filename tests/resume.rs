@@ -173,6 +173,14 @@ fn sigint_sigterm_and_kill_lose_nothing() {
             .unwrap();
         assert!(st.status.success(), "{name}: {}", String::from_utf8_lossy(&st.stderr));
         assert_same_results(&whole, &out);
+        // Nothing half-written is left behind: the final files grow under
+        // temporary names during a run, and a killed run leaves them.
+        let temps: Vec<String> = std::fs::read_dir(&out)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| scara_mc::results::folder::is_temp(n))
+            .collect();
+        assert!(temps.is_empty(), "{name}: {temps:?}");
     }
 }
 
