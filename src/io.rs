@@ -1,7 +1,7 @@
 //! File output that never leaves a half-written file behind.
 
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Writes `bytes` to a temporary file beside `path`, syncs it, then renames
 /// it over `path`: readers see the old file or the new one, never a part.
@@ -17,10 +17,16 @@ pub fn write_atomic_unsynced(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     write_renamed(path, bytes, false)
 }
 
-fn write_renamed(path: &Path, bytes: &[u8], sync: bool) -> std::io::Result<()> {
+/// The temporary name a file is written under before it is renamed to
+/// `path`: hidden, beside it, and this process's own.
+pub fn temp_beside(path: &Path) -> PathBuf {
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    dir.join(format!(".{name}.tmp{}", std::process::id()))
+}
+
+fn write_renamed(path: &Path, bytes: &[u8], sync: bool) -> std::io::Result<()> {
+    let tmp = temp_beside(path);
     {
         let mut f = std::fs::File::create(&tmp)?;
         f.write_all(bytes)?;

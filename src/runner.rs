@@ -214,12 +214,7 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
         };
         m.done = m.done.iter().copied().filter(|&c| intact(c)).collect();
         // What a killed run was writing (its final files grow under temporary names).
-        for e in std::fs::read_dir(out)? {
-            let name = e?.file_name().to_string_lossy().into_owned();
-            if folder::is_temp(&name) {
-                std::fs::remove_file(out.join(&name)).with_context(|| format!("removing {name}"))?;
-            }
-        }
+        folder::remove_temps(out)?;
         return Ok(m);
     }
     if out.exists() {
@@ -402,8 +397,11 @@ pub fn write_results(
     known: Option<folder::Summaries>,
 ) -> anyhow::Result<(String, f64)> {
     let t = Instant::now();
-    // Long for big studies (about 2 s per 10^6 instances on 2 cores): say so.
-    let bar = progress_bar(parts.len() as u64, progress && parts.len() > 1, "parts into runs.parquet and the summary");
+    // Long where the parts are read back (a resumed run, `aggregate`: about
+    // 0.6 s per 10^6 instances on 2 cores): say so. A run that gathered the
+    // summaries as it went has only footers left to write.
+    let reads_parts = known.is_none() && parts.len() > 1;
+    let bar = progress_bar(parts.len() as u64, progress && reads_parts, "parts into runs.parquet and the summary");
     let (summary, diverged) = folder::finalize(study, parts, out, &bar, known)?;
     bar.finish_and_clear();
     if study.trace > 0 {

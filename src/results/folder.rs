@@ -210,18 +210,24 @@ pub fn is_temp(name: &str) -> bool {
 /// Removes what an earlier run wrote (its parts and temporary files
 /// included); other files stay.
 pub fn clear(dir: &Path) -> anyhow::Result<()> {
-    for e in std::fs::read_dir(dir)? {
-        let name = e?.file_name().to_string_lossy().into_owned();
-        if is_temp(&name) {
-            std::fs::remove_file(dir.join(&name)).with_context(|| format!("removing {name}"))?;
-        }
-    }
+    remove_temps(dir)?;
     for name in OWN_FILES.iter().chain(&["parts"]) {
         let p = dir.join(name);
         if p.is_dir() {
             std::fs::remove_dir_all(&p).with_context(|| format!("removing {}", p.display()))?;
         } else if p.exists() {
             std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// Removes the temporary files in `dir` (what a killed run was writing).
+pub fn remove_temps(dir: &Path) -> anyhow::Result<()> {
+    for e in std::fs::read_dir(dir)? {
+        let name = e?.file_name().to_string_lossy().into_owned();
+        if is_temp(&name) {
+            std::fs::remove_file(dir.join(&name)).with_context(|| format!("removing {name}"))?;
         }
     }
     Ok(())
@@ -306,8 +312,7 @@ pub struct GrowingFile {
 
 impl GrowingFile {
     pub fn create(dest: &Path, keep: Option<&[&str]>) -> anyhow::Result<GrowingFile> {
-        let name = dest.file_name().expect("a file name").to_string_lossy().into_owned();
-        let tmp = dest.with_file_name(format!(".{name}.tmp{}", std::process::id()));
+        let tmp = crate::io::temp_beside(dest);
         let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
         let handle = file.try_clone()?;
         // Pages larger than the buffer go straight to the file, uncopied.
@@ -392,17 +397,18 @@ impl<'a> Summaries<'a> {
         runs: (&DataFrame, polars_buffer::Buffer<u8>),
         alarms: Option<(&DataFrame, polars_buffer::Buffer<u8>)>,
     ) -> anyhow::Result<()> {
-        self.push_runs(runs.0)?;
-        if let Some((runs_file, alarms_file)) = self.files.as_mut() {
-            runs_file.append(runs.1)?;
-            if let (Some(f), Some((_, bytes))) = (alarms_file.as_mut(), alarms.as_ref()) {
-                f.append(bytes.clone())?;
+        let (runs, runs_bytes) = runs;
+        self.push_runs(runs)?;
+        if let Some((file, _)) = self.files.as_mut() {
+            file.append(runs_bytes)?;
+        }
+        if let Some((alarms, alarm_bytes)) = alarms {
+            if let Some((_, Some(file))) = self.files.as_mut() {
+                file.append(alarm_bytes)?;
             }
+            self.push_alarms(alarms)?;
         }
-        match alarms {
-            Some((a, _)) => self.push_alarms(a),
-            None => Ok(()),
-        }
+        Ok(())
     }
 
     fn push_runs(&mut self, runs: &DataFrame) -> anyhow::Result<()> {
@@ -424,7 +430,8 @@ impl<'a> Summaries<'a> {
 /// `alarms.parquet`, `detection.parquet` and `detection.csv` from the alarm
 /// parts beside them. With `known` (gathered while the parts were made,
 /// with the files grown in `out`) the files only get their footers;
-/// otherwise the parts are read back, summarised and their pages copied. Returns the summary and the number of diverged runs.
+/// otherwise the parts are read back, summarised and their pages copied.
+/// Returns the summary and the number of diverged runs.
 pub fn finalize(
     study: &Study,
     parts: &[PathBuf],
