@@ -36,8 +36,8 @@ fn joints_label(mask: u32) -> String {
     (0..3).filter(|j| mask & (1 << j) != 0).map(|j| (j + 1).to_string()).collect::<Vec<_>>().join(",")
 }
 
-/// A column of `n` values read straight from an iterator (no intermediate
-/// vector of options: a part has tens of such columns).
+/// A column read straight from an iterator of values or nulls (no
+/// intermediate vector of options: a part has tens of such columns).
 fn optional<T: PolarsNumericType>(name: &str, values: impl Iterator<Item = Option<T::Native>>) -> Column {
     ChunkedArray::<T>::from_iter_options(name.into(), values).into_column()
 }
@@ -560,7 +560,10 @@ fn outcome_classes() -> [(&'static str, Expr); 4] {
 
 /// Writes a frame as Parquet (zstd), atomically.
 pub fn write_parquet(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
-    write_parquet_with(df, path, ParquetCompression::Zstd(None))
+    let mut buf = Vec::new();
+    ParquetWriter::new(&mut buf).with_compression(ParquetCompression::Zstd(None)).finish(df)?;
+    crate::io::write_atomic(path, &buf)?;
+    Ok(())
 }
 
 /// Writes a chunk's part and returns its bytes: LZ4, which is several times
@@ -570,13 +573,6 @@ pub fn write_part(df: &mut DataFrame, path: &Path) -> anyhow::Result<polars_buff
     let bytes = crate::results::pages::part_bytes(df)?;
     crate::io::write_atomic_unsynced(path, &bytes)?;
     Ok(bytes.into())
-}
-
-fn write_parquet_with(df: &mut DataFrame, path: &Path, compression: ParquetCompression) -> anyhow::Result<()> {
-    let mut buf = Vec::new();
-    ParquetWriter::new(&mut buf).with_compression(compression).finish(df)?;
-    crate::io::write_atomic(path, &buf)?;
-    Ok(())
 }
 
 /// Writes a frame as CSV, atomically.

@@ -21,6 +21,17 @@ use polars_parquet::write::{
     to_parquet_schema,
 };
 
+/// How parts and the files made of them are written: as polars writes
+/// Parquet (version 1 pages, min/max/null-count statistics), with LZ4.
+fn write_options() -> WriteOptions {
+    WriteOptions {
+        statistics: StatisticsOptions::default(),
+        version: Version::V1,
+        compression: CompressionOptions::Lz4Raw,
+        data_page_size: None,
+    }
+}
+
 /// Appends whole Parquet files (held in memory) to one output file.
 pub struct PageConcat<W: Write> {
     dest: Option<W>,
@@ -93,13 +104,7 @@ impl<W: Write> PageConcat<W> {
             self.columns.push(index);
             self.descriptors.push(leaves[index].clone());
         }
-        let options = WriteOptions {
-            statistics: StatisticsOptions::default(),
-            version: Version::V1,
-            compression: CompressionOptions::Lz4Raw,
-            data_page_size: None,
-        };
-        let writer = FileWriter::try_new(self.dest.take().expect("one destination"), kept, options)?;
+        let writer = FileWriter::try_new(self.dest.take().expect("one destination"), kept, write_options())?;
         self.writer = Some(writer);
         Ok(())
     }
@@ -127,12 +132,7 @@ pub fn part_bytes(df: &mut DataFrame) -> anyhow::Result<Vec<u8>> {
         .iter_values()
         .map(|f| vec![if f.dtype == ArrowDataType::Float64 { Encoding::Plain } else { Encoding::RleDictionary }])
         .collect();
-    let options = WriteOptions {
-        statistics: StatisticsOptions::default(),
-        version: Version::V1,
-        compression: CompressionOptions::Lz4Raw,
-        data_page_size: None,
-    };
+    let options = write_options();
     let fields = to_parquet_schema(&schema)?.fields().to_vec();
     let mut buf = Vec::new();
     let mut writer = FileWriter::try_new(&mut buf, schema, options)?;
