@@ -206,6 +206,9 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
             );
         }
         let evaluates = study.context.evaluate.is_some();
+        // Parts stored inside a runs file become files of their own: this
+        // run writes the final files anew from the parts.
+        m.write_out_inline_parts(out)?;
         // Parts are written without waiting for the disk: one a crash of the
         // machine left missing or damaged is computed again.
         let intact = |c: u64| {
@@ -283,14 +286,21 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     let mut summaries = if whole { Some(folder::Summaries::new(study, Some(out))?) } else { None };
     let mut write = |(c, instances, outcomes): (u64, Vec<Instance>, Vec<Outcome>)| -> anyhow::Result<()> {
         let mut part = aggregate::runs_frame(study, &instances, &outcomes)?;
-        let part_bytes = aggregate::write_part(&mut part, &folder::part_path(out, c))?;
+        let part_bytes = crate::results::pages::part_bytes(&mut part)?;
+        if summaries.is_none() {
+            crate::io::write_atomic_unsynced(&folder::part_path(out, c), &part_bytes)?;
+        }
         let mut alarms = detection::alarms_frame(study, &instances, &outcomes)?;
         let alarm_bytes = match alarms.as_mut() {
             Some(a) => Some(aggregate::write_part(a, &detection::alarms_part_path(out, c))?),
             None => None,
         };
         if let Some(s) = summaries.as_mut() {
-            s.push((&part, part_bytes), alarms.as_ref().zip(alarm_bytes))?;
+            // The part is stored in the growing runs.parquet only.
+            let stored = s.push((&part, part_bytes.into()), alarms.as_ref().zip(alarm_bytes))?;
+            let range = stored.context("a whole run's runs file grows with its parts")?;
+            manifest.inline.push(folder::InlinePart { chunk: c, offset: range.start, length: range.end - range.start });
+            manifest.inline_file = s.runs_file();
         }
         manifest.done.push(c);
         manifest.done.sort_unstable();
@@ -347,8 +357,14 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
             note,
         });
     }
-    let parts: Vec<PathBuf> = (0..manifest.chunks).map(|c| folder::part_path(out, c)).collect();
+    let parts: Vec<folder::PartRef> = (0..manifest.chunks).map(|c| manifest.part(out, c)).collect();
+    let stored_inline = summaries.is_some();
     let (summary_text, tables_seconds) = write_results(study, &parts, out, opts.progress, summaries)?;
+    if stored_inline {
+        // The growing file is runs.parquet now.
+        manifest.inline_file = Some("runs.parquet".into());
+        manifest.save(out)?;
+    }
     let threads = pool.current_num_threads();
     let steps = computed as f64 * study.context.steps as f64;
     let mut meta = run_meta(study, &manifest, tables_seconds);
@@ -391,7 +407,7 @@ fn run_meta(study: &Study, manifest: &folder::Manifest, tables_seconds: f64) -> 
 /// printed summary (with the count of diverged runs) and the seconds it took.
 pub fn write_results(
     study: &Study,
-    parts: &[PathBuf],
+    parts: &[folder::PartRef],
     out: &Path,
     progress: bool,
     known: Option<folder::Summaries>,
@@ -449,7 +465,7 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     let mut owner: Vec<Option<usize>> = vec![None; first.chunks as usize];
     for (i, m) in manifests.iter().enumerate() {
         for &c in &m.done {
-            if !folder::part_path(&dirs[i], c).exists() {
+            if !m.part(&dirs[i], c).exists() {
                 bail!("{} lists chunk {c} as done but its part is missing; resume that shard", dirs[i].display());
             }
             if let Some(j) = owner[c as usize] {
@@ -501,13 +517,19 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
         folder::clear(out)?;
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let parts: Vec<PathBuf> =
-        (0..first.chunks).map(|c| folder::part_path(&dirs[owner[c as usize].expect("checked")], c)).collect();
+    let parts: Vec<folder::PartRef> = (0..first.chunks)
+        .map(|c| {
+            let i = owner[c as usize].expect("checked");
+            manifests[i].part(&dirs[i], c)
+        })
+        .collect();
     let (summary_text, tables_seconds) = write_results(&study, &parts, out, progress, None)?;
     crate::io::write_atomic(&out.join("study.toml"), &study_text)?;
     let mut merged = first.clone();
     merged.shard = (1, 1);
     merged.done = (0..first.chunks).collect();
+    // Its parts are in the sources.
+    (merged.inline, merged.inline_file) = (Vec::new(), None);
     merged.sources = dirs.to_vec();
     merged.save(out)?;
     let mut meta = run_meta(&study, first, tables_seconds);

@@ -36,12 +36,16 @@ fn assert_same_results(a: &Path, b: &Path) {
 
 #[test]
 fn a_resumed_run_writes_the_same_bytes_as_an_uninterrupted_one() {
+    use scara_mc::results::folder::{Manifest, part_path};
     let dir = scratch("resume_in_process");
     let study = Study::load(&study_file(&dir, 2)).unwrap();
     let whole = dir.join("whole");
     run_study(&study, &opts(&whole, 10)).unwrap();
-    let manifest = scara_mc::results::folder::Manifest::load(&whole).unwrap();
+    let manifest = Manifest::load(&whole).unwrap();
     assert_eq!(manifest.chunks, study.instance_count().div_ceil(10) as u64);
+    // A run that writes every part itself stores them once, inside runs.parquet.
+    assert_eq!(manifest.inline.len() as u64, manifest.chunks);
+    assert_eq!(std::fs::read_dir(whole.join("parts")).unwrap().count(), 0, "no part files beside runs.parquet");
 
     let cut = dir.join("cut");
     let err = run_study(&study, &RunOptions { stop_after: Some(3), ..opts(&cut, 10) }).unwrap_err();
@@ -49,32 +53,49 @@ fn a_resumed_run_writes_the_same_bytes_as_an_uninterrupted_one() {
     assert_eq!(stop.done, 3);
     assert!(err.to_string().contains("--resume"));
     assert!(!cut.join("runs.parquet").exists(), "no final files before every chunk is done");
-    assert_eq!(scara_mc::results::folder::Manifest::load(&cut).unwrap().done, vec![0, 1, 2]);
+    let stopped = Manifest::load(&cut).unwrap();
+    assert_eq!(stopped.done, vec![0, 1, 2]);
+    let store = cut.join(stopped.inline_file.as_deref().expect("the parts' file"));
+    assert!(store.exists(), "the unfinished runs file holding the parts is kept");
     // A part from a chunk the manifest does not list (killed between the two
     // writes) is simply recomputed.
-    std::fs::copy(scara_mc::results::folder::part_path(&whole, 5), scara_mc::results::folder::part_path(&cut, 5))
-        .unwrap();
+    std::fs::write(part_path(&cut, 5), manifest.part(&whole, 5).read().unwrap()).unwrap();
     let report = run_study(&study, &RunOptions { resume: true, ..opts(&cut, 10) }).unwrap();
     assert_eq!(report.instances, study.instance_count() - 30, "only the missing chunks are computed");
+    assert!(!store.exists(), "the parts were taken out of the unfinished file, and it was removed");
     assert_same_results(&whole, &cut);
+    // `aggregate` reads the parts inside a whole run's runs.parquet.
+    let merged = dir.join("merged");
+    scara_mc::runner::aggregate_shards(std::slice::from_ref(&whole), &merged, false, false).unwrap();
+    assert_same_results(&whole, &merged);
 }
 
 #[test]
 fn a_part_a_crash_cut_short_is_computed_again() {
     // Parts are written without a sync: after a crash of the machine one the
-    // manifest lists may be short or empty, and resume must not trust it.
+    // manifest lists may be short or empty, and resume must not trust it;
+    // both where the parts are stored inside the growing runs file and where
+    // they are files of their own (a resumed run's).
+    use scara_mc::results::folder::{Manifest, part_path};
     let dir = scratch("resume_damaged");
     let study = Study::load(&study_file(&dir, 2)).unwrap();
     let whole = dir.join("whole");
     run_study(&study, &opts(&whole, 10)).unwrap();
     let cut = dir.join("cut");
     run_study(&study, &RunOptions { stop_after: Some(3), ..opts(&cut, 10) }).unwrap_err();
-    let part = |c| scara_mc::results::folder::part_path(&cut, c);
-    let bytes = std::fs::read(part(1)).unwrap();
-    std::fs::write(part(1), &bytes[..bytes.len() / 2]).unwrap();
-    std::fs::write(part(2), b"").unwrap();
+    let m = Manifest::load(&cut).unwrap();
+    let store = cut.join(m.inline_file.as_deref().unwrap());
+    let chunk2 = m.inline.iter().find(|p| p.chunk == 2).unwrap();
+    let file = std::fs::OpenOptions::new().write(true).open(&store).unwrap();
+    file.set_len(chunk2.offset + chunk2.length / 2).unwrap();
+    let err = run_study(&study, &RunOptions { resume: true, stop_after: Some(2), ..opts(&cut, 10) }).unwrap_err();
+    assert_eq!(err.downcast_ref::<Interrupted>().expect("an interruption").done, 4, "chunks 0, 1 kept; 2, 3 made");
+    assert!(part_path(&cut, 3).exists(), "a resumed run writes its parts as files");
+    let bytes = std::fs::read(part_path(&cut, 1)).unwrap();
+    std::fs::write(part_path(&cut, 1), &bytes[..bytes.len() / 2]).unwrap();
+    std::fs::write(part_path(&cut, 3), b"").unwrap();
     let report = run_study(&study, &RunOptions { resume: true, ..opts(&cut, 10) }).unwrap();
-    assert_eq!(report.instances, study.instance_count() - 10, "only chunk 0 is kept");
+    assert_eq!(report.instances, study.instance_count() - 20, "only chunks 0 and 2 are kept");
     assert_same_results(&whole, &cut);
 }
 

@@ -1,12 +1,18 @@
-//! A study's output folder as a set of chunks: `parts/runs-NNNNNN.parquet`
-//! (one per chunk of instances, written as it completes), `manifest.json`
-//! (what ran, with what, and which chunks are done) and, once every chunk
-//! is there, the final `runs.parquet` and summaries, built by streaming the
+//! A study's output folder as a set of chunks: one Parquet part per chunk of
+//! instances, written as it completes, `manifest.json` (what ran, with what,
+//! which chunks are done and where their parts are) and, once every chunk is
+//! there, the final `runs.parquet` and summaries, built by streaming the
 //! parts in order so memory stays bounded whatever the study's size.
 //!
-//! Every file is written atomically (temporary file, fsync, rename): an
-//! interruption leaves whole parts and a manifest that lists only parts that
-//! exist. The final files depend only on the parts, so a resumed run, or
+//! A part is a file of its own, `parts/runs-NNNNNN.parquet`, or, in a run
+//! that writes every part itself in order (fresh, not a shard), a byte range
+//! of the growing `runs.parquet`: [`pages::FileConcat`] appends parts whole,
+//! so each stays a valid Parquet file inside it, stored once rather than
+//! twice. A resumed run first writes such parts out as files of their own.
+//!
+//! Every file appears by rename (temporary file, rename): an interruption
+//! leaves whole parts and a manifest that lists only parts that were
+//! written. The final files depend only on the parts, so a resumed run, or
 //! shards merged by `aggregate`, give the same bytes as one uninterrupted run.
 
 use std::io::Cursor;
@@ -51,6 +57,14 @@ pub struct Manifest {
     pub adapter: Option<serde_json::Value>,
     /// Chunks whose part is written, ascending.
     pub done: Vec<u64>,
+    /// The done chunks whose runs part lies inside `inline_file` rather
+    /// than in parts/, ascending.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub inline: Vec<InlinePart>,
+    /// The file in this folder that holds them: runs.parquet's temporary
+    /// name while it grows, runs.parquet once complete.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inline_file: Option<String>,
     /// For a folder made by `aggregate`: the shard folders its parts are in.
     #[serde(default)]
     pub sources: Vec<PathBuf>,
@@ -75,8 +89,40 @@ impl Manifest {
             backend: backend.into(),
             adapter: None,
             done: Vec::new(),
+            inline: Vec::new(),
+            inline_file: None,
             sources: Vec::new(),
         }
+    }
+
+    /// Where chunk `c`'s runs part is, for the folder `dir` this manifest describes.
+    pub fn part(&self, dir: &Path, c: u64) -> PartRef {
+        let inline = self.inline.iter().find(|p| p.chunk == c).map(|p| {
+            // Renamed to runs.parquet, the manifest not yet saved again (a
+            // run killed in between): the bytes are the same.
+            let named = self.inline_file.as_deref().map(|f| dir.join(f)).filter(|f| f.exists());
+            (named.unwrap_or_else(|| dir.join("runs.parquet")), p.offset..p.offset + p.length)
+        });
+        PartRef { dir: dir.to_path_buf(), chunk: c, inline }
+    }
+
+    /// Writes every part stored inside a runs file out to parts/ (those
+    /// whose bytes are whole: a crash may have cut the file short), so that
+    /// the folder's parts are all files of their own; the others are left
+    /// to be computed again.
+    pub fn write_out_inline_parts(&mut self, dir: &Path) -> anyhow::Result<()> {
+        let stored: Vec<PartRef> = self.inline.iter().map(|p| self.part(dir, p.chunk)).collect();
+        for part in stored {
+            match part.read() {
+                Ok(bytes) if bytes_rows(&bytes) == Some(self.range(part.chunk).len()) => {
+                    crate::io::write_atomic_unsynced(&part_path(dir, part.chunk), &bytes)?;
+                }
+                _ => self.done.retain(|&c| c != part.chunk),
+            }
+        }
+        self.inline.clear();
+        self.inline_file = None;
+        Ok(())
     }
 
     /// The chunks this folder is responsible for.
@@ -172,6 +218,57 @@ pub fn part_path(dir: &Path, chunk: u64) -> PathBuf {
     dir.join("parts").join(format!("runs-{chunk:06}.parquet"))
 }
 
+/// A runs part stored as a byte range of a runs file ([`Manifest::inline`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InlinePart {
+    pub chunk: u64,
+    pub offset: u64,
+    pub length: u64,
+}
+
+/// Where one chunk's runs part is: `parts/runs-NNNNNN.parquet` in `dir`, or
+/// a byte range of a file there. Its alarm part is always a file.
+#[derive(Clone, Debug)]
+pub struct PartRef {
+    pub dir: PathBuf,
+    pub chunk: u64,
+    pub inline: Option<(PathBuf, std::ops::Range<u64>)>,
+}
+
+impl PartRef {
+    /// The file the part is in.
+    pub fn path(&self) -> PathBuf {
+        match &self.inline {
+            Some((file, _)) => file.clone(),
+            None => part_path(&self.dir, self.chunk),
+        }
+    }
+
+    pub fn exists(&self) -> bool {
+        self.path().exists()
+    }
+
+    /// The part's bytes (a whole Parquet file).
+    pub fn read(&self) -> anyhow::Result<Vec<u8>> {
+        use std::io::{Read, Seek};
+        let path = self.path();
+        let what = || format!("reading the part of chunk {} in {}", self.chunk, path.display());
+        let Some((_, range)) = &self.inline else { return std::fs::read(&path).with_context(what) };
+        let mut file = std::fs::File::open(&path).with_context(what)?;
+        file.seek(std::io::SeekFrom::Start(range.start)).with_context(what)?;
+        let mut bytes = Vec::new();
+        file.take(range.end - range.start).read_to_end(&mut bytes).with_context(what)?;
+        if bytes.len() as u64 != range.end - range.start {
+            bail!("{}: the file ends inside the part", what());
+        }
+        Ok(bytes)
+    }
+
+    pub fn alarms_path(&self) -> PathBuf {
+        detection::alarms_part_path(&self.dir, self.chunk)
+    }
+}
+
 /// The files a run writes into its folder (what `--force` clears).
 pub const OWN_FILES: [&str; 14] = [
     MANIFEST,
@@ -200,6 +297,11 @@ pub fn is_own(name: &str) -> bool {
 pub fn part_rows(path: &Path) -> Option<usize> {
     let mut file = std::fs::File::open(path).ok()?;
     polars_parquet::parquet::read::read_metadata(&mut file).ok().map(|m| m.num_rows)
+}
+
+/// The row count in the footer of the Parquet file `bytes`; None when it cannot be read.
+fn bytes_rows(bytes: &[u8]) -> Option<usize> {
+    polars_parquet::parquet::read::read_metadata(&mut Cursor::new(bytes)).ok().map(|m| m.num_rows)
 }
 
 /// A temporary file of an atomic write ([`crate::io::write_atomic`], finalize).
@@ -298,16 +400,26 @@ impl<'a> CellSummaries<'a> {
     }
 }
 
-/// A final Parquet file built part by part (their pages copied, see
-/// [`pages::PageConcat`]) in a temporary file beside `dest`, renamed into
-/// place only when complete.
+/// A final Parquet file built part by part in a temporary file beside
+/// `dest`, renamed into place only when complete: the parts appended whole
+/// ([`pages::FileConcat`]), or only the pages of the columns `keep`
+/// ([`pages::PageConcat`]).
 pub struct GrowingFile {
     tmp: PathBuf,
     dest: PathBuf,
     /// The file again, to start its write-back as it grows.
     handle: std::fs::File,
     /// None once finished.
-    concat: Option<pages::PageConcat<std::io::BufWriter<std::fs::File>>>,
+    concat: Option<Concat>,
+    /// Left in place when unfinished (it holds parts a resume reads back).
+    keep_unfinished: bool,
+}
+
+// One per file being written: the variants' sizes do not matter.
+#[allow(clippy::large_enum_variant)]
+enum Concat {
+    Whole(pages::FileConcat<std::fs::File>),
+    Pages(pages::PageConcat<std::io::BufWriter<std::fs::File>>),
 }
 
 impl GrowingFile {
@@ -315,14 +427,31 @@ impl GrowingFile {
         let tmp = crate::io::temp_beside(dest);
         let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
         let handle = file.try_clone()?;
-        // Pages larger than the buffer go straight to the file, uncopied.
-        let concat = pages::PageConcat::new(std::io::BufWriter::with_capacity(1 << 16, file), keep);
-        Ok(GrowingFile { tmp, dest: dest.to_path_buf(), handle, concat: Some(concat) })
+        let concat = match keep {
+            // A part is one write: nothing waits in a buffer once `append` returns.
+            None => Concat::Whole(pages::FileConcat::new(file)),
+            // Pages larger than the buffer go straight to the file, uncopied.
+            Some(_) => Concat::Pages(pages::PageConcat::new(std::io::BufWriter::with_capacity(1 << 16, file), keep)),
+        };
+        let dest = dest.to_path_buf();
+        Ok(GrowingFile { tmp, dest, handle, concat: Some(concat), keep_unfinished: false })
     }
 
-    /// Appends a part (a whole Parquet file's bytes).
-    pub fn append(&mut self, part: polars_buffer::Buffer<u8>) -> anyhow::Result<()> {
-        self.concat.as_mut().expect("not finished").append(part)?;
+    /// The temporary file's name (in `dest`'s folder).
+    pub fn temp_name(&self) -> String {
+        self.tmp.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+    }
+
+    /// Appends a part (a whole Parquet file's bytes); returns where it lies
+    /// in the file when it was appended whole.
+    pub fn append(&mut self, part: polars_buffer::Buffer<u8>) -> anyhow::Result<Option<std::ops::Range<u64>>> {
+        let range = match self.concat.as_mut().expect("not finished") {
+            Concat::Whole(c) => Some(c.append(&part)?),
+            Concat::Pages(c) => {
+                c.append(part)?;
+                None
+            }
+        };
         // Start writing what is there to disk, without waiting for it, so
         // that the sync in `finish` has little left to do.
         #[cfg(target_os = "linux")]
@@ -331,14 +460,16 @@ impl GrowingFile {
             // SAFETY: a valid open descriptor; the call only schedules write-back.
             unsafe { libc::sync_file_range(self.handle.as_raw_fd(), 0, 0, libc::SYNC_FILE_RANGE_WRITE) };
         }
-        Ok(())
+        Ok(range)
     }
 
     /// Writes the footer, syncs the file and renames it into place.
     pub fn finish(mut self) -> anyhow::Result<()> {
-        let concat = self.concat.take().expect("not finished");
-        let Some(w) = concat.finish()? else { bail!("no parts for {}", self.dest.display()) };
-        let file = w.into_inner().map_err(|e| e.into_error())?;
+        let file = match self.concat.take().expect("not finished") {
+            Concat::Whole(c) => c.finish()?,
+            Concat::Pages(c) => c.finish()?.map(|w| w.into_inner().map_err(|e| e.into_error())).transpose()?,
+        };
+        let Some(file) = file else { bail!("no parts for {}", self.dest.display()) };
         file.sync_all()?;
         std::fs::rename(&self.tmp, &self.dest).with_context(|| format!("writing {}", self.dest.display()))?;
         Ok(())
@@ -346,9 +477,10 @@ impl GrowingFile {
 }
 
 impl Drop for GrowingFile {
-    /// An unfinished file (a failed or interrupted run) is removed.
+    /// An unfinished file (a failed or interrupted run) is removed, unless
+    /// it holds parts.
     fn drop(&mut self) {
-        if self.concat.is_some() {
+        if self.concat.is_some() && !self.keep_unfinished {
             let _ = std::fs::remove_file(&self.tmp);
         }
     }
@@ -357,8 +489,9 @@ impl Drop for GrowingFile {
 /// What [`finalize`] needs besides the parts, gathered as the parts are
 /// made by a run that writes every part itself, in order: each cell's
 /// summary (and each setting's detection rows), the count of diverged runs,
-/// and `runs.parquet` (and `alarms.parquet`) growing part by part. The
-/// final files then need no second reading of the parts.
+/// and `runs.parquet` (and `alarms.parquet`) growing part by part, the runs
+/// parts stored in it and nowhere else. The final files then need no
+/// second reading of the parts.
 pub struct Summaries<'a> {
     runs: CellSummaries<'a>,
     alarms: Option<CellSummaries<'a>>,
@@ -373,7 +506,8 @@ impl<'a> Summaries<'a> {
         let evaluates = study.context.evaluate.is_some();
         let files = match out {
             Some(dir) => {
-                let runs = GrowingFile::create(&dir.join("runs.parquet"), None)?;
+                let mut runs = GrowingFile::create(&dir.join("runs.parquet"), None)?;
+                runs.keep_unfinished = true;
                 let alarms = match evaluates {
                     true => Some(GrowingFile::create(&dir.join(detection::ALARMS), Some(&detection::ALARM_COLUMNS))?),
                     false => None,
@@ -391,16 +525,18 @@ impl<'a> Summaries<'a> {
     }
 
     /// Takes the next chunk's runs part and its alarms part (when the study
-    /// evaluates settings), each as a frame and as its file's bytes.
+    /// evaluates settings), each as a frame and as its file's bytes. Returns
+    /// where the runs part now lies in the growing runs file (None without files).
     pub fn push(
         &mut self,
         runs: (&DataFrame, polars_buffer::Buffer<u8>),
         alarms: Option<(&DataFrame, polars_buffer::Buffer<u8>)>,
-    ) -> anyhow::Result<()> {
+    ) -> anyhow::Result<Option<std::ops::Range<u64>>> {
         let (runs, runs_bytes) = runs;
         self.push_runs(runs)?;
+        let mut stored = None;
         if let Some((file, _)) = self.files.as_mut() {
-            file.append(runs_bytes)?;
+            stored = file.append(runs_bytes)?;
         }
         if let Some((alarms, alarm_bytes)) = alarms {
             if let Some((_, Some(file))) = self.files.as_mut() {
@@ -408,7 +544,12 @@ impl<'a> Summaries<'a> {
             }
             self.push_alarms(alarms)?;
         }
-        Ok(())
+        Ok(stored)
+    }
+
+    /// The growing runs file's (temporary) name, when there is one.
+    pub fn runs_file(&self) -> Option<String> {
+        self.files.as_ref().map(|(runs, _)| runs.temp_name())
     }
 
     fn push_runs(&mut self, runs: &DataFrame) -> anyhow::Result<()> {
@@ -434,17 +575,11 @@ impl<'a> Summaries<'a> {
 /// Returns the summary and the number of diverged runs.
 pub fn finalize(
     study: &Study,
-    parts: &[PathBuf],
+    parts: &[PartRef],
     out: &Path,
     bar: &ProgressBar,
     known: Option<Summaries>,
 ) -> anyhow::Result<(DataFrame, usize)> {
-    let alarm_parts: Vec<PathBuf> = parts
-        .iter()
-        .map(|p| {
-            p.with_file_name(p.file_name().expect("a part file").to_string_lossy().replacen("runs-", "alarms-", 1))
-        })
-        .collect();
     let evaluates = study.context.evaluate.is_some();
     let alarms_file = out.join(detection::ALARMS);
     let alarm_columns = Some(&detection::ALARM_COLUMNS[..]);
@@ -459,10 +594,15 @@ pub fn finalize(
         }
         None => {
             let mut s = Summaries::new(study, None)?;
-            copy_parts(parts, &out.join("runs.parquet"), None, &mut |p| s.push_runs(p), bar)?;
+            let runs = |p: &PartRef| p.read();
+            copy_parts(parts, &runs, &out.join("runs.parquet"), None, &mut |p| s.push_runs(p), bar)?;
             if evaluates {
+                let alarms = |p: &PartRef| {
+                    let path = p.alarms_path();
+                    std::fs::read(&path).with_context(|| format!("reading the part {}", path.display()))
+                };
                 let read = &mut |p: &DataFrame| s.push_alarms(p);
-                copy_parts(&alarm_parts, &alarms_file, alarm_columns, read, &ProgressBar::hidden())?;
+                copy_parts(parts, &alarms, &alarms_file, alarm_columns, read, &ProgressBar::hidden())?;
             }
             s
         }
@@ -481,12 +621,13 @@ pub fn finalize(
     Ok((summary, diverged))
 }
 
-/// Concatenates `parts` (in order) into the Parquet file `dest` (only the
-/// columns `keep` when given) by copying their pages on a thread of its
-/// own, while this one decodes each part for `read`. A bounded channel
+/// Concatenates the files `bytes` gives for `parts` (in order) into the
+/// Parquet file `dest` (only the columns `keep` when given) on a thread of
+/// its own, while this one decodes each part for `read`. A bounded channel
 /// keeps at most two parts in memory.
 fn copy_parts(
-    parts: &[PathBuf],
+    parts: &[PartRef],
+    bytes: &(dyn Fn(&PartRef) -> anyhow::Result<Vec<u8>> + Sync),
     dest: &Path,
     keep: Option<&[&str]>,
     read: &mut dyn FnMut(&DataFrame) -> anyhow::Result<()>,
@@ -506,15 +647,13 @@ fn copy_parts(
             file.finish()
         });
         let mut result = Ok(());
-        for path in parts {
+        for p in parts {
             let step = (|| -> anyhow::Result<()> {
-                let bytes = polars_buffer::Buffer::from(
-                    std::fs::read(path).with_context(|| format!("reading the part {}", path.display()))?,
-                );
+                let bytes = polars_buffer::Buffer::from(bytes(p)?);
                 let part = ParquetReader::new(Cursor::new(bytes.as_slice()))
                     .finish()
                     .map_err(anyhow::Error::from)
-                    .with_context(|| format!("reading the part {}", path.display()))?;
+                    .with_context(|| format!("reading the part of chunk {} in {}", p.chunk, p.dir.display()))?;
                 if tx.send(bytes).is_err() {
                     return Ok(()); // the writer failed: its error is reported below
                 }

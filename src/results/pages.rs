@@ -1,10 +1,14 @@
 //! The Parquet layer of a run's files: parts encoded column-parallel, and
-//! files of one schema concatenated page by page (each part becomes row
-//! groups of the final file with its compressed pages copied as they are:
-//! no decoding, no re-encoding, no recompression), so merging 10^6 runs
-//! costs about a copy of their bytes instead of a second encode.
+//! files of one schema concatenated without decoding, re-encoding or
+//! recompressing anything, so merging 10^6 runs costs about a copy of their
+//! bytes instead of a second encode. Two ways: [`FileConcat`] appends whole
+//! files byte for byte under one new footer (each part stays intact inside
+//! the result and can be cut out again: a run stores its parts once, in
+//! runs.parquet); [`PageConcat`] copies the pages of some columns only
+//! (alarms.parquet keeps a subset of the alarm parts' columns).
 
 use std::io::{Cursor, Write};
+use std::ops::Range;
 
 use anyhow::{Context as _, bail};
 use polars::prelude::{ArrowDataType, ArrowSchema, CompatLevel, DataFrame, PlSmallStr, PolarsError, SchemaExt};
@@ -20,6 +24,8 @@ use polars_parquet::write::{
     CompressionOptions, Encoding, FileWriter, StatisticsOptions, Version, WriteOptions, array_to_columns,
     to_parquet_schema,
 };
+use polars_parquet_format::FileMetaData as ThriftFileMetaData;
+use polars_parquet_format::thrift::protocol::{TCompactInputProtocol, TCompactOutputProtocol};
 
 /// How parts and the files made of them are written: as polars writes
 /// Parquet (version 1 pages, min/max/null-count statistics), with LZ4.
@@ -32,7 +38,100 @@ fn write_options() -> WriteOptions {
     }
 }
 
-/// Appends whole Parquet files (held in memory) to one output file.
+/// Appends whole Parquet files to one output, byte for byte, and ends it
+/// with a footer listing all their row groups at the offsets where they now
+/// lie. The appended files' own footers stay in the output as bytes no
+/// reader visits (Parquet readers find every column chunk through the final
+/// footer), so each appended file is a byte range of the output that is a
+/// valid Parquet file on its own. The page indexes are left out of the final
+/// footer: their page locations are offsets within each part (and with one
+/// page per column chunk they serve no pruning).
+pub struct FileConcat<W: Write> {
+    dest: W,
+    /// Bytes written so far.
+    offset: u64,
+    /// The first file's footer, gathering the row groups of all.
+    footer: Option<ThriftFileMetaData>,
+}
+
+impl<W: Write> FileConcat<W> {
+    pub fn new(dest: W) -> FileConcat<W> {
+        FileConcat { dest, offset: 0, footer: None }
+    }
+
+    /// Appends the Parquet file `bytes` and returns where it now lies;
+    /// every file must have the first one's schema.
+    pub fn append(&mut self, bytes: &[u8]) -> anyhow::Result<Range<u64>> {
+        let mut meta = thrift_footer(bytes)?;
+        if self.footer.as_ref().is_some_and(|first| first.schema != meta.schema) {
+            bail!("a part's columns differ from the first part's: they are not parts of one run");
+        }
+        let at = self.offset as i64;
+        for group in &mut meta.row_groups {
+            group.file_offset = group.file_offset.map(|o| o + at);
+            group.ordinal = None;
+            for column in &mut group.columns {
+                column.file_offset += at;
+                (column.column_index_offset, column.column_index_length) = (None, None);
+                (column.offset_index_offset, column.offset_index_length) = (None, None);
+                let chunk = column.meta_data.as_mut().context("a column chunk without its metadata")?;
+                chunk.data_page_offset += at;
+                for o in
+                    [&mut chunk.dictionary_page_offset, &mut chunk.index_page_offset, &mut chunk.bloom_filter_offset]
+                {
+                    *o = o.map(|o| o + at);
+                }
+            }
+        }
+        self.dest.write_all(bytes)?;
+        let range = self.offset..self.offset + bytes.len() as u64;
+        self.offset = range.end;
+        match &mut self.footer {
+            None => self.footer = Some(meta),
+            Some(first) => {
+                first.num_rows += meta.num_rows;
+                first.row_groups.append(&mut meta.row_groups);
+            }
+        }
+        Ok(range)
+    }
+
+    /// Writes the footer and returns the destination; None if no file was appended.
+    pub fn finish(mut self) -> anyhow::Result<Option<W>> {
+        let Some(mut footer) = self.footer.take() else { return Ok(None) };
+        for (i, group) in footer.row_groups.iter_mut().enumerate() {
+            group.ordinal = i16::try_from(i).ok();
+        }
+        let mut bytes = Vec::new();
+        footer.write_to_out_protocol(&mut TCompactOutputProtocol::new(&mut bytes))?;
+        let len = i32::try_from(bytes.len()).context("a Parquet footer over 2 GiB")?;
+        bytes.extend_from_slice(&len.to_le_bytes());
+        bytes.extend_from_slice(b"PAR1");
+        self.dest.write_all(&bytes)?;
+        self.dest.flush()?;
+        Ok(Some(self.dest))
+    }
+}
+
+/// The Thrift footer of the Parquet file `bytes`.
+fn thrift_footer(bytes: &[u8]) -> anyhow::Result<ThriftFileMetaData> {
+    let n = bytes.len();
+    if n < 12 || &bytes[..4] != b"PAR1" || &bytes[n - 4..] != b"PAR1" {
+        bail!("not a whole Parquet file ({n} bytes)");
+    }
+    let len = u32::from_le_bytes(bytes[n - 8..n - 4].try_into().expect("4 bytes")) as usize;
+    if len > n - 12 {
+        bail!("a Parquet footer longer than its file");
+    }
+    let footer = &bytes[n - 8 - len..n - 8];
+    // The reader's budget counts what it allocates (8 bytes per list
+    // entry, 2 per field), which a footer's own length bounds.
+    let budget = 16 * len + 4096;
+    ThriftFileMetaData::read_from_in_protocol(&mut TCompactInputProtocol::new(footer, budget))
+        .context("reading a part's Parquet footer")
+}
+
+/// Appends the pages of some columns of Parquet files (held in memory) to one output file.
 pub struct PageConcat<W: Write> {
     dest: Option<W>,
     /// Only these columns (all when None), by name.
@@ -211,7 +310,7 @@ impl FallibleStreamingIterator for CopiedPages {
 mod tests {
     use polars::prelude::*;
 
-    use super::PageConcat;
+    use super::{FileConcat, PageConcat};
 
     fn parquet(df: &mut DataFrame) -> Vec<u8> {
         let mut buf = Vec::new();
@@ -253,6 +352,44 @@ mod tests {
         let expected = stacked.select(["flag", "index", "x"]).unwrap();
         assert!(some.equals_missing(&expected), "{some}\n{expected}");
         assert_eq!(some.schema(), expected.schema());
+    }
+
+    #[test]
+    fn files_appended_whole_read_back_as_the_stacked_parts_and_stay_cut_out_able() {
+        let parts = [part(0, 3000), part(3000, 1), part(3001, 2500)];
+        let files: Vec<Vec<u8>> = parts.iter().map(|p| parquet(&mut p.clone())).collect();
+        let mut c = FileConcat::new(Vec::new());
+        let ranges: Vec<_> = files.iter().map(|f| c.append(f).unwrap()).collect();
+        let bytes = c.finish().unwrap().expect("files were appended");
+        let mut stacked = parts[0].clone();
+        for p in &parts[1..] {
+            stacked.vstack_mut(p).unwrap();
+        }
+        let all = ParquetReader::new(std::io::Cursor::new(bytes.clone())).finish().unwrap();
+        assert!(all.equals_missing(&stacked), "{all}\n{stacked}");
+        assert_eq!(all.schema(), stacked.schema());
+        // Statistics survive the shift: a predicate that prunes row groups
+        // by them finds the same rows as a scan of everything.
+        let path = std::env::temp_dir().join(format!("scara-mc-concat-{}.parquet", std::process::id()));
+        std::fs::write(&path, &bytes).unwrap();
+        let late = LazyFrame::scan_parquet(path.to_str().unwrap().into(), Default::default())
+            .unwrap()
+            .filter(col("index").gt_eq(lit(3001u32)))
+            .collect()
+            .unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert!(late.equals_missing(&parts[2]), "{late}");
+        for ((range, file), p) in ranges.iter().zip(&files).zip(&parts) {
+            let slice = &bytes[range.start as usize..range.end as usize];
+            assert_eq!(slice, file.as_slice(), "each file lies intact where append said");
+            let back = ParquetReader::new(std::io::Cursor::new(slice)).finish().unwrap();
+            assert!(back.equals_missing(p));
+        }
+        let mut other = FileConcat::new(Vec::new());
+        other.append(&files[0]).unwrap();
+        let err = other.append(&parquet(&mut part(10, 10).drop("x").unwrap())).unwrap_err().to_string();
+        assert!(err.contains("differ"), "{err}");
+        assert!(FileConcat::new(Vec::new()).append(&files[0][..100]).is_err(), "a cut file is refused");
     }
 
     #[test]
