@@ -286,7 +286,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     let mut summaries = if whole { Some(folder::Summaries::new(study, Some(out))?) } else { None };
     let mut write = |(c, instances, outcomes): (u64, Vec<Instance>, Vec<Outcome>)| -> anyhow::Result<()> {
         let mut part = aggregate::runs_frame(study, &instances, &outcomes)?;
-        let part_bytes = crate::results::pages::part_bytes(&mut part)?;
+        let part_bytes = crate::results::pages::part_bytes(&mut part, &aggregate::min_max_pays)?;
         if summaries.is_none() {
             crate::io::write_atomic_unsynced(&folder::part_path(out, c), &part_bytes)?;
         }

@@ -32,6 +32,25 @@ pub fn error_columns() -> Vec<String> {
     out
 }
 
+/// The residual-consistency columns: RMS and lag-1 autocorrelation of z per channel.
+fn z_columns() -> Vec<String> {
+    ["z_rms", "z_lag1"].iter().flat_map(|b| CHANNELS.map(|c| format!("{b}_{c}"))).collect()
+}
+
+/// Whether a column of runs.parquet (or of alarms.parquet) gets min/max
+/// statistics: every column but the floating-point outcomes, whose values
+/// vary from run to run, so that no reader ever skips a row group by them.
+pub fn min_max_pays(name: &str) -> bool {
+    static OUTCOMES: std::sync::LazyLock<Vec<String>> = std::sync::LazyLock::new(|| {
+        let mut v: Vec<String> =
+            ["alarm_time", "detection_delay", "switch_time", "fault_free_exposure"].map(String::from).into();
+        v.extend(error_columns());
+        v.extend(z_columns());
+        v
+    });
+    !OUTCOMES.iter().any(|c| c == name)
+}
+
 fn joints_label(mask: u32) -> String {
     (0..3).filter(|j| mask & (1 << j) != 0).map(|j| (j + 1).to_string()).collect::<Vec<_>>().join(",")
 }
@@ -195,8 +214,7 @@ fn end_columns(_: &Study, _: &[Instance], o: &[Outcome]) -> PolarsResult<Vec<Col
         required::<Float64Type>("fault_free_exposure", o.iter().map(|r| r.fault_free_exposure)),
         required::<UInt32Type>("z_steps", o.iter().map(|r| r.z_steps)),
     ];
-    let z_names: Vec<String> = ["z_rms", "z_lag1"].iter().flat_map(|b| CHANNELS.map(|c| format!("{b}_{c}"))).collect();
-    cols.extend(float_columns::<12>(&z_names, o, |r| {
+    cols.extend(float_columns::<12>(&z_columns(), o, |r| {
         let mut v = [None; 12];
         v[0..6].copy_from_slice(&r.z_rms);
         v[6..12].copy_from_slice(&r.z_lag1);
@@ -570,7 +588,7 @@ pub fn write_parquet(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
 /// cheaper to write and read back than zstd; the merged runs.parquet and
 /// alarms.parquet are its pages copied.
 pub fn write_part(df: &mut DataFrame, path: &Path) -> anyhow::Result<polars_buffer::Buffer<u8>> {
-    let bytes = crate::results::pages::part_bytes(df)?;
+    let bytes = crate::results::pages::part_bytes(df, &min_max_pays)?;
     crate::io::write_atomic_unsynced(path, &bytes)?;
     Ok(bytes.into())
 }

@@ -16,7 +16,7 @@ use polars_buffer::Buffer;
 use polars_parquet::arrow::read::infer_schema;
 use polars_parquet::parquet::FallibleStreamingIterator;
 use polars_parquet::parquet::metadata::{ColumnDescriptor, FileMetadata};
-use polars_parquet::parquet::page::CompressedPage;
+use polars_parquet::parquet::page::{CompressedPage, Page};
 use polars_parquet::parquet::read::{PageReader, read_metadata};
 use polars_parquet::parquet::write::compress;
 use polars_parquet::parquet::write::{DynIter, DynStreamingIterator};
@@ -216,14 +216,17 @@ impl<W: Write> PageConcat<W> {
     }
 }
 
-/// A part as Parquet (LZ4, one row group per chunk of the frame), its
-/// columns encoded and compressed in parallel on the current rayon pool: the
+/// A part as Parquet (one row group per chunk of the frame), its columns
+/// encoded and compressed in parallel on the current rayon pool: the
 /// writing job runs beside the simulation, and its columns fill whichever
 /// worker is free. Float columns are stored plain: polars would first
 /// estimate each one's cardinality for a dictionary that outcomes, distinct
-/// in nearly every row, never get; LZ4 still shrinks the constant ones. The
-/// bytes equal those of polars' own writer for these frames.
-pub fn part_bytes(df: &mut DataFrame) -> anyhow::Result<Vec<u8>> {
+/// in nearly every row, never get. A column is LZ4-compressed where that
+/// pays ([`lz4_pays`]; most outcome columns are as long compressed as not),
+/// and gets min/max statistics where `min_max` says (readers skip row groups
+/// by them, which pays for the columns clustered by instance, such as the
+/// cell and swept values, and never for outcomes that vary run to run).
+pub fn part_bytes(df: &mut DataFrame, min_max: &(dyn Fn(&str) -> bool + Sync)) -> anyhow::Result<Vec<u8>> {
     use rayon::prelude::*;
     df.rechunk_mut();
     let schema = df.schema().to_arrow(CompatLevel::newest());
@@ -231,10 +234,11 @@ pub fn part_bytes(df: &mut DataFrame) -> anyhow::Result<Vec<u8>> {
         .iter_values()
         .map(|f| vec![if f.dtype == ArrowDataType::Float64 { Encoding::Plain } else { Encoding::RleDictionary }])
         .collect();
+    let names: Vec<&PlSmallStr> = schema.iter_names().collect();
     let options = write_options();
     let fields = to_parquet_schema(&schema)?.fields().to_vec();
     let mut buf = Vec::new();
-    let mut writer = FileWriter::try_new(&mut buf, schema, options)?;
+    let mut writer = FileWriter::try_new(&mut buf, schema.clone(), options)?;
     for batch in df.iter_chunks(CompatLevel::newest(), false) {
         let rows = batch.height() as u64;
         let columns: Vec<Vec<CompressedPage>> = batch
@@ -242,14 +246,24 @@ pub fn part_bytes(df: &mut DataFrame) -> anyhow::Result<Vec<u8>> {
             .par_iter()
             .zip(&fields)
             .zip(&encodings)
-            .map(|((array, field), encoding)| -> anyhow::Result<Vec<CompressedPage>> {
+            .zip(&names)
+            .map(|(((array, field), encoding), name)| -> anyhow::Result<Vec<CompressedPage>> {
+                let mut options = options;
+                if !min_max(name) {
+                    (options.statistics.min_value, options.statistics.max_value) = (false, false);
+                }
                 let mut pages = Vec::new();
                 for leaf in array_to_columns(array, field.clone(), options, encoding)? {
                     for page in leaf {
-                        pages.push(compress(page?, Vec::new(), options.compression)?);
+                        pages.push(page?);
                     }
                 }
-                Ok(pages)
+                // One codec per column chunk, as Parquet requires.
+                let codec = match pages.iter().find_map(|p| if let Page::Data(d) = p { Some(d) } else { None }) {
+                    Some(d) if !lz4_pays(d.buffer())? => CompressionOptions::Uncompressed,
+                    _ => options.compression,
+                };
+                Ok(pages.into_iter().map(|p| compress(p, Vec::new(), codec)).collect::<Result<_, _>>()?)
             })
             .collect::<anyhow::Result<_>>()?;
         let group = columns
@@ -259,6 +273,18 @@ pub fn part_bytes(df: &mut DataFrame) -> anyhow::Result<Vec<u8>> {
     }
     writer.end(None)?;
     Ok(buf)
+}
+
+/// Whether LZ4 shrinks a page by at least a tenth, judged on its first
+/// 64 KiB: compressing what it cannot shrink costs time to write and to read.
+fn lz4_pays(page: &[u8]) -> anyhow::Result<bool> {
+    let sample = &page[..page.len().min(1 << 16)];
+    if sample.len() < 4096 {
+        return Ok(true);
+    }
+    let mut out = Vec::new();
+    polars_parquet::parquet::compression::compress(CompressionOptions::Lz4Raw, sample, &mut out)?;
+    Ok(out.len() * 10 < sample.len() * 9)
 }
 
 /// One column chunk's pages as encoded, for the writer.
@@ -390,6 +416,42 @@ mod tests {
         let err = other.append(&parquet(&mut part(10, 10).drop("x").unwrap())).unwrap_err().to_string();
         assert!(err.contains("differ"), "{err}");
         assert!(FileConcat::new(Vec::new()).append(&files[0][..100]).is_err(), "a cut file is refused");
+    }
+
+    #[test]
+    fn a_part_compresses_only_what_shrinks_and_keeps_min_max_where_asked() {
+        use polars_parquet::parquet::compression::Compression;
+        use polars_parquet::parquet::read::read_metadata;
+        // Bits a hash scrambles: LZ4 finds nothing to shrink in them.
+        let noise: Vec<f64> = (0..20_000u64)
+            .map(|i| (i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11) as f64 / (1u64 << 53) as f64)
+            .collect();
+        let mut df = df!(
+            "noise" => noise,
+            "constant" => vec![0.25f64; 20_000],
+            "cell" => (0..20_000u32).map(|i| i / 7000).collect::<Vec<_>>()
+        )
+        .unwrap();
+        let bytes = super::part_bytes(&mut df, &|name| name != "noise").unwrap();
+        let meta = read_metadata(&mut std::io::Cursor::new(&bytes)).unwrap();
+        let columns = meta.row_groups[0].parquet_columns();
+        let (noise, constant) = (&columns[0], &columns[1]);
+        assert_eq!(noise.compression(), Compression::Uncompressed);
+        assert_eq!(constant.compression(), Compression::Lz4Raw);
+        assert!(constant.compressed_size() * 20 < constant.uncompressed_size());
+        let footer = super::thrift_footer(&bytes).unwrap();
+        let stats: Vec<_> = footer.row_groups[0]
+            .columns
+            .iter()
+            .map(|c| c.meta_data.as_ref().unwrap().statistics.clone().expect("null counts are kept"))
+            .collect();
+        assert_eq!((&stats[0].min_value, &stats[0].max_value), (&None, &None));
+        assert_eq!(stats[1].min_value.as_deref(), Some(&0.25f64.to_le_bytes()[..]));
+        assert_eq!(stats[1].max_value.as_deref(), Some(&0.25f64.to_le_bytes()[..]));
+        assert_eq!(stats[2].max_value.as_deref(), Some(&2u32.to_le_bytes()[..]));
+        assert!(stats.iter().all(|s| s.null_count == Some(0)));
+        let back = ParquetReader::new(std::io::Cursor::new(bytes)).finish().unwrap();
+        assert!(back.equals_missing(&df));
     }
 
     #[test]
