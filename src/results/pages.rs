@@ -276,9 +276,9 @@ pub fn part_bytes(df: &mut DataFrame, min_max: &(dyn Fn(&str) -> bool + Sync)) -
 }
 
 /// Whether LZ4 shrinks a page by at least a tenth, judged on its first
-/// 64 KiB: compressing what it cannot shrink costs time to write and to read.
+/// 32 KiB: compressing what it cannot shrink costs time to write and to read.
 fn lz4_pays(page: &[u8]) -> anyhow::Result<bool> {
-    let sample = &page[..page.len().min(1 << 16)];
+    let sample = &page[..page.len().min(1 << 15)];
     if sample.len() < 4096 {
         return Ok(true);
     }
