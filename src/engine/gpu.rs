@@ -356,14 +356,27 @@ impl Gpu {
             } else {
                 Vec::new()
             };
-            for (m, (&i, s)) in members.iter().zip(&back).enumerate() {
-                let evaluated = if eval.stride > 0 {
-                    let words = &alarms[m * eval.stride as usize..(m + 1) * eval.stride as usize];
-                    eval.alarms(words, instances[i].detector.rule)
-                } else {
-                    Vec::new()
-                };
-                slots[i] = Some(tables.outcome(&instances[i], s, evaluated));
+            // Converted on the rayon pool (about 0.2 s of one core per 10^6
+            // outcomes on the CPU engine's machine), then placed.
+            let converted: Vec<Outcome> = {
+                use rayon::prelude::*;
+                members
+                    .par_iter()
+                    .zip(&back)
+                    .enumerate()
+                    .map(|(m, (&i, s))| {
+                        let evaluated = if eval.stride > 0 {
+                            let words = &alarms[m * eval.stride as usize..(m + 1) * eval.stride as usize];
+                            eval.alarms(words, instances[i].detector.rule)
+                        } else {
+                            Vec::new()
+                        };
+                        tables.outcome(&instances[i], s, evaluated)
+                    })
+                    .collect()
+            };
+            for (&i, o) in members.iter().zip(converted) {
+                slots[i] = Some(o);
             }
             timing.readback += t2.elapsed().as_secs_f64();
             config.batches += 1;

@@ -556,7 +556,8 @@ fn simulate_block(block: &[Instance; LANES], tables: &Tables32, evals: &mut Eval
 /// outcomes in instance order. `progress` gets the count after each block.
 pub fn run(instances: &[Instance], tables: &Tables32, progress: &(dyn Fn(usize) + Sync)) -> Vec<Outcome> {
     use rayon::prelude::*;
-    let results: Vec<(Vec<usize>, [State32; LANES], Evals)> = super::groups_by_nets(instances, LANES)
+    // Each block's end states become outcomes on the worker that ran it.
+    let blocks: Vec<(Vec<usize>, Vec<Outcome>)> = super::groups_by_nets(instances, LANES)
         .into_par_iter()
         .map(|(_, members)| {
             // Pad a short block with copies of its last instance; their states are dropped.
@@ -567,16 +568,16 @@ pub fn run(instances: &[Instance], tables: &Tables32, progress: &(dyn Fn(usize) 
             });
             let states = simulate_block_dispatch(&block, tables, &mut evals);
             progress(members.len());
-            (members, states, evals)
+            let outcomes = members
+                .iter()
+                .zip(&states)
+                .zip(evals)
+                .map(|((&i, s), ev)| tables.outcome(&instances[i], s, ev.map(|e| e.alarms).unwrap_or_default()))
+                .collect();
+            (members, outcomes)
         })
         .collect();
-    let mut slots: Vec<Option<Outcome>> = vec![None; instances.len()];
-    for (members, states, evals) in results {
-        for ((&i, s), ev) in members.iter().zip(&states).zip(evals) {
-            slots[i] = Some(tables.outcome(&instances[i], s, ev.map(|e| e.alarms).unwrap_or_default()));
-        }
-    }
-    slots.into_iter().map(|o| o.expect("every instance ran")).collect()
+    super::in_instance_order(blocks, instances.len())
 }
 
 /// Runs the block with the widest vector instructions this CPU has. The

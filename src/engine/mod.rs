@@ -163,6 +163,23 @@ pub type NetKey = (u32, Option<u32>);
 /// Instance indices grouped by their nets (predictor, classifier), in
 /// instance order within a group, cut into pieces of at most `max`: a block
 /// of the lanes engine or a GPU batch shares one set of weights.
+/// The outcomes of `blocks` (instance indices, their outcomes) in instance
+/// order, `n` of them: moved in parallel where the blocks hold 0..n in
+/// order (one pair of nets, the usual case), else placed one by one.
+pub fn in_instance_order(blocks: Vec<(Vec<usize>, Vec<Outcome>)>, n: usize) -> Vec<Outcome> {
+    use rayon::prelude::*;
+    if blocks.iter().flat_map(|(members, _)| members).copied().eq(0..n) {
+        return blocks.into_par_iter().flat_map_iter(|(_, outcomes)| outcomes).collect();
+    }
+    let mut slots: Vec<Option<Outcome>> = vec![None; n];
+    for (members, outcomes) in blocks {
+        for (i, o) in members.into_iter().zip(outcomes) {
+            slots[i] = Some(o);
+        }
+    }
+    slots.into_iter().map(|o| o.expect("every instance ran")).collect()
+}
+
 pub fn groups_by_nets(instances: &[Instance], max: usize) -> Vec<(NetKey, Vec<usize>)> {
     let mut by_key: Vec<(NetKey, Vec<usize>)> = Vec::new();
     for (i, inst) in instances.iter().enumerate() {
