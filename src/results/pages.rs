@@ -222,7 +222,8 @@ impl<W: Write> PageConcat<W> {
 /// worker is free. Float columns are stored plain: polars would first
 /// estimate each one's cardinality for a dictionary that outcomes, distinct
 /// in nearly every row, never get. A column is LZ4-compressed where that
-/// pays ([`lz4_pays`]; most outcome columns are as long compressed as not),
+/// pays ([`lz4_pays`]: the constant and mostly-null columns, the
+/// dictionaries; most outcome columns are as long compressed as not),
 /// and gets min/max statistics where `min_max` says (readers skip row groups
 /// by them, which pays for the columns clustered by instance, such as the
 /// cell and swept values, and never for outcomes that vary run to run).
@@ -275,8 +276,9 @@ pub fn part_bytes(df: &mut DataFrame, min_max: &(dyn Fn(&str) -> bool + Sync)) -
     Ok(buf)
 }
 
-/// Whether LZ4 shrinks a page by at least a tenth, judged on its first
-/// 32 KiB: compressing what it cannot shrink costs time to write and to read.
+/// Whether LZ4 shrinks a page by at least a third, judged on its first
+/// 32 KiB. Below that it costs more time than it saves room: LZ4 runs at a
+/// few hundred MB/s on outcome columns that it shrinks by a quarter.
 fn lz4_pays(page: &[u8]) -> anyhow::Result<bool> {
     let sample = &page[..page.len().min(1 << 15)];
     if sample.len() < 4096 {
@@ -284,7 +286,7 @@ fn lz4_pays(page: &[u8]) -> anyhow::Result<bool> {
     }
     let mut out = Vec::new();
     polars_parquet::parquet::compression::compress(CompressionOptions::Lz4Raw, sample, &mut out)?;
-    Ok(out.len() * 10 < sample.len() * 9)
+    Ok(out.len() * 3 < sample.len() * 2)
 }
 
 /// One column chunk's pages as encoded, for the writer.
