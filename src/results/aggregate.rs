@@ -55,10 +55,28 @@ fn joints_label(mask: u32) -> String {
     (0..3).filter(|j| mask & (1 << j) != 0).map(|j| (j + 1).to_string()).collect::<Vec<_>>().join(",")
 }
 
-/// A column read straight from an iterator of values or nulls (no
-/// intermediate vector of options: a part has tens of such columns).
+/// A column read straight from an iterator of values or nulls: the values
+/// into a plain vector, and a validity mask only once a null appears (the
+/// builder behind `from_iter_options` costs several times more per value,
+/// and a part has tens of such columns).
 fn optional<T: PolarsNumericType>(name: &str, values: impl Iterator<Item = Option<T::Native>>) -> Column {
-    ChunkedArray::<T>::from_iter_options(name.into(), values).into_column()
+    let n = values.size_hint().0;
+    let mut data = Vec::with_capacity(n);
+    let mut valid: Option<Vec<bool>> = None;
+    for (row, v) in values.enumerate() {
+        data.push(v.unwrap_or_default());
+        match (v.is_some(), valid.as_mut()) {
+            (true, None) => {}
+            (ok, Some(mask)) => mask.push(ok),
+            (false, None) => {
+                let mut mask = Vec::with_capacity(n);
+                mask.resize(row, true);
+                mask.push(false);
+                valid = Some(mask);
+            }
+        }
+    }
+    ChunkedArray::<T>::from_vec_validity(name.into(), data, valid.map(|m| m.into_iter().collect())).into_column()
 }
 
 fn required<T: PolarsNumericType>(name: &str, values: impl Iterator<Item = T::Native>) -> Column {
@@ -104,7 +122,10 @@ fn float_columns<const N: usize>(
         .map(|((name, column), valid)| match valid {
             // A column without nulls is taken as it is.
             None => Float64Chunked::from_vec(name.as_str().into(), column).into_column(),
-            Some(mask) => optional::<Float64Type>(name, column.into_iter().zip(mask).map(|(x, ok)| ok.then_some(x))),
+            Some(mask) => {
+                Float64Chunked::from_vec_validity(name.as_str().into(), column, Some(mask.into_iter().collect()))
+                    .into_column()
+            }
         })
         .collect()
 }
