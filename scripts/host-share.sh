@@ -24,11 +24,18 @@ echo "study $study; options ${opts[*]}"
 # in_run_sim_s: run.json's simulation_seconds, the simulation's share of the
 # run as it ran beside the writing (so slowed by it where cores are shared).
 printf "%-6s %14s %12s %12s %14s\n" pair simulation_s run_wall_s host_share_s in_run_sim_s
+shares=()
 for ((k = 1; k <= pairs; k++)); do
     sim=$("$bin" bench --study "$study" "${bench_opts[@]}" | awk 'NR > 1 { print $2; exit }')
     rm -rf "$out/run"
     "$bin" run "$study" --out "$out/run" --quiet "${opts[@]}" >/dev/null 2>&1
     wall=$(grep '"wall_seconds"' "$out/run/run.json" | tr -dc '0-9.')
     in_run=$(grep '"simulation_seconds"' "$out/run/run.json" | tr -dc '0-9.')
-    printf "%-6s %14.3f %12.3f %12.3f %14.3f\n" "$k" "$sim" "$wall" "$(echo "$wall - $sim" | bc -l)" "$in_run"
+    share=$(echo "$wall - $sim" | bc -l)
+    shares+=("$share")
+    printf "%-6s %14.3f %12.3f %12.3f %14.3f\n" "$k" "$sim" "$wall" "$share" "$in_run"
 done
+# The pairs scatter (the simulation alone varies from run to run): say how much.
+printf "%s\n" "${shares[@]}" | sort -g | awk '{ v[NR] = $1 } END {
+    m = (NR % 2) ? v[(NR + 1) / 2] : (v[NR / 2] + v[NR / 2 + 1]) / 2
+    printf "host share over %d pairs: median %.3f s, range %.3f to %.3f s\n", NR, m, v[1], v[NR] }'
