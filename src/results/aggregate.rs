@@ -176,14 +176,28 @@ fn identity_columns(study: &Study, inst: &[Instance], o: &[Outcome]) -> PolarsRe
     }
     cols.push(required::<UInt32Type>("h", inst.iter().map(|i| i.detector.h)));
     cols.push(required::<Float64Type>("lambda", inst.iter().map(|i| i.detector.lambda)));
-    cols.push(Column::new("fault_type".into(), inst.iter().map(|i| i.fault.kind.name()).collect::<Vec<&str>>()));
-    let labels: Vec<String> = (0..8).map(joints_label).collect();
-    cols.push(Column::new(
-        "fault_joints".into(),
-        inst.iter()
-            .map(|i| (i.fault.kind != FaultKind::None).then(|| labels[(i.fault.joint_mask & 7) as usize].as_str()))
-            .collect::<Vec<Option<&str>>>(),
-    ));
+    // The fault's type and joints, likewise: a label per kind present and
+    // per joint set, gathered row by row.
+    let mut kinds: Vec<FaultKind> = Vec::new();
+    let kind_rows: Vec<IdxSize> = inst
+        .iter()
+        .map(|i| match kinds.iter().position(|&k| k == i.fault.kind) {
+            Some(p) => p as IdxSize,
+            None => {
+                kinds.push(i.fault.kind);
+                (kinds.len() - 1) as IdxSize
+            }
+        })
+        .collect();
+    let names: Vec<&str> = kinds.iter().map(|k| k.name()).collect();
+    cols.push(Column::new("fault_type".into(), names).take(&IdxCa::from_vec("".into(), kind_rows))?);
+    // Joint sets 0..=7 by mask; 8: none (a fault-free run).
+    let labels: Vec<Option<String>> = (0..8).map(|m| Some(joints_label(m))).chain([None]).collect();
+    let joint_rows: Vec<IdxSize> = inst
+        .iter()
+        .map(|i| if i.fault.kind != FaultKind::None { (i.fault.joint_mask & 7) as IdxSize } else { 8 })
+        .collect();
+    cols.push(Column::new("fault_joints".into(), labels).take(&IdxCa::from_vec("".into(), joint_rows))?);
     let faulty = |i: &Instance| i.fault.kind != FaultKind::None;
     cols.push(optional::<Float64Type>("fault_magnitude", inst.iter().map(|i| faulty(i).then_some(i.fault.magnitude))));
     cols.push(required::<Float64Type>("fault_onset", inst.iter().map(|i| i.fault.onset)));
