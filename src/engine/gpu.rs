@@ -252,7 +252,7 @@ impl Gpu {
         let mut timing = Timing { upload: start.elapsed().as_secs_f64(), ..Timing::default() };
         let mut config =
             DispatchConfig { workgroup: WORKGROUP, min_steps_per_dispatch: u32::MAX, ..DispatchConfig::default() };
-        let mut slots: Vec<Option<Outcome>> = vec![None; instances.len()];
+        let mut blocks: Vec<(Vec<usize>, Vec<Outcome>)> = Vec::new();
         // Steps per dispatch, adapted to the measured speed (results do not depend on it).
         let mut chunk_steps = 8u32;
 
@@ -357,7 +357,7 @@ impl Gpu {
                 Vec::new()
             };
             // Converted on the rayon pool (about 0.2 s of one core per 10^6
-            // outcomes on the CPU engine's machine), then placed.
+            // outcomes on the CPU engine's machine); placed after the last batch.
             let converted: Vec<Outcome> = {
                 use rayon::prelude::*;
                 members
@@ -375,17 +375,15 @@ impl Gpu {
                     })
                     .collect()
             };
-            for (&i, o) in members.iter().zip(converted) {
-                slots[i] = Some(o);
-            }
             timing.readback += t2.elapsed().as_secs_f64();
             config.batches += 1;
             config.max_batch = config.max_batch.max(members.len());
+            blocks.push((members, converted));
         }
         if config.dispatches == 0 {
             config.min_steps_per_dispatch = 0;
         }
-        let outcomes = slots.into_iter().map(|o| o.expect("every instance ran")).collect();
+        let outcomes = super::in_instance_order(blocks, instances.len());
         Ok(GpuRun { outcomes, config, timing })
     }
 

@@ -160,12 +160,10 @@ impl Prepared<'_> {
 /// The nets an instance uses: (predictor, classifier) indices into the context.
 pub type NetKey = (u32, Option<u32>);
 
-/// Instance indices grouped by their nets (predictor, classifier), in
-/// instance order within a group, cut into pieces of at most `max`: a block
-/// of the lanes engine or a GPU batch shares one set of weights.
 /// The outcomes of `blocks` (instance indices, their outcomes) in instance
 /// order, `n` of them: moved in parallel where the blocks hold 0..n in
-/// order (one pair of nets, the usual case), else placed one by one.
+/// order (one pair of nets, the usual case), else placed one by one. The
+/// lanes engine's blocks and the GPU's batches both end here.
 pub fn in_instance_order(blocks: Vec<(Vec<usize>, Vec<Outcome>)>, n: usize) -> Vec<Outcome> {
     use rayon::prelude::*;
     if blocks.iter().flat_map(|(members, _)| members).copied().eq(0..n) {
@@ -180,6 +178,9 @@ pub fn in_instance_order(blocks: Vec<(Vec<usize>, Vec<Outcome>)>, n: usize) -> V
     slots.into_iter().map(|o| o.expect("every instance ran")).collect()
 }
 
+/// Instance indices grouped by their nets (predictor, classifier), in
+/// instance order within a group, cut into pieces of at most `max`: a block
+/// of the lanes engine or a GPU batch shares one set of weights.
 pub fn groups_by_nets(instances: &[Instance], max: usize) -> Vec<(NetKey, Vec<usize>)> {
     let mut by_key: Vec<(NetKey, Vec<usize>)> = Vec::new();
     for (i, inst) in instances.iter().enumerate() {
