@@ -285,23 +285,23 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     // second reading of the parts.
     let whole = manifest.done.is_empty() && manifest.shard.1 == 1;
     let mut summaries = if whole { Some(folder::Summaries::new(study, Some(out))?) } else { None };
+    manifest.inline_file = summaries.as_ref().and_then(|s| s.runs_file());
     let mut write = |(c, instances, outcomes): (u64, Vec<Instance>, Vec<Outcome>)| -> anyhow::Result<()> {
         let mut part = aggregate::runs_frame(study, &instances, &outcomes)?;
-        let part_bytes = crate::results::pages::part_bytes(&mut part, &aggregate::min_max_pays)?;
-        if summaries.is_none() {
-            crate::io::write_atomic_unsynced(&folder::part_path(out, c), &part_bytes)?;
-        }
+        let part_bytes = match summaries {
+            // The part is stored in the growing runs.parquet only.
+            Some(_) => crate::results::pages::part_bytes(&mut part, &aggregate::min_max_pays)?.into(),
+            None => aggregate::write_part(&mut part, &folder::part_path(out, c))?,
+        };
         let mut alarms = detection::alarms_frame(study, &instances, &outcomes)?;
         let alarm_bytes = match alarms.as_mut() {
             Some(a) => Some(aggregate::write_part(a, &detection::alarms_part_path(out, c))?),
             None => None,
         };
         if let Some(s) = summaries.as_mut() {
-            // The part is stored in the growing runs.parquet only.
-            let stored = s.push((&part, part_bytes.into()), alarms.as_ref().zip(alarm_bytes))?;
+            let stored = s.push((&part, part_bytes), alarms.as_ref().zip(alarm_bytes))?;
             let range = stored.context("a whole run's runs file grows with its parts")?;
             manifest.inline.push(folder::InlinePart { chunk: c, offset: range.start, length: range.end - range.start });
-            manifest.inline_file = s.runs_file();
         }
         manifest.done.push(c);
         manifest.done.sort_unstable();

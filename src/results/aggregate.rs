@@ -619,9 +619,9 @@ pub fn write_parquet(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Writes a chunk's part and returns its bytes: LZ4, which is several times
-/// cheaper to write and read back than zstd; the merged runs.parquet and
-/// alarms.parquet are its pages copied.
+/// Writes a chunk's part (encoded by [`crate::results::pages::part_bytes`],
+/// not synced) and returns its bytes, from which the merged runs.parquet and
+/// alarms.parquet are made without a second encode.
 pub fn write_part(df: &mut DataFrame, path: &Path) -> anyhow::Result<polars_buffer::Buffer<u8>> {
     let bytes = crate::results::pages::part_bytes(df, &min_max_pays)?;
     crate::io::write_atomic_unsynced(path, &bytes)?;
