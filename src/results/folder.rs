@@ -431,7 +431,7 @@ impl GrowingFile {
             // A part is one write: nothing waits in a buffer once `append` returns.
             None => Concat::Whole(pages::FileConcat::new(file)),
             // Pages larger than the buffer go straight to the file, uncopied.
-            Some(_) => Concat::Pages(pages::PageConcat::new(std::io::BufWriter::with_capacity(1 << 16, file), keep)),
+            Some(k) => Concat::Pages(pages::PageConcat::new(std::io::BufWriter::with_capacity(1 << 16, file), k)),
         };
         let dest = dest.to_path_buf();
         Ok(GrowingFile { tmp, dest, handle, concat: Some(concat), keep_unfinished: false })

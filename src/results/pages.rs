@@ -28,7 +28,8 @@ use polars_parquet_format::FileMetaData as ThriftFileMetaData;
 use polars_parquet_format::thrift::protocol::{TCompactInputProtocol, TCompactOutputProtocol};
 
 /// How parts and the files made of them are written: as polars writes
-/// Parquet (version 1 pages, min/max/null-count statistics), with LZ4.
+/// Parquet (version 1 pages, min/max/null-count statistics), with LZ4;
+/// [`part_bytes`] drops LZ4 and min/max per column where they do not pay.
 fn write_options() -> WriteOptions {
     WriteOptions {
         statistics: StatisticsOptions::default(),
@@ -134,8 +135,8 @@ fn thrift_footer(bytes: &[u8]) -> anyhow::Result<ThriftFileMetaData> {
 /// Appends the pages of some columns of Parquet files (held in memory) to one output file.
 pub struct PageConcat<W: Write> {
     dest: Option<W>,
-    /// Only these columns (all when None), by name.
-    keep: Option<Vec<String>>,
+    /// The columns copied, by name.
+    keep: Vec<String>,
     writer: Option<FileWriter<W>>,
     /// The leaf columns copied from each file, by index, and their descriptors.
     columns: Vec<usize>,
@@ -143,10 +144,10 @@ pub struct PageConcat<W: Write> {
 }
 
 impl<W: Write> PageConcat<W> {
-    pub fn new(dest: W, keep: Option<&[&str]>) -> PageConcat<W> {
+    pub fn new(dest: W, keep: &[&str]) -> PageConcat<W> {
         PageConcat {
             dest: Some(dest),
-            keep: keep.map(|k| k.iter().map(|s| s.to_string()).collect()),
+            keep: keep.iter().map(|s| s.to_string()).collect(),
             writer: None,
             columns: Vec::new(),
             descriptors: Vec::new(),
@@ -154,7 +155,7 @@ impl<W: Write> PageConcat<W> {
     }
 
     /// Appends the row groups of the Parquet file `bytes`; every file must
-    /// have the first one's columns (the kept ones, in order).
+    /// have the first one's kept columns.
     pub fn append(&mut self, bytes: Buffer<u8>) -> anyhow::Result<()> {
         let meta = read_metadata(&mut Cursor::new(bytes.clone())).context("reading a part's Parquet footer")?;
         if meta.schema_descr.columns().len() != meta.schema_descr.fields().len() {
@@ -185,18 +186,14 @@ impl<W: Write> PageConcat<W> {
         Ok(())
     }
 
-    /// The writer for the first file's (kept) columns; its ARROW:schema
+    /// The writer for the first file's kept columns; its ARROW:schema
     /// entry is the first file's, restricted to them.
     fn start(&mut self, meta: &FileMetadata) -> anyhow::Result<()> {
         let schema = infer_schema(meta)?;
-        let names: Vec<PlSmallStr> = match &self.keep {
-            Some(k) => k.iter().map(|s| PlSmallStr::from(s.as_str())).collect(),
-            None => schema.iter_names().cloned().collect(),
-        };
         let leaves = meta.schema_descr.columns();
         let mut kept = ArrowSchema::default();
-        for name in &names {
-            let Some((index, _, field)) = schema.get_full(name) else {
+        for name in self.keep.iter().map(|s| PlSmallStr::from(s.as_str())) {
+            let Some((index, _, field)) = schema.get_full(&name) else {
                 bail!("the parts have no column {name}");
             };
             kept.insert(name.clone(), field.clone());
@@ -346,7 +343,10 @@ mod tests {
         buf
     }
 
-    fn concat(files: &[Vec<u8>], keep: Option<&[&str]>) -> DataFrame {
+    /// The columns of [`part`].
+    const ALL: [&str; 5] = ["index", "x", "name", "flag", "cell"];
+
+    fn concat(files: &[Vec<u8>], keep: &[&str]) -> DataFrame {
         let mut c = PageConcat::new(Vec::new(), keep);
         for f in files {
             c.append(polars_buffer::Buffer::from(f.clone())).unwrap();
@@ -374,9 +374,9 @@ mod tests {
         for p in &parts[1..] {
             stacked.vstack_mut(p).unwrap();
         }
-        let all = concat(&files, None);
+        let all = concat(&files, &ALL);
         assert!(all.equals_missing(&stacked), "{all}\n{stacked}");
-        let some = concat(&files, Some(&["flag", "index", "x"]));
+        let some = concat(&files, &["flag", "index", "x"]);
         let expected = stacked.select(["flag", "index", "x"]).unwrap();
         assert!(some.equals_missing(&expected), "{some}\n{expected}");
         assert_eq!(some.schema(), expected.schema());
@@ -458,7 +458,7 @@ mod tests {
 
     #[test]
     fn parts_of_other_columns_are_refused() {
-        let mut c = PageConcat::new(Vec::new(), None);
+        let mut c = PageConcat::new(Vec::new(), &ALL);
         c.append(polars_buffer::Buffer::from(parquet(&mut part(0, 10)))).unwrap();
         let mut other = part(10, 10).drop("x").unwrap();
         let err = c.append(polars_buffer::Buffer::from(parquet(&mut other))).unwrap_err().to_string();
