@@ -34,21 +34,28 @@ fn assert_same_results(a: &Path, b: &Path) {
     }
 }
 
+/// The mixed study with 2 replicates per cell, in chunks of 10, run whole
+/// into `scratch(name)/whole` and again into `…/cut` stopped after 3 chunks:
+/// (the scratch folder, the study, whole, cut, the stopped run's error).
+fn whole_and_cut(name: &str) -> (PathBuf, Study, PathBuf, PathBuf, anyhow::Error) {
+    let dir = scratch(name);
+    let study = Study::load(&study_file(&dir, 2)).unwrap();
+    let (whole, cut) = (dir.join("whole"), dir.join("cut"));
+    run_study(&study, &opts(&whole, 10)).unwrap();
+    let err = run_study(&study, &RunOptions { stop_after: Some(3), ..opts(&cut, 10) }).unwrap_err();
+    (dir, study, whole, cut, err)
+}
+
 #[test]
 fn a_resumed_run_writes_the_same_bytes_as_an_uninterrupted_one() {
     use scara_mc::results::folder::{Manifest, part_path};
-    let dir = scratch("resume_in_process");
-    let study = Study::load(&study_file(&dir, 2)).unwrap();
-    let whole = dir.join("whole");
-    run_study(&study, &opts(&whole, 10)).unwrap();
+    let (dir, study, whole, cut, err) = whole_and_cut("resume_in_process");
     let manifest = Manifest::load(&whole).unwrap();
     assert_eq!(manifest.chunks, study.instance_count().div_ceil(10) as u64);
     // A run that writes every part itself stores them once, inside runs.parquet.
     assert_eq!(manifest.inline.len() as u64, manifest.chunks);
     assert_eq!(std::fs::read_dir(whole.join("parts")).unwrap().count(), 0, "no part files beside runs.parquet");
 
-    let cut = dir.join("cut");
-    let err = run_study(&study, &RunOptions { stop_after: Some(3), ..opts(&cut, 10) }).unwrap_err();
     let stop = err.downcast_ref::<Interrupted>().expect("an interruption");
     assert_eq!(stop.done, 3);
     assert!(err.to_string().contains("--resume"));
@@ -77,12 +84,7 @@ fn a_part_a_crash_cut_short_is_computed_again() {
     // both where the parts are stored inside the growing runs file and where
     // they are files of their own (a resumed run's).
     use scara_mc::results::folder::{Manifest, part_path};
-    let dir = scratch("resume_damaged");
-    let study = Study::load(&study_file(&dir, 2)).unwrap();
-    let whole = dir.join("whole");
-    run_study(&study, &opts(&whole, 10)).unwrap();
-    let cut = dir.join("cut");
-    run_study(&study, &RunOptions { stop_after: Some(3), ..opts(&cut, 10) }).unwrap_err();
+    let (_, study, whole, cut, _) = whole_and_cut("resume_damaged");
     let m = Manifest::load(&cut).unwrap();
     let store = cut.join(m.inline_file.as_deref().unwrap());
     let chunk2 = m.inline.iter().find(|p| p.chunk == 2).unwrap();

@@ -114,7 +114,7 @@ impl Manifest {
         let stored: Vec<PartRef> = self.inline.iter().map(|p| self.part(dir, p.chunk)).collect();
         for part in stored {
             match part.read() {
-                Ok(bytes) if bytes_rows(&bytes) == Some(self.range(part.chunk).len()) => {
+                Ok(bytes) if footer_rows(&mut Cursor::new(&bytes)) == Some(self.range(part.chunk).len()) => {
                     crate::io::write_atomic_unsynced(&part_path(dir, part.chunk), &bytes)?;
                 }
                 _ => self.done.retain(|&c| c != part.chunk),
@@ -295,13 +295,12 @@ pub fn is_own(name: &str) -> bool {
 /// The row count in a part's Parquet footer; None when the file is
 /// missing or its footer cannot be read (a part a crash cut short).
 pub fn part_rows(path: &Path) -> Option<usize> {
-    let mut file = std::fs::File::open(path).ok()?;
-    polars_parquet::parquet::read::read_metadata(&mut file).ok().map(|m| m.num_rows)
+    footer_rows(&mut std::fs::File::open(path).ok()?)
 }
 
-/// The row count in the footer of the Parquet file `bytes`; None when it cannot be read.
-fn bytes_rows(bytes: &[u8]) -> Option<usize> {
-    polars_parquet::parquet::read::read_metadata(&mut Cursor::new(bytes)).ok().map(|m| m.num_rows)
+/// The row count in the footer of the Parquet file `file` reads; None when it cannot be read.
+fn footer_rows(file: &mut (impl std::io::Read + std::io::Seek)) -> Option<usize> {
+    polars_parquet::parquet::read::read_metadata(file).ok().map(|m| m.num_rows)
 }
 
 /// A temporary file of an atomic write ([`crate::io::write_atomic`], finalize).
