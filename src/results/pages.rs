@@ -235,8 +235,7 @@ pub fn part_bytes(df: &mut DataFrame, min_max: &(dyn Fn(&str) -> bool + Sync)) -
     let names: Vec<&PlSmallStr> = schema.iter_names().collect();
     let options = write_options();
     let fields = to_parquet_schema(&schema)?.fields().to_vec();
-    let mut buf = Vec::new();
-    let mut writer = FileWriter::try_new(&mut buf, schema.clone(), options)?;
+    let mut groups = Vec::new();
     for batch in df.iter_chunks(CompatLevel::newest(), false) {
         let rows = batch.height() as u64;
         let columns: Vec<Vec<CompressedPage>> = batch
@@ -264,13 +263,26 @@ pub fn part_bytes(df: &mut DataFrame, min_max: &(dyn Fn(&str) -> bool + Sync)) -
                 Ok(pages.into_iter().map(|p| compress(p, Vec::new(), codec)).collect::<Result<_, _>>()?)
             })
             .collect::<anyhow::Result<_>>()?;
+        groups.push((rows, columns));
+    }
+    // The part's buffer sized once for its data pages, with room for the
+    // dictionaries (small: they pay only where values repeat), the page
+    // headers and indexes and the footer. Grown by doubling instead, it
+    // copied itself over and again.
+    let size = |p: &CompressedPage| match p {
+        CompressedPage::Data(d) => d.compressed_size() + 64,
+        CompressedPage::Dict(_) => 0,
+    };
+    let pages: usize = groups.iter().flat_map(|g| g.1.iter().flatten()).map(size).sum();
+    let mut writer = FileWriter::try_new(Vec::with_capacity(pages + (1 << 20)), schema.clone(), options)?;
+    for (rows, columns) in groups {
         let group = columns
             .into_iter()
             .map(|pages| Ok(DynStreamingIterator::new(EncodedPages { pages: pages.into_iter(), page: None })));
         writer.write(rows, DynIter::new(group))?;
     }
     writer.end(None)?;
-    Ok(buf)
+    Ok(writer.into_inner())
 }
 
 /// Whether LZ4 shrinks a page by at least a third, judged on its first
