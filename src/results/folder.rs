@@ -408,10 +408,9 @@ pub struct GrowingFile {
     dest: PathBuf,
     /// The file again, to start its write-back as it grows.
     handle: std::fs::File,
-    /// The file's length after the previous append, and how much of it was
-    /// let out of the page cache (see `append`).
-    appended: u64,
-    released: u64,
+    /// The file's length after each of the last three appends, oldest
+    /// first (see `write_behind`).
+    ends: [u64; 3],
     /// None once finished.
     concat: Option<Concat>,
     /// Left in place when unfinished (it holds parts a resume reads back).
@@ -437,7 +436,7 @@ impl GrowingFile {
             Some(k) => Concat::Pages(pages::PageConcat::new(std::io::BufWriter::with_capacity(1 << 16, file), k)),
         };
         let dest = dest.to_path_buf();
-        Ok(GrowingFile { tmp, dest, handle, concat: Some(concat), appended: 0, released: 0, keep_unfinished: false })
+        Ok(GrowingFile { tmp, dest, handle, concat: Some(concat), ends: [0; 3], keep_unfinished: false })
     }
 
     /// The temporary file's name (in `dest`'s folder).
@@ -462,14 +461,15 @@ impl GrowingFile {
 
     /// Starts writing what was appended to disk, without waiting for it (so
     /// the sync in `finish` has little left to do), and lets out of the page
-    /// cache what the previous append left, which has had a chunk's time to
-    /// reach the disk. Nothing rereads those bytes during the run, and
-    /// writing into pages just released costs a fraction of writing into
-    /// fresh ones: on this project's 2-core virtual machine a fresh process
-    /// wrote 340 MB in 0.9–1.2 s when the file's pages stayed cached, and in
-    /// 0.17–0.30 s (plus 0.04 s of waiting) when they were released behind
-    /// the writer. A long run also no longer fills the page cache with its
-    /// output.
+    /// cache what the two appends before it left, which have had a chunk's
+    /// time or two to reach the disk (pages still dirty stay; they get a
+    /// second try at the next append, and nothing here waits for the disk).
+    /// Nothing rereads those bytes during the run, and writing into pages
+    /// just released costs a fraction of writing into fresh ones: on this
+    /// project's 2-core virtual machine a fresh process wrote 340 MB in
+    /// 0.9–1.2 s when the file's pages stayed cached, and in 0.17–0.30 s
+    /// when they were released behind the writer. A long run also no longer
+    /// fills the page cache with its output.
     #[cfg(target_os = "linux")]
     fn write_behind(&mut self) -> anyhow::Result<()> {
         use std::io::Seek;
@@ -477,19 +477,16 @@ impl GrowingFile {
         let fd = self.handle.as_raw_fd();
         // The shared file offset: where the parts written so far end.
         let end = self.handle.stream_position()?;
-        let (from, to) = (self.released as i64, self.appended as i64);
+        let [from, _, to] = self.ends.map(|e| e as i64);
         // SAFETY: a valid open descriptor and byte ranges within the file;
-        // both calls only schedule, await or drop cached write-back.
+        // both calls only schedule write-back or drop clean cached pages.
         unsafe {
             libc::sync_file_range(fd, to, end as i64 - to, libc::SYNC_FILE_RANGE_WRITE);
             if to > from {
-                let all =
-                    libc::SYNC_FILE_RANGE_WAIT_BEFORE | libc::SYNC_FILE_RANGE_WRITE | libc::SYNC_FILE_RANGE_WAIT_AFTER;
-                libc::sync_file_range(fd, from, to - from, all);
                 libc::posix_fadvise(fd, from, to - from, libc::POSIX_FADV_DONTNEED);
             }
         }
-        (self.released, self.appended) = (self.appended, end);
+        self.ends = [self.ends[1], self.ends[2], end];
         Ok(())
     }
 
