@@ -207,7 +207,9 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
         }
         let evaluates = study.context.evaluate.is_some();
         // Parts stored inside a runs file become files of their own: this
-        // run writes the final files anew from the parts.
+        // run writes the final files anew from the parts (a finished run
+        // keeps no empty parts/ folder).
+        std::fs::create_dir_all(out.join("parts")).with_context(|| format!("creating {}", out.display()))?;
         m.write_out_inline_parts(out)?;
         // Parts are written without waiting for the disk: one a crash of the
         // machine left missing or damaged is computed again.
@@ -368,6 +370,9 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         manifest.inline_file = Some("runs.parquet".into());
         manifest.save(out)?;
     }
+    // parts/ stays only where it holds parts (alarm parts, or a resumed
+    // run's); removing a folder with files in it fails, harmlessly.
+    let _ = std::fs::remove_dir(out.join("parts"));
     let threads = pool.current_num_threads();
     let steps = computed as f64 * study.context.steps as f64;
     let mut meta = run_meta(study, &manifest, tables_seconds);

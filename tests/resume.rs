@@ -54,7 +54,7 @@ fn a_resumed_run_writes_the_same_bytes_as_an_uninterrupted_one() {
     assert_eq!(manifest.chunks, study.instance_count().div_ceil(10) as u64);
     // A run that writes every part itself stores them once, inside runs.parquet.
     assert_eq!(manifest.inline.len() as u64, manifest.chunks);
-    assert_eq!(std::fs::read_dir(whole.join("parts")).unwrap().count(), 0, "no part files beside runs.parquet");
+    assert!(!whole.join("parts").exists(), "no part files, nor an empty parts/, beside runs.parquet");
 
     let stop = err.downcast_ref::<Interrupted>().expect("an interruption");
     assert_eq!(stop.done, 3);
