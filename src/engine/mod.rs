@@ -167,7 +167,27 @@ pub type NetKey = (u32, Option<u32>);
 pub fn in_instance_order(blocks: Vec<(Vec<usize>, Vec<Outcome>)>, n: usize) -> Vec<Outcome> {
     use rayon::prelude::*;
     if blocks.iter().flat_map(|(members, _)| members).copied().eq(0..n) {
-        return blocks.into_par_iter().flat_map_iter(|(_, outcomes)| outcomes).collect();
+        assert_eq!(blocks.iter().map(|(_, o)| o.len()).sum::<usize>(), n, "an outcome per instance");
+        // Each block's outcomes moved straight into its own slice of the
+        // result (a parallel flat-map collect moved them twice, through
+        // growing buffers of its own).
+        let mut out: Vec<Outcome> = Vec::with_capacity(n);
+        let mut rest = &mut out.spare_capacity_mut()[..n];
+        let mut slots = Vec::with_capacity(blocks.len());
+        for (_, outcomes) in &blocks {
+            let (slot, tail) = std::mem::take(&mut rest).split_at_mut(outcomes.len());
+            slots.push(slot);
+            rest = tail;
+        }
+        blocks.into_par_iter().zip(slots).for_each(|((_, outcomes), slot)| {
+            for (s, o) in slot.iter_mut().zip(outcomes) {
+                s.write(o);
+            }
+        });
+        // SAFETY: the slots cover 0..n, one per outcome (asserted above), and
+        // every one was written.
+        unsafe { out.set_len(n) };
+        return out;
     }
     let mut slots: Vec<Option<Outcome>> = vec![None; n];
     for (members, outcomes) in blocks {
