@@ -274,7 +274,7 @@ pub fn part_bytes(df: &mut DataFrame, min_max: &(dyn Fn(&str) -> bool + Sync)) -
         CompressedPage::Dict(_) => 0,
     };
     let pages: usize = groups.iter().flat_map(|g| g.1.iter().flatten()).map(size).sum();
-    let mut writer = FileWriter::try_new(Vec::with_capacity(pages + (1 << 20)), schema.clone(), options)?;
+    let mut writer = FileWriter::try_new(Vec::with_capacity(pages + (1 << 20)), schema, options)?;
     for (rows, columns) in groups {
         let group = columns
             .into_iter()
