@@ -75,6 +75,10 @@ fn a_resumed_run_writes_the_same_bytes_as_an_uninterrupted_one() {
     let merged = dir.join("merged");
     scara_mc::runner::aggregate_shards(std::slice::from_ref(&whole), &merged, false, false).unwrap();
     assert_same_results(&whole, &merged);
+    // Resuming a finished run (which kept no parts/ folder) computes nothing and changes nothing.
+    let again = run_study(&study, &RunOptions { resume: true, ..opts(&whole, 10) }).unwrap();
+    assert_eq!(again.instances, 0);
+    assert_same_results(&merged, &whole);
 }
 
 #[test]
