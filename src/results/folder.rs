@@ -364,6 +364,14 @@ impl<'a> CellSummaries<'a> {
         }
         if first == last {
             self.pending.push(part.clone());
+        } else if cells.iter().is_sorted() {
+            // Rows in instance order keep each cell's rows together: split
+            // by slices, which share the part's buffers (the two filters
+            // copied every column: 40-50 ms per cell boundary of a run).
+            let k = cells.lt(last).sum().unwrap_or(0) as i64;
+            self.pending.push(part.slice(0, k as usize));
+            self.summarise()?;
+            self.pending.push(part.slice(k, part.height() - k as usize));
         } else {
             self.pending.push(part.filter(&cells.lt(last))?);
             self.summarise()?;
@@ -697,4 +705,46 @@ fn copy_parts(
         let written = writer.join().expect("the writer thread does not panic");
         result.and(written)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rows and sum of `x` per cell, in cell order.
+    fn per_cell(rows: &DataFrame) -> PolarsResult<DataFrame> {
+        rows.clone()
+            .lazy()
+            .group_by([col("cell")])
+            .agg([len().alias("n"), col("x").sum()])
+            .sort(["cell"], Default::default())
+            .collect()
+    }
+
+    /// Cells 0..5 of uneven sizes; each part's rows reversed where `reverse`.
+    fn summaries_of(part_rows: usize, reverse: bool) -> (DataFrame, DataFrame) {
+        let cells: Vec<u32> = [7, 1, 30, 12, 3].iter().enumerate().flat_map(|(c, &n)| vec![c as u32; n]).collect();
+        let x: Vec<f64> = (0..cells.len()).map(|i| (i * i % 17) as f64).collect();
+        let all = df!("cell" => &cells, "x" => &x).unwrap();
+        let mut s = CellSummaries::new(per_cell);
+        for start in (0..all.height()).step_by(part_rows) {
+            let part = all.slice(start as i64, part_rows);
+            let part = if reverse { part.reverse() } else { part };
+            s.push(&part).unwrap();
+        }
+        (s.finish().unwrap(), per_cell(&all).unwrap())
+    }
+
+    /// Parts that end mid-cell or span several cells give the summary of
+    /// the whole frame, whether the split is by slices (rows in cell order)
+    /// or by filters (a part's rows out of order).
+    #[test]
+    fn cell_summaries_of_parts_equal_the_whole() {
+        for part_rows in [1, 2, 5, 8, 13, 53] {
+            for reverse in [false, true] {
+                let (parts, whole) = summaries_of(part_rows, reverse);
+                assert!(parts.equals(&whole), "{part_rows} rows per part, reversed {reverse}:\n{parts}\n{whole}");
+            }
+        }
+    }
 }
