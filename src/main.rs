@@ -498,11 +498,11 @@ fn bench_gpu(adapter: Option<&str>, instances: usize, steps: u32) -> anyhow::Res
             r.instance_steps_per_second()
         );
     }
-    match gpu::spirv_size() {
-        Ok((words, instructions)) => println!(
-            "shader    {instructions} SPIR-V instructions ({words} words) as naga writes it for Vulkan, before the driver prunes the branches a group's override constants turn off"
+    match (gpu::spirv_size(false), gpu::spirv_size(true)) {
+        (Ok((words, instructions)), Ok((_, checked))) => println!(
+            "shader    {instructions} SPIR-V instructions ({words} words) as naga writes it for Vulkan ({checked} with wgpu's default runtime checks), before the driver prunes the branches a group's override constants turn off"
         ),
-        Err(e) => println!("shader    SPIR-V size unavailable: {e}"),
+        (Err(e), _) | (_, Err(e)) => println!("shader    SPIR-V size unavailable: {e}"),
     }
     let gflops = r.instance_steps_per_second() * bench::FLOPS_PER_INSTANCE_STEP / 1e9;
     let peak = g.fma_peak_gflops()?;

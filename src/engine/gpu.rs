@@ -195,10 +195,13 @@ impl Gpu {
         }))
         .map_err(|source| GpuError::Device { adapter: summary.to_string(), source })?;
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        let desc = wgpu::ShaderModuleDescriptor {
             label: Some("simulate.wgsl"),
             source: wgpu::ShaderSource::Wgsl(SHADER.into()),
-        });
+        };
+        // SAFETY: see [`RUNTIME_CHECKS`]: the shader indexes its own arrays
+        // only below their sizes, and every loop it has is counted.
+        let module = unsafe { device.create_shader_module_trusted(desc, RUNTIME_CHECKS) };
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(GpuError::Validation(e.to_string()));
         }
@@ -630,12 +633,36 @@ impl EvalLayout {
     }
 }
 
+/// The runtime checks wgpu puts into the simulation shader: none of its
+/// own. What wgpu would add, and why the shader does not need it:
+/// - a clamp on every dynamic index into a function or workgroup array: the
+///   shader's indices are loop counters below the array's length (the nets'
+///   inputs and outputs equal `MAX_IN` and `MAX_OUT`, held by
+///   [`check_shapes`] before any pipeline is made) and offsets into the
+///   weights below `WEIGHT_WORDS`, which is their sum;
+/// - a counter in every loop, against loops that never end: every loop of
+///   the shader counts up (or down) to a bound fixed before it starts.
+///
+/// Storage buffers stay bounds-checked where the driver checks them itself
+/// (Vulkan's robust buffer access), and integer division keeps its guard
+/// against a zero divisor.
+pub const RUNTIME_CHECKS: wgpu::ShaderRuntimeChecks = wgpu::ShaderRuntimeChecks {
+    bounds_checks: false,
+    force_loop_bounding: false,
+    int_div_checks: true,
+    ..wgpu::ShaderRuntimeChecks::checked()
+};
+
 /// The simulation shader as naga writes it for Vulkan, for the paper's net
-/// shape: (SPIR-V words, instructions). The size the shader's instruction
-/// diet is measured by, independent of the adapter. naga substitutes the
-/// override constants but keeps the branches they turn off (the driver
-/// prunes those), so the count is the same for every group of features.
-pub fn spirv_size() -> Result<(usize, usize), String> {
+/// shape: (SPIR-V words, instructions), with the runtime checks wgpu adds
+/// by default (`checked`) or with the shader's own [`RUNTIME_CHECKS`]
+/// (what the driver gets), on a device with robust buffer access (whose
+/// storage buffers wgpu leaves to the driver either way). The size the
+/// shader's instruction diet is measured by, independent of the adapter.
+/// naga substitutes the override constants but keeps the branches they turn
+/// off (the driver prunes those), so the count is the same for every group
+/// of features.
+pub fn spirv_size(checked: bool) -> Result<(usize, usize), String> {
     let module = naga::front::wgsl::parse_str(SHADER).map_err(|e| e.to_string())?;
     let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
         .validate(&module)
@@ -650,8 +677,21 @@ pub fn spirv_size() -> Result<(usize, usize), String> {
         naga::back::pipeline_constants::process_overrides(&module, &info, Some((stage, "main")), &constants)
             .map_err(|e| e.to_string())?;
     let pipeline = naga::back::spv::PipelineOptions { shader_stage: stage, entry_point: "main".into() };
-    let words = naga::back::spv::write_vec(&module, &info, &naga::back::spv::Options::default(), Some(&pipeline))
-        .map_err(|e| e.to_string())?;
+    use naga::proc::BoundsCheckPolicy::{Restrict, Unchecked};
+    let checks = if checked { wgpu::ShaderRuntimeChecks::checked() } else { RUNTIME_CHECKS };
+    // As wgpu's Vulkan backend sets them (pipelines here do not zero the
+    // workgroup memory: the shader fills it before reading it).
+    let options = naga::back::spv::Options {
+        bounds_check_policies: naga::proc::BoundsCheckPolicies {
+            index: if checks.bounds_checks { Restrict } else { Unchecked },
+            ..Default::default()
+        },
+        force_loop_bounding: checks.force_loop_bounding,
+        emit_int_div_checks: checks.int_div_checks,
+        zero_initialize_workgroup_memory: naga::back::spv::ZeroInitializeWorkgroupMemoryMode::None,
+        ..Default::default()
+    };
+    let words = naga::back::spv::write_vec(&module, &info, &options, Some(&pipeline)).map_err(|e| e.to_string())?;
     // After the 5-word header each instruction's first word holds its length in its high half.
     let (mut at, mut instructions) = (5, 0);
     while at < words.len() {
