@@ -484,8 +484,14 @@ fn bench_gpu(adapter: Option<&str>, instances: usize, steps: u32) -> anyhow::Res
         r.instance_steps_per_second()
     );
     println!(
-        "          workgroup {}, {} batch(es) of up to {} instances, {} dispatches of {}–{} steps",
-        c.workgroup, c.batches, c.max_batch, c.dispatches, c.min_steps_per_dispatch, c.max_steps_per_dispatch
+        "          workgroup {}, {} batch(es) of up to {} instances, {} dispatches of {}–{} steps; Philox {}",
+        c.workgroup,
+        c.batches,
+        c.max_batch,
+        c.dispatches,
+        c.min_steps_per_dispatch,
+        c.max_steps_per_dispatch,
+        if c.int64_multiply { "in 64-bit multiplies (SHADER_INT64)" } else { "from 16-bit halves" }
     );
     let t = &r.timing;
     let stamps = t.compute_timestamps.map_or("no timestamp queries".to_string(), |s| format!("{s:.3} s by timestamps"));
@@ -498,7 +504,19 @@ fn bench_gpu(adapter: Option<&str>, instances: usize, steps: u32) -> anyhow::Res
             r.instance_steps_per_second()
         );
     }
-    match (gpu::spirv_size(false), gpu::spirv_size(true)) {
+    if g.int64 {
+        // The fallback form on the same adapter, for the peer of the line above.
+        let narrow = gpu::Gpu::open_with(adapter, false)?;
+        let r32 = bench::bench_gpu(&narrow, instances, steps)?;
+        let stamped = |r: &bench::GpuBench| r.timing.compute_timestamps.filter(|&s| s > 0.0);
+        let work = r32.instances as f64 * r32.steps as f64;
+        let kernel = stamped(&r32).map_or("no timestamps".into(), |s| format!("{:.0} by timestamps", work / s));
+        println!(
+            "          Philox from 16-bit halves instead (the same bits), in the same run: {kernel}, {:.0} end to end",
+            r32.instance_steps_per_second()
+        );
+    }
+    match (gpu::spirv_size(false, g.int64), gpu::spirv_size(true, g.int64)) {
         (Ok((words, instructions)), Ok((_, checked))) => println!(
             "shader    {instructions} SPIR-V instructions ({words} words) as naga writes it for Vulkan ({checked} with wgpu's default runtime checks), before the driver prunes the branches a group's override constants turn off"
         ),

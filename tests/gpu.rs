@@ -410,6 +410,27 @@ fn gpu_results_do_not_depend_on_batching() {
     assert_eq!(whole.outcomes, cut.outcomes);
 }
 
+/// Philox's products in one 64-bit multiply (where the adapter has
+/// SHADER_INT64) and from 16-bit halves give the same outcomes, bit for bit:
+/// the mixed study draws noise, payloads, onsets and the i.i.d. residuals.
+#[test]
+fn gpu_philox_forms_agree() {
+    let Some(wide) = open_gpu() else { return };
+    if !wide.int64 {
+        eprintln!("skipping: {} has no SHADER_INT64, so only the 32-bit form runs", wide.adapter);
+        return;
+    }
+    let narrow = Gpu::open_with(Some(&wide.adapter.name), false).unwrap();
+    assert!(!narrow.int64);
+    let text = MIXED.replace("replicates = 10", "replicates = 4");
+    let study = Study::parse(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
+    let instances = study.instances();
+    let a = wide.run(&instances, &study.context, &|_| {}).unwrap();
+    let b = narrow.run(&instances, &study.context, &|_| {}).unwrap();
+    assert!(a.config.int64_multiply && !b.config.int64_multiply);
+    assert_eq!(a.outcomes, b.outcomes);
+}
+
 /// The same GPU study twice gives bit-identical output files.
 #[test]
 fn gpu_runs_are_bit_identical() {

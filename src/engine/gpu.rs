@@ -22,6 +22,21 @@ use crate::model::instance::{Context, Instance, Outcome};
 
 /// The shader source, compiled into the binary.
 pub const SHADER: &str = include_str!("../../shaders/simulate.wgsl");
+/// The 64-bit multiply that replaces the shader's `mulhilo` where the
+/// adapter has `SHADER_INT64` (see [`shader_source`]).
+const MULHILO_INT64: &str = include_str!("../../shaders/mulhilo_int64.wgsl");
+
+/// The simulation shader, with Philox's 32×32 → 64-bit products in one
+/// 64-bit multiply (`int64`) or from 16-bit halves (every adapter). Both
+/// compute the exact product, so they give the same bits.
+pub fn shader_source(int64: bool) -> std::borrow::Cow<'static, str> {
+    if !int64 {
+        return SHADER.into();
+    }
+    let start = SHADER.find("fn mulhilo(").expect("the shader has a mulhilo");
+    let end = start + SHADER[start..].find("\n}\n").expect("mulhilo ends with a closing brace") + 3;
+    format!("{}{}{}", &SHADER[..start], MULHILO_INT64, &SHADER[end..]).into()
+}
 
 /// Invocations per workgroup (the shader's `WORKGROUP` override).
 pub const WORKGROUP: u32 = 64;
@@ -106,6 +121,8 @@ pub struct Gpu {
     pub adapter: AdapterSummary,
     limits: wgpu::Limits,
     timestamps: bool,
+    /// Whether Philox multiplies in 64 bits (the adapter has `SHADER_INT64`).
+    pub int64: bool,
     module: wgpu::ShaderModule,
     /// Compiled pipelines by net shape (predictor inputs, hidden, outputs,
     /// increment, classifier hidden).
@@ -128,6 +145,9 @@ pub struct DispatchConfig {
     /// Control steps per dispatch, smallest and largest used.
     pub min_steps_per_dispatch: u32,
     pub max_steps_per_dispatch: u32,
+    /// Philox's products in one 64-bit multiply (`SHADER_INT64`), not from
+    /// 16-bit halves; the same bits either way.
+    pub int64_multiply: bool,
 }
 
 /// Where the time went, s.
@@ -163,6 +183,13 @@ impl Gpu {
     /// Opens the first adapter whose name contains `name` (any case), or
     /// the best adapter when `name` is `None`.
     pub fn open(name: Option<&str>) -> Result<Gpu, GpuError> {
+        Gpu::open_with(name, true)
+    }
+
+    /// [`Gpu::open`], with Philox's 64-bit multiply only where `int64`
+    /// allows it and the adapter has `SHADER_INT64` (the tests compare the
+    /// two forms on one adapter).
+    pub fn open_with(name: Option<&str>, int64: bool) -> Result<Gpu, GpuError> {
         let list = adapters();
         let adapter = match name {
             None => list.into_iter().next().ok_or(GpuError::NoAdapter)?,
@@ -177,14 +204,17 @@ impl Gpu {
                 })?
             }
         };
-        Gpu::from_adapter(adapter)
+        Gpu::from_adapter(adapter, int64)
     }
 
-    fn from_adapter(adapter: wgpu::Adapter) -> Result<Gpu, GpuError> {
+    fn from_adapter(adapter: wgpu::Adapter, int64: bool) -> Result<Gpu, GpuError> {
         let summary = AdapterSummary::of(&adapter.get_info());
         let limits = adapter.limits();
         let timestamps = adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
-        let features = if timestamps { wgpu::Features::TIMESTAMP_QUERY } else { wgpu::Features::empty() };
+        let int64 = int64 && adapter.features().contains(wgpu::Features::SHADER_INT64);
+        let mut features = wgpu::Features::empty();
+        features.set(wgpu::Features::TIMESTAMP_QUERY, timestamps);
+        features.set(wgpu::Features::SHADER_INT64, int64);
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("scara-mc"),
             required_features: features,
@@ -197,7 +227,7 @@ impl Gpu {
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let desc = wgpu::ShaderModuleDescriptor {
             label: Some("simulate.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(SHADER.into()),
+            source: wgpu::ShaderSource::Wgsl(shader_source(int64)),
         };
         // SAFETY: see [`RUNTIME_CHECKS`]: the shader indexes its own arrays
         // only below their sizes, and every loop it has is counted.
@@ -211,6 +241,7 @@ impl Gpu {
             adapter: summary,
             limits,
             timestamps,
+            int64,
             module,
             pipelines: Default::default(),
             batch_limit: 0,
@@ -253,8 +284,12 @@ impl Gpu {
             self.storage("stages", bytemuck::cast_slice(&tables.fine)),
         );
         let mut timing = Timing { upload: start.elapsed().as_secs_f64(), ..Timing::default() };
-        let mut config =
-            DispatchConfig { workgroup: WORKGROUP, min_steps_per_dispatch: u32::MAX, ..DispatchConfig::default() };
+        let mut config = DispatchConfig {
+            workgroup: WORKGROUP,
+            min_steps_per_dispatch: u32::MAX,
+            int64_multiply: self.int64,
+            ..DispatchConfig::default()
+        };
         let mut blocks: Vec<(Vec<usize>, Vec<Outcome>)> = Vec::new();
         // Steps per dispatch, adapted to the measured speed (results do not depend on it).
         let mut chunk_steps = 8u32;
@@ -656,14 +691,15 @@ pub const RUNTIME_CHECKS: wgpu::ShaderRuntimeChecks = wgpu::ShaderRuntimeChecks 
 /// The simulation shader as naga writes it for Vulkan, for the paper's net
 /// shape: (SPIR-V words, instructions), with the runtime checks wgpu adds
 /// by default (`checked`) or with the shader's own [`RUNTIME_CHECKS`]
-/// (what the driver gets), on a device with robust buffer access (whose
+/// (what the driver gets), Philox in 64-bit multiplies or not
+/// ([`shader_source`]), on a device with robust buffer access (whose
 /// storage buffers wgpu leaves to the driver either way). The size the
 /// shader's instruction diet is measured by, independent of the adapter.
 /// naga substitutes the override constants but keeps the branches they turn
 /// off (the driver prunes those), so the count is the same for every group
 /// of features.
-pub fn spirv_size(checked: bool) -> Result<(usize, usize), String> {
-    let module = naga::front::wgsl::parse_str(SHADER).map_err(|e| e.to_string())?;
+pub fn spirv_size(checked: bool, int64: bool) -> Result<(usize, usize), String> {
+    let module = naga::front::wgsl::parse_str(&shader_source(int64)).map_err(|e| e.to_string())?;
     let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
         .validate(&module)
         .map_err(|e| e.to_string())?;

@@ -1,0 +1,8 @@
+// (hi, lo) of the 64-bit product in one 64-bit multiply: replaces
+// simulate.wgsl's `mulhilo` (16-bit halves) where the adapter has
+// SHADER_INT64 (src/engine/gpu.rs). The product is exact either way, so
+// both give the same bits.
+fn mulhilo(a: u32, b: u32) -> vec2<u32> {
+    let p = u64(a) * u64(b);
+    return vec2<u32>(u32(p >> 32u), u32(p));
+}
