@@ -186,7 +186,7 @@ pub fn sin_cos1(x: f32) -> (f32, f32) {
     let c = 1.0 - 0.5 * z + z * z * (4.166_664_6e-2 + z * (-1.388_731_6e-3 + z * 2.443_315_7e-5));
     // Quadrant q: (sin, cos) = (s, c), (c, −s), (−s, −c), (−c, s); branch-free
     // so that the lane loops vectorize.
-    let q = j as i32;
+    let q = to_i32(j);
     let swap = q & 1 != 0;
     let (a, b) = if swap { (c, s) } else { (s, c) };
     let sin = f32::from_bits(a.to_bits() ^ (((q & 2) as u32) << 30));
@@ -221,7 +221,22 @@ pub fn exp1(x: f32) -> f32 {
         * r
         + r
         + 1.0;
-    p * f32::from_bits(((n as i32 + 127) as u32) << 23)
+    p * f32::from_bits(((to_i32(n) + 127) as u32) << 23)
+}
+
+/// `x as i32` (saturating, NaN to 0) in operations that vectorize: LLVM
+/// turns the saturating cast into compares and conditional moves lane by
+/// lane (x86 has no instruction for it), which took a sixth of the lanes
+/// engine's time. Clamped into range and cleared of NaN first, the value
+/// converts with the plain truncating instruction.
+#[inline(always)]
+pub fn to_i32(x: f32) -> i32 {
+    // The largest f32 below 2³¹.
+    const TOP: f32 = 2_147_483_520.0;
+    let c = if x.is_nan() { 0.0 } else { x.clamp(-2_147_483_648.0, TOP) };
+    // SAFETY: c is finite and within i32's range.
+    let i = unsafe { c.to_int_unchecked::<i32>() };
+    if x > TOP { i32::MAX } else { i }
 }
 
 /// tanh x: a polynomial below |x| = 0.625, 1 − 2 / (e^{2|x|} + 1) above.
@@ -317,6 +332,18 @@ pub fn normal_lanes(seed: u64, instance: &[u32; LANES], step: u32, channel: u32)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn to_i32_is_the_saturating_cast() {
+        let specials = [f32::NAN, -f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, -0.0, 0.5, -0.5, 2_147_483_520.0];
+        let mut checked = 0u64;
+        let patterns = (0..=u32::MAX).step_by(127).map(f32::from_bits);
+        for x in specials.into_iter().chain(patterns).chain([2_147_483_648.0, -2_147_483_648.0, -2_147_483_904.0]) {
+            assert_eq!(to_i32(x), x as i32, "{x:e} ({:#010x})", x.to_bits());
+            checked += 1;
+        }
+        assert!(checked > 30_000_000);
+    }
 
     #[test]
     fn polynomial_math_matches_libm() {
