@@ -302,8 +302,13 @@ pub fn philox_lanes(seed: u64, instance: &[u32; LANES], step: u32, channel: u32)
             k1 = k1.wrapping_add(0xBB67_AE85);
         }
         for l in 0..LANES {
-            let (hi0, lo0) = crate::model::rng::mulhilo32(0xD251_1F53, c0[l]);
-            let (hi1, lo1) = crate::model::rng::mulhilo32(0xCD9E_8D57, c2[l]);
+            // One widening multiply per product (vpmuludq), where the
+            // shader without SHADER_INT64 needs four 16-bit ones
+            // (`rng::mulhilo32`): the product is exact either way.
+            let p0 = 0xD251_1F53u64 * c0[l] as u64;
+            let p1 = 0xCD9E_8D57u64 * c2[l] as u64;
+            let (hi0, lo0) = ((p0 >> 32) as u32, p0 as u32);
+            let (hi1, lo1) = ((p1 >> 32) as u32, p1 as u32);
             let n0 = hi1 ^ c1[l] ^ k0;
             let n2 = hi0 ^ c3[l] ^ k1;
             c0[l] = n0;
