@@ -15,8 +15,9 @@
 #   tests     the GPU tests (layout, constants, parity with the f32 CPU
 #             engine, batching, bit-identical reruns);
 #   bench     the GPU at each of SIZES instances x 1,000 steps (kernel-only
-#             rate by timestamps beside the end-to-end one) and the f32 CPU
-#             engine in the same run below 10^6 instances;
+#             rate by timestamps beside the end-to-end one; where the adapter
+#             has SHADER_INT64, Philox's 64-bit and 16-bit-halves forms both)
+#             and the f32 CPU engine in the same run below 10^6 instances;
 #   study     studies/million.toml (10^6 instances x 1,000 steps): first
 #             simulated alone (`bench --study`), then run end to end, with
 #             run.json's split; wall_seconds minus the first is the host share.
@@ -96,7 +97,7 @@ for n in $sizes; do
     if [ "$n" -ge 1000000 ]; then backend=gpu; fi # the CPU would take minutes there
     mark=$(wc -l <"$log")
     step "bench $n" 80 "$BIN" bench --backend "$backend" --precision f32 --threads 0 --instances "$n" --steps 1000
-    tail -n +"$mark" "$log" | grep -E "^(gpu |kernel |cpu-f32)|FMA loop on this adapter" | sed "s/^/bench $n: /" >>"$summary"
+    tail -n +"$mark" "$log" | grep -E "^(gpu |kernel |cpu-f32)|Philox|FMA loop on this adapter" | sed "s/^/bench $n: /" >>"$summary"
 done
 
 # The end-to-end study: 10^6 instances unless STUDY_REPLICATES shrinks it.
