@@ -679,8 +679,11 @@ impl EvalLayout {
 ///   the shader counts up (or down) to a bound fixed before it starts.
 ///
 /// Storage buffers stay bounds-checked where the driver checks them itself
-/// (Vulkan's robust buffer access), and integer division keeps its guard
-/// against a zero divisor.
+/// (Vulkan's robust buffer access, which wgpu enables where the device has
+/// it); elsewhere they rely on the host's sizes, which give every index the
+/// shader forms a place (instances below `count`, the step and fine rows
+/// of each trajectory, the evaluation words of `EvalLayout`). Integer
+/// division keeps its guard against a zero divisor.
 pub const RUNTIME_CHECKS: wgpu::ShaderRuntimeChecks = wgpu::ShaderRuntimeChecks {
     bounds_checks: false,
     force_loop_bounding: false,
