@@ -25,6 +25,12 @@
 # the figures), log.txt (everything), run.json (the study's), tests.log.
 set -uo pipefail
 cd "$(dirname "$0")/.."
+# Mesa warns on every device it opens without one, which splits the test
+# lines tests.log is cut from.
+if [ -z "${XDG_RUNTIME_DIR:-}" ]; then
+    XDG_RUNTIME_DIR=$(mktemp -d)
+    export XDG_RUNTIME_DIR
+fi
 out="${OUT:-gpu-check-out}"
 sizes="${SIZES:-10000 100000 1000000}"
 mkdir -p "$out"
@@ -89,7 +95,8 @@ grep -E "Vulkan|Metal|Dx12|Gl" "$log" | grep -v "^==" | sed 's/^/adapter: /' >>"
 
 export SCARA_MC_REPO="$PWD" SCARA_MC_SCRATCH="$out/scratch"
 step tests 120 "$TEST_BIN" gpu:: --nocapture --test-threads 1
-grep -E "^test .*(ok|FAILED)$|GPU|llvmpipe|NVIDIA" "$log" >"$out/tests.log" 2>/dev/null
+# A test's own output (--nocapture) lands between its name and its verdict.
+grep -E "^test |^(ok|FAILED)$|GPU|llvmpipe|NVIDIA|panicked" "$log" >"$out/tests.log" 2>/dev/null
 grep -E "test result" "$log" | tail -1 | tee -a "$summary"
 
 for n in $sizes; do
