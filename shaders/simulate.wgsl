@@ -215,23 +215,12 @@ fn finite(x: f32) -> bool {
     return (bitcast<u32>(x) & 0x7f800000u) != 0x7f800000u;
 }
 
-// ---- Philox4x32-10 in 32-bit integer operations (src/model/rng.rs) ----
+// ---- Philox4x32-10 (src/model/rng.rs) ----
 
-// (hi, lo) of the 64-bit product, from 16-bit halves.
-fn mulhilo(a: u32, b: u32) -> vec2<u32> {
-    let a_lo = a & 0xffffu;
-    let a_hi = a >> 16u;
-    let b_lo = b & 0xffffu;
-    let b_hi = b >> 16u;
-    let ll = a_lo * b_lo;
-    let lh = a_lo * b_hi;
-    let hl = a_hi * b_lo;
-    let hh = a_hi * b_hi;
-    let mid = (ll >> 16u) + (lh & 0xffffu) + (hl & 0xffffu);
-    let lo = (mid << 16u) | (ll & 0xffffu);
-    let hi = hh + (lh >> 16u) + (hl >> 16u) + (mid >> 16u);
-    return vec2<u32>(hi, lo);
-}
+// mulhilo(a, b): (hi, lo) of the exact 64-bit product a · b, appended to
+// this file by src/engine/gpu.rs from mulhilo_int32.wgsl (16-bit halves,
+// every adapter) or mulhilo_int64.wgsl (one 64-bit multiply, where the
+// adapter has SHADER_INT64).
 
 // Words 0 and 1 of Philox4x32-10 at counter (instance, step, channel, 0).
 fn philox(instance: u32, step: u32, channel: u32) -> vec2<u32> {

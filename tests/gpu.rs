@@ -5,7 +5,7 @@
 
 use std::mem::{offset_of, size_of};
 
-use scara_mc::engine::gpu::{Gpu, SHADER};
+use scara_mc::engine::gpu::{Gpu, shader_source};
 use scara_mc::engine::lanes::run_batch as run_batch32;
 use scara_mc::engine::layout::{Globals32, Params32, State32, StepRow32};
 use scara_mc::model::instance::Outcome;
@@ -138,7 +138,7 @@ fn shader_constants_match_the_rust_values() {
     expected.extend(faults.iter().map(|&k| (fault_tag(k), vec![k as u32 as f64])));
     expected.extend(rules.iter().map(|&r| (rule_tag(r), vec![r as u32 as f64])));
     expected.extend(switches.iter().filter_map(|&r| Some((switch_tag(r)?, vec![r as u32 as f64]))));
-    let module = naga::front::wgsl::parse_str(SHADER).expect("the shader parses");
+    let module = naga::front::wgsl::parse_str(&shader_source(false)).expect("the shader parses");
     for (name, want) in &expected {
         assert_eq!(&wgsl_const(&module, name), want, "shader const {name}");
     }
@@ -151,9 +151,26 @@ fn shader_constants_match_the_rust_values() {
     assert_eq!(count("SWITCH_"), switches.iter().filter_map(|&r| switch_tag(r)).count());
 }
 
+/// Both forms of the shader (Philox's product from 16-bit halves, or in one
+/// 64-bit multiply) parse and validate, the 64-bit one only where the
+/// device has 64-bit integers; each has its one `mulhilo`.
+#[test]
+fn both_shader_forms_validate() {
+    use naga::valid::{Capabilities, ValidationFlags, Validator};
+    for int64 in [false, true] {
+        let source = shader_source(int64);
+        assert_eq!(source.matches("fn mulhilo(").count(), 1, "int64 {int64}");
+        let module = naga::front::wgsl::parse_str(&source).expect("the shader parses");
+        let without = Capabilities::all() - Capabilities::SHADER_INT64;
+        let narrow = Validator::new(ValidationFlags::all(), without).validate(&module);
+        assert_eq!(narrow.is_ok(), !int64, "int64 {int64}: validates without SHADER_INT64");
+        Validator::new(ValidationFlags::all(), Capabilities::all()).validate(&module).expect("validates");
+    }
+}
+
 #[test]
 fn shader_structs_match_the_rust_layout() {
-    let module = naga::front::wgsl::parse_str(SHADER).expect("the shader parses");
+    let module = naga::front::wgsl::parse_str(&shader_source(false)).expect("the shader parses");
     naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
         .validate(&module)
         .expect("the shader validates");

@@ -20,22 +20,18 @@ use crate::model::detector::Rule;
 use crate::model::evaluate::{EvalAlarm, EvalGrid};
 use crate::model::instance::{Context, Instance, Outcome};
 
-/// The shader source, compiled into the binary.
-pub const SHADER: &str = include_str!("../../shaders/simulate.wgsl");
-/// The 64-bit multiply that replaces the shader's `mulhilo` where the
-/// adapter has `SHADER_INT64` (see [`shader_source`]).
+/// The simulation shader but for its `mulhilo`, which [`shader_source`] appends.
+const SIMULATE: &str = include_str!("../../shaders/simulate.wgsl");
+/// Philox's 32×32 → 64-bit product from 16-bit halves (every adapter).
+const MULHILO_INT32: &str = include_str!("../../shaders/mulhilo_int32.wgsl");
+/// The same product in one 64-bit multiply (adapters with `SHADER_INT64`).
 const MULHILO_INT64: &str = include_str!("../../shaders/mulhilo_int64.wgsl");
 
 /// The simulation shader, with Philox's 32×32 → 64-bit products in one
 /// 64-bit multiply (`int64`) or from 16-bit halves (every adapter). Both
 /// compute the exact product, so they give the same bits.
-pub fn shader_source(int64: bool) -> std::borrow::Cow<'static, str> {
-    if !int64 {
-        return SHADER.into();
-    }
-    let start = SHADER.find("fn mulhilo(").expect("the shader has a mulhilo");
-    let end = start + SHADER[start..].find("\n}\n").expect("mulhilo ends with a closing brace") + 3;
-    format!("{}{}{}", &SHADER[..start], MULHILO_INT64, &SHADER[end..]).into()
+pub fn shader_source(int64: bool) -> String {
+    [SIMULATE, if int64 { MULHILO_INT64 } else { MULHILO_INT32 }].join("\n")
 }
 
 /// Invocations per workgroup (the shader's `WORKGROUP` override).
@@ -227,7 +223,7 @@ impl Gpu {
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let desc = wgpu::ShaderModuleDescriptor {
             label: Some("simulate.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(shader_source(int64)),
+            source: wgpu::ShaderSource::Wgsl(shader_source(int64).into()),
         };
         // SAFETY: see [`RUNTIME_CHECKS`]: the shader indexes its own arrays
         // only below their sizes, and every loop it has is counted.
@@ -452,6 +448,8 @@ impl Gpu {
 
     /// The pipeline for a (predictor, classifier) pair, compiled once per shape.
     fn pipeline(&self, tables: &Tables32, key: NetKey, features: Features) -> Result<wgpu::ComputePipeline, GpuError> {
+        // The shader's arrays are sized for these shapes, unchecked (RUNTIME_CHECKS).
+        check_shapes(tables)?;
         let (pred, increment) = (&tables.predictors[key.0 as usize].mlp, &tables.predictors[key.0 as usize].increment);
         let cls_hidden = key.1.map_or(1, |c| tables.classifiers[c as usize].hidden);
         let shape = [
@@ -673,17 +671,18 @@ impl EvalLayout {
 /// - a clamp on every dynamic index into a function or workgroup array: the
 ///   shader's indices are loop counters below the array's length (the nets'
 ///   inputs and outputs equal `MAX_IN` and `MAX_OUT`, held by
-///   [`check_shapes`] before any pipeline is made) and offsets into the
+///   [`check_shapes`] as each pipeline is made) and offsets into the
 ///   weights below `WEIGHT_WORDS`, which is their sum;
 /// - a counter in every loop, against loops that never end: every loop of
 ///   the shader counts up (or down) to a bound fixed before it starts.
 ///
-/// Storage buffers stay bounds-checked where the driver checks them itself
-/// (Vulkan's robust buffer access, which wgpu enables where the device has
-/// it); elsewhere they rely on the host's sizes, which give every index the
-/// shader forms a place (instances below `count`, the step and fine rows
-/// of each trajectory, the evaluation words of `EvalLayout`). Integer
-/// division keeps its guard against a zero divisor.
+/// Storage buffers: wgpu leaves their indices to the driver either way on
+/// a Vulkan device with robustBufferAccess2 (lavapipe, NVIDIA); elsewhere
+/// (older Vulkan robustness, Metal, DX12, GL) they rely on the host's
+/// sizes, which give every index the shader forms a place (instances below
+/// `count`, the step and fine rows of each trajectory, the evaluation words
+/// of `EvalLayout`). Integer division keeps its guard against a zero
+/// divisor.
 pub const RUNTIME_CHECKS: wgpu::ShaderRuntimeChecks = wgpu::ShaderRuntimeChecks {
     bounds_checks: false,
     force_loop_bounding: false,
@@ -695,7 +694,7 @@ pub const RUNTIME_CHECKS: wgpu::ShaderRuntimeChecks = wgpu::ShaderRuntimeChecks 
 /// shape: (SPIR-V words, instructions), with the runtime checks wgpu adds
 /// by default (`checked`) or with the shader's own [`RUNTIME_CHECKS`]
 /// (what the driver gets), Philox in 64-bit multiplies or not
-/// ([`shader_source`]), on a device with robust buffer access (whose
+/// ([`shader_source`]), on a device with robustBufferAccess2 (whose
 /// storage buffers wgpu leaves to the driver either way). The size the
 /// shader's instruction diet is measured by, independent of the adapter.
 /// naga substitutes the override constants but keeps the branches they turn
