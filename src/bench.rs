@@ -99,6 +99,12 @@ impl GpuBench {
     pub fn instance_steps_per_second(&self) -> f64 {
         self.instances as f64 * self.steps as f64 / self.seconds
     }
+
+    /// The shader alone, by the adapter's timestamp queries (None without them).
+    pub fn kernel_instance_steps_per_second(&self) -> Option<f64> {
+        let seconds = self.timing.compute_timestamps.filter(|&s| s > 0.0)?;
+        Some(self.instances as f64 * self.steps as f64 / seconds)
+    }
 }
 
 /// Times the GPU path on the benchmark instances, after one small warm-up

@@ -496,11 +496,9 @@ fn bench_gpu(adapter: Option<&str>, instances: usize, steps: u32) -> anyhow::Res
     let t = &r.timing;
     let stamps = t.compute_timestamps.map_or("no timestamp queries".to_string(), |s| format!("{s:.3} s by timestamps"));
     println!("          upload {:.3} s, compute {:.3} s ({stamps}), readback {:.3} s", t.upload, t.compute, t.readback);
-    if let Some(s) = t.compute_timestamps.filter(|&s| s > 0.0) {
-        let work = r.instances as f64 * r.steps as f64;
+    if let Some(kernel) = r.kernel_instance_steps_per_second() {
         println!(
-            "kernel    {:.0} instance-steps/s by timestamps (the shader alone), against {:.0} end to end",
-            work / s,
+            "kernel    {kernel:.0} instance-steps/s by timestamps (the shader alone), against {:.0} end to end",
             r.instance_steps_per_second()
         );
     }
@@ -508,9 +506,8 @@ fn bench_gpu(adapter: Option<&str>, instances: usize, steps: u32) -> anyhow::Res
         // The fallback form on the same adapter, for the peer of the line above.
         let narrow = gpu::Gpu::open_with(adapter, false)?;
         let r32 = bench::bench_gpu(&narrow, instances, steps)?;
-        let stamped = |r: &bench::GpuBench| r.timing.compute_timestamps.filter(|&s| s > 0.0);
-        let work = r32.instances as f64 * r32.steps as f64;
-        let kernel = stamped(&r32).map_or("no timestamps".into(), |s| format!("{:.0} by timestamps", work / s));
+        let kernel =
+            r32.kernel_instance_steps_per_second().map_or("no timestamps".into(), |k| format!("{k:.0} by timestamps"));
         println!(
             "          Philox from 16-bit halves instead (the same bits), in the same run: {kernel}, {:.0} end to end",
             r32.instance_steps_per_second()

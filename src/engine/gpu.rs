@@ -260,9 +260,7 @@ impl Gpu {
     /// the study's f32 tables first; a run of many chunks prepares them once
     /// through [`super::Backend::prepare`]).
     pub fn run(&self, instances: &[Instance], ctx: &Context, progress: &dyn Fn(usize)) -> Result<GpuRun, GpuError> {
-        let tables = Tables32::new(ctx);
-        check_shapes(&tables)?;
-        self.run_with(instances, &tables, progress)
+        self.run_with(instances, &Tables32::new(ctx), progress)
     }
 
     /// Simulates `instances` on the study's f32 `tables`. `progress` gets a
@@ -274,6 +272,8 @@ impl Gpu {
         tables: &Tables32,
         progress: &dyn Fn(usize),
     ) -> Result<GpuRun, GpuError> {
+        // The shader's arrays are sized for these shapes, unchecked (RUNTIME_CHECKS).
+        check_shapes(tables)?;
         let start = Instant::now();
         let (step_rows, fine) = (
             self.storage("step rows", bytemuck::cast_slice(&tables.step_rows)),
@@ -448,8 +448,6 @@ impl Gpu {
 
     /// The pipeline for a (predictor, classifier) pair, compiled once per shape.
     fn pipeline(&self, tables: &Tables32, key: NetKey, features: Features) -> Result<wgpu::ComputePipeline, GpuError> {
-        // The shader's arrays are sized for these shapes, unchecked (RUNTIME_CHECKS).
-        check_shapes(tables)?;
         let (pred, increment) = (&tables.predictors[key.0 as usize].mlp, &tables.predictors[key.0 as usize].increment);
         let cls_hidden = key.1.map_or(1, |c| tables.classifiers[c as usize].hidden);
         let shape = [
@@ -671,7 +669,7 @@ impl EvalLayout {
 /// - a clamp on every dynamic index into a function or workgroup array: the
 ///   shader's indices are loop counters below the array's length (the nets'
 ///   inputs and outputs equal `MAX_IN` and `MAX_OUT`, held by
-///   [`check_shapes`] as each pipeline is made) and offsets into the
+///   [`check_shapes`] before every run) and offsets into the
 ///   weights below `WEIGHT_WORDS`, which is their sum;
 /// - a counter in every loop, against loops that never end: every loop of
 ///   the shader counts up (or down) to a bound fixed before it starts.
