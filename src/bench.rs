@@ -127,30 +127,47 @@ pub fn bench_gpu(gpu: &crate::engine::gpu::Gpu, n: usize, steps: u32) -> anyhow:
 pub const FLOPS_PER_INSTANCE_STEP: f64 = 4915.0;
 
 /// GFLOP/s of a plain multiply-add loop on `threads` threads: many
-/// independent FMA chains on 16-lane vectors, the best this CPU does with the
-/// same instructions. Counts 2 flops per fused multiply-add.
-pub fn fma_peak_gflops(threads: usize) -> anyhow::Result<f64> {
+/// independent FMA chains in vector registers, with the widest instructions
+/// this CPU has (AVX-512, else AVX2 + FMA, else what the compiler makes of
+/// the portable loop), the best it does with the engine's own instruction
+/// set. Counts 2 flops per fused multiply-add. Returns the rate and the
+/// instruction set it ran.
+pub fn fma_peak_gflops(threads: usize) -> anyhow::Result<(f64, &'static str)> {
     use rayon::prelude::*;
-    const CHAINS: usize = 12;
     const ITERS: usize = 20_000_000;
     let pool = crate::runner::thread_pool(threads)?;
     let n = pool.current_num_threads();
     let start = Instant::now();
-    let sinks: Vec<f32> = pool.install(|| (0..n).into_par_iter().map(|i| fma_loop(i as f32, ITERS)).collect());
+    let runs: Vec<FmaRun> = pool.install(|| (0..n).into_par_iter().map(|i| fma_loop(i as f32, ITERS)).collect());
     let seconds = start.elapsed().as_secs_f64();
-    assert!(sinks.iter().all(|x| x.is_finite()));
-    Ok((n * CHAINS * ITERS * crate::engine::simd::LANES * 2) as f64 / seconds / 1e9)
+    assert!(runs.iter().all(|r| r.sink.is_finite()));
+    let lanes: usize = runs.iter().map(|r| r.lanes).sum();
+    Ok(((lanes * ITERS * 2) as f64 / seconds / 1e9, runs[0].isa))
 }
 
-fn fma_loop(seed: f32, iters: usize) -> f32 {
+/// One thread's FMA loop: its result (kept, so the loop is not optimised
+/// away), the f32 multiply-adds per iteration and the instruction set.
+struct FmaRun {
+    sink: f32,
+    lanes: usize,
+    isa: &'static str,
+}
+
+fn fma_loop(seed: f32, iters: usize) -> FmaRun {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU has AVX-512F and FMA, checked just above.
-            return unsafe { fma_loop_avx512(seed, iters) };
+            let sink = unsafe { fma_loop_avx512(seed, iters) };
+            return FmaRun { sink, lanes: 12 * 16, isa: "avx512" };
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has AVX2 and FMA, checked just above.
+            let sink = unsafe { fma_loop_avx2(seed, iters) };
+            return FmaRun { sink, lanes: 12 * 8, isa: "avx2+fma" };
         }
     }
-    fma_loop_generic(seed, iters)
+    FmaRun { sink: fma_loop_generic(seed, iters), lanes: 16 * 12, isa: "portable" }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -172,6 +189,32 @@ unsafe fn fma_loop_avx512(seed: f32, iters: usize) -> f32 {
     let mut sum = 0.0;
     for a in acc {
         sum += _mm512_reduce_add_ps(a);
+    }
+    sum
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn fma_loop_avx2(seed: f32, iters: usize) -> f32 {
+    use std::arch::x86_64::*;
+    // 12 independent chains: with the two constants, 14 of the 16 ymm registers.
+    let mut acc = [_mm256_set1_ps(seed); 12];
+    for (i, a) in acc.iter_mut().enumerate() {
+        *a = _mm256_add_ps(*a, _mm256_set1_ps(i as f32 * 1e-3));
+    }
+    let m = _mm256_set1_ps(std::hint::black_box(0.999_999));
+    let b = _mm256_set1_ps(std::hint::black_box(1e-7));
+    for _ in 0..iters {
+        for a in acc.iter_mut() {
+            *a = _mm256_fmadd_ps(*a, m, b);
+        }
+    }
+    let mut lanes = [0.0f32; 8];
+    let mut sum = 0.0;
+    for a in acc {
+        // SAFETY: `lanes` holds the 8 floats the store writes.
+        unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), a) };
+        sum += lanes.iter().sum::<f32>();
     }
     sum
 }

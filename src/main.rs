@@ -444,11 +444,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 );
                 if r.backend == "cpu-f32" {
                     let gflops = r.instance_steps_per_second() * bench::FLOPS_PER_INSTANCE_STEP / 1e9;
-                    let peak = bench::fma_peak_gflops(threads)?;
+                    let (peak, isa) = bench::fma_peak_gflops(threads)?;
                     println!(
-                        "          {:.1} GFLOP/s at {} flops per instance-step; an FMA loop on {} thread(s) reaches {:.1} GFLOP/s: {:.1} %",
+                        "          {:.1} GFLOP/s at {} flops per instance-step ({} code); an FMA loop ({isa}) on {} thread(s) reaches {:.1} GFLOP/s: {:.1} %",
                         gflops,
                         bench::FLOPS_PER_INSTANCE_STEP,
+                        scara_mc::engine::lanes::Isa::best().name(),
                         r.threads,
                         peak,
                         100.0 * gflops / peak

@@ -6,10 +6,12 @@ use std::time::Instant;
 
 use anyhow::{Context as _, bail};
 use indicatif::{ProgressBar, ProgressStyle};
+use polars::prelude::DataFrame;
 
 use crate::engine::{Backend, Prepared, gpu};
 use crate::model::detector::Rule;
 use crate::model::instance::{Instance, Outcome};
+use crate::results::tally::Tally;
 use crate::results::{aggregate, detection, folder};
 use crate::study::Study;
 
@@ -213,9 +215,11 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
         m.write_out_inline_parts(out)?;
         // Parts are written without waiting for the disk: one a crash of the
         // machine left missing or damaged is computed again.
+        let alarms = evaluates && study.write_alarms;
         let intact = |c: u64| {
             folder::part_rows(&folder::part_path(out, c)) == Some(m.range(c).len())
-                && (!evaluates || folder::part_rows(&detection::alarms_part_path(out, c)).is_some())
+                && (!evaluates || folder::part_rows(&folder::tally_part_path(out, c)).is_some())
+                && (!alarms || folder::part_rows(&detection::alarms_part_path(out, c)).is_some())
         };
         m.done = m.done.iter().copied().filter(|&c| intact(c)).collect();
         // What a killed run was writing (its final files grow under temporary names).
@@ -287,23 +291,40 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     // second reading of the parts.
     let whole = manifest.done.is_empty() && manifest.shard.1 == 1;
     let mut summaries = if whole { Some(folder::Summaries::new(study, Some(out))?) } else { None };
-    manifest.inline_file = summaries.as_ref().and_then(|s| s.runs_file());
+    if let Some((runs, alarms)) = summaries.as_ref().and_then(|s| s.file_names()) {
+        (manifest.inline_file, manifest.alarms_inline_file) = (Some(runs), alarms);
+    }
+    let evaluates = study.context.evaluate.is_some();
     let mut write = |(c, instances, outcomes): (u64, Vec<Instance>, Vec<Outcome>)| -> anyhow::Result<()> {
         let mut part = aggregate::runs_frame(study, &instances, &outcomes)?;
-        let part_bytes = match summaries {
-            // The part is stored in the growing runs.parquet only.
-            Some(_) => crate::results::pages::part_bytes(&mut part, &aggregate::min_max_pays)?.into(),
-            None => aggregate::write_part(&mut part, &folder::part_path(out, c))?,
-        };
+        let tally = evaluates.then(|| Tally::of(study, &instances, &outcomes));
+        let mut tally_frame = tally.as_ref().map(|t| t.frame()).transpose()?;
         let mut alarms = detection::alarms_frame(study, &instances, &outcomes)?;
-        let alarm_bytes = match alarms.as_mut() {
-            Some(a) => Some(aggregate::write_part(a, &detection::alarms_part_path(out, c))?),
-            None => None,
-        };
-        if let Some(s) = summaries.as_mut() {
-            let stored = s.push((&part, part_bytes), alarms.as_ref().zip(alarm_bytes))?;
-            let range = stored.context("a whole run's runs file grows with its parts")?;
-            manifest.inline.push(folder::InlinePart { chunk: c, offset: range.start, length: range.end - range.start });
+        match summaries.as_mut() {
+            // The parts are stored in the growing final files only.
+            Some(s) => {
+                let encode = |df: &mut DataFrame| -> anyhow::Result<polars_buffer::Buffer<u8>> {
+                    Ok(crate::results::pages::part_bytes(df, &aggregate::min_max_pays)?.into())
+                };
+                let runs_bytes = encode(&mut part)?;
+                let tally = match (tally, tally_frame.as_mut()) {
+                    (Some(t), Some(f)) => Some((t, encode(f)?)),
+                    _ => None,
+                };
+                let alarms = alarms.as_mut().map(encode).transpose()?;
+                let parts = folder::ChunkParts { chunk: c, runs: (&part, runs_bytes), tally, alarms };
+                let stored = s.push(parts)?.context("a whole run's final files grow with its parts")?;
+                manifest.inline.push(stored);
+            }
+            None => {
+                aggregate::write_part(&mut part, &folder::part_path(out, c))?;
+                if let Some(f) = tally_frame.as_mut() {
+                    aggregate::write_part(f, &folder::tally_part_path(out, c))?;
+                }
+                if let Some(a) = alarms.as_mut() {
+                    aggregate::write_part(a, &detection::alarms_part_path(out, c))?;
+                }
+            }
         }
         manifest.done.push(c);
         manifest.done.sort_unstable();
@@ -366,12 +387,13 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     let stored_inline = summaries.is_some();
     let (summary_text, tables_seconds) = write_results(study, &parts, out, opts.progress, summaries)?;
     if stored_inline {
-        // The growing file is runs.parquet now.
+        // The growing files are runs.parquet and alarms.parquet now.
         manifest.inline_file = Some("runs.parquet".into());
+        manifest.alarms_inline_file = manifest.alarms_inline_file.as_ref().map(|_| detection::ALARMS.into());
         manifest.save(out)?;
     }
-    // parts/ stays only where it holds parts (alarm parts, or a resumed
-    // run's); removing a folder with files in it fails, harmlessly.
+    // parts/ stays only where it holds parts (a resumed run's); removing a
+    // folder with files in it fails, harmlessly.
     let _ = std::fs::remove_dir(out.join("parts"));
     let threads = pool.current_num_threads();
     let steps = computed as f64 * study.context.steps as f64;
@@ -585,7 +607,7 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     merged.shard = (1, 1);
     merged.done = (0..first.chunks).collect();
     // Its parts are in the sources.
-    (merged.inline, merged.inline_file) = (Vec::new(), None);
+    (merged.inline, merged.inline_file, merged.alarms_inline_file) = (Vec::new(), None, None);
     merged.sources = dirs.to_vec();
     merged.save(out)?;
     let mut meta = run_meta(&study, first, tables_seconds);

@@ -60,7 +60,13 @@ cusum_threshold = [2.0, 5.0, 10.0, 30.0]
 "#;
 
 fn mixed() -> Study {
-    Study::parse(MIXED, "mixed-evaluate.toml", &repo().join("studies"), "mixed-evaluate").unwrap()
+    mixed_with(30)
+}
+
+/// The mixed one-pass study with `replicates` per cell.
+pub fn mixed_with(replicates: u32) -> Study {
+    let text = MIXED.replace("replicates = 30", &format!("replicates = {replicates}"));
+    Study::parse(&text, "mixed-evaluate.toml", &repo().join("studies"), "mixed-evaluate").unwrap()
 }
 
 /// The separate run of setting `i`: the same instance, that detector
@@ -252,6 +258,92 @@ fn one_pass_equals_separate_runs_on_the_gpu() {
     assert_eq!(cut, one_pass);
 }
 
+/// The detection table, streamed from integer tallies chunk by chunk,
+/// equals the summary's statistics recomputed directly from alarms.parquet,
+/// runs.parquet and the study's instances (every (instance, setting) row at
+/// once, through the runs-based `detection_stats`), with the delays on the
+/// step grid, (k_a − k_f) t_s, as docs/MODEL.md §11.4 defines them. Chunks
+/// of 50 split cells, so the merge across chunks is exercised.
+#[test]
+fn the_streamed_detection_table_equals_a_direct_computation() {
+    use polars::prelude::*;
+    use scara_mc::engine::{Backend, Engine};
+    use scara_mc::model::detector::Alarm;
+    use scara_mc::model::faults::FaultKind;
+    use scara_mc::model::instance::{AlarmMeaning, alarm_within_deadline};
+    use scara_mc::results::aggregate::{detection_stats, read_parquet};
+    use scara_mc::runner::{RunOptions, run_study};
+    let dir = crate::scratch("evaluate_direct");
+    let path = dir.join("study.toml");
+    std::fs::write(&path, MIXED.replace("replicates = 30", "replicates = 12")).unwrap();
+    let study = Study::load(&path).unwrap();
+    let out = dir.join("out");
+    let opts = RunOptions { chunk: Some(50), threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), &out) };
+    run_study(&study, &opts).unwrap();
+    assert!(!out.join("parts").exists(), "a fresh run keeps no parts");
+    let alarms = read_parquet(&out.join("alarms.parquet")).unwrap();
+    let runs = read_parquet(&out.join("runs.parquet")).unwrap();
+    let diverged_step: Vec<Option<u32>> = runs.column("diverged_step").unwrap().u32().unwrap().iter().collect();
+    let (ts, steps) = (study.context.ts, study.context.steps);
+    let u32s = |name: &str| -> Vec<Option<u32>> { alarms.column(name).unwrap().u32().unwrap().iter().collect() };
+    let (index, step, joint) = (u32s("index"), u32s("alarm_step"), u32s("isolated_joint"));
+    let n = alarms.height();
+    let (mut fa, mut det, mut delay, mut iso, mut in_time, mut exposure, mut faulty, mut div) =
+        (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+    for r in 0..n {
+        let inst = study.instance(index[r].unwrap());
+        let f = inst.fault;
+        let alarm = step[r].map(|k| Alarm { step: k, joint: joint[r].unwrap() });
+        let m = AlarmMeaning::of(&f, alarm, ts);
+        let has_fault = f.kind != FaultKind::None;
+        let end_of_run = diverged_step[inst.index as usize].unwrap_or(steps);
+        let watch = if has_fault { f.onset_step } else { steps }.min(end_of_run);
+        let end = step[r].map_or(watch, |k| watch.min(k + 1));
+        fa.push(m.false_alarm);
+        det.push(m.detected);
+        delay.push(step[r].filter(|_| m.detected).map(|k| (k - f.onset_step) as f64 * ts));
+        iso.push(m.isolation_correct);
+        in_time.push(alarm_within_deadline(&f, step[r], ts, study.deadline));
+        exposure.push(end.saturating_sub(inst.detector.arm_step.max(1)) as f64 * ts);
+        faulty.push(has_fault);
+        div.push(diverged_step[inst.index as usize].is_some());
+    }
+    let mut rows = alarms.select(["cell", "h", "lambda", "cusum_threshold"]).unwrap();
+    for c in [
+        Column::new("false_alarm".into(), fa),
+        Column::new("detected".into(), det),
+        Column::new("detection_delay".into(), delay),
+        Column::new("isolation_correct".into(), iso),
+        Column::new("alarm_within_deadline".into(), in_time),
+        Column::new("fault_free_exposure".into(), exposure),
+        Column::new("faulty".into(), faulty),
+        Column::new("diverged".into(), div),
+    ] {
+        rows.with_column(c).unwrap();
+    }
+    let keys = ["cell", "h", "lambda", "cusum_threshold"];
+    let direct = detection_stats(rows.lazy(), &keys, false, vec![], col("faulty"), vec![]).unwrap();
+    let streamed = read_parquet(&out.join("detection.parquet")).unwrap();
+    assert_eq!(direct.height(), streamed.height());
+    let mut compared = 0;
+    for name in direct.get_column_names() {
+        let (a, b) = (direct.column(name).unwrap(), streamed.column(name).unwrap());
+        assert_eq!(a.null_count(), b.null_count(), "{name}: nulls");
+        let (a, b) = (a.cast(&DataType::Float64).unwrap(), b.cast(&DataType::Float64).unwrap());
+        for (i, (x, y)) in a.f64().unwrap().iter().zip(b.f64().unwrap().iter()).enumerate() {
+            let ok = match (x, y) {
+                (Some(x), Some(y)) => (x - y).abs() <= 1e-9 * x.abs().max(1e-9),
+                (x, y) => x.is_none() && y.is_none(),
+            };
+            assert!(ok, "{name} row {i}: direct {x:?}, streamed {y:?}");
+            compared += x.is_some() as usize;
+        }
+    }
+    assert!(compared > 10_000, "{compared} values compared");
+    let detected: u32 = streamed.column("n_detected").unwrap().u32().unwrap().sum().unwrap();
+    assert!(detected > 1000, "delays are compared on {detected} detections");
+}
+
 /// A one-pass run interrupted and resumed writes the same alarm and
 /// detection files as an uninterrupted one; a done chunk whose alarm part
 /// is missing is computed again.
@@ -271,11 +363,42 @@ fn a_resumed_one_pass_run_writes_the_same_bytes() {
     };
     let (whole, cut) = (dir.join("whole"), dir.join("cut"));
     run_study(&study, &opts(&whole)).unwrap();
+    assert!(!whole.join("parts").exists(), "a fresh run keeps its parts inside its final files only");
     run_study(&study, &RunOptions { stop_after: Some(3), ..opts(&cut) }).unwrap_err();
+    // The interrupted run's parts are inside its growing files; a resume
+    // writes them out to parts/ first. One lost alarm part (a resumed run
+    // killed again, say) is computed again.
+    run_study(&study, &RunOptions { resume: true, stop_after: Some(0), ..opts(&cut) }).unwrap_err();
     std::fs::remove_file(alarms_part_path(&cut, 1)).unwrap();
     let report = run_study(&study, &RunOptions { resume: true, ..opts(&cut) }).unwrap();
     assert_eq!(report.instances, study.instance_count() - 40, "chunks 0 and 2 are kept, chunk 1 is redone");
-    for f in ["runs.parquet", "summary.csv", "alarms.parquet", "detection.parquet", "detection.csv"] {
-        assert!(std::fs::read(whole.join(f)).unwrap() == std::fs::read(cut.join(f)).unwrap(), "{f} differs");
-    }
+    let same = |a: &std::path::Path, b: &std::path::Path, files: &[&str]| {
+        for f in files {
+            assert!(std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap(), "{f} differs");
+        }
+    };
+    let tables = ["runs.parquet", "summary.csv", "detection.parquet", "detection.csv"];
+    same(&whole, &cut, &tables);
+    same(&whole, &cut, &["alarms.parquet"]);
+    // `aggregate` of the whole run reads the parts inside its final files.
+    let merged = dir.join("merged");
+    scara_mc::runner::aggregate_shards(std::slice::from_ref(&whole), &merged, false, false).unwrap();
+    same(&whole, &merged, &tables);
+    same(&whole, &merged, &["alarms.parquet"]);
+    // Without alarm rows: the same tables, no alarms.parquet.
+    let quiet_path = dir.join("quiet.toml");
+    std::fs::write(
+        &quiet_path,
+        std::fs::read_to_string(&path).unwrap().replace("[evaluate]", "[evaluate]\nalarms = false"),
+    )
+    .unwrap();
+    let quiet = Study::load(&quiet_path).unwrap();
+    assert!(!quiet.write_alarms);
+    let (q_whole, q_cut) = (dir.join("quiet_whole"), dir.join("quiet_cut"));
+    run_study(&quiet, &opts(&q_whole)).unwrap();
+    assert!(!q_whole.join("alarms.parquet").exists() && !q_whole.join("parts").exists());
+    same(&whole, &q_whole, &["summary.csv", "detection.parquet", "detection.csv"]);
+    run_study(&quiet, &RunOptions { stop_after: Some(2), ..opts(&q_cut) }).unwrap_err();
+    run_study(&quiet, &RunOptions { resume: true, ..opts(&q_cut) }).unwrap();
+    same(&q_whole, &q_cut, &tables);
 }

@@ -195,6 +195,28 @@ fn f32_engine_does_not_depend_on_block_composition() {
     assert_eq!(whole, pieces);
 }
 
+/// Every instruction set the CPU runs (AVX-512, AVX2, the portable code)
+/// gives the same bits on the same blocks, one-pass alarms included: a
+/// machine with AVX-512 also exercises the AVX2 path most users' processors
+/// take. It says which it compared, so a log shows what a machine covered.
+#[test]
+fn every_instruction_set_gives_the_same_bits() {
+    use scara_mc::engine::lanes::{Isa, run_on};
+    use scara_mc::engine::tables::Tables32;
+    let study = crate::evaluate::mixed_with(2);
+    let tables = Tables32::new(&study.context);
+    let instances = study.instances();
+    let isas = Isa::supported();
+    eprintln!("instruction sets compared: {:?}", isas);
+    assert!(isas.contains(&Isa::Portable));
+    let best = run_on(isas[0], &instances, &tables, &|_| {});
+    assert!(best.iter().any(|o| o.evaluated.iter().any(|a| a.get().is_some())), "some settings alarm");
+    for &isa in &isas[1..] {
+        let other = run_on(isa, &instances, &tables, &|_| {});
+        assert_eq!(best, other, "{isa:?} differs from {:?}", isas[0]);
+    }
+}
+
 /// Without false alarms the controller stays on K1 and chatters less: the
 /// two engines then agree more tightly still.
 #[test]

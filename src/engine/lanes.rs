@@ -555,7 +555,13 @@ fn simulate_block(block: &[Instance; LANES], tables: &Tables32, evals: &mut Eval
 /// Runs instances through the f32 engine in parallel (rayon), returning the
 /// outcomes in instance order. `progress` gets the count after each block.
 pub fn run(instances: &[Instance], tables: &Tables32, progress: &(dyn Fn(usize) + Sync)) -> Vec<Outcome> {
+    run_on(Isa::best(), instances, tables, progress)
+}
+
+/// [`run`] on the instruction set `isa` (one of [`Isa::supported`]).
+pub fn run_on(isa: Isa, instances: &[Instance], tables: &Tables32, progress: &(dyn Fn(usize) + Sync)) -> Vec<Outcome> {
     use rayon::prelude::*;
+    assert!(Isa::supported().contains(&isa), "{isa:?} is not supported by this CPU");
     // Each block's end states become outcomes on the worker that ran it.
     let blocks: Vec<(Vec<usize>, Vec<Outcome>)> = super::groups_by_nets(instances, LANES)
         .into_par_iter()
@@ -566,7 +572,7 @@ pub fn run(instances: &[Instance], tables: &Tables32, progress: &(dyn Fn(usize) 
                 let d = &block[l].detector;
                 tables.evaluate.as_ref().map(|g| Evaluator::new(g, d.rule, d.cusum_drift))
             });
-            let states = simulate_block_dispatch(&block, tables, &mut evals);
+            let states = simulate_block_on(isa, &block, tables, &mut evals);
             progress(members.len());
             let outcomes = members
                 .iter()
@@ -580,21 +586,59 @@ pub fn run(instances: &[Instance], tables: &Tables32, progress: &(dyn Fn(usize) 
     super::in_instance_order(blocks, instances.len())
 }
 
-/// Runs the block with the widest vector instructions this CPU has. The
-/// arithmetic is identical on every path (no FMA), only the width differs.
-fn simulate_block_dispatch(block: &[Instance; LANES], tables: &Tables32, evals: &mut Evals) -> [State32; LANES] {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports AVX-512F, checked just above.
-            return unsafe { simulate_block_avx512(block, tables, evals) };
+/// The instruction sets the engine is compiled for. The arithmetic is
+/// identical on every one (no FMA), only the vector width differs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Isa {
+    Avx512,
+    Avx2,
+    Portable,
+}
+
+impl Isa {
+    /// Those this CPU runs, widest first (the portable one always).
+    pub fn supported() -> Vec<Isa> {
+        let mut v = Vec::new();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f")
+                && std::is_x86_feature_detected!("avx512vl")
+                && std::is_x86_feature_detected!("avx512dq")
+            {
+                v.push(Isa::Avx512);
+            }
+            if std::is_x86_feature_detected!("avx2") {
+                v.push(Isa::Avx2);
+            }
         }
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2, checked just above.
-            return unsafe { simulate_block_avx2(block, tables, evals) };
+        v.push(Isa::Portable);
+        v
+    }
+
+    /// The widest this CPU runs: what [`run`] uses.
+    pub fn best() -> Isa {
+        Isa::supported()[0]
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Avx512 => "avx512",
+            Isa::Avx2 => "avx2",
+            Isa::Portable => "portable",
         }
     }
-    simulate_block(block, tables, evals)
+}
+
+/// Runs the block with the instructions of `isa`.
+fn simulate_block_on(isa: Isa, block: &[Instance; LANES], tables: &Tables32, evals: &mut Evals) -> [State32; LANES] {
+    match isa {
+        // SAFETY: `run_on` checked that the CPU supports `isa`.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { simulate_block_avx512(block, tables, evals) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { simulate_block_avx2(block, tables, evals) },
+        _ => simulate_block(block, tables, evals),
+    }
 }
 
 #[cfg(target_arch = "x86_64")]

@@ -24,6 +24,8 @@ use polars::prelude::*;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use crate::results::detection::ALARMS;
+use crate::results::tally::{DetectionTable, Tally};
 use crate::results::{aggregate, detection, pages};
 use crate::study::Study;
 
@@ -65,6 +67,10 @@ pub struct Manifest {
     /// name while it grows, runs.parquet once complete.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub inline_file: Option<String>,
+    /// The file that holds the inline alarm parts: alarms.parquet's
+    /// temporary name while it grows, alarms.parquet once complete.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alarms_inline_file: Option<String>,
     /// For a folder made by `aggregate`: the shard folders its parts are in.
     #[serde(default)]
     pub sources: Vec<PathBuf>,
@@ -91,37 +97,60 @@ impl Manifest {
             done: Vec::new(),
             inline: Vec::new(),
             inline_file: None,
+            alarms_inline_file: None,
             sources: Vec::new(),
         }
     }
 
-    /// Where chunk `c`'s runs part is, for the folder `dir` this manifest describes.
+    /// Where chunk `c`'s parts are, for the folder `dir` this manifest describes.
     pub fn part(&self, dir: &Path, c: u64) -> PartRef {
-        let inline = self.inline.iter().find(|p| p.chunk == c).map(|p| {
-            // Renamed to runs.parquet, the manifest not yet saved again (a
-            // run killed in between): the bytes are the same.
-            let named = self.inline_file.as_deref().map(|f| dir.join(f)).filter(|f| f.exists());
-            (named.unwrap_or_else(|| dir.join("runs.parquet")), p.offset..p.offset + p.length)
-        });
-        PartRef { dir: dir.to_path_buf(), chunk: c, inline }
+        // Renamed to its final name, the manifest not yet saved again (a run
+        // killed in between): the bytes are the same.
+        let file = |named: &Option<String>, last: &str| {
+            named.as_deref().map(|f| dir.join(f)).filter(|f| f.exists()).unwrap_or_else(|| dir.join(last))
+        };
+        let (runs_file, alarms_file) =
+            (file(&self.inline_file, "runs.parquet"), file(&self.alarms_inline_file, ALARMS));
+        let at = |f: &PathBuf, r: &ByteRange| (f.clone(), r.offset..r.offset + r.length);
+        let stored = self.inline.iter().find(|p| p.chunk == c);
+        PartRef {
+            dir: dir.to_path_buf(),
+            chunk: c,
+            inline: stored.map(|p| at(&runs_file, &ByteRange { offset: p.offset, length: p.length })),
+            tally: stored.and_then(|p| p.tally.as_ref()).map(|r| at(&runs_file, r)),
+            alarms: stored.and_then(|p| p.alarms.as_ref()).map(|r| at(&alarms_file, r)),
+        }
     }
 
-    /// Writes every part stored inside a runs file out to parts/ (those
+    /// Writes every part stored inside a final file out to parts/ (those
     /// whose bytes are whole: a crash may have cut the file short), so that
-    /// the folder's parts are all files of their own; the others are left
-    /// to be computed again.
+    /// the folder's parts are all files of their own; the chunks of the
+    /// others are left to be computed again.
     pub fn write_out_inline_parts(&mut self, dir: &Path) -> anyhow::Result<()> {
         let stored: Vec<PartRef> = self.inline.iter().map(|p| self.part(dir, p.chunk)).collect();
         for part in stored {
-            match part.read() {
-                Ok(bytes) if footer_rows(&mut Cursor::new(&bytes)) == Some(self.range(part.chunk).len()) => {
-                    crate::io::write_atomic_unsynced(&part_path(dir, part.chunk), &bytes)?;
-                }
-                _ => self.done.retain(|&c| c != part.chunk),
+            let c = part.chunk;
+            let runs = part.read().ok().filter(|b| footer_rows(&mut Cursor::new(b)) == Some(self.range(c).len()));
+            let whole = |b: &Vec<u8>| footer_rows(&mut Cursor::new(b)).is_some();
+            let tally = part.tally.as_ref().map(|_| part.read_tally().ok().filter(whole));
+            let alarms = part.alarms.as_ref().map(|_| part.read_alarms().ok().filter(whole));
+            let (Some(runs), Some(tally), Some(alarms)) =
+                (runs, tally.unwrap_or(Some(Vec::new())), alarms.unwrap_or(Some(Vec::new())))
+            else {
+                self.done.retain(|&d| d != c);
+                continue;
+            };
+            crate::io::write_atomic_unsynced(&part_path(dir, c), &runs)?;
+            if part.tally.is_some() {
+                crate::io::write_atomic_unsynced(&tally_part_path(dir, c), &tally)?;
+            }
+            if part.alarms.is_some() {
+                crate::io::write_atomic_unsynced(&detection::alarms_part_path(dir, c), &alarms)?;
             }
         }
         self.inline.clear();
         self.inline_file = None;
+        self.alarms_inline_file = None;
         Ok(())
     }
 
@@ -218,25 +247,51 @@ pub fn part_path(dir: &Path, chunk: u64) -> PathBuf {
     dir.join("parts").join(format!("runs-{chunk:06}.parquet"))
 }
 
-/// A runs part stored as a byte range of a runs file ([`Manifest::inline`]).
+/// A chunk's tally part (the detection table's counts) as a file of its own.
+pub fn tally_part_path(dir: &Path, chunk: u64) -> PathBuf {
+    dir.join("parts").join(format!("tally-{chunk:06}.parquet"))
+}
+
+/// A chunk's parts stored inside the final files ([`Manifest::inline`]):
+/// the runs part as a byte range of the runs file, its tally part (when the
+/// study evaluates settings) right after it there, a range no footer lists,
+/// and its alarm part (when alarms are kept) as a range of the alarms file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct InlinePart {
     pub chunk: u64,
     pub offset: u64,
     pub length: u64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tally: Option<ByteRange>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alarms: Option<ByteRange>,
 }
 
-/// Where one chunk's runs part is: `parts/runs-NNNNNN.parquet` in `dir`, or
-/// a byte range of a file there. Its alarm part is always a file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ByteRange {
+    pub offset: u64,
+    pub length: u64,
+}
+
+impl From<std::ops::Range<u64>> for ByteRange {
+    fn from(r: std::ops::Range<u64>) -> ByteRange {
+        ByteRange { offset: r.start, length: r.end - r.start }
+    }
+}
+
+/// Where one chunk's parts are: files in `dir`/parts, or byte ranges of
+/// files there (`inline`: the runs part; `tally`, `alarms`).
 #[derive(Clone, Debug)]
 pub struct PartRef {
     pub dir: PathBuf,
     pub chunk: u64,
     pub inline: Option<(PathBuf, std::ops::Range<u64>)>,
+    pub tally: Option<(PathBuf, std::ops::Range<u64>)>,
+    pub alarms: Option<(PathBuf, std::ops::Range<u64>)>,
 }
 
 impl PartRef {
-    /// The file the part is in.
+    /// The file the runs part is in.
     pub fn path(&self) -> PathBuf {
         match &self.inline {
             Some((file, _)) => file.clone(),
@@ -248,25 +303,41 @@ impl PartRef {
         self.path().exists()
     }
 
-    /// The part's bytes (a whole Parquet file).
+    /// The runs part's bytes (a whole Parquet file).
     pub fn read(&self) -> anyhow::Result<Vec<u8>> {
-        use std::io::{Read, Seek};
-        let path = self.path();
-        let what = || format!("reading the part of chunk {} in {}", self.chunk, path.display());
-        let Some((_, range)) = &self.inline else { return std::fs::read(&path).with_context(what) };
-        let mut file = std::fs::File::open(&path).with_context(what)?;
-        file.seek(std::io::SeekFrom::Start(range.start)).with_context(what)?;
-        let mut bytes = Vec::new();
-        file.take(range.end - range.start).read_to_end(&mut bytes).with_context(what)?;
-        if bytes.len() as u64 != range.end - range.start {
-            bail!("{}: the file ends inside the part", what());
-        }
-        Ok(bytes)
+        read_part(self.inline.as_ref(), &part_path(&self.dir, self.chunk), "part", self.chunk)
     }
 
-    pub fn alarms_path(&self) -> PathBuf {
-        detection::alarms_part_path(&self.dir, self.chunk)
+    /// The tally part's bytes.
+    pub fn read_tally(&self) -> anyhow::Result<Vec<u8>> {
+        read_part(self.tally.as_ref(), &tally_part_path(&self.dir, self.chunk), "tally part", self.chunk)
     }
+
+    /// The alarm part's bytes.
+    pub fn read_alarms(&self) -> anyhow::Result<Vec<u8>> {
+        read_part(self.alarms.as_ref(), &detection::alarms_part_path(&self.dir, self.chunk), "alarm part", self.chunk)
+    }
+}
+
+/// A part's bytes: the byte range `inline` of its file, or the file `own`.
+fn read_part(
+    inline: Option<&(PathBuf, std::ops::Range<u64>)>,
+    own: &Path,
+    kind: &str,
+    chunk: u64,
+) -> anyhow::Result<Vec<u8>> {
+    use std::io::{Read, Seek};
+    let path = inline.map_or(own, |(f, _)| f.as_path());
+    let what = || format!("reading the {kind} of chunk {chunk} in {}", path.display());
+    let Some((_, range)) = inline else { return std::fs::read(path).with_context(what) };
+    let mut file = std::fs::File::open(path).with_context(what)?;
+    file.seek(std::io::SeekFrom::Start(range.start)).with_context(what)?;
+    let mut bytes = Vec::new();
+    file.take(range.end - range.start).read_to_end(&mut bytes).with_context(what)?;
+    if bytes.len() as u64 != range.end - range.start {
+        bail!("{}: the file ends inside the part", what());
+    }
+    Ok(bytes)
 }
 
 /// The files a run writes into its folder (what `--force` clears).
@@ -409,8 +480,7 @@ impl<'a> CellSummaries<'a> {
 
 /// A final Parquet file built part by part in a temporary file beside
 /// `dest`, renamed into place only when complete: the parts appended whole
-/// ([`pages::FileConcat`]), or only the pages of the columns `keep`
-/// ([`pages::PageConcat`]).
+/// ([`pages::FileConcat`]).
 pub struct GrowingFile {
     tmp: PathBuf,
     dest: PathBuf,
@@ -420,31 +490,20 @@ pub struct GrowingFile {
     /// first (see `write_behind`).
     ends: [u64; 3],
     /// None once finished.
-    concat: Option<Concat>,
+    concat: Option<pages::FileConcat<std::fs::File>>,
     /// Left in place when unfinished (it holds parts a resume reads back).
     keep_unfinished: bool,
 }
 
-// One per file being written: the variants' sizes do not matter.
-#[allow(clippy::large_enum_variant)]
-enum Concat {
-    Whole(pages::FileConcat<std::fs::File>),
-    Pages(pages::PageConcat<std::io::BufWriter<std::fs::File>>),
-}
-
 impl GrowingFile {
-    pub fn create(dest: &Path, keep: Option<&[&str]>) -> anyhow::Result<GrowingFile> {
+    pub fn create(dest: &Path) -> anyhow::Result<GrowingFile> {
         let tmp = crate::io::temp_beside(dest);
         let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
         let handle = file.try_clone()?;
-        let concat = match keep {
-            // A part is one write: nothing waits in a buffer once `append` returns.
-            None => Concat::Whole(pages::FileConcat::new(file)),
-            // Pages larger than the buffer go straight to the file, uncopied.
-            Some(k) => Concat::Pages(pages::PageConcat::new(std::io::BufWriter::with_capacity(1 << 16, file), k)),
-        };
+        // A part is one write: nothing waits in a buffer once `append` returns.
+        let concat = Some(pages::FileConcat::new(file));
         let dest = dest.to_path_buf();
-        Ok(GrowingFile { tmp, dest, handle, concat: Some(concat), ends: [0; 3], keep_unfinished: false })
+        Ok(GrowingFile { tmp, dest, handle, concat, ends: [0; 3], keep_unfinished: false })
     }
 
     /// The temporary file's name (in `dest`'s folder).
@@ -452,16 +511,12 @@ impl GrowingFile {
         self.tmp.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
     }
 
-    /// Appends a part (a whole Parquet file's bytes); returns where it lies
-    /// in the file when it was appended whole.
-    pub fn append(&mut self, part: polars_buffer::Buffer<u8>) -> anyhow::Result<Option<std::ops::Range<u64>>> {
-        let range = match self.concat.as_mut().expect("not finished") {
-            Concat::Whole(c) => Some(c.append(&part)?),
-            Concat::Pages(c) => {
-                c.append(part)?;
-                None
-            }
-        };
+    /// Appends a part (a whole Parquet file's bytes), its row groups listed
+    /// in the final footer with `listed`, or only kept as bytes; returns
+    /// where it lies in the file.
+    pub fn append(&mut self, part: polars_buffer::Buffer<u8>, listed: bool) -> anyhow::Result<std::ops::Range<u64>> {
+        let concat = self.concat.as_mut().expect("not finished");
+        let range = if listed { concat.append(&part)? } else { concat.append_unlisted(&part)? };
         #[cfg(target_os = "linux")]
         self.write_behind()?;
         Ok(range)
@@ -500,10 +555,7 @@ impl GrowingFile {
 
     /// Writes the footer, syncs the file and renames it into place.
     pub fn finish(mut self) -> anyhow::Result<()> {
-        let file = match self.concat.take().expect("not finished") {
-            Concat::Whole(c) => c.finish()?,
-            Concat::Pages(c) => c.finish()?.map(|w| w.into_inner().map_err(|e| e.into_error())).transpose()?,
-        };
+        let file = self.concat.take().expect("not finished").finish()?;
         let Some(file) = file else { bail!("no parts for {}", self.dest.display()) };
         file.sync_all()?;
         std::fs::rename(&self.tmp, &self.dest).with_context(|| format!("writing {}", self.dest.display()))?;
@@ -521,15 +573,25 @@ impl Drop for GrowingFile {
     }
 }
 
+/// One chunk's parts as a run makes them: each as its frame (or tally) and
+/// its file's bytes.
+pub struct ChunkParts<'f> {
+    pub chunk: u64,
+    pub runs: (&'f DataFrame, polars_buffer::Buffer<u8>),
+    pub tally: Option<(Tally, polars_buffer::Buffer<u8>)>,
+    pub alarms: Option<polars_buffer::Buffer<u8>>,
+}
+
 /// What [`finalize`] needs besides the parts, gathered as the parts are
 /// made by a run that writes every part itself, in order: each cell's
-/// summary (and each setting's detection rows), the count of diverged runs,
-/// and `runs.parquet` (and `alarms.parquet`) growing part by part, the runs
-/// parts stored in it and nowhere else. The final files then need no
-/// second reading of the parts.
+/// summary, the detection table's counts, the count of diverged runs, and
+/// `runs.parquet` (and `alarms.parquet`) growing part by part, the parts
+/// stored in them and nowhere else (the tally parts in runs.parquet, as
+/// bytes its footer does not list). The final files then need no second
+/// reading of the parts.
 pub struct Summaries<'a> {
     runs: CellSummaries<'a>,
-    alarms: Option<CellSummaries<'a>>,
+    detection: Option<DetectionTable<'a>>,
     diverged: usize,
     /// runs.parquet and alarms.parquet as they grow (None: finalize copies the parts).
     files: Option<(GrowingFile, Option<GrowingFile>)>,
@@ -541,10 +603,14 @@ impl<'a> Summaries<'a> {
         let evaluates = study.context.evaluate.is_some();
         let files = match out {
             Some(dir) => {
-                let mut runs = GrowingFile::create(&dir.join("runs.parquet"), None)?;
+                let mut runs = GrowingFile::create(&dir.join("runs.parquet"))?;
                 runs.keep_unfinished = true;
-                let alarms = match evaluates {
-                    true => Some(GrowingFile::create(&dir.join(detection::ALARMS), Some(&detection::ALARM_COLUMNS))?),
+                let alarms = match evaluates && study.write_alarms {
+                    true => {
+                        let mut a = GrowingFile::create(&dir.join(ALARMS))?;
+                        a.keep_unfinished = true;
+                        Some(a)
+                    }
                     false => None,
                 };
                 Some((runs, alarms))
@@ -553,38 +619,44 @@ impl<'a> Summaries<'a> {
         };
         Ok(Summaries {
             runs: CellSummaries::new(|rows| aggregate::summary_frame(study, rows)),
-            alarms: evaluates.then(|| CellSummaries::new(|rows| detection::detection_frame(study, rows))),
+            detection: evaluates.then(|| DetectionTable::new(study)),
             diverged: 0,
             files,
         })
     }
 
-    /// Takes the next chunk's runs part and its alarms part (when the study
-    /// evaluates settings), each as a frame and as its file's bytes. Returns
-    /// where the runs part now lies in the growing runs file (None without files).
-    pub fn push(
-        &mut self,
-        runs: (&DataFrame, polars_buffer::Buffer<u8>),
-        alarms: Option<(&DataFrame, polars_buffer::Buffer<u8>)>,
-    ) -> anyhow::Result<Option<std::ops::Range<u64>>> {
-        let (runs, runs_bytes) = runs;
+    /// Takes the next chunk's parts; returns where they now lie in the
+    /// growing files (None without files).
+    pub fn push(&mut self, parts: ChunkParts) -> anyhow::Result<Option<InlinePart>> {
+        let (runs, runs_bytes) = parts.runs;
         self.push_runs(runs)?;
         let mut stored = None;
-        if let Some((file, _)) = self.files.as_mut() {
-            stored = file.append(runs_bytes)?;
-        }
-        if let Some((alarms, alarm_bytes)) = alarms {
-            if let Some((_, Some(file))) = self.files.as_mut() {
-                file.append(alarm_bytes)?;
+        if let Some((runs_file, alarms_file)) = self.files.as_mut() {
+            let range = runs_file.append(runs_bytes, true)?;
+            let mut p = InlinePart {
+                chunk: parts.chunk,
+                offset: range.start,
+                length: range.end - range.start,
+                tally: None,
+                alarms: None,
+            };
+            if let Some((_, bytes)) = &parts.tally {
+                p.tally = Some(runs_file.append(bytes.clone(), false)?.into());
             }
-            self.push_alarms(alarms)?;
+            if let (Some(file), Some(bytes)) = (alarms_file.as_mut(), parts.alarms) {
+                p.alarms = Some(file.append(bytes, true)?.into());
+            }
+            stored = Some(p);
+        }
+        if let Some((tally, _)) = parts.tally {
+            self.push_tally(tally)?;
         }
         Ok(stored)
     }
 
-    /// The growing runs file's (temporary) name, when there is one.
-    pub fn runs_file(&self) -> Option<String> {
-        self.files.as_ref().map(|(runs, _)| runs.temp_name())
+    /// The growing files' (temporary) names: runs, alarms (None without files).
+    pub fn file_names(&self) -> Option<(String, Option<String>)> {
+        self.files.as_ref().map(|(runs, alarms)| (runs.temp_name(), alarms.as_ref().map(|a| a.temp_name())))
     }
 
     fn push_runs(&mut self, runs: &DataFrame) -> anyhow::Result<()> {
@@ -592,9 +664,9 @@ impl<'a> Summaries<'a> {
         self.runs.push(runs)
     }
 
-    fn push_alarms(&mut self, alarms: &DataFrame) -> anyhow::Result<()> {
-        match self.alarms.as_mut() {
-            Some(s) => s.push(alarms),
+    fn push_tally(&mut self, tally: Tally) -> anyhow::Result<()> {
+        match self.detection.as_mut() {
+            Some(d) => d.push(tally),
             None => Ok(()),
         }
     }
@@ -603,11 +675,11 @@ impl<'a> Summaries<'a> {
 /// Writes the final files into `out` from the parts, in chunk order:
 /// `runs.parquet` (one row group per part), `summary.parquet` and
 /// `summary.csv`, and, when the study evaluates settings in one pass,
-/// `alarms.parquet`, `detection.parquet` and `detection.csv` from the alarm
-/// parts beside them. With `known` (gathered while the parts were made,
-/// with the files grown in `out`) the files only get their footers;
-/// otherwise the parts are read back, summarised and their pages copied.
-/// Returns the summary and the number of diverged runs.
+/// `detection.parquet` and `detection.csv` from the tally parts and
+/// `alarms.parquet` from the alarm parts (when it keeps them). With `known`
+/// (gathered while the parts were made, with the files grown in `out`) the
+/// files only get their footers; otherwise the parts are read back,
+/// summarised and copied. Returns the summary and the number of diverged runs.
 pub fn finalize(
     study: &Study,
     parts: &[PartRef],
@@ -616,8 +688,6 @@ pub fn finalize(
     known: Option<Summaries>,
 ) -> anyhow::Result<(DataFrame, usize)> {
     let evaluates = study.context.evaluate.is_some();
-    let alarms_file = out.join(detection::ALARMS);
-    let alarm_columns = Some(&detection::ALARM_COLUMNS[..]);
     let summaries = match known {
         Some(mut s) => {
             let (runs, alarms) = s.files.take().context("summaries gathered without their files")?;
@@ -629,15 +699,23 @@ pub fn finalize(
         }
         None => {
             let mut s = Summaries::new(study, None)?;
-            let runs = |p: &PartRef| p.read();
-            copy_parts(parts, &runs, &out.join("runs.parquet"), None, &mut |p| s.push_runs(p), bar)?;
-            if evaluates {
-                let alarms = |p: &PartRef| {
-                    let path = p.alarms_path();
-                    std::fs::read(&path).with_context(|| format!("reading the part {}", path.display()))
-                };
-                let read = &mut |p: &DataFrame| s.push_alarms(p);
-                copy_parts(parts, &alarms, &alarms_file, alarm_columns, read, &ProgressBar::hidden())?;
+            // runs.parquet as a run that writes every part grows it: each
+            // chunk's runs part, then its tally part (unlisted).
+            let runs = |p: &PartRef| -> anyhow::Result<(Vec<u8>, Option<Vec<u8>>)> {
+                Ok((p.read()?, if evaluates { Some(p.read_tally()?) } else { None }))
+            };
+            let read = &mut |p: &DataFrame, tally: Option<&[u8]>| -> anyhow::Result<()> {
+                s.push_runs(p)?;
+                if let Some(bytes) = tally {
+                    let frame = ParquetReader::new(Cursor::new(bytes)).finish()?;
+                    s.push_tally(Tally::from_frame(study, &frame)?)?;
+                }
+                Ok(())
+            };
+            copy_parts(parts, &runs, &out.join("runs.parquet"), read, bar)?;
+            if evaluates && study.write_alarms {
+                let alarms = |p: &PartRef| Ok((p.read_alarms()?, None));
+                copy_parts(parts, &alarms, &out.join(ALARMS), &mut |_, _| Ok(()), &ProgressBar::hidden())?;
             }
             s
         }
@@ -647,8 +725,8 @@ pub fn finalize(
     aggregate::add_excess_detection(&mut summary, study, &[])?;
     aggregate::write_parquet(&mut summary, &out.join("summary.parquet"))?;
     aggregate::write_csv(&mut summary, &out.join("summary.csv"))?;
-    if let Some(alarms) = summaries.alarms {
-        let mut detection = alarms.finish()?;
+    if let Some(table) = summaries.detection {
+        let mut detection = table.finish()?;
         aggregate::add_excess_detection(&mut detection, study, &detection::SETTING_KEYS)?;
         aggregate::write_parquet(&mut detection, &out.join(detection::DETECTION))?;
         aggregate::write_csv(&mut detection, &out.join(detection::DETECTION_CSV))?;
@@ -656,43 +734,54 @@ pub fn finalize(
     Ok((summary, diverged))
 }
 
+/// The bytes of a part to copy, and of one to keep after it unlisted.
+type PartBytes = (Vec<u8>, Option<Vec<u8>>);
+
+/// Takes each copied part, decoded, with the bytes kept after it.
+type ReadPart<'r> = dyn FnMut(&DataFrame, Option<&[u8]>) -> anyhow::Result<()> + 'r;
+
 /// Concatenates the files `bytes` gives for `parts` (in order) into the
-/// Parquet file `dest` (only the columns `keep` when given) on a thread of
-/// its own, while this one decodes each part for `read`. A bounded channel
-/// keeps at most two parts in memory.
+/// Parquet file `dest` on a thread of its own (each second file unlisted
+/// after its part), while this one decodes each part for `read` (with the
+/// second file's bytes). A bounded channel keeps at most two parts in memory.
 fn copy_parts(
     parts: &[PartRef],
-    bytes: &(dyn Fn(&PartRef) -> anyhow::Result<Vec<u8>> + Sync),
+    bytes: &(dyn Fn(&PartRef) -> anyhow::Result<PartBytes> + Sync),
     dest: &Path,
-    keep: Option<&[&str]>,
-    read: &mut dyn FnMut(&DataFrame) -> anyhow::Result<()>,
+    read: &mut ReadPart,
     bar: &ProgressBar,
 ) -> anyhow::Result<()> {
+    use polars_buffer::Buffer;
     if parts.is_empty() {
         bail!("no parts to aggregate");
     }
-    let file = GrowingFile::create(dest, keep)?;
+    let file = GrowingFile::create(dest)?;
     std::thread::scope(|scope| -> anyhow::Result<()> {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<polars_buffer::Buffer<u8>>(1);
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(Buffer<u8>, Option<Buffer<u8>>)>(1);
         let writer = scope.spawn(move || -> anyhow::Result<()> {
             let mut file = file;
-            for bytes in rx {
-                file.append(bytes)?;
+            for (bytes, unlisted) in rx {
+                file.append(bytes, true)?;
+                if let Some(b) = unlisted {
+                    file.append(b, false)?;
+                }
             }
             file.finish()
         });
         let mut result = Ok(());
         for p in parts {
             let step = (|| -> anyhow::Result<()> {
-                let bytes = polars_buffer::Buffer::from(bytes(p)?);
-                let part = ParquetReader::new(Cursor::new(bytes.as_slice()))
+                let (listed, unlisted) = bytes(p)?;
+                let (listed, unlisted) = (Buffer::from(listed), unlisted.map(Buffer::from));
+                let part = ParquetReader::new(Cursor::new(listed.as_slice()))
                     .finish()
                     .map_err(anyhow::Error::from)
                     .with_context(|| format!("reading the part of chunk {} in {}", p.chunk, p.dir.display()))?;
-                if tx.send(bytes).is_err() {
+                if tx.send((listed, unlisted.clone())).is_err() {
                     return Ok(()); // the writer failed: its error is reported below
                 }
-                read(&part)?;
+                read(&part, unlisted.as_ref().map(|b| b.as_slice()))
+                    .with_context(|| format!("reading the tally part of chunk {} in {}", p.chunk, p.dir.display()))?;
                 bar.inc(1);
                 Ok(())
             })();

@@ -12,4 +12,5 @@ pub mod pages;
 pub mod plots;
 pub mod report;
 pub mod stats;
+pub mod tally;
 pub mod traces;

@@ -1,23 +1,19 @@
 //! The Parquet layer of a run's files: parts encoded column-parallel, and
 //! files of one schema concatenated without decoding, re-encoding or
 //! recompressing anything, so merging 10^6 runs costs about a copy of their
-//! bytes instead of a second encode. Two ways: [`FileConcat`] appends whole
-//! files byte for byte under one new footer (each part stays intact inside
-//! the result and can be cut out again: a run stores its parts once, in
-//! runs.parquet); [`PageConcat`] copies the pages of some columns only
-//! (alarms.parquet keeps a subset of the alarm parts' columns).
+//! bytes instead of a second encode: [`FileConcat`] appends whole files byte
+//! for byte under one new footer (each part stays intact inside the result
+//! and can be cut out again: a run stores its parts once, in runs.parquet and
+//! alarms.parquet), and keeps other files as bytes no footer lists (the tally
+//! parts).
 
-use std::io::{Cursor, Write};
+use std::io::Write;
 use std::ops::Range;
 
 use anyhow::{Context as _, bail};
-use polars::prelude::{ArrowDataType, ArrowSchema, CompatLevel, DataFrame, PlSmallStr, PolarsError, SchemaExt};
-use polars_buffer::Buffer;
-use polars_parquet::arrow::read::infer_schema;
+use polars::prelude::{ArrowDataType, CompatLevel, DataFrame, PlSmallStr, PolarsError, SchemaExt};
 use polars_parquet::parquet::FallibleStreamingIterator;
-use polars_parquet::parquet::metadata::{ColumnDescriptor, FileMetadata};
 use polars_parquet::parquet::page::{CompressedPage, Page};
-use polars_parquet::parquet::read::{PageReader, read_metadata};
 use polars_parquet::parquet::write::compress;
 use polars_parquet::parquet::write::{DynIter, DynStreamingIterator};
 use polars_parquet::write::{
@@ -97,6 +93,16 @@ impl<W: Write> FileConcat<W> {
         Ok(range)
     }
 
+    /// Appends `bytes` (a whole Parquet file of any schema) as bytes no
+    /// footer lists, and returns where they now lie: a part kept beside
+    /// the listed ones, which only a reader that knows its range visits.
+    pub fn append_unlisted(&mut self, bytes: &[u8]) -> anyhow::Result<Range<u64>> {
+        self.dest.write_all(bytes)?;
+        let range = self.offset..self.offset + bytes.len() as u64;
+        self.offset = range.end;
+        Ok(range)
+    }
+
     /// Writes the footer and returns the destination; None if no file was appended.
     pub fn finish(mut self) -> anyhow::Result<Option<W>> {
         let Some(mut footer) = self.footer.take() else { return Ok(None) };
@@ -130,87 +136,6 @@ fn thrift_footer(bytes: &[u8]) -> anyhow::Result<ThriftFileMetaData> {
     let budget = 16 * len + 4096;
     ThriftFileMetaData::read_from_in_protocol(&mut TCompactInputProtocol::new(footer, budget))
         .context("reading a part's Parquet footer")
-}
-
-/// Appends the pages of some columns of Parquet files (held in memory) to one output file.
-pub struct PageConcat<W: Write> {
-    dest: Option<W>,
-    /// The columns copied, by name.
-    keep: Vec<String>,
-    writer: Option<FileWriter<W>>,
-    /// The leaf columns copied from each file, by index, and their descriptors.
-    columns: Vec<usize>,
-    descriptors: Vec<ColumnDescriptor>,
-}
-
-impl<W: Write> PageConcat<W> {
-    pub fn new(dest: W, keep: &[&str]) -> PageConcat<W> {
-        PageConcat {
-            dest: Some(dest),
-            keep: keep.iter().map(|s| s.to_string()).collect(),
-            writer: None,
-            columns: Vec::new(),
-            descriptors: Vec::new(),
-        }
-    }
-
-    /// Appends the row groups of the Parquet file `bytes`; every file must
-    /// have the first one's kept columns.
-    pub fn append(&mut self, bytes: Buffer<u8>) -> anyhow::Result<()> {
-        let meta = read_metadata(&mut Cursor::new(bytes.clone())).context("reading a part's Parquet footer")?;
-        if meta.schema_descr.columns().len() != meta.schema_descr.fields().len() {
-            bail!("page-by-page concatenation handles flat schemas only");
-        }
-        if self.writer.is_none() {
-            self.start(&meta)?;
-        }
-        let leaves = meta.schema_descr.columns();
-        let same = self.columns.iter().zip(&self.descriptors).all(|(&i, d)| {
-            leaves.get(i).is_some_and(|l| l.path_in_schema == d.path_in_schema && l.descriptor == d.descriptor)
-        });
-        if !same {
-            bail!("a part's columns differ from the first part's: they are not parts of one run");
-        }
-        let writer = self.writer.as_mut().expect("started");
-        for group in &meta.row_groups {
-            let chunks = group.parquet_columns();
-            let columns = self.columns.iter().map(|&i| {
-                let mut reader = Cursor::new(bytes.clone());
-                reader.set_position(chunks[i].byte_range().start);
-                let pages =
-                    CopiedPages { reader: PageReader::new(reader, &chunks[i], Vec::new(), usize::MAX), page: None };
-                Ok(DynStreamingIterator::new(pages))
-            });
-            writer.write(group.num_rows() as u64, DynIter::new(columns))?;
-        }
-        Ok(())
-    }
-
-    /// The writer for the first file's kept columns; its ARROW:schema
-    /// entry is the first file's, restricted to them.
-    fn start(&mut self, meta: &FileMetadata) -> anyhow::Result<()> {
-        let schema = infer_schema(meta)?;
-        let leaves = meta.schema_descr.columns();
-        let mut kept = ArrowSchema::default();
-        for name in self.keep.iter().map(|s| PlSmallStr::from(s.as_str())) {
-            let Some((index, _, field)) = schema.get_full(&name) else {
-                bail!("the parts have no column {name}");
-            };
-            kept.insert(name.clone(), field.clone());
-            self.columns.push(index);
-            self.descriptors.push(leaves[index].clone());
-        }
-        let writer = FileWriter::try_new(self.dest.take().expect("one destination"), kept, write_options())?;
-        self.writer = Some(writer);
-        Ok(())
-    }
-
-    /// Writes the footer and returns the destination; None if no file was appended.
-    pub fn finish(mut self) -> anyhow::Result<Option<W>> {
-        let Some(mut writer) = self.writer.take() else { return Ok(None) };
-        writer.end(None)?;
-        Ok(Some(writer.into_inner()))
-    }
 }
 
 /// A part as Parquet (one row group per chunk of the frame), its columns
@@ -318,53 +243,16 @@ impl FallibleStreamingIterator for EncodedPages {
     }
 }
 
-/// One column chunk's pages as read, for the writer.
-struct CopiedPages {
-    reader: PageReader,
-    page: Option<CompressedPage>,
-}
-
-impl FallibleStreamingIterator for CopiedPages {
-    type Item = CompressedPage;
-    type Error = PolarsError;
-
-    fn advance(&mut self) -> Result<(), PolarsError> {
-        self.page = self.reader.next().transpose()?;
-        // A page read back lacks its row count, which the writer needs; in a
-        // flat column it is the page's value count.
-        if let Some(CompressedPage::Data(d)) = &mut self.page {
-            d.num_rows = Some(d.num_values());
-        }
-        Ok(())
-    }
-
-    fn get(&self) -> Option<&CompressedPage> {
-        self.page.as_ref()
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use polars::prelude::*;
 
-    use super::{FileConcat, PageConcat};
+    use super::FileConcat;
 
     fn parquet(df: &mut DataFrame) -> Vec<u8> {
         let mut buf = Vec::new();
         ParquetWriter::new(&mut buf).with_compression(ParquetCompression::Lz4Raw).finish(df).unwrap();
         buf
-    }
-
-    /// The columns of [`part`].
-    const ALL: [&str; 5] = ["index", "x", "name", "flag", "cell"];
-
-    fn concat(files: &[Vec<u8>], keep: &[&str]) -> DataFrame {
-        let mut c = PageConcat::new(Vec::new(), keep);
-        for f in files {
-            c.append(polars_buffer::Buffer::from(f.clone())).unwrap();
-        }
-        let bytes = c.finish().unwrap().expect("files were appended");
-        ParquetReader::new(std::io::Cursor::new(bytes)).finish().unwrap()
     }
 
     /// Parts with nulls, strings, flags and dictionary-friendly columns.
@@ -379,28 +267,23 @@ mod tests {
     }
 
     #[test]
-    fn copied_pages_read_back_as_the_stacked_parts() {
-        let parts = [part(0, 3000), part(3000, 1), part(3001, 2500)];
-        let files: Vec<Vec<u8>> = parts.iter().map(|p| parquet(&mut p.clone())).collect();
-        let mut stacked = parts[0].clone();
-        for p in &parts[1..] {
-            stacked.vstack_mut(p).unwrap();
-        }
-        let all = concat(&files, &ALL);
-        assert!(all.equals_missing(&stacked), "{all}\n{stacked}");
-        let some = concat(&files, &["flag", "index", "x"]);
-        let expected = stacked.select(["flag", "index", "x"]).unwrap();
-        assert!(some.equals_missing(&expected), "{some}\n{expected}");
-        assert_eq!(some.schema(), expected.schema());
-    }
-
-    #[test]
     fn files_appended_whole_read_back_as_the_stacked_parts_and_stay_cut_out_able() {
         let parts = [part(0, 3000), part(3000, 1), part(3001, 2500)];
         let files: Vec<Vec<u8>> = parts.iter().map(|p| parquet(&mut p.clone())).collect();
         let mut c = FileConcat::new(Vec::new());
-        let ranges: Vec<_> = files.iter().map(|f| c.append(f).unwrap()).collect();
+        let mut ranges = Vec::new();
+        // Between the listed files, one of another schema that no footer lists.
+        let unlisted = parquet(&mut df!("other" => [1u64, 2, 3]).unwrap());
+        let mut beside = None;
+        for (i, f) in files.iter().enumerate() {
+            ranges.push(c.append(f).unwrap());
+            if i == 0 {
+                beside = Some(c.append_unlisted(&unlisted).unwrap());
+            }
+        }
         let bytes = c.finish().unwrap().expect("files were appended");
+        let beside = beside.unwrap();
+        assert_eq!(&bytes[beside.start as usize..beside.end as usize], unlisted.as_slice());
         let mut stacked = parts[0].clone();
         for p in &parts[1..] {
             stacked.vstack_mut(p).unwrap();
@@ -466,14 +349,5 @@ mod tests {
         assert!(stats.iter().all(|s| s.null_count == Some(0)));
         let back = ParquetReader::new(std::io::Cursor::new(bytes)).finish().unwrap();
         assert!(back.equals_missing(&df));
-    }
-
-    #[test]
-    fn parts_of_other_columns_are_refused() {
-        let mut c = PageConcat::new(Vec::new(), &ALL);
-        c.append(polars_buffer::Buffer::from(parquet(&mut part(0, 10)))).unwrap();
-        let mut other = part(10, 10).drop("x").unwrap();
-        let err = c.append(polars_buffer::Buffer::from(parquet(&mut other))).unwrap_err().to_string();
-        assert!(err.contains("differ"), "{err}");
     }
 }

@@ -60,13 +60,23 @@ pub fn iid_false_alarm_prob(p: f64, h: u32, steps: u32, channels: u32) -> f64 {
 /// statistic for mean 0 and its two-sided p-value (as `scipy.stats.ttest_rel`
 /// gives them for paired samples with d = b − a). None below two values.
 pub fn paired_t(d: &[f64], confidence: f64) -> Option<PairedT> {
-    use statrs::distribution::{ContinuousCDF, StudentsT};
     let n = d.len();
     if n < 2 {
         return None;
     }
     let mean = d.iter().sum::<f64>() / n as f64;
     let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+    t_interval(n as u64, mean, var, confidence)
+}
+
+/// The two-sided t interval at `confidence` of a mean from n values with
+/// sample variance `var`, and the t test of mean 0 ([`paired_t`]'s arithmetic
+/// once the mean and variance are known). None below two values.
+pub fn t_interval(n: u64, mean: f64, var: f64, confidence: f64) -> Option<PairedT> {
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    if n < 2 {
+        return None;
+    }
     let se = (var / n as f64).sqrt();
     let t = StudentsT::new(0.0, 1.0, (n - 1) as f64).ok()?;
     let q = t.inverse_cdf(0.5 + confidence / 2.0);
@@ -252,10 +262,53 @@ pub fn newcombe_difference(x1: f64, n1: f64, x2: f64, n2: f64, confidence: f64) 
 pub fn binomial_two_sided_p(x: u64, n: u64, p: f64) -> f64 {
     use statrs::distribution::{Binomial, Discrete};
     let Ok(b) = Binomial::new(p, n) else { return f64::NAN };
-    let d = b.pmf(x);
-    let total: f64 = (0..=n).map(|k| b.pmf(k)).filter(|&q| q <= d * (1.0 + 1e-7)).sum();
+    let small = b.pmf(x) * (1.0 + 1e-7);
+    if n > SUMMED_MAX_N {
+        return binomial_two_sided_p_tails(x, n, p);
+    }
+    let total: f64 = (0..=n).map(|k| b.pmf(k)).filter(|&q| q <= small).sum();
     total.min(1.0)
 }
+
+/// [`binomial_two_sided_p`] through the CDF, in O(log n) evaluations.
+pub fn binomial_two_sided_p_tails(x: u64, n: u64, p: f64) -> f64 {
+    use statrs::distribution::{Binomial, Discrete, DiscreteCDF};
+    let Ok(b) = Binomial::new(p, n) else { return f64::NAN };
+    let small = b.pmf(x) * (1.0 + 1e-7);
+    // The pmf rises up to the mode and falls after it: the outcomes no more
+    // likely than x are two tails, found by bisection and summed by the CDF.
+    let mode = (((n + 1) as f64 * p).floor() as u64).min(n);
+    if b.pmf(mode) <= small {
+        return 1.0;
+    }
+    // Largest k ≤ mode and smallest k ≥ mode with pmf(k) ≤ small.
+    let (mut lo, mut hi) = (0u64, mode);
+    let left = if b.pmf(0) <= small {
+        while lo + 1 < hi {
+            let mid = lo + (hi - lo) / 2;
+            if b.pmf(mid) <= small { lo = mid } else { hi = mid }
+        }
+        Some(lo)
+    } else {
+        None
+    };
+    let (mut lo, mut hi) = (mode, n);
+    let right = if b.pmf(n) <= small {
+        while lo + 1 < hi {
+            let mid = lo + (hi - lo) / 2;
+            if b.pmf(mid) <= small { hi = mid } else { lo = mid }
+        }
+        Some(hi)
+    } else {
+        None
+    };
+    let total = left.map_or(0.0, |k| b.cdf(k)) + right.map_or(0.0, |k| b.sf(k - 1));
+    total.min(1.0)
+}
+
+/// Up to this n [`binomial_two_sided_p`] sums the pmf term by term; above
+/// it, it sums the two tails through the CDF (tests hold the two together).
+pub const SUMMED_MAX_N: u64 = 20_000;
 
 /// The Kaplan–Meier median of survival data (time, event: false when
 /// censored): the first time at which the product-limit survival falls to
@@ -333,30 +386,212 @@ pub fn garwood(x: f64, exposure: f64, confidence: f64) -> (f64, f64) {
 /// [x_(ppf_B(a) − 1), x_(isf_B(a))] (0-based, sorted); an end is None where
 /// the sample is too small for it.
 pub fn quantile_interval(x: &[f64], q: f64, confidence: f64) -> (Option<f64>, Option<f64>) {
-    let n = x.len();
+    let mut s = x.to_vec();
+    s.sort_by(f64::total_cmp);
+    let (lo, hi) = quantile_interval_ranks(s.len() as u64, q, confidence);
+    (lo.map(|i| s[i as usize]), hi.map(|i| s[i as usize]))
+}
+
+/// The ranks (0-based, in the sorted sample of n) of the ends of
+/// [`quantile_interval`]: ppf_B(a) − 1 and isf_B(a) for B ~ Bin(n, q),
+/// a = (1 − c)/2; an end is None where the sample is too small for it.
+pub fn quantile_interval_ranks(n: u64, q: f64, confidence: f64) -> (Option<u64>, Option<u64>) {
     if n == 0 {
         return (None, None);
     }
-    let mut s = x.to_vec();
-    s.sort_by(f64::total_cmp);
     let a = (1.0 - confidence) / 2.0;
-    // The binomial CDF, k = 0 … n, from the pmf recursion in logs.
-    let mut cdf = Vec::with_capacity(n + 1);
+    let (ppf, isf) =
+        if n <= RECURSION_MAX_N { binomial_ppf_isf_recursion(n, q, a) } else { binomial_ppf_isf_beta(n, q, a) };
+    (ppf.checked_sub(1), (isf < n).then_some(isf))
+}
+
+/// Up to this n the binomial CDF of [`quantile_interval_ranks`] is summed
+/// term by term (O(n)); above it, it comes from the regularized incomplete
+/// beta function and a bisection (O(log n) evaluations), so that a sample
+/// of 10^7 delays costs microseconds. Tests hold both to the same ranks.
+pub const RECURSION_MAX_N: u64 = 10_000;
+
+/// (ppf_B(a), isf_B(a)) from the binomial CDF k = 0 … n, the pmf recursion in logs.
+pub fn binomial_ppf_isf_recursion(n: u64, q: f64, a: f64) -> (u64, u64) {
     let (ln_q, ln_1q) = (q.ln(), (1.0 - q).ln());
     let mut ln_pmf = n as f64 * ln_1q;
     let mut acc = 0.0;
+    let (mut ppf, mut isf) = (None, None);
     for k in 0..=n {
         acc += ln_pmf.exp();
-        cdf.push(acc.min(1.0));
+        let c: f64 = acc.min(1.0);
+        if ppf.is_none() && c >= a {
+            ppf = Some(k);
+        }
+        if 1.0 - c <= a {
+            isf = Some(k);
+            break;
+        }
         if k < n {
             ln_pmf += ((n - k) as f64 / (k + 1) as f64).ln() + ln_q - ln_1q;
         }
     }
-    let ppf = cdf.iter().position(|&c| c >= a).unwrap_or(n);
-    let isf = cdf.iter().position(|&c| 1.0 - c <= a).unwrap_or(n);
-    let lo = ppf.checked_sub(1).map(|i| s[i]);
-    let hi = (isf < n).then(|| s[isf]);
-    (lo, hi)
+    (ppf.unwrap_or(n), isf.unwrap_or(n))
+}
+
+/// (ppf_B(a), isf_B(a)) by bisection on the binomial CDF and survival
+/// function (statrs: the regularized incomplete beta function).
+pub fn binomial_ppf_isf_beta(n: u64, q: f64, a: f64) -> (u64, u64) {
+    use statrs::distribution::{Binomial, DiscreteCDF};
+    let Ok(b) = Binomial::new(q, n) else { return (n, n) };
+    // The smallest k in 0..=n with `holds(k)` (monotone), n if none.
+    let first = |holds: &dyn Fn(u64) -> bool| {
+        let (mut lo, mut hi) = (0u64, n);
+        if !holds(n) {
+            return n;
+        }
+        while lo < hi {
+            let mid = lo + (hi - lo) / 2;
+            if holds(mid) { hi = mid } else { lo = mid + 1 }
+        }
+        lo
+    };
+    (first(&|k| b.cdf(k).min(1.0) >= a), first(&|k| b.sf(k) <= a))
+}
+
+/// Counts of whole-number values (control steps), dense by value: the
+/// state of the streaming statistics, exactly mergeable (integer sums do
+/// not depend on the order they are added in).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Histogram(Vec<u64>);
+
+impl Histogram {
+    pub fn add(&mut self, value: u32, count: u64) {
+        let v = value as usize;
+        if v >= self.0.len() {
+            self.0.resize(v + 1, 0);
+        }
+        self.0[v] += count;
+    }
+
+    pub fn merge(&mut self, other: &Histogram) {
+        if other.0.len() > self.0.len() {
+            self.0.resize(other.0.len(), 0);
+        }
+        for (a, b) in self.0.iter_mut().zip(&other.0) {
+            *a += b;
+        }
+    }
+
+    /// (value, count) for every value seen, ascending.
+    pub fn iter(&self) -> impl Iterator<Item = (u32, u64)> + '_ {
+        self.0.iter().enumerate().filter(|(_, c)| **c > 0).map(|(v, &c)| (v as u32, c))
+    }
+
+    pub fn count(&self, value: u32) -> u64 {
+        self.0.get(value as usize).copied().unwrap_or(0)
+    }
+
+    pub fn n(&self) -> u64 {
+        self.0.iter().sum()
+    }
+
+    /// Σ value (exact).
+    pub fn sum(&self) -> u128 {
+        self.iter().map(|(v, c)| v as u128 * c as u128).sum()
+    }
+
+    /// Σ value² (exact).
+    pub fn sum_sq(&self) -> u128 {
+        self.iter().map(|(v, c)| (v as u128).pow(2) * c as u128).sum()
+    }
+
+    pub fn max(&self) -> Option<u32> {
+        self.iter().last().map(|(v, _)| v)
+    }
+
+    /// The value of rank `rank` (0-based) in the sorted sample.
+    pub fn value_at(&self, rank: u64) -> Option<u32> {
+        let mut seen = 0;
+        for (v, c) in self.iter() {
+            seen += c;
+            if rank < seen {
+                return Some(v);
+            }
+        }
+        None
+    }
+
+    /// The mean and the two-sided t interval of the mean at `confidence`
+    /// ([`t_interval`]), the variance from exact integer sums.
+    pub fn t_interval(&self, confidence: f64) -> Option<PairedT> {
+        let (n, s, ss) = (self.n() as u128, self.sum(), self.sum_sq());
+        if n < 2 {
+            return None;
+        }
+        // (n Σv² − (Σv)²) / (n (n − 1)), the numerator exact.
+        let var = (n * ss - s * s) as f64 / (n as f64 * (n - 1) as f64);
+        t_interval(n as u64, s as f64 / n as f64, var, confidence)
+    }
+
+    /// The q-quantile, interpolated linearly between order statistics at
+    /// position q (n − 1); None for an empty sample.
+    pub fn quantile(&self, q: f64) -> Option<f64> {
+        let n = self.n();
+        if n == 0 {
+            return None;
+        }
+        let pos = q * (n - 1) as f64;
+        let (lo, hi) = (pos.floor() as u64, pos.ceil() as u64);
+        let (x_lo, x_hi) = (self.value_at(lo)? as f64, self.value_at(hi)? as f64);
+        Some(x_lo + (x_hi - x_lo) * (pos - lo as f64))
+    }
+
+    /// [`quantile_interval`] of the sample.
+    pub fn quantile_interval(&self, q: f64, confidence: f64) -> (Option<u32>, Option<u32>) {
+        let (lo, hi) = quantile_interval_ranks(self.n(), q, confidence);
+        (lo.and_then(|r| self.value_at(r)), hi.and_then(|r| self.value_at(r)))
+    }
+}
+
+/// [`km_median`] of survival times in whole steps: `censored` and `events`
+/// count the runs ending at each time without and with an event.
+pub fn km_median_counts(censored: &Histogram, events: &Histogram) -> Option<u32> {
+    if events.n() == 0 {
+        return None;
+    }
+    let mut at_risk = (censored.n() + events.n()) as f64;
+    let mut survival = 1.0;
+    let top = censored.0.len().max(events.0.len());
+    for t in 0..top as u32 {
+        let (deaths, leaving) = (events.count(t) as f64, (events.count(t) + censored.count(t)) as f64);
+        if deaths > 0.0 {
+            survival *= 1.0 - deaths / at_risk;
+            if survival <= 0.5 {
+                return Some(t);
+            }
+        }
+        at_risk -= leaving;
+    }
+    None
+}
+
+/// [`hazard_split`] of survival times in whole steps, its sums exact (in
+/// half steps, τ = half the longest time): (rate before τ, rate after, per
+/// step, and the p-value).
+pub fn hazard_split_counts(censored: &Histogram, events: &Histogram) -> Option<(f64, f64, f64)> {
+    let longest = censored.max().into_iter().chain(events.max()).max()? as u64;
+    let (mut e1, mut e2, mut t1, mut t2) = (0u64, 0u64, 0u128, 0u128);
+    for (h, event) in [(censored, false), (events, true)] {
+        for (t, c) in h.iter() {
+            let twice = 2 * t as u64;
+            t1 += (twice.min(longest) * c) as u128;
+            t2 += (twice.saturating_sub(longest) * c) as u128;
+            if event {
+                if twice <= longest { e1 += c } else { e2 += c }
+            }
+        }
+    }
+    if e1 + e2 == 0 || t1 == 0 || t2 == 0 {
+        return None;
+    }
+    let (t1, t2) = (t1 as f64 / 2.0, t2 as f64 / 2.0);
+    Some((e1 as f64 / t1, e2 as f64 / t2, binomial_two_sided_p(e1, e1 + e2, t1 / (t1 + t2))))
 }
 
 #[cfg(test)]
@@ -403,5 +638,94 @@ mod chain_tests {
         // Runs of two in 3 steps: 110, 011, 111.
         let enumerated = q * q * (1.0 - q) + (1.0 - q) * q * q + q * q * q;
         assert!((iid_false_alarm_prob(q, 2, 3, 1) - enumerated).abs() < 1e-15);
+    }
+}
+
+#[cfg(test)]
+mod streaming_tests {
+    use super::*;
+
+    /// A sample of whole numbers with ties, and its histogram.
+    fn sample(n: usize, seed: u64, top: u32) -> (Vec<u32>, Histogram) {
+        let v: Vec<u32> = (0..n as u64)
+            .map(|i| (((i + seed).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 33) % top as u64) as u32)
+            .collect();
+        let mut h = Histogram::default();
+        v.iter().for_each(|&x| h.add(x, 1));
+        (v, h)
+    }
+
+    #[test]
+    fn histogram_statistics_equal_those_of_the_sample() {
+        for (n, top) in [(1, 5), (2, 5), (7, 3), (50, 40), (301, 1000), (2000, 17)] {
+            let (v, h) = sample(n, n as u64, top);
+            let f: Vec<f64> = v.iter().map(|&x| x as f64).collect();
+            assert_eq!(h.n(), n as u64);
+            assert_eq!(h.sum(), v.iter().map(|&x| x as u128).sum::<u128>());
+            for q in [0.5, 0.95] {
+                let (lo, hi) = quantile_interval(&f, q, 0.95);
+                let (hlo, hhi) = h.quantile_interval(q, 0.95);
+                assert_eq!((lo, hi), (hlo.map(f64::from), hhi.map(f64::from)), "n {n} q {q}");
+                // Linear interpolation at q (n − 1), from the sorted sample.
+                let mut s = f.clone();
+                s.sort_by(f64::total_cmp);
+                let pos = q * (n - 1) as f64;
+                let want = s[pos.floor() as usize] + (s[pos.ceil() as usize] - s[pos.floor() as usize]) * pos.fract();
+                assert!((h.quantile(q).unwrap() - want).abs() <= 1e-12 * want.abs().max(1.0), "n {n} q {q}");
+            }
+            match (paired_t(&f, 0.95), h.t_interval(0.95)) {
+                (None, None) => assert!(n < 2),
+                (Some(a), Some(b)) => {
+                    for (x, y) in [(a.mean, b.mean), (a.lo, b.lo), (a.hi, b.hi)] {
+                        assert!((x - y).abs() <= 1e-9 * x.abs().max(1.0), "n {n}: {a:?} vs {b:?}");
+                    }
+                }
+                other => panic!("n {n}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn survival_from_counts_equals_survival_from_times() {
+        for (n, top) in [(1, 5), (9, 4), (200, 30), (1000, 500), (3000, 7)] {
+            let (v, _) = sample(n, 3 + n as u64, top);
+            let (e, _) = sample(n, 11 + n as u64, 3);
+            let events: Vec<bool> = e.iter().map(|&x| x == 0).collect();
+            let times: Vec<f64> = v.iter().map(|&x| x as f64).collect();
+            let (mut censored, mut alarmed) = (Histogram::default(), Histogram::default());
+            for (&t, &ev) in v.iter().zip(&events) {
+                if ev { alarmed.add(t, 1) } else { censored.add(t, 1) }
+            }
+            assert_eq!(km_median(&times, &events), km_median_counts(&censored, &alarmed).map(f64::from), "n {n}");
+            match (hazard_split(&times, &events), hazard_split_counts(&censored, &alarmed)) {
+                (None, None) => {}
+                (Some(a), Some(b)) => {
+                    for (x, y) in [(a.0, b.0), (a.1, b.1), (a.2, b.2)] {
+                        assert!((x - y).abs() <= 1e-9 * x.abs().max(1e-12), "n {n}: {a:?} vs {b:?}");
+                    }
+                }
+                other => panic!("n {n}: {other:?}"),
+            }
+        }
+    }
+
+    /// The two ways of finding the order-statistic ranks agree, and so do
+    /// the two ways of summing the binomial test's tails, where both apply.
+    #[test]
+    fn the_fast_binomial_forms_equal_the_summed_ones() {
+        let a = 0.025;
+        for n in (1..=400).chain((401..=RECURSION_MAX_N).step_by(97)) {
+            for q in [0.5, 0.95] {
+                assert_eq!(binomial_ppf_isf_recursion(n, q, a), binomial_ppf_isf_beta(n, q, a), "n {n} q {q}");
+            }
+        }
+        for n in [10u64, 57, 300, 1999, 5000] {
+            for p in [0.02, 0.3, 0.5, 0.91] {
+                for x in [0, 1, n / 7, n / 3, n / 2, n - 1, n] {
+                    let (summed, tails) = (binomial_two_sided_p(x, n, p), binomial_two_sided_p_tails(x, n, p));
+                    assert!((summed - tails).abs() <= 1e-9 * summed.max(1e-300), "{x}/{n} at {p}: {summed} vs {tails}");
+                }
+            }
+        }
     }
 }

@@ -377,6 +377,8 @@ struct EvaluateSection {
     h: Option<Grid>,
     lambda: Option<Grid>,
     cusum_threshold: Option<Grid>,
+    /// Whether alarms.parquet (a row per instance and setting) is written.
+    alarms: Option<bool>,
 }
 
 impl EvaluateSection {
@@ -470,6 +472,8 @@ pub struct Study {
     pub trace: u32,
     /// D of `alarm_within_deadline`, s.
     pub deadline: Real,
+    /// `[evaluate] alarms` (default true): alarms.parquet is written.
+    pub write_alarms: bool,
     pub episode: Real,
     pub t_arm: Real,
     pub cells: Vec<Cell>,
@@ -767,6 +771,7 @@ impl Study {
         if total > u32::MAX as u64 {
             return Err(err("", "study.replicates", format!("{total} instances exceed the limit of {}", u32::MAX)));
         }
+        let evaluate_section_alarms = evaluate.as_ref().is_some_and(|e| e.alarms.unwrap_or(true));
         let evaluate = match &evaluate {
             Some(e) => Some(e.grid(&cells).map_err(|e| e.in_file(file, ""))?),
             None => None,
@@ -788,6 +793,7 @@ impl Study {
             replicates: first.replicates,
             trace: first.trace,
             deadline: first.deadline,
+            write_alarms: evaluate_section_alarms,
             episode: first.episode,
             t_arm: first.t_arm,
             cells,
@@ -1077,6 +1083,11 @@ impl Cell {
         let mut parts = vec![self.case.clone()];
         parts.extend(self.swept.iter().map(|(k, v)| format!("{k}={}", value_label(v))));
         parts.join(" ")
+    }
+
+    /// The cell's decision rule.
+    pub fn rule(&self) -> Rule {
+        self.config.detector.rule
     }
 
     pub fn rule_name(&self) -> &'static str {
