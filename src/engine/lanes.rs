@@ -10,12 +10,12 @@
 //! kind, control law, rule, switching) are computed for all lanes and
 //! selected, so the code has no per-lane branches in the arithmetic.
 
+use super::lane_eval::Evals;
 use super::layout::{LaneParams, LaneState, NO_STEP, Params32, State32, StepRow32, from_lanes, to_lanes};
 use super::simd::{LANES, M, V, normal_lanes, sin_cos, tanh};
 use super::tables::{Mlp32, Net32, Tables32};
 use crate::model::controller::SwitchRule;
 use crate::model::detector::{Rule, channel_joint};
-use crate::model::evaluate::Evaluator;
 use crate::model::faults::FaultKind;
 use crate::model::instance::{Context, DIVERGENCE_LIMIT, Instance, Outcome};
 use crate::model::rng;
@@ -290,7 +290,7 @@ fn decide(b: &Block, s: &mut LaneState, k: u32, seed: u64, dmeasured: &[V; 6], e
     let armed = lane_mask(|l| s.alive[l] != 0 && k >= 1 && k >= p.arm_step[l]);
     let watching = lane_mask(|l| armed.0[l] && s.alarm_step[l] == NO_STEP);
     // Lanes whose evaluated settings still wait for an alarm (`[evaluate]`).
-    let evaluating = lane_mask(|l| armed.0[l] && evals[l].as_ref().is_some_and(|e| !e.done()));
+    let evaluating = lane_mask(|l| armed.0[l] && evals.waiting(l));
     let fault_free_end = |l: usize| if p.kind[l] == FaultKind::None as u32 { u32::MAX } else { p.onset_step[l] };
     // The residual's consistency is measured on every armed fault-free step.
     let consistent = lane_mask(|l| armed.0[l] && k < fault_free_end(l));
@@ -343,9 +343,8 @@ fn decide(b: &Block, s: &mut LaneState, k: u32, seed: u64, dmeasured: &[V; 6], e
                 }
             }
         }
-        for l in (0..LANES).filter(|&l| evaluating.0[l]) {
-            let zl: [f32; 6] = std::array::from_fn(|c| z[c].0[l]);
-            evals[l].as_mut().expect("an evaluating lane has an evaluator").feed(k, &zl, classes[l]);
+        if evaluating.any() {
+            evals.feed(k, evaluating, &z, &classes);
         }
         if consistent.any() {
             let lagged = lane_mask(|l| consistent.0[l] && s.z_n.0[l] > 0.0);
@@ -369,9 +368,6 @@ fn decide(b: &Block, s: &mut LaneState, k: u32, seed: u64, dmeasured: &[V; 6], e
     }
     fired
 }
-
-/// Each lane's one-pass evaluation (`[evaluate]`), if the study has one.
-type Evals = [Option<Evaluator<f32>>; LANES];
 
 /// Stage 4, switch: whether each lane's rule switches to K2 now; latches.
 #[inline(always)]
@@ -568,17 +564,14 @@ pub fn run_on(isa: Isa, instances: &[Instance], tables: &Tables32, progress: &(d
         .map(|(_, members)| {
             // Pad a short block with copies of its last instance; their states are dropped.
             let block: [Instance; LANES] = std::array::from_fn(|l| instances[members[l.min(members.len() - 1)]]);
-            let mut evals: Evals = std::array::from_fn(|l| {
-                let d = &block[l].detector;
-                tables.evaluate.as_ref().map(|g| Evaluator::new(g, d.rule, d.cusum_drift))
-            });
+            let mut evals = Evals::new(tables.evaluate.as_ref(), &block);
             let states = simulate_block_on(isa, &block, tables, &mut evals);
             progress(members.len());
             let outcomes = members
                 .iter()
                 .zip(&states)
-                .zip(evals)
-                .map(|((&i, s), ev)| tables.outcome(&instances[i], s, ev.map(|e| e.alarms).unwrap_or_default()))
+                .zip(evals.into_alarms())
+                .map(|((&i, s), alarms)| tables.outcome(&instances[i], s, alarms))
                 .collect();
             (members, outcomes)
         })

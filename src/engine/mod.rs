@@ -18,6 +18,7 @@ use std::sync::Arc;
 use crate::model::instance::{Context, Instance, Outcome};
 
 pub mod gpu;
+pub mod lane_eval;
 pub mod lanes;
 pub mod layout;
 pub mod reference;
