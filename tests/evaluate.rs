@@ -266,12 +266,13 @@ fn one_pass_equals_separate_runs_on_the_gpu() {
 /// of 50 split cells, so the merge across chunks is exercised.
 #[test]
 fn the_streamed_detection_table_equals_a_direct_computation() {
+    use crate::direct::detection_stats;
     use polars::prelude::*;
     use scara_mc::engine::{Backend, Engine};
     use scara_mc::model::detector::Alarm;
     use scara_mc::model::faults::FaultKind;
     use scara_mc::model::instance::{AlarmMeaning, alarm_within_deadline};
-    use scara_mc::results::aggregate::{detection_stats, read_parquet};
+    use scara_mc::results::aggregate::read_parquet;
     use scara_mc::runner::{RunOptions, run_study};
     let dir = crate::scratch("evaluate_direct");
     let path = dir.join("study.toml");

@@ -290,33 +290,51 @@ fn shards_merge_into_the_files_of_one_run() {
 
 /// Chunks smaller than a cell (parts wholly inside one cell, cells across
 /// several parts): the streamed summary equals the summary of all runs at
-/// once, and a folder left by a run killed before its first manifest is
-/// taken as empty.
+/// once computed directly (crate::direct), with the delays on the step grid
+/// (docs/MODEL.md §11.1): every column to 1e-12, but the p95 columns, which
+/// come from the quantile sketch, to its bound of 2^-10 relative; and a
+/// folder left by a run killed before its first manifest is taken as empty.
 #[test]
 fn the_streamed_summary_equals_the_whole_one() {
+    use polars::prelude::*;
     let dir = scratch("resume_streamed_summary");
-    let study = Study::load(&study_file(&dir, 12)).unwrap();
+    let study = Study::load(&study_file(&dir, 60)).unwrap();
     let out = dir.join("out");
     std::fs::create_dir_all(out.join("parts")).unwrap();
     std::fs::write(out.join("study.toml"), "left by a killed run").unwrap();
-    run_study(&study, &opts(&out, 5)).unwrap();
-    let runs = scara_mc::results::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
+    run_study(&study, &opts(&out, 25)).unwrap();
+    let mut runs = scara_mc::results::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
     assert_eq!(runs.height(), study.instance_count());
-    let mut whole = scara_mc::results::aggregate::summary_frame(&study, &runs).unwrap();
+    // The step delay (k_a − k_f) t_s of each detected run.
+    let ts = study.context.ts;
+    let step: Vec<Option<u32>> = runs.column("alarm_step").unwrap().u32().unwrap().iter().collect();
+    let onset: Vec<f64> = runs.column("fault_onset").unwrap().f64().unwrap().into_no_null_iter().collect();
+    let detected: Vec<bool> =
+        runs.column("detected").unwrap().bool().unwrap().iter().map(|v| v == Some(true)).collect();
+    let delay: Vec<Option<f64>> = (0..runs.height())
+        .map(|r| {
+            let k_f = scara_mc::model::faults::first_step_at(onset[r], ts);
+            step[r].filter(|_| detected[r]).map(|k| (k - k_f) as f64 * ts)
+        })
+        .collect();
+    let n_delays = delay.iter().flatten().count();
+    assert!(n_delays > 30, "{n_delays} delays are compared");
+    runs.with_column(Column::new("detection_delay".into(), delay)).unwrap();
+    let mut whole = crate::direct::summary_frame(&study, &runs).unwrap();
     // The excess detection probability pairs cells, so it is added once all are summarised.
     scara_mc::results::aggregate::add_excess_detection(&mut whole, &study, &[]).unwrap();
     let streamed = scara_mc::results::aggregate::read_parquet(&out.join("summary.parquet")).unwrap();
     assert_eq!(whole.shape(), streamed.shape());
+    assert_eq!(whole.get_column_names(), streamed.get_column_names());
     for c in whole.columns() {
         let name = c.name().as_str();
         let (a, b) = (c.as_materialized_series(), streamed.column(name).unwrap().as_materialized_series());
-        if let (Ok(x), Ok(y)) =
-            (a.cast(&polars::prelude::DataType::Float64), b.cast(&polars::prelude::DataType::Float64))
-        {
+        let tolerance = if name.ends_with("_p95") && !name.starts_with("delay") { 1.0 / 1024.0 } else { 1e-12 };
+        if let (Ok(x), Ok(y)) = (a.cast(&DataType::Float64), b.cast(&DataType::Float64)) {
             for (u, v) in x.f64().unwrap().iter().zip(y.f64().unwrap().iter()) {
                 match (u, v) {
                     (Some(u), Some(v)) => {
-                        assert!((u - v).abs() <= 1e-12 * u.abs().max(v.abs()).max(1e-300), "{name}: {u} vs {v}")
+                        assert!((u - v).abs() <= tolerance * u.abs().max(v.abs()).max(1e-300), "{name}: {u} vs {v}")
                     }
                     (u, v) => assert_eq!(u.is_some(), v.is_some(), "{name}"),
                 }

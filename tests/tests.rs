@@ -4,6 +4,7 @@ mod cli;
 mod closed_loop;
 mod compare;
 mod detector;
+mod direct;
 mod evaluate;
 mod fuzz;
 mod gpu;

@@ -25,6 +25,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::results::detection::ALARMS;
+use crate::results::summary::SummaryTable;
 use crate::results::tally::{DetectionTable, Tally};
 use crate::results::{aggregate, detection, pages};
 use crate::study::Study;
@@ -405,79 +406,6 @@ pub fn remove_temps(dir: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Summarises one cell's rows.
-type PerCell<'a> = dyn Fn(&DataFrame) -> PolarsResult<DataFrame> + Send + Sync + 'a;
-
-/// Summarises rows cell by cell as they stream in, in instance order: a
-/// cell is summarised with `per_cell` as soon as a row of the next one
-/// arrives (cells are contiguous in instance order), so at most one cell's
-/// rows are held.
-pub struct CellSummaries<'a> {
-    per_cell: Box<PerCell<'a>>,
-    /// Rows of the cell still open (it may continue in the next part).
-    pending: Vec<DataFrame>,
-    pending_cell: Option<u32>,
-    done: Vec<DataFrame>,
-}
-
-impl<'a> CellSummaries<'a> {
-    pub fn new(per_cell: impl Fn(&DataFrame) -> PolarsResult<DataFrame> + Send + Sync + 'a) -> CellSummaries<'a> {
-        CellSummaries { per_cell: Box::new(per_cell), pending: Vec::new(), pending_cell: None, done: Vec::new() }
-    }
-
-    /// Takes the next rows (a part, in instance order).
-    pub fn push(&mut self, part: &DataFrame) -> anyhow::Result<()> {
-        let cells = part.column("cell")?.u32()?.clone();
-        let (Some(first), Some(last)) = (cells.min(), cells.max()) else { return Ok(()) };
-        if self.pending_cell.is_some_and(|c| c != first) {
-            // The open cell ended with the previous part.
-            self.summarise()?;
-        }
-        if first == last {
-            self.pending.push(part.clone());
-        } else if cells.iter().is_sorted() {
-            // Rows in instance order keep each cell's rows together: split
-            // by slices, which share the part's buffers (the two filters
-            // copied every column: 40-50 ms per cell boundary of a run).
-            let k = cells.lt(last).sum().unwrap_or(0) as i64;
-            self.pending.push(part.slice(0, k as usize));
-            self.summarise()?;
-            self.pending.push(part.slice(k, part.height() - k as usize));
-        } else {
-            self.pending.push(part.filter(&cells.lt(last))?);
-            self.summarise()?;
-            self.pending.push(part.filter(&cells.equal(last))?);
-        }
-        self.pending_cell = Some(last);
-        Ok(())
-    }
-
-    fn summarise(&mut self) -> anyhow::Result<()> {
-        if self.pending.is_empty() {
-            return Ok(());
-        }
-        let mut rows = self.pending.remove(0);
-        for f in self.pending.drain(..) {
-            rows.vstack_mut(&f)?;
-        }
-        rows.rechunk_mut();
-        self.done.push((self.per_cell)(&rows)?);
-        Ok(())
-    }
-
-    /// The summaries, stacked in cell order.
-    pub fn finish(mut self) -> anyhow::Result<DataFrame> {
-        self.summarise()?;
-        let mut frames = self.done.into_iter();
-        let Some(mut summary) = frames.next() else { bail!("no rows to summarise") };
-        for s in frames {
-            summary.vstack_mut(&s)?;
-        }
-        summary.rechunk_mut();
-        Ok(summary)
-    }
-}
-
 /// A final Parquet file built part by part in a temporary file beside
 /// `dest`, renamed into place only when complete: the parts appended whole
 /// ([`pages::FileConcat`]).
@@ -590,7 +518,7 @@ pub struct ChunkParts<'f> {
 /// bytes its footer does not list). The final files then need no second
 /// reading of the parts.
 pub struct Summaries<'a> {
-    runs: CellSummaries<'a>,
+    runs: SummaryTable<'a>,
     detection: Option<DetectionTable<'a>>,
     diverged: usize,
     /// runs.parquet and alarms.parquet as they grow (None: finalize copies the parts).
@@ -618,7 +546,7 @@ impl<'a> Summaries<'a> {
             None => None,
         };
         Ok(Summaries {
-            runs: CellSummaries::new(|rows| aggregate::summary_frame(study, rows)),
+            runs: SummaryTable::new(study),
             detection: evaluates.then(|| DetectionTable::new(study)),
             diverged: 0,
             files,
@@ -794,46 +722,4 @@ fn copy_parts(
         let written = writer.join().expect("the writer thread does not panic");
         result.and(written)
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// Rows and sum of `x` per cell, in cell order.
-    fn per_cell(rows: &DataFrame) -> PolarsResult<DataFrame> {
-        rows.clone()
-            .lazy()
-            .group_by([col("cell")])
-            .agg([len().alias("n"), col("x").sum()])
-            .sort(["cell"], Default::default())
-            .collect()
-    }
-
-    /// Cells 0..5 of uneven sizes; each part's rows reversed where `reverse`.
-    fn summaries_of(part_rows: usize, reverse: bool) -> (DataFrame, DataFrame) {
-        let cells: Vec<u32> = [7, 1, 30, 12, 3].iter().enumerate().flat_map(|(c, &n)| vec![c as u32; n]).collect();
-        let x: Vec<f64> = (0..cells.len()).map(|i| (i * i % 17) as f64).collect();
-        let all = df!("cell" => &cells, "x" => &x).unwrap();
-        let mut s = CellSummaries::new(per_cell);
-        for start in (0..all.height()).step_by(part_rows) {
-            let part = all.slice(start as i64, part_rows);
-            let part = if reverse { part.reverse() } else { part };
-            s.push(&part).unwrap();
-        }
-        (s.finish().unwrap(), per_cell(&all).unwrap())
-    }
-
-    /// Parts that end mid-cell or span several cells give the summary of
-    /// the whole frame, whether the split is by slices (rows in cell order)
-    /// or by filters (a part's rows out of order).
-    #[test]
-    fn cell_summaries_of_parts_equal_the_whole() {
-        for part_rows in [1, 2, 5, 8, 13, 53] {
-            for reverse in [false, true] {
-                let (parts, whole) = summaries_of(part_rows, reverse);
-                assert!(parts.equals(&whole), "{part_rows} rows per part, reversed {reverse}:\n{parts}\n{whole}");
-            }
-        }
-    }
 }

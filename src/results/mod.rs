@@ -12,5 +12,6 @@ pub mod pages;
 pub mod plots;
 pub mod report;
 pub mod stats;
+pub mod summary;
 pub mod tally;
 pub mod traces;

@@ -549,6 +549,102 @@ impl Histogram {
     }
 }
 
+/// A sum of floating-point values kept exactly in fixed point (units of
+/// 2^-64, in an i128: sums up to ±9.2·10^18), so that it does not depend on
+/// the order the values come in: each value is truncated toward zero to a
+/// multiple of 2^-64 (5.4·10^-20) once, and the additions are exact.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ExactSum(i128);
+
+impl ExactSum {
+    const SCALE: f64 = 18_446_744_073_709_551_616.0; // 2^64
+
+    pub fn add(&mut self, x: f64) {
+        self.0 += (x * Self::SCALE) as i128;
+    }
+
+    pub fn merge(&mut self, o: ExactSum) {
+        self.0 += o.0;
+    }
+
+    pub fn value(self) -> f64 {
+        self.0 as f64 / Self::SCALE
+    }
+}
+
+/// Quantiles of a stream in bounded memory: counts per bucket of the
+/// values' f64 bits (sign, exponent and the top 9 mantissa bits), so a
+/// bucket spans a relative width of at most 2^-9 and its midpoint is within
+/// 2^-10 (0.098 %) of every value in it; zero has a bucket of its own.
+/// Integer counts merge exactly in any order.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Sketch(std::collections::BTreeMap<i64, u64>);
+
+impl Sketch {
+    const DROPPED_BITS: u32 = 52 - 9;
+
+    /// The bucket of x (monotone in x): 0 for zero, ±(bits >> 43) + ±1 otherwise.
+    fn key(x: f64) -> i64 {
+        let b = (x.abs().to_bits() >> Self::DROPPED_BITS) as i64 + 1;
+        if x == 0.0 {
+            0
+        } else if x > 0.0 {
+            b
+        } else {
+            -b
+        }
+    }
+
+    /// The midpoint of bucket `key`.
+    fn midpoint(key: i64) -> f64 {
+        if key == 0 {
+            return 0.0;
+        }
+        let bits = (key.unsigned_abs() - 1) << Self::DROPPED_BITS;
+        let (lo, hi) = (f64::from_bits(bits), f64::from_bits(bits + (1 << Self::DROPPED_BITS)));
+        let m = 0.5 * (lo + hi);
+        if key > 0 { m } else { -m }
+    }
+
+    /// Adds a finite value (others are left out).
+    pub fn add(&mut self, x: f64) {
+        if x.is_finite() {
+            *self.0.entry(Self::key(x)).or_default() += 1;
+        }
+    }
+
+    pub fn merge(&mut self, o: &Sketch) {
+        for (&k, &c) in &o.0 {
+            *self.0.entry(k).or_default() += c;
+        }
+    }
+
+    pub fn n(&self) -> u64 {
+        self.0.values().sum()
+    }
+
+    /// The q-quantile, interpolated linearly between the order statistics
+    /// at position q (n − 1), each taken as its bucket's midpoint; None
+    /// for an empty sketch.
+    pub fn quantile(&self, q: f64) -> Option<f64> {
+        let n = self.n();
+        if n == 0 {
+            return None;
+        }
+        let pos = q * (n - 1) as f64;
+        let (lo, hi) = (pos.floor() as u64, pos.ceil() as u64);
+        let at = |rank: u64| {
+            let mut seen = 0;
+            self.0.iter().find(|(_, c)| {
+                seen += **c;
+                rank < seen
+            })
+        };
+        let (x_lo, x_hi) = (Self::midpoint(*at(lo)?.0), Self::midpoint(*at(hi)?.0));
+        Some(x_lo + (x_hi - x_lo) * (pos - lo as f64))
+    }
+}
+
 /// [`km_median`] of survival times in whole steps: `censored` and `events`
 /// count the runs ending at each time without and with an event.
 pub fn km_median_counts(censored: &Histogram, events: &Histogram) -> Option<u32> {
@@ -727,5 +823,49 @@ mod streaming_tests {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod sketch_tests {
+    use super::{ExactSum, Sketch};
+
+    /// Values over many decades, both signs, zeros and ties: every quantile
+    /// within 2^-10 of the sample's, and sums that do not depend on order.
+    #[test]
+    fn the_sketch_and_the_exact_sum_keep_their_bounds() {
+        let mut v: Vec<f64> = (0..20_000u64)
+            .map(|i| {
+                let u = ((i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11) as f64) / (1u64 << 53) as f64;
+                10f64.powf(-9.0 + 12.0 * u) * if i % 11 == 0 { -1.0 } else { 1.0 }
+            })
+            .collect();
+        v.extend([0.0; 50]);
+        v.extend([3.25; 500]);
+        let mut s = Sketch::default();
+        v.iter().for_each(|&x| s.add(x));
+        let mut sorted = v.clone();
+        sorted.sort_by(f64::total_cmp);
+        for q in [0.0, 0.01, 0.05, 0.3, 0.5, 0.9, 0.95, 0.99, 1.0] {
+            let pos = q * (v.len() - 1) as f64;
+            let (a, b) = (sorted[pos.floor() as usize], sorted[pos.ceil() as usize]);
+            let want = a + (b - a) * pos.fract();
+            let got = s.quantile(q).unwrap();
+            let bound = (a.abs().max(b.abs())) / 1024.0;
+            assert!((got - want).abs() <= bound, "q {q}: {got} vs {want}");
+        }
+        let (mut fwd, mut back) = (ExactSum::default(), ExactSum::default());
+        v.iter().for_each(|&x| fwd.add(x));
+        v.iter().rev().for_each(|&x| back.add(x));
+        assert_eq!(fwd, back, "the sum does not depend on the order");
+        let plain: f64 = v.iter().sum();
+        assert!((fwd.value() - plain).abs() <= 1e-9 * v.iter().map(|x| x.abs()).sum::<f64>());
+        let mut halves = Sketch::default();
+        let (mut a, mut b) = (Sketch::default(), Sketch::default());
+        v[..7000].iter().for_each(|&x| a.add(x));
+        v[7000..].iter().for_each(|&x| b.add(x));
+        halves.merge(&b);
+        halves.merge(&a);
+        assert_eq!(halves, s, "merging in any order gives the same counts");
     }
 }

@@ -262,22 +262,29 @@ fn cell_rows(study: &Study, cell: u32, settings: &[SettingTally]) -> PolarsResul
     let grid = study.context.evaluate.as_ref().expect("tallies exist only where the study evaluates");
     let rule = study.cells[cell as usize].rule();
     let ts = study.context.ts;
-    let mut t = Table::default();
+    let mut stats = DetectionColumns::default();
+    let (mut h, mut lambda, mut cusum) = (Vec::new(), Vec::new(), Vec::new());
     for (i, s) in settings.iter().enumerate() {
         let setting = grid.setting(rule, i);
-        t.key(cell, setting.h, setting.lambda, setting.cusum_threshold);
-        t.row(s, ts);
+        h.push(setting.h);
+        lambda.push(setting.lambda);
+        cusum.push(setting.cusum_threshold);
+        stats.row(s, ts);
     }
-    t.frame()
+    let mut cols = vec![
+        Column::new("cell".into(), vec![cell; settings.len()]),
+        Column::new("h".into(), h),
+        Column::new("lambda".into(), lambda),
+        Column::new("cusum_threshold".into(), cusum),
+    ];
+    cols.extend(stats.into_columns());
+    DataFrame::new(settings.len(), cols)
 }
 
-/// The detection columns as they fill, in the table's order.
+/// The detection columns (docs/MODEL.md §11.1) of rows of tallies, as
+/// they fill, in the tables' order: the detection table's and the summary's.
 #[derive(Default)]
-struct Table {
-    cell: Vec<u32>,
-    h: Vec<Option<u32>>,
-    lambda: Vec<Option<f64>>,
-    cusum_threshold: Vec<Option<f64>>,
+pub struct DetectionColumns {
     counts: BTreeMap<&'static str, Vec<u32>>,
     values: Vec<(&'static str, Vec<Option<f64>>)>,
 }
@@ -319,14 +326,7 @@ const COLUMNS: [&str; 33] = [
     "isolation_accuracy",
 ];
 
-impl Table {
-    fn key(&mut self, cell: u32, h: Option<u32>, lambda: Option<Real>, cusum: Option<Real>) {
-        self.cell.push(cell);
-        self.h.push(h);
-        self.lambda.push(lambda);
-        self.cusum_threshold.push(cusum);
-    }
-
+impl DetectionColumns {
     fn push(&mut self, name: &'static str, v: Option<f64>) {
         match self.values.iter_mut().find(|(n, _)| *n == name) {
             Some((_, col)) => col.push(v),
@@ -339,7 +339,7 @@ impl Table {
     }
 
     /// One setting's statistics (docs/MODEL.md §11.1, §11.4).
-    fn row(&mut self, s: &SettingTally, ts: Real) {
+    pub fn row(&mut self, s: &SettingTally, ts: Real) {
         let finite = |v: f64| v.is_finite().then_some(v);
         let ratio = |x: f64, n: f64| (n > 0.0).then(|| x / n);
         let n_runs = s.n_runs() as f64;
@@ -353,7 +353,7 @@ impl Table {
         self.count("n_runs", s.n_runs());
         self.count("n_diverged", s.n_diverged);
         self.count("n_false_alarm", s.exposure[1].n());
-        let interval = |t: &mut Table, name: &'static str, names: [&'static str; 2], x: f64, n: f64| {
+        let interval = |t: &mut DetectionColumns, name: &'static str, names: [&'static str; 2], x: f64, n: f64| {
             t.push(name, ratio(x, n));
             let (lo, hi) = clopper_pearson(x, n, 0.95);
             t.push(names[0], finite(lo));
@@ -392,14 +392,9 @@ impl Table {
         self.push("isolation_accuracy", ratio(s.delay[1].n() as f64, n_det));
     }
 
-    fn frame(mut self) -> PolarsResult<DataFrame> {
-        let n = self.cell.len();
-        let mut cols = vec![
-            Column::new("cell".into(), std::mem::take(&mut self.cell)),
-            Column::new("h".into(), std::mem::take(&mut self.h)),
-            Column::new("lambda".into(), std::mem::take(&mut self.lambda)),
-            Column::new("cusum_threshold".into(), std::mem::take(&mut self.cusum_threshold)),
-        ];
+    /// The columns, in order.
+    pub fn into_columns(mut self) -> Vec<Column> {
+        let mut cols = Vec::new();
         for name in COLUMNS {
             if let Some(v) = self.counts.remove(name) {
                 cols.push(Column::new(name.into(), v));
@@ -408,6 +403,6 @@ impl Table {
                 cols.push(Column::new(name.into(), std::mem::take(&mut self.values[i].1)));
             }
         }
-        DataFrame::new(n, cols)
+        cols
     }
 }

@@ -1,0 +1,267 @@
+//! `summary.parquet` / `summary.csv` as the runs stream by (docs/MODEL.md
+//! §11.1): per cell, the detection counts of its own detector setting (the
+//! one-pass tables' [`SettingTally`]), exact sums and quantile sketches of
+//! every error and torque column, the outcome shares and the residual
+//! consistency. A cell's state is a few counts per column, never its rows,
+//! and every count and sum merges exactly, so chunking, shards and resume
+//! give the same bytes.
+
+use std::collections::BTreeMap;
+
+use anyhow::bail;
+use polars::prelude::*;
+
+use crate::Real;
+use crate::model::faults::first_step_at;
+use crate::results::aggregate::{CHANNELS, error_columns};
+use crate::results::stats::{ExactSum, Sketch};
+use crate::results::tally::{DetectionColumns, SettingTally};
+use crate::study::Study;
+
+/// The four outcomes of a run, mutually exclusive: a false alarm (any alarm
+/// before the onset, or in a fault-free run), a quiet fault-free run, a
+/// detection, a missed fault.
+const OUTCOMES: [&str; 4] = ["false_alarm", "fault_free", "detected", "missed"];
+
+/// One column's mean and p95 over the runs that have it.
+#[derive(Clone, Debug, Default)]
+struct ColumnStats {
+    n: u64,
+    sum: ExactSum,
+    sketch: Sketch,
+}
+
+impl ColumnStats {
+    fn add(&mut self, x: f64) {
+        self.n += 1;
+        self.sum.add(x);
+        self.sketch.add(x);
+    }
+
+    fn mean(&self) -> Option<f64> {
+        (self.n > 0).then(|| self.sum.value() / self.n as f64)
+    }
+}
+
+/// What the summary row of one cell is made of.
+#[derive(Clone, Debug)]
+struct CellStats {
+    /// The cell's identity columns, from its first run.
+    identity: DataFrame,
+    detection: SettingTally,
+    errors: Vec<ColumnStats>,
+    /// Runs with `rms_err_post_xyz`; per outcome, their count and sum of it.
+    n_post: u64,
+    outcome_n: [u64; 4],
+    outcome_sum: [ExactSum; 4],
+    /// Per channel: Σ z_steps and Σ z_steps · z_rms² over the runs with
+    /// `z_rms`, Σ z_steps and Σ z_steps · z_lag1 over those with `z_lag1`.
+    z_weight: [u64; 6],
+    z_sq: [ExactSum; 6],
+    lag_weight: [u64; 6],
+    lag_sum: [ExactSum; 6],
+}
+
+impl CellStats {
+    fn new(identity: DataFrame) -> CellStats {
+        CellStats {
+            identity,
+            detection: SettingTally::default(),
+            errors: vec![ColumnStats::default(); error_columns().len()],
+            n_post: 0,
+            outcome_n: [0; 4],
+            outcome_sum: [ExactSum::default(); 4],
+            z_weight: [0; 6],
+            z_sq: [ExactSum::default(); 6],
+            lag_weight: [0; 6],
+            lag_sum: [ExactSum::default(); 6],
+        }
+    }
+}
+
+/// A runs part's columns that the summary reads.
+struct PartColumns<'a> {
+    cell: Vec<u32>,
+    alarm_step: Vec<Option<u32>>,
+    isolation_correct: Vec<Option<bool>>,
+    detected: Vec<bool>,
+    false_alarm: Vec<bool>,
+    in_time: Vec<bool>,
+    diverged: Vec<bool>,
+    /// A fault-free run has no magnitude.
+    faulty: Vec<bool>,
+    onset: Vec<f64>,
+    exposure: Vec<f64>,
+    z_steps: Vec<u32>,
+    errors: Vec<&'a Float64Chunked>,
+    post: &'a Float64Chunked,
+    z_rms: Vec<&'a Float64Chunked>,
+    z_lag: Vec<&'a Float64Chunked>,
+}
+
+impl<'a> PartColumns<'a> {
+    fn of(runs: &'a DataFrame) -> PolarsResult<PartColumns<'a>> {
+        let flags = |n: &str| -> PolarsResult<Vec<bool>> {
+            Ok(runs.column(n)?.bool()?.iter().map(|v| v.unwrap_or(false)).collect())
+        };
+        let floats = |n: &str| -> PolarsResult<&'a Float64Chunked> { runs.column(n)?.f64() };
+        Ok(PartColumns {
+            cell: runs.column("cell")?.u32()?.into_no_null_iter().collect(),
+            alarm_step: runs.column("alarm_step")?.u32()?.iter().collect(),
+            isolation_correct: runs.column("isolation_correct")?.bool()?.iter().collect(),
+            detected: flags("detected")?,
+            false_alarm: flags("false_alarm")?,
+            in_time: flags("alarm_within_deadline")?,
+            diverged: flags("diverged")?,
+            faulty: runs.column("fault_magnitude")?.is_not_null().iter().map(|v| v.unwrap_or(false)).collect(),
+            onset: floats("fault_onset")?.into_no_null_iter().collect(),
+            exposure: floats("fault_free_exposure")?.into_no_null_iter().collect(),
+            z_steps: runs.column("z_steps")?.u32()?.into_no_null_iter().collect(),
+            errors: error_columns().iter().map(|c| floats(c)).collect::<PolarsResult<_>>()?,
+            post: floats("rms_err_post_xyz")?,
+            z_rms: CHANNELS.iter().map(|c| floats(&format!("z_rms_{c}"))).collect::<PolarsResult<_>>()?,
+            z_lag: CHANNELS.iter().map(|c| floats(&format!("z_lag1_{c}"))).collect::<PolarsResult<_>>()?,
+        })
+    }
+
+    /// Adds row `r` to its cell's statistics.
+    fn add_row(&self, r: usize, c: &mut CellStats, ts: Real) {
+        let d = &mut c.detection;
+        d.n_faulty += self.faulty[r] as u64;
+        d.n_diverged += self.diverged[r] as u64;
+        d.n_alarm_within_deadline += self.in_time[r] as u64;
+        // The engines count the exposure in steps and report steps · t_s.
+        let steps = (self.exposure[r] / ts).round() as u32;
+        d.exposure[self.false_alarm[r] as usize].add(steps, 1);
+        if let (true, Some(k)) = (self.detected[r], self.alarm_step[r]) {
+            let k_f = first_step_at(self.onset[r], ts);
+            d.delay[(self.isolation_correct[r] == Some(true)) as usize].add(k - k_f, 1);
+        }
+        for (stats, col) in c.errors.iter_mut().zip(&self.errors) {
+            if let Some(x) = col.get(r) {
+                stats.add(x);
+            }
+        }
+        if let Some(err) = self.post.get(r) {
+            let (fa, faulty, det) = (self.false_alarm[r], self.faulty[r], self.detected[r]);
+            let o = if fa {
+                0
+            } else if !faulty {
+                1
+            } else if det {
+                2
+            } else {
+                3
+            };
+            c.n_post += 1;
+            c.outcome_n[o] += 1;
+            c.outcome_sum[o].add(err);
+        }
+        let n = self.z_steps[r];
+        for j in 0..6 {
+            if let Some(rms) = self.z_rms[j].get(r) {
+                c.z_weight[j] += n as u64;
+                c.z_sq[j].add(n as f64 * rms * rms);
+            }
+            if let Some(lag) = self.z_lag[j].get(r) {
+                c.lag_weight[j] += n as u64;
+                c.lag_sum[j].add(n as f64 * lag);
+            }
+        }
+    }
+}
+
+/// The summary, made cell by cell as runs parts arrive in instance order:
+/// a cell's row is made once a part of a later cell arrives (cells are
+/// contiguous in instance order), so only the open cells are held.
+pub struct SummaryTable<'a> {
+    study: &'a Study,
+    open: BTreeMap<u32, CellStats>,
+    rows: Vec<DataFrame>,
+}
+
+impl<'a> SummaryTable<'a> {
+    pub fn new(study: &'a Study) -> SummaryTable<'a> {
+        SummaryTable { study, open: BTreeMap::new(), rows: Vec::new() }
+    }
+
+    /// The identity columns a summary row starts with, after `cell`.
+    fn identity_names(&self) -> Vec<String> {
+        let mut v = vec!["case".to_string()];
+        v.extend(self.study.sweep_keys.iter().cloned());
+        v.extend(["rule", "fault_type", "h", "lambda"].map(String::from));
+        v
+    }
+
+    /// Takes the next runs part (rows in instance order).
+    pub fn push(&mut self, runs: &DataFrame) -> anyhow::Result<()> {
+        let cols = PartColumns::of(runs)?;
+        let Some(&first) = cols.cell.first() else { return Ok(()) };
+        self.close_before(first)?;
+        if self.rows.last().is_some_and(|r| r.column("cell").ok().and_then(|c| c.u32().ok()?.max()) >= Some(first)) {
+            bail!("runs of cell {first} arrived after its summary was made: parts out of order");
+        }
+        let names = self.identity_names();
+        let ts = self.study.context.ts;
+        for r in 0..runs.height() {
+            let cell = cols.cell[r];
+            let stats = match self.open.entry(cell) {
+                std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
+                std::collections::btree_map::Entry::Vacant(e) => {
+                    e.insert(CellStats::new(runs.slice(r as i64, 1).select(names.iter().map(|s| s.as_str()))?))
+                }
+            };
+            cols.add_row(r, stats, ts);
+        }
+        let last = cols.cell.iter().copied().max().unwrap_or(first);
+        self.close_before(last)
+    }
+
+    /// Makes the rows of the open cells below `cell`.
+    fn close_before(&mut self, cell: u32) -> anyhow::Result<()> {
+        let done: Vec<u32> = self.open.keys().copied().filter(|&c| c < cell).collect();
+        for c in done {
+            let stats = self.open.remove(&c).expect("listed above");
+            self.rows.push(row(c, stats, self.study.context.ts)?);
+        }
+        Ok(())
+    }
+
+    /// The summary, one row per cell, sorted by cell.
+    pub fn finish(mut self) -> anyhow::Result<DataFrame> {
+        self.close_before(u32::MAX)?;
+        let mut rows = self.rows.into_iter();
+        let Some(mut summary) = rows.next() else { bail!("no rows to summarise") };
+        for r in rows {
+            summary.vstack_mut(&r)?;
+        }
+        summary.rechunk_mut();
+        Ok(summary)
+    }
+}
+
+/// One cell's summary row.
+fn row(cell: u32, c: CellStats, ts: Real) -> PolarsResult<DataFrame> {
+    let mut cols = vec![Column::new("cell".into(), [cell])];
+    cols.extend(c.identity.columns().iter().cloned());
+    let mut detection = DetectionColumns::default();
+    detection.row(&c.detection, ts);
+    cols.extend(detection.into_columns());
+    let one = |name: String, v: Option<f64>| Column::new(name.into(), [v]);
+    for (name, s) in error_columns().into_iter().zip(&c.errors) {
+        cols.push(one(format!("{name}_mean"), s.mean()));
+        cols.push(one(format!("{name}_p95"), s.sketch.quantile(0.95)));
+    }
+    let over_post = |x: f64| (c.n_post > 0).then(|| x / c.n_post as f64);
+    for (o, name) in OUTCOMES.iter().enumerate() {
+        cols.push(one(format!("p_{name}"), over_post(c.outcome_n[o] as f64)));
+        cols.push(one(format!("rms_err_post_xyz_share_{name}"), over_post(c.outcome_sum[o].value())));
+    }
+    for (j, ch) in CHANNELS.iter().enumerate() {
+        let rms = (c.z_weight[j] > 0).then(|| (c.z_sq[j].value() / c.z_weight[j] as f64).sqrt());
+        cols.push(one(format!("z_rms_{ch}"), rms));
+        let lag = (c.lag_weight[j] > 0).then(|| c.lag_sum[j].value() / c.lag_weight[j] as f64);
+        cols.push(one(format!("z_lag1_{ch}"), lag));
+    }
+    DataFrame::new(1, cols)
+}
