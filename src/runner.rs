@@ -12,7 +12,7 @@ use crate::engine::{Backend, Prepared, gpu};
 use crate::model::detector::Rule;
 use crate::model::instance::{Instance, Outcome};
 use crate::results::tally::Tally;
-use crate::results::{aggregate, detection, folder};
+use crate::results::{aggregate, detection, folder, table};
 use crate::study::Study;
 
 /// How a run is carried out.
@@ -304,7 +304,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
             // The parts are stored in the growing final files only.
             Some(s) => {
                 let encode = |df: &mut DataFrame| -> anyhow::Result<polars_buffer::Buffer<u8>> {
-                    Ok(crate::results::pages::part_bytes(df, &aggregate::min_max_pays)?.into())
+                    Ok(crate::results::pages::part_bytes(df, &table::min_max_pays)?.into())
                 };
                 let runs_bytes = encode(&mut part)?;
                 let tally = match (tally, tally_frame.as_mut()) {
@@ -317,12 +317,12 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
                 manifest.inline.push(stored);
             }
             None => {
-                aggregate::write_part(&mut part, &folder::part_path(out, c))?;
+                table::write_part(&mut part, &folder::part_path(out, c))?;
                 if let Some(f) = tally_frame.as_mut() {
-                    aggregate::write_part(f, &folder::tally_part_path(out, c))?;
+                    table::write_part(f, &folder::tally_part_path(out, c))?;
                 }
                 if let Some(a) = alarms.as_mut() {
-                    aggregate::write_part(a, &detection::alarms_part_path(out, c))?;
+                    table::write_part(a, &detection::alarms_part_path(out, c))?;
                 }
             }
         }
@@ -504,7 +504,7 @@ pub fn write_results(
             .map(|i| study.instance(i))
             .collect();
         let mut traces = crate::results::traces::trace_frame(study, &instances)?;
-        aggregate::write_parquet(&mut traces, &out.join("traces.parquet"))?;
+        table::write_parquet(&mut traces, &out.join("traces.parquet"))?;
     }
     let mut text = aggregate::format_summary(study, &summary)?;
     if diverged > 0 {

@@ -147,12 +147,12 @@ fn compare_pairs_replicates_and_agrees_with_a_direct_pairing() {
     let rows = compare(&out, &"case=never".parse().unwrap(), &"case=oracle".parse().unwrap(), &by, &cols).unwrap();
     assert_eq!(rows.len(), 4, "two columns × two K2 groups");
     // The same pairs, formed by hand from runs.parquet.
-    let runs = scara_mc::results::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
-    let err = scara_mc::results::aggregate::f64_column(&runs, "rms_err_post_xyz").unwrap();
-    let k2 = scara_mc::results::aggregate::f64_column(&runs, "controller.k2").unwrap();
+    let runs = scara_mc::results::table::read_parquet(&out.join("runs.parquet")).unwrap();
+    let err = scara_mc::results::table::f64_column(&runs, "rms_err_post_xyz").unwrap();
+    let k2 = scara_mc::results::table::f64_column(&runs, "controller.k2").unwrap();
     let case: Vec<String> =
         runs.column("case").unwrap().str().unwrap().iter().map(|s| s.unwrap().to_string()).collect();
-    let rep = scara_mc::results::aggregate::f64_column(&runs, "replicate").unwrap();
+    let rep = scara_mc::results::table::f64_column(&runs, "replicate").unwrap();
     for r in rows.iter().filter(|r| r.column == "rms_err_post_xyz") {
         let g: f64 = r.by[0].parse().unwrap();
         let mut d = Vec::new();
@@ -264,9 +264,9 @@ fn the_post_fault_error_decomposes_by_outcome() {
     let out = dir.join("out");
     run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out.clone()) })
         .unwrap();
-    let summary = scara_mc::results::aggregate::read_parquet(&out.join("summary.parquet")).unwrap();
-    let runs = scara_mc::results::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
-    let col = |df: &polars::prelude::DataFrame, c: &str| scara_mc::results::aggregate::f64_column(df, c).unwrap();
+    let summary = scara_mc::results::table::read_parquet(&out.join("summary.parquet")).unwrap();
+    let runs = scara_mc::results::table::read_parquet(&out.join("runs.parquet")).unwrap();
+    let col = |df: &polars::prelude::DataFrame, c: &str| scara_mc::results::table::f64_column(df, c).unwrap();
     let (cell, err, fa, det) =
         (col(&runs, "cell"), col(&runs, "rms_err_post_xyz"), col(&runs, "false_alarm"), col(&runs, "detected"));
     let faulty: Vec<bool> =

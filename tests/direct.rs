@@ -4,8 +4,8 @@
 //! (src/results/summary.rs, src/results/tally.rs) are held to.
 
 use polars::prelude::*;
-use scara_mc::results::aggregate::{CHANNELS, error_columns, f64_column};
 use scara_mc::results::stats::{clopper_pearson, garwood, paired_t, quantile_interval};
+use scara_mc::results::table::{CHANNELS, error_columns, f64_column};
 use scara_mc::study::Study;
 
 /// A count or sum column as f64, a null (empty group) read as zero.

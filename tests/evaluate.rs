@@ -272,7 +272,7 @@ fn the_streamed_detection_table_equals_a_direct_computation() {
     use scara_mc::model::detector::Alarm;
     use scara_mc::model::faults::FaultKind;
     use scara_mc::model::instance::{AlarmMeaning, alarm_within_deadline};
-    use scara_mc::results::aggregate::read_parquet;
+    use scara_mc::results::table::read_parquet;
     use scara_mc::runner::{RunOptions, run_study};
     let dir = crate::scratch("evaluate_direct");
     let path = dir.join("study.toml");
@@ -343,6 +343,68 @@ fn the_streamed_detection_table_equals_a_direct_computation() {
     assert!(compared > 10_000, "{compared} values compared");
     let detected: u32 = streamed.column("n_detected").unwrap().u32().unwrap().sum().unwrap();
     assert!(detected > 1000, "delays are compared on {detected} detections");
+}
+
+/// A cell's summary row and its detection-table row at the cell's own
+/// setting (h = 3, λ = 5, which the grid then holds) come from the same
+/// counts by two routes, the runs' own alarm and exposure as the engine
+/// counted them, and the one pass's: every detection column is equal, bit
+/// for bit, on every threshold cell.
+#[test]
+fn a_cells_summary_row_equals_its_detection_row_at_its_own_setting() {
+    use polars::prelude::*;
+    use scara_mc::engine::{Backend, Engine};
+    use scara_mc::results::table::read_parquet;
+    use scara_mc::runner::{RunOptions, run_study};
+    let dir = crate::scratch("evaluate_own_setting");
+    let path = dir.join("study.toml");
+    let text = MIXED
+        .replace("replicates = 30", "replicates = 20")
+        .replace("lambda = [2.5, 3.0, 4.0,", "lambda = [2.5, 3.0, 4.0, 5.0,");
+    std::fs::write(&path, text).unwrap();
+    let study = Study::load(&path).unwrap();
+    let out = dir.join("out");
+    let opts = RunOptions { chunk: Some(70), threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), &out) };
+    run_study(&study, &opts).unwrap();
+    let summary = read_parquet(&out.join("summary.parquet")).unwrap();
+    let detection = read_parquet(&out.join("detection.parquet")).unwrap();
+    let own = detection
+        .lazy()
+        .filter(col("rule").eq(lit("threshold")).and(col("h").eq(lit(3u32))).and(col("lambda").eq(lit(5.0))))
+        .collect()
+        .unwrap();
+    let threshold = summary.lazy().filter(col("rule").eq(lit("threshold"))).collect().unwrap();
+    assert!(own.height() >= 10 && own.height() == threshold.height(), "{} cells", own.height());
+    let columns = [
+        "n_runs",
+        "n_false_alarm",
+        "false_alarm_prob_hi",
+        "false_alarms_per_hour",
+        "fa_km_median_s",
+        "hazard_constant_p",
+        "detection_prob",
+        "n_alarm_within_deadline",
+        "fault_free_exposure_hours",
+        "delay_mean",
+        "delay_mean_lo",
+        "delay_median",
+        "delay_p95_hi",
+        "isolation_accuracy",
+        "excess_detection_prob",
+    ];
+    let mut values = 0;
+    for name in columns {
+        let (a, b) = (own.column(name).unwrap(), threshold.column(name).unwrap());
+        let (a, b) = (a.cast(&DataType::Float64).unwrap(), b.cast(&DataType::Float64).unwrap());
+        let (a, b): (Vec<_>, Vec<_>) = (a.f64().unwrap().iter().collect(), b.f64().unwrap().iter().collect());
+        assert_eq!(
+            a.iter().map(|v| v.map(f64::to_bits)).collect::<Vec<_>>(),
+            b.iter().map(|v| v.map(f64::to_bits)).collect::<Vec<_>>(),
+            "{name}"
+        );
+        values += a.iter().flatten().count();
+    }
+    assert!(values > 100, "{values} values compared");
 }
 
 /// A one-pass run interrupted and resumed writes the same alarm and

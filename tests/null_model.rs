@@ -137,8 +137,8 @@ lambda = { from = 1.0, to = 4.5, step = 0.1 }
 #[test]
 fn one_pass_false_alarm_probabilities_match_the_exact_chain_and_calibrate_recovers_lambda() {
     use scara_mc::engine::{Backend, Engine};
-    use scara_mc::results::aggregate::{f64_column, read_parquet};
     use scara_mc::results::calibrate::{Target, calibrate};
+    use scara_mc::results::table::{f64_column, read_parquet};
     use scara_mc::runner::{RunOptions, run_study};
     let dir = crate::scratch("null_evaluated");
     let path = dir.join("null_evaluated.toml");

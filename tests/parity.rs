@@ -257,7 +257,7 @@ fn a_study_runs_end_to_end_on_the_f32_engine() {
     run_study(&study, &opts).unwrap();
     let meta = std::fs::read_to_string(dir.join("run.json")).unwrap();
     assert!(meta.contains("\"backend\": \"cpu-f32\""), "{meta}");
-    let runs = scara_mc::results::aggregate::read_parquet(&dir.join("runs.parquet")).unwrap();
+    let runs = scara_mc::results::table::read_parquet(&dir.join("runs.parquet")).unwrap();
     assert_eq!(runs.height(), study.instance_count());
     let instances = study.instances();
     let a = run_batch(&instances, &study.context, &|_| {});

@@ -39,7 +39,7 @@ detector.lambda = [6.0, 8.0]
 "#;
 
 fn column(df: &polars::prelude::DataFrame, name: &str) -> Vec<Option<f64>> {
-    scara_mc::results::aggregate::f64_column(df, name).unwrap()
+    scara_mc::results::table::f64_column(df, name).unwrap()
 }
 
 #[test]
@@ -50,7 +50,7 @@ fn study_output_obeys_the_detector_sanity_properties() {
     let out = dir.join("out");
     let opts = RunOptions { threads: 0, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out.clone()) };
     run_study(&study, &opts).unwrap();
-    let runs = scara_mc::results::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
+    let runs = scara_mc::results::table::read_parquet(&out.join("runs.parquet")).unwrap();
     let (sigma, h, lambda, mag) =
         (column(&runs, "noise.sigma"), column(&runs, "h"), column(&runs, "lambda"), column(&runs, "fault_magnitude"));
     let (fa, det, delay, exposure) = (
@@ -162,7 +162,7 @@ fn study_output_obeys_the_detector_sanity_properties() {
     assert!(fa_seen >= 4 && delay_pairs >= 4 && responsive >= 2);
     // The power table: at σ = 1e-6, h = 1, λ = 6 a 1e-2 rad bias is seen on
     // its onset step (its velocity spike, 1 rad/s, is far above λσ̂_r).
-    let table = scara_mc::results::aggregate::power_table(&out).unwrap().unwrap();
+    let table = scara_mc::results::power::power_table(&out).unwrap().unwrap();
     let (ts, th, tl, tm, tp) = (
         column(&table, "noise.sigma"),
         column(&table, "h"),

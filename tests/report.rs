@@ -10,7 +10,7 @@ use scara_mc::study::Study;
 use crate::repo;
 
 fn column(df: &polars::prelude::DataFrame, name: &str) -> Vec<f64> {
-    scara_mc::results::aggregate::f64_column(df, name).unwrap().into_iter().map(|v| v.unwrap_or(f64::NAN)).collect()
+    scara_mc::results::table::f64_column(df, name).unwrap().into_iter().map(|v| v.unwrap_or(f64::NAN)).collect()
 }
 
 /// Runs studies/paper.toml (every case traced) into a fresh folder.
@@ -26,7 +26,7 @@ fn paper_output(name: &str) -> std::path::PathBuf {
 #[test]
 fn traces_hold_the_paper_cases_step_by_step() {
     let dir = paper_output("report_traces");
-    let t = scara_mc::results::aggregate::read_parquet(&dir.join("traces.parquet")).unwrap();
+    let t = scara_mc::results::table::read_parquet(&dir.join("traces.parquet")).unwrap();
     assert_eq!(t.height(), 3 * 1000, "three cases × 1,000 steps");
     let (index, k) = (column(&t, "index"), column(&t, "k"));
     let (q1, qm1, q2, qm2) = (column(&t, "q_q1"), column(&t, "q_meas_q1"), column(&t, "q_q2"), column(&t, "q_meas_q2"));

@@ -303,7 +303,7 @@ fn the_streamed_summary_equals_the_whole_one() {
     std::fs::create_dir_all(out.join("parts")).unwrap();
     std::fs::write(out.join("study.toml"), "left by a killed run").unwrap();
     run_study(&study, &opts(&out, 25)).unwrap();
-    let mut runs = scara_mc::results::aggregate::read_parquet(&out.join("runs.parquet")).unwrap();
+    let mut runs = scara_mc::results::table::read_parquet(&out.join("runs.parquet")).unwrap();
     assert_eq!(runs.height(), study.instance_count());
     // The step delay (k_a − k_f) t_s of each detected run.
     let ts = study.context.ts;
@@ -323,7 +323,7 @@ fn the_streamed_summary_equals_the_whole_one() {
     let mut whole = crate::direct::summary_frame(&study, &runs).unwrap();
     // The excess detection probability pairs cells, so it is added once all are summarised.
     scara_mc::results::aggregate::add_excess_detection(&mut whole, &study, &[]).unwrap();
-    let streamed = scara_mc::results::aggregate::read_parquet(&out.join("summary.parquet")).unwrap();
+    let streamed = scara_mc::results::table::read_parquet(&out.join("summary.parquet")).unwrap();
     assert_eq!(whole.shape(), streamed.shape());
     assert_eq!(whole.get_column_names(), streamed.get_column_names());
     for c in whole.columns() {

@@ -196,7 +196,7 @@ fn the_oracle_switches_on_the_same_step_in_every_engine() {
 #[test]
 fn the_regret_figure_is_the_paired_mean() {
     use scara_mc::engine::{Backend, Engine};
-    use scara_mc::results::aggregate::{f64_column, read_parquet};
+    use scara_mc::results::table::{f64_column, read_parquet};
     use scara_mc::runner::{RunOptions, run_study};
     let dir = crate::scratch("regret_figure");
     let text = r#"

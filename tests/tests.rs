@@ -8,6 +8,7 @@ mod direct;
 mod evaluate;
 mod fuzz;
 mod gpu;
+mod layout;
 mod model;
 mod null_model;
 mod parity;

@@ -2,52 +2,14 @@
 //! (docs/MODEL.md §10 and §11), and the Parquet/CSV readers and writers the
 //! other result modules use.
 
-use std::collections::BTreeMap;
-use std::path::Path;
-
 use polars::prelude::*;
 
 use crate::Real;
 use crate::model::faults::FaultKind;
 use crate::model::instance::{Instance, Outcome, alarm_within_deadline};
-use crate::results::stats::{clopper_pearson, magnitude_bins, newcombe_difference};
+use crate::results::stats::newcombe_difference;
+use crate::results::table::{error_columns, f64_column, z_columns};
 use crate::study::{Study, value_label};
-
-const JOINTS4: [&str; 4] = ["q1", "q2", "q3", "xyz"];
-const JOINTS3: [&str; 3] = ["q1", "q2", "q3"];
-/// The residual's channels, in order.
-pub const CHANNELS: [&str; 6] = ["q1", "q2", "q3", "qd1", "qd2", "qd3"];
-
-/// The error and torque columns that get a mean and a p95 per cell.
-pub fn error_columns() -> Vec<String> {
-    let mut out = Vec::new();
-    for base in ["rms_err_pre", "rms_err_post", "max_err_post", "rms_meas_err_post"] {
-        out.extend(JOINTS4.iter().map(|j| format!("{base}_{j}")));
-    }
-    for base in ["tau_rms", "tau_peak", "tau_tv"] {
-        out.extend(JOINTS3.iter().map(|j| format!("{base}_{j}")));
-    }
-    out
-}
-
-/// The residual-consistency columns: RMS and lag-1 autocorrelation of z per channel.
-fn z_columns() -> Vec<String> {
-    ["z_rms", "z_lag1"].iter().flat_map(|b| CHANNELS.map(|c| format!("{b}_{c}"))).collect()
-}
-
-/// Whether a column of runs.parquet (or of alarms.parquet) gets min/max
-/// statistics: every column but the floating-point outcomes, whose values
-/// vary from run to run, so that no reader ever skips a row group by them.
-pub fn min_max_pays(name: &str) -> bool {
-    static OUTCOMES: std::sync::LazyLock<Vec<String>> = std::sync::LazyLock::new(|| {
-        let mut v: Vec<String> =
-            ["alarm_time", "detection_delay", "switch_time", "fault_free_exposure"].map(String::from).into();
-        v.extend(error_columns());
-        v.extend(z_columns());
-        v
-    });
-    !OUTCOMES.iter().any(|c| c == name)
-}
 
 fn joints_label(mask: u32) -> String {
     (0..3).filter(|j| mask & (1 << j) != 0).map(|j| (j + 1).to_string()).collect::<Vec<_>>().join(",")
@@ -293,12 +255,6 @@ pub fn cells_frame(study: &Study) -> PolarsResult<DataFrame> {
     DataFrame::new(cells.len(), cols)
 }
 
-/// A numeric or boolean column as f64 (nulls kept).
-pub fn f64_column(df: &DataFrame, name: &str) -> PolarsResult<Vec<Option<f64>>> {
-    let s = df.column(name)?.cast(&DataType::Float64)?;
-    Ok(s.f64()?.iter().collect())
-}
-
 /// A count or sum column as f64, a null (empty group) read as zero.
 fn count_column(df: &DataFrame, name: &str) -> PolarsResult<Vec<f64>> {
     Ok(f64_column(df, name)?.into_iter().map(|v| v.unwrap_or(0.0)).collect())
@@ -395,37 +351,6 @@ pub fn add_excess_detection(df: &mut DataFrame, study: &Study, keys: &[&str]) ->
     Ok(())
 }
 
-/// Writes a frame as Parquet (zstd), atomically.
-pub fn write_parquet(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
-    let mut buf = Vec::new();
-    ParquetWriter::new(&mut buf).with_compression(ParquetCompression::Zstd(None)).finish(df)?;
-    crate::io::write_atomic(path, &buf)?;
-    Ok(())
-}
-
-/// Writes a chunk's part (encoded by [`crate::results::pages::part_bytes`],
-/// not synced) and returns its bytes, from which the merged runs.parquet and
-/// alarms.parquet are made without a second encode.
-pub fn write_part(df: &mut DataFrame, path: &Path) -> anyhow::Result<polars_buffer::Buffer<u8>> {
-    let bytes = crate::results::pages::part_bytes(df, &min_max_pays)?;
-    crate::io::write_atomic_unsynced(path, &bytes)?;
-    Ok(bytes.into())
-}
-
-/// Writes a frame as CSV, atomically.
-pub fn write_csv(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
-    let mut buf = Vec::new();
-    CsvWriter::new(&mut buf).finish(df)?;
-    crate::io::write_atomic(path, &buf)?;
-    Ok(())
-}
-
-/// Reads a Parquet file back (tests and the summary printer use it).
-pub fn read_parquet(path: &Path) -> anyhow::Result<DataFrame> {
-    let f = std::fs::File::open(path)?;
-    Ok(ParquetReader::new(f).finish()?)
-}
-
 fn fmt_opt(v: Option<f64>, prec: usize) -> String {
     match v {
         Some(x) if x.is_finite() => format!("{x:.prec$}"),
@@ -483,127 +408,4 @@ pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<Stri
         }
     }
     Ok(out)
-}
-
-/// The power table of an output folder (power.csv): faulty runs grouped by
-/// the swept fields outside `fault.`, `detector.h` and `detector.lambda`,
-/// then fault type, rule, h, λ and magnitude group (the distinct values of a
-/// fault type when at most 12, else 8 log bins), with the runs, detections,
-/// detection probability and its 95 % Clopper–Pearson interval, and the mean
-/// and p95 delay. The identity comes from summary.parquet (per cell), the
-/// magnitudes, detections and delays from runs.parquet column by column.
-pub fn power_table(dir: &Path) -> anyhow::Result<Option<DataFrame>> {
-    use crate::results::plots::{CellTable, RunColumns};
-    let cells = CellTable::read(dir)?;
-    let kind = cells.strs("fault_type")?;
-    if kind.iter().all(|k| k == "none") {
-        return Ok(None);
-    }
-    let runs = RunColumns::read(&dir.join("runs.parquet"), &["fault_magnitude", "detected", "detection_delay"])?;
-    let (cell, mag, detected, delay) =
-        (&runs.cell, runs.get("fault_magnitude"), runs.get("detected"), runs.get("detection_delay"));
-    // The key of a cell: its swept fields outside fault., detector.h, detector.lambda; fault type; rule; h; λ.
-    let swept: Vec<String> = cells
-        .names()
-        .into_iter()
-        .filter(|n| n.contains('.') && !n.starts_with("fault.") && n != "detector.h" && n != "detector.lambda")
-        .collect();
-    let mut key_cols: Vec<String> = swept.clone();
-    key_cols.extend(["fault_type", "rule", "h", "lambda"].map(String::from));
-    let labels: Vec<Vec<String>> = key_cols.iter().map(|n| cells.strs(n)).collect::<anyhow::Result<_>>()?;
-    let key_of = |c: usize| -> Vec<String> { labels.iter().map(|l| l[c].clone()).collect() };
-    let mut key_ids: BTreeMap<Vec<String>, usize> = BTreeMap::new();
-    let mut cell_key = vec![usize::MAX; cells.len()];
-    let mut first_cell = Vec::new();
-    for c in 0..cells.len() {
-        if kind[c] == "none" {
-            continue;
-        }
-        let n = key_ids.len();
-        let id = *key_ids.entry(key_of(c)).or_insert_with(|| {
-            first_cell.push(c);
-            n
-        });
-        cell_key[c] = id;
-    }
-    // Magnitude groups per fault type, over all its runs.
-    let mut centre = vec![f64::NAN; cell.len()];
-    let mut kinds: Vec<&String> = kind.iter().filter(|k| k.as_str() != "none").collect();
-    kinds.sort();
-    kinds.dedup();
-    for k in kinds {
-        let rows: Vec<usize> = (0..cell.len()).filter(|&r| kind[cell[r] as usize] == *k).collect();
-        let (centres, bin) = magnitude_bins(&rows.iter().map(|&r| mag[r]).collect::<Vec<f64>>());
-        for (r, b) in rows.into_iter().zip(bin) {
-            centre[r] = centres.get(b).copied().unwrap_or(f64::NAN);
-        }
-    }
-    // (key, magnitude) → runs, detections, delays.
-    let mut groups: BTreeMap<(usize, u64), (f64, f64, Vec<f64>)> = BTreeMap::new();
-    for r in 0..cell.len() {
-        let id = cell_key[cell[r] as usize];
-        if id == usize::MAX {
-            continue;
-        }
-        let g = groups.entry((id, centre[r].to_bits())).or_default();
-        g.0 += 1.0;
-        g.1 += detected[r];
-        if !delay[r].is_nan() {
-            g.2.push(delay[r]);
-        }
-    }
-    let mut rows: Vec<(usize, f64, f64, f64, Vec<f64>)> =
-        groups.into_iter().map(|((id, m), (n, x, d))| (id, f64::from_bits(m), n, x, d)).collect();
-    // Sorted by the key's fields (numbers as numbers), then magnitude.
-    let sort_key = |id: usize| -> Vec<(f64, String)> {
-        let k = key_of(first_cell[id]);
-        k.into_iter().map(|v| (v.parse::<f64>().unwrap_or(f64::NAN), v)).collect()
-    };
-    rows.sort_by(|a, b| {
-        let (ka, kb) = (sort_key(a.0), sort_key(b.0));
-        for ((xa, sa), (xb, sb)) in ka.iter().zip(&kb) {
-            let o = if xa.is_nan() || xb.is_nan() { sa.cmp(sb) } else { xa.total_cmp(xb) };
-            if o != std::cmp::Ordering::Equal {
-                return o;
-            }
-        }
-        a.1.total_cmp(&b.1)
-    });
-    let mut cols: Vec<Column> = Vec::new();
-    let summary_cells: Vec<usize> = rows.iter().map(|r| first_cell[r.0]).collect();
-    for (i, name) in key_cols.iter().enumerate() {
-        let numeric = ["h", "lambda"].contains(&name.as_str())
-            || (i < swept.len() && summary_cells.iter().all(|&c| labels[i][c].parse::<f64>().is_ok()));
-        if numeric {
-            let v: Vec<f64> = summary_cells.iter().map(|&c| labels[i][c].parse::<f64>().unwrap_or(f64::NAN)).collect();
-            cols.push(Column::new(name.as_str().into(), v));
-        } else {
-            let v: Vec<String> = summary_cells.iter().map(|&c| labels[i][c].clone()).collect();
-            cols.push(Column::new(name.as_str().into(), v));
-        }
-    }
-    let quantile = |d: &[f64], q: f64| -> Option<f64> {
-        if d.is_empty() {
-            return None;
-        }
-        let mut s = d.to_vec();
-        s.sort_by(f64::total_cmp);
-        let pos = q * (s.len() - 1) as f64;
-        let (i, f) = (pos.floor() as usize, pos - pos.floor());
-        Some(if i + 1 < s.len() { s[i] + f * (s[i + 1] - s[i]) } else { s[i] })
-    };
-    cols.push(Column::new("magnitude".into(), rows.iter().map(|r| r.1).collect::<Vec<f64>>()));
-    cols.push(Column::new("n_runs".into(), rows.iter().map(|r| r.2 as u32).collect::<Vec<u32>>()));
-    cols.push(Column::new("n_detected".into(), rows.iter().map(|r| r.3 as u32).collect::<Vec<u32>>()));
-    cols.push(Column::new(
-        "delay_mean".into(),
-        rows.iter().map(|r| (!r.4.is_empty()).then(|| r.4.iter().sum::<f64>() / r.4.len() as f64)).collect::<Vec<_>>(),
-    ));
-    cols.push(Column::new("delay_p95".into(), rows.iter().map(|r| quantile(&r.4, 0.95)).collect::<Vec<_>>()));
-    let (p, (lo, hi)): (Vec<f64>, (Vec<f64>, Vec<f64>)) =
-        rows.iter().map(|r| (r.3 / r.2, clopper_pearson(r.3, r.2, 0.95))).unzip();
-    cols.push(Column::new("detection_prob".into(), p));
-    cols.push(Column::new("detection_prob_lo".into(), lo));
-    cols.push(Column::new("detection_prob_hi".into(), hi));
-    Ok(Some(DataFrame::new(rows.len(), cols)?))
 }

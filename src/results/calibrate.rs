@@ -15,9 +15,9 @@ use std::path::Path;
 use anyhow::{Context as _, bail};
 use polars::prelude::*;
 
-use crate::results::aggregate::{f64_column, read_parquet, write_csv};
 use crate::results::detection::DETECTION;
 use crate::results::stats::{clopper_pearson, garwood};
+use crate::results::table::{f64_column, read_parquet, write_csv};
 
 /// What the false alarms must stay under.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -8,8 +8,8 @@ use std::path::Path;
 use anyhow::{Context as _, bail};
 use polars::prelude::*;
 
-use super::aggregate::{f64_column, read_parquet, write_csv};
 use super::stats::{mcnemar_exact, paired_t, wilcoxon_p};
+use super::table::{f64_column, read_parquet, write_csv};
 use crate::model::rng::Stream;
 
 /// The columns compared when none are named.

@@ -27,7 +27,7 @@ use sha2::{Digest, Sha256};
 use crate::results::detection::ALARMS;
 use crate::results::summary::SummaryTable;
 use crate::results::tally::{DetectionTable, Tally};
-use crate::results::{aggregate, detection, pages};
+use crate::results::{aggregate, detection, pages, table};
 use crate::study::Study;
 
 pub const MANIFEST: &str = "manifest.json";
@@ -651,13 +651,13 @@ pub fn finalize(
     let diverged = summaries.diverged;
     let mut summary = summaries.runs.finish()?;
     aggregate::add_excess_detection(&mut summary, study, &[])?;
-    aggregate::write_parquet(&mut summary, &out.join("summary.parquet"))?;
-    aggregate::write_csv(&mut summary, &out.join("summary.csv"))?;
+    table::write_parquet(&mut summary, &out.join("summary.parquet"))?;
+    table::write_csv(&mut summary, &out.join("summary.csv"))?;
     if let Some(table) = summaries.detection {
         let mut detection = table.finish()?;
         aggregate::add_excess_detection(&mut detection, study, &detection::SETTING_KEYS)?;
-        aggregate::write_parquet(&mut detection, &out.join(detection::DETECTION))?;
-        aggregate::write_csv(&mut detection, &out.join(detection::DETECTION_CSV))?;
+        table::write_parquet(&mut detection, &out.join(detection::DETECTION))?;
+        table::write_csv(&mut detection, &out.join(detection::DETECTION_CSV))?;
     }
     Ok((summary, diverged))
 }

@@ -1,7 +1,9 @@
-//! What a run leaves behind: the output folder and its manifest
-//! ([`folder`]), the per-instance and summary tables ([`aggregate`]), the one-pass
-//! evaluation's tables ([`detection`]), the
-//! statistics they use ([`stats`]), traces, figures and the HTML report.
+//! What a run leaves behind, in layers (docs/ARCHITECTURE.md §2): storage
+//! and statistics ([`table`], [`pages`], [`stats`]); the tables
+//! ([`aggregate`]: runs.parquet's rows, [`summary`] and [`tally`]: the
+//! summary and the detection table as they stream, [`detection`],
+//! [`calibrate`], [`compare`], [`power`], [`traces`]); the output folder
+//! ([`folder`]); figures and the HTML report ([`plots`], [`report`]).
 
 pub mod aggregate;
 pub mod calibrate;
@@ -10,8 +12,10 @@ pub mod detection;
 pub mod folder;
 pub mod pages;
 pub mod plots;
+pub mod power;
 pub mod report;
 pub mod stats;
 pub mod summary;
+pub mod table;
 pub mod tally;
 pub mod traces;

@@ -15,6 +15,7 @@ use polars::prelude::*;
 use crate::Real;
 use crate::model::CONTROL_PERIOD;
 use crate::results::stats::{expected_run_length, normal_sf, sorted_distinct};
+use crate::results::table::{CellTable, RunColumns, bools, f64s, strs};
 
 /// How a line is drawn.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -280,93 +281,9 @@ pub fn save(fig: &Figure, dir: &Path) -> anyhow::Result<[PathBuf; 2]> {
     Ok([svg_path, png_path])
 }
 
-// ---- Reading the output folder ----
-
-fn f64s(df: &DataFrame, name: &str) -> anyhow::Result<Vec<Option<f64>>> {
-    anyhow::Context::with_context(crate::results::aggregate::f64_column(df, name), || format!("column `{name}`"))
-}
-
-fn strs(df: &DataFrame, name: &str) -> anyhow::Result<Vec<String>> {
-    let c = anyhow::Context::with_context(df.column(name), || format!("column `{name}`"))?.cast(&DataType::String)?;
-    Ok(c.str()?.iter().map(|s| s.unwrap_or("").to_string()).collect())
-}
-
-fn bools(df: &DataFrame, name: &str) -> anyhow::Result<Vec<bool>> {
-    let c = anyhow::Context::with_context(df.column(name), || format!("column `{name}`"))?.cast(&DataType::Boolean)?;
-    Ok(c.bool()?.iter().map(|b| b.unwrap_or(false)).collect())
-}
-
 /// Every figure the folder's data supports.
 pub fn figures(dir: &Path) -> anyhow::Result<Vec<Figure>> {
     figures_of(dir, &CellTable::read(dir)?)
-}
-
-/// Per cell, from summary.parquet: the cell's identity (case, swept fields,
-/// rule, fault type, h, λ) and its counts. The figures take everything that
-/// is constant within a cell from here, and only numbers from runs.parquet.
-pub struct CellTable {
-    df: DataFrame,
-}
-
-impl CellTable {
-    pub fn read(dir: &Path) -> anyhow::Result<CellTable> {
-        let path = dir.join("summary.parquet");
-        let df = crate::results::aggregate::read_parquet(&path)
-            .with_context(|| format!("{} holds no study output (summary.parquet)", dir.display()))?;
-        Ok(CellTable { df })
-    }
-
-    pub fn len(&self) -> usize {
-        self.df.height()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.df.height() == 0
-    }
-
-    pub fn names(&self) -> Vec<String> {
-        self.df.get_column_names().into_iter().map(|n| n.to_string()).collect()
-    }
-
-    /// A column as labels (numbers printed), one per cell.
-    pub fn strs(&self, name: &str) -> anyhow::Result<Vec<String>> {
-        strs(&self.df, name)
-    }
-
-    /// A column as numbers, NaN for null, one per cell.
-    pub fn nums(&self, name: &str) -> anyhow::Result<Vec<f64>> {
-        Ok(f64s(&self.df, name)?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect())
-    }
-}
-
-/// The per-run columns a figure needs, read from runs.parquet one column at
-/// a time: `cell`, and each named column as f64 (null → NaN, booleans as 0
-/// or 1). Twelve bytes a run for the first column, eight for each further
-/// one: a 10^7-run folder stays in a few hundred MB.
-pub struct RunColumns {
-    pub cell: Vec<u32>,
-    cols: BTreeMap<String, Vec<f64>>,
-}
-
-impl RunColumns {
-    pub fn read(path: &Path, names: &[&str]) -> anyhow::Result<RunColumns> {
-        let column = |name: &str| -> anyhow::Result<DataFrame> {
-            let f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
-            Ok(ParquetReader::new(f).with_columns(Some(vec![name.to_string()])).finish()?)
-        };
-        let cell: Vec<u32> = column("cell")?.column("cell")?.u32()?.into_no_null_iter().collect();
-        let mut cols = BTreeMap::new();
-        for &n in names {
-            let df = column(n)?;
-            let c = df.column(n)?.cast(&DataType::Float64)?;
-            cols.insert(n.to_string(), c.f64()?.iter().map(|v| v.unwrap_or(f64::NAN)).collect());
-        }
-        Ok(RunColumns { cell, cols })
-    }
-
-    pub fn get(&self, name: &str) -> &[f64] {
-        &self.cols[name]
-    }
 }
 
 /// The figures of `dir`, with its per-cell table already read.
@@ -378,11 +295,11 @@ fn figures_of(dir: &Path, cells: &CellTable) -> anyhow::Result<Vec<Figure>> {
     let mut out = Vec::new();
     let traces = dir.join("traces.parquet");
     if traces.exists() {
-        out.extend(trace_figures(&study, &crate::results::aggregate::read_parquet(&traces)?)?);
+        out.extend(trace_figures(&study, &crate::results::table::read_parquet(&traces)?)?);
     }
     let detection = dir.join(crate::results::detection::DETECTION);
     if detection.exists() {
-        out.extend(evaluation_figures(&study, &crate::results::aggregate::read_parquet(&detection)?)?);
+        out.extend(evaluation_figures(&study, &crate::results::table::read_parquet(&detection)?)?);
     }
     out.extend(detector_figures(&study, cells, dir)?);
     out.extend(gain_figures(&study, cells, dir)?);
@@ -395,9 +312,9 @@ pub fn plot_dir(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let cells = CellTable::read(dir)?;
     let figs = figures_of(dir, &cells)?;
     let mut files = Vec::new();
-    if let Some(mut table) = crate::results::aggregate::power_table(dir)? {
+    if let Some(mut table) = crate::results::power::power_table(dir)? {
         let path = dir.join("power.csv");
-        crate::results::aggregate::write_csv(&mut table, &path)?;
+        crate::results::table::write_csv(&mut table, &path)?;
         files.push(path);
     }
     for f in &figs {

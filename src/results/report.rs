@@ -31,7 +31,7 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
         .with_context(|| format!("{} holds no run.json", dir.display()))?;
     let meta: serde_json::Value = serde_json::from_str(&meta_text).context("parsing run.json")?;
     let study_text = std::fs::read_to_string(dir.join("study.toml")).unwrap_or_default();
-    let summary = crate::results::aggregate::read_parquet(&dir.join("summary.parquet"))?;
+    let summary = crate::results::table::read_parquet(&dir.join("summary.parquet"))?;
     let figures = plots::figures(dir)?;
 
     let name = meta["study"].as_str().unwrap_or("study");

@@ -13,8 +13,8 @@ use polars::prelude::*;
 
 use crate::Real;
 use crate::model::faults::first_step_at;
-use crate::results::aggregate::{CHANNELS, error_columns};
 use crate::results::stats::{ExactSum, Sketch};
+use crate::results::table::{CHANNELS, error_columns};
 use crate::results::tally::{DetectionColumns, SettingTally};
 use crate::study::Study;
 
