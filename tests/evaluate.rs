@@ -276,12 +276,19 @@ fn the_streamed_detection_table_equals_a_direct_computation() {
     use scara_mc::runner::{RunOptions, run_study};
     let dir = crate::scratch("evaluate_direct");
     let path = dir.join("study.toml");
-    std::fs::write(&path, MIXED.replace("replicates = 30", "replicates = 12")).unwrap();
+    std::fs::write(&path, MIXED.replace("replicates = 30", "replicates = 60")).unwrap();
     let study = Study::load(&path).unwrap();
     let out = dir.join("out");
     let opts = RunOptions { chunk: Some(50), threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), &out) };
     run_study(&study, &opts).unwrap();
     assert!(!out.join("parts").exists(), "a fresh run keeps no parts");
+    // One chunk of all 2,160 instances, counted in pieces of 2,048 on the
+    // pool: the same table, byte for byte.
+    let one = dir.join("one_chunk");
+    run_study(&study, &RunOptions { chunk: Some(5000), out: one.clone(), ..opts.clone() }).unwrap();
+    for f in ["detection.csv", "summary.csv"] {
+        assert!(std::fs::read(out.join(f)).unwrap() == std::fs::read(one.join(f)).unwrap(), "{f} depends on chunking");
+    }
     let alarms = read_parquet(&out.join("alarms.parquet")).unwrap();
     let runs = read_parquet(&out.join("runs.parquet")).unwrap();
     let diverged_step: Vec<Option<u32>> = runs.column("diverged_step").unwrap().u32().unwrap().iter().collect();

@@ -74,7 +74,21 @@ pub struct Tally {
 impl Tally {
     /// The counts of a chunk's instances and their outcomes; empty when the
     /// study evaluates nothing.
+    /// Pieces of 2,048 instances are counted on the rayon pool's idle
+    /// workers and merged (integer sums: the same counts in any order).
     pub fn of(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> Tally {
+        use rayon::prelude::*;
+        const PIECE: usize = 2048;
+        instances.par_chunks(PIECE).zip(outcomes.par_chunks(PIECE)).map(|(i, o)| Tally::of_piece(study, i, o)).reduce(
+            Tally::default,
+            |mut a, b| {
+                a.merge(b);
+                a
+            },
+        )
+    }
+
+    fn of_piece(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> Tally {
         let mut t = Tally::default();
         let Some(grid) = study.context.evaluate.as_ref() else { return t };
         let (ts, steps) = (study.context.ts, study.context.steps);
