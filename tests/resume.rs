@@ -291,9 +291,10 @@ fn shards_merge_into_the_files_of_one_run() {
 /// Chunks smaller than a cell (parts wholly inside one cell, cells across
 /// several parts): the streamed summary equals the summary of all runs at
 /// once computed directly (crate::direct), with the delays on the step grid
-/// (docs/MODEL.md §11.1): every column to 1e-12, but the p95 columns, which
-/// come from the quantile sketch, to its bound of 2^-10 relative; and a
-/// folder left by a run killed before its first manifest is taken as empty.
+/// (docs/MODEL.md §11.1): every column to 1e-12 (cells of 60 runs: the p95
+/// columns are exact below 65,536; the sketch beyond is held to its bound in
+/// src/results/stats.rs); and a folder left by a run killed before its
+/// first manifest is taken as empty.
 #[test]
 fn the_streamed_summary_equals_the_whole_one() {
     use polars::prelude::*;
@@ -329,7 +330,7 @@ fn the_streamed_summary_equals_the_whole_one() {
     for c in whole.columns() {
         let name = c.name().as_str();
         let (a, b) = (c.as_materialized_series(), streamed.column(name).unwrap().as_materialized_series());
-        let tolerance = if name.ends_with("_p95") && !name.starts_with("delay") { 1.0 / 1024.0 } else { 1e-12 };
+        let tolerance = 1e-12;
         if let (Ok(x), Ok(y)) = (a.cast(&DataType::Float64), b.cast(&DataType::Float64)) {
             for (u, v) in x.f64().unwrap().iter().zip(y.f64().unwrap().iter()) {
                 match (u, v) {

@@ -572,15 +572,23 @@ impl ExactSum {
     }
 }
 
-/// Quantiles of a stream in bounded memory: counts per bucket of the
-/// values' f64 bits (sign, exponent and the top 9 mantissa bits), so a
-/// bucket spans a relative width of at most 2^-9 and its midpoint is within
-/// 2^-10 (0.098 %) of every value in it; zero has a bucket of its own.
-/// Integer counts merge exactly in any order.
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub struct Sketch(std::collections::BTreeMap<i64, u64>);
+/// Quantiles of a stream in bounded memory. Up to [`Sketch::EXACT_MAX`]
+/// values it keeps them, and its quantiles are exact; beyond, counts per
+/// bucket of the values' f64 bits (sign, exponent and the top 9 mantissa
+/// bits), so a bucket spans a relative width of at most 2^-9 and its
+/// midpoint is within 2^-10 (0.098 %) of every value in it; zero has a
+/// bucket of its own. Which form holds depends only on how many values
+/// there are, and both merge in any order to the same quantiles.
+#[derive(Clone, Debug, Default)]
+pub struct Sketch {
+    /// The values, while there are at most EXACT_MAX.
+    exact: Vec<f64>,
+    buckets: std::collections::BTreeMap<i64, u64>,
+}
 
 impl Sketch {
+    /// The most values kept exactly.
+    pub const EXACT_MAX: usize = 1 << 16;
     const DROPPED_BITS: u32 = 52 - 9;
 
     /// The bucket of x (monotone in x): 0 for zero, ±(bits >> 43) + ±1 otherwise.
@@ -606,26 +614,52 @@ impl Sketch {
         if key > 0 { m } else { -m }
     }
 
+    /// Whether the values went into buckets.
+    pub fn is_bucketed(&self) -> bool {
+        !self.buckets.is_empty()
+    }
+
+    fn bucket(&mut self, x: f64) {
+        *self.buckets.entry(Self::key(x)).or_default() += 1;
+    }
+
+    /// Past EXACT_MAX values, every value goes into its bucket.
+    fn spill(&mut self) {
+        if self.is_bucketed() || self.exact.len() > Self::EXACT_MAX {
+            for x in std::mem::take(&mut self.exact) {
+                self.bucket(x);
+            }
+        }
+    }
+
     /// Adds a finite value (others are left out).
     pub fn add(&mut self, x: f64) {
-        if x.is_finite() {
-            *self.0.entry(Self::key(x)).or_default() += 1;
+        if !x.is_finite() {
+            return;
+        }
+        if self.is_bucketed() {
+            self.bucket(x);
+        } else {
+            self.exact.push(x);
+            self.spill();
         }
     }
 
     pub fn merge(&mut self, o: &Sketch) {
-        for (&k, &c) in &o.0 {
-            *self.0.entry(k).or_default() += c;
+        self.exact.extend_from_slice(&o.exact);
+        for (&k, &c) in &o.buckets {
+            *self.buckets.entry(k).or_default() += c;
         }
+        self.spill();
     }
 
     pub fn n(&self) -> u64 {
-        self.0.values().sum()
+        self.exact.len() as u64 + self.buckets.values().sum::<u64>()
     }
 
     /// The q-quantile, interpolated linearly between the order statistics
-    /// at position q (n − 1), each taken as its bucket's midpoint; None
-    /// for an empty sketch.
+    /// at position q (n − 1) (in bucket form each taken as its bucket's
+    /// midpoint); None for an empty sketch.
     pub fn quantile(&self, q: f64) -> Option<f64> {
         let n = self.n();
         if n == 0 {
@@ -633,14 +667,20 @@ impl Sketch {
         }
         let pos = q * (n - 1) as f64;
         let (lo, hi) = (pos.floor() as u64, pos.ceil() as u64);
-        let at = |rank: u64| {
-            let mut seen = 0;
-            self.0.iter().find(|(_, c)| {
-                seen += **c;
-                rank < seen
-            })
+        let (x_lo, x_hi) = if self.is_bucketed() {
+            let at = |rank: u64| {
+                let mut seen = 0;
+                self.buckets.iter().find(|(_, c)| {
+                    seen += **c;
+                    rank < seen
+                })
+            };
+            (Self::midpoint(*at(lo)?.0), Self::midpoint(*at(hi)?.0))
+        } else {
+            let mut s = self.exact.clone();
+            s.sort_by(f64::total_cmp);
+            (s[lo as usize], s[hi as usize])
         };
-        let (x_lo, x_hi) = (Self::midpoint(*at(lo)?.0), Self::midpoint(*at(hi)?.0));
         Some(x_lo + (x_hi - x_lo) * (pos - lo as f64))
     }
 }
@@ -830,11 +870,9 @@ mod streaming_tests {
 mod sketch_tests {
     use super::{ExactSum, Sketch};
 
-    /// Values over many decades, both signs, zeros and ties: every quantile
-    /// within 2^-10 of the sample's, and sums that do not depend on order.
-    #[test]
-    fn the_sketch_and_the_exact_sum_keep_their_bounds() {
-        let mut v: Vec<f64> = (0..20_000u64)
+    /// Values over many decades, both signs, zeros and ties.
+    fn values(n: u64) -> Vec<f64> {
+        let mut v: Vec<f64> = (0..n)
             .map(|i| {
                 let u = ((i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11) as f64) / (1u64 << 53) as f64;
                 10f64.powf(-9.0 + 12.0 * u) * if i % 11 == 0 { -1.0 } else { 1.0 }
@@ -842,30 +880,43 @@ mod sketch_tests {
             .collect();
         v.extend([0.0; 50]);
         v.extend([3.25; 500]);
-        let mut s = Sketch::default();
-        v.iter().for_each(|&x| s.add(x));
-        let mut sorted = v.clone();
-        sorted.sort_by(f64::total_cmp);
-        for q in [0.0, 0.01, 0.05, 0.3, 0.5, 0.9, 0.95, 0.99, 1.0] {
-            let pos = q * (v.len() - 1) as f64;
-            let (a, b) = (sorted[pos.floor() as usize], sorted[pos.ceil() as usize]);
-            let want = a + (b - a) * pos.fract();
-            let got = s.quantile(q).unwrap();
-            let bound = (a.abs().max(b.abs())) / 1024.0;
-            assert!((got - want).abs() <= bound, "q {q}: {got} vs {want}");
+        v
+    }
+
+    /// Up to EXACT_MAX values every quantile is the sample's, exactly;
+    /// beyond, within 2^-10; halves merged in either order give the same
+    /// quantiles as the whole; sums do not depend on order.
+    #[test]
+    fn the_sketch_and_the_exact_sum_keep_their_bounds() {
+        for (n, exact) in [(20_000u64, true), (100_000, false)] {
+            let v = values(n);
+            let mut s = Sketch::default();
+            v.iter().for_each(|&x| s.add(x));
+            assert_eq!(s.is_bucketed(), !exact);
+            let mut sorted = v.clone();
+            sorted.sort_by(f64::total_cmp);
+            let (mut a, mut b) = (Sketch::default(), Sketch::default());
+            v[..7000].iter().for_each(|&x| a.add(x));
+            v[7000..].iter().for_each(|&x| b.add(x));
+            let (mut ab, mut ba) = (a.clone(), b.clone());
+            ab.merge(&b);
+            ba.merge(&a);
+            for q in [0.0, 0.01, 0.05, 0.3, 0.5, 0.9, 0.95, 0.99, 1.0] {
+                let pos = q * (v.len() - 1) as f64;
+                let (lo, hi) = (sorted[pos.floor() as usize], sorted[pos.ceil() as usize]);
+                let want = lo + (hi - lo) * pos.fract();
+                let got = s.quantile(q).unwrap();
+                let bound = if exact { 0.0 } else { lo.abs().max(hi.abs()) / 1024.0 };
+                assert!((got - want).abs() <= bound, "n {n} q {q}: {got} vs {want}");
+                assert_eq!(ab.quantile(q), s.quantile(q), "n {n} q {q}: merged halves");
+                assert_eq!(ba.quantile(q), s.quantile(q), "n {n} q {q}: merged the other way");
+            }
+            let (mut fwd, mut back) = (ExactSum::default(), ExactSum::default());
+            v.iter().for_each(|&x| fwd.add(x));
+            v.iter().rev().for_each(|&x| back.add(x));
+            assert_eq!(fwd, back, "the sum does not depend on the order");
+            let plain: f64 = v.iter().sum();
+            assert!((fwd.value() - plain).abs() <= 1e-9 * v.iter().map(|x| x.abs()).sum::<f64>());
         }
-        let (mut fwd, mut back) = (ExactSum::default(), ExactSum::default());
-        v.iter().for_each(|&x| fwd.add(x));
-        v.iter().rev().for_each(|&x| back.add(x));
-        assert_eq!(fwd, back, "the sum does not depend on the order");
-        let plain: f64 = v.iter().sum();
-        assert!((fwd.value() - plain).abs() <= 1e-9 * v.iter().map(|x| x.abs()).sum::<f64>());
-        let mut halves = Sketch::default();
-        let (mut a, mut b) = (Sketch::default(), Sketch::default());
-        v[..7000].iter().for_each(|&x| a.add(x));
-        v[7000..].iter().for_each(|&x| b.add(x));
-        halves.merge(&b);
-        halves.merge(&a);
-        assert_eq!(halves, s, "merging in any order gives the same counts");
     }
 }
