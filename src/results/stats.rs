@@ -314,23 +314,29 @@ pub const SUMMED_MAX_N: u64 = 20_000;
 /// censored): the first time at which the product-limit survival falls to
 /// 0.5 or below; None if it never does.
 pub fn km_median(times: &[f64], events: &[bool]) -> Option<f64> {
-    // Without an event the survival never falls.
-    if !events.iter().any(|&e| e) {
-        return None;
-    }
     let mut order: Vec<usize> = (0..times.len()).collect();
     order.sort_unstable_by(|&a, &b| times[a].total_cmp(&times[b]));
-    let mut at_risk = times.len() as f64;
-    let mut survival = 1.0;
-    let mut i = 0;
-    while i < order.len() {
-        let t = times[order[i]];
-        let (mut deaths, mut leaving) = (0.0, 0.0);
-        while i < order.len() && times[order[i]] == t {
-            deaths += events[order[i]] as u8 as f64;
-            leaving += 1.0;
-            i += 1;
+    // (time, events, runs) at each distinct time, ascending.
+    let mut groups: Vec<(f64, f64, f64)> = Vec::new();
+    for &i in &order {
+        match groups.last_mut() {
+            Some(g) if g.0 == times[i] => {
+                g.1 += events[i] as u8 as f64;
+                g.2 += 1.0;
+            }
+            _ => groups.push((times[i], events[i] as u8 as f64, 1.0)),
         }
+    }
+    product_limit_median(times.len() as f64, groups)
+}
+
+/// The first time at which the product-limit survival Π (1 − d_j / n_j)
+/// falls to 0.5 or below, from the (time, events d_j, runs ending) of each
+/// distinct time in ascending order, `n` runs in all; None if it never does.
+fn product_limit_median<T>(n: f64, groups: impl IntoIterator<Item = (T, f64, f64)>) -> Option<T> {
+    let mut at_risk = n;
+    let mut survival = 1.0;
+    for (t, deaths, leaving) in groups {
         if deaths > 0.0 {
             survival *= 1.0 - deaths / at_risk;
             if survival <= 0.5 {
@@ -688,23 +694,9 @@ impl Sketch {
 /// [`km_median`] of survival times in whole steps: `censored` and `events`
 /// count the runs ending at each time without and with an event.
 pub fn km_median_counts(censored: &Histogram, events: &Histogram) -> Option<u32> {
-    if events.n() == 0 {
-        return None;
-    }
-    let mut at_risk = (censored.n() + events.n()) as f64;
-    let mut survival = 1.0;
-    let top = censored.0.len().max(events.0.len());
-    for t in 0..top as u32 {
-        let (deaths, leaving) = (events.count(t) as f64, (events.count(t) + censored.count(t)) as f64);
-        if deaths > 0.0 {
-            survival *= 1.0 - deaths / at_risk;
-            if survival <= 0.5 {
-                return Some(t);
-            }
-        }
-        at_risk -= leaving;
-    }
-    None
+    let top = censored.0.len().max(events.0.len()) as u32;
+    let groups = (0..top).map(|t| (t, events.count(t) as f64, (events.count(t) + censored.count(t)) as f64));
+    product_limit_median((censored.n() + events.n()) as f64, groups)
 }
 
 /// [`hazard_split`] of survival times in whole steps, its sums exact (in
