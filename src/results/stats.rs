@@ -222,9 +222,95 @@ pub fn clopper_pearson(x: f64, n: f64, confidence: f64) -> (f64, f64) {
         return (f64::NAN, f64::NAN);
     }
     let a = 1.0 - confidence;
-    let lo = if x <= 0.0 { 0.0 } else { Beta::new(x, n - x + 1.0).map_or(f64::NAN, |b| b.inverse_cdf(a / 2.0)) };
-    let hi = if x >= n { 1.0 } else { Beta::new(x + 1.0, n - x).map_or(f64::NAN, |b| b.inverse_cdf(1.0 - a / 2.0)) };
+    let quantile = |p: f64, q: f64, level: f64| {
+        if n <= STATRS_BETA_MAX_N {
+            Beta::new(p, q).map_or(f64::NAN, |b| b.inverse_cdf(level))
+        } else {
+            beta_quantile(p, q, level)
+        }
+    };
+    let lo = if x <= 0.0 { 0.0 } else { quantile(x, n - x + 1.0, a / 2.0) };
+    let hi = if x >= n { 1.0 } else { quantile(x + 1.0, n - x, 1.0 - a / 2.0) };
     (lo, hi)
+}
+
+/// Up to this n [`clopper_pearson`] takes statrs' Beta quantile; above it,
+/// where statrs' incomplete beta function (a continued fraction cut at 140
+/// terms) no longer converges and its quantile search may not end,
+/// [`beta_quantile`].
+pub const STATRS_BETA_MAX_N: f64 = 100_000.0;
+
+/// The regularized incomplete beta function I_x(a, b), by its continued
+/// fraction (Lentz's method, on the side of x where it converges fast),
+/// run until it converges: about √max(a, b) terms, so it holds for the
+/// parameters of 10^8 trials, to about 1e-7 there (the log-gamma
+/// differences of its prefactor; 1e-12 below 10^4, tested).
+pub fn beta_reg(a: f64, b: f64, x: f64) -> f64 {
+    use statrs::function::gamma::ln_gamma;
+    if x <= 0.0 {
+        return 0.0;
+    }
+    if x >= 1.0 {
+        return 1.0;
+    }
+    let ln_front = ln_gamma(a + b) - ln_gamma(a) - ln_gamma(b) + a * x.ln() + b * (1.0 - x).ln();
+    if x < (a + 1.0) / (a + b + 2.0) {
+        (ln_front.exp() * beta_fraction(a, b, x) / a).clamp(0.0, 1.0)
+    } else {
+        (1.0 - ln_front.exp() * beta_fraction(b, a, 1.0 - x) / b).clamp(0.0, 1.0)
+    }
+}
+
+/// The continued fraction of I_x(a, b) (Numerical Recipes' betacf) to a
+/// relative 1e-15, without a cap that stops it short.
+fn beta_fraction(a: f64, b: f64, x: f64) -> f64 {
+    const TINY: f64 = 1e-300;
+    let (qab, qap, qam) = (a + b, a + 1.0, a - 1.0);
+    let mut c = 1.0;
+    let mut d = 1.0 - qab * x / qap;
+    if d.abs() < TINY {
+        d = TINY;
+    }
+    d = 1.0 / d;
+    let mut h = d;
+    for m in 1..=10_000_000u32 {
+        let m = m as f64;
+        let m2 = 2.0 * m;
+        for aa in [m * (b - m) * x / ((qam + m2) * (a + m2)), -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))] {
+            d = 1.0 + aa * d;
+            if d.abs() < TINY {
+                d = TINY;
+            }
+            c = 1.0 + aa / c;
+            if c.abs() < TINY {
+                c = TINY;
+            }
+            d = 1.0 / d;
+            h *= d * c;
+        }
+        if (d * c - 1.0).abs() < 1e-15 {
+            break;
+        }
+    }
+    h
+}
+
+/// The p-quantile of the Beta(a, b) distribution: the x with I_x(a, b) = p,
+/// by bisection on [`beta_reg`] to a relative 1e-14 (at most 200 halvings).
+pub fn beta_quantile(a: f64, b: f64, p: f64) -> f64 {
+    let (mut lo, mut hi) = (0.0f64, 1.0f64);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if beta_reg(a, b, mid) < p {
+            lo = mid
+        } else {
+            hi = mid
+        }
+        if hi - lo <= 1e-14 * hi {
+            break;
+        }
+    }
+    0.5 * (lo + hi)
 }
 
 /// The Wilson score interval at `confidence` for x successes in n (the
@@ -270,10 +356,30 @@ pub fn binomial_two_sided_p(x: u64, n: u64, p: f64) -> f64 {
     total.min(1.0)
 }
 
+/// The binomial CDF and survival function from [`beta_reg`] (statrs'
+/// cut its continued fraction short for large n).
+struct BinomialTails {
+    n: u64,
+    p: f64,
+}
+
+impl BinomialTails {
+    /// P(B ≤ k) = I_{1−p}(n − k, k + 1).
+    fn cdf(&self, k: u64) -> f64 {
+        if k >= self.n { 1.0 } else { beta_reg((self.n - k) as f64, (k + 1) as f64, 1.0 - self.p) }
+    }
+
+    /// P(B > k) = I_p(k + 1, n − k).
+    fn sf(&self, k: u64) -> f64 {
+        if k >= self.n { 0.0 } else { beta_reg((k + 1) as f64, (self.n - k) as f64, self.p) }
+    }
+}
+
 /// [`binomial_two_sided_p`] through the CDF, in O(log n) evaluations.
 pub fn binomial_two_sided_p_tails(x: u64, n: u64, p: f64) -> f64 {
-    use statrs::distribution::{Binomial, Discrete, DiscreteCDF};
+    use statrs::distribution::{Binomial, Discrete};
     let Ok(b) = Binomial::new(p, n) else { return f64::NAN };
+    let tails = BinomialTails { n, p };
     let small = b.pmf(x) * (1.0 + 1e-7);
     // The pmf rises up to the mode and falls after it: the outcomes no more
     // likely than x are two tails, found by bisection and summed by the CDF.
@@ -302,7 +408,7 @@ pub fn binomial_two_sided_p_tails(x: u64, n: u64, p: f64) -> f64 {
     } else {
         None
     };
-    let total = left.map_or(0.0, |k| b.cdf(k)) + right.map_or(0.0, |k| b.sf(k - 1));
+    let total = left.map_or(0.0, |k| tails.cdf(k)) + right.map_or(0.0, |k| tails.sf(k - 1));
     total.min(1.0)
 }
 
@@ -443,8 +549,7 @@ pub fn binomial_ppf_isf_recursion(n: u64, q: f64, a: f64) -> (u64, u64) {
 /// (ppf_B(a), isf_B(a)) by bisection on the binomial CDF and survival
 /// function (statrs: the regularized incomplete beta function).
 pub fn binomial_ppf_isf_beta(n: u64, q: f64, a: f64) -> (u64, u64) {
-    use statrs::distribution::{Binomial, DiscreteCDF};
-    let Ok(b) = Binomial::new(q, n) else { return (n, n) };
+    let b = BinomialTails { n, p: q };
     // The smallest k in 0..=n with `holds(k)` (monotone), n if none.
     let first = |holds: &dyn Fn(u64) -> bool| {
         let (mut lo, mut hi) = (0u64, n);
@@ -909,6 +1014,71 @@ mod sketch_tests {
             assert_eq!(fwd, back, "the sum does not depend on the order");
             let plain: f64 = v.iter().sum();
             assert!((fwd.value() - plain).abs() <= 1e-9 * v.iter().map(|x| x.abs()).sum::<f64>());
+        }
+    }
+}
+
+#[cfg(test)]
+mod large_n_tests {
+    use super::*;
+
+    /// P(B ≤ k) for B ~ Bin(n, p) by summing the pmf over the ±40σ window
+    /// that holds all of its mass (statrs' pmf, from log-gamma): the
+    /// independent check of the incomplete beta function at large n.
+    fn summed_cdf(n: u64, p: f64, k: u64) -> f64 {
+        use statrs::distribution::{Binomial, Discrete};
+        let b = Binomial::new(p, n).unwrap();
+        let sd = (n as f64 * p * (1.0 - p)).sqrt();
+        let from = (n as f64 * p - 40.0 * sd - 1.0).max(0.0) as u64;
+        (from..=k).map(|j| b.pmf(j)).sum()
+    }
+
+    #[test]
+    fn the_incomplete_beta_function_holds_where_statrs_does_and_beyond() {
+        use statrs::function::beta::beta_reg as statrs_beta_reg;
+        for (a, b) in [(0.5, 0.5), (2.0, 3.0), (30.0, 7.0), (300.0, 1000.0), (1.0, 5000.0)] {
+            for x in [1e-6, 0.01, 0.2, 0.5, 0.77, 0.999] {
+                let (mine, theirs) = (beta_reg(a, b, x), statrs_beta_reg(a, b, x));
+                assert!(
+                    (mine - theirs).abs() <= 1e-12 * theirs.max(1e-300) + 1e-300,
+                    "I_{x}({a}, {b}): {mine} vs {theirs}"
+                );
+            }
+        }
+        for (n, p) in [(1_000_000u64, 0.3), (10_000_000, 0.02), (100_000_000, 0.5), (100_000_000, 1e-6)] {
+            let t = BinomialTails { n, p };
+            let sd = (n as f64 * p * (1.0 - p)).sqrt();
+            for z in [-3.0, -1.0, 0.0, 2.0] {
+                let k = (n as f64 * p + z * sd).max(0.0) as u64;
+                let want = summed_cdf(n, p, k);
+                // At 10^8 trials the differences of log-gammas near 1.8·10^9
+                // leave both forms up to about 1e-7 off (P(B ≤ n/2) = 1/2 +
+                // pmf(n/2)/2 = 0.500039894 at p = 1/2: this form 0.500039889,
+                // the sum 0.500039902).
+                assert!((t.cdf(k) - want).abs() <= 3e-7, "n {n} p {p} k {k}: {} vs {want}", t.cdf(k));
+                assert!(
+                    (t.cdf(k) + t.sf(k) - 1.0).abs() <= 3e-7,
+                    "n {n} p {p} k {k}: cdf + sf = {}",
+                    t.cdf(k) + t.sf(k)
+                );
+            }
+        }
+    }
+
+    /// Above STATRS_BETA_MAX_N the interval's ends solve their defining
+    /// equations, P(B ≥ x | lo) = P(B ≤ x | hi) = 0.025, by the summed pmf.
+    #[test]
+    fn clopper_pearson_holds_at_10_to_the_8_trials() {
+        for (x, n) in [(52_500_000u64, 100_000_000u64), (37u64, 100_000_000), (3_000_000, 10_000_000)] {
+            let start = std::time::Instant::now();
+            let (lo, hi) = clopper_pearson(x as f64, n as f64, 0.95);
+            assert!(start.elapsed().as_secs_f64() < 5.0, "{x}/{n} took {:?}", start.elapsed());
+            let phat = x as f64 / n as f64;
+            assert!(lo < phat && phat < hi);
+            let upper_tail = 1.0 - summed_cdf(n, lo, x - 1);
+            let lower_tail = summed_cdf(n, hi, x);
+            assert!((upper_tail - 0.025).abs() < 1e-6, "{x}/{n}: P(B >= x | {lo}) = {upper_tail}");
+            assert!((lower_tail - 0.025).abs() < 1e-6, "{x}/{n}: P(B <= x | {hi}) = {lower_tail}");
         }
     }
 }
