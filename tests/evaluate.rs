@@ -414,9 +414,10 @@ fn a_cells_summary_row_equals_its_detection_row_at_its_own_setting() {
     assert!(values > 100, "{values} values compared");
 }
 
-/// A one-pass run interrupted and resumed writes the same alarm and
-/// detection files as an uninterrupted one; a done chunk whose alarm part
-/// is missing is computed again.
+/// A one-pass run interrupted and resumed, `aggregate` of it, and two
+/// shards merged write the same alarm and detection files as an
+/// uninterrupted run; a done chunk whose alarm part is missing is computed
+/// again; without alarm rows the tables are the same and resume too.
 #[test]
 fn a_resumed_one_pass_run_writes_the_same_bytes() {
     use scara_mc::engine::{Backend, Engine};
@@ -455,6 +456,15 @@ fn a_resumed_one_pass_run_writes_the_same_bytes() {
     scara_mc::runner::aggregate_shards(std::slice::from_ref(&whole), &merged, false, false).unwrap();
     same(&whole, &merged, &tables);
     same(&whole, &merged, &["alarms.parquet"]);
+    // Two shards merged by `aggregate`: the same bytes again.
+    let shards: Vec<std::path::PathBuf> = (1..=2u64).map(|k| dir.join(format!("shard{k}"))).collect();
+    for (k, d) in shards.iter().enumerate() {
+        run_study(&study, &RunOptions { shard: (k as u64 + 1, 2), ..opts(d) }).unwrap();
+    }
+    let from_shards = dir.join("from_shards");
+    scara_mc::runner::aggregate_shards(&shards, &from_shards, false, false).unwrap();
+    same(&whole, &from_shards, &tables);
+    same(&whole, &from_shards, &["alarms.parquet"]);
     // Without alarm rows: the same tables, no alarms.parquet.
     let quiet_path = dir.join("quiet.toml");
     std::fs::write(
