@@ -130,29 +130,35 @@ impl Manifest {
     pub fn write_out_inline_parts(&mut self, dir: &Path) -> anyhow::Result<()> {
         let stored: Vec<PartRef> = self.inline.iter().map(|p| self.part(dir, p.chunk)).collect();
         for part in stored {
-            let c = part.chunk;
-            let runs = part.read().ok().filter(|b| footer_rows(&mut Cursor::new(b)) == Some(self.range(c).len()));
-            let whole = |b: &Vec<u8>| footer_rows(&mut Cursor::new(b)).is_some();
-            let tally = part.tally.as_ref().map(|_| part.read_tally().ok().filter(whole));
-            let alarms = part.alarms.as_ref().map(|_| part.read_alarms().ok().filter(whole));
-            let (Some(runs), Some(tally), Some(alarms)) =
-                (runs, tally.unwrap_or(Some(Vec::new())), alarms.unwrap_or(Some(Vec::new())))
-            else {
-                self.done.retain(|&d| d != c);
-                continue;
-            };
-            crate::io::write_atomic_unsynced(&part_path(dir, c), &runs)?;
-            if part.tally.is_some() {
-                crate::io::write_atomic_unsynced(&tally_part_path(dir, c), &tally)?;
-            }
-            if part.alarms.is_some() {
-                crate::io::write_atomic_unsynced(&detection::alarms_part_path(dir, c), &alarms)?;
+            match self.whole_inline_parts(dir, &part) {
+                Some(files) => {
+                    for (path, bytes) in files {
+                        crate::io::write_atomic_unsynced(&path, &bytes)?;
+                    }
+                }
+                None => self.done.retain(|&d| d != part.chunk),
             }
         }
         self.inline.clear();
         self.inline_file = None;
         self.alarms_inline_file = None;
         Ok(())
+    }
+
+    /// A chunk's parts stored inside the final files, each with the file
+    /// it is written out to; None if one of them is cut short or damaged.
+    fn whole_inline_parts(&self, dir: &Path, part: &PartRef) -> Option<Vec<(PathBuf, Vec<u8>)>> {
+        let c = part.chunk;
+        let rows = |b: &Vec<u8>| footer_rows(&mut Cursor::new(b));
+        let runs = part.read().ok().filter(|b| rows(b) == Some(self.range(c).len()))?;
+        let mut files = vec![(part_path(dir, c), runs)];
+        if part.tally.is_some() {
+            files.push((tally_part_path(dir, c), part.read_tally().ok().filter(|b| rows(b).is_some())?));
+        }
+        if part.alarms.is_some() {
+            files.push((detection::alarms_part_path(dir, c), part.read_alarms().ok().filter(|b| rows(b).is_some())?));
+        }
+        Some(files)
     }
 
     /// The chunks this folder is responsible for.
