@@ -73,19 +73,63 @@ pub fn paired_t(d: &[f64], confidence: f64) -> Option<PairedT> {
 /// sample variance `var`, and the t test of mean 0 ([`paired_t`]'s arithmetic
 /// once the mean and variance are known). None below two values.
 pub fn t_interval(n: u64, mean: f64, var: f64, confidence: f64) -> Option<PairedT> {
-    use statrs::distribution::{ContinuousCDF, StudentsT};
     if n < 2 {
         return None;
     }
     let se = (var / n as f64).sqrt();
-    let t = StudentsT::new(0.0, 1.0, (n - 1) as f64).ok()?;
-    let q = t.inverse_cdf(0.5 + confidence / 2.0);
+    let nu = (n - 1) as f64;
+    let q = t_quantile(nu, 0.5 + confidence / 2.0)?;
     if !(se > 0.0) {
         // Every difference equal: no spread, no test (scipy gives NaN).
         return Some(PairedT { mean, lo: mean, hi: mean, t: f64::NAN, p: f64::NAN });
     }
     let stat = mean / se;
-    Some(PairedT { mean, lo: mean - q * se, hi: mean + q * se, t: stat, p: 2.0 * t.sf(stat.abs()) })
+    Some(PairedT { mean, lo: mean - q * se, hi: mean + q * se, t: stat, p: 2.0 * t_sf(nu, stat.abs())? })
+}
+
+/// Above this many degrees of freedom the t distribution's quantile and
+/// tail come from expansions in 1/ν: statrs' come from an incomplete beta
+/// function that drifts as ν grows (its 0.975 quantile is 3.5e-6 low at
+/// ν = 10^5) and whose search did not end at 10^7.
+pub const STATRS_T_MAX_DF: f64 = 10_000.0;
+
+/// The p-quantile of Student's t with ν degrees of freedom: statrs' up to
+/// [`STATRS_T_MAX_DF`], [`t_quantile_expansion`] above.
+pub fn t_quantile(nu: f64, p: f64) -> Option<f64> {
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    if nu <= STATRS_T_MAX_DF {
+        return Some(StudentsT::new(0.0, 1.0, nu).ok()?.inverse_cdf(p));
+    }
+    Some(t_quantile_expansion(nu, p))
+}
+
+/// The Cornish–Fisher expansion of the t quantile in 1/ν to the fourth
+/// order (Hill 1970; its error is of order ν^-5).
+fn t_quantile_expansion(nu: f64, p: f64) -> f64 {
+    use statrs::distribution::{ContinuousCDF, Normal};
+    let z = Normal::standard().inverse_cdf(p);
+    let z2 = z * z;
+    let g1 = (z2 + 1.0) * z / 4.0;
+    let g2 = ((5.0 * z2 + 16.0) * z2 + 3.0) * z / 96.0;
+    let g3 = (((3.0 * z2 + 19.0) * z2 + 17.0) * z2 - 15.0) * z / 384.0;
+    let g4 = ((((79.0 * z2 + 776.0) * z2 + 1482.0) * z2 - 1920.0) * z2 - 945.0) * z / 92160.0;
+    z + (g1 + (g2 + (g3 + g4 / nu) / nu) / nu) / nu
+}
+
+/// P(T > t) for Student's t with ν degrees of freedom: statrs' up to
+/// [`STATRS_T_MAX_DF`], [`t_sf_expansion`] above.
+pub fn t_sf(nu: f64, t: f64) -> Option<f64> {
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    if nu <= STATRS_T_MAX_DF {
+        return Some(StudentsT::new(0.0, 1.0, nu).ok()?.sf(t));
+    }
+    Some(t_sf_expansion(nu, t))
+}
+
+/// The normal tail at z = t (1 − 1/(4ν)) / √(1 + t²/(2ν)) (Abramowitz and
+/// Stegun 26.7.8), for large ν.
+fn t_sf_expansion(nu: f64, t: f64) -> f64 {
+    normal_sf(t * (1.0 - 1.0 / (4.0 * nu)) / (1.0 + t * t / (2.0 * nu)).sqrt())
 }
 
 /// What [`paired_t`] returns.
@@ -1080,5 +1124,35 @@ mod large_n_tests {
             assert!((upper_tail - 0.025).abs() < 1e-6, "{x}/{n}: P(B >= x | {lo}) = {upper_tail}");
             assert!((lower_tail - 0.025).abs() < 1e-6, "{x}/{n}: P(B <= x | {hi}) = {lower_tail}");
         }
+    }
+}
+
+#[cfg(test)]
+mod t_tests {
+    use super::{t_quantile, t_quantile_expansion, t_sf, t_sf_expansion};
+
+    /// The expansions against statrs where statrs holds (ν up to 10^4, the
+    /// switch): quantiles to 1e-8, tails to 1000/ν² relative; beyond, against
+    /// the expansion's first term worked by hand and the normal.
+    #[test]
+    fn the_large_df_forms_agree_with_statrs() {
+        use statrs::distribution::{ContinuousCDF, StudentsT};
+        for nu in [2_000.0, 10_000.0] {
+            let t = StudentsT::new(0.0, 1.0, nu).unwrap();
+            for p in [0.6, 0.975, 0.995] {
+                let (exact, q) = (t.inverse_cdf(p), t_quantile_expansion(nu, p));
+                assert!((q - exact).abs() <= 1e-8 * exact.abs(), "ν {nu} p {p}: {q} vs {exact}");
+            }
+            for x in [0.5, 1.96, 3.0, 4.5] {
+                let (exact, approx) = (t.sf(x), t_sf_expansion(nu, x));
+                // The tail's error falls as ν^-2 (9e-5 relative at ν = 2,000, t = 4.5).
+                assert!((approx - exact).abs() <= 1e3 / (nu * nu) * exact, "ν {nu} t {x}: {approx} vs {exact}");
+            }
+        }
+        // At ν = 10^5 the first-order term alone: z + (z³ + z)/(4ν) =
+        // 1.959964 + (7.5295 + 1.9600)/400000 = 1.9599877.
+        assert!((t_quantile(1e5, 0.975).unwrap() - 1.959_987_7).abs() < 1e-7);
+        assert!((t_quantile(1e8, 0.975).unwrap() - 1.959_963_985).abs() < 1e-7);
+        assert!((t_sf(1e8, 1.959_963_985).unwrap() - 0.025).abs() < 1e-8);
     }
 }
