@@ -391,11 +391,11 @@ pub fn newcombe_difference(x1: f64, n1: f64, x2: f64, n2: f64, confidence: f64) 
 /// scipy's relative tolerance 1e-7).
 pub fn binomial_two_sided_p(x: u64, n: u64, p: f64) -> f64 {
     use statrs::distribution::{Binomial, Discrete};
-    let Ok(b) = Binomial::new(p, n) else { return f64::NAN };
-    let small = b.pmf(x) * (1.0 + 1e-7);
     if n > SUMMED_MAX_N {
         return binomial_two_sided_p_tails(x, n, p);
     }
+    let Ok(b) = Binomial::new(p, n) else { return f64::NAN };
+    let small = b.pmf(x) * (1.0 + 1e-7);
     let total: f64 = (0..=n).map(|k| b.pmf(k)).filter(|&q| q <= small).sum();
     total.min(1.0)
 }
@@ -432,26 +432,8 @@ pub fn binomial_two_sided_p_tails(x: u64, n: u64, p: f64) -> f64 {
         return 1.0;
     }
     // Largest k ≤ mode and smallest k ≥ mode with pmf(k) ≤ small.
-    let (mut lo, mut hi) = (0u64, mode);
-    let left = if b.pmf(0) <= small {
-        while lo + 1 < hi {
-            let mid = lo + (hi - lo) / 2;
-            if b.pmf(mid) <= small { lo = mid } else { hi = mid }
-        }
-        Some(lo)
-    } else {
-        None
-    };
-    let (mut lo, mut hi) = (mode, n);
-    let right = if b.pmf(n) <= small {
-        while lo + 1 < hi {
-            let mid = lo + (hi - lo) / 2;
-            if b.pmf(mid) <= small { hi = mid } else { lo = mid }
-        }
-        Some(hi)
-    } else {
-        None
-    };
+    let left = (b.pmf(0) <= small).then(|| first_where(0, mode, |k| b.pmf(k) > small).expect("pmf(mode) > small") - 1);
+    let right = first_where(mode, n, |k| b.pmf(k) <= small);
     let total = left.map_or(0.0, |k| tails.cdf(k)) + right.map_or(0.0, |k| tails.sf(k - 1));
     total.min(1.0)
 }
@@ -594,19 +576,21 @@ pub fn binomial_ppf_isf_recursion(n: u64, q: f64, a: f64) -> (u64, u64) {
 /// function (statrs: the regularized incomplete beta function).
 pub fn binomial_ppf_isf_beta(n: u64, q: f64, a: f64) -> (u64, u64) {
     let b = BinomialTails { n, p: q };
-    // The smallest k in 0..=n with `holds(k)` (monotone), n if none.
-    let first = |holds: &dyn Fn(u64) -> bool| {
-        let (mut lo, mut hi) = (0u64, n);
-        if !holds(n) {
-            return n;
-        }
-        while lo < hi {
-            let mid = lo + (hi - lo) / 2;
-            if holds(mid) { hi = mid } else { lo = mid + 1 }
-        }
-        lo
-    };
+    let first = |holds: &dyn Fn(u64) -> bool| first_where(0, n, holds).unwrap_or(n);
     (first(&|k| b.cdf(k).min(1.0) >= a), first(&|k| b.sf(k) <= a))
+}
+
+/// The smallest k in lo..=hi for which `holds` (false, then true from some
+/// k on), by bisection; None if it holds nowhere there.
+fn first_where(mut lo: u64, mut hi: u64, holds: impl Fn(u64) -> bool) -> Option<u64> {
+    if !holds(hi) {
+        return None;
+    }
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if holds(mid) { hi = mid } else { lo = mid + 1 }
+    }
+    Some(lo)
 }
 
 /// Counts of whole-number values (control steps), dense by value: the

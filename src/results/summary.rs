@@ -8,14 +8,13 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::bail;
 use polars::prelude::*;
 
 use crate::Real;
 use crate::model::faults::first_step_at;
 use crate::results::stats::{ExactSum, Sketch};
 use crate::results::table::{CHANNELS, error_columns};
-use crate::results::tally::{DetectionColumns, SettingTally};
+use crate::results::tally::{DetectionColumns, FinishedCells, SettingTally};
 use crate::study::Study;
 
 /// The four outcomes of a run, mutually exclusive: a false alarm (any alarm
@@ -177,12 +176,12 @@ impl<'a> PartColumns<'a> {
 pub struct SummaryTable<'a> {
     study: &'a Study,
     open: BTreeMap<u32, CellStats>,
-    rows: Vec<DataFrame>,
+    finished: FinishedCells,
 }
 
 impl<'a> SummaryTable<'a> {
     pub fn new(study: &'a Study) -> SummaryTable<'a> {
-        SummaryTable { study, open: BTreeMap::new(), rows: Vec::new() }
+        SummaryTable { study, open: BTreeMap::new(), finished: FinishedCells::default() }
     }
 
     /// The identity columns a summary row starts with, after `cell`.
@@ -197,10 +196,8 @@ impl<'a> SummaryTable<'a> {
     pub fn push(&mut self, runs: &DataFrame) -> anyhow::Result<()> {
         let cols = PartColumns::of(runs)?;
         let Some(&first) = cols.cell.first() else { return Ok(()) };
-        self.close_before(first)?;
-        if self.rows.last().is_some_and(|r| r.column("cell").ok().and_then(|c| c.u32().ok()?.max()) >= Some(first)) {
-            bail!("runs of cell {first} arrived after its summary was made: parts out of order");
-        }
+        self.close_below(first)?;
+        self.finished.check_open(first, "runs")?;
         let names = self.identity_names();
         let ts = self.study.context.ts;
         for r in 0..runs.height() {
@@ -214,29 +211,19 @@ impl<'a> SummaryTable<'a> {
             cols.add_row(r, stats, ts);
         }
         let last = cols.cell.iter().copied().max().unwrap_or(first);
-        self.close_before(last)
+        self.close_below(last)
     }
 
     /// Makes the rows of the open cells below `cell`.
-    fn close_before(&mut self, cell: u32) -> anyhow::Result<()> {
-        let done: Vec<u32> = self.open.keys().copied().filter(|&c| c < cell).collect();
-        for c in done {
-            let stats = self.open.remove(&c).expect("listed above");
-            self.rows.push(row(c, stats, self.study.context.ts)?);
-        }
-        Ok(())
+    fn close_below(&mut self, cell: u32) -> anyhow::Result<()> {
+        let ts = self.study.context.ts;
+        self.finished.close_below(&mut self.open, cell, |c, stats| row(c, stats, ts))
     }
 
     /// The summary, one row per cell, sorted by cell.
     pub fn finish(mut self) -> anyhow::Result<DataFrame> {
-        self.close_before(u32::MAX)?;
-        let mut rows = self.rows.into_iter();
-        let Some(mut summary) = rows.next() else { bail!("no rows to summarise") };
-        for r in rows {
-            summary.vstack_mut(&r)?;
-        }
-        summary.rechunk_mut();
-        Ok(summary)
+        self.close_below(u32::MAX)?;
+        self.finished.stack()
     }
 }
 

@@ -214,52 +214,82 @@ fn add_instance(cell: &mut [SettingTally], inst: &Instance, o: &Outcome, ts: Rea
     }
 }
 
+/// The rows of the cells a streaming table has finished, in cell order:
+/// what the detection table and the summary share. Cells are contiguous in
+/// instance order, so a cell is finished once a part of a later one arrives.
+#[derive(Default)]
+pub struct FinishedCells {
+    rows: Vec<DataFrame>,
+}
+
+impl FinishedCells {
+    /// Makes the rows of the `open` cells below `bound` with `make`.
+    pub fn close_below<S>(
+        &mut self,
+        open: &mut BTreeMap<u32, S>,
+        bound: u32,
+        mut make: impl FnMut(u32, S) -> PolarsResult<DataFrame>,
+    ) -> anyhow::Result<()> {
+        let done: Vec<u32> = open.keys().copied().filter(|&c| c < bound).collect();
+        for c in done {
+            let state = open.remove(&c).expect("listed above");
+            self.rows.push(make(c, state)?);
+        }
+        Ok(())
+    }
+
+    /// Refuses data of `cell` once its rows are made (`what` names the data).
+    pub fn check_open(&self, cell: u32, what: &str) -> anyhow::Result<()> {
+        let last = self.rows.last().and_then(|r| r.column("cell").ok()?.u32().ok()?.max());
+        if last.is_some_and(|last| last >= cell) {
+            bail!("{what} of cell {cell} arrived after its rows were made: parts out of order");
+        }
+        Ok(())
+    }
+
+    /// The rows stacked, in cell order.
+    pub fn stack(self) -> anyhow::Result<DataFrame> {
+        let mut frames = self.rows.into_iter();
+        let Some(mut all) = frames.next() else { bail!("no rows to make a table of") };
+        for f in frames {
+            all.vstack_mut(&f)?;
+        }
+        all.rechunk_mut();
+        Ok(all)
+    }
+}
+
 /// Merges chunk tallies in instance order and turns each cell into its rows
-/// of the detection table as soon as a later cell arrives (cells are
-/// contiguous in instance order), so only the open cells' counts are held.
+/// of the detection table as soon as a later cell arrives, so only the open
+/// cells' counts are held.
 pub struct DetectionTable<'a> {
     study: &'a Study,
     open: Tally,
-    rows: Vec<DataFrame>,
+    finished: FinishedCells,
 }
 
 impl<'a> DetectionTable<'a> {
     pub fn new(study: &'a Study) -> DetectionTable<'a> {
-        DetectionTable { study, open: Tally::default(), rows: Vec::new() }
+        DetectionTable { study, open: Tally::default(), finished: FinishedCells::default() }
     }
 
     /// Takes the next chunk's tally.
     pub fn push(&mut self, chunk: Tally) -> anyhow::Result<()> {
         let Some(&first) = chunk.cells.keys().next() else { return Ok(()) };
-        let closed: Vec<u32> = self.open.cells.keys().copied().filter(|&c| c < first).collect();
-        for c in closed {
-            let settings = self.open.cells.remove(&c).expect("listed above");
-            self.rows.push(cell_rows(self.study, c, &settings)?);
-        }
-        if self.rows_cover(first) {
-            bail!("the tally of cell {first} arrived after its rows were made: parts out of order");
-        }
+        let study = self.study;
+        self.finished.close_below(&mut self.open.cells, first, |c, s| cell_rows(study, c, &s))?;
+        self.finished.check_open(first, "the tally")?;
         self.open.merge(chunk);
         Ok(())
-    }
-
-    fn rows_cover(&self, cell: u32) -> bool {
-        self.rows.last().and_then(|r| r.column("cell").ok()?.u32().ok()?.max()).is_some_and(|last| last >= cell)
     }
 
     /// The table: per cell and setting, the cell's identity (`cell`, `case`,
     /// swept fields, `rule`, `fault_type`), the setting, then the detection
     /// columns; sorted by cell and setting.
     pub fn finish(mut self) -> anyhow::Result<DataFrame> {
-        for (c, settings) in std::mem::take(&mut self.open.cells) {
-            self.rows.push(cell_rows(self.study, c, &settings)?);
-        }
-        let mut frames = self.rows.into_iter();
-        let Some(mut stats) = frames.next() else { bail!("no tallies to make a detection table of") };
-        for f in frames {
-            stats.vstack_mut(&f)?;
-        }
-        stats.rechunk_mut();
+        let study = self.study;
+        self.finished.close_below(&mut self.open.cells, u32::MAX, |c, s| cell_rows(study, c, &s))?;
+        let stats = self.finished.stack()?;
         let cells = cells_frame(self.study)?;
         let mut order: Vec<Expr> = cells.get_column_names().iter().map(|c| col(c.as_str())).collect();
         order.extend(stats.get_column_names().iter().filter(|c| c.as_str() != "cell").map(|c| col(c.as_str())));
