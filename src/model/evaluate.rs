@@ -12,7 +12,7 @@
 //! first not yet alarmed.
 
 use crate::Real;
-use crate::model::detector::Rule;
+use crate::model::detector::{Alarm, Rule, channel_joint};
 
 /// The settings a study evaluates on every instance, each list ascending and
 /// without repeats. Which lists apply depends on the instance's rule:
@@ -75,6 +75,15 @@ impl EvalAlarm {
 
     pub fn get(self) -> Option<(u32, u8)> {
         (self.step != Self::NONE).then_some((self.step, self.channel))
+    }
+
+    /// The alarm as the model states it, with the joint its channel names
+    /// under `rule` (the class itself for the classifier).
+    pub fn alarm(self, rule: Rule) -> Option<Alarm> {
+        self.get().map(|(step, ch)| Alarm {
+            step,
+            joint: if rule == Rule::Classifier { ch as u32 } else { channel_joint(ch as usize) },
+        })
     }
 }
 

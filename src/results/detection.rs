@@ -8,7 +8,6 @@ use std::path::{Path, PathBuf};
 use polars::prelude::*;
 
 use crate::Real;
-use crate::model::detector::{Rule, channel_joint};
 use crate::model::evaluate::EvalGrid;
 use crate::model::instance::{Instance, Outcome};
 use crate::study::Study;
@@ -69,8 +68,7 @@ impl Rows {
         for (i, a) in o.evaluated.iter().enumerate() {
             let s = grid.setting(rule, i);
             let alarm = a.get();
-            let joint =
-                alarm.map(|(_, ch)| if rule == Rule::Classifier { ch as u32 } else { channel_joint(ch as usize) });
+            let joint = a.alarm(rule).map(|a| a.joint);
             self.index.push(o.index);
             self.cell.push(o.cell);
             self.replicate.push(o.replicate);

@@ -11,7 +11,6 @@ use anyhow::{Context as _, bail};
 use polars::prelude::*;
 
 use crate::Real;
-use crate::model::detector::{Alarm, Rule, channel_joint};
 use crate::model::faults::FaultKind;
 use crate::model::instance::{AlarmMeaning, Instance, Outcome, alarm_within_deadline};
 use crate::results::aggregate::cells_frame;
@@ -193,16 +192,13 @@ fn add_instance(cell: &mut [SettingTally], inst: &Instance, o: &Outcome, ts: Rea
     let fault = inst.fault;
     let faulty = fault.kind != FaultKind::None;
     let k_f = fault.onset_step;
-    let classifier = inst.detector.rule == Rule::Classifier;
     let first_armed = inst.detector.arm_step.max(1);
     let run_end = o.diverged_step.unwrap_or(steps);
     let watch_end = if faulty { k_f } else { steps }.min(run_end);
     for (s, a) in cell.iter_mut().zip(&o.evaluated) {
         s.n_faulty += faulty as u64;
         s.n_diverged += o.diverged as u64;
-        let alarm = a
-            .get()
-            .map(|(step, ch)| Alarm { step, joint: if classifier { ch as u32 } else { channel_joint(ch as usize) } });
+        let alarm = a.alarm(inst.detector.rule);
         let step = alarm.map(|a| a.step);
         s.n_alarm_within_deadline += alarm_within_deadline(&fault, step, ts, deadline) as u64;
         let meaning = AlarmMeaning::of(&fault, alarm, ts);
