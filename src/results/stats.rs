@@ -646,14 +646,7 @@ impl Histogram {
 
     /// The value of rank `rank` (0-based) in the sorted sample.
     pub fn value_at(&self, rank: u64) -> Option<u32> {
-        let mut seen = 0;
-        for (v, c) in self.iter() {
-            seen += c;
-            if rank < seen {
-                return Some(v);
-            }
-        }
-        None
+        value_of_rank(self.iter(), rank)
     }
 
     /// The mean and the two-sided t interval of the mean at `confidence`
@@ -671,14 +664,7 @@ impl Histogram {
     /// The q-quantile, interpolated linearly between order statistics at
     /// position q (n − 1); None for an empty sample.
     pub fn quantile(&self, q: f64) -> Option<f64> {
-        let n = self.n();
-        if n == 0 {
-            return None;
-        }
-        let pos = q * (n - 1) as f64;
-        let (lo, hi) = (pos.floor() as u64, pos.ceil() as u64);
-        let (x_lo, x_hi) = (self.value_at(lo)? as f64, self.value_at(hi)? as f64);
-        Some(x_lo + (x_hi - x_lo) * (pos - lo as f64))
+        interpolated_quantile(self.n(), q, |rank| self.value_at(rank).map(f64::from))
     }
 
     /// [`quantile_interval`] of the sample.
@@ -800,28 +786,40 @@ impl Sketch {
     /// at position q (n − 1) (in bucket form each taken as its bucket's
     /// midpoint); None for an empty sketch.
     pub fn quantile(&self, q: f64) -> Option<f64> {
-        let n = self.n();
-        if n == 0 {
-            return None;
+        if self.is_bucketed() {
+            let counts = || self.buckets.iter().map(|(&k, &c)| (k, c));
+            return interpolated_quantile(self.n(), q, |rank| value_of_rank(counts(), rank).map(Self::midpoint));
         }
-        let pos = q * (n - 1) as f64;
-        let (lo, hi) = (pos.floor() as u64, pos.ceil() as u64);
-        let (x_lo, x_hi) = if self.is_bucketed() {
-            let at = |rank: u64| {
-                let mut seen = 0;
-                self.buckets.iter().find(|(_, c)| {
-                    seen += **c;
-                    rank < seen
-                })
-            };
-            (Self::midpoint(*at(lo)?.0), Self::midpoint(*at(hi)?.0))
-        } else {
-            let mut s = self.exact.clone();
-            s.sort_by(f64::total_cmp);
-            (s[lo as usize], s[hi as usize])
-        };
-        Some(x_lo + (x_hi - x_lo) * (pos - lo as f64))
+        let mut sorted = self.exact.clone();
+        sorted.sort_by(f64::total_cmp);
+        interpolated_quantile(self.n(), q, |rank| sorted.get(rank as usize).copied())
     }
+}
+
+/// The q-quantile of n ordered values, interpolated linearly between the
+/// order statistics at position q (n − 1); `at` gives the value of a rank
+/// (0-based). None for n = 0.
+fn interpolated_quantile(n: u64, q: f64, at: impl Fn(u64) -> Option<f64>) -> Option<f64> {
+    if n == 0 {
+        return None;
+    }
+    let pos = q * (n - 1) as f64;
+    let (lo, hi) = (pos.floor() as u64, pos.ceil() as u64);
+    let (x_lo, x_hi) = (at(lo)?, at(hi)?);
+    Some(x_lo + (x_hi - x_lo) * (pos - lo as f64))
+}
+
+/// The value of rank `rank` (0-based) among values given as (value,
+/// count) in ascending order.
+fn value_of_rank<T>(counts: impl Iterator<Item = (T, u64)>, rank: u64) -> Option<T> {
+    let mut seen = 0;
+    for (v, c) in counts {
+        seen += c;
+        if rank < seen {
+            return Some(v);
+        }
+    }
+    None
 }
 
 /// [`km_median`] of survival times in whole steps: `censored` and `events`
