@@ -1,19 +1,25 @@
-//! File output that never leaves a half-written file behind.
+//! File output that never leaves a half-written file behind: single files
+//! written under a temporary name and renamed, final files published
+//! together ([`Publication`]), one writer per folder ([`FolderLock`]), and
+//! I/O errors that name the path and say what to do.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use anyhow::anyhow;
+use sha2::{Digest, Sha256};
+
 /// Writes `bytes` to a temporary file beside `path`, syncs it, then renames
 /// it over `path`: readers see the old file or the new one, never a part.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     write_renamed(path, bytes, true)
 }
 
 /// [`write_atomic`] without the sync: for a run's parts, where waiting for
 /// the disk on every chunk costs more than the rare recomputation after a
-/// power cut (a resumed run checks each part's footer and redoes the chunks
-/// whose part is missing or damaged).
-pub fn write_atomic_unsynced(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+/// power cut (each part's SHA-256 is in the manifest; a resumed run checks
+/// every part and computes again the chunks whose part fails).
+pub fn write_atomic_unsynced(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     write_renamed(path, bytes, false)
 }
 
@@ -25,14 +31,236 @@ pub fn temp_beside(path: &Path) -> PathBuf {
     dir.join(format!(".{name}.tmp{}", std::process::id()))
 }
 
-fn write_renamed(path: &Path, bytes: &[u8], sync: bool) -> std::io::Result<()> {
+fn write_renamed(path: &Path, bytes: &[u8], sync: bool) -> anyhow::Result<()> {
     let tmp = temp_beside(path);
-    {
-        let mut f = std::fs::File::create(&tmp)?;
+    write_file(&tmp, bytes, sync)?;
+    rename(&tmp, path)
+}
+
+fn write_file(path: &Path, bytes: &[u8], sync: bool) -> anyhow::Result<()> {
+    let result = (|| {
+        let mut f = std::fs::File::create(path)?;
         f.write_all(bytes)?;
         if sync {
             f.sync_all()?;
         }
+        Ok(())
+    })();
+    result.map_err(|e| {
+        let _ = std::fs::remove_file(path);
+        explain(e, "writing", path)
+    })
+}
+
+pub fn rename(from: &Path, to: &Path) -> anyhow::Result<()> {
+    std::fs::rename(from, to).map_err(|e| explain(e, "renaming into place", to))
+}
+
+/// An I/O error as a message that names the path and the next step.
+pub fn explain(e: std::io::Error, doing: &str, path: &Path) -> anyhow::Error {
+    use std::io::ErrorKind as K;
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let hint = match e.kind() {
+        K::StorageFull | K::QuotaExceeded => format!(
+            "the disk holding {} is full: free space there, or choose another --out (the finished chunks are kept; continue with --resume)",
+            dir.display()
+        ),
+        K::NotADirectory => format!("a part of {} is a file, not a folder: choose another path", path.display()),
+        K::IsADirectory => format!("{} is a folder: choose a file name", path.display()),
+        K::PermissionDenied | K::ReadOnlyFilesystem => {
+            format!("{} cannot be written by this user: choose a folder you can write", dir.display())
+        }
+        K::NotFound => format!("{} does not exist (was it removed while this ran?)", path.display()),
+        _ => String::new(),
+    };
+    let base = anyhow!("{doing} {}: {e}", path.display());
+    if hint.is_empty() { base } else { base.context(hint) }
+}
+
+/// The SHA-256 of `bytes`, as lower-case hex.
+pub fn sha256(bytes: &[u8]) -> String {
+    hex(&Sha256::digest(bytes))
+}
+
+pub fn hex(digest: &[u8]) -> String {
+    digest.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The SHA-256 of a file's bytes, read in pieces.
+pub fn sha256_file(path: &Path) -> anyhow::Result<String> {
+    use std::io::Read;
+    let mut f = std::fs::File::open(path).map_err(|e| explain(e, "reading", path))?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = f.read(&mut buf).map_err(|e| explain(e, "reading", path))?;
+        if n == 0 {
+            return Ok(hex(&h.finalize()));
+        }
+        h.update(&buf[..n]);
     }
-    std::fs::rename(&tmp, path)
+}
+
+/// A writer that hashes what passes through it (a file's SHA-256 as it is
+/// written, instead of reading it back).
+pub struct Hashed<W> {
+    pub inner: W,
+    hash: Sha256,
+}
+
+impl<W: Write> Hashed<W> {
+    pub fn new(inner: W) -> Hashed<W> {
+        Hashed { inner, hash: Sha256::new() }
+    }
+
+    /// The writer and the SHA-256 of everything written to it.
+    pub fn finish(self) -> (W, String) {
+        (self.inner, hex(&self.hash.finalize()))
+    }
+}
+
+impl<W: Write> Write for Hashed<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.hash.update(&buf[..n]);
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+/// Final files written in full under temporary names, then renamed into
+/// place together by [`Publication::commit`]: a run that fails before it
+/// publishes nothing, and leaves its folder's earlier files as they were.
+/// What is not committed is removed when the publication is dropped.
+#[derive(Default)]
+pub struct Publication {
+    staged: Vec<Staged>,
+}
+
+/// One staged file: its temporary path, its destination, its SHA-256, and
+/// whether the temporary file is kept when not published (it holds parts a
+/// resume reads back).
+struct Staged {
+    tmp: PathBuf,
+    dest: PathBuf,
+    sha256: String,
+    keep: bool,
+}
+
+impl Publication {
+    pub fn new() -> Publication {
+        Publication::default()
+    }
+
+    /// Writes `bytes` (synced) under a temporary name beside `dest`.
+    pub fn write(&mut self, dest: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+        let tmp = temp_beside(dest);
+        write_file(&tmp, bytes, true)?;
+        self.add(tmp, dest, sha256(bytes), false);
+        Ok(())
+    }
+
+    /// Takes a file written (and synced) elsewhere, to be renamed to `dest`;
+    /// with `keep`, it stays under its temporary name when not published.
+    pub fn add(&mut self, tmp: PathBuf, dest: &Path, sha256: String, keep: bool) {
+        self.staged.push(Staged { tmp, dest: dest.to_path_buf(), sha256, keep });
+    }
+
+    /// Each staged file's name with its SHA-256, in the order staged.
+    pub fn staged(&self) -> Vec<(String, String)> {
+        self.staged.iter().map(|s| (file_name(&s.dest), s.sha256.clone())).collect()
+    }
+
+    /// Renames every staged file into place, in the order staged; returns
+    /// each destination's file name with its SHA-256.
+    pub fn commit(mut self) -> anyhow::Result<Vec<(String, String)>> {
+        let mut published = Vec::new();
+        for s in std::mem::take(&mut self.staged) {
+            rename(&s.tmp, &s.dest)?;
+            published.push((file_name(&s.dest), s.sha256));
+        }
+        Ok(published)
+    }
+}
+
+impl Drop for Publication {
+    fn drop(&mut self) {
+        for s in self.staged.iter().filter(|s| !s.keep) {
+            let _ = std::fs::remove_file(&s.tmp);
+        }
+    }
+}
+
+fn file_name(path: &Path) -> String {
+    path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+}
+
+/// The file in an output folder that its one writer holds locked.
+pub const LOCK_FILE: &str = ".scara-mc.lock";
+
+/// An advisory lock (`flock`) on a folder's [`LOCK_FILE`], held for as
+/// long as this value lives; the system releases it when the process
+/// ends, however it ends, so a killed run leaves no stale lock.
+pub struct FolderLock {
+    _file: std::fs::File,
+}
+
+impl FolderLock {
+    /// The folder's lock for its one writer (`exclusive`), or one of its
+    /// readers; refused, naming the holder's PID, while another process
+    /// holds it in the other way (or both write).
+    pub fn acquire(dir: &Path, exclusive: bool) -> anyhow::Result<FolderLock> {
+        use std::io::{Read, Seek};
+        use std::os::fd::AsRawFd;
+        let path = dir.join(LOCK_FILE);
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|e| explain(e, "opening the lock", &path))?;
+        let op = if exclusive { libc::LOCK_EX } else { libc::LOCK_SH };
+        // SAFETY: flock on a descriptor this function owns.
+        if unsafe { libc::flock(file.as_raw_fd(), op | libc::LOCK_NB) } != 0 {
+            let mut holder = String::new();
+            let _ = file.read_to_string(&mut holder);
+            let holder = holder.trim();
+            let who = if holder.is_empty() { "another process".to_string() } else { holder.to_string() };
+            anyhow::bail!(
+                "{} is in use by {who}: one process writes an output folder at a time; wait for it to end (or stop it), or choose another folder",
+                dir.display()
+            );
+        }
+        if exclusive {
+            let me = format!("scara-mc (PID {})\n", std::process::id());
+            file.set_len(0).and_then(|_| file.rewind()).and_then(|_| file.write_all(me.as_bytes())).ok();
+        }
+        Ok(FolderLock { _file: file })
+    }
+}
+
+/// Free bytes for this user on the disk holding `dir` (None where unknown).
+pub fn free_disk(dir: &Path) -> Option<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(dir.as_os_str().as_bytes()).ok()?;
+    // SAFETY: statvfs fills the struct it is given for a valid C path.
+    let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
+    (unsafe { libc::statvfs(c.as_ptr(), &mut s) } == 0).then(|| s.f_bavail as u64 * s.f_frsize as u64)
+}
+
+/// The memory the system can give without swapping (MemAvailable), in bytes.
+pub fn available_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Creates `dir` (and its parents), with the error explained.
+pub fn create_dir(dir: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| explain(e, "creating", dir))
 }

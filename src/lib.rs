@@ -15,6 +15,7 @@ pub type Real = f64;
 pub mod bench;
 pub mod engine;
 pub mod error;
+pub mod estimate;
 pub mod inspect;
 pub mod io;
 pub mod model;

@@ -88,7 +88,7 @@ enum Command {
         /// Continue the run in DIR: compute only the chunks it lacks.
         #[arg(long)]
         resume: bool,
-        /// Instances per chunk (default 65,536 on the CPU, 1,048,576 on a GPU).
+        /// Instances per chunk (default: a few seconds' work, see `runner::default_chunk`; a resume keeps the folder's).
         #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
         chunk: Option<u64>,
         /// Run shard K of N (1-based) of the chunks; merge with `aggregate`.
@@ -106,7 +106,12 @@ enum Command {
         /// Precision of the CPU path: f64 (reference, default) or f32 (lane-batched).
         #[arg(long, value_enum, default_value = "f64")]
         precision: Precision,
+        /// Start even where the estimate says this machine's free disk or memory is short.
+        #[arg(long)]
+        yes: bool,
     },
+    /// Check a finished output folder (or a shard's parts) against the SHA-256 recorded when it was written.
+    Verify { dir: PathBuf },
     /// Merge shard folders (`run --shard K/N`) into the files one run writes.
     Aggregate {
         /// Shard folders (a shell glob works: out/shard-*).
@@ -265,7 +270,7 @@ fn parse_shard(s: &str) -> Result<(u64, u64), String> {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Run { study, out, threads, force, resume, chunk, shard, quiet, backend, adapter, precision } => {
+        Command::Run { study, out, threads, force, resume, chunk, shard, quiet, backend, adapter, precision, yes } => {
             let study = Study::load(&study)?;
             let (backend, line) = engine::Backend::select(backend.choice(), precision.engine(), adapter.as_deref())?;
             eprintln!(
@@ -283,6 +288,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 chunk,
                 shard: shard.unwrap_or((1, 1)),
                 progress: !quiet,
+                estimate: true,
+                yes,
                 ..runner::RunOptions::new(backend, out.clone())
             };
             runner::install_interrupt_handler();
@@ -297,6 +304,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 report.seconds,
                 out.display()
             );
+        }
+        Command::Verify { dir } => {
+            let checked = scara_mc::results::folder::verify(&dir)?;
+            for line in &checked {
+                println!("{line}");
+            }
+            println!("{}: all {} files and parts match their SHA-256", dir.display(), checked.len());
         }
         Command::Aggregate { dirs, out, force } => {
             let report = runner::aggregate_shards(&dirs, &out, force, true)?;

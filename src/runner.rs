@@ -2,17 +2,22 @@
 //! output folder.
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use polars::prelude::DataFrame;
 
-use crate::engine::{Backend, Prepared, gpu};
+use crate::engine::{Backend, Engine, Prepared, gpu};
+use crate::estimate::{Estimate, Plan};
+use crate::io::{self, FolderLock, Publication};
 use crate::model::detector::Rule;
 use crate::model::instance::{Instance, Outcome};
+use crate::results::finalize::{self, ChunkParts, Summaries};
+use crate::results::folder::{self, EncodedChunk, PartKind};
 use crate::results::tally::Tally;
-use crate::results::{aggregate, detection, folder, table};
+use crate::results::{aggregate, detection};
 use crate::study::Study;
 
 /// How a run is carried out.
@@ -26,8 +31,8 @@ pub struct RunOptions {
     pub force: bool,
     /// Continue the run in the output folder: compute only missing chunks.
     pub resume: bool,
-    /// Instances per chunk (None: 65,536 on the CPU, 1,048,576 on a GPU;
-    /// a resumed run keeps its folder's).
+    /// Instances per chunk (None: [`default_chunk`]; a resumed run keeps
+    /// its folder's).
     pub chunk: Option<u64>,
     /// (K, N): run only shard K of N (1-based).
     pub shard: (u64, u64),
@@ -35,6 +40,11 @@ pub struct RunOptions {
     pub progress: bool,
     /// Stop as if interrupted after this many chunks (tests of resume).
     pub stop_after: Option<usize>,
+    /// Print an estimate of time, disk and memory before the first chunk,
+    /// and refuse to start where the disk or memory is short.
+    pub estimate: bool,
+    /// Start even where the estimate says the disk or memory is short.
+    pub yes: bool,
 }
 
 impl RunOptions {
@@ -49,6 +59,8 @@ impl RunOptions {
             shard: (1, 1),
             progress: false,
             stop_after: None,
+            estimate: false,
+            yes: false,
         }
     }
 }
@@ -65,13 +77,29 @@ pub struct RunReport {
 
 /// A run stopped before all its chunks were done (Ctrl-C, SIGTERM).
 #[derive(Debug, thiserror::Error)]
-#[error(
-    "interrupted after {done} of {total} chunks; the finished ones are kept in {dir}. Resume with: scara-mc run STUDY --out {dir} --resume"
-)]
+#[error("interrupted after {done} of {total} chunks; the finished ones are kept in {dir}. Resume with: {resume}")]
 pub struct Interrupted {
     pub dir: String,
     pub done: usize,
     pub total: usize,
+    /// The command that continues this run (its study, folder, backend, shard).
+    pub resume: String,
+}
+
+/// The command line that resumes the run `opts` describes, of `study`.
+pub fn resume_command(study: &Study, opts: &RunOptions) -> String {
+    let quote = |p: &Path| {
+        let s = p.display().to_string();
+        let plain = s.chars().all(|c| c.is_ascii_alphanumeric() || "/._-+=:,".contains(c));
+        if plain { s } else { format!("'{}'", s.replace('\'', r"'\''")) }
+    };
+    let backend = match &opts.backend {
+        Backend::Cpu(Engine::CpuF64) => "--backend cpu --precision f64".to_string(),
+        Backend::Cpu(Engine::CpuF32) => "--backend cpu --precision f32".to_string(),
+        Backend::Gpu(g) => format!("--backend gpu --adapter {}", quote(Path::new(&g.adapter.name))),
+    };
+    let shard = if opts.shard.1 > 1 { format!(" --shard {}/{}", opts.shard.0, opts.shard.1) } else { String::new() };
+    format!("scara-mc run {} --out {} --resume {backend}{shard}", quote(&study.path), quote(&opts.out))
 }
 
 static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
@@ -128,19 +156,26 @@ pub fn simulate(
     Ok(pool.install(|| prepared.run(instances, &|n| bar.inc(n as u64)))?)
 }
 
-/// Instances per chunk when the user names none: 65,536 on the CPU,
-/// 1,048,576 on a GPU, fewer where the study evaluates many settings (a
-/// chunk's alarm rows, instances × settings, stay near 4 million).
+/// Instances per chunk when the user names none: about as many as make
+/// 2^24 instance-steps on the f64 engine, 2^27 on the f32 one and 2^32 on
+/// a GPU (about 13 s, 10 s and, at the GPU's target rate, 1 s of a 2-core
+/// machine's or one GPU's time: docs/MEASUREMENTS.md), so a crash loses
+/// seconds of work whatever the episode's length; at most 65,536 on the
+/// CPU and 2^20 on a GPU (memory), at least 64; fewer where the study
+/// evaluates many settings (a chunk's alarm rows, instances × settings,
+/// stay near 4 million).
 pub fn default_chunk(study: &Study, backend: &Backend) -> u64 {
-    let size = match backend {
-        Backend::Cpu(_) => 65_536,
-        Backend::Gpu(_) => 1 << 20,
+    let (most, steps) = match backend {
+        Backend::Cpu(Engine::CpuF64) => (65_536, 1u64 << 24),
+        Backend::Cpu(Engine::CpuF32) => (65_536, 1 << 27),
+        Backend::Gpu(_) => (1 << 20, 1 << 32),
     };
+    let size = (steps / study.context.steps.max(1) as u64).clamp(64, most);
     match &study.context.evaluate {
         Some(g) => {
-            let most =
+            let settings =
                 [Rule::Threshold, Rule::Classifier, Rule::Cusum].map(|r| g.len(r)).into_iter().max().unwrap_or(1);
-            (size / most.max(1) as u64 * 64).clamp(1024, size)
+            (size / settings.max(1) as u64 * 64).clamp(64.min(size), size)
         }
         None => size,
     }
@@ -170,8 +205,9 @@ fn expand(study: &Study, range: std::ops::Range<u32>, pool: &rayon::ThreadPool) 
     pool.install(|| range.into_par_iter().map(|i| study.instance(i)).collect())
 }
 
-/// Prepares the output folder: a fresh manifest, or (with `resume`) the
-/// folder's own after checking that it is the same run.
+/// Prepares the output folder (whose lock the caller holds): a fresh
+/// manifest, or (with `resume`) the folder's own after checking that it is
+/// the same run and that every part it lists is sound.
 fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::Result<folder::Manifest> {
     let out = &opts.out;
     let default_chunk = default_chunk(study, &opts.backend);
@@ -194,6 +230,13 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
         }
         let mut m = folder::Manifest::load(out)?;
         // The chunk size is the folder's; everything else must match.
+        if let Some(c) = opts.chunk.filter(|&c| c != m.chunk_size) {
+            eprintln!(
+                "note: --chunk {c} is not used: the run in {} continues in its own chunks of {}",
+                out.display(),
+                m.chunk_size
+            );
+        }
         fresh.chunk_size = m.chunk_size;
         fresh.chunks = m.chunks;
         if let Some(why) = m.mismatch(&fresh) {
@@ -201,55 +244,96 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
         }
         if m.shard != opts.shard {
             bail!(
-                "cannot resume the run in {}: it is shard {}/{}, this is {k}/{n}",
+                "cannot resume the run in {}: it is shard {}/{}, this is {k}/{n} (resume it with --shard {}/{})",
                 out.display(),
+                m.shard.0,
+                m.shard.1,
                 m.shard.0,
                 m.shard.1
             );
         }
-        let evaluates = study.context.evaluate.is_some();
-        // Parts stored inside a runs file become files of their own: this
-        // run writes the final files anew from the parts (a finished run
-        // keeps no empty parts/ folder).
-        std::fs::create_dir_all(out.join("parts")).with_context(|| format!("creating {}", out.display()))?;
-        m.write_out_inline_parts(out)?;
-        // Parts are written without waiting for the disk: one a crash of the
-        // machine left missing or damaged is computed again.
-        let alarms = evaluates && study.write_alarms;
-        let intact = |c: u64| {
-            folder::part_rows(&folder::part_path(out, c)) == Some(m.range(c).len())
-                && (!evaluates || folder::part_rows(&folder::tally_part_path(out, c)).is_some())
-                && (!alarms || folder::part_rows(&detection::alarms_part_path(out, c)).is_some())
-        };
-        m.done = m.done.iter().copied().filter(|&c| intact(c)).collect();
+        // Every listed part is checked (SHA-256 and label) and becomes a
+        // file of its own (this run writes the final files anew from the
+        // parts); a part that fails, missing or damaged after a crash of
+        // the machine, say, is computed again.
+        io::create_dir(&out.join("parts"))?;
+        for why in m.keep_sound_parts(out, &PartKind::of(study))? {
+            eprintln!("note: computing a chunk again: {why}");
+        }
+        // Saved before the growing files that held the parts go.
+        m.save(out)?;
         // What a killed run was writing (its final files grow under temporary names).
         folder::remove_temps(out)?;
         return Ok(m);
     }
-    if out.exists() {
-        // A folder holding only what a run killed before its first manifest
-        // wrote (an empty parts/, a temporary file) counts as empty.
-        let mut names = Vec::new();
-        for e in std::fs::read_dir(out)? {
-            names.push(e?.file_name().to_string_lossy().into_owned());
-        }
-        let leftover = |n: &String| n == "parts" || n == "study.toml" || folder::is_temp(n);
-        let parts_empty = std::fs::read_dir(out.join("parts")).map_or(true, |mut d| d.next().is_none());
-        let only_leftovers = !has_run && parts_empty && names.iter().all(leftover);
-        let non_empty = !names.is_empty() && !only_leftovers;
-        if non_empty && !opts.force {
-            let what = if has_run { "a run" } else { "files" };
-            bail!(
-                "{} already holds {what}; pass --resume to continue a run, or --force to start over (it removes the earlier run's files)",
-                out.display()
-            );
-        }
-        if opts.force || only_leftovers {
-            folder::clear(out)?;
-        }
+    // A folder holding only what a run killed before its first manifest
+    // wrote (an empty parts/, a temporary file, the lock) counts as empty.
+    let mut names = Vec::new();
+    for e in std::fs::read_dir(out).map_err(|e| io::explain(e, "reading", out))? {
+        names.push(e?.file_name().to_string_lossy().into_owned());
     }
-    std::fs::create_dir_all(out.join("parts")).with_context(|| format!("creating {}", out.display()))?;
+    names.retain(|n| n != io::LOCK_FILE);
+    let leftover = |n: &String| n == "parts" || n == "study.toml" || folder::is_temp(n);
+    let parts_empty = std::fs::read_dir(out.join("parts")).map_or(true, |mut d| d.next().is_none());
+    let only_leftovers = !has_run && parts_empty && names.iter().all(leftover);
+    let non_empty = !names.is_empty() && !only_leftovers;
+    if non_empty && !opts.force {
+        let what = if has_run { "a run" } else { "files" };
+        bail!(
+            "{} already holds {what}; pass --resume to continue a run, or --force to start over (it removes the earlier run's files)",
+            out.display()
+        );
+    }
+    if opts.force || only_leftovers {
+        folder::clear(out)?;
+    }
+    io::create_dir(&out.join("parts"))?;
     Ok(fresh)
+}
+
+/// How long a stop (SIGINT, SIGTERM) waits for the chunk in flight before
+/// the process ends without it: 5 s, or SCARA_MC_STOP_GRACE_S.
+fn stop_grace() -> Duration {
+    let s = std::env::var("SCARA_MC_STOP_GRACE_S").ok().and_then(|s| s.parse::<f64>().ok());
+    Duration::from_secs_f64(s.unwrap_or(5.0).max(0.0))
+}
+
+/// Bounds a stop: once SIGINT or SIGTERM has waited [`stop_grace`] for the
+/// run to stop by itself at a chunk's end, this ends the process (exit
+/// 130), dropping the chunk in flight. Its part is not in the manifest, so
+/// the folder is left as a kill -9 leaves it, which a resume continues
+/// (tests/resume.rs); however long a chunk takes, a stop takes seconds.
+struct StopWatch {
+    done: Arc<AtomicBool>,
+}
+
+impl StopWatch {
+    fn start(message: String) -> StopWatch {
+        let done = Arc::new(AtomicBool::new(false));
+        let seen = done.clone();
+        let grace = stop_grace();
+        std::thread::spawn(move || {
+            let mut since: Option<Instant> = None;
+            while !seen.load(Ordering::SeqCst) {
+                if interrupted() {
+                    let t = *since.get_or_insert_with(Instant::now);
+                    if t.elapsed() >= grace {
+                        eprintln!("{message}");
+                        // SAFETY: ends the process; the folder is as a kill leaves it, by design.
+                        unsafe { libc::_exit(130) };
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        });
+        StopWatch { done }
+    }
+}
+
+impl Drop for StopWatch {
+    fn drop(&mut self) {
+        self.done.store(true, Ordering::SeqCst);
+    }
 }
 
 /// Runs the study chunk by chunk into `opts.out`: each chunk's
@@ -261,11 +345,19 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
 /// an [`Interrupted`] error.
 pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> {
     let start = Instant::now();
-    let study_text = std::fs::read(&study.path).with_context(|| format!("re-reading {}", study.path.display()))?;
-    let manifest = open_folder(study, &study_text, opts)?;
+    let study_text = std::fs::read(&study.path).map_err(|e| io::explain(e, "re-reading", &study.path))?;
     let out = &opts.out;
-    manifest.save(out)?;
-    crate::io::write_atomic(&out.join("study.toml"), &study_text)?;
+    io::create_dir(out)?;
+    // One writer per folder, from here until this function returns.
+    let _lock = FolderLock::acquire(out, true)?;
+    let finished_before = out.join("runs.parquet").exists();
+    let manifest = open_folder(study, &study_text, opts)?;
+    let resume = resume_command(study, opts);
+    let _stop = StopWatch::start(format!(
+        "interrupted: the chunk in flight was dropped after waiting {:.0} s for it; the finished chunks are kept in {}. Resume with: {resume}",
+        stop_grace().as_secs_f64(),
+        out.display()
+    ));
 
     let todo: Vec<u64> = manifest.own_chunks().filter(|c| !manifest.done.contains(c)).collect();
     let own_total = manifest.own_chunks().count();
@@ -278,6 +370,23 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     let t_prepare = Instant::now();
     let prepared = opts.backend.prepare(&study.context)?;
     let prepare_seconds = t_prepare.elapsed().as_secs_f64();
+    if opts.estimate && todo_instances > 0 {
+        let gpu = matches!(opts.backend, Backend::Gpu(_));
+        let chunk = manifest.chunk_size;
+        let plan = Plan { todo: todo_instances, chunk, gpu, resume: opts.resume, finished_before };
+        let estimate = Estimate::probe(study, &prepared, &pool, plan)?;
+        eprintln!("{estimate}");
+        if let Some(short) = estimate.shortfall(out) {
+            if !opts.yes {
+                bail!(
+                    "{short}: this run would not fit here. Free room, shrink the study (replicates, cells, or `[evaluate] alarms = false`), or pass --yes to start anyway"
+                );
+            }
+            eprintln!("warning: {short}; starting anyway (--yes)");
+        }
+    }
+    manifest.save(out)?;
+    io::write_atomic(&out.join("study.toml"), &study_text)?;
     let mut sim_seconds = 0.0;
     // Each finished chunk becomes its part (and is recorded in the manifest)
     // while the next chunk simulates: both are jobs of the one worker pool,
@@ -290,44 +399,34 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     // summarises each cell as its rows go by; the final files then need no
     // second reading of the parts.
     let whole = manifest.done.is_empty() && manifest.shard.1 == 1;
-    let mut summaries = if whole { Some(folder::Summaries::new(study, Some(out))?) } else { None };
+    let mut summaries = if whole { Some(Summaries::new(study, Some(out))?) } else { None };
     if let Some((runs, alarms)) = summaries.as_ref().and_then(|s| s.file_names()) {
         (manifest.inline_file, manifest.alarms_inline_file) = (Some(runs), alarms);
     }
     let evaluates = study.context.evaluate.is_some();
     let mut write = |(c, instances, outcomes): (u64, Vec<Instance>, Vec<Outcome>)| -> anyhow::Result<()> {
-        let mut part = aggregate::runs_frame(study, &instances, &outcomes)?;
+        let mut runs = aggregate::runs_frame(study, &instances, &outcomes)?;
         let tally = evaluates.then(|| Tally::of(study, &instances, &outcomes));
         let mut tally_frame = tally.as_ref().map(|t| t.frame()).transpose()?;
         let mut alarms = detection::alarms_frame(study, &instances, &outcomes)?;
+        let mut frames = vec![(PartKind::Runs, &mut runs)];
+        frames.extend(tally_frame.as_mut().map(|f| (PartKind::Tally, f)));
+        frames.extend(alarms.as_mut().map(|f| (PartKind::Alarms, f)));
+        let mut encoded = EncodedChunk::encode(c, &manifest.range(c), frames)?;
+        let sums = encoded.sums();
         match summaries.as_mut() {
             // The parts are stored in the growing final files only.
             Some(s) => {
-                let encode = |df: &mut DataFrame| -> anyhow::Result<polars_buffer::Buffer<u8>> {
-                    Ok(crate::results::pages::part_bytes(df, &table::min_max_pays)?.into())
-                };
-                let runs_bytes = encode(&mut part)?;
-                let tally = match (tally, tally_frame.as_mut()) {
-                    (Some(t), Some(f)) => Some((t, encode(f)?)),
-                    _ => None,
-                };
-                let alarms = alarms.as_mut().map(encode).transpose()?;
-                let parts = folder::ChunkParts { chunk: c, runs: (&part, runs_bytes), tally, alarms };
+                let runs_bytes = encoded.take(PartKind::Runs).context("a chunk has its runs part")?.into();
+                let tally = tally.zip(encoded.take(PartKind::Tally)).map(|(t, b)| (t, b.into()));
+                let alarms = encoded.take(PartKind::Alarms).map(Into::into);
+                let parts = ChunkParts { chunk: c, runs: (&runs, runs_bytes), tally, alarms };
                 let stored = s.push(parts)?.context("a whole run's final files grow with its parts")?;
                 manifest.inline.push(stored);
             }
-            None => {
-                table::write_part(&mut part, &folder::part_path(out, c))?;
-                if let Some(f) = tally_frame.as_mut() {
-                    table::write_part(f, &folder::tally_part_path(out, c))?;
-                }
-                if let Some(a) = alarms.as_mut() {
-                    table::write_part(a, &detection::alarms_part_path(out, c))?;
-                }
-            }
+            None => encoded.write_files(out)?,
         }
-        manifest.done.push(c);
-        manifest.done.sort_unstable();
+        manifest.record(sums);
         saver.save(&manifest)
     };
     let mut stopped = false;
@@ -367,7 +466,8 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     saver.finish()?;
     if stopped {
         bar.abandon();
-        return Err(Interrupted { dir: out.display().to_string(), done: manifest.done.len(), total: own_total }.into());
+        let (dir, done) = (out.display().to_string(), manifest.done.len());
+        return Err(Interrupted { dir, done, total: own_total, resume }.into());
     }
     bar.finish_and_clear();
     let computed = todo_instances as usize;
@@ -385,16 +485,8 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     }
     let parts: Vec<folder::PartRef> = (0..manifest.chunks).map(|c| manifest.part(out, c)).collect();
     let stored_inline = summaries.is_some();
-    let (summary_text, tables_seconds) = write_results(study, &parts, out, opts.progress, summaries)?;
-    if stored_inline {
-        // The growing files are runs.parquet and alarms.parquet now.
-        manifest.inline_file = Some("runs.parquet".into());
-        manifest.alarms_inline_file = manifest.alarms_inline_file.as_ref().map(|_| detection::ALARMS.into());
-        manifest.save(out)?;
-    }
-    // parts/ stays only where it holds parts (a resumed run's); removing a
-    // folder with files in it fails, harmlessly.
-    let _ = std::fs::remove_dir(out.join("parts"));
+    let mut publication = Publication::new();
+    let (summary_text, tables_seconds) = write_results(study, &parts, out, opts.progress, summaries, &mut publication)?;
     let threads = pool.current_num_threads();
     let steps = computed as f64 * study.context.steps as f64;
     let mut meta = run_meta(study, &manifest, tables_seconds);
@@ -412,9 +504,30 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         meta["dispatch"] = serde_json::to_value(&gpu.config)?;
         meta["gpu_seconds"] = serde_json::to_value(&gpu.timing)?;
     }
-    let meta_text = serde_json::to_string_pretty(&meta)? + "\n";
-    crate::io::write_atomic(&out.join("run.json"), meta_text.as_bytes())?;
+    publish_with_meta(publication, meta, out)?;
+    if stored_inline {
+        // The growing files are runs.parquet and alarms.parquet now.
+        manifest.inline_file = Some("runs.parquet".into());
+        manifest.alarms_inline_file = manifest.alarms_inline_file.as_ref().map(|_| detection::ALARMS.into());
+        manifest.save(out)?;
+    }
+    // parts/ stays only where it holds parts (a resumed run's); removing a
+    // folder with files in it fails, harmlessly.
+    let _ = std::fs::remove_dir(out.join("parts"));
     Ok(RunReport { instances: computed, seconds: start.elapsed().as_secs_f64(), summary_text, note: String::new() })
+}
+
+/// Publishes the staged final files and run.json (`meta` with each staged
+/// file's SHA-256 under `files`), run.json last.
+fn publish_with_meta(mut publication: Publication, mut meta: serde_json::Value, out: &Path) -> anyhow::Result<()> {
+    let mut files: serde_json::Map<String, serde_json::Value> =
+        publication.staged().into_iter().map(|(name, sha)| (name, sha.into())).collect();
+    files.insert("study.toml".into(), io::sha256_file(&out.join("study.toml"))?.into());
+    meta["files"] = files.into();
+    let text = serde_json::to_string_pretty(&meta)? + "\n";
+    publication.write(&out.join(folder::RUN_JSON), text.as_bytes())?;
+    publication.commit()?;
+    Ok(())
 }
 
 /// Saves a run's manifest after each chunk on a thread of its own, in
@@ -488,7 +601,8 @@ pub fn write_results(
     parts: &[folder::PartRef],
     out: &Path,
     progress: bool,
-    known: Option<folder::Summaries>,
+    known: Option<Summaries>,
+    publication: &mut Publication,
 ) -> anyhow::Result<(String, f64)> {
     let t = Instant::now();
     // Long where the parts are read back (a resumed run, `aggregate`: about
@@ -496,7 +610,7 @@ pub fn write_results(
     // summaries as it went has only footers left to write.
     let reads_parts = known.is_none() && parts.len() > 1;
     let bar = progress_bar(parts.len() as u64, progress && reads_parts, "parts into runs.parquet and the summary");
-    let (summary, diverged) = folder::finalize(study, parts, out, &bar, known)?;
+    let (summary, diverged) = finalize::finalize(study, parts, out, &bar, known, publication)?;
     bar.finish_and_clear();
     if study.trace > 0 {
         let instances: Vec<Instance> = (0..study.cells.len() as u32)
@@ -504,7 +618,7 @@ pub fn write_results(
             .map(|i| study.instance(i))
             .collect();
         let mut traces = crate::results::traces::trace_frame(study, &instances)?;
-        table::write_parquet(&mut traces, &out.join("traces.parquet"))?;
+        publication.write(&out.join("traces.parquet"), &crate::results::table::parquet_bytes(&mut traces)?)?;
     }
     let mut text = aggregate::format_summary(study, &summary)?;
     if diverged > 0 {
@@ -532,6 +646,9 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
             d.display()
         );
     }
+    // No shard may change while it is read (a shard still running is refused).
+    let _reading: Vec<FolderLock> =
+        dirs.iter().map(|d| FolderLock::acquire(d, false)).collect::<anyhow::Result<_>>()?;
     let manifests: Vec<folder::Manifest> =
         dirs.iter().map(|d| folder::Manifest::load(d)).collect::<anyhow::Result<_>>()?;
     let first = &manifests[0];
@@ -578,7 +695,7 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     }
     // The study: from where it was read when the text still matches, else the shard's copy.
     let copy = dirs[0].join("study.toml");
-    let path = if std::fs::read(&first.study_path).is_ok_and(|t| folder::sha256(&t) == first.study_sha256) {
+    let path = if std::fs::read(&first.study_path).is_ok_and(|t| io::sha256(&t) == first.study_sha256) {
         first.study_path.clone()
     } else {
         copy
@@ -587,34 +704,43 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     if folder::weights_sha256(&study) != first.weights_sha256 {
         bail!("the weights {} loads now differ from those the shards ran with (SHA-256); restore them", path.display());
     }
-    let study_text = std::fs::read(&path)?;
-    if out.exists() && std::fs::read_dir(out)?.next().is_some() {
+    let study_text = std::fs::read(&path).map_err(|e| io::explain(e, "reading", &path))?;
+    io::create_dir(out)?;
+    let _writing = FolderLock::acquire(out, true)?;
+    let non_empty = std::fs::read_dir(out)
+        .map_err(|e| io::explain(e, "reading", out))?
+        .any(|e| e.is_ok_and(|e| e.file_name() != io::LOCK_FILE));
+    if non_empty {
         if !force {
             bail!("{} is not empty; pass --force to replace what an earlier run wrote there", out.display());
         }
         folder::clear(out)?;
     }
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let parts: Vec<folder::PartRef> = (0..first.chunks)
         .map(|c| {
             let i = owner[c as usize].expect("checked");
             manifests[i].part(&dirs[i], c)
         })
         .collect();
-    let (summary_text, tables_seconds) = write_results(&study, &parts, out, progress, None)?;
-    crate::io::write_atomic(&out.join("study.toml"), &study_text)?;
+    // Every part is checked as it is read; one that fails stops the merge
+    // before anything is published, naming its shard and chunk.
+    let mut publication = Publication::new();
+    let (summary_text, tables_seconds) = write_results(&study, &parts, out, progress, None, &mut publication)
+        .context("nothing was written; resume the shard named above (`scara-mc run STUDY --out SHARD --resume --shard K/N`), which computes its damaged chunks again, then aggregate again")?;
+    io::write_atomic(&out.join("study.toml"), &study_text)?;
     let mut merged = first.clone();
     merged.shard = (1, 1);
     merged.done = (0..first.chunks).collect();
+    merged.sums = parts.iter().filter_map(|p| p.sums.clone()).collect();
     // Its parts are in the sources.
     (merged.inline, merged.inline_file, merged.alarms_inline_file) = (Vec::new(), None, None);
     merged.sources = dirs.to_vec();
-    merged.save(out)?;
     let mut meta = run_meta(&study, first, tables_seconds);
     meta["backend"] = first.backend.clone().into();
     meta["adapters"] = serde_json::to_value(manifests.iter().map(|m| m.adapter.clone()).collect::<Vec<_>>())?;
     meta["shards"] = serde_json::to_value(dirs)?;
-    crate::io::write_atomic(&out.join("run.json"), (serde_json::to_string_pretty(&meta)? + "\n").as_bytes())?;
+    publish_with_meta(publication, meta, out)?;
+    merged.save(out)?;
     Ok(RunReport {
         instances: study.instance_count(),
         seconds: start.elapsed().as_secs_f64(),

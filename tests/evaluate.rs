@@ -15,7 +15,7 @@ use crate::repo;
 
 /// Every fault type, both residual generators, the three rules; 36 cells ×
 /// 30 replicates = 1,080 instances that never switch.
-const MIXED: &str = r#"
+pub(crate) const MIXED: &str = r#"
 [study]
 seed = 31
 replicates = 30
@@ -421,7 +421,7 @@ fn a_cells_summary_row_equals_its_detection_row_at_its_own_setting() {
 #[test]
 fn a_resumed_one_pass_run_writes_the_same_bytes() {
     use scara_mc::engine::{Backend, Engine};
-    use scara_mc::results::detection::alarms_part_path;
+    use scara_mc::results::folder::PartKind;
     use scara_mc::runner::{RunOptions, run_study};
     let dir = crate::scratch("evaluate_resume");
     let path = dir.join("study.toml");
@@ -440,7 +440,7 @@ fn a_resumed_one_pass_run_writes_the_same_bytes() {
     // writes them out to parts/ first. One lost alarm part (a resumed run
     // killed again, say) is computed again.
     run_study(&study, &RunOptions { resume: true, stop_after: Some(0), ..opts(&cut) }).unwrap_err();
-    std::fs::remove_file(alarms_part_path(&cut, 1)).unwrap();
+    std::fs::remove_file(PartKind::Alarms.path(&cut, 1)).unwrap();
     let report = run_study(&study, &RunOptions { resume: true, ..opts(&cut) }).unwrap();
     assert_eq!(report.instances, study.instance_count() - 40, "chunks 0 and 2 are kept, chunk 1 is redone");
     let same = |a: &std::path::Path, b: &std::path::Path, files: &[&str]| {

@@ -46,7 +46,7 @@ fn results_graph() -> BTreeMap<String, Vec<String>> {
 #[test]
 fn the_results_modules_have_no_cycle() {
     let graph = results_graph();
-    for (m, uses) in [("folder", "tally"), ("report", "plots"), ("plots", "calibrate")] {
+    for (m, uses) in [("finalize", "tally"), ("report", "plots"), ("plots", "calibrate")] {
         assert!(graph[m].contains(&uses.to_string()), "the reader sees {m} use {uses}: {graph:?}");
     }
     // Depth-first search for a back edge.

@@ -17,7 +17,7 @@ const FINAL: [&str; 3] = ["runs.parquet", "summary.parquet", "summary.csv"];
 
 /// The mixed parity study (every fault type, rule, law, generator) with
 /// `replicates` per cell, written to `dir/study.toml`.
-fn study_file(dir: &Path, replicates: u32) -> PathBuf {
+pub(crate) fn study_file(dir: &Path, replicates: u32) -> PathBuf {
     let path = dir.join("study.toml");
     std::fs::write(&path, MIXED.replace("replicates = 10", &format!("replicates = {replicates}"))).unwrap();
     path
@@ -48,8 +48,9 @@ fn whole_and_cut(name: &str) -> (PathBuf, Study, PathBuf, PathBuf, anyhow::Error
 
 #[test]
 fn a_resumed_run_writes_the_same_bytes_as_an_uninterrupted_one() {
-    use scara_mc::results::folder::{Manifest, part_path};
+    use scara_mc::results::folder::{Manifest, PartKind, part_path};
     let (dir, study, whole, cut, err) = whole_and_cut("resume_in_process");
+    assert!(err.to_string().contains("--resume --backend cpu --precision f32"), "{err}");
     let manifest = Manifest::load(&whole).unwrap();
     assert_eq!(manifest.chunks, study.instance_count().div_ceil(10) as u64);
     // A run that writes every part itself stores them once, inside runs.parquet.
@@ -66,7 +67,7 @@ fn a_resumed_run_writes_the_same_bytes_as_an_uninterrupted_one() {
     assert!(store.exists(), "the unfinished runs file holding the parts is kept");
     // A part from a chunk the manifest does not list (killed between the two
     // writes) is simply recomputed.
-    std::fs::write(part_path(&cut, 5), manifest.part(&whole, 5).read().unwrap()).unwrap();
+    std::fs::write(part_path(&cut, 5), manifest.part(&whole, 5).read(PartKind::Runs).unwrap()).unwrap();
     let report = run_study(&study, &RunOptions { resume: true, ..opts(&cut, 10) }).unwrap();
     assert_eq!(report.instances, study.instance_count() - 30, "only the missing chunks are computed");
     assert!(!store.exists(), "the parts were taken out of the unfinished file, and it was removed");
@@ -119,10 +120,10 @@ fn runs_are_refused_where_they_would_lose_or_mix_work() {
     std::fs::write(&path, std::fs::read_to_string(&path).unwrap().replace("seed = 77", "seed = 78")).unwrap();
     let other = Study::load(&path).unwrap();
     let msg = run_study(&other, &RunOptions { resume: true, ..opts(&out, 8) }).unwrap_err().to_string();
-    assert!(msg.contains("seed: 77 here, 78 there") && msg.contains("study file (SHA-256)"), "{msg}");
+    assert!(msg.contains("seed: 77 in the folder, 78 in this run") && msg.contains("study file (SHA-256)"), "{msg}");
     let f64_opts = RunOptions { resume: true, backend: Backend::Cpu(Engine::CpuF64), ..opts(&out, 8) };
     let msg = run_study(&study, &f64_opts).unwrap_err().to_string();
-    assert!(msg.contains("backend: cpu-f32 here, cpu-f64 there"), "{msg}");
+    assert!(msg.contains("backend: cpu-f32 in the folder, cpu-f64 in this run"), "{msg}");
     // Nothing to resume in an empty folder; a folder with stray files needs --force.
     let msg = run_study(&study, &RunOptions { resume: true, ..opts(&dir.join("empty"), 8) }).unwrap_err().to_string();
     assert!(msg.contains("no run to resume"), "{msg}");
@@ -135,15 +136,22 @@ fn runs_are_refused_where_they_would_lose_or_mix_work() {
     assert!(stray.join("notes.txt").exists(), "--force removes only the tool's own files");
 }
 
-fn binary() -> Command {
+pub(crate) fn binary() -> Command {
     Command::new(env!("CARGO_BIN_EXE_scara-mc"))
 }
 
 /// `scara-mc run` of the signal test: f64 on one thread, chunks of 64.
-fn cli_run(study: &Path, out: &Path) -> Command {
+pub(crate) fn cli_run(study: &Path, out: &Path) -> Command {
+    cli_run_in_chunks(study, out, 64)
+}
+
+/// `scara-mc run` on f64, one thread, in chunks of `chunk`.
+pub(crate) fn cli_run_in_chunks(study: &Path, out: &Path, chunk: u64) -> Command {
     let mut c = binary();
-    c.args(["run", "--quiet", "--precision", "f64", "--backend", "cpu", "--threads", "1", "--chunk", "64", "--out"])
+    c.args(["run", "--quiet", "--precision", "f64", "--backend", "cpu", "--threads", "1", "--out"])
         .arg(out)
+        .arg("--chunk")
+        .arg(chunk.to_string())
         .arg(study);
     c
 }
@@ -175,12 +183,20 @@ fn sigint_sigterm_and_kill_lose_nothing() {
     let whole = dir.join("whole");
     let st = cli_run(&study, &whole).output().unwrap();
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
-    for (name, signal) in [("int", libc::SIGINT), ("term", libc::SIGTERM), ("kill", libc::SIGKILL)] {
+    // At different chunk counts, kill -9 at three.
+    let stops = [
+        ("int", libc::SIGINT, 1),
+        ("term", libc::SIGTERM, 4),
+        ("kill", libc::SIGKILL, 2),
+        ("kill-7", libc::SIGKILL, 7),
+        ("kill-12", libc::SIGKILL, 12),
+    ];
+    for (name, signal, chunks) in stops {
         let out = dir.join(name);
-        let (code, stderr) = interrupt(&study, &out, signal, 2);
+        let (code, stderr) = interrupt(&study, &out, signal, chunks);
         let m = scara_mc::results::folder::Manifest::load(&out).unwrap();
         assert!(
-            m.done.len() >= 2 && (m.done.len() as u64) < m.chunks,
+            m.done.len() >= chunks && (m.done.len() as u64) < m.chunks,
             "{name}: {} of {} chunks",
             m.done.len(),
             m.chunks
@@ -188,9 +204,10 @@ fn sigint_sigterm_and_kill_lose_nothing() {
         if signal == libc::SIGKILL {
             assert_eq!(code, None, "{name}");
         } else {
-            // The chunk in flight is finished and flushed, and the message says how to resume.
+            // The chunk in flight is finished and flushed, and the message
+            // gives the whole command that resumes (its backend included).
             assert_eq!(code, Some(130), "{name}: {stderr}");
-            assert!(stderr.contains("--resume"), "{name}: {stderr}");
+            assert!(stderr.contains("--resume --backend cpu --precision f64"), "{name}: {stderr}");
         }
         let st = binary()
             .args(["run", "--quiet", "--precision", "f64", "--backend", "cpu", "--resume", "--out"])

@@ -6,6 +6,7 @@ mod compare;
 mod detector;
 mod direct;
 mod evaluate;
+mod faults;
 mod fuzz;
 mod gpu;
 mod layout;

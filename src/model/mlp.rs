@@ -391,6 +391,30 @@ impl PredictorWeights {
         if self.sigma_r.iter().any(|s| !s.is_finite() || *s <= 0.0) {
             return Err(FieldError::new("sigma_r", "every residual spread must be finite and positive"));
         }
+        self.check_residual_scale()
+    }
+
+    /// Refuses a net whose residual, at its own mean training input, is
+    /// not finite in units of σ̂_r once squared (z² enters every decision
+    /// rule): a corrupt weight or bias (1e300, say) would otherwise make
+    /// every run alarm at once, with z RMS = inf.
+    fn check_residual_scale(&self) -> Result<(), FieldError> {
+        let x = &self.net.in_mean;
+        let state = [x[0], x[1], x[2], x[3], x[4], x[5]];
+        let next = self.predict(&state, &[x[6], x[7], x[8]]);
+        for c in 0..6 {
+            let z = (next[c] - state[c]) / self.sigma_r[c];
+            if !(z * z).is_finite() {
+                return Err(FieldError::new(
+                    "net",
+                    format!(
+                        "at its mean training input the net predicts a one-step change of {:e} on channel {} ({z:e} σ̂_r): its residuals on its own data would not be finite (a corrupt weight or bias?)",
+                        next[c] - state[c],
+                        c + 1
+                    ),
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -434,7 +458,7 @@ impl ClassifierWeights {
 }
 
 /// Writes any weights struct as pretty JSON; f64 values round-trip exactly.
-pub fn write_json<T: Serialize>(path: &Path, value: &T) -> std::io::Result<()> {
-    let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
     crate::io::write_atomic(path, (text + "\n").as_bytes())
 }

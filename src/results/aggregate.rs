@@ -358,7 +358,12 @@ fn fmt_opt(v: Option<f64>, prec: usize) -> String {
     }
 }
 
-/// A compact text table of the summary, one line per cell.
+/// The summary rows (and warnings) printed to the terminal; the rest are
+/// in the files, and the printout says so.
+pub const PRINTED_ROWS: usize = 40;
+
+/// A compact text table of the summary, one line per cell (the first
+/// [`PRINTED_ROWS`]).
 pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<String> {
     let get = |name: &str| f64_column(summary, name);
     let cells: Vec<u32> = summary.column("cell")?.u32()?.iter().map(|v| v.unwrap_or(0)).collect();
@@ -385,7 +390,7 @@ pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<Stri
         out.push_str(&format!("  {name:>10}"));
     }
     out.push('\n');
-    for (row, label) in labels.iter().enumerate() {
+    for (row, label) in labels.iter().enumerate().take(PRINTED_ROWS) {
         out.push_str(&format!("{label:<w0$}"));
         for (name, values, prec) in &cols {
             let w = name.chars().count().max(10);
@@ -393,19 +398,37 @@ pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<Stri
         }
         out.push('\n');
     }
+    if labels.len() > PRINTED_ROWS {
+        out.push_str(&format!(
+            "… {} more cells (of {}): every row is in summary.csv and summary.parquet\n",
+            labels.len() - PRINTED_ROWS,
+            labels.len()
+        ));
+    }
     // Where false alarms per hour mislead: the hazard is not constant.
     let p = f64_column(summary, "hazard_constant_p")?;
+    let mut warned = 0;
     let (early, late) =
         (f64_column(summary, "false_alarms_per_hour_early")?, f64_column(summary, "false_alarms_per_hour_late")?);
     for r in 0..summary.height() {
         if let (Some(p), Some(a), Some(b)) = (p[r], early[r], late[r])
             && p < 0.01
         {
+            warned += 1;
+            if warned > PRINTED_ROWS {
+                continue;
+            }
             out.push_str(&format!(
                 "warning: cell {}: the false-alarm hazard is not constant (first half of the armed time {a:.3} per hour, second half {b:.3}; p = {p:.2e}): false alarms per hour depend on which part of the episode is watched\n",
                 study.cell_label(r)
             ));
         }
+    }
+    if warned > PRINTED_ROWS {
+        out.push_str(&format!(
+            "… and {} more cells whose hazard is not constant (`hazard_constant_p` in summary.csv)\n",
+            warned - PRINTED_ROWS
+        ));
     }
     Ok(out)
 }

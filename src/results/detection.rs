@@ -3,8 +3,6 @@
 //! names of `detection.parquet` / `detection.csv`, the summary's detection
 //! statistics per cell and setting, which [`crate::results::tally`] makes.
 
-use std::path::{Path, PathBuf};
-
 use polars::prelude::*;
 
 use crate::Real;
@@ -22,10 +20,6 @@ pub const SETTING_KEYS: [&str; 3] = ["h", "lambda", "cusum_threshold"];
 /// The columns of alarms.parquet (and of its parts).
 pub const ALARM_COLUMNS: [&str; 9] =
     ["index", "cell", "replicate", "h", "lambda", "cusum_threshold", "alarm_step", "alarm_channel", "isolated_joint"];
-
-pub fn alarms_part_path(dir: &Path, chunk: u64) -> PathBuf {
-    dir.join("parts").join(format!("alarms-{chunk:06}.parquet"))
-}
 
 /// One row per instance and evaluated setting: identity, the setting and
 /// its first alarm (step, channel, the joint it names). None when the

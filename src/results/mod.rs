@@ -3,12 +3,14 @@
 //! ([`aggregate`]: runs.parquet's rows, [`summary`] and [`tally`]: the
 //! summary and the detection table as they stream, [`detection`],
 //! [`calibrate`], [`compare`], [`power`], [`traces`]); the output folder
-//! ([`folder`]); figures and the HTML report ([`plots`], [`report`]).
+//! ([`folder`]: its manifest and checked parts; [`finalize`]: its final
+//! files, published together); figures and the HTML report ([`plots`], [`report`]).
 
 pub mod aggregate;
 pub mod calibrate;
 pub mod compare;
 pub mod detection;
+pub mod finalize;
 pub mod folder;
 pub mod pages;
 pub mod plots;

@@ -17,11 +17,17 @@ use polars_parquet::parquet::page::{CompressedPage, Page};
 use polars_parquet::parquet::write::compress;
 use polars_parquet::parquet::write::{DynIter, DynStreamingIterator};
 use polars_parquet::write::{
-    CompressionOptions, Encoding, FileWriter, StatisticsOptions, Version, WriteOptions, array_to_columns,
-    to_parquet_schema,
+    CompressionOptions, Encoding, FileWriter, KeyValue, StatisticsOptions, Version, WriteOptions, array_to_columns,
+    schema_to_metadata_key, to_parquet_schema,
 };
 use polars_parquet_format::FileMetaData as ThriftFileMetaData;
 use polars_parquet_format::thrift::protocol::{TCompactInputProtocol, TCompactOutputProtocol};
+
+/// The key of a part's label in its footer's key-value metadata: which
+/// part of which chunk it is ([`part_bytes`], [`part_label`]), so a part
+/// found where another should be is recognised. The files made of parts
+/// leave it out of their own footer.
+pub const PART_KEY: &str = "scara-mc.part";
 
 /// How parts and the files made of them are written: as polars writes
 /// Parquet (version 1 pages, min/max/null-count statistics), with LZ4;
@@ -106,6 +112,10 @@ impl<W: Write> FileConcat<W> {
     /// Writes the footer and returns the destination; None if no file was appended.
     pub fn finish(mut self) -> anyhow::Result<Option<W>> {
         let Some(mut footer) = self.footer.take() else { return Ok(None) };
+        // The first part's label is not the whole file's.
+        if let Some(kv) = footer.key_value_metadata.as_mut() {
+            kv.retain(|k| k.key != PART_KEY);
+        }
         for (i, group) in footer.row_groups.iter_mut().enumerate() {
             group.ordinal = i16::try_from(i).ok();
         }
@@ -118,6 +128,13 @@ impl<W: Write> FileConcat<W> {
         self.dest.flush()?;
         Ok(Some(self.dest))
     }
+}
+
+/// The label a part was written with ([`PART_KEY`]); None where its footer
+/// cannot be read or has none.
+pub fn part_label(bytes: &[u8]) -> Option<String> {
+    let kv = thrift_footer(bytes).ok()?.key_value_metadata?;
+    kv.into_iter().find(|k| k.key == PART_KEY)?.value
 }
 
 /// The Thrift footer of the Parquet file `bytes`.
@@ -149,7 +166,12 @@ fn thrift_footer(bytes: &[u8]) -> anyhow::Result<ThriftFileMetaData> {
 /// and gets min/max statistics where `min_max` says (readers skip row groups
 /// by them, which pays for the columns clustered by instance, such as the
 /// cell and swept values, and never for outcomes that vary run to run).
-pub fn part_bytes(df: &mut DataFrame, min_max: &(dyn Fn(&str) -> bool + Sync)) -> anyhow::Result<Vec<u8>> {
+/// `label` is kept in the footer under [`PART_KEY`].
+pub fn part_bytes(
+    df: &mut DataFrame,
+    min_max: &(dyn Fn(&str) -> bool + Sync),
+    label: Option<&str>,
+) -> anyhow::Result<Vec<u8>> {
     use rayon::prelude::*;
     df.rechunk_mut();
     let schema = df.schema().to_arrow(CompatLevel::newest());
@@ -199,6 +221,8 @@ pub fn part_bytes(df: &mut DataFrame, min_max: &(dyn Fn(&str) -> bool + Sync)) -
         CompressedPage::Dict(_) => 0,
     };
     let pages: usize = groups.iter().flat_map(|g| g.1.iter().flatten()).map(size).sum();
+    let mut metadata = vec![schema_to_metadata_key(&schema)];
+    metadata.extend(label.map(|l| KeyValue::new(PART_KEY.into(), l.to_string())));
     let mut writer = FileWriter::try_new(Vec::with_capacity(pages + (1 << 20)), schema, options)?;
     for (rows, columns) in groups {
         let group = columns
@@ -206,7 +230,7 @@ pub fn part_bytes(df: &mut DataFrame, min_max: &(dyn Fn(&str) -> bool + Sync)) -
             .map(|pages| Ok(DynStreamingIterator::new(EncodedPages { pages: pages.into_iter(), page: None })));
         writer.write(rows, DynIter::new(group))?;
     }
-    writer.end(None)?;
+    writer.end(Some(metadata))?;
     Ok(writer.into_inner())
 }
 
@@ -329,7 +353,7 @@ mod tests {
             "cell" => (0..20_000u32).map(|i| i / 7000).collect::<Vec<_>>()
         )
         .unwrap();
-        let bytes = super::part_bytes(&mut df, &|name| name != "noise").unwrap();
+        let bytes = super::part_bytes(&mut df, &|name| name != "noise", Some("chunk 7")).unwrap();
         let meta = read_metadata(&mut std::io::Cursor::new(&bytes)).unwrap();
         let columns = meta.row_groups[0].parquet_columns();
         let (noise, constant) = (&columns[0], &columns[1]);
@@ -347,7 +371,18 @@ mod tests {
         assert_eq!(stats[1].max_value.as_deref(), Some(&0.25f64.to_le_bytes()[..]));
         assert_eq!(stats[2].max_value.as_deref(), Some(&2u32.to_le_bytes()[..]));
         assert!(stats.iter().all(|s| s.null_count == Some(0)));
-        let back = ParquetReader::new(std::io::Cursor::new(bytes)).finish().unwrap();
+        let back = ParquetReader::new(std::io::Cursor::new(&bytes)).finish().unwrap();
         assert!(back.equals_missing(&df));
+        // The label stays with the part, and only with it: a file made of
+        // labelled parts carries none of their labels in its own footer.
+        assert_eq!(super::part_label(&bytes).as_deref(), Some("chunk 7"));
+        let mut c = FileConcat::new(Vec::new());
+        let first = c.append(&bytes).unwrap();
+        c.append(&super::part_bytes(&mut df, &|_| true, Some("chunk 8")).unwrap()).unwrap();
+        let merged = c.finish().unwrap().unwrap();
+        assert_eq!(super::part_label(&merged), None);
+        assert_eq!(super::part_label(&merged[first.start as usize..first.end as usize]).as_deref(), Some("chunk 7"));
+        let whole = ParquetReader::new(std::io::Cursor::new(merged)).finish().unwrap();
+        assert_eq!(whole.height(), 2 * df.height());
     }
 }

@@ -52,29 +52,28 @@ pub fn f64_column(df: &DataFrame, name: &str) -> PolarsResult<Vec<Option<f64>>> 
     Ok(s.f64()?.iter().collect())
 }
 
-/// Writes a frame as Parquet (zstd), atomically.
-pub fn write_parquet(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
+/// A frame as Parquet (zstd).
+pub fn parquet_bytes(df: &mut DataFrame) -> anyhow::Result<Vec<u8>> {
     let mut buf = Vec::new();
     ParquetWriter::new(&mut buf).with_compression(ParquetCompression::Zstd(None)).finish(df)?;
-    crate::io::write_atomic(path, &buf)?;
-    Ok(())
+    Ok(buf)
 }
 
-/// Writes a chunk's part (encoded by [`crate::results::pages::part_bytes`],
-/// not synced) and returns its bytes, from which the merged runs.parquet and
-/// alarms.parquet are made without a second encode.
-pub fn write_part(df: &mut DataFrame, path: &Path) -> anyhow::Result<polars_buffer::Buffer<u8>> {
-    let bytes = crate::results::pages::part_bytes(df, &min_max_pays)?;
-    crate::io::write_atomic_unsynced(path, &bytes)?;
-    Ok(bytes.into())
+/// A frame as CSV.
+pub fn csv_bytes(df: &mut DataFrame) -> anyhow::Result<Vec<u8>> {
+    let mut buf = Vec::new();
+    CsvWriter::new(&mut buf).finish(df)?;
+    Ok(buf)
+}
+
+/// Writes a frame as Parquet (zstd), atomically.
+pub fn write_parquet(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
+    crate::io::write_atomic(path, &parquet_bytes(df)?)
 }
 
 /// Writes a frame as CSV, atomically.
 pub fn write_csv(df: &mut DataFrame, path: &Path) -> anyhow::Result<()> {
-    let mut buf = Vec::new();
-    CsvWriter::new(&mut buf).finish(df)?;
-    crate::io::write_atomic(path, &buf)?;
-    Ok(())
+    crate::io::write_atomic(path, &csv_bytes(df)?)
 }
 
 /// Reads a Parquet file back (tests and the summary printer use it).

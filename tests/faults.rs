@@ -1,0 +1,376 @@
+//! Fault injection: bytes flipped or zeroed in parts, in the growing runs
+//! and alarms files and in finished files; truncation; swapped manifest
+//! entries; two writers at once; a full disk; a stop in the middle of a
+//! long chunk; a study too large for the machine; a corrupt net. Each case
+//! ends in the same bytes as an uninterrupted run, or in a refusal that
+//! names what failed: never in exit 0 with different numbers.
+
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+use scara_mc::engine::{Backend, Engine};
+use scara_mc::results::folder::{Manifest, PartKind, verify};
+use scara_mc::runner::{RunOptions, aggregate_shards, run_study};
+use scara_mc::study::Study;
+
+use crate::resume::{binary, cli_run, cli_run_in_chunks, study_file};
+use crate::scratch;
+
+/// Every file a one-pass run's result is made of.
+const RESULTS: [&str; 7] = [
+    "runs.parquet",
+    "alarms.parquet",
+    "detection.parquet",
+    "detection.csv",
+    "summary.parquet",
+    "summary.csv",
+    "run.json",
+];
+
+/// The one-pass mixed study (every fault type, rule and generator, 36
+/// cells) with 2 replicates: 72 instances, 6 chunks of 12.
+fn one_pass(dir: &Path) -> Study {
+    let path = dir.join("study.toml");
+    std::fs::write(&path, crate::evaluate::MIXED.replace("replicates = 30", "replicates = 2")).unwrap();
+    Study::load(&path).unwrap()
+}
+
+fn opts(out: &Path) -> RunOptions {
+    RunOptions { chunk: Some(12), threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out) }
+}
+
+/// The files of both folders are the same bytes (run.json aside: it
+/// records times).
+fn assert_same(a: &Path, b: &Path) {
+    for f in RESULTS.iter().filter(|f| **f != "run.json") {
+        let (x, y) = (std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap());
+        assert!(x == y, "{f} differs between {} and {}", a.display(), b.display());
+    }
+}
+
+/// None of the result files is in `dir`: nothing was published.
+fn assert_unpublished(dir: &Path) {
+    for f in RESULTS {
+        assert!(!dir.join(f).exists(), "{f} was published in {}", dir.display());
+    }
+}
+
+fn flip(path: &Path, at: u64) {
+    let mut bytes = std::fs::read(path).unwrap();
+    bytes[at as usize] ^= 0x5a;
+    std::fs::write(path, bytes).unwrap();
+}
+
+fn zero(path: &Path, range: std::ops::Range<u64>) {
+    let mut bytes = std::fs::read(path).unwrap();
+    bytes[range.start as usize..range.end as usize].fill(0);
+    std::fs::write(path, bytes).unwrap();
+}
+
+/// The scratch folder and an uninterrupted run of the study in `whole`.
+fn with_reference(name: &str) -> (PathBuf, Study, PathBuf) {
+    let dir = scratch(name);
+    let study = one_pass(&dir);
+    let whole = dir.join("whole");
+    run_study(&study, &opts(&whole)).unwrap();
+    (dir, study, whole)
+}
+
+#[test]
+fn damaged_parts_in_the_growing_files_are_computed_again() {
+    let (dir, study, whole) = with_reference("faults_growing");
+    let cut = dir.join("cut");
+    run_study(&study, &RunOptions { stop_after: Some(4), ..opts(&cut) }).unwrap_err();
+    let m = Manifest::load(&cut).unwrap();
+    let (runs, alarms) = (cut.join(m.inline_file.as_ref().unwrap()), cut.join(m.alarms_inline_file.as_ref().unwrap()));
+    let entry = |c: u64| m.inline.iter().find(|p| p.chunk == c).unwrap().clone();
+    // 4 KB zeroed in chunk 1's runs part, one byte flipped in chunk 2's
+    // alarm part and in chunk 3's tally part: each a block a power cut left.
+    let one = entry(1);
+    zero(&runs, one.offset + one.length / 4..(one.offset + one.length / 4 + 4096).min(one.offset + one.length));
+    let two = entry(2).alarms.unwrap();
+    flip(&alarms, two.offset + two.length / 2);
+    let three = entry(3).tally.unwrap();
+    flip(&runs, three.offset + three.length / 3);
+    let report = run_study(&study, &RunOptions { resume: true, ..opts(&cut) }).unwrap();
+    assert_eq!(report.instances, study.instance_count() - 12, "only chunk 0 is kept");
+    assert_same(&whole, &cut);
+    verify(&cut).unwrap();
+}
+
+#[test]
+fn damaged_shard_parts_are_refused_by_aggregate_and_computed_again_by_resume() {
+    let (dir, study, whole) = with_reference("faults_shards");
+    let shards: Vec<PathBuf> = (1..=2).map(|k| dir.join(format!("shard-{k}"))).collect();
+    for (k, s) in shards.iter().enumerate() {
+        run_study(&study, &RunOptions { shard: (k as u64 + 1, 2), ..opts(s) }).unwrap();
+    }
+    // Chunk 1 is shard 2's; one flipped byte in its runs part.
+    let part = PartKind::Runs.path(&shards[1], 1);
+    flip(&part, std::fs::metadata(&part).unwrap().len() / 2);
+    let merged = dir.join("merged");
+    let msg = format!("{:#}", aggregate_shards(&shards, &merged, false, false).unwrap_err());
+    assert!(msg.contains("runs part of chunk 1") && msg.contains("shard 2/2") && msg.contains("SHA-256"), "{msg}");
+    assert!(msg.contains("--resume"), "the message says how to recover: {msg}");
+    assert_unpublished(&merged);
+    let msg = format!("{:#}", verify(&shards[1]).unwrap_err());
+    assert!(msg.contains("chunk 1") && msg.contains("1 of"), "{msg}");
+    // A truncated alarm part of shard 1 (chunk 2), too.
+    let part = PartKind::Alarms.path(&shards[0], 2);
+    let file = std::fs::OpenOptions::new().write(true).open(&part).unwrap();
+    file.set_len(std::fs::metadata(&part).unwrap().len() / 2).unwrap();
+    for (k, s) in shards.iter().enumerate() {
+        let r = run_study(&study, &RunOptions { shard: (k as u64 + 1, 2), resume: true, ..opts(s) }).unwrap();
+        assert_eq!(r.instances, 12, "shard {}: the damaged chunk alone is computed again", k + 1);
+    }
+    aggregate_shards(&shards, &merged, false, false).unwrap();
+    assert_same(&whole, &merged);
+}
+
+#[test]
+fn manifest_entries_that_point_at_other_parts_are_caught() {
+    let (dir, study, whole) = with_reference("faults_swapped");
+    // A copy of the finished folder whose manifest swaps chunks 1 and 2,
+    // their checksums included: only the parts' own labels tell.
+    let swapped = dir.join("swapped");
+    std::fs::create_dir_all(&swapped).unwrap();
+    for e in std::fs::read_dir(&whole).unwrap() {
+        let e = e.unwrap();
+        if e.file_type().unwrap().is_file() {
+            std::fs::copy(e.path(), swapped.join(e.file_name())).unwrap();
+        }
+    }
+    let mut m = Manifest::load(&swapped).unwrap();
+    let swap = |c: &mut u64| {
+        *c = if *c == 1 {
+            2
+        } else if *c == 2 {
+            1
+        } else {
+            *c
+        }
+    };
+    m.inline.iter_mut().for_each(|p| swap(&mut p.chunk));
+    m.sums.iter_mut().for_each(|s| swap(&mut s.chunk));
+    m.save(&swapped).unwrap();
+    let msg = format!(
+        "{:#}",
+        aggregate_shards(std::slice::from_ref(&swapped), &dir.join("merged"), false, false).unwrap_err()
+    );
+    assert!(msg.contains("labelled") && msg.contains("\"chunk\":2") && msg.contains("another part"), "{msg}");
+    assert_unpublished(&dir.join("merged"));
+    let report = run_study(&study, &RunOptions { resume: true, ..opts(&swapped) }).unwrap();
+    assert_eq!(report.instances, 24, "chunks 1 and 2 are computed again");
+    assert_same(&whole, &swapped);
+}
+
+#[test]
+fn verify_names_every_damaged_or_missing_final_file() {
+    let (dir, _, whole) = with_reference("faults_verify");
+    let checked = verify(&whole).unwrap();
+    assert!(checked.len() >= RESULTS.len(), "{checked:?}");
+    let copy = dir.join("copy");
+    std::fs::create_dir_all(&copy).unwrap();
+    for f in RESULTS.iter().chain(&["manifest.json", "study.toml"]) {
+        std::fs::copy(whole.join(f), copy.join(f)).unwrap();
+    }
+    verify(&copy).unwrap();
+    flip(&copy.join("summary.csv"), 10);
+    std::fs::remove_file(copy.join("detection.csv")).unwrap();
+    let st = binary().arg("verify").arg(&copy).output().unwrap();
+    let msg = String::from_utf8_lossy(&st.stderr);
+    assert!(!st.status.success(), "{msg}");
+    assert!(msg.contains("2 of") && msg.contains("summary.csv") && msg.contains("detection.csv"), "{msg}");
+}
+
+/// Starts a slow CLI run (f64, one thread) and waits until it holds its
+/// folder; returns the child.
+fn start_slow_run(study: &Path, out: &Path, chunk: u64, envs: &[(&str, &str)]) -> std::process::Child {
+    let child = cli_run_in_chunks(study, out, chunk).envs(envs.iter().copied()).stderr(Stdio::piped()).spawn().unwrap();
+    let start = Instant::now();
+    while !out.join("manifest.json").exists() {
+        assert!(start.elapsed() < Duration::from_secs(30), "the run did not start");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    child
+}
+
+#[test]
+fn a_second_writer_is_refused_naming_the_first() {
+    let dir = scratch("faults_two_writers");
+    // 960 instances in 30 chunks: several seconds on one thread.
+    let study = study_file(&dir, 20);
+    let out = dir.join("out");
+    let first = start_slow_run(&study, &out, 32, &[]);
+    let pid = first.id();
+    for extra in [&[][..], &["--force"][..]] {
+        let st = cli_run(&study, &out).args(extra).output().unwrap();
+        let msg = String::from_utf8_lossy(&st.stderr);
+        assert!(!st.status.success() && msg.contains(&format!("in use by scara-mc (PID {pid})")), "{extra:?}: {msg}");
+    }
+    let st = binary().arg("aggregate").arg(&out).arg("--out").arg(dir.join("merged")).output().unwrap();
+    let msg = String::from_utf8_lossy(&st.stderr);
+    assert!(!st.status.success() && msg.contains("in use"), "aggregate of a shard still written: {msg}");
+    let done = first.wait_with_output().unwrap();
+    assert!(done.status.success(), "{}", String::from_utf8_lossy(&done.stderr));
+    verify(&out).unwrap();
+    // The lock went with its process: the folder takes a resume now.
+    let st = binary().args(["run", "--quiet", "--backend", "cpu", "--resume", "--out"]).arg(&out).arg(&study).output();
+    assert!(st.unwrap().status.success());
+}
+
+#[test]
+fn a_stop_in_the_middle_of_a_long_chunk_is_bounded_and_resumes() {
+    let dir = scratch("faults_bounded_stop");
+    let study = study_file(&dir, 12);
+    let out = dir.join("out");
+    // One chunk of all 576 instances: seconds on one thread.
+    let child = start_slow_run(&study, &out, 1000, &[("SCARA_MC_STOP_GRACE_S", "1")]);
+    std::thread::sleep(Duration::from_millis(300));
+    let signalled = Instant::now();
+    // SAFETY: sending a signal to our own child process.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let st = child.wait_with_output().unwrap();
+    let waited = signalled.elapsed();
+    let msg = String::from_utf8_lossy(&st.stderr);
+    assert_eq!(st.status.code(), Some(130), "{msg}");
+    assert!(waited < Duration::from_secs(4), "stopped {waited:?} after SIGTERM");
+    assert!(msg.contains("dropped") && msg.contains("--resume --backend cpu --precision f64"), "{msg}");
+    assert!(Manifest::load(&out).unwrap().done.is_empty(), "the chunk in flight was dropped");
+    let mut resume = binary();
+    resume.args(["run", "--quiet", "--backend", "cpu", "--precision", "f64", "--resume", "--out"]);
+    let st = resume.arg(&out).arg(&study).output().unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    // The same bytes as one uninterrupted run in chunks of the same size.
+    let whole = dir.join("whole");
+    let opts = RunOptions { chunk: Some(1000), threads: 1, ..RunOptions::new(Backend::Cpu(Engine::CpuF64), &whole) };
+    run_study(&Study::load(&study).unwrap(), &opts).unwrap();
+    for f in ["runs.parquet", "summary.csv", "summary.parquet"] {
+        assert!(std::fs::read(whole.join(f)).unwrap() == std::fs::read(out.join(f)).unwrap(), "{f}");
+    }
+}
+
+/// A tmpfs of `size` mounted at `dir` (this test binary runs as root in
+/// CI); None where it cannot be mounted.
+fn small_disk(dir: &Path, size: &str) -> Option<()> {
+    std::fs::create_dir_all(dir).unwrap();
+    let st = std::process::Command::new("mount")
+        .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+        .arg(dir)
+        .stderr(Stdio::null())
+        .status()
+        .ok()?;
+    st.success().then_some(())
+}
+
+fn remount(dir: &Path, size: &str) {
+    let st = std::process::Command::new("mount").args(["-o", &format!("remount,size={size}")]).arg(dir).status();
+    assert!(st.unwrap().success());
+}
+
+struct Unmount(PathBuf);
+
+impl Drop for Unmount {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg(&self.0).status();
+    }
+}
+
+#[test]
+fn a_full_disk_stops_with_a_message_publishes_nothing_and_resume_finishes() {
+    let (dir, study, whole) = with_reference("faults_full_disk");
+    let disk = dir.join("disk");
+    if small_disk(&disk, "64k").is_none() {
+        eprintln!("SKIP: cannot mount a tmpfs here (not root?)");
+        return;
+    }
+    let _unmount = Unmount(disk.clone());
+    let out = disk.join("out");
+    // A fresh run: the disk fills while its parts are written.
+    let msg = format!("{:#}", run_study(&study, &opts(&out)).unwrap_err());
+    eprintln!("a fresh run on a full disk: {msg}");
+    assert!(msg.contains("is full") && msg.contains(&disk.display().to_string()), "{msg}");
+    assert!(msg.contains("--resume"), "{msg}");
+    assert_unpublished(&out);
+    // All chunks but the last done, as parts of their own (a resume
+    // stopped before it), then room for the last part and half as much
+    // again: the final files cannot be written beside the parts. The
+    // resume computes the last chunk, fails in its final phase, publishes
+    // nothing and keeps every part.
+    remount(&disk, "64m");
+    let left = 6 - Manifest::load(&out).unwrap().done.len();
+    let stopped = run_study(&study, &RunOptions { resume: true, stop_after: Some(left - 1), ..opts(&out) });
+    assert!(stopped.unwrap_err().is::<scara_mc::runner::Interrupted>());
+    let parts: u64 = std::fs::read_dir(out.join("parts")).unwrap().map(|e| e.unwrap().metadata().unwrap().len()).sum();
+    let used = (64 << 20) - scara_mc::io::free_disk(&disk).unwrap();
+    remount(&disk, &(used + parts / 2).to_string());
+    let msg = format!("{:#}", run_study(&study, &RunOptions { resume: true, ..opts(&out) }).unwrap_err());
+    eprintln!("a resume whose final files do not fit: {msg}");
+    assert!(msg.contains("is full"), "{msg}");
+    assert_unpublished(&out);
+    assert_eq!(Manifest::load(&out).unwrap().done.len(), 6, "every part is kept");
+    verify(&out).unwrap();
+    remount(&disk, "64m");
+    let report = run_study(&study, &RunOptions { resume: true, ..opts(&out) }).unwrap();
+    assert_eq!(report.instances, 0, "nothing computed again");
+    assert_same(&whole, &out);
+    verify(&out).unwrap();
+}
+
+#[test]
+fn a_study_beyond_this_machine_is_refused_before_its_first_chunk() {
+    let dir = scratch("faults_estimate");
+    let path = dir.join("huge.toml");
+    // One cell of 4 × 10^9 runs: terabytes of runs.parquet.
+    std::fs::write(
+        &path,
+        "[study]\nseed = 1\nreplicates = 4000000000\nepisode = 1.0\n[residual]\nweights = \"builtin:increment\"\n",
+    )
+    .unwrap();
+    let study = Study::load(&path).unwrap();
+    let out = dir.join("out");
+    let run = RunOptions { estimate: true, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), &out) };
+    let start = Instant::now();
+    let msg = format!("{:#}", run_study(&study, &run).unwrap_err());
+    assert!(msg.contains("free on the disk") && msg.contains("--yes"), "{msg}");
+    assert!(start.elapsed() < Duration::from_secs(20), "refused only after {:?}", start.elapsed());
+    assert!(!out.join("manifest.json").exists(), "nothing started");
+    // The folder counts as empty for the next try.
+    std::fs::write(
+        &path,
+        "[study]\nseed = 1\nreplicates = 3\nepisode = 1.0\n[residual]\nweights = \"builtin:increment\"\n",
+    )
+    .unwrap();
+    run_study(&Study::load(&path).unwrap(), &run).unwrap();
+}
+
+#[test]
+fn a_net_whose_residuals_cannot_be_finite_is_refused() {
+    let dir = scratch("faults_net");
+    let mut net: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(crate::repo().join("weights/paper_increment.json")).unwrap())
+            .unwrap();
+    net["net"]["b2"][0] = serde_json::json!(1e300);
+    std::fs::write(dir.join("bad.json"), serde_json::to_string(&net).unwrap()).unwrap();
+    std::fs::write(dir.join("study.toml"), "[study]\nseed = 1\nreplicates = 2\n[residual]\nweights = \"bad.json\"\n")
+        .unwrap();
+    let msg = Study::load(&dir.join("study.toml")).unwrap_err().to_string();
+    assert!(msg.contains("bad.json") && msg.contains("would not be finite"), "{msg}");
+}
+
+#[test]
+fn io_errors_name_the_path_and_the_next_step() {
+    let dir = scratch("faults_messages");
+    let study = study_file(&dir, 1);
+    std::fs::write(dir.join("a-file"), "").unwrap();
+    let st = cli_run(&study, &dir.join("a-file/out")).output().unwrap();
+    let msg = String::from_utf8_lossy(&st.stderr);
+    assert!(!st.status.success() && msg.contains("a-file") && msg.contains("is a file, not a folder"), "{msg}");
+    // A different --chunk on resume is said to be unused.
+    let out = dir.join("out");
+    assert!(cli_run(&study, &out).output().unwrap().status.success());
+    let st = cli_run_in_chunks(&study, &out, 5).arg("--resume").output().unwrap();
+    let msg = String::from_utf8_lossy(&st.stderr);
+    assert!(st.status.success() && msg.contains("--chunk 5 is not used") && msg.contains("chunks of 64"), "{msg}");
+}
