@@ -73,8 +73,10 @@ pub fn explain(e: std::io::Error, doing: &str, path: &Path) -> anyhow::Error {
         K::NotFound => format!("{} does not exist (was it removed while this ran?)", path.display()),
         _ => String::new(),
     };
-    let base = anyhow!("{doing} {}: {e}", path.display());
-    if hint.is_empty() { base } else { base.context(hint) }
+    match hint.is_empty() {
+        true => anyhow!("{doing} {}: {e}", path.display()),
+        false => anyhow!("{doing} {}: {e}; {hint}", path.display()),
+    }
 }
 
 /// The SHA-256 of `bytes`, as lower-case hex.

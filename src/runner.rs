@@ -486,7 +486,10 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     let parts: Vec<folder::PartRef> = (0..manifest.chunks).map(|c| manifest.part(out, c)).collect();
     let stored_inline = summaries.is_some();
     let mut publication = Publication::new();
-    let (summary_text, tables_seconds) = write_results(study, &parts, out, opts.progress, summaries, &mut publication)?;
+    let (summary_text, tables_seconds) = write_results(study, &parts, out, opts.progress, summaries, &mut publication)
+        .with_context(|| {
+            format!("the final files were not written, and nothing was published; every finished chunk is kept. Once fixed, continue with: {resume}")
+        })?;
     let threads = pool.current_num_threads();
     let steps = computed as f64 * study.context.steps as f64;
     let mut meta = run_meta(study, &manifest, tables_seconds);
@@ -545,10 +548,23 @@ impl ManifestSaver {
         let out = out.to_path_buf();
         let thread = std::thread::spawn(move || -> anyhow::Result<()> {
             while let Ok(mut m) = rx.recv() {
-                while let Ok(newer) = rx.try_recv() {
-                    m = newer;
+                loop {
+                    while let Ok(newer) = rx.try_recv() {
+                        m = newer;
+                    }
+                    let t = Instant::now();
+                    m.save(&out)?;
+                    // The manifest grows by about 200 bytes a chunk: where
+                    // saves get long, fewer of them (at most 1/20 of the time
+                    // spent saving; the chunks done in between are saved
+                    // together).
+                    match wait_for(&rx, (20 * t.elapsed()).min(Duration::from_secs(2))) {
+                        Ok(Some(newer)) => m = newer,
+                        Ok(None) => break,
+                        Err(Some(last)) => return last.save(&out),
+                        Err(None) => return Ok(()),
+                    }
                 }
-                m.save(&out)?;
             }
             Ok(())
         });
@@ -567,6 +583,20 @@ impl ManifestSaver {
         match self.thread.take() {
             Some(t) => t.join().expect("the manifest thread does not panic"),
             None => Ok(()),
+        }
+    }
+}
+
+/// The latest value sent within `pause` (Err: the sender is gone, after
+/// handing over what it sent).
+fn wait_for<T>(rx: &std::sync::mpsc::Receiver<T>, pause: Duration) -> Result<Option<T>, Option<T>> {
+    let end = Instant::now() + pause;
+    let mut latest = None;
+    loop {
+        match rx.recv_timeout(end.saturating_duration_since(Instant::now())) {
+            Ok(v) => latest = Some(v),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => return Ok(latest),
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return Err(latest),
         }
     }
 }
@@ -726,7 +756,7 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     // before anything is published, naming its shard and chunk.
     let mut publication = Publication::new();
     let (summary_text, tables_seconds) = write_results(&study, &parts, out, progress, None, &mut publication)
-        .context("nothing was written; resume the shard named above (`scara-mc run STUDY --out SHARD --resume --shard K/N`), which computes its damaged chunks again, then aggregate again")?;
+        .context("nothing was written; resume the folder named below (`scara-mc run STUDY --out DIR --resume`, with its `--shard K/N`), which computes its damaged chunks again, then aggregate again")?;
     io::write_atomic(&out.join("study.toml"), &study_text)?;
     let mut merged = first.clone();
     merged.shard = (1, 1);

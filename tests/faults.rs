@@ -297,7 +297,8 @@ fn a_full_disk_stops_with_a_message_publishes_nothing_and_resume_finishes() {
     // stopped before it), then room for the last part and half as much
     // again: the final files cannot be written beside the parts. The
     // resume computes the last chunk, fails in its final phase, publishes
-    // nothing and keeps every part.
+    // nothing and keeps the parts (the last one's record may not fit on the
+    // full disk beside the final files: then it is computed again).
     remount(&disk, "64m");
     let left = 6 - Manifest::load(&out).unwrap().done.len();
     let stopped = run_study(&study, &RunOptions { resume: true, stop_after: Some(left - 1), ..opts(&out) });
@@ -309,11 +310,11 @@ fn a_full_disk_stops_with_a_message_publishes_nothing_and_resume_finishes() {
     eprintln!("a resume whose final files do not fit: {msg}");
     assert!(msg.contains("is full"), "{msg}");
     assert_unpublished(&out);
-    assert_eq!(Manifest::load(&out).unwrap().done.len(), 6, "every part is kept");
+    assert!(Manifest::load(&out).unwrap().done.len() >= 5, "the parts are kept");
     verify(&out).unwrap();
     remount(&disk, "64m");
     let report = run_study(&study, &RunOptions { resume: true, ..opts(&out) }).unwrap();
-    assert_eq!(report.instances, 0, "nothing computed again");
+    assert!(report.instances <= 12, "at most the last chunk is computed again");
     assert_same(&whole, &out);
     verify(&out).unwrap();
 }
@@ -367,9 +368,15 @@ fn io_errors_name_the_path_and_the_next_step() {
     let st = cli_run(&study, &dir.join("a-file/out")).output().unwrap();
     let msg = String::from_utf8_lossy(&st.stderr);
     assert!(!st.status.success() && msg.contains("a-file") && msg.contains("is a file, not a folder"), "{msg}");
-    // A different --chunk on resume is said to be unused.
+    // More than 40 cells: the printed summary stops at 40 and says where the rest is.
+    let cells = Study::load(&study).unwrap().cells.len();
+    assert!(cells > 40);
     let out = dir.join("out");
-    assert!(cli_run(&study, &out).output().unwrap().status.success());
+    let st = cli_run(&study, &out).output().unwrap();
+    let printed = String::from_utf8_lossy(&st.stdout);
+    let more = format!("… {} more cells (of {cells})", cells - 40);
+    assert!(st.status.success() && printed.contains(&more), "{printed}");
+    // A different --chunk on resume is said to be unused.
     let st = cli_run_in_chunks(&study, &out, 5).arg("--resume").output().unwrap();
     let msg = String::from_utf8_lossy(&st.stderr);
     assert!(st.status.success() && msg.contains("--chunk 5 is not used") && msg.contains("chunks of 64"), "{msg}");
