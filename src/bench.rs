@@ -121,7 +121,7 @@ pub fn bench_gpu(gpu: &crate::engine::gpu::Gpu, n: usize, steps: u32) -> anyhow:
 }
 
 /// Floating-point operations of one instance-step of the f32 engine, counted
-/// from its code (sin/cos 25, tanh 20, ln 25 each; see the README):
+/// from its code (sin/cos 25, tanh 20, ln 25 each; docs/PERFORMANCE.md):
 /// RK4 3620, two error evaluations 240, the 9-15-6 MLP 780, three noise
 /// samples 180, detector, controller and measurement 95.
 pub const FLOPS_PER_INSTANCE_STEP: f64 = 4915.0;

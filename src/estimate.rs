@@ -45,7 +45,7 @@ pub struct Estimate {
     pub instances: u64,
     pub instance_steps: f64,
     /// Expected wall time (simulation at the probe's rate, plus a fifth for
-    /// writing, as measured in docs/MEASUREMENTS.md).
+    /// writing, as measured in docs/PERFORMANCE.md).
     pub seconds: f64,
     pub probe_instances: u32,
     /// The final files of the whole study.

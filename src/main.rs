@@ -23,26 +23,6 @@ struct Cli {
     command: Command,
 }
 
-/// Where `run` simulates.
-#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum RunBackend {
-    /// A hardware GPU when there is one, else the CPU.
-    Auto,
-    /// Any GPU adapter, software ones (llvmpipe) included; fails if none.
-    Gpu,
-    Cpu,
-}
-
-impl RunBackend {
-    fn choice(self) -> engine::BackendChoice {
-        match self {
-            RunBackend::Auto => engine::BackendChoice::Auto,
-            RunBackend::Gpu => engine::BackendChoice::Gpu,
-            RunBackend::Cpu => engine::BackendChoice::Cpu,
-        }
-    }
-}
-
 /// What `bench` times.
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum BenchBackend {
@@ -50,24 +30,6 @@ enum BenchBackend {
     Gpu,
     /// Both, in one run.
     Both,
-}
-
-/// Working precision of the CPU path.
-#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum Precision {
-    /// The f64 reference path.
-    F64,
-    /// The f32 lane-batched path (the GPU's mirror; faster).
-    F32,
-}
-
-impl Precision {
-    fn engine(self) -> engine::Engine {
-        match self {
-            Precision::F64 => engine::Engine::CpuF64,
-            Precision::F32 => engine::Engine::CpuF32,
-        }
-    }
 }
 
 #[derive(Subcommand)]
@@ -99,13 +61,13 @@ enum Command {
         quiet: bool,
         /// auto: a hardware GPU when there is one, else the CPU.
         #[arg(long, value_enum, default_value = "auto")]
-        backend: RunBackend,
+        backend: engine::BackendChoice,
         /// Use the GPU adapter whose name contains NAME (see `scara-mc adapters`).
         #[arg(long, value_name = "NAME")]
         adapter: Option<String>,
         /// Precision of the CPU path: f64 (reference, default) or f32 (lane-batched).
         #[arg(long, value_enum, default_value = "f64")]
-        precision: Precision,
+        precision: engine::Engine,
         /// Start even where the estimate says this machine's free disk or memory is short.
         #[arg(long)]
         yes: bool,
@@ -146,19 +108,22 @@ enum Command {
         #[arg(long, value_delimiter = ',')]
         columns: Vec<String>,
     },
-    /// The threshold each h needs for a false-alarm target, from a one-pass evaluation (a study with
+    /// The threshold each h needs for false-alarm targets, from a one-pass evaluation (a study with
     /// [evaluate]): λ*(h) per group of cells, detection at it; writes DIR/calibration.csv.
     Calibrate {
         dir: PathBuf,
-        /// Target false alarms per hour of armed fault-free operation.
-        #[arg(long, conflicts_with = "target_fap", required_unless_present = "target_fap")]
-        target_fa_per_hour: Option<f64>,
-        /// Target false-alarm probability per episode.
-        #[arg(long)]
-        target_fap: Option<f64>,
+        /// Targets in false alarms per hour of armed fault-free operation (e.g. 1,10,100).
+        #[arg(long, value_delimiter = ',', allow_negative_numbers = true, required_unless_present = "target_fap")]
+        target_fa_per_hour: Vec<f64>,
+        /// Targets in false-alarm probability per episode (e.g. 0.01,0.05).
+        #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+        target_fap: Vec<f64>,
         /// Confidence of the one-sided upper bound that must meet the target.
-        #[arg(long, default_value_t = 0.95)]
+        #[arg(long, default_value_t = 0.95, allow_negative_numbers = true)]
         confidence: f64,
+        /// Print every evaluated h (calibration.csv always has them all).
+        #[arg(long)]
+        all_h: bool,
     },
     /// Train the residual generators and the classifier from a training file.
     Train {
@@ -181,7 +146,7 @@ enum Command {
         steps: u32,
         /// Which CPU precisions to time (default both).
         #[arg(long, value_enum)]
-        precision: Option<Precision>,
+        precision: Option<engine::Engine>,
         /// CPU threads to time with, 0 for all cores (default: 1, then all).
         #[arg(long)]
         threads: Option<usize>,
@@ -271,214 +236,307 @@ fn parse_shard(s: &str) -> Result<(u64, u64), String> {
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Run { study, out, threads, force, resume, chunk, shard, quiet, backend, adapter, precision, yes } => {
-            let study = Study::load(&study)?;
-            let (backend, line) = engine::Backend::select(backend.choice(), precision.engine(), adapter.as_deref())?;
-            eprintln!(
-                "{}: {} cells × {} replicates = {} instances, {} steps each; {line}",
-                study.name,
-                study.cells.len(),
-                study.replicates,
-                study.instance_count(),
-                study.context.steps,
-            );
-            let opts = runner::RunOptions {
-                threads,
-                force,
-                resume,
-                chunk,
-                shard: shard.unwrap_or((1, 1)),
-                progress: !quiet,
-                estimate: true,
-                yes,
-                ..runner::RunOptions::new(backend, out.clone())
-            };
-            runner::install_interrupt_handler();
-            let report = runner::run_study(&study, &opts)?;
-            print!("{}", report.summary_text);
-            if !report.note.is_empty() {
-                eprintln!("{}", report.note);
-            }
-            eprintln!(
-                "{} instances computed in {:.2} s; results in {}",
-                report.instances,
-                report.seconds,
-                out.display()
-            );
+            let opts = RunArgs { threads, force, resume, chunk, shard, quiet, yes };
+            run_cmd(&study, &out, backend, precision, adapter.as_deref(), opts)
         }
-        Command::Verify { dir } => {
-            let checked = scara_mc::results::folder::verify(&dir)?;
-            for line in &checked {
-                println!("{line}");
-            }
-            println!("{}: all {} files and parts match their SHA-256", dir.display(), checked.len());
-        }
-        Command::Aggregate { dirs, out, force } => {
-            let report = runner::aggregate_shards(&dirs, &out, force, true)?;
-            print!("{}", report.summary_text);
-            eprintln!("{} shards merged in {:.2} s; results in {}", dirs.len(), report.seconds, out.display());
-        }
-        Command::Train { config, out } => {
-            let file = train::load_training_file(&config)?;
-            let trained = train::train(&file)?;
-            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-            let channels = ["q1", "q2", "q3", "qd1", "qd2", "qd3"];
-            for (name, w) in [("paper_absolute", &trained.absolute), ("paper_increment", &trained.increment)] {
-                let path = out.join(format!("{name}.json"));
-                mlp::write_json(&path, w)?;
-                println!("{name} ({:?} target) -> {}", w.target, path.display());
-                println!("  {:>10} {:>14} {:>14} {:>14}", "channel", "train RMSE", "val RMSE", "sigma_r");
-                for c in 0..6 {
-                    println!(
-                        "  {:>10} {:>14.6e} {:>14.6e} {:>14.6e}",
-                        channels[c], w.train_rmse[c], w.validation_rmse[c], w.sigma_r[c]
-                    );
-                }
-            }
-            let path = out.join("classifier.json");
-            mlp::write_json(&path, &trained.classifier)?;
-            println!(
-                "classifier -> {}: accuracy train {:.4}, validation {:.4} (per step, 4 classes)",
-                path.display(),
-                trained.classifier.train_accuracy,
-                trained.classifier.validation_accuracy
-            );
-        }
-        Command::Plot { dir } => {
-            for f in plots::plot_dir(&dir)? {
-                println!("{}", f.display());
-            }
-        }
-        Command::Compare { dir, a, b, by, columns } => {
-            let columns: Vec<String> = if columns.is_empty() {
-                compare::DEFAULT_COLUMNS.iter().map(|c| c.to_string()).collect()
-            } else {
-                columns
-            };
-            let rows = compare::compare(&dir, &a, &b, &by, &columns)?;
-            let opt = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4e}"));
-            println!("B = {b} against A = {a}; mean B − A with 95 % t and bootstrap intervals");
-            println!(
-                "{:<28} {:<24} {:>7} {:>11} {:>25} {:>25} {:>10} {:>8} {:>10}",
-                "by", "column", "pairs", "mean B−A", "t interval", "bootstrap", "p Wilcox", "B lower", "p McNemar"
-            );
-            for r in &rows {
-                println!(
-                    "{:<28} {:<24} {:>7} {:>11} {:>25} {:>25} {:>10} {:>8} {:>10}",
-                    r.by.join(","),
-                    r.column,
-                    r.n_pairs,
-                    opt(r.mean_diff),
-                    format!("[{}, {}]", opt(r.mean_diff_lo), opt(r.mean_diff_hi)),
-                    format!("[{}, {}]", opt(r.boot_lo), opt(r.boot_hi)),
-                    opt(r.p_wilcoxon),
-                    r.frac_b_lower.map_or("-".into(), |f| format!("{f:.3}")),
-                    opt(r.p_mcnemar)
-                );
-                if r.n_dropped > 0 || r.n_diverged > 0 {
-                    println!(
-                        "{:<28} {:<24} ({} pairs with a diverged run; {} left out for a null value)",
-                        "", "", r.n_diverged, r.n_dropped
-                    );
-                }
-            }
-            println!("{}", dir.join("compare.csv").display());
-        }
-        Command::Calibrate { dir, target_fa_per_hour, target_fap, confidence } => {
-            let target = match (target_fa_per_hour, target_fap) {
-                (Some(r), _) => calibrate::Target::PerHour(r),
-                (None, Some(p)) => calibrate::Target::PerEpisode(p),
-                (None, None) => unreachable!("clap requires one target"),
-            };
-            let rows = calibrate::calibrate(&dir, target, confidence)?;
-            print!("{}", calibrate::format_rows(&rows, target, confidence));
+        Command::Verify { dir } => verify_cmd(&dir),
+        Command::Aggregate { dirs, out, force } => aggregate_cmd(&dirs, &out, force),
+        Command::Train { config, out } => train_cmd(&config, &out),
+        Command::Plot { dir } => plot_cmd(&dir),
+        Command::Compare { dir, a, b, by, columns } => compare_cmd(&dir, &a, &b, &by, columns),
+        Command::Calibrate { dir, target_fa_per_hour, target_fap, confidence, all_h } => {
+            let targets: Vec<calibrate::Target> = target_fa_per_hour
+                .into_iter()
+                .map(calibrate::Target::PerHour)
+                .chain(target_fap.into_iter().map(calibrate::Target::PerEpisode))
+                .collect();
+            let rows = calibrate::calibrate(&dir, &targets, confidence)?;
+            print!("{}", calibrate::format_rows(&rows, confidence, all_h));
             println!("{}", dir.join("calibration.csv").display());
+            next(&format!("scara-mc plot {} draws the matched false-alarm figures", dir.display()));
+            Ok(())
         }
         Command::Report { dir } => {
             let path = report::write_report(&dir)?;
             println!("{}", path.display());
+            next("open it in a browser; it is one self-contained file");
+            Ok(())
         }
         Command::Adapters => {
-            let list = gpu::adapters();
-            if list.is_empty() {
-                println!("no GPU adapter found");
-            }
-            for a in list {
-                let info = a.get_info();
-                println!(
-                    "{:<40} {:?} {:?} {} {}",
-                    info.name, info.backend, info.device_type, info.driver, info.driver_info
-                );
-            }
+            adapters_cmd();
+            Ok(())
         }
         Command::Bench { backend, adapter, study: Some(path), chunk, precision, threads, .. } => {
-            let study = Study::load(&path)?;
-            let mut backends = Vec::new();
-            if backend != BenchBackend::Gpu {
-                let precisions = precision.map_or(vec![Precision::F64, Precision::F32], |p| vec![p]);
-                backends.extend(precisions.into_iter().map(|p| engine::Backend::Cpu(p.engine())));
-            }
-            if backend != BenchBackend::Cpu {
-                backends.push(engine::Backend::Gpu(std::sync::Arc::new(gpu::Gpu::open(adapter.as_deref())?)));
-            }
-            let steps = study.instance_count() as f64 * study.context.steps as f64;
-            println!(
-                "{}: {} instances × {} steps, simulated chunk by chunk as `run` does (no output written)",
-                study.name,
-                study.instance_count(),
-                study.context.steps
-            );
-            for b in &backends {
-                let seconds = runner::simulate_study(&study, b, threads.unwrap_or(0), chunk)?;
-                println!("{:<9} {:>8.3} s   {:>16.0} instance-steps/s", b.name(), seconds, steps / seconds);
-            }
+            bench_study_cmd(&path, backend, adapter.as_deref(), chunk, precision, threads)
         }
         Command::Bench { backend, adapter, instances, steps, precision, threads, study: None, .. } => {
-            if backend != BenchBackend::Cpu {
-                bench_gpu(adapter.as_deref(), instances, steps)?;
-            }
-            if backend == BenchBackend::Gpu {
-                return Ok(());
-            }
-            println!("backend   threads  instances  steps   seconds   instance-steps/s");
-            let precisions = match precision {
-                Some(p) => vec![p],
-                None => vec![Precision::F64, Precision::F32],
-            };
-            let counts = threads.map_or(vec![1, 0], |t| vec![t]);
-            for (p, threads) in precisions.iter().flat_map(|&p| counts.iter().map(move |&t| (p, t))) {
-                let r = bench::bench_cpu(p.engine(), instances, steps, threads)?;
-                println!(
-                    "{:<9} {:>7}  {:>9}  {:>5}  {:>8.3}   {:>16.0}",
-                    r.backend,
-                    r.threads,
-                    r.instances,
-                    r.steps,
-                    r.seconds,
-                    r.instance_steps_per_second()
-                );
-                if r.backend == "cpu-f32" {
-                    let gflops = r.instance_steps_per_second() * bench::FLOPS_PER_INSTANCE_STEP / 1e9;
-                    let (peak, isa) = bench::fma_peak_gflops(threads)?;
-                    println!(
-                        "          {:.1} GFLOP/s at {} flops per instance-step ({} code); an FMA loop ({isa}) on {} thread(s) reaches {:.1} GFLOP/s: {:.1} %",
-                        gflops,
-                        bench::FLOPS_PER_INSTANCE_STEP,
-                        scara_mc::engine::lanes::Isa::best().name(),
-                        r.threads,
-                        peak,
-                        100.0 * gflops / peak
-                    );
-                }
-            }
+            bench_cmd(backend, adapter.as_deref(), instances, steps, precision, threads)
         }
         Command::Dynamics { input, output } => {
             let n = inspect::dynamics_csv(&input, &output)?;
             eprintln!("{n} rows -> {}", output.display());
+            Ok(())
         }
         Command::Trajectory { study, output } => {
             let study = Study::load(&study)?;
             let n = inspect::trajectory_csv(&study, &output)?;
             eprintln!("{n} rows -> {}", output.display());
+            Ok(())
+        }
+    }
+}
+
+/// The last line of a command: what to run next.
+fn next(what: &str) {
+    eprintln!("next: {what}");
+}
+
+/// `run`'s flags that are not the study, folder or engine.
+struct RunArgs {
+    threads: usize,
+    force: bool,
+    resume: bool,
+    chunk: Option<u64>,
+    shard: Option<(u64, u64)>,
+    quiet: bool,
+    yes: bool,
+}
+
+fn run_cmd(
+    study: &std::path::Path,
+    out: &std::path::Path,
+    backend: engine::BackendChoice,
+    precision: engine::Engine,
+    adapter: Option<&str>,
+    args: RunArgs,
+) -> anyhow::Result<()> {
+    let study = Study::load(study)?;
+    let (backend, line) = engine::Backend::select(backend, precision, adapter)?;
+    eprintln!(
+        "{}: {} cells × {} replicates = {} instances, {} steps each; {line}",
+        study.name,
+        study.cells.len(),
+        study.replicates,
+        study.instance_count(),
+        study.context.steps,
+    );
+    let opts = runner::RunOptions {
+        threads: args.threads,
+        force: args.force,
+        resume: args.resume,
+        chunk: args.chunk,
+        shard: args.shard.unwrap_or((1, 1)),
+        progress: !args.quiet,
+        estimate: true,
+        yes: args.yes,
+        ..runner::RunOptions::new(backend, out.to_path_buf())
+    };
+    runner::install_interrupt_handler();
+    let report = runner::run_study(&study, &opts)?;
+    let evaluated = !study.targets.is_empty();
+    if !report.summary_text.is_empty() {
+        let settings = study.own_settings();
+        let what = if evaluated {
+            "each cell's own [detector] setting, not the evaluated grid"
+        } else {
+            "each cell's [detector] setting"
+        };
+        println!("Summary at {what}: {}", settings.join("; "));
+    }
+    print!("{}", report.summary_text);
+    if !report.note.is_empty() {
+        eprintln!("{}", report.note);
+    }
+    eprintln!("{} instances computed in {:.2} s; results in {}", report.instances, report.seconds, out.display());
+    if opts.shard.1 > 1 {
+        return Ok(());
+    }
+    if evaluated {
+        headline(&study, out);
+    } else {
+        next(&format!("scara-mc plot {0}; scara-mc report {0}", out.display()));
+    }
+    Ok(())
+}
+
+/// A study with `[evaluate]` answers with λ*(h) for its targets: written to
+/// calibration.csv and printed. A study calibrate cannot serve (two
+/// fault-free cells in a group, say) gets a note instead of a failed run.
+fn headline(study: &Study, out: &std::path::Path) {
+    const CONFIDENCE: f64 = 0.95;
+    match calibrate::calibrate(out, &study.targets, CONFIDENCE) {
+        Ok(rows) => {
+            println!();
+            print!("{}", calibrate::format_rows(&rows, CONFIDENCE, false));
+            println!("every h and target: {}", out.join("calibration.csv").display());
+            next(&format!("scara-mc plot {0} (matched false-alarm figures); scara-mc report {0}", out.display()));
+        }
+        Err(e) => eprintln!("note: no calibration written: {e:#}"),
+    }
+}
+
+fn verify_cmd(dir: &std::path::Path) -> anyhow::Result<()> {
+    let checked = scara_mc::results::folder::verify(dir)?;
+    for line in &checked {
+        println!("{line}");
+    }
+    println!("{}: all {} files and parts match their SHA-256", dir.display(), checked.len());
+    Ok(())
+}
+
+fn aggregate_cmd(dirs: &[PathBuf], out: &std::path::Path, force: bool) -> anyhow::Result<()> {
+    let report = runner::aggregate_shards(dirs, out, force, true)?;
+    print!("{}", report.summary_text);
+    eprintln!("{} shards merged in {:.2} s; results in {}", dirs.len(), report.seconds, out.display());
+    let calibrate_hint = if out.join(scara_mc::results::detection::DETECTION).exists() {
+        format!("scara-mc calibrate {} --target-fa-per-hour 1,10,100; ", out.display())
+    } else {
+        String::new()
+    };
+    next(&format!("{calibrate_hint}scara-mc plot {0}; scara-mc report {0}", out.display()));
+    Ok(())
+}
+
+fn train_cmd(config: &std::path::Path, out: &std::path::Path) -> anyhow::Result<()> {
+    let file = train::load_training_file(config)?;
+    let trained = train::train(&file)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let channels = ["q1", "q2", "q3", "qd1", "qd2", "qd3"];
+    for (name, w) in [("paper_absolute", &trained.absolute), ("paper_increment", &trained.increment)] {
+        let path = out.join(format!("{name}.json"));
+        mlp::write_json(&path, w)?;
+        println!("{name} ({:?} target) -> {}", w.target, path.display());
+        println!("  {:>10} {:>14} {:>14} {:>14}", "channel", "train RMSE", "val RMSE", "sigma_r");
+        for c in 0..6 {
+            println!(
+                "  {:>10} {:>14.6e} {:>14.6e} {:>14.6e}",
+                channels[c], w.train_rmse[c], w.validation_rmse[c], w.sigma_r[c]
+            );
+        }
+    }
+    let path = out.join("classifier.json");
+    mlp::write_json(&path, &trained.classifier)?;
+    println!(
+        "classifier -> {}: accuracy train {:.4}, validation {:.4} (per step, 4 classes)",
+        path.display(),
+        trained.classifier.train_accuracy,
+        trained.classifier.validation_accuracy
+    );
+    Ok(())
+}
+
+fn plot_cmd(dir: &std::path::Path) -> anyhow::Result<()> {
+    let files = plots::plot_dir(dir)?;
+    for f in &files {
+        println!("{}", f.display());
+    }
+    if !files.iter().any(|f| f.extension().is_some_and(|e| e == "svg")) {
+        eprintln!("note: no figure drawn: {}", plots::WHAT_FIGURES_NEED);
+    }
+    next(&format!("scara-mc report {}", dir.display()));
+    Ok(())
+}
+
+fn compare_cmd(
+    dir: &std::path::Path,
+    a: &compare::Filter,
+    b: &compare::Filter,
+    by: &[String],
+    columns: Vec<String>,
+) -> anyhow::Result<()> {
+    let columns: Vec<String> =
+        if columns.is_empty() { compare::DEFAULT_COLUMNS.iter().map(|c| c.to_string()).collect() } else { columns };
+    let rows = compare::compare(dir, a, b, by, &columns)?;
+    print!("{}", compare::format_rows(&rows, a, b));
+    println!("{}", dir.join("compare.csv").display());
+    Ok(())
+}
+
+fn adapters_cmd() {
+    let list = gpu::adapters();
+    if list.is_empty() {
+        println!("no GPU adapter found");
+    }
+    for a in list {
+        let info = a.get_info();
+        println!("{:<40} {:?} {:?} {} {}", info.name, info.backend, info.device_type, info.driver, info.driver_info);
+    }
+}
+
+/// The CPU engines `bench` times: the one asked for, or both.
+fn engines(precision: Option<engine::Engine>) -> Vec<engine::Engine> {
+    precision.map_or(vec![engine::Engine::CpuF64, engine::Engine::CpuF32], |p| vec![p])
+}
+
+fn bench_study_cmd(
+    path: &std::path::Path,
+    backend: BenchBackend,
+    adapter: Option<&str>,
+    chunk: Option<u64>,
+    precision: Option<engine::Engine>,
+    threads: Option<usize>,
+) -> anyhow::Result<()> {
+    let study = Study::load(path)?;
+    let mut backends = Vec::new();
+    if backend != BenchBackend::Gpu {
+        backends.extend(engines(precision).into_iter().map(engine::Backend::Cpu));
+    }
+    if backend != BenchBackend::Cpu {
+        backends.push(engine::Backend::Gpu(std::sync::Arc::new(gpu::Gpu::open(adapter)?)));
+    }
+    let steps = study.instance_count() as f64 * study.context.steps as f64;
+    println!(
+        "{}: {} instances × {} steps, simulated chunk by chunk as `run` does (no output written)",
+        study.name,
+        study.instance_count(),
+        study.context.steps
+    );
+    for b in &backends {
+        let seconds = runner::simulate_study(&study, b, threads.unwrap_or(0), chunk)?;
+        println!("{:<9} {:>8.3} s   {:>16.0} instance-steps/s", b.name(), seconds, steps / seconds);
+    }
+    Ok(())
+}
+
+fn bench_cmd(
+    backend: BenchBackend,
+    adapter: Option<&str>,
+    instances: usize,
+    steps: u32,
+    precision: Option<engine::Engine>,
+    threads: Option<usize>,
+) -> anyhow::Result<()> {
+    if backend != BenchBackend::Cpu {
+        bench_gpu(adapter, instances, steps)?;
+    }
+    if backend == BenchBackend::Gpu {
+        return Ok(());
+    }
+    println!("backend   threads  instances  steps   seconds   instance-steps/s");
+    let counts = threads.map_or(vec![1, 0], |t| vec![t]);
+    for (p, threads) in engines(precision).into_iter().flat_map(|p| counts.iter().map(move |&t| (p, t))) {
+        let r = bench::bench_cpu(p, instances, steps, threads)?;
+        println!(
+            "{:<9} {:>7}  {:>9}  {:>5}  {:>8.3}   {:>16.0}",
+            r.backend,
+            r.threads,
+            r.instances,
+            r.steps,
+            r.seconds,
+            r.instance_steps_per_second()
+        );
+        if r.backend == "cpu-f32" {
+            let gflops = r.instance_steps_per_second() * bench::FLOPS_PER_INSTANCE_STEP / 1e9;
+            let (peak, isa) = bench::fma_peak_gflops(threads)?;
+            println!(
+                "          {:.1} GFLOP/s at {} flops per instance-step ({} code); an FMA loop ({isa}) on {} thread(s) reaches {:.1} GFLOP/s: {:.1} %",
+                gflops,
+                bench::FLOPS_PER_INSTANCE_STEP,
+                scara_mc::engine::lanes::Isa::best().name(),
+                r.threads,
+                peak,
+                100.0 * gflops / peak
+            );
         }
     }
     Ok(())

@@ -159,7 +159,7 @@ pub fn simulate(
 /// Instances per chunk when the user names none: about as many as make
 /// 2^24 instance-steps on the f64 engine, 2^27 on the f32 one and 2^32 on
 /// a GPU (about 13 s, 10 s and, at the GPU's target rate, 1 s of a 2-core
-/// machine's or one GPU's time: docs/MEASUREMENTS.md), so a crash loses
+/// machine's or one GPU's time: docs/PERFORMANCE.md), so a crash loses
 /// seconds of work whatever the episode's length; at most 65,536 on the
 /// CPU and 2^20 on a GPU (memory), at least 64; fewer where the study
 /// evaluates many settings (a chunk's alarm rows, instances × settings,

@@ -80,3 +80,140 @@ fn run_command_prints_the_summary_and_refuses_a_bad_study() {
     assert!(err.contains("field `detector.h`: must be at least 1"), "{err}");
     assert!(!dir.join("bad").exists(), "nothing runs on a bad file");
 }
+
+/// Runs `scara-mc ARGS` from the repository; (success, stdout, stderr).
+fn scara_out(args: &[&std::ffi::OsStr]) -> (bool, String, String) {
+    let out = scara().args(args).output().unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// A refused study file's message, for a study of `text`.
+fn refusal(dir: &std::path::Path, name: &str, text: &str) -> String {
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).unwrap();
+    let (ok, _, err) = scara_out(&["run".as_ref(), path.as_os_str(), "--out".as_ref(), dir.join(name).as_os_str()]);
+    assert!(!ok, "{name}: refused");
+    assert!(!dir.join(name).exists(), "{name}: nothing runs on a bad file");
+    err
+}
+
+#[test]
+fn messages_speak_the_study_files_words() {
+    let dir = scratch("cli_messages");
+    let err = refusal(&dir, "text", "[study]\nseed = 1\nreplicates = \"2\"\n");
+    assert!(
+        err.contains("field `study.replicates`: must be a whole number from 0 to 4294967295, got the text \"2\""),
+        "{err}"
+    );
+    let err = refusal(&dir, "kind", "[study]\nseed = 1\nepisode = true\n");
+    assert!(err.contains("field `study.episode`: must be a number, got true"), "{err}");
+    let err = refusal(&dir, "switching", "[study]\nseed = 1\n[evaluate]\nh = [1]\nlambda = [3.0]\n");
+    assert!(err.contains("(controller.switching = \"detector\")"), "{err}");
+    let err = refusal(
+        &dir,
+        "cases",
+        "[study]\nseed = 1\n[[case]]\nname = \"a\"\n[[case]]\nname = \"b\"\n[[case]]\nname = \"a\"\n",
+    );
+    assert!(err.contains("field `case[2].name`: \"a\" is already the name of case[0]"), "{err}");
+    let (ok, _, err) =
+        scara_out(&["run".as_ref(), "nope.toml".as_ref(), "--out".as_ref(), dir.join("nope").as_os_str()]);
+    assert!(!ok && err.contains("nope.toml: no such file") && !err.contains("field"), "{err}");
+    // A negative target reaches the tool, which says why it is refused.
+    let (ok, _, err) =
+        scara_out(&["calibrate".as_ref(), dir.as_os_str(), "--target-fa-per-hour".as_ref(), "-5".as_ref()]);
+    assert!(!ok && err.contains("a target must be a positive rate") && err.contains("-5"), "{err}");
+    let (ok, _, err) = scara_out(&["plot".as_ref(), dir.join("missing").as_os_str()]);
+    assert!(!ok && err.contains("no such folder"), "{err}");
+}
+
+/// The null model's one-pass evaluation (residuals i.i.d. N(0, 1); the
+/// exact λ* is checked in tests/null_model.rs): a run answers with λ*(h).
+const EVALUATED: &str = r#"
+[study]
+seed = 2718
+replicates = 2000
+episode = 1.5
+[residual]
+generator = "iid"
+[controller]
+switching = "never"
+[evaluate]
+h = [1, 2, 3, 4, 5, 6, 7]
+lambda = { from = 1.0, to = 4.5, step = 0.1 }
+"#;
+
+#[test]
+fn a_run_with_evaluate_writes_and_prints_its_calibration() {
+    let dir = scratch("cli_headline");
+    let study = dir.join("evaluated.toml");
+    std::fs::write(&study, EVALUATED).unwrap();
+    let out = dir.join("out");
+    let args = [
+        "run".as_ref(),
+        study.as_os_str(),
+        "--quiet".as_ref(),
+        "--backend".as_ref(),
+        "cpu".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ];
+    let (ok, stdout, stderr) = scara_out(&args);
+    assert!(ok, "{stderr}");
+    assert!(
+        stdout
+            .contains("Summary at each cell's own [detector] setting, not the evaluated grid: threshold, h = 3, λ = 5"),
+        "{stdout}"
+    );
+    for target in ["1 false alarms per hour", "10 false alarms per hour", "100 false alarms per hour"] {
+        assert!(stdout.contains(&format!("λ*(h) for {target}")), "{stdout}");
+    }
+    // Seven h evaluated: the headline shows h = 1, 2, 3, 5 and says where the rest are.
+    assert!(stdout.contains("(h = 1, 2, 3, 5 shown of 7 evaluated"), "{stdout}");
+    assert!(
+        !stdout.lines().any(|l| l.starts_with("threshold") && l.split_whitespace().nth(1) == Some("4")),
+        "{stdout}"
+    );
+    assert!(stderr.contains("next: scara-mc plot"), "{stderr}");
+    let csv = std::fs::read_to_string(out.join("calibration.csv")).unwrap();
+    assert!(csv.starts_with("target,target_value,rule,"), "{csv}");
+    assert_eq!(csv.lines().count(), 1 + 3 * 7, "a row per target and h");
+    // The same file as `calibrate` writes for those targets.
+    let (ok, _, err) =
+        scara_out(&["calibrate".as_ref(), out.as_os_str(), "--target-fa-per-hour".as_ref(), "1,10,100".as_ref()]);
+    assert!(ok, "{err}");
+    assert_eq!(std::fs::read_to_string(out.join("calibration.csv")).unwrap(), csv);
+    // The report opens with the answer, before the summary.
+    let (ok, _, err) = scara_out(&["report".as_ref(), out.as_os_str()]);
+    assert!(ok, "{err}");
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    let (answer, summary) = (html.find("<h2>Calibration: λ*(h)").unwrap(), html.find("<h2>Summary").unwrap());
+    assert!(answer < summary, "calibration first");
+    assert!(html.contains("<td>fa_per_hour</td>"), "the calibration table's rows");
+    // Targets the study names instead.
+    let text = EVALUATED.replace("step = 0.1 }", "step = 0.1 }\ntargets = { fap = [0.05] }");
+    std::fs::write(&study, text).unwrap();
+    let (ok, stdout, stderr) = scara_out(&[&args[..], &["--force".as_ref()]].concat());
+    assert!(ok, "{stderr}");
+    assert!(stdout.contains("λ*(h) for a false-alarm probability of 0.05 per episode"), "{stdout}");
+    let csv = std::fs::read_to_string(out.join("calibration.csv")).unwrap();
+    assert!(csv.lines().skip(1).all(|l| l.starts_with("fap,0.05,")), "{csv}");
+}
+
+#[test]
+fn plot_says_why_it_draws_nothing() {
+    let dir = scratch("cli_plot_nothing");
+    let study = dir.join("plain.toml");
+    std::fs::write(&study, "[study]\nseed = 5\nreplicates = 4\nepisode = 1.5\n").unwrap();
+    let out = dir.join("out");
+    let (ok, _, err) =
+        scara_out(&["run".as_ref(), study.as_os_str(), "--quiet".as_ref(), "--out".as_ref(), out.as_os_str()]);
+    assert!(ok, "{err}");
+    let (ok, stdout, err) = scara_out(&["plot".as_ref(), out.as_os_str()]);
+    assert!(ok, "{err}");
+    assert!(stdout.trim().is_empty(), "no figure, no power table for a fault-free study: {stdout}");
+    assert!(err.contains("no figure drawn: figures need"), "{err}");
+}

@@ -169,23 +169,54 @@ fn compare_pairs_replicates_and_agrees_with_a_direct_pairing() {
         let (lo, hi) = (r.mean_diff_lo.unwrap(), r.mean_diff_hi.unwrap());
         assert!(lo < r.mean_diff.unwrap() && r.mean_diff.unwrap() < hi);
         assert!(r.boot_lo.unwrap() <= r.mean_diff.unwrap() && r.mean_diff.unwrap() <= r.boot_hi.unwrap());
+        let share = |keep: fn(f64) -> bool| d.iter().filter(|&&x| keep(x)).count() as f64 / d.len() as f64;
+        assert_eq!(r.frac_b_lower, Some(share(|x| x < 0.0)));
+        assert_eq!(r.frac_equal, Some(share(|x| x == 0.0)));
     }
     // Neither side can alarm differently (the oracle does not touch the detector
     // before its first alarm, and a bias of ≥ 1e-3 rad alarms on k_f): no discordant pair.
+    // Every pair ties, and the tie is counted as such, not as "B not lower".
     for r in rows.iter().filter(|r| r.column == "detected") {
         assert_eq!((r.mean_diff, r.p_mcnemar), (Some(0.0), Some(1.0)));
+        assert_eq!((r.frac_b_lower, r.frac_equal), (Some(0.0), Some(1.0)));
     }
+    // Printed in the column's unit, with the ties.
+    let text =
+        scara_mc::results::compare::format_rows(&rows, &"case=never".parse().unwrap(), &"case=oracle".parse().unwrap());
+    assert!(text.contains(" mm ") && text.contains("B = A"), "{text}");
     let csv = std::fs::read_to_string(out.join("compare.csv")).unwrap();
     assert!(
         csv.starts_with("a,b,controller.k2,column,n_pairs,n_dropped,n_diverged,mean_diff,mean_diff_lo,mean_diff_hi"),
         "{csv}"
     );
+    // power.csv keeps the two cases apart (they differ only in
+    // controller.switching, which is not swept): each (case, K2) holds its 24 runs.
+    let power = scara_mc::results::power::power_table(&out).unwrap().unwrap();
+    let p_case: Vec<String> =
+        power.column("case").unwrap().str().unwrap().iter().map(|s| s.unwrap().to_string()).collect();
+    let p_k2 = scara_mc::results::table::f64_column(&power, "controller.k2").unwrap();
+    let n = scara_mc::results::table::f64_column(&power, "n_runs").unwrap();
+    for case in ["never", "oracle"] {
+        for g in [3.0, 10.0] {
+            let runs: f64 =
+                (0..power.height()).filter(|&i| p_case[i] == case && p_k2[i] == Some(g)).map(|i| n[i].unwrap()).sum();
+            assert_eq!(runs, 24.0, "case {case}, K2 = {g}");
+        }
+    }
     // Bad requests are refused with a reason.
     let err = compare(&out, &"case=never".parse().unwrap(), &"case=never".parse().unwrap(), &by, &cols).unwrap_err();
     assert!(err.to_string().contains("disjoint"), "{err}");
     let err = compare(&out, &"case=never".parse().unwrap(), &"case=oracle".parse().unwrap(), &[], &cols).unwrap_err();
     assert!(err.to_string().contains("two runs of one replicate"), "{err}");
     assert!("case".parse::<Filter>().is_err());
+    // A side that matches nothing is named, with the values its field takes.
+    let err = compare(&out, &"case=never".parse().unwrap(), &"case=orcale".parse().unwrap(), &by, &cols).unwrap_err();
+    let msg = err.to_string();
+    assert!(msg.contains("--b case=orcale") && msg.contains("never, oracle"), "{msg}");
+    // An unknown column lists those that exist.
+    let err = compare(&out, &"case=never".parse().unwrap(), &"case=oracle".parse().unwrap(), &by, &["rms_err".into()])
+        .unwrap_err();
+    assert!(err.to_string().contains("no column `rms_err`; it has: index"), "{err}");
     // Independent cells met different draws: nothing pairs, and compare says so.
     let text = STUDY.replace("replicates = 24", "replicates = 24\ncommon_random_numbers = false");
     std::fs::write(dir.join("indep.toml"), &text).unwrap();

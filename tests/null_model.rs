@@ -164,7 +164,7 @@ fn one_pass_false_alarm_probabilities_match_the_exact_chain_and_calibrate_recove
     // calibrate: the smallest grid λ whose exact probability meets the target,
     // give or take the grid step (its bound is an upper confidence bound).
     let target = 0.05;
-    let rows = calibrate(&out, Target::PerEpisode(target), 0.95).unwrap();
+    let rows = calibrate(&out, &[Target::PerEpisode(target)], 0.95).unwrap();
     assert_eq!(rows.len(), 4);
     for r in &rows {
         let h = r.h.unwrap();

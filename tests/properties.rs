@@ -114,7 +114,7 @@ fn study_output_obeys_the_detector_sanity_properties() {
         // The delay property holds where detections are the fault's: where
         // false alarms compete (they latch first), "detected" runs are partly
         // noise alarms after the onset and the conditional mean delay need
-        // not grow with h (h_tradeoff shows it; see the README).
+        // not grow with h (h_tradeoff shows it; docs/FINDINGS.md).
         let quiet = x.fa / x.free <= 0.05 && y.fa / y.free <= 0.05;
         if quiet && x.delays.len() >= 5 && y.delays.len() >= 5 {
             let stats = |d: &[f64]| {

@@ -67,6 +67,9 @@ fn plot_and_report_write_every_figure() {
     assert_eq!(html.matches("<figure").count(), 12);
     assert_eq!(html.matches("<svg").count(), 12);
     assert!(html.contains("seed = 2024") && html.contains("scara-mc"));
+    // power.csv is shown, not only linked: a row per case that detects.
+    assert!(html.contains("<h2>Detection by fault magnitude</h2>"));
+    assert!(html.contains("<td>Case 2</td>") && html.contains("<td>Case 3</td>"), "cases kept apart");
     check_in_chromium(&report, 12);
 }
 

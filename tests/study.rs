@@ -133,7 +133,10 @@ fn each_kind_of_bad_study_is_refused_with_its_field_and_reason() {
             "[study]\nseed = 1\n[controller]\noracle_delay = -1.0\n",
             &["field `controller.oracle_delay`", "zero or positive"],
         ),
-        ("[study]\nseed = 1\n[detector]\nh = \"three\"\n", &["field `detector.h`", "invalid type"]),
+        (
+            "[study]\nseed = 1\n[detector]\nh = \"three\"\n",
+            &["field `detector.h`", "must be a whole number from 0 to 4294967295, got the text \"three\""],
+        ),
         ("[study]\nseed = 1\n[noise]\nsigma = -0.1\n", &["field `noise.sigma`", "zero or positive"]),
         ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\nonset = 12.0\n", &["field `fault.onset`", "[0, 10)"]),
         ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\nonset = { uniform = [5.0, 11.0] }\n", &["field `fault.onset`"]),
@@ -161,7 +164,7 @@ fn each_kind_of_bad_study_is_refused_with_its_field_and_reason() {
         ("[study]\nseed = 1\nt_arm = 10.0\n", &["field `study.t_arm`", "below the episode length"]),
         (
             "[study]\nseed = 1\n[residual]\nweights = \"no/such.json\"\n",
-            &["field `residual.weights`", "no/such.json: field `(file)`: cannot read"],
+            &["field `residual.weights`", "no/such.json: no such file"],
         ),
         ("[study]\nseed = 1\n[residual]\nwindow = 0\n", &["field `residual.window`"]),
         (

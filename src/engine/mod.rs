@@ -28,13 +28,15 @@ pub mod tables;
 use gpu::{Gpu, GpuError};
 use tables::Tables32;
 
-/// Which CPU engine advances the instances.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+/// Which CPU engine advances the instances (`--precision f64|f32`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum Engine {
     /// The f64 reference engine ([`reference`]).
     #[default]
+    #[value(name = "f64", help = "the f64 reference path")]
     CpuF64,
     /// The f32 lanes engine ([`lanes`]), the GPU's mirror.
+    #[value(name = "f32", help = "the f32 lane-batched path (the GPU's mirror; faster)")]
     CpuF32,
 }
 
@@ -68,8 +70,8 @@ impl Default for Backend {
     }
 }
 
-/// The backend a user asks for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// The backend a user asks for (`--backend`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum BackendChoice {
     /// A hardware GPU when there is one, else the CPU engine.
     Auto,

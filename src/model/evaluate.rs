@@ -24,6 +24,44 @@ pub struct EvalGrid {
     pub cusum_threshold: Vec<Real>,
 }
 
+/// What a calibrated detector's false alarms must stay under.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Target {
+    /// False alarms per hour of armed fault-free operation.
+    PerHour(Real),
+    /// Probability of a false alarm per episode.
+    PerEpisode(Real),
+}
+
+impl Target {
+    /// The targets a study with `[evaluate]` calibrates for unless it says.
+    pub const DEFAULT: [Target; 3] = [Target::PerHour(1.0), Target::PerHour(10.0), Target::PerHour(100.0)];
+
+    pub fn value(self) -> Real {
+        match self {
+            Target::PerHour(r) | Target::PerEpisode(r) => r,
+        }
+    }
+
+    /// A positive finite rate, or a probability in (0, 1).
+    pub fn check(self) -> Result<(), String> {
+        let v = self.value();
+        if !(v > 0.0 && v.is_finite()) || matches!(self, Target::PerEpisode(p) if p >= 1.0) {
+            return Err(format!("a target must be a positive rate (or a probability below 1), got {v}"));
+        }
+        Ok(())
+    }
+}
+
+impl std::fmt::Display for Target {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Target::PerHour(r) => write!(f, "{r} false alarms per hour"),
+            Target::PerEpisode(p) => write!(f, "a false-alarm probability of {p} per episode"),
+        }
+    }
+}
+
 /// One evaluated setting; the fields its rule does not use are None.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Setting {

@@ -364,7 +364,7 @@ pub fn parse_weights<T: serde::de::DeserializeOwned>(
     let de = &mut serde_json::Deserializer::from_str(text);
     let w: T = serde_path_to_error::deserialize(de).map_err(|e| {
         let field = if e.path().to_string() == "." { "(syntax)".to_string() } else { e.path().to_string() };
-        FieldError::new(field, e.inner().to_string()).in_file(file, "")
+        FieldError::new(field, crate::error::plain(&e.inner().to_string())).in_file(file, "")
     })?;
     validate(&w).map_err(|e| e.in_file(file, ""))?;
     Ok(w)

@@ -19,37 +19,25 @@ use crate::results::detection::DETECTION;
 use crate::results::stats::{clopper_pearson, garwood};
 use crate::results::table::{f64_column, read_parquet, write_csv};
 
-/// What the false alarms must stay under.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Target {
-    /// False alarms per hour of armed fault-free operation.
-    PerHour(f64),
-    /// Probability of a false alarm per episode.
-    PerEpisode(f64),
-}
+pub use crate::model::evaluate::Target;
 
-impl Target {
-    /// The one-sided upper bound at `confidence` for x false alarms in
-    /// `episodes` fault-free episodes with `hours` of exposure.
-    fn upper(self, x: f64, episodes: f64, hours: f64, confidence: f64) -> f64 {
-        // A one-sided bound at C is the upper end of the two-sided interval at 2C − 1.
-        let two_sided = 2.0 * confidence - 1.0;
-        match self {
-            Target::PerHour(_) => garwood(x, hours, two_sided).1,
-            Target::PerEpisode(_) => clopper_pearson(x, episodes, two_sided).1,
-        }
-    }
-
-    fn value(self) -> f64 {
-        match self {
-            Target::PerHour(r) | Target::PerEpisode(r) => r,
-        }
+/// The one-sided upper bound at `confidence` for x false alarms in
+/// `episodes` fault-free episodes with `hours` of exposure, in the target's
+/// terms (a rate per hour or a probability per episode).
+fn upper(target: Target, x: f64, episodes: f64, hours: f64, confidence: f64) -> f64 {
+    // A one-sided bound at C is the upper end of the two-sided interval at 2C − 1.
+    let two_sided = 2.0 * confidence - 1.0;
+    match target {
+        Target::PerHour(_) => garwood(x, hours, two_sided).1,
+        Target::PerEpisode(_) => clopper_pearson(x, episodes, two_sided).1,
     }
 }
 
 /// One row of calibration.csv.
 #[derive(Clone, Debug)]
 pub struct CalibrationRow {
+    /// The false-alarm target this row's λ* meets.
+    pub target: Target,
     /// (field, value) of the group, as the detection table prints them.
     pub group: Vec<(String, String)>,
     pub rule: String,
@@ -127,7 +115,7 @@ fn episodes_needed(target: Target, x: f64, n: f64, hours: f64, confidence: f64) 
     if !(point < target.value()) {
         return None;
     }
-    let ok = |m: f64| target.upper(x * m, n * m, hours * m, confidence) <= target.value();
+    let ok = |m: f64| upper(target, x * m, n * m, hours * m, confidence) <= target.value();
     let mut hi = 2.0;
     while !ok(hi) {
         hi *= 2.0;
@@ -143,14 +131,17 @@ fn episodes_needed(target: Target, x: f64, n: f64, hours: f64, confidence: f64) 
     Some((n * hi - n).ceil())
 }
 
-/// Calibrates every group of DIR's detection table and writes
-/// DIR/calibration.csv.
-pub fn calibrate(dir: &Path, target: Target, confidence: f64) -> anyhow::Result<Vec<CalibrationRow>> {
+/// Calibrates every group of DIR's detection table for each target and
+/// writes DIR/calibration.csv (the targets' rows one after the other).
+pub fn calibrate(dir: &Path, targets: &[Target], confidence: f64) -> anyhow::Result<Vec<CalibrationRow>> {
     if !(confidence > 0.5 && confidence < 1.0) {
         bail!("--confidence must lie in (0.5, 1), got {confidence}");
     }
-    if !(target.value() > 0.0 && target.value().is_finite()) || matches!(target, Target::PerEpisode(p) if p >= 1.0) {
-        bail!("the target must be a positive rate (or a probability below 1), got {}", target.value());
+    if targets.is_empty() {
+        bail!("no false-alarm target given");
+    }
+    for t in targets {
+        t.check().map_err(anyhow::Error::msg)?;
     }
     let path = dir.join(DETECTION);
     if !path.exists() {
@@ -160,7 +151,13 @@ pub fn calibrate(dir: &Path, target: Target, confidence: f64) -> anyhow::Result<
         );
     }
     let df = read_parquet(&path).with_context(|| format!("reading {}", path.display()))?;
-    let (rows, group_fields) = calibrate_table(&df, target, confidence)?;
+    let mut rows = Vec::new();
+    let mut group_fields = Vec::new();
+    for &target in targets {
+        let (mut r, g) = calibrate_table(&df, target, confidence)?;
+        rows.append(&mut r);
+        group_fields = g;
+    }
     write_rows(&rows, &group_fields, &dir.join("calibration.csv"))?;
     Ok(rows)
 }
@@ -218,13 +215,13 @@ pub fn calibrate_table(
             let mut cands: Vec<usize> =
                 free.iter().copied().filter(|&i| t.num("h", i).map(|v| v as u32) == h).collect();
             cands.sort_by(|&x, &y| t.num(thr, x).unwrap_or(f64::NAN).total_cmp(&t.num(thr, y).unwrap_or(f64::NAN)));
-            let upper = |i: usize| {
+            let bound = |i: usize| {
                 let x = t.num("n_false_alarm", i).unwrap_or(0.0);
                 let n = t.num("n_runs", i).unwrap_or(0.0);
                 let hours = t.num("fault_free_exposure_hours", i).unwrap_or(0.0);
-                target.upper(x, n, hours, confidence)
+                upper(target, x, n, hours, confidence)
             };
-            let star = cands.iter().copied().find(|&i| upper(i) <= target.value());
+            let star = cands.iter().copied().find(|&i| bound(i) <= target.value());
             let mut note = String::new();
             if star.is_none()
                 && let Some(&last) = cands.last()
@@ -252,6 +249,7 @@ pub fn calibrate_table(
             });
             let lambda_star = star.and_then(|i| t.num(thr, i));
             let base = CalibrationRow {
+                target,
                 group: group.clone(),
                 rule: rule.clone(),
                 h,
@@ -295,7 +293,14 @@ pub fn calibrate_table(
 }
 
 fn write_rows(rows: &[CalibrationRow], group_fields: &[String], path: &Path) -> anyhow::Result<()> {
-    let mut cols: Vec<Column> = Vec::new();
+    let (kind, value): (Vec<&str>, Vec<f64>) = rows
+        .iter()
+        .map(|r| match r.target {
+            Target::PerHour(v) => ("fa_per_hour", v),
+            Target::PerEpisode(v) => ("fap", v),
+        })
+        .unzip();
+    let mut cols: Vec<Column> = vec![Column::new("target".into(), kind), Column::new("target_value".into(), value)];
     for (g, name) in group_fields.iter().enumerate() {
         cols.push(Column::new(name.as_str().into(), rows.iter().map(|r| r.group[g].1.clone()).collect::<Vec<_>>()));
     }
@@ -319,41 +324,61 @@ fn write_rows(rows: &[CalibrationRow], group_fields: &[String], path: &Path) -> 
     write_csv(&mut df, path)
 }
 
-/// The printed table: one line per group, h and faulty case.
-pub fn format_rows(rows: &[CalibrationRow], target: Target, confidence: f64) -> String {
+/// The h a printed headline shows when a study evaluates more than five.
+pub const HEADLINE_H: [u32; 5] = [1, 2, 3, 5, 10];
+
+/// The printed table: per target, one line per group, h and faulty case.
+/// `all_h` false keeps the lines of [`HEADLINE_H`] where more than five h
+/// were evaluated (and says so); calibration.csv holds every line.
+pub fn format_rows(rows: &[CalibrationRow], confidence: f64, all_h: bool) -> String {
     let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
-    let what = match target {
-        Target::PerHour(r) => format!("{r} false alarms per hour"),
-        Target::PerEpisode(p) => format!("a false-alarm probability of {p} per episode"),
-    };
-    let mut out = format!(
-        "λ*(h): the smallest evaluated threshold whose one-sided {:.0} % upper bound meets {what}; detection at λ* with 95 % intervals\n",
-        confidence * 100.0
-    );
-    out += &format!(
-        "{:<40} {:>4} {:>8} {:>9} {:>9} {:<12} {:>7} {:>17} {:>9} {:>19} {:>8}\n",
-        "group", "h", "λ*", "FA/h", "FA/h hi", "fault", "P(det)", "95 % interval", "delay s", "95 % interval", "p95 s"
-    );
+    let mut hs: Vec<Option<u32>> = rows.iter().map(|r| r.h).collect();
+    hs.sort();
+    hs.dedup();
+    let trimmed = !all_h && hs.len() > HEADLINE_H.len();
+    let shown = |r: &CalibrationRow| !trimmed || r.h.is_none_or(|h| HEADLINE_H.contains(&h));
+    let mut targets: Vec<Target> = Vec::new();
     for r in rows {
-        let group: Vec<String> = r.group.iter().map(|(k, v)| format!("{k}={v}")).chain([r.rule.clone()]).collect();
-        let d = &r.detection;
-        out += &format!(
-            "{:<40} {:>4} {:>8} {:>9} {:>9} {:<12} {:>7} {:>17} {:>9} {:>19} {:>8}\n",
-            group.join(" "),
-            r.h.map_or("-".into(), |h| h.to_string()),
-            opt(r.lambda_star, 3),
-            opt(r.false_alarms_per_hour, 2),
-            opt(r.false_alarms_per_hour_hi, 2),
-            r.fault_case.clone().unwrap_or_else(|| "-".into()),
-            opt(d[0], 3),
-            format!("[{}, {}]", opt(d[1], 3), opt(d[2], 3)),
-            opt(d[3], 3),
-            format!("[{}, {}]", opt(d[4], 3), opt(d[5], 3)),
-            opt(d[7], 3),
-        );
-        if !r.note.is_empty() {
-            out += &format!("{:<40} {:>4} {}\n", "", "", r.note);
+        if !targets.contains(&r.target) {
+            targets.push(r.target);
         }
+    }
+    let mut out = String::new();
+    for target in targets {
+        out += &format!(
+            "λ*(h) for {target}: the smallest evaluated threshold whose one-sided {:.0} % upper bound meets it; at λ*, detection, excess in-time detection (over the fault-free alarms) and delay, with 95 % intervals\n",
+            confidence * 100.0
+        );
+        out += &format!(
+            "{:<36} {:>4} {:>7} {:>8} {:<12} {:>21} {:>21} {:>21} {:>7}\n",
+            "group", "h", "λ*", "FA/h hi", "fault", "P(detect)", "excess P(in time)", "mean delay s", "p95 s"
+        );
+        for r in rows.iter().filter(|r| r.target == target && shown(r)) {
+            let group: Vec<String> = r.group.iter().map(|(k, v)| format!("{k}={v}")).chain([r.rule.clone()]).collect();
+            let d = &r.detection;
+            let with = |m: Option<f64>, lo: Option<f64>, hi: Option<f64>| {
+                if m.is_none() { "-".to_string() } else { format!("{} [{}, {}]", opt(m, 3), opt(lo, 3), opt(hi, 3)) }
+            };
+            out += &format!(
+                "{:<36} {:>4} {:>7} {:>8} {:<12} {:>21} {:>21} {:>21} {:>7}\n",
+                group.join(" "),
+                r.h.map_or("-".into(), |h| h.to_string()),
+                opt(r.lambda_star, 2),
+                opt(r.false_alarms_per_hour_hi, 2),
+                r.fault_case.clone().unwrap_or_else(|| "-".into()),
+                with(d[0], d[1], d[2]),
+                with(d[8], d[9], d[10]),
+                with(d[3], d[4], d[5]),
+                opt(d[7], 3),
+            );
+            if !r.note.is_empty() {
+                out += &format!("{:<36} {:>4} {}\n", "", "", r.note);
+            }
+        }
+    }
+    if trimmed {
+        let h: Vec<String> = hs.iter().flatten().filter(|h| HEADLINE_H.contains(h)).map(u32::to_string).collect();
+        out += &format!("(h = {} shown of {} evaluated; calibration.csv has every h)\n", h.join(", "), hs.len());
     }
     out
 }

@@ -47,9 +47,35 @@ impl std::fmt::Display for Filter {
 
 /// A column's values as text, the way a filter or `--by` names them.
 fn labels(df: &DataFrame, name: &str) -> anyhow::Result<Vec<String>> {
-    let c = anyhow::Context::with_context(df.column(name), || format!("runs.parquet has no column `{name}`"))?;
+    let c = runs_column(df, name)?;
     let s = c.cast(&DataType::String)?;
     Ok(s.str()?.iter().map(|v| v.unwrap_or("null").to_string()).collect())
+}
+
+/// A column of runs.parquet, or a refusal that lists the columns there are.
+fn runs_column<'a>(df: &'a DataFrame, name: &str) -> anyhow::Result<&'a Column> {
+    df.column(name).map_err(|_| {
+        let names: Vec<String> = df.get_column_names().iter().map(|n| n.to_string()).collect();
+        anyhow::anyhow!("runs.parquet has no column `{name}`; it has: {}", names.join(", "))
+    })
+}
+
+/// Why a side's filter matched no run: the first condition no run meets,
+/// with the values its field takes.
+fn why_none(df: &DataFrame, side: &str, filter: &Filter) -> anyhow::Error {
+    for (field, want) in &filter.0 {
+        let Ok(values) = labels(df, field) else { continue };
+        if matches(df, &Filter(vec![(field.clone(), want.clone())])).is_ok_and(|m| !m.contains(&true)) {
+            let distinct: std::collections::BTreeSet<&String> = values.iter().collect();
+            let shown: Vec<&str> = distinct.iter().take(20).map(|s| s.as_str()).collect();
+            let more = if distinct.len() > 20 { format!(" and {} more", distinct.len() - 20) } else { String::new() };
+            return anyhow::anyhow!(
+                "no run matches {side} {filter}: `{field}` is never {want}; it takes the values {}{more}",
+                shown.join(", ")
+            );
+        }
+    }
+    anyhow::anyhow!("no run matches {side} {filter}: each condition holds for some runs, but never all at once")
 }
 
 fn matches(df: &DataFrame, filter: &Filter) -> anyhow::Result<Vec<bool>> {
@@ -84,6 +110,9 @@ pub struct Comparison {
     pub boot_hi: Option<f64>,
     pub p_wilcoxon: Option<f64>,
     pub frac_b_lower: Option<f64>,
+    /// Pairs with B = A exactly (a boolean that agrees, a run unaffected
+    /// by the change): neither lower nor higher.
+    pub frac_equal: Option<f64>,
     /// Boolean columns: the exact McNemar p-value on the discordant pairs.
     pub p_mcnemar: Option<f64>,
 }
@@ -121,8 +150,13 @@ pub fn compare(
     let runs =
         read_parquet(&dir.join("runs.parquet")).with_context(|| format!("reading {}/runs.parquet", dir.display()))?;
     let (in_a, in_b) = (matches(&runs, a)?, matches(&runs, b)?);
-    if !in_a.iter().any(|&x| x) || !in_b.iter().any(|&x| x) {
-        bail!("no run matches --a {a} or --b {b} (fields are runs.parquet columns, e.g. case or a swept field)");
+    for (side, filter, hits) in [("--a", a, &in_a), ("--b", b, &in_b)] {
+        if !hits.contains(&true) {
+            return Err(why_none(&runs, side, filter));
+        }
+    }
+    for c in columns {
+        runs_column(&runs, c)?;
     }
     if in_a.iter().zip(&in_b).any(|(&x, &y)| x && y) {
         bail!("a run matches both --a {a} and --b {b}: the two sides must be disjoint");
@@ -203,6 +237,7 @@ pub fn compare(
                 p_wilcoxon: wilcoxon_p(&da),
                 frac_b_lower: (!da.is_empty())
                     .then(|| da.iter().filter(|&&d| d < 0.0).count() as f64 / da.len() as f64),
+                frac_equal: (!da.is_empty()).then(|| da.iter().filter(|&&d| d == 0.0).count() as f64 / da.len() as f64),
                 p_mcnemar: is_bool.then(|| mcnemar_exact(n01, n10)),
             });
         }
@@ -239,6 +274,71 @@ fn frame(a: &Filter, b: &Filter, by: &[String], rows: &[Comparison]) -> PolarsRe
     cols.push(f("boot_hi", |r| r.boot_hi));
     cols.push(f("p_wilcoxon", |r| r.p_wilcoxon));
     cols.push(f("frac_b_lower", |r| r.frac_b_lower));
+    cols.push(f("frac_equal", |r| r.frac_equal));
     cols.push(f("p_mcnemar", |r| r.p_mcnemar));
     DataFrame::new(n, cols)
+}
+
+/// The printed table: each column's differences in its own unit (mm, mrad,
+/// N·m, s; booleans as a difference of probabilities), to the digits its
+/// interval supports, with the pairs where B is lower and where B equals A.
+pub fn format_rows(rows: &[Comparison], a: &Filter, b: &Filter) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let _ = writeln!(s, "B = {b} against A = {a}: mean B − A over pairs, 95 % t and bootstrap intervals");
+    let _ = writeln!(
+        s,
+        "{:<24} {:<22} {:>7} {:>6} {:>12} {:>25} {:>25} {:>9} {:>8} {:>8} {:>9}",
+        "by",
+        "column",
+        "pairs",
+        "unit",
+        "mean B−A",
+        "t interval",
+        "bootstrap",
+        "p Wilcox",
+        "B lower",
+        "B = A",
+        "p McNemar"
+    );
+    for r in rows {
+        let shown = super::units::shown(&r.column);
+        let width = match (r.mean_diff_lo, r.mean_diff_hi) {
+            (Some(lo), Some(hi)) => (hi - lo) * shown.scale,
+            _ => r.mean_diff.map_or(f64::NAN, |m| m.abs() * shown.scale),
+        };
+        let d = super::units::decimals_for(width);
+        let num = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{:.d$}", x * shown.scale));
+        let p = |v: Option<f64>| {
+            v.map_or("-".to_string(), |x| if x < 1e-4 { format!("{x:.1e}") } else { format!("{x:.4}") })
+        };
+        let share = |v: Option<f64>| v.map_or("-".to_string(), |f| format!("{f:.3}"));
+        let _ = writeln!(
+            s,
+            "{:<24} {:<22} {:>7} {:>6} {:>12} {:>25} {:>25} {:>9} {:>8} {:>8} {:>9}",
+            r.by.join(","),
+            r.column,
+            r.n_pairs,
+            if shown.unit.is_empty() { "-" } else { shown.unit },
+            num(r.mean_diff),
+            format!("[{}, {}]", num(r.mean_diff_lo), num(r.mean_diff_hi)),
+            format!("[{}, {}]", num(r.boot_lo), num(r.boot_hi)),
+            p(r.p_wilcoxon),
+            share(r.frac_b_lower),
+            share(r.frac_equal),
+            p(r.p_mcnemar)
+        );
+        if r.n_dropped > 0 || r.n_diverged > 0 {
+            let _ = writeln!(
+                s,
+                "{:<24} {:<22} ({} pairs with a diverged run; {} left out for a null value)",
+                "", "", r.n_diverged, r.n_dropped
+            );
+        }
+    }
+    let _ = writeln!(
+        s,
+        "B lower and B = A are shares of the pairs; the rest have B higher. Booleans: B − A is a difference of probabilities."
+    );
+    s
 }

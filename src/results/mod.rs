@@ -4,7 +4,7 @@
 //! summary and the detection table as they stream, [`detection`],
 //! [`calibrate`], [`compare`], [`power`], [`traces`]); the output folder
 //! ([`folder`]: its manifest and checked parts; [`finalize`]: its final
-//! files, published together); figures and the HTML report ([`plots`], [`report`]).
+//! files, published together); figures and the HTML report ([`plots`], [`report`]), in the units of [`units`].
 
 pub mod aggregate;
 pub mod calibrate;
@@ -21,3 +21,4 @@ pub mod summary;
 pub mod table;
 pub mod tally;
 pub mod traces;
+pub mod units;

@@ -306,6 +306,9 @@ fn figures_of(dir: &Path, cells: &CellTable) -> anyhow::Result<Vec<Figure>> {
     Ok(out)
 }
 
+/// What a study needs for `plot` to draw anything, for when it draws nothing.
+pub const WHAT_FIGURES_NEED: &str = "figures need traced runs ([study] trace = N), a one-pass evaluation ([evaluate]), fault-free and faulty cells of the threshold rule at two or more h or λ (a [sweep] of detector.h or detector.lambda), a swept controller.k2 or controller.phi, or cases that differ in controller.switching; this folder's study has none of these (power.csv, where written, still holds detection per fault type and magnitude)";
+
 /// Writes every figure to `dir/figures/` and, for a study with faults,
 /// the power table `dir/power.csv`; returns the files written.
 pub fn plot_dir(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {

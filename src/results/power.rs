@@ -9,9 +9,12 @@ use polars::prelude::*;
 use crate::results::stats::{clopper_pearson, magnitude_bins};
 use crate::results::table::{CellTable, RunColumns};
 
+/// Swept fields the power table's key holds in other columns: the
+/// magnitude in its groups, the rest as `fault_type`, `h` and `lambda`.
+const GROUPED_ELSEWHERE: [&str; 4] = ["fault.magnitude", "fault.type", "detector.h", "detector.lambda"];
+
 /// The power table of an output folder (power.csv): faulty runs grouped by
-/// the swept fields outside `fault.`, `detector.h` and `detector.lambda`,
-/// then fault type, rule, h, λ and magnitude group (the distinct values of a
+/// case, the swept fields other than those of [`GROUPED_ELSEWHERE`], then fault type, rule, h, λ and magnitude group (the distinct values of a
 /// fault type when at most 12, else 8 log bins), with the runs, detections,
 /// detection probability and its 95 % Clopper–Pearson interval, and the mean
 /// and p95 delay. The identity comes from summary.parquet (per cell), the
@@ -25,13 +28,13 @@ pub fn power_table(dir: &Path) -> anyhow::Result<Option<DataFrame>> {
     let runs = RunColumns::read(&dir.join("runs.parquet"), &["fault_magnitude", "detected", "detection_delay"])?;
     let (cell, mag, detected, delay) =
         (&runs.cell, runs.get("fault_magnitude"), runs.get("detected"), runs.get("detection_delay"));
-    // The key of a cell: its swept fields outside fault., detector.h, detector.lambda; fault type; rule; h; λ.
-    let swept: Vec<String> = cells
-        .names()
-        .into_iter()
-        .filter(|n| n.contains('.') && !n.starts_with("fault.") && n != "detector.h" && n != "detector.lambda")
-        .collect();
-    let mut key_cols: Vec<String> = swept.clone();
+    // The key of a cell: everything that tells cells apart but the
+    // magnitude, which is grouped on its own (columns named as in the
+    // summary, one each).
+    let swept: Vec<String> =
+        cells.names().into_iter().filter(|n| n.contains('.') && !GROUPED_ELSEWHERE.contains(&n.as_str())).collect();
+    let mut key_cols: Vec<String> = vec!["case".into()];
+    key_cols.extend(swept.iter().cloned());
     key_cols.extend(["fault_type", "rule", "h", "lambda"].map(String::from));
     let labels: Vec<Vec<String>> = key_cols.iter().map(|n| cells.strs(n)).collect::<anyhow::Result<_>>()?;
     let key_of = |c: usize| -> Vec<String> { labels.iter().map(|l| l[c].clone()).collect() };
@@ -96,7 +99,7 @@ pub fn power_table(dir: &Path) -> anyhow::Result<Option<DataFrame>> {
     let summary_cells: Vec<usize> = rows.iter().map(|r| first_cell[r.0]).collect();
     for (i, name) in key_cols.iter().enumerate() {
         let numeric = ["h", "lambda"].contains(&name.as_str())
-            || (i < swept.len() && summary_cells.iter().all(|&c| labels[i][c].parse::<f64>().is_ok()));
+            || (swept.contains(name) && summary_cells.iter().all(|&c| labels[i][c].parse::<f64>().is_ok()));
         if numeric {
             let v: Vec<f64> = summary_cells.iter().map(|&c| labels[i][c].parse::<f64>().unwrap_or(f64::NAN)).collect();
             cols.push(Column::new(name.as_str().into(), v));

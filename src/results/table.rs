@@ -105,9 +105,18 @@ pub struct CellTable {
 
 impl CellTable {
     pub fn read(dir: &Path) -> anyhow::Result<CellTable> {
+        if !dir.is_dir() {
+            anyhow::bail!("{}: no such folder (give the --out folder of a run)", dir.display());
+        }
         let path = dir.join("summary.parquet");
-        let df = read_parquet(&path)
-            .with_context(|| format!("{} holds no study output (summary.parquet)", dir.display()))?;
+        if !path.exists() {
+            anyhow::bail!(
+                "{} holds no finished study output (no summary.parquet): run a study into it, or finish one with `scara-mc run STUDY --out {} --resume`",
+                dir.display(),
+                dir.display()
+            );
+        }
+        let df = read_parquet(&path).with_context(|| format!("reading {}", path.display()))?;
         Ok(CellTable { df })
     }
 

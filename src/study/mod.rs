@@ -12,10 +12,10 @@ use serde::Deserialize;
 use toml::Value;
 
 use crate::Real;
-use crate::error::{FieldError, InputError};
+use crate::error::{FieldError, InputError, as_in_file, plain};
 use crate::model::controller::{Gains, Law, SwitchRule};
 use crate::model::detector::{DetectorParams, Rule};
-use crate::model::evaluate::EvalGrid;
+use crate::model::evaluate::{EvalGrid, Target};
 use crate::model::faults::{FaultKind, FaultParams, first_step_at};
 use crate::model::instance::{Context, Generator, Instance};
 use crate::model::mlp::{ClassifierWeights, PredictorWeights, parse_weights};
@@ -379,6 +379,34 @@ struct EvaluateSection {
     cusum_threshold: Option<Grid>,
     /// Whether alarms.parquet (a row per instance and setting) is written.
     alarms: Option<bool>,
+    /// The false-alarm targets `run` calibrates λ*(h) for.
+    targets: Option<TargetsSection>,
+}
+
+/// `[evaluate] targets = { fa_per_hour = [...] }` or `{ fap = [...] }`.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TargetsSection {
+    fa_per_hour: Option<Vec<Real>>,
+    fap: Option<Vec<Real>>,
+}
+
+impl TargetsSection {
+    fn targets(&self) -> Result<Vec<Target>, FieldError> {
+        let mut out: Vec<Target> = Vec::new();
+        out.extend(self.fa_per_hour.iter().flatten().map(|&r| Target::PerHour(r)));
+        out.extend(self.fap.iter().flatten().map(|&p| Target::PerEpisode(p)));
+        if out.is_empty() {
+            return Err(FieldError::new(
+                "evaluate.targets",
+                "lists no target: give fa_per_hour = [...] or fap = [...]",
+            ));
+        }
+        for t in &out {
+            t.check().map_err(|e| FieldError::new("evaluate.targets", e))?;
+        }
+        Ok(out)
+    }
 }
 
 impl EvaluateSection {
@@ -405,8 +433,9 @@ impl EvaluateSection {
                 return Err(FieldError::new(
                     "evaluate",
                     format!(
-                        "cell {:?} switches on the detector (controller.switching = {sw:?}): its trajectory after the first alarm depends on the detector setting, so one pass cannot stand for separate runs; use switching \"never\", \"tracking\" or \"oracle\"",
-                        c.label()
+                        "cell {:?} switches on the detector (controller.switching = {}): its trajectory after the first alarm depends on the detector setting, so one pass cannot stand for separate runs; use switching \"never\", \"tracking\" or \"oracle\"",
+                        c.label(),
+                        as_in_file(&sw)
                     ),
                 ));
             }
@@ -474,6 +503,9 @@ pub struct Study {
     pub deadline: Real,
     /// `[evaluate] alarms` (default true): alarms.parquet is written.
     pub write_alarms: bool,
+    /// `[evaluate] targets` (default 1, 10 and 100 false alarms per hour):
+    /// what `run` calibrates λ*(h) for; empty without `[evaluate]`.
+    pub targets: Vec<Target>,
     pub episode: Real,
     pub t_arm: Real,
     pub cells: Vec<Cell>,
@@ -601,6 +633,14 @@ impl Study {
                         Some(_) => return Err(err("", &format!("case[{i}].name"), "must be a string".into())),
                         None => format!("case {}", i + 1),
                     };
+                    // Cells, compare filters and tables tell cases apart by name.
+                    if let Some(j) = out.iter().position(|(n, _): &(String, Value)| *n == name) {
+                        return Err(err(
+                            "",
+                            &format!("case[{i}].name"),
+                            format!("{name:?} is already the name of case[{j}]: give each case its own name"),
+                        ));
+                    }
                     out.push((name, item));
                 }
                 if out.is_empty() {
@@ -622,7 +662,7 @@ impl Study {
             Some(v) => Some(serde_path_to_error::deserialize(v).map_err(|e| {
                 let path = e.path().to_string();
                 let field = if path == "." { "evaluate".to_string() } else { format!("evaluate.{path}") };
-                err("", &field, e.into_inner().to_string())
+                err("", &field, plain(&e.into_inner().to_string()))
             })?),
         };
         let sweep_keys: Vec<String> = leaves.iter().map(|(k, _)| k.clone()).collect();
@@ -667,7 +707,7 @@ impl Study {
                 let label = if parts.is_empty() { String::new() } else { format!("{}: ", parts.join(", ")) };
                 let config: CellConfig = serde_path_to_error::deserialize(v).map_err(|e| {
                     let field = e.path().to_string();
-                    err(&label, &field, e.into_inner().to_string())
+                    err(&label, &field, plain(&e.into_inner().to_string()))
                 })?;
                 validate(&config).map_err(|e| e.in_file(file, &label))?;
 
@@ -772,6 +812,11 @@ impl Study {
             return Err(err("", "study.replicates", format!("{total} instances exceed the limit of {}", u32::MAX)));
         }
         let evaluate_section_alarms = evaluate.as_ref().is_some_and(|e| e.alarms.unwrap_or(true));
+        let targets = match evaluate.as_ref().map(|e| e.targets.as_ref()) {
+            None => Vec::new(),
+            Some(None) => Target::DEFAULT.to_vec(),
+            Some(Some(t)) => t.targets().map_err(|e| e.in_file(file, ""))?,
+        };
         let evaluate = match &evaluate {
             Some(e) => Some(e.grid(&cells).map_err(|e| e.in_file(file, ""))?),
             None => None,
@@ -794,12 +839,25 @@ impl Study {
             trace: first.trace,
             deadline: first.deadline,
             write_alarms: evaluate_section_alarms,
+            targets,
             episode: first.episode,
             t_arm: first.t_arm,
             cells,
             sweep_keys,
             context,
         })
+    }
+
+    /// The distinct `[detector]` settings of the cells, in the order met:
+    /// what the summary's detection columns describe.
+    pub fn own_settings(&self) -> Vec<String> {
+        let mut out: Vec<String> = Vec::new();
+        for s in self.cells.iter().map(Cell::setting) {
+            if !out.contains(&s) {
+                out.push(s);
+            }
+        }
+        out
     }
 
     pub fn instance_count(&self) -> usize {
@@ -1088,6 +1146,16 @@ impl Cell {
     /// The cell's decision rule.
     pub fn rule(&self) -> Rule {
         self.config.detector.rule
+    }
+
+    /// The cell's own `[detector]` setting in words ("threshold, h = 3, λ = 5").
+    pub fn setting(&self) -> String {
+        let d = &self.config.detector;
+        match d.rule {
+            Rule::Threshold => format!("threshold, h = {}, λ = {}", d.h, d.lambda),
+            Rule::Classifier => format!("classifier, h = {}", d.h),
+            Rule::Cusum => format!("cusum, ν = {}, H = {}", d.cusum_drift, d.cusum_threshold),
+        }
     }
 
     pub fn rule_name(&self) -> &'static str {

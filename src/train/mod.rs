@@ -266,10 +266,13 @@ fn accuracy(w: &ClassifierWeights, xs: &[Vec<Real>], ys: &[Vec<Real>]) -> Real {
 
 /// Reads a training file, refusing unknown fields with their path.
 pub fn load_training_file(path: &Path) -> anyhow::Result<TrainingFile> {
-    let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| crate::error::InputError::unreadable(path.display().to_string(), &e))?;
     let de = toml::Deserializer::parse(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let file: TrainingFile = serde_path_to_error::deserialize(de)
-        .map_err(|e| anyhow::anyhow!("{}: field `{}`: {}", path.display(), e.path(), e.inner()))?;
+    let file: TrainingFile = serde_path_to_error::deserialize(de).map_err(|e| {
+        let reason = crate::error::plain(&e.inner().to_string());
+        anyhow::anyhow!("{}: field `{}`: {reason}", path.display(), e.path())
+    })?;
     if !file.trajectory.iter().any(|t| t.validation) || file.trajectory.iter().all(|t| t.validation) {
         anyhow::bail!(
             "{}: field `trajectory`: needs training paths and at least one with validation = true",
