@@ -195,8 +195,12 @@ fn sigint_sigterm_and_kill_lose_nothing() {
         let out = dir.join(name);
         let (code, stderr) = interrupt(&study, &out, signal, chunks);
         let m = scara_mc::results::folder::Manifest::load(&out).unwrap();
+        // Manifest saves are paced, so on a busy machine the last chunks can
+        // finish between the save the test saw and the signal: a kill then
+        // lands in the final phase, which the resume must survive as well.
+        let finished_all = m.done.len() as u64 == m.chunks;
         assert!(
-            m.done.len() >= chunks && (m.done.len() as u64) < m.chunks,
+            m.done.len() >= chunks && (!finished_all || signal == libc::SIGKILL),
             "{name}: {} of {} chunks",
             m.done.len(),
             m.chunks

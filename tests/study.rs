@@ -231,3 +231,123 @@ fn every_shipped_study_loads() {
         }
     }
 }
+
+/// `residual.sigma_r = "at_noise"`: σ̂_r measured on validation runs of the
+/// cell's own (a seed of their own) makes z unit-RMS on the study's runs,
+/// which the noise-free σ̂_r of the weights file does not at σ = 1e-5; and
+/// `run` warns about the cell that is off, naming both remedies.
+#[test]
+fn sigma_r_at_noise_gives_the_study_unit_z() {
+    use scara_mc::engine::{Backend, Engine};
+    use scara_mc::runner::{RunOptions, run_study};
+    let text = r#"
+[study]
+seed = 77
+replicates = 300
+episode = 2.0
+[noise]
+sigma = 1e-5
+[residual]
+weights = "builtin:increment"
+[controller]
+switching = "never"
+[sweep]
+residual.sigma_r = ["noise_free", "at_noise"]
+"#;
+    let dir = scratch("sigma_at_noise");
+    let path = dir.join("at_noise.toml");
+    std::fs::write(&path, text).unwrap();
+    let study = Study::load(&path).unwrap();
+    let out = dir.join("out");
+    let report =
+        run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF64), &out) }).unwrap();
+    let summary = scara_mc::results::table::read_parquet(&out.join("summary.parquet")).unwrap();
+    let rms = |cell: usize| -> Vec<f64> {
+        scara_mc::results::table::CHANNELS
+            .iter()
+            .map(|c| scara_mc::results::table::f64_column(&summary, &format!("z_rms_{c}")).unwrap()[cell].unwrap())
+            .collect()
+    };
+    let (noise_free, at_noise) = (rms(0), rms(1));
+    assert!(
+        noise_free.iter().any(|&x| !(0.8..=1.25).contains(&x)),
+        "the premise: noise-free σ̂_r is off at σ = 1e-5: {noise_free:?}"
+    );
+    assert!(at_noise.iter().all(|&x| (0.9..=1.1).contains(&x)), "unit RMS at noise: {at_noise:?}");
+    let warned: Vec<&str> = report.summary_text.lines().filter(|l| l.contains("not unit white noise")).collect();
+    assert!(
+        warned
+            .iter()
+            .any(|l| l.contains("residual.sigma_r=noise_free") && l.contains("set residual.sigma_r = \"at_noise\"")),
+        "{warned:?}"
+    );
+    assert!(
+        !warned.iter().any(|l| l.contains("residual.sigma_r=at_noise") && l.contains("set residual.sigma_r")),
+        "{warned:?}"
+    );
+}
+
+/// `[detector] lambda = { calibration = ..., target_fap = P }` takes λ*(h)
+/// from the calibration.csv of an earlier study, matched on its group
+/// fields (here noise.sigma), rule and h; refused, with the reason, where
+/// the file has no row for the cell.
+#[test]
+fn a_calibration_is_carried_forward() {
+    use scara_mc::engine::{Backend, Engine};
+    use scara_mc::results::calibrate::{Target, calibrate};
+    use scara_mc::runner::{RunOptions, run_study};
+    let dir = scratch("carried_forward");
+    let first = r#"
+[study]
+seed = 5
+replicates = 1000
+episode = 1.5
+[residual]
+generator = "iid"
+[controller]
+switching = "never"
+[sweep]
+noise.sigma = [0.0, 1e-6]
+[evaluate]
+h = [1, 2]
+lambda = { from = 1.0, to = 4.5, step = 0.1 }
+"#;
+    std::fs::write(dir.join("first.toml"), first).unwrap();
+    let study = Study::load(&dir.join("first.toml")).unwrap();
+    let out = dir.join("first");
+    run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), &out) }).unwrap();
+    calibrate(&out, &[Target::PerEpisode(0.05)], 0.95).unwrap();
+    // The row the follow-up must find, read from the file itself.
+    let text = std::fs::read_to_string(out.join("calibration.csv")).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    let star: f64 = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .find(|r| r[col("h")] == "2" && r[col("noise.sigma")].parse::<f64>().unwrap() == 1e-6)
+        .map(|r| r[col("lambda_star")].parse().unwrap())
+        .unwrap();
+    let follow = |h: u32, target: &str| {
+        format!(
+            "[study]\nseed = 6\nreplicates = 3\nepisode = 1.5\n[residual]\ngenerator = \"iid\"\n[noise]\nsigma = 1e-6\n\
+             [detector]\nh = {h}\nlambda = {{ calibration = \"first/calibration.csv\", {target} }}\n"
+        )
+    };
+    std::fs::write(dir.join("follow.toml"), follow(2, "target_fap = 0.05")).unwrap();
+    let study = Study::load(&dir.join("follow.toml")).unwrap();
+    assert_eq!(study.instance(0).detector.lambda, star);
+    let refused_with = |h: u32, target: &str| {
+        std::fs::write(dir.join("follow.toml"), follow(h, target)).unwrap();
+        Study::load(&dir.join("follow.toml")).unwrap_err().to_string()
+    };
+    let e = refused_with(7, "target_fap = 0.05");
+    assert!(
+        e.contains("field `detector.lambda`") && e.contains("no row for this cell (threshold, h = 7, noise.sigma = "),
+        "{e}"
+    );
+    let e = refused_with(2, "target_fa_per_hour = 3");
+    assert!(e.contains("no row for the target fa_per_hour = 3; it holds fap = 0.05"), "{e}");
+    let e = refused_with(2, "target_fap = 0.05, target_fa_per_hour = 3");
+    assert!(e.contains("exactly one of"), "{e}");
+}

@@ -351,6 +351,94 @@ pub fn add_excess_detection(df: &mut DataFrame, study: &Study, keys: &[&str]) ->
     Ok(())
 }
 
+/// Where false alarms per hour mislead: the hazard is not constant.
+fn hazard_warnings(study: &Study, summary: &DataFrame) -> anyhow::Result<String> {
+    let mut out = String::new();
+    // Where false alarms per hour mislead: the hazard is not constant.
+    let p = f64_column(summary, "hazard_constant_p")?;
+    let mut warned = 0;
+    let (early, late) =
+        (f64_column(summary, "false_alarms_per_hour_early")?, f64_column(summary, "false_alarms_per_hour_late")?);
+    for r in 0..summary.height() {
+        if let (Some(p), Some(a), Some(b)) = (p[r], early[r], late[r])
+            && p < 0.01
+        {
+            warned += 1;
+            if warned > PRINTED_ROWS {
+                continue;
+            }
+            out.push_str(&format!(
+                "warning: cell {}: the false-alarm hazard is not constant (first half of the armed time {a:.3} per hour, second half {b:.3}; p = {p:.2e}): false alarms per hour depend on which part of the episode is watched\n",
+                study.cell_label(r)
+            ));
+        }
+    }
+    if warned > PRINTED_ROWS {
+        out.push_str(&format!(
+            "… and {} more cells whose hazard is not constant (`hazard_constant_p` in summary.csv)\n",
+            warned - PRINTED_ROWS
+        ));
+    }
+    Ok(out)
+}
+
+/// The range of a fault-free cell's z RMS (per channel) inside which λ
+/// reads as "λ standard deviations", and the largest lag-1
+/// autocorrelation that still lets h successive steps count as h pieces
+/// of evidence (docs/MODEL.md §11.1).
+pub const Z_RMS_RANGE: [f64; 2] = [0.8, 1.25];
+pub const Z_LAG1_MAX: f64 = 0.3;
+
+/// Where λ does not mean what it says: a fault-free cell of a rule on z
+/// whose residual, in units of σ̂_r, is far from unit RMS or far from white.
+/// Names the worst channel of each and both remedies.
+fn consistency_warnings(study: &Study, summary: &DataFrame) -> anyhow::Result<String> {
+    const SHOWN: usize = 10;
+    let channels = crate::results::table::CHANNELS;
+    let rms: Vec<Vec<Option<f64>>> =
+        channels.iter().map(|c| f64_column(summary, &format!("z_rms_{c}"))).collect::<PolarsResult<_>>()?;
+    let lag: Vec<Vec<Option<f64>>> =
+        channels.iter().map(|c| f64_column(summary, &format!("z_lag1_{c}"))).collect::<PolarsResult<_>>()?;
+    let (kind, rule) =
+        (crate::results::table::strs(summary, "fault_type")?, crate::results::table::strs(summary, "rule")?);
+    let (mut out, mut warned) = (String::new(), 0);
+    for r in 0..summary.height() {
+        if kind[r] != "none" || rule[r] == "classifier" {
+            continue;
+        }
+        let worst = |v: &[Vec<Option<f64>>], bad: &dyn Fn(f64) -> f64| {
+            (0..channels.len()).filter_map(|c| v[c][r].map(|x| (c, x))).max_by(|a, b| bad(a.1).total_cmp(&bad(b.1)))
+        };
+        let far = |x: f64| x.ln().abs();
+        let (Some((cr, xr)), Some((cl, xl))) = (worst(&rms, &far), worst(&lag, &|x| x)) else { continue };
+        let rms_off = !(Z_RMS_RANGE[0]..=Z_RMS_RANGE[1]).contains(&xr);
+        if !rms_off && xl <= Z_LAG1_MAX {
+            continue;
+        }
+        warned += 1;
+        if warned <= SHOWN {
+            out += &format!(
+                "warning: cell {}: its fault-free residual is not unit white noise in units of σ̂_r (z RMS {xr:.2} on {}, lag-1 {xl:.2} on {}; unit white noise reads 1 and 0), so λ is not in standard deviations of this cell's residual: calibrate λ on this study ([evaluate], then λ*(h) in calibration.csv){}\n",
+                study.cell_label(r),
+                channels[cr],
+                channels[cl],
+                if rms_off {
+                    ", or set residual.sigma_r = \"at_noise\" to measure σ̂_r at the cell's noise"
+                } else {
+                    ""
+                }
+            );
+        }
+    }
+    if warned > SHOWN {
+        out += &format!(
+            "… and {} more fault-free cells like these (`z_rms_*`, `z_lag1_*` in summary.csv)\n",
+            warned - SHOWN
+        );
+    }
+    Ok(out)
+}
+
 fn fmt_opt(v: Option<f64>, prec: usize) -> String {
     match v {
         Some(x) if x.is_finite() => format!("{x:.prec$}"),
@@ -405,30 +493,7 @@ pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<Stri
             labels.len()
         ));
     }
-    // Where false alarms per hour mislead: the hazard is not constant.
-    let p = f64_column(summary, "hazard_constant_p")?;
-    let mut warned = 0;
-    let (early, late) =
-        (f64_column(summary, "false_alarms_per_hour_early")?, f64_column(summary, "false_alarms_per_hour_late")?);
-    for r in 0..summary.height() {
-        if let (Some(p), Some(a), Some(b)) = (p[r], early[r], late[r])
-            && p < 0.01
-        {
-            warned += 1;
-            if warned > PRINTED_ROWS {
-                continue;
-            }
-            out.push_str(&format!(
-                "warning: cell {}: the false-alarm hazard is not constant (first half of the armed time {a:.3} per hour, second half {b:.3}; p = {p:.2e}): false alarms per hour depend on which part of the episode is watched\n",
-                study.cell_label(r)
-            ));
-        }
-    }
-    if warned > PRINTED_ROWS {
-        out.push_str(&format!(
-            "… and {} more cells whose hazard is not constant (`hazard_constant_p` in summary.csv)\n",
-            warned - PRINTED_ROWS
-        ));
-    }
+    out += &hazard_warnings(study, summary)?;
+    out += &consistency_warnings(study, summary)?;
     Ok(out)
 }

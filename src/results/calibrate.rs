@@ -343,6 +343,10 @@ pub fn format_rows(rows: &[CalibrationRow], confidence: f64, all_h: bool) -> Str
             targets.push(r.target);
         }
     }
+    let label = |r: &CalibrationRow| -> String {
+        r.group.iter().map(|(k, v)| format!("{k}={v}")).chain([r.rule.clone()]).collect::<Vec<_>>().join(" ")
+    };
+    let w = rows.iter().map(|r| label(r).chars().count()).max().unwrap_or(0).max(5);
     let mut out = String::new();
     for target in targets {
         out += &format!(
@@ -350,18 +354,17 @@ pub fn format_rows(rows: &[CalibrationRow], confidence: f64, all_h: bool) -> Str
             confidence * 100.0
         );
         out += &format!(
-            "{:<36} {:>4} {:>7} {:>8} {:<12} {:>21} {:>21} {:>21} {:>7}\n",
+            "{:<w$} {:>4} {:>7} {:>8} {:<12} {:>21} {:>21} {:>21} {:>7}\n",
             "group", "h", "λ*", "FA/h hi", "fault", "P(detect)", "excess P(in time)", "mean delay s", "p95 s"
         );
         for r in rows.iter().filter(|r| r.target == target && shown(r)) {
-            let group: Vec<String> = r.group.iter().map(|(k, v)| format!("{k}={v}")).chain([r.rule.clone()]).collect();
             let d = &r.detection;
             let with = |m: Option<f64>, lo: Option<f64>, hi: Option<f64>| {
                 if m.is_none() { "-".to_string() } else { format!("{} [{}, {}]", opt(m, 3), opt(lo, 3), opt(hi, 3)) }
             };
             out += &format!(
-                "{:<36} {:>4} {:>7} {:>8} {:<12} {:>21} {:>21} {:>21} {:>7}\n",
-                group.join(" "),
+                "{:<w$} {:>4} {:>7} {:>8} {:<12} {:>21} {:>21} {:>21} {:>7}\n",
+                label(r),
                 r.h.map_or("-".into(), |h| h.to_string()),
                 opt(r.lambda_star, 2),
                 opt(r.false_alarms_per_hour_hi, 2),
@@ -372,7 +375,7 @@ pub fn format_rows(rows: &[CalibrationRow], confidence: f64, all_h: bool) -> Str
                 opt(d[7], 3),
             );
             if !r.note.is_empty() {
-                out += &format!("{:<36} {:>4} {}\n", "", "", r.note);
+                out += &format!("{:<w$} {:>4} {}\n", "", "", r.note);
             }
         }
     }

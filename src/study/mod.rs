@@ -8,7 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use toml::Value;
 
 use crate::Real;
@@ -25,6 +25,11 @@ use crate::model::trajectory::{Reference, Sphere};
 
 pub use crate::model::CONTROL_PERIOD;
 
+mod at_noise;
+mod carried;
+pub use at_noise::{SigmaR, VALIDATION_RUNS, VALIDATION_SEED_XOR};
+pub use carried::LambdaSpec;
+
 /// The longest episode a study may ask for, s (360,000 control steps: the
 /// reference tables of one path then take about 40 MB).
 pub const MAX_EPISODE: Real = 3600.0;
@@ -37,7 +42,7 @@ pub const MAX_CELLS: u64 = 1_000_000;
 pub type StudyError = InputError;
 
 /// A number that is fixed or drawn per instance.
-#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(untagged, expecting = "a number, { uniform = [lo, hi] } or { log_uniform = [lo, hi] }")]
 pub enum Param {
     Fixed(Real),
@@ -81,7 +86,7 @@ impl Param {
 }
 
 /// The faulty joints, fixed or one drawn per instance.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(untagged, expecting = "a list of joints such as [1, 2], or { one_of = [1, 2, 3] }")]
 pub enum Joints {
     List(Vec<u32>),
@@ -89,7 +94,7 @@ pub enum Joints {
 }
 
 /// A per-joint value: one number for all three joints, or three.
-#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(untagged, expecting = "a number or a list of three numbers")]
 pub enum PerJoint {
     All(Real),
@@ -105,14 +110,14 @@ impl PerJoint {
     }
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Start {
     OnReference,
     Rest,
 }
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 struct StudySection {
     #[serde(default)]
@@ -165,7 +170,7 @@ fn default_t_arm() -> Real {
 // Each section's defaults are its `Default` impl, built from the model's own
 // defaults (the paper's arm, path, gains and detector): one definition each.
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 struct TrajectorySection {
     radius: Real,
@@ -192,7 +197,7 @@ impl Default for TrajectorySection {
     }
 }
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 struct PlantSection {
     payload: Param,
@@ -216,7 +221,7 @@ impl Default for PlantSection {
     }
 }
 
-#[derive(Clone, Debug, Default, Deserialize)]
+#[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 struct NoiseSection {
     /// σ per joint; the default is the paper's noise-free case.
@@ -229,7 +234,7 @@ impl Default for PerJoint {
     }
 }
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 struct ControllerSection {
     law: Law,
@@ -264,7 +269,7 @@ impl Default for ControllerSection {
     }
 }
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 struct ResidualSection {
     /// A weights file (relative to the study file), or `builtin:absolute` /
@@ -273,21 +278,28 @@ struct ResidualSection {
     generator: Generator,
     /// The parallel generator's re-anchoring window W, steps.
     window: u32,
+    /// σ̂_r as the net gives it, or measured at the cell's noise.
+    sigma_r: SigmaR,
 }
 
 impl Default for ResidualSection {
     /// The paper's absolute-state net, series-parallel; W = 50 for `parallel`.
     fn default() -> Self {
-        ResidualSection { weights: "builtin:absolute".into(), generator: Generator::default(), window: 50 }
+        ResidualSection {
+            weights: "builtin:absolute".into(),
+            generator: Generator::default(),
+            window: 50,
+            sigma_r: SigmaR::default(),
+        }
     }
 }
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 struct DetectorSection {
     rule: Rule,
     h: u32,
-    lambda: Real,
+    lambda: LambdaSpec,
     cusum_drift: Real,
     cusum_threshold: Real,
     classifier: Option<String>,
@@ -299,7 +311,7 @@ impl Default for DetectorSection {
         DetectorSection {
             rule: d.rule,
             h: d.h,
-            lambda: d.lambda,
+            lambda: LambdaSpec::Value(d.lambda),
             cusum_drift: d.cusum_drift,
             cusum_threshold: d.cusum_threshold,
             classifier: None,
@@ -307,7 +319,7 @@ impl Default for DetectorSection {
     }
 }
 
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 struct FaultSection {
     #[serde(rename = "type")]
@@ -456,7 +468,7 @@ impl EvaluateSection {
 }
 
 /// One cell's configuration, after its case and sweep values are merged in.
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 struct CellConfig {
     study: StudySection,
@@ -571,6 +583,33 @@ pub fn value_label(v: &Value) -> String {
         Value::String(s) => s.clone(),
         other => other.to_string(),
     }
+}
+
+/// Replaces a `lambda = { calibration = ... }` by the λ* it names (files
+/// read once per study, in `files`).
+fn carry_lambda(
+    config: &mut CellConfig,
+    base_dir: &Path,
+    files: &mut Vec<carried::CalibrationFile>,
+) -> Result<(), FieldError> {
+    let LambdaSpec::Calibrated(spec) = &config.detector.lambda else { return Ok(()) };
+    if config.detector.rule != Rule::Threshold {
+        return Err(FieldError::new("detector.lambda", "a calibrated λ serves the threshold rule only"));
+    }
+    let path = base_dir.join(&spec.calibration);
+    let i = match files.iter().position(|f| f.path() == path) {
+        Some(i) => i,
+        None => {
+            files.push(carried::CalibrationFile::read(&path)?);
+            files.len() - 1
+        }
+    };
+    let full = Value::try_from(&*config).map_err(|e| FieldError::new("detector.lambda", e.to_string()))?;
+    let value_of =
+        |field: &str| -> Option<String> { field.split('.').try_fold(&full, |v, key| v.get(key)).map(value_label) };
+    let star = files[i].lambda_star(spec, "threshold", config.detector.h, &value_of)?;
+    config.detector.lambda = LambdaSpec::Value(star);
+    Ok(())
 }
 
 /// Embedded default weights, regenerated by `scara-mc train`.
@@ -692,6 +731,7 @@ impl Study {
         let mut predictors: Vec<(String, PredictorWeights)> = Vec::new();
         let mut classifiers: Vec<(String, ClassifierWeights)> = Vec::new();
         let mut sigmas: Vec<((usize, Generator, u32), [Real; 6])> = Vec::new();
+        let mut calibrations: Vec<carried::CalibrationFile> = Vec::new();
         for (case_name, over) in &cases {
             for combo in &combos {
                 let mut v = base.clone();
@@ -705,10 +745,11 @@ impl Study {
                 }
                 parts.extend(combo.iter().map(|(k, val)| format!("{k} = {val}")));
                 let label = if parts.is_empty() { String::new() } else { format!("{}: ", parts.join(", ")) };
-                let config: CellConfig = serde_path_to_error::deserialize(v).map_err(|e| {
+                let mut config: CellConfig = serde_path_to_error::deserialize(v).map_err(|e| {
                     let field = e.path().to_string();
                     err(&label, &field, plain(&e.into_inner().to_string()))
                 })?;
+                carry_lambda(&mut config, base_dir, &mut calibrations).map_err(|e| e.in_file(file, &label))?;
                 validate(&config).map_err(|e| e.in_file(file, &label))?;
 
                 let steps = (config.study.episode / CONTROL_PERIOD).round() as usize;
@@ -831,7 +872,7 @@ impl Study {
             classifiers: classifiers.into_iter().map(|(_, w)| w).collect(),
             evaluate,
         };
-        Ok(Study {
+        let mut study = Study {
             name: first.name.clone().unwrap_or_else(|| default_name.to_string()),
             path: PathBuf::from(file),
             seed: first.seed,
@@ -845,7 +886,12 @@ impl Study {
             cells,
             sweep_keys,
             context,
-        })
+        };
+        study.measure_sigma_at_noise().map_err(|(i, e)| {
+            let label = study.cells[i].label();
+            err(&format!("{label}: "), "residual.sigma_r", e)
+        })?;
+        Ok(study)
     }
 
     /// The distinct `[detector]` settings of the cells, in the order met:
@@ -925,7 +971,7 @@ impl Study {
             rule: d.rule,
             h: d.h,
             arm_step: first_step_at(c.study.t_arm, ts),
-            lambda: d.lambda,
+            lambda: d.lambda.value(),
             cusum_drift: d.cusum_drift,
             cusum_threshold: d.cusum_threshold,
             sigma_r,
@@ -1086,7 +1132,7 @@ fn validate(c: &CellConfig) -> Check {
     if d.h == 0 {
         return fail("detector.h", "must be at least 1 (h = 0 would alarm on no evidence)".into());
     }
-    positive("detector.lambda", d.lambda)?;
+    positive("detector.lambda", d.lambda.value())?;
     non_negative("detector.cusum_drift", d.cusum_drift)?;
     positive("detector.cusum_threshold", d.cusum_threshold)?;
 
@@ -1152,7 +1198,7 @@ impl Cell {
     pub fn setting(&self) -> String {
         let d = &self.config.detector;
         match d.rule {
-            Rule::Threshold => format!("threshold, h = {}, λ = {}", d.h, d.lambda),
+            Rule::Threshold => format!("threshold, h = {}, λ = {}", d.h, d.lambda.value()),
             Rule::Classifier => format!("classifier, h = {}", d.h),
             Rule::Cusum => format!("cusum, ν = {}, H = {}", d.cusum_drift, d.cusum_threshold),
         }
