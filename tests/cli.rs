@@ -131,26 +131,19 @@ fn messages_speak_the_study_files_words() {
 }
 
 /// The null model's one-pass evaluation (residuals i.i.d. N(0, 1); the
-/// exact λ* is checked in tests/null_model.rs): a run answers with λ*(h).
-const EVALUATED: &str = r#"
-[study]
-seed = 2718
-replicates = 2000
-episode = 1.5
-[residual]
-generator = "iid"
-[controller]
-switching = "never"
-[evaluate]
-h = [1, 2, 3, 4, 5, 6, 7]
-lambda = { from = 1.0, to = 4.5, step = 0.1 }
-"#;
+/// exact λ* is checked in tests/null_model.rs) at 2,000 replicates and
+/// seven h: a run answers with λ*(h).
+fn evaluated() -> String {
+    crate::null_model::NULL_EVALUATED
+        .replace("replicates = 10000", "replicates = 2000")
+        .replace("h = [1, 2, 3, 4]", "h = [1, 2, 3, 4, 5, 6, 7]")
+}
 
 #[test]
 fn a_run_with_evaluate_writes_and_prints_its_calibration() {
     let dir = scratch("cli_headline");
     let study = dir.join("evaluated.toml");
-    std::fs::write(&study, EVALUATED).unwrap();
+    std::fs::write(&study, evaluated()).unwrap();
     let out = dir.join("out");
     let args = [
         "run".as_ref(),
@@ -194,7 +187,7 @@ fn a_run_with_evaluate_writes_and_prints_its_calibration() {
     assert!(answer < summary, "calibration first");
     assert!(html.contains("<td>fa_per_hour</td>"), "the calibration table's rows");
     // Targets the study names instead.
-    let text = EVALUATED.replace("step = 0.1 }", "step = 0.1 }\ntargets = { fap = [0.05] }");
+    let text = evaluated().replace("step = 0.1 }", "step = 0.1 }\ntargets = { fap = [0.05] }");
     std::fs::write(&study, text).unwrap();
     let (ok, stdout, stderr) = scara_out(&[&args[..], &["--force".as_ref()]].concat());
     assert!(ok, "{stderr}");

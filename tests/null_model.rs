@@ -120,7 +120,7 @@ fn iid_false_alarm_probability_matches_the_exact_markov_chain() {
 /// setting is held to its Clopper–Pearson interval at 99 %, Bonferroni-
 /// adjusted over the settings so the test as a whole fails by chance with
 /// probability at most 1 %.
-const NULL_EVALUATED: &str = r#"
+pub(crate) const NULL_EVALUATED: &str = r#"
 [study]
 seed = 2718
 replicates = 10000

@@ -297,21 +297,12 @@ fn a_calibration_is_carried_forward() {
     use scara_mc::results::calibrate::{Target, calibrate};
     use scara_mc::runner::{RunOptions, run_study};
     let dir = scratch("carried_forward");
-    let first = r#"
-[study]
-seed = 5
-replicates = 1000
-episode = 1.5
-[residual]
-generator = "iid"
-[controller]
-switching = "never"
-[sweep]
-noise.sigma = [0.0, 1e-6]
-[evaluate]
-h = [1, 2]
-lambda = { from = 1.0, to = 4.5, step = 0.1 }
-"#;
+    // The null model's evaluation at two noise levels (σ only moves the plant:
+    // z is drawn i.i.d.), so the calibration has a group field.
+    let first = crate::null_model::NULL_EVALUATED
+        .replace("replicates = 10000", "replicates = 1000")
+        .replace("h = [1, 2, 3, 4]", "h = [1, 2]")
+        + "[sweep]\nnoise.sigma = [0.0, 1e-6]\n";
     std::fs::write(dir.join("first.toml"), first).unwrap();
     let study = Study::load(&dir.join("first.toml")).unwrap();
     let out = dir.join("first");
