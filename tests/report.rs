@@ -60,8 +60,14 @@ fn plot_and_report_write_every_figure() {
         } else {
             let text = String::from_utf8(bytes).unwrap();
             assert!(text.contains("<svg") && text.contains("Case"), "{}", f.display());
+            // The embedded font draws no combining accent: σ̂ would read σˆ.
+            assert!(!text.contains('\u{302}') && !text.contains('ˆ'), "{}: a combining circumflex", f.display());
+            assert!(text.contains("t (s)"), "{}: the time axis and its unit", f.display());
+            legends_beside_the_data(&text, if f.to_string_lossy().contains("_task") { 2 } else { 3 });
         }
     }
+    let residual = std::fs::read_to_string(dir.join("figures/trace_1_residual.svg")).unwrap();
+    assert!(residual.contains("threshold ±λ · estimated σ_r") && residual.contains("r (rad/s)"), "{residual}");
     let report = scara_mc::results::report::write_report(&dir).unwrap();
     let html = std::fs::read_to_string(&report).unwrap();
     assert_eq!(html.matches("<figure").count(), 12);
@@ -104,4 +110,119 @@ fn check_in_chromium(report: &Path, figures: usize) {
     assert!(shot_run.status.success(), "{}", String::from_utf8_lossy(&shot_run.stderr));
     let png = std::fs::read(&shot).unwrap();
     assert!(png.starts_with(b"\x89PNG") && png.len() > 50_000, "screenshot of {} bytes", png.len());
+}
+
+/// The texts of an SVG's `<text>` elements, with their x (plotters writes
+/// each text on its own line).
+fn svg_texts(svg: &str) -> Vec<(f64, String)> {
+    let mut out = Vec::new();
+    let mut lines = svg.lines();
+    while let Some(l) = lines.next() {
+        if let Some(rest) = l.strip_prefix("<text x=\"") {
+            let x: f64 = rest[..rest.find('"').unwrap()].parse().unwrap();
+            out.push((x, lines.next().unwrap_or_default().to_string()));
+        }
+    }
+    out
+}
+
+/// Every legend entry ("h = …", the keys) of an SVG of `columns` panels a
+/// row lies in a panel's legend column, right of its 560-pixel plotting area.
+fn legends_beside_the_data(svg: &str, columns: usize) {
+    let width: f64 = {
+        let at = svg.find("width=\"").unwrap() + 7;
+        svg[at..at + svg[at..].find('"').unwrap()].parse().unwrap()
+    };
+    let cell = width / columns as f64;
+    let keys =
+        ["residual", "desired", "true", "MLP prediction", "true error", "τ commanded", "threshold ±λ · estimated σ_r"];
+    let prefixes = ["h = ", "first alarm", "no false alarm", "measured"];
+    let mut seen = 0;
+    for (x, text) in svg_texts(svg) {
+        if keys.contains(&text.as_str()) || prefixes.iter().any(|k| text.starts_with(k)) {
+            assert!(x % cell >= 560.0, "legend text {text:?} at x = {x} overlaps a plotting area ({cell} px a panel)");
+            seen += 1;
+        }
+    }
+    assert!(seen > 0, "no legend entry found");
+}
+
+/// A one-pass evaluation of seven h with too short a fault-free exposure for
+/// the small targets: the figures a reviewer reads.
+#[test]
+fn evaluation_figures_read_as_drawn() {
+    use scara_mc::engine::{Backend, Engine};
+    use scara_mc::results::plots::{Style, figures, svg};
+    let dir = crate::scratch("report_evaluation_figures");
+    let text = r#"
+[study]
+seed = 2718
+replicates = 400
+episode = 1.5
+[residual]
+generator = "iid"
+[controller]
+switching = "never"
+[fault]
+joints = { one_of = [1, 2, 3] }
+onset = { uniform = [0.8, 1.2] }
+[[case]]
+name = "fault-free"
+fault.type = "none"
+[[case]]
+name = "bias"
+fault.type = "bias"
+fault.magnitude = 1e-3
+[evaluate]
+h = [1, 2, 3, 4, 5, 6, 7]
+lambda = { from = 1.0, to = 4.5, step = 0.5 }
+"#;
+    std::fs::write(dir.join("s.toml"), text).unwrap();
+    let study = Study::load(&dir.join("s.toml")).unwrap();
+    let out = dir.join("out");
+    run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), &out) }).unwrap();
+    let figs = figures(&out).unwrap();
+    let mut titles: Vec<&str> = figs.iter().map(|f| f.title.as_str()).collect();
+    titles.sort();
+    titles.dedup();
+    assert_eq!(titles.len(), figs.len(), "one caption per figure: {titles:?}");
+    let matched = figs.iter().find(|f| f.name == "matched_false_alarms").expect("the matched figure");
+    assert_eq!(matched.panels.len(), 3);
+    for p in &matched.panels {
+        // The headline h of seven evaluated, intervals as bands.
+        let h: Vec<&str> =
+            p.lines.iter().filter_map(|l| l.label.as_deref()).filter(|l| l.starts_with("h = ")).collect();
+        assert_eq!(h, ["h = 1", "h = 2", "h = 3", "h = 5"], "{}", p.title);
+        assert!(p.lines.iter().all(|l| l.style != Style::Dashed), "{}: dashed intervals", p.title);
+        assert!(p.lines.iter().any(|l| l.style == Style::Band), "{}: no band", p.title);
+        assert!(p.remarks.iter().any(|r| r.contains("h = 1, 2, 3, 5 shown of 7")), "{:?}", p.remarks);
+        // 400 episodes of 1.5 s cannot show 1 false alarm per hour: the x
+        // range starts where λ* exists, and says what it leaves out.
+        let (lo, hi) = p.x_range.expect("an x range");
+        assert!(lo > 1.0 && hi <= 1000.0, "{lo}..{hi}");
+        assert!(p.remarks.iter().any(|r| r.starts_with("not drawn: targets 0.1, 0.2")), "{:?}", p.remarks);
+        assert_eq!(p.x.label, "false-alarm target (per hour)");
+        if p.title.contains("mean delay") {
+            assert_eq!(p.y.label, "mean detection delay (s)");
+            for l in p.lines.iter().filter(|l| l.style == Style::Band) {
+                assert!(l.points.iter().all(|q| q.1 >= 0.0), "a delay band below 0: {:?}", l.points);
+            }
+        }
+    }
+    let text = svg(matched).unwrap();
+    let entries: Vec<String> =
+        svg_texts(&text).into_iter().map(|t| t.1).filter(|t| t.starts_with("h = ") && !t.contains(',')).collect();
+    assert!(entries.len() <= 5 * 3, "{entries:?}");
+    legends_beside_the_data(&text, 3);
+    let per_episode = figs.iter().find(|f| f.name == "false_alarms_vs_lambda").expect("the per-episode figure");
+    let p = &per_episode.panels[0];
+    assert_eq!(p.y.label, "false-alarm probability per episode");
+    assert_eq!(p.x.label, "λ (units of estimated σ_r)");
+    // The hollow marker, and its key, mean one thing.
+    let hollow: Vec<&str> =
+        p.lines.iter().filter(|l| l.style == Style::Hollow).filter_map(|l| l.label.as_deref()).collect();
+    assert_eq!(hollow, ["no false alarm seen: drawn at the 95 % upper bound"]);
+    let text = svg(per_episode).unwrap();
+    assert!(!text.contains('\u{302}') && text.contains("false-alarm probability per episode"));
+    legends_beside_the_data(&text, 1);
 }

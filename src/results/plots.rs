@@ -3,6 +3,13 @@
 //! characteristic with the analytic i.i.d. baseline, power curves, and the
 //! gain trade-off. Each figure is built as data ([`Figure`]) first, so the
 //! report can embed the same figures.
+//!
+//! Drawing conventions, the same in every figure: each panel's legend sits
+//! in a column to the right of its plotting area (never over the data); a
+//! filled circle is a measured value, a hollow ▽ a setting with no false
+//! alarm seen, drawn at its 95 % upper bound; an interval is a shaded band
+//! (or a bar where it has one point); a non-negative quantity's interval
+//! stops at 0, and a log axis drops values that are not positive.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -10,10 +17,12 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context as _, anyhow};
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use polars::prelude::*;
 
 use crate::Real;
 use crate::model::CONTROL_PERIOD;
+use crate::results::calibrate::HEADLINE_H;
 use crate::results::stats::{expected_run_length, normal_sf, sorted_distinct};
 use crate::results::table::{CellTable, RunColumns, bools, f64s, strs};
 
@@ -24,9 +33,13 @@ pub enum Style {
     Dashed,
     /// Filled markers joined by a line.
     LineMarkers,
+    /// Filled markers: measured values.
     Markers,
-    /// Hollow markers (e.g. upper bounds).
+    /// Hollow ▽ markers: no event seen, drawn at the 95 % upper bound.
     Hollow,
+    /// A shaded interval: `points` run along its lower end in x order, then
+    /// back along its upper end.
+    Band,
 }
 
 #[derive(Clone, Debug)]
@@ -44,6 +57,10 @@ impl Line {
     fn unlabelled(points: Vec<(f64, f64)>, color: usize, style: Style) -> Line {
         Line { label: None, points, color, style }
     }
+    /// A legend entry only (no data), in the neutral colour.
+    fn key(label: impl Into<String>, style: Style) -> Line {
+        Line::new(label, Vec::new(), NEUTRAL, style)
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -59,6 +76,10 @@ fn log(label: &str) -> Axis {
     Axis { label: label.into(), log: true }
 }
 
+/// λ's unit in figure text. The embedded font does not place combining
+/// accents (σ̂ draws as σˆ), so the estimate is spelt out.
+const LAMBDA_AXIS: &str = "λ (units of estimated σ_r)";
+
 #[derive(Clone, Debug)]
 pub struct Panel {
     pub title: String,
@@ -67,18 +88,54 @@ pub struct Panel {
     pub lines: Vec<Line>,
     /// Text at data coordinates.
     pub notes: Vec<(f64, f64, String)>,
+    /// The x range drawn (data units), where the data alone would not give
+    /// the range it supports.
+    pub x_range: Option<(f64, f64)>,
+    /// Sentences under the legend (e.g. what the panel leaves out).
+    pub remarks: Vec<String>,
 }
 
 impl Panel {
     fn new(title: impl Into<String>, x: Axis, y: Axis) -> Panel {
-        Panel { title: title.into(), x, y, lines: Vec::new(), notes: Vec::new() }
+        Panel { title: title.into(), x, y, lines: Vec::new(), notes: Vec::new(), x_range: None, remarks: Vec::new() }
     }
 
-    /// A labelled line with markers and its interval as two dashed lines.
-    fn band(&mut self, label: impl Into<String>, color: usize, [mean, lo, hi]: [Vec<(f64, f64)>; 3]) {
+    /// A labelled line with markers and its interval as a shaded band.
+    fn band(&mut self, label: impl Into<String>, color: usize, series: [Vec<(f64, f64)>; 3]) {
+        self.band_above(label, color, series, f64::NEG_INFINITY);
+    }
+
+    /// [`Panel::band`] of a quantity that cannot be negative (a delay): the
+    /// interval's lower end is clamped at 0.
+    fn band_nonnegative(&mut self, label: impl Into<String>, color: usize, series: [Vec<(f64, f64)>; 3]) {
+        self.band_above(label, color, series, 0.0);
+    }
+
+    fn band_above(&mut self, label: impl Into<String>, color: usize, [mean, lo, hi]: [Vec<(f64, f64)>; 3], floor: f64) {
+        let mut pairs: Vec<(f64, f64, f64)> = lo
+            .iter()
+            .filter_map(|&(x, l)| {
+                let h = hi.iter().find(|p| p.0 == x)?.1;
+                let l = l.max(floor);
+                Some((x, l, h.max(l)))
+            })
+            .filter(|p| p.1.is_finite() && p.2.is_finite() && (!self.y.log || p.1 > 0.0))
+            .collect();
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        match pairs.len() {
+            0 => {}
+            // One point: a bar.
+            1 => self.lines.push(Line::unlabelled(
+                vec![(pairs[0].0, pairs[0].1), (pairs[0].0, pairs[0].2)],
+                color,
+                Style::Solid,
+            )),
+            _ => {
+                let outline = pairs.iter().map(|p| (p.0, p.1)).chain(pairs.iter().rev().map(|p| (p.0, p.2))).collect();
+                self.lines.push(Line::unlabelled(outline, color, Style::Band));
+            }
+        }
         self.lines.push(Line::new(label, mean, color, Style::LineMarkers));
-        self.lines.push(Line::unlabelled(lo, color, Style::Dashed));
-        self.lines.push(Line::unlabelled(hi, color, Style::Dashed));
     }
 }
 
@@ -86,6 +143,7 @@ impl Panel {
 pub struct Figure {
     /// File stem.
     pub name: String,
+    /// What the figure shows (the report's caption).
     pub title: String,
     pub panels: Vec<Panel>,
     pub columns: usize,
@@ -103,6 +161,12 @@ const PALETTE: [RGBColor; 10] = [
     RGBColor(188, 189, 34),
     RGBColor(23, 190, 207),
 ];
+
+/// The palette index of legend-only keys and reference lines (grey).
+const NEUTRAL: usize = 7;
+
+/// The opacity of a shaded interval.
+const BAND_ALPHA: f64 = 0.18;
 
 /// The embedded font (DejaVu Sans, see assets/DejaVuSans-LICENSE.txt): the
 /// PNGs need glyphs, and no system font lookup is wanted.
@@ -154,109 +218,276 @@ fn range(values: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
     (lo - pad)..(hi + pad)
 }
 
-/// The plotted range of an axis and how many labels it gets: a log axis
-/// spans whole decades and is labelled at each.
+/// The plotted range of an axis and how many labels it gets. A log axis
+/// (values in decades) is labelled at each whole decade: it spans the data
+/// with a small margin where that holds two or more decades, else the whole
+/// decades around the data.
 fn axis_range(values: impl Iterator<Item = f64>, log: bool) -> (std::ops::Range<f64>, usize) {
-    let r = range(values);
     if !log {
-        return (r, 8);
+        return (range(values), 8);
     }
-    let (lo, hi) = (r.start.floor(), r.end.ceil().max(r.start.floor() + 1.0));
-    (lo..hi, (hi - lo) as usize + 1)
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in values {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if !lo.is_finite() {
+        return (0.0..1.0, 2);
+    }
+    let pad = 0.04 * (hi - lo).max(1.0);
+    let (a, b) = (lo - pad, hi + pad);
+    let (a, b) = if b.floor() - a.ceil() >= 1.0 { (a, b) } else { (a.floor(), b.ceil().max(a.floor() + 1.0)) };
+    (a..b, (b.floor() - a.ceil()) as usize + 1)
 }
+
+/// Pixel sizes of a panel's plotting area (its legend column comes beside it).
+const PANEL_W: u32 = 560;
+const PANEL_H: u32 = 400;
+/// The legend column: the key's icon, the gap after it, the widest text.
+const KEY_ICON: i32 = 30;
+const KEY_GAP: i32 = 8;
+const KEY_TEXT_MAX: u32 = 200;
+const KEY_REMARK_MIN: u32 = 150;
+const KEY_FONT: f64 = 13.0;
+const KEY_LINE: i32 = 16;
+const TITLE_FONT: f64 = 20.0;
+const TITLE_LINE: u32 = 26;
+
+/// The width of `text` in the embedded font, in pixels.
+fn text_width(text: &str, size: f64) -> u32 {
+    ("sans-serif", size)
+        .into_font()
+        .box_size(text)
+        .map(|(w, _)| w)
+        .unwrap_or_else(|_| (text.chars().count() as f64 * size * 0.6) as u32)
+}
+
+/// `text` in lines no wider than `max` pixels, broken at spaces.
+fn wrap(text: &str, size: f64, max: u32) -> Vec<String> {
+    let mut lines: Vec<String> = Vec::new();
+    let mut line = String::new();
+    for word in text.split(' ') {
+        let candidate = if line.is_empty() { word.to_string() } else { format!("{line} {word}") };
+        if !line.is_empty() && text_width(&candidate, size) > max {
+            lines.push(std::mem::replace(&mut line, word.to_string()));
+        } else {
+            line = candidate;
+        }
+    }
+    lines.push(line);
+    lines
+}
+
+/// The figure's pixel layout: the legend column's text width (0: no
+/// legend), the title's lines and the whole size.
+struct Layout {
+    key_text: u32,
+    title: Vec<String>,
+    size: (u32, u32),
+}
+
+impl Layout {
+    fn of(fig: &Figure) -> Layout {
+        let labels = fig.panels.iter().flat_map(|p| p.lines.iter().filter_map(|l| l.label.as_deref()));
+        let mut key_text = labels.map(|t| text_width(t, KEY_FONT).min(KEY_TEXT_MAX)).max().unwrap_or(0);
+        // Remarks wrap to the column, which they widen to a readable measure.
+        if fig.panels.iter().any(|p| !p.remarks.is_empty()) {
+            key_text = key_text.max(KEY_REMARK_MIN);
+        }
+        let columns = fig.columns.max(1) as u32;
+        let rows = fig.panels.len().div_ceil(fig.columns.max(1)) as u32;
+        let width = columns * (PANEL_W + Layout::key_width(key_text));
+        let title = wrap(&fig.title, TITLE_FONT, width.saturating_sub(40));
+        let size = (width, rows * PANEL_H + Layout::title_height(title.len()));
+        Layout { key_text, title, size }
+    }
+    fn key_width(key_text: u32) -> u32 {
+        if key_text == 0 { 0 } else { (4 + KEY_ICON + KEY_GAP) as u32 + key_text + 14 }
+    }
+    fn title_height(lines: usize) -> u32 {
+        12 + TITLE_LINE * lines as u32
+    }
+}
+
+/// A hollow ▽ centred on the origin, in pixel offsets.
+const HOLLOW: [(i32, i32); 4] = [(-6, -4), (6, -4), (0, 6), (-6, -4)];
 
 fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, fig: &Figure) -> anyhow::Result<()>
 where
     DB::ErrorType: 'static,
 {
+    let layout = Layout::of(fig);
     root.fill(&WHITE).map_err(plot_err)?;
-    let root = root.titled(&fig.title, ("sans-serif", 22)).map_err(plot_err)?;
+    let (head, body) = root.split_vertically(Layout::title_height(layout.title.len()));
+    let title_style = TextStyle::from(("sans-serif", TITLE_FONT).into_font()).pos(Pos::new(HPos::Center, VPos::Top));
+    for (i, line) in layout.title.iter().enumerate() {
+        head.draw_text(line, &title_style, ((layout.size.0 / 2) as i32, 8 + (TITLE_LINE as usize * i) as i32))
+            .map_err(plot_err)?;
+    }
     let columns = fig.columns.max(1);
     let rows = fig.panels.len().div_ceil(columns);
-    let areas = root.split_evenly((rows, columns));
+    let areas = body.split_evenly((rows, columns));
     for (panel, area) in fig.panels.iter().zip(areas) {
-        let (xl, yl) = (panel.x.log, panel.y.log);
-        let pts = |l: &Line| -> Vec<(f64, f64)> {
-            l.points.iter().filter_map(|&(x, y)| Some((axis_value(x, xl)?, axis_value(y, yl)?))).collect()
-        };
-        let all: Vec<(f64, f64)> = panel.lines.iter().flat_map(pts).collect();
-        let (xr, nx) = axis_range(all.iter().map(|p| p.0), xl);
-        let (yr, ny) = axis_range(all.iter().map(|p| p.1), yl);
-        let mut chart = ChartBuilder::on(&area)
-            .caption(&panel.title, ("sans-serif", 16))
-            .margin(10)
-            .x_label_area_size(42)
-            .y_label_area_size(78)
-            .build_cartesian_2d(xr, yr)
-            .map_err(plot_err)?;
-        chart
-            .configure_mesh()
-            .x_desc(panel.x.label.as_str())
-            .y_desc(panel.y.label.as_str())
-            .x_labels(nx)
-            .y_labels(ny)
-            .x_label_formatter(&|v| tick(*v, xl))
-            .y_label_formatter(&|v| tick(*v, yl))
-            .label_style(("sans-serif", 13))
-            .axis_desc_style(("sans-serif", 14))
-            .light_line_style(WHITE.mix(0.0))
-            .draw()
-            .map_err(plot_err)?;
-        for line in &panel.lines {
-            let p = pts(line);
-            let c = PALETTE[line.color % PALETTE.len()];
-            // Thick lines get long miter spikes at the sharp turns of a dense
-            // time series: keep those one pixel wide.
-            let w = if p.len() > 200 { 1 } else { 2 };
-            let anno = match line.style {
-                Style::Solid => chart.draw_series(LineSeries::new(p, c.stroke_width(w))),
-                Style::Dashed => chart.draw_series(DashedLineSeries::new(p, 7, 5, c.stroke_width(w))),
-                Style::LineMarkers => {
-                    chart.draw_series(LineSeries::new(p.clone(), c.stroke_width(2))).map_err(plot_err)?;
-                    chart.draw_series(p.into_iter().map(|q| Circle::new(q, 4, c.filled())))
-                }
-                Style::Markers => chart.draw_series(p.into_iter().map(|q| Circle::new(q, 4, c.filled()))),
-                Style::Hollow => chart.draw_series(p.into_iter().map(|q| TriangleMarker::new(q, 6, c.stroke_width(2)))),
-            }
-            .map_err(plot_err)?;
-            if let Some(label) = &line.label {
-                let style = line.style;
-                anno.label(label.as_str()).legend(move |(x, y)| -> DynElement<'static, DB, (i32, i32)> {
-                    match style {
-                        Style::Markers => Circle::new((x + 9, y), 4, c.filled()).into_dyn(),
-                        Style::Hollow => TriangleMarker::new((x + 9, y), 6, c.stroke_width(2)).into_dyn(),
-                        _ => PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)).into_dyn(),
-                    }
-                });
-            }
-        }
-        for (x, y, text) in &panel.notes {
-            if let (Some(x), Some(y)) = (axis_value(*x, xl), axis_value(*y, yl)) {
-                chart
-                    .draw_series(std::iter::once(Text::new(text.clone(), (x, y), ("sans-serif", 12))))
-                    .map_err(plot_err)?;
-            }
-        }
-        if panel.lines.iter().any(|l| l.label.is_some()) {
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 13))
-                .position(SeriesLabelPosition::UpperRight)
-                .draw()
-                .map_err(plot_err)?;
+        let (plot, key) = area.split_horizontally(PANEL_W);
+        draw_panel(&plot, panel)?;
+        if layout.key_text > 0 {
+            draw_key(&key, panel, layout.key_text)?;
         }
     }
     root.present().map_err(plot_err)?;
     Ok(())
 }
 
-/// Pixel size of a figure: 560 × 400 per panel.
+/// One panel's axes, lines and notes.
+fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let (xl, yl) = (panel.x.log, panel.y.log);
+    let x_limits = panel.x_range.map(|(a, b)| (axis_value(a, xl), axis_value(b, xl)));
+    let inside = |x: f64| match x_limits {
+        Some((Some(a), Some(b))) => x >= a - 1e-9 && x <= b + 1e-9,
+        _ => true,
+    };
+    let pts = |l: &Line| -> Vec<(f64, f64)> {
+        l.points
+            .iter()
+            .filter_map(|&(x, y)| Some((axis_value(x, xl)?, axis_value(y, yl)?)))
+            .filter(|p| inside(p.0))
+            .collect()
+    };
+    let all: Vec<(f64, f64)> = panel.lines.iter().flat_map(pts).collect();
+    let (xr, nx) = match x_limits {
+        Some((Some(a), Some(b))) => axis_range([a, b].into_iter(), xl),
+        _ => axis_range(all.iter().map(|p| p.0), xl),
+    };
+    let (yr, ny) = axis_range(all.iter().map(|p| p.1), yl);
+    let mut chart = ChartBuilder::on(area)
+        .caption(&panel.title, ("sans-serif", 16))
+        .margin(10)
+        .x_label_area_size(42)
+        .y_label_area_size(78)
+        .build_cartesian_2d(xr, yr)
+        .map_err(plot_err)?;
+    chart
+        .configure_mesh()
+        .x_desc(panel.x.label.as_str())
+        .y_desc(panel.y.label.as_str())
+        .x_labels(nx)
+        .y_labels(ny)
+        .x_label_formatter(&|v| tick(*v, xl))
+        .y_label_formatter(&|v| tick(*v, yl))
+        .label_style(("sans-serif", 13))
+        .axis_desc_style(("sans-serif", 14))
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(plot_err)?;
+    // Bands first, so that lines and markers lie on them.
+    let mut order: Vec<&Line> = panel.lines.iter().filter(|l| l.style == Style::Band).collect();
+    order.extend(panel.lines.iter().filter(|l| l.style != Style::Band));
+    for line in order {
+        let p = pts(line);
+        if p.is_empty() {
+            continue;
+        }
+        let c = PALETTE[line.color % PALETTE.len()];
+        // Thick lines get long miter spikes at the sharp turns of a dense
+        // time series: keep those one pixel wide.
+        let w = if p.len() > 200 { 1 } else { 2 };
+        match line.style {
+            Style::Solid => chart.draw_series(LineSeries::new(p, c.stroke_width(w))),
+            Style::Dashed => chart.draw_series(DashedLineSeries::new(p, 7, 5, c.stroke_width(w))),
+            Style::LineMarkers => {
+                chart.draw_series(LineSeries::new(p.clone(), c.stroke_width(2))).map_err(plot_err)?;
+                chart.draw_series(p.into_iter().map(|q| Circle::new(q, 4, c.filled())))
+            }
+            Style::Markers => chart.draw_series(p.into_iter().map(|q| Circle::new(q, 4, c.filled()))),
+            Style::Hollow => chart.draw_series(
+                p.into_iter().map(|q| EmptyElement::at(q) + PathElement::new(HOLLOW.to_vec(), c.stroke_width(2))),
+            ),
+            Style::Band => chart.draw_series(std::iter::once(Polygon::new(p, c.mix(BAND_ALPHA).filled()))),
+        }
+        .map_err(plot_err)?;
+    }
+    let (x_start, x_end) = (chart.x_range().start, chart.x_range().end);
+    let note_style = TextStyle::from(("sans-serif", 12).into_font());
+    for (x, y, text) in &panel.notes {
+        if let (Some(x), Some(y)) = (axis_value(*x, xl), axis_value(*y, yl))
+            && inside(x)
+        {
+            // Near the right edge a note ends at its point, inside the plotting area.
+            let text = if x > x_start + 0.8 * (x_end - x_start) {
+                Text::new(format!("{} ", text.trim_start()), (x, y), note_style.pos(Pos::new(HPos::Right, VPos::Top)))
+            } else {
+                Text::new(text.clone(), (x, y), note_style.clone())
+            };
+            chart.draw_series(std::iter::once(text)).map_err(plot_err)?;
+        }
+    }
+    Ok(())
+}
+
+/// The legend column of a panel: each labelled line's key, drawn as the
+/// line is, then the panel's remarks.
+fn draw_key<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel, text_w: u32) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let text_style = TextStyle::from(("sans-serif", KEY_FONT).into_font()).pos(Pos::new(HPos::Left, VPos::Top));
+    let remark_style = text_style.color(&RGBColor(70, 70, 70));
+    let x0 = 4;
+    let tx = x0 + KEY_ICON + KEY_GAP;
+    let mut y = 44;
+    for line in panel.lines.iter().filter(|l| l.label.is_some()) {
+        let label = line.label.as_deref().unwrap_or_default();
+        let c = PALETTE[line.color % PALETTE.len()];
+        let (cx, cy) = (x0 + KEY_ICON / 2, y + KEY_LINE / 2);
+        let segment = |a: i32, b: i32| PathElement::new(vec![(x0 + a, cy), (x0 + b, cy)], c.stroke_width(2));
+        let banded = panel.lines.iter().any(|l| l.style == Style::Band && l.color == line.color);
+        if line.style == Style::Band || (banded && line.style == Style::LineMarkers) {
+            area.draw(&Rectangle::new([(x0, cy - 7), (x0 + KEY_ICON, cy + 7)], c.mix(BAND_ALPHA).filled()))
+                .map_err(plot_err)?;
+        }
+        match line.style {
+            Style::Solid => area.draw(&segment(0, KEY_ICON)),
+            Style::Dashed => {
+                area.draw(&segment(0, 7)).map_err(plot_err)?;
+                area.draw(&segment(12, 19)).map_err(plot_err)?;
+                area.draw(&segment(24, KEY_ICON))
+            }
+            Style::LineMarkers => {
+                area.draw(&segment(0, KEY_ICON)).map_err(plot_err)?;
+                area.draw(&Circle::new((cx, cy), 4, c.filled()))
+            }
+            Style::Markers => area.draw(&Circle::new((cx, cy), 4, c.filled())),
+            Style::Hollow => area.draw(&PathElement::new(
+                HOLLOW.iter().map(|&(dx, dy)| (cx + dx, cy + dy)).collect::<Vec<_>>(),
+                c.stroke_width(2),
+            )),
+            Style::Band => Ok(()),
+        }
+        .map_err(plot_err)?;
+        let lines = wrap(label, KEY_FONT, text_w);
+        for (i, l) in lines.iter().enumerate() {
+            area.draw_text(l, &text_style, (tx, y + i as i32 * KEY_LINE)).map_err(plot_err)?;
+        }
+        y += KEY_LINE * lines.len() as i32 + 5;
+    }
+    y += 6;
+    for remark in &panel.remarks {
+        let lines = wrap(remark, KEY_FONT, text_w + (KEY_ICON + KEY_GAP) as u32);
+        for (i, l) in lines.iter().enumerate() {
+            area.draw_text(l, &remark_style, (x0, y + i as i32 * KEY_LINE)).map_err(plot_err)?;
+        }
+        y += KEY_LINE * lines.len() as i32 + 6;
+    }
+    Ok(())
+}
+
+/// Pixel size of a figure: 560 × 400 per panel, its legend column beside
+/// each, and the title's lines above.
 fn size(fig: &Figure) -> (u32, u32) {
-    let columns = fig.columns.max(1) as u32;
-    let rows = fig.panels.len().div_ceil(fig.columns.max(1)) as u32;
-    (560 * columns, 400 * rows + 40)
+    Layout::of(fig).size
 }
 
 /// The figure as an SVG document.
@@ -355,7 +586,12 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
                 let v: Vec<f64> = ys.iter().flat_map(|y| rows.iter().filter_map(|&r| y[r])).collect();
                 let (lo, hi) = v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
                 if lo.is_finite() {
-                    p.lines.push(Line::new(format!("alarm at {ta:.2} s"), vec![(ta, lo), (ta, hi)], 7, Style::Dashed));
+                    p.lines.push(Line::new(
+                        format!("first alarm, t = {ta:.2} s"),
+                        vec![(ta, lo), (ta, hi)],
+                        NEUTRAL,
+                        Style::Dashed,
+                    ));
                 }
             }
         };
@@ -378,7 +614,7 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
         with_alarm(&mut q, &[&err]);
         figs.push(Figure {
             name: format!("trace_{inst}_task"),
-            title: title("task-space tracking"),
+            title: title("path in the x–y plane and task-space tracking error"),
             panels: vec![p, q],
             columns: 2,
         });
@@ -393,7 +629,12 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
             p.lines.push(Line::new("MLP prediction", series(&pr, &t), 2, Style::Dashed));
             panels.push(p);
         }
-        figs.push(Figure { name: format!("trace_{inst}_xyz"), title: title("x, y, z tracking"), panels, columns: 3 });
+        figs.push(Figure {
+            name: format!("trace_{inst}_xyz"),
+            title: title("x, y and z against time: desired, true and the MLP's prediction"),
+            panels,
+            columns: 3,
+        });
 
         // Torques.
         let mut panels = Vec::new();
@@ -405,9 +646,14 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
             with_alarm(&mut p, &[&tau]);
             panels.push(p);
         }
-        figs.push(Figure { name: format!("trace_{inst}_torque"), title: title("control torques"), panels, columns: 3 });
+        figs.push(Figure {
+            name: format!("trace_{inst}_torque"),
+            title: title("commanded joint torques (forces) against time"),
+            panels,
+            columns: 3,
+        });
 
-        // Residuals with the threshold ±λσ̂_r.
+        // Residuals with the threshold ±λ σ̂_r.
         let mut panels = Vec::new();
         for (c, unit) in [("q1", "rad"), ("q2", "rad"), ("q3", "m"), ("qd1", "rad/s"), ("qd2", "rad/s"), ("qd3", "m/s")]
         {
@@ -416,14 +662,14 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
             let neg: Vec<Option<f64>> = th.iter().map(|v| v.map(|x| -x)).collect();
             let mut p = Panel::new(format!("residual {c}"), lin("t (s)"), lin(&format!("r ({unit})")));
             p.lines.push(Line::new("residual", series(&r, &t), 0, Style::Solid));
-            p.lines.push(Line::new("±λ σ̂_r", series(&th, &t), 1, Style::Dashed));
+            p.lines.push(Line::new("threshold ±λ · estimated σ_r", series(&th, &t), 1, Style::Dashed));
             p.lines.push(Line::unlabelled(series(&neg, &t), 1, Style::Dashed));
             with_alarm(&mut p, &[&r, &th, &neg]);
             panels.push(p);
         }
         figs.push(Figure {
             name: format!("trace_{inst}_residual"),
-            title: title("residuals and threshold"),
+            title: title("residuals of the six channels and the threshold ±λ · estimated σ_r"),
             panels,
             columns: 3,
         });
@@ -491,11 +737,12 @@ fn detector_group(
     let (h, lambda, rule, kind) =
         (cells.nums("h")?, cells.nums("lambda")?, cells.strs("rule")?, cells.strs("fault_type")?);
     let threshold: Vec<usize> = members.iter().copied().filter(|&c| rule[c] == "threshold").collect();
-    let hs = sorted_distinct(threshold.iter().map(|&c| h[c]));
+    let all_h = sorted_distinct(threshold.iter().map(|&c| h[c]));
+    let hs = shown_h(&all_h);
     let lambdas = sorted_distinct(threshold.iter().map(|&c| lambda[c]));
     let has_free = threshold.iter().any(|&c| kind[c] == "none");
     let has_faulty = threshold.iter().any(|&c| kind[c] != "none");
-    if (hs.len() < 2 && lambdas.len() < 2) || !has_free || !has_faulty {
+    if (all_h.len() < 2 && lambdas.len() < 2) || !has_free || !has_faulty {
         return Ok(Vec::new());
     }
     let count = |name: &str| -> anyhow::Result<Vec<f64>> {
@@ -508,15 +755,15 @@ fn detector_group(
     // Per (h, λ): false alarms per hour (fault-free cells) and mean delay (faulty cells).
     let mut oc = Panel::new(
         "mean delay (detected runs) against false alarms",
-        log("false alarms per hour"),
+        log("false alarms per hour (fault-free runs)"),
         lin("mean detection delay (s)"),
     );
     let mut roc = Panel::new(
         "detection probability against false alarms",
-        log("false alarms per hour"),
+        log("false alarms per hour (fault-free runs)"),
         lin("detection probability"),
     );
-    let mut rate = Panel::new("false alarms per hour against λ", lin("λ (units of σ̂_r)"), log("false alarms per hour"));
+    let mut rate = Panel::new("false alarms per hour against λ", lin(LAMBDA_AXIS), log("false alarms per hour"));
     let (h_first, h_last) = (hs[0], hs[hs.len() - 1]);
     for (c, &hv) in hs.iter().enumerate() {
         // (x = false alarms per hour, is an upper bound, λ, mean delay, detection probability)
@@ -571,11 +818,22 @@ fn detector_group(
             .collect();
         rate.lines.push(Line::unlabelled(analytic, c, Style::Dashed));
     }
-    rate.lines.push(Line::new("dashed: i.i.d. N(0,1) baseline", Vec::new(), 7, Style::Dashed));
-    rate.lines.push(Line::new("▽: none seen (95 % bound)", Vec::new(), 7, Style::Hollow));
+    for panel in [&mut oc, &mut roc] {
+        panel.lines.push(Line::key("false alarms seen: the measured rate", Style::Markers));
+        panel.lines.push(Line::key(HOLLOW_KEY, Style::Hollow));
+        panel.remarks.push("one point per evaluated λ, labelled at the first and last h".into());
+    }
+    rate.lines.push(Line::key("measured rate", Style::Markers));
+    rate.lines.push(Line::key(HOLLOW_KEY, Style::Hollow));
+    rate.lines.push(Line::key("i.i.d. N(0, 1) residuals, analytic", Style::Dashed));
+    for p in [&mut oc, &mut roc, &mut rate] {
+        p.remarks.extend(h_remark(&hs, &all_h));
+    }
     let mut figs = vec![Figure {
         name: format!("operating_characteristic{suffix}"),
-        title: format!("{study}: threshold detector, points along λ"),
+        title: format!(
+            "{study}: the threshold detector at each evaluated (h, λ): mean delay and detection probability against the fault-free false-alarm rate, and that rate against λ with the i.i.d. baseline"
+        ),
         panels: vec![oc, roc, rate],
         columns: 3,
     }];
@@ -602,7 +860,7 @@ fn detector_group(
         let (centres, bin) = crate::results::stats::magnitude_bins(&mags);
         let mut p = Panel::new(
             format!("{k} faults, λ = {lmid} (bars: 95 % Clopper–Pearson)"),
-            log("fault magnitude (rad, m; per s for drift)"),
+            log(if k == "drift" { "drift rate (rad/s or m/s)" } else { "fault magnitude (rad or m)" }),
             lin("detection probability"),
         );
         for (c, &hv) in hs.iter().enumerate() {
@@ -624,17 +882,100 @@ fn detector_group(
             }
             p.lines.push(Line::new(format!("h = {hv}"), pts, c, Style::LineMarkers));
         }
+        p.remarks.extend(h_remark(&hs, &all_h));
         panels.push(p);
     }
     if !panels.is_empty() {
         let columns = panels.len().min(3);
-        figs.push(Figure { name: format!("power{suffix}"), title: format!("{study}: power curves"), panels, columns });
+        figs.push(Figure {
+            name: format!("power{suffix}"),
+            title: format!(
+                "{study}: power curves, the detection probability against the fault's magnitude at λ = {lmid}, per fault type and h"
+            ),
+            panels,
+            columns,
+        });
     }
     Ok(figs)
 }
 
+/// The legend of a hollow marker.
+const HOLLOW_KEY: &str = "no false alarm seen: drawn at the 95 % upper bound";
+
+/// The h a figure draws: all where there are at most five, else those of
+/// [`HEADLINE_H`] evaluated (or, where fewer than two of those are, five
+/// spread over the evaluated h).
+fn shown_h(hs: &[f64]) -> Vec<f64> {
+    if hs.len() <= HEADLINE_H.len() {
+        return hs.to_vec();
+    }
+    let headline: Vec<f64> = hs.iter().copied().filter(|&h| HEADLINE_H.iter().any(|&x| x as f64 == h)).collect();
+    if headline.len() >= 2 {
+        return headline;
+    }
+    let n = HEADLINE_H.len();
+    let mut out: Vec<f64> = (0..n).map(|i| hs[i * (hs.len() - 1) / (n - 1)]).collect();
+    out.dedup();
+    out
+}
+
+/// What a figure drawing `shown` of the evaluated h `all` says about the rest.
+fn h_remark(shown: &[f64], all: &[f64]) -> Option<String> {
+    (shown.len() < all.len()).then(|| {
+        let list: Vec<String> = shown.iter().map(|h| h.to_string()).collect();
+        format!("h = {} shown of {} evaluated", list.join(", "), all.len())
+    })
+}
+
 /// The false-alarm targets (per hour) the matched-rate figures sweep.
 const TARGETS_PER_HOUR: [f64; 13] = [0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0];
+
+/// The confidence of the calibration the matched-rate figures draw.
+const CALIBRATION_CONFIDENCE: f64 = 0.95;
+
+/// What the matched-rate panels leave out: the targets no drawn h has a λ*
+/// for, and why (λ* needs the one-sided upper bound of the fault-free rate
+/// at or below the target): a fault-free exposure too short to show so low
+/// a rate even without a false alarm, or an evaluated λ grid whose largest
+/// value still alarms too often.
+fn unsupported_targets(part: &DataFrame, hs: &[f64], supported: &[f64]) -> anyhow::Result<Vec<String>> {
+    let missing: Vec<f64> = TARGETS_PER_HOUR.iter().copied().filter(|t| !supported.contains(t)).collect();
+    if missing.is_empty() {
+        return Ok(Vec::new());
+    }
+    let free = part.clone().lazy().filter(col("fault_type").eq(lit("none"))).collect()?;
+    let (h, lambda, hours) = (f64s(&free, "h")?, f64s(&free, "lambda")?, f64s(&free, "fault_free_exposure_hours")?);
+    // Per drawn h, the exposure of the fault-free setting at its largest λ.
+    let exposure: Vec<f64> = hs
+        .iter()
+        .filter_map(|&hv| {
+            (0..free.height())
+                .filter(|&r| h[r] == Some(hv))
+                .max_by(|&a, &b| lambda[a].unwrap_or(f64::NAN).total_cmp(&lambda[b].unwrap_or(f64::NAN)))
+                .map(|r| hours[r].unwrap_or(0.0))
+        })
+        .collect();
+    let quiet_bound = |hrs: f64| crate::results::stats::garwood(0.0, hrs, 2.0 * CALIBRATION_CONFIDENCE - 1.0).1;
+    let (short, grid): (Vec<f64>, Vec<f64>) =
+        missing.into_iter().partition(|&t| exposure.iter().all(|&hrs| !(quiet_bound(hrs) <= t)));
+    let list = |v: &[f64]| v.iter().map(f64::to_string).collect::<Vec<_>>().join(", ");
+    let mut out = Vec::new();
+    if !short.is_empty() {
+        let hrs = exposure.iter().copied().fold(0.0, f64::max);
+        let hrs = if hrs >= 10.0 { format!("{hrs:.0}") } else { format!("{hrs:.2}") };
+        out.push(format!(
+            "not drawn: targets {} per hour, no λ*(h); {hrs} h of fault-free exposure cannot show a rate that low",
+            list(&short)
+        ));
+    }
+    if !grid.is_empty() {
+        out.push(format!(
+            "not drawn: targets {} per hour, beyond the evaluated λ grid (its largest λ alarms more often)",
+            list(&grid)
+        ));
+    }
+    Ok(out)
+}
 
 /// The one-pass evaluation's figures (detection.parquet), per group of
 /// cells: detection at the calibrated λ*(h) against the false-alarm target
@@ -663,7 +1004,7 @@ fn evaluation_figures(study: &str, det: &DataFrame) -> anyhow::Result<Vec<Figure
     // λ*(h) and detection at it, for every target.
     let mut calibrated = Vec::new();
     for &t in &TARGETS_PER_HOUR {
-        calibrated.push((t, calibrate_table(&threshold, Target::PerHour(t), 0.95)?.0));
+        calibrated.push((t, calibrate_table(&threshold, Target::PerHour(t), CALIBRATION_CONFIDENCE)?.0));
     }
     let mut figs = Vec::new();
     for (g, label) in labels.iter().enumerate() {
@@ -680,23 +1021,39 @@ fn evaluation_figures(study: &str, det: &DataFrame) -> anyhow::Result<Vec<Figure
             (0..part.height()).filter(|&r| kind[r] != "none").map(|r| case[r].clone()).collect();
         faulty.sort();
         faulty.dedup();
-        let hs = sorted_distinct(f64s(&part, "h")?.into_iter().flatten());
+        let all_h = sorted_distinct(f64s(&part, "h")?.into_iter().flatten());
+        let hs = shown_h(&all_h);
+        // The targets some drawn h has a λ* for: the x range drawn.
+        let here = |r: &crate::results::calibrate::CalibrationRow| {
+            row_label(r) == *label && r.h.is_some_and(|h| hs.contains(&(h as f64)))
+        };
+        let supported: Vec<f64> = calibrated
+            .iter()
+            .filter(|(_, rows)| rows.iter().any(|r| here(r) && r.lambda_star.is_some()))
+            .map(|(t, _)| *t)
+            .collect();
+        let x_range = supported.first().zip(supported.last()).map(|(a, b)| (*a, *b));
+        // No target with a λ*: nothing to draw at λ*.
+        let drawn: &[String] = if x_range.is_some() { &faulty } else { &[] };
+        let mut remarks = unsupported_targets(&part, &hs, &supported)?;
+        remarks.extend(h_remark(&hs, &all_h));
+        let x_axis = || log("false-alarm target (per hour)");
         let mut panels = Vec::new();
-        for fc in &faulty {
+        for fc in drawn {
             let mut p_det = Panel::new(
-                format!("{fc}: detection probability at λ*(h) (dashed: 95 % CP)"),
-                log("false alarms per hour, target"),
+                format!("{fc}: detection probability at λ*(h) (shaded: 95 % CP)"),
+                x_axis(),
                 lin("detection probability"),
             );
             let mut p_delay = Panel::new(
-                format!("{fc}: mean delay at λ*(h) (dashed: 95 % t)"),
-                log("false alarms per hour, target"),
+                format!("{fc}: mean delay at λ*(h), detected runs (shaded: 95 % t)"),
+                x_axis(),
                 lin("mean detection delay (s)"),
             );
             let mut p_excess = Panel::new(
-                format!("{fc}: excess P(alarm within D) at λ*(h)"),
-                log("false alarms per hour, target"),
-                lin("in-time alarm probability − fault-free baseline"),
+                format!("{fc}: excess P(alarm within D) at λ*(h) (shaded: 95 %)"),
+                x_axis(),
+                lin("in-time alarm probability − fault-free"),
             );
             for (c, &hv) in hs.iter().enumerate() {
                 let mut pts: [Vec<(f64, f64)>; 11] = Default::default();
@@ -714,8 +1071,12 @@ fn evaluation_figures(study: &str, det: &DataFrame) -> anyhow::Result<Vec<Figure
                 }
                 let [d, dlo, dhi, m, mlo, mhi, _, _, e, elo, ehi] = pts;
                 p_excess.band(format!("h = {hv}"), c, [e, elo, ehi]);
-                p_det.band(format!("h = {hv}"), c, [d, dlo, dhi]);
-                p_delay.band(format!("h = {hv}"), c, [m, mlo, mhi]);
+                p_det.band_nonnegative(format!("h = {hv}"), c, [d, dlo, dhi]);
+                p_delay.band_nonnegative(format!("h = {hv}"), c, [m, mlo, mhi]);
+            }
+            for p in [&mut p_det, &mut p_excess, &mut p_delay] {
+                p.x_range = x_range;
+                p.remarks.clone_from(&remarks);
             }
             panels.push(p_det);
             panels.push(p_excess);
@@ -724,7 +1085,9 @@ fn evaluation_figures(study: &str, det: &DataFrame) -> anyhow::Result<Vec<Figure
         if !panels.is_empty() {
             figs.push(Figure {
                 name: format!("matched_false_alarms{suffix}"),
-                title: format!("{title}: detection at λ*(h) per false-alarm target"),
+                title: format!(
+                    "{title}: at the calibrated λ*(h), per false-alarm target: detection probability, excess in-time detection over the fault-free alarms, and mean delay"
+                ),
                 panels,
                 columns: 3,
             });
@@ -747,13 +1110,9 @@ fn evaluation_figures(study: &str, det: &DataFrame) -> anyhow::Result<Vec<Figure
             .fold(0.0f64, f64::max)
             .round() as u32;
         let mut panel = Panel::new(
-            if label.is_empty() {
-                "false alarms per episode against λ (fault-free)".to_string()
-            } else {
-                format!("{label}, fault-free")
-            },
-            log("λ (units of σ̂_r)"),
-            log("false alarms per episode"),
+            "fault-free runs, per evaluated (h, λ)",
+            log(LAMBDA_AXIS),
+            log("false-alarm probability per episode"),
         );
         let lambdas = sorted_distinct(lambda.iter().flatten().copied());
         // The exceedance probability per channel and step the h = 1 runs imply, per λ.
@@ -794,12 +1153,16 @@ fn evaluation_figures(study: &str, det: &DataFrame) -> anyhow::Result<Vec<Figure
                 panel.lines.push(Line::unlabelled(fitted, c, Style::Solid));
             }
         }
-        panel.lines.push(Line::new("dashed: exact i.i.d. N(0,1) chain", Vec::new(), 7, Style::Dashed));
-        panel.lines.push(Line::new("solid: the chain with p from the h = 1 runs", Vec::new(), 7, Style::Solid));
-        panel.lines.push(Line::new("▽: none seen (95 % bound)", Vec::new(), 7, Style::Hollow));
+        panel.lines.push(Line::key("measured: false alarms seen", Style::Markers));
+        panel.lines.push(Line::key(HOLLOW_KEY, Style::Hollow));
+        panel.lines.push(Line::key("exact i.i.d. N(0, 1) chain", Style::Dashed));
+        panel.lines.push(Line::key("the chain with p from the h = 1 runs (no markers)", Style::Solid));
+        panel.remarks.extend(h_remark(&hs, &all_h));
         figs.push(Figure {
             name: format!("false_alarms_vs_lambda{suffix}"),
-            title: format!("{study}: false alarms and the i.i.d. model"),
+            title: format!(
+                "{title}: false-alarm probability per episode against λ, measured and from the i.i.d. chain"
+            ),
             panels: vec![panel],
             columns: 1,
         });
@@ -878,7 +1241,9 @@ fn gain_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Result<Ve
     let columns = panels.len().min(3);
     Ok(vec![Figure {
         name: "gains".into(),
-        title: format!("{study}: tracking against chattering along {short} (cell means)"),
+        title: format!(
+            "{study}: tracking error after the fault against chattering (torque total variation) along {short}, cell means per fault and case"
+        ),
         panels,
         columns,
     }])
@@ -957,7 +1322,11 @@ fn switching_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Resu
     let mut panels = Vec::new();
     for c in &cases {
         for l in &laws {
-            let mut p = Panel::new(format!("{c}, {l}"), log("K2"), lin("Δ RMS true error after t_f vs never (mm)"));
+            let mut p = Panel::new(
+                format!("{c}, {l}"),
+                log("K2, the gain after the switch (rad/s² or m/s²)"),
+                lin("Δ RMS true error after t_f vs never (mm)"),
+            );
             for (ri, rule) in ["oracle", "detector", "tracking", "either"].iter().enumerate() {
                 let d0 = if delays.is_empty() { f64::NAN } else { first_delay };
                 let pts = series(&k2s, &|g| (c.clone(), l.clone(), bits(g), bits(d0)), rule);
@@ -965,7 +1334,7 @@ fn switching_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Resu
                     p.band(*rule, ri, pts);
                 }
             }
-            p.lines.push(Line::unlabelled(k2s.iter().map(|&g| (g, 0.0)).collect(), 7, Style::Solid));
+            p.lines.push(Line::new("no difference", k2s.iter().map(|&g| (g, 0.0)).collect(), NEUTRAL, Style::Solid));
             if p.lines.len() > 1 {
                 panels.push(p);
             }
@@ -975,7 +1344,7 @@ fn switching_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Resu
         figs.push(Figure {
             name: "regret_vs_k2".into(),
             title: format!(
-                "{study}: switching against never, paired (dashed: 95 % t); oracle at delay {first_delay} s"
+                "{study}: regret against K2, the RMS true error after the fault under each switching rule minus never switching, paired by replicate (shaded: 95 % t); the oracle at delay {first_delay} s"
             ),
             columns: laws.len().clamp(1, 3),
             panels,
@@ -1006,7 +1375,7 @@ fn switching_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Resu
             figs.push(Figure {
                 name: "regret_vs_oracle_delay".into(),
                 title: format!(
-                    "{study}: the oracle switched d s after the onset, against never (paired, dashed: 95 % t)"
+                    "{study}: regret against the oracle's delay, the RMS true error after the fault when the oracle switches d s after the onset minus never switching, paired by replicate, per K2 (shaded: 95 % t)"
                 ),
                 columns: laws.len().clamp(1, 3),
                 panels,
