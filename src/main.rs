@@ -72,6 +72,16 @@ enum Command {
         #[arg(long)]
         yes: bool,
     },
+    /// Write a commented study that runs as it is (a template), and say what to run next.
+    New {
+        /// The study file to write.
+        study: PathBuf,
+        #[arg(long, value_enum, default_value = "trade-off")]
+        template: scara_mc::study::templates::Template,
+        /// Replace an existing file.
+        #[arg(long)]
+        force: bool,
+    },
     /// Check a finished output folder (or a shard's parts) against the SHA-256 recorded when it was written.
     Verify { dir: PathBuf },
     /// Merge shard folders (`run --shard K/N`) into the files one run writes.
@@ -238,6 +248,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Run { study, out, threads, force, resume, chunk, shard, quiet, backend, adapter, precision, yes } => {
             let opts = RunArgs { threads, force, resume, chunk, shard, quiet, yes };
             run_cmd(&study, &out, backend, precision, adapter.as_deref(), opts)
+        }
+        Command::New { study, template, force } => {
+            scara_mc::study::templates::write_new(&study, template, force)?;
+            println!("{}", study.display());
+            next(&template.next(&study));
+            Ok(())
         }
         Command::Verify { dir } => verify_cmd(&dir),
         Command::Aggregate { dirs, out, force } => aggregate_cmd(&dirs, &out, force),
@@ -449,6 +465,7 @@ fn compare_cmd(
     let rows = compare::compare(dir, a, b, by, &columns)?;
     print!("{}", compare::format_rows(&rows, a, b));
     println!("{}", dir.join("compare.csv").display());
+    next(&format!("scara-mc report {} puts compare.csv first", dir.display()));
     Ok(())
 }
 

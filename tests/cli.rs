@@ -210,3 +210,59 @@ fn plot_says_why_it_draws_nothing() {
     assert!(stdout.trim().is_empty(), "no figure, no power table for a fault-free study: {stdout}");
     assert!(err.contains("no figure drawn: figures need"), "{err}");
 }
+
+/// `scara-mc new` writes a study that runs as it is, for each template, and
+/// refuses to replace a file without --force.
+#[test]
+fn each_new_study_runs_as_written() {
+    let dir = scratch("cli_new");
+    for template in ["trade-off", "switching", "paper"] {
+        let study = dir.join(format!("{template}.toml"));
+        let (ok, _, err) = scara_out(&[
+            "new".as_ref(),
+            study.as_os_str(),
+            "--template".as_ref(),
+            template.as_ref(),
+            "--force".as_ref(),
+        ]);
+        assert!(ok && err.contains("next: scara-mc run"), "{template}: {err}");
+        let (ok, _, err) = scara_out(&["new".as_ref(), study.as_os_str(), "--template".as_ref(), template.as_ref()]);
+        assert!(!ok && err.contains("exists"), "{template}: {err}");
+        // Fewer replicates, so the test stays short: the file itself runs as written.
+        let text = std::fs::read_to_string(&study).unwrap();
+        let small = with_replicates_at_most(&text, 40);
+        std::fs::write(&study, small).unwrap();
+        let out = dir.join(format!("out-{template}"));
+        let args = [
+            "run".as_ref(),
+            study.as_os_str(),
+            "--quiet".as_ref(),
+            "--backend".as_ref(),
+            "cpu".as_ref(),
+            "--precision".as_ref(),
+            "f32".as_ref(),
+            "--force".as_ref(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ];
+        let (ok, _, err) = scara_out(&args);
+        assert!(ok, "{template}: {err}");
+        assert!(out.join("summary.csv").exists(), "{template}");
+    }
+    assert!(dir.join("out-trade-off/calibration.csv").exists(), "the trade-off template answers with λ*(h)");
+}
+
+/// The study text with `replicates = N` for every `replicates = …` line
+/// (the paper's single replicate stays at most `n`).
+fn with_replicates_at_most(text: &str, n: u32) -> String {
+    text.lines()
+        .map(|l| match l.split_once('=') {
+            Some((k, v)) if k.trim() == "replicates" => {
+                let old: u32 = v.split('#').next().unwrap().trim().parse().unwrap();
+                format!("replicates = {}", old.min(n))
+            }
+            _ => l.to_string(),
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}

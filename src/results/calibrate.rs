@@ -371,7 +371,7 @@ pub fn format_rows(rows: &[CalibrationRow], confidence: f64, all_h: bool) -> Str
                 r.fault_case.clone().unwrap_or_else(|| "-".into()),
                 with(d[0], d[1], d[2]),
                 with(d[8], d[9], d[10]),
-                with(d[3], d[4], d[5]),
+                with(d[3], d[4].map(|lo| lo.max(0.0)), d[5]), // a delay is positive
                 opt(d[7], 3),
             );
             if !r.note.is_empty() {

@@ -1,6 +1,9 @@
 //! `scara-mc report DIR`: one self-contained HTML file per study output
-//! folder (summary table, every figure inline as SVG, the study file, the
-//! run's metadata), readable offline in any browser.
+//! folder, readable offline in any browser, in the order a reader asks:
+//! what the study asked; its answer (calibration.csv, compare.csv and the
+//! matched false-alarm figures, where they exist); the run; the summary in
+//! sections with plain names, units and intervals; the other figures and
+//! power.csv; then every raw column, the study file and run.json.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -24,6 +27,129 @@ th{background:#f3f3f3}td:first-child,th:first-child{text-align:left}.meta td{tex
 figure{margin:1.5em 0}figure svg{max-width:100%;height:auto;border:1px solid #eee}\
 figcaption{font-size:14px;color:#444}pre{background:#f7f7f7;padding:1em;overflow:auto}\
 .scroll{overflow-x:auto}";
+
+/// The summary's sections: (heading, [(plain name, column, has an interval)]).
+type Section = (&'static str, &'static [(&'static str, &'static str, bool)]);
+const SECTIONS: [Section; 4] = [
+    (
+        "False alarms",
+        &[
+            ("runs", "n_runs", false),
+            ("P(false alarm) per episode", "false_alarm_prob", true),
+            ("false alarms per hour", "false_alarms_per_hour", true),
+            ("median time to a false alarm (s)", "fa_km_median_s", false),
+        ],
+    ),
+    (
+        "Detection",
+        &[
+            ("faulty runs", "n_faulty", false),
+            ("P(detect)", "detection_prob", true),
+            ("excess P(alarm in time)", "excess_detection_prob", true),
+            ("mean delay (s)", "delay_mean", true),
+            ("p95 delay (s)", "delay_p95", true),
+            ("isolation accuracy", "isolation_accuracy", false),
+        ],
+    ),
+    (
+        "Tracking",
+        &[
+            ("RMS error before the fault (mm)", "rms_err_pre_xyz_mean", false),
+            ("RMS error after the fault (mm)", "rms_err_post_xyz_mean", false),
+            ("peak error after the fault (mm)", "max_err_post_xyz_mean", false),
+            ("RMS measured error after the fault (mm)", "rms_meas_err_post_xyz_mean", false),
+        ],
+    ),
+    (
+        "Torque",
+        &[
+            ("RMS torque, joint 1 (N·m)", "tau_rms_q1_mean", false),
+            ("peak torque, joint 1 (N·m)", "tau_peak_q1_mean", false),
+            ("torque total variation, joint 1 (N·m)", "tau_tv_q1_mean", false),
+        ],
+    ),
+];
+
+/// The cell columns that say which cell a row is: case and the swept fields.
+fn identity_columns(summary: &polars::prelude::DataFrame) -> Vec<String> {
+    let names: Vec<String> = summary.get_column_names().iter().map(|c| c.to_string()).collect();
+    names.into_iter().filter(|n| n == "case" || n.contains('.')).collect()
+}
+
+/// One section of the summary: the cells' identity, then each column in
+/// its unit, to the digits its interval supports.
+fn section_table(
+    summary: &polars::prelude::DataFrame,
+    title: &str,
+    columns: &[(&str, &str, bool)],
+) -> anyhow::Result<String> {
+    use crate::results::table::{f64_column, strs};
+    let ids = identity_columns(summary);
+    let id_values: Vec<Vec<String>> = ids.iter().map(|c| strs(summary, c)).collect::<anyhow::Result<_>>()?;
+    let present: Vec<&(&str, &str, bool)> = columns.iter().filter(|(_, c, _)| summary.column(c).is_ok()).collect();
+    let mut h = format!("<h3>{}</h3><div class=\"scroll\"><table><tr>", escape(title));
+    for c in ids.iter().map(String::as_str).chain(present.iter().map(|(n, _, _)| *n)) {
+        h += &format!("<th>{}</th>", escape(c));
+    }
+    h.push_str("</tr>");
+    let mut values = Vec::new();
+    for (_, c, interval) in &present {
+        let get = |n: &str| f64_column(summary, n).unwrap_or_else(|_| vec![None; summary.height()]);
+        let (lo, hi) =
+            if *interval { (get(&format!("{c}_lo")), get(&format!("{c}_hi"))) } else { (Vec::new(), Vec::new()) };
+        values.push((crate::results::units::shown(c), get(c), lo, hi));
+    }
+    for r in 0..summary.height() {
+        h.push_str("<tr>");
+        for v in &id_values {
+            h += &format!("<td>{}</td>", escape(&v[r]));
+        }
+        for ((_, c, _), (shown, m, lo, hi)) in present.iter().zip(&values) {
+            let text = match (m[r], lo.get(r).copied().flatten(), hi.get(r).copied().flatten()) {
+                (None, ..) => "–".to_string(),
+                (Some(x), Some(a), Some(b)) => {
+                    let a = if c.starts_with("delay") { a.max(0.0) } else { a }; // a delay is positive
+                    let d = crate::results::units::decimals_for((b - a) * shown.scale);
+                    let f = |v: f64| format!("{:.d$}", v * shown.scale);
+                    format!("{} [{}, {}]", f(x), f(a), f(b))
+                }
+                (Some(x), ..) => significant(x * shown.scale),
+            };
+            h += &format!("<td>{}</td>", escape(&text));
+        }
+        h.push_str("</tr>");
+    }
+    h.push_str("</table></div>");
+    Ok(h)
+}
+
+/// What the study asked, in words: its cells, cases and sweep, replicates.
+fn what_was_asked(summary: &polars::prelude::DataFrame, meta: &serde_json::Value) -> anyhow::Result<String> {
+    let distinct = |c: &str| -> anyhow::Result<Vec<String>> {
+        let mut v: Vec<String> = Vec::new();
+        for x in crate::results::table::strs(summary, c)? {
+            if !v.contains(&x) {
+                v.push(x);
+            }
+        }
+        Ok(v)
+    };
+    let cases = distinct("case")?;
+    let mut parts = Vec::new();
+    if cases.len() > 1 || cases.first().is_some_and(|c| c != "base") {
+        parts.push(format!("{} case{} ({})", cases.len(), if cases.len() == 1 { "" } else { "s" }, cases.join(", ")));
+    }
+    for f in identity_columns(summary).into_iter().filter(|c| c != "case") {
+        parts.push(format!("{f} ∈ {{{}}}", distinct(&f)?.join(", ")));
+    }
+    let per_cell = meta["instances"].as_u64().zip(meta["cells"].as_u64()).map(|(i, c)| i / c.max(1));
+    Ok(format!(
+        "{} cells{}{}.",
+        summary.height(),
+        if parts.is_empty() { String::new() } else { format!(": {}", parts.join(" × ")) },
+        per_cell.map_or(String::new(), |r| format!(", {r} run{} each", if r == 1 { "" } else { "s" }))
+    ))
+}
 
 /// Tables that answer the study's question, shown before the summary when
 /// their command has run: (file, heading, what it holds).
@@ -57,7 +183,8 @@ fn cell_text(v: polars::prelude::AnyValue) -> String {
 }
 
 fn significant(x: f64) -> String {
-    if x == 0.0 || !x.is_finite() {
+    // Counts and other whole numbers as they are.
+    if x == 0.0 || !x.is_finite() || (x.fract() == 0.0 && x.abs() < 1e9) {
         return x.to_string();
     }
     let magnitude = x.abs().log10().floor() as i32;
@@ -85,7 +212,131 @@ fn html_table(df: &polars::prelude::DataFrame) -> String {
     h
 }
 
-/// Writes `DIR/report.html` and returns its path.
+/// calibration.csv as a reader wants it: per target, group and h (h = 1,
+/// 2, 3, 5, 10 where more are evaluated), λ*, the false-alarm bound and,
+/// per faulty case, detection, excess in-time detection and mean delay
+/// with their intervals.
+fn calibration_html(df: &polars::prelude::DataFrame) -> anyhow::Result<String> {
+    use crate::results::calibrate::HEADLINE_H;
+    use crate::results::table::{f64s, strs};
+    let names: Vec<String> = df.get_column_names().iter().map(|c| c.to_string()).collect();
+    let (a, b) = (names.iter().position(|c| c == "target_value"), names.iter().position(|c| c == "rule"));
+    let groups: Vec<String> = match (a, b) {
+        (Some(a), Some(b)) if a < b => names[a + 1..b].to_vec(),
+        _ => Vec::new(),
+    };
+    let group_values: Vec<Vec<String>> = groups.iter().map(|g| strs(df, g)).collect::<anyhow::Result<_>>()?;
+    let (target, value, case, h) =
+        (strs(df, "target")?, f64s(df, "target_value")?, strs(df, "fault_case")?, f64s(df, "h")?);
+    let num = |n: &str| f64s(df, n);
+    let (star, fa_hi) = (num("lambda_star")?, num("false_alarms_per_hour_hi")?);
+    let with_interval = |n: &str| -> anyhow::Result<[Vec<Option<f64>>; 3]> {
+        Ok([num(n)?, num(&format!("{n}_lo"))?, num(&format!("{n}_hi"))?])
+    };
+    let cols = [
+        ("P(detect)", with_interval("detection_prob")?),
+        ("excess P(in time)", with_interval("excess_detection_prob")?),
+        ("mean delay (s)", with_interval("delay_mean")?),
+    ];
+    let mut distinct_h: Vec<u64> = h.iter().flatten().map(|&x| x as u64).collect();
+    distinct_h.sort_unstable();
+    distinct_h.dedup();
+    let trim = distinct_h.len() > HEADLINE_H.len();
+    let mut out = String::from("<div class=\"scroll\"><table><tr><th>target</th>");
+    for g in &groups {
+        out += &format!("<th>{}</th>", escape(g));
+    }
+    out += "<th>h</th><th>λ*</th><th>false alarms per hour (95 % bound)</th><th>fault</th>";
+    for (c, _) in &cols {
+        out += &format!("<th>{c}</th>");
+    }
+    out.push_str("</tr>");
+    for r in 0..df.height() {
+        if trim && h[r].is_some_and(|x| !HEADLINE_H.contains(&(x as u32))) {
+            continue;
+        }
+        let tv = value[r].map_or("?".into(), |v| v.to_string());
+        let t = if target[r] == "fap" { format!("P(FA) ≤ {tv} per episode") } else { format!("{tv} per hour") };
+        out += &format!("<tr><td>{}</td>", escape(&t));
+        for g in &group_values {
+            out += &format!("<td>{}</td>", escape(&g[r]));
+        }
+        let opt = |v: Option<f64>| v.map_or("–".to_string(), significant);
+        out += &format!(
+            "<td>{}</td><td>{}</td><td>{}</td><td>{}</td>",
+            h[r].map_or("–".into(), |x| (x as u64).to_string()),
+            opt(star[r]),
+            opt(fa_hi[r]),
+            escape(&case[r])
+        );
+        for (c, [m, lo, hi]) in &cols {
+            // A delay is positive: its t interval is cut at zero.
+            let lo = if c.contains("delay") { lo[r].map(|a| a.max(0.0)) } else { lo[r] };
+            let text = match (m[r], lo, hi[r]) {
+                (Some(x), Some(a), Some(b)) => {
+                    let d = crate::results::units::decimals_for(b - a);
+                    format!("{x:.d$} [{a:.d$}, {b:.d$}]")
+                }
+                (Some(x), ..) => significant(x),
+                _ => "–".into(),
+            };
+            out += &format!("<td>{}</td>", escape(&text));
+        }
+        out.push_str("</tr>");
+    }
+    out.push_str("</table></div>");
+    if trim {
+        out += "<p>h = 1, 2, 3, 5 and 10 shown; every h is in the full table below.</p>";
+    }
+    Ok(out)
+}
+
+/// The run's metadata: tool, backend, adapter, seed, sizes, speed.
+fn meta_table(meta: &serde_json::Value) -> String {
+    let adapter = meta.get("adapter").map(|a| {
+        format!(
+            "{} ({}, {}; {})",
+            a["name"].as_str().unwrap_or(""),
+            a["backend"].as_str().unwrap_or(""),
+            a["device_type"].as_str().unwrap_or(""),
+            a["driver"].as_str().unwrap_or("")
+        )
+    });
+    let row = |k: &str, v: String| format!("<tr><th>{}</th><td>{}</td></tr>", escape(k), escape(&v));
+    let num = |k: &str| meta.get(k).map(|v| v.to_string()).unwrap_or_else(|| "–".into());
+    let rate = meta.get("instance_steps_per_second").and_then(|v| v.as_f64());
+    let mut h = String::from("<h2>The run</h2><table class=\"meta\">");
+    h += &row("tool", format!("scara-mc {}", meta["version"].as_str().unwrap_or("?")));
+    h += &row("backend", meta["backend"].as_str().unwrap_or("?").to_string());
+    h += &row("adapter", adapter.unwrap_or_else(|| "– (CPU)".into()));
+    h += &row("seed", num("seed"));
+    h += &row("instances", num("instances"));
+    h += &row("cells", num("cells"));
+    h += &row("simulation time (s)", meta["simulation_seconds"].as_f64().map_or("–".into(), |t| format!("{t:.2}")));
+    h += &row("instance-steps per second", rate.map_or("–".into(), |r| format!("{:.3} million", r / 1e6)));
+    h.push_str("</table>");
+    h
+}
+
+fn figure_html(f: &plots::Figure) -> anyhow::Result<String> {
+    let svg = plots::svg(f)?;
+    Ok(format!(
+        "<figure id=\"{}\">{}<figcaption>{}</figcaption></figure>",
+        escape(&f.name),
+        inline_svg(&svg),
+        escape(&f.title)
+    ))
+}
+
+/// The figures that answer a one-pass evaluation: detection at λ*(h)
+/// against the false-alarm target.
+fn answers_a_question(f: &plots::Figure) -> bool {
+    f.name.starts_with("matched_false_alarms")
+}
+
+/// Writes `DIR/report.html` and returns its path: what was asked, the
+/// answer (calibration, comparisons, the matched figures), the run, the
+/// summary in sections, the other figures and tables, then every raw column.
 pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
     let meta_text = std::fs::read_to_string(dir.join("run.json"))
         .with_context(|| format!("{} holds no run.json", dir.display()))?;
@@ -101,62 +352,47 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
         "<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{} — scara-mc report</title><style>{STYLE}</style></head><body>",
         escape(name)
     )?;
-    write!(h, "<h1>{}</h1>", escape(name))?;
-    h.push_str("<table class=\"meta\">");
-    let adapter = meta.get("adapter").map(|a| {
-        format!(
-            "{} ({}, {}; {})",
-            a["name"].as_str().unwrap_or(""),
-            a["backend"].as_str().unwrap_or(""),
-            a["device_type"].as_str().unwrap_or(""),
-            a["driver"].as_str().unwrap_or("")
-        )
-    });
-    let row = |k: &str, v: String| format!("<tr><th>{}</th><td>{}</td></tr>", escape(k), escape(&v));
-    let num = |k: &str| meta.get(k).map(|v| v.to_string()).unwrap_or_else(|| "–".into());
-    h.push_str(&row("tool", format!("scara-mc {}", meta["version"].as_str().unwrap_or("?"))));
-    h.push_str(&row("backend", meta["backend"].as_str().unwrap_or("?").to_string()));
-    h.push_str(&row("adapter", adapter.unwrap_or_else(|| "– (CPU)".into())));
-    h.push_str(&row("seed", num("seed")));
-    h.push_str(&row("instances", num("instances")));
-    h.push_str(&row("cells", num("cells")));
-    h.push_str(&row("simulation time (s)", num("simulation_seconds")));
-    let rate = meta.get("instance_steps_per_second").and_then(|v| v.as_f64());
-    h.push_str(&row("instance-steps per second", rate.map_or("–".into(), |r| format!("{:.3} million", r / 1e6))));
-    h.push_str("</table>");
-
-    // The answer first: what calibrate and compare concluded, where they ran.
+    write!(h, "<h1>{}</h1><p>{}</p>", escape(name), escape(&what_was_asked(&summary, &meta)?))?;
     for (file, title, what) in ANSWERS {
         let path = dir.join(file);
         if path.exists() {
             let df = read_csv(&path)?;
             write!(h, "<h2>{title}</h2><p>{what} (<code>{file}</code>).</p>")?;
+            if file == "calibration.csv" {
+                h.push_str(&calibration_html(&df)?);
+                h.push_str("<details><summary>every row and column of calibration.csv</summary>");
+            }
             h.push_str(&html_table(&df));
+            if file == "calibration.csv" {
+                h.push_str("</details>");
+            }
         }
     }
-    h.push_str("<h2>Summary</h2><p>One row per cell, at each cell's own <code>[detector]</code> setting.</p>");
-    h.push_str(&html_table(&summary));
-
+    for f in figures.iter().filter(|f| answers_a_question(f)) {
+        h.push_str(&figure_html(f)?);
+    }
+    h.push_str(&meta_table(&meta));
+    h.push_str("<h2>Summary</h2><p>One row per cell, at each cell's own <code>[detector]</code> setting, with 95 % intervals; every column, unscaled, is at the end and in <code>summary.csv</code>.</p>");
+    for (title, columns) in SECTIONS {
+        h.push_str(&section_table(&summary, title, columns)?);
+    }
+    let rest: Vec<&plots::Figure> = figures.iter().filter(|f| !answers_a_question(f)).collect();
     write!(h, "<h2>Figures</h2><p>{} figures.", figures.len())?;
     if figures.is_empty() {
-        h.push_str(" This study has no traces (<code>[study] trace</code>) and no h, λ or gain sweep to draw.");
+        write!(h, " No figure: {}.", escape(plots::WHAT_FIGURES_NEED))?;
     }
     h.push_str("</p>");
-    for f in &figures {
-        let svg = plots::svg(f)?;
-        write!(
-            h,
-            "<figure id=\"{}\">{}<figcaption>{}</figcaption></figure>",
-            escape(&f.name),
-            inline_svg(&svg),
-            escape(&f.title)
-        )?;
+    for f in rest {
+        h.push_str(&figure_html(f)?);
     }
     let power = dir.join("power.csv");
     if power.exists() {
         h.push_str("<h2>Detection by fault magnitude</h2><p>Per case, h and λ, with 95 % Clopper–Pearson intervals (<code>power.csv</code>).</p>");
         h.push_str(&html_table(&read_csv(&power)?));
     }
+    h.push_str("<h2>Every summary column</h2><details><summary>summary.csv as written (SI units)</summary>");
+    h.push_str(&html_table(&summary));
+    h.push_str("</details>");
     write!(h, "<h2>Study file</h2><pre>{}</pre>", escape(&study_text))?;
     write!(h, "<h2>run.json</h2><pre>{}</pre>", escape(&meta_text))?;
     h.push_str("</body></html>\n");

@@ -27,6 +27,7 @@ pub use crate::model::CONTROL_PERIOD;
 
 mod at_noise;
 mod carried;
+pub mod templates;
 pub use at_noise::{SigmaR, VALIDATION_RUNS, VALIDATION_SEED_XOR};
 pub use carried::LambdaSpec;
 
