@@ -91,6 +91,21 @@ fn scara_out(args: &[&std::ffi::OsStr]) -> (bool, String, String) {
     )
 }
 
+/// `scara-mc run STUDY --quiet --backend cpu --out OUT EXTRA…`.
+fn run_quietly(study: &std::path::Path, out: &std::path::Path, extra: &[&str]) -> (bool, String, String) {
+    let mut args: Vec<&std::ffi::OsStr> = vec![
+        "run".as_ref(),
+        study.as_os_str(),
+        "--quiet".as_ref(),
+        "--backend".as_ref(),
+        "cpu".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ];
+    args.extend(extra.iter().map(|s| std::ffi::OsStr::new(*s)));
+    scara_out(&args)
+}
+
 /// A refused study file's message, for a study of `text`.
 fn refusal(dir: &std::path::Path, name: &str, text: &str) -> String {
     let path = dir.join(format!("{name}.toml"));
@@ -145,16 +160,7 @@ fn a_run_with_evaluate_writes_and_prints_its_calibration() {
     let study = dir.join("evaluated.toml");
     std::fs::write(&study, evaluated()).unwrap();
     let out = dir.join("out");
-    let args = [
-        "run".as_ref(),
-        study.as_os_str(),
-        "--quiet".as_ref(),
-        "--backend".as_ref(),
-        "cpu".as_ref(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ];
-    let (ok, stdout, stderr) = scara_out(&args);
+    let (ok, stdout, stderr) = run_quietly(&study, &out, &[]);
     assert!(ok, "{stderr}");
     assert!(
         stdout
@@ -189,7 +195,7 @@ fn a_run_with_evaluate_writes_and_prints_its_calibration() {
     // Targets the study names instead.
     let text = evaluated().replace("step = 0.1 }", "step = 0.1 }\ntargets = { fap = [0.05] }");
     std::fs::write(&study, text).unwrap();
-    let (ok, stdout, stderr) = scara_out(&[&args[..], &["--force".as_ref()]].concat());
+    let (ok, stdout, stderr) = run_quietly(&study, &out, &["--force"]);
     assert!(ok, "{stderr}");
     assert!(stdout.contains("λ*(h) for a false-alarm probability of 0.05 per episode"), "{stdout}");
     let csv = std::fs::read_to_string(out.join("calibration.csv")).unwrap();
@@ -202,8 +208,7 @@ fn plot_says_why_it_draws_nothing() {
     let study = dir.join("plain.toml");
     std::fs::write(&study, "[study]\nseed = 5\nreplicates = 4\nepisode = 1.5\n").unwrap();
     let out = dir.join("out");
-    let (ok, _, err) =
-        scara_out(&["run".as_ref(), study.as_os_str(), "--quiet".as_ref(), "--out".as_ref(), out.as_os_str()]);
+    let (ok, _, err) = run_quietly(&study, &out, &[]);
     assert!(ok, "{err}");
     let (ok, stdout, err) = scara_out(&["plot".as_ref(), out.as_os_str()]);
     assert!(ok, "{err}");
@@ -233,19 +238,7 @@ fn each_new_study_runs_as_written() {
         let small = with_replicates_at_most(&text, 40);
         std::fs::write(&study, small).unwrap();
         let out = dir.join(format!("out-{template}"));
-        let args = [
-            "run".as_ref(),
-            study.as_os_str(),
-            "--quiet".as_ref(),
-            "--backend".as_ref(),
-            "cpu".as_ref(),
-            "--precision".as_ref(),
-            "f32".as_ref(),
-            "--force".as_ref(),
-            "--out".as_ref(),
-            out.as_os_str(),
-        ];
-        let (ok, _, err) = scara_out(&args);
+        let (ok, _, err) = run_quietly(&study, &out, &["--precision", "f32", "--force"]);
         assert!(ok, "{template}: {err}");
         assert!(out.join("summary.csv").exists(), "{template}");
     }
