@@ -454,6 +454,8 @@ pub const PRINTED_ROWS: usize = 40;
 /// [`PRINTED_ROWS`]).
 pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<String> {
     let get = |name: &str| f64_column(summary, name);
+    // Errors are kept in m and printed in mm, as the report shows them.
+    let mm = |v: Vec<Option<f64>>| -> Vec<Option<f64>> { v.into_iter().map(|x| x.map(|m| m * 1e3)).collect() };
     let cells: Vec<u32> = summary.column("cell")?.u32()?.iter().map(|v| v.unwrap_or(0)).collect();
     let cols = [
         ("n", get("n_runs")?, 0),
@@ -466,9 +468,9 @@ pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<Stri
         ("delay s", get("delay_mean")?, 3),
         ("p95 s", get("delay_p95")?, 3),
         ("isol", get("isolation_accuracy")?, 3),
-        ("rms_pre_xyz m", get("rms_err_pre_xyz_mean")?, 6),
-        ("rms_post_xyz m", get("rms_err_post_xyz_mean")?, 6),
-        ("meas_post_xyz m", get("rms_meas_err_post_xyz_mean")?, 6),
+        ("rms_pre_xyz mm", mm(get("rms_err_pre_xyz_mean")?), 3),
+        ("rms_post_xyz mm", mm(get("rms_err_post_xyz_mean")?), 3),
+        ("meas_post_xyz mm", mm(get("rms_meas_err_post_xyz_mean")?), 3),
         ("tv_tau1 N·m", get("tau_tv_q1_mean")?, 2),
     ];
     let labels: Vec<String> = cells.iter().map(|&c| study.cell_label(c as usize)).collect();
