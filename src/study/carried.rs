@@ -11,6 +11,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::Real;
 use crate::error::FieldError;
+use crate::model::detector::Rule;
+
+use super::{CellConfig, value_label};
+use toml::Value;
 
 /// `lambda` as a study file gives it.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
@@ -146,6 +150,33 @@ fn same(a: &str, b: &str) -> bool {
         (Ok(x), Ok(y)) => x == y || (x - y).abs() <= 1e-9 * x.abs().max(y.abs()),
         _ => a == b,
     }
+}
+
+/// Replaces a `lambda = { calibration = ... }` by the λ* it names (files
+/// read once per study, in `files`).
+pub(super) fn carry_lambda(
+    config: &mut CellConfig,
+    base_dir: &Path,
+    files: &mut Vec<CalibrationFile>,
+) -> Result<(), FieldError> {
+    let LambdaSpec::Calibrated(spec) = &config.detector.lambda else { return Ok(()) };
+    if config.detector.rule != Rule::Threshold {
+        return Err(FieldError::new("detector.lambda", "a calibrated λ serves the threshold rule only"));
+    }
+    let path = base_dir.join(&spec.calibration);
+    let i = match files.iter().position(|f| f.path() == path) {
+        Some(i) => i,
+        None => {
+            files.push(CalibrationFile::read(&path)?);
+            files.len() - 1
+        }
+    };
+    let full = Value::try_from(&*config).map_err(|e| FieldError::new("detector.lambda", e.to_string()))?;
+    let value_of =
+        |field: &str| -> Option<String> { field.split('.').try_fold(&full, |v, key| v.get(key)).map(value_label) };
+    let star = files[i].lambda_star(spec, "threshold", config.detector.h, &value_of)?;
+    config.detector.lambda = LambdaSpec::Value(star);
+    Ok(())
 }
 
 #[cfg(test)]

@@ -1,0 +1,159 @@
+//! Validation of one cell's configuration: every field's range, with the
+//! field and the reason in each refusal.
+
+use super::*;
+
+pub(super) type Check = Result<(), FieldError>;
+
+pub(super) fn positive(field: &str, v: Real) -> Check {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(FieldError::new(field, format!("must be a positive number, got {v}")))
+    }
+}
+
+pub(super) fn non_negative(field: &str, v: Real) -> Check {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(FieldError::new(field, format!("must be zero or positive, got {v}")))
+    }
+}
+
+pub(super) fn each(field: &str, v: &PerJoint, check: fn(&str, Real) -> Check) -> Check {
+    v.get().iter().try_for_each(|&x| check(field, x))
+}
+
+pub(super) fn validate(c: &CellConfig) -> Check {
+    let s = &c.study;
+    let fail = |f: &str, r: String| Err(FieldError::new(f, r));
+    if s.replicates == 0 {
+        return fail("study.replicates", "must be at least 1".into());
+    }
+    positive("study.episode", s.episode)?;
+    positive("study.deadline", s.deadline)?;
+    if s.episode > MAX_EPISODE {
+        return fail("study.episode", format!("must be at most {MAX_EPISODE} s, got {}", s.episode));
+    }
+    let k = s.episode / CONTROL_PERIOD;
+    if (k - k.round()).abs() > 1e-6 {
+        return fail(
+            "study.episode",
+            format!("must be a whole number of control periods ({CONTROL_PERIOD} s), got {}", s.episode),
+        );
+    }
+    if !(1..=1000).contains(&s.substeps) {
+        return fail("study.substeps", format!("must be between 1 and 1000, got {}", s.substeps));
+    }
+    non_negative("study.t_arm", s.t_arm)?;
+    if s.t_arm >= s.episode {
+        return fail("study.t_arm", format!("must be below the episode length {} s", s.episode));
+    }
+
+    let t = &c.trajectory;
+    positive("trajectory.radius", t.radius)?;
+    for (name, v) in [
+        ("trajectory.theta0", t.theta0),
+        ("trajectory.phi0", t.phi0),
+        ("trajectory.omega_theta", t.omega_theta),
+        ("trajectory.omega_phi", t.omega_phi),
+    ] {
+        if !v.is_finite() {
+            return fail(name, "must be finite".into());
+        }
+    }
+    if t.center.iter().any(|v| !v.is_finite()) {
+        return fail("trajectory.center", "must be finite".into());
+    }
+
+    let m3 = PlantParams::default().m3;
+    c.plant.payload.check("plant.payload", |v| {
+        if v > -m3 {
+            Ok(())
+        } else {
+            Err(format!("must exceed −m3 = −{m3} kg (the quill needs positive mass), got {v}"))
+        }
+    })?;
+    each("plant.friction", &c.plant.friction, non_negative)?;
+    for (name, v) in [
+        ("plant.disturbance_offset", &c.plant.disturbance_offset),
+        ("plant.disturbance_amplitude", &c.plant.disturbance_amplitude),
+    ] {
+        if v.get().iter().any(|x| !x.is_finite()) {
+            return fail(name, "must be finite".into());
+        }
+    }
+    each("plant.disturbance_freq", &c.plant.disturbance_freq, non_negative)?;
+    each("noise.sigma", &c.noise.sigma, non_negative)?;
+
+    let ctl = &c.controller;
+    each("controller.mbar", &ctl.mbar, positive)?;
+    each("controller.kd", &ctl.kd, non_negative)?;
+    each("controller.k1", &ctl.k1, non_negative)?;
+    each("controller.k2", &ctl.k2, non_negative)?;
+    positive("controller.alpha", ctl.alpha)?;
+    positive("controller.phi", ctl.phi)?;
+    non_negative("controller.oracle_delay", ctl.oracle_delay)?;
+    if ctl.oracle_delay > MAX_EPISODE {
+        return fail("controller.oracle_delay", format!("must be at most {MAX_EPISODE} s, got {}", ctl.oracle_delay));
+    }
+    if let Some(l) = &ctl.torque_limit {
+        each("controller.torque_limit", l, positive)?;
+    }
+
+    if c.residual.window == 0 {
+        return fail("residual.window", "must be at least 1 step".into());
+    }
+    let d = &c.detector;
+    if d.h == 0 {
+        return fail("detector.h", "must be at least 1 (h = 0 would alarm on no evidence)".into());
+    }
+    positive("detector.lambda", d.lambda.value())?;
+    non_negative("detector.cusum_drift", d.cusum_drift)?;
+    positive("detector.cusum_threshold", d.cusum_threshold)?;
+
+    let f = &c.fault;
+    let joints = match &f.joints {
+        Joints::List(j) => j,
+        Joints::OneOf { one_of } => one_of,
+    };
+    if joints.is_empty() {
+        return fail("fault.joints", "names no joint".into());
+    }
+    if let Some(j) = joints.iter().find(|j| !(1..=3).contains(*j)) {
+        return fail("fault.joints", format!("joint {j} does not exist: joints are 1, 2 and 3"));
+    }
+    let mut sorted = joints.clone();
+    sorted.sort();
+    sorted.dedup();
+    if sorted.len() != joints.len() {
+        return fail("fault.joints", "lists a joint twice".into());
+    }
+    match f.kind {
+        FaultKind::None | FaultKind::Stuck | FaultKind::Bias | FaultKind::Drift => {
+            f.magnitude.check("fault.magnitude", |_| Ok(()))?
+        }
+        FaultKind::Noise => f.magnitude.check("fault.magnitude", |v| {
+            if v >= 0.0 { Ok(()) } else { Err(format!("a noise fault's σ_f must be zero or positive, got {v}")) }
+        })?,
+        FaultKind::LossOfEffectiveness => f.magnitude.check("fault.magnitude", |v| {
+            if (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("a loss of effectiveness γ must lie in [0, 1], got {v}"))
+            }
+        })?,
+    }
+    if let Some(onset) = &f.onset {
+        let episode = s.episode;
+        onset.check("fault.onset", |v| {
+            if (0.0..episode).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("must lie in [0, {episode}) s, the episode, got {v}"))
+            }
+        })?;
+    }
+    Ok(())
+}
