@@ -327,16 +327,43 @@ fn write_rows(rows: &[CalibrationRow], group_fields: &[String], path: &Path) -> 
 /// The h a printed headline shows when a study evaluates more than five.
 pub const HEADLINE_H: [u32; 5] = [1, 2, 3, 5, 10];
 
+/// The h a headline table or figure shows of the evaluated `all` (sorted,
+/// distinct): all where there are at most five, else those of
+/// [`HEADLINE_H`] evaluated (or, where fewer than two of those are, five
+/// spread over the evaluated h).
+pub fn shown_h<T: Copy + PartialEq + From<u32>>(all: &[T]) -> Vec<T> {
+    if all.len() <= HEADLINE_H.len() {
+        return all.to_vec();
+    }
+    let headline: Vec<T> = all.iter().copied().filter(|&h| HEADLINE_H.iter().any(|&x| T::from(x) == h)).collect();
+    if headline.len() >= 2 {
+        return headline;
+    }
+    let n = HEADLINE_H.len();
+    let mut out: Vec<T> = (0..n).map(|i| all[i * (all.len() - 1) / (n - 1)]).collect();
+    out.dedup();
+    out
+}
+
+/// What a table or figure showing `shown` of the evaluated h `all` says
+/// about the rest.
+pub fn h_remark<T: std::fmt::Display>(shown: &[T], all: &[T]) -> Option<String> {
+    (shown.len() < all.len()).then(|| {
+        let list: Vec<String> = shown.iter().map(|h| h.to_string()).collect();
+        format!("h = {} shown of {} evaluated", list.join(", "), all.len())
+    })
+}
+
 /// The printed table: per target, one line per group, h and faulty case.
-/// `all_h` false keeps the lines of [`HEADLINE_H`] where more than five h
-/// were evaluated (and says so); calibration.csv holds every line.
+/// `all_h` false keeps the lines of [`shown_h`] (and says so);
+/// calibration.csv holds every line.
 pub fn format_rows(rows: &[CalibrationRow], confidence: f64, all_h: bool) -> String {
     let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
-    let mut hs: Vec<Option<u32>> = rows.iter().map(|r| r.h).collect();
-    hs.sort();
-    hs.dedup();
-    let trimmed = !all_h && hs.len() > HEADLINE_H.len();
-    let shown = |r: &CalibrationRow| !trimmed || r.h.is_none_or(|h| HEADLINE_H.contains(&h));
+    let mut every_h: Vec<u32> = rows.iter().filter_map(|r| r.h).collect();
+    every_h.sort_unstable();
+    every_h.dedup();
+    let hs = if all_h { every_h.clone() } else { shown_h(&every_h) };
+    let shown = |r: &CalibrationRow| r.h.is_none_or(|h| hs.contains(&h));
     let mut targets: Vec<Target> = Vec::new();
     for r in rows {
         if !targets.contains(&r.target) {
@@ -379,9 +406,8 @@ pub fn format_rows(rows: &[CalibrationRow], confidence: f64, all_h: bool) -> Str
             }
         }
     }
-    if trimmed {
-        let h: Vec<String> = hs.iter().flatten().filter(|h| HEADLINE_H.contains(h)).map(u32::to_string).collect();
-        out += &format!("(h = {} shown of {} evaluated; calibration.csv has every h)\n", h.join(", "), hs.len());
+    if let Some(remark) = h_remark(&hs, &every_h) {
+        out += &format!("({remark}; calibration.csv has every h)\n");
     }
     out
 }

@@ -22,7 +22,7 @@ use polars::prelude::*;
 
 use crate::Real;
 use crate::model::CONTROL_PERIOD;
-use crate::results::calibrate::HEADLINE_H;
+use crate::results::calibrate::{h_remark, shown_h};
 use crate::results::stats::{expected_run_length, normal_sf, sorted_distinct};
 use crate::results::table::{CellTable, RunColumns, bools, f64s, strs};
 
@@ -901,31 +901,6 @@ fn detector_group(
 
 /// The legend of a hollow marker.
 const HOLLOW_KEY: &str = "no false alarm seen: drawn at the 95 % upper bound";
-
-/// The h a figure draws: all where there are at most five, else those of
-/// [`HEADLINE_H`] evaluated (or, where fewer than two of those are, five
-/// spread over the evaluated h).
-fn shown_h(hs: &[f64]) -> Vec<f64> {
-    if hs.len() <= HEADLINE_H.len() {
-        return hs.to_vec();
-    }
-    let headline: Vec<f64> = hs.iter().copied().filter(|&h| HEADLINE_H.iter().any(|&x| x as f64 == h)).collect();
-    if headline.len() >= 2 {
-        return headline;
-    }
-    let n = HEADLINE_H.len();
-    let mut out: Vec<f64> = (0..n).map(|i| hs[i * (hs.len() - 1) / (n - 1)]).collect();
-    out.dedup();
-    out
-}
-
-/// What a figure drawing `shown` of the evaluated h `all` says about the rest.
-fn h_remark(shown: &[f64], all: &[f64]) -> Option<String> {
-    (shown.len() < all.len()).then(|| {
-        let list: Vec<String> = shown.iter().map(|h| h.to_string()).collect();
-        format!("h = {} shown of {} evaluated", list.join(", "), all.len())
-    })
-}
 
 /// The false-alarm targets (per hour) the matched-rate figures sweep.
 const TARGETS_PER_HOUR: [f64; 13] = [0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0];

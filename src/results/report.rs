@@ -107,12 +107,7 @@ fn section_table(
         for ((_, c, _), (shown, m, lo, hi)) in present.iter().zip(&values) {
             let text = match (m[r], lo.get(r).copied().flatten(), hi.get(r).copied().flatten()) {
                 (None, ..) => "–".to_string(),
-                (Some(x), Some(a), Some(b)) => {
-                    let a = if c.starts_with("delay") { a.max(0.0) } else { a }; // a delay is positive
-                    let d = crate::results::units::decimals_for((b - a) * shown.scale);
-                    let f = |v: f64| format!("{:.d$}", v * shown.scale);
-                    format!("{} [{}, {}]", f(x), f(a), f(b))
-                }
+                (Some(x), Some(a), Some(b)) => with_interval(x, a, b, shown.scale, c.starts_with("delay")),
                 (Some(x), ..) => significant(x * shown.scale),
             };
             h += &format!("<td>{}</td>", escape(&text));
@@ -121,6 +116,15 @@ fn section_table(
     }
     h.push_str("</table></div>");
     Ok(h)
+}
+
+/// "x [lo, hi]" in a column's unit (values × `scale`), to the digits the
+/// interval supports; a positive quantity's (a delay's) lower end is cut
+/// at zero.
+fn with_interval(x: f64, lo: f64, hi: f64, scale: f64, positive: bool) -> String {
+    let lo = if positive { lo.max(0.0) } else { lo };
+    let d = crate::results::units::decimals_for((hi - lo) * scale);
+    format!("{:.d$} [{:.d$}, {:.d$}]", x * scale, lo * scale, hi * scale)
 }
 
 /// What the study asked, in words: its cells, cases and sweep, replicates.
@@ -217,7 +221,7 @@ fn html_table(df: &polars::prelude::DataFrame) -> String {
 /// per faulty case, detection, excess in-time detection and mean delay
 /// with their intervals.
 fn calibration_html(df: &polars::prelude::DataFrame) -> anyhow::Result<String> {
-    use crate::results::calibrate::HEADLINE_H;
+    use crate::results::calibrate::{h_remark, shown_h};
     use crate::results::table::{f64s, strs};
     let names: Vec<String> = df.get_column_names().iter().map(|c| c.to_string()).collect();
     let (a, b) = (names.iter().position(|c| c == "target_value"), names.iter().position(|c| c == "rule"));
@@ -230,18 +234,18 @@ fn calibration_html(df: &polars::prelude::DataFrame) -> anyhow::Result<String> {
         (strs(df, "target")?, f64s(df, "target_value")?, strs(df, "fault_case")?, f64s(df, "h")?);
     let num = |n: &str| f64s(df, n);
     let (star, fa_hi) = (num("lambda_star")?, num("false_alarms_per_hour_hi")?);
-    let with_interval = |n: &str| -> anyhow::Result<[Vec<Option<f64>>; 3]> {
+    let and_interval = |n: &str| -> anyhow::Result<[Vec<Option<f64>>; 3]> {
         Ok([num(n)?, num(&format!("{n}_lo"))?, num(&format!("{n}_hi"))?])
     };
     let cols = [
-        ("P(detect)", with_interval("detection_prob")?),
-        ("excess P(in time)", with_interval("excess_detection_prob")?),
-        ("mean delay (s)", with_interval("delay_mean")?),
+        ("P(detect)", and_interval("detection_prob")?),
+        ("excess P(in time)", and_interval("excess_detection_prob")?),
+        ("mean delay (s)", and_interval("delay_mean")?),
     ];
-    let mut distinct_h: Vec<u64> = h.iter().flatten().map(|&x| x as u64).collect();
-    distinct_h.sort_unstable();
-    distinct_h.dedup();
-    let trim = distinct_h.len() > HEADLINE_H.len();
+    let mut every_h: Vec<u32> = h.iter().flatten().map(|&x| x as u32).collect();
+    every_h.sort_unstable();
+    every_h.dedup();
+    let hs = shown_h(&every_h);
     let mut out = String::from("<div class=\"scroll\"><table><tr><th>target</th>");
     for g in &groups {
         out += &format!("<th>{}</th>", escape(g));
@@ -252,7 +256,7 @@ fn calibration_html(df: &polars::prelude::DataFrame) -> anyhow::Result<String> {
     }
     out.push_str("</tr>");
     for r in 0..df.height() {
-        if trim && h[r].is_some_and(|x| !HEADLINE_H.contains(&(x as u32))) {
+        if h[r].is_some_and(|x| !hs.contains(&(x as u32))) {
             continue;
         }
         let tv = value[r].map_or("?".into(), |v| v.to_string());
@@ -270,13 +274,8 @@ fn calibration_html(df: &polars::prelude::DataFrame) -> anyhow::Result<String> {
             escape(&case[r])
         );
         for (c, [m, lo, hi]) in &cols {
-            // A delay is positive: its t interval is cut at zero.
-            let lo = if c.contains("delay") { lo[r].map(|a| a.max(0.0)) } else { lo[r] };
-            let text = match (m[r], lo, hi[r]) {
-                (Some(x), Some(a), Some(b)) => {
-                    let d = crate::results::units::decimals_for(b - a);
-                    format!("{x:.d$} [{a:.d$}, {b:.d$}]")
-                }
+            let text = match (m[r], lo[r], hi[r]) {
+                (Some(x), Some(a), Some(b)) => with_interval(x, a, b, 1.0, c.contains("delay")),
                 (Some(x), ..) => significant(x),
                 _ => "–".into(),
             };
@@ -285,8 +284,8 @@ fn calibration_html(df: &polars::prelude::DataFrame) -> anyhow::Result<String> {
         out.push_str("</tr>");
     }
     out.push_str("</table></div>");
-    if trim {
-        out += "<p>h = 1, 2, 3, 5 and 10 shown; every h is in the full table below.</p>";
+    if let Some(remark) = h_remark(&hs, &every_h) {
+        out += &format!("<p>{remark}; every h is in the full table below.</p>");
     }
     Ok(out)
 }
