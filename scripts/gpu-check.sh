@@ -8,21 +8,38 @@
 # Rehearsal on lavapipe here, the same script at small sizes:
 #   SIZES="2000 4000" STUDY_REPLICATES=400 OUT=/tmp/gpu-check bash scripts/gpu-check.sh
 #
-# Steps, each under its own timeout (they add up to under 570 s):
+# Steps, each under its own timeout, all of them inside BUDGET_S (565 s: a
+# step that would overrun it gets what is left, or is skipped):
 #   loader    bring the Vulkan loader (device-pack/gl/*.deb) if the machine
 #             has none, and name the NVIDIA ICD where there is one;
+#   smoke     64 instances x 10 steps (20 s): a hang or a driver that cannot
+#             compile the shader shows here, not in the long steps. The
+#             adapter must be Vulkan (WGPU_BACKEND=vulkan keeps GL out) and,
+#             where nvidia-smi exists, NVIDIA; else FAIL, and nothing more
+#             runs. Its name goes to every later step (--adapter,
+#             SCARA_MC_ADAPTER for the tests);
 #   adapters  what wgpu finds;
 #   tests     the GPU tests (layout, constants, parity with the f32 CPU
-#             engine, batching, bit-identical reruns);
-#   bench     the GPU at each of SIZES instances x 1,000 steps (kernel-only
-#             rate by timestamps beside the end-to-end one; where the adapter
-#             has SHADER_INT64, Philox's 64-bit and 16-bit-halves forms both)
-#             and the f32 CPU engine in the same run below 10^6 instances;
+#             engine, batching and workgroup size, bit-identical reruns, the
+#             wait's timeout);
+#   bench     the GPU at each of SIZES instances x 1,000 steps after a
+#             second's warm-up (kernel-only rate by timestamps, with refused
+#             pairs counted, beside the end-to-end one; the compile on its
+#             own line; where the adapter has SHADER_INT64, Philox's 64-bit
+#             and 16-bit-halves forms both) and the f32 CPU engine in the
+#             same run below 10^6 instances; nvidia-smi's SM clock,
+#             persistence mode and temperature after each size;
+#   occupancy kernel time at 1, 2, 4, 8, 16 workgroups per SM x 200 steps,
+#             for each workgroup size in OCC_WORKGROUPS (64 32 128); the knee
+#             bounds the registers per invocation;
 #   study     studies/million.toml (10^6 instances x 1,000 steps): first
-#             simulated alone (`bench --study`), then run end to end, with
-#             run.json's split; wall_seconds minus the first is the host share.
+#             simulated alone (`bench --study`, twice in one process, the
+#             second kept), then run end to end with run.json's split; the
+#             host share is the run's wall time less its compile and less
+#             the simulation alone, on the same nets.
 # Files in $OUT (default gpu-check-out/): summary.txt (one line per step and
-# the figures), log.txt (everything), run.json (the study's), tests.log.
+# the figures, always in this order), log.txt (everything), run.json (the
+# study's), tests.log.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 # Mesa warns on every device it opens without one, which splits the test
@@ -40,11 +57,20 @@ summary="$out/summary.txt"
 : >"$summary"
 export CI=true # the GPU tests fail rather than skip when no adapter opens
 
+budget="${BUDGET_S:-565}"
+began=$(date +%s)
 note() { echo "$*" | tee -a "$summary"; }
-# step NAME SECONDS COMMAND...: runs it under a timeout, logs it, records PASS/FAIL.
+# step NAME SECONDS COMMAND...: runs it under a timeout (cut to what is left
+# of the budget), logs it, records PASS/FAIL/SKIP.
 step() {
     local name="$1" secs="$2"
     shift 2
+    local left=$((budget - ($(date +%s) - began)))
+    if [ "$left" -lt 5 ]; then
+        note "SKIP $name (the check's $budget s are spent)"
+        return 1
+    fi
+    [ "$secs" -gt "$left" ] && secs=$left
     echo "== $name ($*)" >>"$log"
     local t0 rc
     t0=$(date +%s.%N)
@@ -54,6 +80,20 @@ step() {
     dt=$(awk -v a="$t0" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f", b - a }')
     if [ $rc -eq 0 ]; then note "PASS $name (${dt} s)"; else note "FAIL $name (rc $rc after ${dt} s; see log.txt)"; fi
     return $rc
+}
+# figures PREFIX MARK PATTERN: the log's lines since MARK that match, as
+# summary lines, or one line saying there were none (so that two summaries
+# line up).
+figures() {
+    local prefix="$1" mark="$2" pattern="$3" lines
+    lines=$(tail -n +"$((mark + 1))" "$log" | grep -E "$pattern" | sed "s/^/$prefix: /")
+    if [ -n "$lines" ]; then echo "$lines" >>"$summary"; else echo "$prefix: (no figures)" >>"$summary"; fi
+}
+# The GPU's clocks and state, where nvidia-smi exists.
+clocks() {
+    command -v nvidia-smi >/dev/null || return 0
+    nvidia-smi --query-gpu=clocks.sm,clocks.max.sm,persistence_mode,temperature.gpu,power.draw --format=csv,noheader 2>&1 \
+        | sed "s/^/$1: sm clock, max sm clock, persistence, temperature, power: /" >>"$summary"
 }
 
 # -- loader: the Vulkan loader and GL dispatch libraries, where missing.
@@ -90,22 +130,69 @@ if [ -z "${BIN:-}" ]; then
     TEST_BIN=$(ls -t "${CARGO_TARGET_DIR:-target}"/release/deps/tests-* | grep -v '\.d$' | head -1)
 fi
 
-step adapters 30 "$BIN" adapters
+# The budget counts from here: a build, where there was one, is not the check.
+began=$(date +%s)
+
+# -- smoke: the adapter and a tiny run, before anything long.
+export WGPU_BACKEND="${WGPU_BACKEND:-vulkan}"
+mark=$(wc -l <"$log")
+step smoke 20 "$BIN" bench --smoke
+smoke_rc=$?
+figures smoke "$mark" "^(gpu adapter|smoke) "
+line=$(tail -n +"$((mark + 1))" "$log" | grep -m1 "^gpu adapter: ")
+adapter=$(echo "$line" | sed -n 's/^gpu adapter: \(.*\) (\([A-Za-z0-9]*\), [A-Za-z]*) \[.*$/\1/p')
+backend=$(echo "$line" | sed -n 's/^gpu adapter: .* (\([A-Za-z0-9]*\), [A-Za-z]*) \[.*$/\1/p')
+why=""
+if [ $smoke_rc -ne 0 ]; then why="the smoke run did not pass (rc $smoke_rc; log.txt has its output)"
+elif [ "$backend" != Vulkan ]; then why="the adapter is '$adapter' on '$backend', not Vulkan"
+elif command -v nvidia-smi >/dev/null && ! echo "$adapter" | grep -qi nvidia; then
+    why="nvidia-smi sees a GPU but the adapter is '$adapter' (is the NVIDIA ICD found? VK_DRIVER_FILES=${VK_DRIVER_FILES:-unset})"
+fi
+if [ -n "$why" ]; then
+    note "FAIL adapter: $why; nothing more runs"
+    echo
+    cat "$summary"
+    exit 1
+fi
+note "adapter: '$adapter' ($backend), passed to every later step"
+export SCARA_MC_ADAPTER="$adapter"
+
+step adapters 10 "$BIN" adapters
 grep -E "Vulkan|Metal|Dx12|Gl" "$log" | grep -v "^==" | sed 's/^/adapter: /' >>"$summary"
 
 export SCARA_MC_REPO="$PWD" SCARA_MC_SCRATCH="$out/scratch"
-step tests 120 "$TEST_BIN" gpu:: --nocapture --test-threads 1
+step tests 100 "$TEST_BIN" gpu:: --nocapture --test-threads 1
 # A test's own output (--nocapture) lands between its name and its verdict.
 grep -E "^test |^(ok|FAILED)$|GPU|llvmpipe|NVIDIA|panicked" "$log" >"$out/tests.log" 2>/dev/null
-grep -E "test result" "$log" | tail -1 | tee -a "$summary"
+grep -E "test result" "$log" | tail -1 | sed 's/^/tests: /' | tee -a "$summary"
 
+clocks "clocks before bench"
 for n in $sizes; do
     backend=both
     if [ "$n" -ge 1000000 ]; then backend=gpu; fi # the CPU would take minutes there
     mark=$(wc -l <"$log")
-    step "bench $n" 80 "$BIN" bench --backend "$backend" --precision f32 --threads 0 --instances "$n" --steps 1000
-    tail -n +"$mark" "$log" | grep -E "^(gpu |kernel |cpu-f32)|Philox|FMA loop on this adapter" | sed "s/^/bench $n: /" >>"$summary"
+    step "bench $n" 65 "$BIN" bench --backend "$backend" --adapter "$adapter" --precision f32 --threads 0 --instances "$n" --steps 1000
+    figures "bench $n" "$mark" "^(warm-up|gpu |kernel |cpu-f32)|compile .* upload|Philox from|FMA loop on this adapter"
+    clocks "clocks after bench $n"
 done
+
+# -- occupancy: SMs from the GPU's name (nproc on lavapipe), or UNITS.
+gpu_name=$(command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name --format=csv,noheader | head -1)
+case "${UNITS:-}:$gpu_name" in
+    [0-9]*:*) units=${UNITS} ;;
+    *H100*PCIe*) units=114 ;;
+    *H100* | *H200* | *GH200*) units=132 ;;
+    *) units=$(nproc) ;;
+esac
+source_of_units="from the GPU name, or nproc"
+[ -n "${UNITS:-}" ] && source_of_units="UNITS"
+note "occupancy: $units compute units ($source_of_units)"
+for wg in ${OCC_WORKGROUPS:-64 32 128}; do
+    mark=$(wc -l <"$log")
+    SCARA_MC_WORKGROUP=$wg step "occupancy workgroup $wg" 25 "$BIN" bench --backend gpu --adapter "$adapter" --occupancy "$units" --steps 200
+    figures "occupancy workgroup $wg" "$mark" "^occupancy "
+done
+clocks "clocks after occupancy"
 
 # The end-to-end study: 10^6 instances unless STUDY_REPLICATES shrinks it.
 study=studies/million.toml
@@ -114,17 +201,36 @@ if [ -n "${STUDY_REPLICATES:-}" ]; then
     sed "s/^replicates = .*/replicates = $STUDY_REPLICATES/" studies/million.toml >"$study"
 fi
 rm -rf "$out/study"
-# The simulation alone (expansion included, nothing written): the run's wall
-# time minus this is its host share.
+# The simulation alone (expansion included, nothing written), twice in one
+# process and the second kept: the run's wall time less its compile and
+# less this is its host share.
 mark=$(wc -l <"$log")
-step "study simulation only" 50 "$BIN" bench --study "$study" --backend gpu
-tail -n +"$mark" "$log" | grep -E "^gpu " | sed "s/^/study simulation only: /" >>"$summary"
-if step "study $(grep '^replicates' "$study")" 120 "$BIN" run "$study" --backend gpu --out "$out/study" --quiet; then
+step "study simulation only" 60 "$BIN" bench --study "$study" --backend gpu --adapter "$adapter"
+figures "study simulation only" "$mark" "^gpu(-first)? "
+sim=$(tail -n +"$((mark + 1))" "$log" | awk '$1 == "gpu" { print $2; exit }')
+if step "study $(grep '^replicates' "$study")" 100 "$BIN" run "$study" --backend gpu --adapter "$adapter" --out "$out/study" --quiet; then
     cp "$out/study/run.json" "$out/run.json"
-    grep -E '"(instances_computed|prepare_seconds|simulation_seconds|tables_seconds|expand_seconds|write_seconds|wall_seconds|instance_steps_per_second)"' \
-        "$out/run.json" | sed 's/^ */study: /' >>"$summary"
+    # In a fixed order, whatever order run.json has them in.
+    json_number() { grep -m1 "\"$1\"" "$out/run.json" | sed 's/.*: *//; s/,$//'; }
+    for key in instances_computed wall_seconds prepare_seconds simulation_seconds tables_seconds \
+        instance_steps_per_second gpu_compile_seconds_total upload compute compute_timestamps \
+        timestamps_rejected readback; do
+        echo "study: $key $(json_number "$key")" >>"$summary"
+    done
+    wall=$(json_number wall_seconds)
+    compile=$(json_number gpu_compile_seconds_total)
+    if [ -n "$sim" ] && [ -n "$wall" ]; then
+        awk -v w="$wall" -v c="${compile:-0}" -v s="$sim" \
+            'BEGIN { printf "study: host share %.3f s = wall %.3f s - compile %.3f s - simulation alone %.3f s (%.1f %% of the wall time)\n", w - c - s, w, c, s, 100 * (w - c - s) / w }' \
+            | tee -a "$summary"
+    else
+        note "study: host share (no figures)"
+    fi
+else
+    note "study: (no figures)"
 fi
 rm -rf "$out/study" "$out/scratch" "$out/million-small.toml"
+note "total $(($(date +%s) - began)) s of the $budget s budget"
 
 echo
 echo "== summary ($summary)"

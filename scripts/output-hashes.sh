@@ -2,8 +2,8 @@
 # Runs the refactoring check studies (paper, gains, mixed) on the f64 and f32
 # CPU engines (and the GPU path where an adapter opens) and prints the
 # SHA-256 of every output file that must not change when the code is
-# reorganised. run.json and manifest.json are left out: they record wall
-# times and the git commit.
+# reorganised. run.json, manifest.json and the folder lock are left out:
+# they record wall times, the git commit and the writer's PID.
 #
 #   scripts/output-hashes.sh target/release/scara-mc > before.txt
 #   ... change the code, rebuild ...
@@ -22,7 +22,7 @@ for study in paper gains mixed; do
         "$bin" run "studies/$study.toml" --out "$dir" --force --quiet --backend "$1" --precision "$2" >/dev/null 2>"$dir.log" \
             || { echo "FAILED $study $1 $2 (see $dir.log)"; continue; }
         "$bin" plot "$dir" >/dev/null 2>>"$dir.log" || echo "FAILED plot $study $1 $2"
-        (cd "$dir" && find . -type f ! -name run.json ! -name manifest.json ! -path './parts/*' -print0 \
+        (cd "$dir" && find . -type f ! -name run.json ! -name manifest.json ! -name .scara-mc.lock ! -path './parts/*' -print0 \
             | sort -z | xargs -0 sha256sum | sed "s|  \./|  $study-$1-$2/|")
     done
 done

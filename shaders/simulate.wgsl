@@ -180,7 +180,9 @@ struct Globals {
 @group(0) @binding(2) var<storage, read_write> states: array<State>;
 @group(0) @binding(3) var<storage, read> step_rows: array<StepRow>;
 // (q, q̇, q̈)_ref at every RK4 stage time, 9 floats per row.
-@group(0) @binding(4) var<storage, read> fine: array<f32>;
+// Three vec4s a row (q, q̇, q̈ and three words of padding): three aligned
+// 16-byte loads instead of nine scalar ones.
+@group(0) @binding(4) var<storage, read> fine: array<vec4<f32>>;
 // The predictor's words, then the classifier's.
 @group(0) @binding(5) var<storage, read> weights: array<f32>;
 
@@ -349,27 +351,40 @@ fn forward(base: u32, n_in: u32, n_hid: u32, n_out: u32, x: array<f32, MAX_IN>) 
     let in_inv_std = in_mean + n_in;
     let out_mean = in_inv_std + n_in;
     let out_std = out_mean + n_out;
+    // Loops over inputs and outputs run to the constants MAX_IN and MAX_OUT
+    // (guarded by n_in, n_out), so a driver can unroll them and keep xn and
+    // acc in registers; the additions are the same, in the same order.
     var xn: array<f32, MAX_IN>;
-    for (var i = 0u; i < n_in; i++) {
-        xn[i] = (x[i] - wmem[in_mean + i]) * wmem[in_inv_std + i];
+    for (var i = 0u; i < MAX_IN; i++) {
+        if i < n_in {
+            xn[i] = (x[i] - wmem[in_mean + i]) * wmem[in_inv_std + i];
+        }
     }
     var acc: array<f32, MAX_OUT>;
-    for (var o = 0u; o < n_out; o++) {
-        acc[o] = wmem[b2 + o];
+    for (var o = 0u; o < MAX_OUT; o++) {
+        if o < n_out {
+            acc[o] = wmem[b2 + o];
+        }
     }
     for (var j = 0u; j < n_hid; j++) {
         var a = wmem[b1 + j];
-        for (var i = 0u; i < n_in; i++) {
-            a = a + xn[i] * wmem[w1 + j * n_in + i];
+        for (var i = 0u; i < MAX_IN; i++) {
+            if i < n_in {
+                a = a + xn[i] * wmem[w1 + j * n_in + i];
+            }
         }
         let hj = tanh1(a);
-        for (var o = 0u; o < n_out; o++) {
-            acc[o] = acc[o] + hj * wmem[w2 + o * n_hid + j];
+        for (var o = 0u; o < MAX_OUT; o++) {
+            if o < n_out {
+                acc[o] = acc[o] + hj * wmem[w2 + o * n_hid + j];
+            }
         }
     }
     var out: array<f32, MAX_OUT>;
-    for (var o = 0u; o < n_out; o++) {
-        out[o] = acc[o] * wmem[out_std + o] + wmem[out_mean + o];
+    for (var o = 0u; o < MAX_OUT; o++) {
+        if o < n_out {
+            out[o] = acc[o] * wmem[out_std + o] + wmem[out_mean + o];
+        }
     }
     return out;
 }
@@ -413,9 +428,11 @@ fn accel(p: Params, q: vec3<f32>, qd: vec3<f32>, tau: vec3<f32>, t: f32, disturb
 }
 
 fn fine_row(tr: u32, row: u32) -> array<f32, 9> {
-    let b = (tr * g.fine_rows + row) * 9u;
-    return array<f32, 9>(fine[b], fine[b + 1u], fine[b + 2u], fine[b + 3u], fine[b + 4u], fine[b + 5u],
-        fine[b + 6u], fine[b + 7u], fine[b + 8u]);
+    let b = (tr * g.fine_rows + row) * 3u;
+    let a = fine[b];
+    let c = fine[b + 1u];
+    let d = fine[b + 2u];
+    return array<f32, 9>(a.x, a.y, a.z, a.w, c.x, c.y, c.z, c.w, d.x);
 }
 
 // δq̈ for one RK4 stage, `r` the reference (q, q̇, q̈) at the stage time.
@@ -622,10 +639,15 @@ fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>, n: u32) 
                 zin[c] = z[c];
             }
             let scores = forward(PRED_WORDS, CLS_IN, CLS_HIDDEN, CLS_OUT, zin);
+            // The best score kept in a scalar: scores[best], indexed at run
+            // time, would put the array in local memory.
             var best = 0u;
+            var top = scores[0];
             for (var c = 1u; c < CLS_OUT; c++) {
-                if scores[c] > scores[best] {
+                let s = scores[c];
+                if s > top {
                     best = c;
+                    top = s;
                 }
             }
             for (var c = 1u; c < CLS_OUT && watching; c++) {
@@ -859,9 +881,10 @@ fn integrate(p: Params, l: ptr<function, Live>, k: u32, dqm: vec3<f32>, tau: vec
     let half = 0.5 * hstep;
     let sixth = hstep / 6.0;
     let tr = p.trajectory;
+    // A substep's end row is the next one's start: read once, carried.
+    var r0 = fine_row(tr, k * 2u * g.substeps);
     for (var i = 0u; i < g.substeps; i++) {
         let fr = k * 2u * g.substeps + 2u * i;
-        let r0 = fine_row(tr, fr);
         let r1 = fine_row(tr, fr + 1u);
         let r2 = fine_row(tr, fr + 2u);
         let t0 = t + f32(i) * hstep;
@@ -879,6 +902,7 @@ fn integrate(p: Params, l: ptr<function, Live>, k: u32, dqm: vec3<f32>, tau: vec
         let k4 = deviation_accel(p, r2, q4, qd4, applied, t0 + hstep, disturbed);
         (*l).dq = q + (qd + qd2 * 2.0 + qd3 * 2.0 + qd4) * sixth;
         (*l).dqd = qd + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * sixth;
+        r0 = r2;
     }
     (*l).tau_prev = tau;
     // Each δq_m stays relative to its own step's reference; the

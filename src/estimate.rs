@@ -64,7 +64,9 @@ impl Estimate {
     pub fn probe(study: &Study, prepared: &Prepared, pool: &rayon::ThreadPool, plan: Plan) -> anyhow::Result<Estimate> {
         let Plan { todo, chunk, gpu, resume, finished_before } = plan;
         let total = study.instance_count() as u64;
-        let n = (if gpu { PROBE_GPU } else { PROBE_CPU }).min(total as u32).max(1);
+        // At most a sixteenth of the study (64 instances at least, where it
+        // has them): a small study would otherwise be simulated twice.
+        let n = (if gpu { PROBE_GPU } else { PROBE_CPU }).min((total / 16).max(total.min(64)) as u32).max(1);
         let instances: Vec<Instance> = (0..n).map(|i| study.instance(i)).collect();
         let t = Instant::now();
         let (outcomes, _) = pool.install(|| prepared.run(&instances, &|_| {}))?;

@@ -168,6 +168,14 @@ enum Command {
         /// Instances per chunk with --study (default: as `run`).
         #[arg(long, value_name = "N")]
         chunk: Option<u64>,
+        /// Only open the GPU and run 64 instances × 10 steps (the GPU check's
+        /// first step: a hang or a wrong adapter shows here, in seconds).
+        #[arg(long)]
+        smoke: bool,
+        /// The GPU's kernel time at 1, 2, 4, 8 and 16 workgroups for each of
+        /// UNITS compute units (SMs) × --steps, and the knee where it grows.
+        #[arg(long, value_name = "UNITS")]
+        occupancy: Option<u32>,
     },
     /// Inverse dynamics of the states in IN.csv (q1..q3, qd1..qd3, qdd1..qdd3).
     Dynamics {
@@ -281,6 +289,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Adapters => {
             adapters_cmd();
             Ok(())
+        }
+        Command::Bench { adapter, smoke: true, .. } => bench::gpu::smoke(adapter.as_deref()),
+        Command::Bench { adapter, steps, occupancy: Some(units), .. } => {
+            bench::gpu::print_occupancy(adapter.as_deref(), units, steps)
         }
         Command::Bench { backend, adapter, study: Some(path), chunk, precision, threads, .. } => {
             bench_study_cmd(&path, backend, adapter.as_deref(), chunk, precision, threads)
@@ -509,6 +521,15 @@ fn bench_study_cmd(
         study.context.steps
     );
     for b in &backends {
+        let gpu = matches!(b, engine::Backend::Gpu(_));
+        if gpu {
+            // The first pass compiles the pipelines and ramps the clocks; the second is kept.
+            let seconds = runner::simulate_study(&study, b, threads.unwrap_or(0), chunk)?;
+            println!(
+                "{:<9} {:>8.3} s   (first pass: pipelines compiled, clocks ramping; not kept)",
+                "gpu-first", seconds
+            );
+        }
         let seconds = runner::simulate_study(&study, b, threads.unwrap_or(0), chunk)?;
         println!("{:<9} {:>8.3} s   {:>16.0} instance-steps/s", b.name(), seconds, steps / seconds);
     }
@@ -524,7 +545,7 @@ fn bench_cmd(
     threads: Option<usize>,
 ) -> anyhow::Result<()> {
     if backend != BenchBackend::Cpu {
-        bench_gpu(adapter, instances, steps)?;
+        bench::gpu::print_bench(adapter, instances, steps)?;
     }
     if backend == BenchBackend::Gpu {
         return Ok(());
@@ -556,67 +577,5 @@ fn bench_cmd(
             );
         }
     }
-    Ok(())
-}
-
-/// Times the GPU path and prints the adapter, the dispatch configuration,
-/// the time split and the fraction of the adapter's measured FMA rate.
-fn bench_gpu(adapter: Option<&str>, instances: usize, steps: u32) -> anyhow::Result<()> {
-    let g = gpu::Gpu::open(adapter)?;
-    println!("gpu adapter: {} [{}]", g.adapter, g.adapter.driver);
-    let r = bench::bench_gpu(&g, instances, steps)?;
-    let c = &r.config;
-    println!(
-        "gpu       {} instances × {} steps in {:.3} s: {:.0} instance-steps/s",
-        r.instances,
-        r.steps,
-        r.seconds,
-        r.instance_steps_per_second()
-    );
-    println!(
-        "          workgroup {}, {} batch(es) of up to {} instances, {} dispatches of {}–{} steps; Philox {}",
-        c.workgroup,
-        c.batches,
-        c.max_batch,
-        c.dispatches,
-        c.min_steps_per_dispatch,
-        c.max_steps_per_dispatch,
-        if c.int64_multiply { "in 64-bit multiplies (SHADER_INT64)" } else { "from 16-bit halves" }
-    );
-    let t = &r.timing;
-    let stamps = t.compute_timestamps.map_or("no timestamp queries".to_string(), |s| format!("{s:.3} s by timestamps"));
-    println!("          upload {:.3} s, compute {:.3} s ({stamps}), readback {:.3} s", t.upload, t.compute, t.readback);
-    if let Some(kernel) = r.kernel_instance_steps_per_second() {
-        println!(
-            "kernel    {kernel:.0} instance-steps/s by timestamps (the shader alone), against {:.0} end to end",
-            r.instance_steps_per_second()
-        );
-    }
-    if g.int64 {
-        // The fallback form on the same adapter, for the peer of the line above.
-        let narrow = gpu::Gpu::open_with(adapter, false)?;
-        let r32 = bench::bench_gpu(&narrow, instances, steps)?;
-        let kernel =
-            r32.kernel_instance_steps_per_second().map_or("no timestamps".into(), |k| format!("{k:.0} by timestamps"));
-        println!(
-            "          Philox from 16-bit halves instead (the same bits), in the same run: {kernel}, {:.0} end to end",
-            r32.instance_steps_per_second()
-        );
-    }
-    match (gpu::spirv_size(false, g.int64), gpu::spirv_size(true, g.int64)) {
-        (Ok((words, instructions)), Ok((_, checked))) => println!(
-            "shader    {instructions} SPIR-V instructions ({words} words) as naga writes it for Vulkan ({checked} with wgpu's default runtime checks), before the driver prunes the branches a group's override constants turn off"
-        ),
-        (Err(e), _) | (_, Err(e)) => println!("shader    SPIR-V size unavailable: {e}"),
-    }
-    let gflops = r.instance_steps_per_second() * bench::FLOPS_PER_INSTANCE_STEP / 1e9;
-    let peak = g.fma_peak_gflops()?;
-    println!(
-        "          {:.1} GFLOP/s at {} flops per instance-step; an FMA loop on this adapter reaches {:.1} GFLOP/s: {:.1} %",
-        gflops,
-        bench::FLOPS_PER_INSTANCE_STEP,
-        peak,
-        100.0 * gflops / peak
-    );
     Ok(())
 }

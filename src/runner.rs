@@ -454,8 +454,11 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
             (Err(e), _) => return Err(e),
         };
         sim_seconds += seconds;
-        if chunk_info.is_some() {
-            info = chunk_info;
+        // run.json's GPU record covers every chunk, not only the last.
+        match (&mut info, chunk_info) {
+            (Some(so_far), Some(more)) => so_far.absorb(more),
+            (None, more) => info = more,
+            (Some(_), None) => {}
         }
         unwritten = Some((c, instances, outcomes));
     }
@@ -506,6 +509,10 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         meta["adapter"] = serde_json::to_value(&gpu.adapter)?;
         meta["dispatch"] = serde_json::to_value(&gpu.config)?;
         meta["gpu_seconds"] = serde_json::to_value(&gpu.timing)?;
+    }
+    if let Backend::Gpu(g) = &opts.backend {
+        // The estimate's probe compiles the pipelines the chunks then reuse.
+        meta["gpu_compile_seconds_total"] = g.compile_seconds().into();
     }
     publish_with_meta(publication, meta, out)?;
     if stored_inline {

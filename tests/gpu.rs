@@ -5,7 +5,8 @@
 
 use std::mem::{offset_of, size_of};
 
-use scara_mc::engine::gpu::{Gpu, shader_source};
+use scara_mc::bench::gpu::{OccupancyPoint, occupancy_knee};
+use scara_mc::engine::gpu::{Gpu, GpuError, shader_source, stamp_seconds};
 use scara_mc::engine::lanes::run_batch as run_batch32;
 use scara_mc::engine::layout::{Globals32, Params32, State32, StepRow32};
 use scara_mc::model::instance::Outcome;
@@ -14,9 +15,10 @@ use scara_mc::study::Study;
 use crate::parity::{MIXED, agreement, worst_column_difference};
 use crate::repo;
 
-/// The adapter, or None (skip) outside CI.
+/// The adapter (the one `SCARA_MC_ADAPTER` names, as the GPU check sets
+/// it), or None (skip) outside CI.
 pub fn open_gpu() -> Option<Gpu> {
-    match Gpu::open(None) {
+    match Gpu::open(std::env::var("SCARA_MC_ADAPTER").ok().as_deref()) {
         Ok(g) => {
             eprintln!("GPU tests on {}", g.adapter);
             Some(g)
@@ -467,4 +469,72 @@ fn gpu_runs_are_bit_identical() {
     }
     let meta = std::fs::read_to_string(dirs[0].join("run.json")).unwrap();
     assert!(meta.contains("\"backend\": \"gpu\"") && meta.contains("\"adapter\""), "{meta}");
+}
+
+/// The workgroup size changes nothing either: every invocation simulates
+/// its own instance, and the weights reach workgroup memory whole.
+#[test]
+fn gpu_results_do_not_depend_on_the_workgroup_size() {
+    let Some(mut gpu) = open_gpu() else { return };
+    let text = MIXED.replace("replicates = 10", "replicates = 2");
+    let study = Study::parse(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
+    let instances = study.instances();
+    let at_64 = gpu.run(&instances, &study.context, &|_| {}).unwrap();
+    gpu.workgroup = 32;
+    let at_32 = gpu.run(&instances, &study.context, &|_| {}).unwrap();
+    assert_eq!((at_64.config.workgroup, at_32.config.workgroup), (64, 32));
+    assert_eq!(at_64.outcomes, at_32.outcomes);
+}
+
+/// A dispatch that cannot finish within the wait's limit stops the run
+/// with a message that names the batch, the dispatch and its steps.
+#[test]
+fn gpu_wait_times_out_with_the_dispatch_named() {
+    let Some(mut gpu) = open_gpu() else { return };
+    let (instances, ctx) = scara_mc::bench::bench_instances(4096, 400);
+    // 4,096 instances × 8 steps is tens of milliseconds on lavapipe, far more
+    // on any GPU than the microsecond allowed here.
+    gpu.wait_timeout = std::time::Duration::from_micros(1);
+    let err = match gpu.run(&instances, &ctx, &|_| {}) {
+        Err(e) => e,
+        Ok(_) => panic!("the run finished within 1 µs"),
+    };
+    assert!(matches!(err, GpuError::Timeout { .. }), "{err}");
+    let message = err.to_string();
+    for part in ["batch 1 of 1 (4096 instances), dispatch 1 (steps 0–8)", "did not finish within 0.000001 s"] {
+        assert!(message.contains(part), "{message}");
+    }
+}
+
+/// Timestamp pairs: the span in seconds from ticks of `period` ns, and
+/// none for a start never written, an end not after the start, or a span
+/// longer than the wall time around it.
+#[test]
+fn timestamp_pairs_are_checked() {
+    let near = |got: Option<f64>, want: f64| got.is_some_and(|s| (s - want).abs() <= 1e-12 * want);
+    assert!(near(stamp_seconds([1_000, 3_000], 1.0, 1.0), 2e-6));
+    assert!(near(stamp_seconds([10, 20], 2.5, 1.0), 25e-9));
+    assert_eq!(stamp_seconds([0, 3_000], 1.0, 1.0), None);
+    assert_eq!(stamp_seconds([3_000, 3_000], 1.0, 1.0), None);
+    assert_eq!(stamp_seconds([3_000, 1_000], 1.0, 1.0), None);
+    assert_eq!(stamp_seconds([1, 2_000_000_001], 1.0, 1.5), None);
+}
+
+/// The knee of an occupancy sweep: flat while the units have room, then
+/// linear; the last flat size is the knee.
+#[test]
+fn occupancy_knee_is_the_last_flat_size() {
+    let sweep = |times: [f64; 5]| -> Vec<OccupancyPoint> {
+        [1, 2, 4, 8, 16]
+            .iter()
+            .zip(times)
+            .map(|(&per_unit, seconds)| OccupancyPoint { per_unit, instances: 0, seconds, by_timestamps: true })
+            .collect()
+    };
+    assert_eq!(occupancy_knee(&sweep([1.0, 1.0, 1.1, 2.0, 4.0])), Some(4));
+    assert_eq!(occupancy_knee(&sweep([1.0, 2.0, 4.0, 8.0, 16.0])), Some(1));
+    assert_eq!(occupancy_knee(&sweep([1.0, 1.0, 1.0, 1.0, 1.2])), Some(16));
+    // A flat size after a step up is not counted: the first step up ends it.
+    assert_eq!(occupancy_knee(&sweep([1.0, 1.5, 1.0, 1.0, 1.0])), Some(1));
+    assert_eq!(occupancy_knee(&[]), None);
 }

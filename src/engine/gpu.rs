@@ -9,7 +9,8 @@
 //! (no atomics, no reductions across invocations).
 
 use std::collections::HashMap;
-use std::time::Instant;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use wgpu::util::DeviceExt;
 
@@ -34,8 +35,24 @@ pub fn shader_source(int64: bool) -> String {
     [SIMULATE, if int64 { MULHILO_INT64 } else { MULHILO_INT32 }].join("\n")
 }
 
-/// Invocations per workgroup (the shader's `WORKGROUP` override).
+/// Invocations per workgroup (the shader's `WORKGROUP` override) unless
+/// `SCARA_MC_WORKGROUP` names another (the GPU check tries 32, 64 and 128;
+/// every instance's numbers are its own, so the bits do not change).
 pub const WORKGROUP: u32 = 64;
+
+/// How long one wait for the device may take before the run stops with
+/// the batch and dispatch that did not finish (`SCARA_MC_GPU_TIMEOUT_S`
+/// overrides): a dispatch is aimed at 0.2 s, so 30 s means a hang.
+pub const WAIT_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// A number from the environment variable `name`, or None when unset;
+/// an unreadable value is an error that names the variable.
+fn env_number<T: std::str::FromStr>(name: &str) -> Result<Option<T>, GpuError> {
+    match std::env::var(name) {
+        Err(_) => Ok(None),
+        Ok(v) => v.trim().parse().map(Some).map_err(|_| GpuError::Setting(format!("{name}={v} is not a number"))),
+    }
+}
 
 /// Why the GPU path could not run.
 #[derive(Debug, thiserror::Error)]
@@ -56,6 +73,20 @@ pub enum GpuError {
     Readback(String),
     #[error("the GPU reported an error: {0}")]
     Validation(String),
+    #[error(
+        "{what} did not finish within {seconds} s (a hang, or a dispatch far slower than planned); SCARA_MC_GPU_TIMEOUT_S sets the limit"
+    )]
+    Timeout { what: String, seconds: f64 },
+    #[error("the GPU device was lost, or reported an error outside any check: {0}; the run stops")]
+    Lost(String),
+    #[error("compiling the simulation pipeline for {shape} failed: {reason}")]
+    Pipeline { shape: String, reason: String },
+    #[error(
+        "the nets of this group need {need} bytes of workgroup memory (their {words} weight words) and {adapter} allows {limit}; use smaller nets or --backend cpu"
+    )]
+    WorkgroupMemory { need: u64, words: u32, limit: u32, adapter: String },
+    #[error("{0}")]
+    Setting(String),
 }
 
 /// What a run records about the adapter.
@@ -92,9 +123,12 @@ impl std::fmt::Display for AdapterSummary {
 
 /// Every adapter wgpu finds, best first: hardware before software, then
 /// Vulkan/Metal/DX12 before GL.
+/// `WGPU_BACKEND` (e.g. `vulkan`) limits the search, so that a GPU whose
+/// Vulkan driver is missing is not taken through GL unnoticed.
 pub fn adapters() -> Vec<wgpu::Adapter> {
     let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
-    let mut list = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+    let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::all());
+    let mut list = pollster::block_on(instance.enumerate_adapters(backends));
     list.retain(|a| a.get_downlevel_capabilities().flags.contains(wgpu::DownlevelFlags::COMPUTE_SHADERS));
     list.sort_by_key(|a| {
         let info = a.get_info();
@@ -121,14 +155,24 @@ pub struct Gpu {
     pub int64: bool,
     module: wgpu::ShaderModule,
     /// Compiled pipelines by net shape (predictor inputs, hidden, outputs,
-    /// increment, classifier hidden).
-    pipelines: std::sync::Mutex<HashMap<[u32; 9], wgpu::ComputePipeline>>,
+    /// increment, classifier hidden), features and workgroup size.
+    pipelines: std::sync::Mutex<HashMap<[u32; 10], wgpu::ComputePipeline>>,
     /// Largest batch a run may use (tests lower it to check that batching
     /// does not change results).
     pub batch_limit: usize,
     /// Target wall time of one dispatch, s: short enough for watchdogs and
     /// a moving progress bar, long enough to hide the submission overhead.
     pub dispatch_seconds: f64,
+    /// Invocations per workgroup ([`WORKGROUP`] or `SCARA_MC_WORKGROUP`;
+    /// tests set it to check that the bits do not depend on it).
+    pub workgroup: u32,
+    /// The longest one wait for the device may take ([`WAIT_TIMEOUT`]).
+    pub wait_timeout: Duration,
+    /// Why the device was lost, or the first error no scope caught, as the
+    /// driver said it (set by wgpu's callbacks, read after every wait).
+    fault: Arc<Mutex<Option<String>>>,
+    /// Seconds spent compiling pipelines since the device opened.
+    compiled_seconds: Mutex<f64>,
 }
 
 /// How a run was cut into batches and dispatches.
@@ -144,17 +188,27 @@ pub struct DispatchConfig {
     /// Philox's products in one 64-bit multiply (`SHADER_INT64`), not from
     /// 16-bit halves; the same bits either way.
     pub int64_multiply: bool,
+    /// Pipelines compiled in this run (cached ones are not counted).
+    pub pipelines_compiled: usize,
 }
 
 /// Where the time went, s.
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct Timing {
-    /// Building the f32 tables and writing them to the device.
+    /// Compiling pipelines (the driver's shader compiler), apart from upload.
+    pub compile: f64,
+    /// Writing the tables, parameters and weights to the device.
     pub upload: f64,
     /// Dispatches, wall clock (submit to completion).
     pub compute: f64,
-    /// The same, from the adapter's timestamp queries where it has them.
+    /// The dispatches' time by the adapter's timestamp queries, over the
+    /// pairs that pass [`stamp_seconds`]'s checks (None without queries).
     pub compute_timestamps: Option<f64>,
+    /// Instance-steps of the dispatches those pairs cover: the kernel rate
+    /// is this over `compute_timestamps`.
+    pub timestamp_instance_steps: f64,
+    /// Timestamp pairs refused (t0 = 0, t1 ≤ t0, or longer than the wall time).
+    pub timestamps_rejected: u32,
     /// Copying the accumulators back and mapping them.
     pub readback: f64,
 }
@@ -173,6 +227,30 @@ pub struct RunInfo {
     pub adapter: AdapterSummary,
     pub config: DispatchConfig,
     pub timing: Timing,
+}
+
+impl RunInfo {
+    /// Adds a later chunk's record: times and counts summed, extremes kept.
+    pub fn absorb(&mut self, later: RunInfo) {
+        let (c, l) = (&mut self.config, later.config);
+        c.batches += l.batches;
+        c.max_batch = c.max_batch.max(l.max_batch);
+        c.dispatches += l.dispatches;
+        c.min_steps_per_dispatch = c.min_steps_per_dispatch.min(l.min_steps_per_dispatch);
+        c.max_steps_per_dispatch = c.max_steps_per_dispatch.max(l.max_steps_per_dispatch);
+        c.pipelines_compiled += l.pipelines_compiled;
+        let (t, l) = (&mut self.timing, later.timing);
+        t.compile += l.compile;
+        t.upload += l.upload;
+        t.compute += l.compute;
+        t.compute_timestamps = match (t.compute_timestamps, l.compute_timestamps) {
+            (None, None) => None,
+            (a, b) => Some(a.unwrap_or(0.0) + b.unwrap_or(0.0)),
+        };
+        t.timestamp_instance_steps += l.timestamp_instance_steps;
+        t.timestamps_rejected += l.timestamps_rejected;
+        t.readback += l.readback;
+    }
 }
 
 impl Gpu {
@@ -220,6 +298,19 @@ impl Gpu {
             trace: wgpu::Trace::Off,
         }))
         .map_err(|source| GpuError::Device { adapter: summary.to_string(), source })?;
+        let fault = watch_faults(&device);
+        let workgroup = env_number::<u32>("SCARA_MC_WORKGROUP")?.unwrap_or(WORKGROUP);
+        let most = limits.max_compute_invocations_per_workgroup.min(limits.max_compute_workgroup_size_x);
+        if workgroup == 0 || workgroup > most {
+            return Err(GpuError::Setting(format!(
+                "SCARA_MC_WORKGROUP={workgroup}: {summary} takes 1 to {most} invocations per workgroup"
+            )));
+        }
+        let wait_timeout = match env_number::<f64>("SCARA_MC_GPU_TIMEOUT_S")? {
+            Some(s) if s.is_finite() && s > 0.0 => Duration::from_secs_f64(s),
+            Some(s) => return Err(GpuError::Setting(format!("SCARA_MC_GPU_TIMEOUT_S={s}: must be above 0"))),
+            None => WAIT_TIMEOUT,
+        };
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let desc = wgpu::ShaderModuleDescriptor {
             label: Some("simulate.wgsl"),
@@ -242,6 +333,10 @@ impl Gpu {
             pipelines: Default::default(),
             batch_limit: 0,
             dispatch_seconds: 0.2,
+            workgroup,
+            wait_timeout,
+            fault,
+            compiled_seconds: Mutex::new(0.0),
         };
         gpu.batch_limit = gpu.max_batch();
         Ok(gpu)
@@ -251,7 +346,7 @@ impl Gpu {
     pub fn max_batch(&self) -> usize {
         let per = std::mem::size_of::<State32>().max(std::mem::size_of::<Params32>()) as u64;
         let by_binding = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size) / per;
-        let by_grid = self.limits.max_compute_workgroups_per_dimension as u64 * WORKGROUP as u64;
+        let by_grid = self.limits.max_compute_workgroups_per_dimension as u64 * self.workgroup as u64;
         // 2^22 instances: 1.2 GB of state, a bound on host memory for the readback too.
         by_binding.min(by_grid).min(1 << 22) as usize
     }
@@ -277,11 +372,11 @@ impl Gpu {
         let start = Instant::now();
         let (step_rows, fine) = (
             self.storage("step rows", bytemuck::cast_slice(&tables.step_rows)),
-            self.storage("stages", bytemuck::cast_slice(&tables.fine)),
+            self.storage("stages", bytemuck::cast_slice(&padded_fine(&tables.fine))),
         );
         let mut timing = Timing { upload: start.elapsed().as_secs_f64(), ..Timing::default() };
         let mut config = DispatchConfig {
-            workgroup: WORKGROUP,
+            workgroup: self.workgroup,
             min_steps_per_dispatch: u32::MAX,
             int64_multiply: self.int64,
             ..DispatchConfig::default()
@@ -300,7 +395,9 @@ impl Gpu {
             }
         };
         let batch = self.batch_limit.clamp(1, self.max_batch()).min(eval_cap.max(1));
-        for (key, members) in groups_by_nets(instances, batch) {
+        let groups = groups_by_nets(instances, batch);
+        let n_batches = groups.len();
+        for (b, (key, members)) in groups.into_iter().enumerate() {
             let words = weights(tables, key);
             let t0 = Instant::now();
             let params: Vec<Params32> = members.iter().map(|&i| Params32::from_instance(&instances[i])).collect();
@@ -310,7 +407,12 @@ impl Gpu {
                 classifier: key.1.is_some(),
                 disturbance: params.iter().any(Params32::disturbed),
             };
-            let pipeline = &self.pipeline(tables, key, features)?;
+            let tp = Instant::now();
+            let (pipeline, compiled) = self.pipeline(tables, key, features)?;
+            let pipeline = &pipeline;
+            config.pipelines_compiled += compiled as usize;
+            let compile = tp.elapsed().as_secs_f64();
+            timing.compile += compile;
             let params_buf = self.storage("params", bytemuck::cast_slice(&params));
             let weights_buf = self.storage("weights", bytemuck::cast_slice(&words));
             let state_bytes = (members.len() * std::mem::size_of::<State32>()) as u64;
@@ -336,10 +438,11 @@ impl Gpu {
                     entry(7, &evals),
                 ],
             });
-            timing.upload += t0.elapsed().as_secs_f64();
+            timing.upload += t0.elapsed().as_secs_f64() - compile;
+            let batch_name = format!("batch {} of {n_batches} ({} instances)", b + 1, members.len());
 
             let t1 = Instant::now();
-            let groups_x = (members.len() as u32).div_ceil(WORKGROUP);
+            let groups_x = (members.len() as u32).div_ceil(self.workgroup);
             let mut done = 0u32;
             let mut reported = 0usize;
             while done < tables.steps {
@@ -364,10 +467,18 @@ impl Gpu {
                 };
                 self.queue.write_buffer(&globals_buf, 0, bytemuck::bytes_of(&globals));
                 let tc = Instant::now();
-                let gpu_seconds = self.dispatch(pipeline, &bind, groups_x)?;
+                let what = format!("{batch_name}, dispatch {} (steps {done}–{})", config.dispatches + 1, done + n);
+                let stamps = self.dispatch(pipeline, &bind, groups_x, &what)?;
                 let wall = tc.elapsed().as_secs_f64();
-                if let Some(s) = gpu_seconds {
-                    *timing.compute_timestamps.get_or_insert(0.0) += s;
+                if let Some(pair) = stamps {
+                    let total = timing.compute_timestamps.get_or_insert(0.0);
+                    match stamp_seconds(pair, self.queue.get_timestamp_period() as f64, wall) {
+                        Some(s) => {
+                            *total += s;
+                            timing.timestamp_instance_steps += members.len() as f64 * n as f64;
+                        }
+                        None => timing.timestamps_rejected += 1,
+                    }
                 }
                 config.dispatches += 1;
                 config.min_steps_per_dispatch = config.min_steps_per_dispatch.min(n);
@@ -384,9 +495,9 @@ impl Gpu {
             timing.compute += t1.elapsed().as_secs_f64();
 
             let t2 = Instant::now();
-            let back = self.read_states(&states, state_bytes)?;
+            let back = self.read_states(&states, state_bytes, &batch_name)?;
             let alarms: Vec<u32> = if eval.stride > 0 {
-                self.read_buffer::<u32>(&evals, (eval_init.len() * 4) as u64)?
+                self.read_buffer::<u32>(&evals, (eval_init.len() * 4) as u64, &batch_name)?
             } else {
                 Vec::new()
             };
@@ -446,8 +557,16 @@ impl Gpu {
         self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage })
     }
 
-    /// The pipeline for a (predictor, classifier) pair, compiled once per shape.
-    fn pipeline(&self, tables: &Tables32, key: NetKey, features: Features) -> Result<wgpu::ComputePipeline, GpuError> {
+    /// The pipeline for a (predictor, classifier) pair, compiled once per
+    /// shape, and whether this call compiled it. The driver's compiler runs
+    /// inside out-of-memory, internal and validation scopes, so a failure
+    /// comes back with its reason instead of losing the device unexplained.
+    fn pipeline(
+        &self,
+        tables: &Tables32,
+        key: NetKey,
+        features: Features,
+    ) -> Result<(wgpu::ComputePipeline, bool), GpuError> {
         let (pred, increment) = (&tables.predictors[key.0 as usize].mlp, &tables.predictors[key.0 as usize].increment);
         let cls_hidden = key.1.map_or(1, |c| tables.classifiers[c as usize].hidden);
         let shape = [
@@ -460,13 +579,15 @@ impl Gpu {
             features.cusum as u32,
             features.classifier as u32,
             features.disturbance as u32,
+            self.workgroup,
         ];
         let mut cache = self.pipelines.lock().expect("pipeline cache lock");
         if let Some(p) = cache.get(&shape) {
-            return Ok(p.clone());
+            return Ok((p.clone(), false));
         }
+        self.check_workgroup_memory(weights(tables, key).len())?;
         let constants = [
-            ("WORKGROUP", WORKGROUP as f64),
+            ("WORKGROUP", self.workgroup as f64),
             ("INPUTS", pred.inputs as f64),
             ("HIDDEN", pred.hidden as f64),
             ("OUTPUTS", pred.outputs as f64),
@@ -477,7 +598,9 @@ impl Gpu {
             ("HAS_CLASSIFIER", features.classifier as u8 as f64),
             ("HAS_DISTURBANCE", features.disturbance as u8 as f64),
         ];
-        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let started = Instant::now();
+        let scopes = [wgpu::ErrorFilter::OutOfMemory, wgpu::ErrorFilter::Internal, wgpu::ErrorFilter::Validation]
+            .map(|f| self.device.push_error_scope(f));
         let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some("simulate"),
             layout: None,
@@ -489,20 +612,66 @@ impl Gpu {
             },
             cache: None,
         });
-        if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(GpuError::Validation(e.to_string()));
+        // Scopes pop innermost first.
+        let reasons: Vec<String> = scopes
+            .into_iter()
+            .rev()
+            .filter_map(|scope| pollster::block_on(scope.pop()))
+            .map(|e| e.to_string())
+            .collect();
+        if let Some(reason) = self.fault().or(if reasons.is_empty() { None } else { Some(reasons.join("; ")) }) {
+            let shape = format!(
+                "a {}-{}-{} predictor{} with a classifier of {} hidden units, workgroup {}",
+                pred.inputs,
+                pred.hidden,
+                pred.outputs,
+                if *increment { " (increment)" } else { "" },
+                cls_hidden,
+                self.workgroup
+            );
+            return Err(GpuError::Pipeline { shape, reason });
         }
         cache.insert(shape, pipeline.clone());
-        Ok(pipeline)
+        *self.compiled_seconds.lock().expect("compile time lock") += started.elapsed().as_secs_f64();
+        Ok((pipeline, true))
     }
 
-    /// One dispatch, waited for; its duration by timestamps where available.
+    /// Seconds this device has spent compiling pipelines since it opened
+    /// (a run's estimate probe compiles what its chunks then reuse).
+    pub fn compile_seconds(&self) -> f64 {
+        *self.compiled_seconds.lock().expect("compile time lock")
+    }
+
+    /// The shader keeps a group's weights in workgroup memory: refused
+    /// here, with the sizes, where the adapter has less than they need.
+    fn check_workgroup_memory(&self, words: usize) -> Result<(), GpuError> {
+        let need = 4 * words as u64;
+        let limit = self.limits.max_compute_workgroup_storage_size;
+        if need > limit as u64 {
+            return Err(GpuError::WorkgroupMemory {
+                need,
+                words: words as u32,
+                limit,
+                adapter: self.adapter.to_string(),
+            });
+        }
+        Ok(())
+    }
+
+    /// What the device-lost or uncaptured-error callbacks recorded, if anything.
+    fn fault(&self) -> Option<String> {
+        self.fault.lock().ok().and_then(|f| f.clone())
+    }
+
+    /// One dispatch (`what` names it in errors), waited for, with its pair
+    /// of raw timestamps where the adapter has timestamp queries.
     fn dispatch(
         &self,
         pipeline: &wgpu::ComputePipeline,
         bind: &wgpu::BindGroup,
         groups_x: u32,
-    ) -> Result<Option<f64>, GpuError> {
+        what: &str,
+    ) -> Result<Option<[u64; 2]>, GpuError> {
         let queries = self.timestamps.then(|| {
             let set = self.device.create_query_set(&wgpu::QuerySetDescriptor {
                 label: Some("dispatch"),
@@ -533,47 +702,54 @@ impl Gpu {
             encoder.copy_buffer_to_buffer(resolve, 0, read, 0, 16);
         }
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        self.queue.submit([encoder.finish()]);
-        self.wait()?;
+        let index = self.queue.submit([encoder.finish()]);
+        self.wait(Some(index), what)?;
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(GpuError::Validation(e.to_string()));
         }
         let Some((_, _, read)) = queries else { return Ok(None) };
-        let stamps: Vec<u64> = self.map(&read, 16)?;
-        let t = |i: usize| stamps[i];
-        let ticks = t(1).saturating_sub(t(0)) as f64;
-        Ok(Some(ticks * self.queue.get_timestamp_period() as f64 * 1e-9))
+        let stamps: Vec<u64> = self.map(&read, 16, &format!("{what}: its timestamps"))?;
+        Ok(Some([stamps[0], stamps[1]]))
     }
 
-    fn wait(&self) -> Result<(), GpuError> {
-        self.device
-            .poll(wgpu::PollType::Wait { submission_index: None, timeout: None })
-            .map(|_| ())
-            .map_err(|e| GpuError::Readback(e.to_string()))
+    /// Waits for `submission` (the latest when None) at most `wait_timeout`.
+    fn wait(&self, submission: Option<wgpu::SubmissionIndex>, what: &str) -> Result<(), GpuError> {
+        let polled =
+            self.device.poll(wgpu::PollType::Wait { submission_index: submission, timeout: Some(self.wait_timeout) });
+        if let Some(reason) = self.fault() {
+            return Err(GpuError::Lost(reason));
+        }
+        match polled {
+            Ok(_) => Ok(()),
+            Err(wgpu::PollError::Timeout) => {
+                Err(GpuError::Timeout { what: what.to_string(), seconds: self.wait_timeout.as_secs_f64() })
+            }
+            Err(e) => Err(GpuError::Readback(format!("{what}: {e}"))),
+        }
     }
 
     /// `size` bytes of `buffer` as a vector of `T`, through a mappable
     /// staging buffer and one copy out of the mapping.
-    fn read_buffer<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<T>, GpuError> {
+    fn read_buffer<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer, size: u64, what: &str) -> Result<Vec<T>, GpuError> {
         let staging = self.buffer("readback", size, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
         let mut encoder =
             self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
         encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
         self.queue.submit([encoder.finish()]);
-        self.map(&staging, size)
+        self.map(&staging, size, &format!("reading back {what}"))
     }
 
     /// The final states in `buffer`.
-    fn read_states(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<State32>, GpuError> {
-        self.read_buffer(buffer, size)
+    fn read_states(&self, buffer: &wgpu::Buffer, size: u64, what: &str) -> Result<Vec<State32>, GpuError> {
+        self.read_buffer(buffer, size, what)
     }
 
-    fn map<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer, size: u64) -> Result<Vec<T>, GpuError> {
+    fn map<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer, size: u64, what: &str) -> Result<Vec<T>, GpuError> {
         let (tx, rx) = std::sync::mpsc::channel();
         buffer.map_async(wgpu::MapMode::Read, 0..size, move |r| {
             let _ = tx.send(r);
         });
-        self.wait()?;
+        self.wait(None, what)?;
         rx.recv().map_err(|e| GpuError::Readback(e.to_string()))?.map_err(|e| GpuError::Readback(e.to_string()))?;
         let out = {
             let view = buffer.get_mapped_range(0..size).map_err(|e| GpuError::Readback(e.to_string()))?;
@@ -737,6 +913,51 @@ pub fn spirv_size(checked: bool, int64: bool) -> Result<(usize, usize), String> 
     Ok((words.len(), instructions))
 }
 
+/// The fine rows as the shader's `fine` reads them: three `vec4`s a row,
+/// the nine values and three words of padding.
+pub fn padded_fine(rows: &[[f32; 9]]) -> Vec<[f32; 12]> {
+    rows.iter()
+        .map(|r| {
+            let mut p = [0.0; 12];
+            p[..9].copy_from_slice(r);
+            p
+        })
+        .collect()
+}
+
+/// A dispatch's span in seconds from its pair of timestamps, `period` ns a
+/// tick, or None where the pair cannot be right: a start of 0 (never
+/// written), an end not after the start, or a span longer than the wall
+/// time the host measured around the same dispatch.
+pub fn stamp_seconds([t0, t1]: [u64; 2], period_ns: f64, wall_seconds: f64) -> Option<f64> {
+    if t0 == 0 || t1 <= t0 {
+        return None;
+    }
+    let seconds = (t1 - t0) as f64 * period_ns * 1e-9;
+    (seconds.is_finite() && seconds <= wall_seconds).then_some(seconds)
+}
+
+/// Records why the device was lost, or the first error no scope caught,
+/// where the next wait reads it, and says it at once on stderr: wgpu's
+/// default handler panics without the driver's reason.
+fn watch_faults(device: &wgpu::Device) -> Arc<Mutex<Option<String>>> {
+    let fault: Arc<Mutex<Option<String>>> = Arc::default();
+    let lost = fault.clone();
+    device.set_device_lost_callback(move |reason, message| {
+        if reason == wgpu::DeviceLostReason::Destroyed {
+            return; // dropped on purpose
+        }
+        eprintln!("error: the GPU device was lost ({reason:?}): {message}");
+        lost.lock().map(|mut f| f.get_or_insert(format!("{reason:?}: {message}")).clone()).ok();
+    });
+    let uncaught = fault.clone();
+    device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+        eprintln!("error: the GPU reported an error outside any check: {e}");
+        uncaught.lock().map(|mut f| f.get_or_insert(e.to_string()).clone()).ok();
+    }));
+    fault
+}
+
 fn entry(binding: u32, buffer: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
     wgpu::BindGroupEntry { binding, resource: buffer.as_entire_binding() }
 }
@@ -810,8 +1031,10 @@ impl Gpu {
             let words: [u32; 4] = [iterations, 0.999_999_9f32.to_bits(), 1e-7f32.to_bits(), 0];
             self.queue.write_buffer(&settings, 0, bytemuck::cast_slice(&words));
             let start = Instant::now();
-            let gpu = self.dispatch(&pipeline, &bind, max_groups)?;
-            let seconds = gpu.unwrap_or_else(|| start.elapsed().as_secs_f64());
+            let stamps = self.dispatch(&pipeline, &bind, max_groups, "the FMA loop")?;
+            let wall = start.elapsed().as_secs_f64();
+            let period = self.queue.get_timestamp_period() as f64;
+            let seconds = stamps.and_then(|pair| stamp_seconds(pair, period, wall)).unwrap_or(wall);
             if seconds >= 0.2 || iterations >= 1 << 24 {
                 return Ok(threads as f64 * iterations as f64 * 64.0 / seconds / 1e9);
             }

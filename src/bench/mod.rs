@@ -15,6 +15,8 @@ use crate::model::plant::PlantParams;
 use crate::model::trajectory::{Reference, Sphere};
 use crate::study::BUILTIN_ABSOLUTE;
 
+pub mod gpu;
+
 /// One benchmark measurement.
 #[derive(Clone, Debug)]
 pub struct BenchResult {
@@ -83,41 +85,6 @@ pub fn bench_cpu(engine: Engine, n: usize, steps: u32, threads: usize) -> anyhow
     let seconds = start.elapsed().as_secs_f64();
     assert_eq!(outcomes.len(), n);
     Ok(BenchResult { backend: engine.name(), threads, instances: n, steps, seconds })
-}
-
-/// A GPU measurement with its dispatch configuration and time split.
-pub struct GpuBench {
-    pub instances: usize,
-    pub steps: u32,
-    /// End to end: tables, upload, dispatches, readback, outcomes.
-    pub seconds: f64,
-    pub config: crate::engine::gpu::DispatchConfig,
-    pub timing: crate::engine::gpu::Timing,
-}
-
-impl GpuBench {
-    pub fn instance_steps_per_second(&self) -> f64 {
-        self.instances as f64 * self.steps as f64 / self.seconds
-    }
-
-    /// The shader alone, by the adapter's timestamp queries (None without them).
-    pub fn kernel_instance_steps_per_second(&self) -> Option<f64> {
-        let seconds = self.timing.compute_timestamps.filter(|&s| s > 0.0)?;
-        Some(self.instances as f64 * self.steps as f64 / seconds)
-    }
-}
-
-/// Times the GPU path on the benchmark instances, after one small warm-up
-/// run (pipeline compilation is not counted).
-pub fn bench_gpu(gpu: &crate::engine::gpu::Gpu, n: usize, steps: u32) -> anyhow::Result<GpuBench> {
-    let (warm, warm_ctx) = bench_instances(64, 4);
-    gpu.run(&warm, &warm_ctx, &|_| {})?;
-    let (instances, ctx) = bench_instances(n, steps);
-    let start = Instant::now();
-    let run = gpu.run(&instances, &ctx, &|_| {})?;
-    let seconds = start.elapsed().as_secs_f64();
-    assert_eq!(run.outcomes.len(), n);
-    Ok(GpuBench { instances: n, steps, seconds, config: run.config, timing: run.timing })
 }
 
 /// Floating-point operations of one instance-step of the f32 engine, counted
