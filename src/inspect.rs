@@ -12,9 +12,9 @@ use crate::study::Study;
 const DYNAMICS_INPUT: [&str; 9] = ["q1", "q2", "q3", "qd1", "qd2", "qd3", "qdd1", "qdd2", "qdd3"];
 
 /// Reads IN (columns q1..qdd3, in any order, extra columns refused) and
-/// writes the same columns, then tau1..tau3 (M q̈ + c + G, default plant)
+/// writes the same columns, then tau1..tau3 (M q̈ + c + G of `plant`)
 /// and M11, M12, M13, M22, M23, M33, every number in shortest round-trip form.
-pub fn dynamics_csv(input: &Path, output: &Path) -> anyhow::Result<usize> {
+pub fn dynamics_csv(input: &Path, output: &Path, plant: &PlantParams) -> anyhow::Result<usize> {
     let text = std::fs::read_to_string(input).with_context(|| format!("reading {}", input.display()))?;
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
     let Some((_, header)) = lines.next() else { bail!("{}: empty file, expected a header line", input.display()) };
@@ -29,7 +29,6 @@ pub fn dynamics_csv(input: &Path, output: &Path) -> anyhow::Result<usize> {
     if let Some(extra) = names.iter().find(|n| !DYNAMICS_INPUT.contains(n)) {
         bail!("{}: unexpected column `{extra}`; the columns are {}", input.display(), DYNAMICS_INPUT.join(","));
     }
-    let plant = PlantParams::default();
     let mut out = String::new();
     out.push_str(&DYNAMICS_INPUT.join(","));
     out.push_str(",tau1,tau2,tau3,M11,M12,M13,M22,M23,M33\n");

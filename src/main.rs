@@ -183,6 +183,10 @@ enum Command {
         input: PathBuf,
         #[arg(long)]
         output: PathBuf,
+        /// Evaluate this study's arm (its `[plant]` lengths, masses,
+        /// inertias and g) instead of the paper's.
+        #[arg(long, value_name = "STUDY")]
+        study: Option<PathBuf>,
     },
     /// A study's reference trajectory, one row per control step.
     Trajectory {
@@ -300,8 +304,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench { backend, adapter, instances, steps, precision, threads, study: None, .. } => {
             bench_cmd(backend, adapter.as_deref(), instances, steps, precision, threads)
         }
-        Command::Dynamics { input, output } => {
-            let n = inspect::dynamics_csv(&input, &output)?;
+        Command::Dynamics { input, output, study } => {
+            let arm = match study {
+                Some(path) => Study::load(&path)?.arm(),
+                None => scara_mc::model::plant::PlantParams::default(),
+            };
+            let n = inspect::dynamics_csv(&input, &output, &arm)?;
             eprintln!("{n} rows -> {}", output.display());
             Ok(())
         }

@@ -36,6 +36,23 @@ fn dynamics_command_writes_inverse_dynamics_and_the_mass_matrix() {
         assert!((v[15] - (0.03 + 0.05 + 0.3 * 0.25 + 0.1)).abs() < 1e-15);
         assert_eq!((v[14], v[16], v[17]), (0.0, 0.0, 0.1));
     }
+    // With --study, the study's arm: M22 = I2 + I3 + m2 lc2² + m3 a2² and
+    // τ3 = m3 (q̈3 + g) from its numbers, the payload not counted.
+    let study = dir.join("arm.toml");
+    std::fs::write(
+        &study,
+        "[study]\nseed = 1\nreplicates = 1\n[plant]\nlink_lengths = [0.9, 0.75]\ncom_distances = [0.4, 0.35]\nmasses = [0.7, 0.4, 0.15]\ninertias = [0.03, 0.025, 0.04]\ngravity = 9.78\npayload = 0.02\n[fault]\ntype = \"none\"\n",
+    )
+    .unwrap();
+    let mut with_study = scara();
+    with_study.args(["dynamics", "--input"]).arg(&input).arg("--output").arg(&output).arg("--study").arg(&study);
+    assert!(with_study.status().unwrap().success());
+    for line in std::fs::read_to_string(&output).unwrap().lines().skip(1) {
+        let v: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
+        assert!((v[15] - (0.025 + 0.04 + 0.4 * 0.35 * 0.35 + 0.15 * 0.75 * 0.75)).abs() < 1e-15, "{line}");
+        assert!((v[11] - 0.15 * (v[8] + 9.78)).abs() < 1e-14, "{line}");
+        assert_eq!(v[17], 0.15);
+    }
     // A bad file is refused with its line and column.
     std::fs::write(&input, "q1,q2,q3,qd1,qd2,qd3,qdd1,qdd2,qdd3\n0,0,0,0,0,x,0,0,0\n").unwrap();
     let out = scara().args(["dynamics", "--input"]).arg(&input).arg("--output").arg(&output).output().unwrap();

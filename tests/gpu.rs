@@ -406,7 +406,7 @@ fn gpu_agrees_with_the_f32_cpu_engine() {
     assert!(a.columns_within_1pct as f64 >= 0.99 * a.n as f64, "column agreement {}/{}", a.columns_within_1pct, a.n);
     let all = |o: &[Outcome]| -> Vec<u32> { o.iter().map(|x| x.cell).collect() };
     aggregates_agree("all", &in_cells(&cpu, &all(&cpu)), &in_cells(&run.outcomes, &all(&cpu)));
-    for case in ["none", "bias", "drift", "stuck", "noise", "loe", "plant", "offset"] {
+    for case in ["none", "bias", "drift", "stuck", "noise", "loe", "plant", "offset", "arm"] {
         let cells: Vec<u32> =
             study.cells.iter().enumerate().filter(|(_, c)| c.case == case).map(|(i, _)| i as u32).collect();
         aggregates_agree(case, &in_cells(&cpu, &cells), &in_cells(&run.outcomes, &cells));

@@ -89,6 +89,15 @@ controller.oracle_delay = 0.3
 name = "iid"
 fault.type = "none"
 residual.generator = "iid"
+[[case]]
+name = "arm"
+fault.type = "bias"
+fault.magnitude = { log_uniform = [1e-4, 1e-2] }
+plant.link_lengths = [0.9, 0.75]
+plant.com_distances = [0.4, 0.35]
+plant.masses = [0.7, 0.4, 0.15]
+plant.inertias = [0.03, 0.025, 0.04]
+plant.gravity = 9.78
 
 [sweep]
 detector.rule = ["threshold", "cusum", "classifier"]

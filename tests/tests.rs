@@ -1,5 +1,6 @@
 //! One integration-test binary; each module is one concept.
 
+mod arm;
 mod cli;
 mod closed_loop;
 mod compare;

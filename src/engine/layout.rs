@@ -20,7 +20,6 @@ use super::simd::{LANES, V};
 use crate::Real;
 use crate::model::controller::Law;
 use crate::model::instance::{Generator, Instance};
-use crate::model::plant::GRAVITY;
 
 /// "No step" in the u32 step fields (no alarm, no switch, not diverged).
 pub const NO_STEP: u32 = u32::MAX;
@@ -126,8 +125,8 @@ impl Params32 {
             m_c: f(p.i2 + p.i3 + p.m2 * p.lc2 * p.lc2 + m3 * p.a2 * p.a2),
             beta: f(p.a1 * (p.m2 * p.lc2 + m3 * p.a2)),
             m33: f(m3),
-            gravity3: f(m3 * GRAVITY),
-            gravity_nominal: f(i.gains.m3_nominal * GRAVITY),
+            gravity3: f(m3 * p.gravity),
+            gravity_nominal: f(i.gains.m3_nominal * i.gains.g_nominal),
             friction: f3(p.friction),
             dist_offset: f3(p.dist_offset),
             dist_amplitude: f3(p.dist_amplitude),

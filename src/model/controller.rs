@@ -51,8 +51,11 @@ pub struct Gains {
     pub alpha: Real,
     /// φ of the sat law.
     pub phi: Real,
-    /// Nominal m3 for the start-up gravity hold, kg.
+    /// Nominal m3 for the start-up gravity hold, kg: the study's arm's m3,
+    /// without the payload the controller does not know of.
     pub m3_nominal: Real,
+    /// Nominal g for the same hold, m/s²: the study's arm's.
+    pub g_nominal: Real,
     pub law: Law,
     pub switching: SwitchRule,
     /// The step the `oracle` rule switches at: the first k with
@@ -72,6 +75,7 @@ impl Default for Gains {
             alpha: 0.2,
             phi: 0.05,
             m3_nominal: 0.1,
+            g_nominal: GRAVITY,
             law: Law::Sign,
             switching: SwitchRule::Detector,
             oracle_step: None,
@@ -145,7 +149,7 @@ impl Tdc {
         let desired = qdd_ref + kd.component_mul(&ed) + gain.component_mul(&switching);
         let base = if self.k < 2 {
             // No delayed sample yet: hold gravity with the nominal payload.
-            Vec3::new(0.0, 0.0, g.m3_nominal * GRAVITY)
+            Vec3::new(0.0, 0.0, g.m3_nominal * g.g_nominal)
         } else {
             let qdd_est = (qm - self.qm_prev[0] * 2.0 + self.qm_prev[1]) / (self.ts * self.ts);
             self.tau_prev - mbar.component_mul(&qdd_est)

@@ -37,6 +37,8 @@ pub struct PlantParams {
     pub dist_amplitude: [Real; 3],
     /// Hz.
     pub dist_freq: [Real; 3],
+    /// g along −z, m/s² (acts on joint 3 only).
+    pub gravity: Real,
 }
 
 impl Default for PlantParams {
@@ -58,6 +60,7 @@ impl Default for PlantParams {
             dist_offset: [0.0; 3],
             dist_amplitude: [0.0; 3],
             dist_freq: [0.0; 3],
+            gravity: GRAVITY,
         }
     }
 }
@@ -125,7 +128,7 @@ impl PlantParams {
     }
 
     pub fn gravity(&self) -> Vec3 {
-        Vec3::new(0.0, 0.0, self.m3_total() * GRAVITY)
+        Vec3::new(0.0, 0.0, self.m3_total() * self.gravity)
     }
 
     pub fn disturbance(&self, t: Real) -> Vec3 {

@@ -18,7 +18,7 @@ impl Study {
         let rng_key = if c.study.common_random_numbers { replicate } else { index };
         let u = |channel: u32| rng::uniform(seed, rng_key, rng::SETUP_STEP, channel);
 
-        let mut plant = PlantParams::default();
+        let mut plant = c.plant.arm();
         plant.payload = c.plant.payload.draw(u(rng::DRAW_PAYLOAD));
         plant.friction = c.plant.friction.get();
         plant.dist_offset = c.plant.disturbance_offset.get();
@@ -39,7 +39,8 @@ impl Study {
             torque_limit: ctl.torque_limit.map(|t| t.get()).unwrap_or([Real::INFINITY; 3]),
             alpha: ctl.alpha,
             phi: ctl.phi,
-            m3_nominal: PlantParams::default().m3,
+            m3_nominal: plant.m3,
+            g_nominal: plant.gravity,
             law: ctl.law,
             switching: ctl.switching,
             oracle_step: (f.kind != FaultKind::None).then(|| first_step_at(onset + ctl.oracle_delay, ts)),

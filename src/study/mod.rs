@@ -217,6 +217,14 @@ impl Default for TrajectorySection {
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 struct PlantSection {
+    /// The arm (MODEL.md §1): a1, a2 (m); lc1, lc2 (m); m1, m2, m3 (kg);
+    /// I1, I2, I3 (kg·m²); g (m/s²). The controller's nominal model is
+    /// this arm; the payload stays unknown to it.
+    link_lengths: [Real; 2],
+    com_distances: [Real; 2],
+    masses: [Real; 3],
+    inertias: [Real; 3],
+    gravity: Real,
     payload: Param,
     friction: PerJoint,
     disturbance_offset: PerJoint,
@@ -229,12 +237,26 @@ impl Default for PlantSection {
     fn default() -> Self {
         let p = PlantParams::default();
         PlantSection {
+            link_lengths: [p.a1, p.a2],
+            com_distances: [p.lc1, p.lc2],
+            masses: [p.m1, p.m2, p.m3],
+            inertias: [p.i1, p.i2, p.i3],
+            gravity: p.gravity,
             payload: Param::Fixed(p.payload),
             friction: PerJoint::Each(p.friction),
             disturbance_offset: PerJoint::Each(p.dist_offset),
             disturbance_amplitude: PerJoint::Each(p.dist_amplitude),
             disturbance_freq: PerJoint::Each(p.dist_freq),
         }
+    }
+}
+
+impl PlantSection {
+    /// The study's arm, without payload, friction or disturbance.
+    fn arm(&self) -> PlantParams {
+        let ([a1, a2], [lc1, lc2]) = (self.link_lengths, self.com_distances);
+        let ([m1, m2, m3], [i1, i2, i3]) = (self.masses, self.inertias);
+        PlantParams { a1, a2, lc1, lc2, m1, m2, m3, i1, i2, i3, gravity: self.gravity, ..PlantParams::default() }
     }
 }
 
@@ -639,7 +661,7 @@ impl Study {
 
         let base = Value::Table(root);
         let mut cells = Vec::new();
-        let mut references: Vec<(Sphere, Reference)> = Vec::new();
+        let mut references: Vec<(Sphere, [Real; 2], Reference)> = Vec::new();
         let mut predictors: Vec<(String, PredictorWeights)> = Vec::new();
         let mut classifiers: Vec<(String, ClassifierWeights)> = Vec::new();
         let mut sigmas: Vec<((usize, Generator, u32), [Real; 6])> = Vec::new();
@@ -666,13 +688,15 @@ impl Study {
 
                 let steps = (config.study.episode / CONTROL_PERIOD).round() as usize;
                 let sphere = config.trajectory.to_sphere();
-                let trajectory = match references.iter().position(|(s, _)| *s == sphere) {
+                // The joint-space reference is the path's inverse kinematics on this arm.
+                let [a1, a2] = config.plant.link_lengths;
+                let trajectory = match references.iter().position(|(s, arm, _)| *s == sphere && *arm == [a1, a2]) {
                     Some(i) => i,
                     None => {
-                        let plant = PlantParams::default();
-                        let r = Reference::build(&sphere, plant.a1, plant.a2, CONTROL_PERIOD, steps)
-                            .map_err(|e| err(&label, "trajectory", e.to_string()))?;
-                        references.push((sphere, r));
+                        let r = Reference::build(&sphere, a1, a2, CONTROL_PERIOD, steps).map_err(|e| {
+                            err(&label, "trajectory", format!("{e} (the reach of plant.link_lengths = [{a1}, {a2}])"))
+                        })?;
+                        references.push((sphere, [a1, a2], r));
                         references.len() - 1
                     }
                 };
@@ -779,7 +803,7 @@ impl Study {
             ts: CONTROL_PERIOD,
             steps: (first.episode / CONTROL_PERIOD).round() as u32,
             substeps: first.substeps,
-            references: references.into_iter().map(|(_, r)| r).collect(),
+            references: references.into_iter().map(|(_, _, r)| r).collect(),
             predictors: predictors.into_iter().map(|(_, w)| w).collect(),
             classifiers: classifiers.into_iter().map(|(_, w)| w).collect(),
             evaluate,
@@ -820,6 +844,12 @@ impl Study {
 
     pub fn instance_count(&self) -> usize {
         self.cells.len() * self.replicates as usize
+    }
+
+    /// The first cell's arm as `[plant]` sets it (no payload, friction or
+    /// disturbance): what `dynamics --study` evaluates.
+    pub fn arm(&self) -> PlantParams {
+        self.cells[0].config.plant.arm()
     }
 
     /// Human-readable label of a cell: its case and swept values.

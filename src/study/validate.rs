@@ -25,6 +25,26 @@ pub(super) fn each(field: &str, v: &PerJoint, check: fn(&str, Real) -> Check) ->
     v.get().iter().try_for_each(|&x| check(field, x))
 }
 
+/// The arm's numbers: positive lengths, masses and inertias; each centre
+/// of mass on its link; g finite and not negative.
+fn check_arm(p: &PlantSection) -> Check {
+    let all = |field: &str, v: &[Real]| -> Check {
+        v.iter().enumerate().try_for_each(|(i, &x)| positive(&format!("{field}.{}", i + 1), x))
+    };
+    all("plant.link_lengths", &p.link_lengths)?;
+    all("plant.masses", &p.masses)?;
+    all("plant.inertias", &p.inertias)?;
+    for (i, (&lc, &a)) in p.com_distances.iter().zip(&p.link_lengths).enumerate() {
+        if !(lc.is_finite() && (0.0..=a).contains(&lc)) {
+            return Err(FieldError::new(
+                &format!("plant.com_distances.{}", i + 1),
+                format!("must lie on its link, from 0 to plant.link_lengths.{} = {a} m, got {lc}", i + 1),
+            ));
+        }
+    }
+    non_negative("plant.gravity", p.gravity)
+}
+
 pub(super) fn validate(c: &CellConfig) -> Check {
     let s = &c.study;
     let fail = |f: &str, r: String| Err(FieldError::new(f, r));
@@ -67,7 +87,8 @@ pub(super) fn validate(c: &CellConfig) -> Check {
         return fail("trajectory.center", "must be finite".into());
     }
 
-    let m3 = PlantParams::default().m3;
+    check_arm(&c.plant)?;
+    let m3 = c.plant.masses[2];
     c.plant.payload.check("plant.payload", |v| {
         if v > -m3 {
             Ok(())
