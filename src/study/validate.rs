@@ -37,7 +37,7 @@ fn check_arm(p: &PlantSection) -> Check {
     for (i, (&lc, &a)) in p.com_distances.iter().zip(&p.link_lengths).enumerate() {
         if !(lc.is_finite() && (0.0..=a).contains(&lc)) {
             return Err(FieldError::new(
-                &format!("plant.com_distances.{}", i + 1),
+                format!("plant.com_distances.{}", i + 1),
                 format!("must lie on its link, from 0 to plant.link_lengths.{} = {a} m, got {lc}", i + 1),
             ));
         }
