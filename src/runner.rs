@@ -623,6 +623,7 @@ fn run_meta(study: &Study, manifest: &folder::Manifest, tables_seconds: f64) -> 
         "git_commit": folder::GIT_COMMIT,
         "study": study.name,
         "seed": study.seed,
+        "control_period": study.context.ts,
         "instances": study.instance_count(),
         "cells": study.cells.len(),
         "chunks": manifest.chunks,

@@ -538,3 +538,29 @@ fn occupancy_knee_is_the_last_flat_size() {
     assert_eq!(occupancy_knee(&sweep([1.0, 1.5, 1.0, 1.0, 1.0])), Some(1));
     assert_eq!(occupancy_knee(&[]), None);
 }
+
+/// The GPU against the f32 CPU engine at a 5 ms clock: alarms and the
+/// study-level aggregates as at 10 ms, the per-instance columns as
+/// MODEL.md §13 holds t_s < 10 ms (95 %).
+#[test]
+fn gpu_agrees_with_the_f32_cpu_engine_at_5_ms() {
+    let Some(gpu) = open_gpu() else { return };
+    let text =
+        MIXED.replace("replicates = 10", "replicates = 4").replace("[study]\n", "[study]\ncontrol_period = 0.005\n");
+    let study = Study::parse(&text, "mixed5.toml", &repo().join("studies"), "mixed5").unwrap();
+    assert_eq!(study.context.ts, 0.005);
+    let instances = study.instances();
+    let run = gpu.run(&instances, &study.context, &|_| {}).unwrap();
+    let a = agreement(&run_batch32(&instances, &study.context, &|_| {}), &run.outcomes);
+    eprintln!(
+        "GPU vs CPU f32 at 5 ms on {}: alarms {}, columns within 1 % {}",
+        a.n, a.alarm_same, a.columns_within_1pct
+    );
+    assert!(a.alarm_same as f64 >= 0.99 * a.n as f64, "alarm agreement {}/{}", a.alarm_same, a.n);
+    // 255 of 264 within 1 % when measured: a chattering sign(s) flips on
+    // rounding twice as often per second as at 10 ms.
+    assert!(a.columns_within_1pct as f64 >= 0.95 * a.n as f64, "column agreement {}/{}", a.columns_within_1pct, a.n);
+    let cpu = run_batch32(&instances, &study.context, &|_| {});
+    let all: Vec<u32> = cpu.iter().map(|x| x.cell).collect();
+    aggregates_agree("all at 5 ms", &in_cells(&cpu, &all), &in_cells(&run.outcomes, &all));
+}

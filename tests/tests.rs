@@ -2,6 +2,7 @@
 
 mod arm;
 mod cli;
+mod clock;
 mod closed_loop;
 mod compare;
 mod detector;

@@ -530,7 +530,7 @@ fn figures_of(dir: &Path, cells: &CellTable) -> anyhow::Result<Vec<Figure>> {
     }
     let detection = dir.join(crate::results::detection::DETECTION);
     if detection.exists() {
-        out.extend(evaluation_figures(&study, &crate::results::table::read_parquet(&detection)?)?);
+        out.extend(evaluation_figures(&study, &crate::results::table::read_parquet(&detection)?, control_period(dir))?);
     }
     out.extend(detector_figures(&study, cells, dir)?);
     out.extend(gain_figures(&study, cells, dir)?);
@@ -681,9 +681,19 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
 /// residuals in 6 independent channels: each exceeds λ with
 /// p = 2 (1 − Φ(λ)), and the first run of h in any of 6 channels comes after
 /// about ARL(p, h)/6 steps (docs/MODEL.md §7).
-pub fn iid_false_alarms_per_hour(lambda: Real, h: u32) -> Real {
+pub fn iid_false_alarms_per_hour(lambda: Real, h: u32, ts: Real) -> Real {
     let p = 2.0 * normal_sf(lambda);
-    6.0 * 3600.0 / (expected_run_length(p, h) * CONTROL_PERIOD)
+    6.0 * 3600.0 / (expected_run_length(p, h) * ts)
+}
+
+/// The folder's control period from its run.json (the default for folders
+/// written before run.json recorded it).
+fn control_period(dir: &Path) -> Real {
+    std::fs::read_to_string(dir.join("run.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["control_period"].as_f64())
+        .unwrap_or(CONTROL_PERIOD)
 }
 
 /// The upper end of the 95 % exact (Garwood) interval of a rate with no
@@ -811,9 +821,10 @@ fn detector_group(
         rate.lines.push(Line::new(format!("h = {hv}"), fa_pts, c, Style::LineMarkers));
         rate.lines.push(Line::unlabelled(fa_bound, c, Style::Hollow));
         let (l0, l1) = (lambdas[0], lambdas[lambdas.len() - 1]);
+        let ts = control_period(dir);
         let analytic: Vec<(f64, f64)> = (0..=40)
             .map(|i| l0 + (l1 - l0) * i as f64 / 40.0)
-            .map(|l| (l, iid_false_alarms_per_hour(l, hv as u32)))
+            .map(|l| (l, iid_false_alarms_per_hour(l, hv as u32, ts)))
             .filter(|p| p.1 > 1e-3)
             .collect();
         rate.lines.push(Line::unlabelled(analytic, c, Style::Dashed));
@@ -957,7 +968,7 @@ fn unsupported_targets(part: &DataFrame, hs: &[f64], supported: &[f64]) -> anyho
 /// (the operating characteristic at matched false-alarm rate), and the
 /// per-episode false-alarm probability against λ beside the exact i.i.d.
 /// chain and the chain with the exceedance probability the h = 1 runs show.
-fn evaluation_figures(study: &str, det: &DataFrame) -> anyhow::Result<Vec<Figure>> {
+fn evaluation_figures(study: &str, det: &DataFrame, ts: Real) -> anyhow::Result<Vec<Figure>> {
     use crate::results::calibrate::{Target, calibrate_table, group_fields};
     let fields = group_fields(det)?;
     let label_of = |df: &DataFrame, r: usize| -> anyhow::Result<String> {
@@ -1080,10 +1091,9 @@ fn evaluation_figures(study: &str, det: &DataFrame) -> anyhow::Result<Vec<Figure
             f64s(&free, "fault_free_exposure_hours")?,
         );
         // Armed steps per episode: the exposure of the quietest setting.
-        let armed = (0..free.height())
-            .filter_map(|r| Some(hours[r]? * 3600.0 / n[r]? / CONTROL_PERIOD))
-            .fold(0.0f64, f64::max)
-            .round() as u32;
+        let armed =
+            (0..free.height()).filter_map(|r| Some(hours[r]? * 3600.0 / n[r]? / ts)).fold(0.0f64, f64::max).round()
+                as u32;
         let mut panel = Panel::new(
             "fault-free runs, per evaluated (h, λ)",
             log(LAMBDA_AXIS),

@@ -13,7 +13,7 @@ impl Study {
         let replicate = index % self.replicates;
         let cell = &self.cells[cell_idx as usize];
         let c = &cell.config;
-        let ts = CONTROL_PERIOD;
+        let ts = self.context.ts;
         let seed = self.seed;
         let rng_key = if c.study.common_random_numbers { replicate } else { index };
         let u = |channel: u32| rng::uniform(seed, rng_key, rng::SETUP_STEP, channel);

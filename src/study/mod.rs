@@ -47,9 +47,16 @@ pub use nets::{BUILTIN_ABSOLUTE, BUILTIN_CLASSIFIER, BUILTIN_INCREMENT};
 use nets::{load_classifier, load_predictor};
 use validate::{Check, validate};
 
-/// The longest episode a study may ask for, s (360,000 control steps: the
-/// reference tables of one path then take about 40 MB).
+/// The longest episode a study may ask for, s.
 pub const MAX_EPISODE: Real = 3600.0;
+
+/// The most control steps an episode may have (an hour at the default
+/// clock: the reference tables of one path then take about 40 MB).
+pub const MAX_STEPS: Real = 360_000.0;
+
+/// The control periods a study may ask for, s (1 ms to 100 ms about the
+/// paper's 10 ms, and down to 0.1 ms).
+pub const CONTROL_PERIOD_RANGE: std::ops::RangeInclusive<Real> = 1e-4..=0.1;
 
 /// The most cells a study may have (cases × sweep combinations).
 pub const MAX_CELLS: u64 = 1_000_000;
@@ -144,6 +151,9 @@ struct StudySection {
     replicates: u32,
     #[serde(default = "default_episode")]
     episode: Real,
+    /// t_s, s: the control period; every time rule is on its grid.
+    #[serde(default = "default_control_period")]
+    control_period: Real,
     #[serde(default = "default_substeps")]
     substeps: u32,
     #[serde(default = "default_t_arm")]
@@ -176,6 +186,9 @@ fn one() -> u32 {
 }
 fn default_episode() -> Real {
     10.0
+}
+fn default_control_period() -> Real {
+    CONTROL_PERIOD
 }
 fn default_substeps() -> u32 {
     10
@@ -686,14 +699,15 @@ impl Study {
                 carried::carry_lambda(&mut config, base_dir, &mut calibrations).map_err(|e| e.in_file(file, &label))?;
                 validate(&config).map_err(|e| e.in_file(file, &label))?;
 
-                let steps = (config.study.episode / CONTROL_PERIOD).round() as usize;
+                let ts = config.study.control_period;
+                let steps = (config.study.episode / ts).round() as usize;
                 let sphere = config.trajectory.to_sphere();
                 // The joint-space reference is the path's inverse kinematics on this arm.
                 let [a1, a2] = config.plant.link_lengths;
                 let trajectory = match references.iter().position(|(s, arm, _)| *s == sphere && *arm == [a1, a2]) {
                     Some(i) => i,
                     None => {
-                        let r = Reference::build(&sphere, a1, a2, CONTROL_PERIOD, steps).map_err(|e| {
+                        let r = Reference::build(&sphere, a1, a2, ts, steps).map_err(|e| {
                             err(&label, "trajectory", format!("{e} (the reach of plant.link_lengths = [{a1}, {a2}])"))
                         })?;
                         references.push((sphere, [a1, a2], r));
@@ -765,6 +779,7 @@ impl Study {
             if s.seed != first.seed
                 || s.replicates != first.replicates
                 || s.episode != first.episode
+                || s.control_period != first.control_period
                 || s.substeps != first.substeps
                 || s.trace != first.trace
                 || s.common_random_numbers != first.common_random_numbers
@@ -773,7 +788,7 @@ impl Study {
                 return Err(err(
                     "",
                     "study",
-                    "seed, replicates, episode, substeps, trace, common_random_numbers and deadline are study-wide: cases and sweeps may not change them".into(),
+                    "seed, replicates, episode, control_period, substeps, trace, common_random_numbers and deadline are study-wide: cases and sweeps may not change them".into(),
                 ));
             }
         }
@@ -800,8 +815,8 @@ impl Study {
         };
         let context = Context {
             seed: first.seed,
-            ts: CONTROL_PERIOD,
-            steps: (first.episode / CONTROL_PERIOD).round() as u32,
+            ts: first.control_period,
+            steps: (first.episode / first.control_period).round() as u32,
             substeps: first.substeps,
             references: references.into_iter().map(|(_, _, r)| r).collect(),
             predictors: predictors.into_iter().map(|(_, w)| w).collect(),

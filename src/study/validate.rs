@@ -56,11 +56,26 @@ pub(super) fn validate(c: &CellConfig) -> Check {
     if s.episode > MAX_EPISODE {
         return fail("study.episode", format!("must be at most {MAX_EPISODE} s, got {}", s.episode));
     }
-    let k = s.episode / CONTROL_PERIOD;
+    let ts = s.control_period;
+    if !(ts.is_finite() && CONTROL_PERIOD_RANGE.contains(&ts)) {
+        let (lo, hi) = (CONTROL_PERIOD_RANGE.start(), CONTROL_PERIOD_RANGE.end());
+        return fail("study.control_period", format!("must be from {lo} to {hi} s, got {ts}"));
+    }
+    let k = s.episode / ts;
     if (k - k.round()).abs() > 1e-6 {
         return fail(
             "study.episode",
-            format!("must be a whole number of control periods ({CONTROL_PERIOD} s), got {}", s.episode),
+            format!("must be a whole number of control periods (study.control_period = {ts} s), got {}", s.episode),
+        );
+    }
+    if k.round() > MAX_STEPS {
+        return fail(
+            "study.episode",
+            format!(
+                "{} s at {ts} s a step is {} control steps; at most {MAX_STEPS} are allowed (a shorter episode or a longer period)",
+                s.episode,
+                k.round()
+            ),
         );
     }
     if !(1..=1000).contains(&s.substeps) {
