@@ -6,7 +6,7 @@ use scara_mc::engine::lanes::run_batch as run_batch32;
 use scara_mc::engine::reference::run_batch;
 use scara_mc::study::Study;
 
-use crate::parity::{MIXED, agreement};
+use crate::parity::{MIXED, assert_f32_agrees};
 use crate::repo;
 
 const FIVE_MS: &str = r#"
@@ -67,34 +67,20 @@ fn a_5_ms_clock_puts_every_time_rule_on_its_grid() {
 }
 
 /// The f32 engine against f64 at 5 ms on the mixed study, at the 10 ms
-/// test's size: the same agreement the 10 ms clock is held to.
+/// test's size and by its rules, with columns held to 95 % (MODEL.md §13).
 #[test]
 fn f32_engine_agrees_with_the_f64_reference_at_5_ms() {
     let text = MIXED.replace("[study]\n", "[study]\ncontrol_period = 0.005\n");
     let study = Study::parse(&text, "mixed5.toml", &repo().join("studies"), "mixed5").unwrap();
     assert_eq!(study.context.ts, 0.005);
     let instances = study.instances();
-    let (wide, narrow) =
-        (run_batch(&instances, &study.context, &|_| {}), run_batch32(&instances, &study.context, &|_| {}));
-    let a = agreement(&wide, &narrow);
-    eprintln!(
-        "f32 vs f64 at 5 ms on {} instances: alarms {}, columns within 1 % {}",
-        a.n, a.alarm_same, a.columns_within_1pct
-    );
-    assert!(a.alarm_same as f64 >= 0.99 * a.n as f64, "alarm agreement {}/{}", a.alarm_same, a.n);
+    let wide = run_batch(&instances, &study.context, &|_| {});
+    let narrow = run_batch32(&instances, &study.context, &|_| {});
     // Twice the steps per second give a chattering sign(s) twice the chances
     // to flip on a rounding difference: 649 of 660 within 1 % when measured
     // (the rest sign-law cells, in millimetre error columns and τ's total
     // variation), so MODEL.md §13 holds t_s < 10 ms to 95 %.
-    assert!(a.columns_within_1pct as f64 >= 0.95 * a.n as f64, "column agreement {}/{}", a.columns_within_1pct, a.n);
-    // Study-level: the mean post-fault error of each engine in the other's interval.
-    let errs =
-        |o: &[scara_mc::model::instance::Outcome]| o.iter().filter_map(|x| x.rms_err_post[3]).collect::<Vec<f64>>();
-    let (e64, e32) = (errs(&wide), errs(&narrow));
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-    let sd = (e64.iter().map(|x| (x - mean(&e64)).powi(2)).sum::<f64>() / (e64.len() - 1) as f64).sqrt();
-    let half = 1.96 * sd / (e64.len() as f64).sqrt();
-    assert!((mean(&e64) - mean(&e32)).abs() <= half, "mean post error {} vs {} ± {half}", mean(&e32), mean(&e64));
+    assert_f32_agrees("at 5 ms", &wide, &narrow, 0.95);
 }
 
 #[test]

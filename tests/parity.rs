@@ -164,32 +164,44 @@ fn mean_ci(xs: &[f64]) -> (f64, f64) {
     (m, 1.96 * sd / n.sqrt())
 }
 
+/// The f32 engine's outcomes `fast` against the f64 `reference` on one
+/// study, as MODEL.md §13 states it: alarm step and joint identical for at
+/// least 99 % of instances, every column within 1 % for at least
+/// `column_share` of them, and the false-alarm and detection rates and the
+/// mean post-fault error of each inside the other's 95 % interval.
+pub fn assert_f32_agrees(label: &str, reference: &[Outcome], fast: &[Outcome], column_share: f64) {
+    let a = agreement(reference, fast);
+    eprintln!(
+        "f32 vs f64 {label} on {} instances: alarm step and joint identical for {}, every column within 1 % for {}",
+        a.n, a.alarm_same, a.columns_within_1pct
+    );
+    assert!(a.alarm_same as f64 >= 0.99 * a.n as f64, "alarm agreement {}/{}", a.alarm_same, a.n);
+    assert!(
+        a.columns_within_1pct as f64 >= column_share * a.n as f64,
+        "column agreement {}/{}",
+        a.columns_within_1pct,
+        a.n
+    );
+    let rate = |o: &[Outcome], f: fn(&Outcome) -> bool| o.iter().filter(|x| f(x)).count() as f64;
+    let n = reference.len() as f64;
+    for f in [|o: &Outcome| o.false_alarm, |o: &Outcome| o.detected] {
+        let (lo, hi) = scara_mc::results::stats::clopper_pearson(rate(reference, f), n, 0.95);
+        let p = rate(fast, f) / n;
+        assert!(lo <= p && p <= hi, "{p} outside [{lo}, {hi}]");
+    }
+    let errs = |o: &[Outcome]| o.iter().filter_map(|x| x.rms_err_post[3]).collect::<Vec<f64>>();
+    let (m64, half) = mean_ci(&errs(reference));
+    let (m32, _) = mean_ci(&errs(fast));
+    assert!((m64 - m32).abs() <= half, "mean post error {m32} vs {m64} ± {half}");
+}
+
 #[test]
 fn f32_engine_agrees_with_the_f64_reference() {
     let study = mixed_study(10);
     let instances = study.instances();
     let reference = run_batch(&instances, &study.context, &|_| {});
     let fast = run_batch32(&instances, &study.context, &|_| {});
-    let a = agreement(&reference, &fast);
-    eprintln!(
-        "f32 vs f64 on {} instances: alarm step and joint identical for {}, every column within 1 % for {}",
-        a.n, a.alarm_same, a.columns_within_1pct
-    );
-    assert!(a.alarm_same as f64 >= 0.99 * a.n as f64, "alarm agreement {}/{}", a.alarm_same, a.n);
-    assert!(a.columns_within_1pct as f64 >= 0.99 * a.n as f64, "column agreement {}/{}", a.columns_within_1pct, a.n);
-    // Study-level: the detection and false-alarm rates and the mean error of
-    // each engine lie in the other's 95 % interval.
-    let rate = |o: &[Outcome], f: fn(&Outcome) -> bool| o.iter().filter(|x| f(x)).count() as f64;
-    let n = reference.len() as f64;
-    for f in [|o: &Outcome| o.false_alarm, |o: &Outcome| o.detected] {
-        let (lo, hi) = scara_mc::results::stats::clopper_pearson(rate(&reference, f), n, 0.95);
-        let p = rate(&fast, f) / n;
-        assert!(lo <= p && p <= hi, "{p} outside [{lo}, {hi}]");
-    }
-    let errs = |o: &[Outcome]| o.iter().filter_map(|x| x.rms_err_post[3]).collect::<Vec<f64>>();
-    let (m64, half) = mean_ci(&errs(&reference));
-    let (m32, _) = mean_ci(&errs(&fast));
-    assert!((m64 - m32).abs() <= half, "mean post error {m32} vs {m64} ± {half}");
+    assert_f32_agrees("at 10 ms", &reference, &fast, 0.99);
 }
 
 #[test]

@@ -117,11 +117,18 @@ pub fn occupancy_knee(points: &[OccupancyPoint]) -> Option<u32> {
 /// Registers one SM of an NVIDIA GPU since Volta has for its invocations.
 pub const REGISTERS_PER_SM: u32 = 65_536;
 
+/// Opens the adapter and says which, in the line `gpu-check.sh` reads the
+/// adapter's name and backend from.
+fn open_named(adapter: Option<&str>) -> anyhow::Result<Gpu> {
+    let g = Gpu::open(adapter)?;
+    println!("gpu adapter: {} [{}], workgroup {}", g.adapter, g.adapter.driver, g.workgroup);
+    Ok(g)
+}
+
 /// The adapter, the smoke run's figures and its verdict, in lines the GPU
 /// check reads: 64 instances × 10 steps, outcomes finite.
 pub fn smoke(adapter: Option<&str>) -> anyhow::Result<()> {
-    let g = Gpu::open(adapter)?;
-    println!("gpu adapter: {} [{}]", g.adapter, g.adapter.driver);
+    let g = open_named(adapter)?;
     let (instances, ctx) = bench_instances(64, 10);
     let start = Instant::now();
     let run = g.run(&instances, &ctx, &|_| {})?;
@@ -141,8 +148,7 @@ pub fn smoke(adapter: Option<&str>) -> anyhow::Result<()> {
 
 /// Prints the occupancy sweep and what its knee implies.
 pub fn print_occupancy(adapter: Option<&str>, units: u32, steps: u32) -> anyhow::Result<()> {
-    let g = Gpu::open(adapter)?;
-    println!("gpu adapter: {} [{}], workgroup {}", g.adapter, g.adapter.driver, g.workgroup);
+    let g = open_named(adapter)?;
     let points = bench_occupancy(&g, units, steps)?;
     let base = points[0].seconds;
     for p in &points {
@@ -168,8 +174,7 @@ pub fn print_occupancy(adapter: Option<&str>, units: u32, steps: u32) -> anyhow:
 /// Times the GPU path and prints the adapter, the warm-up, the dispatch
 /// configuration, the time split and the fraction of the adapter's FMA rate.
 pub fn print_bench(adapter: Option<&str>, instances: usize, steps: u32) -> anyhow::Result<()> {
-    let g = Gpu::open(adapter)?;
-    println!("gpu adapter: {} [{}]", g.adapter, g.adapter.driver);
+    let g = open_named(adapter)?;
     let r = bench_gpu(&g, instances, steps)?;
     let (c, t, w) = (&r.config, &r.timing, &r.warm_up);
     println!(

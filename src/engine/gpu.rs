@@ -408,7 +408,7 @@ impl Gpu {
                 disturbance: params.iter().any(Params32::disturbed),
             };
             let tp = Instant::now();
-            let (pipeline, compiled) = self.pipeline(tables, key, features)?;
+            let (pipeline, compiled) = self.pipeline(tables, key, features, words.len())?;
             let pipeline = &pipeline;
             config.pipelines_compiled += compiled as usize;
             let compile = tp.elapsed().as_secs_f64();
@@ -557,8 +557,9 @@ impl Gpu {
         self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage })
     }
 
-    /// The pipeline for a (predictor, classifier) pair, compiled once per
-    /// shape, and whether this call compiled it. The driver's compiler runs
+    /// The pipeline for a (predictor, classifier) pair whose weights take
+    /// `weight_words`, compiled once per shape, and whether this call
+    /// compiled it. The driver's compiler runs
     /// inside out-of-memory, internal and validation scopes, so a failure
     /// comes back with its reason instead of losing the device unexplained.
     fn pipeline(
@@ -566,6 +567,7 @@ impl Gpu {
         tables: &Tables32,
         key: NetKey,
         features: Features,
+        weight_words: usize,
     ) -> Result<(wgpu::ComputePipeline, bool), GpuError> {
         let (pred, increment) = (&tables.predictors[key.0 as usize].mlp, &tables.predictors[key.0 as usize].increment);
         let cls_hidden = key.1.map_or(1, |c| tables.classifiers[c as usize].hidden);
@@ -585,7 +587,7 @@ impl Gpu {
         if let Some(p) = cache.get(&shape) {
             return Ok((p.clone(), false));
         }
-        self.check_workgroup_memory(weights(tables, key).len())?;
+        self.check_workgroup_memory(weight_words)?;
         let constants = [
             ("WORKGROUP", self.workgroup as f64),
             ("INPUTS", pred.inputs as f64),

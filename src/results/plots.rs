@@ -519,10 +519,7 @@ pub fn figures(dir: &Path) -> anyhow::Result<Vec<Figure>> {
 
 /// The figures of `dir`, with its per-cell table already read.
 fn figures_of(dir: &Path, cells: &CellTable) -> anyhow::Result<Vec<Figure>> {
-    let study = std::fs::read_to_string(dir.join("run.json")).ok().and_then(|t| {
-        serde_json::from_str::<serde_json::Value>(&t).ok().and_then(|v| v["study"].as_str().map(String::from))
-    });
-    let study = study.unwrap_or_else(|| dir.display().to_string());
+    let (study, ts) = run_record(dir);
     let mut out = Vec::new();
     let traces = dir.join("traces.parquet");
     if traces.exists() {
@@ -530,9 +527,9 @@ fn figures_of(dir: &Path, cells: &CellTable) -> anyhow::Result<Vec<Figure>> {
     }
     let detection = dir.join(crate::results::detection::DETECTION);
     if detection.exists() {
-        out.extend(evaluation_figures(&study, &crate::results::table::read_parquet(&detection)?, control_period(dir))?);
+        out.extend(evaluation_figures(&study, &crate::results::table::read_parquet(&detection)?, ts)?);
     }
-    out.extend(detector_figures(&study, cells, dir)?);
+    out.extend(detector_figures(&study, cells, dir, ts)?);
     out.extend(gain_figures(&study, cells, dir)?);
     Ok(out)
 }
@@ -686,14 +683,16 @@ pub fn iid_false_alarms_per_hour(lambda: Real, h: u32, ts: Real) -> Real {
     6.0 * 3600.0 / (expected_run_length(p, h) * ts)
 }
 
-/// The folder's control period from its run.json (the default for folders
-/// written before run.json recorded it).
-fn control_period(dir: &Path) -> Real {
-    std::fs::read_to_string(dir.join("run.json"))
+/// The folder's study name and control period from its run.json: the
+/// folder's path and the default period where it has none (or, for the
+/// period, was written before run.json recorded it).
+fn run_record(dir: &Path) -> (String, Real) {
+    let meta = std::fs::read_to_string(dir.join("run.json"))
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v["control_period"].as_f64())
-        .unwrap_or(CONTROL_PERIOD)
+        .unwrap_or_default();
+    let study = meta["study"].as_str().map_or_else(|| dir.display().to_string(), String::from);
+    (study, meta["control_period"].as_f64().unwrap_or(CONTROL_PERIOD))
 }
 
 /// The upper end of the 95 % exact (Garwood) interval of a rate with no
@@ -708,7 +707,7 @@ type OcPoint = (f64, bool, f64, Option<f64>, f64);
 
 /// The detector figures, one set per combination of the swept fields other
 /// than h, λ and the fault's (e.g. one per residual generator).
-fn detector_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Result<Vec<Figure>> {
+fn detector_figures(study: &str, cells: &CellTable, dir: &Path, ts: Real) -> anyhow::Result<Vec<Figure>> {
     let others: Vec<String> = cells
         .names()
         .into_iter()
@@ -728,7 +727,7 @@ fn detector_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Resul
     for (n, (label, members)) in groups.into_iter().enumerate() {
         let (title, suffix) =
             if single { (study.to_string(), String::new()) } else { (format!("{study} · {label}"), format!("_{n}")) };
-        figs.append(&mut detector_group(&title, &suffix, cells, &members, dir, &mut runs)?);
+        figs.append(&mut detector_group(&title, &suffix, cells, &members, dir, ts, &mut runs)?);
     }
     Ok(figs)
 }
@@ -742,6 +741,7 @@ fn detector_group(
     cells: &CellTable,
     members: &[usize],
     dir: &Path,
+    ts: Real,
     runs: &mut Option<RunColumns>,
 ) -> anyhow::Result<Vec<Figure>> {
     let (h, lambda, rule, kind) =
@@ -821,7 +821,6 @@ fn detector_group(
         rate.lines.push(Line::new(format!("h = {hv}"), fa_pts, c, Style::LineMarkers));
         rate.lines.push(Line::unlabelled(fa_bound, c, Style::Hollow));
         let (l0, l1) = (lambdas[0], lambdas[lambdas.len() - 1]);
-        let ts = control_period(dir);
         let analytic: Vec<(f64, f64)> = (0..=40)
             .map(|i| l0 + (l1 - l0) * i as f64 / 40.0)
             .map(|l| (l, iid_false_alarms_per_hour(l, hv as u32, ts)))
