@@ -93,6 +93,8 @@ struct Params {
     cusum_threshold: f32,
     inv_sigma: array<f32, 6>,
     noise_sigma: array<f32, 3>,
+    resolution: array<f32, 3>,
+    inv_resolution: array<f32, 3>,
     sat: u32,
     switching: u32,
     kind: u32,
@@ -567,6 +569,11 @@ fn measure(p: Params, l: ptr<function, Live>, k: u32, row: StepRow) -> Measured 
             } else if p.kind == FAULT_NOISE {
                 dqm[j] = dqm[j] + p.magnitude * normal(p.rng_key, k, CH_FAULT_NOISE + j);
             }
+        }
+        if p.resolution[j] > 0.0 {
+            // The encoder's count c = floor(a / r + ½) of a = q_hi + δq_m.
+            let count = floor((row.q_hi[j] + dqm[j]) * p.inv_resolution[j] + 0.5);
+            dqm[j] = (count * p.resolution[j] - row.q_hi[j]) - row.q_lo[j];
         }
     }
     if fault_on && p.kind == FAULT_STUCK {

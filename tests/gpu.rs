@@ -12,7 +12,7 @@ use scara_mc::engine::layout::{Globals32, Params32, State32, StepRow32};
 use scara_mc::model::instance::Outcome;
 use scara_mc::study::Study;
 
-use crate::parity::{MIXED, agreement, worst_column_difference};
+use crate::parity::{MIXED, aggregates_agree, agreement, worst_column_difference};
 use crate::repo;
 
 /// The adapter (the one `SCARA_MC_ADAPTER` names, as the GPU check sets
@@ -204,6 +204,8 @@ fn shader_structs_match_the_rust_layout() {
         cusum_threshold,
         inv_sigma,
         noise_sigma,
+        resolution,
+        inv_resolution,
         sat,
         switching,
         kind,
@@ -295,80 +297,6 @@ fn gpu_parity_study() -> Study {
 }
 
 /// The order-statistic 95 % interval of the q-quantile of `xs`.
-fn quantile_interval(xs: &mut [f64], q: f64) -> (f64, f64) {
-    xs.sort_by(f64::total_cmp);
-    let n = xs.len() as f64;
-    let half = 1.96 * (n * q * (1.0 - q)).sqrt();
-    let lo = ((n * q - half).floor().max(0.0) as usize).min(xs.len() - 1);
-    let hi = ((n * q + half).ceil() as usize).min(xs.len() - 1);
-    (xs[lo], xs[hi])
-}
-
-fn quantile(xs: &mut [f64], q: f64) -> f64 {
-    xs.sort_by(f64::total_cmp);
-    let pos = q * (xs.len() - 1) as f64;
-    let (i, f) = (pos.floor() as usize, pos.fract());
-    if i + 1 < xs.len() { xs[i] * (1.0 - f) + xs[i + 1] * f } else { xs[i] }
-}
-
-/// Reads one value of an outcome.
-type Pick<'a, T> = &'a dyn Fn(&Outcome) -> T;
-
-/// Every docs/MODEL.md §11 aggregate of `b` lies in the 95 % interval of the same aggregate
-/// of `a`: Clopper–Pearson for rates, normal for means, order statistics for the
-/// median and p95, Poisson for false alarms per hour.
-fn aggregates_agree(label: &str, a: &[&Outcome], b: &[&Outcome]) {
-    let n = a.len() as f64;
-    let count = |o: &[&Outcome], f: &dyn Fn(&Outcome) -> bool| o.iter().filter(|x| f(x)).count() as f64;
-    let rates: [(&str, Pick<bool>); 3] = [
-        ("false alarm", &|o| o.false_alarm),
-        ("detected", &|o| o.detected),
-        ("isolated", &|o| o.isolation_correct == Some(true)),
-    ];
-    for (name, f) in rates {
-        let (lo, hi) = scara_mc::results::stats::clopper_pearson(count(a, f), n, 0.95);
-        let p = count(b, f) / n;
-        assert!(lo <= p && p <= hi, "{label}: {name} rate {p} outside [{lo}, {hi}]");
-    }
-    let hours = |o: &[&Outcome]| o.iter().map(|x| x.fault_free_exposure).sum::<f64>() / 3600.0;
-    let fa = count(a, &|o| o.false_alarm);
-    let per_hour = |o: &[&Outcome]| count(o, &|x| x.false_alarm) / hours(o).max(1e-12);
-    let half = 1.96 * fa.sqrt().max(1.0) / hours(a).max(1e-12);
-    assert!(
-        (per_hour(a) - per_hour(b)).abs() <= half,
-        "{label}: false alarms per hour {} vs {} ± {half}",
-        per_hour(b),
-        per_hour(a)
-    );
-    let columns: [(&str, Pick<Option<f64>>); 8] = [
-        ("detection_delay", &|o| o.detection_delay),
-        ("rms_err_pre_xyz", &|o| o.rms_err_pre[3]),
-        ("rms_err_post_xyz", &|o| o.rms_err_post[3]),
-        ("max_err_post_xyz", &|o| o.max_err_post[3]),
-        ("rms_meas_err_post_xyz", &|o| o.rms_meas_err_post[3]),
-        ("tau_rms_q1", &|o| o.tau_rms[0]),
-        ("tau_peak_q2", &|o| o.tau_peak[1]),
-        ("tau_tv_q1", &|o| o.tau_tv[0]),
-    ];
-    for (name, f) in columns {
-        let mut xa: Vec<f64> = a.iter().filter_map(|o| f(o)).collect();
-        let mut xb: Vec<f64> = b.iter().filter_map(|o| f(o)).collect();
-        if xa.len() < 10 || xb.is_empty() {
-            continue;
-        }
-        let m = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
-        let (ma, mb) = (m(&xa), m(&xb));
-        let sd = (xa.iter().map(|x| (x - ma).powi(2)).sum::<f64>() / (xa.len() - 1) as f64).sqrt();
-        let half = 1.96 * sd / (xa.len() as f64).sqrt();
-        assert!((ma - mb).abs() <= half.max(1e-12 * ma.abs()), "{label}: mean {name} {mb} vs {ma} ± {half}");
-        for q in [0.5, 0.95] {
-            let (lo, hi) = quantile_interval(&mut xa, q);
-            let v = quantile(&mut xb, q);
-            assert!(lo <= v && v <= hi, "{label}: q{q} of {name} {v} outside [{lo}, {hi}]");
-        }
-    }
-}
-
 fn in_cells<'a>(o: &'a [Outcome], cells: &[u32]) -> Vec<&'a Outcome> {
     o.iter().filter(|x| cells.contains(&x.cell)).collect()
 }
@@ -563,4 +491,25 @@ fn gpu_agrees_with_the_f32_cpu_engine_at_5_ms() {
     let cpu = run_batch32(&instances, &study.context, &|_| {});
     let all: Vec<u32> = cpu.iter().map(|x| x.cell).collect();
     aggregates_agree("all at 5 ms", &in_cells(&cpu, &all), &in_cells(&run.outcomes, &all));
+}
+
+/// The GPU against the f32 CPU engine behind an encoder: the study-level
+/// aggregates (a count boundary within rounding reads one count apart, as
+/// between f32 and f64: tests/encoder.rs).
+#[test]
+fn gpu_agrees_with_the_f32_cpu_engine_behind_an_encoder() {
+    let Some(gpu) = open_gpu() else { return };
+    let study = crate::encoder::encoded();
+    let instances = study.instances();
+    let run = gpu.run(&instances, &study.context, &|_| {}).unwrap();
+    let cpu = run_batch32(&instances, &study.context, &|_| {});
+    let a = agreement(&cpu, &run.outcomes);
+    eprintln!(
+        "encoder, GPU vs CPU f32 on {}: alarms {}, columns within 1 % {}",
+        a.n, a.alarm_same, a.columns_within_1pct
+    );
+    // Per law, as tests/encoder.rs pools them.
+    for (name, law) in [("sign", [0, 1, 2, 3]), ("sat", [4, 5, 6, 7])] {
+        aggregates_agree(name, &in_cells(&cpu, &law), &in_cells(&run.outcomes, &law));
+    }
 }

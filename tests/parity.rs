@@ -98,6 +98,18 @@ plant.com_distances = [0.4, 0.35]
 plant.masses = [0.7, 0.4, 0.15]
 plant.inertias = [0.03, 0.025, 0.04]
 plant.gravity = 9.78
+[[case]]
+name = "drawn"
+fault.type = "drift"
+fault.magnitude = { log_uniform = [1e-3, 1e-1] }
+plant.masses = [{ uniform = [0.4, 0.6] }, { uniform = [0.24, 0.36] }, { uniform = [0.08, 0.12] }]
+plant.inertias = [{ uniform = [0.016, 0.024] }, 0.03, { log_uniform = [0.04, 0.06] }]
+plant.link_lengths = [{ uniform = [0.98, 1.02] }, 1.0]
+plant.friction = { uniform = [0.0, 0.1] }
+noise.sigma = [{ log_uniform = [1e-5, 4e-5] }, 2e-5, 2e-5]
+controller.k2 = [{ one_of = [5.0, 7.0] }, 6.1, 6.1]
+controller.kd = { uniform = [1.5, 2.3] }
+controller.phi = { uniform = [0.04, 0.06] }
 
 [sweep]
 detector.rule = ["threshold", "cusum", "classifier"]
@@ -286,5 +298,79 @@ fn a_study_runs_end_to_end_on_the_f32_engine() {
     for (x, y) in a.iter().zip(&b) {
         assert_eq!((x.alarm_step, x.isolated_joint), (y.alarm_step, y.isolated_joint));
         assert!(worst_column_difference(x, y) < 1e-3, "instance {}: {}", x.index, worst_column_difference(x, y));
+    }
+}
+
+fn quantile_interval(xs: &mut [f64], q: f64) -> (f64, f64) {
+    xs.sort_by(f64::total_cmp);
+    let n = xs.len() as f64;
+    let half = 1.96 * (n * q * (1.0 - q)).sqrt();
+    let lo = ((n * q - half).floor().max(0.0) as usize).min(xs.len() - 1);
+    let hi = ((n * q + half).ceil() as usize).min(xs.len() - 1);
+    (xs[lo], xs[hi])
+}
+
+fn quantile(xs: &mut [f64], q: f64) -> f64 {
+    xs.sort_by(f64::total_cmp);
+    let pos = q * (xs.len() - 1) as f64;
+    let (i, f) = (pos.floor() as usize, pos.fract());
+    if i + 1 < xs.len() { xs[i] * (1.0 - f) + xs[i + 1] * f } else { xs[i] }
+}
+
+/// Reads one value of an outcome.
+type Pick<'a, T> = &'a dyn Fn(&Outcome) -> T;
+
+/// Every docs/MODEL.md §11 aggregate of `b` lies in the 95 % interval of the same aggregate
+/// of `a`: Clopper–Pearson for rates, normal for means, order statistics for the
+/// median and p95, Poisson for false alarms per hour.
+pub fn aggregates_agree(label: &str, a: &[&Outcome], b: &[&Outcome]) {
+    let n = a.len() as f64;
+    let count = |o: &[&Outcome], f: &dyn Fn(&Outcome) -> bool| o.iter().filter(|x| f(x)).count() as f64;
+    let rates: [(&str, Pick<bool>); 3] = [
+        ("false alarm", &|o| o.false_alarm),
+        ("detected", &|o| o.detected),
+        ("isolated", &|o| o.isolation_correct == Some(true)),
+    ];
+    for (name, f) in rates {
+        let (lo, hi) = scara_mc::results::stats::clopper_pearson(count(a, f), n, 0.95);
+        let p = count(b, f) / n;
+        assert!(lo <= p && p <= hi, "{label}: {name} rate {p} outside [{lo}, {hi}]");
+    }
+    let hours = |o: &[&Outcome]| o.iter().map(|x| x.fault_free_exposure).sum::<f64>() / 3600.0;
+    let fa = count(a, &|o| o.false_alarm);
+    let per_hour = |o: &[&Outcome]| count(o, &|x| x.false_alarm) / hours(o).max(1e-12);
+    let half = 1.96 * fa.sqrt().max(1.0) / hours(a).max(1e-12);
+    assert!(
+        (per_hour(a) - per_hour(b)).abs() <= half,
+        "{label}: false alarms per hour {} vs {} ± {half}",
+        per_hour(b),
+        per_hour(a)
+    );
+    let columns: [(&str, Pick<Option<f64>>); 8] = [
+        ("detection_delay", &|o| o.detection_delay),
+        ("rms_err_pre_xyz", &|o| o.rms_err_pre[3]),
+        ("rms_err_post_xyz", &|o| o.rms_err_post[3]),
+        ("max_err_post_xyz", &|o| o.max_err_post[3]),
+        ("rms_meas_err_post_xyz", &|o| o.rms_meas_err_post[3]),
+        ("tau_rms_q1", &|o| o.tau_rms[0]),
+        ("tau_peak_q2", &|o| o.tau_peak[1]),
+        ("tau_tv_q1", &|o| o.tau_tv[0]),
+    ];
+    for (name, f) in columns {
+        let mut xa: Vec<f64> = a.iter().filter_map(|o| f(o)).collect();
+        let mut xb: Vec<f64> = b.iter().filter_map(|o| f(o)).collect();
+        if xa.len() < 10 || xb.is_empty() {
+            continue;
+        }
+        let m = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
+        let (ma, mb) = (m(&xa), m(&xb));
+        let sd = (xa.iter().map(|x| (x - ma).powi(2)).sum::<f64>() / (xa.len() - 1) as f64).sqrt();
+        let half = 1.96 * sd / (xa.len() as f64).sqrt();
+        assert!((ma - mb).abs() <= half.max(1e-12 * ma.abs()), "{label}: mean {name} {mb} vs {ma} ± {half}");
+        for q in [0.5, 0.95] {
+            let (lo, hi) = quantile_interval(&mut xa, q);
+            let v = quantile(&mut xb, q);
+            assert!(lo <= v && v <= hi, "{label}: q{q} of {name} {v} outside [{lo}, {hi}]");
+        }
     }
 }

@@ -137,7 +137,7 @@ fn each_kind_of_bad_study_is_refused_with_its_field_and_reason() {
             "[study]\nseed = 1\n[detector]\nh = \"three\"\n",
             &["field `detector.h`", "must be a whole number from 0 to 4294967295, got the text \"three\""],
         ),
-        ("[study]\nseed = 1\n[noise]\nsigma = -0.1\n", &["field `noise.sigma`", "zero or positive"]),
+        ("[study]\nseed = 1\n[noise]\nsigma = -0.1\n", &["field `noise.sigma.1`", "zero or positive"]),
         ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\nonset = 12.0\n", &["field `fault.onset`", "[0, 10)"]),
         ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\nonset = { uniform = [5.0, 11.0] }\n", &["field `fault.onset`"]),
         (
@@ -171,7 +171,7 @@ fn each_kind_of_bad_study_is_refused_with_its_field_and_reason() {
             "[study]\nseed = 1\n[detector]\nrule = \"classifier\"\n",
             &["field `detector.classifier`", "needs a classifier"],
         ),
-        ("[study]\nseed = 1\n[controller]\nmbar = [0.03, 0.0, 0.03]\n", &["field `controller.mbar`", "positive"]),
+        ("[study]\nseed = 1\n[controller]\nmbar = [0.03, 0.0, 0.03]\n", &["field `controller.mbar.2`", "positive"]),
         ("[study]\nseed = 1\n[controller]\nk2 = [1.0, 2.0]\n", &["field `controller.k2`"]),
         ("[study]\nseed = 1\n[plant]\npayload = -0.2\n", &["field `plant.payload`", "m3"]),
         ("[study]\nseed = 1\n[sweep]\ndetector.h = 3\n", &["field `sweep.detector.h`", "list of values"]),

@@ -7,6 +7,8 @@ mod closed_loop;
 mod compare;
 mod detector;
 mod direct;
+mod draws;
+mod encoder;
 mod evaluate;
 mod faults;
 mod fuzz;

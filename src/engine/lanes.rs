@@ -68,6 +68,8 @@ struct Block<'a> {
     net: &'a Net32,
     classifier: Option<&'a Mlp32>,
     any_noise: bool,
+    /// Some lane reads an encoder (resolution > 0).
+    any_encoder: bool,
     any_fault_noise: bool,
     disturbed: bool,
     any_cusum: bool,
@@ -256,6 +258,9 @@ fn measure(b: &Block, s: &mut LaneState, k: u32, seed: u64, ts: f32) -> Measured
             dqm[j] = is(FaultKind::Noise).select(dqm[j] + p.magnitude * n, dqm[j]);
         }
     }
+    if b.any_encoder {
+        encoder(b, k, &mut dqm);
+    }
     let stuck = lane_mask(|l| active.0[l] && p.kind[l] == FaultKind::Stuck as u32);
     if stuck.any() {
         for l in (0..LANES).filter(|&l| stuck.0[l]) {
@@ -278,6 +283,21 @@ fn measure(b: &Block, s: &mut LaneState, k: u32, seed: u64, ts: f32) -> Measured
     let vel_corr = b.gather(k, |r| r.vel_corr);
     let dqdm: [V; 3] = if k == 0 { s.dqd } else { [0, 1, 2].map(|j| (dqm[j] - s.dqm_prev[j]) / ts - vel_corr[j]) };
     Measured { dqm, dqdm }
+}
+
+/// The encoder's reading (docs/MODEL.md §12.3): with a = q_hi + δq_m,
+/// c = floor(a · f32(1/r) + ½) and δq_m = (c · r − q_hi) − q_lo, on the lanes
+/// and joints with r > 0.
+#[inline(always)]
+fn encoder(b: &Block, k: u32, dqm: &mut [V; 3]) {
+    let p = &b.p;
+    let (q_hi, q_lo) = (b.gather(k, |r| r.q_hi), b.gather(k, |r| r.q_lo));
+    for j in 0..3 {
+        let count = ((q_hi[j] + dqm[j]) * p.inv_resolution[j] + V::splat(0.5)).map(f32::floor);
+        let read = (count * p.resolution[j] - q_hi[j]) - q_lo[j];
+        let on = lane_mask(|l| p.resolution[j].0[l] > 0.0);
+        dqm[j] = on.select(read, dqm[j]);
+    }
 }
 
 /// Stage 3, decide: the residual r_k and the decision rule on z = r/σ̂_r,
@@ -516,6 +536,7 @@ fn simulate_block(block: &[Instance; LANES], tables: &Tables32, evals: &mut Eval
         net: &tables.predictors[block[0].predictor as usize],
         classifier: block[0].classifier.map(|c| &tables.classifiers[c as usize]),
         any_noise: p.noise_sigma.iter().any(|s| s.0.iter().any(|&x| x > 0.0)),
+        any_encoder: p.resolution.iter().any(|r| r.0.iter().any(|&x| x > 0.0)),
         any_fault_noise: p.kind.contains(&(FaultKind::Noise as u32)),
         disturbed: params.iter().any(Params32::disturbed),
         any_cusum: p.rule.contains(&(Rule::Cusum as u32)),

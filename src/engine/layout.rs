@@ -60,6 +60,9 @@ pub struct Params<F, U> {
     pub cusum_threshold: F,
     pub inv_sigma: [F; 6],
     pub noise_sigma: [F; 3],
+    /// The encoder's count r per joint and f32(1/r) (both 0 where r = 0).
+    pub resolution: [F; 3],
+    pub inv_resolution: [F; 3],
     /// 1 for the sat law, 0 for sign.
     pub sat: U,
     pub switching: U,
@@ -146,6 +149,8 @@ impl Params32 {
             cusum_threshold: f(i.detector.cusum_threshold),
             inv_sigma: i.detector.sigma_r.map(|s| f(1.0 / s)),
             noise_sigma: f3(i.noise_sigma),
+            resolution: f3(i.resolution),
+            inv_resolution: i.resolution.map(|r| if r > 0.0 { f(1.0 / r) } else { 0.0 }),
             sat: (i.gains.law == Law::Sat) as u32,
             switching: i.gains.switching as u32,
             kind: i.fault.kind as u32,

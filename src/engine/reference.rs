@@ -37,10 +37,12 @@ pub struct StepRecord {
     pub detector_state: [Real; 6],
 }
 
-/// Joint errors |q_ref − q| per joint and the task-space distance.
-fn errors(a1: Real, a2: Real, q_ref: &Vec3, xyz_ref: &Vec3, q: &Vec3) -> [Real; 4] {
+/// Joint errors |q_ref − q| per joint and the task-space distance
+/// ‖FK(q_ref) − FK(q)‖, both on the instance's own links (a drawn arm's
+/// reference is solved on the nominal links: docs/MODEL.md §10.3).
+fn errors(a1: Real, a2: Real, q_ref: &Vec3, q: &Vec3) -> [Real; 4] {
     let d = q_ref - q;
-    let xyz = forward_kinematics(a1, a2, q);
+    let (xyz_ref, xyz) = (forward_kinematics(a1, a2, q_ref), forward_kinematics(a1, a2, q));
     [d.x.abs(), d.y.abs(), d.z.abs(), (xyz_ref - xyz).norm()]
 }
 
@@ -80,7 +82,7 @@ impl<'a> Run<'a> {
             predictor: &ctx.predictors[inst.predictor as usize],
             classifier: inst.classifier.map(|c| &ctx.classifiers[c as usize]),
             truth: JointState { q: r0.q, qd: if inst.start_at_rest { Vec3::zeros() } else { r0.qd } },
-            sensor: Sensor::new(ctx.seed, inst.rng_key, inst.noise_sigma, fault, ctx.ts),
+            sensor: Sensor::new(ctx.seed, inst.rng_key, inst.noise_sigma, inst.resolution, fault, ctx.ts),
             tdc: Tdc::new(inst.gains, ctx.ts),
             detector: Detector::new(inst.detector),
             evaluator: ctx.evaluate.as_ref().map(|g| Evaluator::new(g, inst.detector.rule, inst.detector.cusum_drift)),
@@ -109,7 +111,7 @@ impl<'a> Run<'a> {
     /// the true-error windows. False once the instance has stopped.
     fn errors_stage(&mut self, k: u32, rf: &JointRef) -> bool {
         let (plant, k_f) = (&self.inst.plant, self.inst.fault.onset_step);
-        let err = errors(plant.a1, plant.a2, &rf.q, &rf.xyz, &self.truth.q);
+        let err = errors(plant.a1, plant.a2, &rf.q, &self.truth.q);
         if !self.truth.is_finite() || (0..3).any(|j| !(err[j] <= DIVERGENCE_LIMIT[j])) {
             self.acc.diverged_step = Some(k);
             return false;
@@ -203,7 +205,7 @@ impl<'a> Run<'a> {
         self.tau_prev = Some(tau);
         if k >= self.inst.fault.onset_step {
             let plant = &self.inst.plant;
-            acc.meas_post.add(&errors(plant.a1, plant.a2, &rf.q, &rf.xyz, qm));
+            acc.meas_post.add(&errors(plant.a1, plant.a2, &rf.q, qm));
         }
         tau
     }

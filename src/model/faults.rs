@@ -105,6 +105,8 @@ pub struct Sensor {
     pub key: u32,
     /// σ per joint, rad or m.
     pub noise_sigma: [Real; 3],
+    /// The encoder's count r per joint (0: a continuous reading).
+    pub resolution: [Real; 3],
     pub fault: FaultParams,
     pub ts: Real,
     /// q_m at k − 1, for the velocity and for a stuck fault.
@@ -114,11 +116,19 @@ pub struct Sensor {
 }
 
 impl Sensor {
-    pub fn new(seed: u64, key: u32, noise_sigma: [Real; 3], fault: FaultParams, ts: Real) -> Self {
-        Sensor { seed, key, noise_sigma, fault, ts, prev: None, frozen: None }
+    pub fn new(
+        seed: u64,
+        key: u32,
+        noise_sigma: [Real; 3],
+        resolution: [Real; 3],
+        fault: FaultParams,
+        ts: Real,
+    ) -> Self {
+        Sensor { seed, key, noise_sigma, resolution, fault, ts, prev: None, frozen: None }
     }
 
-    /// q_m,k = q_k + Δq_k + n_k and q̇_m,k; at k = 0 the velocity is the true one.
+    /// q_m,k = q_k + n_k + Δq_k, read by the encoder as r · floor(q_m / r + ½)
+    /// where r > 0, and q̇_m,k; at k = 0 the velocity is the true one.
     pub fn measure(&mut self, k: u32, q: &Vec3, qd_true: &Vec3) -> (Vec3, Vec3) {
         let f = self.fault;
         let t = k as Real * self.ts;
@@ -138,7 +148,8 @@ impl Sensor {
                     FaultKind::None | FaultKind::Stuck | FaultKind::LossOfEffectiveness => {}
                 }
             }
-            qm[j] = v;
+            let r = self.resolution[j];
+            qm[j] = if r > 0.0 { r * (v / r + 0.5).floor() } else { v };
         }
         if f.kind == FaultKind::Stuck && f.active(k) {
             // Frozen at q_m,k_f−1; with k_f = 0 at the fault-free q_m,0.

@@ -41,6 +41,8 @@ pub struct Instance {
     pub detector: DetectorParams,
     /// Measurement noise σ per joint, rad or m.
     pub noise_sigma: [Real; 3],
+    /// The encoder's count per joint (rad, rad, m); 0: a continuous reading.
+    pub resolution: [Real; 3],
     /// Global index in the study.
     pub index: u32,
     /// The random-number key of every draw and noise sample: the replicate
@@ -72,6 +74,7 @@ impl Default for Instance {
             fault: FaultParams::none(0.0, 0),
             detector: DetectorParams::default(),
             noise_sigma: [0.0; 3],
+            resolution: [0.0; 3],
             index: 0,
             rng_key: 0,
             cell: 0,

@@ -163,6 +163,13 @@ fn identity_columns(study: &Study, inst: &[Instance], o: &[Outcome]) -> PolarsRe
     cols.push(required::<Float64Type>("fault_onset", inst.iter().map(|i| i.fault.onset)));
     cols.push(required::<Float64Type>("payload", inst.iter().map(|i| i.plant.payload)));
     cols.push(required::<Float64Type>("noise_sigma_q1", inst.iter().map(|i| i.noise_sigma[0])));
+    // Each drawn arm, friction, noise or gain value under its field path
+    // (`.drawn` added where a sweep already names that column).
+    for d in study.drawn_fields() {
+        let name =
+            if study.sweep_keys.iter().any(|k| k == d.path) { format!("{}.drawn", d.path) } else { d.path.into() };
+        cols.push(required::<Float64Type>(&name, inst.iter().map(d.get)));
+    }
     Ok(cols)
 }
 

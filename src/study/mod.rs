@@ -15,14 +15,13 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::{Deserialize, Serialize};
 use toml::Value;
 
 use crate::Real;
-use crate::error::{FieldError, InputError, as_in_file, plain};
-use crate::model::controller::{Gains, Law, SwitchRule};
+use crate::error::{FieldError, InputError, plain};
+use crate::model::controller::Gains;
 use crate::model::detector::{DetectorParams, Rule};
-use crate::model::evaluate::{EvalGrid, Target};
+use crate::model::evaluate::Target;
 use crate::model::faults::{FaultKind, FaultParams, first_step_at};
 use crate::model::instance::{Context, Generator, Instance};
 use crate::model::mlp::{ClassifierWeights, PredictorWeights, parse_weights};
@@ -35,8 +34,10 @@ pub use crate::model::CONTROL_PERIOD;
 mod at_noise;
 mod carried;
 mod draws;
+pub use draws::{DRAWABLE, Drawable};
 mod expand;
 mod nets;
+mod schema;
 pub mod templates;
 mod validate;
 
@@ -45,6 +46,8 @@ pub use carried::LambdaSpec;
 use expand::{line_col, merge, set_path, sweep_leaves};
 pub use nets::{BUILTIN_ABSOLUTE, BUILTIN_CLASSIFIER, BUILTIN_INCREMENT};
 use nets::{load_classifier, load_predictor};
+use schema::*;
+pub use schema::{JointParam, Joints, Param, PerJoint, Start};
 use validate::{Check, validate};
 
 /// The longest episode a study may ask for, s.
@@ -64,481 +67,6 @@ pub const MAX_CELLS: u64 = 1_000_000;
 /// A refused study file: which file, which cell, which field and why (the
 /// crate's one input-error type).
 pub type StudyError = InputError;
-
-/// A number that is fixed or drawn per instance.
-#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
-#[serde(untagged, expecting = "a number, { uniform = [lo, hi] } or { log_uniform = [lo, hi] }")]
-pub enum Param {
-    Fixed(Real),
-    Uniform { uniform: [Real; 2] },
-    LogUniform { log_uniform: [Real; 2] },
-}
-
-impl Param {
-    fn draw(&self, u: Real) -> Real {
-        match *self {
-            Param::Fixed(v) => v,
-            Param::Uniform { uniform: [a, b] } => a + (b - a) * u,
-            Param::LogUniform { log_uniform: [a, b] } => (a.ln() + (b.ln() - a.ln()) * u).exp(),
-        }
-    }
-
-    fn range(&self) -> [Real; 2] {
-        match *self {
-            Param::Fixed(v) => [v, v],
-            Param::Uniform { uniform } => uniform,
-            Param::LogUniform { log_uniform } => log_uniform,
-        }
-    }
-
-    fn check(&self, field: &str, ok: impl Fn(Real) -> Result<(), String>) -> Check {
-        let [a, b] = self.range();
-        let fail = |reason: String| FieldError::new(field, reason);
-        if !a.is_finite() || !b.is_finite() {
-            return Err(fail("must be finite".into()));
-        }
-        if a > b {
-            return Err(fail(format!("the range [{a}, {b}] is empty (lo > hi)")));
-        }
-        if let Param::LogUniform { .. } = self
-            && a <= 0.0
-        {
-            return Err(fail(format!("a log-uniform range must be positive, got lo = {a}")));
-        }
-        ok(a).and_then(|_| ok(b)).map_err(fail)
-    }
-}
-
-/// The faulty joints, fixed or one drawn per instance.
-#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
-#[serde(untagged, expecting = "a list of joints such as [1, 2], or { one_of = [1, 2, 3] }")]
-pub enum Joints {
-    List(Vec<u32>),
-    OneOf { one_of: Vec<u32> },
-}
-
-/// A per-joint value: one number for all three joints, or three.
-#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
-#[serde(untagged, expecting = "a number or a list of three numbers")]
-pub enum PerJoint {
-    All(Real),
-    Each([Real; 3]),
-}
-
-impl PerJoint {
-    pub fn get(&self) -> [Real; 3] {
-        match *self {
-            PerJoint::All(v) => [v; 3],
-            PerJoint::Each(v) => v,
-        }
-    }
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Start {
-    OnReference,
-    Rest,
-}
-
-#[derive(Clone, Debug, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
-struct StudySection {
-    #[serde(default)]
-    name: Option<String>,
-    seed: u64,
-    #[serde(default = "one")]
-    replicates: u32,
-    #[serde(default = "default_episode")]
-    episode: Real,
-    /// t_s, s: the control period; every time rule is on its grid.
-    #[serde(default = "default_control_period")]
-    control_period: Real,
-    #[serde(default = "default_substeps")]
-    substeps: u32,
-    #[serde(default = "default_t_arm")]
-    t_arm: Real,
-    /// Trace the first `trace` replicates of every cell (traces.parquet).
-    #[serde(default)]
-    trace: u32,
-    /// Key every draw and noise sample by the replicate (true, the default:
-    /// replicate r meets the same plant, fault and noise in every cell, so
-    /// cells are paired) or by the global instance index (false:
-    /// independent cells).
-    #[serde(default = "yes")]
-    common_random_numbers: bool,
-    /// D, s: an alarm within [t_f, t_f + D] counts toward
-    /// `alarm_within_deadline` (detection in time, or its fault-free baseline).
-    #[serde(default = "default_deadline")]
-    deadline: Real,
-}
-
-fn default_deadline() -> Real {
-    1.0
-}
-
-fn yes() -> bool {
-    true
-}
-
-fn one() -> u32 {
-    1
-}
-fn default_episode() -> Real {
-    10.0
-}
-fn default_control_period() -> Real {
-    CONTROL_PERIOD
-}
-fn default_substeps() -> u32 {
-    10
-}
-fn default_t_arm() -> Real {
-    0.5
-}
-
-// Each section's defaults are its `Default` impl, built from the model's own
-// defaults (the paper's arm, path, gains and detector): one definition each.
-
-#[derive(Clone, Debug, Deserialize, Serialize)]
-#[serde(default, deny_unknown_fields)]
-struct TrajectorySection {
-    radius: Real,
-    center: [Real; 3],
-    theta0: Real,
-    phi0: Real,
-    omega_theta: Real,
-    omega_phi: Real,
-    start: Start,
-}
-
-impl Default for TrajectorySection {
-    fn default() -> Self {
-        let s = Sphere::default();
-        TrajectorySection {
-            radius: s.radius,
-            center: s.center,
-            theta0: s.theta0,
-            phi0: s.phi0,
-            omega_theta: s.omega_theta,
-            omega_phi: s.omega_phi,
-            start: Start::OnReference,
-        }
-    }
-}
-
-#[derive(Clone, Debug, Deserialize, Serialize)]
-#[serde(default, deny_unknown_fields)]
-struct PlantSection {
-    /// The arm (MODEL.md §1): a1, a2 (m); lc1, lc2 (m); m1, m2, m3 (kg);
-    /// I1, I2, I3 (kg·m²); g (m/s²). The controller's nominal model is
-    /// this arm; the payload stays unknown to it.
-    link_lengths: [Real; 2],
-    com_distances: [Real; 2],
-    masses: [Real; 3],
-    inertias: [Real; 3],
-    gravity: Real,
-    payload: Param,
-    friction: PerJoint,
-    disturbance_offset: PerJoint,
-    disturbance_amplitude: PerJoint,
-    disturbance_freq: PerJoint,
-}
-
-impl Default for PlantSection {
-    /// The paper's arm: no payload, friction or disturbance.
-    fn default() -> Self {
-        let p = PlantParams::default();
-        PlantSection {
-            link_lengths: [p.a1, p.a2],
-            com_distances: [p.lc1, p.lc2],
-            masses: [p.m1, p.m2, p.m3],
-            inertias: [p.i1, p.i2, p.i3],
-            gravity: p.gravity,
-            payload: Param::Fixed(p.payload),
-            friction: PerJoint::Each(p.friction),
-            disturbance_offset: PerJoint::Each(p.dist_offset),
-            disturbance_amplitude: PerJoint::Each(p.dist_amplitude),
-            disturbance_freq: PerJoint::Each(p.dist_freq),
-        }
-    }
-}
-
-impl PlantSection {
-    /// The study's arm, without payload, friction or disturbance.
-    fn arm(&self) -> PlantParams {
-        let ([a1, a2], [lc1, lc2]) = (self.link_lengths, self.com_distances);
-        let ([m1, m2, m3], [i1, i2, i3]) = (self.masses, self.inertias);
-        PlantParams { a1, a2, lc1, lc2, m1, m2, m3, i1, i2, i3, gravity: self.gravity, ..PlantParams::default() }
-    }
-}
-
-#[derive(Clone, Debug, Default, Deserialize, Serialize)]
-#[serde(default, deny_unknown_fields)]
-struct NoiseSection {
-    /// σ per joint; the default is the paper's noise-free case.
-    sigma: PerJoint,
-}
-
-impl Default for PerJoint {
-    fn default() -> Self {
-        PerJoint::All(0.0)
-    }
-}
-
-#[derive(Clone, Debug, Deserialize, Serialize)]
-#[serde(default, deny_unknown_fields)]
-struct ControllerSection {
-    law: Law,
-    phi: Real,
-    mbar: PerJoint,
-    kd: PerJoint,
-    k1: PerJoint,
-    k2: PerJoint,
-    alpha: Real,
-    switching: SwitchRule,
-    /// d of the `oracle` rule: it switches at the first step at or after t_f + d, s.
-    oracle_delay: Real,
-    torque_limit: Option<PerJoint>,
-}
-
-impl Default for ControllerSection {
-    /// The paper's gains, switched by the detector, no torque limits.
-    fn default() -> Self {
-        let g = Gains::default();
-        ControllerSection {
-            law: g.law,
-            phi: g.phi,
-            mbar: PerJoint::Each(g.mbar),
-            kd: PerJoint::Each(g.kd),
-            k1: PerJoint::Each(g.k1),
-            k2: PerJoint::Each(g.k2),
-            alpha: g.alpha,
-            switching: g.switching,
-            oracle_delay: 0.0,
-            torque_limit: None,
-        }
-    }
-}
-
-#[derive(Clone, Debug, Deserialize, Serialize)]
-#[serde(default, deny_unknown_fields)]
-struct ResidualSection {
-    /// A weights file (relative to the study file), or `builtin:absolute` /
-    /// `builtin:increment` for the shipped nets.
-    weights: String,
-    generator: Generator,
-    /// The parallel generator's re-anchoring window W, steps.
-    window: u32,
-    /// σ̂_r as the net gives it, or measured at the cell's noise.
-    sigma_r: SigmaR,
-}
-
-impl Default for ResidualSection {
-    /// The paper's absolute-state net, series-parallel; W = 50 for `parallel`.
-    fn default() -> Self {
-        ResidualSection {
-            weights: "builtin:absolute".into(),
-            generator: Generator::default(),
-            window: 50,
-            sigma_r: SigmaR::default(),
-        }
-    }
-}
-
-#[derive(Clone, Debug, Deserialize, Serialize)]
-#[serde(default, deny_unknown_fields)]
-struct DetectorSection {
-    rule: Rule,
-    h: u32,
-    lambda: LambdaSpec,
-    cusum_drift: Real,
-    cusum_threshold: Real,
-    classifier: Option<String>,
-}
-
-impl Default for DetectorSection {
-    fn default() -> Self {
-        let d = DetectorParams::default();
-        DetectorSection {
-            rule: d.rule,
-            h: d.h,
-            lambda: LambdaSpec::Value(d.lambda),
-            cusum_drift: d.cusum_drift,
-            cusum_threshold: d.cusum_threshold,
-            classifier: None,
-        }
-    }
-}
-
-#[derive(Clone, Debug, Deserialize, Serialize)]
-#[serde(default, deny_unknown_fields)]
-struct FaultSection {
-    #[serde(rename = "type")]
-    kind: FaultKind,
-    joints: Joints,
-    magnitude: Param,
-    onset: Option<Param>,
-}
-
-impl Default for FaultSection {
-    /// No fault; joint 1 when a type is given without joints.
-    fn default() -> Self {
-        FaultSection { kind: FaultKind::None, joints: Joints::List(vec![1]), magnitude: Param::Fixed(0.0), onset: None }
-    }
-}
-
-/// A list of evaluated values: written out, or `{ from, to, step }`.
-#[derive(Clone, Debug, Deserialize)]
-#[serde(untagged, expecting = "a list of numbers or { from = a, to = b, step = s }")]
-enum Grid {
-    List(Vec<Real>),
-    Range { from: Real, to: Real, step: Real },
-}
-
-/// The most values one `[evaluate]` list may expand to.
-const MAX_EVALUATED: usize = 10_000;
-
-impl Grid {
-    /// The values, ascending and without repeats.
-    fn values(&self, field: &str) -> Result<Vec<Real>, FieldError> {
-        let mut v = match *self {
-            Grid::List(ref v) => v.clone(),
-            Grid::Range { from, to, step } => {
-                if !(from.is_finite() && to.is_finite() && step.is_finite() && step > 0.0 && to >= from) {
-                    return Err(FieldError::new(
-                        field,
-                        format!(
-                            "a range needs finite from ≤ to and step > 0, got from = {from}, to = {to}, step = {step}"
-                        ),
-                    ));
-                }
-                // The last value within rounding of `to` is kept.
-                let n = ((to - from) / step + 1e-9).floor() as usize + 1;
-                if n > MAX_EVALUATED {
-                    return Err(FieldError::new(field, format!("expands to {n} values, more than {MAX_EVALUATED}")));
-                }
-                // Rounded to 1e-12 so 2.0 + 3 × 0.1 reads 2.3, not 2.3000000000000003.
-                (0..n).map(|i| ((from + i as Real * step) * 1e12).round() / 1e12).collect()
-            }
-        };
-        if v.is_empty() {
-            return Err(FieldError::new(field, "lists no value"));
-        }
-        if v.len() > MAX_EVALUATED {
-            return Err(FieldError::new(field, format!("lists {} values, more than {MAX_EVALUATED}", v.len())));
-        }
-        v.sort_by(|a, b| a.total_cmp(b));
-        v.dedup();
-        Ok(v)
-    }
-}
-
-/// `[evaluate]`: detector settings every instance evaluates in one pass.
-#[derive(Clone, Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct EvaluateSection {
-    h: Option<Grid>,
-    lambda: Option<Grid>,
-    cusum_threshold: Option<Grid>,
-    /// Whether alarms.parquet (a row per instance and setting) is written.
-    alarms: Option<bool>,
-    /// The false-alarm targets `run` calibrates λ*(h) for.
-    targets: Option<TargetsSection>,
-}
-
-/// `[evaluate] targets = { fa_per_hour = [...] }` or `{ fap = [...] }`.
-#[derive(Clone, Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct TargetsSection {
-    fa_per_hour: Option<Vec<Real>>,
-    fap: Option<Vec<Real>>,
-}
-
-impl TargetsSection {
-    fn targets(&self) -> Result<Vec<Target>, FieldError> {
-        let mut out: Vec<Target> = Vec::new();
-        out.extend(self.fa_per_hour.iter().flatten().map(|&r| Target::PerHour(r)));
-        out.extend(self.fap.iter().flatten().map(|&p| Target::PerEpisode(p)));
-        if out.is_empty() {
-            return Err(FieldError::new(
-                "evaluate.targets",
-                "lists no target: give fa_per_hour = [...] or fap = [...]",
-            ));
-        }
-        for t in &out {
-            t.check().map_err(|e| FieldError::new("evaluate.targets", e))?;
-        }
-        Ok(out)
-    }
-}
-
-impl EvaluateSection {
-    /// The grid, checked against the rules and switching of the study's cells.
-    fn grid(&self, cells: &[Cell]) -> Result<EvalGrid, FieldError> {
-        let list = |g: &Option<Grid>, field: &str| g.as_ref().map(|g| g.values(field)).transpose();
-        let h = list(&self.h, "evaluate.h")?.unwrap_or_default();
-        if let Some(&bad) = h.iter().find(|&&x| !(x >= 1.0 && x.fract() == 0.0 && x <= 100_000.0)) {
-            return Err(FieldError::new(
-                "evaluate.h",
-                format!("values are whole numbers of steps in 1..=100000, got {bad}"),
-            ));
-        }
-        let lambda = list(&self.lambda, "evaluate.lambda")?.unwrap_or_default();
-        let cusum_threshold = list(&self.cusum_threshold, "evaluate.cusum_threshold")?.unwrap_or_default();
-        for (field, v) in [("evaluate.lambda", &lambda), ("evaluate.cusum_threshold", &cusum_threshold)] {
-            if let Some(&bad) = v.iter().find(|&&x| !(x.is_finite() && x > 0.0)) {
-                return Err(FieldError::new(field, format!("values must be positive, got {bad}")));
-            }
-        }
-        for c in cells {
-            let sw = c.config.controller.switching;
-            if matches!(sw, SwitchRule::Detector | SwitchRule::Either) {
-                return Err(FieldError::new(
-                    "evaluate",
-                    format!(
-                        "cell {:?} switches on the detector (controller.switching = {}): its trajectory after the first alarm depends on the detector setting, so one pass cannot stand for separate runs; use switching \"never\", \"tracking\" or \"oracle\"",
-                        c.label(),
-                        as_in_file(&sw)
-                    ),
-                ));
-            }
-            let need: &[(&str, bool)] = match c.config.detector.rule {
-                Rule::Threshold => &[("evaluate.h", !h.is_empty()), ("evaluate.lambda", !lambda.is_empty())],
-                Rule::Classifier => &[("evaluate.h", !h.is_empty())],
-                Rule::Cusum => &[("evaluate.cusum_threshold", !cusum_threshold.is_empty())],
-            };
-            if let Some((field, _)) = need.iter().find(|(_, has)| !has) {
-                return Err(FieldError::new(
-                    *field,
-                    format!("cell {:?} uses the {} rule, which evaluates this list: give it", c.label(), c.rule_name()),
-                ));
-            }
-        }
-        Ok(EvalGrid { h: h.into_iter().map(|x| x as u32).collect(), lambda, cusum_threshold })
-    }
-}
-
-/// One cell's configuration, after its case and sweep values are merged in.
-#[derive(Clone, Debug, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
-struct CellConfig {
-    study: StudySection,
-    #[serde(default)]
-    trajectory: TrajectorySection,
-    #[serde(default)]
-    plant: PlantSection,
-    #[serde(default)]
-    noise: NoiseSection,
-    #[serde(default)]
-    controller: ControllerSection,
-    #[serde(default)]
-    residual: ResidualSection,
-    #[serde(default)]
-    detector: DetectorSection,
-    #[serde(default)]
-    fault: FaultSection,
-}
 
 /// One grid cell: its label and its resolved configuration.
 #[derive(Clone, Debug)]
@@ -703,7 +231,7 @@ impl Study {
                 let steps = (config.study.episode / ts).round() as usize;
                 let sphere = config.trajectory.to_sphere();
                 // The joint-space reference is the path's inverse kinematics on this arm.
-                let [a1, a2] = config.plant.link_lengths;
+                let PlantParams { a1, a2, .. } = config.plant.arm();
                 let trajectory = match references.iter().position(|(s, arm, _)| *s == sphere && *arm == [a1, a2]) {
                     Some(i) => i,
                     None => {
@@ -870,19 +398,6 @@ impl Study {
     /// Human-readable label of a cell: its case and swept values.
     pub fn cell_label(&self, cell: usize) -> String {
         self.cells[cell].label()
-    }
-}
-
-impl TrajectorySection {
-    fn to_sphere(&self) -> Sphere {
-        Sphere {
-            radius: self.radius,
-            center: self.center,
-            theta0: self.theta0,
-            phi0: self.phi0,
-            omega_theta: self.omega_theta,
-            omega_phi: self.omega_phi,
-        }
     }
 }
 

@@ -25,24 +25,41 @@ pub(super) fn each(field: &str, v: &PerJoint, check: fn(&str, Real) -> Check) ->
     v.get().iter().try_for_each(|&x| check(field, x))
 }
 
+/// A fixed or drawn value: every value a draw can give must pass `check`.
+fn param(field: &str, p: &Param, check: fn(&str, Real) -> Check) -> Check {
+    p.check(field, |v| check(field, v).map_err(|e| e.reason))
+}
+
+/// Each joint's fixed or drawn value (`field.1` … `field.3` in refusals).
+fn each_drawn(field: &str, v: &JointParam, check: fn(&str, Real) -> Check) -> Check {
+    (0..3).try_for_each(|j| param(&format!("{field}.{}", j + 1), v.joint(j), check))
+}
+
 /// The arm's numbers: positive lengths, masses and inertias; each centre
-/// of mass on its link; g finite and not negative.
+/// of mass on its link for every draw; g finite and not negative.
 fn check_arm(p: &PlantSection) -> Check {
-    let all = |field: &str, v: &[Real]| -> Check {
-        v.iter().enumerate().try_for_each(|(i, &x)| positive(&format!("{field}.{}", i + 1), x))
+    let all = |field: &str, v: &[Param]| -> Check {
+        v.iter().enumerate().try_for_each(|(i, x)| param(&format!("{field}.{}", i + 1), x, positive))
     };
     all("plant.link_lengths", &p.link_lengths)?;
     all("plant.masses", &p.masses)?;
     all("plant.inertias", &p.inertias)?;
-    for (i, (&lc, &a)) in p.com_distances.iter().zip(&p.link_lengths).enumerate() {
-        if !(lc.is_finite() && (0.0..=a).contains(&lc)) {
+    for (i, (lc, a)) in p.com_distances.iter().zip(&p.link_lengths).enumerate() {
+        let field = format!("plant.com_distances.{}", i + 1);
+        param(&field, lc, non_negative)?;
+        let ([_, lc_hi], [a_lo, _]) = (lc.range(), a.range());
+        if lc_hi > a_lo {
+            let (every, got) = if lc.is_drawn() || a.is_drawn() { (" for every draw", "up to ") } else { ("", "") };
             return Err(FieldError::new(
-                format!("plant.com_distances.{}", i + 1),
-                format!("must lie on its link, from 0 to plant.link_lengths.{} = {a} m, got {lc}", i + 1),
+                field,
+                format!(
+                    "must lie on its link{every}, from 0 to plant.link_lengths.{} = {a_lo} m, got {got}{lc_hi}",
+                    i + 1
+                ),
             ));
         }
     }
-    non_negative("plant.gravity", p.gravity)
+    param("plant.gravity", &p.gravity, non_negative)
 }
 
 pub(super) fn validate(c: &CellConfig) -> Check {
@@ -103,7 +120,7 @@ pub(super) fn validate(c: &CellConfig) -> Check {
     }
 
     check_arm(&c.plant)?;
-    let m3 = c.plant.masses[2];
+    let m3 = c.plant.masses[2].range()[0];
     c.plant.payload.check("plant.payload", |v| {
         if v > -m3 {
             Ok(())
@@ -111,7 +128,7 @@ pub(super) fn validate(c: &CellConfig) -> Check {
             Err(format!("must exceed −m3 = −{m3} kg (the quill needs positive mass), got {v}"))
         }
     })?;
-    each("plant.friction", &c.plant.friction, non_negative)?;
+    each_drawn("plant.friction", &c.plant.friction, non_negative)?;
     for (name, v) in [
         ("plant.disturbance_offset", &c.plant.disturbance_offset),
         ("plant.disturbance_amplitude", &c.plant.disturbance_amplitude),
@@ -121,15 +138,16 @@ pub(super) fn validate(c: &CellConfig) -> Check {
         }
     }
     each("plant.disturbance_freq", &c.plant.disturbance_freq, non_negative)?;
-    each("noise.sigma", &c.noise.sigma, non_negative)?;
+    each_drawn("noise.sigma", &c.noise.sigma, non_negative)?;
+    each("noise.resolution", &c.noise.resolution, non_negative)?;
 
     let ctl = &c.controller;
-    each("controller.mbar", &ctl.mbar, positive)?;
-    each("controller.kd", &ctl.kd, non_negative)?;
-    each("controller.k1", &ctl.k1, non_negative)?;
-    each("controller.k2", &ctl.k2, non_negative)?;
+    each_drawn("controller.mbar", &ctl.mbar, positive)?;
+    each_drawn("controller.kd", &ctl.kd, non_negative)?;
+    each_drawn("controller.k1", &ctl.k1, non_negative)?;
+    each_drawn("controller.k2", &ctl.k2, non_negative)?;
     positive("controller.alpha", ctl.alpha)?;
-    positive("controller.phi", ctl.phi)?;
+    param("controller.phi", &ctl.phi, positive)?;
     non_negative("controller.oracle_delay", ctl.oracle_delay)?;
     if ctl.oracle_delay > MAX_EPISODE {
         return fail("controller.oracle_delay", format!("must be at most {MAX_EPISODE} s, got {}", ctl.oracle_delay));
