@@ -110,6 +110,14 @@ noise.sigma = [{ log_uniform = [1e-5, 4e-5] }, 2e-5, 2e-5]
 controller.k2 = [{ one_of = [5.0, 7.0] }, 6.1, 6.1]
 controller.kd = { uniform = [1.5, 2.3] }
 controller.phi = { uniform = [0.04, 0.06] }
+[[case]]
+name = "waypoints"
+fault.type = "bias"
+fault.magnitude = { log_uniform = [1e-4, 1e-2] }
+trajectory.kind = "waypoints"
+trajectory.waypoints = [[1.2, 0.5, 0.3], [0.7, 1.1, 0.2], [1.4, -0.2, 0.4]]
+trajectory.segment_time = 0.7
+trajectory.dwell = 0.3
 
 [sweep]
 detector.rule = ["threshold", "cusum", "classifier"]

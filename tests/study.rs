@@ -138,6 +138,22 @@ fn each_kind_of_bad_study_is_refused_with_its_field_and_reason() {
             &["field `detector.h`", "must be a whole number from 0 to 4294967295, got the text \"three\""],
         ),
         ("[study]\nseed = 1\n[noise]\nsigma = -0.1\n", &["field `noise.sigma.1`", "zero or positive"]),
+        (
+            "[study]\nseed = 1\n[trajectory]\nwaypoints = [[1.0, 0.5, 0.2], [0.5, 1.0, 0.2]]\n",
+            &["field `trajectory.waypoints`", "kind = \"waypoints\""],
+        ),
+        (
+            "[study]\nseed = 1\n[trajectory]\nkind = \"waypoints\"\nwaypoints = [[1.0, 0.5, 0.2]]\n",
+            &["field `trajectory.waypoints`", "at least two"],
+        ),
+        (
+            "[study]\nseed = 1\n[trajectory]\nkind = \"waypoints\"\nwaypoints = [[1.0, 0.5, 0.2], [0.5, 1.0, 0.2]]\nsegment_time = 0\n",
+            &["field `trajectory.segment_time`", "positive"],
+        ),
+        (
+            "[study]\nseed = 1\n[trajectory]\nkind = \"waypoints\"\nwaypoints = [[1.0, 0.5, 0.2], [2.5, 0.0, 0.2]]\n",
+            &["field `trajectory`", "leaves the workspace"],
+        ),
         ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\nonset = 12.0\n", &["field `fault.onset`", "[0, 10)"]),
         ("[study]\nseed = 1\n[fault]\ntype = \"bias\"\nonset = { uniform = [5.0, 11.0] }\n", &["field `fault.onset`"]),
         (

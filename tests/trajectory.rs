@@ -1,12 +1,14 @@
 use scara_mc::model::plant::Vec3;
-use scara_mc::model::trajectory::{Reference, Sphere, forward_kinematics, inverse_kinematics};
+use scara_mc::model::trajectory::{
+    Reference, Sphere, TaskPath, Waypoints, forward_kinematics, inverse_kinematics, minimum_jerk,
+};
 
 const TS: f64 = 0.01;
 
 #[test]
 fn forward_kinematics_inverts_inverse_kinematics_on_the_path() {
     let sphere = Sphere::default();
-    let r = Reference::build(&sphere, 1.0, 1.0, TS, 1000).unwrap();
+    let r = Reference::build(&sphere.into(), 1.0, 1.0, TS, 1000).unwrap();
     for (k, row) in r.rows.iter().enumerate() {
         let p = sphere.task(k as f64 * TS).p;
         assert!((forward_kinematics(1.0, 1.0, &row.q) - p).norm() < 1e-12, "step {k}");
@@ -30,7 +32,8 @@ fn analytic_joint_rates_agree_with_finite_differences() {
                 theta0: sphere.theta0 + sphere.omega_theta * (t - h),
                 phi0: sphere.phi0 + sphere.omega_phi * (t - h),
                 ..sphere
-            },
+            }
+            .into(),
             1.0,
             1.0,
             h,
@@ -58,7 +61,7 @@ fn q1_is_unwrapped_to_stay_continuous() {
         omega_theta: 0.0,
         omega_phi: 1.0,
     };
-    let r = Reference::build(&sphere, 1.0, 0.8, TS, 2000).unwrap();
+    let r = Reference::build(&sphere.into(), 1.0, 0.8, TS, 2000).unwrap();
     for w in r.rows.windows(2) {
         assert!((w[1].q.x - w[0].q.x).abs() < 0.05);
     }
@@ -69,8 +72,82 @@ fn q1_is_unwrapped_to_stay_continuous() {
 fn a_path_leaving_the_workspace_is_refused_with_its_time() {
     // Centre 1.8 m out with R = 0.3: the planar radius passes 1.95 m.
     let sphere = Sphere { center: [1.8, 0.0, 0.5], ..Sphere::default() };
-    let err = Reference::build(&sphere, 1.0, 1.0, TS, 1000).unwrap_err();
+    let err = Reference::build(&sphere.into(), 1.0, 1.0, TS, 1000).unwrap_err();
     assert!(err.radius > 1.95);
     assert!(err.time >= 0.0 && err.time < 10.0);
     assert!(err.to_string().contains("leaves the workspace at t ="));
+}
+
+/// A pick-and-place cycle on a non-default arm: four waypoints, one of them
+/// across the base's x axis so q1 must be unwrapped.
+fn cycle() -> (Waypoints, Reference) {
+    let w = Waypoints {
+        points: vec![[1.1, 0.4, 0.3], [0.6, 0.9, 0.1], [-0.5, 0.9, 0.2], [0.9, -0.5, 0.35]],
+        segment_time: 0.8,
+        dwell: 0.3,
+    };
+    let r = Reference::build(&TaskPath::Waypoints(w.clone()), 0.9, 0.75, TS, 1200).unwrap();
+    (w, r)
+}
+
+#[test]
+fn the_minimum_jerk_blend_is_the_closed_form_quintic() {
+    // s(τ) = 10τ³ − 15τ⁴ + 6τ⁵: ends 0 and 1 with zero slope and curvature.
+    for (tau, want) in [(0.0, 0.0), (0.5, 0.5), (1.0, 1.0), (0.25, 10.0 / 64.0 - 15.0 / 256.0 + 6.0 / 1024.0)] {
+        assert!((minimum_jerk(tau).0 - want).abs() < 1e-15, "s({tau})");
+    }
+    for tau in [0.0, 1.0] {
+        let (_, ds, dds) = minimum_jerk(tau);
+        assert!(ds.abs() < 1e-12 && dds.abs() < 1e-12);
+    }
+    assert!((minimum_jerk(0.5).1 - 1.875).abs() < 1e-12, "peak slope 15/8");
+}
+
+#[test]
+fn a_cycle_holds_each_waypoint_and_reaches_the_next_on_time() {
+    let (w, r) = cycle();
+    let period = w.dwell + w.segment_time;
+    for lap in 0..2 {
+        for (i, p) in w.points.iter().enumerate() {
+            let t_arrive = (lap * w.points.len() + i) as f64 * period;
+            for t in [t_arrive, t_arrive + 0.5 * w.dwell, t_arrive + w.dwell - 1e-9] {
+                let j = r.at(t);
+                let xyz = forward_kinematics(0.9, 0.75, &j.q);
+                assert!((xyz - Vec3::from(*p)).norm() < 1e-9, "lap {lap} waypoint {i} at t = {t}: {xyz:?}");
+                assert!(j.qd.norm() < 1e-6 && j.qdd.norm() < 1e-5, "held still at t = {t}");
+            }
+        }
+    }
+    // Rows are the same function on the control grid.
+    for (k, row) in r.rows.iter().enumerate().step_by(37) {
+        assert_eq!(*row, r.at(k as f64 * TS));
+    }
+}
+
+#[test]
+fn a_cycle_velocity_and_acceleration_are_the_derivatives_of_its_position() {
+    let (_, r) = cycle();
+    let e = 1e-5;
+    for i in 0..400 {
+        let t = 0.01 + i as f64 * 0.0237;
+        let (a, b, c) = (r.at(t - e), r.at(t), r.at(t + e));
+        let qd = (c.q - a.q) / (2.0 * e);
+        let qdd = (c.q - 2.0 * b.q + a.q) / (e * e);
+        assert!((qd - b.qd).norm() < 1e-6 * (1.0 + b.qd.norm()), "q̇ at t = {t}: {:?} vs {:?}", b.qd, qd);
+        assert!((qdd - b.qdd).norm() < 2e-3 * (1.0 + b.qdd.norm()), "q̈ at t = {t}: {:?} vs {:?}", b.qdd, qdd);
+        let vd = (c.qd - a.qd) / (2.0 * e);
+        assert!((vd - b.qdd).norm() < 1e-5 * (1.0 + b.qdd.norm()), "q̈ = d q̇/dt at t = {t}");
+        assert!((b.xyz - forward_kinematics(0.9, 0.75, &b.q)).norm() < 1e-15);
+    }
+    // q1 stays continuous through the waypoint behind the base: no 2π jump.
+    for k in 1..r.rows.len() {
+        assert!((r.rows[k].q.x - r.rows[k - 1].q.x).abs() < 0.2, "q1 jumps at step {k}");
+    }
+}
+
+#[test]
+fn a_waypoint_out_of_reach_is_refused_with_its_radius() {
+    let w = Waypoints { points: vec![[1.1, 0.4, 0.3], [1.7, 0.2, 0.1]], segment_time: 1.0, dwell: 0.0 };
+    let e = Reference::build(&TaskPath::Waypoints(w), 0.9, 0.75, TS, 100).unwrap_err();
+    assert!((e.radius - 1.7f64.hypot(0.2)).abs() < 1e-12 && e.time == 1.0, "{e}");
 }

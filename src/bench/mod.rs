@@ -38,7 +38,7 @@ impl BenchResult {
 pub fn bench_instances(n: usize, steps: u32) -> (Vec<Instance>, Context) {
     let predictor: PredictorWeights = serde_json::from_str(BUILTIN_ABSOLUTE).expect("builtin weights parse");
     let plant = PlantParams::default();
-    let reference = Reference::build(&Sphere::default(), plant.a1, plant.a2, CONTROL_PERIOD, steps as usize)
+    let reference = Reference::build(&Sphere::default().into(), plant.a1, plant.a2, CONTROL_PERIOD, steps as usize)
         .expect("the paper's path lies in the workspace");
     let horizon = steps as Real * CONTROL_PERIOD;
     let instances = (0..n as u32)

@@ -1,4 +1,5 @@
-//! The spherical task-space reference (docs/MODEL.md §3), its closed-form inverse
+//! The task-space references (docs/MODEL.md §3): the paper's sphere and a
+//! pick-and-place cycle through waypoints; the closed-form inverse
 //! kinematics and analytic joint velocities and accelerations.
 
 use serde::{Deserialize, Serialize};
@@ -79,6 +80,82 @@ pub fn inverse_kinematics(a1: Real, a2: Real, p: &Vec3) -> Vec3 {
     Vec3::new(q1, q2, p.z)
 }
 
+/// A pick-and-place cycle (docs/MODEL.md §3.6): hold each task-space
+/// waypoint for `dwell` s, then move to the next in `segment_time` s on a
+/// quintic (minimum-jerk) blend in joint space between the IK solutions,
+/// from the last back to the first, over and over.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Waypoints {
+    /// (x, y, z) of each waypoint, m.
+    pub points: Vec<[Real; 3]>,
+    /// Time of each move, s (> 0).
+    pub segment_time: Real,
+    /// Time held at each waypoint before moving on, s (≥ 0).
+    pub dwell: Real,
+}
+
+/// A task-space reference.
+#[derive(Clone, Debug, PartialEq)]
+pub enum TaskPath {
+    Sphere(Sphere),
+    Waypoints(Waypoints),
+}
+
+impl From<Sphere> for TaskPath {
+    fn from(s: Sphere) -> TaskPath {
+        TaskPath::Sphere(s)
+    }
+}
+
+/// The minimum-jerk blend s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ on τ ∈ [0, 1] with its
+/// first and second derivatives in τ: s, ṡ and s̈ are 0 at both ends but
+/// s(1) = 1, so position, velocity and acceleration are continuous.
+pub fn minimum_jerk(tau: Real) -> (Real, Real, Real) {
+    let t2 = tau * tau;
+    let s = t2 * tau * (10.0 + tau * (-15.0 + 6.0 * tau));
+    let ds = t2 * (30.0 + tau * (-60.0 + 30.0 * tau));
+    let dds = tau * (60.0 + tau * (-180.0 + 120.0 * tau));
+    (s, ds, dds)
+}
+
+/// The waypoints in joint space: Q_0 … Q_n with Q_n the first waypoint
+/// again, each q1 unwrapped to its predecessor's branch; a cycle that
+/// winds round the base moves on by W = Q_n − Q_0 each time.
+#[derive(Clone, Debug)]
+struct JointCycle {
+    q: Vec<Vec3>,
+    segment_time: Real,
+    dwell: Real,
+}
+
+impl JointCycle {
+    fn at(&self, a1: Real, a2: Real, t: Real) -> JointRef {
+        let n = self.q.len() - 1;
+        let period = self.dwell + self.segment_time;
+        let s = (t / period).floor().max(0.0);
+        let local = t - s * period;
+        let (i, cycle) = ((s as usize) % n, (s as usize / n) as Real);
+        let winding = (self.q[n] - self.q[0]) * cycle;
+        let (from, to) = (self.q[i] + winding, self.q[i + 1] + winding);
+        let (q, qd, qdd) = if local < self.dwell {
+            (from, Vec3::zeros(), Vec3::zeros())
+        } else {
+            let big_t = self.segment_time;
+            let (b, db, ddb) = minimum_jerk(((local - self.dwell) / big_t).min(1.0));
+            let d = to - from;
+            (from + d * b, d * (db / big_t), d * (ddb / (big_t * big_t)))
+        };
+        JointRef { q, qd, qdd, xyz: forward_kinematics(a1, a2, &q) }
+    }
+}
+
+/// Where a reference's rows come from.
+#[derive(Clone, Debug)]
+enum Source {
+    Sphere(Sphere),
+    Cycle(JointCycle),
+}
+
 /// Joint reference at one step.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct JointRef {
@@ -94,8 +171,8 @@ pub struct JointRef {
 pub struct Reference {
     pub ts: Real,
     pub rows: Vec<JointRef>,
-    /// The path sampled, for engines that need it between control steps.
-    pub sphere: Sphere,
+    /// The path, for engines that need it between control steps.
+    source: Source,
     pub a1: Real,
     pub a2: Real,
 }
@@ -138,8 +215,17 @@ pub const WORKSPACE_MARGIN: Real = 0.05;
 impl Reference {
     /// Samples the path at t_k = k t_s for k = 0 … steps−1, unwrapping q1
     /// so it is continuous. Refuses a path whose planar radius leaves
-    /// [|a1 − a2| + 0.05, a1 + a2 − 0.05] at any sample.
-    pub fn build(sphere: &Sphere, a1: Real, a2: Real, ts: Real, steps: usize) -> Result<Reference, OutsideWorkspace> {
+    /// [|a1 − a2| + 0.05, a1 + a2 − 0.05]: a sphere at any sample, a cycle at
+    /// any waypoint (between two, r depends on q2 alone, which the blend
+    /// moves monotonically, so r stays between the ends' radii).
+    pub fn build(path: &TaskPath, a1: Real, a2: Real, ts: Real, steps: usize) -> Result<Reference, OutsideWorkspace> {
+        match path {
+            TaskPath::Sphere(sphere) => Reference::sphere(sphere, a1, a2, ts, steps),
+            TaskPath::Waypoints(w) => Reference::cycle(w, a1, a2, ts, steps),
+        }
+    }
+
+    fn sphere(sphere: &Sphere, a1: Real, a2: Real, ts: Real, steps: usize) -> Result<Reference, OutsideWorkspace> {
         let (min, max) = ((a1 - a2).abs() + WORKSPACE_MARGIN, a1 + a2 - WORKSPACE_MARGIN);
         let mut rows = Vec::with_capacity(steps);
         let mut prev_q1: Option<Real> = None;
@@ -157,7 +243,28 @@ impl Reference {
             prev_q1 = Some(q.x);
             rows.push(joint_reference(a1, a2, &tp, q));
         }
-        Ok(Reference { ts, rows, sphere: *sphere, a1, a2 })
+        Ok(Reference { ts, rows, source: Source::Sphere(*sphere), a1, a2 })
+    }
+
+    fn cycle(w: &Waypoints, a1: Real, a2: Real, ts: Real, steps: usize) -> Result<Reference, OutsideWorkspace> {
+        let (min, max) = ((a1 - a2).abs() + WORKSPACE_MARGIN, a1 + a2 - WORKSPACE_MARGIN);
+        let period = w.dwell + w.segment_time;
+        let mut q: Vec<Vec3> = Vec::with_capacity(w.points.len() + 1);
+        for (i, p) in w.points.iter().chain(w.points.first()).enumerate() {
+            let p = Vec3::from(*p);
+            let radius = p.x.hypot(p.y);
+            if !(min..=max).contains(&radius) {
+                return Err(OutsideWorkspace { time: i as Real * period, radius, min, max });
+            }
+            let mut qi = inverse_kinematics(a1, a2, &p);
+            if let Some(prev) = q.last() {
+                qi.x += std::f64::consts::TAU * ((prev.x - qi.x) / std::f64::consts::TAU).round();
+            }
+            q.push(qi);
+        }
+        let cycle = JointCycle { q, segment_time: w.segment_time, dwell: w.dwell };
+        let rows = (0..steps).map(|k| cycle.at(a1, a2, k as Real * ts)).collect();
+        Ok(Reference { ts, rows, source: Source::Cycle(cycle), a1, a2 })
     }
 }
 
@@ -165,8 +272,12 @@ impl Reference {
     /// The joint reference at any time t in [0, (K − 1) t_s], q1 unwrapped to
     /// the branch of the control step at or before t.
     pub fn at(&self, t: Real) -> JointRef {
+        let sphere = match &self.source {
+            Source::Sphere(s) => s,
+            Source::Cycle(c) => return c.at(self.a1, self.a2, t),
+        };
         let k = ((t / self.ts).floor().max(0.0) as usize).min(self.rows.len() - 1);
-        let tp = self.sphere.task(t);
+        let tp = sphere.task(t);
         let mut q = inverse_kinematics(self.a1, self.a2, &tp.p);
         let prev = self.rows[k].q.x;
         q.x += std::f64::consts::TAU * ((prev - q.x) / std::f64::consts::TAU).round();

@@ -27,7 +27,7 @@ use crate::model::instance::{Context, Generator, Instance};
 use crate::model::mlp::{ClassifierWeights, PredictorWeights, parse_weights};
 use crate::model::plant::PlantParams;
 use crate::model::rng;
-use crate::model::trajectory::{Reference, Sphere};
+use crate::model::trajectory::{Reference, TaskPath};
 
 pub use crate::model::CONTROL_PERIOD;
 
@@ -202,7 +202,7 @@ impl Study {
 
         let base = Value::Table(root);
         let mut cells = Vec::new();
-        let mut references: Vec<(Sphere, [Real; 2], Reference)> = Vec::new();
+        let mut references: Vec<(TaskPath, [Real; 2], Reference)> = Vec::new();
         let mut predictors: Vec<(String, PredictorWeights)> = Vec::new();
         let mut classifiers: Vec<(String, ClassifierWeights)> = Vec::new();
         let mut sigmas: Vec<((usize, Generator, u32), [Real; 6])> = Vec::new();
@@ -229,16 +229,16 @@ impl Study {
 
                 let ts = config.study.control_period;
                 let steps = (config.study.episode / ts).round() as usize;
-                let sphere = config.trajectory.to_sphere();
+                let path = config.trajectory.to_path();
                 // The joint-space reference is the path's inverse kinematics on this arm.
                 let PlantParams { a1, a2, .. } = config.plant.arm();
-                let trajectory = match references.iter().position(|(s, arm, _)| *s == sphere && *arm == [a1, a2]) {
+                let trajectory = match references.iter().position(|(s, arm, _)| *s == path && *arm == [a1, a2]) {
                     Some(i) => i,
                     None => {
-                        let r = Reference::build(&sphere, a1, a2, ts, steps).map_err(|e| {
+                        let r = Reference::build(&path, a1, a2, ts, steps).map_err(|e| {
                             err(&label, "trajectory", format!("{e} (the reach of plant.link_lengths = [{a1}, {a2}])"))
                         })?;
-                        references.push((sphere, [a1, a2], r));
+                        references.push((path, [a1, a2], r));
                         references.len() - 1
                     }
                 };

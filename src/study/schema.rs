@@ -15,7 +15,7 @@ use crate::model::evaluate::{EvalGrid, Target};
 use crate::model::faults::FaultKind;
 use crate::model::instance::Generator;
 use crate::model::plant::PlantParams;
-use crate::model::trajectory::Sphere;
+use crate::model::trajectory::{Sphere, TaskPath, Waypoints};
 /// A number that is fixed or drawn per instance (docs/MODEL.md §9.5).
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(
@@ -221,13 +221,29 @@ fn default_t_arm() -> Real {
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub(super) struct TrajectorySection {
+    /// "sphere" (the paper's) or "waypoints" (a pick-and-place cycle).
+    pub(super) kind: PathKind,
     pub(super) radius: Real,
     pub(super) center: [Real; 3],
     pub(super) theta0: Real,
     pub(super) phi0: Real,
     pub(super) omega_theta: Real,
     pub(super) omega_phi: Real,
+    /// The cycle's task-space waypoints [[x, y, z], ...], m.
+    pub(super) waypoints: Vec<[Real; 3]>,
+    /// Each move's time, s.
+    pub(super) segment_time: Real,
+    /// The hold at each waypoint, s.
+    pub(super) dwell: Real,
     pub(super) start: Start,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PathKind {
+    #[default]
+    Sphere,
+    Waypoints,
 }
 
 impl Default for TrajectorySection {
@@ -240,6 +256,10 @@ impl Default for TrajectorySection {
             phi0: s.phi0,
             omega_theta: s.omega_theta,
             omega_phi: s.omega_phi,
+            kind: PathKind::Sphere,
+            waypoints: Vec::new(),
+            segment_time: 1.0,
+            dwell: 0.5,
             start: Start::OnReference,
         }
     }
@@ -583,7 +603,18 @@ pub(super) struct CellConfig {
 }
 
 impl TrajectorySection {
-    pub(super) fn to_sphere(&self) -> Sphere {
+    pub(super) fn to_path(&self) -> TaskPath {
+        match self.kind {
+            PathKind::Sphere => TaskPath::Sphere(self.to_sphere()),
+            PathKind::Waypoints => TaskPath::Waypoints(Waypoints {
+                points: self.waypoints.clone(),
+                segment_time: self.segment_time,
+                dwell: self.dwell,
+            }),
+        }
+    }
+
+    fn to_sphere(&self) -> Sphere {
         Sphere {
             radius: self.radius,
             center: self.center,

@@ -118,6 +118,28 @@ pub(super) fn validate(c: &CellConfig) -> Check {
     if t.center.iter().any(|v| !v.is_finite()) {
         return fail("trajectory.center", "must be finite".into());
     }
+    match t.kind {
+        PathKind::Sphere if !t.waypoints.is_empty() => {
+            return fail(
+                "trajectory.waypoints",
+                "belongs to trajectory.kind = \"waypoints\" (this cell's is \"sphere\")".into(),
+            );
+        }
+        PathKind::Sphere => {}
+        PathKind::Waypoints => {
+            if t.waypoints.len() < 2 {
+                return fail(
+                    "trajectory.waypoints",
+                    format!("a cycle needs at least two waypoints, got {}", t.waypoints.len()),
+                );
+            }
+            if let Some(i) = t.waypoints.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
+                return fail(&format!("trajectory.waypoints.{}", i + 1), "must be finite".into());
+            }
+            positive("trajectory.segment_time", t.segment_time)?;
+            non_negative("trajectory.dwell", t.dwell)?;
+        }
+    }
 
     check_arm(&c.plant)?;
     let m3 = c.plant.masses[2].range()[0];

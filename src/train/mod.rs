@@ -291,7 +291,7 @@ pub fn train(file: &TrainingFile) -> anyhow::Result<Trained> {
     let mut train_refs = Vec::new();
     let mut val_refs = Vec::new();
     for (i, t) in file.trajectory.iter().enumerate() {
-        let r = Reference::build(&t.sphere, plant.a1, plant.a2, CONTROL_PERIOD, steps)
+        let r = Reference::build(&t.sphere.into(), plant.a1, plant.a2, CONTROL_PERIOD, steps)
             .map_err(|e| anyhow::anyhow!("training field `trajectory[{i}]`: {e}"))?;
         if t.validation { val_refs.push(r) } else { train_refs.push(r) }
     }
@@ -347,7 +347,8 @@ pub fn calibrate_sigma_r(w: &PredictorWeights, generator: Generator, window: u32
     let mut sq = [0.0; 6];
     let mut n = 0usize;
     for (i, t) in file.trajectory.iter().enumerate().filter(|(_, t)| t.validation) {
-        let r = Reference::build(&t.sphere, plant.a1, plant.a2, CONTROL_PERIOD, steps).map_err(|e| e.to_string())?;
+        let r =
+            Reference::build(&t.sphere.into(), plant.a1, plant.a2, CONTROL_PERIOD, steps).map_err(|e| e.to_string())?;
         let run = closed_loop_run(&r, cfg, w, no_fault(0.5 * cfg.episode), i as u32, generator, window);
         for rec in run.iter().filter(|rec| rec.k >= arm) {
             if let Some(res) = rec.residual {
