@@ -348,6 +348,9 @@ fn run_cmd(
 ) -> anyhow::Result<()> {
     let study = Study::load(study)?;
     let (backend, line) = engine::Backend::select(backend, precision, adapter)?;
+    for w in &study.warnings {
+        eprintln!("warning: {w}");
+    }
     eprintln!(
         "{}: {} cells × {} replicates = {} instances, {} steps each; {line}",
         study.name,

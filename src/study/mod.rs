@@ -86,6 +86,8 @@ pub struct Cell {
 #[derive(Clone, Debug)]
 pub struct Study {
     pub name: String,
+    /// Cells whose arm or clock is not their net's (`run` prints them).
+    pub warnings: Vec<String>,
     pub path: PathBuf,
     pub seed: u64,
     pub replicates: u32,
@@ -204,6 +206,8 @@ impl Study {
         let mut cells = Vec::new();
         let mut references: Vec<(TaskPath, [Real; 2], Reference)> = Vec::new();
         let mut predictors: Vec<(String, PredictorWeights)> = Vec::new();
+        let mut read_specs: Vec<(String, usize)> = Vec::new();
+        let mut read_classifier_specs: Vec<(String, u32)> = Vec::new();
         let mut classifiers: Vec<(String, ClassifierWeights)> = Vec::new();
         let mut sigmas: Vec<((usize, Generator, u32), [Real; 6])> = Vec::new();
         let mut calibrations: Vec<carried::CalibrationFile> = Vec::new();
@@ -242,27 +246,41 @@ impl Study {
                         references.len() - 1
                     }
                 };
-                let (wname, w) = load_predictor(&config.residual.weights, base_dir)
-                    .map_err(|e| err(&label, "residual.weights", e.to_string()))?;
-                let predictor = match predictors.iter().position(|(n, _)| *n == wname) {
-                    Some(i) => i,
+                // Each weights file is read once per study, not once per cell.
+                let spec = &config.residual.weights;
+                let predictor = match read_specs.iter().find(|(s, _)| s == spec) {
+                    Some(&(_, i)) => i,
                     None => {
-                        predictors.push((wname, w));
-                        predictors.len() - 1
+                        let (wname, w) = load_predictor(spec, base_dir)
+                            .map_err(|e| err(&label, "residual.weights", e.to_string()))?;
+                        let i = match predictors.iter().position(|(n, _)| *n == wname) {
+                            Some(i) => i,
+                            None => {
+                                predictors.push((wname, w));
+                                predictors.len() - 1
+                            }
+                        };
+                        read_specs.push((spec.clone(), i));
+                        i
                     }
                 };
                 let classifier = match (&config.detector.rule, &config.detector.classifier) {
-                    (Rule::Classifier, Some(spec)) => {
-                        let (cname, c) = load_classifier(spec, base_dir)
-                            .map_err(|e| err(&label, "detector.classifier", e.to_string()))?;
-                        match classifiers.iter().position(|(n, _)| *n == cname) {
-                            Some(i) => Some(i as u32),
-                            None => {
-                                classifiers.push((cname, c));
-                                Some(classifiers.len() as u32 - 1)
-                            }
+                    (Rule::Classifier, Some(spec)) => match read_classifier_specs.iter().find(|(s, _)| s == spec) {
+                        Some(&(_, i)) => Some(i),
+                        None => {
+                            let (cname, c) = load_classifier(spec, base_dir)
+                                .map_err(|e| err(&label, "detector.classifier", e.to_string()))?;
+                            let i = match classifiers.iter().position(|(n, _)| *n == cname) {
+                                Some(i) => i as u32,
+                                None => {
+                                    classifiers.push((cname, c));
+                                    classifiers.len() as u32 - 1
+                                }
+                            };
+                            read_classifier_specs.push((spec.clone(), i));
+                            Some(i)
                         }
-                    }
+                    },
                     (Rule::Classifier, None) => {
                         return Err(err(
                             &label,
@@ -353,6 +371,7 @@ impl Study {
         };
         let mut study = Study {
             name: first.name.clone().unwrap_or_else(|| default_name.to_string()),
+            warnings: Vec::new(),
             path: PathBuf::from(file),
             seed: first.seed,
             replicates: first.replicates,
@@ -366,6 +385,7 @@ impl Study {
             sweep_keys,
             context,
         };
+        study.warnings = study.net_mismatches();
         study.measure_sigma_at_noise().map_err(|(i, e)| {
             let label = study.cells[i].label();
             err(&format!("{label}: "), "residual.sigma_r", e)

@@ -31,3 +31,50 @@ pub(super) fn load_classifier(spec: &str, base_dir: &Path) -> Result<(String, Cl
     let p = base_dir.join(spec);
     Ok((p.display().to_string(), ClassifierWeights::load(&p)?))
 }
+
+/// An arm's fixed numbers in words, as a mismatch warning names them.
+fn describe(p: &PlantParams) -> String {
+    format!(
+        "links [{}, {}] m, centres of mass [{}, {}] m, masses [{}, {}, {}] kg, inertias [{}, {}, {}] kg·m², g {} m/s²",
+        p.a1, p.a2, p.lc1, p.lc2, p.m1, p.m2, p.m3, p.i1, p.i2, p.i3, p.gravity
+    )
+}
+
+impl Study {
+    /// Where a cell's nominal arm or the study's clock differs from what
+    /// its predictor was trained for (the weights' training record,
+    /// docs/MODEL.md §6.5): one line per net and arm, naming the first cell.
+    /// A warning, not a refusal: such a mismatch is itself worth a study.
+    pub(super) fn net_mismatches(&self) -> Vec<String> {
+        let mut seen: Vec<(u32, String)> = Vec::new();
+        let mut out = Vec::new();
+        for cell in &self.cells {
+            let Some((trained, ts)) = crate::train::trained_for(&self.context.predictors[cell.predictor as usize])
+            else {
+                continue;
+            };
+            let arm = cell.config.plant.arm();
+            let key = (cell.predictor, describe(&arm));
+            if seen.contains(&key) {
+                continue;
+            }
+            seen.push(key);
+            let mut diffs = Vec::new();
+            if ts != self.context.ts {
+                diffs.push(format!("its control period is {} s, the net learned {ts} s", self.context.ts));
+            }
+            if describe(&arm) != describe(&trained) {
+                diffs.push(format!("its arm ({}) is not the net's ({})", describe(&arm), describe(&trained)));
+            }
+            if !diffs.is_empty() {
+                out.push(format!(
+                    "cell {} ({}): {}; its residual holds that model error too (train a net for it with `scara-mc train --config FILE`, [plant] and training.control_period)",
+                    cell.label(),
+                    cell.config.residual.weights,
+                    diffs.join("; ")
+                ));
+            }
+        }
+        out
+    }
+}

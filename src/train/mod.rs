@@ -22,6 +22,10 @@ use crate::model::trajectory::{Reference, Sphere};
 #[serde(deny_unknown_fields)]
 pub struct TrainingFile {
     pub training: TrainingSection,
+    /// The arm the nets learn (the paper's where absent, and then not
+    /// written into the weights' record, so old files read the same).
+    #[serde(default, skip_serializing_if = "TrainingArm::is_paper")]
+    pub plant: TrainingArm,
     pub classifier: ClassifierSection,
     /// Five or more paths: those with `validation = true` validate, the rest train.
     pub trajectory: Vec<TrainingPath>,
@@ -39,6 +43,61 @@ pub struct TrainingSection {
     pub learning_rate: Real,
     /// Residual spread is measured from this time on (the detector's t_arm), s.
     pub t_arm: Real,
+    /// t_s the nets learn the one-step map at, s (0.01 where absent).
+    #[serde(default = "paper_period", skip_serializing_if = "is_paper_period")]
+    pub control_period: Real,
+}
+
+fn paper_period() -> Real {
+    CONTROL_PERIOD
+}
+
+fn is_paper_period(ts: &Real) -> bool {
+    *ts == CONTROL_PERIOD
+}
+
+/// `[plant]` of a training file: the arm's fixed numbers (MODEL.md §1.1).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainingArm {
+    pub link_lengths: [Real; 2],
+    pub com_distances: [Real; 2],
+    pub masses: [Real; 3],
+    pub inertias: [Real; 3],
+    pub gravity: Real,
+}
+
+impl Default for TrainingArm {
+    fn default() -> Self {
+        let p = PlantParams::default();
+        TrainingArm {
+            link_lengths: [p.a1, p.a2],
+            com_distances: [p.lc1, p.lc2],
+            masses: [p.m1, p.m2, p.m3],
+            inertias: [p.i1, p.i2, p.i3],
+            gravity: p.gravity,
+        }
+    }
+}
+
+impl TrainingArm {
+    fn is_paper(&self) -> bool {
+        *self == TrainingArm::default()
+    }
+
+    pub fn plant(&self) -> PlantParams {
+        let ([a1, a2], [lc1, lc2]) = (self.link_lengths, self.com_distances);
+        let ([m1, m2, m3], [i1, i2, i3]) = (self.masses, self.inertias);
+        PlantParams { a1, a2, lc1, lc2, m1, m2, m3, i1, i2, i3, gravity: self.gravity, ..PlantParams::default() }
+    }
+}
+
+/// The arm and control period a predictor was trained for, from its
+/// weights' training record; None where the record is not a training file
+/// (a net made elsewhere).
+pub fn trained_for(w: &PredictorWeights) -> Option<(PlantParams, Real)> {
+    let file: TrainingFile = serde_json::from_value(w.training.clone()).ok()?;
+    Some((file.plant.plant(), file.training.control_period))
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -90,6 +149,7 @@ fn untrained_predictor() -> PredictorWeights {
 /// returning every step's record.
 fn closed_loop_run(
     reference: &Reference,
+    arm: &PlantParams,
     cfg: &TrainingSection,
     predictor: &PredictorWeights,
     fault: FaultParams,
@@ -99,7 +159,7 @@ fn closed_loop_run(
 ) -> Vec<sim::StepRecord> {
     let ctx = Context {
         seed: cfg.seed,
-        ts: CONTROL_PERIOD,
+        ts: cfg.control_period,
         steps: reference.rows.len() as u32,
         substeps: cfg.substeps,
         references: vec![reference.clone()],
@@ -108,7 +168,8 @@ fn closed_loop_run(
         evaluate: None,
     };
     let inst = Instance {
-        gains: Gains { switching: SwitchRule::Never, ..Gains::default() },
+        plant: *arm,
+        gains: Gains { switching: SwitchRule::Never, m3_nominal: arm.m3, g_nominal: arm.gravity, ..Gains::default() },
         fault,
         // Never armed: the runs feed training, not detection.
         detector: DetectorParams {
@@ -131,8 +192,8 @@ fn closed_loop_run(
     rows
 }
 
-fn no_fault(onset: Real) -> FaultParams {
-    FaultParams::none(onset, first_step_at(onset, CONTROL_PERIOD))
+fn no_fault(onset: Real, ts: Real) -> FaultParams {
+    FaultParams::none(onset, first_step_at(onset, ts))
 }
 
 fn measured(r: &sim::StepRecord) -> [Real; 6] {
@@ -208,7 +269,7 @@ fn train_predictor(
         validation_rmse: [0.0; 6],
         training: serde_json::to_value(file).expect("training file serializes"),
     };
-    let arm = first_step_at(cfg.t_arm, CONTROL_PERIOD) as usize;
+    let arm = first_step_at(cfg.t_arm, cfg.control_period) as usize;
     w.train_rmse = prediction_rmse(&w, train_runs, 1);
     w.validation_rmse = prediction_rmse(&w, val_runs, 1);
     // σ̂_r: RMS of the fault-free residual on the validation run while armed.
@@ -225,9 +286,10 @@ fn classifier_samples(
 ) -> (Vec<Vec<Real>>, Vec<Vec<Real>>) {
     let c = &file.classifier;
     let cfg = &file.training;
-    let onset_step = first_step_at(c.onset, CONTROL_PERIOD);
-    let arm = first_step_at(cfg.t_arm, CONTROL_PERIOD);
-    let mut faults = vec![no_fault(c.onset)];
+    let onset_step = first_step_at(c.onset, cfg.control_period);
+    let arm = first_step_at(cfg.t_arm, cfg.control_period);
+    let plant = file.plant.plant();
+    let mut faults = vec![no_fault(c.onset, cfg.control_period)];
     let kinds = [
         (FaultKind::Bias, &c.bias),
         (FaultKind::Drift, &c.drift),
@@ -238,7 +300,12 @@ fn classifier_samples(
     for (kind, mags) in kinds {
         for j in 0..3 {
             for &m in mags {
-                faults.push(FaultParams { kind, joint_mask: 1 << j, magnitude: m, ..no_fault(c.onset) });
+                faults.push(FaultParams {
+                    kind,
+                    joint_mask: 1 << j,
+                    magnitude: m,
+                    ..no_fault(c.onset, cfg.control_period)
+                });
             }
         }
     }
@@ -246,7 +313,7 @@ fn classifier_samples(
     let mut index = first_index;
     for r in refs {
         for f in &faults {
-            let run = closed_loop_run(r, cfg, predictor, *f, index, Generator::SeriesParallel, 1);
+            let run = closed_loop_run(r, &plant, cfg, predictor, *f, index, Generator::SeriesParallel, 1);
             index += 1;
             let label = if f.kind == FaultKind::None { 0.0 } else { (f.joint_mask.trailing_zeros() + 1) as Real };
             for rec in run.iter().filter(|rec| rec.k >= arm) {
@@ -279,6 +346,36 @@ pub fn load_training_file(path: &Path) -> anyhow::Result<TrainingFile> {
             path.display()
         );
     }
+    let ts = file.training.control_period;
+    if !(ts.is_finite() && crate::study::CONTROL_PERIOD_RANGE.contains(&ts)) {
+        anyhow::bail!("{}: field `training.control_period`: must be from 0.0001 to 0.1 s, got {ts}", path.display());
+    }
+    let arm = &file.plant;
+    let positive =
+        [("link_lengths", &arm.link_lengths[..]), ("masses", &arm.masses[..]), ("inertias", &arm.inertias[..])];
+    for (name, v) in positive {
+        if let Some(i) = v.iter().position(|x| !(x.is_finite() && *x > 0.0)) {
+            anyhow::bail!(
+                "{}: field `plant.{name}.{}`: must be a positive number, got {}",
+                path.display(),
+                i + 1,
+                v[i]
+            );
+        }
+    }
+    for i in 0..2 {
+        let (lc, a) = (arm.com_distances[i], arm.link_lengths[i]);
+        if !(lc.is_finite() && (0.0..=a).contains(&lc)) {
+            anyhow::bail!(
+                "{}: field `plant.com_distances.{}`: must lie on its link, from 0 to {a} m, got {lc}",
+                path.display(),
+                i + 1
+            );
+        }
+    }
+    if !(arm.gravity.is_finite() && arm.gravity >= 0.0) {
+        anyhow::bail!("{}: field `plant.gravity`: must be zero or positive, got {}", path.display(), arm.gravity);
+    }
     Ok(file)
 }
 
@@ -286,12 +383,13 @@ pub fn load_training_file(path: &Path) -> anyhow::Result<TrainingFile> {
 /// Deterministic: the same file gives the same weights, bit for bit.
 pub fn train(file: &TrainingFile) -> anyhow::Result<Trained> {
     let cfg = &file.training;
-    let steps = (cfg.episode / CONTROL_PERIOD).round() as usize;
-    let plant = PlantParams::default();
+    let ts = cfg.control_period;
+    let steps = (cfg.episode / ts).round() as usize;
+    let plant = file.plant.plant();
     let mut train_refs = Vec::new();
     let mut val_refs = Vec::new();
     for (i, t) in file.trajectory.iter().enumerate() {
-        let r = Reference::build(&t.sphere.into(), plant.a1, plant.a2, CONTROL_PERIOD, steps)
+        let r = Reference::build(&t.sphere.into(), plant.a1, plant.a2, ts, steps)
             .map_err(|e| anyhow::anyhow!("training field `trajectory[{i}]`: {e}"))?;
         if t.validation { val_refs.push(r) } else { train_refs.push(r) }
     }
@@ -301,7 +399,16 @@ pub fn train(file: &TrainingFile) -> anyhow::Result<Trained> {
         refs.iter()
             .enumerate()
             .map(|(i, r)| {
-                closed_loop_run(r, cfg, &placeholder, no_fault(onset), i as u32, Generator::SeriesParallel, 1)
+                closed_loop_run(
+                    r,
+                    &plant,
+                    cfg,
+                    &placeholder,
+                    no_fault(onset, ts),
+                    i as u32,
+                    Generator::SeriesParallel,
+                    1,
+                )
             })
             .collect()
     };
@@ -341,15 +448,15 @@ pub fn calibrate_sigma_r(w: &PredictorWeights, generator: Generator, window: u32
     let file: TrainingFile = serde_json::from_value(w.training.clone())
         .map_err(|e| format!("the weights file has no usable training record to calibrate σ̂_r from ({e})"))?;
     let cfg = &file.training;
-    let steps = (cfg.episode / CONTROL_PERIOD).round() as usize;
-    let plant = PlantParams::default();
-    let arm = first_step_at(cfg.t_arm, CONTROL_PERIOD);
+    let ts = cfg.control_period;
+    let steps = (cfg.episode / ts).round() as usize;
+    let plant = file.plant.plant();
+    let arm = first_step_at(cfg.t_arm, ts);
     let mut sq = [0.0; 6];
     let mut n = 0usize;
     for (i, t) in file.trajectory.iter().enumerate().filter(|(_, t)| t.validation) {
-        let r =
-            Reference::build(&t.sphere.into(), plant.a1, plant.a2, CONTROL_PERIOD, steps).map_err(|e| e.to_string())?;
-        let run = closed_loop_run(&r, cfg, w, no_fault(0.5 * cfg.episode), i as u32, generator, window);
+        let r = Reference::build(&t.sphere.into(), plant.a1, plant.a2, ts, steps).map_err(|e| e.to_string())?;
+        let run = closed_loop_run(&r, &plant, cfg, w, no_fault(0.5 * cfg.episode, ts), i as u32, generator, window);
         for rec in run.iter().filter(|rec| rec.k >= arm) {
             if let Some(res) = rec.residual {
                 for c in 0..6 {
