@@ -13,6 +13,7 @@ mod evaluate;
 mod faults;
 mod fuzz;
 mod gpu;
+mod independent;
 mod layout;
 mod model;
 mod null_model;
