@@ -21,7 +21,7 @@ fn study(fault: &str) -> Study {
 
 fn records(study: &Study) -> Vec<StepRecord> {
     let mut out = Vec::new();
-    sim::simulate(&study.instance(0), &study.context, Some(&mut |r: &StepRecord| out.push(r.clone())));
+    sim::simulate(&study.instance(0), &study.context, Some(&mut |r: &StepRecord| out.push(*r)));
     out
 }
 
@@ -99,6 +99,9 @@ pub fn encoded() -> Study {
     Study::parse(ENCODED, "encoded.toml", &repo().join("studies"), "encoded").unwrap_or_else(|e| panic!("{e}"))
 }
 
+/// Reads one outcome column.
+type Column = fn(&Outcome) -> Option<f64>;
+
 /// Each outcome column's per-instance difference b − a has mean zero by a
 /// paired t test at 99.9 % (eight columns and two rates: a shift of the
 /// engine, not a chance flip, fails), where a and b are the same instances
@@ -106,7 +109,7 @@ pub fn encoded() -> Study {
 /// what the interval is for; intervals of a alone would reject a fair b
 /// one time in six.
 pub fn paired_columns_agree(label: &str, a: &[&Outcome], b: &[&Outcome]) {
-    let columns: [(&str, fn(&Outcome) -> Option<f64>); 10] = [
+    let columns: [(&str, Column); 10] = [
         ("false_alarm", |o| Some(o.false_alarm as u8 as f64)),
         ("detected", |o| Some(o.detected as u8 as f64)),
         ("detection_delay", |o| o.detection_delay),

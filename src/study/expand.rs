@@ -1,8 +1,126 @@
 //! Expansion of a study file into cells: each `[[case]]` merged into the
 //! base, each `[sweep]` combination's leaves set, and the positions errors
-//! point at.
+//! point at. Nothing here reads a file other than the study's text.
 
 use super::*;
+
+/// A study file's cases, sweep and `[evaluate]`, before any cell is
+/// deserialized.
+pub(super) struct Expanded {
+    explicit_cases: bool,
+    cases: Vec<(String, Value)>,
+    combos: Vec<Vec<(String, Value)>>,
+    base: Value,
+    pub sweep_keys: Vec<String>,
+    pub evaluate: Option<EvaluateSection>,
+}
+
+/// Parses the TOML and splits off its cases, sweep leaves and `[evaluate]`.
+pub(super) fn read(text: &str, file: &str) -> Result<Expanded, StudyError> {
+    let err = |field: &str, reason: String| FieldError::new(field, reason).in_file(file, "");
+    let mut root: toml::Table = toml::from_str(text).map_err(|e| {
+        let msg = e.message().to_string();
+        let at = e.span().map(|s| line_col(text, s.start)).unwrap_or_default();
+        err("(syntax)", format!("{msg}{at}"))
+    })?;
+    let explicit_cases = root.contains_key("case");
+    let cases = read_cases(root.remove("case")).map_err(|e| e.in_file(file, ""))?;
+    let mut leaves = Vec::new();
+    if let Some(sweep) = root.remove("sweep") {
+        let Value::Table(t) = sweep else {
+            return Err(err("sweep", "must be a table of field = [values]".into()));
+        };
+        sweep_leaves("", &t, &mut leaves).map_err(|e| e.in_file(file, ""))?;
+    }
+    let evaluate: Option<EvaluateSection> = match root.remove("evaluate") {
+        None => None,
+        Some(v) => Some(serde_path_to_error::deserialize(v).map_err(|e| {
+            let path = e.path().to_string();
+            let field = if path == "." { "evaluate".to_string() } else { format!("evaluate.{path}") };
+            err(&field, plain(&e.into_inner().to_string()))
+        })?),
+    };
+    let n_cells = leaves.iter().fold(cases.len() as u64, |n, (_, v)| n.saturating_mul(v.len() as u64));
+    if n_cells > MAX_CELLS {
+        return Err(err("sweep", format!("{n_cells} cells (cases × sweep values) exceed the limit of {MAX_CELLS}")));
+    }
+    // The first leaf outermost, the last varying fastest (MODEL.md §9.4).
+    let combos = leaves.iter().fold(vec![Vec::<(String, Value)>::new()], |acc, (k, values)| {
+        acc.iter()
+            .flat_map(|prefix| {
+                values.iter().map(move |v| {
+                    let mut p = prefix.clone();
+                    p.push((k.clone(), v.clone()));
+                    p
+                })
+            })
+            .collect()
+    });
+    Ok(Expanded {
+        explicit_cases,
+        cases,
+        combos,
+        base: Value::Table(root),
+        sweep_keys: leaves.iter().map(|(k, _)| k.clone()).collect(),
+        evaluate,
+    })
+}
+
+/// The `[[case]]` tables with their names (`case N` where unnamed), or one
+/// empty case `base` without any.
+fn read_cases(cases: Option<Value>) -> Result<Vec<(String, Value)>, FieldError> {
+    let items = match cases {
+        None => return Ok(vec![(String::from("base"), Value::Table(toml::Table::new()))]),
+        Some(Value::Array(items)) => items,
+        Some(_) => return Err(FieldError::new("case", "write cases as [[case]] tables")),
+    };
+    let mut out: Vec<(String, Value)> = Vec::new();
+    for (i, mut item) in items.into_iter().enumerate() {
+        let Some(t) = item.as_table_mut() else {
+            return Err(FieldError::new(format!("case[{i}]"), "each case is a table ([[case]])"));
+        };
+        let name = match t.remove("name") {
+            Some(Value::String(s)) => s,
+            Some(_) => return Err(FieldError::new(format!("case[{i}].name"), "must be a string")),
+            None => format!("case {}", i + 1),
+        };
+        // Cells, compare filters and tables tell cases apart by name.
+        if let Some(j) = out.iter().position(|(n, _)| *n == name) {
+            return Err(FieldError::new(
+                format!("case[{i}].name"),
+                format!("{name:?} is already the name of case[{j}]: give each case its own name"),
+            ));
+        }
+        out.push((name, item));
+    }
+    if out.is_empty() {
+        return Err(FieldError::new("case", "lists no cases"));
+    }
+    Ok(out)
+}
+
+impl Expanded {
+    /// Each cell in order (cases outer, sweep combinations inner): its case,
+    /// its swept values, the label errors name it by, and its merged table.
+    pub(super) fn cells(&self) -> impl Iterator<Item = (&str, &[(String, Value)], String, Value)> + '_ {
+        self.cases.iter().flat_map(move |(case_name, over)| {
+            self.combos.iter().map(move |combo| {
+                let mut v = self.base.clone();
+                merge(&mut v, over);
+                for (k, val) in combo {
+                    set_path(&mut v, k, val.clone());
+                }
+                let mut parts = Vec::new();
+                if self.explicit_cases {
+                    parts.push(format!("case {case_name:?}"));
+                }
+                parts.extend(combo.iter().map(|(k, val)| format!("{k} = {val}")));
+                let label = if parts.is_empty() { String::new() } else { format!("{}: ", parts.join(", ")) };
+                (case_name.as_str(), &combo[..], label, v)
+            })
+        })
+    }
+}
 
 pub(super) fn merge(base: &mut Value, over: &Value) {
     match (base, over) {

@@ -6,11 +6,13 @@
 //! each cell runs `replicates` instances. The backends never see TOML: they
 //! get [`Instance`]s and a [`Context`].
 //!
-//! Here: the schema with its defaults, [`Study`] and [`Cell`], and
-//! `Study::parse`, which runs the stages kept in the submodules: `expand`
-//! (cases and sweeps), `validate` (each cell's fields), `nets` (the nets a
-//! study names), `carried` (a λ from a calibration file), `at_noise` (σ̂_r
-//! measured per cell) and `draws` (each instance from its index);
+//! Here: [`Study`] and [`Cell`], and `Study::parse`, which runs the stages
+//! kept in the submodules: `schema` (every section with its defaults, and
+//! the drawable [`Param`]), `expand` (cases and sweeps), `carried` (a λ from
+//! a calibration file), `validate` (each cell's fields), `resolve`
+//! (references, nets read once each, σ̂_r) with `nets` (the nets a study
+//! names, and where a cell's arm or clock is not its net's) and `at_noise`
+//! (σ̂_r measured per cell); then `draws` (each instance from its index).
 //! `templates` serves `scara-mc new`.
 
 use std::path::{Path, PathBuf};
@@ -37,13 +39,13 @@ mod draws;
 pub use draws::{DRAWABLE, Drawable};
 mod expand;
 mod nets;
+mod resolve;
 mod schema;
 pub mod templates;
 mod validate;
 
 pub use at_noise::{SigmaR, VALIDATION_RUNS, VALIDATION_SEED_XOR};
 pub use carried::LambdaSpec;
-use expand::{line_col, merge, set_path, sweep_leaves};
 pub use nets::{BUILTIN_ABSOLUTE, BUILTIN_CLASSIFIER, BUILTIN_INCREMENT};
 use nets::{load_classifier, load_predictor};
 use schema::*;
@@ -127,197 +129,28 @@ impl Study {
     }
 
     /// As [`Study::load`], from text; `file` names it in errors and
-    /// `base_dir` anchors relative weights paths.
+    /// `base_dir` anchors relative weights paths. The stages: the file's
+    /// cases and sweep expanded into cell configurations (`expand`), each
+    /// validated (`validate`), then resolved: references, nets and σ̂_r
+    /// (`resolve`), the only stage that reads weights or runs simulations.
     pub fn parse(text: &str, file: &str, base_dir: &Path, default_name: &str) -> Result<Study, StudyError> {
         let err = |cell: &str, field: &str, reason: String| FieldError::new(field, reason).in_file(file, cell);
-        let mut root: toml::Table = toml::from_str(text).map_err(|e| {
-            let msg = e.message().to_string();
-            let at = e.span().map(|s| line_col(text, s.start)).unwrap_or_default();
-            err("", "(syntax)", format!("{msg}{at}"))
-        })?;
-        let explicit_cases = root.contains_key("case");
-        let cases = match root.remove("case") {
-            None => vec![(String::from("base"), Value::Table(toml::Table::new()))],
-            Some(Value::Array(items)) => {
-                let mut out = Vec::new();
-                for (i, mut item) in items.into_iter().enumerate() {
-                    let Some(t) = item.as_table_mut() else {
-                        return Err(err("", &format!("case[{i}]"), "each case is a table ([[case]])".into()));
-                    };
-                    let name = match t.remove("name") {
-                        Some(Value::String(s)) => s,
-                        Some(_) => return Err(err("", &format!("case[{i}].name"), "must be a string".into())),
-                        None => format!("case {}", i + 1),
-                    };
-                    // Cells, compare filters and tables tell cases apart by name.
-                    if let Some(j) = out.iter().position(|(n, _): &(String, Value)| *n == name) {
-                        return Err(err(
-                            "",
-                            &format!("case[{i}].name"),
-                            format!("{name:?} is already the name of case[{j}]: give each case its own name"),
-                        ));
-                    }
-                    out.push((name, item));
-                }
-                if out.is_empty() {
-                    return Err(err("", "case", "lists no cases".into()));
-                }
-                out
-            }
-            Some(_) => return Err(err("", "case", "write cases as [[case]] tables".into())),
-        };
-        let mut leaves = Vec::new();
-        if let Some(sweep) = root.remove("sweep") {
-            let Value::Table(t) = sweep else {
-                return Err(err("", "sweep", "must be a table of field = [values]".into()));
-            };
-            sweep_leaves("", &t, &mut leaves).map_err(|e| e.in_file(file, ""))?;
-        }
-        let evaluate: Option<EvaluateSection> = match root.remove("evaluate") {
-            None => None,
-            Some(v) => Some(serde_path_to_error::deserialize(v).map_err(|e| {
-                let path = e.path().to_string();
-                let field = if path == "." { "evaluate".to_string() } else { format!("evaluate.{path}") };
-                err("", &field, plain(&e.into_inner().to_string()))
-            })?),
-        };
-        let sweep_keys: Vec<String> = leaves.iter().map(|(k, _)| k.clone()).collect();
-        let n_cells = leaves.iter().fold(cases.len() as u64, |n, (_, v)| n.saturating_mul(v.len() as u64));
-        if n_cells > MAX_CELLS {
-            return Err(err(
-                "",
-                "sweep",
-                format!("{n_cells} cells (cases × sweep values) exceed the limit of {MAX_CELLS}"),
-            ));
-        }
-        let combos = leaves.iter().fold(vec![Vec::<(String, Value)>::new()], |acc, (k, values)| {
-            acc.iter()
-                .flat_map(|prefix| {
-                    values.iter().map(move |v| {
-                        let mut p = prefix.clone();
-                        p.push((k.clone(), v.clone()));
-                        p
-                    })
-                })
-                .collect()
-        });
-
-        let base = Value::Table(root);
-        let mut cells = Vec::new();
-        let mut references: Vec<(TaskPath, [Real; 2], Reference)> = Vec::new();
-        let mut predictors: Vec<(String, PredictorWeights)> = Vec::new();
-        let mut read_specs: Vec<(String, usize)> = Vec::new();
-        let mut read_classifier_specs: Vec<(String, u32)> = Vec::new();
-        let mut classifiers: Vec<(String, ClassifierWeights)> = Vec::new();
-        let mut sigmas: Vec<((usize, Generator, u32), [Real; 6])> = Vec::new();
+        let expanded = expand::read(text, file)?;
         let mut calibrations: Vec<carried::CalibrationFile> = Vec::new();
-        for (case_name, over) in &cases {
-            for combo in &combos {
-                let mut v = base.clone();
-                merge(&mut v, over);
-                for (k, val) in combo {
-                    set_path(&mut v, k, val.clone());
-                }
-                let mut parts = Vec::new();
-                if explicit_cases {
-                    parts.push(format!("case {case_name:?}"));
-                }
-                parts.extend(combo.iter().map(|(k, val)| format!("{k} = {val}")));
-                let label = if parts.is_empty() { String::new() } else { format!("{}: ", parts.join(", ")) };
-                let mut config: CellConfig = serde_path_to_error::deserialize(v).map_err(|e| {
-                    let field = e.path().to_string();
-                    err(&label, &field, plain(&e.into_inner().to_string()))
-                })?;
-                carried::carry_lambda(&mut config, base_dir, &mut calibrations).map_err(|e| e.in_file(file, &label))?;
-                validate(&config).map_err(|e| e.in_file(file, &label))?;
-
-                let ts = config.study.control_period;
-                let steps = (config.study.episode / ts).round() as usize;
-                let path = config.trajectory.to_path();
-                // The joint-space reference is the path's inverse kinematics on this arm.
-                let PlantParams { a1, a2, .. } = config.plant.arm();
-                let trajectory = match references.iter().position(|(s, arm, _)| *s == path && *arm == [a1, a2]) {
-                    Some(i) => i,
-                    None => {
-                        let r = Reference::build(&path, a1, a2, ts, steps).map_err(|e| {
-                            err(&label, "trajectory", format!("{e} (the reach of plant.link_lengths = [{a1}, {a2}])"))
-                        })?;
-                        references.push((path, [a1, a2], r));
-                        references.len() - 1
-                    }
-                };
-                // Each weights file is read once per study, not once per cell.
-                let spec = &config.residual.weights;
-                let predictor = match read_specs.iter().find(|(s, _)| s == spec) {
-                    Some(&(_, i)) => i,
-                    None => {
-                        let (wname, w) = load_predictor(spec, base_dir)
-                            .map_err(|e| err(&label, "residual.weights", e.to_string()))?;
-                        let i = match predictors.iter().position(|(n, _)| *n == wname) {
-                            Some(i) => i,
-                            None => {
-                                predictors.push((wname, w));
-                                predictors.len() - 1
-                            }
-                        };
-                        read_specs.push((spec.clone(), i));
-                        i
-                    }
-                };
-                let classifier = match (&config.detector.rule, &config.detector.classifier) {
-                    (Rule::Classifier, Some(spec)) => match read_classifier_specs.iter().find(|(s, _)| s == spec) {
-                        Some(&(_, i)) => Some(i),
-                        None => {
-                            let (cname, c) = load_classifier(spec, base_dir)
-                                .map_err(|e| err(&label, "detector.classifier", e.to_string()))?;
-                            let i = match classifiers.iter().position(|(n, _)| *n == cname) {
-                                Some(i) => i as u32,
-                                None => {
-                                    classifiers.push((cname, c));
-                                    classifiers.len() as u32 - 1
-                                }
-                            };
-                            read_classifier_specs.push((spec.clone(), i));
-                            Some(i)
-                        }
-                    },
-                    (Rule::Classifier, None) => {
-                        return Err(err(
-                            &label,
-                            "detector.classifier",
-                            "the classifier rule needs a classifier weights file (or \"builtin:classifier\")".into(),
-                        ));
-                    }
-                    _ => None,
-                };
-                let res = &config.residual;
-                let key = (predictor, res.generator, if res.generator == Generator::Parallel { res.window } else { 1 });
-                let sigma_r = match sigmas.iter().find(|(k, _)| *k == key) {
-                    Some((_, s)) => *s,
-                    None => {
-                        let w = &predictors[predictor].1;
-                        // The i.i.d. null model draws z itself: its σ̂_r only scales traces.
-                        let s = if key.1 != Generator::Parallel {
-                            w.sigma_r
-                        } else {
-                            crate::train::calibrate_sigma_r(w, key.1, key.2)
-                                .map_err(|e| err(&label, "residual.generator", e))?
-                        };
-                        sigmas.push((key, s));
-                        s
-                    }
-                };
-                cells.push(Cell {
-                    case: case_name.clone(),
-                    swept: combo.clone(),
-                    config,
-                    trajectory: trajectory as u32,
-                    predictor: predictor as u32,
-                    classifier,
-                    sigma_r,
-                });
-            }
+        let mut resolver = resolve::Resolver::new(base_dir);
+        let mut cells = Vec::new();
+        for (case, combo, label, v) in expanded.cells() {
+            let mut config: CellConfig = serde_path_to_error::deserialize(v).map_err(|e| {
+                let field = e.path().to_string();
+                err(&label, &field, plain(&e.into_inner().to_string()))
+            })?;
+            carried::carry_lambda(&mut config, base_dir, &mut calibrations).map_err(|e| e.in_file(file, &label))?;
+            validate(&config).map_err(|e| e.in_file(file, &label))?;
+            let cell = resolver.cell(case, combo, config).map_err(|e| e.in_file(file, &label))?;
+            cells.push(cell);
         }
+        let sweep_keys = expanded.sweep_keys;
+        let evaluate = expanded.evaluate;
         let first = &cells[0].config.study;
         // Study-wide settings must not differ between cells.
         for c in &cells {
@@ -359,16 +192,7 @@ impl Study {
             Some(e) => Some(e.grid(&cells).map_err(|e| e.in_file(file, ""))?),
             None => None,
         };
-        let context = Context {
-            seed: first.seed,
-            ts: first.control_period,
-            steps: (first.episode / first.control_period).round() as u32,
-            substeps: first.substeps,
-            references: references.into_iter().map(|(_, _, r)| r).collect(),
-            predictors: predictors.into_iter().map(|(_, w)| w).collect(),
-            classifiers: classifiers.into_iter().map(|(_, w)| w).collect(),
-            evaluate,
-        };
+        let context = resolver.context(first, evaluate);
         let mut study = Study {
             name: first.name.clone().unwrap_or_else(|| default_name.to_string()),
             warnings: Vec::new(),
@@ -386,9 +210,9 @@ impl Study {
             context,
         };
         study.warnings = study.net_mismatches();
-        study.measure_sigma_at_noise().map_err(|(i, e)| {
+        study.resolve_sigma_r().map_err(|(i, field, e)| {
             let label = study.cells[i].label();
-            err(&format!("{label}: "), "residual.sigma_r", e)
+            err(&format!("{label}: "), field, e)
         })?;
         Ok(study)
     }

@@ -149,14 +149,14 @@ fn untrained_predictor() -> PredictorWeights {
 /// returning every step's record.
 fn closed_loop_run(
     reference: &Reference,
-    arm: &PlantParams,
-    cfg: &TrainingSection,
+    file: &TrainingFile,
     predictor: &PredictorWeights,
     fault: FaultParams,
     index: u32,
     generator: Generator,
     window: u32,
 ) -> Vec<sim::StepRecord> {
+    let (cfg, arm) = (&file.training, file.plant.plant());
     let ctx = Context {
         seed: cfg.seed,
         ts: cfg.control_period,
@@ -168,7 +168,7 @@ fn closed_loop_run(
         evaluate: None,
     };
     let inst = Instance {
-        plant: *arm,
+        plant: arm,
         gains: Gains { switching: SwitchRule::Never, m3_nominal: arm.m3, g_nominal: arm.gravity, ..Gains::default() },
         fault,
         // Never armed: the runs feed training, not detection.
@@ -288,7 +288,6 @@ fn classifier_samples(
     let cfg = &file.training;
     let onset_step = first_step_at(c.onset, cfg.control_period);
     let arm = first_step_at(cfg.t_arm, cfg.control_period);
-    let plant = file.plant.plant();
     let mut faults = vec![no_fault(c.onset, cfg.control_period)];
     let kinds = [
         (FaultKind::Bias, &c.bias),
@@ -313,7 +312,7 @@ fn classifier_samples(
     let mut index = first_index;
     for r in refs {
         for f in &faults {
-            let run = closed_loop_run(r, &plant, cfg, predictor, *f, index, Generator::SeriesParallel, 1);
+            let run = closed_loop_run(r, file, predictor, *f, index, Generator::SeriesParallel, 1);
             index += 1;
             let label = if f.kind == FaultKind::None { 0.0 } else { (f.joint_mask.trailing_zeros() + 1) as Real };
             for rec in run.iter().filter(|rec| rec.k >= arm) {
@@ -399,16 +398,7 @@ pub fn train(file: &TrainingFile) -> anyhow::Result<Trained> {
         refs.iter()
             .enumerate()
             .map(|(i, r)| {
-                closed_loop_run(
-                    r,
-                    &plant,
-                    cfg,
-                    &placeholder,
-                    no_fault(onset, ts),
-                    i as u32,
-                    Generator::SeriesParallel,
-                    1,
-                )
+                closed_loop_run(r, file, &placeholder, no_fault(onset, ts), i as u32, Generator::SeriesParallel, 1)
             })
             .collect()
     };
@@ -456,7 +446,7 @@ pub fn calibrate_sigma_r(w: &PredictorWeights, generator: Generator, window: u32
     let mut n = 0usize;
     for (i, t) in file.trajectory.iter().enumerate().filter(|(_, t)| t.validation) {
         let r = Reference::build(&t.sphere.into(), plant.a1, plant.a2, ts, steps).map_err(|e| e.to_string())?;
-        let run = closed_loop_run(&r, &plant, cfg, w, no_fault(0.5 * cfg.episode, ts), i as u32, generator, window);
+        let run = closed_loop_run(&r, &file, w, no_fault(0.5 * cfg.episode, ts), i as u32, generator, window);
         for rec in run.iter().filter(|rec| rec.k >= arm) {
             if let Some(res) = rec.residual {
                 for c in 0..6 {
