@@ -276,3 +276,30 @@ fn with_replicates_at_most(text: &str, n: u32) -> String {
         .collect::<Vec<_>>()
         .join("\n")
 }
+
+#[test]
+fn trajectory_command_writes_a_waypoint_cycle() {
+    let dir = scratch("cli_trajectory_waypoints");
+    let study = dir.join("pick.toml");
+    std::fs::write(
+        &study,
+        "[study]\nseed = 1\nepisode = 4.0\n[trajectory]\nkind = \"waypoints\"\nwaypoints = [[1.2, 0.5, 0.3], [0.7, 1.1, 0.2]]\nsegment_time = 0.7\ndwell = 0.3\n",
+    )
+    .unwrap();
+    let output = dir.join("traj.csv");
+    let st = scara().arg("trajectory").arg(&study).arg("--output").arg(&output).status().unwrap();
+    assert!(st.success());
+    let text = std::fs::read_to_string(&output).unwrap();
+    let rows: Vec<Vec<f64>> =
+        text.lines().skip(1).map(|l| l.split(',').map(|x| x.parse().unwrap()).collect()).collect();
+    assert_eq!(rows.len(), 400);
+    // Arrivals every dwell + segment_time = 1 s, alternating between the two points.
+    for (k, p) in [(0, [1.2, 0.5, 0.3]), (100, [0.7, 1.1, 0.2]), (200, [1.2, 0.5, 0.3]), (320, [0.7, 1.1, 0.2])] {
+        let r = &rows[k];
+        assert!(
+            (r[10] - p[0]).abs() < 1e-9 && (r[11] - p[1]).abs() < 1e-9 && (r[12] - p[2]).abs() < 1e-12,
+            "row {k}: {r:?}"
+        );
+        assert!(r[4..7].iter().all(|v| v.abs() < 1e-9), "held still at row {k}");
+    }
+}
