@@ -24,11 +24,12 @@ use crate::repo;
 
 /// A non-default arm on a 5 ms clock, every fault type under both laws, and
 /// cases for the other switching rules, disturbances, a torque limit, a
-/// start at rest, an encoder, a waypoint path and a drawn arm, noise and gains. The net was trained on the default arm at 10 ms, so
-/// its fault-free z has an RMS near 10 here: λ = 5 false-alarms (and
-/// switches) at arming, λ = 40 lets the faults be detected first. Magnitudes: bias in rad or m, drift in rad/s or
-/// m/s, noise as a standard deviation in rad or m, loss of effectiveness as
-/// the fraction γ (MODEL.md §4).
+/// start at rest, an encoder, a waypoint path and a drawn arm, noise and
+/// gains. The net was trained on the default arm at 10 ms, so its fault-free
+/// z has an RMS near 10 here: λ = 5 false-alarms (and switches) at arming,
+/// λ = 40 lets the faults be detected first. Magnitudes: bias in rad or m,
+/// drift in rad/s or m/s, noise as a standard deviation in rad or m, loss of
+/// effectiveness as the fraction γ (MODEL.md §4).
 const STUDY: &str = r#"
 [study]
 seed = 99
@@ -235,6 +236,8 @@ fn case_spec(case: &str) -> CaseSpec {
     CaseSpec { magnitude, oracle_delay, resolution, drawn }
 }
 
+/// The study's t_arm (the default, §7.1), onset and payload ranges and
+/// faulty-joint list, as [`STUDY`] gives them.
 const T_ARM: f64 = 0.5;
 const ONSET: (f64, f64) = (1.0, 2.0);
 const PAYLOAD: (f64, f64) = (0.0, 0.03);
@@ -892,6 +895,53 @@ fn error_torque_difference(a: &Columns, b: &Outcome) -> f64 {
     group_differences(a, b)[..7].iter().copied().fold(0.0, f64::max)
 }
 
+/// The 16 error and 9 torque columns of a run of this implementation and
+/// of an engine's outcome, in one order.
+fn error_torque_columns(a: &Columns, b: &Outcome) -> Vec<(Option<f64>, Option<f64>)> {
+    let mut v = Vec::new();
+    for (x, y) in [
+        (&a.rms_err_pre, &b.rms_err_pre),
+        (&a.rms_err_post, &b.rms_err_post),
+        (&a.max_err_post, &b.max_err_post),
+        (&a.rms_meas_err_post, &b.rms_meas_err_post),
+    ] {
+        v.extend(x.iter().copied().zip(y.iter().copied()));
+    }
+    for (x, y) in [(&a.tau_rms, &b.tau_rms), (&a.tau_peak, &b.tau_peak), (&a.tau_tv, &b.tau_tv)] {
+        v.extend(x.iter().copied().zip(y.iter().copied()));
+    }
+    v
+}
+
+/// §13's rule behind an encoder: per column, whether the 99.9 % paired t
+/// interval of the mean per-instance difference holds 0 (pairs where both
+/// have the column); returns (columns that hold, columns tested).
+fn paired_t_holds(pairs: &[(&Columns, &Outcome)]) -> (usize, usize) {
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    let (mut holds, mut tested) = (0, 0);
+    for col in 0..25 {
+        let d: Vec<f64> = pairs
+            .iter()
+            .filter_map(|(a, b)| match error_torque_columns(a, b)[col] {
+                (Some(x), Some(y)) => Some(x - y),
+                _ => None,
+            })
+            .collect();
+        if d.len() < 2 {
+            continue;
+        }
+        tested += 1;
+        let n = d.len() as f64;
+        let mean = d.iter().sum::<f64>() / n;
+        let sd = (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+        let t = StudentsT::new(0.0, 1.0, n - 1.0).unwrap().inverse_cdf(0.9995);
+        if mean.abs() <= t * sd / n.sqrt() {
+            holds += 1;
+        }
+    }
+    (holds, tested)
+}
+
 /// Whether the discrete columns agree: alarm step and joint, switch step,
 /// divergence, and the alarm's meaning (§10.3).
 fn discrete_same(a: &Columns, b: &Outcome) -> bool {
@@ -921,7 +971,7 @@ fn philox_and_draws_match_the_check_values() {
     assert_eq!(Draw::Uniform(0.0, 0.01).value(uniform(seed, key, SETUP, 3)), 0.007609027418075129);
     assert_eq!(one_of(&JOINTS, uniform(seed, key, SETUP, 2)), 2);
     let magnitude = Draw::LogUniform(1e-5, 1e-2).value(uniform(seed, key, SETUP, 0));
-    assert!(rel(Some(magnitude), Some(0.008698962070369404)) < 1e-15, "{magnitude}");
+    assert_eq!(magnitude, 0.008698962070369404);
     // §4's examples of k(t).
     assert_eq!((step_at(0.5, 0.01), step_at(5.0, 0.01), step_at(2.345, 0.01)), (50, 500, 235));
 }
@@ -1009,6 +1059,7 @@ fn independent_f64_agrees_with_the_engines() {
     let encoder = |i: usize| instances[i].resolution.iter().any(|&r| r > 0.0);
     let (mut n_plain, mut within, mut alarm_same, mut sign_misses) = (0, 0, 0, 0);
     let (mut n_enc, mut enc_within, mut enc_alarm_same) = (0, 0, 0);
+    let mut enc_pairs = Vec::new();
     for (i, (a, b)) in mine.iter().zip(&f32_out).enumerate() {
         let close = error_torque_difference(a, b) <= 1e-2;
         let same = a.alarm_step == b.alarm_step && a.isolated_joint == b.isolated_joint;
@@ -1016,6 +1067,7 @@ fn independent_f64_agrees_with_the_engines() {
             n_enc += 1;
             enc_within += close as usize;
             enc_alarm_same += same as usize;
+            enc_pairs.push((a, b));
             continue;
         }
         n_plain += 1;
@@ -1025,11 +1077,14 @@ fn independent_f64_agrees_with_the_engines() {
             sign_misses += 1;
         }
     }
+    let (enc_holds, enc_tested) = paired_t_holds(&enc_pairs);
     eprintln!(
         "cpu-f32 vs independent f64 on {n_plain} instances without an encoder: every error and torque column \
          within 1 % for {within} ({sign_misses} of the rest under the sign law), alarm step and joint identical \
-         for {alarm_same}; on {n_enc} behind an encoder: {enc_within} and {enc_alarm_same}"
+         for {alarm_same}; on {n_enc} behind an encoder: {enc_within} and {enc_alarm_same}, \
+         the 99.9 % paired t interval holds 0 for {enc_holds} of {enc_tested} columns"
     );
+    assert_eq!(enc_holds, enc_tested, "§13's paired rule behind an encoder");
     assert!(within as f64 >= 0.95 * n_plain as f64);
     assert!(alarm_same as f64 >= 0.99 * n_plain as f64);
     // The study-level mean post-fault task-space error inside the other's 95 % interval.
