@@ -358,3 +358,16 @@ fn a_calibration_is_carried_forward() {
     let e = refused_with(2, "target_fap = 0.05, target_fa_per_hour = 3");
     assert!(e.contains("exactly one of"), "{e}");
 }
+
+#[test]
+fn swept_draws_read_as_distributions() {
+    use scara_mc::study::value_label;
+    let t: toml::Table = toml::from_str(
+        "x = [{ uniform = [0.4, 0.6] }, 0.3, { log_uniform = [0.001, 0.01] }]\ny = { one_of = [3.0, 5.0] }\nz = { calibration = \"c.csv\", target_fap = 0.1 }\nw = [0.5, 0.3]\n",
+    )
+    .unwrap();
+    assert_eq!(value_label(&t["x"]), "[U(0.4, 0.6), 0.3, logU(0.001, 0.01)]");
+    assert_eq!(value_label(&t["y"]), "one of [3.0, 5.0]");
+    assert_eq!(value_label(&t["w"]), "[0.5, 0.3]", "a plain list reads as TOML");
+    assert!(value_label(&t["z"]).contains("calibration"), "any other table reads as TOML");
+}

@@ -111,10 +111,28 @@ pub struct Study {
 }
 
 /// A short text for a swept value: strings bare, the rest as TOML writes them.
+/// A draw reads as `U(a, b)`, `logU(a, b)` or `one of [..]`, also inside a
+/// list, so a swept arm stays readable in tables and messages.
 pub fn value_label(v: &Value) -> String {
     match v {
         Value::String(s) => s.clone(),
+        Value::Table(t) => draw_label(t).unwrap_or_else(|| v.to_string()),
+        Value::Array(items) if items.iter().any(Value::is_table) => {
+            format!("[{}]", items.iter().map(value_label).collect::<Vec<_>>().join(", "))
+        }
         other => other.to_string(),
+    }
+}
+
+/// `{ uniform = [a, b] }` as `U(a, b)`, and so on; None for any other table.
+fn draw_label(t: &toml::Table) -> Option<String> {
+    let (key, Value::Array(xs)) = t.iter().next().filter(|_| t.len() == 1)? else { return None };
+    let list = xs.iter().map(Value::to_string).collect::<Vec<_>>().join(", ");
+    match (key.as_str(), xs.len()) {
+        ("uniform", 2) => Some(format!("U({list})")),
+        ("log_uniform", 2) => Some(format!("logU({list})")),
+        ("one_of", _) => Some(format!("one of [{list}]")),
+        _ => None,
     }
 }
 
