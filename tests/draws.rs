@@ -209,3 +209,17 @@ fn drawn_fields_are_checked_over_their_whole_range() {
     let e = refused("[study]\nseed = 1\n[controller]\nphi = { uniform = [0.0, 0.01] }\n");
     assert!(e.contains("controller.phi"), "{e}");
 }
+
+#[test]
+fn cells_that_draw_alike_are_partners_even_with_independent_cells() {
+    use scara_mc::results::aggregate::fault_free_partners;
+    let text = DRAWN.replace("replicates = 6", "replicates = 6\ncommon_random_numbers = false")
+        + "[[case]]\nname = \"none\"\nfault.type = \"none\"\n[[case]]\nname = \"bias\"\n\
+           [[case]]\nname = \"wider\"\nplant.masses = [{ uniform = [0.3, 0.7] }, { log_uniform = [0.2, 0.45] }, 0.1]\n";
+    let study = parse(&text);
+    // With keys by index, each cell's first replicate draws other masses.
+    assert_ne!(study.instance(0).plant.m1, study.instance(6).plant.m1);
+    let partners = fault_free_partners(&study);
+    assert_eq!(partners[1], Some(0), "the bias cell draws as the fault-free one does");
+    assert_eq!(partners[2], None, "another mass range is another arm");
+}

@@ -269,8 +269,9 @@ fn count_column(df: &DataFrame, name: &str) -> PolarsResult<Vec<f64>> {
 
 /// Each cell's fault-free partner: the one fault-free cell whose instances
 /// are its own but for the fault (compared on the first replicate with the
-/// fault, the drawn payload and the identity fields cleared); None where the
-/// group has no fault-free cell or several.
+/// fault, the drawn payload and the identity fields cleared, and the other
+/// drawn fields compared by their distributions); None where the group has
+/// no fault-free cell or several.
 pub fn fault_free_partners(study: &Study) -> Vec<Option<u32>> {
     let first: Vec<Instance> = (0..study.cells.len() as u32).map(|c| study.instance(c * study.replicates)).collect();
     let key = |i: usize| {
@@ -279,13 +280,13 @@ pub fn fault_free_partners(study: &Study) -> Vec<Option<u32>> {
         x.gains.oracle_step = None;
         x.plant.payload = 0.0;
         (x.index, x.cell, x.replicate, x.rng_key) = (0, 0, 0, 0);
-        x
+        study.without_draws(i, x)
     };
-    let keys: Vec<Instance> = (0..first.len()).map(key).collect();
+    let keys: Vec<(Instance, String)> = (0..first.len()).map(key).collect();
     // Fault-free cells bucketed by a hash of their key, so a study of many
     // cells is not compared all against all (a -0.0 written where another
     // cell has 0.0 would hash apart: such cells are then not paired).
-    let hash = |x: &Instance| {
+    let hash = |x: &(Instance, String)| {
         use std::hash::{Hash, Hasher};
         let mut h = std::collections::hash_map::DefaultHasher::new();
         format!("{x:?}").hash(&mut h);

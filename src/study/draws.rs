@@ -167,6 +167,20 @@ pub const DRAWABLE: &[Drawable] = &[
 ];
 
 impl Study {
+    /// `inst` (an instance of `cell`) with each field the cell draws set to
+    /// 0, and those fields' distributions in words: what tells two cells'
+    /// draws apart whatever the random-number key (the fault-free partner
+    /// of docs/MODEL.md §11.4 is matched on it).
+    pub fn without_draws(&self, cell: usize, mut inst: Instance) -> (Instance, String) {
+        let config = &self.cells[cell].config;
+        let mut specs = String::new();
+        for d in DRAWABLE.iter().filter(|d| (d.spec)(config).is_drawn()) {
+            (d.set)(&mut inst, 0.0);
+            specs += &format!("{}={:?};", d.path, (d.spec)(config));
+        }
+        (inst, specs)
+    }
+
     /// The drawable fields some cell of this study draws: the columns
     /// runs.parquet records them in.
     pub fn drawn_fields(&self) -> Vec<&'static Drawable> {
