@@ -64,7 +64,7 @@ fn a_bias_is_added_before_the_count_and_a_stuck_sensor_freezes_a_count() {
 fn a_negative_resolution_is_refused() {
     let text = "[study]\nseed = 3\n[noise]\nresolution = [1e-4, -1e-4, 0]\n";
     let e = Study::parse(text, "encoder.toml", &repo().join("studies"), "encoder").unwrap_err().to_string();
-    assert!(e.contains("noise.resolution") && e.contains("zero or positive"), "{e}");
+    assert!(e.contains("noise.resolution") && e.contains("noise.resolution.2") && e.contains("from 1e-9 to 1"), "{e}");
 }
 
 /// Faults and both laws behind a 2^16-count encoder (about 1e-4 rad) and a

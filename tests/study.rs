@@ -148,7 +148,7 @@ fn each_kind_of_bad_study_is_refused_with_its_field_and_reason() {
         ),
         (
             "[study]\nseed = 1\n[trajectory]\nkind = \"waypoints\"\nwaypoints = [[1.0, 0.5, 0.2], [0.5, 1.0, 0.2]]\nsegment_time = 0\n",
-            &["field `trajectory.segment_time`", "positive"],
+            &["field `trajectory.segment_time`", "at least one control period"],
         ),
         (
             "[study]\nseed = 1\n[trajectory]\nkind = \"waypoints\"\nwaypoints = [[1.0, 0.5, 0.2], [2.5, 0.0, 0.2]]\n",

@@ -122,3 +122,18 @@ fn a_net_records_the_arm_and_clock_it_learned_and_run_warns_on_another() {
     let w = study(&heavier, 0.005).warnings;
     assert!(w.len() == 1 && w[0].contains("masses [0.7, 0.4, 0.3] kg") && w[0].contains("not the net's"), "{w:?}");
 }
+
+#[test]
+fn a_training_file_off_its_own_clock_is_refused() {
+    let dir = crate::scratch("train-refused");
+    for (from, to, field) in [
+        ("episode = 2.0", "episode = 2.0013", "training.episode"),
+        ("t_arm = 0.5", "t_arm = 2.0", "training.t_arm"),
+        ("control_period = 0.005", "control_period = 0.5", "training.control_period"),
+        ("masses = [0.7, 0.4, 0.15]", "masses = [0.7, 0.0, 0.15]", "plant.masses.2"),
+    ] {
+        std::fs::write(dir.join("t.toml"), OWN_ARM.replace(from, to)).unwrap();
+        let e = train::load_training_file(&dir.join("t.toml")).unwrap_err().to_string();
+        assert!(e.contains(field), "{to}: {e}");
+    }
+}

@@ -151,3 +151,18 @@ fn a_waypoint_out_of_reach_is_refused_with_its_radius() {
     let e = Reference::build(&TaskPath::Waypoints(w), 0.9, 0.75, TS, 100).unwrap_err();
     assert!((e.radius - 1.7f64.hypot(0.2)).abs() < 1e-12 && e.time == 1.0, "{e}");
 }
+
+#[test]
+fn a_cycle_round_the_base_comes_back_the_way_it_went() {
+    // Three waypoints 120° apart: the nearest branch would wind q1 by 2π
+    // a lap; the last move returns to Q_0 itself instead.
+    let points = [0.0f64, 2.1, 4.2].map(|a| [1.2 * a.cos(), 1.2 * a.sin(), 0.2]).to_vec();
+    let w = Waypoints { points, segment_time: 0.5, dwell: 0.1 };
+    let r = Reference::build(&TaskPath::Waypoints(w), 0.9, 0.75, TS, 3000).unwrap();
+    let q0 = r.rows[0].q;
+    for lap in 1..10 {
+        assert_eq!(r.rows[lap * 180].q, q0, "lap {lap} starts where the first did");
+    }
+    let (lo, hi) = r.rows.iter().fold((f64::MAX, f64::MIN), |(lo, hi), row| (lo.min(row.q.x), hi.max(row.q.x)));
+    assert!(hi - lo < std::f64::consts::TAU, "q1 within one turn over ten laps: [{lo}, {hi}]");
+}

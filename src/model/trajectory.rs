@@ -118,9 +118,11 @@ pub fn minimum_jerk(tau: Real) -> (Real, Real, Real) {
     (s, ds, dds)
 }
 
-/// The waypoints in joint space: Q_0 … Q_n with Q_n the first waypoint
-/// again, each q1 unwrapped to its predecessor's branch; a cycle that
-/// winds round the base moves on by W = Q_n − Q_0 each time.
+/// The waypoints in joint space: Q_0 … Q_n, Q_n = Q_0, each q1 but the
+/// last unwrapped to its predecessor's branch. The last move goes back to
+/// Q_0 itself, the way it came round, so q1 stays within one turn over any
+/// number of laps (as joint 1's stops would make a real arm do) and the
+/// nets never see a q1 laps away from the one they learned.
 #[derive(Clone, Debug)]
 struct JointCycle {
     q: Vec<Vec3>,
@@ -134,9 +136,8 @@ impl JointCycle {
         let period = self.dwell + self.segment_time;
         let s = (t / period).floor().max(0.0);
         let local = t - s * period;
-        let (i, cycle) = ((s as usize) % n, (s as usize / n) as Real);
-        let winding = (self.q[n] - self.q[0]) * cycle;
-        let (from, to) = (self.q[i] + winding, self.q[i + 1] + winding);
+        let i = (s as usize) % n;
+        let (from, to) = (self.q[i], self.q[i + 1]);
         let (q, qd, qdd) = if local < self.dwell {
             (from, Vec3::zeros(), Vec3::zeros())
         } else {
@@ -250,7 +251,7 @@ impl Reference {
         let (min, max) = ((a1 - a2).abs() + WORKSPACE_MARGIN, a1 + a2 - WORKSPACE_MARGIN);
         let period = w.dwell + w.segment_time;
         let mut q: Vec<Vec3> = Vec::with_capacity(w.points.len() + 1);
-        for (i, p) in w.points.iter().chain(w.points.first()).enumerate() {
+        for (i, p) in w.points.iter().enumerate() {
             let p = Vec3::from(*p);
             let radius = p.x.hypot(p.y);
             if !(min..=max).contains(&radius) {
@@ -262,6 +263,7 @@ impl Reference {
             }
             q.push(qi);
         }
+        q.push(q[0]);
         let cycle = JointCycle { q, segment_time: w.segment_time, dwell: w.dwell };
         let rows = (0..steps).map(|k| cycle.at(a1, a2, k as Real * ts)).collect();
         Ok(Reference { ts, rows, source: Source::Cycle(cycle), a1, a2 })

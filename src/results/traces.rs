@@ -61,7 +61,8 @@ pub fn trace_frame(study: &Study, instances: &[Instance]) -> PolarsResult<DataFr
         })
     };
     for (a, axis) in ["x", "y", "z"].iter().enumerate() {
-        push(&format!("{axis}_ref"), rows().map(|(_, _, r, _)| Some(r.reference.xyz[a])).collect());
+        // On the instance's own links, as the xyz error columns (MODEL.md §10.3).
+        push(&format!("{axis}_ref"), rows().map(|(i, _, r, _)| Some(fk(i, &r.reference.q)[a])).collect());
         push(axis, rows().map(|(i, _, r, _)| Some(fk(i, &r.truth.q)[a])).collect());
         push(&format!("{axis}_meas"), rows().map(|(i, _, r, _)| Some(fk(i, &r.qm)[a])).collect());
         push(&format!("{axis}_pred"), rows().map(|(i, n, _, rs)| predicted(n, rs).map(|q| fk(i, &q)[a])).collect());

@@ -68,7 +68,7 @@ impl Study {
             }
             if !diffs.is_empty() {
                 out.push(format!(
-                    "cell {} ({}): {}; its residual holds that model error too (train a net for it with `scara-mc train --config FILE`, [plant] and training.control_period)",
+                    "cell {} ({}): {}; its residual holds that model error too (train a net for it with `scara-mc train --config FILE --out DIR`, the training file's [plant] and training.control_period)",
                     cell.label(),
                     cell.config.residual.weights,
                     diffs.join("; ")

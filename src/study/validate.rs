@@ -49,14 +49,15 @@ fn check_arm(p: &PlantSection) -> Check {
         param(&field, lc, non_negative)?;
         let ([_, lc_hi], [a_lo, _]) = (lc.range(), a.range());
         if lc_hi > a_lo {
-            let (every, got) = if lc.is_drawn() || a.is_drawn() { (" for every draw", "up to ") } else { ("", "") };
-            return Err(FieldError::new(
-                field,
+            let n = i + 1;
+            let reason = if lc.is_drawn() || a.is_drawn() {
                 format!(
-                    "must lie on its link{every}, from 0 to plant.link_lengths.{} = {a_lo} m, got {got}{lc_hi}",
-                    i + 1
-                ),
-            ));
+                    "must lie on its link for every draw, at most the smallest plant.link_lengths.{n} a draw gives ({a_lo} m), got up to {lc_hi}"
+                )
+            } else {
+                format!("must lie on its link, from 0 to plant.link_lengths.{n} = {a_lo} m, got {lc_hi}")
+            };
+            return Err(FieldError::new(field, reason));
         }
     }
     param("plant.gravity", &p.gravity, non_negative)
@@ -136,7 +137,12 @@ pub(super) fn validate(c: &CellConfig) -> Check {
             if let Some(i) = t.waypoints.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
                 return fail(&format!("trajectory.waypoints.{}", i + 1), "must be finite".into());
             }
-            positive("trajectory.segment_time", t.segment_time)?;
+            if !(t.segment_time.is_finite() && t.segment_time >= s.control_period) {
+                return fail(
+                    "trajectory.segment_time",
+                    format!("must be at least one control period ({} s), got {}", s.control_period, t.segment_time),
+                );
+            }
             non_negative("trajectory.dwell", t.dwell)?;
         }
     }
@@ -161,7 +167,15 @@ pub(super) fn validate(c: &CellConfig) -> Check {
     }
     each("plant.disturbance_freq", &c.plant.disturbance_freq, non_negative)?;
     each_drawn("noise.sigma", &c.noise.sigma, non_negative)?;
-    each("noise.resolution", &c.noise.resolution, non_negative)?;
+    for (j, &r) in c.noise.resolution.get().iter().enumerate() {
+        // f32 must hold r and 1/r as normal numbers on every engine.
+        if !(r == 0.0 || (r.is_finite() && (1e-9..=1.0).contains(&r))) {
+            return fail(
+                &format!("noise.resolution.{}", j + 1),
+                format!("must be 0 (no encoder) or from 1e-9 to 1, got {r}"),
+            );
+        }
+    }
 
     let ctl = &c.controller;
     each_drawn("controller.mbar", &ctl.mbar, positive)?;

@@ -349,6 +349,18 @@ pub fn load_training_file(path: &Path) -> anyhow::Result<TrainingFile> {
     if !(ts.is_finite() && crate::study::CONTROL_PERIOD_RANGE.contains(&ts)) {
         anyhow::bail!("{}: field `training.control_period`: must be from 0.0001 to 0.1 s, got {ts}", path.display());
     }
+    let (episode, t_arm) = (file.training.episode, file.training.t_arm);
+    let k = episode / ts;
+    if !(episode > 0.0 && episode <= crate::study::MAX_EPISODE && (k - k.round()).abs() <= 1e-6) {
+        anyhow::bail!(
+            "{}: field `training.episode`: must be a positive whole number of control periods ({ts} s) up to {} s, got {episode}",
+            path.display(),
+            crate::study::MAX_EPISODE
+        );
+    }
+    if !(0.0..episode).contains(&t_arm) {
+        anyhow::bail!("{}: field `training.t_arm`: must lie in [0, {episode}) s, got {t_arm}", path.display());
+    }
     let arm = &file.plant;
     let positive =
         [("link_lengths", &arm.link_lengths[..]), ("masses", &arm.masses[..]), ("inertias", &arm.inertias[..])];
