@@ -51,6 +51,7 @@ use nets::{load_classifier, load_predictor};
 use schema::*;
 pub use schema::{JointParam, Joints, Param, PerJoint, Start};
 use validate::{Check, validate};
+pub(crate) use validate::{check_clock, check_fixed_arm};
 
 /// The longest episode a study may ask for, s.
 pub const MAX_EPISODE: Real = 3600.0;

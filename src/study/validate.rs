@@ -63,45 +63,66 @@ fn check_arm(p: &PlantSection) -> Check {
     param("plant.gravity", &p.gravity, non_negative)
 }
 
+/// The clock of a study or a training file (`section` names its fields): a
+/// positive episode of at most MAX_EPISODE, a control period in range, a
+/// whole number of periods and at most MAX_STEPS of them, t_arm inside it.
+pub(crate) fn check_clock(section: &str, episode: Real, ts: Real, t_arm: Real) -> Check {
+    let field = |name: &str| format!("{section}.{name}");
+    let fail = |f: String, r: String| Err(FieldError::new(f, r));
+    positive(&field("episode"), episode)?;
+    if episode > MAX_EPISODE {
+        return fail(field("episode"), format!("must be at most {MAX_EPISODE} s, got {episode}"));
+    }
+    if !(ts.is_finite() && CONTROL_PERIOD_RANGE.contains(&ts)) {
+        let (lo, hi) = (CONTROL_PERIOD_RANGE.start(), CONTROL_PERIOD_RANGE.end());
+        return fail(field("control_period"), format!("must be from {lo} to {hi} s, got {ts}"));
+    }
+    let k = episode / ts;
+    if (k - k.round()).abs() > 1e-6 {
+        return fail(
+            field("episode"),
+            format!("must be a whole number of control periods ({section}.control_period = {ts} s), got {episode}"),
+        );
+    }
+    if k.round() > MAX_STEPS {
+        return fail(
+            field("episode"),
+            format!(
+                "{episode} s at {ts} s a step is {} control steps; at most {MAX_STEPS} are allowed (a shorter episode or a longer period)",
+                k.round()
+            ),
+        );
+    }
+    non_negative(&field("t_arm"), t_arm)?;
+    if t_arm >= episode {
+        return fail(field("t_arm"), format!("must be below the episode length {episode} s"));
+    }
+    Ok(())
+}
+
+/// A fixed arm (a training file's `[plant]`) under the study's arm checks.
+pub(crate) fn check_fixed_arm(p: &PlantParams) -> Check {
+    let f = Param::Fixed;
+    check_arm(&PlantSection {
+        link_lengths: [f(p.a1), f(p.a2)],
+        com_distances: [f(p.lc1), f(p.lc2)],
+        masses: [f(p.m1), f(p.m2), f(p.m3)],
+        inertias: [f(p.i1), f(p.i2), f(p.i3)],
+        gravity: f(p.gravity),
+        ..PlantSection::default()
+    })
+}
+
 pub(super) fn validate(c: &CellConfig) -> Check {
     let s = &c.study;
     let fail = |f: &str, r: String| Err(FieldError::new(f, r));
     if s.replicates == 0 {
         return fail("study.replicates", "must be at least 1".into());
     }
-    positive("study.episode", s.episode)?;
     positive("study.deadline", s.deadline)?;
-    if s.episode > MAX_EPISODE {
-        return fail("study.episode", format!("must be at most {MAX_EPISODE} s, got {}", s.episode));
-    }
-    let ts = s.control_period;
-    if !(ts.is_finite() && CONTROL_PERIOD_RANGE.contains(&ts)) {
-        let (lo, hi) = (CONTROL_PERIOD_RANGE.start(), CONTROL_PERIOD_RANGE.end());
-        return fail("study.control_period", format!("must be from {lo} to {hi} s, got {ts}"));
-    }
-    let k = s.episode / ts;
-    if (k - k.round()).abs() > 1e-6 {
-        return fail(
-            "study.episode",
-            format!("must be a whole number of control periods (study.control_period = {ts} s), got {}", s.episode),
-        );
-    }
-    if k.round() > MAX_STEPS {
-        return fail(
-            "study.episode",
-            format!(
-                "{} s at {ts} s a step is {} control steps; at most {MAX_STEPS} are allowed (a shorter episode or a longer period)",
-                s.episode,
-                k.round()
-            ),
-        );
-    }
+    check_clock("study", s.episode, s.control_period, s.t_arm)?;
     if !(1..=1000).contains(&s.substeps) {
         return fail("study.substeps", format!("must be between 1 and 1000, got {}", s.substeps));
-    }
-    non_negative("study.t_arm", s.t_arm)?;
-    if s.t_arm >= s.episode {
-        return fail("study.t_arm", format!("must be below the episode length {} s", s.episode));
     }
 
     let t = &c.trajectory;

@@ -345,48 +345,11 @@ pub fn load_training_file(path: &Path) -> anyhow::Result<TrainingFile> {
             path.display()
         );
     }
-    let ts = file.training.control_period;
-    if !(ts.is_finite() && crate::study::CONTROL_PERIOD_RANGE.contains(&ts)) {
-        anyhow::bail!("{}: field `training.control_period`: must be from 0.0001 to 0.1 s, got {ts}", path.display());
-    }
-    let (episode, t_arm) = (file.training.episode, file.training.t_arm);
-    let k = episode / ts;
-    if !(episode > 0.0 && episode <= crate::study::MAX_EPISODE && (k - k.round()).abs() <= 1e-6) {
-        anyhow::bail!(
-            "{}: field `training.episode`: must be a positive whole number of control periods ({ts} s) up to {} s, got {episode}",
-            path.display(),
-            crate::study::MAX_EPISODE
-        );
-    }
-    if !(0.0..episode).contains(&t_arm) {
-        anyhow::bail!("{}: field `training.t_arm`: must lie in [0, {episode}) s, got {t_arm}", path.display());
-    }
-    let arm = &file.plant;
-    let positive =
-        [("link_lengths", &arm.link_lengths[..]), ("masses", &arm.masses[..]), ("inertias", &arm.inertias[..])];
-    for (name, v) in positive {
-        if let Some(i) = v.iter().position(|x| !(x.is_finite() && *x > 0.0)) {
-            anyhow::bail!(
-                "{}: field `plant.{name}.{}`: must be a positive number, got {}",
-                path.display(),
-                i + 1,
-                v[i]
-            );
-        }
-    }
-    for i in 0..2 {
-        let (lc, a) = (arm.com_distances[i], arm.link_lengths[i]);
-        if !(lc.is_finite() && (0.0..=a).contains(&lc)) {
-            anyhow::bail!(
-                "{}: field `plant.com_distances.{}`: must lie on its link, from 0 to {a} m, got {lc}",
-                path.display(),
-                i + 1
-            );
-        }
-    }
-    if !(arm.gravity.is_finite() && arm.gravity >= 0.0) {
-        anyhow::bail!("{}: field `plant.gravity`: must be zero or positive, got {}", path.display(), arm.gravity);
-    }
+    // The study's own checks of a clock and an arm.
+    let t = &file.training;
+    crate::study::check_clock("training", t.episode, t.control_period, t.t_arm)
+        .and_then(|_| crate::study::check_fixed_arm(&file.plant.plant()))
+        .map_err(|e| e.in_file(path.display().to_string(), ""))?;
     Ok(file)
 }
 
