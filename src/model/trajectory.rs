@@ -213,6 +213,18 @@ pub fn joint_reference(a1: Real, a2: Real, tp: &TaskPoint, q: Vec3) -> JointRef 
 /// Half-width of the margin kept from the workspace boundary, m.
 pub const WORKSPACE_MARGIN: Real = 0.05;
 
+/// The planar radii a path may use: the annulus [|a1 − a2|, a1 + a2] less
+/// the margin.
+fn reachable(a1: Real, a2: Real) -> (Real, Real) {
+    ((a1 - a2).abs() + WORKSPACE_MARGIN, a1 + a2 - WORKSPACE_MARGIN)
+}
+
+/// `angle` moved by the multiple of 2π that brings it nearest `prev` (q1
+/// kept continuous).
+fn nearest_branch(angle: Real, prev: Real) -> Real {
+    angle + std::f64::consts::TAU * ((prev - angle) / std::f64::consts::TAU).round()
+}
+
 impl Reference {
     /// Samples the path at t_k = k t_s for k = 0 … steps−1, unwrapping q1
     /// so it is continuous. Refuses a path whose planar radius leaves
@@ -227,7 +239,7 @@ impl Reference {
     }
 
     fn sphere(sphere: &Sphere, a1: Real, a2: Real, ts: Real, steps: usize) -> Result<Reference, OutsideWorkspace> {
-        let (min, max) = ((a1 - a2).abs() + WORKSPACE_MARGIN, a1 + a2 - WORKSPACE_MARGIN);
+        let (min, max) = reachable(a1, a2);
         let mut rows = Vec::with_capacity(steps);
         let mut prev_q1: Option<Real> = None;
         for k in 0..steps {
@@ -239,7 +251,7 @@ impl Reference {
             }
             let mut q = inverse_kinematics(a1, a2, &tp.p);
             if let Some(prev) = prev_q1 {
-                q.x += std::f64::consts::TAU * ((prev - q.x) / std::f64::consts::TAU).round();
+                q.x = nearest_branch(q.x, prev);
             }
             prev_q1 = Some(q.x);
             rows.push(joint_reference(a1, a2, &tp, q));
@@ -248,7 +260,7 @@ impl Reference {
     }
 
     fn cycle(w: &Waypoints, a1: Real, a2: Real, ts: Real, steps: usize) -> Result<Reference, OutsideWorkspace> {
-        let (min, max) = ((a1 - a2).abs() + WORKSPACE_MARGIN, a1 + a2 - WORKSPACE_MARGIN);
+        let (min, max) = reachable(a1, a2);
         let period = w.dwell + w.segment_time;
         let mut q: Vec<Vec3> = Vec::with_capacity(w.points.len() + 1);
         for (i, p) in w.points.iter().enumerate() {
@@ -259,7 +271,7 @@ impl Reference {
             }
             let mut qi = inverse_kinematics(a1, a2, &p);
             if let Some(prev) = q.last() {
-                qi.x += std::f64::consts::TAU * ((prev.x - qi.x) / std::f64::consts::TAU).round();
+                qi.x = nearest_branch(qi.x, prev.x);
             }
             q.push(qi);
         }
@@ -282,7 +294,7 @@ impl Reference {
         let tp = sphere.task(t);
         let mut q = inverse_kinematics(self.a1, self.a2, &tp.p);
         let prev = self.rows[k].q.x;
-        q.x += std::f64::consts::TAU * ((prev - q.x) / std::f64::consts::TAU).round();
+        q.x = nearest_branch(q.x, prev);
         joint_reference(self.a1, self.a2, &tp, q)
     }
 }

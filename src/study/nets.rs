@@ -46,25 +46,29 @@ impl Study {
     /// docs/MODEL.md §6.5): one line per net and arm, naming the first cell.
     /// A warning, not a refusal: such a mismatch is itself worth a study.
     pub(super) fn net_mismatches(&self) -> Vec<String> {
+        // Each net's training record is parsed once, not once per cell.
+        let trained: Vec<Option<(String, Real)>> = self
+            .context
+            .predictors
+            .iter()
+            .map(|w| crate::train::trained_for(w).map(|(arm, ts)| (describe(&arm), ts)))
+            .collect();
         let mut seen: Vec<(u32, String)> = Vec::new();
         let mut out = Vec::new();
         for cell in &self.cells {
-            let Some((trained, ts)) = crate::train::trained_for(&self.context.predictors[cell.predictor as usize])
-            else {
-                continue;
-            };
-            let arm = cell.config.plant.arm();
-            let key = (cell.predictor, describe(&arm));
+            let Some((net_arm, ts)) = &trained[cell.predictor as usize] else { continue };
+            let arm = describe(&cell.config.plant.arm());
+            let key = (cell.predictor, arm);
             if seen.contains(&key) {
                 continue;
             }
-            seen.push(key);
+            let arm = &key.1;
             let mut diffs = Vec::new();
-            if ts != self.context.ts {
+            if *ts != self.context.ts {
                 diffs.push(format!("its control period is {} s, the net learned {ts} s", self.context.ts));
             }
-            if describe(&arm) != describe(&trained) {
-                diffs.push(format!("its arm ({}) is not the net's ({})", describe(&arm), describe(&trained)));
+            if arm != net_arm {
+                diffs.push(format!("its arm ({arm}) is not the net's ({net_arm})"));
             }
             if !diffs.is_empty() {
                 out.push(format!(
@@ -74,6 +78,7 @@ impl Study {
                     diffs.join("; ")
                 ));
             }
+            seen.push(key);
         }
         out
     }

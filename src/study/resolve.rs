@@ -14,7 +14,7 @@ pub(super) struct Resolver<'a> {
     predictors: Vec<(String, PredictorWeights)>,
     classifiers: Vec<(String, ClassifierWeights)>,
     /// Each weights spec as the study wrote it, and the net it names.
-    predictor_specs: Vec<(String, usize)>,
+    predictor_specs: Vec<(String, u32)>,
     classifier_specs: Vec<(String, u32)>,
 }
 
@@ -79,37 +79,17 @@ impl<'a> Resolver<'a> {
     }
 
     fn predictor(&mut self, spec: &str) -> Result<u32, FieldError> {
-        if let Some(&(_, i)) = self.predictor_specs.iter().find(|(s, _)| s == spec) {
-            return Ok(i as u32);
-        }
-        let (name, w) =
-            load_predictor(spec, self.base_dir).map_err(|e| FieldError::new("residual.weights", e.to_string()))?;
-        let i = match self.predictors.iter().position(|(n, _)| *n == name) {
-            Some(i) => i,
-            None => {
-                self.predictors.push((name, w));
-                self.predictors.len() - 1
-            }
-        };
-        self.predictor_specs.push((spec.to_string(), i));
-        Ok(i as u32)
+        let base_dir = self.base_dir;
+        intern(&mut self.predictor_specs, &mut self.predictors, spec, || {
+            load_predictor(spec, base_dir).map_err(|e| FieldError::new("residual.weights", e.to_string()))
+        })
     }
 
     fn classifier(&mut self, spec: &str) -> Result<u32, FieldError> {
-        if let Some(&(_, i)) = self.classifier_specs.iter().find(|(s, _)| s == spec) {
-            return Ok(i);
-        }
-        let (name, c) =
-            load_classifier(spec, self.base_dir).map_err(|e| FieldError::new("detector.classifier", e.to_string()))?;
-        let i = match self.classifiers.iter().position(|(n, _)| *n == name) {
-            Some(i) => i as u32,
-            None => {
-                self.classifiers.push((name, c));
-                self.classifiers.len() as u32 - 1
-            }
-        };
-        self.classifier_specs.push((spec.to_string(), i));
-        Ok(i)
+        let base_dir = self.base_dir;
+        intern(&mut self.classifier_specs, &mut self.classifiers, spec, || {
+            load_classifier(spec, base_dir).map_err(|e| FieldError::new("detector.classifier", e.to_string()))
+        })
     }
 
     /// The study-wide context the engines read.
@@ -125,6 +105,29 @@ impl<'a> Resolver<'a> {
             evaluate,
         }
     }
+}
+
+/// The index of the net `spec` names: read once (`load` gives its name and
+/// weights), and a net met under another spec kept once.
+fn intern<T>(
+    specs: &mut Vec<(String, u32)>,
+    nets: &mut Vec<(String, T)>,
+    spec: &str,
+    load: impl FnOnce() -> Result<(String, T), FieldError>,
+) -> Result<u32, FieldError> {
+    if let Some(&(_, i)) = specs.iter().find(|(s, _)| s == spec) {
+        return Ok(i);
+    }
+    let (name, net) = load()?;
+    let i = match nets.iter().position(|(n, _)| *n == name) {
+        Some(i) => i as u32,
+        None => {
+            nets.push((name, net));
+            nets.len() as u32 - 1
+        }
+    };
+    specs.push((spec.to_string(), i));
+    Ok(i)
 }
 
 impl Study {
