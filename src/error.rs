@@ -58,6 +58,8 @@ impl InputError {
         let reason = match e.kind() {
             std::io::ErrorKind::NotFound => "no such file".to_string(),
             std::io::ErrorKind::IsADirectory => "is a folder, not a file".to_string(),
+            // read_input's own refusals (a FIFO or device, too large, not UTF-8) read as they are.
+            _ if e.get_ref().is_some() => e.to_string(),
             _ => format!("cannot read it: {e}"),
         };
         FieldError::new(FILE, reason).in_file(file, "")

@@ -15,7 +15,8 @@ const DYNAMICS_INPUT: [&str; 9] = ["q1", "q2", "q3", "qd1", "qd2", "qd3", "qdd1"
 /// writes the same columns, then tau1..tau3 (M q̈ + c + G of `plant`)
 /// and M11, M12, M13, M22, M23, M33, every number in shortest round-trip form.
 pub fn dynamics_csv(input: &Path, output: &Path, plant: &PlantParams) -> anyhow::Result<usize> {
-    let text = std::fs::read_to_string(input).with_context(|| format!("reading {}", input.display()))?;
+    let text = crate::io::read_input_text(input, crate::io::MAX_TABLE_BYTES)
+        .with_context(|| format!("reading {}", input.display()))?;
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
     let Some((_, header)) = lines.next() else { bail!("{}: empty file, expected a header line", input.display()) };
     let names: Vec<&str> = header.split(',').map(str::trim).collect();

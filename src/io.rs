@@ -39,7 +39,7 @@ fn write_renamed(path: &Path, bytes: &[u8], sync: bool) -> anyhow::Result<()> {
 
 fn write_file(path: &Path, bytes: &[u8], sync: bool) -> anyhow::Result<()> {
     let result = (|| {
-        let mut f = std::fs::File::create(path)?;
+        let mut f = create_new(path)?;
         f.write_all(bytes)?;
         if sync {
             f.sync_all()?;
@@ -50,6 +50,93 @@ fn write_file(path: &Path, bytes: &[u8], sync: bool) -> anyhow::Result<()> {
         let _ = std::fs::remove_file(path);
         explain(e, "writing", path)
     })
+}
+
+/// Creates `path` as a new, empty file, never through a symbolic link: a
+/// leftover of the same name (a killed process with this PID) is removed
+/// first, and the file is opened with `O_CREAT | O_EXCL | O_NOFOLLOW`, so a
+/// link planted there fails the open instead of redirecting the write.
+pub fn create_new(path: &Path) -> std::io::Result<std::fs::File> {
+    use std::os::unix::fs::OpenOptionsExt;
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e),
+        _ => {}
+    }
+    std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create_new(true)
+        .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
+        .open(path)
+}
+
+/// The most bytes a study file may have (200,000 cases are about 20 MB).
+pub const MAX_STUDY_BYTES: u64 = 256 << 20;
+/// The most bytes a weights file may have (the paper's nets are about 20 kB).
+pub const MAX_WEIGHTS_BYTES: u64 = 16 << 20;
+/// The most bytes a calibration file, a training file or an input table may have.
+pub const MAX_TABLE_BYTES: u64 = 256 << 20;
+
+/// The bytes of the input file `path`, refused unless it is a regular file
+/// (not a FIFO, a device such as /dev/zero or /dev/urandom, or a socket) of
+/// at most `limit` bytes: checked before it is opened, again on the open
+/// file (opened without blocking, so a FIFO swapped in cannot hang it), and
+/// read with a cap, so a file that grows meanwhile is cut off at `limit`.
+pub fn read_input(path: &Path, limit: u64) -> std::io::Result<Vec<u8>> {
+    use std::io::Read;
+    use std::os::unix::fs::OpenOptionsExt;
+    check_input(&std::fs::metadata(path)?, limit)?;
+    let file = std::fs::OpenOptions::new().read(true).custom_flags(libc::O_NONBLOCK | libc::O_CLOEXEC).open(path)?;
+    let meta = file.metadata()?;
+    check_input(&meta, limit)?;
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    file.take(limit + 1).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > limit {
+        return Err(too_large(limit));
+    }
+    Ok(bytes)
+}
+
+/// [`read_input`] as UTF-8 text.
+pub fn read_input_text(path: &Path, limit: u64) -> std::io::Result<String> {
+    String::from_utf8(read_input(path, limit)?).map_err(|e| {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("is not UTF-8 text (byte {} is not)", e.utf8_error().valid_up_to()),
+        )
+    })
+}
+
+fn check_input(meta: &std::fs::Metadata, limit: u64) -> std::io::Result<()> {
+    use std::os::unix::fs::FileTypeExt;
+    let t = meta.file_type();
+    if t.is_dir() {
+        return Err(std::io::Error::from(std::io::ErrorKind::IsADirectory));
+    }
+    if !t.is_file() {
+        let what = if t.is_fifo() {
+            "a FIFO"
+        } else if t.is_char_device() || t.is_block_device() {
+            "a device"
+        } else {
+            "a socket"
+        };
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("is {what}, not a regular file: give a file"),
+        ));
+    }
+    if meta.len() > limit {
+        return Err(too_large(limit));
+    }
+    Ok(())
+}
+
+fn too_large(limit: u64) -> std::io::Error {
+    std::io::Error::new(
+        std::io::ErrorKind::FileTooLarge,
+        format!("is larger than the {} an input file of this kind may have", crate::estimate::bytes(limit)),
+    )
 }
 
 pub fn rename(from: &Path, to: &Path) -> anyhow::Result<()> {
@@ -71,6 +158,11 @@ pub fn explain(e: std::io::Error, doing: &str, path: &Path) -> anyhow::Error {
             format!("{} cannot be written by this user: choose a folder you can write", dir.display())
         }
         K::NotFound => format!("{} does not exist (was it removed while this ran?)", path.display()),
+        K::FileTooLarge => "the file size limit of this shell (`ulimit -f`) or of the file system stops the write: raise it, or choose another --out (the finished chunks are kept; continue with --resume)".to_string(),
+        _ if e.raw_os_error() == Some(libc::ELOOP) => format!(
+            "{} is a symbolic link where scara-mc writes a file of its own, and a link is never followed there: remove it",
+            path.display()
+        ),
         _ => String::new(),
     };
     match hint.is_empty() {
@@ -217,17 +309,35 @@ impl FolderLock {
     pub fn acquire(dir: &Path, exclusive: bool) -> anyhow::Result<FolderLock> {
         use std::io::{Read, Seek};
         use std::os::fd::AsRawFd;
+        use std::os::unix::fs::OpenOptionsExt;
         let path = dir.join(LOCK_FILE);
+        // Never through a link: a symlink planted here would have the PID
+        // written into the file it points to.
         let mut file = std::fs::OpenOptions::new()
             .read(true)
             .write(true)
             .create(true)
             .truncate(false)
+            .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
             .open(&path)
             .map_err(|e| explain(e, "opening the lock", &path))?;
+        if !file.metadata().is_ok_and(|m| m.is_file()) {
+            anyhow::bail!("{} is not a plain file: remove it (it is scara-mc's lock file)", path.display());
+        }
         let op = if exclusive { libc::LOCK_EX } else { libc::LOCK_SH };
         // SAFETY: flock on a descriptor this function owns.
         if unsafe { libc::flock(file.as_raw_fd(), op | libc::LOCK_NB) } != 0 {
+            // Held by readers only (`aggregate` reading a shard, say) when a
+            // shared lock still succeeds: the PID in the file is then the
+            // last writer's, long gone, and is not named.
+            // SAFETY: as above; a shared lock taken here is released with the file.
+            let readers = exclusive && unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_SH | libc::LOCK_NB) } == 0;
+            if readers {
+                anyhow::bail!(
+                    "{} is being read by another process (`scara-mc aggregate` of this shard, say): a folder is written only while nothing reads it; wait for the reader to end, or choose another folder",
+                    dir.display()
+                );
+            }
             let mut holder = String::new();
             let _ = file.read_to_string(&mut holder);
             let holder = holder.trim();
@@ -264,5 +374,23 @@ pub fn available_memory() -> Option<u64> {
 
 /// Creates `dir` (and its parents), with the error explained.
 pub fn create_dir(dir: &Path) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir).map_err(|e| explain(e, "creating", dir))
+    match std::fs::create_dir_all(dir) {
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists || dir.is_file() => {
+            Err(anyhow!("creating {}: {e}; it is a file, not a folder: name a folder", dir.display()))
+        }
+        r => r.map_err(|e| explain(e, "creating", dir)),
+    }
+}
+
+/// Creates the tool's own subfolder `dir` (parts/, figures/), refusing a
+/// symbolic link in its place: the files written there must land in the
+/// folder the user named, not where a link points.
+pub fn create_own_dir(dir: &Path) -> anyhow::Result<()> {
+    if std::fs::symlink_metadata(dir).is_ok_and(|m| m.file_type().is_symlink()) {
+        anyhow::bail!(
+            "{} is a symbolic link: scara-mc writes its own files there and follows no link to do so; remove the link",
+            dir.display()
+        );
+    }
+    create_dir(dir)
 }

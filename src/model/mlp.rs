@@ -376,7 +376,8 @@ fn read_weights<T: serde::de::DeserializeOwned>(
     validate: fn(&T) -> Result<(), FieldError>,
 ) -> Result<T, InputError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| InputError::unreadable(&file, &e))?;
+    let text = crate::io::read_input_text(path, crate::io::MAX_WEIGHTS_BYTES)
+        .map_err(|e| InputError::unreadable(&file, &e))?;
     parse_weights(&text, &file, validate)
 }
 

@@ -56,13 +56,14 @@ const FIELD: &str = "detector.lambda";
 impl CalibrationFile {
     pub fn read(path: &Path) -> Result<CalibrationFile, FieldError> {
         let fail = |why: String| FieldError::new(FIELD, format!("{}: {why}", path.display()));
-        let mut reader = csv::Reader::from_path(path).map_err(|e| match e.kind() {
-            csv::ErrorKind::Io(io) if io.kind() == std::io::ErrorKind::NotFound => fail(
+        let bytes = crate::io::read_input(path, crate::io::MAX_TABLE_BYTES).map_err(|e| match e.kind() {
+            std::io::ErrorKind::NotFound => fail(
                 "no such file (write one with `scara-mc run` of a study with [evaluate], or `scara-mc calibrate`)"
                     .into(),
             ),
             _ => fail(e.to_string()),
         })?;
+        let mut reader = csv::Reader::from_reader(bytes.as_slice());
         let header: Vec<String> = reader.headers().map_err(|e| fail(e.to_string()))?.iter().map(String::from).collect();
         for need in ["target", "target_value", "rule", "h", "lambda_star"] {
             if !header.iter().any(|h| h == need) {

@@ -332,7 +332,7 @@ fn accuracy(w: &ClassifierWeights, xs: &[Vec<Real>], ys: &[Vec<Real>]) -> Real {
 
 /// Reads a training file, refusing unknown fields with their path.
 pub fn load_training_file(path: &Path) -> anyhow::Result<TrainingFile> {
-    let text = std::fs::read_to_string(path)
+    let text = crate::io::read_input_text(path, crate::io::MAX_TABLE_BYTES)
         .map_err(|e| crate::error::InputError::unreadable(path.display().to_string(), &e))?;
     let de = toml::Deserializer::parse(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     let file: TrainingFile = serde_path_to_error::deserialize(de).map_err(|e| {
