@@ -74,7 +74,9 @@ fn read_cases(cases: Option<Value>) -> Result<Vec<(String, Value)>, FieldError> 
         Some(Value::Array(items)) => items,
         Some(_) => return Err(FieldError::new("case", "write cases as [[case]] tables")),
     };
-    let mut out: Vec<(String, Value)> = Vec::new();
+    let mut out: Vec<(String, Value)> = Vec::with_capacity(items.len());
+    // Each name's case, so that 200,000 cases are checked in linear time.
+    let mut seen: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
     for (i, mut item) in items.into_iter().enumerate() {
         let Some(t) = item.as_table_mut() else {
             return Err(FieldError::new(format!("case[{i}]"), "each case is a table ([[case]])"));
@@ -84,8 +86,9 @@ fn read_cases(cases: Option<Value>) -> Result<Vec<(String, Value)>, FieldError> 
             Some(_) => return Err(FieldError::new(format!("case[{i}].name"), "must be a string")),
             None => format!("case {}", i + 1),
         };
+        check_label(&format!("case[{i}].name"), &name)?;
         // Cells, compare filters and tables tell cases apart by name.
-        if let Some(j) = out.iter().position(|(n, _)| *n == name) {
+        if let Some(j) = seen.insert(name.clone(), i) {
             return Err(FieldError::new(
                 format!("case[{i}].name"),
                 format!("{name:?} is already the name of case[{j}]: give each case its own name"),
@@ -99,7 +102,31 @@ fn read_cases(cases: Option<Value>) -> Result<Vec<(String, Value)>, FieldError> 
     Ok(out)
 }
 
+/// A name that tables, filters and the terminal show: not empty, and no
+/// control character (an escape sequence would reach the terminal raw, a
+/// NUL or newline would break the tables' rows).
+pub(super) fn check_label(field: &str, name: &str) -> Result<(), FieldError> {
+    if name.trim().is_empty() {
+        return Err(FieldError::new(field, "is empty: give it a name that tells it apart"));
+    }
+    if let Some(c) = name.chars().find(|c| c.is_control()) {
+        return Err(FieldError::new(
+            field,
+            format!(
+                "contains the control character U+{:04X}: names are printed and written into tables, so use visible characters",
+                c as u32
+            ),
+        ));
+    }
+    Ok(())
+}
+
 impl Expanded {
+    /// How many cells [`Expanded::cells`] gives.
+    pub(super) fn cell_count(&self) -> usize {
+        self.cases.len() * self.combos.len()
+    }
+
     /// Each cell in order (cases outer, sweep combinations inner): its case,
     /// its swept values, the label errors name it by, and its merged table.
     pub(super) fn cells(&self) -> impl Iterator<Item = (&str, &[(String, Value)], String, Value)> + '_ {

@@ -92,6 +92,9 @@ pub struct Study {
     /// Cells whose arm or clock is not their net's (`run` prints them).
     pub warnings: Vec<String>,
     pub path: PathBuf,
+    /// The study file's text exactly as parsed: what a run hashes into its
+    /// manifest and copies into its folder, never a second read of the file.
+    pub source: std::sync::Arc<str>,
     pub seed: u64,
     pub replicates: u32,
     /// Replicates traced per cell (the first ones).
@@ -141,7 +144,8 @@ impl Study {
     /// Reads, validates and expands a study file. Nothing runs on a bad file.
     pub fn load(path: &Path) -> Result<Study, StudyError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| InputError::unreadable(&file, &e))?;
+        let text = crate::io::read_input_text(path, crate::io::MAX_STUDY_BYTES)
+            .map_err(|e| InputError::unreadable(&file, &e))?;
         let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let default_name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
         Study::parse(&text, &file, &base_dir, &default_name)
@@ -157,7 +161,7 @@ impl Study {
         let expanded = expand::read(text, file)?;
         let mut calibrations: Vec<carried::CalibrationFile> = Vec::new();
         let mut resolver = resolve::Resolver::new(base_dir);
-        let mut cells = Vec::new();
+        let mut cells = Vec::with_capacity(expanded.cell_count());
         for (case, combo, label, v) in expanded.cells() {
             let mut config: CellConfig = serde_path_to_error::deserialize(v).map_err(|e| {
                 let field = e.path().to_string();
@@ -190,6 +194,9 @@ impl Study {
                 ));
             }
         }
+        if let Some(name) = &first.name {
+            expand::check_label("study.name", name).map_err(|e| e.in_file(file, ""))?;
+        }
         if first.trace > first.replicates {
             return Err(err(
                 "",
@@ -216,6 +223,7 @@ impl Study {
             name: first.name.clone().unwrap_or_else(|| default_name.to_string()),
             warnings: Vec::new(),
             path: PathBuf::from(file),
+            source: std::sync::Arc::from(text),
             seed: first.seed,
             replicates: first.replicates,
             trace: first.trace,
@@ -239,13 +247,13 @@ impl Study {
     /// The distinct `[detector]` settings of the cells, in the order met:
     /// what the summary's detection columns describe.
     pub fn own_settings(&self) -> Vec<String> {
-        let mut out: Vec<String> = Vec::new();
-        for s in self.cells.iter().map(Cell::setting) {
-            if !out.contains(&s) {
-                out.push(s);
-            }
-        }
-        out
+        let mut seen = std::collections::HashSet::new();
+        self.cells.iter().map(Cell::setting).filter(|s| seen.insert(s.clone())).collect()
+    }
+
+    /// The SHA-256 of the study's text as parsed ([`Study::source`]).
+    pub fn sha256(&self) -> String {
+        crate::io::sha256(self.source.as_bytes())
     }
 
     pub fn instance_count(&self) -> usize {

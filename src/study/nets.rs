@@ -53,12 +53,18 @@ impl Study {
             .iter()
             .map(|w| crate::train::trained_for(w).map(|(arm, ts)| (describe(&arm), ts)))
             .collect();
-        let mut seen: Vec<(u32, String)> = Vec::new();
+        // Cells in a row mostly share their arm: it is described (and looked
+        // up) only where it changes, so many cells cost one pass.
+        let mut seen: std::collections::HashSet<(u32, String)> = std::collections::HashSet::new();
+        let mut last: Option<(u32, crate::model::plant::PlantParams)> = None;
         let mut out = Vec::new();
         for cell in &self.cells {
             let Some((net_arm, ts)) = &trained[cell.predictor as usize] else { continue };
-            let arm = describe(&cell.config.plant.arm());
-            let key = (cell.predictor, arm);
+            let params = cell.config.plant.arm();
+            if last.replace((cell.predictor, params)) == Some((cell.predictor, params)) {
+                continue;
+            }
+            let key = (cell.predictor, describe(&params));
             if seen.contains(&key) {
                 continue;
             }
@@ -78,7 +84,7 @@ impl Study {
                     diffs.join("; ")
                 ));
             }
-            seen.push(key);
+            seen.insert(key);
         }
         out
     }

@@ -461,6 +461,14 @@ pub(super) enum Grid {
 /// The most values one `[evaluate]` list may expand to.
 const MAX_EVALUATED: usize = 10_000;
 
+/// The most settings one instance evaluates (h × λ for the threshold rule):
+/// each costs 8 bytes per instance in a chunk and a tally row per cell.
+pub const MAX_SETTINGS: usize = 100_000;
+
+/// The most (cell, setting) rows of detection.parquet: each holds its step
+/// histograms in memory for the whole run.
+pub const MAX_TALLY_ROWS: usize = 1_000_000;
+
 impl Grid {
     /// The values, ascending and without repeats.
     pub(super) fn values(&self, field: &str) -> Result<Vec<Real>, FieldError> {
@@ -577,8 +585,40 @@ impl EvaluateSection {
                 ));
             }
         }
-        Ok(EvalGrid { h: h.into_iter().map(|x| x as u32).collect(), lambda, cusum_threshold })
+        let grid = EvalGrid { h: h.into_iter().map(|x| x as u32).collect(), lambda, cusum_threshold };
+        check_size(&grid, cells)?;
+        Ok(grid)
     }
+}
+
+/// Refuses a grid whose settings per instance or tally rows would exhaust
+/// memory, before anything is built for it.
+fn check_size(grid: &EvalGrid, cells: &[Cell]) -> Result<(), FieldError> {
+    let mut rows = 0usize;
+    for c in cells {
+        let n = grid.len(c.config.detector.rule);
+        if n > MAX_SETTINGS {
+            return Err(FieldError::new(
+                "evaluate",
+                format!(
+                    "cell {:?} ({} rule) would evaluate {n} settings per instance, more than {MAX_SETTINGS}: use fewer values (h × λ for the threshold rule)",
+                    c.label(),
+                    c.rule_name()
+                ),
+            ));
+        }
+        rows += n;
+    }
+    if rows > MAX_TALLY_ROWS {
+        return Err(FieldError::new(
+            "evaluate",
+            format!(
+                "{} cells × their settings make {rows} (cell, setting) rows, more than {MAX_TALLY_ROWS}: use fewer values or fewer cells",
+                cells.len()
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// One cell's configuration, after its case and sweep values are merged in.

@@ -30,23 +30,28 @@ fn param(field: &str, p: &Param, check: fn(&str, Real) -> Check) -> Check {
     p.check(field, |v| check(field, v).map_err(|e| e.reason))
 }
 
+/// [`param`] of element `n` of a list (`field.n` in a refusal, the name
+/// written out only then: a study of many cells checks many).
+fn param_at(field: &str, n: usize, p: &Param, check: fn(&str, Real) -> Check) -> Check {
+    param(field, p, check).or_else(|_| param(&format!("{field}.{n}"), p, check))
+}
+
 /// Each joint's fixed or drawn value (`field.1` … `field.3` in refusals).
 fn each_drawn(field: &str, v: &JointParam, check: fn(&str, Real) -> Check) -> Check {
-    (0..3).try_for_each(|j| param(&format!("{field}.{}", j + 1), v.joint(j), check))
+    (0..3).try_for_each(|j| param_at(field, j + 1, v.joint(j), check))
 }
 
 /// The arm's numbers: positive lengths, masses and inertias; each centre
 /// of mass on its link for every draw; g finite and not negative.
 fn check_arm(p: &PlantSection) -> Check {
     let all = |field: &str, v: &[Param]| -> Check {
-        v.iter().enumerate().try_for_each(|(i, x)| param(&format!("{field}.{}", i + 1), x, positive))
+        v.iter().enumerate().try_for_each(|(i, x)| param_at(field, i + 1, x, positive))
     };
     all("plant.link_lengths", &p.link_lengths)?;
     all("plant.masses", &p.masses)?;
     all("plant.inertias", &p.inertias)?;
     for (i, (lc, a)) in p.com_distances.iter().zip(&p.link_lengths).enumerate() {
-        let field = format!("plant.com_distances.{}", i + 1);
-        param(&field, lc, non_negative)?;
+        param_at("plant.com_distances", i + 1, lc, non_negative)?;
         let ([_, lc_hi], [a_lo, _]) = (lc.range(), a.range());
         if lc_hi > a_lo {
             let n = i + 1;
@@ -57,7 +62,7 @@ fn check_arm(p: &PlantSection) -> Check {
             } else {
                 format!("must lie on its link, from 0 to plant.link_lengths.{n} = {a_lo} m, got {lc_hi}")
             };
-            return Err(FieldError::new(field, reason));
+            return Err(FieldError::new(format!("plant.com_distances.{n}"), reason));
         }
     }
     param("plant.gravity", &p.gravity, non_negative)
