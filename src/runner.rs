@@ -16,6 +16,7 @@ use crate::model::detector::Rule;
 use crate::model::instance::{Instance, Outcome};
 use crate::results::finalize::{self, ChunkParts, Summaries};
 use crate::results::folder::{self, EncodedChunk, PartKind};
+use crate::results::ledger::{Contents, StudyFile};
 use crate::results::tally::Tally;
 use crate::results::{aggregate, detection};
 use crate::study::Study;
@@ -208,7 +209,7 @@ fn expand(study: &Study, range: std::ops::Range<u32>, pool: &rayon::ThreadPool) 
 /// Prepares the output folder (whose lock the caller holds): a fresh
 /// manifest, or (with `resume`) the folder's own after checking that it is
 /// the same run and that every part it lists is sound.
-fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::Result<folder::Manifest> {
+fn open_folder(study: &Study, opts: &RunOptions) -> anyhow::Result<folder::Manifest> {
     let out = &opts.out;
     let default_chunk = default_chunk(study, &opts.backend);
     let (k, n) = opts.shard;
@@ -218,77 +219,99 @@ fn open_folder(study: &Study, study_text: &[u8], opts: &RunOptions) -> anyhow::R
     if opts.chunk == Some(0) {
         bail!("--chunk must be at least 1");
     }
-    let mut fresh =
-        folder::Manifest::new(study, study_text, opts.chunk.unwrap_or(default_chunk), opts.shard, opts.backend.name());
+    let mut fresh = folder::Manifest::new(study, opts.chunk.unwrap_or(default_chunk), opts.shard, opts.backend.name());
     if let Backend::Gpu(g) = &opts.backend {
         fresh.adapter = Some(serde_json::to_value(&g.adapter)?);
     }
-    let has_run = out.join(folder::MANIFEST).exists();
     if opts.resume {
-        if !has_run {
-            bail!("{} holds no run to resume (no {}); run without --resume", out.display(), folder::MANIFEST);
-        }
-        let mut m = folder::Manifest::load(out)?;
-        // The chunk size is the folder's; everything else must match.
-        if let Some(c) = opts.chunk.filter(|&c| c != m.chunk_size) {
-            eprintln!(
-                "note: --chunk {c} is not used: the run in {} continues in its own chunks of {}",
-                out.display(),
-                m.chunk_size
-            );
-        }
-        fresh.chunk_size = m.chunk_size;
-        fresh.chunks = m.chunks;
-        if let Some(why) = m.mismatch(&fresh) {
-            bail!("cannot resume the run in {}: it differs from this one in {why}", out.display());
-        }
-        if m.shard != opts.shard {
-            bail!(
-                "cannot resume the run in {}: it is shard {}/{}, this is {k}/{n} (resume it with --shard {}/{})",
-                out.display(),
-                m.shard.0,
-                m.shard.1,
-                m.shard.0,
-                m.shard.1
-            );
-        }
-        // Every listed part is checked (SHA-256 and label) and becomes a
-        // file of its own (this run writes the final files anew from the
-        // parts); a part that fails, missing or damaged after a crash of
-        // the machine, say, is computed again.
-        io::create_dir(&out.join("parts"))?;
-        for why in m.keep_sound_parts(out, &PartKind::of(study))? {
-            eprintln!("note: computing a chunk again: {why}");
-        }
-        // Saved before the growing files that held the parts go.
-        m.save(out)?;
-        // What a killed run was writing (its final files grow under temporary names).
-        folder::remove_temps(out)?;
-        return Ok(m);
+        return resume_folder(study, fresh, opts);
     }
-    // A folder holding only what a run killed before its first manifest
-    // wrote (an empty parts/, a temporary file, the lock) counts as empty.
-    let mut names = Vec::new();
-    for e in std::fs::read_dir(out).map_err(|e| io::explain(e, "reading", out))? {
-        names.push(e?.file_name().to_string_lossy().into_owned());
-    }
-    names.retain(|n| n != io::LOCK_FILE);
-    let leftover = |n: &String| n == "parts" || n == "study.toml" || folder::is_temp(n);
-    let parts_empty = std::fs::read_dir(out.join("parts")).map_or(true, |mut d| d.next().is_none());
-    let only_leftovers = !has_run && parts_empty && names.iter().all(leftover);
-    let non_empty = !names.is_empty() && !only_leftovers;
-    if non_empty && !opts.force {
-        let what = if has_run { "a run" } else { "files" };
+    let contents = Contents::of(out, study)?;
+    if contents.manifest.is_some() && !opts.force {
         bail!(
-            "{} already holds {what}; pass --resume to continue a run, or --force to start over (it removes the earlier run's files)",
+            "{} already holds a run; pass --resume to continue it, or --force to start over (it removes scara-mc's own files there, nothing else)",
             out.display()
         );
     }
-    if opts.force || only_leftovers {
-        folder::clear(out)?;
+    if !contents.foreign.is_empty() && !opts.force {
+        bail!(
+            "{} already holds files that are not scara-mc's ({}): choose an empty folder, or pass --force to run beside them (they are kept; --force removes only scara-mc's own files)",
+            out.display(),
+            contents.foreign_list()
+        );
     }
-    io::create_dir(&out.join("parts"))?;
+    contents.check_study_place(out)?;
+    // What a run killed before its first manifest left (an empty parts/, a
+    // temporary file) goes without --force; with it, every file of the
+    // tool's, known by name and by the manifest.
+    if opts.force || contents.is_empty_enough() {
+        contents.remove_own()?;
+    }
+    if opts.force && !contents.foreign.is_empty() {
+        eprintln!("note: kept what is not scara-mc's in {}: {}", out.display(), contents.foreign_list());
+    }
+    fresh.study_copy = contents.study != StudyFile::TheStudy;
+    io::create_own_dir(&out.join("parts"))?;
     Ok(fresh)
+}
+
+/// The folder's own manifest, for `--resume`: the same run (study text,
+/// weights, seed, version, backend, shard), every listed part checked.
+fn resume_folder(study: &Study, mut fresh: folder::Manifest, opts: &RunOptions) -> anyhow::Result<folder::Manifest> {
+    let out = &opts.out;
+    let (k, n) = opts.shard;
+    if !out.join(folder::MANIFEST).exists() {
+        bail!("{} holds no run to resume (no {}); run without --resume", out.display(), folder::MANIFEST);
+    }
+    let mut m = folder::Manifest::load(out)?;
+    // The chunk size is the folder's; everything else must match.
+    if let Some(c) = opts.chunk.filter(|&c| c != m.chunk_size) {
+        eprintln!(
+            "note: --chunk {c} is not used: the run in {} continues in its own chunks of {}",
+            out.display(),
+            m.chunk_size
+        );
+    }
+    fresh.chunk_size = m.chunk_size;
+    fresh.chunks = m.chunks;
+    if let Some(why) = m.mismatch(&fresh) {
+        bail!("cannot resume the run in {}: it differs from this one in {why}", out.display());
+    }
+    if m.shard != opts.shard {
+        bail!(
+            "cannot resume the run in {}: it is shard {}/{}, this is {k}/{n} (resume it with --shard {}/{})",
+            out.display(),
+            m.shard.0,
+            m.shard.1,
+            m.shard.0,
+            m.shard.1
+        );
+    }
+    // Every listed part is checked (SHA-256 and label) and becomes a
+    // file of its own (this run writes the final files anew from the
+    // parts); a part that fails, missing or damaged after a crash of
+    // the machine, say, is computed again.
+    io::create_own_dir(&out.join("parts"))?;
+    for why in m.keep_sound_parts(out, &PartKind::of(study))? {
+        eprintln!("note: computing a chunk again: {why}");
+    }
+    // Saved before the growing files that held the parts go.
+    m.save(out)?;
+    // What a killed run was writing (its final files grow under temporary names).
+    folder::remove_temps(out)?;
+    Ok(m)
+}
+
+/// Writes the run's copy of the study (the text parsed, hashed in the
+/// manifest) where the folder has none of its own: never over the user's
+/// study file, which then stands for it.
+fn write_study_copy(study: &Study, manifest: &folder::Manifest, out: &Path) -> anyhow::Result<()> {
+    let path = out.join("study.toml");
+    let current = io::read_input(&path, io::MAX_STUDY_BYTES).ok();
+    if manifest.study_copy && current.as_deref() != Some(study.source.as_bytes()) {
+        io::write_atomic(&path, study.source.as_bytes())?;
+    }
+    Ok(())
 }
 
 /// How long a stop (SIGINT, SIGTERM) waits for the chunk in flight before
@@ -345,13 +368,12 @@ impl Drop for StopWatch {
 /// an [`Interrupted`] error.
 pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> {
     let start = Instant::now();
-    let study_text = std::fs::read(&study.path).map_err(|e| io::explain(e, "re-reading", &study.path))?;
     let out = &opts.out;
     io::create_dir(out)?;
     // One writer per folder, from here until this function returns.
     let _lock = FolderLock::acquire(out, true)?;
     let finished_before = out.join("runs.parquet").exists();
-    let manifest = open_folder(study, &study_text, opts)?;
+    let manifest = open_folder(study, opts)?;
     let resume = resume_command(study, opts);
     let _stop = StopWatch::start(format!(
         "interrupted: the chunk in flight was dropped after waiting {:.0} s for it; the finished chunks are kept in {}. Resume with: {resume}",
@@ -370,6 +392,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     let t_prepare = Instant::now();
     let prepared = opts.backend.prepare(&study.context)?;
     let prepare_seconds = t_prepare.elapsed().as_secs_f64();
+    let mut estimated = None;
     if opts.estimate && todo_instances > 0 {
         let gpu = matches!(opts.backend, Backend::Gpu(_));
         let chunk = manifest.chunk_size;
@@ -384,9 +407,11 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
             }
             eprintln!("warning: {short}; starting anyway (--yes)");
         }
+        estimated = Some(estimate);
     }
+    // The manifest first: a copy is then always known to be the tool's.
     manifest.save(out)?;
-    io::write_atomic(&out.join("study.toml"), &study_text)?;
+    write_study_copy(study, &manifest, out)?;
     let mut sim_seconds = 0.0;
     // Each finished chunk becomes its part (and is recorded in the manifest)
     // while the next chunk simulates: both are jobs of the one worker pool,
@@ -505,6 +530,9 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     meta["prepare_seconds"] = prepare_seconds.into();
     // Start to finish, the final files included (run.json itself aside).
     meta["wall_seconds"] = start.elapsed().as_secs_f64().into();
+    if let Some(e) = &estimated {
+        meta["estimate"] = serde_json::to_value(e)?;
+    }
     if let Some(gpu) = &info {
         meta["adapter"] = serde_json::to_value(&gpu.adapter)?;
         meta["dispatch"] = serde_json::to_value(&gpu.config)?;
@@ -514,13 +542,12 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         // The estimate's probe compiles the pipelines the chunks then reuse.
         meta["gpu_compile_seconds_total"] = g.compile_seconds().into();
     }
-    publish_with_meta(publication, meta, out)?;
     if stored_inline {
-        // The growing files are runs.parquet and alarms.parquet now.
+        // The growing files are runs.parquet and alarms.parquet once published.
         manifest.inline_file = Some("runs.parquet".into());
         manifest.alarms_inline_file = manifest.alarms_inline_file.as_ref().map(|_| detection::ALARMS.into());
-        manifest.save(out)?;
     }
+    publish_with_meta(publication, meta, out, &mut manifest, "run")?;
     // parts/ stays only where it holds parts (a resumed run's); removing a
     // folder with files in it fails, harmlessly.
     let _ = std::fs::remove_dir(out.join("parts"));
@@ -528,16 +555,25 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
 }
 
 /// Publishes the staged final files and run.json (`meta` with each staged
-/// file's SHA-256 under `files`), run.json last.
-fn publish_with_meta(mut publication: Publication, mut meta: serde_json::Value, out: &Path) -> anyhow::Result<()> {
-    let mut files: serde_json::Map<String, serde_json::Value> =
-        publication.staged().into_iter().map(|(name, sha)| (name, sha.into())).collect();
-    files.insert("study.toml".into(), io::sha256_file(&out.join("study.toml"))?.into());
+/// file's SHA-256 under `files`), run.json last, then records them all in
+/// the manifest's ledger (run.json's SHA-256 included, so it is vouched
+/// for by the manifest, not by itself) and saves it.
+fn publish_with_meta(
+    mut publication: Publication,
+    mut meta: serde_json::Value,
+    out: &Path,
+    manifest: &mut folder::Manifest,
+    by: &str,
+) -> anyhow::Result<()> {
+    let copy = manifest.study_copy.then(|| ("study.toml".to_string(), manifest.study_sha256.clone()));
+    let files: serde_json::Map<String, serde_json::Value> =
+        publication.staged().into_iter().chain(copy.clone()).map(|(name, sha)| (name, sha.into())).collect();
     meta["files"] = files.into();
     let text = serde_json::to_string_pretty(&meta)? + "\n";
     publication.write(&out.join(folder::RUN_JSON), text.as_bytes())?;
-    publication.commit()?;
-    Ok(())
+    let published = publication.commit()?;
+    manifest.publish(published.into_iter().chain(copy), by, false);
+    manifest.save(out)
 }
 
 /// Saves a run's manifest after each chunk on a thread of its own, in
@@ -731,58 +767,125 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
             shards.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ")
         );
     }
-    // The study: from where it was read when the text still matches, else the shard's copy.
-    let copy = dirs[0].join("study.toml");
-    let path = if std::fs::read(&first.study_path).is_ok_and(|t| io::sha256(&t) == first.study_sha256) {
-        first.study_path.clone()
-    } else {
-        copy
-    };
-    let study = Study::load(&path).with_context(|| format!("loading the shards' study from {}", path.display()))?;
+    let study = shards_study(dirs, &manifests)?;
     if folder::weights_sha256(&study) != first.weights_sha256 {
-        bail!("the weights {} loads now differ from those the shards ran with (SHA-256); restore them", path.display());
+        bail!(
+            "the weights {} loads now differ from those the shards ran with (SHA-256); restore them",
+            study.path.display()
+        );
     }
-    let study_text = std::fs::read(&path).map_err(|e| io::explain(e, "reading", &path))?;
     io::create_dir(out)?;
     let _writing = FolderLock::acquire(out, true)?;
-    let non_empty = std::fs::read_dir(out)
-        .map_err(|e| io::explain(e, "reading", out))?
-        .any(|e| e.is_ok_and(|e| e.file_name() != io::LOCK_FILE));
-    if non_empty {
-        if !force {
-            bail!("{} is not empty; pass --force to replace what an earlier run wrote there", out.display());
-        }
-        folder::clear(out)?;
-    }
+    clear_aggregate_out(out, &study, force)?;
     let parts: Vec<folder::PartRef> = (0..first.chunks)
         .map(|c| {
             let i = owner[c as usize].expect("checked");
             manifests[i].part(&dirs[i], c)
         })
         .collect();
-    // Every part is checked as it is read; one that fails stops the merge
-    // before anything is published, naming its shard and chunk.
-    let mut publication = Publication::new();
-    let (summary_text, tables_seconds) = write_results(&study, &parts, out, progress, None, &mut publication)
-        .context("nothing was written; resume the folder named below (`scara-mc run STUDY --out DIR --resume`, with its `--shard K/N`), which computes its damaged chunks again, then aggregate again")?;
-    io::write_atomic(&out.join("study.toml"), &study_text)?;
     let mut merged = first.clone();
     merged.shard = (1, 1);
     merged.done = (0..first.chunks).collect();
     merged.sums = parts.iter().filter_map(|p| p.sums.clone()).collect();
     // Its parts are in the sources.
     (merged.inline, merged.inline_file, merged.alarms_inline_file) = (Vec::new(), None, None);
-    merged.sources = dirs.to_vec();
+    merged.sources = dirs.iter().map(|d| std::path::absolute(d).unwrap_or_else(|_| d.clone())).collect();
+    merged.published.clear();
+    merged.study_copy = !out.join("study.toml").exists();
+    // Saved unpublished first: an aggregate killed while it publishes is
+    // then known for what it is, and the next one replaces it.
+    merged.save(out)?;
+    write_study_copy(&study, &merged, out)?;
+    // Every part is checked as it is read; one that fails stops the merge
+    // before anything is published, naming its shard and chunk.
+    let mut publication = Publication::new();
+    let (summary_text, tables_seconds) = write_results(&study, &parts, out, progress, None, &mut publication)
+        .context("nothing was written; resume the folder named below (`scara-mc run STUDY --out DIR --resume`, with its `--shard K/N`), which computes its damaged chunks again, then aggregate again")?;
     let mut meta = run_meta(&study, first, tables_seconds);
     meta["backend"] = first.backend.clone().into();
     meta["adapters"] = serde_json::to_value(manifests.iter().map(|m| m.adapter.clone()).collect::<Vec<_>>())?;
     meta["shards"] = serde_json::to_value(dirs)?;
-    publish_with_meta(publication, meta, out)?;
-    merged.save(out)?;
+    publish_with_meta(publication, meta, out, &mut merged, "aggregate")?;
     Ok(RunReport {
         instances: study.instance_count(),
         seconds: start.elapsed().as_secs_f64(),
         summary_text,
         note: String::new(),
     })
+}
+
+/// The study the shards ran, from the bytes that hash to their manifests'
+/// SHA-256: a shard's copy (or, where the shards hold none, the file it was
+/// read from), parsed with weights paths resolved beside the original study
+/// file, from any working directory. A copy scara-mc wrote that was edited
+/// since is refused, naming it.
+fn shards_study(dirs: &[PathBuf], manifests: &[folder::Manifest]) -> anyhow::Result<Study> {
+    let first = &manifests[0];
+    let mut edited = Vec::new();
+    let mut found: Option<(PathBuf, Vec<u8>)> = None;
+    let copies = dirs.iter().zip(manifests).map(|(d, m)| (d.join("study.toml"), m.study_copy));
+    for (path, is_copy) in copies.chain([(first.study_path.clone(), false)]) {
+        match io::read_input(&path, io::MAX_STUDY_BYTES) {
+            Ok(bytes) if io::sha256(&bytes) == first.study_sha256 => {
+                found.get_or_insert((path, bytes));
+            }
+            Ok(_) if is_copy => edited.push(path.display().to_string()),
+            _ => {}
+        }
+    }
+    let good = found.as_ref().map(|(p, _)| format!(" (from {}, which matches)", p.display())).unwrap_or_default();
+    if !edited.is_empty() {
+        bail!(
+            "{} changed since its shard ran: its SHA-256 is not the manifests' {}. aggregate merges the study the shards ran and nothing else: restore the copy{good}",
+            edited.join(", "),
+            first.study_sha256
+        );
+    }
+    let Some((path, bytes)) = found else {
+        bail!(
+            "no copy of the study the shards ran is left: neither the shards' study.toml nor {} hashes to the manifests' SHA-256 {}",
+            first.study_path.display(),
+            first.study_sha256
+        );
+    };
+    let text = String::from_utf8(bytes).with_context(|| format!("{} is not UTF-8 text", path.display()))?;
+    let original = &first.study_path;
+    let base_dir = original.parent().map(Path::to_path_buf).unwrap_or_default();
+    let name = original.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    Study::parse(&text, &original.display().to_string(), &base_dir, &name)
+        .with_context(|| format!("loading the shards' study from {}", path.display()))
+}
+
+/// Makes `out` ready for an aggregate: empty, or holding only an aggregate
+/// that was stopped while it published (replaced, said so), or, with
+/// `force`, cleared of scara-mc's own files (others are kept and named).
+fn clear_aggregate_out(out: &Path, study: &Study, force: bool) -> anyhow::Result<()> {
+    let contents = Contents::of(out, study)?;
+    let stopped = contents.manifest.as_ref().is_some_and(|m| !m.is_published() && !m.sources.is_empty());
+    let empty = contents.own.is_empty() && contents.foreign.is_empty() && contents.manifest.is_none();
+    if !contents.foreign.is_empty() && !force {
+        bail!(
+            "{} holds files that are not scara-mc's ({}): choose an empty folder, or pass --force to merge beside them (they are kept)",
+            out.display(),
+            contents.foreign_list()
+        );
+    }
+    if !(empty || stopped || force) {
+        bail!(
+            "{} is not empty; pass --force to replace what an earlier run or aggregate wrote there (nothing else is removed)",
+            out.display()
+        );
+    }
+    contents.check_study_place(out)?;
+    if stopped {
+        eprintln!(
+            "note: {} holds an aggregate that was stopped before it finished publishing; it is made again",
+            out.display()
+        );
+    }
+    contents.remove_own()?;
+    if !contents.foreign.is_empty() {
+        eprintln!("note: kept what is not scara-mc's in {}: {}", out.display(), contents.foreign_list());
+    }
+    Ok(())
 }

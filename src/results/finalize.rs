@@ -42,7 +42,7 @@ pub struct GrowingFile {
 impl GrowingFile {
     pub fn create(dest: &Path) -> anyhow::Result<GrowingFile> {
         let tmp = crate::io::temp_beside(dest);
-        let file = std::fs::File::create(&tmp).map_err(|e| io::explain(e, "creating", &tmp))?;
+        let file = io::create_new(&tmp).map_err(|e| io::explain(e, "creating", &tmp))?;
         let handle = file.try_clone()?;
         // A part is one write: nothing waits in a buffer once `append` returns.
         let concat = Some(pages::FileConcat::new(Hashed::new(file)));

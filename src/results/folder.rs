@@ -18,6 +18,7 @@
 //! caught wherever a part is read (resume computes such a chunk again,
 //! `aggregate` refuses it).
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, bail};
@@ -42,9 +43,16 @@ pub struct Manifest {
     pub tool_version: String,
     pub git_commit: String,
     pub study: String,
-    /// Where the study file was read from, and the SHA-256 of its text.
+    /// Where the study file was read from (absolute, so a folder is
+    /// understood from any working directory), and the SHA-256 of the text
+    /// that was parsed.
     pub study_path: PathBuf,
     pub study_sha256: String,
+    /// Whether the folder's study.toml is this run's copy of the study
+    /// (false where the study file itself, or a file of the same text, was
+    /// there already: that file is the user's and is never touched).
+    #[serde(default)]
+    pub study_copy: bool,
     /// SHA-256 of the nets the study loaded (predictors, then classifiers):
     /// a weights file changed behind a study's back is caught too.
     #[serde(default)]
@@ -77,18 +85,35 @@ pub struct Manifest {
     /// For a folder made by `aggregate`: the shard folders its parts are in.
     #[serde(default)]
     pub sources: Vec<PathBuf>,
+    /// Every file published into the folder, by its path there (run.json,
+    /// the final files, and what calibrate, plot, report and compare wrote),
+    /// with its SHA-256: what `verify` and every reader check
+    /// ([`crate::results::ledger`]). Empty until a run publishes.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub published: BTreeMap<String, Published>,
+}
+
+/// One published file: its SHA-256, the command that wrote it, and whether
+/// that command read its inputs unchecked (`--no-verify`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Published {
+    pub sha256: String,
+    pub by: String,
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub unverified: bool,
 }
 
 impl Manifest {
-    pub fn new(study: &Study, study_text: &[u8], chunk_size: u64, shard: (u64, u64), backend: &str) -> Manifest {
+    pub fn new(study: &Study, chunk_size: u64, shard: (u64, u64), backend: &str) -> Manifest {
         let instances = study.instance_count() as u64;
         Manifest {
             format: FORMAT.into(),
             tool_version: env!("CARGO_PKG_VERSION").into(),
             git_commit: GIT_COMMIT.into(),
             study: study.name.clone(),
-            study_path: study.path.clone(),
-            study_sha256: io::sha256(study_text),
+            study_path: std::path::absolute(&study.path).unwrap_or_else(|_| study.path.clone()),
+            study_sha256: study.sha256(),
+            study_copy: false,
             weights_sha256: weights_sha256(study),
             seed: study.seed,
             instances,
@@ -103,6 +128,19 @@ impl Manifest {
             inline_file: None,
             alarms_inline_file: None,
             sources: Vec::new(),
+            published: BTreeMap::new(),
+        }
+    }
+
+    /// Whether the folder's final files are published (the ledger lists run.json).
+    pub fn is_published(&self) -> bool {
+        self.published.contains_key(RUN_JSON)
+    }
+
+    /// Records files a command published (path in the folder, SHA-256).
+    pub fn publish(&mut self, files: impl IntoIterator<Item = (String, String)>, by: &str, unverified: bool) {
+        for (name, sha256) in files {
+            self.published.insert(name, Published { sha256, by: by.into(), unverified });
         }
     }
 
@@ -492,8 +530,10 @@ fn read_range(path: &Path, range: Option<std::ops::Range<u64>>) -> anyhow::Resul
     Ok(bytes)
 }
 
-/// The files a run writes into its folder (what `--force` clears).
-pub const OWN_FILES: [&str; 14] = [
+/// The names scara-mc writes into an output folder, besides parts/ and
+/// the lock: a file of one of these names is the tool's where the folder's
+/// manifest is (study.toml only where the manifest says it wrote the copy).
+pub const OWN_FILES: [&str; 15] = [
     MANIFEST,
     "runs.parquet",
     detection::ALARMS,
@@ -507,36 +547,20 @@ pub const OWN_FILES: [&str; 14] = [
     "run.json",
     "power.csv",
     "report.html",
+    "compare.csv",
     "figures",
 ];
-
-/// Whether `name` is a file or folder this tool writes (temporary files
-/// and the folder's lock included).
-pub fn is_own(name: &str) -> bool {
-    OWN_FILES.contains(&name) || name == "parts" || name == io::LOCK_FILE || is_temp(name)
-}
 
 /// A temporary file of an atomic write ([`crate::io::write_atomic`], finalize).
 pub fn is_temp(name: &str) -> bool {
     name.starts_with('.') && name.contains(".tmp")
 }
 
-/// Removes what an earlier run wrote (its parts and temporary files
-/// included); other files stay, and so does the lock the caller holds.
-pub fn clear(dir: &Path) -> anyhow::Result<()> {
-    remove_temps(dir)?;
-    for name in OWN_FILES.iter().chain(&["parts"]) {
-        let p = dir.join(name);
-        let removed = if p.is_dir() {
-            std::fs::remove_dir_all(&p)
-        } else if p.exists() {
-            std::fs::remove_file(&p)
-        } else {
-            Ok(())
-        };
-        removed.map_err(|e| io::explain(e, "removing", &p))?;
-    }
-    Ok(())
+/// Whether `name` (in parts/) is a part file: `runs-000012.parquet`.
+pub fn is_part_name(name: &str) -> bool {
+    let Some(stem) = name.strip_suffix(".parquet") else { return false };
+    let Some((kind, chunk)) = stem.split_once('-') else { return false };
+    ["runs", "tally", "alarms"].contains(&kind) && chunk.len() >= 6 && chunk.bytes().all(|b| b.is_ascii_digit())
 }
 
 /// Removes the temporary files in `dir` (what a killed run was writing).
@@ -552,62 +576,6 @@ pub fn remove_temps(dir: &Path) -> anyhow::Result<()> {
 }
 
 /// The file that lists a finished folder's final files with their SHA-256
-/// (under `files`); published last, so its presence means the rest was.
+/// (under `files`); published last. The manifest's ledger holds its own
+/// SHA-256, so it does not vouch for itself.
 pub const RUN_JSON: &str = "run.json";
-
-/// Checks a folder after the fact (files copied off a cluster, say): each
-/// final file against the SHA-256 that run.json recorded, and each part
-/// kept as a file of its own against the manifest. Returns one line per
-/// file checked; the error lists every one that failed.
-pub fn verify(dir: &Path) -> anyhow::Result<Vec<String>> {
-    let (mut ok, mut bad) = (Vec::new(), Vec::new());
-    let run_json = dir.join(RUN_JSON);
-    let finished = run_json.exists();
-    if finished {
-        let text = std::fs::read_to_string(&run_json).map_err(|e| io::explain(e, "reading", &run_json))?;
-        let meta: serde_json::Value =
-            serde_json::from_str(&text).with_context(|| format!("{}: not JSON", run_json.display()))?;
-        let files = meta["files"]
-            .as_object()
-            .with_context(|| format!("{} lists no checksums (written by an older scara-mc)", run_json.display()))?;
-        for (name, sha) in files {
-            match io::sha256_file(&dir.join(name)) {
-                Ok(h) if Some(h.as_str()) == sha.as_str() => ok.push(format!("ok       {name}")),
-                Ok(_) => bad.push(format!("{name}: its bytes do not match the SHA-256 in run.json")),
-                Err(e) => bad.push(format!("{e:#}")),
-            }
-        }
-    }
-    if dir.join(MANIFEST).exists() {
-        let m = Manifest::load(dir)?;
-        // An aggregate's parts are its shards'; a finished run's inline
-        // parts are inside runs.parquet, checked whole above.
-        let own = m.done.iter().filter(|_| m.sources.is_empty()).map(|&c| m.part(dir, c));
-        for part in own.filter(|p| !(finished && p.inline.is_some())) {
-            let sums = part.sums.clone();
-            let kinds = [
-                Some(PartKind::Runs),
-                sums.as_ref().and_then(|s| s.tally.as_ref()).map(|_| PartKind::Tally),
-                sums.as_ref().and_then(|s| s.alarms.as_ref()).map(|_| PartKind::Alarms),
-            ];
-            for kind in kinds.into_iter().flatten() {
-                match part.read(kind) {
-                    Ok(_) => ok.push(format!("ok       {} part of chunk {}", kind.name(), part.chunk)),
-                    Err(e) => bad.push(format!("{e:#}")),
-                }
-            }
-        }
-    } else if !finished {
-        bail!("{} holds no scara-mc output (no {MANIFEST}, no {RUN_JSON})", dir.display());
-    }
-    if !bad.is_empty() {
-        bail!(
-            "{} of {} checks failed in {}:\n  {}\nresume the run (`scara-mc run STUDY --out DIR --resume`) to compute damaged parts again, or copy the files again",
-            bad.len(),
-            bad.len() + ok.len(),
-            dir.display(),
-            bad.join("\n  ")
-        );
-    }
-    Ok(ok)
-}

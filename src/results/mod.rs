@@ -12,6 +12,7 @@ pub mod compare;
 pub mod detection;
 pub mod finalize;
 pub mod folder;
+pub mod ledger;
 pub mod pages;
 pub mod plots;
 pub mod power;
