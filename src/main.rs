@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 use scara_mc::engine::{self, gpu};
 use scara_mc::model::mlp;
+use scara_mc::results::ledger::{self, Check, FolderState};
 use scara_mc::results::{calibrate, compare, plots, report};
 use scara_mc::{bench, inspect, runner, study::Study, train};
 
@@ -98,9 +99,19 @@ enum Command {
     /// List the GPU adapters wgpu finds, best first.
     Adapters,
     /// Write the figures of a study's output folder to DIR/figures (SVG and PNG).
-    Plot { dir: PathBuf },
+    Plot {
+        dir: PathBuf,
+        /// Read the folder's files without checking them against its manifest (what is written is marked unverified).
+        #[arg(long)]
+        no_verify: bool,
+    },
     /// Write a self-contained HTML report of a study's output folder to DIR/report.html.
-    Report { dir: PathBuf },
+    Report {
+        dir: PathBuf,
+        /// Read the folder's files without checking them against its manifest (what is written is marked unverified).
+        #[arg(long)]
+        no_verify: bool,
+    },
     /// Paired comparison of two sets of runs of DIR, replicate by replicate: B − A per column with a t and a
     /// bootstrap interval, the Wilcoxon signed-rank and (booleans) exact McNemar p-values; writes DIR/compare.csv.
     Compare {
@@ -117,6 +128,9 @@ enum Command {
         /// Columns to compare (default: post-fault errors, joint-1 torque, false_alarm, detected).
         #[arg(long, value_delimiter = ',')]
         columns: Vec<String>,
+        /// Read the folder's files without checking them against its manifest (what is written is marked unverified).
+        #[arg(long)]
+        no_verify: bool,
     },
     /// The threshold each h needs for false-alarm targets, from a one-pass evaluation (a study with
     /// [evaluate]): λ*(h) per group of cells, detection at it; writes DIR/calibration.csv.
@@ -134,6 +148,9 @@ enum Command {
         /// Print every evaluated h (calibration.csv always has them all).
         #[arg(long)]
         all_h: bool,
+        /// Read the folder's files without checking them against its manifest (what is written is marked unverified).
+        #[arg(long)]
+        no_verify: bool,
     },
     /// Train the residual generators and the classifier from a training file.
     Train {
@@ -204,6 +221,13 @@ fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    // Past a file-size limit (`ulimit -f`) a write should fail with EFBIG,
+    // which the run reports and survives, rather than kill it unannounced.
+    #[cfg(unix)]
+    // SAFETY: as above, one disposition set before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
     // Keep freed memory for the next chunk instead of returning it to the
     // system and faulting it back in (large buffers are mmap'ed by default).
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
@@ -270,22 +294,24 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Verify { dir } => verify_cmd(&dir),
         Command::Aggregate { dirs, out, force } => aggregate_cmd(&dirs, &out, force),
         Command::Train { config, out } => train_cmd(&config, &out),
-        Command::Plot { dir } => plot_cmd(&dir),
-        Command::Compare { dir, a, b, by, columns } => compare_cmd(&dir, &a, &b, &by, columns),
-        Command::Calibrate { dir, target_fa_per_hour, target_fap, confidence, all_h } => {
+        Command::Plot { dir, no_verify } => plot_cmd(&dir, check(no_verify)),
+        Command::Compare { dir, a, b, by, columns, no_verify } => {
+            compare_cmd(&dir, &a, &b, &by, columns, check(no_verify))
+        }
+        Command::Calibrate { dir, target_fa_per_hour, target_fap, confidence, all_h, no_verify } => {
             let targets: Vec<calibrate::Target> = target_fa_per_hour
                 .into_iter()
                 .map(calibrate::Target::PerHour)
                 .chain(target_fap.into_iter().map(calibrate::Target::PerEpisode))
                 .collect();
-            let rows = calibrate::calibrate(&dir, &targets, confidence)?;
+            let rows = calibrate::calibrate_with(&dir, &targets, confidence, check(no_verify), "calibrate")?;
             print!("{}", calibrate::format_rows(&rows, confidence, all_h));
             println!("{}", dir.join("calibration.csv").display());
             next(&format!("scara-mc plot {} draws the matched false-alarm figures", dir.display()));
             Ok(())
         }
-        Command::Report { dir } => {
-            let path = report::write_report(&dir)?;
+        Command::Report { dir, no_verify } => {
+            let path = report::write_report_with(&dir, check(no_verify))?;
             println!("{}", path.display());
             next("open it in a browser; it is one self-contained file");
             Ok(())
@@ -403,7 +429,7 @@ fn run_cmd(
 /// fault-free cells in a group, say) gets a note instead of a failed run.
 fn headline(study: &Study, out: &std::path::Path) {
     const CONFIDENCE: f64 = 0.95;
-    match calibrate::calibrate(out, &study.targets, CONFIDENCE) {
+    match calibrate::calibrate_with(out, &study.targets, CONFIDENCE, Check::Verify, "run") {
         Ok(rows) => {
             println!();
             print!("{}", calibrate::format_rows(&rows, CONFIDENCE, false));
@@ -414,12 +440,36 @@ fn headline(study: &Study, out: &std::path::Path) {
     }
 }
 
+/// `--no-verify` as the readers take it.
+fn check(no_verify: bool) -> Check {
+    if no_verify { Check::Trust } else { Check::Verify }
+}
+
+/// Prints what matched; an unfinished run is a failure (exit 1) that says
+/// how to finish it, a shard's parts a success that says it is a shard.
 fn verify_cmd(dir: &std::path::Path) -> anyhow::Result<()> {
-    let checked = scara_mc::results::folder::verify(dir)?;
-    for line in &checked {
+    let checked = ledger::verify_folder(dir)?;
+    for line in &checked.lines {
         println!("{line}");
     }
-    println!("{}: all {} files and parts match their SHA-256", dir.display(), checked.len());
+    for note in &checked.notes {
+        eprintln!("note: {note}");
+    }
+    match checked.state {
+        FolderState::Finished => {
+            println!("{}: all {} files and parts match their SHA-256", dir.display(), checked.lines.len())
+        }
+        FolderState::Shard { done, total } => println!(
+            "{}: a shard with {done} of its {total} chunks, all matching their SHA-256{}",
+            dir.display(),
+            if done == total { "; merge the shards with `scara-mc aggregate`" } else { "; resume it to finish" }
+        ),
+        FolderState::Unfinished { done, total } => anyhow::bail!(
+            "{} is unfinished: {done} of {total} chunks done (those match), nothing published; finish it with `scara-mc run STUDY --out {} --resume`",
+            dir.display(),
+            dir.display()
+        ),
+    }
     Ok(())
 }
 
@@ -464,8 +514,8 @@ fn train_cmd(config: &std::path::Path, out: &std::path::Path) -> anyhow::Result<
     Ok(())
 }
 
-fn plot_cmd(dir: &std::path::Path) -> anyhow::Result<()> {
-    let files = plots::plot_dir(dir)?;
+fn plot_cmd(dir: &std::path::Path, check: Check) -> anyhow::Result<()> {
+    let files = plots::plot_dir_with(dir, check)?;
     for f in &files {
         println!("{}", f.display());
     }
@@ -482,10 +532,11 @@ fn compare_cmd(
     b: &compare::Filter,
     by: &[String],
     columns: Vec<String>,
+    check: Check,
 ) -> anyhow::Result<()> {
     let columns: Vec<String> =
         if columns.is_empty() { compare::DEFAULT_COLUMNS.iter().map(|c| c.to_string()).collect() } else { columns };
-    let rows = compare::compare(dir, a, b, by, &columns)?;
+    let rows = compare::compare_with(dir, a, b, by, &columns, check)?;
     print!("{}", compare::format_rows(&rows, a, b));
     println!("{}", dir.join("compare.csv").display());
     next(&format!("scara-mc report {} puts compare.csv first", dir.display()));

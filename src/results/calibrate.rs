@@ -16,6 +16,7 @@ use anyhow::{Context as _, bail};
 use polars::prelude::*;
 
 use crate::results::detection::DETECTION;
+use crate::results::ledger::{self, Check, Inputs};
 use crate::results::stats::{clopper_pearson, garwood};
 use crate::results::table::{f64_column, read_parquet, write_csv};
 
@@ -132,8 +133,33 @@ fn episodes_needed(target: Target, x: f64, n: f64, hours: f64, confidence: f64) 
 }
 
 /// Calibrates every group of DIR's detection table for each target and
-/// writes DIR/calibration.csv (the targets' rows one after the other).
+/// writes DIR/calibration.csv (the targets' rows one after the other),
+/// detection.parquet checked against the folder's ledger first.
 pub fn calibrate(dir: &Path, targets: &[Target], confidence: f64) -> anyhow::Result<Vec<CalibrationRow>> {
+    calibrate_with(dir, targets, confidence, Check::Verify, "calibrate")
+}
+
+/// [`calibrate`], its input checked or not (`check`), calibration.csv
+/// recorded in the ledger as written `by` that command.
+pub fn calibrate_with(
+    dir: &Path,
+    targets: &[Target],
+    confidence: f64,
+    check: Check,
+    by: &str,
+) -> anyhow::Result<Vec<CalibrationRow>> {
+    check_request(targets, confidence)?;
+    let mut inputs = Inputs::open(dir, &[DETECTION], check)?;
+    let rows = ledger::guarded(dir, || calibrate_rows(dir, targets, confidence))?;
+    inputs.record(&[dir.join(CALIBRATION)], by)?;
+    Ok(rows)
+}
+
+/// The file [`calibrate`] writes.
+pub const CALIBRATION: &str = "calibration.csv";
+
+/// The targets and confidence, refused before any file is read.
+fn check_request(targets: &[Target], confidence: f64) -> anyhow::Result<()> {
     if !(confidence > 0.5 && confidence < 1.0) {
         bail!("--confidence must lie in (0.5, 1), got {confidence}");
     }
@@ -143,6 +169,10 @@ pub fn calibrate(dir: &Path, targets: &[Target], confidence: f64) -> anyhow::Res
     for t in targets {
         t.check().map_err(anyhow::Error::msg)?;
     }
+    Ok(())
+}
+
+fn calibrate_rows(dir: &Path, targets: &[Target], confidence: f64) -> anyhow::Result<Vec<CalibrationRow>> {
     let path = dir.join(DETECTION);
     if !path.exists() {
         bail!(
@@ -158,7 +188,7 @@ pub fn calibrate(dir: &Path, targets: &[Target], confidence: f64) -> anyhow::Res
         rows.append(&mut r);
         group_fields = g;
     }
-    write_rows(&rows, &group_fields, &dir.join("calibration.csv"))?;
+    write_rows(&rows, &group_fields, &dir.join(CALIBRATION))?;
     Ok(rows)
 }
 

@@ -8,6 +8,7 @@ use std::path::Path;
 use anyhow::{Context as _, bail};
 use polars::prelude::*;
 
+use super::ledger::{self, Check, Inputs};
 use super::stats::{mcnemar_exact, paired_t, wilcoxon_p};
 use super::table::{f64_column, read_parquet, write_csv};
 use crate::model::rng::Stream;
@@ -138,9 +139,37 @@ fn bootstrap(d: &[f64]) -> Option<(f64, f64)> {
     Some((at(0.025), at(0.975)))
 }
 
+/// The file [`compare`] writes.
+pub const COMPARE: &str = "compare.csv";
+
 /// Compares every column of B against A over pairs (same `by` values, same
-/// replicate) and writes `out/compare.csv`.
+/// replicate) and writes `dir/compare.csv`; runs.parquet checked first.
 pub fn compare(
+    dir: &Path,
+    a: &Filter,
+    b: &Filter,
+    by: &[String],
+    columns: &[String],
+) -> anyhow::Result<Vec<Comparison>> {
+    compare_with(dir, a, b, by, columns, Check::Verify)
+}
+
+/// [`compare`], reading runs.parquet as `check` says.
+pub fn compare_with(
+    dir: &Path,
+    a: &Filter,
+    b: &Filter,
+    by: &[String],
+    columns: &[String],
+    check: Check,
+) -> anyhow::Result<Vec<Comparison>> {
+    let mut inputs = Inputs::open(dir, &["runs.parquet"], check)?;
+    let rows = ledger::guarded(dir, || compare_rows(dir, a, b, by, columns))?;
+    inputs.record(&[dir.join(COMPARE)], "compare")?;
+    Ok(rows)
+}
+
+fn compare_rows(
     dir: &Path,
     a: &Filter,
     b: &Filter,
@@ -243,7 +272,7 @@ pub fn compare(
         }
     }
     let mut table = frame(a, b, by, &out)?;
-    write_csv(&mut table, &dir.join("compare.csv"))?;
+    write_csv(&mut table, &dir.join(COMPARE))?;
     Ok(out)
 }
 

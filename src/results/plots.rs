@@ -23,6 +23,8 @@ use polars::prelude::*;
 use crate::Real;
 use crate::model::CONTROL_PERIOD;
 use crate::results::calibrate::{h_remark, shown_h};
+use crate::results::detection::DETECTION;
+use crate::results::ledger::{self, Check, Inputs};
 use crate::results::stats::{expected_run_length, normal_sf, sorted_distinct};
 use crate::results::table::{CellTable, RunColumns, bools, f64s, strs};
 
@@ -498,34 +500,51 @@ pub fn svg(fig: &Figure) -> anyhow::Result<String> {
     Ok(out)
 }
 
-/// Writes `dir/NAME.svg` and `dir/NAME.png`.
+/// Writes `dir/NAME.svg` and `dir/NAME.png` (`dir` a folder of the tool's
+/// own: a symbolic link there is refused).
 pub fn save(fig: &Figure, dir: &Path) -> anyhow::Result<[PathBuf; 2]> {
     register_font();
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    crate::io::create_own_dir(dir)?;
     let svg_path = dir.join(format!("{}.svg", fig.name));
     crate::io::write_atomic(&svg_path, svg(fig)?.as_bytes())?;
     let png_path = dir.join(format!("{}.png", fig.name));
-    // Drawn to a temporary file, then renamed: never a half-written PNG.
-    let tmp = dir.join(format!(".{}.tmp{}.png", fig.name, std::process::id()));
-    draw(BitMapBackend::new(&tmp, size(fig)).into_drawing_area(), fig)?;
-    std::fs::rename(&tmp, &png_path).with_context(|| format!("writing {}", png_path.display()))?;
+    crate::io::write_atomic(&png_path, &png(fig)?)?;
     Ok([svg_path, png_path])
 }
 
-/// Every figure the folder's data supports.
-pub fn figures(dir: &Path) -> anyhow::Result<Vec<Figure>> {
-    figures_of(dir, &CellTable::read(dir)?)
+/// The figure as PNG bytes, drawn and encoded in memory, so that the file is
+/// written as every other one is: under a temporary name opened without
+/// following links, then renamed (never a half-written PNG).
+fn png(fig: &Figure) -> anyhow::Result<Vec<u8>> {
+    let (w, h) = size(fig);
+    let mut rgb = vec![0u8; w as usize * h as usize * 3];
+    draw(BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area(), fig)?;
+    let image = image::RgbImage::from_raw(w, h, rgb).context("the figure's pixels")?;
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    image.write_to(&mut bytes, image::ImageOutputFormat::Png)?;
+    Ok(bytes.into_inner())
 }
 
-/// The figures of `dir`, with its per-cell table already read.
-fn figures_of(dir: &Path, cells: &CellTable) -> anyhow::Result<Vec<Figure>> {
+/// The files the figures are drawn from: checked against the folder's
+/// ledger before any is read ([`Inputs`]).
+pub const INPUTS: [&str; 5] = ["summary.parquet", "runs.parquet", "traces.parquet", DETECTION, "run.json"];
+
+/// Every figure the folder's data supports, its inputs checked first.
+pub fn figures(dir: &Path) -> anyhow::Result<Vec<Figure>> {
+    Inputs::check(dir, &INPUTS, Check::Verify)?;
+    ledger::guarded(dir, || figures_of(dir, &CellTable::read(dir)?))
+}
+
+/// The figures of `dir`, with its per-cell table already read (its inputs
+/// checked by the caller).
+pub(crate) fn figures_of(dir: &Path, cells: &CellTable) -> anyhow::Result<Vec<Figure>> {
     let (study, ts) = run_record(dir);
     let mut out = Vec::new();
     let traces = dir.join("traces.parquet");
     if traces.exists() {
         out.extend(trace_figures(&study, &crate::results::table::read_parquet(&traces)?)?);
     }
-    let detection = dir.join(crate::results::detection::DETECTION);
+    let detection = dir.join(DETECTION);
     if detection.exists() {
         out.extend(evaluation_figures(&study, &crate::results::table::read_parquet(&detection)?, ts)?);
     }
@@ -538,8 +557,22 @@ fn figures_of(dir: &Path, cells: &CellTable) -> anyhow::Result<Vec<Figure>> {
 pub const WHAT_FIGURES_NEED: &str = "figures need traced runs ([study] trace = N), a one-pass evaluation ([evaluate]), fault-free and faulty cells of the threshold rule at two or more h or λ (a [sweep] of detector.h or detector.lambda), a swept controller.k2 or controller.phi, or cases that differ in controller.switching; this folder's study has none of these (power.csv, where written, still holds detection per fault type and magnitude)";
 
 /// Writes every figure to `dir/figures/` and, for a study with faults,
-/// the power table `dir/power.csv`; returns the files written.
+/// the power table `dir/power.csv`, its inputs checked first; returns the
+/// files written.
 pub fn plot_dir(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    plot_dir_with(dir, Check::Verify)
+}
+
+/// [`plot_dir`], its inputs checked or not; what it writes is recorded in
+/// the folder's ledger.
+pub fn plot_dir_with(dir: &Path, check: Check) -> anyhow::Result<Vec<PathBuf>> {
+    let mut inputs = Inputs::open(dir, &INPUTS, check)?;
+    let files = ledger::guarded(dir, || write_figures(dir))?;
+    inputs.record(&files, "plot")?;
+    Ok(files)
+}
+
+fn write_figures(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let cells = CellTable::read(dir)?;
     let figs = figures_of(dir, &cells)?;
     let mut files = Vec::new();

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
 
+use crate::results::ledger::{self, Check, Inputs};
 use crate::results::plots;
 
 fn escape(s: &str) -> String {
@@ -337,12 +338,40 @@ fn answers_a_question(f: &plots::Figure) -> bool {
 /// answer (calibration, comparisons, the matched figures), the run, the
 /// summary in sections, the other figures and tables, then every raw column.
 pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
+    write_report_with(dir, Check::Verify)
+}
+
+/// [`write_report`], its inputs (every file it shows or draws from) checked
+/// against the folder's ledger first, or not (`Check::Trust`: the report
+/// then says so at its top); report.html is recorded in the ledger.
+pub fn write_report_with(dir: &Path, check: Check) -> anyhow::Result<PathBuf> {
+    let names: Vec<&str> = plots::INPUTS.into_iter().chain(ANSWERS.map(|a| a.0)).chain(["power.csv"]).collect();
+    let mut inputs = Inputs::open(dir, &names, check)?;
+    let path = ledger::guarded(dir, || report_html(dir, &inputs))?;
+    inputs.record(std::slice::from_ref(&path), "report")?;
+    Ok(path)
+}
+
+/// The study file as the report shows it: the text that ran, or a note
+/// where the folder's study.toml no longer hashes to it.
+fn study_text(dir: &Path) -> String {
+    let text = crate::io::read_input_text(&dir.join("study.toml"), crate::io::MAX_STUDY_BYTES).unwrap_or_default();
+    let ran = crate::results::folder::Manifest::load(dir).map(|m| m.study_sha256).unwrap_or_default();
+    match crate::io::sha256(text.as_bytes()) == ran {
+        true => text,
+        false => format!(
+            "(study.toml is not the text that ran: its SHA-256 is not the manifest's {ran}; it was edited since, or is missing)\n\n{text}"
+        ),
+    }
+}
+
+fn report_html(dir: &Path, inputs: &Inputs) -> anyhow::Result<PathBuf> {
     let meta_text = std::fs::read_to_string(dir.join("run.json"))
         .with_context(|| format!("{} holds no run.json", dir.display()))?;
     let meta: serde_json::Value = serde_json::from_str(&meta_text).context("parsing run.json")?;
-    let study_text = std::fs::read_to_string(dir.join("study.toml")).unwrap_or_default();
+    let study_text = study_text(dir);
     let summary = crate::results::table::read_parquet(&dir.join("summary.parquet"))?;
-    let figures = plots::figures(dir)?;
+    let figures = plots::figures_of(dir, &crate::results::table::CellTable::read(dir)?)?;
 
     let name = meta["study"].as_str().unwrap_or("study");
     let mut h = String::new();
@@ -351,7 +380,11 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
         "<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{} — scara-mc report</title><style>{STYLE}</style></head><body>",
         escape(name)
     )?;
-    write!(h, "<h1>{}</h1><p>{}</p>", escape(name), escape(&what_was_asked(&summary, &meta)?))?;
+    write!(h, "<h1>{}</h1>", escape(name))?;
+    if inputs.unverified() {
+        h.push_str("<p class=\"unverified\"><strong>Unverified:</strong> written with <code>--no-verify</code> from files that were not checked against the folder's manifest; they may be damaged or edited (<code>scara-mc verify</code> checks them).</p>");
+    }
+    write!(h, "<p>{}</p>", escape(&what_was_asked(&summary, &meta)?))?;
     for (file, title, what) in ANSWERS {
         let path = dir.join(file);
         if path.exists() {
