@@ -22,8 +22,10 @@ const PROBE_GPU: u32 = 16_384;
 const SKETCH_EXACT: u64 = 65_536;
 
 /// Memory the process holds whatever the study (binary, thread stacks,
-/// polars' and the engine's tables), measured at about 60 MB here.
-const BASE_MEMORY: u64 = 128 << 20;
+/// polars' and the engine's tables): about 40 MB measured on the CPU
+/// engines (docs/PERFORMANCE.md); a GPU's driver holds more.
+const BASE_MEMORY_CPU: u64 = 40 << 20;
+const BASE_MEMORY_GPU: u64 = 128 << 20;
 
 /// What a run will do, as the estimate needs it.
 #[derive(Clone, Copy, Debug)]
@@ -32,14 +34,18 @@ pub struct Plan {
     pub todo: u64,
     pub chunk: u64,
     pub gpu: bool,
+    /// Instances the engine simulates together (a short block is padded to
+    /// it: the f32 engine's lanes), 1 where none are padded.
+    pub block: u64,
     /// A resume (parts already there), and whether final files of an
     /// earlier finish are there too.
     pub resume: bool,
     pub finished_before: bool,
 }
 
-/// A run's cost, from a probe.
-#[derive(Clone, Debug)]
+/// A run's cost, from a probe (recorded in run.json as `estimate`, beside
+/// what the run took).
+#[derive(Clone, Debug, serde::Serialize)]
 pub struct Estimate {
     /// Instances and instance-steps this invocation computes.
     pub instances: u64,
@@ -62,7 +68,7 @@ impl Estimate {
     /// Times a probe of the study's first instances on `prepared` and
     /// sizes their parts.
     pub fn probe(study: &Study, prepared: &Prepared, pool: &rayon::ThreadPool, plan: Plan) -> anyhow::Result<Estimate> {
-        let Plan { todo, chunk, gpu, resume, finished_before } = plan;
+        let Plan { todo, chunk, gpu, block, resume, finished_before } = plan;
         let total = study.instance_count() as u64;
         // At most a sixteenth of the study (64 instances at least, where it
         // has them): a small study would otherwise be simulated twice.
@@ -71,23 +77,27 @@ impl Estimate {
         let t = Instant::now();
         let (outcomes, _) = pool.install(|| prepared.run(&instances, &|_| {}))?;
         let rate = (n as f64 * study.context.steps as f64) / t.elapsed().as_secs_f64().max(1e-9);
-        let (per_instance, tally_bytes, columns) = part_sizes(study, &instances, &outcomes)?;
+        let sizes = PartSizes::of(study, &instances, &outcomes)?;
         let chunks = total.div_ceil(chunk.max(1));
-        let output_bytes = (per_instance * total as f64) as u64 + tally_bytes * chunks;
+        let output_bytes = sizes.output(study, total, chunk, chunks);
         let disk_bytes = match (resume, finished_before) {
             (false, _) => output_bytes,
             (true, false) => 2 * output_bytes,
             (true, true) => 3 * output_bytes,
         };
         let instance_steps = todo as f64 * study.context.steps as f64;
+        let todo_chunks = todo.div_ceil(chunk.max(1));
+        // A chunk shorter than a block costs the whole block.
+        let simulated = (todo_chunks * chunk.min(todo).div_ceil(block.max(1)) * block.max(1)).max(todo);
         Ok(Estimate {
             instances: todo,
             instance_steps,
-            seconds: 1.2 * instance_steps / rate,
+            seconds: 1.2 * simulated as f64 * study.context.steps as f64 / rate
+                + todo_chunks as f64 * sizes.chunk_seconds,
             probe_instances: n,
             output_bytes,
             disk_bytes,
-            memory_bytes: memory(study, chunk.min(total), per_instance, columns),
+            memory_bytes: memory(study, chunk.min(total), chunks, &sizes, gpu),
         })
     }
 
@@ -125,9 +135,74 @@ impl std::fmt::Display for Estimate {
     }
 }
 
-/// Bytes per instance of the runs and alarm parts, bytes of one tally
-/// part, and the runs frame's column count, from the probe's own parts.
-fn part_sizes(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> anyhow::Result<(f64, u64, usize)> {
+/// What a chunk's parts cost, from the probe's own parts encoded twice: all
+/// of the probe as one chunk, and its first instance alone, so the part's
+/// fixed cost (footers, labels, a tally's rows) is told from the cost per
+/// instance.
+struct PartSizes {
+    /// Bytes of the runs and alarms parts per instance, and per chunk.
+    per_instance: f64,
+    per_chunk: f64,
+    /// Bytes of one cell's tally rows in a chunk's tally part.
+    tally_per_cell: f64,
+    /// Seconds a chunk costs whatever its size (encoding, the manifest).
+    chunk_seconds: f64,
+    /// Columns of the runs frame, and settings per instance.
+    columns: usize,
+    settings: usize,
+}
+
+/// Seconds a chunk's manifest entry costs to save (a sync every chunk at
+/// most; measured at 8-11 ms here, saved on a thread of its own).
+const MANIFEST_SAVE_SECONDS: f64 = 0.002;
+
+/// Bytes each chunk holds until the run ends: its manifest entry (in each
+/// copy held at a time: the run's, the saver's queue of up to four, the one
+/// being written), beside the footer of each of its parts, kept for the
+/// final files' footers (about twice its encoded size once parsed).
+const MANIFEST_BYTES_PER_CHUNK: f64 = 6.0 * 400.0;
+const FOOTER_MEMORY_FACTOR: f64 = 2.0;
+
+impl PartSizes {
+    fn of(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> anyhow::Result<PartSizes> {
+        let n = instances.len();
+        let (all, all_tally, columns) = encoded_size(study, instances, outcomes)?;
+        let t = Instant::now();
+        let (one, _, _) = encoded_size(study, &instances[..1], &outcomes[..1])?;
+        let chunk_seconds = t.elapsed().as_secs_f64() + MANIFEST_SAVE_SECONDS;
+        let per_instance = if n > 1 { (all as f64 - one as f64).max(0.0) / (n - 1) as f64 } else { one as f64 };
+        let cells = instances.iter().map(|i| i.cell).collect::<std::collections::BTreeSet<_>>().len().max(1);
+        let settings = outcomes.iter().map(|o| o.evaluated.len()).max().unwrap_or(0);
+        Ok(PartSizes {
+            per_instance,
+            per_chunk: (one as f64 - per_instance).max(0.0),
+            tally_per_cell: all_tally as f64 / cells as f64,
+            chunk_seconds,
+            columns,
+            settings,
+        })
+    }
+
+    /// Bytes of a chunk's parts beyond those per instance.
+    fn chunk_bytes(&self, study: &Study, chunk: u64) -> f64 {
+        self.per_chunk + self.tally_per_cell * cells_per_chunk(study, chunk)
+    }
+
+    /// The study's output in `chunks` chunks of `chunk` instances.
+    fn output(&self, study: &Study, total: u64, chunk: u64, chunks: u64) -> u64 {
+        (self.per_instance * total as f64 + self.chunk_bytes(study, chunk) * chunks as f64) as u64
+    }
+}
+
+/// Cells a chunk touches at most: those it fills and the two its ends fall
+/// inside (a cell's replicates are consecutive).
+fn cells_per_chunk(study: &Study, chunk: u64) -> f64 {
+    (chunk / (study.replicates as u64).max(1) + 2).min(study.cells.len() as u64) as f64
+}
+
+/// Bytes of the runs and alarms parts of `instances` as one chunk, bytes of
+/// its tally part, and the runs frame's column count.
+fn encoded_size(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> anyhow::Result<(u64, u64, usize)> {
     let mut runs = aggregate::runs_frame(study, instances, outcomes)?;
     let columns = runs.width();
     let mut tally =
@@ -138,20 +213,26 @@ fn part_sizes(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> an
     frames.extend(alarms.as_mut().map(|f| (PartKind::Alarms, f)));
     let encoded = EncodedChunk::encode(0, &(0..instances.len() as u32), frames)?;
     let size = |k: PartKind| encoded.parts.iter().find(|p| p.0 == k).map_or(0, |p| p.1.len() as u64);
-    let per_instance = (size(PartKind::Runs) + size(PartKind::Alarms)) as f64 / instances.len() as f64;
-    Ok((per_instance, size(PartKind::Tally), columns))
+    Ok((size(PartKind::Runs) + size(PartKind::Alarms), size(PartKind::Tally), columns))
 }
 
-/// Peak memory: the base, two chunks in memory (one simulating, one being
-/// written: instances, outcomes and their frames, about three times their
-/// encoded size), and the summary's exact values of the cells open at once.
-fn memory(study: &Study, chunk: u64, per_instance: f64, columns: usize) -> u64 {
-    let in_memory = std::mem::size_of::<Instance>() + std::mem::size_of::<Outcome>();
-    let chunks = 2.0 * chunk as f64 * (in_memory as f64 + 3.0 * per_instance);
+/// Peak memory: the base; two chunks in memory (one simulating, one being
+/// written: instances, outcomes with their evaluated alarms, and their
+/// frames, about three times their encoded size); the summary's exact
+/// values of the cells open at once; and what each chunk keeps to the end
+/// (its manifest entry, its parts' footers).
+fn memory(study: &Study, chunk: u64, chunks: u64, sizes: &PartSizes, gpu: bool) -> u64 {
+    let in_memory = std::mem::size_of::<Instance>()
+        + std::mem::size_of::<Outcome>()
+        + sizes.settings * std::mem::size_of::<crate::model::evaluate::EvalAlarm>();
+    let per_chunk = 3.0 * sizes.chunk_bytes(study, chunk);
+    let two_chunks = 2.0 * (chunk as f64 * (in_memory as f64 + 3.0 * sizes.per_instance) + per_chunk);
     let replicates = study.replicates as u64;
     let open_cells = (chunk / replicates.max(1) + 2).min(study.cells.len() as u64);
-    let sketch = open_cells * replicates.min(SKETCH_EXACT) * columns as u64 * 8;
-    BASE_MEMORY + chunks as u64 + sketch
+    let sketch = open_cells * replicates.min(SKETCH_EXACT) * sizes.columns as u64 * 8;
+    let kept = chunks as f64 * (MANIFEST_BYTES_PER_CHUNK + FOOTER_MEMORY_FACTOR * sizes.chunk_bytes(study, chunk));
+    let base = if gpu { BASE_MEMORY_GPU } else { BASE_MEMORY_CPU };
+    base + two_chunks as u64 + sketch + kept as u64
 }
 
 pub fn bytes(b: u64) -> String {

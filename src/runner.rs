@@ -157,6 +157,11 @@ pub fn simulate(
     Ok(pool.install(|| prepared.run(instances, &|n| bar.inc(n as u64)))?)
 }
 
+/// The most chunks a run may have: each keeps its parts' footers and its
+/// manifest entry to the end (tens of kB), and the manifest is saved after
+/// each.
+pub const MAX_CHUNKS: u64 = 100_000;
+
 /// Instances per chunk when the user names none: about as many as make
 /// 2^24 instance-steps on the f64 engine, 2^27 on the f32 one and 2^32 on
 /// a GPU (about 13 s, 10 s and, at the GPU's target rate, 1 s of a 2-core
@@ -164,7 +169,8 @@ pub fn simulate(
 /// seconds of work whatever the episode's length; at most 65,536 on the
 /// CPU and 2^20 on a GPU (memory), at least 64; fewer where the study
 /// evaluates many settings (a chunk's alarm rows, instances × settings,
-/// stay near 4 million).
+/// stay near 4 million); never so small that the study has more than
+/// [`MAX_CHUNKS`].
 pub fn default_chunk(study: &Study, backend: &Backend) -> u64 {
     let (most, steps) = match backend {
         Backend::Cpu(Engine::CpuF64) => (65_536, 1u64 << 24),
@@ -172,14 +178,15 @@ pub fn default_chunk(study: &Study, backend: &Backend) -> u64 {
         Backend::Gpu(_) => (1 << 20, 1 << 32),
     };
     let size = (steps / study.context.steps.max(1) as u64).clamp(64, most);
-    match &study.context.evaluate {
+    let size = match &study.context.evaluate {
         Some(g) => {
             let settings =
                 [Rule::Threshold, Rule::Classifier, Rule::Cusum].map(|r| g.len(r)).into_iter().max().unwrap_or(1);
             (size / settings.max(1) as u64 * 64).clamp(64.min(size), size)
         }
         None => size,
-    }
+    };
+    size.max((study.instance_count() as u64).div_ceil(MAX_CHUNKS))
 }
 
 /// Simulates every instance of `study` chunk by chunk as `run` does
@@ -218,6 +225,14 @@ fn open_folder(study: &Study, opts: &RunOptions) -> anyhow::Result<folder::Manif
     }
     if opts.chunk == Some(0) {
         bail!("--chunk must be at least 1");
+    }
+    let total = study.instance_count() as u64;
+    if let Some(c) = opts.chunk.filter(|&c| total.div_ceil(c) > MAX_CHUNKS) {
+        bail!(
+            "--chunk {c} makes {} chunks of this study's {total} instances, more than {MAX_CHUNKS} (each keeps its footers and manifest entry to the end): use --chunk {} or more, or leave it out",
+            total.div_ceil(c),
+            total.div_ceil(MAX_CHUNKS)
+        );
     }
     let mut fresh = folder::Manifest::new(study, opts.chunk.unwrap_or(default_chunk), opts.shard, opts.backend.name());
     if let Backend::Gpu(g) = &opts.backend {
@@ -396,7 +411,11 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     if opts.estimate && todo_instances > 0 {
         let gpu = matches!(opts.backend, Backend::Gpu(_));
         let chunk = manifest.chunk_size;
-        let plan = Plan { todo: todo_instances, chunk, gpu, resume: opts.resume, finished_before };
+        let block = match opts.backend {
+            Backend::Cpu(Engine::CpuF32) => crate::engine::simd::LANES as u64,
+            _ => 1,
+        };
+        let plan = Plan { todo: todo_instances, chunk, gpu, block, resume: opts.resume, finished_before };
         let estimate = Estimate::probe(study, &prepared, &pool, plan)?;
         eprintln!("{estimate}");
         if let Some(short) = estimate.shortfall(out) {
