@@ -10,7 +10,8 @@ use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use scara_mc::engine::{Backend, Engine};
-use scara_mc::results::folder::{Manifest, PartKind, verify};
+use scara_mc::results::folder::{Manifest, PartKind};
+use scara_mc::results::ledger::verify;
 use scara_mc::runner::{RunOptions, aggregate_shards, run_study};
 use scara_mc::study::Study;
 
@@ -323,10 +324,11 @@ fn a_full_disk_stops_with_a_message_publishes_nothing_and_resume_finishes() {
 fn a_study_beyond_this_machine_is_refused_before_its_first_chunk() {
     let dir = scratch("faults_estimate");
     let path = dir.join("huge.toml");
-    // One cell of 4 × 10^9 runs: terabytes of runs.parquet.
+    // One cell of 4 × 10^9 runs, each with 300 alarm rows: terabytes of
+    // alarms.parquet whatever the encoding gains.
     std::fs::write(
         &path,
-        "[study]\nseed = 1\nreplicates = 4000000000\nepisode = 1.0\n[residual]\nweights = \"builtin:increment\"\n",
+        "[study]\nseed = 1\nreplicates = 4000000000\nepisode = 1.0\n[residual]\nweights = \"builtin:increment\"\n[controller]\nswitching = \"never\"\n[evaluate]\nh = { from = 1, to = 10, step = 1 }\nlambda = { from = 1, to = 30, step = 1 }\n",
     )
     .unwrap();
     let study = Study::load(&path).unwrap();
@@ -380,4 +382,167 @@ fn io_errors_name_the_path_and_the_next_step() {
     let st = cli_run_in_chunks(&study, &out, 5).arg("--resume").output().unwrap();
     let msg = String::from_utf8_lossy(&st.stderr);
     assert!(st.status.success() && msg.contains("--chunk 5 is not used") && msg.contains("chunks of 64"), "{msg}");
+}
+
+/// `scara-mc run` of `study` into `dir/out` under an address-space limit
+/// of 4 GB and `limit` seconds of CPU: (exit, output, seconds taken).
+fn run_limited(
+    dir: &Path,
+    study: &str,
+    extra_limit: Option<(libc::__rlimit_resource_t, u64)>,
+) -> (Option<i32>, String, f64) {
+    use std::os::unix::process::CommandExt;
+    let path = dir.join("study.toml");
+    std::fs::write(&path, study).unwrap();
+    let mut c = binary();
+    c.args(["run", "--quiet", "--backend", "cpu", "--threads", "1", "--out"]).arg(dir.join("out")).arg(&path);
+    // SAFETY: setrlimit is async-signal-safe; the child only then execs.
+    unsafe {
+        c.pre_exec(move || {
+            let set = |what, n: u64| libc::setrlimit(what, &libc::rlimit { rlim_cur: n, rlim_max: n });
+            set(libc::RLIMIT_AS, 4 << 30);
+            set(libc::RLIMIT_CPU, 60);
+            if let Some((what, n)) = extra_limit {
+                set(what, n);
+            }
+            Ok(())
+        });
+    }
+    let start = Instant::now();
+    let out = c.output().unwrap();
+    let msg = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    (out.status.code(), msg, start.elapsed().as_secs_f64())
+}
+
+#[test]
+fn grids_and_inputs_that_would_exhaust_the_machine_are_refused_within_seconds() {
+    let dir = scratch("faults_exhausting");
+    let small = crate::ledger::SMALL;
+    // 10^7 settings: 1,000 h × 10^4 λ.
+    let grid = small
+        .replace("h = [1, 3]", "h = { from = 1, to = 1000, step = 1 }")
+        .replace("lambda = [3.0, 6.0, 12.0]", "lambda = { from = 1, to = 10000, step = 1 }");
+    let (code, msg, s) = run_limited(&dir, &grid, None);
+    assert!(code == Some(1) && msg.contains("10000000 settings") && s < 10.0, "{code:?} after {s} s: {msg}");
+    // 10^5 settings in each of 11 cells: over the (cell, setting) bound.
+    let rows = small
+        .replace("h = [1, 3]", "h = { from = 1, to = 10, step = 1 }")
+        .replace("lambda = [3.0, 6.0, 12.0]", "lambda = { from = 1, to = 10000, step = 1 }")
+        .replace("[evaluate]", "[sweep]\nnoise.sigma = [1e-6, 2e-6, 3e-6, 4e-6, 5e-6, 6e-6]\n[evaluate]");
+    let (code, msg, s) = run_limited(&dir, &rows, None);
+    assert!(code == Some(1) && msg.contains("(cell, setting) rows") && s < 10.0, "{code:?} after {s} s: {msg}");
+    // Weights that are not a regular file, however large or slow.
+    let fifo = dir.join("weights.fifo");
+    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    // SAFETY: a FIFO made in our own scratch folder.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    for weights in ["/dev/urandom", "/dev/zero", fifo.to_str().unwrap()] {
+        let study = small.replace("[controller]", &format!("[residual]\nweights = {weights:?}\n[controller]"));
+        let (code, msg, s) = run_limited(&dir, &study, None);
+        assert!(
+            code == Some(1) && msg.contains("not a regular file") && s < 10.0,
+            "{weights}: {code:?} after {s} s: {msg}"
+        );
+    }
+}
+
+#[test]
+fn a_file_size_limit_stops_the_run_with_a_message_not_a_signal() {
+    let dir = scratch("faults_fsize");
+    let (code, msg, _) = run_limited(&dir, crate::ledger::SMALL, Some((libc::RLIMIT_FSIZE, 8 << 10)));
+    assert_eq!(code, Some(1), "{msg}");
+    assert!(msg.contains("ulimit -f"), "{msg}");
+}
+
+#[test]
+fn out_naming_a_file_and_unprintable_case_names_are_refused_with_a_hint() {
+    let dir = scratch("faults_small_refusals");
+    let study = dir.join("small.toml");
+    std::fs::write(&study, crate::ledger::SMALL).unwrap();
+    let file = dir.join("a_file");
+    std::fs::write(&file, "mine").unwrap();
+    let st = cli_run(&study, &file).output().unwrap();
+    let msg = String::from_utf8_lossy(&st.stderr);
+    assert!(!st.status.success() && msg.contains("is a file, not a folder"), "{msg}");
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "mine");
+    // 200,000 instances in chunks of 1: more chunks than a run may have.
+    let many = dir.join("many.toml");
+    std::fs::write(&many, crate::ledger::SMALL.replace("replicates = 8", "replicates = 100000")).unwrap();
+    let st = cli_run_in_chunks(&many, &dir.join("many_out"), 1).output().unwrap();
+    let msg = String::from_utf8_lossy(&st.stderr);
+    assert!(!st.status.success() && msg.contains("200000 chunks") && msg.contains("--chunk 2 or more"), "{msg}");
+    // Names as written in TOML (escapes included).
+    for (name, why) in [("", "is empty"), ("  ", "is empty"), ("a\\u001B[31mred", "U+001B"), ("nul\\u0000", "U+0000")] {
+        let text = crate::ledger::SMALL.replace("name = \"bias\"", &format!("name = \"{name}\""));
+        let e = Study::parse(&text, "s.toml", &dir, "s").unwrap_err().to_string();
+        assert!(e.contains(why) && !e.contains('\u{1b}'), "{name:?}: {e}");
+    }
+}
+
+#[test]
+fn many_cases_load_in_linear_time() {
+    let case = |i: usize| {
+        format!("[[case]]\nname = \"c{i}\"\nfault.type = \"bias\"\nfault.magnitude = {}\n", 1e-3 + i as f64 * 1e-9)
+    };
+    let load = |n: usize| {
+        let text =
+            format!("[study]\nseed = 1\nreplicates = 1\nepisode = 1.0\n{}", (0..n).map(case).collect::<String>());
+        let start = Instant::now();
+        let study = Study::parse(&text, "many.toml", &crate::repo().join("studies"), "many").unwrap();
+        assert_eq!(study.cells.len(), n);
+        start.elapsed().as_secs_f64()
+    };
+    let (small, large) = (load(25_000), load(200_000));
+    // Linear: 8× the cases in well under 64× the time (quadratic), and the
+    // 200,000 within 5 s.
+    assert!(large < 5.0 && large < 20.0 * small.max(0.05), "25,000 cases {small:.2} s, 200,000 {large:.2} s");
+}
+
+/// Runs `cmd` and returns whether it succeeded and its peak resident
+/// memory in bytes (wait4's ru_maxrss).
+fn peak_memory(cmd: &mut std::process::Command) -> (bool, u64) {
+    let child = cmd.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let (mut status, mut usage) = (0, unsafe { std::mem::zeroed::<libc::rusage>() });
+    // SAFETY: waiting for our own child, into locals.
+    let pid = unsafe { libc::wait4(child.id() as i32, &mut status, 0, &mut usage) };
+    assert_eq!(pid, child.id() as i32);
+    (libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0, usage.ru_maxrss as u64 * 1024)
+}
+
+/// The estimate printed before a run (and kept in run.json) is within half
+/// again of the run's wall time, its final files' bytes and its peak
+/// memory, for chunks of 1 (4,000 chunks, each with its footers), 64 and
+/// the default.
+#[test]
+fn the_estimate_holds_within_half_again_of_what_the_run_takes() {
+    let dir = scratch("faults_estimate_holds");
+    let path = dir.join("study.toml");
+    std::fs::write(&path, crate::ledger::SMALL.replace("replicates = 8", "replicates = 2000")).unwrap();
+    for chunk in ["1", "64", "default"] {
+        let out = dir.join(format!("out_{chunk}"));
+        let mut c = binary();
+        c.args(["run", "--quiet", "--backend", "cpu", "--precision", "f32", "--threads", "1", "--out"])
+            .arg(&out)
+            .arg(&path);
+        if chunk != "default" {
+            c.args(["--chunk", chunk]);
+        }
+        let (ok, memory) = peak_memory(&mut c);
+        assert!(ok, "--chunk {chunk}");
+        let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("run.json")).unwrap()).unwrap();
+        let files: u64 =
+            meta["files"].as_object().unwrap().keys().map(|f| std::fs::metadata(out.join(f)).unwrap().len()).sum();
+        let e = &meta["estimate"];
+        for (what, estimated, measured) in [
+            ("seconds", e["seconds"].as_f64().unwrap(), meta["wall_seconds"].as_f64().unwrap()),
+            ("output bytes", e["output_bytes"].as_f64().unwrap(), files as f64),
+            ("peak memory", e["memory_bytes"].as_f64().unwrap(), memory as f64),
+        ] {
+            let ratio = estimated / measured;
+            assert!(
+                (1.0 / 1.5..=1.5).contains(&ratio),
+                "--chunk {chunk}: {what} estimated {estimated:.3e}, measured {measured:.3e}"
+            );
+        }
+    }
 }

@@ -315,7 +315,7 @@ fn shards_merge_into_the_files_of_one_run() {
 /// (docs/MODEL.md §11.1): every column to 1e-12 (cells of 60 runs: the p95
 /// columns are exact below 65,536; the sketch beyond is held to its bound in
 /// src/results/stats.rs); and a folder left by a run killed before its
-/// first manifest is taken as empty.
+/// first manifest (an empty parts/, a temporary file) is taken as empty.
 #[test]
 fn the_streamed_summary_equals_the_whole_one() {
     use polars::prelude::*;
@@ -323,7 +323,7 @@ fn the_streamed_summary_equals_the_whole_one() {
     let study = Study::load(&study_file(&dir, 60)).unwrap();
     let out = dir.join("out");
     std::fs::create_dir_all(out.join("parts")).unwrap();
-    std::fs::write(out.join("study.toml"), "left by a killed run").unwrap();
+    std::fs::write(out.join(".manifest.json.tmp"), "left by a killed run").unwrap();
     run_study(&study, &opts(&out, 25)).unwrap();
     let mut runs = scara_mc::results::table::read_parquet(&out.join("runs.parquet")).unwrap();
     assert_eq!(runs.height(), study.instance_count());
