@@ -499,7 +499,8 @@ fn many_cases_load_in_linear_time() {
 }
 
 /// Runs `cmd` and returns whether it succeeded and its peak resident
-/// memory in bytes (wait4's ru_maxrss).
+/// memory in bytes (wait4's ru_maxrss; wait4 reaps the child).
+#[allow(clippy::zombie_processes)]
 fn peak_memory(cmd: &mut std::process::Command) -> (bool, u64) {
     let child = cmd.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
     let (mut status, mut usage) = (0, unsafe { std::mem::zeroed::<libc::rusage>() });
