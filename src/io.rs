@@ -200,11 +200,14 @@ pub fn sha256_file(path: &Path) -> anyhow::Result<String> {
 pub struct Hashed<W> {
     pub inner: W,
     hash: Sha256,
+    /// Seconds spent writing and hashing (run.json's `publish_seconds`).
+    pub write_seconds: f64,
+    pub hash_seconds: f64,
 }
 
 impl<W: Write> Hashed<W> {
     pub fn new(inner: W) -> Hashed<W> {
-        Hashed { inner, hash: Sha256::new() }
+        Hashed { inner, hash: Sha256::new(), write_seconds: 0.0, hash_seconds: 0.0 }
     }
 
     /// The writer and the SHA-256 of everything written to it.
@@ -215,8 +218,12 @@ impl<W: Write> Hashed<W> {
 
 impl<W: Write> Write for Hashed<W> {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let t = std::time::Instant::now();
         let n = self.inner.write(buf)?;
+        let written = t.elapsed().as_secs_f64();
         self.hash.update(&buf[..n]);
+        self.write_seconds += written;
+        self.hash_seconds += t.elapsed().as_secs_f64() - written;
         Ok(n)
     }
 
@@ -232,6 +239,19 @@ impl<W: Write> Write for Hashed<W> {
 #[derive(Default)]
 pub struct Publication {
     staged: Vec<Staged>,
+    pub timing: PublishTiming,
+}
+
+/// Where the final files' time went, in seconds (run.json's
+/// `publish_seconds`): writing the growing files' parts and hashing them
+/// (while the chunks ran), syncing them at the end, and writing the small
+/// files whole (synced). The renames come after run.json and are not in it.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct PublishTiming {
+    pub write: f64,
+    pub hash: f64,
+    pub sync: f64,
+    pub small_files: f64,
 }
 
 /// One staged file: its temporary path, its destination, its SHA-256, and
@@ -251,9 +271,11 @@ impl Publication {
 
     /// Writes `bytes` (synced) under a temporary name beside `dest`.
     pub fn write(&mut self, dest: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+        let t = std::time::Instant::now();
         let tmp = temp_beside(dest);
         write_file(&tmp, bytes, true)?;
         self.add(tmp, dest, sha256(bytes), false);
+        self.timing.small_files += t.elapsed().as_secs_f64();
         Ok(())
     }
 

@@ -549,6 +549,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     meta["prepare_seconds"] = prepare_seconds.into();
     // Start to finish, the final files included (run.json itself aside).
     meta["wall_seconds"] = start.elapsed().as_secs_f64().into();
+    meta["publish_seconds"] = serde_json::to_value(publication.timing)?;
     if let Some(e) = &estimated {
         meta["estimate"] = serde_json::to_value(e)?;
     }

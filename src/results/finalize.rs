@@ -106,8 +106,12 @@ impl GrowingFile {
     pub fn finish(mut self, publication: &mut Publication) -> anyhow::Result<()> {
         let file = self.concat.take().expect("not finished").finish()?;
         let Some(file) = file else { bail!("no parts for {}", self.dest.display()) };
+        publication.timing.write += file.write_seconds;
+        publication.timing.hash += file.hash_seconds;
         let (file, sha256) = file.finish();
+        let t = std::time::Instant::now();
         file.sync_all().map_err(|e| io::explain(e, "writing", &self.tmp))?;
+        publication.timing.sync += t.elapsed().as_secs_f64();
         publication.add(self.tmp.clone(), &self.dest, sha256, self.keep_unfinished);
         Ok(())
     }

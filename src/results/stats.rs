@@ -708,7 +708,9 @@ impl ExactSum {
 pub struct Sketch {
     /// The values, while there are at most EXACT_MAX.
     exact: Vec<f64>,
-    buckets: std::collections::BTreeMap<i64, u64>,
+    /// Counts per bucket, unordered (a hash lookup per value; sorted only
+    /// when a quantile is asked for).
+    buckets: rustc_hash::FxHashMap<i64, u64>,
 }
 
 impl Sketch {
@@ -787,7 +789,9 @@ impl Sketch {
     /// midpoint); None for an empty sketch.
     pub fn quantile(&self, q: f64) -> Option<f64> {
         if self.is_bucketed() {
-            let counts = || self.buckets.iter().map(|(&k, &c)| (k, c));
+            let mut sorted: Vec<(i64, u64)> = self.buckets.iter().map(|(&k, &c)| (k, c)).collect();
+            sorted.sort_unstable();
+            let counts = || sorted.iter().copied();
             return interpolated_quantile(self.n(), q, |rank| value_of_rank(counts(), rank).map(Self::midpoint));
         }
         let mut sorted = self.exact.clone();

@@ -123,25 +123,32 @@ impl<'a> PartColumns<'a> {
         })
     }
 
-    /// Adds row `r` to its cell's statistics.
-    fn add_row(&self, r: usize, c: &mut CellStats, ts: Real) {
+    /// Adds rows `rows` (all of one cell) to the cell's statistics: the
+    /// flags row by row, each float column as one run over its slice
+    /// (every sum is exact and every sketch order-free, so the result is
+    /// that of any order).
+    fn add_rows(&self, rows: std::ops::Range<usize>, c: &mut CellStats, ts: Real) {
         let d = &mut c.detection;
-        d.n_faulty += self.faulty[r] as u64;
-        d.n_diverged += self.diverged[r] as u64;
-        d.n_alarm_within_deadline += self.in_time[r] as u64;
-        // The engines count the exposure in steps and report steps · t_s.
-        let steps = (self.exposure[r] / ts).round() as u32;
-        d.exposure[self.false_alarm[r] as usize].add(steps, 1);
-        if let (true, Some(k)) = (self.detected[r], self.alarm_step[r]) {
-            let k_f = first_step_at(self.onset[r], ts);
-            d.delay[(self.isolation_correct[r] == Some(true)) as usize].add(k - k_f, 1);
+        for r in rows.clone() {
+            d.n_faulty += self.faulty[r] as u64;
+            d.n_diverged += self.diverged[r] as u64;
+            d.n_alarm_within_deadline += self.in_time[r] as u64;
+            // The engines count the exposure in steps and report steps · t_s.
+            let steps = (self.exposure[r] / ts).round() as u32;
+            d.exposure[self.false_alarm[r] as usize].add(steps, 1);
+            if let (true, Some(k)) = (self.detected[r], self.alarm_step[r]) {
+                let k_f = first_step_at(self.onset[r], ts);
+                d.delay[(self.isolation_correct[r] == Some(true)) as usize].add(k - k_f, 1);
+            }
         }
+        let slice = |col: &Float64Chunked| col.slice(rows.start as i64, rows.len());
         for (stats, col) in c.errors.iter_mut().zip(&self.errors) {
-            if let Some(x) = col.get(r) {
+            for x in slice(col).iter().flatten() {
                 stats.add(x);
             }
         }
-        if let Some(err) = self.post.get(r) {
+        for (r, err) in rows.clone().zip(slice(self.post).iter()) {
+            let Some(err) = err else { continue };
             let (fa, faulty, det) = (self.false_alarm[r], self.faulty[r], self.detected[r]);
             let o = if fa {
                 0
@@ -156,18 +163,36 @@ impl<'a> PartColumns<'a> {
             c.outcome_n[o] += 1;
             c.outcome_sum[o].add(err);
         }
-        let n = self.z_steps[r];
         for j in 0..6 {
-            if let Some(rms) = self.z_rms[j].get(r) {
-                c.z_weight[j] += n as u64;
-                c.z_sq[j].add(n as f64 * rms * rms);
+            for (r, rms) in rows.clone().zip(slice(self.z_rms[j]).iter()) {
+                if let Some(rms) = rms {
+                    let n = self.z_steps[r];
+                    c.z_weight[j] += n as u64;
+                    c.z_sq[j].add(n as f64 * rms * rms);
+                }
             }
-            if let Some(lag) = self.z_lag[j].get(r) {
-                c.lag_weight[j] += n as u64;
-                c.lag_sum[j].add(n as f64 * lag);
+            for (r, lag) in rows.clone().zip(slice(self.z_lag[j]).iter()) {
+                if let Some(lag) = lag {
+                    let n = self.z_steps[r];
+                    c.lag_weight[j] += n as u64;
+                    c.lag_sum[j].add(n as f64 * lag);
+                }
             }
         }
     }
+}
+
+/// The runs of equal values of `cell` (rows in instance order): each cell
+/// and its rows.
+fn cell_runs(cell: &[u32]) -> impl Iterator<Item = (u32, std::ops::Range<usize>)> + '_ {
+    let mut start = 0;
+    std::iter::from_fn(move || {
+        let &c = cell.get(start)?;
+        let end = start + cell[start..].iter().take_while(|&&x| x == c).count();
+        let run = (c, start..end);
+        start = end;
+        Some(run)
+    })
 }
 
 /// The summary, made cell by cell as runs parts arrive in instance order:
@@ -200,15 +225,14 @@ impl<'a> SummaryTable<'a> {
         self.finished.check_open(first, "runs")?;
         let names = self.identity_names();
         let ts = self.study.context.ts;
-        for r in 0..runs.height() {
-            let cell = cols.cell[r];
+        for (cell, rows) in cell_runs(&cols.cell) {
             let stats = match self.open.entry(cell) {
                 std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
                 std::collections::btree_map::Entry::Vacant(e) => {
-                    e.insert(CellStats::new(runs.slice(r as i64, 1).select(names.iter().map(|s| s.as_str()))?))
+                    e.insert(CellStats::new(runs.slice(rows.start as i64, 1).select(names.iter().map(|s| s.as_str()))?))
                 }
             };
-            cols.add_row(r, stats, ts);
+            cols.add_rows(rows, stats, ts);
         }
         let last = cols.cell.iter().copied().max().unwrap_or(first);
         self.close_below(last)
