@@ -91,37 +91,29 @@ fn verify_covers_run_json_calibration_and_every_published_file() {
     assert!(st.status.success(), "{}", text(&st));
     assert!(text(&st).contains("ok       calibration.csv") && text(&st).contains("ok       run.json"), "{}", text(&st));
 
-    let without = dir.join("without_run_json");
-    copy_folder(&out, &without);
-    std::fs::remove_file(without.join("run.json")).unwrap();
-    let st = verify_cli(&without);
-    assert!(!st.status.success() && text(&st).contains("run.json"), "{}", text(&st));
-
-    let emptied = dir.join("emptied");
-    copy_folder(&out, &emptied);
-    let mut meta: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(emptied.join("run.json")).unwrap()).unwrap();
-    meta["files"] = serde_json::json!({});
-    std::fs::write(emptied.join("run.json"), serde_json::to_vec_pretty(&meta).unwrap()).unwrap();
-    let st = verify_cli(&emptied);
-    assert!(!st.status.success() && text(&st).contains("run.json"), "{}", text(&st));
-
-    let edited = dir.join("edited_calibration");
-    copy_folder(&out, &edited);
-    let csv = std::fs::read_to_string(edited.join("calibration.csv")).unwrap();
-    std::fs::write(edited.join("calibration.csv"), csv.replacen(",3.0,", ",6.0,", 1) + "\n").unwrap();
-    let st = verify_cli(&edited);
-    assert!(!st.status.success() && text(&st).contains("calibration.csv"), "{}", text(&st));
-
+    let fails_after = |name: &str, edit: &dyn Fn(&Path), expect: &str| {
+        let copy = dir.join(name);
+        copy_folder(&out, &copy);
+        edit(&copy);
+        let st = verify_cli(&copy);
+        assert!(!st.status.success() && text(&st).contains(expect), "{name}: {}", text(&st));
+    };
+    fails_after("without_run_json", &|d| std::fs::remove_file(d.join("run.json")).unwrap(), "run.json");
+    fails_after("emptied", &|d| rewrite_json(&d.join("run.json"), "files"), "run.json");
+    let edit_calibration = |d: &Path| {
+        let csv = std::fs::read_to_string(d.join("calibration.csv")).unwrap();
+        std::fs::write(d.join("calibration.csv"), csv.replacen(",3.0,", ",6.0,", 1) + "\n").unwrap();
+    };
+    fails_after("edited_calibration", &edit_calibration, "calibration.csv");
     // A ledger emptied by hand (the manifest rewritten) fails too.
-    let unlisted = dir.join("unlisted");
-    copy_folder(&out, &unlisted);
-    let mut m: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(unlisted.join("manifest.json")).unwrap()).unwrap();
-    m["published"] = serde_json::json!({});
-    std::fs::write(unlisted.join("manifest.json"), serde_json::to_vec(&m).unwrap()).unwrap();
-    let st = verify_cli(&unlisted);
-    assert!(!st.status.success() && text(&st).contains("lists no published file"), "{}", text(&st));
+    fails_after("unlisted", &|d| rewrite_json(&d.join("manifest.json"), "published"), "lists no published file");
+}
+
+/// Empties the object `key` of the JSON file `path`.
+fn rewrite_json(path: &Path, key: &str) {
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();
+    v[key] = serde_json::json!({});
+    std::fs::write(path, serde_json::to_vec_pretty(&v).unwrap()).unwrap();
 }
 
 #[test]
@@ -161,6 +153,12 @@ fn readers_refuse_a_rewritten_or_damaged_input_naming_it() {
     calibrate::calibrate_with(&other, &targets, 0.95, Check::Trust, "calibrate").unwrap();
     let st = verify_cli(&other);
     assert!(!st.status.success() && text(&st).contains("--no-verify"), "{}", text(&st));
+    // What --no-verify wrote is refused by the next reader too.
+    let tainted = dir.join("tainted");
+    copy_folder(&out, &tainted);
+    calibrate::calibrate_with(&tainted, &targets, 0.95, Check::Trust, "calibrate").unwrap();
+    let st = binary().arg("report").arg(&tainted).output().unwrap();
+    assert!(!st.status.success() && text(&st).contains("calibration.csv"), "{}", text(&st));
 
     // Every flipped byte of summary.parquet and detection.parquet is refused
     // before it is parsed.
@@ -343,10 +341,7 @@ fn an_aggregate_stopped_while_publishing_is_redone_without_force() {
     // not, the ledger not yet written.
     std::fs::remove_file(merged.join("run.json")).unwrap();
     std::fs::remove_file(merged.join("summary.csv")).unwrap();
-    let mut m: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(merged.join("manifest.json")).unwrap()).unwrap();
-    m["published"] = serde_json::json!({});
-    std::fs::write(merged.join("manifest.json"), serde_json::to_vec(&m).unwrap()).unwrap();
+    rewrite_json(&merged.join("manifest.json"), "published");
     assert!(!verify_cli(&merged).status.success());
     let st = agg();
     assert!(st.status.success() && text(&st).contains("stopped before it finished publishing"), "{}", text(&st));

@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context as _, bail};
 
 use crate::io::{self, FolderLock};
-use crate::results::folder::{MANIFEST, Manifest, OWN_FILES, PartKind, RUN_JSON, is_part_name, is_temp};
+use crate::results::folder::{MANIFEST, Manifest, OWN_FILES, PartKind, Published, RUN_JSON, is_part_name, is_temp};
 use crate::study::Study;
 
 /// What the folder's study.toml is to a run of `study`.
@@ -296,17 +296,9 @@ fn check_published(dir: &Path, m: &Manifest, ok: &mut Vec<String>, bad: &mut Vec
         bad.push(format!("the manifest's list of published files lacks {RUN_JSON}"));
     }
     for (name, record) in &m.published {
-        match io::sha256_file(&dir.join(name)) {
-            Ok(h) if h != record.sha256 => bad.push(format!(
-                "{name}: its bytes do not match the SHA-256 recorded when `{}` wrote it (damaged or edited)",
-                record.by
-            )),
-            Ok(_) if record.unverified => bad.push(format!(
-                "{name}: `{} --no-verify` wrote it from inputs that were not checked: nothing vouches for it",
-                record.by
-            )),
-            Ok(_) => ok.push(format!("ok       {name}")),
-            Err(e) => bad.push(format!("{e:#}")),
+        match unvouched(dir, name, record) {
+            Some(why) => bad.push(why),
+            None => ok.push(format!("ok       {name}")),
         }
     }
     let listed = std::fs::read(dir.join(RUN_JSON))
@@ -323,6 +315,24 @@ fn check_published(dir: &Path, m: &Manifest, ok: &mut Vec<String>, bad: &mut Vec
         }
         _ if dir.join(RUN_JSON).exists() => bad.push(format!("{RUN_JSON} lists no files")),
         _ => {}
+    }
+}
+
+/// Why the file `name` in `dir` is not vouched for by its ledger entry
+/// (unreadable, its bytes changed, or written from unchecked inputs); None
+/// when it is. `verify` and the readers judge a file alike.
+fn unvouched(dir: &Path, name: &str, record: &Published) -> Option<String> {
+    match io::sha256_file(&dir.join(name)) {
+        Err(e) => Some(format!("{e:#}")),
+        Ok(h) if h != record.sha256 => Some(format!(
+            "{name}: its bytes do not match the SHA-256 recorded when `{}` wrote it (damaged or edited)",
+            record.by
+        )),
+        Ok(_) if record.unverified => Some(format!(
+            "{name}: `{} --no-verify` wrote it from inputs that were not checked: nothing vouches for it",
+            record.by
+        )),
+        Ok(_) => None,
     }
 }
 
@@ -413,15 +423,8 @@ impl Inputs {
             }
             return Ok(());
         };
-        let h =
-            io::sha256_file(&path).with_context(|| format!("the manifest lists it: {}", unverifiable(&self.dir)))?;
-        if h != record.sha256 {
-            bail!(
-                "{} does not match the SHA-256 recorded when `{}` wrote it: it was damaged or edited since. {}",
-                path.display(),
-                record.by,
-                unverifiable(&self.dir)
-            );
+        if let Some(why) = unvouched(&self.dir, name, record) {
+            bail!("in {}: {why}. {}", self.dir.display(), unverifiable(&self.dir));
         }
         Ok(())
     }
