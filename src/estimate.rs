@@ -123,10 +123,10 @@ impl std::fmt::Display for Estimate {
     fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
         write!(
             f,
-            "estimate: {} instances, {:.3e} instance-steps, about {} on this engine (timed on {} instances); output about {}, free disk needed {}; peak memory about {}",
+            "estimate: about {} here for {} instances ({:.2e} instance-steps; timed on {} instances)\n          output about {}, free disk needed {}, peak memory about {}",
+            duration(self.seconds),
             self.instances,
             self.instance_steps,
-            duration(self.seconds),
             self.probe_instances,
             bytes(self.output_bytes),
             bytes(self.disk_bytes),

@@ -10,7 +10,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use scara_mc::engine::{self, gpu};
 use scara_mc::model::mlp;
 use scara_mc::results::ledger::{self, Check, FolderState};
-use scara_mc::results::{calibrate, compare, plots, report};
+use scara_mc::results::{answers, calibrate, compare, plots, report, text, warnings};
 use scara_mc::{bench, inspect, runner, study::Study, train};
 
 #[derive(Parser)]
@@ -125,9 +125,13 @@ enum Command {
         /// Pair A and B only within equal values of these fields (and the same replicate).
         #[arg(long, value_delimiter = ',')]
         by: Vec<String>,
-        /// Columns to compare (default: post-fault errors, joint-1 torque, false_alarm, detected).
+        /// Columns to compare (default: loss of control, post-fault errors, joint-1 torque, false_alarm,
+        /// detected; loss_of_control is always among them).
         #[arg(long, value_delimiter = ',')]
         columns: Vec<String>,
+        /// Print every row (by default at most 40 lines; compare.csv has every row).
+        #[arg(long)]
+        all: bool,
         /// Read the folder's files without checking them against its manifest (what is written is marked unverified).
         #[arg(long)]
         no_verify: bool,
@@ -148,6 +152,20 @@ enum Command {
         /// Print every evaluated h (calibration.csv always has them all).
         #[arg(long)]
         all_h: bool,
+        /// Read the folder's files without checking them against its manifest (what is written is marked unverified).
+        #[arg(long)]
+        no_verify: bool,
+    },
+    /// Print the answers to a finished folder's questions again (its study's `[[question]]`s, or those of
+    /// --study FILE, an edited copy), answered from the folder's data; writes DIR/answers/NAME.csv.
+    Answer {
+        dir: PathBuf,
+        /// Only the question of this name.
+        #[arg(long, value_name = "NAME")]
+        question: Option<String>,
+        /// Read the questions from this study file instead of DIR/study.toml.
+        #[arg(long, value_name = "FILE")]
+        study: Option<PathBuf>,
         /// Read the folder's files without checking them against its manifest (what is written is marked unverified).
         #[arg(long)]
         no_verify: bool,
@@ -292,11 +310,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Verify { dir } => verify_cmd(&dir),
+        Command::Answer { dir, question, study, no_verify } => {
+            answer_cmd(&dir, study.as_deref(), question.as_deref(), check(no_verify))
+        }
         Command::Aggregate { dirs, out, force } => aggregate_cmd(&dirs, &out, force),
         Command::Train { config, out } => train_cmd(&config, &out),
         Command::Plot { dir, no_verify } => plot_cmd(&dir, check(no_verify)),
-        Command::Compare { dir, a, b, by, columns, no_verify } => {
-            compare_cmd(&dir, &a, &b, &by, columns, check(no_verify))
+        Command::Compare { dir, a, b, by, columns, all, no_verify } => {
+            compare_cmd(&dir, &a, &b, &by, columns, all, check(no_verify))
         }
         Command::Calibrate { dir, target_fa_per_hour, target_fap, confidence, all_h, no_verify } => {
             let targets: Vec<calibrate::Target> = target_fa_per_hour
@@ -305,8 +326,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 .chain(target_fap.into_iter().map(calibrate::Target::PerEpisode))
                 .collect();
             let rows = calibrate::calibrate_with(&dir, &targets, confidence, check(no_verify), "calibrate")?;
-            print!("{}", calibrate::format_rows(&rows, confidence, all_h));
-            println!("{}", dir.join("calibration.csv").display());
+            calibrate::format_grouped(&rows, confidence, all_h).iter().for_each(|l| println!("{l}"));
+            let path = dir.join(calibrate::CALIBRATION);
+            let kept: Vec<String> = calibrate::earlier_targets(&path)?
+                .into_iter()
+                .filter(|(t, _)| !targets.contains(t))
+                .map(|(t, c)| format!("{t} (at {:.0} %)", c * 100.0))
+                .collect();
+            if !kept.is_empty() {
+                eprintln!("note: {} keeps the targets it had: {}", path.display(), kept.join("; "));
+            }
+            println!("{}", path.display());
             next(&format!("scara-mc plot {} draws the matched false-alarm figures", dir.display()));
             Ok(())
         }
@@ -350,7 +380,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 
 /// The last line of a command: what to run next.
 fn next(what: &str) {
-    eprintln!("next: {what}");
+    for line in text::wrap(&format!("next: {what}"), 6) {
+        eprintln!("{line}");
+    }
 }
 
 /// `run`'s flags that are not the study, folder or engine.
@@ -374,17 +406,23 @@ fn run_cmd(
 ) -> anyhow::Result<()> {
     let study = Study::load(study)?;
     let (backend, line) = engine::Backend::select(backend, precision, adapter)?;
-    for w in &study.warnings {
-        eprintln!("warning: {w}");
-    }
-    eprintln!(
-        "{}: {} cells × {} replicates = {} instances, {} steps each; {line}",
-        study.name,
-        study.cells.len(),
-        study.replicates,
-        study.instance_count(),
-        study.context.steps,
-    );
+    let say = |lines: &[String]| {
+        if !args.quiet {
+            lines.iter().for_each(|l| eprintln!("{l}"));
+        }
+    };
+    say(&warnings::grouped(&warnings::of_study(&study), None));
+    say(&text::wrap(
+        &format!(
+            "{}: {} cells × {} replicates = {} instances, {} steps each; {line}",
+            study.name,
+            study.cells.len(),
+            study.replicates,
+            study.instance_count(),
+            study.context.steps,
+        ),
+        4,
+    ));
     let opts = runner::RunOptions {
         threads: args.threads,
         force: args.force,
@@ -394,50 +432,99 @@ fn run_cmd(
         progress: !args.quiet,
         estimate: true,
         yes: args.yes,
+        quiet: args.quiet,
         ..runner::RunOptions::new(backend, out.to_path_buf())
     };
     runner::install_interrupt_handler();
     let report = runner::run_study(&study, &opts)?;
-    let evaluated = !study.targets.is_empty();
-    if !report.summary_text.is_empty() {
-        let settings = study.own_settings();
-        let what = if evaluated {
-            "each cell's own [detector] setting, not the evaluated grid"
-        } else {
-            "each cell's [detector] setting"
-        };
-        println!("Summary at {what}: {}", settings.join("; "));
+    if opts.shard.1 > 1 {
+        say(std::slice::from_ref(&report.note));
+        return Ok(());
     }
-    print!("{}", report.summary_text);
+    // What the study asks comes first: who lost control, then the answers.
+    if !args.quiet && !report.lost_control.is_empty() {
+        println!("{}", report.lost_control.join("\n"));
+    }
+    // calibration.csv for the [evaluate] targets, as `calibrate` writes it
+    // (what a later study's `lambda = { calibration = ... }` reads).
+    if !study.targets.is_empty()
+        && let Err(e) = calibrate::calibrate_with(out, &study.targets, answers::CONFIDENCE, Check::Verify, "run")
+    {
+        eprintln!("note: no calibration.csv written: {e:#}");
+    }
+    let questions = study.questions();
+    let answered = match answers::answer_with(out, &questions, Check::Verify, "run") {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("note: the study's questions were not answered: {e:#}");
+            Vec::new()
+        }
+    };
+    print!("{}", answers::format(&answered));
+    if args.quiet {
+        return Ok(());
+    }
+    let settings = study.own_settings().join("; ");
+    if study.targets.is_empty() {
+        // The summary answers at each cell's own setting: the study's.
+        println!("{}", text::fit(&format!("Summary at each cell's [detector] setting: {settings}")));
+        print!("{}", report.summary_text);
+    } else {
+        // Not at the evaluated grid's settings: only pointed to.
+        say(&text::wrap(
+            &format!("summary.csv: each cell at its own [detector] setting ({settings}), not the grid"),
+            4,
+        ));
+    }
+    let file = out.join(scara_mc::results::folder::WARNINGS);
+    say(&warnings::grouped(&report.warnings, Some(&file)));
     if !report.note.is_empty() {
         eprintln!("{}", report.note);
     }
     eprintln!("{} instances computed in {:.2} s; results in {}", report.instances, report.seconds, out.display());
-    if opts.shard.1 > 1 {
-        return Ok(());
-    }
-    if evaluated {
-        headline(&study, out);
-    } else {
+    if answered.is_empty() {
         next(&format!("scara-mc plot {0}; scara-mc report {0}", out.display()));
+    } else {
+        next(&format!(
+            "scara-mc answer {0} reprints the answers; scara-mc plot {0}; scara-mc report {0}",
+            out.display()
+        ));
     }
     Ok(())
 }
 
-/// A study with `[evaluate]` answers with λ*(h) for its targets: written to
-/// calibration.csv and printed. A study calibrate cannot serve (two
-/// fault-free cells in a group, say) gets a note instead of a failed run.
-fn headline(study: &Study, out: &std::path::Path) {
-    const CONFIDENCE: f64 = 0.95;
-    match calibrate::calibrate_with(out, &study.targets, CONFIDENCE, Check::Verify, "run") {
-        Ok(rows) => {
-            println!();
-            print!("{}", calibrate::format_rows(&rows, CONFIDENCE, false));
-            println!("every h and target: {}", out.join("calibration.csv").display());
-            next(&format!("scara-mc plot {0} (matched false-alarm figures); scara-mc report {0}", out.display()));
-        }
-        Err(e) => eprintln!("note: no calibration written: {e:#}"),
+/// `scara-mc answer DIR`: the questions of DIR's study (or of `study`, an
+/// edited copy) answered again from the folder's data.
+fn answer_cmd(
+    dir: &std::path::Path,
+    study: Option<&std::path::Path>,
+    only: Option<&str>,
+    check: Check,
+) -> anyhow::Result<()> {
+    if !dir.is_dir() {
+        return Err(ledger::no_such_folder(dir));
     }
+    let path = study.map_or_else(|| dir.join("study.toml"), std::path::Path::to_path_buf);
+    let text = scara_mc::io::read_input_text(&path, scara_mc::io::MAX_STUDY_BYTES)
+        .with_context(|| format!("reading the study's questions from {}", path.display()))?;
+    let mut questions = Study::questions_in(&text, &path.display().to_string())?;
+    if let Some(name) = only {
+        let names: Vec<String> = questions.iter().map(|q| q.name.clone()).collect();
+        questions.retain(|q| q.name == name);
+        if questions.is_empty() {
+            anyhow::bail!("{} asks no question `{name}`; it asks: {}", path.display(), names.join(", "));
+        }
+    }
+    if questions.is_empty() {
+        anyhow::bail!(
+            "{} asks no question ([[question]]) and has no [evaluate]: add one (docs/GUIDE.md, \"Questions\"), then `scara-mc answer {} --study FILE`",
+            path.display(),
+            dir.display()
+        );
+    }
+    let answered = answers::answer_with(dir, &questions, check, "answer")?;
+    print!("{}", answers::format(&answered));
+    Ok(())
 }
 
 /// `--no-verify` as the readers take it.
@@ -532,12 +619,17 @@ fn compare_cmd(
     b: &compare::Filter,
     by: &[String],
     columns: Vec<String>,
+    all: bool,
     check: Check,
 ) -> anyhow::Result<()> {
-    let columns: Vec<String> =
-        if columns.is_empty() { compare::DEFAULT_COLUMNS.iter().map(|c| c.to_string()).collect() } else { columns };
+    let columns: Vec<String> = if columns.is_empty() {
+        compare::DEFAULT_COLUMNS.iter().map(|c| c.to_string()).collect()
+    } else {
+        compare::with_loss_of_control(&columns)
+    };
     let rows = compare::compare_with(dir, a, b, by, &columns, check)?;
-    print!("{}", compare::format_rows(&rows, a, b));
+    let limit = (!all).then_some(compare::PRINTED_LINES);
+    print!("{}", compare::format_rows(&rows, a, b, by, limit));
     println!("{}", dir.join("compare.csv").display());
     next(&format!("scara-mc report {} puts compare.csv first", dir.display()));
     Ok(())

@@ -46,6 +46,8 @@ pub struct RunOptions {
     pub estimate: bool,
     /// Start even where the estimate says the disk or memory is short.
     pub yes: bool,
+    /// Print nothing but errors (`run --quiet` prints only the answers).
+    pub quiet: bool,
 }
 
 impl RunOptions {
@@ -62,18 +64,32 @@ impl RunOptions {
             stop_after: None,
             estimate: false,
             yes: false,
+            quiet: false,
         }
     }
 }
 
 /// What a finished run reports.
-#[derive(Debug)]
+#[derive(Debug, Default)]
 pub struct RunReport {
     pub instances: usize,
     pub seconds: f64,
     /// The printed summary; empty for a shard (its folder holds parts only).
     pub summary_text: String,
     pub note: String,
+    /// Every warning of the run (the study's and the summary's), in full:
+    /// `warnings::grouped` prints them, DIR/warnings.txt holds them.
+    pub warnings: Vec<crate::results::warnings::Warning>,
+    /// The cases that lose control in 5 % of runs or more, in words.
+    pub lost_control: Vec<String>,
+}
+
+/// What [`write_results`] leaves for the terminal.
+struct Written {
+    summary_text: String,
+    warnings: Vec<crate::results::warnings::Warning>,
+    lost_control: Vec<String>,
+    seconds: f64,
 }
 
 /// A run stopped before all its chunks were done (Ctrl-C, SIGTERM).
@@ -417,7 +433,9 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         };
         let plan = Plan { todo: todo_instances, chunk, gpu, block, resume: opts.resume, finished_before };
         let estimate = Estimate::probe(study, &prepared, &pool, plan)?;
-        eprintln!("{estimate}");
+        if !opts.quiet {
+            eprintln!("{estimate}");
+        }
         if let Some(short) = estimate.shortfall(out) {
             if !opts.yes {
                 bail!(
@@ -526,20 +544,20 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         return Ok(RunReport {
             instances: computed,
             seconds: start.elapsed().as_secs_f64(),
-            summary_text: String::new(),
             note,
+            ..Default::default()
         });
     }
     let parts: Vec<folder::PartRef> = (0..manifest.chunks).map(|c| manifest.part(out, c)).collect();
     let stored_inline = summaries.is_some();
     let mut publication = Publication::new();
-    let (summary_text, tables_seconds) = write_results(study, &parts, out, opts.progress, summaries, &mut publication)
+    let written = write_results(study, &parts, out, opts.progress, summaries, &mut publication)
         .with_context(|| {
             format!("the final files were not written, and nothing was published; every finished chunk is kept. Once fixed, continue with: {resume}")
         })?;
     let threads = pool.current_num_threads();
     let steps = computed as f64 * study.context.steps as f64;
-    let mut meta = run_meta(study, &manifest, tables_seconds);
+    let mut meta = run_meta(study, &manifest, written.seconds);
     meta["backend"] = opts.backend.name().into();
     meta["threads"] = threads.into();
     // This invocation's work: all chunks, or those a resume computed.
@@ -571,7 +589,14 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     // parts/ stays only where it holds parts (a resumed run's); removing a
     // folder with files in it fails, harmlessly.
     let _ = std::fs::remove_dir(out.join("parts"));
-    Ok(RunReport { instances: computed, seconds: start.elapsed().as_secs_f64(), summary_text, note: String::new() })
+    Ok(RunReport {
+        instances: computed,
+        seconds: start.elapsed().as_secs_f64(),
+        summary_text: written.summary_text,
+        warnings: written.warnings,
+        lost_control: written.lost_control,
+        note: String::new(),
+    })
 }
 
 /// Publishes the staged final files and run.json (`meta` with each staged
@@ -688,16 +713,17 @@ fn run_meta(study: &Study, manifest: &folder::Manifest, tables_seconds: f64) -> 
     })
 }
 
-/// The final files from the parts (and traces from the study); returns the
-/// printed summary (with the count of diverged runs) and the seconds it took.
-pub fn write_results(
+/// The final files from the parts (and traces from the study), and
+/// warnings.txt where there is a warning; returns the printed summary, the
+/// warnings, the cases that lose control, and the seconds it took.
+fn write_results(
     study: &Study,
     parts: &[folder::PartRef],
     out: &Path,
     progress: bool,
     known: Option<Summaries>,
     publication: &mut Publication,
-) -> anyhow::Result<(String, f64)> {
+) -> anyhow::Result<Written> {
     let t = Instant::now();
     // Long where the parts are read back (a resumed run, `aggregate`: about
     // 0.6 s per 10^6 instances on 2 cores): say so. A run that gathered the
@@ -714,14 +740,20 @@ pub fn write_results(
         let mut traces = crate::results::traces::trace_frame(study, &instances)?;
         publication.write(&out.join("traces.parquet"), &crate::results::table::parquet_bytes(&mut traces)?)?;
     }
-    let mut text = aggregate::format_summary(study, &summary)?;
+    let mut summary_text = aggregate::format_summary(study, &summary)?;
     if diverged > 0 {
-        text.push_str(&format!(
-            "{diverged} of {} instances diverged (see `diverged_step` in runs.parquet); they are left out of the error means\n",
+        summary_text.push_str(&format!(
+            "{diverged} of {} runs lost control (`loss_of_control_prob` in summary.csv, `diverged_step` in runs.parquet)\n",
             study.instance_count()
         ));
     }
-    Ok((text, t.elapsed().as_secs_f64()))
+    let mut warnings = crate::results::warnings::of_study(study);
+    warnings.extend(aggregate::summary_warnings(study, &summary)?);
+    // Always written (empty without a warning): a finished folder has one layout.
+    let text = crate::results::warnings::file_text(&warnings);
+    publication.write(&out.join(folder::WARNINGS), text.as_bytes())?;
+    let lost_control = aggregate::loss_of_control_lines(&summary)?;
+    Ok(Written { summary_text, warnings, lost_control, seconds: t.elapsed().as_secs_f64() })
 }
 
 /// Merges shard folders (`--shard K/N` runs of one study) into `out`: the
@@ -819,9 +851,9 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     // Every part is checked as it is read; one that fails stops the merge
     // before anything is published, naming its shard and chunk.
     let mut publication = Publication::new();
-    let (summary_text, tables_seconds) = write_results(&study, &parts, out, progress, None, &mut publication)
+    let written = write_results(&study, &parts, out, progress, None, &mut publication)
         .context("nothing was written; resume the folder named below (`scara-mc run STUDY --out DIR --resume`, with its `--shard K/N`), which computes its damaged chunks again, then aggregate again")?;
-    let mut meta = run_meta(&study, first, tables_seconds);
+    let mut meta = run_meta(&study, first, written.seconds);
     meta["backend"] = first.backend.clone().into();
     meta["adapters"] = serde_json::to_value(manifests.iter().map(|m| m.adapter.clone()).collect::<Vec<_>>())?;
     meta["shards"] = serde_json::to_value(dirs)?;
@@ -829,7 +861,9 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     Ok(RunReport {
         instances: study.instance_count(),
         seconds: start.elapsed().as_secs_f64(),
-        summary_text,
+        summary_text: written.summary_text,
+        warnings: written.warnings,
+        lost_control: written.lost_control,
         note: String::new(),
     })
 }

@@ -83,12 +83,24 @@ fn trajectory_command_writes_one_row_per_control_step() {
 #[test]
 fn run_command_prints_the_summary_and_refuses_a_bad_study() {
     let dir = scratch("cli_run");
-    let out = scara().args(["run", "studies/paper.toml", "--quiet", "--out"]).arg(dir.join("paper")).output().unwrap();
+    let out = scara().args(["run", "studies/paper.toml", "--out"]).arg(dir.join("paper")).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let stdout = String::from_utf8_lossy(&out.stdout);
     for case in ["Case 1", "Case 2", "Case 3"] {
         assert!(stdout.contains(case), "{stdout}");
     }
+    // The study's question is answered first, and --quiet prints only that.
+    let first = stdout.lines().next().unwrap_or("");
+    assert!(first.starts_with("case3_against_case2 (compare)"), "{stdout}");
+    let quiet = scara()
+        .args(["run", "studies/paper.toml", "--quiet", "--force", "--out"])
+        .arg(dir.join("paper"))
+        .output()
+        .unwrap();
+    assert!(quiet.status.success(), "{}", String::from_utf8_lossy(&quiet.stderr));
+    let (quiet_out, quiet_err) = (String::from_utf8_lossy(&quiet.stdout), String::from_utf8_lossy(&quiet.stderr));
+    assert!(quiet_out.starts_with("case3_against_case2 (compare)") && !quiet_out.contains("Case 1"), "{quiet_out}");
+    assert!(quiet_err.trim().is_empty(), "{quiet_err}");
     let bad = dir.join("bad.toml");
     std::fs::write(&bad, "[study]\nseed = 1\n[detector]\nh = 0\n").unwrap();
     let out = scara().args(["run", "--out"]).arg(dir.join("bad")).arg(&bad).output().unwrap();
@@ -179,21 +191,43 @@ fn a_run_with_evaluate_writes_and_prints_its_calibration() {
     let out = dir.join("out");
     let (ok, stdout, stderr) = run_quietly(&study, &out, &[]);
     assert!(ok, "{stderr}");
+    // --quiet: the answer (λ*(h) per group, the study's default question) and nothing else.
     assert!(
-        stdout
-            .contains("Summary at each cell's own [detector] setting, not the evaluated grid: threshold, h = 3, λ = 5"),
+        stdout.starts_with("lambda_star (calibrate): λ*(h) per group for 1, 10 and 100 false alarms per hour"),
         "{stdout}"
     );
     for target in ["1 false alarms per hour", "10 false alarms per hour", "100 false alarms per hour"] {
-        assert!(stdout.contains(&format!("λ*(h) for {target}")), "{stdout}");
+        assert!(stdout.contains(&format!("  for {target}: λ* is the smallest")), "{stdout}");
     }
-    // Seven h evaluated: the headline shows h = 1, 2, 3, 5 and says where the rest are.
+    assert!(!stdout.contains("Summary") && stderr.trim().is_empty(), "{stdout}{stderr}");
+    assert!(stdout.lines().all(|l| l.chars().count() <= scara_mc::results::text::WIDTH), "{stdout}");
+    // Seven h evaluated: the answer shows h = 1, 2, 3, 5 and says where the rest are.
     assert!(stdout.contains("(h = 1, 2, 3, 5 shown of 7 evaluated"), "{stdout}");
+    let h_of = |l: &str| l.split_whitespace().next().map(str::to_string);
+    assert!(!stdout.lines().any(|l| l.starts_with("    ") && h_of(l).as_deref() == Some("4")), "{stdout}");
+    assert!(out.join("answers/lambda_star.csv").is_file());
+    // `answer` prints the same answer again, from the folder alone.
+    let (ok, again, err) = scara_out(&["answer".as_ref(), out.as_os_str()]);
+    assert!(ok, "{err}");
+    assert_eq!(again, stdout);
+    // Without --quiet the run says where the summary is, and what to run next.
+    let (ok, loud, stderr) = scara_out(&[
+        "run".as_ref(),
+        study.as_os_str(),
+        "--backend".as_ref(),
+        "cpu".as_ref(),
+        "--force".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert!(ok, "{stderr}");
+    assert!(loud.starts_with("lambda_star (calibrate)"), "{loud}");
     assert!(
-        !stdout.lines().any(|l| l.starts_with("threshold") && l.split_whitespace().nth(1) == Some("4")),
-        "{stdout}"
+        stderr.contains("summary.csv: each cell at its own [detector] setting (threshold, h = 3, λ = 5)"),
+        "{stderr}"
     );
-    assert!(stderr.contains("next: scara-mc plot"), "{stderr}");
+    assert!(stderr.contains("next: scara-mc answer"), "{stderr}");
+    assert!(loud.lines().chain(stderr.lines()).all(|l| l.chars().count() <= scara_mc::results::text::WIDTH));
     let csv = std::fs::read_to_string(out.join("calibration.csv")).unwrap();
     assert!(csv.starts_with("target,target_value,rule,"), "{csv}");
     assert_eq!(csv.lines().count(), 1 + 3 * 7, "a row per target and h");
@@ -202,6 +236,27 @@ fn a_run_with_evaluate_writes_and_prints_its_calibration() {
         scara_out(&["calibrate".as_ref(), out.as_os_str(), "--target-fa-per-hour".as_ref(), "1,10,100".as_ref()]);
     assert!(ok, "{err}");
     assert_eq!(std::fs::read_to_string(out.join("calibration.csv")).unwrap(), csv);
+    // One target asked again at another confidence: the others are kept, and it says so.
+    let (ok, _, err) = scara_out(&[
+        "calibrate".as_ref(),
+        out.as_os_str(),
+        "--target-fa-per-hour".as_ref(),
+        "10".as_ref(),
+        "--confidence".as_ref(),
+        "0.9".as_ref(),
+    ]);
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("keeps the targets it had: 1 false alarms per hour (at 95 %); 100 false alarms per hour"),
+        "{err}"
+    );
+    let kept = std::fs::read_to_string(out.join("calibration.csv")).unwrap();
+    assert_eq!(kept.lines().count(), 1 + 3 * 7, "{kept}");
+    let confidence_of = |target: &str| -> Vec<String> {
+        kept.lines().filter(|l| l.starts_with(target)).map(|l| l.rsplit(',').next().unwrap().to_string()).collect()
+    };
+    assert!(confidence_of("fa_per_hour,10.0,").iter().all(|c| c == "0.9"), "{kept}");
+    assert!(confidence_of("fa_per_hour,1.0,").iter().all(|c| c == "0.95"), "{kept}");
     // The report opens with the answer, before the summary.
     let (ok, _, err) = scara_out(&["report".as_ref(), out.as_os_str()]);
     assert!(ok, "{err}");
@@ -214,7 +269,7 @@ fn a_run_with_evaluate_writes_and_prints_its_calibration() {
     std::fs::write(&study, text).unwrap();
     let (ok, stdout, stderr) = run_quietly(&study, &out, &["--force"]);
     assert!(ok, "{stderr}");
-    assert!(stdout.contains("λ*(h) for a false-alarm probability of 0.05 per episode"), "{stdout}");
+    assert!(stdout.contains("for a false-alarm probability of 0.05 per episode: λ*"), "{stdout}");
     let csv = std::fs::read_to_string(out.join("calibration.csv")).unwrap();
     assert!(csv.lines().skip(1).all(|l| l.starts_with("fap,0.05,")), "{csv}");
 }

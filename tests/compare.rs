@@ -181,12 +181,18 @@ fn compare_pairs_replicates_and_agrees_with_a_direct_pairing() {
         assert_eq!((r.frac_b_lower, r.frac_equal), (Some(0.0), Some(1.0)));
     }
     // Printed in the column's unit, with the ties.
-    let text =
-        scara_mc::results::compare::format_rows(&rows, &"case=never".parse().unwrap(), &"case=oracle".parse().unwrap());
-    assert!(text.contains(" mm ") && text.contains("B = A"), "{text}");
+    let (a, b) = ("case=never".parse().unwrap(), "case=oracle".parse().unwrap());
+    let text = scara_mc::results::compare::format_rows(&rows, &a, &b, &by, None);
+    assert!(text.contains("rms_err_post_xyz mm"), "{text}");
+    // The groups' field is named, each group counted by its interval, and no line passes the width.
+    assert!(text.contains("by controller.k2"), "{text}");
+    assert!(text.contains("detected: B − A below 0 in 0 of 2 groups, above 0 in 0"), "{text}");
+    assert!(text.lines().all(|l| l.chars().count() <= scara_mc::results::text::WIDTH), "{text}");
     let csv = std::fs::read_to_string(out.join("compare.csv")).unwrap();
     assert!(
-        csv.starts_with("a,b,controller.k2,column,n_pairs,n_dropped,n_diverged,mean_diff,mean_diff_lo,mean_diff_hi"),
+        csv.starts_with(
+            "a,b,controller.k2,column,n_pairs,n_dropped,n_dropped_a,n_dropped_b,n_diverged,mean_diff,mean_diff_lo,mean_diff_hi"
+        ),
         "{csv}"
     );
     // power.csv keeps the two cases apart (they differ only in

@@ -20,7 +20,20 @@ fn count_column(df: &DataFrame, name: &str) -> PolarsResult<Vec<f64>> {
 /// Nulls (diverged runs, windows that do not apply) are left out of every
 /// mean, never counted as NaN.
 pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame> {
-    let mut trailing = Vec::new();
+    // (k_d − k_f) t_s of each faulty run that lost control at or after the onset.
+    let ts = study.context.ts;
+    let step: Vec<Option<u32>> = runs.column("diverged_step")?.u32()?.iter().collect();
+    let onset: Vec<Option<f64>> = runs.column("fault_onset")?.f64()?.iter().collect();
+    let faulty: Vec<bool> = runs.column("fault_type")?.str()?.iter().map(|t| t != Some("none")).collect();
+    let lost_after: Vec<Option<f64>> = (0..runs.height())
+        .map(|r| {
+            let k_f = scara_mc::model::faults::first_step_at(onset[r]?, ts);
+            step[r].filter(|&k| faulty[r] && k >= k_f).map(|k| (k - k_f) as f64 * ts)
+        })
+        .collect();
+    let mut runs = runs.clone();
+    runs.with_column(Column::new("__lost_after".into(), lost_after))?;
+    let mut trailing = vec![col("__lost_after").median().alias("loss_of_control_after_onset_median_s")];
     for c in error_columns() {
         trailing.push(col(c.as_str()).mean().alias(format!("{c}_mean")));
         trailing.push(col(c.as_str()).quantile(lit(0.95), QuantileMethod::Linear).alias(format!("{c}_p95")));
@@ -58,7 +71,7 @@ pub fn summary_frame(study: &Study, runs: &DataFrame) -> PolarsResult<DataFrame>
     let faulty = col("fault_type").neq(lit("none"));
     let cells = runs.column("cell")?.u32()?;
     let one_cell = cells.min() == cells.max();
-    detection_stats(runs.clone().lazy(), &["cell"], one_cell, leading, faulty, trailing)
+    detection_stats(runs.lazy(), &["cell"], one_cell, leading, faulty, trailing)
 }
 
 /// The detection statistics of the summary, per group of `keys` (sorted by
@@ -132,6 +145,21 @@ pub fn detection_stats(
     let in_time: Vec<_> = n_in_time.iter().zip(&n_runs).map(|(&x, &n)| ratio(x, n)).collect();
     let in_time_ci: Vec<_> = n_in_time.iter().zip(&n_runs).map(|(&x, &n)| clopper_pearson(x, n, 0.95)).collect();
     let finite = |v: f64| v.is_finite().then_some(v);
+    // Loss of control, over every run, after n_diverged.
+    let n_lost = count_column(&df, "n_diverged")?;
+    let lost_ci: Vec<_> = n_lost.iter().zip(&n_runs).map(|(&x, &n)| clopper_pearson(x, n, 0.95)).collect();
+    let lost_cols = [
+        Column::new(
+            "loss_of_control_prob".into(),
+            n_lost.iter().zip(&n_runs).map(|(&x, &n)| ratio(x, n)).collect::<Vec<_>>(),
+        ),
+        Column::new("loss_of_control_prob_lo".into(), lost_ci.iter().map(|c| finite(c.0)).collect::<Vec<_>>()),
+        Column::new("loss_of_control_prob_hi".into(), lost_ci.iter().map(|c| finite(c.1)).collect::<Vec<_>>()),
+    ];
+    let at = df.get_column_index("n_diverged").expect("aggregated above") + 1;
+    for (i, c) in lost_cols.into_iter().enumerate() {
+        df.insert_column(at + i, c)?;
+    }
     let at = df.get_column_index("n_false_alarm").expect("aggregated above") + 1;
     let new_cols = [
         Column::new("false_alarm_prob".into(), fa),

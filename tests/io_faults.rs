@@ -19,13 +19,14 @@ use crate::resume::{binary, cli_run, cli_run_in_chunks, study_file};
 use crate::scratch;
 
 /// Every file a one-pass run's result is made of.
-const RESULTS: [&str; 7] = [
+const RESULTS: [&str; 8] = [
     "runs.parquet",
     "alarms.parquet",
     "detection.parquet",
     "detection.csv",
     "summary.parquet",
     "summary.csv",
+    "warnings.txt",
     "run.json",
 ];
 
@@ -374,7 +375,12 @@ fn io_errors_name_the_path_and_the_next_step() {
     let cells = Study::load(&study).unwrap().cells.len();
     assert!(cells > 40);
     let out = dir.join("out");
-    let st = cli_run(&study, &out).output().unwrap();
+    let loud = binary()
+        .args(["run", "--precision", "f64", "--backend", "cpu", "--chunk", "64", "--out"])
+        .arg(&out)
+        .arg(&study)
+        .output();
+    let st = loud.unwrap();
     let printed = String::from_utf8_lossy(&st.stdout);
     let more = format!("… {} more cells (of {cells})", cells - 40);
     assert!(st.status.success() && printed.contains(&more), "{printed}");

@@ -290,7 +290,8 @@ residual.sigma_r = ["noise_free", "at_noise"]
         "the premise: noise-free σ̂_r is off at σ = 1e-5: {noise_free:?}"
     );
     assert!(at_noise.iter().all(|&x| (0.9..=1.1).contains(&x)), "unit RMS at noise: {at_noise:?}");
-    let warned: Vec<&str> = report.summary_text.lines().filter(|l| l.contains("not unit white noise")).collect();
+    let texts: Vec<String> = report.warnings.iter().map(|w| format!("cell {}: {}", w.cell, w.text)).collect();
+    let warned: Vec<&str> = texts.iter().map(String::as_str).filter(|l| l.contains("not unit white noise")).collect();
     assert!(
         warned
             .iter()
@@ -367,7 +368,7 @@ fn swept_draws_read_as_distributions() {
     )
     .unwrap();
     assert_eq!(value_label(&t["x"]), "[U(0.4, 0.6), 0.3, logU(0.001, 0.01)]");
-    assert_eq!(value_label(&t["y"]), "one of [3.0, 5.0]");
+    assert_eq!(value_label(&t["y"]), "one of [3, 5]", "numbers read as the tables print them");
     assert_eq!(value_label(&t["w"]), "[0.5, 0.3]", "a plain list reads as TOML");
     assert!(value_label(&t["z"]).contains("calibration"), "any other table reads as TOML");
 }

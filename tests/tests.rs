@@ -1,5 +1,6 @@
 //! One integration-test binary; each module is one concept.
 
+mod answers;
 mod arm;
 mod cli;
 mod clock;

@@ -117,10 +117,10 @@ fn a_net_records_the_arm_and_clock_it_learned_and_run_warns_on_another() {
     let own = "link_lengths = [0.9, 0.75]\ncom_distances = [0.4, 0.35]\nmasses = [0.7, 0.4, 0.15]\ninertias = [0.03, 0.025, 0.04]\ngravity = 9.78";
     assert!(study(own, 0.005).warnings.is_empty(), "{:?}", study(own, 0.005).warnings);
     let w = study(own, 0.01).warnings;
-    assert!(w.len() == 1 && w[0].contains("control period is 0.01 s, the net learned 0.005 s"), "{w:?}");
+    assert!(w.len() == 1 && w[0].1.contains("control period is 0.01 s, the net learned 0.005 s"), "{w:?}");
     let heavier = own.replace("0.7, 0.4, 0.15", "0.7, 0.4, 0.3");
     let w = study(&heavier, 0.005).warnings;
-    assert!(w.len() == 1 && w[0].contains("masses [0.7, 0.4, 0.3] kg") && w[0].contains("not the net's"), "{w:?}");
+    assert!(w.len() == 1 && w[0].1.contains("masses [0.7, 0.4, 0.3] kg") && w[0].1.contains("not the net's"), "{w:?}");
 }
 
 #[test]

@@ -165,3 +165,78 @@ impl Tdc {
         ControlOutput { tau, s }
     }
 }
+
+/// The largest scale c for which M̄ = c · diag(`mbar`) keeps the
+/// time-delay estimate's error map contracting at every q of `qs`:
+/// ‖I − M(q)⁻¹ M̄‖₂ < 1 for 0 < c < the value returned (docs/MODEL.md §5).
+/// M(q) is block-diagonal (joints 1–2, joint 3), so the norm is the larger
+/// of the 2×2 block's (closed form, stable near I) and |1 − c m̄₃/m₃₃|; the set of such c
+/// is an interval from 0 (the norm is convex in c and 1 at c = 0), found
+/// by bisection per q. None where no c > 0 contracts at some q.
+pub fn stable_mbar_scale(
+    arm: &crate::model::plant::PlantParams,
+    mbar: [Real; 3],
+    qs: impl Iterator<Item = Vec3>,
+) -> Option<Real> {
+    let mut limit = 2.0 * arm.m3_total() / mbar[2];
+    for q in qs {
+        let m = arm.mass_matrix(&q);
+        let det = m.m11 * m.m22 - m.m12 * m.m12;
+        // A = M⁻¹ diag(m̄₁, m̄₂) on the 2×2 block.
+        let a = [[m.m22 * mbar[0] / det, -m.m12 * mbar[1] / det], [-m.m12 * mbar[0] / det, m.m11 * mbar[1] / det]];
+        // σ_max of B = [[p, q], [r, s]] is (√((p + s)² + (q − r)²) + √((p − s)² + (q + r)²)) / 2,
+        // free of the cancellation of the textbook form near B = I.
+        let norm = |c: Real| {
+            let (p, q, r, s) = (1.0 - c * a[0][0], -c * a[0][1], -c * a[1][0], 1.0 - c * a[1][1]);
+            0.5 * ((p + s).hypot(q - r) + (p - s).hypot(q + r))
+        };
+        let scale = 1.0 / (a[0][0].abs() + a[1][1].abs() + a[0][1].abs() + a[1][0].abs());
+        let mut lo = 1e-6 * scale;
+        if norm(lo) >= 1.0 {
+            return None;
+        }
+        let mut hi = lo;
+        while norm(hi) < 1.0 {
+            hi *= 2.0;
+            if hi > 1e12 * scale {
+                break;
+            }
+        }
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if norm(mid) < 1.0 { lo = mid } else { hi = mid }
+        }
+        limit = limit.min(lo);
+    }
+    Some(limit)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::plant::PlantParams;
+
+    /// With one M̄ on joints 1 and 2, M⁻¹M̄ is symmetric: the norm is
+    /// max |1 − c m̄/λᵢ(M)| and the limit is 2 λ_min(M)/m̄ over the path
+    /// (and 2 m₃₃/m̄₃ for joint 3), from nalgebra's eigenvalues.
+    #[test]
+    fn the_stable_range_of_a_uniform_mbar_is_twice_the_smallest_inertia_eigenvalue() {
+        let arm = PlantParams::default();
+        let qs: Vec<Vec3> = (0..50).map(|i| Vec3::new(0.1, -1.5 + 0.06 * i as Real, 0.2)).collect();
+        for (m12, m3) in [(0.03, 0.03), (0.2, 0.5), (1.0, 1.0)] {
+            let got = stable_mbar_scale(&arm, [m12, m12, m3], qs.iter().copied()).unwrap();
+            let block = qs
+                .iter()
+                .map(|q| {
+                    let m = arm.mass_matrix(q);
+                    let e = nalgebra::Matrix2::new(m.m11, m.m12, m.m12, m.m22).symmetric_eigen();
+                    2.0 * e.eigenvalues.min() / m12
+                })
+                .fold(Real::INFINITY, Real::min);
+            let want = block.min(2.0 * arm.mass_matrix(&qs[0]).m33 / m3);
+            assert!((got - want).abs() <= 1e-9 * want, "{m12}, {m3}: {got} against {want}");
+        }
+        // The paper's M̄ = 0.03 is well inside on the paper's arm.
+        assert!(stable_mbar_scale(&arm, [0.03; 3], qs.iter().copied()).unwrap() > 1.0);
+    }
+}

@@ -96,7 +96,7 @@ impl MassMatrix {
 
 impl PlantParams {
     /// m3 with the payload.
-    fn m3_total(&self) -> Real {
+    pub fn m3_total(&self) -> Real {
         self.m3 + self.payload
     }
 

@@ -9,6 +9,8 @@ use crate::model::faults::FaultKind;
 use crate::model::instance::{Instance, Outcome, alarm_within_deadline};
 use crate::results::stats::newcombe_difference;
 use crate::results::table::{error_columns, f64_column, z_columns};
+use crate::results::text::{WIDTH, fit};
+use crate::results::warnings::{Kind, Warning};
 use crate::study::{Study, value_label};
 
 fn joints_label(mask: u32) -> String {
@@ -360,32 +362,23 @@ pub fn add_excess_detection(df: &mut DataFrame, study: &Study, keys: &[&str]) ->
 }
 
 /// Where false alarms per hour mislead: the hazard is not constant.
-fn hazard_warnings(study: &Study, summary: &DataFrame) -> anyhow::Result<String> {
-    let mut out = String::new();
-    // Where false alarms per hour mislead: the hazard is not constant.
+fn hazard_warnings(study: &Study, summary: &DataFrame) -> anyhow::Result<Vec<Warning>> {
     let p = f64_column(summary, "hazard_constant_p")?;
-    let mut warned = 0;
     let (early, late) =
         (f64_column(summary, "false_alarms_per_hour_early")?, f64_column(summary, "false_alarms_per_hour_late")?);
+    let mut out = Vec::new();
     for r in 0..summary.height() {
         if let (Some(p), Some(a), Some(b)) = (p[r], early[r], late[r])
             && p < 0.01
         {
-            warned += 1;
-            if warned > PRINTED_ROWS {
-                continue;
-            }
-            out.push_str(&format!(
-                "warning: cell {}: the false-alarm hazard is not constant (first half of the armed time {a:.3} per hour, second half {b:.3}; p = {p:.2e}): false alarms per hour depend on which part of the episode is watched\n",
-                study.cell_label(r)
-            ));
+            out.push(Warning {
+                kind: Kind::Hazard,
+                cell: study.cell_label(r),
+                text: format!(
+                    "the false-alarm hazard is not constant (first half of the armed time {a:.3} per hour, second half {b:.3}; p = {p:.2e}): false alarms per hour depend on which part of the episode is watched"
+                ),
+            });
         }
-    }
-    if warned > PRINTED_ROWS {
-        out.push_str(&format!(
-            "… and {} more cells whose hazard is not constant (`hazard_constant_p` in summary.csv)\n",
-            warned - PRINTED_ROWS
-        ));
     }
     Ok(out)
 }
@@ -400,8 +393,7 @@ pub const Z_LAG1_MAX: f64 = 0.3;
 /// Where λ does not mean what it says: a fault-free cell of a rule on z
 /// whose residual, in units of σ̂_r, is far from unit RMS or far from white.
 /// Names the worst channel of each and both remedies.
-fn consistency_warnings(study: &Study, summary: &DataFrame) -> anyhow::Result<String> {
-    const SHOWN: usize = 10;
+fn consistency_warnings(study: &Study, summary: &DataFrame) -> anyhow::Result<Vec<Warning>> {
     let channels = crate::results::table::CHANNELS;
     let rms: Vec<Vec<Option<f64>>> =
         channels.iter().map(|c| f64_column(summary, &format!("z_rms_{c}"))).collect::<PolarsResult<_>>()?;
@@ -409,7 +401,7 @@ fn consistency_warnings(study: &Study, summary: &DataFrame) -> anyhow::Result<St
         channels.iter().map(|c| f64_column(summary, &format!("z_lag1_{c}"))).collect::<PolarsResult<_>>()?;
     let (kind, rule) =
         (crate::results::table::strs(summary, "fault_type")?, crate::results::table::strs(summary, "rule")?);
-    let (mut out, mut warned) = (String::new(), 0);
+    let mut out = Vec::new();
     for r in 0..summary.height() {
         if kind[r] != "none" || rule[r] == "classifier" {
             continue;
@@ -423,11 +415,11 @@ fn consistency_warnings(study: &Study, summary: &DataFrame) -> anyhow::Result<St
         if !rms_off && xl <= Z_LAG1_MAX {
             continue;
         }
-        warned += 1;
-        if warned <= SHOWN {
-            out += &format!(
-                "warning: cell {}: its fault-free residual is not unit white noise in units of σ̂_r (z RMS {xr:.2} on {}, lag-1 {xl:.2} on {}; unit white noise reads 1 and 0), so λ is not in standard deviations of this cell's residual: calibrate λ on this study ([evaluate], then λ*(h) in calibration.csv){}\n",
-                study.cell_label(r),
+        out.push(Warning {
+            kind: Kind::Residual,
+            cell: study.cell_label(r),
+            text: format!(
+                "its fault-free residual is not unit white noise in units of σ̂_r (z RMS {xr:.2} on {}, lag-1 {xl:.2} on {}; unit white noise reads 1 and 0), so λ is not in standard deviations of this cell's residual: calibrate λ on this study ([evaluate], then λ*(h) in calibration.csv){}",
                 channels[cr],
                 channels[cl],
                 if rms_off {
@@ -435,15 +427,16 @@ fn consistency_warnings(study: &Study, summary: &DataFrame) -> anyhow::Result<St
                 } else {
                     ""
                 }
-            );
-        }
+            ),
+        });
     }
-    if warned > SHOWN {
-        out += &format!(
-            "… and {} more fault-free cells like these (`z_rms_*`, `z_lag1_*` in summary.csv)\n",
-            warned - SHOWN
-        );
-    }
+    Ok(out)
+}
+
+/// Every warning the summary gives (hazard, residual consistency).
+pub fn summary_warnings(study: &Study, summary: &DataFrame) -> anyhow::Result<Vec<Warning>> {
+    let mut out = hazard_warnings(study, summary)?;
+    out.extend(consistency_warnings(study, summary)?);
     Ok(out)
 }
 
@@ -459,7 +452,8 @@ fn fmt_opt(v: Option<f64>, prec: usize) -> String {
 pub const PRINTED_ROWS: usize = 40;
 
 /// A compact text table of the summary, one line per cell (the first
-/// [`PRINTED_ROWS`]).
+/// [`PRINTED_ROWS`]), no line wider than [`WIDTH`]: where a cell's label
+/// does not fit beside its numbers, it gets a line of its own above them.
 pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<String> {
     let get = |name: &str| f64_column(summary, name);
     // Errors are kept in m and printed in mm, as the report shows them.
@@ -467,34 +461,38 @@ pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<Stri
     let cells: Vec<u32> = summary.column("cell")?.u32()?.iter().map(|v| v.unwrap_or(0)).collect();
     let cols = [
         ("n", get("n_runs")?, 0),
-        ("diverged", get("n_diverged")?, 0),
+        ("lost %", get("loss_of_control_prob")?.into_iter().map(|p| p.map(|p| 100.0 * p)).collect(), 1),
         ("P(FA)", get("false_alarm_prob")?, 3),
-        ("FA lo", get("false_alarm_prob_lo")?, 3),
-        ("FA hi", get("false_alarm_prob_hi")?, 3),
         ("FA/h", get("false_alarms_per_hour")?, 1),
         ("P(det)", get("detection_prob")?, 3),
         ("delay s", get("delay_mean")?, 3),
-        ("p95 s", get("delay_p95")?, 3),
         ("isol", get("isolation_accuracy")?, 3),
-        ("rms_pre_xyz mm", mm(get("rms_err_pre_xyz_mean")?), 3),
-        ("rms_post_xyz mm", mm(get("rms_err_post_xyz_mean")?), 3),
-        ("meas_post_xyz mm", mm(get("rms_meas_err_post_xyz_mean")?), 3),
-        ("tv_tau1 N·m", get("tau_tv_q1_mean")?, 2),
+        ("pre mm", mm(get("rms_err_pre_xyz_mean")?), 3),
+        ("post mm", mm(get("rms_err_post_xyz_mean")?), 3),
+        ("TV τ1 N·m", get("tau_tv_q1_mean")?, 2),
     ];
     let labels: Vec<String> = cells.iter().map(|&c| study.cell_label(c as usize)).collect();
+    let numbers = |row: usize| -> String {
+        cols.iter()
+            .map(|(name, v, p)| format!(" {:>w$}", fmt_opt(v[row], *p), w = name.chars().count().max(8)))
+            .collect()
+    };
+    let header: String =
+        cols.iter().map(|(name, _, _)| format!(" {name:>w$}", w = name.chars().count().max(8))).collect();
     let w0 = labels.iter().map(|l| l.chars().count()).max().unwrap_or(4).max(4);
-    let mut out = format!("{:<w0$}", "cell");
-    for (name, _, _) in &cols {
-        out.push_str(&format!("  {name:>10}"));
+    let beside = w0 + header.chars().count() <= WIDTH;
+    let mut out = String::new();
+    if beside {
+        out += &format!("{:<w0$}{header}\n", "cell");
+    } else {
+        out += &format!("cell (its label on the line above its numbers)\n    {header}\n");
     }
-    out.push('\n');
     for (row, label) in labels.iter().enumerate().take(PRINTED_ROWS) {
-        out.push_str(&format!("{label:<w0$}"));
-        for (name, values, prec) in &cols {
-            let w = name.chars().count().max(10);
-            out.push_str(&format!("  {:>w$}", fmt_opt(values[row], *prec)));
+        if beside {
+            out += &format!("{label:<w0$}{}\n", numbers(row));
+        } else {
+            out += &format!("{}\n    {}\n", fit(label), numbers(row));
         }
-        out.push('\n');
     }
     if labels.len() > PRINTED_ROWS {
         out.push_str(&format!(
@@ -503,7 +501,61 @@ pub fn format_summary(study: &Study, summary: &DataFrame) -> anyhow::Result<Stri
             labels.len()
         ));
     }
-    out += &hazard_warnings(study, summary)?;
-    out += &consistency_warnings(study, summary)?;
     Ok(out)
+}
+
+/// The share of a cell's runs that loses control from which `run` names it
+/// first.
+pub const LOST_CONTROL_NAMED: f64 = 0.05;
+
+/// Per case, the cells where at least [`LOST_CONTROL_NAMED`] of the runs
+/// lose control (true error past MODEL.md §10.2's bound): the pooled share
+/// with its Clopper–Pearson interval, in how many of the case's cells, and
+/// how long after the onset (the cells' medians). A lost run has no
+/// post-fault error or torque: it is an outcome, never a gap.
+pub fn loss_of_control_lines(summary: &DataFrame) -> anyhow::Result<Vec<String>> {
+    let case = crate::results::table::strs(summary, "case")?;
+    let (n, lost) = (f64_column(summary, "n_runs")?, f64_column(summary, "n_diverged")?);
+    let after = f64_column(summary, "loss_of_control_after_onset_median_s")?;
+    let mut cases: Vec<&String> = Vec::new();
+    for c in &case {
+        if !cases.contains(&c) {
+            cases.push(c);
+        }
+    }
+    let mut lines = Vec::new();
+    for c in cases {
+        let of: Vec<usize> = (0..summary.height()).filter(|&r| &case[r] == c).collect();
+        let share = |r: usize| lost[r].unwrap_or(0.0) / n[r].unwrap_or(0.0).max(1.0);
+        let named: Vec<usize> = of.iter().copied().filter(|&r| share(r) >= LOST_CONTROL_NAMED).collect();
+        if named.is_empty() {
+            continue;
+        }
+        let (x, m): (f64, f64) =
+            named.iter().fold((0.0, 0.0), |(x, m), &r| (x + lost[r].unwrap_or(0.0), m + n[r].unwrap_or(0.0)));
+        let (lo, hi) = crate::results::stats::clopper_pearson(x, m, 0.95);
+        let cells = match (named.len(), of.len()) {
+            (1, 1) => "in its one cell".to_string(),
+            (k, all) if k == all => format!("in every one of its {all} cells"),
+            (k, all) => format!("in {k} of its {all} cells"),
+        };
+        let mut medians: Vec<f64> = named.iter().filter_map(|&r| after[r]).collect();
+        medians.sort_by(f64::total_cmp);
+        let when = match (medians.first(), medians.last()) {
+            (Some(a), Some(b)) if (b - a).abs() < 0.05 => format!(", {a:.1} s after onset (median)"),
+            (Some(a), Some(b)) => format!(", {a:.1}–{b:.1} s after onset (the cells' medians)"),
+            _ => String::new(),
+        };
+        lines.extend(crate::results::text::wrap(
+            &format!("lost control: {c}: {} of runs {cells}{when}", crate::results::text::percent(x / m, lo, hi)),
+            4,
+        ));
+    }
+    if !lines.is_empty() {
+        lines.push(
+            "  (true error past the divergence bound; such runs count in loss_of_control_prob, not in the error means)"
+                .into(),
+        );
+    }
+    Ok(lines)
 }

@@ -72,28 +72,27 @@ pub const DETECTION_COLUMNS: [&str; 11] = [
 ];
 
 /// The rows of a detection table, read once.
-struct Table {
-    n: usize,
+pub(crate) struct Table {
+    pub(crate) n: usize,
     strings: BTreeMap<String, Vec<Option<String>>>,
     numbers: BTreeMap<String, Vec<Option<f64>>>,
 }
 
 impl Table {
-    fn str(&self, name: &str, i: usize) -> Option<&str> {
+    pub(crate) fn str(&self, name: &str, i: usize) -> Option<&str> {
         self.strings[name][i].as_deref()
     }
 
-    fn num(&self, name: &str, i: usize) -> Option<f64> {
+    pub(crate) fn num(&self, name: &str, i: usize) -> Option<f64> {
         self.numbers[name][i]
     }
 }
 
-fn read_table(df: &DataFrame, group_fields: &[String]) -> anyhow::Result<Table> {
+pub(crate) fn read_table(df: &DataFrame, group_fields: &[String]) -> anyhow::Result<Table> {
     let mut strings = BTreeMap::new();
     let mut numbers = BTreeMap::new();
     for name in group_fields.iter().map(String::as_str).chain(["case", "rule", "fault_type"]) {
-        let s = df.column(name)?.cast(&DataType::String)?;
-        strings.insert(name.to_string(), s.str()?.iter().map(|v| v.map(str::to_string)).collect());
+        strings.insert(name.to_string(), crate::results::table::labels(df, name)?);
     }
     let mut nums: Vec<&str> =
         vec!["h", "lambda", "cusum_threshold", "n_runs", "n_false_alarm", "fault_free_exposure_hours"];
@@ -181,15 +180,49 @@ fn calibrate_rows(dir: &Path, targets: &[Target], confidence: f64) -> anyhow::Re
         );
     }
     let df = read_parquet(&path).with_context(|| format!("reading {}", path.display()))?;
-    let mut rows = Vec::new();
+    // The file keeps the targets of earlier calls (at their confidence),
+    // each asked again in its place, the new ones after them.
+    let mut every: Vec<(Target, f64)> = earlier_targets(&dir.join(CALIBRATION))?;
+    for t in targets {
+        match every.iter_mut().find(|(e, _)| e == t) {
+            Some(e) => e.1 = confidence,
+            None => every.push((*t, confidence)),
+        }
+    }
+    let mut written = Vec::new();
+    let mut asked = Vec::new();
     let mut group_fields = Vec::new();
-    for &target in targets {
-        let (mut r, g) = calibrate_table(&df, target, confidence)?;
-        rows.append(&mut r);
+    for (target, c) in every {
+        let (r, g) = calibrate_table(&df, target, c)?;
+        if targets.contains(&target) {
+            asked.extend(r.iter().cloned());
+        }
+        written.extend(r.into_iter().map(|row| (row, c)));
         group_fields = g;
     }
-    write_rows(&rows, &group_fields, &dir.join(CALIBRATION))?;
-    Ok(rows)
+    write_rows(&written, &group_fields, &dir.join(CALIBRATION))?;
+    Ok(asked)
+}
+
+/// The targets and confidences calibration.csv holds (none where it is
+/// absent; 95 % where a file of an earlier version has no confidence).
+pub fn earlier_targets(path: &Path) -> anyhow::Result<Vec<(Target, f64)>> {
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let df = crate::results::table::read_csv(path).with_context(|| format!("reading {}", path.display()))?;
+    let kinds = crate::results::table::strs(&df, "target")?;
+    let values = f64_column(&df, "target_value")?;
+    let confidence = f64_column(&df, "confidence").unwrap_or_else(|_| vec![Some(0.95); df.height()]);
+    let mut out: Vec<(Target, f64)> = Vec::new();
+    for ((kind, v), c) in kinds.iter().zip(values).zip(confidence) {
+        let Some(v) = v else { continue };
+        let t = if kind == "fap" { Target::PerEpisode(v) } else { Target::PerHour(v) };
+        if !out.iter().any(|(e, _)| *e == t) {
+            out.push((t, c.unwrap_or(0.95)));
+        }
+    }
+    Ok(out)
 }
 
 /// The fields that tell groups apart in a detection table: the swept fields
@@ -222,6 +255,10 @@ pub fn calibrate_table(
         if t.str("fault_type", i) == Some("none") { e.0.push(i) } else { e.1.push(i) }
     }
     let mut rows = Vec::new();
+    // Groups in the order of their values, numbers as numbers (1e-6 before 1e-5).
+    let mut groups: Vec<_> = groups.into_iter().collect();
+    let text = |k: &[Option<String>]| k.iter().map(|v| v.clone().unwrap_or_default()).collect::<Vec<_>>();
+    groups.sort_by(|a, b| crate::results::compare::numeric_order(&text(&a.0.0), &text(&b.0.0)).then(a.0.1.cmp(&b.0.1)));
     for ((key, rule), (free, faulty)) in &groups {
         if rule == "classifier" {
             continue; // no threshold to calibrate
@@ -322,7 +359,16 @@ pub fn calibrate_table(
     Ok((rows, group_fields))
 }
 
-fn write_rows(rows: &[CalibrationRow], group_fields: &[String], path: &Path) -> anyhow::Result<()> {
+/// Writes calibration rows, each with the confidence it was found at, to `path`.
+fn write_rows(rows: &[(CalibrationRow, f64)], group_fields: &[String], path: &Path) -> anyhow::Result<()> {
+    write_csv(&mut rows_frame(rows, group_fields)?, path)
+}
+
+/// calibration.csv's table of rows, each with the confidence it was found at.
+pub fn rows_frame(rows: &[(CalibrationRow, f64)], group_fields: &[String]) -> anyhow::Result<DataFrame> {
+    let confidence: Vec<f64> = rows.iter().map(|r| r.1).collect();
+    let rows: Vec<&CalibrationRow> = rows.iter().map(|r| &r.0).collect();
+    let rows = rows.as_slice();
     let (kind, value): (Vec<&str>, Vec<f64>) = rows
         .iter()
         .map(|r| match r.target {
@@ -339,7 +385,7 @@ fn write_rows(rows: &[CalibrationRow], group_fields: &[String], path: &Path) -> 
     cols.push(Column::new("fault_type".into(), rows.iter().map(|r| r.fault_type.clone()).collect::<Vec<_>>()));
     cols.push(Column::new("h".into(), rows.iter().map(|r| r.h).collect::<Vec<_>>()));
     let f = |name: &str, get: fn(&CalibrationRow) -> Option<f64>| {
-        Column::new(name.into(), rows.iter().map(get).collect::<Vec<_>>())
+        Column::new(name.into(), rows.iter().map(|r| get(r)).collect::<Vec<_>>())
     };
     cols.push(f("lambda_star", |r| r.lambda_star));
     cols.push(f("false_alarms_per_hour", |r| r.false_alarms_per_hour));
@@ -350,8 +396,78 @@ fn write_rows(rows: &[CalibrationRow], group_fields: &[String], path: &Path) -> 
         cols.push(Column::new((*name).into(), rows.iter().map(|r| r.detection[j]).collect::<Vec<_>>()));
     }
     cols.push(Column::new("note".into(), rows.iter().map(|r| r.note.clone()).collect::<Vec<_>>()));
-    let mut df = DataFrame::new(rows.len(), cols)?;
-    write_csv(&mut df, path)
+    // Last: the group fields are the columns between target_value and rule.
+    cols.push(Column::new("confidence".into(), confidence));
+    Ok(DataFrame::new(rows.len(), cols)?)
+}
+
+/// The printed answer, grouped: per target a line saying what λ* is, per
+/// group (and rule) a heading naming its fields, then one line per h and
+/// faulty case (the h of [`shown_h`], or every h with `all_h`;
+/// calibration.csv has every h). No line is wider than
+/// [`text::WIDTH`](crate::results::text::WIDTH).
+pub fn format_grouped(rows: &[CalibrationRow], confidence: f64, all_h: bool) -> Vec<String> {
+    use crate::results::text::{Table, heading, num, with_interval, wrap};
+    let mut every_h: Vec<u32> = rows.iter().filter_map(|r| r.h).collect();
+    every_h.sort_unstable();
+    every_h.dedup();
+    let hs = if all_h { every_h.clone() } else { shown_h(&every_h) };
+    let mut lines = Vec::new();
+    let mut targets: Vec<Target> = Vec::new();
+    for r in rows {
+        if !targets.contains(&r.target) {
+            targets.push(r.target);
+        }
+    }
+    for target in targets {
+        lines.extend(wrap(
+            &format!(
+                "  for {target}: λ* is the smallest evaluated threshold whose one-sided {:.0} % upper bound meets it; at λ*, detection and excess in-time detection with 95 % intervals",
+                confidence * 100.0
+            ),
+            4,
+        ));
+        let mut groups: Vec<(&[(String, String)], &str)> = Vec::new();
+        for r in rows.iter().filter(|r| r.target == target) {
+            if !groups.contains(&(r.group.as_slice(), r.rule.as_str())) {
+                groups.push((&r.group, &r.rule));
+            }
+        }
+        for (group, rule) in groups {
+            let name =
+                if group.is_empty() { format!("every cell ({rule})") } else { format!("{} ({rule})", heading(group)) };
+            lines.extend(wrap(&format!("  {name}"), 4));
+            let mut t =
+                Table::new(&["h", "λ*", "FA/h hi", "fault", "P(detect)", "excess P(in time)", "delay s", "p95 s"]);
+            let mut notes = Vec::new();
+            let of_group = rows.iter().filter(|r| r.target == target && r.group == group && r.rule == rule);
+            for r in of_group.filter(|r| r.h.is_none_or(|h| hs.contains(&h))) {
+                let d = &r.detection;
+                t.row(vec![
+                    r.h.map_or("-".into(), |h| h.to_string()),
+                    r.lambda_star.map_or("-".into(), crate::study::number_label),
+                    num(r.false_alarms_per_hour_hi, 2),
+                    r.fault_case.clone().unwrap_or_else(|| "-".into()),
+                    with_interval(d[0], d[1], d[2], 3),
+                    with_interval(d[8], d[9], d[10], 3),
+                    num(d[3], 3),
+                    num(d[7], 3),
+                ]);
+                let note = format!("h = {}: {}", r.h.map_or("-".into(), |h| h.to_string()), r.note);
+                if !r.note.is_empty() && !notes.contains(&note) {
+                    notes.push(note);
+                }
+            }
+            lines.extend(t.lines(4));
+            for n in notes {
+                lines.extend(wrap(&format!("    {n}"), 6));
+            }
+        }
+    }
+    if let Some(remark) = h_remark(&hs, &every_h) {
+        lines.push(format!("  ({remark}; the answer file has every h)"));
+    }
+    lines
 }
 
 /// The h a printed headline shows when a study evaluates more than five.
@@ -382,62 +498,4 @@ pub fn h_remark<T: std::fmt::Display>(shown: &[T], all: &[T]) -> Option<String> 
         let list: Vec<String> = shown.iter().map(|h| h.to_string()).collect();
         format!("h = {} shown of {} evaluated", list.join(", "), all.len())
     })
-}
-
-/// The printed table: per target, one line per group, h and faulty case.
-/// `all_h` false keeps the lines of [`shown_h`] (and says so);
-/// calibration.csv holds every line.
-pub fn format_rows(rows: &[CalibrationRow], confidence: f64, all_h: bool) -> String {
-    let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
-    let mut every_h: Vec<u32> = rows.iter().filter_map(|r| r.h).collect();
-    every_h.sort_unstable();
-    every_h.dedup();
-    let hs = if all_h { every_h.clone() } else { shown_h(&every_h) };
-    let shown = |r: &CalibrationRow| r.h.is_none_or(|h| hs.contains(&h));
-    let mut targets: Vec<Target> = Vec::new();
-    for r in rows {
-        if !targets.contains(&r.target) {
-            targets.push(r.target);
-        }
-    }
-    let label = |r: &CalibrationRow| -> String {
-        r.group.iter().map(|(k, v)| format!("{k}={v}")).chain([r.rule.clone()]).collect::<Vec<_>>().join(" ")
-    };
-    let w = rows.iter().map(|r| label(r).chars().count()).max().unwrap_or(0).max(5);
-    let mut out = String::new();
-    for target in targets {
-        out += &format!(
-            "λ*(h) for {target}: the smallest evaluated threshold whose one-sided {:.0} % upper bound meets it; at λ*, detection, excess in-time detection (over the fault-free alarms) and delay, with 95 % intervals\n",
-            confidence * 100.0
-        );
-        out += &format!(
-            "{:<w$} {:>4} {:>7} {:>8} {:<12} {:>21} {:>21} {:>21} {:>7}\n",
-            "group", "h", "λ*", "FA/h hi", "fault", "P(detect)", "excess P(in time)", "mean delay s", "p95 s"
-        );
-        for r in rows.iter().filter(|r| r.target == target && shown(r)) {
-            let d = &r.detection;
-            let with = |m: Option<f64>, lo: Option<f64>, hi: Option<f64>| {
-                if m.is_none() { "-".to_string() } else { format!("{} [{}, {}]", opt(m, 3), opt(lo, 3), opt(hi, 3)) }
-            };
-            out += &format!(
-                "{:<w$} {:>4} {:>7} {:>8} {:<12} {:>21} {:>21} {:>21} {:>7}\n",
-                label(r),
-                r.h.map_or("-".into(), |h| h.to_string()),
-                opt(r.lambda_star, 2),
-                opt(r.false_alarms_per_hour_hi, 2),
-                r.fault_case.clone().unwrap_or_else(|| "-".into()),
-                with(d[0], d[1], d[2]),
-                with(d[8], d[9], d[10]),
-                with(d[3], d[4].map(|lo| lo.max(0.0)), d[5]), // a delay is positive
-                opt(d[7], 3),
-            );
-            if !r.note.is_empty() {
-                out += &format!("{:<w$} {:>4} {}\n", "", "", r.note);
-            }
-        }
-    }
-    if let Some(remark) = h_remark(&hs, &every_h) {
-        out += &format!("({remark}; calibration.csv has every h)\n");
-    }
-    out
 }

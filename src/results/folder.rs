@@ -533,7 +533,7 @@ fn read_range(path: &Path, range: Option<std::ops::Range<u64>>) -> anyhow::Resul
 /// The names scara-mc writes into an output folder, besides parts/ and
 /// the lock: a file of one of these names is the tool's where the folder's
 /// manifest is (study.toml only where the manifest says it wrote the copy).
-pub const OWN_FILES: [&str; 15] = [
+pub const OWN_FILES: [&str; 17] = [
     MANIFEST,
     "runs.parquet",
     detection::ALARMS,
@@ -549,7 +549,12 @@ pub const OWN_FILES: [&str; 15] = [
     "report.html",
     "compare.csv",
     "figures",
+    crate::results::answers::ANSWERS,
+    WARNINGS,
 ];
+
+/// Every warning of a run in full (the terminal gets one line per kind).
+pub const WARNINGS: &str = "warnings.txt";
 
 /// A temporary file of an atomic write ([`crate::io::write_atomic`], finalize).
 pub fn is_temp(name: &str) -> bool {

@@ -69,9 +69,9 @@ impl Contents {
                 _ if is_temp(&name) && !kind.is_dir() => c.own.push(path),
                 "study.toml" => c.study = study_file(&path, study, c.manifest.as_ref()),
                 "parts" if kind.is_dir() => c.sort_subfolder(&path, "parts", |n| is_part_name(n) || is_temp(n))?,
-                "figures" if kind.is_dir() => {
+                sub @ ("figures" | "answers") if kind.is_dir() => {
                     let listed = c.manifest.as_ref().map(|m| m.published.clone()).unwrap_or_default();
-                    c.sort_subfolder(&path, "figures", |n| is_temp(n) || listed.contains_key(&format!("figures/{n}")))?
+                    c.sort_subfolder(&path, sub, |n| is_temp(n) || listed.contains_key(&format!("{sub}/{n}")))?
                 }
                 n if ours && OWN_FILES.contains(&n) && !kind.is_dir() => c.own.push(path),
                 _ => c.foreign.push(name),
@@ -157,9 +157,15 @@ fn entries(dir: &Path) -> anyhow::Result<Vec<(String, PathBuf)>> {
 
 /// What `path` (a folder's study.toml) is to a run of `study`.
 fn study_file(path: &Path, study: &Study, manifest: Option<&Manifest>) -> StudyFile {
-    if same_file(path, &study.path)
-        || io::read_input(path, io::MAX_STUDY_BYTES).is_ok_and(|b| b == study.source.as_bytes())
-    {
+    let bytes = io::read_input(path, io::MAX_STUDY_BYTES).ok();
+    // Our unchanged copy stays ours, even when this run's study has the same text.
+    let unchanged_copy =
+        manifest.is_some_and(|m| m.study_copy && bytes.as_ref().is_some_and(|b| io::sha256(b) == m.study_sha256));
+    if same_file(path, &study.path) {
+        StudyFile::TheStudy
+    } else if unchanged_copy {
+        StudyFile::OwnCopy
+    } else if bytes.is_some_and(|b| b == study.source.as_bytes()) {
         StudyFile::TheStudy
     } else if manifest.is_some_and(|m| m.study_copy) {
         StudyFile::OwnCopy

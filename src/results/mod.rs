@@ -7,6 +7,7 @@
 //! files, published together); figures and the HTML report ([`plots`], [`report`]), in the units of [`units`].
 
 pub mod aggregate;
+pub mod answers;
 pub mod calibrate;
 pub mod compare;
 pub mod detection;
@@ -21,5 +22,7 @@ pub mod stats;
 pub mod summary;
 pub mod table;
 pub mod tally;
+pub mod text;
 pub mod traces;
 pub mod units;
+pub mod warnings;

@@ -167,15 +167,6 @@ const ANSWERS: [(&str, &str, &str); 2] = [
     ("compare.csv", "Paired comparison", "B − A replicate by replicate, with 95 % t and bootstrap intervals"),
 ];
 
-fn read_csv(path: &Path) -> anyhow::Result<polars::prelude::DataFrame> {
-    use polars::prelude::{CsvReadOptions, SerReader};
-    CsvReadOptions::default()
-        .with_has_header(true)
-        .try_into_reader_with_file_path(Some(path.into()))
-        .and_then(|r| r.finish())
-        .with_context(|| format!("reading {}", path.display()))
-}
-
 /// A value as a reader wants it: numbers to four significant digits, nulls as –.
 fn cell_text(v: polars::prelude::AnyValue) -> String {
     use polars::prelude::AnyValue;
@@ -345,11 +336,65 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
 /// against the folder's ledger first, or not (`Check::Trust`: the report
 /// then says so at its top); report.html is recorded in the ledger.
 pub fn write_report_with(dir: &Path, check: Check) -> anyhow::Result<PathBuf> {
-    let names: Vec<&str> = plots::INPUTS.into_iter().chain(ANSWERS.map(|a| a.0)).chain(["power.csv"]).collect();
+    let answered = answer_files(dir);
+    let names: Vec<&str> = plots::INPUTS
+        .into_iter()
+        .chain(ANSWERS.map(|a| a.0))
+        .chain(["power.csv"])
+        .chain(answered.iter().map(String::as_str))
+        .collect();
     let mut inputs = Inputs::open(dir, &names, check)?;
     let path = ledger::guarded(dir, || report_html(dir, &inputs))?;
     inputs.record(std::slice::from_ref(&path), "report")?;
     Ok(path)
+}
+
+/// The answers the folder's ledger lists (`answers/NAME.csv`), in the
+/// order the study asks its questions where it can be read, else by name.
+fn answer_files(dir: &Path) -> Vec<String> {
+    let listed: Vec<String> = crate::results::folder::Manifest::load(dir)
+        .map(|m| m.published.keys().filter(|k| k.starts_with("answers/")).cloned().collect())
+        .unwrap_or_default();
+    let asked = questions(dir);
+    let mut out: Vec<String> =
+        asked.iter().map(|q| format!("answers/{}.csv", q.name)).filter(|f| listed.contains(f)).collect();
+    let rest: Vec<String> = listed.into_iter().filter(|f| !out.contains(f)).collect();
+    out.extend(rest);
+    out
+}
+
+/// The questions of the folder's study.toml (none where it does not read).
+fn questions(dir: &Path) -> Vec<crate::study::questions::Question> {
+    let text = crate::io::read_input_text(&dir.join("study.toml"), crate::io::MAX_STUDY_BYTES).unwrap_or_default();
+    crate::study::Study::questions_in(&text, "study.toml").unwrap_or_default()
+}
+
+/// The rows an answer's table shows before the rest are folded away.
+const ANSWER_ROWS: usize = 25;
+
+/// Each question with its answer table (the first [`ANSWER_ROWS`] rows, the
+/// rest folded), first in the report.
+fn answers_html(dir: &Path) -> anyhow::Result<String> {
+    let asked = questions(dir);
+    let mut h = String::new();
+    for file in answer_files(dir) {
+        let name = file.trim_start_matches("answers/").trim_end_matches(".csv");
+        let df = crate::results::table::read_csv(&dir.join(&file))?;
+        let what = asked.iter().find(|q| q.name == name).map(crate::results::answers::describe).unwrap_or_default();
+        write!(
+            h,
+            "<h2>Question: {}</h2><p>{} (<code>{}</code>, {} rows).</p>",
+            escape(name),
+            escape(&what),
+            escape(&file),
+            df.height()
+        )?;
+        h.push_str(&html_table(&df.head(Some(ANSWER_ROWS))));
+        if df.height() > ANSWER_ROWS {
+            write!(h, "<details><summary>all {} rows</summary>{}</details>", df.height(), html_table(&df))?;
+        }
+    }
+    Ok(h)
 }
 
 /// The study file as the report shows it: the text that ran, or a note
@@ -385,10 +430,11 @@ fn report_html(dir: &Path, inputs: &Inputs) -> anyhow::Result<PathBuf> {
         h.push_str("<p class=\"unverified\"><strong>Unverified:</strong> written with <code>--no-verify</code> from files that were not checked against the folder's manifest; they may be damaged or edited (<code>scara-mc verify</code> checks them).</p>");
     }
     write!(h, "<p>{}</p>", escape(&what_was_asked(&summary, &meta)?))?;
+    h.push_str(&answers_html(dir)?);
     for (file, title, what) in ANSWERS {
         let path = dir.join(file);
         if path.exists() {
-            let df = read_csv(&path)?;
+            let df = crate::results::table::read_csv(&path)?;
             write!(h, "<h2>{title}</h2><p>{what} (<code>{file}</code>).</p>")?;
             if file == "calibration.csv" {
                 h.push_str(&calibration_html(&df)?);
@@ -420,7 +466,7 @@ fn report_html(dir: &Path, inputs: &Inputs) -> anyhow::Result<PathBuf> {
     let power = dir.join("power.csv");
     if power.exists() {
         h.push_str("<h2>Detection by fault magnitude</h2><p>Per case, h and λ, with 95 % Clopper–Pearson intervals (<code>power.csv</code>).</p>");
-        h.push_str(&html_table(&read_csv(&power)?));
+        h.push_str(&html_table(&crate::results::table::read_csv(&power)?));
     }
     h.push_str("<h2>Every summary column</h2><details><summary>summary.csv as written (SI units)</summary>");
     h.push_str(&html_table(&summary));

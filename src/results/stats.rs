@@ -518,6 +518,21 @@ pub fn garwood(x: f64, exposure: f64, confidence: f64) -> (f64, f64) {
     (lo / exposure, q(x + 1.0, 1.0 - a / 2.0) / exposure)
 }
 
+/// The exact conditional interval at `confidence` for the ratio ρ = r₁/r₂
+/// of two Poisson rates, x₁ events in exposure t₁ and x₂ in t₂: given
+/// x₁ + x₂ = n, x₁ ~ Bin(n, π) with π = ρt₁/(ρt₁ + t₂), so the
+/// Clopper–Pearson ends (π_lo, π_hi) give ρ = π/(1 − π) · t₂/t₁ (an upper
+/// end of ∞ where x₂ = 0). NaN without events or exposure.
+pub fn poisson_ratio_interval(x1: f64, t1: f64, x2: f64, t2: f64, confidence: f64) -> (f64, f64) {
+    let n = x1 + x2;
+    if !(n > 0.0 && t1 > 0.0 && t2 > 0.0) {
+        return (f64::NAN, f64::NAN);
+    }
+    let (lo, hi) = clopper_pearson(x1, n, confidence);
+    let ratio = |p: f64| if p >= 1.0 { f64::INFINITY } else { p / (1.0 - p) * t2 / t1 };
+    (ratio(lo), ratio(hi))
+}
+
 /// The distribution-free interval at `confidence` for the q-quantile of
 /// the sample `x`, from its order statistics as `scipy.stats.quantile_test`
 /// gives it (two-sided): with B ~ Bin(n, q) and a = (1 − c)/2,
@@ -1140,5 +1155,32 @@ mod t_tests {
         assert!((t_quantile(1e5, 0.975).unwrap() - 1.959_987_7).abs() < 1e-7);
         assert!((t_quantile(1e8, 0.975).unwrap() - 1.959_963_985).abs() < 1e-7);
         assert!((t_sf(1e8, 1.959_963_985).unwrap() - 0.025).abs() < 1e-8);
+    }
+}
+
+#[cfg(test)]
+mod ratio_tests {
+    use super::*;
+
+    #[test]
+    fn poisson_ratio_interval_inverts_the_conditional_binomial() {
+        // At each end the binomial tail of x1 of n at π(ρ) is α/2, the
+        // defining property; summed from the pmf, not from the beta quantile.
+        let (x1, t1, x2, t2) = (12.0, 3.0, 30.0, 5.0);
+        let (lo, hi) = poisson_ratio_interval(x1, t1, x2, t2, 0.95);
+        let pi = |rho: f64| rho * t1 / (rho * t1 + t2);
+        let ln_fact = |k: u64| (1..=k).map(|i| (i as f64).ln()).sum::<f64>();
+        let pmf = |k: u64, p: f64| {
+            let ln_c = ln_fact(42) - ln_fact(k) - ln_fact(42 - k);
+            (ln_c + k as f64 * p.ln() + (42 - k) as f64 * (1.0 - p).ln()).exp()
+        };
+        let upper_tail: f64 = (12..=42).map(|k| pmf(k, pi(lo))).sum();
+        let lower_tail: f64 = (0..=12).map(|k| pmf(k, pi(hi))).sum();
+        assert!((upper_tail - 0.025).abs() < 1e-9, "{upper_tail}");
+        assert!((lower_tail - 0.025).abs() < 1e-9, "{lower_tail}");
+        let point = (x1 / t1) / (x2 / t2);
+        assert!(lo < point && point < hi, "{lo} {point} {hi}");
+        assert_eq!(poisson_ratio_interval(3.0, 1.0, 0.0, 1.0, 0.95).1, f64::INFINITY);
+        assert!(poisson_ratio_interval(0.0, 1.0, 0.0, 1.0, 0.95).0.is_nan());
     }
 }

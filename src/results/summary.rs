@@ -49,6 +49,8 @@ struct CellStats {
     identity: DataFrame,
     detection: SettingTally,
     errors: Vec<ColumnStats>,
+    /// Faulty runs that lost control at or after the onset: seconds from it.
+    lost_after_onset: ColumnStats,
     /// Runs with `rms_err_post_xyz`; per outcome, their count and sum of it.
     n_post: u64,
     outcome_n: [u64; 4],
@@ -67,6 +69,7 @@ impl CellStats {
             identity,
             detection: SettingTally::default(),
             errors: vec![ColumnStats::default(); error_columns().len()],
+            lost_after_onset: ColumnStats::default(),
             n_post: 0,
             outcome_n: [0; 4],
             outcome_sum: [ExactSum::default(); 4],
@@ -87,6 +90,7 @@ struct PartColumns<'a> {
     false_alarm: Vec<bool>,
     in_time: Vec<bool>,
     diverged: Vec<bool>,
+    diverged_step: Vec<Option<u32>>,
     /// A fault-free run has no magnitude.
     faulty: Vec<bool>,
     onset: Vec<f64>,
@@ -112,6 +116,7 @@ impl<'a> PartColumns<'a> {
             false_alarm: flags("false_alarm")?,
             in_time: flags("alarm_within_deadline")?,
             diverged: flags("diverged")?,
+            diverged_step: runs.column("diverged_step")?.u32()?.iter().collect(),
             faulty: runs.column("fault_magnitude")?.is_not_null().iter().map(|v| v.unwrap_or(false)).collect(),
             onset: floats("fault_onset")?.into_no_null_iter().collect(),
             exposure: floats("fault_free_exposure")?.into_no_null_iter().collect(),
@@ -136,6 +141,10 @@ impl<'a> PartColumns<'a> {
             // The engines count the exposure in steps and report steps · t_s.
             let steps = (self.exposure[r] / ts).round() as u32;
             d.exposure[self.false_alarm[r] as usize].add(steps, 1);
+            let k_f = first_step_at(self.onset[r], ts);
+            if let (true, Some(k)) = (self.faulty[r], self.diverged_step[r].filter(|&k| k >= k_f)) {
+                c.lost_after_onset.add((k - k_f) as f64 * ts);
+            }
             if let (true, Some(k)) = (self.detected[r], self.alarm_step[r]) {
                 let k_f = first_step_at(self.onset[r], ts);
                 d.delay[(self.isolation_correct[r] == Some(true)) as usize].add(k - k_f, 1);
@@ -259,6 +268,7 @@ fn row(cell: u32, c: CellStats, ts: Real) -> PolarsResult<DataFrame> {
     detection.row(&c.detection, ts);
     cols.extend(detection.into_columns());
     let one = |name: String, v: Option<f64>| Column::new(name.into(), [v]);
+    cols.push(one("loss_of_control_after_onset_median_s".into(), c.lost_after_onset.sketch.quantile(0.5)));
     for (name, s) in error_columns().into_iter().zip(&c.errors) {
         cols.push(one(format!("{name}_mean"), s.mean()));
         cols.push(one(format!("{name}_p95"), s.sketch.quantile(0.95)));

@@ -82,13 +82,34 @@ pub fn read_parquet(path: &Path) -> anyhow::Result<DataFrame> {
     Ok(ParquetReader::new(f).finish()?)
 }
 
+/// Reads a CSV file with a header row.
+pub fn read_csv(path: &Path) -> anyhow::Result<DataFrame> {
+    let read = CsvReadOptions::default()
+        .with_has_header(true)
+        .try_into_reader_with_file_path(Some(path.into()))
+        .and_then(|r| r.finish());
+    anyhow::Context::with_context(read, || format!("reading {}", path.display()))
+}
+
 pub fn f64s(df: &DataFrame, name: &str) -> anyhow::Result<Vec<Option<f64>>> {
     anyhow::Context::with_context(f64_column(df, name), || format!("column `{name}`"))
 }
 
 pub fn strs(df: &DataFrame, name: &str) -> anyhow::Result<Vec<String>> {
-    let c = anyhow::Context::with_context(df.column(name), || format!("column `{name}`"))?.cast(&DataType::String)?;
-    Ok(c.str()?.iter().map(|s| s.unwrap_or("").to_string()).collect())
+    Ok(labels(df, name)?.into_iter().map(Option::unwrap_or_default).collect())
+}
+
+/// A column's values as text, as the tables' labels print them: numbers
+/// by [`number_label`](crate::study::number_label) (σ = 1e-6 and 1e-5 alike,
+/// never 0.00001), the rest as they are; None for null.
+pub fn labels(df: &DataFrame, name: &str) -> anyhow::Result<Vec<Option<String>>> {
+    let c = anyhow::Context::with_context(df.column(name), || format!("column `{name}`"))?;
+    if c.dtype().is_float() {
+        let x = c.cast(&DataType::Float64)?;
+        return Ok(x.f64()?.iter().map(|v| v.map(crate::study::number_label)).collect());
+    }
+    let c = c.cast(&DataType::String)?;
+    Ok(c.str()?.iter().map(|s| s.map(str::to_string)).collect())
 }
 
 pub fn bools(df: &DataFrame, name: &str) -> anyhow::Result<Vec<bool>> {

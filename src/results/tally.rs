@@ -330,9 +330,12 @@ pub struct DetectionColumns {
 }
 
 /// The table's columns after the keys, in order; `n_*` are counts.
-const COLUMNS: [&str; 33] = [
+const COLUMNS: [&str; 36] = [
     "n_runs",
     "n_diverged",
+    "loss_of_control_prob",
+    "loss_of_control_prob_lo",
+    "loss_of_control_prob_hi",
     "n_false_alarm",
     "false_alarm_prob",
     "false_alarm_prob_lo",
@@ -399,6 +402,9 @@ impl DetectionColumns {
             t.push(names[0], finite(lo));
             t.push(names[1], finite(hi));
         };
+        // A lost run is an outcome (MODEL.md §10.2), counted over every run.
+        let n_lost = s.n_diverged as f64;
+        interval(self, "loss_of_control_prob", ["loss_of_control_prob_lo", "loss_of_control_prob_hi"], n_lost, n_runs);
         interval(self, "false_alarm_prob", ["false_alarm_prob_lo", "false_alarm_prob_hi"], n_fa, n_runs);
         self.push("false_alarms_per_hour", ratio(n_fa, hours));
         let (lo, hi) = garwood(n_fa, hours, 0.95);

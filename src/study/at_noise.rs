@@ -82,6 +82,16 @@ impl Study {
             }
         }
         if n.contains(&0.0) {
+            let lost: Vec<u32> = outcomes.iter().filter_map(|o| o.diverged_step).collect();
+            if let Some(&first) = lost.iter().min() {
+                // The arm ran away: no residual to measure, and not for want of an armed step.
+                return Err(format!(
+                    "its fault-free validation runs lose control ({} of {} past the divergence bound, the first at t = {:.2} s): the controller does not hold this arm; check controller.mbar (run names the range that keeps the time-delay estimate stable)",
+                    lost.len(),
+                    outcomes.len(),
+                    first as Real * self.context.ts
+                ));
+            }
             return Err("its validation runs have no armed fault-free step to measure σ̂_r on (is the episode longer than t_arm?)".into());
         }
         let base = self.cells[0].sigma_r;

@@ -13,6 +13,7 @@ pub(super) struct Expanded {
     base: Value,
     pub sweep_keys: Vec<String>,
     pub evaluate: Option<EvaluateSection>,
+    pub questions: Vec<questions::Question>,
 }
 
 /// Parses the TOML and splits off its cases, sweep leaves and `[evaluate]`.
@@ -40,6 +41,10 @@ pub(super) fn read(text: &str, file: &str) -> Result<Expanded, StudyError> {
             err(&field, plain(&e.into_inner().to_string()))
         })?),
     };
+    let fields: Vec<String> =
+        std::iter::once("case".to_string()).chain(leaves.iter().map(|(k, _)| k.clone())).collect();
+    let questions =
+        questions::read(root.remove("question"), &fields, evaluate.is_some()).map_err(|e| e.in_file(file, ""))?;
     let n_cells = leaves.iter().fold(cases.len() as u64, |n, (_, v)| n.saturating_mul(v.len() as u64));
     if n_cells > MAX_CELLS {
         return Err(err("sweep", format!("{n_cells} cells (cases × sweep values) exceed the limit of {MAX_CELLS}")));
@@ -63,6 +68,7 @@ pub(super) fn read(text: &str, file: &str) -> Result<Expanded, StudyError> {
         base: Value::Table(root),
         sweep_keys: leaves.iter().map(|(k, _)| k.clone()).collect(),
         evaluate,
+        questions,
     })
 }
 

@@ -39,6 +39,7 @@ mod draws;
 pub use draws::{DRAWABLE, Drawable};
 mod expand;
 mod nets;
+pub mod questions;
 mod resolve;
 mod schema;
 pub mod templates;
@@ -89,8 +90,11 @@ pub struct Cell {
 #[derive(Clone, Debug)]
 pub struct Study {
     pub name: String,
-    /// Cells whose arm or clock is not their net's (`run` prints them).
-    pub warnings: Vec<String>,
+    /// Cells whose arm or clock is not their net's: (cell label, why).
+    pub warnings: Vec<(String, String)>,
+    /// Cells whose M̄ leaves the range that keeps the time-delay estimate
+    /// stable on their nominal arm: (cell label, why, with the range).
+    pub mbar_warnings: Vec<(String, String)>,
     pub path: PathBuf,
     /// The study file's text exactly as parsed: what a run hashes into its
     /// manifest and copies into its folder, never a second read of the file.
@@ -111,6 +115,8 @@ pub struct Study {
     pub cells: Vec<Cell>,
     /// The swept field paths, the columns that tell cells apart.
     pub sweep_keys: Vec<String>,
+    /// `[[question]]` as written (see [`Study::questions`]).
+    pub asked: Vec<questions::Question>,
     pub context: Context,
 }
 
@@ -120,6 +126,10 @@ pub struct Study {
 pub fn value_label(v: &Value) -> String {
     match v {
         Value::String(s) => s.clone(),
+        Value::Float(x) => number_label(*x),
+        Value::Array(items) if items.iter().any(|x| x.is_float()) => {
+            format!("[{}]", items.iter().map(value_label).collect::<Vec<_>>().join(", "))
+        }
         Value::Table(t) => draw_label(t).unwrap_or_else(|| v.to_string()),
         Value::Array(items) if items.iter().any(Value::is_table) => {
             format!("[{}]", items.iter().map(value_label).collect::<Vec<_>>().join(", "))
@@ -128,10 +138,17 @@ pub fn value_label(v: &Value) -> String {
     }
 }
 
+/// A number as tables and messages print it: the shortest text that reads
+/// back to it, in scientific notation below 10⁻³ and from 10⁶ (σ reads
+/// 1e-6 everywhere), whole numbers without a fraction (18, not 18.0).
+pub fn number_label(x: f64) -> String {
+    if x != 0.0 && x.is_finite() && (x.abs() < 1e-3 || x.abs() >= 1e6) { format!("{x:e}") } else { format!("{x}") }
+}
+
 /// `{ uniform = [a, b] }` as `U(a, b)`, and so on; None for any other table.
 fn draw_label(t: &toml::Table) -> Option<String> {
     let (key, Value::Array(xs)) = t.iter().next().filter(|_| t.len() == 1)? else { return None };
-    let list = xs.iter().map(Value::to_string).collect::<Vec<_>>().join(", ");
+    let list = xs.iter().map(value_label).collect::<Vec<_>>().join(", ");
     match (key.as_str(), xs.len()) {
         ("uniform", 2) => Some(format!("U({list})")),
         ("log_uniform", 2) => Some(format!("logU({list})")),
@@ -174,6 +191,7 @@ impl Study {
         }
         let sweep_keys = expanded.sweep_keys;
         let evaluate = expanded.evaluate;
+        let asked = expanded.questions;
         let first = &cells[0].config.study;
         // Study-wide settings must not differ between cells.
         for c in &cells {
@@ -222,6 +240,7 @@ impl Study {
         let mut study = Study {
             name: first.name.clone().unwrap_or_else(|| default_name.to_string()),
             warnings: Vec::new(),
+            mbar_warnings: Vec::new(),
             path: PathBuf::from(file),
             source: std::sync::Arc::from(text),
             seed: first.seed,
@@ -234,9 +253,11 @@ impl Study {
             t_arm: first.t_arm,
             cells,
             sweep_keys,
+            asked,
             context,
         };
         study.warnings = study.net_mismatches();
+        study.mbar_warnings = study.mbar_out_of_range();
         study.resolve_sigma_r().map_err(|(i, field, e)| {
             let label = study.cells[i].label();
             err(&format!("{label}: "), field, e)
@@ -249,6 +270,31 @@ impl Study {
     pub fn own_settings(&self) -> Vec<String> {
         let mut seen = std::collections::HashSet::new();
         self.cells.iter().map(Cell::setting).filter(|s| seen.insert(s.clone())).collect()
+    }
+
+    /// What `run` answers: the study's `[[question]]`s, or, where it asks
+    /// none and has `[evaluate]`, λ*(h) per group for its targets.
+    pub fn questions(&self) -> Vec<questions::Question> {
+        match (self.asked.is_empty(), self.targets.is_empty()) {
+            (false, _) => self.asked.clone(),
+            (true, false) => vec![questions::default_for(&self.targets)],
+            (true, true) => Vec::new(),
+        }
+    }
+
+    /// The questions of a study's text ([`Study::questions`]) without
+    /// building its cells or nets: what `scara-mc answer` asks of a
+    /// finished folder's data.
+    pub fn questions_in(text: &str, file: &str) -> Result<Vec<questions::Question>, StudyError> {
+        let expanded = expand::read(text, file)?;
+        if !expanded.questions.is_empty() {
+            return Ok(expanded.questions);
+        }
+        Ok(match expanded.evaluate.as_ref().map(|e| e.targets.as_ref()) {
+            None => Vec::new(),
+            Some(None) => vec![questions::default_for(&Target::DEFAULT)],
+            Some(Some(t)) => vec![questions::default_for(&t.targets().map_err(|e| e.in_file(file, ""))?)],
+        })
     }
 
     /// The SHA-256 of the study's text as parsed ([`Study::source`]).

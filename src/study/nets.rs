@@ -45,7 +45,7 @@ impl Study {
     /// its predictor was trained for (the weights' training record,
     /// docs/MODEL.md §6.5): one line per net and arm, naming the first cell.
     /// A warning, not a refusal: such a mismatch is itself worth a study.
-    pub(super) fn net_mismatches(&self) -> Vec<String> {
+    pub(super) fn net_mismatches(&self) -> Vec<(String, String)> {
         // Each net's training record is parsed once, not once per cell.
         let trained: Vec<Option<(String, Real)>> = self
             .context
@@ -77,15 +77,69 @@ impl Study {
                 diffs.push(format!("its arm ({arm}) is not the net's ({net_arm})"));
             }
             if !diffs.is_empty() {
-                out.push(format!(
-                    "cell {} ({}): {}; its residual holds that model error too (train a net for it with `scara-mc train --config FILE --out DIR`, the training file's [plant] and training.control_period)",
+                out.push((
                     cell.label(),
-                    cell.config.residual.weights,
-                    diffs.join("; ")
+                    format!(
+                        "{}: {}; its residual holds that model error too (train a net for it with `scara-mc train --config FILE --out DIR`, starting from studies/training.toml: its [plant] and training.control_period)",
+                        cell.config.residual.weights,
+                        diffs.join("; ")
+                    ),
                 ));
             }
             seen.insert(key);
         }
         out
     }
+}
+
+impl Study {
+    /// Cells whose M̄ leaves the range that keeps the time-delay estimate
+    /// stable along their reference on their nominal arm
+    /// ([`stable_mbar_scale`]): (cell label, what and the range). Cells
+    /// sharing arm, M̄ and reference are checked once.
+    pub(super) fn mbar_out_of_range(&self) -> Vec<(String, String)> {
+        use crate::model::controller::stable_mbar_scale;
+        let mut seen: Vec<(String, u32)> = Vec::new();
+        let mut out = Vec::new();
+        for cell in &self.cells {
+            let arm = cell.config.plant.arm();
+            let mbar = cell.config.controller.mbar.nominal();
+            let key = (format!("{arm:?}{mbar:?}"), cell.trajectory);
+            if seen.contains(&key) {
+                continue;
+            }
+            seen.push(key);
+            let rows = &self.context.references[cell.trajectory as usize].rows;
+            let shown = |v: [Real; 3]| {
+                if v[0] == v[1] && v[1] == v[2] {
+                    super::number_label(round_digits(v[0]))
+                } else {
+                    format!("[{}]", v.map(|x| super::number_label(round_digits(x))).join(", "))
+                }
+            };
+            let why = match stable_mbar_scale(&arm, mbar, rows.iter().map(|r| r.q)) {
+                Some(c) if c > 1.0 => continue,
+                Some(c) => format!(
+                    "controller.mbar = {} leaves the range that keeps the time-delay estimate stable on this arm: ‖I − M(q)⁻¹M̄‖ < 1 along its reference needs M̄ below {} (MODEL.md §5)",
+                    shown(mbar),
+                    shown(mbar.map(|m| m * c))
+                ),
+                None => format!(
+                    "controller.mbar = {}: no multiple of it keeps ‖I − M(q)⁻¹M̄‖ < 1 along this cell's reference (MODEL.md §5); give the joints M̄ in the proportions of the arm's inertia",
+                    shown(mbar)
+                ),
+            };
+            out.push((cell.label(), why));
+        }
+        out
+    }
+}
+
+/// A value to three significant digits (a range read off a bisection).
+fn round_digits(x: Real) -> Real {
+    if x == 0.0 || !x.is_finite() {
+        return x;
+    }
+    let scale = 10f64.powi(2 - x.abs().log10().floor() as i32);
+    (x * scale).round() / scale
 }

@@ -62,10 +62,19 @@ impl Param {
     /// one_of list's extremes; the geometric midpoint of a log-uniform range.
     pub(super) fn nominal(&self) -> Real {
         let [a, b] = self.range();
+        // A midpoint is rounded to 12 significant digits: √(0.2 · 0.45) is
+        // 0.3, not 0.30000000000000004 (which no arm table should carry).
+        let round = |x: Real| {
+            if x == 0.0 || !x.is_finite() {
+                return x;
+            }
+            let scale = 10f64.powi(11 - x.abs().log10().floor() as i32);
+            (x * scale).round() / scale
+        };
         match self {
             Param::Fixed(v) => *v,
-            Param::LogUniform { .. } => (a * b).sqrt(),
-            Param::Uniform { .. } | Param::OneOf { .. } => 0.5 * (a + b),
+            Param::LogUniform { .. } => round((a * b).sqrt()),
+            Param::Uniform { .. } | Param::OneOf { .. } => round(0.5 * (a + b)),
         }
     }
 

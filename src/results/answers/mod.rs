@@ -1,0 +1,183 @@
+//! The answers to a study's questions (`[[question]]`, docs/MODEL.md §11.7),
+//! from a finished folder's tables: each into `DIR/answers/NAME.csv`,
+//! recorded in the folder's ledger, and as text for the terminal (no line
+//! wider than [`text::WIDTH`]). `run` answers them after its tables are
+//! published; `scara-mc answer DIR` again, from the data alone.
+//!
+//! Kinds: `calibrate` (λ*(h) per group, [`calibration`], or on a reference
+//! group read off every group, [`reference`]), `trade-off` (the compact
+//! table of λ*(h) and detection, [`tradeoff`]) and `compare` (the paired
+//! comparison of `scara-mc compare`, loss of control among its rows).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use polars::prelude::*;
+
+use super::calibrate::{self, CalibrationRow};
+use super::compare::{self, Filter};
+use super::detection::DETECTION;
+use super::ledger::{self, Check, Inputs};
+use super::table::{read_parquet, write_csv};
+use super::text;
+use crate::study::questions::{Ask, Question};
+
+mod reference;
+mod tradeoff;
+
+/// The folder the answers go to, in the output folder.
+pub const ANSWERS: &str = "answers";
+
+/// The confidence of every answer's intervals and bounds.
+pub const CONFIDENCE: f64 = 0.95;
+
+/// One question answered.
+pub struct Answer {
+    pub name: String,
+    pub kind: &'static str,
+    /// The answer as printed, each line at most [`text::WIDTH`] wide.
+    pub lines: Vec<String>,
+    /// `DIR/answers/NAME.csv`.
+    pub file: PathBuf,
+}
+
+/// Answers `questions` from DIR's tables (checked against its ledger as
+/// `check` says) and records the answer files in the ledger as written `by`
+/// that command.
+pub fn answer_with(dir: &Path, questions: &[Question], check: Check, by: &str) -> anyhow::Result<Vec<Answer>> {
+    let mut names = Vec::new();
+    if questions.iter().any(|q| q.ask.needs_evaluate()) {
+        names.push(DETECTION);
+    }
+    if questions.iter().any(|q| !q.ask.needs_evaluate()) {
+        names.push("runs.parquet");
+    }
+    let mut inputs = Inputs::open(dir, &names, check)?;
+    let answers = ledger::guarded(dir, || answer_all(dir, questions))?;
+    let files: Vec<PathBuf> = answers.iter().map(|a| a.file.clone()).collect();
+    inputs.record(&files, by)?;
+    Ok(answers)
+}
+
+fn answer_all(dir: &Path, questions: &[Question]) -> anyhow::Result<Vec<Answer>> {
+    let folder = dir.join(ANSWERS);
+    crate::io::create_own_dir(&folder)?;
+    let mut detection: Option<DataFrame> = None;
+    let mut out = Vec::new();
+    for q in questions {
+        let file = folder.join(format!("{}.csv", q.name));
+        let (mut table, lines) = match &q.ask {
+            Ask::Compare { a, b, by, columns } => compare_answer(dir, a, b, by, columns)?,
+            ask => {
+                if detection.is_none() {
+                    detection = Some(read_detection(dir)?);
+                }
+                let det = detection.as_ref().expect("read above");
+                match ask {
+                    Ask::Calibrate { targets, on } if on.is_empty() => calibration(det, targets)?,
+                    Ask::Calibrate { targets, on } => reference::answer(det, targets, on)?,
+                    Ask::TradeOff { targets } => tradeoff::answer(det, targets)?,
+                    Ask::Compare { .. } => unreachable!("answered above"),
+                }
+            }
+        };
+        write_csv(&mut table, &file).with_context(|| format!("writing the answer to `{}`", q.name))?;
+        let mut all = text::wrap(&format!("{} ({}): {}", q.name, q.ask.kind(), describe(q)), 4);
+        all.extend(lines);
+        out.push(Answer { name: q.name.clone(), kind: q.ask.kind(), lines: all, file });
+    }
+    Ok(out)
+}
+
+fn read_detection(dir: &Path) -> anyhow::Result<DataFrame> {
+    let path = dir.join(DETECTION);
+    if !path.exists() {
+        anyhow::bail!("{} has no {DETECTION}: this question reads a one-pass evaluation ([evaluate])", dir.display());
+    }
+    read_parquet(&path).with_context(|| format!("reading {}", path.display()))
+}
+
+/// The question in words, for the answer's first line.
+pub fn describe(q: &Question) -> String {
+    let ask = &q.ask;
+    let list = |t: &[crate::model::evaluate::Target]| targets_in_words(t);
+    match ask {
+        Ask::Calibrate { targets, on } if on.is_empty() => format!("λ*(h) per group for {}", list(targets)),
+        Ask::Calibrate { targets, on } => {
+            format!("every group read at the λ*(h) of {} for {}", text::heading(on), list(targets))
+        }
+        Ask::TradeOff { targets } => format!("λ*(h) and detection at it for {}", list(targets)),
+        Ask::Compare { a, b, .. } => format!("{} against {}, paired", text::heading(b), text::heading(a)),
+    }
+}
+
+/// Targets in few words: "1, 10 and 100 false alarms per hour; a false-alarm probability of 0.05 per episode".
+pub fn targets_in_words(targets: &[crate::model::evaluate::Target]) -> String {
+    use crate::model::evaluate::Target;
+    let join = |v: Vec<String>| match v.len() {
+        0 => String::new(),
+        1 => v[0].clone(),
+        n => format!("{} and {}", v[..n - 1].join(", "), v[n - 1]),
+    };
+    let num = |t: &Target| crate::study::number_label(t.value());
+    let per_hour: Vec<String> = targets.iter().filter(|t| matches!(t, Target::PerHour(_))).map(num).collect();
+    let per_episode: Vec<String> = targets.iter().filter(|t| matches!(t, Target::PerEpisode(_))).map(num).collect();
+    let mut parts = Vec::new();
+    if !per_hour.is_empty() {
+        parts.push(format!("{} false alarms per hour", join(per_hour)));
+    }
+    if !per_episode.is_empty() {
+        parts.push(format!("a false-alarm probability of {} per episode", join(per_episode)));
+    }
+    parts.join("; ")
+}
+
+/// λ*(h) per group: calibration.csv's rows for these targets.
+fn calibration(
+    det: &DataFrame,
+    targets: &[crate::model::evaluate::Target],
+) -> anyhow::Result<(DataFrame, Vec<String>)> {
+    let mut rows: Vec<(CalibrationRow, f64)> = Vec::new();
+    let mut fields = Vec::new();
+    for &t in targets {
+        let (r, g) = calibrate::calibrate_table(det, t, CONFIDENCE)?;
+        rows.extend(r.into_iter().map(|r| (r, CONFIDENCE)));
+        fields = g;
+    }
+    let table = calibrate::rows_frame(&rows, &fields)?;
+    let rows: Vec<CalibrationRow> = rows.into_iter().map(|r| r.0).collect();
+    Ok((table, calibrate::format_grouped(&rows, CONFIDENCE, false)))
+}
+
+/// The paired comparison, loss of control first among its columns.
+fn compare_answer(
+    dir: &Path,
+    a: &[(String, String)],
+    b: &[(String, String)],
+    by: &[String],
+    columns: &[String],
+) -> anyhow::Result<(DataFrame, Vec<String>)> {
+    let (fa, fb) = (Filter(a.to_vec()), Filter(b.to_vec()));
+    let columns = match columns.is_empty() {
+        true => compare::DEFAULT_COLUMNS.iter().map(|c| c.to_string()).collect(),
+        false => compare::with_loss_of_control(columns),
+    };
+    let runs = compare::read_runs(dir, &fa, &fb, by, &columns)?;
+    let rows = compare::compare_runs(&runs, &fa, &fb, by, &columns)?;
+    let table = compare::frame(&fa, &fb, by, &rows)?;
+    let shown = compare::format_rows(&rows, &fa, &fb, by, Some(compare::PRINTED_LINES));
+    Ok((table, shown.lines().map(str::to_string).collect()))
+}
+
+/// The answers of `dir` as `run` and `answer` print them.
+pub fn format(answers: &[Answer]) -> String {
+    let mut s = String::new();
+    for a in answers {
+        for l in &a.lines {
+            s += &text::fit(l);
+            s.push('\n');
+        }
+        s += &format!("  ({})\n", a.file.display());
+    }
+    s
+}

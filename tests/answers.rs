@@ -1,0 +1,276 @@
+//! Questions and answers (docs/MODEL.md §11.7): each answer recomputed
+//! here from the folder's detection.csv, summary.csv or runs with exact
+//! quantiles of statrs, never from the answer's own code.
+
+use scara_mc::engine::{Backend, Engine};
+use scara_mc::results::answers::{self, Answer};
+use scara_mc::results::ledger::Check;
+use scara_mc::results::table::{f64_column, read_csv, strs};
+use scara_mc::runner::{RunOptions, run_study};
+use scara_mc::study::Study;
+use statrs::distribution::{Beta, Binomial, ContinuousCDF, DiscreteCDF, Gamma};
+
+/// Two noise levels (the reference 1e-6, and 1e-5, which alarms far more at
+/// the reference's thresholds), a fault-free and a bias case, a small grid.
+const TWO_NOISES: &str = r#"
+[study]
+seed = 77
+replicates = 1000
+episode = 2.0
+[residual]
+weights = "builtin:increment"
+[controller]
+switching = "never"
+[fault]
+joints = { one_of = [1, 2, 3] }
+onset = 1.2
+magnitude = 1e-3
+[[case]]
+name = "fault-free"
+fault.type = "none"
+[[case]]
+name = "bias"
+fault.type = "bias"
+[sweep]
+noise.sigma = [1e-6, 1e-5]
+[evaluate]
+h = [1, 3]
+lambda = [3, 3.2, 3.4, 3.6, 3.8, 4, 5, 6, 8, 10, 14, 20, 30, 50, 80]
+
+[[question]]
+name = "at_low_noise"
+kind = "calibrate"
+target_fa_per_hour = [300]
+on = { "noise.sigma" = 1e-6 }
+"#;
+
+fn run(name: &str, text: &str) -> (std::path::PathBuf, Study) {
+    let dir = crate::scratch(name);
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).unwrap();
+    let study = Study::load(&path).unwrap_or_else(|e| panic!("{e}"));
+    let out = dir.join("out");
+    run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), &out) }).unwrap();
+    (out, study)
+}
+
+fn answer(out: &std::path::Path, study: &Study) -> Vec<Answer> {
+    answers::answer_with(out, &study.questions(), Check::Verify, "test").unwrap()
+}
+
+/// The one-sided 95 % Garwood upper bound on a rate, x events in t hours.
+fn rate_upper(x: f64, t: f64) -> f64 {
+    Gamma::new(x + 1.0, 1.0).unwrap().inverse_cdf(0.95) / t
+}
+
+#[test]
+fn a_reference_calibration_is_the_reference_groups_lambda_read_off_every_group() {
+    let (out, study) = run("answers_reference", TWO_NOISES);
+    let got = answer(&out, &study);
+    assert_eq!(got.len(), 1);
+    assert!(got[0].lines.iter().all(|l| l.chars().count() <= scara_mc::results::text::WIDTH), "{:#?}", got[0].lines);
+    let det = read_csv(&out.join("detection.csv")).unwrap();
+    let (sigma, case, h, lam) = (
+        strs(&det, "noise.sigma").unwrap(),
+        strs(&det, "case").unwrap(),
+        f64_column(&det, "h").unwrap(),
+        f64_column(&det, "lambda").unwrap(),
+    );
+    let (x, hours) =
+        (f64_column(&det, "n_false_alarm").unwrap(), f64_column(&det, "fault_free_exposure_hours").unwrap());
+    let detp = f64_column(&det, "detection_prob").unwrap();
+    let row = |s: &str, c: &str, hh: f64, l: f64| {
+        (0..det.height())
+            .find(|&i| {
+                sigma[i].parse::<f64>().unwrap() == s.parse::<f64>().unwrap()
+                    && case[i] == c
+                    && h[i] == Some(hh)
+                    && lam[i] == Some(l)
+            })
+            .unwrap()
+    };
+    let lambdas = [3.0, 3.2, 3.4, 3.6, 3.8, 4.0, 5.0, 6.0, 8.0, 10.0, 14.0, 20.0, 30.0, 50.0, 80.0];
+    // λ*(h) of the reference (σ = 1e-6): the smallest λ whose bound meets 300 per hour.
+    let star = |s: &str, hh: f64| {
+        lambdas.iter().copied().find(|&l| {
+            let i = row(s, "fault-free", hh, l);
+            rate_upper(x[i].unwrap(), hours[i].unwrap()) <= 300.0
+        })
+    };
+    let ans = read_csv(&out.join("answers/at_low_noise.csv")).unwrap();
+    assert_eq!(ans.height(), 2 * 2, "2 groups × 2 h × 1 faulty case");
+    let a_sigma = strs(&ans, "noise.sigma").unwrap();
+    let col = |n: &str| f64_column(&ans, n).unwrap();
+    let (a_h, a_star, a_own, a_fa, a_lo, a_hi) = (
+        col("h"),
+        col("lambda_star"),
+        col("own_lambda_star"),
+        col("false_alarms_per_hour"),
+        col("false_alarms_per_hour_lo"),
+        col("false_alarms_per_hour_hi"),
+    );
+    let (ratio, r_lo, r_hi, a_det) =
+        (col("ratio_to_reference"), col("ratio_to_reference_lo"), col("ratio_to_reference_hi"), col("detection_prob"));
+    let verdict = strs(&ans, "verdict").unwrap();
+    let (mut exceeded, mut finite_ratios) = (false, 0);
+    for k in 0..ans.height() {
+        let (s, hh) = (a_sigma[k].as_str(), a_h[k].unwrap());
+        let l = star("1e-6", hh).expect("the reference meets 300 per hour on this grid");
+        assert_eq!(a_star[k], Some(l), "row {k}");
+        assert_eq!(a_own[k], star(s, hh), "row {k}: the group's own λ*");
+        let (i, r) = (row(s, "fault-free", hh, l), row("1e-6", "fault-free", hh, l));
+        let (xi, ti, xr, tr) = (x[i].unwrap(), hours[i].unwrap(), x[r].unwrap(), hours[r].unwrap());
+        assert!((a_fa[k].unwrap() - xi / ti).abs() <= 1e-9 * (xi / ti).max(1.0), "row {k}");
+        // Garwood ends: χ² quantiles, from statrs' Gamma.
+        let lo = if xi == 0.0 { 0.0 } else { Gamma::new(xi, 1.0).unwrap().inverse_cdf(0.025) / ti };
+        let hi = Gamma::new(xi + 1.0, 1.0).unwrap().inverse_cdf(0.975) / ti;
+        assert!((a_lo[k].unwrap() - lo).abs() <= 1e-6 * hi && (a_hi[k].unwrap() - hi).abs() <= 1e-6 * hi, "row {k}");
+        assert_eq!(a_det[k], detp[row(s, "bias", hh, l)], "row {k}: detection at the reference's λ*");
+        if s.parse::<f64>().unwrap() == 1e-6 {
+            assert_eq!((ratio[k], r_lo[k], r_hi[k]), (Some(1.0), Some(1.0), Some(1.0)), "the reference itself");
+            continue;
+        }
+        // The interval's ends invert the conditional binomial: x_i of x_i + x_r at π(ρ).
+        let n = (xi + xr) as u64;
+        let pi = |rho: f64| rho * ti / (rho * ti + tr);
+        let binom = |p: f64| Binomial::new(p, n).unwrap();
+        let upper_tail = 1.0 - binom(pi(r_lo[k].unwrap())).cdf(xi as u64 - 1);
+        assert!((upper_tail - 0.025).abs() < 1e-6, "row {k}: {upper_tail}");
+        if xr == 0.0 {
+            // No reference alarm: no point ratio, and no upper end.
+            assert_eq!((ratio[k], r_hi[k]), (None, Some(f64::INFINITY)), "row {k}");
+        } else {
+            assert!((ratio[k].unwrap() - (xi / ti) / (xr / tr)).abs() <= 1e-9 * ratio[k].unwrap(), "row {k}");
+            let lower_tail = binom(pi(r_hi[k].unwrap())).cdf(xi as u64);
+            assert!((lower_tail - 0.025).abs() < 1e-6, "row {k}: {lower_tail}");
+            finite_ratios += 1;
+        }
+        // The verdict: the one-sided bounds at 95 % against the target.
+        let lower90 = if xi == 0.0 { 0.0 } else { Gamma::new(xi, 1.0).unwrap().inverse_cdf(0.05) / ti };
+        let want = if rate_upper(xi, ti) <= 300.0 {
+            "holds"
+        } else if lower90 > 300.0 {
+            "exceeds"
+        } else {
+            "unsettled"
+        };
+        assert_eq!(verdict[k], want, "row {k}");
+        exceeded |= want == "exceeds";
+    }
+    assert!(exceeded, "ten times the noise exceeds the low-noise λ*'s target: the answer says so");
+    assert!(finite_ratios > 0, "some reference alarms at its λ*: a ratio with both ends is tested");
+    // `answer` gives the same file again, and refuses an edited one.
+    let before = std::fs::read(out.join("answers/at_low_noise.csv")).unwrap();
+    answer(&out, &study);
+    assert_eq!(std::fs::read(out.join("answers/at_low_noise.csv")).unwrap(), before);
+    scara_mc::results::ledger::verify(&out).expect("the answer is in the ledger");
+}
+
+/// Every stuck-sensor run loses control (the true error passes §10.2's
+/// bound within a second of the onset); fault-free runs never do.
+const STUCK: &str = r#"
+[study]
+seed = 5
+replicates = 40
+episode = 3.0
+[noise]
+sigma = 1e-6
+[residual]
+weights = "builtin:increment"
+[controller]
+switching = "never"
+[fault]
+joints = [1, 2]
+onset = 1.0
+[[case]]
+name = "fault-free"
+fault.type = "none"
+[[case]]
+name = "stuck"
+fault.type = "stuck"
+
+[[question]]
+name = "stuck_against_fault_free"
+kind = "compare"
+a = { case = "fault-free" }
+b = { case = "stuck" }
+columns = ["rms_err_post_xyz"]
+"#;
+
+/// The 95 % Clopper–Pearson interval from statrs' Beta quantiles.
+fn clopper_pearson(x: f64, n: f64) -> (f64, f64) {
+    let lo = if x == 0.0 { 0.0 } else { Beta::new(x, n - x + 1.0).unwrap().inverse_cdf(0.025) };
+    let hi = if x == n { 1.0 } else { Beta::new(x + 1.0, n - x).unwrap().inverse_cdf(0.975) };
+    (lo, hi)
+}
+
+#[test]
+fn loss_of_control_is_an_outcome_with_its_interval_and_compared() {
+    let (out, study) = run("answers_stuck", STUCK);
+    let summary = read_csv(&out.join("summary.csv")).unwrap();
+    let col = |n: &str| f64_column(&summary, n).unwrap();
+    let (n, lost, p, lo, hi) = (
+        col("n_runs"),
+        col("n_diverged"),
+        col("loss_of_control_prob"),
+        col("loss_of_control_prob_lo"),
+        col("loss_of_control_prob_hi"),
+    );
+    let case = strs(&summary, "case").unwrap();
+    for r in 0..summary.height() {
+        let (x, m) = (lost[r].unwrap(), n[r].unwrap());
+        assert_eq!(p[r], Some(x / m));
+        let (l, h) = clopper_pearson(x, m);
+        assert!((lo[r].unwrap() - l).abs() < 1e-9 && (hi[r].unwrap() - h).abs() < 1e-9, "{r}");
+        match case[r].as_str() {
+            "stuck" => assert_eq!(x, m, "every stuck run loses control"),
+            _ => assert_eq!(x, 0.0),
+        }
+    }
+    let after = col("loss_of_control_after_onset_median_s");
+    let stuck = case.iter().position(|c| c == "stuck").unwrap();
+    assert!(after[stuck].is_some_and(|s| s > 0.0 && s < 2.0), "{:?}", after[stuck]);
+    let lines = scara_mc::results::aggregate::loss_of_control_lines(
+        &scara_mc::results::table::read_parquet(&out.join("summary.parquet")).unwrap(),
+    )
+    .unwrap();
+    assert!(lines[0].starts_with("lost control: stuck: 100.0 % ["), "{lines:?}");
+    assert!(lines[0].contains("in its one cell") && lines[0].contains("s after onset (median)"), "{lines:?}");
+    // The compare question pairs it: every pair differs, B − A = 1, no pair dropped from it.
+    let got = answer(&out, &study);
+    let csv = read_csv(&out.join("answers/stuck_against_fault_free.csv")).unwrap();
+    let column = strs(&csv, "column").unwrap();
+    let k = column.iter().position(|c| c == "loss_of_control").expect("loss of control is among the rows");
+    assert_eq!(f64_column(&csv, "mean_diff").unwrap()[k], Some(1.0));
+    assert_eq!(f64_column(&csv, "n_pairs").unwrap()[k], Some(40.0));
+    let e = column.iter().position(|c| c == "rms_err_post_xyz").unwrap();
+    assert_eq!(f64_column(&csv, "n_dropped_b").unwrap()[e], Some(40.0), "the stuck side has no post-fault error");
+    assert_eq!(f64_column(&csv, "n_dropped_a").unwrap()[e], Some(0.0));
+    assert!(got[0].lines.iter().any(|l| l.contains("lost control") && l.contains("40 B")), "{:#?}", got[0].lines);
+}
+
+#[test]
+fn run_names_lost_control_first_and_keeps_every_line_within_the_width() {
+    let dir = crate::scratch("answers_cli_stuck");
+    let path = dir.join("stuck.toml");
+    std::fs::write(&path, STUCK).unwrap();
+    let out = dir.join("out");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_scara-mc"))
+        .current_dir(crate::repo())
+        .args([
+            "run".as_ref(),
+            path.as_os_str(),
+            "--backend".as_ref(),
+            "cpu".as_ref(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ])
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "{stderr}");
+    let at = stdout.lines().position(|l| l.starts_with("lost control: stuck")).expect("named");
+    assert!(at < 40, "{stdout}");
+    let wide: Vec<&str> = stdout.lines().chain(stderr.lines()).filter(|l| l.chars().count() > 120).collect();
+    assert!(wide.is_empty(), "{wide:#?}");
+}
