@@ -23,3 +23,4 @@ pub mod results;
 pub mod runner;
 pub mod study;
 pub mod train;
+pub mod tune;

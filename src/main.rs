@@ -170,6 +170,33 @@ enum Command {
         #[arg(long)]
         no_verify: bool,
     },
+    /// Run the study's fault-free cell (never switching) on a log-spaced grid of controller.mbar inside the range
+    /// that keeps the time-delay estimate stable, on common random numbers: RMS error and torque variation per
+    /// value with intervals, the Pareto front, the value to write into the study; writes DIR/tune.csv.
+    Tune {
+        study: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// The field to tune (controller.mbar, the only one so far).
+        #[arg(long, default_value = scara_mc::tune::FIELD)]
+        field: String,
+        /// Values on the grid (the study's own M̄ is added where it is inside the range).
+        #[arg(long, default_value_t = 9, value_parser = clap::value_parser!(u64).range(2..=100))]
+        values: u64,
+        /// Replicates per value (default: the study's).
+        #[arg(long)]
+        replicates: Option<u32>,
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Replace what an earlier tune wrote to DIR.
+        #[arg(long)]
+        force: bool,
+        #[arg(long)]
+        quiet: bool,
+        /// Precision of the CPU path.
+        #[arg(long, value_enum, default_value = "f32")]
+        precision: engine::Engine,
+    },
     /// Train the residual generators and the classifier from a training file.
     Train {
         #[arg(long, default_value = "studies/training.toml")]
@@ -315,6 +342,24 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Aggregate { dirs, out, force } => aggregate_cmd(&dirs, &out, force),
         Command::Train { config, out } => train_cmd(&config, &out),
+        Command::Tune { study, out, field, values, replicates, threads, force, quiet, precision } => {
+            if field != scara_mc::tune::FIELD {
+                anyhow::bail!("`tune --field {field}`: only {} can be tuned so far", scara_mc::tune::FIELD);
+            }
+            let req = scara_mc::tune::TuneRequest {
+                study,
+                out,
+                values: values as usize,
+                replicates,
+                backend: engine::Backend::Cpu(precision),
+                threads,
+                force,
+                progress: !quiet,
+            };
+            runner::install_interrupt_handler();
+            scara_mc::tune::tune(&req)?.iter().for_each(|l| println!("{l}"));
+            Ok(())
+        }
         Command::Plot { dir, no_verify } => plot_cmd(&dir, check(no_verify)),
         Command::Compare { dir, a, b, by, columns, all, no_verify } => {
             compare_cmd(&dir, &a, &b, &by, columns, all, check(no_verify))

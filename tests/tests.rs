@@ -28,6 +28,7 @@ mod study;
 mod switching;
 mod training;
 mod trajectory;
+mod tune;
 
 use std::path::PathBuf;
 

@@ -533,7 +533,7 @@ fn read_range(path: &Path, range: Option<std::ops::Range<u64>>) -> anyhow::Resul
 /// The names scara-mc writes into an output folder, besides parts/ and
 /// the lock: a file of one of these names is the tool's where the folder's
 /// manifest is (study.toml only where the manifest says it wrote the copy).
-pub const OWN_FILES: [&str; 17] = [
+pub const OWN_FILES: [&str; 18] = [
     MANIFEST,
     "runs.parquet",
     detection::ALARMS,
@@ -551,6 +551,7 @@ pub const OWN_FILES: [&str; 17] = [
     "figures",
     crate::results::answers::ANSWERS,
     WARNINGS,
+    crate::tune::TUNE_CSV,
 ];
 
 /// Every warning of a run in full (the terminal gets one line per kind).

@@ -85,8 +85,11 @@ impl Study {
             let lost: Vec<u32> = outcomes.iter().filter_map(|o| o.diverged_step).collect();
             if let Some(&first) = lost.iter().min() {
                 // The arm ran away: no residual to measure, and not for want of an armed step.
+                let why = self.mbar_outside(&self.cells[0]).unwrap_or_else(|| {
+                    "check the controller's gains (controller.mbar is inside the range that keeps the time-delay estimate stable)".into()
+                });
                 return Err(format!(
-                    "its fault-free validation runs lose control ({} of {} past the divergence bound, the first at t = {:.2} s): the controller does not hold this arm; check controller.mbar (run names the range that keeps the time-delay estimate stable)",
+                    "its fault-free validation runs lose control ({} of {} past the divergence bound, the first at t = {:.2} s): the controller does not hold this arm: {why}",
                     lost.len(),
                     outcomes.len(),
                     first as Real * self.context.ts

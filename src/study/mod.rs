@@ -43,6 +43,8 @@ pub mod questions;
 mod resolve;
 mod schema;
 pub mod templates;
+mod tuning;
+pub use tuning::tuning_text;
 mod validate;
 
 pub use at_noise::{SigmaR, VALIDATION_RUNS, VALIDATION_SEED_XOR};

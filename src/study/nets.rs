@@ -95,43 +95,50 @@ impl Study {
 impl Study {
     /// Cells whose M̄ leaves the range that keeps the time-delay estimate
     /// stable along their reference on their nominal arm
-    /// ([`stable_mbar_scale`]): (cell label, what and the range). Cells
-    /// sharing arm, M̄ and reference are checked once.
+    /// ([`stable_mbar_scale`](crate::model::controller::stable_mbar_scale)):
+    /// (cell label, what and the range). Cells sharing arm, M̄ and reference
+    /// are checked once.
     pub(super) fn mbar_out_of_range(&self) -> Vec<(String, String)> {
-        use crate::model::controller::stable_mbar_scale;
         let mut seen: Vec<(String, u32)> = Vec::new();
         let mut out = Vec::new();
         for cell in &self.cells {
-            let arm = cell.config.plant.arm();
-            let mbar = cell.config.controller.mbar.nominal();
-            let key = (format!("{arm:?}{mbar:?}"), cell.trajectory);
+            let key =
+                (format!("{:?}{:?}", cell.config.plant.arm(), cell.config.controller.mbar.nominal()), cell.trajectory);
             if seen.contains(&key) {
                 continue;
             }
             seen.push(key);
-            let rows = &self.context.references[cell.trajectory as usize].rows;
-            let shown = |v: [Real; 3]| {
-                if v[0] == v[1] && v[1] == v[2] {
-                    super::number_label(round_digits(v[0]))
-                } else {
-                    format!("[{}]", v.map(|x| super::number_label(round_digits(x))).join(", "))
-                }
-            };
-            let why = match stable_mbar_scale(&arm, mbar, rows.iter().map(|r| r.q)) {
-                Some(c) if c > 1.0 => continue,
-                Some(c) => format!(
-                    "controller.mbar = {} leaves the range that keeps the time-delay estimate stable on this arm: ‖I − M(q)⁻¹M̄‖ < 1 along its reference needs M̄ below {} (MODEL.md §5)",
-                    shown(mbar),
-                    shown(mbar.map(|m| m * c))
-                ),
-                None => format!(
-                    "controller.mbar = {}: no multiple of it keeps ‖I − M(q)⁻¹M̄‖ < 1 along this cell's reference (MODEL.md §5); give the joints M̄ in the proportions of the arm's inertia",
-                    shown(mbar)
-                ),
-            };
-            out.push((cell.label(), why));
+            if let Some(why) = self.mbar_outside(cell) {
+                out.push((cell.label(), why));
+            }
         }
         out
+    }
+
+    /// Where `cell`'s M̄ is outside its stable range: what, and the range.
+    pub(super) fn mbar_outside(&self, cell: &Cell) -> Option<String> {
+        let arm = cell.config.plant.arm();
+        let mbar = cell.config.controller.mbar.nominal();
+        let rows = &self.context.references[cell.trajectory as usize].rows;
+        let shown = |v: [Real; 3]| {
+            if v[0] == v[1] && v[1] == v[2] {
+                super::number_label(round_digits(v[0]))
+            } else {
+                format!("[{}]", v.map(|x| super::number_label(round_digits(x))).join(", "))
+            }
+        };
+        match crate::model::controller::stable_mbar_scale(&arm, mbar, rows.iter().map(|r| r.q)) {
+            Some(c) if c > 1.0 => None,
+            Some(c) => Some(format!(
+                "controller.mbar = {} leaves the range that keeps the time-delay estimate stable on this arm: ‖I − M(q)⁻¹M̄‖ < 1 along its reference needs M̄ below {} (MODEL.md §5; `scara-mc tune` finds a value)",
+                shown(mbar),
+                shown(mbar.map(|m| m * c))
+            )),
+            None => Some(format!(
+                "controller.mbar = {}: no multiple of it keeps ‖I − M(q)⁻¹M̄‖ < 1 along this cell's reference (MODEL.md §5); give the joints M̄ in the proportions of the arm's inertia",
+                shown(mbar)
+            )),
+        }
     }
 }
 
