@@ -108,9 +108,23 @@ pub fn with_interval(m: Option<f64>, lo: Option<f64>, hi: Option<f64>, digits: u
 }
 
 /// A probability as a percentage with its interval: `34.2 % [30.1, 38.5]`.
+/// Each number gets the decimals that keep it off 0 and 100 where it is
+/// not exactly there (99.998, not 100.0).
 pub fn percent(p: f64, lo: f64, hi: f64) -> String {
-    let d = if p > 0.0 && p < 0.01 || p > 0.99 && p < 1.0 { 2 } else { 1 };
-    format!("{:.d$} % [{:.d$}, {:.d$}]", 100.0 * p, 100.0 * lo, 100.0 * hi)
+    let show = |x: f64| {
+        let mut d = 1;
+        while d < 6 {
+            let t = format!("{:.d$}", 100.0 * x);
+            let rounded: f64 = t.parse().unwrap_or(0.0);
+            if (rounded == 100.0 && x < 1.0) || (rounded == 0.0 && x > 0.0) {
+                d += 1;
+            } else {
+                return t;
+            }
+        }
+        format!("{:.d$}", 100.0 * x)
+    };
+    format!("{} % [{}, {}]", show(p), show(lo), show(hi))
 }
 
 #[cfg(test)]
@@ -126,6 +140,13 @@ mod tests {
         let mut wide = Table::new(&["a", "b"]);
         wide.row(vec!["x".repeat(200), "y".into()]);
         assert!(wide.lines(0).iter().all(|l| l.chars().count() <= WIDTH));
+    }
+
+    #[test]
+    fn percentages_never_round_onto_0_or_100_where_they_are_not() {
+        assert_eq!(percent(1.0, 0.99998, 1.0), "100.0 % [99.998, 100.0]");
+        assert_eq!(percent(0.0, 0.0, 0.00004), "0.0 % [0.0, 0.004]");
+        assert_eq!(percent(0.342, 0.301, 0.385), "34.2 % [30.1, 38.5]");
     }
 
     #[test]

@@ -66,21 +66,22 @@ fn answer_all(dir: &Path, questions: &[Question]) -> anyhow::Result<Vec<Answer>>
     let mut out = Vec::new();
     for q in questions {
         let file = folder.join(format!("{}.csv", q.name));
-        let (mut table, lines) = match &q.ask {
-            Ask::Compare { a, b, by, columns } => compare_answer(dir, a, b, by, columns)?,
+        let answered = match &q.ask {
+            Ask::Compare { a, b, by, columns } => compare_answer(dir, a, b, by, columns),
             ask => {
                 if detection.is_none() {
-                    detection = Some(read_detection(dir)?);
+                    detection = Some(read_detection(dir).with_context(|| format!("question `{}`", q.name))?);
                 }
                 let det = detection.as_ref().expect("read above");
                 match ask {
-                    Ask::Calibrate { targets, on } if on.is_empty() => calibration(det, targets)?,
-                    Ask::Calibrate { targets, on } => reference::answer(det, targets, on)?,
-                    Ask::TradeOff { targets } => tradeoff::answer(det, targets)?,
+                    Ask::Calibrate { targets, on } if on.is_empty() => calibration(det, targets),
+                    Ask::Calibrate { targets, on } => reference::answer(det, targets, on),
+                    Ask::TradeOff { targets } => tradeoff::answer(det, targets),
                     Ask::Compare { .. } => unreachable!("answered above"),
                 }
             }
         };
+        let (mut table, lines) = answered.with_context(|| format!("question `{}`", q.name))?;
         write_csv(&mut table, &file).with_context(|| format!("writing the answer to `{}`", q.name))?;
         let mut all = text::wrap(&format!("{} ({}): {}", q.name, q.ask.kind(), describe(q)), 4);
         all.extend(lines);
