@@ -167,9 +167,16 @@ impl PartSizes {
     fn of(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> anyhow::Result<PartSizes> {
         let n = instances.len();
         let (all, all_tally, columns) = encoded_size(study, instances, outcomes)?;
-        let t = Instant::now();
-        let (one, _, _) = encoded_size(study, &instances[..1], &outcomes[..1])?;
-        let chunk_seconds = t.elapsed().as_secs_f64() + MANIFEST_SAVE_SECONDS;
+        // A chunk's fixed cost is a few ms: timed five times and the least
+        // kept (one timing is as often a cold cache or a preempted thread).
+        let mut one = 0;
+        let mut fastest = f64::INFINITY;
+        for _ in 0..5 {
+            let t = Instant::now();
+            one = encoded_size(study, &instances[..1], &outcomes[..1])?.0;
+            fastest = fastest.min(t.elapsed().as_secs_f64());
+        }
+        let chunk_seconds = fastest + MANIFEST_SAVE_SECONDS;
         let per_instance = if n > 1 { (all as f64 - one as f64).max(0.0) / (n - 1) as f64 } else { one as f64 };
         let cells = instances.iter().map(|i| i.cell).collect::<std::collections::BTreeSet<_>>().len().max(1);
         let settings = outcomes.iter().map(|o| o.evaluated.len()).max().unwrap_or(0);

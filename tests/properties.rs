@@ -178,7 +178,13 @@ fn study_output_obeys_the_detector_sanity_properties() {
     // The same output draws the operating characteristic and power curves,
     // one set per noise level.
     let names: Vec<String> = scara_mc::results::plots::figures(&out).unwrap().into_iter().map(|f| f.name).collect();
-    for want in ["operating_characteristic_0", "operating_characteristic_1", "power_0", "power_1"] {
+    // Named by what they show, not by an index.
+    for want in [
+        "operating_characteristic__noise.sigma=1e-6",
+        "operating_characteristic__noise.sigma=1e-5",
+        "power__noise.sigma=1e-6",
+        "power__noise.sigma=1e-5",
+    ] {
         assert!(names.iter().any(|n| n == want), "{names:?}");
     }
 }

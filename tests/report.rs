@@ -66,8 +66,10 @@ fn plot_and_report_write_every_figure() {
             legends_beside_the_data(&text, if f.to_string_lossy().contains("_task") { 2 } else { 3 });
         }
     }
-    let residual = std::fs::read_to_string(dir.join("figures/trace_1_residual.svg")).unwrap();
-    assert!(residual.contains("threshold ±λ · estimated σ_r") && residual.contains("r (rad/s)"), "{residual}");
+    // Named by the cell and instance they show; no literal underscore in a label.
+    let residual = std::fs::read_to_string(dir.join("figures/trace__Case_2__i1_residual.svg")).unwrap();
+    assert!(residual.contains("threshold ±λ · estimated σ") && residual.contains("r (rad/s)"), "{residual}");
+    assert!(!residual.contains("σ_r"), "{residual}");
     let report = scara_mc::results::report::write_report(&dir).unwrap();
     let html = std::fs::read_to_string(&report).unwrap();
     assert_eq!(html.matches("<figure").count(), 12);
@@ -217,7 +219,7 @@ lambda = { from = 1.0, to = 4.5, step = 0.5 }
     let per_episode = figs.iter().find(|f| f.name == "false_alarms_vs_lambda").expect("the per-episode figure");
     let p = &per_episode.panels[0];
     assert_eq!(p.y.label, "false-alarm probability per episode");
-    assert_eq!(p.x.label, "λ (units of estimated σ_r)");
+    assert_eq!(p.x.label, "λ (in units of the residual's estimated spread σ)");
     // The hollow marker, and its key, mean one thing.
     let hollow: Vec<&str> =
         p.lines.iter().filter(|l| l.style == Style::Hollow).filter_map(|l| l.label.as_deref()).collect();

@@ -80,7 +80,7 @@ fn log(label: &str) -> Axis {
 
 /// λ's unit in figure text. The embedded font does not place combining
 /// accents (σ̂ draws as σˆ), so the estimate is spelt out.
-const LAMBDA_AXIS: &str = "λ (units of estimated σ_r)";
+const LAMBDA_AXIS: &str = "λ (in units of the residual's estimated spread σ)";
 
 #[derive(Clone, Debug)]
 pub struct Panel {
@@ -587,6 +587,51 @@ fn write_figures(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     Ok(files)
 }
 
+/// A figure file's name part for a label ("noise.sigma=1e-6, residual.generator=parallel"
+/// → "noise.sigma=1e-6__parallel"): a number keeps its field, a word stands
+/// alone, anything a file name should not hold becomes `_`.
+pub fn slug(label: &str) -> String {
+    // A word without `=` belongs to the one before it ("Case 3", a list's items).
+    let mut words: Vec<String> = Vec::new();
+    for w in label.split([',', ' ']).filter(|t| !t.is_empty()) {
+        match words.last_mut() {
+            Some(last) if !w.contains('=') => *last = format!("{last}_{w}"),
+            _ => words.push(w.to_string()),
+        }
+    }
+    let tokens = words.iter().map(|t| match t.split_once('=') {
+        Some((k, v)) if v.parse::<f64>().is_ok() => format!("{k}={v}"),
+        Some((_, v)) => v.to_string(),
+        None => t.clone(),
+    });
+    let clean = |t: String| -> String {
+        let mapped: String =
+            t.chars().map(|c| if c.is_ascii_alphanumeric() || "._=-".contains(c) { c } else { '_' }).collect();
+        mapped.split('_').filter(|p| !p.is_empty()).collect::<Vec<_>>().join("_")
+    };
+    let joined = tokens.map(clean).filter(|t| !t.is_empty()).collect::<Vec<_>>().join("__");
+    joined.chars().take(120).collect()
+}
+
+#[cfg(test)]
+#[test]
+fn figure_names_say_what_they_show() {
+    assert_eq!(slug("noise.sigma=1e-6, residual.generator=series_parallel"), "noise.sigma=1e-6__series_parallel");
+    assert_eq!(slug("Case 3"), "Case_3");
+    assert_eq!(slug("bias noise.sigma=1e-5 controller.law=sat"), "bias__noise.sigma=1e-5__sat");
+    assert!(slug(&"x=y ".repeat(100)).len() <= 120);
+}
+
+/// `base__slug(label)`, with the group's number where two labels give one name.
+fn named(base: &str, label: &str, n: usize, taken: &mut Vec<String>) -> String {
+    let mut name = if label.is_empty() { base.to_string() } else { format!("{base}__{}", slug(label)) };
+    if taken.contains(&name) {
+        name = format!("{name}_{n}");
+    }
+    taken.push(name.clone());
+    name
+}
+
 /// Traced instances drawn, at most (the rest stay in traces.parquet).
 pub const MAX_TRACE_FIGURES: usize = 12;
 
@@ -611,6 +656,8 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
         };
         let alarm_t = rows.iter().find(|&&r| alarm[r]).and_then(|&r| t[r]);
         let title = |what: &str| format!("{study} · {label} · instance {inst}: {what}");
+        // Named by what it shows: the cell and the instance.
+        let stem = format!("trace__{}__i{inst}", slug(label));
         let with_alarm = |p: &mut Panel, ys: &[&[Option<f64>]]| {
             if let Some(ta) = alarm_t {
                 let v: Vec<f64> = ys.iter().flat_map(|y| rows.iter().filter_map(|&r| y[r])).collect();
@@ -643,7 +690,7 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
         q.lines.push(Line::new("true error", series(&err, &t), 1, Style::Solid));
         with_alarm(&mut q, &[&err]);
         figs.push(Figure {
-            name: format!("trace_{inst}_task"),
+            name: format!("{stem}_task"),
             title: title("path in the x–y plane and task-space tracking error"),
             panels: vec![p, q],
             columns: 2,
@@ -660,7 +707,7 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
             panels.push(p);
         }
         figs.push(Figure {
-            name: format!("trace_{inst}_xyz"),
+            name: format!("{stem}_xyz"),
             title: title("x, y and z against time: desired, true and the MLP's prediction"),
             panels,
             columns: 3,
@@ -677,7 +724,7 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
             panels.push(p);
         }
         figs.push(Figure {
-            name: format!("trace_{inst}_torque"),
+            name: format!("{stem}_torque"),
             title: title("commanded joint torques (forces) against time"),
             panels,
             columns: 3,
@@ -692,14 +739,14 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
             let neg: Vec<Option<f64>> = th.iter().map(|v| v.map(|x| -x)).collect();
             let mut p = Panel::new(format!("residual {c}"), lin("t (s)"), lin(&format!("r ({unit})")));
             p.lines.push(Line::new("residual", series(&r, &t), 0, Style::Solid));
-            p.lines.push(Line::new("threshold ±λ · estimated σ_r", series(&th, &t), 1, Style::Dashed));
+            p.lines.push(Line::new("threshold ±λ · estimated σ", series(&th, &t), 1, Style::Dashed));
             p.lines.push(Line::unlabelled(series(&neg, &t), 1, Style::Dashed));
             with_alarm(&mut p, &[&r, &th, &neg]);
             panels.push(p);
         }
         figs.push(Figure {
-            name: format!("trace_{inst}_residual"),
-            title: title("residuals of the six channels and the threshold ±λ · estimated σ_r"),
+            name: format!("{stem}_residual"),
+            title: title("residuals of the six channels and the threshold ±λ · estimated σ"),
             panels,
             columns: 3,
         });
@@ -757,9 +804,14 @@ fn detector_figures(study: &str, cells: &CellTable, dir: &Path, ts: Real) -> any
     let mut runs: Option<RunColumns> = None;
     let mut figs = Vec::new();
     let single = groups.len() == 1;
+    let mut taken = Vec::new();
     for (n, (label, members)) in groups.into_iter().enumerate() {
-        let (title, suffix) =
-            if single { (study.to_string(), String::new()) } else { (format!("{study} · {label}"), format!("_{n}")) };
+        let (title, suffix) = if single {
+            (study.to_string(), String::new())
+        } else {
+            let suffix = named("", &label, n, &mut taken);
+            (format!("{study} · {label}"), suffix)
+        };
         figs.append(&mut detector_group(&title, &suffix, cells, &members, dir, ts, &mut runs)?);
     }
     Ok(figs)
@@ -1025,8 +1077,9 @@ fn evaluation_figures(study: &str, det: &DataFrame, ts: Real) -> anyhow::Result<
         calibrated.push((t, calibrate_table(&threshold, Target::PerHour(t), CALIBRATION_CONFIDENCE)?.0));
     }
     let mut figs = Vec::new();
+    let mut taken = Vec::new();
     for (g, label) in labels.iter().enumerate() {
-        let suffix = if labels.len() > 1 { format!("_{g}") } else { String::new() };
+        let suffix = if labels.len() > 1 { named("", label, g, &mut taken) } else { String::new() };
         let title = if label.is_empty() { study.to_string() } else { format!("{study} · {label}") };
         let rows: Vec<u32> = (0..threshold.height() as u32).filter(|&r| &all_labels[r as usize] == label).collect();
         let part = threshold.take(&IdxCa::from_vec("rows".into(), rows))?;
