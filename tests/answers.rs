@@ -247,6 +247,13 @@ fn loss_of_control_is_an_outcome_with_its_interval_and_compared() {
     assert_eq!(f64_column(&csv, "n_dropped_b").unwrap()[e], Some(40.0), "the stuck side has no post-fault error");
     assert_eq!(f64_column(&csv, "n_dropped_a").unwrap()[e], Some(0.0));
     assert!(got[0].lines.iter().any(|l| l.contains("lost control") && l.contains("40 B")), "{:#?}", got[0].lines);
+    // The report leads with who lost control, then the question's answer as printed, then the summary.
+    let html = std::fs::read_to_string(scara_mc::results::report::write_report(&out).unwrap()).unwrap();
+    let at = |what: &str| html.find(what).unwrap_or_else(|| panic!("{what} is in the report"));
+    let (lost, question, summary) =
+        (at("<h2>Loss of control</h2>"), at("<h2>Question: stuck_against_fault_free</h2>"), at("<h2>Summary"));
+    assert!(lost < question && question < summary);
+    assert!(html.contains("lost control: stuck: 100.0 %") && html.contains("pairs left out"), "the printed answer");
 }
 
 #[test]

@@ -27,7 +27,7 @@ table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #ccc;paddin
 th{background:#f3f3f3}td:first-child,th:first-child{text-align:left}.meta td{text-align:left}\
 figure{margin:1.5em 0}figure svg{max-width:100%;height:auto;border:1px solid #eee}\
 figcaption{font-size:14px;color:#444}pre{background:#f7f7f7;padding:1em;overflow:auto}\
-.scroll{overflow-x:auto}";
+.scroll{overflow-x:auto}pre.answer{font-size:12px;line-height:1.25;max-height:36em}";
 
 /// The summary's sections: (heading, [(plain name, column, has an interval)]).
 type Section = (&'static str, &'static [(&'static str, &'static str, bool)]);
@@ -337,11 +337,13 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
 /// then says so at its top); report.html is recorded in the ledger.
 pub fn write_report_with(dir: &Path, check: Check) -> anyhow::Result<PathBuf> {
     let answered = answer_files(dir);
+    let printed: Vec<String> = answered.iter().map(|f| f.replace(".csv", ".txt")).collect();
     let names: Vec<&str> = plots::INPUTS
         .into_iter()
         .chain(ANSWERS.map(|a| a.0))
         .chain(["power.csv"])
         .chain(answered.iter().map(String::as_str))
+        .chain(printed.iter().map(String::as_str))
         .collect();
     let mut inputs = Inputs::open(dir, &names, check)?;
     let path = ledger::guarded(dir, || report_html(dir, &inputs))?;
@@ -353,7 +355,7 @@ pub fn write_report_with(dir: &Path, check: Check) -> anyhow::Result<PathBuf> {
 /// order the study asks its questions where it can be read, else by name.
 fn answer_files(dir: &Path) -> Vec<String> {
     let listed: Vec<String> = crate::results::folder::Manifest::load(dir)
-        .map(|m| m.published.keys().filter(|k| k.starts_with("answers/")).cloned().collect())
+        .map(|m| m.published.keys().filter(|k| k.starts_with("answers/") && k.ends_with(".csv")).cloned().collect())
         .unwrap_or_default();
     let asked = questions(dir);
     let mut out: Vec<String> =
@@ -381,18 +383,19 @@ fn answers_html(dir: &Path) -> anyhow::Result<String> {
         let name = file.trim_start_matches("answers/").trim_end_matches(".csv");
         let df = crate::results::table::read_csv(&dir.join(&file))?;
         let what = asked.iter().find(|q| q.name == name).map(crate::results::answers::describe).unwrap_or_default();
+        write!(h, "<h2>Question: {}</h2><p>{}.</p>", escape(name), escape(&what))?;
+        // The answer as `run` printed it, then its table (the first rows, folded).
+        let printed = dir.join(&file).with_extension("txt");
+        if let Ok(text) = crate::io::read_input_text(&printed, crate::io::MAX_TABLE_BYTES) {
+            write!(h, "<pre class=\"answer\">{}</pre>", escape(&text))?;
+        }
         write!(
             h,
-            "<h2>Question: {}</h2><p>{} (<code>{}</code>, {} rows).</p>",
-            escape(name),
-            escape(&what),
+            "<details><summary>the table (<code>{}</code>, {} rows; the first {ANSWER_ROWS} here)</summary>{}</details>",
             escape(&file),
-            df.height()
+            df.height(),
+            html_table(&df.head(Some(ANSWER_ROWS)))
         )?;
-        h.push_str(&html_table(&df.head(Some(ANSWER_ROWS))));
-        if df.height() > ANSWER_ROWS {
-            write!(h, "<details><summary>all {} rows</summary>{}</details>", df.height(), html_table(&df))?;
-        }
     }
     Ok(h)
 }
@@ -430,6 +433,11 @@ fn report_html(dir: &Path, inputs: &Inputs) -> anyhow::Result<PathBuf> {
         h.push_str("<p class=\"unverified\"><strong>Unverified:</strong> written with <code>--no-verify</code> from files that were not checked against the folder's manifest; they may be damaged or edited (<code>scara-mc verify</code> checks them).</p>");
     }
     write!(h, "<p>{}</p>", escape(&what_was_asked(&summary, &meta)?))?;
+    // Who lost control comes first, as `run` says it.
+    let lost = crate::results::aggregate::loss_of_control_lines(&summary)?;
+    if !lost.is_empty() {
+        write!(h, "<h2>Loss of control</h2><pre class=\"answer\">{}</pre>", escape(&lost.join("\n")))?;
+    }
     h.push_str(&answers_html(dir)?);
     for (file, title, what) in ANSWERS {
         let path = dir.join(file);

@@ -39,6 +39,8 @@ pub struct Answer {
     pub lines: Vec<String>,
     /// `DIR/answers/NAME.csv`.
     pub file: PathBuf,
+    /// `DIR/answers/NAME.txt`: `lines` as printed.
+    pub printed: PathBuf,
 }
 
 /// Answers `questions` from DIR's tables (checked against its ledger as
@@ -54,7 +56,7 @@ pub fn answer_with(dir: &Path, questions: &[Question], check: Check, by: &str) -
     }
     let mut inputs = Inputs::open(dir, &names, check)?;
     let answers = ledger::guarded(dir, || answer_all(dir, questions))?;
-    let files: Vec<PathBuf> = answers.iter().map(|a| a.file.clone()).collect();
+    let files: Vec<PathBuf> = answers.iter().flat_map(|a| [a.file.clone(), a.printed.clone()]).collect();
     inputs.record(&files, by)?;
     Ok(answers)
 }
@@ -85,7 +87,10 @@ fn answer_all(dir: &Path, questions: &[Question]) -> anyhow::Result<Vec<Answer>>
         write_csv(&mut table, &file).with_context(|| format!("writing the answer to `{}`", q.name))?;
         let mut all = text::wrap(&format!("{} ({}): {}", q.name, q.ask.kind(), describe(q)), 4);
         all.extend(lines);
-        out.push(Answer { name: q.name.clone(), kind: q.ask.kind(), lines: all, file });
+        // The answer as printed, beside its table: what the report shows first.
+        let printed = file.with_extension("txt");
+        crate::io::write_atomic(&printed, all.iter().map(|l| format!("{l}\n")).collect::<String>().as_bytes())?;
+        out.push(Answer { name: q.name.clone(), kind: q.ask.kind(), lines: all, file, printed });
     }
     Ok(out)
 }
