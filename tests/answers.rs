@@ -281,3 +281,20 @@ fn run_names_lost_control_first_and_keeps_every_line_within_the_width() {
     let wide: Vec<&str> = stdout.lines().chain(stderr.lines()).filter(|l| l.chars().count() > 120).collect();
     assert!(wide.is_empty(), "{wide:#?}");
 }
+
+#[test]
+fn a_case_that_always_loses_control_is_a_marked_panel_not_a_missing_one() {
+    let text = STUCK
+        .replace("[controller]\nswitching = \"never\"\n", "")
+        .replace(
+            "[[question]]",
+            "[sweep]\ncontroller.switching = [\"never\", \"oracle\"]\ncontroller.k2 = [3.0, 6.1]\n\n[[question]]",
+        )
+        .replace("replicates = 40", "replicates = 8");
+    let (out, _) = run("answers_stuck_figure", &text);
+    let figures = scara_mc::results::plots::figures(&out).unwrap();
+    let regret = figures.iter().find(|f| f.name == "regret_vs_k2").expect("the regret figure is drawn");
+    let stuck: Vec<_> = regret.panels.iter().filter(|p| p.title.starts_with("stuck")).collect();
+    assert!(!stuck.is_empty(), "{:?}", regret.panels.iter().map(|p| &p.title).collect::<Vec<_>>());
+    assert!(stuck.iter().all(|p| p.remarks.iter().any(|r| r.contains("every run of this case lost control"))));
+}

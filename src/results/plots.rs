@@ -680,7 +680,11 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
         p.lines.push(Line::new("desired", series(&yr, &xr), 0, Style::Solid));
         p.lines.push(Line::new("true", series(&yt, &xt), 1, Style::Dashed));
         p.lines.push(Line::new("MLP prediction", series(&yp, &xp), 2, Style::Dashed));
-        let mut q = Panel::new("task-space error |FK(q_ref) − FK(q)|", lin("t (s)"), lin("error (mm)"));
+        let mut q = Panel::new(
+            "task-space error: distance of the true tool position from the desired",
+            lin("t (s)"),
+            lin("error (mm)"),
+        );
         let (zr, zt) = (col("z_ref")?, col("z")?);
         let err: Vec<Option<f64>> = (0..t.len())
             .map(|r| {
@@ -1286,7 +1290,7 @@ fn gain_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Result<Ve
             Panel::new(
                 title,
                 lin("torque total variation, joint 1 (N·m)"),
-                lin("RMS true task-space error after t_f (mm)"),
+                lin("RMS true task-space error after the onset (mm)"),
             )
         });
         let gains = sorted_distinct(rows.iter().map(|&r| gain(r)));
@@ -1381,6 +1385,16 @@ fn switching_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Resu
     let mut cases: Vec<String> = case.clone();
     cases.sort();
     cases.dedup();
+    // A case whose every run lost control has nothing to compare after the
+    // onset: its panels are drawn empty and say so, never left out.
+    let mut kept: std::collections::HashSet<&str> = Default::default();
+    for r in 0..cell.len() {
+        if !err[r].is_nan() {
+            kept.insert(case[cell[r] as usize].as_str());
+        }
+    }
+    const ALL_LOST: &str =
+        "every run of this case lost control: no post-fault error to compare (loss_of_control_prob in summary.csv)";
     let mut laws: Vec<String> = (0..cells.len()).map(law_label).collect();
     laws.sort();
     laws.dedup();
@@ -1395,7 +1409,7 @@ fn switching_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Resu
             let mut p = Panel::new(
                 format!("{c}, {l}"),
                 log("K2, the gain after the switch (rad/s² or m/s²)"),
-                lin("Δ RMS true error after t_f vs never (mm)"),
+                lin("Δ RMS true error after the onset vs never (mm)"),
             );
             for (ri, rule) in ["oracle", "detector", "tracking", "either"].iter().enumerate() {
                 let d0 = if delays.is_empty() { f64::NAN } else { first_delay };
@@ -1405,7 +1419,10 @@ fn switching_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Resu
                 }
             }
             p.lines.push(Line::new("no difference", k2s.iter().map(|&g| (g, 0.0)).collect(), NEUTRAL, Style::Solid));
-            if p.lines.len() > 1 {
+            if !kept.contains(c.as_str()) {
+                p.remarks.push(ALL_LOST.into());
+                panels.push(p);
+            } else if p.lines.len() > 1 {
                 panels.push(p);
             }
         }
@@ -1428,7 +1445,7 @@ fn switching_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Resu
                 let mut p = Panel::new(
                     format!("{c}, {l}"),
                     lin("oracle delay d (s)"),
-                    lin("Δ RMS true error after t_f vs never (mm)"),
+                    lin("Δ RMS true error after the onset vs never (mm)"),
                 );
                 for (gi, &g) in k2s.iter().enumerate() {
                     let pts = series(&delays, &|d| (c.clone(), l.clone(), bits(g), bits(d)), "oracle");
@@ -1436,7 +1453,16 @@ fn switching_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Resu
                         p.band(format!("K2 = {g}"), gi, pts);
                     }
                 }
-                if !p.lines.is_empty() {
+                if !kept.contains(c.as_str()) {
+                    p.lines.push(Line::new(
+                        "no difference",
+                        delays.iter().map(|&d| (d, 0.0)).collect(),
+                        NEUTRAL,
+                        Style::Solid,
+                    ));
+                    p.remarks.push(ALL_LOST.into());
+                    panels.push(p);
+                } else if !p.lines.is_empty() {
                     panels.push(p);
                 }
             }
