@@ -66,6 +66,18 @@ fn plot_and_report_write_every_figure() {
             legends_beside_the_data(&text, if f.to_string_lossy().contains("_task") { 2 } else { 3 });
         }
     }
+    // The path at one scale on both axes; beside it the errors, with the onset marked
+    // where there is a fault (Case 2, t_f = 5 s) and not where there is none (Case 1).
+    let figures = scara_mc::results::plots::figures(&dir).unwrap();
+    let task = |name: &str| figures.iter().find(|f| f.name == name).unwrap_or_else(|| panic!("{name}"));
+    let labels = |f: &scara_mc::results::plots::Figure| -> Vec<String> {
+        f.panels[1].lines.iter().filter_map(|l| l.label.clone()).collect()
+    };
+    let faulty = task("trace__Case_2__i1_task");
+    assert!(faulty.panels[0].equal_axes && faulty.panels[0].lines.len() == 2);
+    assert!(labels(faulty).contains(&"fault onset, t = 5.00 s".to_string()), "{:?}", labels(faulty));
+    assert!(labels(faulty).iter().any(|l| l == "MLP prediction − true"));
+    assert!(!labels(task("trace__Case_1__i0_task")).iter().any(|l| l.starts_with("fault onset")));
     // Named by the cell and instance they show; no literal underscore in a label.
     let residual = std::fs::read_to_string(dir.join("figures/trace__Case_2__i1_residual.svg")).unwrap();
     assert!(residual.contains("threshold ±λ · estimated σ") && residual.contains("r (rad/s)"), "{residual}");

@@ -93,13 +93,24 @@ pub struct Panel {
     /// The x range drawn (data units), where the data alone would not give
     /// the range it supports.
     pub x_range: Option<(f64, f64)>,
+    /// One unit is as long on both axes (a path in the x–y plane).
+    pub equal_axes: bool,
     /// Sentences under the legend (e.g. what the panel leaves out).
     pub remarks: Vec<String>,
 }
 
 impl Panel {
     fn new(title: impl Into<String>, x: Axis, y: Axis) -> Panel {
-        Panel { title: title.into(), x, y, lines: Vec::new(), notes: Vec::new(), x_range: None, remarks: Vec::new() }
+        Panel {
+            title: title.into(),
+            x,
+            y,
+            lines: Vec::new(),
+            notes: Vec::new(),
+            x_range: None,
+            remarks: Vec::new(),
+            equal_axes: false,
+        }
     }
 
     /// A labelled line with markers and its interval as a shaded band.
@@ -363,7 +374,18 @@ where
         Some((Some(a), Some(b))) => axis_range([a, b].into_iter(), xl),
         _ => axis_range(all.iter().map(|p| p.0), xl),
     };
-    let (yr, ny) = axis_range(all.iter().map(|p| p.1), yl);
+    let (mut yr, ny) = axis_range(all.iter().map(|p| p.1), yl);
+    let mut xr = xr;
+    if panel.equal_axes && !xl && !yl {
+        // Metres per pixel alike on both axes: the wider span sets the scale.
+        let per_px = ((xr.end - xr.start) / PANEL_W as f64).max((yr.end - yr.start) / PANEL_H as f64);
+        let widen = |r: std::ops::Range<f64>, px: u32| {
+            let (mid, half) = (0.5 * (r.start + r.end), 0.5 * per_px * px as f64);
+            mid - half..mid + half
+        };
+        xr = widen(xr, PANEL_W);
+        yr = widen(yr, PANEL_H);
+    }
     let mut chart = ChartBuilder::on(area)
         .caption(&panel.title, ("sans-serif", 16))
         .margin(10)
@@ -641,6 +663,9 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
     let col = |n: &str| f64s(df, n);
     let t = col("t")?;
     let alarm = bools(df, "alarm")?;
+    let switched = bools(df, "switched")?;
+    // A folder written before traces kept the onset has none to mark.
+    let onset = f64s(df, "fault_onset").unwrap_or_else(|_| vec![None; df.height()]);
     let mut order: Vec<u32> = Vec::new();
     for i in index.iter().flatten() {
         if !order.contains(&(*i as u32)) {
@@ -658,17 +683,24 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
         let title = |what: &str| format!("{study} · {label} · instance {inst}: {what}");
         // Named by what it shows: the cell and the instance.
         let stem = format!("trace__{}__i{inst}", slug(label));
-        let with_alarm = |p: &mut Panel, ys: &[&[Option<f64>]]| {
-            if let Some(ta) = alarm_t {
-                let v: Vec<f64> = ys.iter().flat_map(|y| rows.iter().filter_map(|&r| y[r])).collect();
-                let (lo, hi) = v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
-                if lo.is_finite() {
-                    p.lines.push(Line::new(
-                        format!("first alarm, t = {ta:.2} s"),
-                        vec![(ta, lo), (ta, hi)],
-                        NEUTRAL,
-                        Style::Dashed,
-                    ));
+        // The fault's onset, the first alarm and the switch to K2, each a
+        // vertical line across the data it is drawn over.
+        let onset_t = rows.iter().find_map(|&r| onset[r]);
+        let switch_t = rows.iter().find(|&&r| switched[r]).and_then(|&r| t[r]);
+        let events: Vec<(String, f64, usize)> = [
+            onset_t.map(|x| (format!("fault onset, t = {x:.2} s"), x, 4)),
+            alarm_t.map(|x| (format!("first alarm, t = {x:.2} s"), x, NEUTRAL)),
+            switch_t.map(|x| (format!("switch to K2, t = {x:.2} s"), x, 3)),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        let with_events = |p: &mut Panel, ys: &[&[Option<f64>]]| {
+            let v: Vec<f64> = ys.iter().flat_map(|y| rows.iter().filter_map(|&r| y[r])).collect();
+            let (lo, hi) = v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+            if lo.is_finite() {
+                for (name, x, color) in &events {
+                    p.lines.push(Line::new(name.clone(), vec![(*x, lo), (*x, hi)], *color, Style::Dashed));
                 }
             }
         };
@@ -676,10 +708,12 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
         // Task space, seen from above: desired, true, the MLP's prediction.
         let (xr, yr, xt, yt, xp, yp) =
             (col("x_ref")?, col("y_ref")?, col("x")?, col("y")?, col("x_pred")?, col("y_pred")?);
-        let mut p = Panel::new("path in the x–y plane", lin("x (m)"), lin("y (m)"));
+        // Desired and true paths at one scale on both axes; the errors, which
+        // the paths hide at this scale, in the panel beside it.
+        let mut p = Panel::new("path in the x–y plane (equal axes)", lin("x (m)"), lin("y (m)"));
+        p.equal_axes = true;
         p.lines.push(Line::new("desired", series(&yr, &xr), 0, Style::Solid));
         p.lines.push(Line::new("true", series(&yt, &xt), 1, Style::Dashed));
-        p.lines.push(Line::new("MLP prediction", series(&yp, &xp), 2, Style::Dashed));
         let mut q = Panel::new(
             "task-space error: distance of the true tool position from the desired",
             lin("t (s)"),
@@ -692,7 +726,15 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
             })
             .collect();
         q.lines.push(Line::new("true error", series(&err, &t), 1, Style::Solid));
-        with_alarm(&mut q, &[&err]);
+        // The MLP's one-step prediction against the true position.
+        let zp = col("z_pred")?;
+        let miss: Vec<Option<f64>> = (0..t.len())
+            .map(|r| {
+                Some(1e3 * ((xp[r]? - xt[r]?).powi(2) + (yp[r]? - yt[r]?).powi(2) + (zp[r]? - zt[r]?).powi(2)).sqrt())
+            })
+            .collect();
+        q.lines.push(Line::new("MLP prediction − true", series(&miss, &t), 2, Style::Dashed));
+        with_events(&mut q, &[&err, &miss]);
         figs.push(Figure {
             name: format!("{stem}_task"),
             title: title("path in the x–y plane and task-space tracking error"),
@@ -724,7 +766,7 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
             let mut p =
                 Panel::new(format!("joint {} command", &j[1..]), lin("t (s)"), lin(&format!("τ{} ({unit})", &j[1..])));
             p.lines.push(Line::new("τ commanded", series(&tau, &t), 0, Style::Solid));
-            with_alarm(&mut p, &[&tau]);
+            with_events(&mut p, &[&tau]);
             panels.push(p);
         }
         figs.push(Figure {
@@ -745,7 +787,7 @@ fn trace_figures(study: &str, df: &DataFrame) -> anyhow::Result<Vec<Figure>> {
             p.lines.push(Line::new("residual", series(&r, &t), 0, Style::Solid));
             p.lines.push(Line::new("threshold ±λ · estimated σ", series(&th, &t), 1, Style::Dashed));
             p.lines.push(Line::unlabelled(series(&neg, &t), 1, Style::Dashed));
-            with_alarm(&mut p, &[&r, &th, &neg]);
+            with_events(&mut p, &[&r, &th, &neg]);
             panels.push(p);
         }
         figs.push(Figure {

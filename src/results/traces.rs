@@ -76,6 +76,11 @@ pub fn trace_frame(study: &Study, instances: &[Instance]) -> PolarsResult<DataFr
         );
         push(&format!("detector_{}", channels[c]), rows().map(|(_, _, r, _)| Some(r.detector_state[c])).collect());
     }
+    // The fault's onset t_f, null in a fault-free run (figures mark it).
+    let onset: Vec<Option<Real>> = rows()
+        .map(|(i, _, _, _)| (i.fault.kind != crate::model::faults::FaultKind::None).then_some(i.fault.onset))
+        .collect();
+    cols.push(Column::new("fault_onset".into(), onset));
     let switched: Vec<bool> = rows().map(|(_, _, r, _)| r.switched).collect();
     let alarm: Vec<bool> = rows().map(|(_, _, r, _)| r.alarm.is_some()).collect();
     let mut front = vec![
