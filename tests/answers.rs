@@ -298,3 +298,25 @@ fn a_case_that_always_loses_control_is_a_marked_panel_not_a_missing_one() {
     assert!(!stuck.is_empty(), "{:?}", regret.panels.iter().map(|p| &p.title).collect::<Vec<_>>());
     assert!(stuck.iter().all(|p| p.remarks.iter().any(|r| r.contains("every run of this case lost control"))));
 }
+
+#[test]
+fn a_mean_delay_of_fewer_than_five_detections_is_dashed_and_says_so() {
+    let (out, _) = run("answers_thin_delays", &TWO_NOISES.replace("replicates = 1000", "replicates = 200"));
+    let figures = scara_mc::results::plots::figures(&out).unwrap();
+    let matched: Vec<_> = figures.iter().filter(|f| f.name.starts_with("matched_false_alarms__")).collect();
+    assert_eq!(matched.len(), 2, "one per noise level, named by it");
+    let dashed = |f: &scara_mc::results::plots::Figure| -> Vec<String> {
+        f.panels
+            .iter()
+            .flat_map(|p| p.lines.iter().filter_map(|l| l.label.clone()))
+            .filter(|l| l.contains("dashed: < 5"))
+            .collect()
+    };
+    let (low, high) = (
+        matched.iter().find(|f| f.name.contains("1e-6")).unwrap(),
+        matched.iter().find(|f| f.name.contains("1e-5")).unwrap(),
+    );
+    // At σ = 1e-5 the 1e-3 bias is hardly ever detected at λ*: thin; at 1e-6 almost always: not.
+    assert!(!dashed(high).is_empty(), "{:?}", high.panels.iter().map(|p| &p.title).collect::<Vec<_>>());
+    assert!(dashed(low).is_empty(), "{:?}", dashed(low));
+}

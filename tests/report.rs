@@ -204,10 +204,17 @@ lambda = { from = 1.0, to = 4.5, step = 0.5 }
     assert_eq!(matched.panels.len(), 3);
     for p in &matched.panels {
         // The headline h of seven evaluated, intervals as bands.
-        let h: Vec<&str> =
-            p.lines.iter().filter_map(|l| l.label.as_deref()).filter(|l| l.starts_with("h = ")).collect();
+        let h: Vec<&str> = p
+            .lines
+            .iter()
+            .filter_map(|l| l.label.as_deref())
+            .filter(|l| l.starts_with("h = "))
+            .map(|l| l.split(" (").next().unwrap())
+            .collect();
         assert_eq!(h, ["h = 1", "h = 2", "h = 3", "h = 5"], "{}", p.title);
-        assert!(p.lines.iter().all(|l| l.style != Style::Dashed), "{}: dashed intervals", p.title);
+        // Intervals are bands; the only dashed line is a mean of few delays, and it says so.
+        let thin = |l: &&scara_mc::results::plots::Line| l.label.as_deref().is_some_and(|s| s.contains("dashed: < 5"));
+        assert!(p.lines.iter().filter(|l| l.style == Style::Dashed).all(|l| thin(&l)), "{}: dashed intervals", p.title);
         assert!(p.lines.iter().any(|l| l.style == Style::Band), "{}: no band", p.title);
         assert!(p.remarks.iter().any(|r| r.contains("h = 1, 2, 3, 5 shown of 7")), "{:?}", p.remarks);
         // 400 episodes of 1.5 s cannot show 1 false alarm per hour: the x

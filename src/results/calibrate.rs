@@ -52,6 +52,8 @@ pub struct CalibrationRow {
     pub false_alarm_prob: Option<f64>,
     pub false_alarm_prob_hi: Option<f64>,
     pub detection: [Option<f64>; 11],
+    /// Detected runs at λ* (how many delays the delay columns rest on).
+    pub n_detected: Option<f64>,
     /// Why there is no λ*: what the target needs.
     pub note: String,
 }
@@ -96,7 +98,7 @@ pub(crate) fn read_table(df: &DataFrame, group_fields: &[String]) -> anyhow::Res
     }
     let mut nums: Vec<&str> =
         vec!["h", "lambda", "cusum_threshold", "n_runs", "n_false_alarm", "fault_free_exposure_hours"];
-    nums.extend(["false_alarms_per_hour", "false_alarm_prob"]);
+    nums.extend(["false_alarms_per_hour", "false_alarm_prob", "n_detected"]);
     nums.extend(DETECTION_COLUMNS);
     for name in nums {
         numbers.insert(name.to_string(), f64_column(df, name)?);
@@ -328,6 +330,7 @@ pub fn calibrate_table(
                 false_alarm_prob: fa("false_alarm_prob"),
                 false_alarm_prob_hi: fa_hi.map(|v| v.1),
                 detection: [None; 11],
+                n_detected: None,
                 note,
             };
             let faulty_cases: std::collections::BTreeSet<&str> =
@@ -351,6 +354,7 @@ pub fn calibrate_table(
                     .and_then(|&i| t.str("fault_type", i).map(str::to_string));
                 if let Some(i) = at {
                     row.detection = DETECTION_COLUMNS.map(|c| t.num(c, i));
+                    row.n_detected = t.num("n_detected", i);
                 }
                 rows.push(row);
             }

@@ -118,6 +118,14 @@ impl Panel {
         self.band_above(label, color, series, f64::NEG_INFINITY);
     }
 
+    /// The last line drawn dashed, under `label` (a line that rests on little data).
+    fn dash_last(&mut self, label: String) {
+        if let Some(l) = self.lines.last_mut() {
+            l.style = Style::Dashed;
+            l.label = Some(label);
+        }
+    }
+
     /// [`Panel::band`] of a quantity that cannot be negative (a delay): the
     /// interval's lower end is clamped at 0.
     fn band_nonnegative(&mut self, label: impl Into<String>, color: usize, series: [Vec<(f64, f64)>; 3]) {
@@ -654,6 +662,9 @@ fn named(base: &str, label: &str, n: usize, taken: &mut Vec<String>) -> String {
     name
 }
 
+/// Below this many detections a mean delay's line is dashed.
+pub const THIN_DETECTIONS: f64 = 5.0;
+
 /// Traced instances drawn, at most (the rest stay in traces.parquet).
 pub const MAX_TRACE_FIGURES: usize = 12;
 
@@ -1174,6 +1185,7 @@ fn evaluation_figures(study: &str, det: &DataFrame, ts: Real) -> anyhow::Result<
             );
             for (c, &hv) in hs.iter().enumerate() {
                 let mut pts: [Vec<(f64, f64)>; 11] = Default::default();
+                let mut fewest = f64::INFINITY;
                 for (t, rows) in &calibrated {
                     let Some(r) = rows.iter().find(|r| {
                         row_label(r) == *label && r.h == Some(hv as u32) && r.fault_case.as_deref() == Some(fc.as_str())
@@ -1185,11 +1197,18 @@ fn evaluation_figures(study: &str, det: &DataFrame, ts: Real) -> anyhow::Result<
                             pts[k].push((*t, *v));
                         }
                     }
+                    if r.detection[3].is_some() {
+                        fewest = fewest.min(r.n_detected.unwrap_or(0.0));
+                    }
                 }
                 let [d, dlo, dhi, m, mlo, mhi, _, _, e, elo, ehi] = pts;
                 p_excess.band(format!("h = {hv}"), c, [e, elo, ehi]);
                 p_det.band_nonnegative(format!("h = {hv}"), c, [d, dlo, dhi]);
                 p_delay.band_nonnegative(format!("h = {hv}"), c, [m, mlo, mhi]);
+                // A mean of fewer than 5 delays is drawn dashed, and says so.
+                if fewest < THIN_DETECTIONS {
+                    p_delay.dash_last(format!("h = {hv} (dashed: < {THIN_DETECTIONS} detections at a target)"));
+                }
             }
             for p in [&mut p_det, &mut p_excess, &mut p_delay] {
                 p.x_range = x_range;
