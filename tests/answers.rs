@@ -301,22 +301,52 @@ fn a_case_that_always_loses_control_is_a_marked_panel_not_a_missing_one() {
 
 #[test]
 fn a_mean_delay_of_fewer_than_five_detections_is_dashed_and_says_so() {
-    let (out, _) = run("answers_thin_delays", &TWO_NOISES.replace("replicates = 1000", "replicates = 200"));
-    let figures = scara_mc::results::plots::figures(&out).unwrap();
-    let matched: Vec<_> = figures.iter().filter(|f| f.name.starts_with("matched_false_alarms__")).collect();
-    assert_eq!(matched.len(), 2, "one per noise level, named by it");
-    let dashed = |f: &scara_mc::results::plots::Figure| -> Vec<String> {
-        f.panels
-            .iter()
-            .flat_map(|p| p.lines.iter().filter_map(|l| l.label.clone()))
-            .filter(|l| l.contains("dashed: < 5"))
-            .collect()
-    };
-    let (low, high) = (
-        matched.iter().find(|f| f.name.contains("1e-6")).unwrap(),
-        matched.iter().find(|f| f.name.contains("1e-5")).unwrap(),
+    let (out, _) = run(
+        "answers_thin_delays",
+        &TWO_NOISES.replace("replicates = 1000", "replicates = 200").replace("magnitude = 1e-3", "magnitude = 1e-4"),
     );
-    // At σ = 1e-5 the 1e-3 bias is hardly ever detected at λ*: thin; at 1e-6 almost always: not.
-    assert!(!dashed(high).is_empty(), "{:?}", high.panels.iter().map(|p| &p.title).collect::<Vec<_>>());
-    assert!(dashed(low).is_empty(), "{:?}", dashed(low));
+    let figures = scara_mc::results::plots::figures(&out).unwrap();
+    // Recomputed from detection.csv: λ*(h) per target of the figure, then the
+    // bias cell's detections there; a line is thin where some target has 1-4.
+    let det = read_csv(&out.join("detection.csv")).unwrap();
+    let (sigma, case, h, lam) = (
+        f64_column(&det, "noise.sigma").unwrap(),
+        strs(&det, "case").unwrap(),
+        f64_column(&det, "h").unwrap(),
+        f64_column(&det, "lambda").unwrap(),
+    );
+    let (x, hours, n_det) = (
+        f64_column(&det, "n_false_alarm").unwrap(),
+        f64_column(&det, "fault_free_exposure_hours").unwrap(),
+        f64_column(&det, "n_detected").unwrap(),
+    );
+    let lambdas = [3.0, 3.2, 3.4, 3.6, 3.8, 4.0, 5.0, 6.0, 8.0, 10.0, 14.0, 20.0, 30.0, 50.0, 80.0];
+    let row = |s: f64, c: &str, hh: f64, l: f64| {
+        (0..det.height())
+            .find(|&i| sigma[i] == Some(s) && case[i] == c && h[i] == Some(hh) && lam[i] == Some(l))
+            .unwrap()
+    };
+    let mut thin_seen = 0;
+    for s in [1e-6, 1e-5] {
+        let fig = figures
+            .iter()
+            .find(|f| f.name == format!("matched_false_alarms__noise.sigma={}", scara_mc::study::number_label(s)))
+            .expect("one matched figure per noise level, named by it");
+        let delay = fig.panels.iter().find(|p| p.title.contains("mean delay")).unwrap();
+        for hh in [1.0, 3.0] {
+            let thin = scara_mc::results::plots::TARGETS_PER_HOUR.iter().any(|&t| {
+                let star = lambdas.iter().copied().find(|&l| {
+                    let i = row(s, "fault-free", hh, l);
+                    rate_upper(x[i].unwrap(), hours[i].unwrap()) <= t
+                });
+                star.is_some_and(|l| n_det[row(s, "bias", hh, l)].is_some_and(|n| (1.0..5.0).contains(&n)))
+            });
+            let label = |l: &scara_mc::results::plots::Line| l.label.clone().unwrap_or_default();
+            let dashed =
+                delay.lines.iter().any(|l| label(l) == format!("h = {hh} (dashed: < 5 detections at a target)"));
+            assert_eq!(thin, dashed, "σ = {s}, h = {hh}");
+            thin_seen += thin as usize;
+        }
+    }
+    assert!(thin_seen > 0, "the study has a thin line to test");
 }

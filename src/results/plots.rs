@@ -1055,7 +1055,7 @@ fn detector_group(
 const HOLLOW_KEY: &str = "no false alarm seen: drawn at the 95 % upper bound";
 
 /// The false-alarm targets (per hour) the matched-rate figures sweep.
-const TARGETS_PER_HOUR: [f64; 13] = [0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0];
+pub const TARGETS_PER_HOUR: [f64; 13] = [0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0];
 
 /// The confidence of the calibration the matched-rate figures draw.
 const CALIBRATION_CONFIDENCE: f64 = 0.95;
