@@ -284,6 +284,7 @@ fn plot_says_why_it_draws_nothing() {
     assert!(ok, "{err}");
     let (ok, stdout, err) = scara_out(&["plot".as_ref(), out.as_os_str()]);
     assert!(ok, "{err}");
+    assert!(!out.join("answers").exists(), "a study that asks nothing has no answers folder");
     assert!(stdout.trim().is_empty(), "no figure, no power table for a fault-free study: {stdout}");
     assert!(err.contains("no figure drawn: figures need"), "{err}");
 }

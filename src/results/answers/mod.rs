@@ -47,6 +47,10 @@ pub struct Answer {
 /// `check` says) and records the answer files in the ledger as written `by`
 /// that command.
 pub fn answer_with(dir: &Path, questions: &[Question], check: Check, by: &str) -> anyhow::Result<Vec<Answer>> {
+    // A study that asks nothing leaves no answers/ folder behind.
+    if questions.is_empty() {
+        return Ok(Vec::new());
+    }
     let mut names = Vec::new();
     if questions.iter().any(|q| q.ask.needs_evaluate()) {
         names.push(DETECTION);
