@@ -18,7 +18,7 @@ use crate::results::stats::{clopper_pearson, t_interval};
 use crate::results::table::{f64_column, read_parquet, write_csv};
 use crate::results::text::{self, Table};
 use crate::runner::{self, RunOptions};
-use crate::study::{Study, number_label, tuning_text};
+use crate::study::{Study, number_label, per_joint_label, round_significant, tuning_text};
 
 /// The field `tune` varies (the only one so far).
 pub const FIELD: &str = "controller.mbar";
@@ -59,22 +59,13 @@ pub fn scales(limit: Real, values: usize) -> Vec<Real> {
     let (lo, hi) = (limit / 100.0, 0.9 * limit);
     let n = values.max(2);
     let mut out: Vec<Real> = (0..n).map(|i| lo * (hi / lo).powf(i as Real / (n - 1) as Real)).collect();
-    out = out.into_iter().map(|c| round_to(c * 1.0, 3)).collect();
+    out = out.into_iter().map(|c| round_significant(c, 3)).collect();
     if limit > 1.0 && !out.contains(&1.0) {
         out.push(1.0);
     }
     out.sort_by(Real::total_cmp);
     out.dedup();
     out
-}
-
-/// `x` to `digits` significant digits (values a person writes into a study).
-fn round_to(x: Real, digits: i32) -> Real {
-    if x == 0.0 || !x.is_finite() {
-        return x;
-    }
-    let scale = 10f64.powi(digits - 1 - x.abs().log10().floor() as i32);
-    (x * scale).round() / scale
 }
 
 /// Runs the tuning study and summarises it; the lines to print.
@@ -95,7 +86,7 @@ pub fn tune(req: &TuneRequest) -> anyhow::Result<Vec<String>> {
         );
     };
     let grid: Vec<Real> = scales(limit, req.values);
-    let values: Vec<[Real; 3]> = grid.iter().map(|c| mbar.map(|m| round_to(m * c, 3))).collect();
+    let values: Vec<[Real; 3]> = grid.iter().map(|c| mbar.map(|m| round_significant(m * c, 3))).collect();
     let (text, from) = tuning_text(&source, &file, Some(&values), req.replicates)?;
     let tuning = Study::parse(&text, &file, &base_dir, &stem)?;
     let opts = RunOptions {
@@ -186,14 +177,12 @@ fn write_table(dir: &Path, tuned: &[Tuned]) -> anyhow::Result<()> {
 
 /// The printed table, the front, and the value to write into the study.
 fn lines(tuned: &[Tuned], limit: Real, own: [Real; 3], from: &str, dir: &Path) -> Vec<String> {
-    let shown = |m: [Real; 3]| {
-        if m[0] == m[1] && m[1] == m[2] { number_label(m[0]) } else { format!("[{}]", m.map(number_label).join(", ")) }
-    };
+    let shown = per_joint_label;
     let mut out = text::wrap(
         &format!(
             "tune {FIELD} on {from} (fault-free, never switching): the stable range is below {} ({}× the study's {}); 95 % intervals over the runs that keep control",
-            shown(own.map(|m| round_to(m * limit, 3))),
-            number_label(round_to(limit, 3)),
+            shown(own.map(|m| round_significant(m * limit, 3))),
+            number_label(round_significant(limit, 3)),
             shown(own)
         ),
         4,

@@ -517,12 +517,7 @@ pub fn loss_of_control_lines(summary: &DataFrame) -> anyhow::Result<Vec<String>>
     let case = crate::results::table::strs(summary, "case")?;
     let (n, lost) = (f64_column(summary, "n_runs")?, f64_column(summary, "n_diverged")?);
     let after = f64_column(summary, "loss_of_control_after_onset_median_s")?;
-    let mut cases: Vec<&String> = Vec::new();
-    for c in &case {
-        if !cases.contains(&c) {
-            cases.push(c);
-        }
-    }
+    let cases = crate::results::table::distinct(&case);
     let mut lines = Vec::new();
     for c in cases {
         let of: Vec<usize> = (0..summary.height()).filter(|&r| &case[r] == c).collect();

@@ -18,7 +18,7 @@ use polars::prelude::*;
 use crate::results::detection::DETECTION;
 use crate::results::ledger::{self, Check, Inputs};
 use crate::results::stats::{clopper_pearson, garwood};
-use crate::results::table::{f64_column, read_parquet, write_csv};
+use crate::results::table::{distinct, f64_column, read_parquet, write_csv};
 
 pub use crate::model::evaluate::Target;
 
@@ -417,12 +417,7 @@ pub fn format_grouped(rows: &[CalibrationRow], confidence: f64, all_h: bool) -> 
     every_h.dedup();
     let hs = if all_h { every_h.clone() } else { shown_h(&every_h) };
     let mut lines = Vec::new();
-    let mut targets: Vec<Target> = Vec::new();
-    for r in rows {
-        if !targets.contains(&r.target) {
-            targets.push(r.target);
-        }
-    }
+    let targets = distinct(rows.iter().map(|r| r.target));
     for target in targets {
         lines.extend(wrap(
             &format!(
@@ -431,12 +426,8 @@ pub fn format_grouped(rows: &[CalibrationRow], confidence: f64, all_h: bool) -> 
             ),
             4,
         ));
-        let mut groups: Vec<(&[(String, String)], &str)> = Vec::new();
-        for r in rows.iter().filter(|r| r.target == target) {
-            if !groups.contains(&(r.group.as_slice(), r.rule.as_str())) {
-                groups.push((&r.group, &r.rule));
-            }
-        }
+        let groups =
+            distinct(rows.iter().filter(|r| r.target == target).map(|r| (r.group.as_slice(), r.rule.as_str())));
         for (group, rule) in groups {
             let name =
                 if group.is_empty() { format!("every cell ({rule})") } else { format!("{} ({rule})", heading(group)) };

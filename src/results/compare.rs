@@ -441,16 +441,8 @@ pub fn frame(a: &Filter, b: &Filter, by: &[String], rows: &[Comparison]) -> Pola
 pub fn format_rows(rows: &[Comparison], a: &Filter, b: &Filter, by: &[String], limit: Option<usize>) -> String {
     use super::text::{WIDTH, wrap};
     let mut lines = wrap(&format!("B = {b} against A = {a}: mean B − A over pairs with its 95 % t interval"), 2);
-    let mut groups: Vec<&[String]> = Vec::new();
-    let mut columns: Vec<&str> = Vec::new();
-    for r in rows {
-        if !groups.contains(&r.by.as_slice()) {
-            groups.push(&r.by);
-        }
-        if !columns.contains(&r.column.as_str()) {
-            columns.push(&r.column);
-        }
-    }
+    let groups: Vec<&[String]> = super::table::distinct(rows.iter().map(|r| r.by.as_slice()));
+    let columns: Vec<&str> = super::table::distinct(rows.iter().map(|r| r.column.as_str()));
     if groups.len() > 1 {
         lines.extend(tally_lines(rows, &columns, groups.len()));
     }

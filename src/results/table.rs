@@ -82,6 +82,18 @@ pub fn read_parquet(path: &Path) -> anyhow::Result<DataFrame> {
     Ok(ParquetReader::new(f).finish()?)
 }
 
+/// The distinct items of `items`, in the order first met (groups, targets
+/// and columns as a table's rows first name them).
+pub fn distinct<T: PartialEq>(items: impl IntoIterator<Item = T>) -> Vec<T> {
+    let mut out: Vec<T> = Vec::new();
+    for x in items {
+        if !out.contains(&x) {
+            out.push(x);
+        }
+    }
+    out
+}
+
 /// Reads a CSV file with a header row.
 pub fn read_csv(path: &Path) -> anyhow::Result<DataFrame> {
     let read = CsvReadOptions::default()

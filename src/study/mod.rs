@@ -147,6 +147,22 @@ pub fn number_label(x: f64) -> String {
     if x != 0.0 && x.is_finite() && (x.abs() < 1e-3 || x.abs() >= 1e6) { format!("{x:e}") } else { format!("{x}") }
 }
 
+/// `x` to `digits` significant digits (a midpoint, a range read off a
+/// bisection, a value a person writes into a study).
+pub fn round_significant(x: Real, digits: i32) -> Real {
+    if x == 0.0 || !x.is_finite() {
+        return x;
+    }
+    let scale = 10f64.powi(digits - 1 - x.abs().log10().floor() as i32);
+    (x * scale).round() / scale
+}
+
+/// A per-joint value as a study writes it: one number where the three
+/// joints agree, else the list (`0.03`, `[0.1, 0.1, 0.05]`).
+pub fn per_joint_label(v: [Real; 3]) -> String {
+    if v[0] == v[1] && v[1] == v[2] { number_label(v[0]) } else { format!("[{}]", v.map(number_label).join(", ")) }
+}
+
 /// `{ uniform = [a, b] }` as `U(a, b)`, and so on; None for any other table.
 fn draw_label(t: &toml::Table) -> Option<String> {
     let (key, Value::Array(xs)) = t.iter().next().filter(|_| t.len() == 1)? else { return None };

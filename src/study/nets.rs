@@ -120,13 +120,7 @@ impl Study {
         let arm = cell.config.plant.arm();
         let mbar = cell.config.controller.mbar.nominal();
         let rows = &self.context.references[cell.trajectory as usize].rows;
-        let shown = |v: [Real; 3]| {
-            if v[0] == v[1] && v[1] == v[2] {
-                super::number_label(round_digits(v[0]))
-            } else {
-                format!("[{}]", v.map(|x| super::number_label(round_digits(x))).join(", "))
-            }
-        };
+        let shown = |v: [Real; 3]| super::per_joint_label(v.map(|x| super::round_significant(x, 3)));
         match crate::model::controller::stable_mbar_scale(&arm, mbar, rows.iter().map(|r| r.q)) {
             Some(c) if c > 1.0 => None,
             Some(c) => Some(format!(
@@ -140,13 +134,4 @@ impl Study {
             )),
         }
     }
-}
-
-/// A value to three significant digits (a range read off a bisection).
-fn round_digits(x: Real) -> Real {
-    if x == 0.0 || !x.is_finite() {
-        return x;
-    }
-    let scale = 10f64.powi(2 - x.abs().log10().floor() as i32);
-    (x * scale).round() / scale
 }

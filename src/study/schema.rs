@@ -64,13 +64,7 @@ impl Param {
         let [a, b] = self.range();
         // A midpoint is rounded to 12 significant digits: √(0.2 · 0.45) is
         // 0.3, not 0.30000000000000004 (which no arm table should carry).
-        let round = |x: Real| {
-            if x == 0.0 || !x.is_finite() {
-                return x;
-            }
-            let scale = 10f64.powi(11 - x.abs().log10().floor() as i32);
-            (x * scale).round() / scale
-        };
+        let round = |x: Real| super::round_significant(x, 12);
         match self {
             Param::Fixed(v) => *v,
             Param::LogUniform { .. } => round((a * b).sqrt()),

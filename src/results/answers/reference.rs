@@ -10,6 +10,7 @@ use super::CONFIDENCE;
 use crate::model::evaluate::Target;
 use crate::results::calibrate::{self, Table, calibrate_table, group_fields, read_table};
 use crate::results::stats::{clopper_pearson, garwood, poisson_ratio_interval};
+use crate::results::table::distinct;
 use crate::results::text::{self, heading, with_interval, wrap};
 use crate::study::questions::Conditions;
 
@@ -56,13 +57,7 @@ pub(super) fn answer(det: &DataFrame, targets: &[Target], on: &Conditions) -> an
     let key = |i: usize| -> Group {
         (fields.iter().map(|f| t.str(f, i).unwrap_or("").to_string()).collect(), t.str("rule", i).unwrap_or("").into())
     };
-    let mut groups: Vec<Group> = Vec::new();
-    for i in 0..t.n {
-        let g = key(i);
-        if g.1 != "classifier" && !groups.contains(&g) {
-            groups.push(g);
-        }
-    }
+    let groups: Vec<Group> = distinct((0..t.n).map(key).filter(|g| g.1 != "classifier"));
     let mut rows = Vec::new();
     for &target in targets {
         let (cal, _) = calibrate_table(det, target, CONFIDENCE)?;
@@ -305,12 +300,7 @@ fn lines(rows: &[Row], on: &Conditions) -> Vec<String> {
     hs.sort_unstable();
     hs.dedup();
     let shown = calibrate::shown_h(&hs);
-    let mut targets: Vec<Target> = Vec::new();
-    for r in rows {
-        if !targets.contains(&r.target) {
-            targets.push(r.target);
-        }
-    }
+    let targets = distinct(rows.iter().map(|r| r.target));
     for target in targets {
         let per_hour = matches!(target, Target::PerHour(_));
         out.extend(wrap(
@@ -321,12 +311,8 @@ fn lines(rows: &[Row], on: &Conditions) -> Vec<String> {
             ),
             4,
         ));
-        let mut groups: Vec<(&[(String, String)], &str)> = Vec::new();
-        for r in rows.iter().filter(|r| r.target == target) {
-            if !groups.contains(&(r.group.as_slice(), r.rule.as_str())) {
-                groups.push((&r.group, &r.rule));
-            }
-        }
+        let groups =
+            distinct(rows.iter().filter(|r| r.target == target).map(|r| (r.group.as_slice(), r.rule.as_str())));
         for (group, rule) in groups {
             out.extend(wrap(&format!("  {} ({rule})", heading(group)), 4));
             let fa = if per_hour { "FA per hour" } else { "P(false alarm)" };

@@ -7,6 +7,7 @@ use polars::prelude::*;
 use super::CONFIDENCE;
 use crate::model::evaluate::Target;
 use crate::results::calibrate::{CalibrationRow, calibrate_table, group_fields};
+use crate::results::table::distinct;
 use crate::results::text::{self, heading, num, wrap};
 
 /// A target as a column name says it: `fa_per_hour=10`, `fap=0.01`.
@@ -25,17 +26,8 @@ pub(super) fn answer(det: &DataFrame, targets: &[Target]) -> anyhow::Result<(Dat
     let per_target: Vec<Vec<CalibrationRow>> =
         targets.iter().map(|&t| calibrate_table(det, t, CONFIDENCE).map(|r| r.0)).collect::<anyhow::Result<_>>()?;
     // The rows of the answer: (group, rule, h), in the first target's order.
-    let mut keys: Vec<Key> = Vec::new();
-    let mut cases: Vec<String> = Vec::new();
-    for r in per_target.iter().flatten() {
-        let k = (r.group.clone(), r.rule.clone(), r.h);
-        if !keys.contains(&k) {
-            keys.push(k);
-        }
-        if let Some(c) = r.fault_case.as_ref().filter(|c| !cases.contains(c)) {
-            cases.push(c.clone());
-        }
-    }
+    let keys: Vec<Key> = distinct(per_target.iter().flatten().map(|r| (r.group.clone(), r.rule.clone(), r.h)));
+    let cases: Vec<String> = distinct(per_target.iter().flatten().filter_map(|r| r.fault_case.clone()));
     let find = |t: usize, k: &Key, case: Option<&String>| {
         per_target[t].iter().find(|r| {
             r.group == k.0 && r.rule == k.1 && r.h == k.2 && (case.is_none() || r.fault_case.as_ref() == case)
@@ -75,12 +67,7 @@ pub(super) fn answer(det: &DataFrame, targets: &[Target]) -> anyhow::Result<(Dat
         header.push(format!("λ* {short}"));
         header.extend(cases.iter().map(|c| format!("{c} {short}")));
     }
-    let mut groups: Vec<(&Vec<(String, String)>, &String)> = Vec::new();
-    for k in &keys {
-        if !groups.contains(&(&k.0, &k.1)) {
-            groups.push((&k.0, &k.1));
-        }
-    }
+    let groups = distinct(keys.iter().map(|k| (&k.0, &k.1)));
     for (group, rule) in groups {
         let name =
             if group.is_empty() { format!("every cell ({rule})") } else { format!("{} ({rule})", heading(group)) };
