@@ -16,6 +16,8 @@ use crate::study::Study;
 /// Instances in the probe: enough to time the engine past its start-up.
 const PROBE_CPU: u32 = 256;
 const PROBE_GPU: u32 = 16_384;
+/// Times the probe is simulated, the fastest kept.
+const PROBE_TIMINGS: usize = 3;
 
 /// Values a summary column keeps exactly per cell before it buckets them
 /// ([`crate::results::summary`]'s sketch).
@@ -74,9 +76,17 @@ impl Estimate {
         // has them): a small study would otherwise be simulated twice.
         let n = (if gpu { PROBE_GPU } else { PROBE_CPU }).min((total / 16).max(total.min(64)) as u32).max(1);
         let instances: Vec<Instance> = (0..n).map(|i| study.instance(i)).collect();
-        let t = Instant::now();
-        let (outcomes, _) = pool.install(|| prepared.run(&instances, &|_| {}))?;
-        let rate = (n as f64 * study.context.steps as f64) / t.elapsed().as_secs_f64().max(1e-9);
+        // The fastest of a few timings: the first pays for the workers'
+        // start and cold caches, and a probe of tens of ms is as often
+        // preempted (one timing alone was off by 1.8x in CI).
+        let mut fastest = f64::INFINITY;
+        let mut outcomes = Vec::new();
+        for _ in 0..PROBE_TIMINGS {
+            let t = Instant::now();
+            outcomes = pool.install(|| prepared.run(&instances, &|_| {}))?.0;
+            fastest = fastest.min(t.elapsed().as_secs_f64());
+        }
+        let rate = (n as f64 * study.context.steps as f64) / fastest.max(1e-9);
         let sizes = PartSizes::of(study, &instances, &outcomes)?;
         let chunks = total.div_ceil(chunk.max(1));
         let output_bytes = sizes.output(study, total, chunk, chunks);
