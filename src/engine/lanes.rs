@@ -19,6 +19,9 @@ use crate::model::detector::{Rule, channel_joint};
 use crate::model::faults::FaultKind;
 use crate::model::instance::{Context, DIVERGENCE_LIMIT, Instance, Outcome};
 use crate::model::rng;
+use crate::model::stages;
+use crate::model::stages::integrate::{rk4, solve_mass};
+use crate::model::stages::rule::{class_run, cusum_fires, cusum_sum, run_fires, threshold_run};
 
 /// u32 words per lane.
 type U = [u32; LANES];
@@ -149,8 +152,7 @@ fn accel(p: &LaneParams, q: &[V; 3], qd: &[V; 3], tau: &[V; 3], t: f32, disturbe
         }
         r[j] = tau[j] - bias;
     }
-    let det = m11 * m22 - m12 * m12;
-    [(m22 * r[0] - m12 * r[1]) / det, (m11 * r[1] - m12 * r[0]) / det, r[2] / p.m33]
+    solve_mass(m11, m12, m22, p.m33, &r)
 }
 
 /// δq̈ = q̈(q_ref + δq, q̇_ref + δq̇, τ) − q̈_ref for one RK4 stage, with
@@ -180,11 +182,6 @@ fn first_fire(fired: &mut U, when: M, joint: u32) {
             fired[l] = joint;
         }
     }
-}
-
-#[inline(always)]
-fn add3(a: &[V; 3], b: &[V; 3], c: f32) -> [V; 3] {
-    [a[0] + b[0] * c, a[1] + b[1] * c, a[2] + b[2] * c]
 }
 
 /// Stage 1, errors: the divergence check on the true state at t_k, then the
@@ -327,17 +324,14 @@ fn decide(b: &Block, s: &mut LaneState, k: u32, seed: u64, dmeasured: &[V; 6], e
         }
         let use_threshold = lane_mask(|l| watching.0[l] && p.rule[l] == Rule::Threshold as u32);
         for c in 0..6 {
-            let over = z[c].abs().gt(p.lambda);
-            let next = over.select(s.counts[c] + one, V::zero());
-            s.counts[c] = use_threshold.select(next, s.counts[c]);
-            first_fire(&mut fired, use_threshold.and(s.counts[c].ge(p.h)), channel_joint(c));
+            s.counts[c] = use_threshold.select(threshold_run(s.counts[c], z[c], p.lambda), s.counts[c]);
+            first_fire(&mut fired, use_threshold.and(run_fires(s.counts[c], p.h)), channel_joint(c));
         }
         if b.any_cusum {
             let use_cusum = lane_mask(|l| watching.0[l] && p.rule[l] == Rule::Cusum as u32);
             for c in 0..6 {
-                let g = (s.cusum[c] + z[c].abs() - p.cusum_drift).max(V::zero());
-                s.cusum[c] = use_cusum.select(g, s.cusum[c]);
-                first_fire(&mut fired, use_cusum.and(s.cusum[c].gt(p.cusum_threshold)), channel_joint(c));
+                s.cusum[c] = use_cusum.select(cusum_sum(s.cusum[c], z[c], p.cusum_drift), s.cusum[c]);
+                first_fire(&mut fired, use_cusum.and(cusum_fires(s.cusum[c], p.cusum_threshold)), channel_joint(c));
             }
         }
         let mut classes = [0usize; LANES];
@@ -353,11 +347,10 @@ fn decide(b: &Block, s: &mut LaneState, k: u32, seed: u64, dmeasured: &[V; 6], e
                 }
             }
             for l in (0..LANES).filter(|&l| use_cls.0[l]) {
-                let best = classes[l];
                 for c in 1..4 {
-                    let n = if best == c { s.counts[c].0[l] + 1.0 } else { 0.0 };
+                    let n = class_run(s.counts[c].0[l], classes[l] == c);
                     s.counts[c].0[l] = n;
-                    if fired[l] == 0 && n >= p.h.0[l] {
+                    if fired[l] == 0 && run_fires(n, p.h.0[l]) {
                         fired[l] = c as u32;
                     }
                 }
@@ -393,17 +386,9 @@ fn decide(b: &Block, s: &mut LaneState, k: u32, seed: u64, dmeasured: &[V; 6], e
 #[inline(always)]
 fn switch_gain(b: &Block, s: &mut LaneState, k: u32, dqm: &[V; 3], fired: &U) {
     let p = &b.p;
-    let tracking = lane_mask(|l| (0..3).any(|j| dqm[j].0[l].abs() > p.alpha.0[l]));
-    let switch_now = lane_mask(|l| {
-        let alarm = fired[l] != 0;
-        match b.switching[l] {
-            SwitchRule::Detector => alarm,
-            SwitchRule::Tracking => tracking.0[l],
-            SwitchRule::Either => alarm || tracking.0[l],
-            SwitchRule::Never => false,
-            SwitchRule::Oracle => k >= p.oracle_step[l],
-        }
-    });
+    // |δq_m| = |e|: the tracking rule reads the measured error either way.
+    let tracking = stages::switch::tracking(dqm, p.alpha);
+    let switch_now = lane_mask(|l| b.switching[l].fires(fired[l] != 0, tracking.0[l], k >= p.oracle_step[l]));
     for l in (0..LANES).filter(|&l| switch_now.0[l]) {
         if s.alive[l] != 0 && s.switch_step[l] == NO_STEP {
             s.switch_step[l] = k;
@@ -502,19 +487,11 @@ fn integrate(b: &Block, s: &mut LaneState, k: u32, ts: f32, substeps: u32, dqm: 
     for i in 0..substeps as usize {
         let row = k as usize * per_step + 2 * i;
         let (r0, r1, r2) = (b.fine(row), b.fine(row + 1), b.fine(row + 2));
-        let t0 = t + i as f32 * h;
-        let (q, qd) = (s.dq, s.dqd);
-        let a1 = deviation_accel(p, &r0, &q, &qd, &applied, t0, b.disturbed);
-        let (q2, qd2) = (add3(&q, &qd, 0.5 * h), add3(&qd, &a1, 0.5 * h));
-        let a2 = deviation_accel(p, &r1, &q2, &qd2, &applied, t0 + 0.5 * h, b.disturbed);
-        let (q3, qd3) = (add3(&q, &qd2, 0.5 * h), add3(&qd, &a2, 0.5 * h));
-        let a3 = deviation_accel(p, &r1, &q3, &qd3, &applied, t0 + 0.5 * h, b.disturbed);
-        let (q4, qd4) = (add3(&q, &qd3, h), add3(&qd, &a3, h));
-        let a4 = deviation_accel(p, &r2, &q4, &qd4, &applied, t0 + h, b.disturbed);
-        for j in 0..3 {
-            s.dq[j] = q[j] + (qd[j] + qd2[j] * 2.0 + qd3[j] * 2.0 + qd4[j]) * (h / 6.0);
-            s.dqd[j] = qd[j] + (a1[j] + a2[j] * 2.0 + a3[j] * 2.0 + a4[j]) * (h / 6.0);
-        }
+        let nodes = [&r0, &r1, &r2];
+        let accel = |node: usize, time: f32, q: &[V; 3], qd: &[V; 3]| {
+            deviation_accel(p, nodes[node], q, qd, &applied, time, b.disturbed)
+        };
+        (s.dq, s.dqd) = rk4(s.dq, s.dqd, t + i as f32 * h, h, accel);
     }
     s.tau_prev = *tau;
     // Each δq_m stays relative to its own step's reference; the

@@ -5,7 +5,7 @@
 //! It is the accuracy oracle the other two are held to.
 
 use crate::Real;
-use crate::model::controller::{SwitchRule, Tdc};
+use crate::model::controller::Tdc;
 use crate::model::detector::{Alarm, Detector, Rule};
 use crate::model::evaluate::Evaluator;
 use crate::model::faults::{FaultKind, Sensor};
@@ -15,6 +15,7 @@ use crate::model::instance::{
 use crate::model::mlp::{ClassifierWeights, PredictorWeights};
 use crate::model::plant::{JointState, Vec3};
 use crate::model::rng;
+use crate::model::stages;
 use crate::model::trajectory::{JointRef, Reference, forward_kinematics};
 
 /// What an observer sees of one step (for traces and training data).
@@ -177,13 +178,9 @@ impl<'a> Run<'a> {
 
     /// Stage 4, switch: whether the rule switches to K2 now (the TDC latches it).
     fn switch_gain(&mut self, k: u32, alarm: Option<Alarm>, e_meas: &Vec3) -> bool {
-        let switch_now = match self.inst.gains.switching {
-            SwitchRule::Detector => alarm.is_some(),
-            SwitchRule::Tracking => self.tdc.tracking_alarm(e_meas),
-            SwitchRule::Either => alarm.is_some() || self.tdc.tracking_alarm(e_meas),
-            SwitchRule::Never => false,
-            SwitchRule::Oracle => self.inst.gains.oracle_step.is_some_and(|ko| k >= ko),
-        };
+        let gains = &self.inst.gains;
+        let tracking = stages::switch::tracking(&[e_meas.x, e_meas.y, e_meas.z], gains.alpha);
+        let switch_now = gains.switching.fires(alarm.is_some(), tracking, gains.oracle_step.is_some_and(|ko| k >= ko));
         if switch_now && self.acc.switch_step.is_none() {
             self.acc.switch_step = Some(k);
         }

@@ -138,6 +138,46 @@ impl V {
     }
 }
 
+impl crate::model::stages::Float for V {
+    type Scalar = f32;
+    type Mask = M;
+    #[inline(always)]
+    fn splat(x: f32) -> V {
+        V::splat(x)
+    }
+    #[inline(always)]
+    fn scale(self, c: f32) -> V {
+        self * c
+    }
+    #[inline(always)]
+    fn abs(self) -> V {
+        V::abs(self)
+    }
+    #[inline(always)]
+    fn max(self, o: V) -> V {
+        V::max(self, o)
+    }
+    #[inline(always)]
+    fn gt(self, o: V) -> M {
+        V::gt(self, o)
+    }
+    #[inline(always)]
+    fn ge(self, o: V) -> M {
+        V::ge(self, o)
+    }
+}
+
+impl crate::model::stages::Mask<V> for M {
+    #[inline(always)]
+    fn select(self, a: V, b: V) -> V {
+        M::select(self, a, b)
+    }
+    #[inline(always)]
+    fn or(self, o: M) -> M {
+        M::or(self, o)
+    }
+}
+
 impl std::ops::Not for M {
     type Output = M;
     #[inline(always)]

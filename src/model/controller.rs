@@ -116,11 +116,6 @@ impl Tdc {
         Tdc { gains, ts, tau_prev: Vec3::zeros(), qm_prev: [Vec3::zeros(); 2], k: 0, switched: false }
     }
 
-    /// Whether the tracking rule wants the switch now: |e_i| > α on any joint.
-    pub fn tracking_alarm(&self, e: &Vec3) -> bool {
-        e.iter().any(|x| x.abs() > self.gains.alpha)
-    }
-
     /// τ_k from the measurement and reference at step k. `switch_now` latches
     /// the switch before τ_k is computed (an alarm at k switches τ_k itself).
     pub fn step(

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Real;
 use crate::model::mlp::ClassifierWeights;
+use crate::model::stages::rule::{class_run, cusum_fires, cusum_sum, run_fires, threshold_run};
 
 /// A decision rule. The discriminants are the shader's tags (held by a test).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -76,14 +77,14 @@ pub fn channel_joint(channel: usize) -> u32 {
 pub struct Detector {
     pub params: DetectorParams,
     /// Run lengths per channel (threshold) or per class (classifier, 1..=3).
-    counts: [u32; 6],
+    counts: [Real; 6],
     cusum: [Real; 6],
     pub alarm: Option<Alarm>,
 }
 
 impl Detector {
     pub fn new(params: DetectorParams) -> Self {
-        Detector { params, counts: [0; 6], cusum: [0.0; 6], alarm: None }
+        Detector { params, counts: [0.0; 6], cusum: [0.0; 6], alarm: None }
     }
 
     /// What the rule accumulates per channel: run lengths (threshold; the
@@ -91,7 +92,7 @@ impl Detector {
     pub fn state(&self) -> [Real; 6] {
         match self.params.rule {
             Rule::Cusum => self.cusum,
-            _ => self.counts.map(Real::from),
+            _ => self.counts,
         }
     }
 
@@ -108,13 +109,14 @@ impl Detector {
             return None;
         }
         let p = self.params;
-        let z = *z;
+        let (z, h) = (*z, Real::from(p.h));
+        // The lowest channel (class) that fires names the joint.
         let fired: Option<u32> = match p.rule {
             Rule::Threshold => {
                 let mut fired = None;
                 for j in 0..6 {
-                    self.counts[j] = if z[j].abs() > p.lambda { self.counts[j] + 1 } else { 0 };
-                    if fired.is_none() && self.counts[j] >= p.h {
+                    self.counts[j] = threshold_run(self.counts[j], z[j], p.lambda);
+                    if fired.is_none() && run_fires(self.counts[j], h) {
                         fired = Some(channel_joint(j));
                     }
                 }
@@ -124,8 +126,8 @@ impl Detector {
                 let class = classifier.expect("classifier rule without classifier weights").classify(&z);
                 let mut fired = None;
                 for c in 1..4 {
-                    self.counts[c] = if class == c { self.counts[c] + 1 } else { 0 };
-                    if fired.is_none() && self.counts[c] >= p.h {
+                    self.counts[c] = class_run(self.counts[c], class == c);
+                    if fired.is_none() && run_fires(self.counts[c], h) {
                         fired = Some(c as u32);
                     }
                 }
@@ -134,8 +136,8 @@ impl Detector {
             Rule::Cusum => {
                 let mut fired = None;
                 for j in 0..6 {
-                    self.cusum[j] = (self.cusum[j] + z[j].abs() - p.cusum_drift).max(0.0);
-                    if fired.is_none() && self.cusum[j] > p.cusum_threshold {
+                    self.cusum[j] = cusum_sum(self.cusum[j], z[j], p.cusum_drift);
+                    if fired.is_none() && cusum_fires(self.cusum[j], p.cusum_threshold) {
                         fired = Some(channel_joint(j));
                     }
                 }

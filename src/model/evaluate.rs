@@ -13,6 +13,8 @@
 
 use crate::Real;
 use crate::model::detector::{Alarm, Rule, channel_joint};
+use crate::model::stages::Float;
+use crate::model::stages::rule::cusum_sum;
 
 /// The settings a study evaluates on every instance, each list ascending and
 /// without repeats. Which lists apply depends on the instance's rule:
@@ -126,15 +128,13 @@ impl EvalAlarm {
 }
 
 /// The float an engine computes z in (f64 reference, f32 lanes): the
-/// evaluator does its comparisons in the same precision, on the same values.
-pub trait Sample: Copy + PartialOrd + std::ops::Add<Output = Self> + std::ops::Sub<Output = Self> {
+/// evaluator does its comparisons in the same precision, on the same values,
+/// and its CUSUM update is the engines' ([`crate::model::stages::rule`]).
+pub trait Sample: Float<Scalar = Self, Mask = bool> + PartialOrd {
     const ZERO: Self;
     const NEG_INFINITY: Self;
     const INFINITY: Self;
-    fn abs(self) -> Self;
     fn is_nan(self) -> bool;
-    /// max(self, 0) as the engines' CUSUM update writes it (NaN gives 0).
-    fn max_zero(self) -> Self;
     fn from_real(x: Real) -> Self;
 }
 
@@ -144,14 +144,8 @@ macro_rules! sample {
             const ZERO: Self = 0.0;
             const NEG_INFINITY: Self = <$t>::NEG_INFINITY;
             const INFINITY: Self = <$t>::INFINITY;
-            fn abs(self) -> Self {
-                <$t>::abs(self)
-            }
             fn is_nan(self) -> bool {
                 <$t>::is_nan(self)
-            }
-            fn max_zero(self) -> Self {
-                <$t>::max(self, 0.0)
             }
             fn from_real(x: Real) -> Self {
                 x as $t
@@ -279,7 +273,7 @@ impl<F: Sample> Evaluator<F> {
 
     fn feed_cusum(&mut self, k: u32, z: &[F; 6]) {
         for j in 0..6 {
-            self.cusum[j] = (self.cusum[j] + z[j].abs() - self.drift).max_zero();
+            self.cusum[j] = cusum_sum(self.cusum[j], z[j], self.drift);
         }
         let mut i = self.alarmed[0];
         while i < self.thresholds.len() {

@@ -13,6 +13,7 @@ pub mod instance;
 pub mod mlp;
 pub mod plant;
 pub mod rng;
+pub mod stages;
 pub mod trajectory;
 
 /// The control period t_s, s (docs/MODEL.md §2).

@@ -4,6 +4,7 @@
 use nalgebra::{Matrix3, Vector3};
 
 use crate::Real;
+use crate::model::stages::integrate::{rk4, solve_mass};
 
 /// Gravity along −z, m/s².
 pub const GRAVITY: Real = 9.81;
@@ -89,8 +90,7 @@ impl MassMatrix {
 
     /// M⁻¹ v, with the 2×2 block inverted in closed form.
     pub fn solve(&self, v: &Vec3) -> Vec3 {
-        let det = self.m11 * self.m22 - self.m12 * self.m12;
-        Vec3::new((self.m22 * v.x - self.m12 * v.y) / det, (self.m11 * v.y - self.m12 * v.x) / det, v.z / self.m33)
+        Vec3::from(solve_mass(self.m11, self.m12, self.m22, self.m33, &[v.x, v.y, v.z]))
     }
 }
 
@@ -163,19 +163,13 @@ impl PlantParams {
     /// in `substeps` classical RK4 steps.
     pub fn integrate(&self, state: &mut JointState, tau: &Vec3, t: Real, dt: Real, substeps: u32) {
         let h = dt / substeps as Real;
-        let f = |tt: Real, q: &Vec3, qd: &Vec3| self.forward_dynamics(q, qd, tau, tt);
+        let accel = |_: usize, tt: Real, q: &[Real; 3], qd: &[Real; 3]| {
+            let a = self.forward_dynamics(&Vec3::from(*q), &Vec3::from(*qd), tau, tt);
+            [a.x, a.y, a.z]
+        };
         for i in 0..substeps {
-            let t0 = t + i as Real * h;
-            let (q, qd) = (state.q, state.qd);
-            let a1 = f(t0, &q, &qd);
-            let (q2, qd2) = (q + qd * (0.5 * h), qd + a1 * (0.5 * h));
-            let a2 = f(t0 + 0.5 * h, &q2, &qd2);
-            let (q3, qd3) = (q + qd2 * (0.5 * h), qd + a2 * (0.5 * h));
-            let a3 = f(t0 + 0.5 * h, &q3, &qd3);
-            let (q4, qd4) = (q + qd3 * h, qd + a3 * h);
-            let a4 = f(t0 + h, &q4, &qd4);
-            state.q = q + (qd + qd2 * 2.0 + qd3 * 2.0 + qd4) * (h / 6.0);
-            state.qd = qd + (a1 + a2 * 2.0 + a3 * 2.0 + a4) * (h / 6.0);
+            let (q, qd) = rk4(state.q.into(), state.qd.into(), t + i as Real * h, h, accel);
+            (state.q, state.qd) = (Vec3::from(q), Vec3::from(qd));
         }
     }
 }

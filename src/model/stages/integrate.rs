@@ -1,0 +1,70 @@
+//! Stage 7, integrate (docs/MODEL.md §3): classical RK4 with the torque
+//! held, and the closed-form solve of the mass matrix's block form. The f64
+//! plant and the f32 lanes (in the deviation form, through their own
+//! acceleration) call these; the shader's twins are `integrate` and the
+//! solve at the end of `accel` in shaders/simulate.wgsl.
+
+use super::{Float, Scalar};
+
+/// a + b · c per joint.
+#[inline(always)]
+pub fn axpy<F: Float>(a: &[F; 3], b: &[F; 3], c: F::Scalar) -> [F; 3] {
+    [a[0] + b[0].scale(c), a[1] + b[1].scale(c), a[2] + b[2].scale(c)]
+}
+
+/// One RK4 step of (q, q̇) from t0 over h. `accel(node, t, q, q̇)` is q̈,
+/// with `node` 0 at t0, 1 at the midpoint and 2 at t0 + h (an engine
+/// with tables per node reads them by it).
+#[inline(always)]
+pub fn rk4<F: Float>(
+    q: [F; 3],
+    qd: [F; 3],
+    t0: F::Scalar,
+    h: F::Scalar,
+    accel: impl Fn(usize, F::Scalar, &[F; 3], &[F; 3]) -> [F; 3],
+) -> ([F; 3], [F; 3]) {
+    let half = F::Scalar::of(0.5) * h;
+    let a1 = accel(0, t0, &q, &qd);
+    let (q2, qd2) = (axpy(&q, &qd, half), axpy(&qd, &a1, half));
+    let a2 = accel(1, t0 + half, &q2, &qd2);
+    let (q3, qd3) = (axpy(&q, &qd2, half), axpy(&qd, &a2, half));
+    let a3 = accel(1, t0 + half, &q3, &qd3);
+    let (q4, qd4) = (axpy(&q, &qd3, h), axpy(&qd, &a3, h));
+    let a4 = accel(2, t0 + h, &q4, &qd4);
+    let (two, sixth) = (F::Scalar::of(2.0), h / F::Scalar::of(6.0));
+    let combine = |x: &[F; 3], d: [&[F; 3]; 4]| -> [F; 3] {
+        std::array::from_fn(|j| x[j] + (d[0][j] + d[1][j].scale(two) + d[2][j].scale(two) + d[3][j]).scale(sixth))
+    };
+    (combine(&q, [&qd, &qd2, &qd3, &qd4]), combine(&qd, [&a1, &a2, &a3, &a4]))
+}
+
+/// M⁻¹ r for M = [[m11, m12, 0], [m12, m22, 0], [0, 0, m33]], the 2×2
+/// block inverted in closed form.
+#[inline(always)]
+pub fn solve_mass<F: Float>(m11: F, m12: F, m22: F, m33: F, r: &[F; 3]) -> [F; 3] {
+    let det = m11 * m22 - m12 * m12;
+    [(m22 * r[0] - m12 * r[1]) / det, (m11 * r[1] - m12 * r[0]) / det, r[2] / m33]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// On q̈ = −q (ω = 1) one step's error against the closed form cos t,
+    /// −sin t is O(h⁵), and the solve inverts the mass matrix it is given.
+    #[test]
+    fn rk4_is_fourth_order_and_the_solve_inverts() {
+        let err = |h: f64| {
+            let (q, qd) = rk4([1.0; 3], [0.0; 3], 0.0, h, |_, _, q, _| q.map(|x| -x));
+            (q[0] - h.cos()).abs().max((qd[0] + h.sin()).abs())
+        };
+        let (e1, e2) = (err(0.1), err(0.05));
+        assert!(e1 < 1e-6 && (e1 / e2 - 32.0).abs() < 2.0, "{e1:e} {e2:e}: ratio {}", e1 / e2);
+        let (m11, m12, m22, m33) = (2.0, 0.3, 0.7, 0.4);
+        let x = solve_mass(m11, m12, m22, m33, &[1.0, -2.0, 0.5]);
+        let back = [m11 * x[0] + m12 * x[1], m12 * x[0] + m22 * x[1], m33 * x[2]];
+        for (b, want) in back.iter().zip([1.0, -2.0, 0.5]) {
+            assert!((b - want).abs() < 1e-12, "{back:?}");
+        }
+    }
+}
