@@ -20,7 +20,7 @@ use crate::model::faults::FaultKind;
 use crate::model::instance::{Context, DIVERGENCE_LIMIT, Instance, Outcome};
 use crate::model::rng;
 use crate::model::stages;
-use crate::model::stages::integrate::{rk4, solve_mass};
+use crate::model::stages::integrate::{Dynamics, rk4, solve_mass};
 use crate::model::stages::rule::{class_run, cusum_fires, cusum_sum, run_fires, threshold_run};
 
 /// u32 words per lane.
@@ -171,6 +171,22 @@ fn deviation_accel(
     let qd = [r[3] + dqd[0], r[4] + dqd[1], r[5] + dqd[2]];
     let a = accel(p, &q, &qd, tau, time, disturbed);
     [a[0] - r[6], a[1] - r[7], a[2] - r[8]]
+}
+
+/// The deviation's dynamics over one RK4 substep: the reference (q, q̇, q̈)
+/// at its start, midpoint and end, and the held torque.
+struct Deviation<'a> {
+    p: &'a LaneParams,
+    nodes: [&'a [V; 9]; 3],
+    tau: &'a [V; 3],
+    disturbed: bool,
+}
+
+impl Dynamics<V> for Deviation<'_> {
+    #[inline(always)]
+    fn accel(&self, node: usize, t: f32, dq: &[V; 3], dqd: &[V; 3]) -> [V; 3] {
+        deviation_accel(self.p, self.nodes[node], dq, dqd, self.tau, t, self.disturbed)
+    }
 }
 
 /// Records `joint` as the alarm of each lane where `when` holds and no
@@ -487,11 +503,8 @@ fn integrate(b: &Block, s: &mut LaneState, k: u32, ts: f32, substeps: u32, dqm: 
     for i in 0..substeps as usize {
         let row = k as usize * per_step + 2 * i;
         let (r0, r1, r2) = (b.fine(row), b.fine(row + 1), b.fine(row + 2));
-        let nodes = [&r0, &r1, &r2];
-        let accel = |node: usize, time: f32, q: &[V; 3], qd: &[V; 3]| {
-            deviation_accel(p, nodes[node], q, qd, &applied, time, b.disturbed)
-        };
-        (s.dq, s.dqd) = rk4(s.dq, s.dqd, t + i as f32 * h, h, accel);
+        let arm = Deviation { p, nodes: [&r0, &r1, &r2], tau: &applied, disturbed: b.disturbed };
+        (s.dq, s.dqd) = rk4(s.dq, s.dqd, t + i as f32 * h, h, &arm);
     }
     s.tau_prev = *tau;
     // Each δq_m stays relative to its own step's reference; the

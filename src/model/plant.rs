@@ -4,7 +4,7 @@
 use nalgebra::{Matrix3, Vector3};
 
 use crate::Real;
-use crate::model::stages::integrate::{rk4, solve_mass};
+use crate::model::stages::integrate::{Dynamics, rk4, solve_mass};
 
 /// Gravity along −z, m/s².
 pub const GRAVITY: Real = 9.81;
@@ -163,14 +163,24 @@ impl PlantParams {
     /// in `substeps` classical RK4 steps.
     pub fn integrate(&self, state: &mut JointState, tau: &Vec3, t: Real, dt: Real, substeps: u32) {
         let h = dt / substeps as Real;
-        let accel = |_: usize, tt: Real, q: &[Real; 3], qd: &[Real; 3]| {
-            let a = self.forward_dynamics(&Vec3::from(*q), &Vec3::from(*qd), tau, tt);
-            [a.x, a.y, a.z]
-        };
+        let arm = Driven { plant: self, tau };
         for i in 0..substeps {
-            let (q, qd) = rk4(state.q.into(), state.qd.into(), t + i as Real * h, h, accel);
+            let (q, qd) = rk4(state.q.into(), state.qd.into(), t + i as Real * h, h, &arm);
             (state.q, state.qd) = (Vec3::from(q), Vec3::from(qd));
         }
+    }
+}
+
+/// The arm under a held torque, as the integrator sees it.
+struct Driven<'a> {
+    plant: &'a PlantParams,
+    tau: &'a Vec3,
+}
+
+impl Dynamics<Real> for Driven<'_> {
+    #[inline(always)]
+    fn accel(&self, _: usize, t: Real, q: &[Real; 3], qd: &[Real; 3]) -> [Real; 3] {
+        self.plant.forward_dynamics(&Vec3::from(*q), &Vec3::from(*qd), self.tau, t).into()
     }
 }
 

@@ -12,30 +12,39 @@ pub fn axpy<F: Float>(a: &[F; 3], b: &[F; 3], c: F::Scalar) -> [F; 3] {
     [a[0] + b[0].scale(c), a[1] + b[1].scale(c), a[2] + b[2].scale(c)]
 }
 
-/// One RK4 step of (q, q̇) from t0 over h. `accel(node, t, q, q̇)` is q̈,
-/// with `node` 0 at t0, 1 at the midpoint and 2 at t0 + h (an engine
-/// with tables per node reads them by it).
+/// q̈ of an arm, as one engine computes it, at a point of an RK4 step.
+/// A named type with an always-inlined method rather than a closure: the
+/// f32 engine's stages are compiled per instruction set, and a closure
+/// LLVM declines to inline is compiled without it (half the speed).
+pub trait Dynamics<F: Float> {
+    /// q̈ at `node` (0 at the step's start, 1 at its midpoint, 2 at its
+    /// end: an engine with tables per node reads them by it) and time t.
+    fn accel(&self, node: usize, t: F::Scalar, q: &[F; 3], qd: &[F; 3]) -> [F; 3];
+}
+
+/// One RK4 step of (q, q̇) from t0 over h.
 #[inline(always)]
-pub fn rk4<F: Float>(
-    q: [F; 3],
-    qd: [F; 3],
-    t0: F::Scalar,
-    h: F::Scalar,
-    accel: impl Fn(usize, F::Scalar, &[F; 3], &[F; 3]) -> [F; 3],
-) -> ([F; 3], [F; 3]) {
+pub fn rk4<F: Float>(q: [F; 3], qd: [F; 3], t0: F::Scalar, h: F::Scalar, arm: &impl Dynamics<F>) -> ([F; 3], [F; 3]) {
     let half = F::Scalar::of(0.5) * h;
-    let a1 = accel(0, t0, &q, &qd);
+    let a1 = arm.accel(0, t0, &q, &qd);
     let (q2, qd2) = (axpy(&q, &qd, half), axpy(&qd, &a1, half));
-    let a2 = accel(1, t0 + half, &q2, &qd2);
+    let a2 = arm.accel(1, t0 + half, &q2, &qd2);
     let (q3, qd3) = (axpy(&q, &qd2, half), axpy(&qd, &a2, half));
-    let a3 = accel(1, t0 + half, &q3, &qd3);
+    let a3 = arm.accel(1, t0 + half, &q3, &qd3);
     let (q4, qd4) = (axpy(&q, &qd3, h), axpy(&qd, &a3, h));
-    let a4 = accel(2, t0 + h, &q4, &qd4);
+    let a4 = arm.accel(2, t0 + h, &q4, &qd4);
+    (weighted(&q, [&qd, &qd2, &qd3, &qd4], h), weighted(&qd, [&a1, &a2, &a3, &a4], h))
+}
+
+/// x + (d1 + 2 d2 + 2 d3 + d4) · h/6, per joint.
+#[inline(always)]
+fn weighted<F: Float>(x: &[F; 3], d: [&[F; 3]; 4], h: F::Scalar) -> [F; 3] {
     let (two, sixth) = (F::Scalar::of(2.0), h / F::Scalar::of(6.0));
-    let combine = |x: &[F; 3], d: [&[F; 3]; 4]| -> [F; 3] {
-        std::array::from_fn(|j| x[j] + (d[0][j] + d[1][j].scale(two) + d[2][j].scale(two) + d[3][j]).scale(sixth))
-    };
-    (combine(&q, [&qd, &qd2, &qd3, &qd4]), combine(&qd, [&a1, &a2, &a3, &a4]))
+    let mut out = *x;
+    for j in 0..3 {
+        out[j] = x[j] + (d[0][j] + d[1][j].scale(two) + d[2][j].scale(two) + d[3][j]).scale(sixth);
+    }
+    out
 }
 
 /// M⁻¹ r for M = [[m11, m12, 0], [m12, m22, 0], [0, 0, m33]], the 2×2
@@ -50,12 +59,20 @@ pub fn solve_mass<F: Float>(m11: F, m12: F, m22: F, m33: F, r: &[F; 3]) -> [F; 3
 mod tests {
     use super::*;
 
+    /// q̈ = −q.
+    struct Spring;
+    impl Dynamics<f64> for Spring {
+        fn accel(&self, _: usize, _: f64, q: &[f64; 3], _: &[f64; 3]) -> [f64; 3] {
+            q.map(|x| -x)
+        }
+    }
+
     /// On q̈ = −q (ω = 1) one step's error against the closed form cos t,
     /// −sin t is O(h⁵), and the solve inverts the mass matrix it is given.
     #[test]
     fn rk4_is_fourth_order_and_the_solve_inverts() {
         let err = |h: f64| {
-            let (q, qd) = rk4([1.0; 3], [0.0; 3], 0.0, h, |_, _, q, _| q.map(|x| -x));
+            let (q, qd) = rk4([1.0; 3], [0.0; 3], 0.0, h, &Spring);
             (q[0] - h.cos()).abs().max((qd[0] + h.sin()).abs())
         };
         let (e1, e2) = (err(0.1), err(0.05));
