@@ -425,6 +425,7 @@ fn accel(p: Params, q: vec3<f32>, qd: vec3<f32>, tau: vec3<f32>, t: f32, disturb
         }
         r[j] = tau[j] - bias;
     }
+    // Twin of model::stages::integrate::solve_mass.
     let det = m11 * m22 - m12 * m12;
     return vec3<f32>((m22 * r.x - m12 * r.y) / det, (m11 * r.y - m12 * r.x) / det, r.z / p.m33);
 }
@@ -625,6 +626,7 @@ fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>, n: u32) 
             }
         }
         if p.rule == RULE_THRESHOLD && watching {
+            // Twins of model::stages::rule::threshold_run and run_fires.
             for (var c = 0u; c < 6u; c++) {
                 (*l).counts[c] = select(0.0, (*l).counts[c] + 1.0, abs(z[c]) > p.lambda);
                 if fired == 0u && (*l).counts[c] >= p.h {
@@ -632,6 +634,7 @@ fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>, n: u32) 
                 }
             }
         } else if HAS_CUSUM && p.rule == RULE_CUSUM && watching {
+            // Twins of model::stages::rule::cusum_sum and cusum_fires.
             for (var c = 0u; c < 6u; c++) {
                 (*l).cusum[c] = max((*l).cusum[c] + abs(z[c]) - p.cusum_drift, 0.0);
                 if fired == 0u && (*l).cusum[c] > p.cusum_threshold {
@@ -657,6 +660,7 @@ fn decide(p: Params, l: ptr<function, Live>, k: u32, dm: array<f32, 6>, n: u32) 
                     top = s;
                 }
             }
+            // Twins of model::stages::rule::class_run and run_fires.
             for (var c = 1u; c < CLS_OUT && watching; c++) {
                 let m = select(0.0, (*l).counts[c] + 1.0, best == c);
                 (*l).counts[c] = m;
@@ -786,6 +790,7 @@ fn evaluate(p: Params, n: u32, k: u32, z: array<f32, 6>, picked: u32) {
 }
 
 // Stage 4, switch: whether the rule switches to K2 now; latches.
+// Twin of model::stages::switch (tracking, SwitchRule::fires).
 fn switch_gain(p: Params, l: ptr<function, Live>, k: u32, dqm: vec3<f32>, fired: u32) {
     let tracking = any(abs(dqm) > vec3<f32>(p.alpha));
     let alarm = fired != 0u;
@@ -894,6 +899,7 @@ fn integrate(p: Params, l: ptr<function, Live>, k: u32, dqm: vec3<f32>, tau: vec
         let fr = k * 2u * g.substeps + 2u * i;
         let r1 = fine_row(tr, fr + 1u);
         let r2 = fine_row(tr, fr + 2u);
+        // Twin of model::stages::integrate::rk4 (node 0 r0, 1 r1, 2 r2).
         let t0 = t + f32(i) * hstep;
         let q = (*l).dq;
         let qd = (*l).dqd;

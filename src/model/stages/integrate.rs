@@ -1,8 +1,9 @@
-//! Stage 7, integrate (docs/MODEL.md §3): classical RK4 with the torque
+//! Stage 7, integrate (docs/MODEL.md §1.3): classical RK4 with the torque
 //! held, and the closed-form solve of the mass matrix's block form. The f64
 //! plant and the f32 lanes (in the deviation form, through their own
-//! acceleration) call these; the shader's twins are `integrate` and the
-//! solve at the end of `accel` in shaders/simulate.wgsl.
+//! acceleration, [`Dynamics`]) call these; the WGSL twins are in
+//! `integrate` and at the end of `accel` in shaders/simulate.wgsl, each
+//! under a comment naming its kernel.
 
 use super::{Float, Scalar};
 
