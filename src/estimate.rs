@@ -7,6 +7,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use crate::engine::Prepared;
+pub use crate::io::bytes;
 use crate::model::instance::{Instance, Outcome};
 use crate::results::folder::{EncodedChunk, PartKind};
 use crate::results::tally::Tally;
@@ -250,14 +251,6 @@ fn memory(study: &Study, chunk: u64, chunks: u64, sizes: &PartSizes, gpu: bool) 
     let kept = chunks as f64 * (MANIFEST_BYTES_PER_CHUNK + FOOTER_MEMORY_FACTOR * sizes.chunk_bytes(study, chunk));
     let base = if gpu { BASE_MEMORY_GPU } else { BASE_MEMORY_CPU };
     base + two_chunks as u64 + sketch + kept as u64
-}
-
-pub fn bytes(b: u64) -> String {
-    match b {
-        b if b >= 1 << 30 => format!("{:.1} GB", b as f64 / (1u64 << 30) as f64),
-        b if b >= 1 << 20 => format!("{:.0} MB", b as f64 / (1u64 << 20) as f64),
-        b => format!("{:.0} kB", (b as f64 / 1024.0).ceil()),
-    }
 }
 
 fn duration(s: f64) -> String {

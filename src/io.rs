@@ -135,7 +135,7 @@ fn check_input(meta: &std::fs::Metadata, limit: u64) -> std::io::Result<()> {
 fn too_large(limit: u64) -> std::io::Error {
     std::io::Error::new(
         std::io::ErrorKind::FileTooLarge,
-        format!("is larger than the {} an input file of this kind may have", crate::estimate::bytes(limit)),
+        format!("is larger than the {} an input file of this kind may have", bytes(limit)),
     )
 }
 
@@ -415,4 +415,13 @@ pub fn create_own_dir(dir: &Path) -> anyhow::Result<()> {
         );
     }
     create_dir(dir)
+}
+
+/// A size as a person reads it: kB (rounded up), MB, GB.
+pub fn bytes(b: u64) -> String {
+    match b {
+        b if b >= 1 << 30 => format!("{:.1} GB", b as f64 / (1u64 << 30) as f64),
+        b if b >= 1 << 20 => format!("{:.0} MB", b as f64 / (1u64 << 20) as f64),
+        b => format!("{:.0} kB", (b as f64 / 1024.0).ceil()),
+    }
 }

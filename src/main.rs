@@ -619,7 +619,7 @@ fn aggregate_cmd(dirs: &[PathBuf], out: &std::path::Path, force: bool) -> anyhow
 }
 
 fn train_cmd(config: &std::path::Path, out: &std::path::Path) -> anyhow::Result<()> {
-    let file = train::load_training_file(config)?;
+    let file = scara_mc::study::load_training_file(config)?;
     let trained = train::train(&file)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let channels = ["q1", "q2", "q3", "qd1", "qd2", "qd3"];

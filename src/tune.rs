@@ -23,8 +23,7 @@ use crate::study::{Study, number_label, per_joint_label, round_significant, tuni
 /// The field `tune` varies (the only one so far).
 pub const FIELD: &str = "controller.mbar";
 
-/// The file `tune` writes into its folder.
-pub const TUNE_CSV: &str = "tune.csv";
+pub use crate::results::folder::TUNE_CSV;
 
 /// What `tune` is asked.
 pub struct TuneRequest {

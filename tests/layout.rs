@@ -1,6 +1,7 @@
-//! The code's layering: `src/results/` has no cycle among its modules
-//! (docs/ARCHITECTURE.md §2 draws the layers), read from the source's own
-//! references to its sibling modules.
+//! The code's layering, read from the source's own references: the
+//! crate's top-level modules import only modules below them in
+//! docs/ARCHITECTURE.md §2's order, and `src/results/` has no cycle among
+//! its modules.
 
 use std::collections::BTreeMap;
 
@@ -69,4 +70,57 @@ fn the_results_modules_have_no_cycle() {
         visit(m, &graph, &mut Vec::new(), &mut done);
     }
     eprintln!("{graph:#?}");
+}
+
+/// The library code of a top-level module (its file, or every file of its
+/// folder), without the tests inside it.
+fn library_code(module: &str) -> String {
+    let src = repo().join("src");
+    let file = src.join(format!("{module}.rs"));
+    let mut files = vec![];
+    if file.exists() {
+        files.push(file);
+    }
+    let mut dirs = vec![src.join(module)];
+    while let Some(d) = dirs.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().map(|e| e.unwrap().path()) {
+            if e.is_dir() {
+                dirs.push(e);
+            } else if e.extension().is_some_and(|x| x == "rs") {
+                files.push(e);
+            }
+        }
+    }
+    assert!(!files.is_empty(), "src/{module} has no source");
+    files
+        .iter()
+        .map(|f| std::fs::read_to_string(f).unwrap().split("#[cfg(test)]").next().unwrap().to_string())
+        .collect()
+}
+
+#[test]
+fn the_crate_imports_only_downward_in_the_documented_layers() {
+    let doc = std::fs::read_to_string(repo().join("docs/ARCHITECTURE.md")).unwrap();
+    let line =
+        doc.lines().find_map(|l| l.strip_prefix("Layers, bottom up: ")).expect("ARCHITECTURE.md lists the layers");
+    let layers: Vec<&str> = line.trim_end_matches('.').split(", ").collect();
+    // Every top-level module of lib.rs is placed, and nothing else.
+    let lib = std::fs::read_to_string(repo().join("src/lib.rs")).unwrap();
+    let mut declared: Vec<&str> =
+        lib.lines().filter_map(|l| l.strip_prefix("pub mod ")).map(|l| l.trim_end_matches(';')).collect();
+    let mut placed = layers.clone();
+    declared.sort();
+    placed.sort();
+    assert_eq!(declared, placed, "lib.rs's modules against ARCHITECTURE.md's layers");
+    let mut edges = 0;
+    for (i, m) in layers.iter().enumerate() {
+        let code = library_code(m);
+        for (j, other) in layers.iter().enumerate().filter(|&(j, _)| j != i) {
+            let uses = code.contains(&format!("crate::{other}::")) || code.contains(&format!("crate::{other};"));
+            assert!(!uses || j < i, "{m} imports {other}, which ARCHITECTURE.md places above it");
+            edges += uses as usize;
+        }
+    }
+    // The reader sees the edges there are (the runner uses the engine).
+    assert!(library_code("runner").contains("crate::engine::") && edges > 20, "{edges} edges");
 }

@@ -6,7 +6,7 @@ use crate::repo;
 /// weights byte for byte.
 #[test]
 fn retraining_with_the_same_seed_reproduces_the_shipped_weights() {
-    let file = train::load_training_file(&repo().join("studies/training.toml")).unwrap();
+    let file = scara_mc::study::load_training_file(&repo().join("studies/training.toml")).unwrap();
     let trained = train::train(&file).unwrap();
     let text = |v: &dyn erased::Ser| v.json();
     for (name, json) in [
@@ -98,7 +98,7 @@ fn a_net_records_the_arm_and_clock_it_learned_and_run_warns_on_another() {
     use scara_mc::study::Study;
     let dir = crate::scratch("train-own-arm");
     std::fs::write(dir.join("training.toml"), OWN_ARM).unwrap();
-    let file = train::load_training_file(&dir.join("training.toml")).unwrap();
+    let file = scara_mc::study::load_training_file(&dir.join("training.toml")).unwrap();
     let trained = train::train(&file).unwrap();
     let (arm, ts) = train::trained_for(&trained.increment).unwrap();
     assert_eq!((arm.a1, arm.a2, arm.m1, arm.m3, arm.i3, arm.gravity, ts), (0.9, 0.75, 0.7, 0.15, 0.04, 9.78, 0.005));
@@ -133,7 +133,7 @@ fn a_training_file_off_its_own_clock_is_refused() {
         ("masses = [0.7, 0.4, 0.15]", "masses = [0.7, 0.0, 0.15]", "plant.masses.2"),
     ] {
         std::fs::write(dir.join("t.toml"), OWN_ARM.replace(from, to)).unwrap();
-        let e = train::load_training_file(&dir.join("t.toml")).unwrap_err().to_string();
+        let e = scara_mc::study::load_training_file(&dir.join("t.toml")).unwrap_err().to_string();
         assert!(e.contains(field), "{to}: {e}");
     }
 }

@@ -551,11 +551,14 @@ pub const OWN_FILES: [&str; 18] = [
     "figures",
     crate::results::answers::ANSWERS,
     WARNINGS,
-    crate::tune::TUNE_CSV,
+    TUNE_CSV,
 ];
 
 /// Every warning of a run in full (the terminal gets one line per kind).
 pub const WARNINGS: &str = "warnings.txt";
+
+/// The file `tune` writes into its folder.
+pub const TUNE_CSV: &str = "tune.csv";
 
 /// A temporary file of an atomic write ([`crate::io::write_atomic`], finalize).
 pub fn is_temp(name: &str) -> bool {

@@ -43,6 +43,8 @@ pub mod questions;
 mod resolve;
 mod schema;
 pub mod templates;
+mod training_file;
+pub use training_file::load_training_file;
 mod tuning;
 pub use tuning::tuning_text;
 mod validate;

@@ -2,7 +2,6 @@
 //! runs (docs/MODEL.md §6, §7): fault-free runs on four spherical paths, validated
 //! on a fifth; the classifier on labelled faulty runs.
 
-use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
@@ -328,29 +327,6 @@ fn classifier_samples(
 fn accuracy(w: &ClassifierWeights, xs: &[Vec<Real>], ys: &[Vec<Real>]) -> Real {
     let hits = xs.iter().zip(ys).filter(|(x, y)| w.classify(&std::array::from_fn(|i| x[i])) == y[0] as usize).count();
     hits as Real / xs.len() as Real
-}
-
-/// Reads a training file, refusing unknown fields with their path.
-pub fn load_training_file(path: &Path) -> anyhow::Result<TrainingFile> {
-    let text = crate::io::read_input_text(path, crate::io::MAX_TABLE_BYTES)
-        .map_err(|e| crate::error::InputError::unreadable(path.display().to_string(), &e))?;
-    let de = toml::Deserializer::parse(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let file: TrainingFile = serde_path_to_error::deserialize(de).map_err(|e| {
-        let reason = crate::error::plain(&e.inner().to_string());
-        anyhow::anyhow!("{}: field `{}`: {reason}", path.display(), e.path())
-    })?;
-    if !file.trajectory.iter().any(|t| t.validation) || file.trajectory.iter().all(|t| t.validation) {
-        anyhow::bail!(
-            "{}: field `trajectory`: needs training paths and at least one with validation = true",
-            path.display()
-        );
-    }
-    // The study's own checks of a clock and an arm.
-    let t = &file.training;
-    crate::study::check_clock("training", t.episode, t.control_period, t.t_arm)
-        .and_then(|_| crate::study::check_fixed_arm(&file.plant.plant()))
-        .map_err(|e| e.in_file(path.display().to_string(), ""))?;
-    Ok(file)
 }
 
 /// Trains the absolute and increment predictors and the classifier.
