@@ -7,7 +7,7 @@ use scara_mc::engine::reference::{self as sim, StepRecord};
 use scara_mc::model::plant::{PlantParams, Vec3};
 use scara_mc::study::Study;
 
-use crate::repo;
+use crate::support::{parse_study, refused_study};
 
 /// An arm unlike the paper's: shorter, heavier links, another g.
 const ARM: &str = r#"
@@ -27,14 +27,11 @@ type = "none"
 "#;
 
 fn parse(text: &str) -> Result<Study, String> {
-    Study::parse(text, "arm.toml", &repo().join("studies"), "arm").map_err(|e| e.to_string())
+    parse_study(text, "arm")
 }
 
 fn refused(text: &str) -> String {
-    match parse(text) {
-        Ok(_) => panic!("accepted a bad arm:\n{text}"),
-        Err(e) => e,
-    }
+    refused_study(text, "arm")
 }
 
 /// M(q) of MODEL.md §1 for an RRP SCARA, written out term by term: link 1

@@ -8,6 +8,7 @@ use scara_mc::study::Study;
 
 use crate::parity::{MIXED, assert_f32_agrees};
 use crate::repo;
+use crate::support::parse_study;
 
 const FIVE_MS: &str = r#"
 [study]
@@ -32,7 +33,7 @@ fault.type = "none"
 "#;
 
 fn parse(text: &str) -> Result<Study, String> {
-    Study::parse(text, "clock.toml", &repo().join("studies"), "clock").map_err(|e| e.to_string())
+    parse_study(text, "clock")
 }
 
 /// K = T / t_s; the onset, arming and oracle steps are the first k with

@@ -8,7 +8,8 @@ use scara_mc::model::rng;
 use scara_mc::runner::{RunOptions, run_study};
 use scara_mc::study::{DRAWABLE, Study};
 
-use crate::{repo, scratch};
+use crate::scratch;
+use crate::support::{parse_study, refused_study};
 
 /// Masses, an inertia, friction, σ, k2 and φ drawn (each kind of draw),
 /// with bias faults so the noise, fault and detector all run.
@@ -36,14 +37,11 @@ weights = "builtin:increment"
 "#;
 
 fn parse(text: &str) -> Study {
-    Study::parse(text, "draws.toml", &repo().join("studies"), "draws").unwrap_or_else(|e| panic!("{e}"))
+    parse_study(text, "draws").unwrap_or_else(|e| panic!("{e}"))
 }
 
 fn refused(text: &str) -> String {
-    match Study::parse(text, "draws.toml", &repo().join("studies"), "draws") {
-        Ok(_) => panic!("accepted:\n{text}"),
-        Err(e) => e.to_string(),
-    }
+    refused_study(text, "draws")
 }
 
 fn path_of(name: &str) -> &'static scara_mc::study::Drawable {

@@ -21,6 +21,7 @@ use scara_mc::model::trajectory::JointRef;
 use scara_mc::study::Study;
 
 use crate::repo;
+use crate::support::rel;
 
 /// A non-default arm on a 5 ms clock, every fault type under both laws, and
 /// cases for the other switching rules, disturbances, a torque limit, a
@@ -848,15 +849,6 @@ fn simulate(s: &Setup, seed: u64, ts: f64, steps: u32, substeps: u32) -> Columns
 
 /// |a − b| / max(|a|, |b|, 1e-300); null against null is 0, null against a
 /// number is infinite (§13).
-fn rel(a: Option<f64>, b: Option<f64>) -> f64 {
-    match (a, b) {
-        (Some(a), Some(b)) if a == b => 0.0,
-        (Some(a), Some(b)) => (a - b).abs() / a.abs().max(b.abs()).max(1e-300),
-        (None, None) => 0.0,
-        _ => f64::INFINITY,
-    }
-}
-
 const GROUPS: [&str; 11] = [
     "rms_err_pre",
     "rms_err_post",

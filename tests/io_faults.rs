@@ -15,8 +15,9 @@ use scara_mc::results::ledger::verify;
 use scara_mc::runner::{RunOptions, aggregate_shards, run_study};
 use scara_mc::study::Study;
 
-use crate::resume::{binary, cli_run, cli_run_in_chunks, study_file};
+use crate::resume::{cli_run, cli_run_in_chunks, study_file};
 use crate::scratch;
+use crate::support::{binary, flip, run_options};
 
 /// Every file a one-pass run's result is made of.
 const RESULTS: [&str; 8] = [
@@ -39,7 +40,7 @@ fn one_pass(dir: &Path) -> Study {
 }
 
 fn opts(out: &Path) -> RunOptions {
-    RunOptions { chunk: Some(12), threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out) }
+    run_options(out, 12)
 }
 
 /// The files of both folders are the same bytes (run.json aside: it
@@ -56,12 +57,6 @@ fn assert_unpublished(dir: &Path) {
     for f in RESULTS {
         assert!(!dir.join(f).exists(), "{f} was published in {}", dir.display());
     }
-}
-
-fn flip(path: &Path, at: u64) {
-    let mut bytes = std::fs::read(path).unwrap();
-    bytes[at as usize] ^= 0x5a;
-    std::fs::write(path, bytes).unwrap();
 }
 
 fn zero(path: &Path, range: std::ops::Range<u64>) {

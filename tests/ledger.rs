@@ -9,8 +9,8 @@ use std::process::{Command, Output};
 use scara_mc::results::ledger::{Check, verify_folder};
 use scara_mc::results::{calibrate, report};
 
-use crate::resume::binary;
 use crate::scratch;
+use crate::support::{binary, flip};
 
 /// A small one-pass study: 2 cells × 8 replicates, 3 s episodes, the
 /// threshold rule evaluated at 2 h × 3 λ; seconds on one thread.
@@ -75,12 +75,6 @@ fn copy_folder(from: &Path, to: &Path) {
 
 fn verify_cli(dir: &Path) -> Output {
     binary().arg("verify").arg(dir).output().unwrap()
-}
-
-fn flip(path: &Path, at: usize) {
-    let mut bytes = std::fs::read(path).unwrap();
-    bytes[at] ^= 0x5a;
-    std::fs::write(path, bytes).unwrap();
 }
 
 #[test]
@@ -168,10 +162,10 @@ fn readers_refuse_a_rewritten_or_damaged_input_naming_it() {
         let path = damaged.join(name);
         let len = std::fs::metadata(&path).unwrap().len() as usize;
         for at in 0..len {
-            flip(&path, at);
+            flip(&path, at as u64);
             let e = scara_mc::results::ledger::Inputs::check(&damaged, &[name], Check::Verify).err();
             assert!(e.is_some_and(|e| e.to_string().contains(name)), "{name}: byte {at} not caught");
-            flip(&path, at);
+            flip(&path, at as u64);
         }
     }
 }
@@ -188,7 +182,7 @@ fn a_damaged_file_read_without_verify_ends_in_an_error_not_a_panic() {
         // and a spread of the rest.
         let offsets: Vec<usize> = (0..len).filter(|&i| i + 600 >= len || i % 97 == 0).collect();
         for at in offsets {
-            flip(&path, at);
+            flip(&path, at as u64);
             for cmd in ["report", "calibrate"] {
                 let mut c = binary();
                 c.arg(cmd).arg(&damaged).arg("--no-verify");
@@ -199,7 +193,7 @@ fn a_damaged_file_read_without_verify_ends_in_an_error_not_a_panic() {
                 assert_ne!(st.status.code(), Some(101), "{cmd} panicked on {name} byte {at}: {}", text(&st));
                 assert!(st.status.code().is_some(), "{cmd} was killed on {name} byte {at}");
             }
-            flip(&path, at);
+            flip(&path, at as u64);
         }
     }
 }

@@ -6,6 +6,7 @@ use scara_mc::model::instance::Outcome;
 use scara_mc::study::Study;
 
 use crate::repo;
+use crate::support::rel;
 
 /// Every fault type, noise, payload variation, every decision rule, both
 /// control laws, both generators, every switching rule, friction,
@@ -127,14 +128,6 @@ detector.h = [1, 3]
 pub fn mixed_study(replicates: u32) -> Study {
     let text = MIXED.replace("replicates = 10", &format!("replicates = {replicates}"));
     Study::parse(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap()
-}
-
-fn rel(a: Option<f64>, b: Option<f64>) -> f64 {
-    match (a, b) {
-        (Some(a), Some(b)) => (a - b).abs() / a.abs().max(b.abs()).max(1e-300),
-        (None, None) => 0.0,
-        _ => f64::INFINITY,
-    }
 }
 
 /// The largest relative difference over an instance's error and torque columns.

@@ -12,6 +12,7 @@ use scara_mc::study::Study;
 
 use crate::parity::MIXED;
 use crate::scratch;
+use crate::support::{binary, run_options};
 
 const FINAL: [&str; 3] = ["runs.parquet", "summary.parquet", "summary.csv"];
 
@@ -24,7 +25,7 @@ pub(crate) fn study_file(dir: &Path, replicates: u32) -> PathBuf {
 }
 
 fn opts(out: &Path, chunk: u64) -> RunOptions {
-    RunOptions { chunk: Some(chunk), threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out) }
+    run_options(out, chunk)
 }
 
 fn assert_same_results(a: &Path, b: &Path) {
@@ -134,10 +135,6 @@ fn runs_are_refused_where_they_would_lose_or_mix_work() {
     assert!(msg.contains("already holds files"), "{msg}");
     run_study(&study, &RunOptions { force: true, ..opts(&stray, 8) }).unwrap();
     assert!(stray.join("notes.txt").exists(), "--force removes only the tool's own files");
-}
-
-pub(crate) fn binary() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_scara-mc"))
 }
 
 /// `scara-mc run` of the signal test: f64 on one thread, chunks of 64.

@@ -1,6 +1,7 @@
 use scara_mc::engine::reference as sim;
 use scara_mc::study::Study;
 
+use crate::support::{parse_study, refused_study};
 use crate::{repo, scratch};
 
 const BASE: &str = r#"
@@ -24,14 +25,11 @@ fault.type = ["bias", "drift", "none"]
 "#;
 
 fn parse(text: &str) -> Result<Study, String> {
-    Study::parse(text, "test.toml", &repo().join("studies"), "test").map_err(|e| e.to_string())
+    parse_study(text, "test")
 }
 
 fn refused(text: &str) -> String {
-    match parse(text) {
-        Ok(_) => panic!("accepted a bad study:\n{text}"),
-        Err(e) => e,
-    }
+    refused_study(text, "test")
 }
 
 #[test]

@@ -25,6 +25,7 @@ mod report;
 mod resume;
 mod rng;
 mod study;
+mod support;
 mod switching;
 mod training;
 mod trajectory;

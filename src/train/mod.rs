@@ -2,7 +2,6 @@
 //! runs (docs/MODEL.md §6, §7): fault-free runs on four spherical paths, validated
 //! on a fifth; the classifier on labelled faulty runs.
 
-
 use serde::{Deserialize, Serialize};
 
 use crate::Real;

@@ -1,0 +1,54 @@
+//! What many test modules need, written once: reading a study from text,
+//! the run options and the binary the tests drive, a flipped byte, a
+//! relative difference. Fixtures stay with the concept they test.
+
+use std::path::Path;
+use std::process::Command;
+
+use scara_mc::engine::{Backend, Engine};
+use scara_mc::runner::RunOptions;
+use scara_mc::study::Study;
+
+use crate::repo;
+
+/// A study from `text`, named `name` (weights resolved from studies/), or
+/// the refusal's words.
+pub fn parse_study(text: &str, name: &str) -> Result<Study, String> {
+    Study::parse(text, &format!("{name}.toml"), &repo().join("studies"), name).map_err(|e| e.to_string())
+}
+
+/// The refusal of a study that must be refused.
+pub fn refused_study(text: &str, name: &str) -> String {
+    match parse_study(text, name) {
+        Ok(_) => panic!("accepted a bad study:\n{text}"),
+        Err(e) => e,
+    }
+}
+
+/// The f32 engine on two threads into `out`, in chunks of `chunk`.
+pub fn run_options(out: &Path, chunk: u64) -> RunOptions {
+    RunOptions { chunk: Some(chunk), threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out) }
+}
+
+/// The scara-mc binary of this build.
+pub fn binary() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_scara-mc"))
+}
+
+/// Damages one byte of `path` at `at`.
+pub fn flip(path: &Path, at: u64) {
+    let mut bytes = std::fs::read(path).unwrap();
+    bytes[at as usize] ^= 0x5a;
+    std::fs::write(path, bytes).unwrap();
+}
+
+/// |a − b| relative to the larger; 0 where both are the same (infinities
+/// included) or both absent, infinite where one is.
+pub fn rel(a: Option<f64>, b: Option<f64>) -> f64 {
+    match (a, b) {
+        (Some(a), Some(b)) if a == b => 0.0,
+        (Some(a), Some(b)) => (a - b).abs() / a.abs().max(b.abs()).max(1e-300),
+        (None, None) => 0.0,
+        _ => f64::INFINITY,
+    }
+}
