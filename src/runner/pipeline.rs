@@ -1,0 +1,428 @@
+//! The run itself: chunks simulated and written in turn (the writing of one
+//! beside the simulation of the next), the manifest saved as they finish,
+//! and the final files and run.json published at the end.
+
+use super::*;
+
+/// What [`write_results`] leaves for the terminal.
+pub(super) struct Written {
+    pub(super) summary_text: String,
+    pub(super) warnings: Vec<crate::results::warnings::Warning>,
+    pub(super) lost_control: Vec<String>,
+    pub(super) seconds: f64,
+}
+
+/// A bar on stderr counting `len` units named by `unit` (hidden unless `show`).
+pub(super) fn progress_bar(len: u64, show: bool, unit: &str) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let b = ProgressBar::new(len);
+    b.set_style(
+        ProgressStyle::with_template(&format!("{{elapsed_precise}} [{{bar:40}}] {{pos}}/{{len}} {unit}, eta {{eta}}"))
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    b
+}
+
+/// Simulates `instances`, in their order, on the prepared backend, with
+/// progress to `bar`.
+pub fn simulate(
+    prepared: &Prepared,
+    instances: &[Instance],
+    pool: &rayon::ThreadPool,
+    bar: &ProgressBar,
+) -> anyhow::Result<(Vec<Outcome>, Option<gpu::RunInfo>)> {
+    Ok(pool.install(|| prepared.run(instances, &|n| bar.inc(n as u64)))?)
+}
+
+/// Simulates every instance of `study` chunk by chunk as `run` does
+/// (expansion from the study included) and drops the outcomes: the
+/// simulation's own time, the peer a run's wall time is compared with to
+/// give its host share. Returns the seconds taken.
+pub fn simulate_study(study: &Study, backend: &Backend, threads: usize, chunk: Option<u64>) -> anyhow::Result<f64> {
+    let chunk = chunk.unwrap_or_else(|| default_chunk(study, backend)).max(1);
+    let pool = thread_pool(threads)?;
+    let start = Instant::now();
+    let prepared = backend.prepare(&study.context)?;
+    let total = study.instance_count() as u64;
+    let bar = ProgressBar::hidden();
+    for first in (0..total).step_by(chunk as usize) {
+        let instances = expand(study, first as u32..(first + chunk).min(total) as u32, &pool);
+        simulate(&prepared, &instances, &pool, &bar)?;
+    }
+    Ok(start.elapsed().as_secs_f64())
+}
+
+/// The instances of `range`, expanded from the study on the pool's workers.
+pub(super) fn expand(study: &Study, range: std::ops::Range<u32>, pool: &rayon::ThreadPool) -> Vec<Instance> {
+    use rayon::prelude::*;
+    pool.install(|| range.into_par_iter().map(|i| study.instance(i)).collect())
+}
+
+/// Runs the study chunk by chunk into `opts.out`: each chunk's
+/// `parts/runs-NNNNNN.parquet` and the manifest are written as it finishes;
+/// when every chunk is there (and this is not a shard of several) the final
+/// `runs.parquet`, `summary.parquet`, `summary.csv`, `traces.parquet` (when
+/// the study traces), `study.toml` and `run.json` follow. SIGINT/SIGTERM
+/// (after [`install_interrupt_handler`]) stop after the chunk in flight with
+/// an [`Interrupted`] error.
+pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> {
+    let start = Instant::now();
+    let out = &opts.out;
+    io::create_dir(out)?;
+    // One writer per folder, from here until this function returns.
+    let _lock = FolderLock::acquire(out, true)?;
+    let finished_before = out.join("runs.parquet").exists();
+    let manifest = open_folder(study, opts)?;
+    let resume = resume_command(study, opts);
+    let _stop = StopWatch::start(format!(
+        "interrupted: the chunk in flight was dropped after waiting {:.0} s for it; the finished chunks are kept in {}. Resume with: {resume}",
+        stop_grace().as_secs_f64(),
+        out.display()
+    ));
+
+    let todo: Vec<u64> = manifest.own_chunks().filter(|c| !manifest.done.contains(c)).collect();
+    let own_total = manifest.own_chunks().count();
+    let todo_instances: u64 = todo.iter().map(|&c| manifest.range(c).len() as u64).sum();
+    let ranges: Vec<std::ops::Range<u32>> = todo.iter().map(|&c| manifest.range(c)).collect();
+    let bar = progress_bar(todo_instances, opts.progress, "instances");
+    let pool = thread_pool(opts.threads)?;
+    let mut info: Option<gpu::RunInfo> = None;
+    // The f32 tables are built once for every chunk of this run.
+    let t_prepare = Instant::now();
+    let prepared = opts.backend.prepare(&study.context)?;
+    let prepare_seconds = t_prepare.elapsed().as_secs_f64();
+    let mut estimated = None;
+    if opts.estimate && todo_instances > 0 {
+        let gpu = matches!(opts.backend, Backend::Gpu(_));
+        let chunk = manifest.chunk_size;
+        let block = match opts.backend {
+            Backend::Cpu(Engine::CpuF32) => crate::engine::simd::LANES as u64,
+            _ => 1,
+        };
+        let plan = Plan { todo: todo_instances, chunk, gpu, block, resume: opts.resume, finished_before };
+        let estimate = Estimate::probe(study, &prepared, &pool, plan)?;
+        if !opts.quiet {
+            eprintln!("{estimate}");
+        }
+        if let Some(short) = estimate.shortfall(out) {
+            if !opts.yes {
+                bail!(
+                    "{short}: this run would not fit here. Free room, shrink the study (replicates, cells, or `[evaluate] alarms = false`), or pass --yes to start anyway"
+                );
+            }
+            eprintln!("warning: {short}; starting anyway (--yes)");
+        }
+        estimated = Some(estimate);
+    }
+    // The manifest first: a copy is then always known to be the tool's.
+    manifest.save(out)?;
+    write_study_copy(study, &manifest, out)?;
+    let mut sim_seconds = 0.0;
+    // Each finished chunk becomes its part (and is recorded in the manifest)
+    // while the next chunk simulates: both are jobs of the one worker pool,
+    // so the writing fills the workers' gaps instead of competing with them
+    // as a thread of its own would (one chunk in flight at most, so memory
+    // stays bounded).
+    let mut manifest = manifest;
+    let mut saver = ManifestSaver::new(out);
+    // A run that writes every part of the study itself, in order, also
+    // summarises each cell as its rows go by; the final files then need no
+    // second reading of the parts.
+    let whole = manifest.done.is_empty() && manifest.shard.1 == 1;
+    let mut summaries = if whole { Some(Summaries::new(study, Some(out))?) } else { None };
+    if let Some((runs, alarms)) = summaries.as_ref().and_then(|s| s.file_names()) {
+        (manifest.inline_file, manifest.alarms_inline_file) = (Some(runs), alarms);
+    }
+    let evaluates = study.context.evaluate.is_some();
+    let mut write = |(c, instances, outcomes): (u64, Vec<Instance>, Vec<Outcome>)| -> anyhow::Result<()> {
+        let mut runs = aggregate::runs_frame(study, &instances, &outcomes)?;
+        let tally = evaluates.then(|| Tally::of(study, &instances, &outcomes));
+        let mut tally_frame = tally.as_ref().map(|t| t.frame()).transpose()?;
+        let mut alarms = detection::alarms_frame(study, &instances, &outcomes)?;
+        let mut frames = vec![(PartKind::Runs, &mut runs)];
+        frames.extend(tally_frame.as_mut().map(|f| (PartKind::Tally, f)));
+        frames.extend(alarms.as_mut().map(|f| (PartKind::Alarms, f)));
+        let mut encoded = EncodedChunk::encode(c, &manifest.range(c), frames)?;
+        let sums = encoded.sums();
+        match summaries.as_mut() {
+            // The parts are stored in the growing final files only.
+            Some(s) => {
+                let runs_bytes = encoded.take(PartKind::Runs).context("a chunk has its runs part")?.into();
+                let tally = tally.zip(encoded.take(PartKind::Tally)).map(|(t, b)| (t, b.into()));
+                let alarms = encoded.take(PartKind::Alarms).map(Into::into);
+                let parts = ChunkParts { chunk: c, runs: (&runs, runs_bytes), tally, alarms };
+                let stored = s.push(parts)?.context("a whole run's final files grow with its parts")?;
+                manifest.inline.push(stored);
+            }
+            None => encoded.write_files(out)?,
+        }
+        manifest.record(sums);
+        saver.save(&manifest)
+    };
+    let mut stopped = false;
+    let mut unwritten: Option<(u64, Vec<Instance>, Vec<Outcome>)> = None;
+    for (i, &c) in todo.iter().enumerate() {
+        if interrupted() || opts.stop_after.is_some_and(|n| i >= n) {
+            stopped = true;
+            break;
+        }
+        let t = Instant::now();
+        let instances = expand(study, ranges[i].clone(), &pool);
+        let previous = unwritten.take();
+        let (simulated, written) = pool.install(|| {
+            rayon::join(
+                || {
+                    let r = simulate(&prepared, &instances, &pool, &bar);
+                    (r, t.elapsed().as_secs_f64())
+                },
+                || previous.map(&mut write).transpose(),
+            )
+        });
+        written?;
+        let ((outcomes, chunk_info), seconds) = match simulated {
+            (Ok(r), s) => (r, s),
+            (Err(e), _) => return Err(e),
+        };
+        sim_seconds += seconds;
+        // run.json's GPU record covers every chunk, not only the last.
+        match (&mut info, chunk_info) {
+            (Some(so_far), Some(more)) => so_far.absorb(more),
+            (None, more) => info = more,
+            (Some(_), None) => {}
+        }
+        unwritten = Some((c, instances, outcomes));
+    }
+    if let Some(last) = unwritten {
+        write(last)?;
+    }
+    // Every chunk written is in the manifest on disk from here on.
+    saver.finish()?;
+    if stopped {
+        bar.abandon();
+        let (dir, done) = (out.display().to_string(), manifest.done.len());
+        return Err(Interrupted { dir, done, total: own_total, resume }.into());
+    }
+    bar.finish_and_clear();
+    let computed = todo_instances as usize;
+    if manifest.shard.1 > 1 {
+        let note = format!(
+            "shard {}/{} done ({} chunks); merge the shards with: scara-mc aggregate DIR... --out OUT",
+            manifest.shard.0, manifest.shard.1, own_total
+        );
+        return Ok(RunReport {
+            instances: computed,
+            seconds: start.elapsed().as_secs_f64(),
+            note,
+            ..Default::default()
+        });
+    }
+    let parts: Vec<folder::PartRef> = (0..manifest.chunks).map(|c| manifest.part(out, c)).collect();
+    let stored_inline = summaries.is_some();
+    let mut publication = Publication::new();
+    let written = write_results(study, &parts, out, opts.progress, summaries, &mut publication)
+        .with_context(|| {
+            format!("the final files were not written, and nothing was published; every finished chunk is kept. Once fixed, continue with: {resume}")
+        })?;
+    let threads = pool.current_num_threads();
+    let steps = computed as f64 * study.context.steps as f64;
+    let mut meta = run_meta(study, &manifest, written.seconds);
+    meta["backend"] = opts.backend.name().into();
+    meta["threads"] = threads.into();
+    // This invocation's work: all chunks, or those a resume computed.
+    meta["instances_computed"] = computed.into();
+    meta["simulation_seconds"] = sim_seconds.into();
+    meta["instance_steps_per_second"] = (if sim_seconds > 0.0 { steps / sim_seconds } else { 0.0 }).into();
+    meta["prepare_seconds"] = prepare_seconds.into();
+    // Start to finish, the final files included (run.json itself aside).
+    meta["wall_seconds"] = start.elapsed().as_secs_f64().into();
+    meta["publish_seconds"] = serde_json::to_value(publication.timing)?;
+    if let Some(e) = &estimated {
+        meta["estimate"] = serde_json::to_value(e)?;
+    }
+    if let Some(gpu) = &info {
+        meta["adapter"] = serde_json::to_value(&gpu.adapter)?;
+        meta["dispatch"] = serde_json::to_value(&gpu.config)?;
+        meta["gpu_seconds"] = serde_json::to_value(&gpu.timing)?;
+    }
+    if let Backend::Gpu(g) = &opts.backend {
+        // The estimate's probe compiles the pipelines the chunks then reuse.
+        meta["gpu_compile_seconds_total"] = g.compile_seconds().into();
+    }
+    if stored_inline {
+        // The growing files are runs.parquet and alarms.parquet once published.
+        manifest.inline_file = Some("runs.parquet".into());
+        manifest.alarms_inline_file = manifest.alarms_inline_file.as_ref().map(|_| detection::ALARMS.into());
+    }
+    publish_with_meta(publication, meta, out, &mut manifest, "run")?;
+    // parts/ stays only where it holds parts (a resumed run's); removing a
+    // folder with files in it fails, harmlessly.
+    let _ = std::fs::remove_dir(out.join("parts"));
+    Ok(RunReport {
+        instances: computed,
+        seconds: start.elapsed().as_secs_f64(),
+        summary_text: written.summary_text,
+        warnings: written.warnings,
+        lost_control: written.lost_control,
+        note: String::new(),
+    })
+}
+
+/// Publishes the staged final files and run.json (`meta` with each staged
+/// file's SHA-256 under `files`), run.json last, then records them all in
+/// the manifest's ledger (run.json's SHA-256 included, so it is vouched
+/// for by the manifest, not by itself) and saves it.
+pub(super) fn publish_with_meta(
+    mut publication: Publication,
+    mut meta: serde_json::Value,
+    out: &Path,
+    manifest: &mut folder::Manifest,
+    by: &str,
+) -> anyhow::Result<()> {
+    let copy = manifest.study_copy.then(|| ("study.toml".to_string(), manifest.study_sha256.clone()));
+    let files: serde_json::Map<String, serde_json::Value> =
+        publication.staged().into_iter().chain(copy.clone()).map(|(name, sha)| (name, sha.into())).collect();
+    meta["files"] = files.into();
+    let text = serde_json::to_string_pretty(&meta)? + "\n";
+    publication.write(&out.join(folder::RUN_JSON), text.as_bytes())?;
+    let published = publication.commit()?;
+    manifest.publish(published.into_iter().chain(copy), by, false);
+    manifest.save(out)
+}
+
+/// Saves a run's manifest after each chunk on a thread of its own, in
+/// order, so that the sync each save waits for (8-11 ms per chunk measured
+/// here) holds none of the pool's workers; saves that queue up behind a
+/// slow one collapse into the latest.
+pub(super) struct ManifestSaver {
+    tx: Option<std::sync::mpsc::SyncSender<folder::Manifest>>,
+    thread: Option<std::thread::JoinHandle<anyhow::Result<()>>>,
+}
+
+impl ManifestSaver {
+    pub(super) fn new(out: &Path) -> ManifestSaver {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<folder::Manifest>(4);
+        let out = out.to_path_buf();
+        let thread = std::thread::spawn(move || -> anyhow::Result<()> {
+            while let Ok(mut m) = rx.recv() {
+                loop {
+                    while let Ok(newer) = rx.try_recv() {
+                        m = newer;
+                    }
+                    let t = Instant::now();
+                    m.save(&out)?;
+                    // The manifest grows by about 200 bytes a chunk: where
+                    // saves get long, fewer of them (at most 1/20 of the time
+                    // spent saving; the chunks done in between are saved
+                    // together).
+                    match wait_for(&rx, (20 * t.elapsed()).min(Duration::from_secs(2))) {
+                        Ok(Some(newer)) => m = newer,
+                        Ok(None) => break,
+                        Err(Some(last)) => return last.save(&out),
+                        Err(None) => return Ok(()),
+                    }
+                }
+            }
+            Ok(())
+        });
+        ManifestSaver { tx: Some(tx), thread: Some(thread) }
+    }
+
+    pub(super) fn save(&mut self, m: &folder::Manifest) -> anyhow::Result<()> {
+        let Some(tx) = self.tx.as_ref() else { bail!("the manifest was saved for the last time already") };
+        // Not sent: the thread stopped on an error; report it.
+        if tx.send(m.clone()).is_ok() { Ok(()) } else { self.finish() }
+    }
+
+    /// Waits for the saves sent so far; the first error of any.
+    pub(super) fn finish(&mut self) -> anyhow::Result<()> {
+        self.tx = None;
+        match self.thread.take() {
+            Some(t) => t.join().expect("the manifest thread does not panic"),
+            None => Ok(()),
+        }
+    }
+}
+
+/// The latest value sent within `pause` (Err: the sender is gone, after
+/// handing over what it sent).
+pub(super) fn wait_for<T>(rx: &std::sync::mpsc::Receiver<T>, pause: Duration) -> Result<Option<T>, Option<T>> {
+    let end = Instant::now() + pause;
+    let mut latest = None;
+    loop {
+        match rx.recv_timeout(end.saturating_duration_since(Instant::now())) {
+            Ok(v) => latest = Some(v),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => return Ok(latest),
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return Err(latest),
+        }
+    }
+}
+
+impl Drop for ManifestSaver {
+    /// A run that fails still leaves its last manifest whole.
+    fn drop(&mut self) {
+        let _ = self.finish();
+    }
+}
+
+/// What every run.json says: the tool, the study and its chunking.
+pub(super) fn run_meta(study: &Study, manifest: &folder::Manifest, tables_seconds: f64) -> serde_json::Value {
+    serde_json::json!({
+        "tool": "scara-mc",
+        "version": env!("CARGO_PKG_VERSION"),
+        "git_commit": folder::GIT_COMMIT,
+        "study": study.name,
+        "seed": study.seed,
+        "control_period": study.context.ts,
+        "instances": study.instance_count(),
+        "cells": study.cells.len(),
+        "chunks": manifest.chunks,
+        "chunk_size": manifest.chunk_size,
+        "tables_seconds": tables_seconds,
+    })
+}
+
+/// The final files from the parts (and traces from the study), and
+/// warnings.txt where there is a warning; returns the printed summary, the
+/// warnings, the cases that lose control, and the seconds it took.
+pub(super) fn write_results(
+    study: &Study,
+    parts: &[folder::PartRef],
+    out: &Path,
+    progress: bool,
+    known: Option<Summaries>,
+    publication: &mut Publication,
+) -> anyhow::Result<Written> {
+    let t = Instant::now();
+    // Long where the parts are read back (a resumed run, `aggregate`: about
+    // 0.6 s per 10^6 instances on 2 cores): say so. A run that gathered the
+    // summaries as it went has only footers left to write.
+    let reads_parts = known.is_none() && parts.len() > 1;
+    let bar = progress_bar(parts.len() as u64, progress && reads_parts, "parts into runs.parquet and the summary");
+    let (summary, diverged) = finalize::finalize(study, parts, out, &bar, known, publication)?;
+    bar.finish_and_clear();
+    if study.trace > 0 {
+        let instances: Vec<Instance> = (0..study.cells.len() as u32)
+            .flat_map(|c| (0..study.trace).map(move |r| c * study.replicates + r))
+            .map(|i| study.instance(i))
+            .collect();
+        let mut traces = crate::results::traces::trace_frame(study, &instances)?;
+        publication.write(&out.join("traces.parquet"), &crate::results::table::parquet_bytes(&mut traces)?)?;
+    }
+    let mut summary_text = aggregate::format_summary(study, &summary)?;
+    if diverged > 0 {
+        summary_text.push_str(&format!(
+            "{diverged} of {} runs lost control (`loss_of_control_prob` in summary.csv, `diverged_step` in runs.parquet)\n",
+            study.instance_count()
+        ));
+    }
+    let mut warnings = crate::results::warnings::of_study(study);
+    warnings.extend(aggregate::summary_warnings(study, &summary)?);
+    // Always written (empty without a warning): a finished folder has one layout.
+    let text = crate::results::warnings::file_text(&warnings);
+    publication.write(&out.join(folder::WARNINGS), text.as_bytes())?;
+    let lost_control = aggregate::loss_of_control_lines(&summary)?;
+    Ok(Written { summary_text, warnings, lost_control, seconds: t.elapsed().as_secs_f64() })
+}
