@@ -1,0 +1,427 @@
+//! Accumulators that merge in any order to the same result: step
+//! histograms, exact fixed-point sums, and the quantile sketch.
+
+use super::*;
+
+/// Counts of whole-number values (control steps), dense by value: the
+/// state of the streaming statistics, exactly mergeable (integer sums do
+/// not depend on the order they are added in).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Histogram(pub(super) Vec<u64>);
+
+impl Histogram {
+    pub fn add(&mut self, value: u32, count: u64) {
+        let v = value as usize;
+        if v >= self.0.len() {
+            self.0.resize(v + 1, 0);
+        }
+        self.0[v] += count;
+    }
+
+    pub fn merge(&mut self, other: &Histogram) {
+        if other.0.len() > self.0.len() {
+            self.0.resize(other.0.len(), 0);
+        }
+        for (a, b) in self.0.iter_mut().zip(&other.0) {
+            *a += b;
+        }
+    }
+
+    /// (value, count) for every value seen, ascending.
+    pub fn iter(&self) -> impl Iterator<Item = (u32, u64)> + '_ {
+        self.0.iter().enumerate().filter(|(_, c)| **c > 0).map(|(v, &c)| (v as u32, c))
+    }
+
+    pub fn count(&self, value: u32) -> u64 {
+        self.0.get(value as usize).copied().unwrap_or(0)
+    }
+
+    pub fn n(&self) -> u64 {
+        self.0.iter().sum()
+    }
+
+    /// Σ value (exact).
+    pub fn sum(&self) -> u128 {
+        self.iter().map(|(v, c)| v as u128 * c as u128).sum()
+    }
+
+    /// Σ value² (exact).
+    pub fn sum_sq(&self) -> u128 {
+        self.iter().map(|(v, c)| (v as u128).pow(2) * c as u128).sum()
+    }
+
+    pub fn max(&self) -> Option<u32> {
+        self.iter().last().map(|(v, _)| v)
+    }
+
+    /// The value of rank `rank` (0-based) in the sorted sample.
+    pub fn value_at(&self, rank: u64) -> Option<u32> {
+        value_of_rank(self.iter(), rank)
+    }
+
+    /// The mean and the two-sided t interval of the mean at `confidence`
+    /// ([`t_interval`]), the variance from exact integer sums.
+    pub fn t_interval(&self, confidence: f64) -> Option<PairedT> {
+        let (n, s, ss) = (self.n() as u128, self.sum(), self.sum_sq());
+        if n < 2 {
+            return None;
+        }
+        // (n Σv² − (Σv)²) / (n (n − 1)), the numerator exact.
+        let var = (n * ss - s * s) as f64 / (n as f64 * (n - 1) as f64);
+        t_interval(n as u64, s as f64 / n as f64, var, confidence)
+    }
+
+    /// The q-quantile, interpolated linearly between order statistics at
+    /// position q (n − 1); None for an empty sample.
+    pub fn quantile(&self, q: f64) -> Option<f64> {
+        interpolated_quantile(self.n(), q, |rank| self.value_at(rank).map(f64::from))
+    }
+
+    /// [`quantile_interval`] of the sample.
+    pub fn quantile_interval(&self, q: f64, confidence: f64) -> (Option<u32>, Option<u32>) {
+        let (lo, hi) = quantile_interval_ranks(self.n(), q, confidence);
+        (lo.and_then(|r| self.value_at(r)), hi.and_then(|r| self.value_at(r)))
+    }
+}
+
+/// A sum of floating-point values kept exactly in fixed point (units of
+/// 2^-64, in an i128: sums up to ±9.2·10^18), so that it does not depend on
+/// the order the values come in: each value is truncated toward zero to a
+/// multiple of 2^-64 (5.4·10^-20) once, and the additions are exact.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ExactSum(i128);
+
+impl ExactSum {
+    const SCALE: f64 = 18_446_744_073_709_551_616.0; // 2^64
+
+    pub fn add(&mut self, x: f64) {
+        self.0 += Self::fixed(x);
+    }
+
+    /// `(x * 2^64) as i128`, read off the value's bits: the mantissa shifted
+    /// by the exponent, truncated toward zero. The cast alone is a call into
+    /// the compiler's runtime, 1.4 % of a 10^6-instance run's processor time.
+    fn fixed(x: f64) -> i128 {
+        let bits = x.to_bits();
+        let exponent = ((bits >> 52) & 0x7ff) as i32;
+        // x·2^64 = mantissa · 2^(exponent − 1075 + 64).
+        let shift = exponent - 1011;
+        let magnitude = match exponent {
+            // Infinities, NaN and values whose shift overflows: the cast's
+            // saturation.
+            0x7ff => return (x * Self::SCALE) as i128,
+            _ if shift > 74 => return (x * Self::SCALE) as i128,
+            // Subnormals and values below 2^-64 truncate to zero.
+            0 => 0,
+            _ if shift <= -53 => 0,
+            _ => {
+                let mantissa = ((bits & ((1 << 52) - 1)) | (1 << 52)) as i128;
+                if shift >= 0 { mantissa << shift } else { mantissa >> -shift }
+            }
+        };
+        if bits >> 63 == 1 { -magnitude } else { magnitude }
+    }
+
+    pub fn merge(&mut self, o: ExactSum) {
+        self.0 += o.0;
+    }
+
+    pub fn value(self) -> f64 {
+        self.0 as f64 / Self::SCALE
+    }
+}
+
+/// Quantiles of a stream in bounded memory. Up to [`Sketch::EXACT_MAX`]
+/// values it keeps them, and its quantiles are exact; beyond, counts per
+/// bucket of the values' f64 bits (sign, exponent and the top 9 mantissa
+/// bits), so a bucket spans a relative width of at most 2^-9 and its
+/// midpoint is within 2^-10 (0.098 %) of every value in it; zero has a
+/// bucket of its own. Which form holds depends only on how many values
+/// there are, and both merge in any order to the same quantiles.
+#[derive(Clone, Debug, Default)]
+pub struct Sketch {
+    /// The values, while there are at most EXACT_MAX.
+    exact: Vec<f64>,
+    /// Counts per bucket, unordered (a hash lookup per value; sorted only
+    /// when a quantile is asked for).
+    buckets: rustc_hash::FxHashMap<i64, u64>,
+}
+
+impl Sketch {
+    /// The most values kept exactly.
+    pub const EXACT_MAX: usize = 1 << 16;
+    const DROPPED_BITS: u32 = 52 - 9;
+
+    /// The bucket of x (monotone in x): 0 for zero, ±(bits >> 43) + ±1 otherwise.
+    fn key(x: f64) -> i64 {
+        let b = (x.abs().to_bits() >> Self::DROPPED_BITS) as i64 + 1;
+        if x == 0.0 {
+            0
+        } else if x > 0.0 {
+            b
+        } else {
+            -b
+        }
+    }
+
+    /// The midpoint of bucket `key`.
+    fn midpoint(key: i64) -> f64 {
+        if key == 0 {
+            return 0.0;
+        }
+        let bits = (key.unsigned_abs() - 1) << Self::DROPPED_BITS;
+        let (lo, hi) = (f64::from_bits(bits), f64::from_bits(bits + (1 << Self::DROPPED_BITS)));
+        let m = 0.5 * (lo + hi);
+        if key > 0 { m } else { -m }
+    }
+
+    /// Whether the values went into buckets.
+    pub fn is_bucketed(&self) -> bool {
+        !self.buckets.is_empty()
+    }
+
+    fn bucket(&mut self, x: f64) {
+        *self.buckets.entry(Self::key(x)).or_default() += 1;
+    }
+
+    /// Past EXACT_MAX values, every value goes into its bucket.
+    fn spill(&mut self) {
+        if self.is_bucketed() || self.exact.len() > Self::EXACT_MAX {
+            for x in std::mem::take(&mut self.exact) {
+                self.bucket(x);
+            }
+        }
+    }
+
+    /// Adds a finite value (others are left out).
+    pub fn add(&mut self, x: f64) {
+        if !x.is_finite() {
+            return;
+        }
+        if self.is_bucketed() {
+            self.bucket(x);
+        } else {
+            self.exact.push(x);
+            self.spill();
+        }
+    }
+
+    pub fn merge(&mut self, o: &Sketch) {
+        self.exact.extend_from_slice(&o.exact);
+        for (&k, &c) in &o.buckets {
+            *self.buckets.entry(k).or_default() += c;
+        }
+        self.spill();
+    }
+
+    pub fn n(&self) -> u64 {
+        self.exact.len() as u64 + self.buckets.values().sum::<u64>()
+    }
+
+    /// The q-quantile, interpolated linearly between the order statistics
+    /// at position q (n − 1) (in bucket form each taken as its bucket's
+    /// midpoint); None for an empty sketch.
+    pub fn quantile(&self, q: f64) -> Option<f64> {
+        if self.is_bucketed() {
+            let mut sorted: Vec<(i64, u64)> = self.buckets.iter().map(|(&k, &c)| (k, c)).collect();
+            sorted.sort_unstable();
+            let counts = || sorted.iter().copied();
+            return interpolated_quantile(self.n(), q, |rank| value_of_rank(counts(), rank).map(Self::midpoint));
+        }
+        let mut sorted = self.exact.clone();
+        sorted.sort_by(f64::total_cmp);
+        interpolated_quantile(self.n(), q, |rank| sorted.get(rank as usize).copied())
+    }
+}
+
+/// The q-quantile of n ordered values, interpolated linearly between the
+/// order statistics at position q (n − 1); `at` gives the value of a rank
+/// (0-based). None for n = 0.
+pub(super) fn interpolated_quantile(n: u64, q: f64, at: impl Fn(u64) -> Option<f64>) -> Option<f64> {
+    if n == 0 {
+        return None;
+    }
+    let pos = q * (n - 1) as f64;
+    let (lo, hi) = (pos.floor() as u64, pos.ceil() as u64);
+    let (x_lo, x_hi) = (at(lo)?, at(hi)?);
+    Some(x_lo + (x_hi - x_lo) * (pos - lo as f64))
+}
+
+/// The value of rank `rank` (0-based) among values given as (value,
+/// count) in ascending order.
+pub(super) fn value_of_rank<T>(counts: impl Iterator<Item = (T, u64)>, rank: u64) -> Option<T> {
+    let mut seen = 0;
+    for (v, c) in counts {
+        seen += c;
+        if rank < seen {
+            return Some(v);
+        }
+    }
+    None
+}
+
+#[cfg(test)]
+mod streaming_tests {
+    use super::*;
+
+    /// A sample of whole numbers with ties, and its histogram.
+    fn sample(n: usize, seed: u64, top: u32) -> (Vec<u32>, Histogram) {
+        let v: Vec<u32> = (0..n as u64)
+            .map(|i| (((i + seed).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 33) % top as u64) as u32)
+            .collect();
+        let mut h = Histogram::default();
+        v.iter().for_each(|&x| h.add(x, 1));
+        (v, h)
+    }
+
+    #[test]
+    fn histogram_statistics_equal_those_of_the_sample() {
+        for (n, top) in [(1, 5), (2, 5), (7, 3), (50, 40), (301, 1000), (2000, 17)] {
+            let (v, h) = sample(n, n as u64, top);
+            let f: Vec<f64> = v.iter().map(|&x| x as f64).collect();
+            assert_eq!(h.n(), n as u64);
+            assert_eq!(h.sum(), v.iter().map(|&x| x as u128).sum::<u128>());
+            for q in [0.5, 0.95] {
+                let (lo, hi) = quantile_interval(&f, q, 0.95);
+                let (hlo, hhi) = h.quantile_interval(q, 0.95);
+                assert_eq!((lo, hi), (hlo.map(f64::from), hhi.map(f64::from)), "n {n} q {q}");
+                // Linear interpolation at q (n − 1), from the sorted sample.
+                let mut s = f.clone();
+                s.sort_by(f64::total_cmp);
+                let pos = q * (n - 1) as f64;
+                let want = s[pos.floor() as usize] + (s[pos.ceil() as usize] - s[pos.floor() as usize]) * pos.fract();
+                assert!((h.quantile(q).unwrap() - want).abs() <= 1e-12 * want.abs().max(1.0), "n {n} q {q}");
+            }
+            match (paired_t(&f, 0.95), h.t_interval(0.95)) {
+                (None, None) => assert!(n < 2),
+                (Some(a), Some(b)) => {
+                    for (x, y) in [(a.mean, b.mean), (a.lo, b.lo), (a.hi, b.hi)] {
+                        assert!((x - y).abs() <= 1e-9 * x.abs().max(1.0), "n {n}: {a:?} vs {b:?}");
+                    }
+                }
+                other => panic!("n {n}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn survival_from_counts_equals_survival_from_times() {
+        for (n, top) in [(1, 5), (9, 4), (200, 30), (1000, 500), (3000, 7)] {
+            let (v, _) = sample(n, 3 + n as u64, top);
+            let (e, _) = sample(n, 11 + n as u64, 3);
+            let events: Vec<bool> = e.iter().map(|&x| x == 0).collect();
+            let times: Vec<f64> = v.iter().map(|&x| x as f64).collect();
+            let (mut censored, mut alarmed) = (Histogram::default(), Histogram::default());
+            for (&t, &ev) in v.iter().zip(&events) {
+                if ev { alarmed.add(t, 1) } else { censored.add(t, 1) }
+            }
+            assert_eq!(km_median(&times, &events), km_median_counts(&censored, &alarmed).map(f64::from), "n {n}");
+            match (hazard_split(&times, &events), hazard_split_counts(&censored, &alarmed)) {
+                (None, None) => {}
+                (Some(a), Some(b)) => {
+                    for (x, y) in [(a.0, b.0), (a.1, b.1), (a.2, b.2)] {
+                        assert!((x - y).abs() <= 1e-9 * x.abs().max(1e-12), "n {n}: {a:?} vs {b:?}");
+                    }
+                }
+                other => panic!("n {n}: {other:?}"),
+            }
+        }
+    }
+
+    /// The two ways of finding the order-statistic ranks agree, and so do
+    /// the two ways of summing the binomial test's tails, where both apply.
+    #[test]
+    fn the_fast_binomial_forms_equal_the_summed_ones() {
+        let a = 0.025;
+        for n in (1..=400).chain((401..=RECURSION_MAX_N).step_by(97)) {
+            for q in [0.5, 0.95] {
+                assert_eq!(binomial_ppf_isf_recursion(n, q, a), binomial_ppf_isf_beta(n, q, a), "n {n} q {q}");
+            }
+        }
+        for n in [10u64, 57, 300, 1999, 5000] {
+            for p in [0.02, 0.3, 0.5, 0.91] {
+                for x in [0, 1, n / 7, n / 3, n / 2, n - 1, n] {
+                    let (summed, tails) = (binomial_two_sided_p(x, n, p), binomial_two_sided_p_tails(x, n, p));
+                    assert!((summed - tails).abs() <= 1e-9 * summed.max(1e-300), "{x}/{n} at {p}: {summed} vs {tails}");
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod sketch_tests {
+    use super::{ExactSum, Sketch};
+
+    /// Values over many decades, both signs, zeros and ties.
+    fn values(n: u64) -> Vec<f64> {
+        let mut v: Vec<f64> = (0..n)
+            .map(|i| {
+                let u = ((i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11) as f64) / (1u64 << 53) as f64;
+                10f64.powf(-9.0 + 12.0 * u) * if i % 11 == 0 { -1.0 } else { 1.0 }
+            })
+            .collect();
+        v.extend([0.0; 50]);
+        v.extend([3.25; 500]);
+        v
+    }
+
+    /// Up to EXACT_MAX values every quantile is the sample's, exactly;
+    /// beyond, within 2^-10; halves merged in either order give the same
+    /// quantiles as the whole; sums do not depend on order.
+    #[test]
+    fn the_sketch_and_the_exact_sum_keep_their_bounds() {
+        for (n, exact) in [(20_000u64, true), (100_000, false)] {
+            let v = values(n);
+            let mut s = Sketch::default();
+            v.iter().for_each(|&x| s.add(x));
+            assert_eq!(s.is_bucketed(), !exact);
+            let mut sorted = v.clone();
+            sorted.sort_by(f64::total_cmp);
+            let (mut a, mut b) = (Sketch::default(), Sketch::default());
+            v[..7000].iter().for_each(|&x| a.add(x));
+            v[7000..].iter().for_each(|&x| b.add(x));
+            let (mut ab, mut ba) = (a.clone(), b.clone());
+            ab.merge(&b);
+            ba.merge(&a);
+            for q in [0.0, 0.01, 0.05, 0.3, 0.5, 0.9, 0.95, 0.99, 1.0] {
+                let pos = q * (v.len() - 1) as f64;
+                let (lo, hi) = (sorted[pos.floor() as usize], sorted[pos.ceil() as usize]);
+                let want = lo + (hi - lo) * pos.fract();
+                let got = s.quantile(q).unwrap();
+                let bound = if exact { 0.0 } else { lo.abs().max(hi.abs()) / 1024.0 };
+                assert!((got - want).abs() <= bound, "n {n} q {q}: {got} vs {want}");
+                assert_eq!(ab.quantile(q), s.quantile(q), "n {n} q {q}: merged halves");
+                assert_eq!(ba.quantile(q), s.quantile(q), "n {n} q {q}: merged the other way");
+            }
+            let (mut fwd, mut back) = (ExactSum::default(), ExactSum::default());
+            v.iter().for_each(|&x| fwd.add(x));
+            v.iter().rev().for_each(|&x| back.add(x));
+            assert_eq!(fwd, back, "the sum does not depend on the order");
+            for &x in &v {
+                assert_eq!(ExactSum::fixed(x), (x * ExactSum::SCALE) as i128, "{x:e}");
+            }
+            let plain: f64 = v.iter().sum();
+            assert!((fwd.value() - plain).abs() <= 1e-9 * v.iter().map(|x| x.abs()).sum::<f64>());
+        }
+    }
+}
+
+/// The fixed-point conversion equals the cast on the values where its
+/// branches meet: around 2^-64, 1 and 2^63, signs, subnormals, saturation.
+#[cfg(test)]
+#[test]
+pub(super) fn the_exact_sums_conversion_is_the_cast() {
+    let mut v = vec![0.0, -0.0, f64::MIN_POSITIVE, 5e-324, f64::MAX, f64::INFINITY, f64::NAN, 1e300, 1e-300];
+    for e in -70..=70 {
+        for m in [1.0, 1.5, 1.999_999_999, 0.999_999_999_9, std::f64::consts::PI] {
+            v.push(m * 2f64.powi(e));
+        }
+    }
+    for x in v.clone() {
+        v.extend([-x, f64::from_bits(x.to_bits() + 1), f64::from_bits(x.to_bits().saturating_sub(1))]);
+    }
+    for x in v {
+        assert_eq!(ExactSum::fixed(x), (x * ExactSum::SCALE) as i128, "{x:e}");
+    }
+}
