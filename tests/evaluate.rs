@@ -221,7 +221,7 @@ fn evaluation_leaves_the_run_itself_alone() {
 /// changes nothing.
 #[test]
 fn one_pass_equals_separate_runs_on_the_gpu() {
-    let Some(mut gpu) = crate::gpu::open_gpu() else { return };
+    let mut gpu = crate::gpu::open_gpu();
     let study = mixed();
     let ctx = &study.context;
     let grid = ctx.evaluate.as_ref().unwrap();

@@ -1,7 +1,7 @@
 //! The GPU path: the shader's struct layouts against the Rust ones, and the
 //! GPU against the f32 CPU engine (docs/MODEL.md §13). On a machine without an
-//! adapter these tests skip, except under CI=true, where they fail: CI
-//! installs Mesa's lavapipe so the real WGSL runs there.
+//! adapter the tests that need one fail (CI installs Mesa's lavapipe so the
+//! real WGSL runs there); `--profile no-gpu` leaves them out as skipped.
 
 use std::mem::{offset_of, size_of};
 
@@ -16,19 +16,27 @@ use crate::parity::{MIXED, aggregates_agree, agreement, worst_column_difference}
 use crate::repo;
 
 /// The adapter (the one `SCARA_MC_ADAPTER` names, as the GPU check sets
-/// it), or None (skip) outside CI.
-pub fn open_gpu() -> Option<Gpu> {
+/// it); a test that needs one fails without it.
+pub fn open_gpu() -> Gpu {
     match Gpu::open(std::env::var("SCARA_MC_ADAPTER").ok().as_deref()) {
         Ok(g) => {
             eprintln!("GPU tests on {}", g.adapter);
-            Some(g)
+            g
         }
-        Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => panic!("CI=true and no GPU adapter opens: {e}"),
-        Err(e) => {
-            eprintln!("skipping a GPU test: {e}");
-            None
-        }
+        // A test that cannot run fails: it never passes unrun. Where there
+        // is no adapter on purpose, the no-gpu profile leaves these tests
+        // out, and nextest lists them as skipped.
+        Err(e) => panic!(
+            "no GPU adapter opens ({e}): install one (on Debian `apt-get install -y mesa-vulkan-drivers` gives lavapipe), \
+             or run `cargo nextest run --release --profile no-gpu`, which skips the tests that need one"
+        ),
     }
+}
+
+/// The tests that open an adapter, by name: what the no-gpu profile of
+/// .config/nextest.toml leaves out (`gpu::gpu_…` and `…_on_the_gpu`).
+pub fn needs_an_adapter(module: &str, test: &str) -> bool {
+    (module == "gpu" && test.starts_with("gpu_")) || test.ends_with("_on_the_gpu")
 }
 
 /// (field, offset) of a Rust struct, in declaration order.
@@ -303,7 +311,7 @@ fn in_cells<'a>(o: &'a [Outcome], cells: &[u32]) -> Vec<&'a Outcome> {
 
 #[test]
 fn gpu_agrees_with_the_f32_cpu_engine() {
-    let Some(gpu) = open_gpu() else { return };
+    let gpu = open_gpu();
     let study = gpu_parity_study();
     let instances = study.instances();
     assert!(instances.len() >= 2000);
@@ -345,7 +353,7 @@ fn gpu_agrees_with_the_f32_cpu_engine() {
 /// are its own, so the outcomes are bit-identical however the work is cut.
 #[test]
 fn gpu_results_do_not_depend_on_batching() {
-    let Some(mut gpu) = open_gpu() else { return };
+    let mut gpu = open_gpu();
     let text = MIXED.replace("replicates = 10", "replicates = 2");
     let study = Study::parse(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
     let instances = study.instances();
@@ -362,7 +370,7 @@ fn gpu_results_do_not_depend_on_batching() {
 /// the mixed study draws noise, payloads, onsets and the i.i.d. residuals.
 #[test]
 fn gpu_philox_forms_agree() {
-    let Some(wide) = open_gpu() else { return };
+    let wide = open_gpu();
     if !wide.int64 {
         eprintln!("skipping: {} has no SHADER_INT64, so only the 32-bit form runs", wide.adapter);
         return;
@@ -383,7 +391,7 @@ fn gpu_philox_forms_agree() {
 fn gpu_runs_are_bit_identical() {
     use scara_mc::engine::Backend;
     use scara_mc::runner::{RunOptions, run_study};
-    let Some(gpu) = open_gpu() else { return };
+    let gpu = open_gpu();
     let study = Study::load(&repo().join("studies/paper_variants.toml")).unwrap();
     let backend = Backend::Gpu(std::sync::Arc::new(gpu));
     let dirs = [crate::scratch("gpu_run_a"), crate::scratch("gpu_run_b")];
@@ -403,7 +411,7 @@ fn gpu_runs_are_bit_identical() {
 /// its own instance, and the weights reach workgroup memory whole.
 #[test]
 fn gpu_results_do_not_depend_on_the_workgroup_size() {
-    let Some(mut gpu) = open_gpu() else { return };
+    let mut gpu = open_gpu();
     let text = MIXED.replace("replicates = 10", "replicates = 2");
     let study = Study::parse(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
     let instances = study.instances();
@@ -418,7 +426,7 @@ fn gpu_results_do_not_depend_on_the_workgroup_size() {
 /// with a message that names the batch, the dispatch and its steps.
 #[test]
 fn gpu_wait_times_out_with_the_dispatch_named() {
-    let Some(mut gpu) = open_gpu() else { return };
+    let mut gpu = open_gpu();
     let (instances, ctx) = scara_mc::bench::bench_instances(4096, 400);
     // 4,096 instances × 8 steps is tens of milliseconds on lavapipe, far more
     // on any GPU than the microsecond allowed here.
@@ -472,7 +480,7 @@ fn occupancy_knee_is_the_last_flat_size() {
 /// MODEL.md §13 holds t_s < 10 ms (95 %).
 #[test]
 fn gpu_agrees_with_the_f32_cpu_engine_at_5_ms() {
-    let Some(gpu) = open_gpu() else { return };
+    let gpu = open_gpu();
     let text =
         MIXED.replace("replicates = 10", "replicates = 4").replace("[study]\n", "[study]\ncontrol_period = 0.005\n");
     let study = Study::parse(&text, "mixed5.toml", &repo().join("studies"), "mixed5").unwrap();
@@ -498,7 +506,7 @@ fn gpu_agrees_with_the_f32_cpu_engine_at_5_ms() {
 /// between f32 and f64: tests/encoder.rs).
 #[test]
 fn gpu_agrees_with_the_f32_cpu_engine_behind_an_encoder() {
-    let Some(gpu) = open_gpu() else { return };
+    let gpu = open_gpu();
     let study = crate::encoder::encoded();
     let instances = study.instances();
     let run = gpu.run(&instances, &study.context, &|_| {}).unwrap();
@@ -512,4 +520,38 @@ fn gpu_agrees_with_the_f32_cpu_engine_behind_an_encoder() {
     for (name, law) in [("sign", [0, 1, 2, 3]), ("sat", [4, 5, 6, 7])] {
         aggregates_agree(name, &in_cells(&cpu, &law), &in_cells(&run.outcomes, &law));
     }
+}
+
+/// Every test that opens an adapter is named so that the no-gpu profile
+/// leaves it out, and that profile's filter is the one [`needs_an_adapter`]
+/// describes: a GPU test added under another name would fail there instead
+/// of being listed as skipped.
+#[test]
+fn the_no_gpu_profile_leaves_out_exactly_the_tests_that_open_an_adapter() {
+    // The call, spelt so that this test's own text does not contain it.
+    let call = ["open_gpu", "();"].concat();
+    let mut opening = 0;
+    for entry in std::fs::read_dir(repo().join("tests")).unwrap() {
+        let path = entry.unwrap().path();
+        let module = path.file_stem().unwrap().to_string_lossy().into_owned();
+        let text = std::fs::read_to_string(&path).unwrap();
+        // Each test function's name and body (to its closing brace).
+        for chunk in text.split("\n#[test]\nfn ").skip(1) {
+            let name = chunk.split('(').next().unwrap().trim().to_string();
+            let body = chunk.split("\n}\n").next().unwrap();
+            if body.contains(&call) {
+                opening += 1;
+                assert!(
+                    needs_an_adapter(&module, &name),
+                    "{module}::{name} opens an adapter but the no-gpu profile runs it"
+                );
+            }
+        }
+    }
+    assert!(opening >= 9, "{opening} tests open an adapter");
+    let config = std::fs::read_to_string(repo().join(".config/nextest.toml")).unwrap();
+    assert!(
+        config.contains(r#"default-filter = 'not (test(/^gpu::gpu_/) | test(/_on_the_gpu$/))'"#),
+        "the no-gpu profile's filter is needs_an_adapter's"
+    );
 }
