@@ -17,7 +17,7 @@ use crate::study::Study;
 /// Instances in the probe: enough to time the engine past its start-up.
 const PROBE_CPU: u32 = 256;
 const PROBE_GPU: u32 = 16_384;
-/// Times the probe is simulated, the fastest kept.
+/// Times the probe is simulated, the median kept.
 const PROBE_TIMINGS: usize = 3;
 
 /// Values a summary column keeps exactly per cell before it buckets them
@@ -77,17 +77,20 @@ impl Estimate {
         // has them): a small study would otherwise be simulated twice.
         let n = (if gpu { PROBE_GPU } else { PROBE_CPU }).min((total / 16).max(total.min(64)) as u32).max(1);
         let instances: Vec<Instance> = (0..n).map(|i| study.instance(i)).collect();
-        // The fastest of a few timings: the first pays for the workers'
+        // The median of a few timings: the first pays for the workers'
         // start and cold caches, and a probe of tens of ms is as often
-        // preempted (one timing alone was off by 1.8x in CI).
-        let mut fastest = f64::INFINITY;
+        // preempted (one timing alone was off by 1.8x in CI), while the
+        // fastest is a best case the run does not keep up.
+        let mut timings = Vec::with_capacity(PROBE_TIMINGS);
         let mut outcomes = Vec::new();
         for _ in 0..PROBE_TIMINGS {
             let t = Instant::now();
             outcomes = pool.install(|| prepared.run(&instances, &|_| {}))?.0;
-            fastest = fastest.min(t.elapsed().as_secs_f64());
+            timings.push(t.elapsed().as_secs_f64());
         }
-        let rate = (n as f64 * study.context.steps as f64) / fastest.max(1e-9);
+        timings.sort_by(f64::total_cmp);
+        let typical = timings[timings.len() / 2];
+        let rate = (n as f64 * study.context.steps as f64) / typical.max(1e-9);
         let sizes = PartSizes::of(study, &instances, &outcomes)?;
         let chunks = total.div_ceil(chunk.max(1));
         let output_bytes = sizes.output(study, total, chunk, chunks);
@@ -163,10 +166,6 @@ struct PartSizes {
     settings: usize,
 }
 
-/// Seconds a chunk's manifest entry costs to save (a sync every chunk at
-/// most; measured at 8-11 ms here, saved on a thread of its own).
-const MANIFEST_SAVE_SECONDS: f64 = 0.002;
-
 /// Bytes each chunk holds until the run ends: its manifest entry (in each
 /// copy held at a time: the run's, the saver's queue of up to four, the one
 /// being written), beside the footer of each of its parts, kept for the
@@ -187,7 +186,9 @@ impl PartSizes {
             one = encoded_size(study, &instances[..1], &outcomes[..1])?.0;
             fastest = fastest.min(t.elapsed().as_secs_f64());
         }
-        let chunk_seconds = fastest + MANIFEST_SAVE_SECONDS;
+        // The manifest is saved on a thread of its own, and copied for it
+        // only when that thread waits for one: no cost per chunk here.
+        let chunk_seconds = fastest;
         let per_instance = if n > 1 { (all as f64 - one as f64).max(0.0) / (n - 1) as f64 } else { one as f64 };
         let cells = instances.iter().map(|i| i.cell).collect::<std::collections::BTreeSet<_>>().len().max(1);
         let settings = outcomes.iter().map(|o| o.evaluated.len()).max().unwrap_or(0);

@@ -513,14 +513,17 @@ fn peak_memory(cmd: &mut std::process::Command) -> (bool, u64) {
 
 /// The estimate printed before a run (and kept in run.json) is within half
 /// again of the run's wall time, its final files' bytes and its peak
-/// memory, for chunks of 1 (4,000 chunks, each with its footers), 64 and
-/// the default.
+/// memory, for chunks of 1 (2,000 chunks, each with its footers), 64 and
+/// the default (16,000 instances: runs of seconds, so that this machine's
+/// own scatter from one run to the next, ±25 % on runs of half a second,
+/// is not what is tested).
 #[test]
 fn the_estimate_holds_within_half_again_of_what_the_run_takes() {
     let dir = scratch("faults_estimate_holds");
-    let path = dir.join("study.toml");
-    std::fs::write(&path, crate::ledger::SMALL.replace("replicates = 8", "replicates = 2000")).unwrap();
-    for chunk in ["1", "64", "default"] {
+    for (chunk, replicates) in [("1", 1000), ("64", 8000), ("default", 8000)] {
+        let path = dir.join(format!("study_{chunk}.toml"));
+        std::fs::write(&path, crate::ledger::SMALL.replace("replicates = 8", &format!("replicates = {replicates}")))
+            .unwrap();
         let out = dir.join(format!("out_{chunk}"));
         let mut c = binary();
         c.args(["run", "--quiet", "--backend", "cpu", "--precision", "f32", "--threads", "1", "--out"])

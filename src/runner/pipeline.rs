@@ -199,7 +199,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         write(last)?;
     }
     // Every chunk written is in the manifest on disk from here on.
-    saver.finish()?;
+    saver.finish(&manifest)?;
     if stopped {
         bar.abandon();
         let (dir, done) = (out.display().to_string(), manifest.done.len());
@@ -299,14 +299,23 @@ pub(super) fn publish_with_meta(
 pub(super) struct ManifestSaver {
     tx: Option<std::sync::mpsc::SyncSender<folder::Manifest>>,
     thread: Option<std::thread::JoinHandle<anyhow::Result<()>>>,
+    /// Set by the saver while it waits for a manifest: only then is one
+    /// cloned and sent (a clone is O(chunks); one per chunk made a run of
+    /// 4,000 one-instance chunks quadratic).
+    idle: Arc<AtomicBool>,
+    /// Chunks recorded since the manifest last sent.
+    unsent: bool,
 }
 
 impl ManifestSaver {
     pub(super) fn new(out: &Path) -> ManifestSaver {
         let (tx, rx) = std::sync::mpsc::sync_channel::<folder::Manifest>(4);
         let out = out.to_path_buf();
+        let idle = Arc::new(AtomicBool::new(true));
+        let waiting = idle.clone();
         let thread = std::thread::spawn(move || -> anyhow::Result<()> {
             while let Ok(mut m) = rx.recv() {
+                waiting.store(false, Ordering::SeqCst);
                 loop {
                     while let Ok(newer) = rx.try_recv() {
                         m = newer;
@@ -324,20 +333,37 @@ impl ManifestSaver {
                         Err(None) => return Ok(()),
                     }
                 }
+                waiting.store(true, Ordering::SeqCst);
             }
             Ok(())
         });
-        ManifestSaver { tx: Some(tx), thread: Some(thread) }
+        ManifestSaver { tx: Some(tx), thread: Some(thread), idle, unsent: false }
     }
 
+    /// Hands `m` to the saver if it is waiting for one; otherwise it is
+    /// sent with a later chunk, or by [`ManifestSaver::finish`].
     pub(super) fn save(&mut self, m: &folder::Manifest) -> anyhow::Result<()> {
-        let Some(tx) = self.tx.as_ref() else { bail!("the manifest was saved for the last time already") };
-        // Not sent: the thread stopped on an error; report it.
-        if tx.send(m.clone()).is_ok() { Ok(()) } else { self.finish() }
+        self.unsent = true;
+        if self.idle.load(Ordering::SeqCst) { self.send(m) } else { Ok(()) }
     }
 
-    /// Waits for the saves sent so far; the first error of any.
-    pub(super) fn finish(&mut self) -> anyhow::Result<()> {
+    fn send(&mut self, m: &folder::Manifest) -> anyhow::Result<()> {
+        let Some(tx) = self.tx.as_ref() else { bail!("the manifest was saved for the last time already") };
+        self.unsent = false;
+        // Not sent: the thread stopped on an error; report it.
+        if tx.send(m.clone()).is_ok() { Ok(()) } else { self.close() }
+    }
+
+    /// Saves `m`, the final manifest, if the saver has not had it, and waits
+    /// for the saves; the first error of any.
+    pub(super) fn finish(&mut self, m: &folder::Manifest) -> anyhow::Result<()> {
+        if self.unsent {
+            self.send(m)?;
+        }
+        self.close()
+    }
+
+    fn close(&mut self) -> anyhow::Result<()> {
         self.tx = None;
         match self.thread.take() {
             Some(t) => t.join().expect("the manifest thread does not panic"),
@@ -363,7 +389,7 @@ pub(super) fn wait_for<T>(rx: &std::sync::mpsc::Receiver<T>, pause: Duration) ->
 impl Drop for ManifestSaver {
     /// A run that fails still leaves its last manifest whole.
     fn drop(&mut self) {
-        let _ = self.finish();
+        let _ = self.close();
     }
 }
 

@@ -1,0 +1,28 @@
+//! `scara-mc plot DIR`: the figures of a folder, to DIR/figures.
+
+use std::path::PathBuf;
+
+use scara_mc::results::plots;
+
+use super::{check, next};
+
+#[derive(clap::Args)]
+pub struct PlotArgs {
+    dir: PathBuf,
+    /// Read the folder's files without checking them against its manifest (what is written is marked unverified).
+    #[arg(long)]
+    no_verify: bool,
+}
+
+pub fn run(a: PlotArgs) -> anyhow::Result<()> {
+    let dir = a.dir.as_path();
+    let files = plots::plot_dir_with(dir, check(a.no_verify))?;
+    for f in &files {
+        println!("{}", f.display());
+    }
+    if !files.iter().any(|f| f.extension().is_some_and(|e| e == "svg")) {
+        eprintln!("note: no figure drawn: {}", plots::WHAT_FIGURES_NEED);
+    }
+    next(&format!("scara-mc report {}", dir.display()));
+    Ok(())
+}
