@@ -33,7 +33,7 @@
 #             for each workgroup size in OCC_WORKGROUPS (64 32 128); the knee
 #             bounds the registers per invocation;
 #   study     studies/million.toml (10^6 instances x 1,000 steps): first
-#             simulated alone (`bench --study`, twice in one process, the
+#             simulated alone (`bench study`, twice in one process, the
 #             second kept), then run end to end with run.json's split; the
 #             host share is the run's wall time less its compile and less
 #             the simulation alone, on the same nets.
@@ -136,7 +136,7 @@ began=$(date +%s)
 # -- smoke: the adapter and a tiny run, before anything long.
 export WGPU_BACKEND="${WGPU_BACKEND:-vulkan}"
 mark=$(wc -l <"$log")
-step smoke 20 "$BIN" bench --smoke
+step smoke 20 "$BIN" bench smoke
 smoke_rc=$?
 figures smoke "$mark" "^(gpu adapter|smoke) "
 line=$(tail -n +"$((mark + 1))" "$log" | grep -m1 "^gpu adapter: ")
@@ -171,7 +171,7 @@ for n in $sizes; do
     backend=both
     if [ "$n" -ge 1000000 ]; then backend=gpu; fi # the CPU would take minutes there
     mark=$(wc -l <"$log")
-    step "bench $n" 65 "$BIN" bench --backend "$backend" --adapter "$adapter" --precision f32 --threads 0 --instances "$n" --steps 1000
+    step "bench $n" 65 "$BIN" bench engine --backend "$backend" --adapter "$adapter" --precision f32 --threads 0 --instances "$n" --steps 1000
     figures "bench $n" "$mark" "^(warm-up|gpu |kernel |cpu-f32)|compile .* upload|Philox from|FMA loop on this adapter"
     clocks "clocks after bench $n"
 done
@@ -189,7 +189,7 @@ source_of_units="from the GPU name, or nproc"
 note "occupancy: $units compute units ($source_of_units)"
 for wg in ${OCC_WORKGROUPS:-64 32 128}; do
     mark=$(wc -l <"$log")
-    SCARA_MC_WORKGROUP=$wg step "occupancy workgroup $wg" 25 "$BIN" bench --backend gpu --adapter "$adapter" --occupancy "$units" --steps 200
+    SCARA_MC_WORKGROUP=$wg step "occupancy workgroup $wg" 25 "$BIN" bench occupancy "$units" --adapter "$adapter" --steps 200
     figures "occupancy workgroup $wg" "$mark" "^occupancy "
 done
 clocks "clocks after occupancy"
@@ -205,7 +205,7 @@ rm -rf "$out/study"
 # process and the second kept: the run's wall time less its compile and
 # less this is its host share.
 mark=$(wc -l <"$log")
-step "study simulation only" 60 "$BIN" bench --study "$study" --backend gpu --adapter "$adapter"
+step "study simulation only" 60 "$BIN" bench study "$study" --backend gpu --adapter "$adapter"
 figures "study simulation only" "$mark" "^gpu(-first)? "
 sim=$(tail -n +"$((mark + 1))" "$log" | awk '$1 == "gpu" { print $2; exit }')
 if step "study $(grep '^replicates' "$study")" 100 "$BIN" run "$study" --backend gpu --adapter "$adapter" --out "$out/study" --quiet; then

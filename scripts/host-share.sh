@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # A run's host share: its wall time minus the simulation alone, measured in
-# alternating pairs on the same machine (`bench --study`: the study's
+# alternating pairs on the same machine (`bench study`: the study's
 # instances expanded and simulated chunk by chunk as `run` does, nothing
 # written; then `run` of the same study into a scratch folder).
 #
@@ -26,7 +26,7 @@ echo "study $study; options ${opts[*]}"
 printf "%-6s %14s %12s %12s %14s\n" pair simulation_s run_wall_s host_share_s in_run_sim_s
 shares=()
 for ((k = 1; k <= pairs; k++)); do
-    sim=$("$bin" bench --study "$study" "${bench_opts[@]}" | awk 'NR > 1 { print $2; exit }')
+    sim=$("$bin" bench study "$study" "${bench_opts[@]}" | awk 'NR > 1 { print $2; exit }')
     rm -rf "$out/run"
     "$bin" run "$study" --out "$out/run" --quiet "${opts[@]}" >/dev/null 2>&1
     wall=$(grep '"wall_seconds"' "$out/run/run.json" | tr -dc '0-9.')

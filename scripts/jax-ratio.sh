@@ -12,7 +12,7 @@ trap 'rm -f "$ref"' EXIT
 "$bin" trajectory studies/paper.toml --output "$ref" >/dev/null
 jax_line="$(python3 scripts/jax_peer.py --reference "$ref" --instances "$n" --steps 1000)"
 echo "$jax_line"
-f32_line="$("$bin" bench --backend cpu --precision f32 --instances "$n" --steps 1000 | grep -E '^cpu-f32' | tail -1)"
+f32_line="$("$bin" bench engine --backend cpu --precision f32 --instances "$n" --steps 1000 | grep -E '^cpu-f32' | tail -1)"
 echo "scara-mc f32, all threads: $f32_line"
 jax_rate="$(echo "$jax_line" | sed -E 's/.* ([0-9]+) instance-steps\/s.*/\1/')"
 f32_rate="$(echo "$f32_line" | awk '{print $NF}')"
