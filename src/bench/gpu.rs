@@ -6,7 +6,9 @@
 use std::time::Instant;
 
 use super::{FLOPS_PER_INSTANCE_STEP, bench_instances};
-use crate::engine::gpu::{self, DispatchConfig, Gpu, Timing};
+use crate::engine::gpu::{
+    DispatchConfig, Gpu, GpuError, RUNTIME_CHECKS, Timing, WORKGROUP, entry, shader_source, stamp_seconds,
+};
 
 /// A GPU measurement with its dispatch configuration and time split.
 pub struct GpuBench {
@@ -222,7 +224,7 @@ pub fn print_bench(adapter: Option<&str>, instances: usize, steps: u32) -> anyho
             r32.instance_steps_per_second()
         );
     }
-    match (gpu::spirv_size(false, g.int64), gpu::spirv_size(true, g.int64)) {
+    match (spirv_size(false, g.int64), spirv_size(true, g.int64)) {
         (Ok((words, instructions)), Ok((_, checked))) => println!(
             "shader    {instructions} SPIR-V instructions ({words} words) as naga writes it for Vulkan ({checked} with wgpu's default runtime checks), before the driver prunes the branches a group's override constants turn off"
         ),
@@ -238,4 +240,105 @@ pub fn print_bench(adapter: Option<&str>, instances: usize, steps: u32) -> anyho
         100.0 * gflops / peak
     );
     Ok(())
+}
+
+/// The simulation shader as naga writes it for Vulkan, for the paper's net
+/// shape: (SPIR-V words, instructions), with the runtime checks wgpu adds
+/// by default (`checked`) or with the shader's own [`RUNTIME_CHECKS`]
+/// (what the driver gets), Philox in 64-bit multiplies or not
+/// ([`shader_source`]), on a device with robustBufferAccess2 (whose
+/// storage buffers wgpu leaves to the driver either way). The size the
+/// shader's instruction diet is measured by, independent of the adapter.
+/// naga substitutes the override constants but keeps the branches they turn
+/// off (the driver prunes those), so the count is the same for every group
+/// of features.
+pub fn spirv_size(checked: bool, int64: bool) -> Result<(usize, usize), String> {
+    let module = naga::front::wgsl::parse_str(&shader_source(int64)).map_err(|e| e.to_string())?;
+    let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
+        .validate(&module)
+        .map_err(|e| e.to_string())?;
+    let mut constants = naga::back::PipelineConstants::default();
+    constants.insert("WORKGROUP".into(), WORKGROUP as f64);
+    for f in ["HAS_EVAL", "HAS_CUSUM", "HAS_CLASSIFIER", "HAS_DISTURBANCE"] {
+        constants.insert(f.into(), 1.0);
+    }
+    let stage = naga::ShaderStage::Compute;
+    let (module, info) =
+        naga::back::pipeline_constants::process_overrides(&module, &info, Some((stage, "main")), &constants)
+            .map_err(|e| e.to_string())?;
+    let pipeline = naga::back::spv::PipelineOptions { shader_stage: stage, entry_point: "main".into() };
+    use naga::proc::BoundsCheckPolicy::{Restrict, Unchecked};
+    let checks = if checked { wgpu::ShaderRuntimeChecks::checked() } else { RUNTIME_CHECKS };
+    // As wgpu's Vulkan backend sets them (pipelines here do not zero the
+    // workgroup memory: the shader fills it before reading it).
+    let options = naga::back::spv::Options {
+        bounds_check_policies: naga::proc::BoundsCheckPolicies {
+            index: if checks.bounds_checks { Restrict } else { Unchecked },
+            ..Default::default()
+        },
+        force_loop_bounding: checks.force_loop_bounding,
+        emit_int_div_checks: checks.int_div_checks,
+        zero_initialize_workgroup_memory: naga::back::spv::ZeroInitializeWorkgroupMemoryMode::None,
+        ..Default::default()
+    };
+    let words = naga::back::spv::write_vec(&module, &info, &options, Some(&pipeline)).map_err(|e| e.to_string())?;
+    // After the 5-word header each instruction's first word holds its length in its high half.
+    let (mut at, mut instructions) = (5, 0);
+    while at < words.len() {
+        at += ((words[at] >> 16) as usize).max(1);
+        instructions += 1;
+    }
+    Ok((words.len(), instructions))
+}
+
+/// The FMA microbenchmark (`shaders/fma_peak.wgsl`).
+const FMA_SHADER: &str = include_str!("../../shaders/fma_peak.wgsl");
+
+/// The GPU's yardstick, kept with the benchmarks rather than the engine.
+pub trait FmaPeak {
+    fn fma_peak_gflops(&self) -> Result<f64, GpuError>;
+}
+
+impl FmaPeak for Gpu {
+    /// GFLOP/s of a plain FMA loop on this adapter (2 flops per FMA): the
+    /// yardstick for the simulation's flop rate. Grows the work until one
+    /// dispatch takes at least 0.2 s.
+    fn fma_peak_gflops(&self) -> Result<f64, GpuError> {
+        let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("fma_peak.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(FMA_SHADER.into()),
+        });
+        let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("fma_peak"),
+            layout: None,
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        let max_groups = self.limits.max_compute_workgroups_per_dimension.min(16_384);
+        let threads = max_groups as u64 * 256;
+        let sink = self.buffer("sink", threads * 4, wgpu::BufferUsages::STORAGE);
+        let settings = self.buffer("settings", 16, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST);
+        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("fma_peak"),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &[entry(0, &settings), entry(1, &sink)],
+        });
+        let mut iterations = 16u32;
+        loop {
+            let words: [u32; 4] = [iterations, 0.999_999_9f32.to_bits(), 1e-7f32.to_bits(), 0];
+            self.queue.write_buffer(&settings, 0, bytemuck::cast_slice(&words));
+            let start = Instant::now();
+            let stamps = self.dispatch(&pipeline, &bind, max_groups, "the FMA loop")?;
+            let wall = start.elapsed().as_secs_f64();
+            let period = self.queue.get_timestamp_period() as f64;
+            let seconds = stamps.and_then(|pair| stamp_seconds(pair, period, wall)).unwrap_or(wall);
+            if seconds >= 0.2 || iterations >= 1 << 24 {
+                return Ok(threads as f64 * iterations as f64 * 64.0 / seconds / 1e9);
+            }
+            let grow = (0.25 / seconds.max(1e-6)).clamp(2.0, 64.0);
+            iterations = (iterations as f64 * grow) as u32;
+        }
+    }
 }
