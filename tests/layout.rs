@@ -11,18 +11,21 @@ use crate::repo;
 /// (`results::m`, `super::m`, `results::{m, ...}`).
 fn results_graph() -> BTreeMap<String, Vec<String>> {
     let dir = repo().join("src/results");
+    // A module is a file (m.rs) or a folder (m/mod.rs and its files).
     let mut modules: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter_map(|n| n.strip_suffix(".rs").map(String::from))
+        .map(|e| e.unwrap().path())
+        .filter_map(|p| match p.extension() {
+            Some(x) if x == "rs" => p.file_stem().map(|s| s.to_string_lossy().into_owned()),
+            None if p.join("mod.rs").exists() => p.file_name().map(|s| s.to_string_lossy().into_owned()),
+            _ => None,
+        })
         .filter(|n| n != "mod")
         .collect();
     modules.sort();
     let mut graph = BTreeMap::new();
     for m in &modules {
-        let text = std::fs::read_to_string(dir.join(format!("{m}.rs"))).unwrap();
-        // Tests inside a module may reach anywhere; the layering is the library's.
-        let code = text.split("#[cfg(test)]").next().unwrap();
+        let code = library_code(&format!("results/{m}"));
         let mut uses: Vec<String> = modules
             .iter()
             .filter(|other| *other != m)
@@ -34,7 +37,10 @@ fn results_graph() -> BTreeMap<String, Vec<String>> {
                     let list = &code[i + 10..i + 10 + code[i + 10..].find('}').unwrap_or(0)];
                     list.split(',').any(|x| x.trim() == other.as_str())
                 });
-                named("results::") || named("super::") || in_braces
+                // A folder's files name their siblings through `super::`,
+                // which is not another results module.
+                let folder = dir.join(m).is_dir();
+                named("results::") || (!folder && named("super::")) || in_braces
             })
             .cloned()
             .collect();

@@ -549,7 +549,7 @@ pub const OWN_FILES: [&str; 18] = [
     "report.html",
     "compare.csv",
     "figures",
-    crate::results::answers::ANSWERS,
+    ANSWERS,
     WARNINGS,
     TUNE_CSV,
 ];
@@ -559,6 +559,9 @@ pub const WARNINGS: &str = "warnings.txt";
 
 /// The file `tune` writes into its folder.
 pub const TUNE_CSV: &str = "tune.csv";
+
+/// The folder the answers go to, in the output folder.
+pub const ANSWERS: &str = "answers";
 
 /// A temporary file of an atomic write ([`crate::io::write_atomic`], finalize).
 pub fn is_temp(name: &str) -> bool {

@@ -25,8 +25,7 @@ use crate::study::questions::{Ask, Question};
 mod reference;
 mod tradeoff;
 
-/// The folder the answers go to, in the output folder.
-pub const ANSWERS: &str = "answers";
+pub use crate::results::folder::ANSWERS;
 
 /// The confidence of every answer's intervals and bounds.
 pub const CONFIDENCE: f64 = 0.95;

@@ -105,7 +105,13 @@ impl Panel {
         self.band_above(label, color, series, 0.0);
     }
 
-    pub(super) fn band_above(&mut self, label: impl Into<String>, color: usize, [mean, lo, hi]: [Vec<(f64, f64)>; 3], floor: f64) {
+    pub(super) fn band_above(
+        &mut self,
+        label: impl Into<String>,
+        color: usize,
+        [mean, lo, hi]: [Vec<(f64, f64)>; 3],
+        floor: f64,
+    ) {
         let mut pairs: Vec<(f64, f64, f64)> = lo
             .iter()
             .filter_map(|&(x, l)| {
