@@ -368,22 +368,34 @@ fn write_rows(rows: &[(CalibrationRow, f64)], group_fields: &[String], path: &Pa
     write_csv(&mut rows_frame(rows, group_fields)?, path)
 }
 
+/// The columns a table of calibrated rows starts with: `target` (its
+/// kind), `target_value`, and one per group field, from each row's target
+/// and group (calibration.csv's and a reference question's answer alike).
+pub fn target_columns<'a>(
+    rows: impl Iterator<Item = (Target, &'a [(String, String)])> + Clone,
+    group_fields: &[String],
+) -> Vec<Column> {
+    let (kind, value): (Vec<&str>, Vec<f64>) = rows
+        .clone()
+        .map(|(target, _)| match target {
+            Target::PerHour(v) => ("fa_per_hour", v),
+            Target::PerEpisode(v) => ("fap", v),
+        })
+        .unzip();
+    let mut cols = vec![Column::new("target".into(), kind), Column::new("target_value".into(), value)];
+    for (g, name) in group_fields.iter().enumerate() {
+        let values: Vec<String> = rows.clone().map(|(_, group)| group[g].1.clone()).collect();
+        cols.push(Column::new(name.as_str().into(), values));
+    }
+    cols
+}
+
 /// calibration.csv's table of rows, each with the confidence it was found at.
 pub fn rows_frame(rows: &[(CalibrationRow, f64)], group_fields: &[String]) -> anyhow::Result<DataFrame> {
     let confidence: Vec<f64> = rows.iter().map(|r| r.1).collect();
     let rows: Vec<&CalibrationRow> = rows.iter().map(|r| &r.0).collect();
     let rows = rows.as_slice();
-    let (kind, value): (Vec<&str>, Vec<f64>) = rows
-        .iter()
-        .map(|r| match r.target {
-            Target::PerHour(v) => ("fa_per_hour", v),
-            Target::PerEpisode(v) => ("fap", v),
-        })
-        .unzip();
-    let mut cols: Vec<Column> = vec![Column::new("target".into(), kind), Column::new("target_value".into(), value)];
-    for (g, name) in group_fields.iter().enumerate() {
-        cols.push(Column::new(name.as_str().into(), rows.iter().map(|r| r.group[g].1.clone()).collect::<Vec<_>>()));
-    }
+    let mut cols = target_columns(rows.iter().map(|r| (r.target, r.group.as_slice())), group_fields);
     cols.push(Column::new("rule".into(), rows.iter().map(|r| r.rule.clone()).collect::<Vec<_>>()));
     cols.push(Column::new("fault_case".into(), rows.iter().map(|r| r.fault_case.clone()).collect::<Vec<_>>()));
     cols.push(Column::new("fault_type".into(), rows.iter().map(|r| r.fault_type.clone()).collect::<Vec<_>>()));

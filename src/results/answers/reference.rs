@@ -251,17 +251,7 @@ fn verdict(target: Target, x: f64, n: f64, hours: f64) -> &'static str {
 type Triple = fn(&Row) -> [Option<f64>; 3];
 
 fn frame(rows: &[Row], fields: &[String]) -> anyhow::Result<DataFrame> {
-    let (kind, value): (Vec<&str>, Vec<f64>) = rows
-        .iter()
-        .map(|r| match r.target {
-            Target::PerHour(v) => ("fa_per_hour", v),
-            Target::PerEpisode(v) => ("fap", v),
-        })
-        .unzip();
-    let mut cols = vec![Column::new("target".into(), kind), Column::new("target_value".into(), value)];
-    for (k, f) in fields.iter().enumerate() {
-        cols.push(Column::new(f.as_str().into(), rows.iter().map(|r| r.group[k].1.clone()).collect::<Vec<_>>()));
-    }
+    let mut cols = calibrate::target_columns(rows.iter().map(|r| (r.target, r.group.as_slice())), fields);
     cols.push(Column::new("rule".into(), rows.iter().map(|r| r.rule.clone()).collect::<Vec<_>>()));
     cols.push(Column::new("h".into(), rows.iter().map(|r| r.h).collect::<Vec<_>>()));
     let f = |name: &str, get: &dyn Fn(&Row) -> Option<f64>| {
