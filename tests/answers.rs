@@ -2,11 +2,9 @@
 //! here from the folder's detection.csv, summary.csv or runs with exact
 //! quantiles of statrs, never from the answer's own code.
 
-use scara_mc::engine::{Backend, Engine};
 use scara_mc::results::answers::{self, Answer};
 use scara_mc::results::ledger::Check;
 use scara_mc::results::table::{f64_column, read_csv, strs};
-use scara_mc::runner::{RunOptions, run_study};
 use scara_mc::study::Study;
 use statrs::distribution::{Beta, Binomial, ContinuousCDF, DiscreteCDF, Gamma};
 
@@ -45,13 +43,7 @@ on = { "noise.sigma" = 1e-6 }
 "#;
 
 fn run(name: &str, text: &str) -> (std::path::PathBuf, Study) {
-    let dir = crate::scratch(name);
-    let path = dir.join(format!("{name}.toml"));
-    std::fs::write(&path, text).unwrap();
-    let study = Study::load(&path).unwrap_or_else(|e| panic!("{e}"));
-    let out = dir.join("out");
-    run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), &out) }).unwrap();
-    (out, study)
+    crate::support::run_study_text(&crate::scratch(name), &format!("{name}.toml"), text)
 }
 
 fn answer(out: &std::path::Path, study: &Study) -> Vec<Answer> {

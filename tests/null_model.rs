@@ -136,16 +136,10 @@ lambda = { from = 1.0, to = 4.5, step = 0.1 }
 
 #[test]
 fn one_pass_false_alarm_probabilities_match_the_exact_chain_and_calibrate_recovers_lambda() {
-    use scara_mc::engine::{Backend, Engine};
     use scara_mc::results::calibrate::{Target, calibrate};
     use scara_mc::results::table::{f64_column, read_parquet};
-    use scara_mc::runner::{RunOptions, run_study};
     let dir = crate::scratch("null_evaluated");
-    let path = dir.join("null_evaluated.toml");
-    std::fs::write(&path, NULL_EVALUATED).unwrap();
-    let study = Study::load(&path).unwrap();
-    let out = dir.join("out");
-    run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), &out) }).unwrap();
+    let (out, study) = crate::support::run_study_text(&dir, "null_evaluated.toml", NULL_EVALUATED);
     let det = read_parquet(&out.join("detection.parquet")).unwrap();
     let col = |name: &str| f64_column(&det, name).unwrap();
     let (hs, lambdas, xs, ns) = (col("h"), col("lambda"), col("n_false_alarm"), col("n_runs"));

@@ -165,7 +165,6 @@ fn legends_beside_the_data(svg: &str, columns: usize) {
 /// the small targets: the figures a reviewer reads.
 #[test]
 fn evaluation_figures_read_as_drawn() {
-    use scara_mc::engine::{Backend, Engine};
     use scara_mc::results::plots::{Style, figures, svg};
     let dir = crate::scratch("report_evaluation_figures");
     let text = r#"
@@ -191,10 +190,7 @@ fault.magnitude = 1e-3
 h = [1, 2, 3, 4, 5, 6, 7]
 lambda = { from = 1.0, to = 4.5, step = 0.5 }
 "#;
-    std::fs::write(dir.join("s.toml"), text).unwrap();
-    let study = Study::load(&dir.join("s.toml")).unwrap();
-    let out = dir.join("out");
-    run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), &out) }).unwrap();
+    let (out, _) = crate::support::run_study_text(&dir, "s.toml", text);
     let figs = figures(&out).unwrap();
     let mut titles: Vec<&str> = figs.iter().map(|f| f.title.as_str()).collect();
     titles.sort();

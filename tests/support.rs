@@ -2,11 +2,11 @@
 //! the run options and the binary the tests drive, a flipped byte, a
 //! relative difference. Fixtures stay with the concept they test.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use scara_mc::engine::{Backend, Engine};
-use scara_mc::runner::RunOptions;
+use scara_mc::runner::{RunOptions, run_study};
 use scara_mc::study::Study;
 
 use crate::repo;
@@ -28,6 +28,17 @@ pub fn refused_study(text: &str, name: &str) -> String {
 /// The f32 engine on two threads into `out`, in chunks of `chunk`.
 pub fn run_options(out: &Path, chunk: u64) -> RunOptions {
     RunOptions { chunk: Some(chunk), threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out) }
+}
+
+/// `text` written to `dir/file`, loaded as a study and run on the f32 engine
+/// (two threads, the default chunk) into `dir/out`: the folder and the study.
+pub fn run_study_text(dir: &Path, file: &str, text: &str) -> (PathBuf, Study) {
+    let path = dir.join(file);
+    std::fs::write(&path, text).unwrap();
+    let study = Study::load(&path).unwrap_or_else(|e| panic!("{e}"));
+    let out = dir.join("out");
+    run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), &out) }).unwrap();
+    (out, study)
 }
 
 /// The scara-mc binary of this build.

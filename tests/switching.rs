@@ -195,9 +195,7 @@ fn the_oracle_switches_on_the_same_step_in_every_engine() {
 /// computed here directly from runs.parquet.
 #[test]
 fn the_regret_figure_is_the_paired_mean() {
-    use scara_mc::engine::{Backend, Engine};
     use scara_mc::results::table::{f64_column, read_parquet};
-    use scara_mc::runner::{RunOptions, run_study};
     let dir = crate::scratch("regret_figure");
     let text = r#"
 [study]
@@ -217,10 +215,7 @@ onset = { uniform = [2.0, 4.0] }
 controller.switching = ["never", "oracle"]
 controller.k2 = [3.0, 12.0]
 "#;
-    std::fs::write(dir.join("s.toml"), text).unwrap();
-    let study = Study::load(&dir.join("s.toml")).unwrap();
-    let out = dir.join("out");
-    run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), &out) }).unwrap();
+    let (out, _) = crate::support::run_study_text(&dir, "s.toml", text);
     let runs = read_parquet(&out.join("runs.parquet")).unwrap();
     let col = |n: &str| f64_column(&runs, n).unwrap();
     let (k2, key, err) = (col("controller.k2"), col("rng_key"), col("rms_err_post_xyz"));
