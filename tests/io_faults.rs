@@ -514,40 +514,53 @@ fn peak_memory(cmd: &mut std::process::Command) -> (bool, u64) {
 /// The estimate printed before a run (and kept in run.json) is within half
 /// again of the run's wall time, its final files' bytes and its peak
 /// memory, for chunks of 1 (2,000 chunks, each with its footers), 64 and
-/// the default (16,000 instances: runs of seconds, so that this machine's
-/// own scatter from one run to the next, ±25 % on runs of half a second,
-/// is not what is tested).
+/// the default (16,000 instances, runs of seconds). Bytes and memory hold
+/// in every run; the time in the median of three runs' ratios, since the
+/// same run on a shared 2-core machine scatters by up to 1.8x from one
+/// start to the next (its probe and its run see different moments), and
+/// a single run tests that scatter, not the estimate.
 #[test]
 fn the_estimate_holds_within_half_again_of_what_the_run_takes() {
     let dir = scratch("faults_estimate_holds");
+    let within = |ratio: f64| (1.0 / 1.5..=1.5).contains(&ratio);
     for (chunk, replicates) in [("1", 1000), ("64", 8000), ("default", 8000)] {
         let path = dir.join(format!("study_{chunk}.toml"));
         std::fs::write(&path, crate::ledger::SMALL.replace("replicates = 8", &format!("replicates = {replicates}")))
             .unwrap();
-        let out = dir.join(format!("out_{chunk}"));
-        let mut c = binary();
-        c.args(["run", "--quiet", "--backend", "cpu", "--precision", "f32", "--threads", "1", "--out"])
-            .arg(&out)
-            .arg(&path);
-        if chunk != "default" {
-            c.args(["--chunk", chunk]);
+        let mut time_ratios = Vec::new();
+        for attempt in 0..3 {
+            let out = dir.join(format!("out_{chunk}_{attempt}"));
+            let mut c = binary();
+            c.args(["run", "--quiet", "--backend", "cpu", "--precision", "f32", "--threads", "1", "--out"])
+                .arg(&out)
+                .arg(&path);
+            if chunk != "default" {
+                c.args(["--chunk", chunk]);
+            }
+            let (ok, memory) = peak_memory(&mut c);
+            assert!(ok, "--chunk {chunk}");
+            let meta: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(out.join("run.json")).unwrap()).unwrap();
+            let files: u64 =
+                meta["files"].as_object().unwrap().keys().map(|f| std::fs::metadata(out.join(f)).unwrap().len()).sum();
+            let e = &meta["estimate"];
+            for (what, estimated, measured) in [
+                ("output bytes", e["output_bytes"].as_f64().unwrap(), files as f64),
+                ("peak memory", e["memory_bytes"].as_f64().unwrap(), memory as f64),
+            ] {
+                assert!(
+                    within(estimated / measured),
+                    "--chunk {chunk}: {what} estimated {estimated:.3e}, measured {measured:.3e}"
+                );
+            }
+            let (estimated, measured) = (e["seconds"].as_f64().unwrap(), meta["wall_seconds"].as_f64().unwrap());
+            time_ratios.push(estimated / measured);
+            std::fs::remove_dir_all(&out).unwrap();
         }
-        let (ok, memory) = peak_memory(&mut c);
-        assert!(ok, "--chunk {chunk}");
-        let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("run.json")).unwrap()).unwrap();
-        let files: u64 =
-            meta["files"].as_object().unwrap().keys().map(|f| std::fs::metadata(out.join(f)).unwrap().len()).sum();
-        let e = &meta["estimate"];
-        for (what, estimated, measured) in [
-            ("seconds", e["seconds"].as_f64().unwrap(), meta["wall_seconds"].as_f64().unwrap()),
-            ("output bytes", e["output_bytes"].as_f64().unwrap(), files as f64),
-            ("peak memory", e["memory_bytes"].as_f64().unwrap(), memory as f64),
-        ] {
-            let ratio = estimated / measured;
-            assert!(
-                (1.0 / 1.5..=1.5).contains(&ratio),
-                "--chunk {chunk}: {what} estimated {estimated:.3e}, measured {measured:.3e}"
-            );
-        }
+        time_ratios.sort_by(f64::total_cmp);
+        assert!(
+            within(time_ratios[1]),
+            "--chunk {chunk}: seconds estimated / measured in three runs {time_ratios:.2?}"
+        );
     }
 }
