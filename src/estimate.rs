@@ -7,7 +7,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use crate::engine::Prepared;
-pub use crate::io::bytes;
+use crate::io::bytes;
 use crate::model::instance::{Instance, Outcome};
 use crate::results::folder::{EncodedChunk, PartKind};
 use crate::results::tally::Tally;
@@ -159,7 +159,8 @@ struct PartSizes {
     per_chunk: f64,
     /// Bytes of one cell's tally rows in a chunk's tally part.
     tally_per_cell: f64,
-    /// Seconds a chunk costs whatever its size (encoding, the manifest).
+    /// Seconds a chunk costs whatever its size (encoding its parts; the
+    /// manifest is saved on a thread of its own).
     chunk_seconds: f64,
     /// Columns of the runs frame, and settings per instance.
     columns: usize,
