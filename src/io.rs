@@ -17,7 +17,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
 
 /// [`write_atomic`] without the sync: for a run's parts, where waiting for
 /// the disk on every chunk costs more than the rare recomputation after a
-/// power cut (each part's SHA-256 is in the manifest; a resumed run checks
+/// power cut (each part's checksum is in the manifest; a resumed run checks
 /// every part and computes again the chunks whose part fails).
 pub fn write_atomic_unsynced(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     write_renamed(path, bytes, false)
@@ -178,6 +178,27 @@ pub fn sha256(bytes: &[u8]) -> String {
 
 pub fn hex(digest: &[u8]) -> String {
     digest.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A run part's checksum, as the manifest records it: `xxh3-128:` and the
+/// XXH3-128 of `bytes` in hex. It catches a part damaged on disk at a tenth
+/// of SHA-256's cost (each part is hashed again as bytes of the final file,
+/// whose SHA-256 the ledger keeps); it does not vouch against a deliberate
+/// edit, which could rewrite the manifest as well.
+pub fn part_checksum(bytes: &[u8]) -> String {
+    format!("{PART_CHECKSUM}{:032x}", xxhash_rust::xxh3::xxh3_128(bytes))
+}
+
+const PART_CHECKSUM: &str = "xxh3-128:";
+
+/// Whether `bytes` match a part checksum the manifest recorded: one of
+/// [`part_checksum`]'s, or a bare SHA-256 (what folders written before
+/// XXH3 part checksums record).
+pub fn part_checksum_matches(bytes: &[u8], recorded: &str) -> bool {
+    match recorded.starts_with(PART_CHECKSUM) {
+        true => part_checksum(bytes) == recorded,
+        false => sha256(bytes) == recorded,
+    }
 }
 
 /// The SHA-256 of a file's bytes, read in pieces.

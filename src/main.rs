@@ -29,7 +29,7 @@ enum Command {
     Run(run::RunArgs),
     /// Write a commented study that runs as it is (a template), and say what to run next.
     New(new::NewArgs),
-    /// Check a finished output folder (or a shard's parts) against the SHA-256 recorded when it was written.
+    /// Check a finished output folder (or a shard's parts) against the checksums recorded when it was written.
     Verify(verify::VerifyArgs),
     /// Merge shard folders (`run --shard K/N`) into the files one run writes.
     Aggregate(aggregate::AggregateArgs),

@@ -97,6 +97,42 @@ fn damaged_parts_in_the_growing_files_are_computed_again() {
 }
 
 #[test]
+fn part_checksums_are_xxh3_128_and_older_sha256_ones_are_still_checked() {
+    use scara_mc::io::{part_checksum, part_checksum_matches};
+    // XXH3-128 of no bytes, and SHA-256 of "abc", as their authors publish them.
+    assert_eq!(part_checksum(b""), "xxh3-128:99aa06d3014798d86001c324468d497f");
+    let abc = "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad";
+    assert!(part_checksum_matches(b"abc", abc) && !part_checksum_matches(b"abd", abc));
+    assert!(!part_checksum_matches(b"abd", &part_checksum(b"abc")));
+
+    // Shards whose manifests record SHA-256 part sums (as folders written
+    // before XXH3 did) aggregate to the same bytes, and a damaged part is
+    // still refused.
+    let (dir, study, whole) = with_reference("faults_legacy_sums");
+    let shards: Vec<PathBuf> = (1..=2).map(|k| dir.join(format!("shard-{k}"))).collect();
+    for (k, s) in shards.iter().enumerate() {
+        run_study(&study, &RunOptions { shard: (k as u64 + 1, 2), ..opts(s) }).unwrap();
+        let mut m = Manifest::load(s).unwrap();
+        for sums in &mut m.sums {
+            assert!(sums.runs.starts_with("xxh3-128:"), "{}", sums.runs);
+            let sha = |kind: PartKind| scara_mc::io::sha256(&std::fs::read(kind.path(s, sums.chunk)).unwrap());
+            sums.runs = sha(PartKind::Runs);
+            sums.tally = sums.tally.as_ref().map(|_| sha(PartKind::Tally));
+            sums.alarms = sums.alarms.as_ref().map(|_| sha(PartKind::Alarms));
+        }
+        m.save(s).unwrap();
+        verify(s).unwrap();
+    }
+    let merged = dir.join("merged");
+    aggregate_shards(&shards, &merged, false, false).unwrap();
+    assert_same(&whole, &merged);
+    let part = PartKind::Tally.path(&shards[0], 0);
+    flip(&part, std::fs::metadata(&part).unwrap().len() / 2);
+    let msg = format!("{:#}", aggregate_shards(&shards, &dir.join("again"), false, false).unwrap_err());
+    assert!(msg.contains("tally part of chunk 0") && msg.contains("checksum"), "{msg}");
+}
+
+#[test]
 fn damaged_shard_parts_are_refused_by_aggregate_and_computed_again_by_resume() {
     let (dir, study, whole) = with_reference("faults_shards");
     let shards: Vec<PathBuf> = (1..=2).map(|k| dir.join(format!("shard-{k}"))).collect();
@@ -108,7 +144,7 @@ fn damaged_shard_parts_are_refused_by_aggregate_and_computed_again_by_resume() {
     flip(&part, std::fs::metadata(&part).unwrap().len() / 2);
     let merged = dir.join("merged");
     let msg = format!("{:#}", aggregate_shards(&shards, &merged, false, false).unwrap_err());
-    assert!(msg.contains("runs part of chunk 1") && msg.contains("shard 2/2") && msg.contains("SHA-256"), "{msg}");
+    assert!(msg.contains("runs part of chunk 1") && msg.contains("shard 2/2") && msg.contains("checksum"), "{msg}");
     assert!(msg.contains("--resume"), "the message says how to recover: {msg}");
     assert_unpublished(&merged);
     let msg = format!("{:#}", verify(&shards[1]).unwrap_err());

@@ -22,10 +22,10 @@ pub fn run(a: VerifyArgs) -> anyhow::Result<()> {
     }
     match checked.state {
         FolderState::Finished => {
-            println!("{}: all {} files and parts match their SHA-256", dir.display(), checked.lines.len())
+            println!("{}: all {} files and parts match their checksums", dir.display(), checked.lines.len())
         }
         FolderState::Shard { done, total } => println!(
-            "{}: a shard with {done} of its {total} chunks, all matching their SHA-256{}",
+            "{}: a shard with {done} of its {total} chunks, all matching their checksums{}",
             dir.display(),
             if done == total { "; merge the shards with `scara-mc aggregate`" } else { "; resume it to finish" }
         ),

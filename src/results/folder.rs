@@ -13,7 +13,7 @@
 //!
 //! Nothing read back is trusted as written: every part carries its chunk,
 //! kind and instance range in its own Parquet footer ([`PartKind::label`]),
-//! and its bytes must hash to the manifest's SHA-256 ([`PartRef::read`]),
+//! and its bytes must match the manifest's checksum ([`PartRef::read`]),
 //! so a damaged part, or a manifest entry that points at another part, is
 //! caught wherever a part is read (resume computes such a chunk again,
 //! `aggregate` refuses it).
@@ -67,7 +67,8 @@ pub struct Manifest {
     pub adapter: Option<serde_json::Value>,
     /// Chunks whose part is written, ascending.
     pub done: Vec<u64>,
-    /// The SHA-256 of each done chunk's parts as written, by chunk, ascending.
+    /// The checksum of each done chunk's parts as written
+    /// ([`io::part_checksum`]), by chunk, ascending.
     #[serde(default)]
     pub sums: Vec<PartSums>,
     /// The done chunks whose runs part lies inside `inline_file` rather
@@ -373,9 +374,9 @@ impl EncodedChunk {
         Ok(EncodedChunk { chunk, parts })
     }
 
-    /// The SHA-256 of each part, for the manifest.
+    /// The checksum of each part, for the manifest.
     pub fn sums(&self) -> PartSums {
-        let of = |k: PartKind| self.parts.iter().find(|p| p.0 == k).map(|p| io::sha256(&p.1));
+        let of = |k: PartKind| self.parts.iter().find(|p| p.0 == k).map(|p| io::part_checksum(&p.1));
         PartSums {
             chunk: self.chunk,
             runs: of(PartKind::Runs).unwrap_or_default(),
@@ -399,7 +400,7 @@ impl EncodedChunk {
     }
 }
 
-/// The SHA-256 of a chunk's parts as they were written.
+/// The checksums of a chunk's parts as they were written ([`io::part_checksum`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PartSums {
     pub chunk: u64,
@@ -482,7 +483,7 @@ impl PartRef {
     }
 
     /// The part of `kind`'s bytes (a whole Parquet file), checked: they
-    /// must hash to the manifest's SHA-256 and be labelled with this chunk,
+    /// must match the manifest's checksum and be labelled with this chunk,
     /// kind and instance range. The error names the part, where it is, and
     /// what failed.
     pub fn read(&self, kind: PartKind) -> anyhow::Result<Vec<u8>> {
@@ -500,10 +501,10 @@ impl PartRef {
         );
         let bytes = read_range(&path, range).with_context(|| what.clone())?;
         let Some(expected) = self.sums.as_ref().and_then(|s| s.of(kind)) else {
-            bail!("{what}: the manifest records no SHA-256 for it");
+            bail!("{what}: the manifest records no checksum for it");
         };
-        if io::sha256(&bytes) != expected {
-            bail!("{what}: its bytes do not match the SHA-256 the manifest recorded when it was written (damaged)");
+        if !io::part_checksum_matches(&bytes, expected) {
+            bail!("{what}: its bytes do not match the checksum the manifest recorded when it was written (damaged)");
         }
         let label = kind.label(self.chunk, &self.instances);
         match pages::part_label(&bytes) {

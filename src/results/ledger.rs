@@ -211,7 +211,7 @@ pub fn verify(dir: &Path) -> anyhow::Result<Vec<String>> {
 }
 
 /// Checks a folder end to end: the manifest must be there and load; each
-/// part it lists that is a file of its own against its SHA-256 and label;
+/// part it lists that is a file of its own against its checksum and label;
 /// each published file (run.json included) against the ledger, a missing
 /// one failing; run.json's own list against the ledger; and a folder with
 /// final files but an empty ledger fails. The error lists every failure.

@@ -96,7 +96,7 @@ pub(super) fn resume_folder(
             m.shard.1
         );
     }
-    // Every listed part is checked (SHA-256 and label) and becomes a
+    // Every listed part is checked (checksum and label) and becomes a
     // file of its own (this run writes the final files anew from the
     // parts); a part that fails, missing or damaged after a crash of
     // the machine, say, is computed again.
