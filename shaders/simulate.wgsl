@@ -812,7 +812,8 @@ fn switch_gain(p: Params, l: ptr<function, Live>, k: u32, dqm: vec3<f32>, fired:
     }
 }
 
-// Stage 5, control: τ_k of the switched TDC (e = −δq_m, ė = −δq̇_m),
+// Stage 5, control (Rust twin: model::stages::control, called by
+// engine/lanes.rs control): τ_k of the switched TDC (e = −δq_m, ė = −δq̇_m),
 // clamped, with the torque and measured-error accumulators.
 fn control(p: Params, l: ptr<function, Live>, k: u32, row: StepRow, m: Measured) -> vec3<f32> {
     let ts = g.ts;

@@ -20,6 +20,7 @@ use crate::model::faults::FaultKind;
 use crate::model::instance::{Context, DIVERGENCE_LIMIT, Instance, Outcome};
 use crate::model::rng;
 use crate::model::stages;
+use crate::model::stages::control;
 use crate::model::stages::integrate::{Dynamics, rk4, solve_mass};
 use crate::model::stages::rule::{class_run, cusum_fires, cusum_sum, run_fires, threshold_run};
 
@@ -419,28 +420,24 @@ fn switch_gain(b: &Block, s: &mut LaneState, k: u32, dqm: &[V; 3], fired: &U) {
 fn control(b: &Block, s: &mut LaneState, k: u32, ts: f32, r: &Ref, m: &Measured, in_post: M) -> [V; 3] {
     let (dqm, dqdm) = (&m.dqm, &m.dqdm);
     let p = &b.p;
-    let one = V::splat(1.0);
     let g_nom = [V::zero(), V::zero(), p.gravity_nominal];
     let acc_corr = b.gather(k, |r| r.acc_corr);
     let (switched, sat_law, live) = (mask(&s.switched), b.sat, mask(&s.alive));
     let mut tau = [V::zero(); 3];
     for j in 0..3 {
         let gain = switched.select(p.k2[j], p.k1[j]);
-        let e = -dqm[j];
-        let ed = -dqdm[j];
-        let sv = ed + p.kd[j] * e;
-        let sign = sv.ge(V::zero()).select(one, -one);
-        let sat = (sv * p.inv_phi).max(-one).min(one);
-        let sw = sat_law.select(sat, sign);
-        let desired = r.qdd[j] + p.kd[j] * ed + gain * sw;
-        let base = if k < 2 {
-            g_nom[j]
-        } else {
-            let qdd_est = (dqm[j] - s.dqm_prev[j] * 2.0 + s.dqm_prev2[j]) / (ts * ts) + acc_corr[j];
-            s.tau_prev[j] - p.mbar[j] * qdd_est
+        let (e, ed) = (-dqm[j], -dqdm[j]);
+        let sv = control::sliding(e, ed, p.kd[j]);
+        let sw = sat_law.select(control::sat(sv * p.inv_phi), control::sign(sv));
+        let desired = control::desired(r.qdd[j], p.kd[j], ed, gain, sw);
+        let base = match k < 2 {
+            true => g_nom[j],
+            false => {
+                let qdd_est = control::second_difference(dqm[j], s.dqm_prev[j], s.dqm_prev2[j], ts * ts);
+                control::delayed(s.tau_prev[j], p.mbar[j], qdd_est + acc_corr[j])
+            }
         };
-        let lim = p.torque_limit[j];
-        tau[j] = (base + p.mbar[j] * desired).max(-lim).min(lim);
+        tau[j] = control::torque(base, p.mbar[j], desired, p.torque_limit[j]);
         s.tau_sq[j] += live.select(tau[j] * tau[j], V::zero());
         s.tau_peak[j] = live.select(s.tau_peak[j].max(tau[j].abs()), s.tau_peak[j]);
         if k >= 1 {

@@ -158,6 +158,10 @@ impl crate::model::stages::Float for V {
         V::max(self, o)
     }
     #[inline(always)]
+    fn clamp(self, lo: V, hi: V) -> V {
+        self.max(lo).min(hi)
+    }
+    #[inline(always)]
     fn gt(self, o: V) -> M {
         V::gt(self, o)
     }

@@ -4,6 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Real;
 use crate::model::plant::{GRAVITY, Vec3};
+use crate::model::stages::control;
 
 /// The discontinuous term of the sliding law.
 /// The discriminants of [`Law`] and [`SwitchRule`] are the shader's tags
@@ -83,12 +84,6 @@ impl Default for Gains {
     }
 }
 
-/// sign with sign(0) = +1.
-#[inline]
-pub fn sign(s: Real) -> Real {
-    if s >= 0.0 { 1.0 } else { -1.0 }
-}
-
 /// The controller's memory between steps.
 #[derive(Clone, Debug)]
 pub struct Tdc {
@@ -131,28 +126,27 @@ impl Tdc {
         if switch_now {
             self.switched = true;
         }
-        let mbar = Vec3::from(g.mbar);
-        let kd = Vec3::from(g.kd);
-        let gain = Vec3::from(if self.switched { g.k2 } else { g.k1 });
-        let e = q_ref - qm;
-        let ed = qd_ref - qdm;
-        let s = ed + kd.component_mul(&e);
-        let switching = match g.law {
-            Law::Sign => s.map(sign),
-            Law::Sat => s.map(|x| (x / g.phi).clamp(-1.0, 1.0)),
-        };
-        let desired = qdd_ref + kd.component_mul(&ed) + gain.component_mul(&switching);
-        let base = if self.k < 2 {
-            // No delayed sample yet: hold gravity with the nominal payload.
-            Vec3::new(0.0, 0.0, g.m3_nominal * g.g_nominal)
-        } else {
-            let qdd_est = (qm - self.qm_prev[0] * 2.0 + self.qm_prev[1]) / (self.ts * self.ts);
-            self.tau_prev - mbar.component_mul(&qdd_est)
-        };
-        let mut tau = base + mbar.component_mul(&desired);
+        let gain = if self.switched { g.k2 } else { g.k1 };
+        // No delayed sample before k = 2: hold gravity with the nominal payload.
+        let hold = [0.0, 0.0, g.m3_nominal * g.g_nominal];
+        let (mut tau, mut s) = (Vec3::zeros(), Vec3::zeros());
         for j in 0..3 {
-            let lim = g.torque_limit[j];
-            tau[j] = tau[j].clamp(-lim, lim);
+            let (e, ed) = (q_ref[j] - qm[j], qd_ref[j] - qdm[j]);
+            s[j] = control::sliding(e, ed, g.kd[j]);
+            let switching = match g.law {
+                Law::Sign => control::sign(s[j]),
+                Law::Sat => control::sat(s[j] / g.phi),
+            };
+            let desired = control::desired(qdd_ref[j], g.kd[j], ed, gain[j], switching);
+            let base = match self.k < 2 {
+                true => hold[j],
+                false => {
+                    let [q1, q2] = [self.qm_prev[0][j], self.qm_prev[1][j]];
+                    let qdd_est = control::second_difference(qm[j], q1, q2, self.ts * self.ts);
+                    control::delayed(self.tau_prev[j], g.mbar[j], qdd_est)
+                }
+            };
+            tau[j] = control::torque(base, g.mbar[j], desired, g.torque_limit[j]);
         }
         self.tau_prev = tau;
         self.qm_prev = [*qm, self.qm_prev[0]];

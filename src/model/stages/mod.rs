@@ -1,6 +1,6 @@
 //! The arithmetic every CPU engine runs, written once (docs/ARCHITECTURE.md
 //! §3): the decision rules' per-channel updates ([`rule`]), the switch rule
-//! ([`switch`]) and the integrator with the mass matrix's solve
+//! ([`switch`]), the TDC law ([`control`]) and the integrator with the mass matrix's solve
 //! ([`integrate`]). Each kernel is generic over [`Float`], which the f64
 //! reference (`f64`, masks `bool`), the one-pass evaluator (`f32`, `f64`)
 //! and the f32 lanes engine (`engine::simd::V`, masks `engine::simd::M`)
@@ -10,13 +10,16 @@
 //!
 //! What stays written per engine, and why: the f32 engine integrates and
 //! controls in the deviation form δq = q − q_ref (docs/MODEL.md §12), which
-//! the f64 reference has no need of, and its torque law multiplies by 1/φ
-//! where the reference divides by φ; the one-pass evaluator watches every
+//! the f64 reference has no need of, so each forms the law's inputs
+//! itself, and its boundary layer multiplies by 1/φ where the reference
+//! divides by φ; the mass matrix is summed term by term in f64 and from
+//! constants folded once per instance in f32. The one-pass evaluator watches every
 //! (h, λ) at once through window minima, equivalent to the run counts of
 //! [`rule::threshold_run`] (held by tests/evaluate.rs).
 
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
+pub mod control;
 pub mod integrate;
 pub mod rule;
 pub mod switch;
@@ -36,6 +39,10 @@ pub trait Float:
     /// The larger of the two; where `self` is NaN, `o` (as f64::max does
     /// for a NaN first argument and the lanes' max for either).
     fn max(self, o: Self) -> Self;
+    /// `self` limited to [lo, hi]: a NaN stays NaN in one value (`clamp`)
+    /// and becomes `lo` in the lanes (their max, then min), as each engine
+    /// always limited its torque.
+    fn clamp(self, lo: Self, hi: Self) -> Self;
     fn gt(self, o: Self) -> Self::Mask;
     fn ge(self, o: Self) -> Self::Mask;
 }
@@ -73,6 +80,10 @@ macro_rules! scalar {
             #[inline(always)]
             fn max(self, o: $t) -> $t {
                 <$t>::max(self, o)
+            }
+            #[inline(always)]
+            fn clamp(self, lo: $t, hi: $t) -> $t {
+                <$t>::clamp(self, lo, hi)
             }
             #[inline(always)]
             fn gt(self, o: $t) -> bool {
