@@ -414,7 +414,7 @@ fn accel(p: Params, q: vec3<f32>, qd: vec3<f32>, tau: vec3<f32>, t: f32, disturb
     let m12 = p.m_c + p.beta * sc2.y;
     let m22 = p.m_c;
     let bs2 = p.beta * sc2.x;
-    let cor = vec3<f32>(-bs2 * (qd.x * qd.y * 2.0 + qd.y * qd.y), bs2 * qd.x * qd.x, 0.0);
+    let cor = vec3<f32>(-bs2 * (qd.x * qd.y * 2.0 + qd.y * qd.y), bs2 * qd.x * qd.x, 0.0);  // twin of stages::integrate::coriolis
     let grav = vec3<f32>(0.0, 0.0, p.gravity3);
     var r: vec3<f32>;
     for (var j = 0u; j < 3u; j++) {

@@ -21,7 +21,7 @@ use crate::model::instance::{Context, DIVERGENCE_LIMIT, Instance, Outcome};
 use crate::model::rng;
 use crate::model::stages;
 use crate::model::stages::control;
-use crate::model::stages::integrate::{Dynamics, rk4, solve_mass};
+use crate::model::stages::integrate::{Dynamics, coriolis, rk4, solve_mass};
 use crate::model::stages::rule::{class_run, cusum_fires, cusum_sum, run_fires, threshold_run};
 
 /// u32 words per lane.
@@ -141,8 +141,7 @@ fn accel(p: &LaneParams, q: &[V; 3], qd: &[V; 3], tau: &[V; 3], t: f32, disturbe
     let m11 = p.m_a + p.beta * c2 * 2.0;
     let m12 = p.m_c + p.beta * c2;
     let m22 = p.m_c;
-    let bs2 = p.beta * s2;
-    let cor = [-bs2 * (qd[0] * qd[1] * 2.0 + qd[1] * qd[1]), bs2 * qd[0] * qd[0], V::zero()];
+    let cor = coriolis(p.beta * s2, qd);
     let grav = [V::zero(), V::zero(), p.gravity3];
     let mut r = [V::zero(); 3];
     for j in 0..3 {

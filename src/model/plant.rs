@@ -4,7 +4,7 @@
 use nalgebra::{Matrix3, Vector3};
 
 use crate::Real;
-use crate::model::stages::integrate::{Dynamics, rk4, solve_mass};
+use crate::model::stages::integrate::{Dynamics, coriolis, rk4, solve_mass};
 
 /// Gravity along −z, m/s².
 pub const GRAVITY: Real = 9.81;
@@ -123,8 +123,7 @@ impl PlantParams {
 
     /// c(q, q̇) = C(q, q̇) q̇.
     pub fn coriolis(&self, q: &Vec3, qd: &Vec3) -> Vec3 {
-        let bs2 = self.beta() * q.y.sin();
-        Vec3::new(-bs2 * (2.0 * qd.x * qd.y + qd.y * qd.y), bs2 * qd.x * qd.x, 0.0)
+        Vec3::from(coriolis(self.beta() * q.y.sin(), &(*qd).into()))
     }
 
     pub fn gravity(&self) -> Vec3 {

@@ -1,5 +1,7 @@
 //! Stage 7, integrate (docs/MODEL.md §1.3): classical RK4 with the torque
-//! held, and the closed-form solve of the mass matrix's block form. The f64
+//! held, and what of the equation of motion does not depend on how an
+//! engine forms M(q): the Coriolis forces and the closed-form solve of the
+//! mass matrix's block form. The f64
 //! plant and the f32 lanes (in the deviation form, through their own
 //! acceleration, [`Dynamics`]) call these; the WGSL twins are in
 //! `integrate` and at the end of `accel` in shaders/simulate.wgsl, each
@@ -48,6 +50,14 @@ fn weighted<F: Float>(x: &[F; 3], d: [&[F; 3]; 4], h: F::Scalar) -> [F; 3] {
     out
 }
 
+/// c(q, q̇) = C(q, q̇) q̇ from bs2 = β sin q2 (β = a1 (m2 lc2 + m3 a2)):
+/// (−bs2 (2 q̇1 q̇2 + q̇2²), bs2 q̇1², 0).
+#[inline(always)]
+pub fn coriolis<F: Float>(bs2: F, qd: &[F; 3]) -> [F; 3] {
+    let two = F::Scalar::of(2.0);
+    [-bs2 * ((qd[0] * qd[1]).scale(two) + qd[1] * qd[1]), bs2 * qd[0] * qd[0], super::zero()]
+}
+
 /// M⁻¹ r for M = [[m11, m12, 0], [m12, m22, 0], [0, 0, m33]], the 2×2
 /// block inverted in closed form.
 #[inline(always)]
@@ -84,5 +94,14 @@ mod tests {
         for (b, want) in back.iter().zip([1.0, -2.0, 0.5]) {
             assert!((b - want).abs() < 1e-12, "{back:?}");
         }
+    }
+
+    /// c = C(q, q̇) q̇ with C = β sin q2 [[−q̇2, −(q̇1 + q̇2), 0], [q̇1, 0, 0], [0, 0, 0]].
+    #[test]
+    fn the_coriolis_forces_are_c_of_q_and_qd_times_qd() {
+        let (bs2, qd) = (0.75, [1.5, -0.5, 3.0]);
+        let c = [[-qd[1], -(qd[0] + qd[1]), 0.0], [qd[0], 0.0, 0.0], [0.0; 3]];
+        let want: Vec<f64> = c.iter().map(|row| bs2 * (row[0] * qd[0] + row[1] * qd[1] + row[2] * qd[2])).collect();
+        assert_eq!(coriolis(bs2, &qd).to_vec(), want);
     }
 }
