@@ -1,7 +1,7 @@
 // (hi, lo) of the 64-bit product from 16-bit halves, in 32-bit integer
 // operations only (src/model/rng.rs's mulhilo32): the form every adapter
 // runs; src/engine/gpu.rs appends it (or mulhilo_int64.wgsl) to
-// simulate.wgsl.
+// the joined stages (shaders/stages/).
 fn mulhilo(a: u32, b: u32) -> vec2<u32> {
     let a_lo = a & 0xffffu;
     let a_hi = a >> 16u;

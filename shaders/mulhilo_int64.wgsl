@@ -1,5 +1,5 @@
 // (hi, lo) of the 64-bit product in one 64-bit multiply: appended to
-// simulate.wgsl instead of mulhilo_int32.wgsl where the adapter has
+// the joined stages instead of mulhilo_int32.wgsl where the adapter has
 // SHADER_INT64 (src/engine/gpu.rs). The product is exact either way, so
 // both give the same bits.
 fn mulhilo(a: u32, b: u32) -> vec2<u32> {

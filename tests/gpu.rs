@@ -6,7 +6,7 @@
 use std::mem::{offset_of, size_of};
 
 use scara_mc::bench::gpu::{OccupancyPoint, occupancy_knee};
-use scara_mc::engine::gpu::{Gpu, GpuError, shader_source, stamp_seconds};
+use scara_mc::engine::gpu::{self, Gpu, GpuError, shader_source, stamp_seconds};
 use scara_mc::engine::lanes::run_batch as run_batch32;
 use scara_mc::engine::layout::{Globals32, Params32, State32, StepRow32};
 use scara_mc::model::instance::Outcome;
@@ -144,6 +144,12 @@ fn shader_constants_match_the_rust_values() {
         ("MAX_OUT", vec![PREDICTOR_SHAPE.1 as f64]),
         ("CLS_IN", vec![CLASSIFIER_SHAPE.0 as f64]),
         ("CLS_OUT", vec![CLASSIFIER_SHAPE.1 as f64]),
+        ("EV_ARMED", vec![gpu::EV_ARMED as f64]),
+        ("EV_HEAD", vec![gpu::EV_HEAD as f64]),
+        ("EV_REMAINING", vec![gpu::EV_REMAINING as f64]),
+        ("EV_COUNTS", vec![gpu::EV_COUNTS as f64]),
+        ("EV_CUSUM", vec![gpu::EV_CUSUM as f64]),
+        ("EV_RING", vec![gpu::EV_RING as f64]),
     ];
     expected.extend(faults.iter().map(|&k| (fault_tag(k), vec![k as u32 as f64])));
     expected.extend(rules.iter().map(|&r| (rule_tag(r), vec![r as u32 as f64])));
@@ -159,6 +165,23 @@ fn shader_constants_match_the_rust_values() {
     assert_eq!(count("FAULT_"), faults.len());
     assert_eq!(count("RULE_"), rules.len());
     assert_eq!(count("SWITCH_"), switches.iter().filter_map(|&r| switch_tag(r)).count());
+    assert_eq!(count("EV_"), 6, "an evaluation offset the Rust side does not hold");
+}
+
+/// Every file of shaders/stages/ is in the joined shader, each once, and
+/// each names its Rust twin in its first lines.
+#[test]
+fn the_shader_is_every_stage_file_joined() {
+    let source = shader_source(false);
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders/stages");
+    let files: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    assert!(files.len() >= 10, "{files:?}");
+    for f in files {
+        let text = std::fs::read_to_string(&f).unwrap();
+        assert_eq!(source.matches(text.as_str()).count(), 1, "{} is not joined once", f.display());
+        let head: String = text.lines().take(3).collect();
+        assert!(head.contains("twin"), "{}: its first lines name no Rust twin", f.display());
+    }
 }
 
 /// Both forms of the shader (Philox's product from 16-bit halves, or in one

@@ -1,4 +1,4 @@
-//! The GPU path: `shaders/simulate.wgsl` advances every instance of a batch
+//! The GPU path: the shader of `shaders/stages/` advances every instance of a batch
 //! in parallel through wgpu (Vulkan, Metal, DX12), a chunk of control steps
 //! per dispatch, and only the per-instance accumulators come back.
 //!
@@ -21,8 +21,23 @@ use crate::model::detector::Rule;
 use crate::model::evaluate::{EvalAlarm, EvalGrid};
 use crate::model::instance::{Context, Instance, Outcome};
 
-/// The simulation shader but for its `mulhilo`, which [`shader_source`] appends.
-const SIMULATE: &str = include_str!("../../shaders/simulate.wgsl");
+/// The simulation shader but for its `mulhilo` ([`shader_source`] appends
+/// it), one file per stage as src/engine/lanes.rs has them, in their order.
+const STAGES: [&str; 13] = [
+    include_str!("../../shaders/stages/layout.wgsl"),
+    include_str!("../../shaders/stages/math.wgsl"),
+    include_str!("../../shaders/stages/mlp.wgsl"),
+    include_str!("../../shaders/stages/plant.wgsl"),
+    include_str!("../../shaders/stages/state.wgsl"),
+    include_str!("../../shaders/stages/errors.wgsl"),
+    include_str!("../../shaders/stages/measure.wgsl"),
+    include_str!("../../shaders/stages/decide.wgsl"),
+    include_str!("../../shaders/stages/switch.wgsl"),
+    include_str!("../../shaders/stages/control.wgsl"),
+    include_str!("../../shaders/stages/predict.wgsl"),
+    include_str!("../../shaders/stages/integrate.wgsl"),
+    include_str!("../../shaders/stages/main.wgsl"),
+];
 /// Philox's 32×32 → 64-bit product from 16-bit halves (every adapter).
 const MULHILO_INT32: &str = include_str!("../../shaders/mulhilo_int32.wgsl");
 /// The same product in one 64-bit multiply (adapters with `SHADER_INT64`).
@@ -32,7 +47,10 @@ const MULHILO_INT64: &str = include_str!("../../shaders/mulhilo_int64.wgsl");
 /// 64-bit multiply (`int64`) or from 16-bit halves (every adapter). Both
 /// compute the exact product, so they give the same bits.
 pub fn shader_source(int64: bool) -> String {
-    [SIMULATE, if int64 { MULHILO_INT64 } else { MULHILO_INT32 }].join("\n")
+    let mut source = STAGES.concat();
+    source.push('\n');
+    source.push_str(if int64 { MULHILO_INT64 } else { MULHILO_INT32 });
+    source
 }
 
 /// Invocations per workgroup (the shader's `WORKGROUP` override) unless
@@ -313,7 +331,7 @@ impl Gpu {
         };
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let desc = wgpu::ShaderModuleDescriptor {
-            label: Some("simulate.wgsl"),
+            label: Some("shaders/stages"),
             source: wgpu::ShaderSource::Wgsl(shader_source(int64).into()),
         };
         // SAFETY: see [`RUNTIME_CHECKS`]: the shader indexes its own arrays
@@ -789,7 +807,14 @@ struct EvalLayout {
     grid_src: Option<EvalGrid>,
 }
 
-const EV_RING: u32 = 12;
+/// Where each instance's evaluation words begin, by what they hold (the
+/// shader's `EV_*`, held against it by tests/gpu.rs).
+pub const EV_ARMED: u32 = 0;
+pub const EV_HEAD: u32 = 1;
+pub const EV_REMAINING: u32 = 2;
+pub const EV_COUNTS: u32 = 3;
+pub const EV_CUSUM: u32 = 6;
+pub const EV_RING: u32 = 12;
 
 impl EvalLayout {
     fn of(grid: Option<&EvalGrid>) -> EvalLayout {
@@ -827,7 +852,7 @@ impl EvalLayout {
     fn initial(&self, rule: Rule) -> Vec<u32> {
         let Some(g) = &self.grid_src else { return Vec::new() };
         let mut w = vec![0u32; self.stride as usize];
-        w[2] = g.len(rule) as u32;
+        w[EV_REMAINING as usize] = g.len(rule) as u32;
         w[self.alarms_at()..].fill(NO_STEP);
         w
     }

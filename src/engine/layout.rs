@@ -1,5 +1,5 @@
 //! The single-precision layouts shared by the f32 lanes engine
-//! ([`super::lanes`]) and the WGSL shader (`shaders/simulate.wgsl`): every
+//! ([`super::lanes`]) and the WGSL shader (`shaders/stages/`): every
 //! per-instance constant rounded to f32 once, here, from the f64
 //! [`Instance`], so both engines start from the very same numbers. This is
 //! also the one place where the model's enums become the shader's integer

@@ -5,7 +5,7 @@
 //!   types; the accuracy oracle.
 //! - [`lanes`]: f32, [`simd::LANES`] instances at a time on the CPU; the
 //!   shader's mirror and the fast CPU path.
-//! - [`gpu`]: `shaders/simulate.wgsl` through wgpu.
+//! - [`gpu`]: the shader of `shaders/stages/` through wgpu.
 //!
 //! The last two share one f32 host side: [`layout`] (the structs the shader
 //! reads) and [`tables`] (the reference paths and nets in f32, built once

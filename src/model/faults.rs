@@ -7,7 +7,7 @@ use crate::model::plant::Vec3;
 use crate::model::rng;
 
 /// What goes wrong, from the onset step on. The discriminants are the
-/// shader's tags (`FAULT_*` in shaders/simulate.wgsl, held by a test).
+/// shader's tags (`FAULT_*` in shaders/stages/layout.wgsl, held by a test).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FaultKind {

@@ -3,7 +3,7 @@
 //! each engine forms its own inputs (the lanes from the deviation
 //! δq = q − q_ref, with e = −δq_m, and their boundary layer as s · (1/φ)
 //! where the reference divides by φ). The WGSL twin is `control` in
-//! shaders/simulate.wgsl.
+//! shaders/stages/control.wgsl.
 
 use super::{Float, Mask, Scalar, one, zero};
 

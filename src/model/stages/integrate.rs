@@ -4,7 +4,8 @@
 //! mass matrix's block form. The f64
 //! plant and the f32 lanes (in the deviation form, through their own
 //! acceleration, [`Dynamics`]) call these; the WGSL twins are in
-//! `integrate` and at the end of `accel` in shaders/simulate.wgsl, each
+//! `integrate` (shaders/stages/integrate.wgsl) and in `accel`
+//! (shaders/stages/plant.wgsl), each
 //! under a comment naming its kernel.
 
 use super::{Float, Scalar};

@@ -6,7 +6,7 @@
 //! and the f32 lanes engine (`engine::simd::V`, masks `engine::simd::M`)
 //! implement; a kernel does the same IEEE operations in the same order for
 //! each, so sharing it changes no simulated bit. The shader's twin of each
-//! kernel is marked by a comment naming it in `shaders/simulate.wgsl`.
+//! kernel is marked by a comment naming it in `shaders/stages/`.
 //!
 //! What stays written per engine, and why: the f32 engine integrates and
 //! controls in the deviation form δq = q − q_ref (docs/MODEL.md §12), which

@@ -1,7 +1,7 @@
 //! Stage 3's decision rules, one channel at a time (docs/MODEL.md §7): the
 //! run counts of the threshold and classifier rules and the CUSUM sum. The
 //! f64 detector, the one-pass evaluator (CUSUM) and the f32 lanes call
-//! these; their WGSL twins are in `decide` of shaders/simulate.wgsl, each
+//! these; their WGSL twins are in `decide` of shaders/stages/decide.wgsl, each
 //! under a comment naming its kernel.
 
 use super::{Float, Mask, one, zero};

@@ -1,6 +1,6 @@
 //! Stage 4, switch (docs/MODEL.md §5): when each switching rule moves the
 //! TDC from K1 to K2. The f64 reference and the f32 lanes call these; the
-//! WGSL twin is `switch_gain` in shaders/simulate.wgsl.
+//! WGSL twin is `switch_gain` in shaders/stages/switch.wgsl.
 
 use super::{Float, Mask};
 use crate::model::controller::SwitchRule;
