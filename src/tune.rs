@@ -74,8 +74,9 @@ pub fn tune(req: &TuneRequest) -> anyhow::Result<Vec<String>> {
         .map_err(|e| crate::error::InputError::unreadable(&file, &e))?;
     let base_dir = req.study.parent().map(Path::to_path_buf).unwrap_or_default();
     let stem = req.study.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    // The range comes from a probe of the cell at its own M̄, without the
-    // validation runs an M̄ outside it would lose.
+    // The range comes from a probe of the cell at its own M̄, parsed only:
+    // σ̂_r's validation runs (Study::measure_sigma_r) would lose control at
+    // an M̄ outside it.
     let (probe, _) = tuning_text(&source, &file, None, Some(1))?;
     let (mbar, limit) = Study::parse(&probe, &file, &base_dir, &stem)?.mbar_range();
     let Some(limit) = limit else {
@@ -87,7 +88,7 @@ pub fn tune(req: &TuneRequest) -> anyhow::Result<Vec<String>> {
     let grid: Vec<Real> = scales(limit, req.values);
     let values: Vec<[Real; 3]> = grid.iter().map(|c| mbar.map(|m| round_significant(m * c, 3))).collect();
     let (text, from) = tuning_text(&source, &file, Some(&values), req.replicates)?;
-    let tuning = Study::parse(&text, &file, &base_dir, &stem)?;
+    let tuning = Study::from_text(&text, &file, &base_dir, &stem)?;
     let opts = RunOptions {
         threads: req.threads,
         force: req.force,

@@ -72,7 +72,7 @@ fn a_5_ms_clock_puts_every_time_rule_on_its_grid() {
 #[test]
 fn f32_engine_agrees_with_the_f64_reference_at_5_ms() {
     let text = MIXED.replace("[study]\n", "[study]\ncontrol_period = 0.005\n");
-    let study = Study::parse(&text, "mixed5.toml", &repo().join("studies"), "mixed5").unwrap();
+    let study = Study::from_text(&text, "mixed5.toml", &repo().join("studies"), "mixed5").unwrap();
     assert_eq!(study.context.ts, 0.005);
     let instances = study.instances();
     let wide = run_batch(&instances, &study.context, &|_| {});

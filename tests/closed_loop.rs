@@ -63,7 +63,7 @@ fn a_large_bias_fires_at_its_onset_step_and_switches_that_steps_torque() {
         .replace("h = 3", "h = 1")
         .replace("magnitude = 1.7453292519943295e-4", "magnitude = 0.01")
         .replace("joints = [1, 2]", "joints = [2]");
-    let study = Study::parse(&text, "bias.toml", &repo().join("studies"), "bias").unwrap();
+    let study = Study::from_text(&text, "bias.toml", &repo().join("studies"), "bias").unwrap();
     let switching = study.instance(2);
     let mut never = switching;
     never.gains.switching = SwitchRule::Never;

@@ -135,7 +135,7 @@ controller.k2 = [3.0, 10.0]
 
 #[test]
 fn compare_pairs_replicates_and_agrees_with_a_direct_pairing() {
-    let study = Study::parse(STUDY, "cmp.toml", &repo().join("studies"), "cmp").unwrap();
+    let study = Study::from_text(STUDY, "cmp.toml", &repo().join("studies"), "cmp").unwrap();
     let dir = scratch("compare");
     std::fs::write(dir.join("cmp.toml"), STUDY).unwrap();
     let study = Study { path: dir.join("cmp.toml"), ..study };

@@ -16,7 +16,7 @@ fn study(fault: &str) -> Study {
         "[study]\nseed = 3\nepisode = 2.0\n[noise]\nresolution = [{}, {}, {}]\n[fault]\n{fault}\n",
         R[0], R[1], R[2]
     );
-    Study::parse(&text, "encoder.toml", &repo().join("studies"), "encoder").unwrap_or_else(|e| panic!("{e}"))
+    Study::from_text(&text, "encoder.toml", &repo().join("studies"), "encoder").unwrap_or_else(|e| panic!("{e}"))
 }
 
 fn records(study: &Study) -> Vec<StepRecord> {
@@ -63,7 +63,7 @@ fn a_bias_is_added_before_the_count_and_a_stuck_sensor_freezes_a_count() {
 #[test]
 fn a_negative_resolution_is_refused() {
     let text = "[study]\nseed = 3\n[noise]\nresolution = [1e-4, -1e-4, 0]\n";
-    let e = Study::parse(text, "encoder.toml", &repo().join("studies"), "encoder").unwrap_err().to_string();
+    let e = Study::from_text(text, "encoder.toml", &repo().join("studies"), "encoder").unwrap_err().to_string();
     assert!(e.contains("noise.resolution") && e.contains("noise.resolution.2") && e.contains("from 1e-9 to 1"), "{e}");
 }
 
@@ -96,7 +96,7 @@ controller.law = ["sign", "sat"]
 "#;
 
 pub fn encoded() -> Study {
-    Study::parse(ENCODED, "encoded.toml", &repo().join("studies"), "encoded").unwrap_or_else(|e| panic!("{e}"))
+    Study::from_text(ENCODED, "encoded.toml", &repo().join("studies"), "encoded").unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// Reads one outcome column.

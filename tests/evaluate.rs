@@ -66,7 +66,7 @@ fn mixed() -> Study {
 /// The mixed one-pass study with `replicates` per cell.
 pub fn mixed_with(replicates: u32) -> Study {
     let text = MIXED.replace("replicates = 30", &format!("replicates = {replicates}"));
-    Study::parse(&text, "mixed-evaluate.toml", &repo().join("studies"), "mixed-evaluate").unwrap()
+    Study::from_text(&text, "mixed-evaluate.toml", &repo().join("studies"), "mixed-evaluate").unwrap()
 }
 
 /// The separate run of setting `i`: the same instance, that detector

@@ -79,7 +79,7 @@ fn the_study_parser_never_panics_and_names_the_field() {
     let (mut refused, mut accepted) = (0, 0);
     for i in 0..3000 {
         let text = mutate(&mut rng, &seeds[i % seeds.len()]);
-        let result = std::panic::catch_unwind(|| Study::parse(&text, "fuzz.toml", &studies, "fuzz"));
+        let result = std::panic::catch_unwind(|| Study::from_text(&text, "fuzz.toml", &studies, "fuzz"));
         match result {
             Err(_) => panic!("the parser panicked on:\n{text}"),
             Ok(Ok(study)) => {

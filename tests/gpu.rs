@@ -324,7 +324,7 @@ fn shader_structs_match_the_rust_layout() {
 fn gpu_parity_study() -> Study {
     let text =
         MIXED.replace("replicates = 10", "replicates = 38").replace("detector.h = [1, 3]", "detector.h = [1, 2, 5]");
-    Study::parse(&text, "gpu_parity.toml", &repo().join("studies"), "gpu_parity").unwrap()
+    Study::from_text(&text, "gpu_parity.toml", &repo().join("studies"), "gpu_parity").unwrap()
 }
 
 /// The order-statistic 95 % interval of the q-quantile of `xs`.
@@ -378,7 +378,7 @@ fn gpu_agrees_with_the_f32_cpu_engine() {
 fn gpu_results_do_not_depend_on_batching() {
     let mut gpu = open_gpu();
     let text = MIXED.replace("replicates = 10", "replicates = 2");
-    let study = Study::parse(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
+    let study = Study::from_text(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
     let instances = study.instances();
     let whole = gpu.run(&instances, &study.context, &|_| {}).unwrap();
     gpu.batch_limit = 16;
@@ -401,7 +401,7 @@ fn gpu_philox_forms_agree() {
     let narrow = Gpu::open_with(Some(&wide.adapter.name), false).unwrap();
     assert!(!narrow.int64);
     let text = MIXED.replace("replicates = 10", "replicates = 4");
-    let study = Study::parse(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
+    let study = Study::from_text(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
     let instances = study.instances();
     let a = wide.run(&instances, &study.context, &|_| {}).unwrap();
     let b = narrow.run(&instances, &study.context, &|_| {}).unwrap();
@@ -436,7 +436,7 @@ fn gpu_runs_are_bit_identical() {
 fn gpu_results_do_not_depend_on_the_workgroup_size() {
     let mut gpu = open_gpu();
     let text = MIXED.replace("replicates = 10", "replicates = 2");
-    let study = Study::parse(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
+    let study = Study::from_text(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
     let instances = study.instances();
     let at_64 = gpu.run(&instances, &study.context, &|_| {}).unwrap();
     gpu.workgroup = 32;
@@ -506,7 +506,7 @@ fn gpu_agrees_with_the_f32_cpu_engine_at_5_ms() {
     let gpu = open_gpu();
     let text =
         MIXED.replace("replicates = 10", "replicates = 4").replace("[study]\n", "[study]\ncontrol_period = 0.005\n");
-    let study = Study::parse(&text, "mixed5.toml", &repo().join("studies"), "mixed5").unwrap();
+    let study = Study::from_text(&text, "mixed5.toml", &repo().join("studies"), "mixed5").unwrap();
     assert_eq!(study.context.ts, 0.005);
     let instances = study.instances();
     let run = gpu.run(&instances, &study.context, &|_| {}).unwrap();

@@ -970,7 +970,7 @@ fn philox_and_draws_match_the_check_values() {
 
 #[test]
 fn independent_f64_agrees_with_the_engines() {
-    let study = Study::parse(STUDY, "independent.toml", &repo().join("studies"), "independent").unwrap();
+    let study = Study::from_text(STUDY, "independent.toml", &repo().join("studies"), "independent").unwrap();
     let ctx = &study.context;
     assert_eq!((ctx.ts, ctx.steps, ctx.substeps), (0.005, 600, 10));
     let n = study.instance_count();

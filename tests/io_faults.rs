@@ -511,7 +511,7 @@ fn out_naming_a_file_and_unprintable_case_names_are_refused_with_a_hint() {
     // Names as written in TOML (escapes included).
     for (name, why) in [("", "is empty"), ("  ", "is empty"), ("a\\u001B[31mred", "U+001B"), ("nul\\u0000", "U+0000")] {
         let text = crate::ledger::SMALL.replace("name = \"bias\"", &format!("name = \"{name}\""));
-        let e = Study::parse(&text, "s.toml", &dir, "s").unwrap_err().to_string();
+        let e = Study::from_text(&text, "s.toml", &dir, "s").unwrap_err().to_string();
         assert!(e.contains(why) && !e.contains('\u{1b}'), "{name:?}: {e}");
     }
 }
@@ -525,7 +525,7 @@ fn many_cases_load_in_linear_time() {
         let text =
             format!("[study]\nseed = 1\nreplicates = 1\nepisode = 1.0\n{}", (0..n).map(case).collect::<String>());
         let start = Instant::now();
-        let study = Study::parse(&text, "many.toml", &crate::repo().join("studies"), "many").unwrap();
+        let study = Study::from_text(&text, "many.toml", &crate::repo().join("studies"), "many").unwrap();
         assert_eq!(study.cells.len(), n);
         start.elapsed().as_secs_f64()
     };

@@ -107,11 +107,11 @@ fn check(name: &str, study: &Study, outcomes: &[Outcome]) {
 
 #[test]
 fn iid_false_alarm_probability_matches_the_exact_markov_chain() {
-    let study = Study::parse(NULL, "null.toml", &repo().join("studies"), "null").unwrap();
+    let study = Study::from_text(NULL, "null.toml", &repo().join("studies"), "null").unwrap();
     let instances = study.instances();
     check("f32", &study, &run_batch32(&instances, &study.context, &|_| {}));
     let text = NULL.replace("replicates = 3000", "replicates = 1000");
-    let small = Study::parse(&text, "null.toml", &repo().join("studies"), "null").unwrap();
+    let small = Study::from_text(&text, "null.toml", &repo().join("studies"), "null").unwrap();
     check("f64", &small, &run_batch(&small.instances(), &small.context, &|_| {}));
 }
 
@@ -183,7 +183,7 @@ fn one_pass_false_alarm_probabilities_match_the_exact_chain_and_calibrate_recove
 #[test]
 fn residual_consistency_is_one_and_white_on_the_null_model() {
     let text = NULL.replace("replicates = 3000", "replicates = 1000");
-    let study = Study::parse(&text, "null.toml", &repo().join("studies"), "null").unwrap();
+    let study = Study::from_text(&text, "null.toml", &repo().join("studies"), "null").unwrap();
     let instances = study.instances();
     let (a, b) = (run_batch(&instances, &study.context, &|_| {}), run_batch32(&instances, &study.context, &|_| {}));
     let armed = study.context.steps - 50;

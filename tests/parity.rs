@@ -127,7 +127,7 @@ detector.h = [1, 3]
 
 pub fn mixed_study(replicates: u32) -> Study {
     let text = MIXED.replace("replicates = 10", &format!("replicates = {replicates}"));
-    Study::parse(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap()
+    Study::from_text(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap()
 }
 
 /// The largest relative difference over an instance's error and torque columns.
@@ -257,7 +257,7 @@ fn every_instruction_set_gives_the_same_bits() {
 fn f32_engine_agrees_in_the_quiet_regime() {
     let text =
         MIXED.replace("lambda = 4.0", "lambda = 40.0").replace("cusum_threshold = 30.0", "cusum_threshold = 3000.0");
-    let study = Study::parse(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
+    let study = Study::from_text(&text, "mixed.toml", &repo().join("studies"), "mixed").unwrap();
     let instances = study.instances();
     let reference = run_batch(&instances, &study.context, &|_| {});
     let fast = run_batch32(&instances, &study.context, &|_| {});

@@ -98,8 +98,8 @@ fn the_same_seed_twice_gives_identical_files() {
     }
     assert_eq!(files[0], files[1]);
     // A different seed changes the draws.
-    let other = Study::parse(&BASE.replace("seed = 11", "seed = 12"), "x", &dir, "x").unwrap();
-    assert_ne!(other.instance(0), Study::parse(BASE, "x", &dir, "x").unwrap().instance(0));
+    let other = Study::from_text(&BASE.replace("seed = 11", "seed = 12"), "x", &dir, "x").unwrap();
+    assert_ne!(other.instance(0), Study::from_text(BASE, "x", &dir, "x").unwrap().instance(0));
 }
 
 #[test]
@@ -226,7 +226,7 @@ fn a_weights_file_of_the_wrong_shape_is_refused() {
     std::fs::write(dir.join("short.json"), short.to_string()).unwrap();
     std::fs::write(dir.join("junk.json"), "{ not json").unwrap();
     let study =
-        |w: &str| Study::parse(&format!("[study]\nseed = 1\n[residual]\nweights = \"{w}\"\n"), "t.toml", &dir, "t");
+        |w: &str| Study::from_text(&format!("[study]\nseed = 1\n[residual]\nweights = \"{w}\"\n"), "t.toml", &dir, "t");
     let msg = study("w.json").unwrap_err().to_string();
     assert!(msg.contains("field `residual.weights`") && msg.contains("needs 9 and 6"), "{msg}");
     let msg = study("short.json").unwrap_err().to_string();
@@ -302,7 +302,35 @@ residual.sigma_r = ["noise_free", "at_noise"]
     );
 }
 
-/// `[detector] lambda = { calibration = ..., target_fap = P }` takes λ*(h)
+/// `Study::parse` simulates nothing: an `at_noise` or parallel-generator
+/// cell keeps its net's σ̂_r and the study draws no instance until
+/// `measure_sigma_r`, which gives what `Study::from_text` does; a study
+/// that needs no measuring is ready as parsed.
+#[test]
+fn parsing_simulates_nothing_and_sigma_r_is_measured_as_a_step_of_its_own() {
+    let text = "[study]\nseed = 5\nreplicates = 20\nepisode = 1.0\n[noise]\nsigma = 1e-5\n\
+                [residual]\nweights = \"builtin:increment\"\n[sweep]\nresidual.sigma_r = [\"noise_free\", \"at_noise\"]\n";
+    let dir = repo().join("studies");
+    let parsed = Study::parse(text, "s.toml", &dir, "s").unwrap();
+    assert!(parsed.sigma_r_pending);
+    let net = parsed.cells[0].sigma_r();
+    assert_eq!(parsed.cells[1].sigma_r(), net, "parsed, the at_noise cell has its net's σ̂_r");
+    let drew = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| parsed.instance(0)));
+    assert!(drew.is_err(), "a study whose σ̂_r is pending draws no instance");
+    let measured = parsed.measure_sigma_r().unwrap();
+    let loaded = Study::from_text(text, "s.toml", &dir, "s").unwrap();
+    assert!(!measured.sigma_r_pending);
+    assert_ne!(measured.cells[1].sigma_r(), net);
+    assert_eq!(
+        measured.cells.iter().map(|c| c.sigma_r()).collect::<Vec<_>>(),
+        loaded.cells.iter().map(|c| c.sigma_r()).collect::<Vec<_>>()
+    );
+    assert_eq!(measured.instance(21), loaded.instance(21));
+    let plain = Study::parse("[study]\nseed = 1\nepisode = 1.0\n", "p.toml", &dir, "p").unwrap();
+    assert!(!plain.sigma_r_pending);
+    plain.instance(0);
+}
+
 /// from the calibration.csv of an earlier study, matched on its group
 /// fields (here noise.sigma), rule and h; refused, with the reason, where
 /// the file has no row for the cell.

@@ -14,7 +14,7 @@ use crate::repo;
 /// A study from `text`, named `name` (weights resolved from studies/), or
 /// the refusal's words.
 pub fn parse_study(text: &str, name: &str) -> Result<Study, String> {
-    Study::parse(text, &format!("{name}.toml"), &repo().join("studies"), name).map_err(|e| e.to_string())
+    Study::from_text(text, &format!("{name}.toml"), &repo().join("studies"), name).map_err(|e| e.to_string())
 }
 
 /// The refusal of a study that must be refused.

@@ -56,7 +56,7 @@ controller.oracle_delay = 0.25
 "#;
 
 fn paired() -> Study {
-    Study::parse(PAIRED, "paired.toml", &repo().join("studies"), "paired").unwrap()
+    Study::from_text(PAIRED, "paired.toml", &repo().join("studies"), "paired").unwrap()
 }
 
 /// Instance `replicate` of case `case` (cells are cases here: no sweep).
@@ -101,7 +101,7 @@ fn common_random_numbers_give_every_cell_the_same_draws() {
     }
     // Asked for independent cells, the same replicate draws anew per cell.
     let text = PAIRED.replace("replicates = 12", "replicates = 12\ncommon_random_numbers = false");
-    let indep = Study::parse(&text, "indep.toml", &repo().join("studies"), "indep").unwrap();
+    let indep = Study::from_text(&text, "indep.toml", &repo().join("studies"), "indep").unwrap();
     assert_ne!(of(&indep, 0, 0).fault.onset, of(&indep, 1, 0).fault.onset);
     assert_eq!(of(&indep, 0, 0).rng_key, 0);
     assert_eq!(of(&indep, 1, 0).rng_key, indep.replicates);
@@ -172,7 +172,7 @@ fn the_oracle_is_a_detector_that_fires_on_the_onset_step() {
     assert!(equal_to_detector >= study.replicates / 2, "{equal_to_detector} detector runs alarmed on k_f");
     // A fault-free run never switches under the oracle.
     let text = PAIRED.replace("type = \"bias\"", "type = \"none\"");
-    let clean = Study::parse(&text, "clean.toml", &repo().join("studies"), "clean").unwrap();
+    let clean = Study::from_text(&text, "clean.toml", &repo().join("studies"), "clean").unwrap();
     let o = traced(&clean, &of(&clean, 4, 0)).0;
     assert_eq!((clean.instance(4 * clean.replicates).gains.oracle_step, o.switch_step), (None, None));
 }

@@ -112,7 +112,7 @@ fn a_net_records_the_arm_and_clock_it_learned_and_run_warns_on_another() {
         let text = format!(
             "[study]\nseed = 1\nepisode = 2.0\ncontrol_period = {period}\n[residual]\nweights = \"own.json\"\n[plant]\n{plant}\n[trajectory]\nradius = 0.2\ncenter = [0.9, 0.5, 0.4]\n"
         );
-        Study::parse(&text, "own.toml", &dir, "own").unwrap_or_else(|e| panic!("{e}"))
+        Study::from_text(&text, "own.toml", &dir, "own").unwrap_or_else(|e| panic!("{e}"))
     };
     let own = "link_lengths = [0.9, 0.75]\ncom_distances = [0.4, 0.35]\nmasses = [0.7, 0.4, 0.15]\ninertias = [0.03, 0.025, 0.04]\ngravity = 9.78";
     assert!(study(own, 0.005).warnings.is_empty(), "{:?}", study(own, 0.005).warnings);

@@ -41,16 +41,16 @@ type = "none"
 #[test]
 fn an_mbar_outside_the_stable_range_is_named_with_the_range() {
     let dir = crate::scratch("tune_named");
-    let study = Study::parse(&heavy("noise_free", 1.0), "heavy.toml", &dir, "heavy").unwrap();
+    let study = Study::from_text(&heavy("noise_free", 1.0), "heavy.toml", &dir, "heavy").unwrap();
     assert_eq!(study.mbar_warnings.len(), 1, "{:?}", study.mbar_warnings);
     let why = &study.mbar_warnings[0].1;
     assert!(why.starts_with("controller.mbar = 1 leaves the range") && why.contains("needs M̄ below 0."), "{why}");
     // Measured at noise, the validation runs lose control: that is the refusal's cause.
-    let e = Study::parse(&heavy("at_noise", 1.0), "heavy.toml", &dir, "heavy").unwrap_err().to_string();
+    let e = Study::from_text(&heavy("at_noise", 1.0), "heavy.toml", &dir, "heavy").unwrap_err().to_string();
     assert!(e.contains("validation runs lose control") && e.contains("controller.mbar = 1 leaves the range"), "{e}");
     assert!(!e.contains("is the episode longer than t_arm"), "{e}");
     // The paper's M̄ on the paper's arm is inside.
-    let paper = Study::parse("[study]\nseed = 1\nepisode = 1.0\n", "p.toml", &dir, "p").unwrap();
+    let paper = Study::from_text("[study]\nseed = 1\nepisode = 1.0\n", "p.toml", &dir, "p").unwrap();
     assert!(paper.mbar_warnings.is_empty(), "{:?}", paper.mbar_warnings);
 }
 

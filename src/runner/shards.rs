@@ -153,7 +153,7 @@ pub(super) fn shards_study(dirs: &[PathBuf], manifests: &[folder::Manifest]) -> 
     let original = &first.study_path;
     let base_dir = original.parent().map(Path::to_path_buf).unwrap_or_default();
     let name = original.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    Study::parse(&text, &original.display().to_string(), &base_dir, &name)
+    Study::from_text(&text, &original.display().to_string(), &base_dir, &name)
         .with_context(|| format!("loading the shards' study from {}", path.display()))
 }
 

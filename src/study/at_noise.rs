@@ -41,6 +41,9 @@ impl Study {
         }
         let mut validation =
             Study { replicates: VALIDATION_RUNS, seed: self.seed ^ VALIDATION_SEED_XOR, trace: 0, ..self.clone() };
+        // Its cells run on the σ̂_r being rescaled (the net's, or the
+        // parallel generator's already recalibrated).
+        validation.sigma_r_pending = false;
         validation.context.evaluate = None;
         validation.context.seed = validation.seed;
         let mut measured: Vec<(String, [Real; 6])> = Vec::new();

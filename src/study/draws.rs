@@ -9,6 +9,7 @@ impl Study {
     /// Per-instance draws come from the setup stream of its random-number
     /// key: the replicate (common random numbers) or the index.
     pub fn instance(&self, index: u32) -> Instance {
+        assert!(!self.sigma_r_pending, "a study's σ̂_r is measured (Study::measure_sigma_r) before it draws instances");
         let cell_idx = index / self.replicates;
         let replicate = index % self.replicates;
         let cell = &self.cells[cell_idx as usize];

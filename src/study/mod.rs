@@ -122,6 +122,10 @@ pub struct Study {
     /// `[[question]]` as written (see [`Study::questions`]).
     pub asked: Vec<questions::Question>,
     pub context: Context,
+    /// Whether some cell's σ̂_r is still to be measured by
+    /// [`Study::measure_sigma_r`] (a parallel generator, or `at_noise`):
+    /// such a study draws no instance until it is.
+    pub sigma_r_pending: bool,
 }
 
 /// A short text for a swept value: strings bare, the rest as TOML writes them.
@@ -185,14 +189,22 @@ impl Study {
             .map_err(|e| InputError::unreadable(&file, &e))?;
         let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let default_name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-        Study::parse(&text, &file, &base_dir, &default_name)
+        Study::from_text(&text, &file, &base_dir, &default_name)
     }
 
     /// As [`Study::load`], from text; `file` names it in errors and
-    /// `base_dir` anchors relative weights paths. The stages: the file's
+    /// `base_dir` anchors relative paths: [`Study::parse`], then
+    /// [`Study::measure_sigma_r`].
+    pub fn from_text(text: &str, file: &str, base_dir: &Path, default_name: &str) -> Result<Study, StudyError> {
+        Study::parse(text, file, base_dir, default_name)?.measure_sigma_r()
+    }
+
+    /// The study a text describes, its σ̂_r still the nets' own: the file's
     /// cases and sweep expanded into cell configurations (`expand`), each
-    /// validated (`validate`), then resolved: references, nets and σ̂_r
-    /// (`resolve`), the only stage that reads weights or runs simulations.
+    /// validated (`validate`), then resolved: references and nets
+    /// (`resolve`, which reads the weights and calibration files a study
+    /// names). Nothing is simulated here; [`Study::measure_sigma_r`] does
+    /// that where a cell needs it.
     pub fn parse(text: &str, file: &str, base_dir: &Path, default_name: &str) -> Result<Study, StudyError> {
         let err = |cell: &str, field: &str, reason: String| FieldError::new(field, reason).in_file(file, cell);
         let expanded = expand::read(text, file)?;
@@ -275,14 +287,29 @@ impl Study {
             sweep_keys,
             asked,
             context,
+            sigma_r_pending: false,
         };
+        study.sigma_r_pending = study.cells.iter().any(Cell::measures_sigma_r);
         study.warnings = study.net_mismatches();
         study.mbar_warnings = study.mbar_out_of_range();
-        study.resolve_sigma_r().map_err(|(i, field, e)| {
-            let label = study.cells[i].label();
-            err(&format!("{label}: "), field, e)
-        })?;
         Ok(study)
+    }
+
+    /// The parsed study with every cell's σ̂_r as its generator feeds its
+    /// net (`resolve::resolve_sigma_r`): recalibrated for a parallel
+    /// generator and measured at the cell's noise for `at_noise`, each on
+    /// simulated fault-free runs (docs/MODEL.md §6.4). A study that needs
+    /// neither is returned as it is.
+    pub fn measure_sigma_r(mut self) -> Result<Study, StudyError> {
+        if !self.sigma_r_pending {
+            return Ok(self);
+        }
+        self.resolve_sigma_r().map_err(|(i, field, e)| {
+            let label = self.cells[i].label();
+            FieldError::new(field, e).in_file(&self.path.display().to_string(), &format!("{label}: "))
+        })?;
+        self.sigma_r_pending = false;
+        Ok(self)
     }
 
     /// The distinct `[detector]` settings of the cells, in the order met:
@@ -339,6 +366,18 @@ impl Study {
 }
 
 impl Cell {
+    /// σ̂_r of this cell's predictor as its generator feeds it (the net's
+    /// own until [`Study::measure_sigma_r`] where that measures it).
+    pub fn sigma_r(&self) -> [Real; 6] {
+        self.sigma_r
+    }
+
+    /// Whether the cell's σ̂_r is measured on simulated runs
+    /// ([`Study::measure_sigma_r`]) rather than read off its net.
+    fn measures_sigma_r(&self) -> bool {
+        self.config.residual.generator == Generator::Parallel || self.config.residual.sigma_r == SigmaR::AtNoise
+    }
+
     /// The cell's case and swept values, as error messages name it.
     fn label(&self) -> String {
         let mut parts = vec![self.case.clone()];

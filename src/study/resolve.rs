@@ -1,7 +1,8 @@
-//! Resolution of a study's cells: the joint-space references, the nets
-//! (each weights file read once per study) and σ̂_r. The only stage of
-//! [`Study::parse`] that reads files other than the study or runs
-//! simulations (σ̂_r of a parallel generator or at a cell's noise).
+//! Resolution of a study's cells: the joint-space references and the nets
+//! (each weights file read once per study), the only stage of
+//! [`Study::parse`] that reads files other than the study; then, as a step
+//! of its own ([`Study::measure_sigma_r`]), σ̂_r of a parallel generator or
+//! at a cell's noise, the only one that simulates.
 
 use super::*;
 use crate::model::evaluate::EvalGrid;
