@@ -1,6 +1,7 @@
 //! One-pass detector evaluation (docs/MODEL.md §7): the first alarm of
 //! every evaluated setting equals that of a separate run with that setting
-//! and switching `detector`, to the step and the channel, on both CPU engines.
+//! and switching `detector`, to the step and the joint (the channel too on
+//! f64), on each engine.
 
 use rayon::prelude::*;
 use scara_mc::engine::lanes::run_batch as run_batch32;
@@ -12,6 +13,7 @@ use scara_mc::model::instance::{Instance, Outcome};
 use scara_mc::study::Study;
 
 use crate::repo;
+use crate::support::TestEngine;
 
 /// Every fault type, both residual generators, the three rules; 36 cells ×
 /// 30 replicates = 1,080 instances that never switch.
@@ -141,15 +143,30 @@ fn check_coverage(t: &Tally) {
     assert!(t.alarmed * 5 >= t.compared && t.alarmed * 5 <= 4 * t.compared, "{} of {} alarmed", t.alarmed, t.compared);
 }
 
-#[test]
-fn one_pass_equals_separate_runs_on_f64() {
+/// Every (instance, setting)'s first alarm in one pass equals its separate
+/// run's, to the step and the joint, and on f64 (whose step observer shows
+/// which channel fired) to the channel.
+fn one_pass_equals_separate_runs(engine: &TestEngine) {
     let study = mixed();
     let ctx = &study.context;
     let grid = ctx.evaluate.as_ref().unwrap();
     let instances = study.instances();
     assert!(instances.len() >= 1000);
-    let one_pass = run_batch(&instances, ctx, &|_| {});
-    let separate: Vec<_> = pairs(&study, &instances)
+    let one_pass = engine.run(&instances, ctx);
+    let separate = match engine {
+        TestEngine::F64 => observed_separate_runs(&study, grid, &instances),
+        _ => separate_runs(&study, grid, &instances, |x| engine.run(x, ctx)),
+    };
+    let t = compare(&study, &instances, &one_pass, &separate);
+    check_coverage(&t);
+}
+crate::engine_tests!(one_pass_equals_separate_runs);
+
+/// Every (instance, setting)'s separate run on the f64 engine, with the
+/// channel that fired read off its step observer.
+fn observed_separate_runs(study: &Study, grid: &EvalGrid, instances: &[Instance]) -> Vec<SeparateAlarm> {
+    let ctx = &study.context;
+    pairs(study, instances)
         .into_par_iter()
         .map(|(n, i)| {
             let sep = separate(grid, &instances[n], i);
@@ -165,21 +182,7 @@ fn one_pass_equals_separate_runs_on_f64() {
             );
             (n, i, o.alarm_step.map(|k| (k, o.isolated_joint.unwrap(), channel)))
         })
-        .collect();
-    let t = compare(&study, &instances, &one_pass, &separate);
-    check_coverage(&t);
-}
-
-#[test]
-fn one_pass_equals_separate_runs_on_f32() {
-    let study = mixed();
-    let ctx = &study.context;
-    let grid = ctx.evaluate.as_ref().unwrap();
-    let instances = study.instances();
-    let one_pass = run_batch32(&instances, ctx, &|_| {});
-    let separate = separate_runs(&study, grid, &instances, |x| run_batch32(x, ctx, &|_| {}));
-    let t = compare(&study, &instances, &one_pass, &separate);
-    check_coverage(&t);
+        .collect()
 }
 
 /// Every (instance, setting)'s separate run on an engine that reports the
@@ -216,20 +219,17 @@ fn evaluation_leaves_the_run_itself_alone() {
     }
 }
 
-/// The GPU's one pass equals its own separate runs, to the step and the
-/// channel's joint, and agrees with the f32 CPU engine's one pass; batching
-/// changes nothing.
+/// The GPU's one pass agrees with the f32 CPU engine's (the same arithmetic)
+/// and batching changes nothing; its equality with its own separate runs is
+/// `one_pass_equals_separate_runs::on_the_gpu`.
 #[test]
-fn one_pass_equals_separate_runs_on_the_gpu() {
+fn the_one_pass_agrees_with_the_f32_engine_and_any_batching_on_the_gpu() {
     let mut gpu = crate::gpu::open_gpu();
     let study = mixed();
     let ctx = &study.context;
-    let grid = ctx.evaluate.as_ref().unwrap();
     let instances = study.instances();
     let one_pass = gpu.run(&instances, ctx, &|_| {}).unwrap().outcomes;
-    let separate = separate_runs(&study, grid, &instances, |x| gpu.run(x, ctx, &|_| {}).unwrap().outcomes);
-    let t = compare(&study, &instances, &one_pass, &separate);
-    check_coverage(&t);
+    let compared = pairs(&study, &instances).len();
     // Against the f32 CPU engine (the same arithmetic; a rare rounding flip
     // may move an alarm): at least 99 % of the settings agree.
     let cpu = run_batch32(&instances, ctx, &|_| {});
@@ -238,7 +238,7 @@ fn one_pass_equals_separate_runs_on_the_gpu() {
         .zip(&one_pass)
         .map(|(a, b)| a.evaluated.iter().zip(&b.evaluated).filter(|(x, y)| x == y).count())
         .sum();
-    assert!(same * 100 >= 99 * t.compared, "GPU and CPU f32 one-pass alarms agree on {same} of {}", t.compared);
+    assert!(same * 100 >= 99 * compared, "GPU and CPU f32 one-pass alarms agree on {same} of {compared}");
     // The residual consistency columns too (to f32 rounding, for 99 % of runs).
     let close = |a: Option<f64>, b: Option<f64>| match (a, b) {
         (Some(a), Some(b)) => (a - b).abs() <= 1e-3 * a.abs().max(1.0),

@@ -34,9 +34,10 @@ pub fn open_gpu() -> Gpu {
 }
 
 /// The tests that open an adapter, by name: what the no-gpu profile of
-/// .config/nextest.toml leaves out (`gpu::gpu_…` and `…_on_the_gpu`).
+/// .config/nextest.toml leaves out (`gpu::gpu_…`, and `…on_the_gpu`, [`crate::engine_tests!`]'s GPU
+/// tests included).
 pub fn needs_an_adapter(module: &str, test: &str) -> bool {
-    (module == "gpu" && test.starts_with("gpu_")) || test.ends_with("_on_the_gpu")
+    (module == "gpu" && test.starts_with("gpu_")) || test.ends_with("on_the_gpu")
 }
 
 /// (field, offset) of a Rust struct, in declaration order.
@@ -574,7 +575,7 @@ fn the_no_gpu_profile_leaves_out_exactly_the_tests_that_open_an_adapter() {
     assert!(opening >= 9, "{opening} tests open an adapter");
     let config = std::fs::read_to_string(repo().join(".config/nextest.toml")).unwrap();
     assert!(
-        config.contains(r#"default-filter = 'not (test(/^gpu::gpu_/) | test(/_on_the_gpu$/))'"#),
+        config.contains(r#"default-filter = 'not (test(/^gpu::gpu_/) | test(/on_the_gpu$/))'"#),
         "the no-gpu profile's filter is needs_an_adapter's"
     );
 }

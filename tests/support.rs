@@ -1,11 +1,14 @@
 //! What many test modules need, written once: reading a study from text,
 //! the run options and the binary the tests drive, a flipped byte, a
-//! relative difference. Fixtures stay with the concept they test.
+//! relative difference, and one test body run on every engine
+//! ([`engine_tests!`]). Fixtures stay with the concept they test.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use scara_mc::engine::{Backend, Engine};
+use scara_mc::engine::gpu::Gpu;
+use scara_mc::engine::{Backend, Engine, lanes, reference};
+use scara_mc::model::instance::{Context, Instance, Outcome};
 use scara_mc::runner::{RunOptions, run_study};
 use scara_mc::study::Study;
 
@@ -62,4 +65,50 @@ pub fn rel(a: Option<f64>, b: Option<f64>) -> f64 {
         (None, None) => 0.0,
         _ => f64::INFINITY,
     }
+}
+
+/// The engine a test body of [`engine_tests!`] runs on.
+pub enum TestEngine {
+    F64,
+    F32,
+    Gpu(std::sync::Mutex<Gpu>),
+}
+
+impl TestEngine {
+    /// The GPU engine on the adapter the GPU tests use (failing where none opens).
+    pub fn gpu() -> TestEngine {
+        TestEngine::Gpu(std::sync::Mutex::new(crate::gpu::open_gpu()))
+    }
+
+    /// The outcomes of `instances`, in their order.
+    pub fn run(&self, instances: &[Instance], ctx: &Context) -> Vec<Outcome> {
+        match self {
+            TestEngine::F64 => reference::run_batch(instances, ctx, &|_| {}),
+            TestEngine::F32 => lanes::run_batch(instances, ctx, &|_| {}),
+            TestEngine::Gpu(g) => g.lock().unwrap().run(instances, ctx, &|_| {}).unwrap().outcomes,
+        }
+    }
+}
+
+/// One test body, `fn NAME(engine: &TestEngine)`, run as three tests:
+/// `NAME::on_f64`, `NAME::on_f32` and `NAME::on_the_gpu` (which the no-gpu
+/// profile leaves out, as every test whose name ends in `on_the_gpu`).
+#[macro_export]
+macro_rules! engine_tests {
+    ($name:ident) => {
+        mod $name {
+            #[test]
+            fn on_f64() {
+                super::$name(&$crate::support::TestEngine::F64)
+            }
+            #[test]
+            fn on_f32() {
+                super::$name(&$crate::support::TestEngine::F32)
+            }
+            #[test]
+            fn on_the_gpu() {
+                super::$name(&$crate::support::TestEngine::gpu())
+            }
+        }
+    };
 }
