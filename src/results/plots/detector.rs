@@ -3,15 +3,6 @@
 
 use super::*;
 
-/// False alarms per hour of the threshold rule on i.i.d. standard normal
-/// residuals in 6 independent channels: each exceeds λ with
-/// p = 2 (1 − Φ(λ)), and the first run of h in any of 6 channels comes after
-/// about ARL(p, h)/6 steps (docs/MODEL.md §7).
-pub fn iid_false_alarms_per_hour(lambda: Real, h: u32, ts: Real) -> Real {
-    let p = 2.0 * normal_sf(lambda);
-    6.0 * 3600.0 / (expected_run_length(p, h) * ts)
-}
-
 /// The folder's study name and control period from its run.json: the
 /// folder's path and the default period where it has none (or, for the
 /// period, was written before run.json recorded it).
@@ -157,7 +148,7 @@ pub(super) fn detector_group(
         let (l0, l1) = (lambdas[0], lambdas[lambdas.len() - 1]);
         let analytic: Vec<(f64, f64)> = (0..=40)
             .map(|i| l0 + (l1 - l0) * i as f64 / 40.0)
-            .map(|l| (l, iid_false_alarms_per_hour(l, hv as u32, ts)))
+            .map(|l| (l, crate::results::stats::iid_false_alarms_per_hour(l, hv as u32, ts)))
             .filter(|p| p.1 > 1e-3)
             .collect();
         rate.lines.push(Line::unlabelled(analytic, c, Style::Dashed));

@@ -25,7 +25,7 @@ use crate::model::CONTROL_PERIOD;
 use crate::results::calibrate::{h_remark, shown_h};
 use crate::results::detection::DETECTION;
 use crate::results::ledger::{self, Check, Inputs};
-use crate::results::stats::{expected_run_length, normal_sf, sorted_distinct};
+use crate::results::stats::{normal_sf, sorted_distinct};
 use crate::results::table::{CellTable, RunColumns, bools, f64s, strs};
 
 mod detector;

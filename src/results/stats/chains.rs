@@ -10,6 +10,15 @@ pub fn expected_run_length(p: f64, h: u32) -> f64 {
     (1.0 - ph) / ((1.0 - p) * ph)
 }
 
+/// False alarms per hour of the threshold rule on i.i.d. standard normal
+/// residuals in 6 independent channels, `ts` seconds a step: each exceeds λ
+/// with p = 2 (1 − Φ(λ)), and the first run of h in any of 6 channels comes
+/// after about ARL(p, h)/6 steps (docs/MODEL.md §7).
+pub fn iid_false_alarms_per_hour(lambda: f64, h: u32, ts: f64) -> f64 {
+    let p = 2.0 * super::normal_sf(lambda);
+    6.0 * 3600.0 / (expected_run_length(p, h) * ts)
+}
+
 /// The exact probability that the threshold rule alarms within `steps`
 /// armed steps on i.i.d. residuals: each of `channels` independent channels
 /// exceeds λ with probability p per step, and an alarm is a run of h
@@ -47,5 +56,21 @@ mod chain_tests {
         // Runs of two in 3 steps: 110, 011, 111.
         let enumerated = q * q * (1.0 - q) + (1.0 - q) * q * q + q * q * q;
         assert!((iid_false_alarm_prob(q, 2, 3, 1) - enumerated).abs() < 1e-15);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// At λ = Φ⁻¹(0.75) each channel exceeds with p = 1/2, so for h = 1 the
+    /// expected run length is (1 − p)/((1 − p) p) = 2 steps per channel and
+    /// 6 channels alarm 6 · 3600 / (2 t_s) times an hour.
+    #[test]
+    fn the_iid_rate_is_six_channels_over_the_run_length() {
+        let lambda = 0.674_489_750_196_081_7;
+        let got = super::iid_false_alarms_per_hour(lambda, 1, 0.01);
+        assert!((got / 1.08e6 - 1.0).abs() < 1e-9, "{got}");
+        // h = 2: (1 − 1/4) / ((1/2)(1/4)) = 6 steps.
+        let got = super::iid_false_alarms_per_hour(lambda, 2, 0.01);
+        assert!((got / (6.0 * 3600.0 / 0.06) - 1.0).abs() < 1e-9, "{got}");
     }
 }
