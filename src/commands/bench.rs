@@ -65,6 +65,10 @@ struct EngineArgs {
     /// CPU threads to time with, 0 for all cores (default: 1, then all).
     #[arg(long)]
     threads: Option<usize>,
+    /// Also each stage's share of the f32 step (one thread, the counter
+    /// read between stages), where the next optimisation should aim.
+    #[arg(long)]
+    stages: bool,
 }
 
 #[derive(clap::Args)]
@@ -183,7 +187,24 @@ fn engine_bench(a: EngineArgs) -> anyhow::Result<()> {
             );
         }
     }
+    if a.stages {
+        print_stage_shares(instances, steps);
+    }
     Ok(())
+}
+
+/// Each stage's share of the f32 step on the bench's instances.
+fn print_stage_shares(instances: usize, steps: u32) {
+    use scara_mc::engine::lanes;
+    let (inst, ctx) = bench::bench_instances(instances, steps);
+    let shares = lanes::stage_shares(&inst, &scara_mc::engine::tables::Tables32::new(&ctx));
+    let parts: Vec<String> =
+        lanes::STAGE_NAMES.iter().zip(shares).map(|(n, s)| format!("{n} {:.1} %", 100.0 * s)).collect();
+    println!(
+        "cpu-f32 step by stage (1 thread, {} code, {instances} instances × {steps} steps): {}",
+        lanes::Isa::best().name(),
+        parts.join(", ")
+    );
 }
 
 /// `scara-mc adapters`: the GPU adapters wgpu finds, best first.

@@ -513,7 +513,12 @@ fn integrate(b: &Block, s: &mut LaneState, k: u32, ts: f32, substeps: u32, dqm: 
 /// classifier) and returns each lane's final state. Inlined into each
 /// target-feature wrapper so every one gets its own vector code.
 #[inline(always)]
-fn simulate_block(block: &[Instance; LANES], tables: &Tables32, evals: &mut Evals) -> [State32; LANES] {
+fn simulate_block<C: StageClock>(
+    block: &[Instance; LANES],
+    tables: &Tables32,
+    evals: &mut Evals,
+    clock: &mut C,
+) -> [State32; LANES] {
     let params: [Params32; LANES] = std::array::from_fn(|l| Params32::from_instance(&block[l]));
     let p: LaneParams = to_lanes(&params);
     let b = Block {
@@ -541,18 +546,112 @@ fn simulate_block(block: &[Instance; LANES], tables: &Tables32, evals: &mut Eval
     let (ts, seed) = (tables.ts, tables.seed);
 
     for k in 0..tables.steps {
+        clock.start();
         let [q, qd, qdd] = [b.gather(k, |r| r.q_hi), b.gather(k, |r| r.qd), b.gather(k, |r| r.qdd)];
         let r = Ref { q, qd, qdd };
+        clock.mark(0);
         let Some(in_post) = errors_stage(&b, &mut s, k, &r) else { break };
+        clock.mark(1);
         let m = measure(&b, &mut s, k, seed, ts);
         let dm = m.channels();
+        clock.mark(2);
         let fired = decide(&b, &mut s, k, seed, &dm, evals);
+        clock.mark(3);
         switch_gain(&b, &mut s, k, &m.dqm, &fired);
+        clock.mark(4);
         let tau = control(&b, &mut s, k, ts, &r, &m, in_post);
+        clock.mark(5);
         predict(&b, &mut s, k, &r, &dm, &tau);
+        clock.mark(6);
         integrate(&b, &mut s, k, ts, tables.substeps, &m.dqm, &tau);
+        clock.mark(7);
     }
     from_lanes(&s)
+}
+
+/// The names of the step's parts a [`StageClock`] tells apart: the
+/// reference rows' gather, then the seven stages.
+pub const STAGE_NAMES: [&str; 8] =
+    ["reference", "errors", "measure", "decide", "switch", "control", "predict", "integrate"];
+
+/// What the driver tells about each step's stages as it runs them: nothing
+/// in a run ([`NoClock`], which compiles away), timestamps when profiling
+/// ([`stage_shares`]).
+trait StageClock {
+    /// A step begins.
+    fn start(&mut self);
+    /// Part `part` of [`STAGE_NAMES`] has ended.
+    fn mark(&mut self, part: usize);
+}
+
+struct NoClock;
+
+impl StageClock for NoClock {
+    #[inline(always)]
+    fn start(&mut self) {}
+    #[inline(always)]
+    fn mark(&mut self, _: usize) {}
+}
+
+/// Ticks of a counter spent in each part, the counter read at each mark.
+struct TickClock {
+    last: u64,
+    ticks: [u64; 8],
+    steps: u64,
+}
+
+impl StageClock for TickClock {
+    #[inline(always)]
+    fn start(&mut self) {
+        self.steps += 1;
+        self.last = ticks();
+    }
+    #[inline(always)]
+    fn mark(&mut self, part: usize) {
+        let now = ticks();
+        self.ticks[part] += now.wrapping_sub(self.last);
+        self.last = now;
+    }
+}
+
+/// A cheap monotone counter: the time-stamp counter on x86-64 (a few
+/// nanoseconds to read), nanoseconds elsewhere.
+#[inline(always)]
+fn ticks() -> u64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // SAFETY: RDTSC exists on every x86-64 processor.
+        unsafe { core::arch::x86_64::_rdtsc() }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        use std::sync::OnceLock;
+        static START: OnceLock<std::time::Instant> = OnceLock::new();
+        START.get_or_init(std::time::Instant::now).elapsed().as_nanos() as u64
+    }
+}
+
+/// Each part's share of the f32 step ([`STAGE_NAMES`], summing to 1) on
+/// `instances`, one block after another on this thread with the widest
+/// instructions this CPU has: the counter is read between the parts, and
+/// the cost of a read (measured here) is taken off each part.
+pub fn stage_shares(instances: &[Instance], tables: &Tables32) -> [f64; 8] {
+    let mut clock = TickClock { last: 0, ticks: [0; 8], steps: 0 };
+    for (_, members) in super::groups_by_nets(instances, LANES) {
+        let block: [Instance; LANES] = std::array::from_fn(|l| instances[members[l.min(members.len() - 1)]]);
+        let mut evals = Evals::new(tables.evaluate.as_ref(), &block);
+        simulate_block_clocked(Isa::best(), &block, tables, &mut evals, &mut clock);
+    }
+    // A read's own cost, from back-to-back reads.
+    let mut probe = TickClock { last: 0, ticks: [0; 8], steps: 0 };
+    probe.start();
+    for _ in 0..100_000 {
+        probe.mark(0);
+    }
+    let read = probe.ticks[0] as f64 / 100_000.0;
+    let net: Vec<f64> = clock.ticks.iter().map(|&t| (t as f64 - read * clock.steps as f64).max(0.0)).collect();
+    let total: f64 = net.iter().sum();
+    std::array::from_fn(|i| if total > 0.0 { net[i] / total } else { 0.0 })
 }
 
 /// Runs instances through the f32 engine in parallel (rayon), returning the
@@ -631,26 +730,47 @@ impl Isa {
 
 /// Runs the block with the instructions of `isa`.
 fn simulate_block_on(isa: Isa, block: &[Instance; LANES], tables: &Tables32, evals: &mut Evals) -> [State32; LANES] {
+    simulate_block_clocked(isa, block, tables, evals, &mut NoClock)
+}
+
+/// [`simulate_block_on`], telling `clock` of each stage.
+fn simulate_block_clocked<C: StageClock>(
+    isa: Isa,
+    block: &[Instance; LANES],
+    tables: &Tables32,
+    evals: &mut Evals,
+    clock: &mut C,
+) -> [State32; LANES] {
     match isa {
-        // SAFETY: `run_on` checked that the CPU supports `isa`.
+        // SAFETY: `run_on` and `stage_shares` run only a supported `isa`.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { simulate_block_avx512(block, tables, evals) },
+        Isa::Avx512 => unsafe { simulate_block_avx512(block, tables, evals, clock) },
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { simulate_block_avx2(block, tables, evals) },
-        _ => simulate_block(block, tables, evals),
+        Isa::Avx2 => unsafe { simulate_block_avx2(block, tables, evals, clock) },
+        _ => simulate_block(block, tables, evals, clock),
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2")]
-unsafe fn simulate_block_avx512(block: &[Instance; LANES], tables: &Tables32, evals: &mut Evals) -> [State32; LANES] {
-    simulate_block(block, tables, evals)
+unsafe fn simulate_block_avx512<C: StageClock>(
+    block: &[Instance; LANES],
+    tables: &Tables32,
+    evals: &mut Evals,
+    clock: &mut C,
+) -> [State32; LANES] {
+    simulate_block(block, tables, evals, clock)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn simulate_block_avx2(block: &[Instance; LANES], tables: &Tables32, evals: &mut Evals) -> [State32; LANES] {
-    simulate_block(block, tables, evals)
+unsafe fn simulate_block_avx2<C: StageClock>(
+    block: &[Instance; LANES],
+    tables: &Tables32,
+    evals: &mut Evals,
+    clock: &mut C,
+) -> [State32; LANES] {
+    simulate_block(block, tables, evals, clock)
 }
 
 /// [`run`] with the f32 tables built from `ctx` for this call alone.
