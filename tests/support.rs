@@ -71,13 +71,13 @@ pub fn rel(a: Option<f64>, b: Option<f64>) -> f64 {
 pub enum TestEngine {
     F64,
     F32,
-    Gpu(std::sync::Mutex<Gpu>),
+    Gpu(Box<std::sync::Mutex<Gpu>>),
 }
 
 impl TestEngine {
     /// The GPU engine on the adapter the GPU tests use (failing where none opens).
     pub fn gpu() -> TestEngine {
-        TestEngine::Gpu(std::sync::Mutex::new(crate::gpu::open_gpu()))
+        TestEngine::Gpu(Box::new(std::sync::Mutex::new(crate::gpu::open_gpu())))
     }
 
     /// The outcomes of `instances`, in their order.

@@ -86,121 +86,29 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     let todo: Vec<u64> = manifest.own_chunks().filter(|c| !manifest.done.contains(c)).collect();
     let own_total = manifest.own_chunks().count();
     let todo_instances: u64 = todo.iter().map(|&c| manifest.range(c).len() as u64).sum();
-    let ranges: Vec<std::ops::Range<u32>> = todo.iter().map(|&c| manifest.range(c)).collect();
-    let bar = progress_bar(todo_instances, opts.progress, "instances");
     let pool = thread_pool(opts.threads)?;
-    let mut info: Option<gpu::RunInfo> = None;
     // The f32 tables are built once for every chunk of this run.
     let t_prepare = Instant::now();
     let prepared = opts.backend.prepare(&study.context)?;
     let prepare_seconds = t_prepare.elapsed().as_secs_f64();
-    let mut estimated = None;
-    if opts.estimate && todo_instances > 0 {
-        let gpu = matches!(opts.backend, Backend::Gpu(_));
-        let chunk = manifest.chunk_size;
-        let block = match opts.backend {
-            Backend::Cpu(Engine::CpuF32) => crate::engine::simd::LANES as u64,
-            _ => 1,
-        };
-        let plan = Plan { todo: todo_instances, chunk, gpu, block, resume: opts.resume, finished_before };
-        let estimate = Estimate::probe(study, &prepared, &pool, plan)?;
-        if !opts.quiet {
-            eprintln!("{estimate}");
-        }
-        if let Some(short) = estimate.shortfall(out) {
-            if !opts.yes {
-                bail!(
-                    "{short}: this run would not fit here. Free room, shrink the study (replicates, cells, or `[evaluate] alarms = false`), or pass --yes to start anyway"
-                );
-            }
-            eprintln!("warning: {short}; starting anyway (--yes)");
-        }
-        estimated = Some(estimate);
-    }
+    let plan = Plan {
+        todo: todo_instances,
+        chunk: manifest.chunk_size,
+        gpu: matches!(opts.backend, Backend::Gpu(_)),
+        block: if let Backend::Cpu(Engine::CpuF32) = opts.backend { crate::engine::simd::LANES as u64 } else { 1 },
+        resume: opts.resume,
+        finished_before,
+    };
+    let estimated = estimate_run(study, opts, &prepared, &pool, plan)?;
     // The manifest first: a copy is then always known to be the tool's.
     manifest.save(out)?;
     write_study_copy(study, &manifest, out)?;
-    let mut sim_seconds = 0.0;
-    // Each finished chunk becomes its part (and is recorded in the manifest)
-    // while the next chunk simulates: both are jobs of the one worker pool,
-    // so the writing fills the workers' gaps instead of competing with them
-    // as a thread of its own would (one chunk in flight at most, so memory
-    // stays bounded).
-    let mut manifest = manifest;
-    let mut saver = ManifestSaver::new(out);
-    // A run that writes every part of the study itself, in order, also
-    // summarises each cell as its rows go by; the final files then need no
-    // second reading of the parts.
-    let whole = manifest.done.is_empty() && manifest.shard.1 == 1;
-    let mut summaries = if whole { Some(Summaries::new(study, Some(out))?) } else { None };
-    if let Some((runs, alarms)) = summaries.as_ref().and_then(|s| s.file_names()) {
-        (manifest.inline_file, manifest.alarms_inline_file) = (Some(runs), alarms);
-    }
-    let evaluates = study.context.evaluate.is_some();
-    let mut write = |(c, instances, outcomes): (u64, Vec<Instance>, Vec<Outcome>)| -> anyhow::Result<()> {
-        let mut runs = aggregate::runs_frame(study, &instances, &outcomes)?;
-        let tally = evaluates.then(|| Tally::of(study, &instances, &outcomes));
-        let mut tally_frame = tally.as_ref().map(|t| t.frame()).transpose()?;
-        let mut alarms = detection::alarms_frame(study, &instances, &outcomes)?;
-        let mut frames = vec![(PartKind::Runs, &mut runs)];
-        frames.extend(tally_frame.as_mut().map(|f| (PartKind::Tally, f)));
-        frames.extend(alarms.as_mut().map(|f| (PartKind::Alarms, f)));
-        let mut encoded = EncodedChunk::encode(c, &manifest.range(c), frames)?;
-        let sums = encoded.sums();
-        match summaries.as_mut() {
-            // The parts are stored in the growing final files only.
-            Some(s) => {
-                let runs_bytes = encoded.take(PartKind::Runs).context("a chunk has its runs part")?.into();
-                let tally = tally.zip(encoded.take(PartKind::Tally)).map(|(t, b)| (t, b.into()));
-                let alarms = encoded.take(PartKind::Alarms).map(Into::into);
-                let parts = ChunkParts { chunk: c, runs: (&runs, runs_bytes), tally, alarms };
-                let stored = s.push(parts)?.context("a whole run's final files grow with its parts")?;
-                manifest.inline.push(stored);
-            }
-            None => encoded.write_files(out)?,
-        }
-        manifest.record(sums);
-        saver.save(&manifest)
-    };
-    let mut stopped = false;
-    let mut unwritten: Option<(u64, Vec<Instance>, Vec<Outcome>)> = None;
-    for (i, &c) in todo.iter().enumerate() {
-        if interrupted() || opts.stop_after.is_some_and(|n| i >= n) {
-            stopped = true;
-            break;
-        }
-        let t = Instant::now();
-        let instances = expand(study, ranges[i].clone(), &pool);
-        let previous = unwritten.take();
-        let (simulated, written) = pool.install(|| {
-            rayon::join(
-                || {
-                    let r = simulate(&prepared, &instances, &pool, &bar);
-                    (r, t.elapsed().as_secs_f64())
-                },
-                || previous.map(&mut write).transpose(),
-            )
-        });
-        written?;
-        let ((outcomes, chunk_info), seconds) = match simulated {
-            (Ok(r), s) => (r, s),
-            (Err(e), _) => return Err(e),
-        };
-        sim_seconds += seconds;
-        // run.json's GPU record covers every chunk, not only the last.
-        match (&mut info, chunk_info) {
-            (Some(so_far), Some(more)) => so_far.absorb(more),
-            (None, more) => info = more,
-            (Some(_), None) => {}
-        }
-        unwritten = Some((c, instances, outcomes));
-    }
-    if let Some(last) = unwritten {
-        write(last)?;
-    }
-    // Every chunk written is in the manifest on disk from here on.
-    saver.finish(&manifest)?;
-    if stopped {
+    let bar = progress_bar(todo_instances, opts.progress, "instances");
+    let mut writer = ChunkWriter::new(study, out, manifest)?;
+    let ran = run_chunks(study, opts, &prepared, &pool, &bar, &todo, &mut writer)?;
+    let stored_inline = writer.summaries.is_some();
+    let (mut manifest, summaries) = writer.finish()?;
+    if ran.stopped {
         bar.abandon();
         let (dir, done) = (out.display().to_string(), manifest.done.len());
         return Err(Interrupted { dir, done, total: own_total, resume }.into());
@@ -220,37 +128,14 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         });
     }
     let parts: Vec<folder::PartRef> = (0..manifest.chunks).map(|c| manifest.part(out, c)).collect();
-    let stored_inline = summaries.is_some();
     let mut publication = Publication::new();
     let written = write_results(study, &parts, out, opts.progress, summaries, &mut publication)
         .with_context(|| {
             format!("the final files were not written, and nothing was published; every finished chunk is kept. Once fixed, continue with: {resume}")
         })?;
-    let threads = pool.current_num_threads();
-    let steps = computed as f64 * study.context.steps as f64;
     let mut meta = run_meta(study, &manifest, written.seconds);
-    meta["backend"] = opts.backend.name().into();
-    meta["threads"] = threads.into();
-    // This invocation's work: all chunks, or those a resume computed.
-    meta["instances_computed"] = computed.into();
-    meta["simulation_seconds"] = sim_seconds.into();
-    meta["instance_steps_per_second"] = (if sim_seconds > 0.0 { steps / sim_seconds } else { 0.0 }).into();
-    meta["prepare_seconds"] = prepare_seconds.into();
-    // Start to finish, the final files included (run.json itself aside).
-    meta["wall_seconds"] = start.elapsed().as_secs_f64().into();
-    meta["publish_seconds"] = serde_json::to_value(publication.timing)?;
-    if let Some(e) = &estimated {
-        meta["estimate"] = serde_json::to_value(e)?;
-    }
-    if let Some(gpu) = &info {
-        meta["adapter"] = serde_json::to_value(&gpu.adapter)?;
-        meta["dispatch"] = serde_json::to_value(&gpu.config)?;
-        meta["gpu_seconds"] = serde_json::to_value(&gpu.timing)?;
-    }
-    if let Backend::Gpu(g) = &opts.backend {
-        // The estimate's probe compiles the pipelines the chunks then reuse.
-        meta["gpu_compile_seconds_total"] = g.compile_seconds().into();
-    }
+    let times = RunTimes { computed, prepare_seconds, start, estimated: estimated.as_ref(), publication: &publication };
+    add_run_record(&mut meta, study, opts, &pool, &ran, times)?;
     if stored_inline {
         // The growing files are runs.parquet and alarms.parquet once published.
         manifest.inline_file = Some("runs.parquet".into());
@@ -268,6 +153,196 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         lost_control: written.lost_control,
         note: String::new(),
     })
+}
+
+/// The estimate of time, disk and memory, printed before the chunks run
+/// (unless `--quiet`); a run the machine is short for is refused unless
+/// `--yes`. None where the run estimates nothing or has nothing to do.
+fn estimate_run(
+    study: &Study,
+    opts: &RunOptions,
+    prepared: &Prepared,
+    pool: &rayon::ThreadPool,
+    plan: Plan,
+) -> anyhow::Result<Option<Estimate>> {
+    if !opts.estimate || plan.todo == 0 {
+        return Ok(None);
+    }
+    let estimate = Estimate::probe(study, prepared, pool, plan)?;
+    if !opts.quiet {
+        eprintln!("{estimate}");
+    }
+    if let Some(short) = estimate.shortfall(&opts.out) {
+        if !opts.yes {
+            bail!(
+                "{short}: this run would not fit here. Free room, shrink the study (replicates, cells, or `[evaluate] alarms = false`), or pass --yes to start anyway"
+            );
+        }
+        eprintln!("warning: {short}; starting anyway (--yes)");
+    }
+    Ok(Some(estimate))
+}
+
+/// What the chunk loop leaves: the simulation's seconds, the GPU's record
+/// of every chunk, and whether it stopped early (a signal, `stop_after`).
+struct Ran {
+    sim_seconds: f64,
+    info: Option<gpu::RunInfo>,
+    stopped: bool,
+}
+
+/// Simulates the chunks `todo` in turn, each finished chunk written by
+/// `writer` while the next one simulates: both are jobs of the one worker
+/// pool, so the writing fills the workers' gaps instead of competing with
+/// them as a thread of its own would (one chunk in flight at most, so
+/// memory stays bounded).
+fn run_chunks(
+    study: &Study,
+    opts: &RunOptions,
+    prepared: &Prepared,
+    pool: &rayon::ThreadPool,
+    bar: &ProgressBar,
+    todo: &[u64],
+    writer: &mut ChunkWriter,
+) -> anyhow::Result<Ran> {
+    let mut ran = Ran { sim_seconds: 0.0, info: None, stopped: false };
+    let mut unwritten: Option<ChunkOutcomes> = None;
+    for (i, &c) in todo.iter().enumerate() {
+        if interrupted() || opts.stop_after.is_some_and(|n| i >= n) {
+            ran.stopped = true;
+            break;
+        }
+        let t = Instant::now();
+        let instances = expand(study, writer.manifest.range(c), pool);
+        let previous = unwritten.take();
+        let (simulated, written) = pool.install(|| {
+            rayon::join(
+                || (simulate(prepared, &instances, pool, bar), t.elapsed().as_secs_f64()),
+                || previous.map(|p| writer.write(p)).transpose(),
+            )
+        });
+        written?;
+        let ((outcomes, chunk_info), seconds) = (simulated.0?, simulated.1);
+        ran.sim_seconds += seconds;
+        // run.json's GPU record covers every chunk, not only the last.
+        match (&mut ran.info, chunk_info) {
+            (Some(so_far), Some(more)) => so_far.absorb(more),
+            (None, more) => ran.info = more,
+            (Some(_), None) => {}
+        }
+        unwritten = Some((c, instances, outcomes));
+    }
+    if let Some(last) = unwritten {
+        writer.write(last)?;
+    }
+    Ok(ran)
+}
+
+/// A chunk's number, instances and outcomes, waiting to be written.
+type ChunkOutcomes = (u64, Vec<Instance>, Vec<Outcome>);
+
+/// Turns each finished chunk into its parts, records them in the manifest
+/// and hands it to the saver thread.
+struct ChunkWriter<'a> {
+    study: &'a Study,
+    out: &'a Path,
+    manifest: folder::Manifest,
+    saver: ManifestSaver,
+    /// A run that writes every part of the study itself, in order, also
+    /// summarises each cell as its rows go by and stores the parts in the
+    /// growing final files; the final files then need no second reading of
+    /// the parts.
+    summaries: Option<Summaries<'a>>,
+}
+
+impl<'a> ChunkWriter<'a> {
+    fn new(study: &'a Study, out: &'a Path, mut manifest: folder::Manifest) -> anyhow::Result<ChunkWriter<'a>> {
+        let whole = manifest.done.is_empty() && manifest.shard.1 == 1;
+        let summaries = if whole { Some(Summaries::new(study, Some(out))?) } else { None };
+        if let Some((runs, alarms)) = summaries.as_ref().and_then(|s| s.file_names()) {
+            (manifest.inline_file, manifest.alarms_inline_file) = (Some(runs), alarms);
+        }
+        Ok(ChunkWriter { study, out, manifest, saver: ManifestSaver::new(out), summaries })
+    }
+
+    fn write(&mut self, (c, instances, outcomes): ChunkOutcomes) -> anyhow::Result<()> {
+        let study = self.study;
+        let mut runs = aggregate::runs_frame(study, &instances, &outcomes)?;
+        let tally = study.context.evaluate.is_some().then(|| Tally::of(study, &instances, &outcomes));
+        let mut tally_frame = tally.as_ref().map(|t| t.frame()).transpose()?;
+        let mut alarms = detection::alarms_frame(study, &instances, &outcomes)?;
+        let mut frames = vec![(PartKind::Runs, &mut runs)];
+        frames.extend(tally_frame.as_mut().map(|f| (PartKind::Tally, f)));
+        frames.extend(alarms.as_mut().map(|f| (PartKind::Alarms, f)));
+        let mut encoded = EncodedChunk::encode(c, &self.manifest.range(c), frames)?;
+        let sums = encoded.sums();
+        match self.summaries.as_mut() {
+            // The parts are stored in the growing final files only.
+            Some(s) => {
+                let runs_bytes = encoded.take(PartKind::Runs).context("a chunk has its runs part")?.into();
+                let tally = tally.zip(encoded.take(PartKind::Tally)).map(|(t, b)| (t, b.into()));
+                let alarms = encoded.take(PartKind::Alarms).map(Into::into);
+                let parts = ChunkParts { chunk: c, runs: (&runs, runs_bytes), tally, alarms };
+                let stored = s.push(parts)?.context("a whole run's final files grow with its parts")?;
+                self.manifest.inline.push(stored);
+            }
+            None => encoded.write_files(self.out)?,
+        }
+        self.manifest.record(sums);
+        self.saver.save(&self.manifest)
+    }
+
+    /// The manifest, saved with every chunk written (on disk from here
+    /// on), and the summaries of a whole run.
+    fn finish(mut self) -> anyhow::Result<(folder::Manifest, Option<Summaries<'a>>)> {
+        self.saver.finish(&self.manifest)?;
+        Ok((self.manifest, self.summaries))
+    }
+}
+
+/// The times and sizes run.json records of this invocation.
+struct RunTimes<'a> {
+    computed: usize,
+    prepare_seconds: f64,
+    start: Instant,
+    estimated: Option<&'a Estimate>,
+    publication: &'a Publication,
+}
+
+/// What run.json adds to [`run_meta`] for a run: the backend, threads and
+/// this invocation's work and times, the estimate, and the GPU's record.
+fn add_run_record(
+    meta: &mut serde_json::Value,
+    study: &Study,
+    opts: &RunOptions,
+    pool: &rayon::ThreadPool,
+    ran: &Ran,
+    t: RunTimes,
+) -> anyhow::Result<()> {
+    let steps = t.computed as f64 * study.context.steps as f64;
+    meta["backend"] = opts.backend.name().into();
+    meta["threads"] = pool.current_num_threads().into();
+    // This invocation's work: all chunks, or those a resume computed.
+    meta["instances_computed"] = t.computed.into();
+    meta["simulation_seconds"] = ran.sim_seconds.into();
+    meta["instance_steps_per_second"] = (if ran.sim_seconds > 0.0 { steps / ran.sim_seconds } else { 0.0 }).into();
+    meta["prepare_seconds"] = t.prepare_seconds.into();
+    // Start to finish, the final files included (run.json itself aside).
+    meta["wall_seconds"] = t.start.elapsed().as_secs_f64().into();
+    meta["publish_seconds"] = serde_json::to_value(t.publication.timing)?;
+    if let Some(e) = t.estimated {
+        meta["estimate"] = serde_json::to_value(e)?;
+    }
+    if let Some(gpu) = &ran.info {
+        meta["adapter"] = serde_json::to_value(&gpu.adapter)?;
+        meta["dispatch"] = serde_json::to_value(&gpu.config)?;
+        meta["gpu_seconds"] = serde_json::to_value(&gpu.timing)?;
+    }
+    if let Backend::Gpu(g) = &opts.backend {
+        // The estimate's probe compiles the pipelines the chunks then reuse.
+        meta["gpu_compile_seconds_total"] = g.compile_seconds().into();
+    }
+    Ok(())
 }
 
 /// Publishes the staged final files and run.json (`meta` with each staged

@@ -306,7 +306,7 @@ impl Study {
         }
         self.resolve_sigma_r().map_err(|(i, field, e)| {
             let label = self.cells[i].label();
-            FieldError::new(field, e).in_file(&self.path.display().to_string(), &format!("{label}: "))
+            FieldError::new(field, e).in_file(self.path.display().to_string(), format!("{label}: "))
         })?;
         self.sigma_r_pending = false;
         Ok(self)
