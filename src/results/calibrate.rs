@@ -17,7 +17,7 @@ use polars::prelude::*;
 
 use crate::results::detection::DETECTION;
 use crate::results::ledger::{self, Check, Inputs};
-use crate::results::stats::{clopper_pearson, garwood};
+use crate::results::stats::{beta_binomial_cs, clopper_pearson, gamma_poisson_cs, garwood};
 use crate::results::table::{distinct, f64_column, read_parquet, write_csv};
 
 pub use crate::model::evaluate::Target;
@@ -51,6 +51,13 @@ pub struct CalibrationRow {
     pub false_alarms_per_hour_hi: Option<f64>,
     pub false_alarm_prob: Option<f64>,
     pub false_alarm_prob_hi: Option<f64>,
+    /// The upper ends of the (two-sided, at the confidence) confidence
+    /// sequences at λ*: gamma–Poisson for the rate, beta-binomial for the
+    /// probability ([`crate::results::stats::gamma_poisson_cs`]). They hold
+    /// however often the table was looked at before, as the `_hi` bounds
+    /// (fixed-n) do not.
+    pub false_alarms_per_hour_cs_hi: Option<f64>,
+    pub false_alarm_prob_cs_hi: Option<f64>,
     pub detection: [Option<f64>; 11],
     /// Detected runs at λ* (how many delays the delay columns rest on).
     pub n_detected: Option<f64>,
@@ -314,7 +321,11 @@ pub fn calibrate_table(
                 let x = t.num("n_false_alarm", i).unwrap_or(0.0);
                 let hours = t.num("fault_free_exposure_hours", i).unwrap_or(0.0);
                 let n = t.num("n_runs", i).unwrap_or(0.0);
-                (garwood(x, hours, two_sided).1, clopper_pearson(x, n, two_sided).1)
+                let cs = (
+                    gamma_poisson_cs(x as u64, hours, confidence).1,
+                    beta_binomial_cs(x as u64, n as u64, confidence).1,
+                );
+                (garwood(x, hours, two_sided).1, clopper_pearson(x, n, two_sided).1, cs)
             });
             let lambda_star = star.and_then(|i| t.num(thr, i));
             let base = CalibrationRow {
@@ -329,6 +340,8 @@ pub fn calibrate_table(
                 false_alarms_per_hour_hi: fa_hi.map(|v| v.0),
                 false_alarm_prob: fa("false_alarm_prob"),
                 false_alarm_prob_hi: fa_hi.map(|v| v.1),
+                false_alarms_per_hour_cs_hi: fa_hi.map(|v| v.2.0),
+                false_alarm_prob_cs_hi: fa_hi.map(|v| v.2.1),
                 detection: [None; 11],
                 n_detected: None,
                 note,
@@ -408,6 +421,8 @@ pub fn rows_frame(rows: &[(CalibrationRow, f64)], group_fields: &[String]) -> an
     cols.push(f("false_alarms_per_hour_hi", |r| r.false_alarms_per_hour_hi));
     cols.push(f("false_alarm_prob", |r| r.false_alarm_prob));
     cols.push(f("false_alarm_prob_hi", |r| r.false_alarm_prob_hi));
+    cols.push(f("false_alarms_per_hour_cs_hi", |r| r.false_alarms_per_hour_cs_hi));
+    cols.push(f("false_alarm_prob_cs_hi", |r| r.false_alarm_prob_cs_hi));
     for (j, name) in DETECTION_COLUMNS.iter().enumerate() {
         cols.push(Column::new((*name).into(), rows.iter().map(|r| r.detection[j]).collect::<Vec<_>>()));
     }

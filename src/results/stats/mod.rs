@@ -1,6 +1,7 @@
 //! The statistics the tables, figures and comparisons use: exact binomial
 //! and Poisson intervals, quantile intervals, paired tests, the analytic run
-//! length of the h-consecutive rule, and the binning of fault magnitudes.
+//! length of the h-consecutive rule, the binning of fault magnitudes, and
+//! confidence sequences that stay valid under repeated looks.
 //!
 //! One file per family; everything is re-exported here.
 
@@ -8,6 +9,7 @@ mod binomial;
 mod chains;
 mod paired;
 mod poisson;
+mod sequential;
 mod streaming;
 mod survival;
 
@@ -15,6 +17,7 @@ pub use binomial::*;
 pub use chains::*;
 pub use paired::*;
 pub use poisson::*;
+pub use sequential::*;
 pub use streaming::*;
 pub use survival::*;
 
