@@ -225,18 +225,42 @@ fn calibration_rows_carry_the_sequences_beside_the_fixed_n_bounds() {
     let col = |name: &str| f64_column(&det, name).unwrap();
     let (dh, dl, x, n, hours) =
         (col("h"), col("lambda"), col("n_false_alarm"), col("n_runs"), col("fault_free_exposure_hours"));
-    let mut checked = 0;
-    for target in [Target::PerHour(100.0), Target::PerHour(1000.0)] {
-        for row in calibrate_table(&det, target, 0.95).unwrap().0 {
-            let Some(l) = row.lambda_star else { continue };
-            let d = (0..det.height()).find(|&i| dh[i] == row.h.map(f64::from) && dl[i] == Some(l)).unwrap();
+    let x_at = |i: usize| x[i].unwrap() as u64;
+    let at = |h: Option<u32>, l: f64| (0..det.height()).find(|&i| dh[i] == h.map(f64::from) && dl[i] == Some(l));
+    let (mut checked, mut settled, mut open) = (0, 0, 0);
+    for target in [Target::PerHour(100.0), Target::PerHour(1000.0), Target::PerHour(3000.0)] {
+        let rows = calibrate_table(&det, target, 0.95).unwrap().0;
+        // Bonferroni over the table's decisions (one per h with a λ*).
+        let level = 1.0 - 0.05 / rows.iter().filter(|r| r.lambda_star.is_some()).count().max(1) as f64;
+        for row in rows {
+            let Some(l) = row.lambda_star else {
+                assert_eq!((row.settled, row.episodes_to_settle), (None, None));
+                continue;
+            };
+            let d = at(row.h, l).unwrap();
             let (x, n, t) = (x[d].unwrap() as u64, n[d].unwrap() as u64, hours[d].unwrap());
             assert_eq!(row.false_alarms_per_hour_cs_hi, Some(gamma_poisson_cs(x, t, 0.95).1));
             assert_eq!(row.false_alarm_prob_cs_hi, Some(beta_binomial_cs(x, n, 0.95).1));
             assert!(row.false_alarms_per_hour_cs_hi >= row.false_alarms_per_hour_hi);
             assert!(row.false_alarm_prob_cs_hi >= row.false_alarm_prob_hi);
+            // Settled: the sequence at λ* under the target, and at the next
+            // smaller λ of the grid above it (none below λ = 2).
+            let v = target.value();
+            let grid = [2.0, 2.5, 3.0, 3.5, 4.0, 5.0];
+            let below = grid.iter().rev().find(|&&g| g < l).map(|&g| at(row.h, g).unwrap());
+            let above_target = below.is_none_or(|b| gamma_poisson_cs(x_at(b), hours[b].unwrap(), level).0 > v);
+            let want = gamma_poisson_cs(x, t, level).1 <= v && above_target;
+            assert_eq!(row.settled, Some(want), "h {:?}, λ* {l}, target {v}", row.h);
+            assert_eq!(row.settled_confidence, Some(level));
+            if want {
+                settled += 1;
+                assert_eq!(row.episodes_to_settle, Some(0.0));
+            } else {
+                open += 1;
+            }
             checked += 1;
         }
     }
-    assert!(checked >= 3, "{checked} rows with a λ*");
+    eprintln!("{checked} decisions: {settled} settled, {open} not");
+    assert!(checked >= 3 && settled >= 1 && open >= 1, "{checked} decisions: {settled} settled, {open} not");
 }

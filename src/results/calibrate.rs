@@ -58,6 +58,17 @@ pub struct CalibrationRow {
     /// (fixed-n) do not.
     pub false_alarms_per_hour_cs_hi: Option<f64>,
     pub false_alarm_prob_cs_hi: Option<f64>,
+    /// Whether λ* is settled on confidence sequences (section 11.5.2 of
+    /// docs/MODEL.md): the sequence's upper end at λ* meets the target, and
+    /// its lower end at the next smaller λ misses it; None without a λ*.
+    pub settled: Option<bool>,
+    /// The level each decision's sequences are taken at: the confidence's
+    /// α shared by Bonferroni among the table's decisions, 1 − α/D.
+    pub settled_confidence: Option<f64>,
+    /// The further fault-free episodes that would settle λ* if the counts
+    /// grew in proportion (0 when settled; None where the point estimates
+    /// lie on the wrong side of the target, so more episodes cannot).
+    pub episodes_to_settle: Option<f64>,
     pub detection: [Option<f64>; 11],
     /// Detected runs at λ* (how many delays the delay columns rest on).
     pub n_detected: Option<f64>,
@@ -264,6 +275,7 @@ pub fn calibrate_table(
         if t.str("fault_type", i) == Some("none") { e.0.push(i) } else { e.1.push(i) }
     }
     let mut rows = Vec::new();
+    let mut decisions: Vec<Decision> = Vec::new();
     // Groups in the order of their values, numbers as numbers (1e-6 before 1e-5).
     let mut groups: Vec<_> = groups.into_iter().collect();
     let text = |k: &[Option<String>]| k.iter().map(|v| v.clone().unwrap_or_default()).collect::<Vec<_>>();
@@ -342,12 +354,26 @@ pub fn calibrate_table(
                 false_alarm_prob_hi: fa_hi.map(|v| v.1),
                 false_alarms_per_hour_cs_hi: fa_hi.map(|v| v.2.0),
                 false_alarm_prob_cs_hi: fa_hi.map(|v| v.2.1),
+                settled: None,
+                settled_confidence: None,
+                episodes_to_settle: None,
                 detection: [None; 11],
                 n_detected: None,
                 note,
             };
+            let first_row = rows.len();
+            let counts = |i: usize| {
+                let num = |name: &str| t.num(name, i).unwrap_or(0.0);
+                (num("n_false_alarm"), num("n_runs"), num("fault_free_exposure_hours"))
+            };
             let faulty_cases: std::collections::BTreeSet<&str> =
                 faulty.iter().filter_map(|&i| t.str("case", i)).collect();
+            if let Some(star) = star {
+                // Its rows: one per faulty case, or the fault-free one alone.
+                let rows = first_row..first_row + faulty_cases.len().max(1);
+                let below = cands.iter().position(|&i| i == star).filter(|&p| p > 0).map(|p| counts(cands[p - 1]));
+                decisions.push(Decision { rows, star: counts(star), below });
+            }
             if faulty_cases.is_empty() {
                 rows.push(base);
                 continue;
@@ -373,7 +399,72 @@ pub fn calibrate_table(
             }
         }
     }
+    settle(&mut rows, &decisions, target, confidence);
     Ok((rows, group_fields))
+}
+
+/// False alarms, fault-free episodes and their hours at one λ.
+type Counts = (f64, f64, f64);
+
+/// One λ*(h) decision of a calibration: its rows, with the counts at λ*
+/// and at the next smaller λ.
+struct Decision {
+    rows: std::ops::Range<usize>,
+    star: Counts,
+    below: Option<Counts>,
+}
+
+/// Marks each decision's rows settled or not, the table's α shared among
+/// its decisions (Bonferroni), with the episodes that would settle it.
+fn settle(rows: &mut [CalibrationRow], decisions: &[Decision], target: Target, confidence: f64) {
+    let level = 1.0 - (1.0 - confidence) / decisions.len().max(1) as f64;
+    for d in decisions {
+        let done = settled(target, d.star, d.below, level, 1.0);
+        let more = if done { Some(0.0) } else { episodes_to_settle(target, d, level) };
+        for row in &mut rows[d.rows.clone()] {
+            (row.settled, row.settled_confidence, row.episodes_to_settle) = (Some(done), Some(level), more);
+        }
+    }
+}
+
+/// The target quantity's confidence sequence at `level` on counts scaled by `m`.
+fn sequence(target: Target, (x, n, hours): Counts, level: f64, m: f64) -> (f64, f64) {
+    let (x, n) = ((x * m).round() as u64, (n * m).round() as u64);
+    match target {
+        Target::PerHour(_) => gamma_poisson_cs(x, hours * m, level),
+        Target::PerEpisode(_) => beta_binomial_cs(x, n, level),
+    }
+}
+
+/// Settled: the sequence's upper end at λ* meets the target, and its lower
+/// end at the next smaller λ exceeds it (or λ* is the grid's smallest).
+fn settled(target: Target, star: Counts, below: Option<Counts>, level: f64, m: f64) -> bool {
+    let v = target.value();
+    sequence(target, star, level, m).1 <= v && below.is_none_or(|b| sequence(target, b, level, m).0 > v)
+}
+
+/// As [`episodes_needed`]: the smallest common scale of the counts that
+/// settles the decision, as further episodes; None where the point
+/// estimates are on the wrong side of the target.
+fn episodes_to_settle(target: Target, d: &Decision, level: f64) -> Option<f64> {
+    let point = |(x, n, hours): Counts| if let Target::PerHour(_) = target { x / hours } else { x / n };
+    if !(point(d.star) < target.value()) || d.below.is_some_and(|b| !(point(b) > target.value())) {
+        return None;
+    }
+    let ok = |m: f64| settled(target, d.star, d.below, level, m);
+    let mut hi = 2.0;
+    while !ok(hi) {
+        hi *= 2.0;
+        if hi > 1e9 {
+            return None;
+        }
+    }
+    let mut lo = 1.0;
+    for _ in 0..50 {
+        let mid = 0.5 * (lo + hi);
+        if ok(mid) { hi = mid } else { lo = mid }
+    }
+    Some((d.star.1 * hi - d.star.1).ceil())
 }
 
 /// Writes calibration rows, each with the confidence it was found at, to `path`.
@@ -423,6 +514,9 @@ pub fn rows_frame(rows: &[(CalibrationRow, f64)], group_fields: &[String]) -> an
     cols.push(f("false_alarm_prob_hi", |r| r.false_alarm_prob_hi));
     cols.push(f("false_alarms_per_hour_cs_hi", |r| r.false_alarms_per_hour_cs_hi));
     cols.push(f("false_alarm_prob_cs_hi", |r| r.false_alarm_prob_cs_hi));
+    cols.push(Column::new("settled".into(), rows.iter().map(|r| r.settled).collect::<Vec<_>>()));
+    cols.push(f("settled_confidence", |r| r.settled_confidence));
+    cols.push(f("episodes_to_settle", |r| r.episodes_to_settle));
     for (j, name) in DETECTION_COLUMNS.iter().enumerate() {
         cols.push(Column::new((*name).into(), rows.iter().map(|r| r.detection[j]).collect::<Vec<_>>()));
     }
@@ -485,11 +579,48 @@ pub fn format_grouped(rows: &[CalibrationRow], confidence: f64, all_h: bool) -> 
                 lines.extend(wrap(&format!("    {n}"), 6));
             }
         }
+        if let Some(line) = settled_line(rows.iter().filter(|r| r.target == target)) {
+            lines.extend(wrap(&line, 4));
+        }
     }
     if let Some(remark) = h_remark(&hs, &every_h) {
         lines.push(format!("  ({remark}; the answer file has every h)"));
     }
     lines
+}
+
+/// How many of a target's λ*(h) its confidence sequences settle, and what
+/// the others need; None where there is no λ*.
+fn settled_line<'a>(rows: impl Iterator<Item = &'a CalibrationRow>) -> Option<String> {
+    // One decision per (group, rule, h): its rows (one per faulty case) agree.
+    let mut seen = Vec::new();
+    let decisions: Vec<&CalibrationRow> = rows
+        .filter(|r| r.settled.is_some())
+        .filter(|r| {
+            let key = (r.group.clone(), r.rule.clone(), r.h);
+            !seen.contains(&key) && {
+                seen.push(key);
+                true
+            }
+        })
+        .collect();
+    let level = decisions.first()?.settled_confidence?;
+    let done = decisions.iter().filter(|r| r.settled == Some(true)).count();
+    let open: Vec<Option<f64>> =
+        decisions.iter().filter(|r| r.settled == Some(false)).map(|r| r.episodes_to_settle).collect();
+    let rest = match (open.is_empty(), open.iter().flatten().copied().reduce(f64::max)) {
+        (true, _) => String::new(),
+        (false, Some(most)) if open.iter().all(Option::is_some) => {
+            format!("; the others need up to about {most:.0} more fault-free episodes")
+        }
+        (false, _) => "; some cannot be settled by more episodes (the rate seen at λ* or at the λ below it is on the wrong side of the target)".into(),
+    };
+    Some(format!(
+        "  settled at every look (confidence sequences, each at {:.2} %, the α shared by the {} λ*): {done} of {}{rest}",
+        level * 100.0,
+        decisions.len(),
+        decisions.len()
+    ))
 }
 
 /// The h a printed headline shows when a study evaluates more than five.
@@ -520,4 +651,26 @@ pub fn h_remark<T: std::fmt::Display>(shown: &[T], all: &[T]) -> Option<String> 
         let list: Vec<String> = shown.iter().map(|h| h.to_string()).collect();
         format!("h = {} shown of {} evaluated", list.join(", "), all.len())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// 5 false alarms in an hour at λ*, 40 at the λ below, target 20 per
+    /// hour: not settled yet; the episodes it names settle it when the
+    /// counts grow in proportion, and a tenth fewer do not.
+    #[test]
+    fn the_episodes_to_settle_are_the_least_that_settle_it() {
+        let target = Target::PerHour(20.0);
+        let d = Decision { rows: 0..1, star: (5.0, 100.0, 1.0), below: Some((40.0, 100.0, 1.0)) };
+        assert!(!settled(target, d.star, d.below, 0.95, 1.0));
+        let more = episodes_to_settle(target, &d, 0.95).unwrap();
+        let scale = |e: f64| (100.0 + e) / 100.0;
+        assert!(settled(target, d.star, d.below, 0.95, scale(more)), "{more}");
+        assert!(!settled(target, d.star, d.below, 0.95, scale(0.9 * more)), "{more}");
+        // The point estimate above the target: more episodes cannot settle it.
+        let wrong = Decision { rows: 0..1, star: (30.0, 100.0, 1.0), below: None };
+        assert_eq!(episodes_to_settle(target, &wrong, 0.95), None);
+    }
 }
