@@ -172,6 +172,8 @@ fn compare_pairs_replicates_and_agrees_with_a_direct_pairing() {
         let share = |keep: fn(f64) -> bool| d.iter().filter(|&&x| keep(x)).count() as f64 / d.len() as f64;
         assert_eq!(r.frac_b_lower, Some(share(|x| x < 0.0)));
         assert_eq!(r.frac_equal, Some(share(|x| x == 0.0)));
+        // No stated range for a continuous column: no confidence sequence.
+        assert_eq!((r.mean_diff_cs_lo, r.sign_settled), (None, None));
     }
     // Neither side can alarm differently (the oracle does not touch the detector
     // before its first alarm, and a bias of ≥ 1e-3 rad alarms on k_f): no discordant pair.
@@ -179,6 +181,10 @@ fn compare_pairs_replicates_and_agrees_with_a_direct_pairing() {
     for r in rows.iter().filter(|r| r.column == "detected") {
         assert_eq!((r.mean_diff, r.p_mcnemar), (Some(0.0), Some(1.0)));
         assert_eq!((r.frac_b_lower, r.frac_equal), (Some(0.0), Some(1.0)));
+        // A boolean's B − A lies in [−1, 1]: its sequence around 0, the sign not settled.
+        let cs = scara_mc::results::stats::normal_mixture_cs(0.0, r.n_pairs as u64, 2.0, 0.95, 1000);
+        assert_eq!((r.mean_diff_cs_lo, r.mean_diff_cs_hi, r.sign_settled), (Some(cs.0), Some(cs.1), Some(false)));
+        assert!(cs.0 < 0.0 && cs.1 > 0.0);
     }
     // Printed in the column's unit, with the ties.
     let (a, b) = ("case=never".parse().unwrap(), "case=oracle".parse().unwrap());

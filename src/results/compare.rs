@@ -9,7 +9,7 @@ use anyhow::{Context as _, bail};
 use polars::prelude::*;
 
 use super::ledger::{self, Check, Inputs};
-use super::stats::{mcnemar_exact, paired_t, wilcoxon_p};
+use super::stats::{mcnemar_exact, normal_mixture_cs, paired_t, wilcoxon_p};
 use super::table::{f64_column, write_csv};
 use crate::model::rng::Stream;
 
@@ -120,6 +120,15 @@ pub struct Comparison {
     pub frac_equal: Option<f64>,
     /// Boolean columns: the exact McNemar p-value on the discordant pairs.
     pub p_mcnemar: Option<f64>,
+    /// Boolean columns (B − A in [−1, 1]): the normal-mixture confidence
+    /// sequence for the mean difference at 95 %, tuned to
+    /// [`SEQUENCE_PLANNED_PAIRS`], valid however often the comparison was
+    /// looked at as replicates were added; and whether it excludes 0 (the
+    /// sign of B − A settled). None for other columns, whose range is not
+    /// known.
+    pub mean_diff_cs_lo: Option<f64>,
+    pub mean_diff_cs_hi: Option<f64>,
+    pub sign_settled: Option<bool>,
 }
 
 /// The 95 % percentile bootstrap interval of the mean of `d` (2,000
@@ -313,6 +322,10 @@ fn tell_apart(runs: &DataFrame, i: usize, j: usize, by: &[String]) -> String {
     }
 }
 
+/// The pairs a comparison's confidence sequence is tuned to be narrowest
+/// at: fixed, so that the sequence is one across every look.
+pub const SEQUENCE_PLANNED_PAIRS: u64 = 1000;
+
 /// B − A over the pairs for each column, per `by` group (the rows of
 /// compare.csv), from runs.parquet's rows.
 pub fn compare_runs(
@@ -372,6 +385,8 @@ fn compare_pairs(
         xs.iter().filter(|(x, y)| *x == 0.0 && *y == 1.0).count() as u64,
         xs.iter().filter(|(x, y)| *x == 1.0 && *y == 0.0).count() as u64,
     );
+    let cs = (is_bool && !da.is_empty())
+        .then(|| normal_mixture_cs(da.iter().sum(), da.len() as u64, 2.0, 0.95, SEQUENCE_PLANNED_PAIRS));
     let share = |f: &dyn Fn(f64) -> bool| {
         (!da.is_empty()).then(|| da.iter().filter(|&&d| f(d)).count() as f64 / da.len() as f64)
     };
@@ -393,6 +408,9 @@ fn compare_pairs(
         frac_b_lower: share(&|d| d < 0.0),
         frac_equal: share(&|d| d == 0.0),
         p_mcnemar: is_bool.then(|| mcnemar_exact(n01, n10)),
+        mean_diff_cs_lo: cs.map(|c| c.0),
+        mean_diff_cs_hi: cs.map(|c| c.1),
+        sign_settled: cs.map(|(lo, hi)| lo > 0.0 || hi < 0.0),
     }
 }
 
@@ -427,6 +445,9 @@ pub fn frame(a: &Filter, b: &Filter, by: &[String], rows: &[Comparison]) -> Pola
     cols.push(f("frac_b_lower", |r| r.frac_b_lower));
     cols.push(f("frac_equal", |r| r.frac_equal));
     cols.push(f("p_mcnemar", |r| r.p_mcnemar));
+    cols.push(f("mean_diff_cs_lo", |r| r.mean_diff_cs_lo));
+    cols.push(f("mean_diff_cs_hi", |r| r.mean_diff_cs_hi));
+    cols.push(Column::new("sign_settled".into(), rows.iter().map(|r| r.sign_settled).collect::<Vec<_>>()));
     DataFrame::new(n, cols)
 }
 
