@@ -579,3 +579,30 @@ fn the_no_gpu_profile_leaves_out_exactly_the_tests_that_open_an_adapter() {
         "the no-gpu profile's filter is needs_an_adapter's"
     );
 }
+
+/// run.json counts what the GPU read back: each instance's final state,
+/// and its one-pass evaluation words (armed steps, ring head, settings
+/// left, 3 class runs, 6 CUSUM sums, a ring of 6 |z| per step of the
+/// longest h, an alarmed count per h, then a first alarm per setting of
+/// the rule with the most).
+#[test]
+fn gpu_readback_bytes_are_counted_in_run_json() {
+    use scara_mc::engine::Backend;
+    use scara_mc::runner::{RunOptions, run_study};
+    let text = "[study]\nseed = 4\nreplicates = 100\nepisode = 1.5\n[residual]\ngenerator = \"iid\"\n\
+                [controller]\nswitching = \"never\"\n[evaluate]\nh = [1, 2, 3]\nlambda = [2, 3, 4, 5]\n";
+    let dir = crate::scratch("gpu_readback");
+    std::fs::write(dir.join("r.toml"), text).unwrap();
+    let study = Study::load(&dir.join("r.toml")).unwrap();
+    let out = dir.join("out");
+    let backend = Backend::Gpu(std::sync::Arc::new(open_gpu()));
+    run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(backend, &out) }).unwrap();
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();
+    let bytes = &meta["gpu_readback_bytes"];
+    let n = study.instance_count() as u64;
+    assert_eq!(bytes["outcomes"].as_u64(), Some(n * size_of::<State32>() as u64), "{bytes}");
+    let (n_h, n_lambda, h_max) = (3u64, 4u64, 3u64);
+    let words = 3 + 3 + 6 + 6 * h_max + n_h + n_h * n_lambda;
+    assert_eq!(bytes["evaluation"].as_u64(), Some(n * words * 4), "{bytes}");
+}

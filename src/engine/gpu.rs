@@ -231,11 +231,21 @@ pub struct Timing {
     pub readback: f64,
 }
 
+/// The bytes a run read back from the device (run.json's
+/// `gpu_readback_bytes`): the instances' final states, and their one-pass
+/// evaluation words.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct ReadbackBytes {
+    pub outcomes: u64,
+    pub evaluation: u64,
+}
+
 /// A finished GPU run.
 pub struct GpuRun {
     pub outcomes: Vec<Outcome>,
     pub config: DispatchConfig,
     pub timing: Timing,
+    pub readback: ReadbackBytes,
 }
 
 /// What a run records of the GPU: the adapter, the dispatch configuration
@@ -245,6 +255,7 @@ pub struct RunInfo {
     pub adapter: AdapterSummary,
     pub config: DispatchConfig,
     pub timing: Timing,
+    pub readback: ReadbackBytes,
 }
 
 impl RunInfo {
@@ -257,6 +268,8 @@ impl RunInfo {
         c.min_steps_per_dispatch = c.min_steps_per_dispatch.min(l.min_steps_per_dispatch);
         c.max_steps_per_dispatch = c.max_steps_per_dispatch.max(l.max_steps_per_dispatch);
         c.pipelines_compiled += l.pipelines_compiled;
+        self.readback.outcomes += later.readback.outcomes;
+        self.readback.evaluation += later.readback.evaluation;
         let (t, l) = (&mut self.timing, later.timing);
         t.compile += l.compile;
         t.upload += l.upload;
@@ -393,6 +406,7 @@ impl Gpu {
             self.storage("stages", bytemuck::cast_slice(&padded_fine(&tables.fine))),
         );
         let mut timing = Timing { upload: start.elapsed().as_secs_f64(), ..Timing::default() };
+        let mut readback = ReadbackBytes::default();
         let mut config = DispatchConfig {
             workgroup: self.workgroup,
             min_steps_per_dispatch: u32::MAX,
@@ -514,8 +528,11 @@ impl Gpu {
 
             let t2 = Instant::now();
             let back = self.read_states(&states, state_bytes, &batch_name)?;
+            readback.outcomes += state_bytes;
             let alarms: Vec<u32> = if eval.stride > 0 {
-                self.read_buffer::<u32>(&evals, (eval_init.len() * 4) as u64, &batch_name)?
+                let bytes = (eval_init.len() * 4) as u64;
+                readback.evaluation += bytes;
+                self.read_buffer::<u32>(&evals, bytes, &batch_name)?
             } else {
                 Vec::new()
             };
@@ -547,7 +564,7 @@ impl Gpu {
             config.min_steps_per_dispatch = 0;
         }
         let outcomes = super::in_instance_order(blocks, instances.len());
-        Ok(GpuRun { outcomes, config, timing })
+        Ok(GpuRun { outcomes, config, timing, readback })
     }
 
     pub(crate) fn buffer(&self, label: &str, size: u64, usage: wgpu::BufferUsages) -> wgpu::Buffer {

@@ -153,7 +153,12 @@ impl Prepared<'_> {
                 let run = g.run_with(instances, tables(), progress)?;
                 (
                     run.outcomes,
-                    Some(gpu::RunInfo { adapter: g.adapter.clone(), config: run.config, timing: run.timing }),
+                    Some(gpu::RunInfo {
+                        adapter: g.adapter.clone(),
+                        config: run.config,
+                        timing: run.timing,
+                        readback: run.readback,
+                    }),
                 )
             }
         })

@@ -337,6 +337,7 @@ fn add_run_record(
         meta["adapter"] = serde_json::to_value(&gpu.adapter)?;
         meta["dispatch"] = serde_json::to_value(&gpu.config)?;
         meta["gpu_seconds"] = serde_json::to_value(&gpu.timing)?;
+        meta["gpu_readback_bytes"] = serde_json::to_value(gpu.readback)?;
     }
     if let Backend::Gpu(g) = &opts.backend {
         // The estimate's probe compiles the pipelines the chunks then reuse.
