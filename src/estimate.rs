@@ -17,8 +17,8 @@ use crate::study::Study;
 /// Instances in the probe: enough to time the engine past its start-up.
 const PROBE_CPU: u32 = 256;
 const PROBE_GPU: u32 = 16_384;
-/// Times the probe is simulated, the median kept.
-const PROBE_TIMINGS: usize = 3;
+/// Times the probe is simulated; the second fastest is kept.
+const PROBE_TIMINGS: usize = 5;
 
 /// Values a summary column keeps exactly per cell before it buckets them
 /// ([`crate::results::summary`]'s sketch).
@@ -77,10 +77,12 @@ impl Estimate {
         // has them): a small study would otherwise be simulated twice.
         let n = (if gpu { PROBE_GPU } else { PROBE_CPU }).min((total / 16).max(total.min(64)) as u32).max(1);
         let instances: Vec<Instance> = (0..n).map(|i| study.instance(i)).collect();
-        // The median of a few timings: the first pays for the workers'
-        // start and cold caches, and a probe of tens of ms is as often
-        // preempted (one timing alone was off by 1.8x in CI), while the
-        // fastest is a best case the run does not keep up.
+        // The second fastest of five timings: the first pays for the
+        // workers' start and cold caches, and a probe of tens of ms is as
+        // often preempted, sometimes for longer than one timing (the median
+        // of three was off by 1.8x in two of three CI runs on a shared
+        // 2-core VM), while the fastest alone is a best case the run does
+        // not keep up.
         let mut timings = Vec::with_capacity(PROBE_TIMINGS);
         let mut outcomes = Vec::new();
         for _ in 0..PROBE_TIMINGS {
@@ -89,7 +91,7 @@ impl Estimate {
             timings.push(t.elapsed().as_secs_f64());
         }
         timings.sort_by(f64::total_cmp);
-        let typical = timings[timings.len() / 2];
+        let typical = timings[1];
         let rate = (n as f64 * study.context.steps as f64) / typical.max(1e-9);
         let sizes = PartSizes::of(study, &instances, &outcomes)?;
         let chunks = total.div_ceil(chunk.max(1));
