@@ -128,27 +128,39 @@ pub(crate) fn read_table(df: &DataFrame, group_fields: &[String]) -> anyhow::Res
 /// frequency (scaling x, n and the exposure together); None when the
 /// observed frequency itself misses the target (more episodes cannot help).
 fn episodes_needed(target: Target, x: f64, n: f64, hours: f64, confidence: f64) -> Option<f64> {
-    let point = match target {
-        Target::PerHour(_) => x / hours,
-        Target::PerEpisode(_) => x / n,
-    };
-    if !(point < target.value()) {
+    if !(observed(target, (x, n, hours)) < target.value()) {
         return None;
     }
     let ok = |m: f64| upper(target, x * m, n * m, hours * m, confidence) <= target.value();
+    let m = least_scale(ok, 1e12, 60)?;
+    Some((n * m - n).ceil())
+}
+
+/// The rate or probability the counts show, as `target` is stated.
+fn observed(target: Target, (x, n, hours): Counts) -> f64 {
+    match target {
+        Target::PerHour(_) => x / hours,
+        Target::PerEpisode(_) => x / n,
+    }
+}
+
+/// The least scale m ≥ 1 of the counts at which `ok` holds (it holds from
+/// some m on): doubled from 2 until it does (None past `most`), then
+/// `halvings` bisection steps.
+fn least_scale(ok: impl Fn(f64) -> bool, most: f64, halvings: u32) -> Option<f64> {
     let mut hi = 2.0;
     while !ok(hi) {
         hi *= 2.0;
-        if hi > 1e12 {
+        if hi > most {
             return None;
         }
     }
     let mut lo = 1.0;
-    for _ in 0..60 {
+    for _ in 0..halvings {
         let mid = 0.5 * (lo + hi);
         if ok(mid) { hi = mid } else { lo = mid }
     }
-    Some((n * hi - n).ceil())
+    Some(hi)
 }
 
 /// Calibrates every group of DIR's detection table for each target and
@@ -303,10 +315,12 @@ pub fn calibrate_table(
             let mut cands: Vec<usize> =
                 free.iter().copied().filter(|&i| t.num("h", i).map(|v| v as u32) == h).collect();
             cands.sort_by(|&x, &y| t.num(thr, x).unwrap_or(f64::NAN).total_cmp(&t.num(thr, y).unwrap_or(f64::NAN)));
+            let counts = |i: usize| -> Counts {
+                let num = |name: &str| t.num(name, i).unwrap_or(0.0);
+                (num("n_false_alarm"), num("n_runs"), num("fault_free_exposure_hours"))
+            };
             let bound = |i: usize| {
-                let x = t.num("n_false_alarm", i).unwrap_or(0.0);
-                let n = t.num("n_runs", i).unwrap_or(0.0);
-                let hours = t.num("fault_free_exposure_hours", i).unwrap_or(0.0);
+                let (x, n, hours) = counts(i);
                 upper(target, x, n, hours, confidence)
             };
             let star = cands.iter().copied().find(|&i| bound(i) <= target.value());
@@ -314,9 +328,7 @@ pub fn calibrate_table(
             if star.is_none()
                 && let Some(&last) = cands.last()
             {
-                let x = t.num("n_false_alarm", last).unwrap_or(0.0);
-                let n = t.num("n_runs", last).unwrap_or(0.0);
-                let hours = t.num("fault_free_exposure_hours", last).unwrap_or(0.0);
+                let (x, n, hours) = counts(last);
                 let lam = t.num(thr, last).unwrap_or(f64::NAN);
                 note = match episodes_needed(target, x, n, hours, confidence) {
                     Some(more) => format!(
@@ -330,9 +342,7 @@ pub fn calibrate_table(
             let fa = |name: &str| star.and_then(|i| t.num(name, i));
             let two_sided = 2.0 * confidence - 1.0;
             let fa_hi = star.map(|i| {
-                let x = t.num("n_false_alarm", i).unwrap_or(0.0);
-                let hours = t.num("fault_free_exposure_hours", i).unwrap_or(0.0);
-                let n = t.num("n_runs", i).unwrap_or(0.0);
+                let (x, n, hours) = counts(i);
                 let cs = (
                     gamma_poisson_cs(x as u64, hours, confidence).1,
                     beta_binomial_cs(x as u64, n as u64, confidence).1,
@@ -362,10 +372,6 @@ pub fn calibrate_table(
                 note,
             };
             let first_row = rows.len();
-            let counts = |i: usize| {
-                let num = |name: &str| t.num(name, i).unwrap_or(0.0);
-                (num("n_false_alarm"), num("n_runs"), num("fault_free_exposure_hours"))
-            };
             let faulty_cases: std::collections::BTreeSet<&str> =
                 faulty.iter().filter_map(|&i| t.str("case", i)).collect();
             if let Some(star) = star {
@@ -447,24 +453,12 @@ fn settled(target: Target, star: Counts, below: Option<Counts>, level: f64, m: f
 /// settles the decision, as further episodes; None where the point
 /// estimates are on the wrong side of the target.
 fn episodes_to_settle(target: Target, d: &Decision, level: f64) -> Option<f64> {
-    let point = |(x, n, hours): Counts| if let Target::PerHour(_) = target { x / hours } else { x / n };
-    if !(point(d.star) < target.value()) || d.below.is_some_and(|b| !(point(b) > target.value())) {
+    let v = target.value();
+    if !(observed(target, d.star) < v) || d.below.is_some_and(|b| !(observed(target, b) > v)) {
         return None;
     }
-    let ok = |m: f64| settled(target, d.star, d.below, level, m);
-    let mut hi = 2.0;
-    while !ok(hi) {
-        hi *= 2.0;
-        if hi > 1e9 {
-            return None;
-        }
-    }
-    let mut lo = 1.0;
-    for _ in 0..50 {
-        let mid = 0.5 * (lo + hi);
-        if ok(mid) { hi = mid } else { lo = mid }
-    }
-    Some((d.star.1 * hi - d.star.1).ceil())
+    let m = least_scale(|m| settled(target, d.star, d.below, level, m), 1e9, 50)?;
+    Some((d.star.1 * m - d.star.1).ceil())
 }
 
 /// Writes calibration rows, each with the confidence it was found at, to `path`.
