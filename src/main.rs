@@ -79,12 +79,17 @@ fn main() -> ExitCode {
         libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
     }
     // Keep freed memory for the next chunk instead of returning it to the
-    // system and faulting it back in (large buffers are mmap'ed by default).
+    // system and faulting it back in (large buffers are mmap'ed by default),
+    // and in one arena: a worker thread's own arena is a 64 MB heap that a
+    // chunk's buffers outgrow, so they were mapped and unmapped every chunk.
+    // One arena halved the system time of a 10^6-instance run (0.87 to
+    // 0.45 s) and cut `bench study`'s peak memory from 231 to 143 MB.
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only tunes glibc's allocator, before any thread exists.
     unsafe {
         libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 30);
         libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_ARENA_MAX, 1);
     }
     quiet_mesa();
     match run(Cli::parse()) {

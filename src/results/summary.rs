@@ -152,8 +152,12 @@ impl<'a> PartColumns<'a> {
         }
         let slice = |col: &Float64Chunked| col.slice(rows.start as i64, rows.len());
         for (stats, col) in c.errors.iter_mut().zip(&self.errors) {
-            for x in slice(col).iter().flatten() {
-                stats.add(x);
+            let part = slice(col);
+            // A column without nulls in one piece (as a run builds it) is read
+            // as a slice, without a validity check per value.
+            match part.cont_slice() {
+                Ok(values) => values.iter().for_each(|&x| stats.add(x)),
+                Err(_) => part.iter().flatten().for_each(|x| stats.add(x)),
             }
         }
         for (r, err) in rows.clone().zip(slice(self.post).iter()) {

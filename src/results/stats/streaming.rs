@@ -142,9 +142,71 @@ impl ExactSum {
 pub struct Sketch {
     /// The values, while there are at most EXACT_MAX.
     exact: Vec<f64>,
-    /// Counts per bucket, unordered (a hash lookup per value; sorted only
-    /// when a quantile is asked for).
-    buckets: rustc_hash::FxHashMap<i64, u64>,
+    /// Counts per bucket once past EXACT_MAX (empty before).
+    buckets: Buckets,
+}
+
+/// A sketch's bucket counts, dense: a page of 512 counts (one per top-9
+/// mantissa bits) for each sign and exponent that has a value, so adding a
+/// value is two array lookups (a hash lookup per value was most of a
+/// summary's cost); a column's values span a few exponents, a few pages.
+#[derive(Clone, Debug, Default)]
+struct Buckets {
+    zeros: u64,
+    /// Indexed by sign · 2^11 + exponent; empty until the first value.
+    pages: Vec<Option<Box<[u64; Buckets::PAGE]>>>,
+}
+
+impl Buckets {
+    const PAGE: usize = 1 << 9;
+    const PAGES: usize = 1 << 12;
+
+    fn is_empty(&self) -> bool {
+        self.pages.is_empty()
+    }
+
+    /// Adds `count` to bucket `key` ([`Sketch::key`]).
+    fn add(&mut self, key: i64, count: u64) {
+        if self.pages.is_empty() {
+            self.pages.resize(Self::PAGES, None); // in use from here on
+        }
+        if key == 0 {
+            self.zeros += count;
+            return;
+        }
+        let b = key.unsigned_abs() as usize - 1; // exponent · 2^9 + mantissa bits
+        let sign = (key < 0) as usize;
+        let page = self.pages[sign << 11 | b >> 9].get_or_insert_with(|| Box::new([0; Buckets::PAGE]));
+        page[b & (Self::PAGE - 1)] += count;
+    }
+
+    fn merge(&mut self, o: &Buckets) {
+        for (key, count) in o.iter() {
+            self.add(key, count);
+        }
+    }
+
+    /// (key, count) of every bucket with a value, keys ascending: the
+    /// negative ones from the largest magnitude down, zero, the positive
+    /// ones up.
+    fn iter(&self) -> impl Iterator<Item = (i64, u64)> + '_ {
+        let side = move |sign: usize| {
+            let pages = self.pages.get(sign << 11..(sign + 1) << 11).unwrap_or_default();
+            pages.iter().enumerate().filter_map(|(e, p)| Some((e, p.as_ref()?))).flat_map(move |(e, page)| {
+                page.iter().enumerate().filter(|(_, c)| **c > 0).map(move |(m, &c)| {
+                    let b = (e << 9 | m) as i64 + 1;
+                    (if sign == 1 { -b } else { b }, c)
+                })
+            })
+        };
+        let negative: Vec<(i64, u64)> = side(1).collect();
+        let zero = (self.zeros > 0).then_some((0, self.zeros));
+        negative.into_iter().rev().chain(zero).chain(side(0))
+    }
+
+    fn n(&self) -> u64 {
+        self.iter().map(|(_, c)| c).sum()
+    }
 }
 
 impl Sketch {
@@ -180,15 +242,11 @@ impl Sketch {
         !self.buckets.is_empty()
     }
 
-    fn bucket(&mut self, x: f64) {
-        *self.buckets.entry(Self::key(x)).or_default() += 1;
-    }
-
     /// Past EXACT_MAX values, every value goes into its bucket.
     fn spill(&mut self) {
         if self.is_bucketed() || self.exact.len() > Self::EXACT_MAX {
             for x in std::mem::take(&mut self.exact) {
-                self.bucket(x);
+                self.buckets.add(Self::key(x), 1);
             }
         }
     }
@@ -199,7 +257,7 @@ impl Sketch {
             return;
         }
         if self.is_bucketed() {
-            self.bucket(x);
+            self.buckets.add(Self::key(x), 1);
         } else {
             self.exact.push(x);
             self.spill();
@@ -208,14 +266,12 @@ impl Sketch {
 
     pub fn merge(&mut self, o: &Sketch) {
         self.exact.extend_from_slice(&o.exact);
-        for (&k, &c) in &o.buckets {
-            *self.buckets.entry(k).or_default() += c;
-        }
+        self.buckets.merge(&o.buckets);
         self.spill();
     }
 
     pub fn n(&self) -> u64 {
-        self.exact.len() as u64 + self.buckets.values().sum::<u64>()
+        self.exact.len() as u64 + self.buckets.n()
     }
 
     /// The q-quantile, interpolated linearly between the order statistics
@@ -223,9 +279,7 @@ impl Sketch {
     /// midpoint); None for an empty sketch.
     pub fn quantile(&self, q: f64) -> Option<f64> {
         if self.is_bucketed() {
-            let mut sorted: Vec<(i64, u64)> = self.buckets.iter().map(|(&k, &c)| (k, c)).collect();
-            sorted.sort_unstable();
-            let counts = || sorted.iter().copied();
+            let counts = || self.buckets.iter();
             return interpolated_quantile(self.n(), q, |rank| value_of_rank(counts(), rank).map(Self::midpoint));
         }
         let mut sorted = self.exact.clone();
@@ -376,6 +430,12 @@ mod sketch_tests {
             let mut s = Sketch::default();
             v.iter().for_each(|&x| s.add(x));
             assert_eq!(s.is_bucketed(), !exact);
+            if !exact {
+                // The pages hold what a map from key to count would, in key order.
+                let mut map = std::collections::BTreeMap::<i64, u64>::new();
+                v.iter().for_each(|&x| *map.entry(Sketch::key(x)).or_default() += 1);
+                assert_eq!(s.buckets.iter().collect::<Vec<_>>(), map.into_iter().collect::<Vec<_>>());
+            }
             let mut sorted = v.clone();
             sorted.sort_by(f64::total_cmp);
             let (mut a, mut b) = (Sketch::default(), Sketch::default());
