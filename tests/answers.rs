@@ -342,3 +342,50 @@ fn a_mean_delay_of_fewer_than_five_detections_is_dashed_and_says_so() {
     }
     assert!(thin_seen > 0, "the study has a thin line to test");
 }
+
+/// A compare question's decisions: each 0/1 column's row is one, its
+/// sequence drawn at 1 − 0.05/D so that the D hold together at 95 %,
+/// settled by its sign or, with a `resolution`, by its width; a column of
+/// no known range is no decision.
+#[test]
+fn a_compare_questions_decisions_share_the_error_budget() {
+    use scara_mc::results::stats::normal_mixture_cs;
+    let text = STUCK.replace(
+        "columns = [\"rms_err_post_xyz\"]",
+        "columns = [\"rms_err_post_xyz\", \"false_alarm\"]\nresolution = { false_alarm = 0.9 }",
+    );
+    let (out, study) = run("answers_decisions", &text);
+    let got = answer(&out, &study);
+    let csv = read_csv(&out.join("answers/stuck_against_fault_free.csv")).unwrap();
+    let column = strs(&csv, "column").unwrap();
+    let col = |n: &str| f64_column(&csv, n).unwrap();
+    let (n, mean, lo, hi, level) =
+        (col("n_pairs"), col("mean_diff"), col("settle_cs_lo"), col("settle_cs_hi"), col("settle_confidence"));
+    let settled: Vec<Option<bool>> = csv.column("settled").unwrap().bool().unwrap().iter().collect();
+    let want_level = 1.0 - 0.05 / 2.0; // loss_of_control and false_alarm
+    for r in 0..csv.height() {
+        if column[r] == "rms_err_post_xyz" {
+            assert_eq!((lo[r], settled[r], level[r]), (None, None, None), "no known range: no decision");
+            continue;
+        }
+        assert_eq!(level[r], Some(want_level), "{}", column[r]);
+        let m = n[r].unwrap();
+        let (l, h) = normal_mixture_cs((m * mean[r].unwrap()).round(), m as u64, 2.0, want_level, 1000);
+        assert!((lo[r].unwrap() - l).abs() < 1e-12 && (hi[r].unwrap() - h).abs() < 1e-12, "{}", column[r]);
+        let by_width = column[r] == "false_alarm" && (h - l) / 2.0 <= 0.9;
+        assert_eq!(settled[r], Some(l > 0.0 || h < 0.0 || by_width), "{}", column[r]);
+    }
+    let lost = column.iter().position(|c| c == "loss_of_control").unwrap();
+    assert_eq!(settled[lost], Some(true), "every stuck run loses control: B − A = 1 on 40 pairs");
+    assert_eq!(col("pairs_to_settle")[lost], Some(0.0));
+    let line = got[0].lines.iter().find(|l| l.starts_with("anytime-valid:")).expect("the decisions are printed");
+    assert!(line.contains("of 2 differences") && line.contains("97.50 %"), "{line}");
+    // A resolution for a column the comparison does not read is refused, naming it.
+    let bad = STUCK.replace(
+        "columns = [\"rms_err_post_xyz\"]",
+        "columns = [\"rms_err_post_xyz\"]\nresolution = { detected = 0.1 }",
+    );
+    let (out, study) = run("answers_bad_resolution", &bad);
+    let e = answers::answer_with(&out, &study.questions(), Check::Verify, "test").err().expect("refused");
+    assert!(format!("{e:#}").contains("`detected`, which the comparison does not read"), "{e:#}");
+}

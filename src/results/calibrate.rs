@@ -17,7 +17,7 @@ use polars::prelude::*;
 
 use crate::results::detection::DETECTION;
 use crate::results::ledger::{self, Check, Inputs};
-use crate::results::stats::{beta_binomial_cs, clopper_pearson, gamma_poisson_cs, garwood};
+use crate::results::stats::{beta_binomial_cs, clopper_pearson, gamma_poisson_cs, garwood, least_scale};
 use crate::results::table::{distinct, f64_column, read_parquet, write_csv};
 
 pub use crate::model::evaluate::Target;
@@ -142,25 +142,6 @@ fn observed(target: Target, (x, n, hours): Counts) -> f64 {
         Target::PerHour(_) => x / hours,
         Target::PerEpisode(_) => x / n,
     }
-}
-
-/// The least scale m ≥ 1 of the counts at which `ok` holds (it holds from
-/// some m on): doubled from 2 until it does (None past `most`), then
-/// `halvings` bisection steps.
-fn least_scale(ok: impl Fn(f64) -> bool, most: f64, halvings: u32) -> Option<f64> {
-    let mut hi = 2.0;
-    while !ok(hi) {
-        hi *= 2.0;
-        if hi > most {
-            return None;
-        }
-    }
-    let mut lo = 1.0;
-    for _ in 0..halvings {
-        let mid = 0.5 * (lo + hi);
-        if ok(mid) { hi = mid } else { lo = mid }
-    }
-    Some(hi)
 }
 
 /// Calibrates every group of DIR's detection table for each target and

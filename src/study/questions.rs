@@ -34,8 +34,9 @@ pub enum Ask {
     /// the group `on` names and read off every group at that threshold.
     Calibrate { targets: Vec<Target>, on: Conditions },
     /// The paired comparison of the runs `b` against the runs `a`, within
-    /// equal values of `by`, over `columns` (empty: the default columns).
-    Compare { a: Conditions, b: Conditions, by: Vec<String>, columns: Vec<String> },
+    /// equal values of `by`, over `columns` (empty: the default columns);
+    /// `resolution` settles a difference by its width.
+    Compare { a: Conditions, b: Conditions, by: Vec<String>, columns: Vec<String>, resolution: Resolution },
     /// Per group: λ*(h) and detection at it, rows h, one column per target.
     TradeOff { targets: Vec<Target> },
 }
@@ -56,6 +57,46 @@ impl Ask {
     }
 }
 
+/// A compare question's `resolution`: the half-width at which the
+/// anytime-valid sequence of a 0/1 column's B − A settles it even where it
+/// does not exclude 0 (the difference is then known to be that small):
+/// one for every column (`resolution = 0.01`) or per column (`resolution =
+/// { loss_of_control = 0.01 }`). Empty: only the sign settles.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Resolution {
+    pub every: Option<Real>,
+    pub by_column: Vec<(String, Real)>,
+}
+
+impl Resolution {
+    /// The resolution of `column`, if any.
+    pub fn of(&self, column: &str) -> Option<Real> {
+        self.by_column.iter().find(|(c, _)| c == column).map(|c| c.1).or(self.every)
+    }
+
+    fn read(value: Option<Value>) -> Result<Resolution, Refusal> {
+        let width = |v: &Value, at: &str| -> Result<Real, Refusal> {
+            let x = match v {
+                Value::Float(x) => *x,
+                Value::Integer(i) => *i as Real,
+                _ => return Err(("resolution", format!("{at}must be a number (a half-width of B − A)"))),
+            };
+            if !(x > 0.0 && x <= 1.0) {
+                return Err(("resolution", format!("{at}{x} is not a half-width in (0, 1] of B − A ∈ [−1, 1]")));
+            }
+            Ok(x)
+        };
+        match value {
+            None => Ok(Resolution::default()),
+            Some(Value::Table(t)) => {
+                let by_column = t.iter().map(|(c, v)| Ok((c.clone(), width(v, &format!("`{c}`: "))?)));
+                Ok(Resolution { every: None, by_column: by_column.collect::<Result<_, Refusal>>()? })
+            }
+            Some(v) => Ok(Resolution { every: Some(width(&v, "")?), by_column: Vec::new() }),
+        }
+    }
+}
+
 /// A `[[question]]` table as written.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -69,6 +110,7 @@ struct QuestionTable {
     b: Option<toml::Table>,
     by: Option<Vec<String>>,
     columns: Option<Vec<String>>,
+    resolution: Option<Value>,
 }
 
 /// The study's questions from its `question` entry (None: it asks none).
@@ -114,7 +156,7 @@ fn question(t: QuestionTable, fields: &[String], evaluated: bool) -> Result<Ques
     let ask = match t.kind.as_str() {
         "calibrate" | "trade-off" => {
             unused(&[("a", t.a.is_some()), ("b", t.b.is_some()), ("by", t.by.is_some())])?;
-            unused(&[("columns", t.columns.is_some())])?;
+            unused(&[("columns", t.columns.is_some()), ("resolution", t.resolution.is_some())])?;
             if !evaluated {
                 return Err(("kind", format!("a `{}` question reads the one-pass evaluation: add [evaluate]", t.kind)));
             }
@@ -138,7 +180,8 @@ fn question(t: QuestionTable, fields: &[String], evaluated: bool) -> Result<Ques
             for f in &by {
                 known("by", f, fields)?;
             }
-            Ask::Compare { a, b, by, columns: t.columns.unwrap_or_default() }
+            let resolution = Resolution::read(t.resolution)?;
+            Ask::Compare { a, b, by, columns: t.columns.unwrap_or_default(), resolution }
         }
         other => {
             return Err(("kind", format!("`{other}` is not a kind of question: calibrate, compare or trade-off")));
@@ -266,6 +309,21 @@ mod tests {
             ),
             ("[[question]]\nname = \"x\"\nkind = \"trade-off\"\ntarget_fap = [1.5]", true, "below 1"),
             ("[[question]]\nname = \"x\"\nkind = \"compare\"\nwhat = 1", false, "unknown field"),
+            (
+                "[[question]]\nname = \"x\"\nkind = \"trade-off\"\ntarget_fap = [0.1]\nresolution = 0.1",
+                true,
+                "takes no `resolution`",
+            ),
+            (
+                "[[question]]\nname = \"x\"\nkind = \"compare\"\na = { case = \"p\" }\nb = { case = \"q\" }\nresolution = 0",
+                false,
+                "not a half-width in (0, 1]",
+            ),
+            (
+                "[[question]]\nname = \"x\"\nkind = \"compare\"\na = { case = \"p\" }\nb = { case = \"q\" }\nresolution = { detected = \"small\" }",
+                false,
+                "`detected`: must be a number",
+            ),
         ];
         for (text, evaluated, want) in cases {
             let e = parse(text, evaluated).expect_err(text);
@@ -276,7 +334,7 @@ mod tests {
     #[test]
     fn compare_keeps_its_sides_and_fields() {
         let q = parse(
-            "[[question]]\nname = \"sw\"\nkind = \"compare\"\na = { case = \"never\" }\nb = { case = \"detector\" }\nby = [\"noise.sigma\"]\ncolumns = [\"detected\"]",
+            "[[question]]\nname = \"sw\"\nkind = \"compare\"\na = { case = \"never\" }\nb = { case = \"detector\" }\nby = [\"noise.sigma\"]\ncolumns = [\"detected\"]\nresolution = { detected = 0.02 }",
             false,
         )
         .unwrap();
@@ -285,6 +343,7 @@ mod tests {
             b: vec![("case".into(), "detector".into())],
             by: vec!["noise.sigma".into()],
             columns: vec!["detected".into()],
+            resolution: Resolution { every: None, by_column: vec![("detected".into(), 0.02)] },
         };
         assert_eq!(q[0].ask, want);
     }

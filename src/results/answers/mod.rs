@@ -7,7 +7,8 @@
 //! Kinds: `calibrate` (λ*(h) per group, [`calibration`], or on a reference
 //! group read off every group, [`reference`]), `trade-off` (the compact
 //! table of λ*(h) and detection, [`tradeoff`]) and `compare` (the paired
-//! comparison of `scara-mc compare`, loss of control among its rows).
+//! comparison of `scara-mc compare`, loss of control among its rows, and
+//! which of its differences are settled, [`compare`]).
 
 use std::path::{Path, PathBuf};
 
@@ -15,13 +16,13 @@ use anyhow::Context as _;
 use polars::prelude::*;
 
 use super::calibrate::{self, CalibrationRow};
-use super::compare::{self, Filter};
 use super::detection::DETECTION;
 use super::ledger::{self, Check, Inputs};
 use super::table::{read_parquet, write_csv};
 use super::text;
 use crate::study::questions::{Ask, Question};
 
+mod compare;
 mod reference;
 mod tradeoff;
 
@@ -72,7 +73,7 @@ fn answer_all(dir: &Path, questions: &[Question]) -> anyhow::Result<Vec<Answer>>
     for q in questions {
         let file = folder.join(format!("{}.csv", q.name));
         let answered = match &q.ask {
-            Ask::Compare { a, b, by, columns } => compare_answer(dir, a, b, by, columns),
+            Ask::Compare { a, b, by, columns, resolution } => compare::answer(dir, (a, b), by, columns, resolution),
             ask => {
                 if detection.is_none() {
                     detection = Some(read_detection(dir).with_context(|| format!("question `{}`", q.name))?);
@@ -156,26 +157,6 @@ fn calibration(
     let table = calibrate::rows_frame(&rows, &fields)?;
     let rows: Vec<CalibrationRow> = rows.into_iter().map(|r| r.0).collect();
     Ok((table, calibrate::format_grouped(&rows, CONFIDENCE, false)))
-}
-
-/// The paired comparison, loss of control first among its columns.
-fn compare_answer(
-    dir: &Path,
-    a: &[(String, String)],
-    b: &[(String, String)],
-    by: &[String],
-    columns: &[String],
-) -> anyhow::Result<(DataFrame, Vec<String>)> {
-    let (fa, fb) = (Filter(a.to_vec()), Filter(b.to_vec()));
-    let columns = match columns.is_empty() {
-        true => compare::DEFAULT_COLUMNS.iter().map(|c| c.to_string()).collect(),
-        false => compare::with_loss_of_control(columns),
-    };
-    let runs = compare::read_runs(dir, &fa, &fb, by, &columns)?;
-    let rows = compare::compare_runs(&runs, &fa, &fb, by, &columns)?;
-    let table = compare::frame(&fa, &fb, by, &rows)?;
-    let shown = compare::format_rows(&rows, &fa, &fb, by, Some(compare::PRINTED_LINES));
-    Ok((table, shown.lines().map(str::to_string).collect()))
 }
 
 /// The answers of `dir` as `run` and `answer` print them.

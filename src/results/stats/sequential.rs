@@ -101,6 +101,26 @@ pub fn normal_mixture_rho(v0: f64, alpha: f64) -> f64 {
     v0 / (x - 1.0)
 }
 
+/// The least scale m ≥ 1 of a sample's counts (every count times m, the
+/// estimates held) at which `ok` holds (it holds from some m on): how much
+/// more sampling settles a decision: doubled from 2 until it does (None past `most`), then
+/// `halvings` bisection steps.
+pub fn least_scale(ok: impl Fn(f64) -> bool, most: f64, halvings: u32) -> Option<f64> {
+    let mut hi = 2.0;
+    while !ok(hi) {
+        hi *= 2.0;
+        if hi > most {
+            return None;
+        }
+    }
+    let mut lo = 1.0;
+    for _ in 0..halvings {
+        let mid = 0.5 * (lo + hi);
+        if ok(mid) { hi = mid } else { lo = mid }
+    }
+    Some(hi)
+}
+
 /// The point in [a, b] where `f` crosses `level`, by bisection: `f` is
 /// monotone there, one side below the level and the other above.
 fn crossing(f: &dyn Fn(f64) -> f64, level: f64, a: f64, b: f64) -> f64 {

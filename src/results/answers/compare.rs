@@ -1,0 +1,181 @@
+//! A `compare` question's answer: `scara-mc compare`'s paired comparison,
+//! loss of control first among its columns, and its decisions (docs/MODEL.md
+//! §11.7): for each 0/1 column and group, whether the sign of B − A is
+//! settled on an anytime-valid sequence, or its width within the question's
+//! `resolution`. The question's decisions share the error budget
+//! (Bonferroni: each sequence at 1 − 0.05/D for D decisions), so that all of
+//! them hold together at 95 % however often the answer was looked at.
+
+use std::path::Path;
+
+use polars::prelude::*;
+
+use super::CONFIDENCE;
+use crate::results::compare::{self, Comparison, Filter, SEQUENCE_PLANNED_PAIRS};
+use crate::results::stats::{least_scale, normal_mixture_cs};
+use crate::study::questions::{Conditions, Resolution};
+
+/// The range of B − A for a 0/1 column: [−1, 1].
+const RANGE: f64 = 2.0;
+
+/// The most decisions named as unsettled in the printed answer.
+const NAMED: usize = 5;
+
+/// One decision: B − A of a 0/1 column in one group.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Decision {
+    /// The normal-mixture sequence at the question's Bonferroni level.
+    pub cs: (f64, f64),
+    pub settled: bool,
+    /// Pairs more, at the mean seen, that would settle it: 0 when settled;
+    /// None where none would (a mean of 0 and no resolution).
+    pub pairs_to_settle: Option<f64>,
+}
+
+/// The paired comparison with its decisions: compare.csv's columns, then
+/// `settle_cs_lo`, `settle_cs_hi`, `settled`, `pairs_to_settle` and
+/// `settle_confidence`.
+pub fn answer(
+    dir: &Path,
+    (a, b): (&Conditions, &Conditions),
+    by: &[String],
+    columns: &[String],
+    resolution: &Resolution,
+) -> anyhow::Result<(DataFrame, Vec<String>)> {
+    let (fa, fb) = (Filter(a.to_vec()), Filter(b.to_vec()));
+    let columns = match columns.is_empty() {
+        true => compare::DEFAULT_COLUMNS.iter().map(|c| c.to_string()).collect(),
+        false => compare::with_loss_of_control(columns),
+    };
+    let runs = compare::read_runs(dir, &fa, &fb, by, &columns)?;
+    let rows = compare::compare_runs(&runs, &fa, &fb, by, &columns)?;
+    let (decided, level) = decisions(&rows, resolution)?;
+    let mut table = compare::frame(&fa, &fb, by, &rows)?;
+    let f = |name: &str, v: &dyn Fn(&Decision) -> f64| {
+        Column::new(name.into(), decided.iter().map(|d| d.as_ref().map(v)).collect::<Vec<_>>())
+    };
+    table.hstack_mut(&[
+        f("settle_cs_lo", &|d| d.cs.0),
+        f("settle_cs_hi", &|d| d.cs.1),
+        Column::new("settled".into(), decided.iter().map(|d| d.map(|d| d.settled)).collect::<Vec<_>>()),
+        Column::new(
+            "pairs_to_settle".into(),
+            decided.iter().map(|d| d.and_then(|d| d.pairs_to_settle)).collect::<Vec<_>>(),
+        ),
+        Column::new("settle_confidence".into(), decided.iter().map(|d| d.map(|_| level)).collect::<Vec<_>>()),
+    ])?;
+    let shown = compare::format_rows(&rows, &fa, &fb, by, Some(compare::PRINTED_LINES));
+    let mut lines: Vec<String> = shown.lines().map(str::to_string).collect();
+    lines.extend(decision_lines(&rows, &decided, by, level));
+    Ok((table, lines))
+}
+
+/// Each row's decision (None for a column of no known range, or without
+/// pairs) and the level of every sequence, 1 − (1 − C)/D.
+pub fn decisions(rows: &[Comparison], resolution: &Resolution) -> anyhow::Result<(Vec<Option<Decision>>, f64)> {
+    let bounded = |r: &Comparison| r.mean_diff_cs_lo.is_some();
+    for (column, _) in &resolution.by_column {
+        match rows.iter().find(|r| &r.column == column) {
+            None => anyhow::bail!("`resolution` names `{column}`, which the comparison does not read"),
+            Some(r) if !bounded(r) && r.n_pairs > 0 => anyhow::bail!(
+                "`resolution` names `{column}`, whose range is not known, so it has no anytime-valid sequence \
+                 (a resolution applies to 0/1 columns)"
+            ),
+            Some(_) => {}
+        }
+    }
+    let d = rows.iter().filter(|r| bounded(r)).count().max(1);
+    let level = 1.0 - (1.0 - CONFIDENCE) / d as f64;
+    let decided = rows
+        .iter()
+        .map(|r| {
+            let mean = r.mean_diff.filter(|_| bounded(r))?;
+            Some(decide(mean, r.n_pairs as u64, level, resolution.of(&r.column)))
+        })
+        .collect();
+    Ok((decided, level))
+}
+
+/// The decision on `n` pairs of mean difference `mean` (a sum of whole
+/// differences, so taken as the nearest whole number).
+fn decide(mean: f64, n: u64, level: f64, resolution: Option<f64>) -> Decision {
+    let cs_at = |n: u64| normal_mixture_cs((mean * n as f64).round(), n, RANGE, level, SEQUENCE_PLANNED_PAIRS);
+    let settles = |n: u64| {
+        let (lo, hi) = cs_at(n);
+        lo > 0.0 || hi < 0.0 || resolution.is_some_and(|r| (hi - lo) / 2.0 <= r)
+    };
+    let settled = settles(n);
+    let scaled = |m: f64| (n as f64 * m).ceil();
+    let pairs_to_settle = match settled {
+        true => Some(0.0),
+        false => least_scale(|m| settles(scaled(m) as u64), 1e9, 50).map(|m| scaled(m) - n as f64),
+    };
+    Decision { cs: cs_at(n), settled, pairs_to_settle }
+}
+
+/// The decisions in words: how many are settled, at what level, and the
+/// unsettled ones with the pairs each needs.
+fn decision_lines(rows: &[Comparison], decided: &[Option<Decision>], by: &[String], level: f64) -> Vec<String> {
+    let made: Vec<(&Comparison, &Decision)> =
+        rows.iter().zip(decided).filter_map(|(r, d)| Some((r, d.as_ref()?))).collect();
+    if made.is_empty() {
+        return vec!["anytime-valid: no 0/1 column to decide (the others' intervals are fixed-n)".into()];
+    }
+    let settled = made.iter().filter(|(_, d)| d.settled).count();
+    let said = format!(
+        "anytime-valid: {settled} of {} differences of 0/1 columns settled (each sequence at {:.2} %, \
+         Bonferroni over {}: all hold together at {:.0} %)",
+        made.len(),
+        100.0 * level,
+        made.len(),
+        100.0 * CONFIDENCE
+    );
+    let mut lines = crate::results::text::wrap(&said, 2);
+    let open: Vec<String> = made
+        .iter()
+        .filter(|(_, d)| !d.settled)
+        .map(|(r, d)| {
+            let group: Vec<String> = by.iter().zip(&r.by).map(|(k, v)| format!("{k} = {v}")).collect();
+            let at = if group.is_empty() { String::new() } else { format!(" at {}", group.join(", ")) };
+            let more = match d.pairs_to_settle {
+                Some(p) => format!("about {p:.0} more pairs"),
+                None => "no difference seen, so no number of pairs settles its sign".into(),
+            };
+            format!("  not settled: {}{at} ({more})", r.column)
+        })
+        .collect();
+    let hidden = open.len().saturating_sub(NAMED);
+    lines.extend(open.into_iter().take(NAMED));
+    if hidden > 0 {
+        lines.push(format!("  and {hidden} more not settled (answers/*.csv: settled, pairs_to_settle)"));
+    }
+    lines
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `pairs_to_settle` is the least number of further pairs, at the mean
+    /// seen, after which the sequence excludes 0 (or is within the
+    /// resolution): settled there, not one pair sooner.
+    #[test]
+    fn pairs_to_settle_are_the_fewest_that_settle() {
+        let level = 1.0 - 0.05 / 3.0;
+        let settles = |mean: f64, n: u64, r: Option<f64>| {
+            let (lo, hi) = normal_mixture_cs((mean * n as f64).round(), n, 2.0, level, SEQUENCE_PLANNED_PAIRS);
+            lo > 0.0 || hi < 0.0 || r.is_some_and(|r| (hi - lo) / 2.0 <= r)
+        };
+        for (mean, n, r) in [(0.1, 100, None), (-0.05, 400, None), (0.0, 50, Some(0.1)), (0.02, 1000, Some(0.05))] {
+            let d = decide(mean, n, level, r);
+            assert!(!d.settled, "{mean} on {n}");
+            let k = d.pairs_to_settle.expect("a mean away from 0, or a resolution, settles") as u64;
+            assert!(settles(mean, n + k, r), "{mean} on {n}: settled after {k} more");
+            assert!(!settles(mean, n + k - 1, r), "{mean} on {n}: not after {} more", k - 1);
+        }
+        let d = decide(0.0, 100, level, None);
+        assert_eq!((d.settled, d.pairs_to_settle), (false, None), "no difference: no number of pairs settles its sign");
+        let d = decide(1.0, 40, level, None);
+        assert_eq!((d.settled, d.pairs_to_settle), (true, Some(0.0)));
+    }
+}
