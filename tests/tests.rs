@@ -24,6 +24,7 @@ mod properties;
 mod report;
 mod resume;
 mod rng;
+mod rounds;
 mod sequential;
 mod study;
 mod support;

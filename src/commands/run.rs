@@ -3,8 +3,7 @@
 use std::path::PathBuf;
 
 use scara_mc::engine;
-use scara_mc::results::ledger::Check;
-use scara_mc::results::{answers, calibrate, text, warnings};
+use scara_mc::results::{answers, text, warnings};
 use scara_mc::runner;
 use scara_mc::study::Study;
 
@@ -94,24 +93,21 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         ..runner::RunOptions::new(backend, out.to_path_buf())
     };
     runner::install_interrupt_handler();
-    let report = runner::run_study(&study, &opts)?;
+    let (done, looks) = runner::run_to_stop(&study, &opts, |look| say(&look_lines(&study, look)))?;
+    let report = done.report;
     if opts.shard.1 > 1 {
         say(std::slice::from_ref(&report.note));
         return Ok(());
+    }
+    if let Some(last) = looks.last() {
+        say(&stop_lines(&study, last, looks.len()));
     }
     // What the study asks comes first: who lost control, then the answers.
     if !args.quiet && !report.lost_control.is_empty() {
         println!("{}", report.lost_control.join("\n"));
     }
-    // calibration.csv for the [evaluate] targets, as `calibrate` writes it
-    // (what a later study's `lambda = { calibration = ... }` reads).
-    if !study.targets.is_empty()
-        && let Err(e) = calibrate::calibrate_with(out, &study.targets, answers::CONFIDENCE, Check::Verify, "run")
-    {
-        eprintln!("note: no calibration.csv written: {e:#}");
-    }
-    let questions = study.questions();
-    let answered = match answers::answer_with(out, &questions, Check::Verify, "run") {
+    done.notes.iter().for_each(|n| eprintln!("{n}"));
+    let answered = match done.answers {
         Ok(a) => a,
         Err(e) => {
             eprintln!("note: the study's questions were not answered: {e:#}");
@@ -149,4 +145,39 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         ));
     }
     Ok(())
+}
+
+/// A look of a `when_answered` run as it is made.
+fn look_lines(study: &Study, look: &runner::Look) -> Vec<String> {
+    text::wrap(
+        &format!(
+            "round of {} replicates per cell (of at most {}): {} of {} decisions settled",
+            look.replicates, study.replicates, look.settled, look.decisions
+        ),
+        4,
+    )
+}
+
+/// Where a `when_answered` run stopped, and what it left unsettled.
+fn stop_lines(study: &Study, last: &runner::Look, rounds: usize) -> Vec<String> {
+    let mut lines = match last.settled == last.decisions {
+        true => text::wrap(
+            &format!(
+                "stopped at {} of at most {} replicates per cell, after {rounds} rounds: every decision settled (rounds.json)",
+                last.replicates, study.replicates
+            ),
+            4,
+        ),
+        false => text::wrap(
+            &format!(
+                "ran to the most, {} replicates per cell: {} of {} decisions not settled (rounds.json):",
+                last.replicates,
+                last.decisions - last.settled,
+                last.decisions
+            ),
+            4,
+        ),
+    };
+    lines.extend(last.open.iter().take(10).map(|o| text::fit(&format!("  {o}"))));
+    lines
 }

@@ -564,21 +564,24 @@ pub fn format_grouped(rows: &[CalibrationRow], confidence: f64, all_h: bool) -> 
     lines
 }
 
+/// One row per decision, λ*(h) of a target, group and rule: the rows of
+/// one (one per faulty case) agree on it.
+pub fn one_per_decision<'a>(rows: impl Iterator<Item = &'a CalibrationRow>) -> Vec<&'a CalibrationRow> {
+    let mut seen = Vec::new();
+    rows.filter(|r| {
+        let key = (r.target, r.group.clone(), r.rule.clone(), r.h);
+        !seen.contains(&key) && {
+            seen.push(key);
+            true
+        }
+    })
+    .collect()
+}
+
 /// How many of a target's λ*(h) its confidence sequences settle, and what
 /// the others need; None where there is no λ*.
 fn settled_line<'a>(rows: impl Iterator<Item = &'a CalibrationRow>) -> Option<String> {
-    // One decision per (group, rule, h): its rows (one per faulty case) agree.
-    let mut seen = Vec::new();
-    let decisions: Vec<&CalibrationRow> = rows
-        .filter(|r| r.settled.is_some())
-        .filter(|r| {
-            let key = (r.group.clone(), r.rule.clone(), r.h);
-            !seen.contains(&key) && {
-                seen.push(key);
-                true
-            }
-        })
-        .collect();
+    let decisions: Vec<&CalibrationRow> = one_per_decision(rows).into_iter().filter(|r| r.settled.is_some()).collect();
     let level = decisions.first()?.settled_confidence?;
     let done = decisions.iter().filter(|r| r.settled == Some(true)).count();
     let open: Vec<Option<f64>> =

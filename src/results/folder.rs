@@ -534,7 +534,7 @@ fn read_range(path: &Path, range: Option<std::ops::Range<u64>>) -> anyhow::Resul
 /// The names scara-mc writes into an output folder, besides parts/ and
 /// the lock: a file of one of these names is the tool's where the folder's
 /// manifest is (study.toml only where the manifest says it wrote the copy).
-pub const OWN_FILES: [&str; 18] = [
+pub const OWN_FILES: [&str; 19] = [
     MANIFEST,
     "runs.parquet",
     detection::ALARMS,
@@ -553,7 +553,11 @@ pub const OWN_FILES: [&str; 18] = [
     ANSWERS,
     WARNINGS,
     TUNE_CSV,
+    ROUNDS,
 ];
+
+/// A `when_answered` run's record of its rounds (runner::rounds).
+pub const ROUNDS: &str = "rounds.json";
 
 /// Every warning of a run in full (the terminal gets one line per kind).
 pub const WARNINGS: &str = "warnings.txt";

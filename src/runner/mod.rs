@@ -24,6 +24,7 @@ use crate::study::Study;
 mod open;
 mod options;
 mod pipeline;
+mod rounds;
 mod shards;
 mod signals;
 
@@ -31,6 +32,7 @@ use open::{open_folder, write_study_copy};
 pub use options::{MAX_CHUNKS, RunOptions, default_chunk, resume_command, thread_pool};
 use pipeline::*;
 pub use pipeline::{run_study, simulate, simulate_study};
+pub use rounds::{Answered, Look, run_and_answer, run_to_stop};
 pub use shards::aggregate_shards;
 pub use signals::install_interrupt_handler;
 use signals::*;

@@ -7,7 +7,8 @@ use super::*;
 impl Study {
     /// The instance with global index `index`: cell-major, replicate-minor.
     /// Per-instance draws come from the setup stream of its random-number
-    /// key: the replicate (common random numbers) or the index.
+    /// key: the replicate (common random numbers) or cell · R + replicate
+    /// (the index, but for a round's R: [`Study::key_stride`]).
     pub fn instance(&self, index: u32) -> Instance {
         assert!(!self.sigma_r_pending, "a study's σ̂_r is measured (Study::measure_sigma_r) before it draws instances");
         let cell_idx = index / self.replicates;
@@ -16,7 +17,7 @@ impl Study {
         let c = &cell.config;
         let ts = self.context.ts;
         let seed = self.seed;
-        let rng_key = if c.study.common_random_numbers { replicate } else { index };
+        let rng_key = if c.study.common_random_numbers { replicate } else { cell_idx * self.key_stride + replicate };
         let u = |channel: u32| rng::uniform(seed, rng_key, rng::SETUP_STEP, channel);
 
         let mut plant = c.plant.arm();

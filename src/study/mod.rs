@@ -105,6 +105,12 @@ pub struct Study {
     pub source: std::sync::Arc<str>,
     pub seed: u64,
     pub replicates: u32,
+    /// R of the random-number key `cell · R + replicate` without common
+    /// random numbers: `replicates`, also in a round of fewer
+    /// ([`Study::round`]), so a round's runs are the full study's first ones.
+    pub key_stride: u32,
+    /// When a run ends.
+    pub stop: Stop,
     /// Replicates traced per cell (the first ones).
     pub trace: u32,
     /// D of `alarm_within_deadline`, s.
@@ -126,6 +132,47 @@ pub struct Study {
     /// [`Study::measure_sigma_r`] (a parallel generator, or `at_noise`):
     /// such a study draws no instance until it is.
     pub sigma_r_pending: bool,
+}
+
+/// When a run of a study ends (`[study] stop`, docs/MODEL.md §9.6).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Stop {
+    /// After `replicates` per cell (the default).
+    AtReplicates,
+    /// At the first of these rounds (replicates per cell, ascending, the
+    /// last `replicates`) at which every question's decisions are settled.
+    WhenAnswered { rounds: Vec<u32> },
+}
+
+/// The rounds of a `when_answered` study: `check_every`'s list, or its first
+/// round doubled (default 1000), each below `replicates`, then `replicates`.
+fn stop_rounds(s: &schema::StudySection) -> Result<Stop, FieldError> {
+    let field = |why: String| FieldError::new("study.check_every", why);
+    if s.stop == schema::StopRule::AtReplicates {
+        if s.check_every.is_some() {
+            return Err(field(
+                "sets the rounds of stop = \"when_answered\"; this study stops at its replicates".into(),
+            ));
+        }
+        return Ok(Stop::AtReplicates);
+    }
+    let mut rounds: Vec<u32> = match s.check_every.clone().unwrap_or(schema::CheckEvery::First(1000)) {
+        schema::CheckEvery::First(0) => return Err(field("a first round of 0 replicates".into())),
+        schema::CheckEvery::First(n) => {
+            std::iter::successors(Some(n), |&b| b.checked_mul(2)).take_while(|&b| b < s.replicates).collect()
+        }
+        schema::CheckEvery::Rounds(v) => {
+            if v.first() == Some(&0) || v.windows(2).any(|w| w[0] >= w[1]) {
+                return Err(field(format!("{v:?}: rounds of replicates rise from at least 1")));
+            }
+            if v.last().is_some_and(|&b| b > s.replicates) {
+                return Err(field(format!("{v:?}: a round beyond the {} replicates", s.replicates)));
+            }
+            v.into_iter().filter(|&b| b < s.replicates).collect()
+        }
+    };
+    rounds.push(s.replicates);
+    Ok(Stop::WhenAnswered { rounds })
 }
 
 /// A short text for a swept value: strings bare, the rest as TOML writes them.
@@ -236,11 +283,13 @@ impl Study {
                 || s.trace != first.trace
                 || s.common_random_numbers != first.common_random_numbers
                 || s.deadline != first.deadline
+                || s.stop != first.stop
+                || s.check_every != first.check_every
             {
                 return Err(err(
                     "",
                     "study",
-                    "seed, replicates, episode, control_period, substeps, trace, common_random_numbers and deadline are study-wide: cases and sweeps may not change them".into(),
+                    "seed, replicates, episode, control_period, substeps, trace, common_random_numbers, deadline, stop and check_every are study-wide: cases and sweeps may not change them".into(),
                 ));
             }
         }
@@ -269,6 +318,7 @@ impl Study {
             None => None,
         };
         let context = resolver.context(first, evaluate);
+        let stop = stop_rounds(first).map_err(|e| e.in_file(file, ""))?;
         let mut study = Study {
             name: first.name.clone().unwrap_or_else(|| default_name.to_string()),
             warnings: Vec::new(),
@@ -277,6 +327,8 @@ impl Study {
             source: std::sync::Arc::from(text),
             seed: first.seed,
             replicates: first.replicates,
+            key_stride: first.replicates,
+            stop,
             trace: first.trace,
             deadline: first.deadline,
             write_alarms: evaluate_section_alarms,
@@ -289,6 +341,7 @@ impl Study {
             context,
             sigma_r_pending: false,
         };
+        study.check_stop().map_err(|e| e.in_file(file, ""))?;
         study.sigma_r_pending = study.cells.iter().any(Cell::measures_sigma_r);
         study.warnings = study.net_mismatches();
         study.mbar_warnings = study.mbar_out_of_range();
@@ -347,6 +400,34 @@ impl Study {
     /// The SHA-256 of the study's text as parsed ([`Study::source`]).
     pub fn sha256(&self) -> String {
         crate::io::sha256(self.source.as_bytes())
+    }
+
+    /// The study cut to its first `replicates` per cell (a round of a
+    /// `when_answered` run): each run meets the draws it meets in the full
+    /// study (the key stride stays), traces at most that many.
+    pub fn round(&self, replicates: u32) -> Study {
+        assert!(replicates >= 1 && replicates <= self.replicates, "a round within the study's replicates");
+        Study { replicates, trace: self.trace.min(replicates), ..self.clone() }
+    }
+
+    /// Refuses a `when_answered` study whose questions have nothing to settle.
+    fn check_stop(&self) -> Result<(), FieldError> {
+        if self.stop == Stop::AtReplicates {
+            return Ok(());
+        }
+        let why = |w: &str| Err(FieldError::new("study.stop", w));
+        let questions = self.questions();
+        if questions.is_empty() {
+            return why(
+                "\"when_answered\" stops once the study's questions are settled, but it asks none: add [[question]] or [evaluate]",
+            );
+        }
+        if questions.iter().any(|q| matches!(&q.ask, questions::Ask::Calibrate { on, .. } if !on.is_empty())) {
+            return why(
+                "a calibrate question read on a reference group (`on`) is not decided on confidence sequences yet, so it cannot stop a run: drop `on`, or stop = \"at_replicates\"",
+            );
+        }
+        Ok(())
     }
 
     pub fn instance_count(&self) -> usize {

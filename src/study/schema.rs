@@ -192,6 +192,29 @@ pub(super) struct StudySection {
     /// `alarm_within_deadline` (detection in time, or its fault-free baseline).
     #[serde(default = "default_deadline")]
     pub(super) deadline: Real,
+    /// When a run ends: after `replicates` (the default), or at the first
+    /// round at which every question's decisions are settled.
+    #[serde(default)]
+    pub(super) stop: StopRule,
+    /// The rounds of `stop = "when_answered"`: the first round's replicates,
+    /// doubled at each round after (default 1000), or the rounds listed.
+    #[serde(default)]
+    pub(super) check_every: Option<CheckEvery>,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopRule {
+    #[default]
+    AtReplicates,
+    WhenAnswered,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(untagged)]
+pub enum CheckEvery {
+    First(u32),
+    Rounds(Vec<u32>),
 }
 
 fn default_deadline() -> Real {

@@ -41,7 +41,7 @@ pub fn answer(
     by: &[String],
     columns: &[String],
     resolution: &Resolution,
-) -> anyhow::Result<(DataFrame, Vec<String>)> {
+) -> anyhow::Result<super::Answered> {
     let (fa, fb) = (Filter(a.to_vec()), Filter(b.to_vec()));
     let columns = match columns.is_empty() {
         true => compare::DEFAULT_COLUMNS.iter().map(|c| c.to_string()).collect(),
@@ -66,8 +66,10 @@ pub fn answer(
     ])?;
     let shown = compare::format_rows(&rows, &fa, &fb, by, Some(compare::PRINTED_LINES));
     let mut lines: Vec<String> = shown.lines().map(str::to_string).collect();
-    lines.extend(decision_lines(&rows, &decided, by, level));
-    Ok((table, lines))
+    let open = unsettled(&rows, &decided, by);
+    lines.extend(decision_lines(&decided, &open, level));
+    let total = decided.iter().flatten().count();
+    Ok((table, lines, Some(super::Decisions { settled: total - open.len(), total, open })))
 }
 
 /// Each row's decision (None for a column of no known range, or without
@@ -113,41 +115,43 @@ fn decide(mean: f64, n: u64, level: f64, resolution: Option<f64>) -> Decision {
     Decision { cs: cs_at(n), settled, pairs_to_settle }
 }
 
-/// The decisions in words: how many are settled, at what level, and the
-/// unsettled ones with the pairs each needs.
-fn decision_lines(rows: &[Comparison], decided: &[Option<Decision>], by: &[String], level: f64) -> Vec<String> {
-    let made: Vec<(&Comparison, &Decision)> =
-        rows.iter().zip(decided).filter_map(|(r, d)| Some((r, d.as_ref()?))).collect();
-    if made.is_empty() {
+/// The unsettled decisions in words: the column and group, and the pairs
+/// each needs.
+fn unsettled(rows: &[Comparison], decided: &[Option<Decision>], by: &[String]) -> Vec<String> {
+    let open = rows.iter().zip(decided).filter_map(|(r, d)| Some((r, d.as_ref().filter(|d| !d.settled)?)));
+    open.map(|(r, d)| {
+        let group: Vec<String> = by.iter().zip(&r.by).map(|(k, v)| format!("{k} = {v}")).collect();
+        let at = if group.is_empty() { String::new() } else { format!(" at {}", group.join(", ")) };
+        let more = match d.pairs_to_settle {
+            Some(p) => format!("about {p:.0} more pairs"),
+            None => "no difference seen, so no number of pairs settles its sign".into(),
+        };
+        format!("{}{at}: {more}", r.column)
+    })
+    .collect()
+}
+
+/// The decisions as printed: how many are settled, at what level, and the
+/// first unsettled ones.
+fn decision_lines(decided: &[Option<Decision>], open: &[String], level: f64) -> Vec<String> {
+    let total = decided.iter().flatten().count();
+    if total == 0 {
         return vec!["anytime-valid: no 0/1 column to decide (the others' intervals are fixed-n)".into()];
     }
-    let settled = made.iter().filter(|(_, d)| d.settled).count();
     let said = format!(
-        "anytime-valid: {settled} of {} differences of 0/1 columns settled (each sequence at {:.2} %, \
-         Bonferroni over {}: all hold together at {:.0} %)",
-        made.len(),
+        "anytime-valid: {} of {total} differences of 0/1 columns settled (each sequence at {:.2} %, \
+         Bonferroni over {total}: all hold together at {:.0} %)",
+        total - open.len(),
         100.0 * level,
-        made.len(),
         100.0 * CONFIDENCE
     );
     let mut lines = crate::results::text::wrap(&said, 2);
-    let open: Vec<String> = made
-        .iter()
-        .filter(|(_, d)| !d.settled)
-        .map(|(r, d)| {
-            let group: Vec<String> = by.iter().zip(&r.by).map(|(k, v)| format!("{k} = {v}")).collect();
-            let at = if group.is_empty() { String::new() } else { format!(" at {}", group.join(", ")) };
-            let more = match d.pairs_to_settle {
-                Some(p) => format!("about {p:.0} more pairs"),
-                None => "no difference seen, so no number of pairs settles its sign".into(),
-            };
-            format!("  not settled: {}{at} ({more})", r.column)
-        })
-        .collect();
-    let hidden = open.len().saturating_sub(NAMED);
-    lines.extend(open.into_iter().take(NAMED));
-    if hidden > 0 {
-        lines.push(format!("  and {hidden} more not settled (answers/*.csv: settled, pairs_to_settle)"));
+    lines.extend(open.iter().take(NAMED).map(|o| format!("  not settled: {o}")));
+    if open.len() > NAMED {
+        lines.push(format!(
+            "  and {} more not settled (the answer's csv: settled, pairs_to_settle)",
+            open.len() - NAMED
+        ));
     }
     lines
 }

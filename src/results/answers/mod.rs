@@ -31,6 +31,9 @@ pub use crate::results::folder::ANSWERS;
 /// The confidence of every answer's intervals and bounds.
 pub const CONFIDENCE: f64 = 0.95;
 
+/// A question's answer table, its lines as printed and its decisions.
+type Answered = (DataFrame, Vec<String>, Option<Decisions>);
+
 /// One question answered.
 pub struct Answer {
     pub name: String,
@@ -41,6 +44,46 @@ pub struct Answer {
     pub file: PathBuf,
     /// `DIR/answers/NAME.txt`: `lines` as printed.
     pub printed: PathBuf,
+    /// Its decisions on anytime-valid sequences; None for a kind not
+    /// decided on them (a calibrate question on a reference group).
+    pub decisions: Option<Decisions>,
+}
+
+/// An answer's decisions on anytime-valid sequences (docs/MODEL.md §11.7):
+/// how many are settled of how many, and each unsettled one in words.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Decisions {
+    pub settled: usize,
+    pub total: usize,
+    pub open: Vec<String>,
+}
+
+impl Decisions {
+    pub fn all_settled(&self) -> bool {
+        self.settled == self.total
+    }
+
+    /// λ*(h) of each target, group and rule: settled where the row says
+    /// so; a row without λ* (no grid λ meets the target yet) is unsettled.
+    fn of_calibration<'a>(rows: impl Iterator<Item = &'a CalibrationRow>) -> Decisions {
+        let mut d = Decisions::default();
+        for r in calibrate::one_per_decision(rows) {
+            d.total += 1;
+            if r.settled == Some(true) {
+                d.settled += 1;
+                continue;
+            }
+            let group = if r.group.is_empty() { String::new() } else { format!(" at {}", text::heading(&r.group)) };
+            let h = r.h.map(|h| format!("h = {h}, ")).unwrap_or_default();
+            let more = match (r.lambda_star, r.episodes_to_settle) {
+                (None, _) => "no λ in the grid meets it yet".to_string(),
+                (_, Some(e)) => format!("about {e:.0} more fault-free episodes"),
+                (_, None) => "more episodes cannot settle it at the rates seen".to_string(),
+            };
+            d.open.push(format!("λ*({h}{} {}){group}: {more}", r.rule, r.target));
+        }
+        d
+    }
 }
 
 /// Answers `questions` from DIR's tables (checked against its ledger as
@@ -81,20 +124,20 @@ fn answer_all(dir: &Path, questions: &[Question]) -> anyhow::Result<Vec<Answer>>
                 let det = detection.as_ref().expect("read above");
                 match ask {
                     Ask::Calibrate { targets, on } if on.is_empty() => calibration(det, targets),
-                    Ask::Calibrate { targets, on } => reference::answer(det, targets, on),
+                    Ask::Calibrate { targets, on } => reference::answer(det, targets, on).map(|(t, l)| (t, l, None)),
                     Ask::TradeOff { targets } => tradeoff::answer(det, targets),
                     Ask::Compare { .. } => unreachable!("answered above"),
                 }
             }
         };
-        let (mut table, lines) = answered.with_context(|| format!("question `{}`", q.name))?;
+        let (mut table, lines, decisions) = answered.with_context(|| format!("question `{}`", q.name))?;
         write_csv(&mut table, &file).with_context(|| format!("writing the answer to `{}`", q.name))?;
         let mut all = text::wrap(&format!("{} ({}): {}", q.name, q.ask.kind(), describe(q)), 4);
         all.extend(lines);
         // The answer as printed, beside its table: what the report shows first.
         let printed = file.with_extension("txt");
         crate::io::write_atomic(&printed, all.iter().map(|l| format!("{l}\n")).collect::<String>().as_bytes())?;
-        out.push(Answer { name: q.name.clone(), kind: q.ask.kind(), lines: all, file, printed });
+        out.push(Answer { name: q.name.clone(), kind: q.ask.kind(), lines: all, file, printed, decisions });
     }
     Ok(out)
 }
@@ -143,10 +186,7 @@ pub fn targets_in_words(targets: &[crate::model::evaluate::Target]) -> String {
 }
 
 /// λ*(h) per group: calibration.csv's rows for these targets.
-fn calibration(
-    det: &DataFrame,
-    targets: &[crate::model::evaluate::Target],
-) -> anyhow::Result<(DataFrame, Vec<String>)> {
+fn calibration(det: &DataFrame, targets: &[crate::model::evaluate::Target]) -> anyhow::Result<Answered> {
     let mut rows: Vec<(CalibrationRow, f64)> = Vec::new();
     let mut fields = Vec::new();
     for &t in targets {
@@ -156,7 +196,8 @@ fn calibration(
     }
     let table = calibrate::rows_frame(&rows, &fields)?;
     let rows: Vec<CalibrationRow> = rows.into_iter().map(|r| r.0).collect();
-    Ok((table, calibrate::format_grouped(&rows, CONFIDENCE, false)))
+    let decisions = Decisions::of_calibration(rows.iter());
+    Ok((table, calibrate::format_grouped(&rows, CONFIDENCE, false), Some(decisions)))
 }
 
 /// The answers of `dir` as `run` and `answer` print them.

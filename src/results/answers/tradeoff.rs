@@ -21,7 +21,7 @@ fn target_label(t: Target) -> String {
 /// A row of the answer: the group's fields, the rule and h.
 type Key = (Vec<(String, String)>, String, Option<u32>);
 
-pub(super) fn answer(det: &DataFrame, targets: &[Target]) -> anyhow::Result<(DataFrame, Vec<String>)> {
+pub(super) fn answer(det: &DataFrame, targets: &[Target]) -> anyhow::Result<super::Answered> {
     let fields = group_fields(det)?;
     let per_target: Vec<Vec<CalibrationRow>> =
         targets.iter().map(|&t| calibrate_table(det, t, CONFIDENCE).map(|r| r.0)).collect::<anyhow::Result<_>>()?;
@@ -86,5 +86,5 @@ pub(super) fn answer(det: &DataFrame, targets: &[Target]) -> anyhow::Result<(Dat
         }
         lines.extend(t.lines(4));
     }
-    Ok((table, lines))
+    Ok((table, lines, Some(super::Decisions::of_calibration(per_target.iter().flatten()))))
 }

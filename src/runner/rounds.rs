@@ -1,0 +1,129 @@
+//! A run and its answers, and `[study] stop = "when_answered"`
+//! (docs/MODEL.md §9.6): the study run in rounds, round k its first b_k
+//! replicates per cell, until every question's decisions are settled on
+//! anytime-valid sequences, or the last round, `replicates`, has run. A
+//! round is a whole run of the study cut to b_k ([`Study::round`]): its
+//! runs are the full study's first ones (so the looks are nested, as the
+//! sequences need), and its folder is the fixed run's of b_k replicates. A
+//! round starts from nothing, so the rounds cost Σ b_k replicates, less
+//! than twice the stopping round's when each doubles the one before.
+//! `rounds.json` records every look.
+
+use super::*;
+use crate::results::answers::{self, Answer};
+use crate::results::calibrate;
+use crate::results::folder::ROUNDS;
+use crate::results::ledger::{Check, Inputs};
+use crate::study::Stop;
+
+/// A finished run with its answers.
+pub struct Answered {
+    pub report: RunReport,
+    /// The answers, or why the questions were not answered.
+    pub answers: anyhow::Result<Vec<Answer>>,
+    /// What was not written, in words (calibration.csv's failure).
+    pub notes: Vec<String>,
+}
+
+/// Runs the study into `opts.out`, writes calibration.csv for its
+/// `[evaluate]` targets (what a later study's `lambda = { calibration = ...
+/// }` reads) and answers its questions. A shard answers nothing.
+pub fn run_and_answer(study: &Study, opts: &RunOptions) -> anyhow::Result<Answered> {
+    let report = run_study(study, opts)?;
+    let mut answered = Answered { report, answers: Ok(Vec::new()), notes: Vec::new() };
+    if opts.shard.1 > 1 {
+        return Ok(answered);
+    }
+    let out = &opts.out;
+    if !study.targets.is_empty()
+        && let Err(e) = calibrate::calibrate_with(out, &study.targets, answers::CONFIDENCE, Check::Verify, "run")
+    {
+        answered.notes.push(format!("note: no calibration.csv written: {e:#}"));
+    }
+    answered.answers = answers::answer_with(out, &study.questions(), Check::Verify, "run");
+    Ok(answered)
+}
+
+/// One look of a `when_answered` run.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Look {
+    /// Replicates per cell run at this look.
+    pub replicates: u32,
+    /// Decisions settled, of how many, over every question.
+    pub settled: usize,
+    pub decisions: usize,
+    /// The unsettled ones in words, `question: decision`.
+    pub open: Vec<String>,
+    /// The round's run and answers, s.
+    pub seconds: f64,
+}
+
+/// Runs the study to its stop: once for `at_replicates`, round by round
+/// for `when_answered` (each look handed to `said` as it is made). Returns
+/// the last round's run and every look.
+pub fn run_to_stop(
+    study: &Study,
+    opts: &RunOptions,
+    mut said: impl FnMut(&Look),
+) -> anyhow::Result<(Answered, Vec<Look>)> {
+    let Stop::WhenAnswered { rounds } = &study.stop else {
+        return Ok((run_and_answer(study, opts)?, Vec::new()));
+    };
+    if opts.resume || opts.shard.1 > 1 {
+        bail!(
+            "a study with stop = \"when_answered\" runs its rounds in one invocation: --resume and --shard do not \
+             continue one yet (each round is reproducible, so a rerun with --force gives the same folder)"
+        );
+    }
+    let mut looks = Vec::new();
+    for (k, &b) in rounds.iter().enumerate() {
+        let t = Instant::now();
+        // Each round after the first replaces the one before it.
+        let round_opts = RunOptions { force: opts.force || k > 0, ..opts.clone() };
+        let answered = run_and_answer(&study.round(b), &round_opts)?;
+        let look = look_at(&answered, b, t.elapsed().as_secs_f64())?;
+        said(&look);
+        let done = look.settled == look.decisions || k + 1 == rounds.len();
+        looks.push(look);
+        if done {
+            write_looks(study, &opts.out, rounds, &looks)?;
+            return Ok((answered, looks));
+        }
+    }
+    unreachable!("the last round is `replicates`, and it ends the run")
+}
+
+/// The look after a round: its answers' decisions, counted over every
+/// question. A round whose questions were not answered cannot be looked at.
+fn look_at(answered: &Answered, replicates: u32, seconds: f64) -> anyhow::Result<Look> {
+    let answers = match &answered.answers {
+        Ok(a) => a,
+        Err(e) => bail!("round of {replicates} replicates: its questions were not answered, so it cannot stop: {e:#}"),
+    };
+    let mut look = Look { replicates, settled: 0, decisions: 0, open: Vec::new(), seconds };
+    for a in answers {
+        let Some(d) = &a.decisions else { continue };
+        look.settled += d.settled;
+        look.decisions += d.total;
+        look.open.extend(d.open.iter().map(|o| format!("{}: {o}", a.name)));
+    }
+    Ok(look)
+}
+
+/// Writes rounds.json, recorded in the folder's ledger as `run` wrote it.
+fn write_looks(study: &Study, out: &Path, rounds: &[u32], looks: &[Look]) -> anyhow::Result<()> {
+    let last = looks.last().expect("a look");
+    let record = serde_json::json!({
+        "stop": "when_answered",
+        "max_replicates": study.replicates,
+        "rounds": rounds,
+        "stopped_at_replicates": last.replicates,
+        "all_settled": last.settled == last.decisions,
+        "unused_rounds": &rounds[looks.len()..],
+        "replicates_run": looks.iter().map(|l| l.replicates as u64).sum::<u64>(),
+        "looks": looks,
+    });
+    let path = out.join(ROUNDS);
+    io::write_atomic(&path, format!("{}\n", serde_json::to_string_pretty(&record)?).as_bytes())?;
+    Inputs::open(out, &[], Check::Verify)?.record(&[path], "run")
+}

@@ -1,0 +1,182 @@
+//! `[study] stop = "when_answered"` (docs/MODEL.md §9.6): rounds of the
+//! study's first replicates, stopped at the first whose decisions are all
+//! settled; each round's folder is the fixed run's of that many replicates.
+
+use scara_mc::engine::{Backend, Engine};
+use scara_mc::runner::{Look, RunOptions, run_to_stop};
+use scara_mc::study::{Stop, Study};
+
+use crate::support::{parse_study, refused_study};
+
+/// Every stuck-sensor run loses control and no fault-free one does: the
+/// compare question's loss of control is settled after a few dozen pairs.
+const STUCK: &str = r#"
+[study]
+seed = 5
+replicates = 400
+stop = "when_answered"
+check_every = 10
+episode = 3.0
+[noise]
+sigma = 1e-6
+[residual]
+weights = "builtin:increment"
+[controller]
+switching = "never"
+[fault]
+joints = [1, 2]
+onset = 1.0
+[[case]]
+name = "fault-free"
+fault.type = "none"
+[[case]]
+name = "stuck"
+fault.type = "stuck"
+
+[[question]]
+name = "stuck_against_fault_free"
+kind = "compare"
+a = { case = "fault-free" }
+b = { case = "stuck" }
+columns = ["rms_err_post_xyz"]
+"#;
+
+fn options(out: &std::path::Path, threads: usize) -> RunOptions {
+    RunOptions { threads, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out) }
+}
+
+/// The looks without their timings.
+fn decided(looks: &[Look]) -> Vec<(u32, usize, usize, Vec<String>)> {
+    looks.iter().map(|l| (l.replicates, l.settled, l.decisions, l.open.clone())).collect()
+}
+
+#[test]
+fn a_run_stops_at_its_first_settled_round_which_is_that_many_replicates_run_fixed() {
+    let dir = crate::scratch("rounds_stuck");
+    let study = parse_study(STUCK, "stuck").unwrap();
+    assert_eq!(study.stop, Stop::WhenAnswered { rounds: vec![10, 20, 40, 80, 160, 320, 400] });
+    let (done, looks) = run_to_stop(&study, &options(&dir.join("two"), 2), |_| {}).unwrap();
+    let last = looks.last().unwrap();
+    assert!(last.replicates < 400 && last.settled == last.decisions, "{looks:?}");
+    assert!(looks[..looks.len() - 1].iter().all(|l| l.settled < l.decisions), "it stops at the first settled look");
+    assert!(done.answers.is_ok());
+    // The same looks on one thread.
+    let (_, one) = run_to_stop(&study, &options(&dir.join("one"), 1), |_| {}).unwrap();
+    assert_eq!(decided(&one), decided(&looks));
+    // The folder is the fixed run's of the stopping round's replicates.
+    let fixed_text = STUCK
+        .replace("replicates = 400", &format!("replicates = {}", last.replicates))
+        .replace("stop = \"when_answered\"\ncheck_every = 10\n", "");
+    let fixed = parse_study(&fixed_text, "stuck").unwrap();
+    assert_eq!(fixed.stop, Stop::AtReplicates);
+    run_to_stop(&fixed, &options(&dir.join("fixed"), 2), |_| {}).unwrap();
+    for f in ["summary.csv", "runs.parquet", "answers/stuck_against_fault_free.csv"] {
+        let read = |d: &str| std::fs::read(dir.join(d).join(f)).unwrap();
+        assert!(read("two") == read("fixed"), "{f} differs from the fixed run's");
+    }
+    // rounds.json says where it stopped, and verify vouches for it.
+    let rounds: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("two/rounds.json")).unwrap()).unwrap();
+    assert_eq!(rounds["stopped_at_replicates"], last.replicates);
+    assert_eq!(rounds["all_settled"], true);
+    let run: u64 = looks.iter().map(|l| l.replicates as u64).sum();
+    assert_eq!(rounds["replicates_run"], run);
+    scara_mc::results::ledger::verify(&dir.join("two")).expect("rounds.json is in the ledger");
+    // --resume does not continue a round yet, and says so.
+    let resumed = RunOptions { resume: true, ..options(&dir.join("two"), 2) };
+    let e = run_to_stop(&study, &resumed, |_| {}).err().expect("refused");
+    assert!(e.to_string().contains("--resume and --shard do not continue one yet"), "{e}");
+}
+
+/// A trade-off on a coarse λ grid: settled before its most replicates, at
+/// the λ*(h) the study run to its most gives, its sequences wider than
+/// the fixed-n bounds on the same counts.
+#[test]
+fn a_trade_off_stops_early_at_the_lambda_stars_of_the_full_run() {
+    let text = r#"
+[study]
+seed = 77
+replicates = 32000
+stop = "when_answered"
+check_every = 2000
+episode = 2.0
+[residual]
+weights = "builtin:increment"
+[controller]
+switching = "never"
+[fault]
+joints = { one_of = [1, 2, 3] }
+onset = 1.2
+magnitude = 1e-3
+[[case]]
+name = "fault-free"
+fault.type = "none"
+[[case]]
+name = "bias"
+fault.type = "bias"
+[sweep]
+noise.sigma = [1e-6, 1e-5]
+[evaluate]
+h = [1, 3]
+lambda = [3, 5, 10, 20, 50]
+alarms = false
+
+[[question]]
+name = "tradeoff"
+kind = "trade-off"
+target_fa_per_hour = [300]
+"#;
+    let dir = crate::scratch("rounds_tradeoff");
+    let study = parse_study(text, "tradeoff").unwrap();
+    let (_, looks) = run_to_stop(&study, &options(&dir.join("seq"), 2), |_| {}).unwrap();
+    let last = looks.last().unwrap();
+    assert!(last.replicates < 32000 && last.settled == last.decisions, "{looks:?}");
+    let full = study.round(32000);
+    let full = Study { stop: Stop::AtReplicates, ..full };
+    run_to_stop(&full, &options(&dir.join("full"), 2), |_| {}).unwrap();
+    let star = |d: &str| {
+        let csv = scara_mc::results::table::read_csv(&dir.join(d).join("answers/tradeoff.csv")).unwrap();
+        scara_mc::results::table::f64_column(&csv, "lambda_star@fa_per_hour=300").unwrap()
+    };
+    assert_eq!(star("seq"), star("full"), "the settled λ*(h) are the full run's");
+    let cal = scara_mc::results::table::read_csv(&dir.join("seq/calibration.csv")).unwrap();
+    let col = |n: &str| scara_mc::results::table::f64_column(&cal, n).unwrap();
+    for (cs, fixed) in col("false_alarms_per_hour_cs_hi").iter().zip(col("false_alarms_per_hour_hi")) {
+        if let (Some(cs), Some(fixed)) = (cs, fixed) {
+            assert!(*cs > fixed, "the sequence's bound {cs} is wider than the fixed-n {fixed}");
+        }
+    }
+}
+
+/// Without common random numbers a round's runs are still the full
+/// study's first ones: the key is cell · R + replicate with the full R.
+#[test]
+fn a_rounds_runs_meet_the_full_studys_draws() {
+    let text = STUCK.replace("seed = 5", "seed = 5\ncommon_random_numbers = false");
+    let study = parse_study(&text, "stuck").unwrap();
+    let round = study.round(20);
+    for (cell, r) in [(0u32, 0u32), (0, 19), (1, 0), (1, 7)] {
+        let (a, b) = (round.instance(cell * 20 + r), study.instance(cell * 400 + r));
+        assert_eq!(a.rng_key, b.rng_key);
+        assert_eq!(a.fault.onset, b.fault.onset);
+        assert_eq!(a.plant.payload, b.plant.payload);
+        assert_eq!(a.rng_key, cell * 400 + r);
+    }
+}
+
+#[test]
+fn a_stop_without_questions_or_with_bad_rounds_is_refused() {
+    let plain = STUCK[..STUCK.find("[[question]]").unwrap()].to_string();
+    let cases = [
+        (plain.clone(), "but it asks none"),
+        (STUCK.replace("check_every = 10", "check_every = [20, 10]"), "rise from at least 1"),
+        (STUCK.replace("check_every = 10", "check_every = [10, 500]"), "beyond the 400 replicates"),
+        (STUCK.replace("check_every = 10", "check_every = 0"), "a first round of 0"),
+        (STUCK.replace("stop = \"when_answered\"\n", ""), "sets the rounds of stop"),
+        (STUCK.replace("stop = \"when_answered\"", "stop = \"sometime\""), "unknown variant"),
+    ];
+    for (text, want) in cases {
+        let e = refused_study(&text, "stuck");
+        assert!(e.contains(want), "{want}: {e}");
+    }
+}
