@@ -82,10 +82,37 @@ fn a_run_stops_at_its_first_settled_round_which_is_that_many_replicates_run_fixe
     let run: u64 = looks.iter().map(|l| l.replicates as u64).sum();
     assert_eq!(rounds["replicates_run"], run);
     scara_mc::results::ledger::verify(&dir.join("two")).expect("rounds.json is in the ledger");
-    // --resume does not continue a round yet, and says so.
-    let resumed = RunOptions { resume: true, ..options(&dir.join("two"), 2) };
-    let e = run_to_stop(&study, &resumed, |_| {}).err().expect("refused");
-    assert!(e.to_string().contains("--resume and --shard do not continue one yet"), "{e}");
+    // --shard does not split one yet, and says so.
+    let shard = RunOptions { shard: (1, 2), ..options(&dir.join("shard"), 2) };
+    let e = run_to_stop(&study, &shard, |_| {}).err().expect("refused");
+    assert!(e.to_string().contains("--shard does not split one yet"), "{e}");
+}
+
+/// Interrupted in its second round and resumed, a run ends in the folder
+/// of the run that was not interrupted.
+#[test]
+fn a_resumed_run_continues_its_round_and_stops_where_the_whole_run_does() {
+    let dir = crate::scratch("rounds_resume");
+    let study = parse_study(STUCK, "stuck").unwrap();
+    // Chunks of 20: round 1 (2 cells × 10) is one chunk, round 2 two.
+    let chunked = |d: &str| RunOptions { chunk: Some(20), ..options(&dir.join(d), 2) };
+    let (_, whole) = run_to_stop(&study, &chunked("whole"), |_| {}).unwrap();
+    let cut = RunOptions { stop_after: Some(1), ..chunked("cut") };
+    let mut seen = Vec::new();
+    let e = run_to_stop(&study, &cut, |l| seen.push(l.replicates)).err().expect("interrupted");
+    assert!(e.downcast_ref::<scara_mc::runner::Interrupted>().is_some(), "{e}");
+    assert_eq!(seen, [10], "stopped in the second round");
+    let resumed = RunOptions { resume: true, ..chunked("cut") };
+    let (_, after) = run_to_stop(&study, &resumed, |_| {}).unwrap();
+    assert_eq!(decided(&after), decided(&whole[1..]), "the looks from the resumed round on");
+    for f in ["summary.csv", "runs.parquet", "answers/stuck_against_fault_free.csv"] {
+        let read = |d: &str| std::fs::read(dir.join(d).join(f)).unwrap();
+        assert!(read("whole") == read("cut"), "{f} differs from the uninterrupted run's");
+    }
+    let rounds: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("cut/rounds.json")).unwrap()).unwrap();
+    assert_eq!(rounds["looks_from_round"], 2);
+    assert_eq!(rounds["stopped_at_replicates"], whole.last().unwrap().replicates);
 }
 
 /// A trade-off on a coarse λ grid: settled before its most replicates, at

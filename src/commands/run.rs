@@ -80,6 +80,18 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         ),
         4,
     ));
+    if let scara_mc::study::Stop::WhenAnswered { rounds } = &study.stop {
+        let most: u64 = rounds.iter().map(|&b| b as u64).sum();
+        say(&text::wrap(
+            &format!(
+                "stop = \"when_answered\": rounds of {rounds:?} replicates per cell, each run from the start, until the \
+                 questions are settled: at most {most} replicates per cell in all, {:.1}× a fixed run of {}",
+                most as f64 / study.replicates as f64,
+                study.replicates
+            ),
+            4,
+        ));
+    }
     let opts = runner::RunOptions {
         threads: args.threads,
         force: args.force,
@@ -149,10 +161,21 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
 
 /// A look of a `when_answered` run as it is made.
 fn look_lines(study: &Study, look: &runner::Look) -> Vec<String> {
+    let scara_mc::study::Stop::WhenAnswered { rounds } = &study.stop else { return Vec::new() };
+    // The rounds left at this round's pace: what stopping here saves.
+    let left: u64 = rounds.iter().filter(|&&b| b > look.replicates).map(|&b| b as u64).sum();
+    let pace = if left > 0 && look.settled < look.decisions {
+        format!(
+            "; the rounds left, {left} replicates, would take about {:.0} s at this pace",
+            look.seconds / look.replicates as f64 * left as f64
+        )
+    } else {
+        String::new()
+    };
     text::wrap(
         &format!(
-            "round of {} replicates per cell (of at most {}): {} of {} decisions settled",
-            look.replicates, study.replicates, look.settled, look.decisions
+            "round of {} replicates per cell (of at most {}): {} of {} decisions settled in {:.1} s{pace}",
+            look.replicates, study.replicates, look.settled, look.decisions, look.seconds
         ),
         4,
     )

@@ -69,28 +69,44 @@ pub fn run_to_stop(
     let Stop::WhenAnswered { rounds } = &study.stop else {
         return Ok((run_and_answer(study, opts)?, Vec::new()));
     };
-    if opts.resume || opts.shard.1 > 1 {
+    if opts.shard.1 > 1 {
         bail!(
-            "a study with stop = \"when_answered\" runs its rounds in one invocation: --resume and --shard do not \
-             continue one yet (each round is reproducible, so a rerun with --force gives the same folder)"
+            "a study with stop = \"when_answered\" decides after each round on the whole of it: --shard does not \
+             split one yet (run it whole; --resume continues it after an interrupt)"
         );
     }
+    let first = if opts.resume { resumed_round(study, &opts.out, rounds)? } else { 0 };
     let mut looks = Vec::new();
-    for (k, &b) in rounds.iter().enumerate() {
+    for (k, &b) in rounds.iter().enumerate().skip(first) {
         let t = Instant::now();
-        // Each round after the first replaces the one before it.
-        let round_opts = RunOptions { force: opts.force || k > 0, ..opts.clone() };
+        // A resume continues its round; each round after replaces the one before it.
+        let resume = opts.resume && k == first;
+        let round_opts = RunOptions { resume, force: !resume && (opts.force || k > first), ..opts.clone() };
         let answered = run_and_answer(&study.round(b), &round_opts)?;
         let look = look_at(&answered, b, t.elapsed().as_secs_f64())?;
         said(&look);
         let done = look.settled == look.decisions || k + 1 == rounds.len();
         looks.push(look);
         if done {
-            write_looks(study, &opts.out, rounds, &looks)?;
+            write_looks(study, &opts.out, rounds, first, &looks)?;
             return Ok((answered, looks));
         }
     }
     unreachable!("the last round is `replicates`, and it ends the run")
+}
+
+/// The round the run in `out` is of (its manifest's instances, cells ×
+/// b_k), for a resume to continue.
+fn resumed_round(study: &Study, out: &Path, rounds: &[u32]) -> anyhow::Result<usize> {
+    let m = folder::Manifest::load(out).with_context(|| format!("{} holds no run to resume", out.display()))?;
+    let cells = study.cells.len() as u64;
+    rounds.iter().position(|&b| b as u64 * cells == m.instances).with_context(|| {
+        format!(
+            "cannot resume the run in {}: its {} instances are no round of this study ({cells} cells × {rounds:?} replicates)",
+            out.display(),
+            m.instances
+        )
+    })
 }
 
 /// The look after a round: its answers' decisions, counted over every
@@ -111,7 +127,7 @@ fn look_at(answered: &Answered, replicates: u32, seconds: f64) -> anyhow::Result
 }
 
 /// Writes rounds.json, recorded in the folder's ledger as `run` wrote it.
-fn write_looks(study: &Study, out: &Path, rounds: &[u32], looks: &[Look]) -> anyhow::Result<()> {
+fn write_looks(study: &Study, out: &Path, rounds: &[u32], first: usize, looks: &[Look]) -> anyhow::Result<()> {
     let last = looks.last().expect("a look");
     let record = serde_json::json!({
         "stop": "when_answered",
@@ -119,8 +135,11 @@ fn write_looks(study: &Study, out: &Path, rounds: &[u32], looks: &[Look]) -> any
         "rounds": rounds,
         "stopped_at_replicates": last.replicates,
         "all_settled": last.settled == last.decisions,
-        "unused_rounds": &rounds[looks.len()..],
+        "unused_rounds": &rounds[first + looks.len()..],
         "replicates_run": looks.iter().map(|l| l.replicates as u64).sum::<u64>(),
+        // A resumed run looks again from the round it continued (1-based);
+        // the looks before it are not kept across the interrupt.
+        "looks_from_round": first + 1,
         "looks": looks,
     });
     let path = out.join(ROUNDS);
