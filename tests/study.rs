@@ -193,7 +193,11 @@ fn each_kind_of_bad_study_is_refused_with_its_field_and_reason() {
         ("[study]\nseed = 1\n[sweep]\nstudy.seed = [1, 2]\n", &["field `study`", "study-wide"]),
         (
             "[study]\nseed = 1\n[[case]]\nname = \"a\"\n[[case]]\nname = \"b\"\nstudy.common_random_numbers = false\n",
-            &["field `study`", "common_random_numbers and deadline are study-wide"],
+            &["field `study`", "common_random_numbers, deadline, stop and check_every are study-wide"],
+        ),
+        (
+            "[study]\nseed = 1\n[[case]]\nname = \"a\"\n[[case]]\nname = \"b\"\nstudy.stop = \"when_answered\"\n",
+            &["field `study`", "stop and check_every are study-wide"],
         ),
         ("[study]\nseed = 1\n[[case]]\nname = \"A\"\nfault.onset = -1.0\n", &["case \"A\": field `fault.onset`"]),
         ("[study\nseed = 1\n", &["field `(syntax)`", "line 1"]),
