@@ -264,3 +264,34 @@ fn calibration_rows_carry_the_sequences_beside_the_fixed_n_bounds() {
     eprintln!("{checked} decisions: {settled} settled, {open} not");
     assert!(checked >= 3 && settled >= 1 && open >= 1, "{checked} decisions: {settled} settled, {open} not");
 }
+
+/// Detection at λ* carries its own beta-binomial sequence: from the
+/// detection table's n_detected of n_faulty at that (case, h, λ), around
+/// the estimate and no narrower than its Clopper–Pearson interval.
+#[test]
+fn detection_at_lambda_star_carries_its_sequence() {
+    use scara_mc::results::calibrate::{Target, calibrate_table};
+    use scara_mc::results::table::{f64_column, read_parquet, strs};
+    let text = "[study]\nseed = 4\nreplicates = 400\nepisode = 2.0\n[residual]\nweights = \"builtin:increment\"\n\
+                [controller]\nswitching = \"never\"\n[fault]\njoints = [1]\nonset = 1.2\nmagnitude = 1e-3\n\
+                [[case]]\nname = \"fault-free\"\nfault.type = \"none\"\n[[case]]\nname = \"bias\"\nfault.type = \"bias\"\n\
+                [evaluate]\nh = [1, 3]\nlambda = [3, 5, 10, 20, 50]\n";
+    let (out, _) = crate::support::run_study_text(&crate::scratch("cs_detection"), "det.toml", text);
+    let det = read_parquet(&out.join("detection.parquet")).unwrap();
+    let col = |name: &str| f64_column(&det, name).unwrap();
+    let (dh, dl, x, n) = (col("h"), col("lambda"), col("n_detected"), col("n_faulty"));
+    let case = strs(&det, "case").unwrap();
+    let mut checked = 0;
+    for row in calibrate_table(&det, Target::PerHour(300.0), 0.95).unwrap().0 {
+        let (Some(l), Some(c)) = (row.lambda_star, row.fault_case.as_deref()) else { continue };
+        let i = (0..det.height()).find(|&i| dh[i] == row.h.map(f64::from) && dl[i] == Some(l) && case[i] == c);
+        let i = i.expect("the faulty row at λ*");
+        let (x, n) = (x[i].unwrap() as u64, n[i].unwrap() as u64);
+        let (lo, hi) = row.detection_prob_cs.expect("a faulty case at λ*");
+        assert_eq!((lo, hi), beta_binomial_cs(x, n, 0.95));
+        let (p, p_lo, p_hi) = (row.detection[0].unwrap(), row.detection[1].unwrap(), row.detection[2].unwrap());
+        assert!(lo <= p && p <= hi && lo <= p_lo && hi >= p_hi, "{lo} {p_lo} {p} {p_hi} {hi}");
+        checked += 1;
+    }
+    assert!(checked >= 1, "some h has a λ* with detection at it");
+}

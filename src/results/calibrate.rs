@@ -70,6 +70,9 @@ pub struct CalibrationRow {
     /// lie on the wrong side of the target, so more episodes cannot).
     pub episodes_to_settle: Option<f64>,
     pub detection: [Option<f64>; 11],
+    /// The beta-binomial confidence sequence for the detection probability
+    /// at λ* (at the confidence): valid however often it was looked at.
+    pub detection_prob_cs: Option<(f64, f64)>,
     /// Detected runs at λ* (how many delays the delay columns rest on).
     pub n_detected: Option<f64>,
     /// Why there is no λ*: what the target needs.
@@ -116,7 +119,7 @@ pub(crate) fn read_table(df: &DataFrame, group_fields: &[String]) -> anyhow::Res
     }
     let mut nums: Vec<&str> =
         vec!["h", "lambda", "cusum_threshold", "n_runs", "n_false_alarm", "fault_free_exposure_hours"];
-    nums.extend(["false_alarms_per_hour", "false_alarm_prob", "n_detected"]);
+    nums.extend(["false_alarms_per_hour", "false_alarm_prob", "n_detected", "n_faulty"]);
     nums.extend(DETECTION_COLUMNS);
     for name in nums {
         numbers.insert(name.to_string(), f64_column(df, name)?);
@@ -349,6 +352,7 @@ pub fn calibrate_table(
                 settled_confidence: None,
                 episodes_to_settle: None,
                 detection: [None; 11],
+                detection_prob_cs: None,
                 n_detected: None,
                 note,
             };
@@ -381,6 +385,11 @@ pub fn calibrate_table(
                 if let Some(i) = at {
                     row.detection = DETECTION_COLUMNS.map(|c| t.num(c, i));
                     row.n_detected = t.num("n_detected", i);
+                    row.detection_prob_cs = row
+                        .n_detected
+                        .zip(t.num("n_faulty", i))
+                        .filter(|&(_, n)| n > 0.0)
+                        .map(|(x, n)| beta_binomial_cs(x as u64, n as u64, confidence));
                 }
                 rows.push(row);
             }
@@ -495,6 +504,8 @@ pub fn rows_frame(rows: &[(CalibrationRow, f64)], group_fields: &[String]) -> an
     for (j, name) in DETECTION_COLUMNS.iter().enumerate() {
         cols.push(Column::new((*name).into(), rows.iter().map(|r| r.detection[j]).collect::<Vec<_>>()));
     }
+    cols.push(f("detection_prob_cs_lo", |r| r.detection_prob_cs.map(|c| c.0)));
+    cols.push(f("detection_prob_cs_hi", |r| r.detection_prob_cs.map(|c| c.1)));
     cols.push(Column::new("note".into(), rows.iter().map(|r| r.note.clone()).collect::<Vec<_>>()));
     // Last: the group fields are the columns between target_value and rule.
     cols.push(Column::new("confidence".into(), confidence));
