@@ -341,16 +341,24 @@ pub fn compare_runs(
     }
     let groups = pairs(runs, a, b, by)?;
     let diverged: Vec<bool> = runs.column("diverged")?.bool()?.iter().map(|v| v.unwrap_or(false)).collect();
-    let mut out = Vec::new();
+    let mut read = Vec::new();
     for column in columns {
         let name = source(column);
         let is_bool = matches!(runs.column(&name).map(|c| c.dtype().clone()), Ok(DataType::Boolean));
         let values = anyhow::Context::with_context(f64_column(runs, &name), || format!("column `{name}`"))?;
-        for (by_key, pairs) in &groups {
-            out.push(compare_pairs(by_key, column, pairs, &values, &diverged, is_bool));
-        }
+        read.push((column, values, is_bool));
     }
-    Ok(out)
+    // Every (column, group) on its own, in parallel (the bootstrap is most
+    // of an answer's time), collected in order.
+    use rayon::prelude::*;
+    let rows: Vec<(usize, usize)> = (0..read.len()).flat_map(|c| (0..groups.len()).map(move |g| (c, g))).collect();
+    Ok(rows
+        .into_par_iter()
+        .map(|(c, g)| {
+            let ((column, values, is_bool), (by_key, pairs)) = (&read[c], &groups[g]);
+            compare_pairs(by_key, column, pairs, values, &diverged, *is_bool)
+        })
+        .collect())
 }
 
 /// One column of one group: the statistics of its pairs' differences.
