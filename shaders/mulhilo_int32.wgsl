@@ -1,5 +1,5 @@
 // (hi, lo) of the 64-bit product from 16-bit halves, in 32-bit integer
-// operations only (src/model/rng.rs's mulhilo32): the form every adapter
+// operations only (src/model/rng.rs's mulhilo32_halves): the form every adapter
 // runs; src/engine/gpu.rs appends it (or mulhilo_int64.wgsl) to
 // the joined stages (shaders/stages/).
 fn mulhilo(a: u32, b: u32) -> vec2<u32> {

@@ -348,7 +348,7 @@ pub fn philox_lanes(seed: u64, instance: &[u32; LANES], step: u32, channel: u32)
         for l in 0..LANES {
             // One widening multiply per product (vpmuludq), where the
             // shader without SHADER_INT64 needs four 16-bit ones
-            // (`rng::mulhilo32`): the product is exact either way.
+            // (`rng::mulhilo32_halves`): the product is exact either way.
             let p0 = 0xD251_1F53u64 * c0[l] as u64;
             let p1 = 0xCD9E_8D57u64 * c2[l] as u64;
             let (hi0, lo0) = ((p0 >> 32) as u32, p0 as u32);

@@ -29,9 +29,19 @@ pub const DRAW_ONSET: u32 = 1;
 pub const DRAW_JOINTS: u32 = 2;
 pub const DRAW_PAYLOAD: u32 = 3;
 
-/// High and low words of the 64-bit product a·b, with 32-bit operations only.
+/// High and low words of the 64-bit product a·b: one widening multiply.
 #[inline(always)]
 pub fn mulhilo32(a: u32, b: u32) -> (u32, u32) {
+    let p = a as u64 * b as u64;
+    ((p >> 32) as u32, p as u32)
+}
+
+/// [`mulhilo32`] from 16-bit halves, in 32-bit operations only: the form
+/// the shader runs where the adapter lacks 64-bit integers
+/// (shaders/mulhilo_int32.wgsl), held here to the widening product. The
+/// CPU used it too until it showed as most of a compare answer's time
+/// (its bootstrap draws), where the product takes one instruction.
+pub fn mulhilo32_halves(a: u32, b: u32) -> (u32, u32) {
     let (a_lo, a_hi) = (a & 0xFFFF, a >> 16);
     let (b_lo, b_hi) = (b & 0xFFFF, b >> 16);
     let ll = a_lo * b_lo;
@@ -146,8 +156,11 @@ mod tests {
             let b = s.next_words()[1];
             let p = a as u64 * b as u64;
             assert_eq!(mulhilo32(a, b), ((p >> 32) as u32, p as u32));
+            assert_eq!(mulhilo32_halves(a, b), mulhilo32(a, b));
         }
-        let p = u32::MAX as u64 * u32::MAX as u64;
-        assert_eq!(mulhilo32(u32::MAX, u32::MAX), ((p >> 32) as u32, p as u32));
+        for (a, b) in [(u32::MAX, u32::MAX), (0, u32::MAX), (0xFFFF, 0x1_0001), (1 << 31, 3)] {
+            let p = a as u64 * b as u64;
+            assert_eq!(mulhilo32_halves(a, b), ((p >> 32) as u32, p as u32), "{a} · {b}");
+        }
     }
 }
