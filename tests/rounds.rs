@@ -59,6 +59,12 @@ fn a_run_stops_at_its_first_settled_round_which_is_that_many_replicates_run_fixe
     let last = looks.last().unwrap();
     assert!(last.replicates < 400 && last.settled == last.decisions, "{looks:?}");
     assert!(looks[..looks.len() - 1].iter().all(|l| l.settled < l.decisions), "it stops at the first settled look");
+    // Every pair has B − A = 1, so the first look's expected stop holds:
+    // the run stops at the first round at or past it.
+    let expected = looks[0].expected_replicates.expect("a mean away from 0 settles") as u32;
+    let rounds = [10, 20, 40, 80, 160, 320, 400];
+    assert_eq!(Some(&last.replicates), rounds.iter().find(|&&b| b >= expected), "expected {expected}");
+    assert_eq!(last.expected_replicates, Some(last.replicates as f64));
     assert!(done.answers.is_ok());
     // The same looks on one thread.
     let (_, one) = run_to_stop(&study, &options(&dir.join("one"), 1), |_| {}).unwrap();

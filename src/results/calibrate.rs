@@ -69,6 +69,8 @@ pub struct CalibrationRow {
     /// grew in proportion (0 when settled; None where the point estimates
     /// lie on the wrong side of the target, so more episodes cannot).
     pub episodes_to_settle: Option<f64>,
+    /// Fault-free episodes at λ* (what `episodes_to_settle` adds to).
+    pub episodes_at_star: Option<f64>,
     pub detection: [Option<f64>; 11],
     /// The beta-binomial confidence sequence for the detection probability
     /// at λ* (at the confidence): valid however often it was looked at.
@@ -351,6 +353,7 @@ pub fn calibrate_table(
                 settled: None,
                 settled_confidence: None,
                 episodes_to_settle: None,
+                episodes_at_star: None,
                 detection: [None; 11],
                 detection_prob_cs: None,
                 n_detected: None,
@@ -419,6 +422,7 @@ fn settle(rows: &mut [CalibrationRow], decisions: &[Decision], target: Target, c
         let more = if done { Some(0.0) } else { episodes_to_settle(target, d, level) };
         for row in &mut rows[d.rows.clone()] {
             (row.settled, row.settled_confidence, row.episodes_to_settle) = (Some(done), Some(level), more);
+            row.episodes_at_star = Some(d.star.1);
         }
     }
 }

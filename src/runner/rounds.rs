@@ -54,6 +54,10 @@ pub struct Look {
     pub decisions: usize,
     /// The unsettled ones in words, `question: decision`.
     pub open: Vec<String>,
+    /// The replicates per cell at which every decision would be settled
+    /// if the rates seen held (the largest need among them); None where
+    /// some would not be at any.
+    pub expected_replicates: Option<f64>,
     /// The round's run and answers, s.
     pub seconds: f64,
 }
@@ -116,13 +120,18 @@ fn look_at(answered: &Answered, replicates: u32, seconds: f64) -> anyhow::Result
         Ok(a) => a,
         Err(e) => bail!("round of {replicates} replicates: its questions were not answered, so it cannot stop: {e:#}"),
     };
-    let mut look = Look { replicates, settled: 0, decisions: 0, open: Vec::new(), seconds };
+    let mut look =
+        Look { replicates, settled: 0, decisions: 0, open: Vec::new(), expected_replicates: Some(1.0), seconds };
     for a in answers {
         let Some(d) = &a.decisions else { continue };
         look.settled += d.settled;
         look.decisions += d.total;
         look.open.extend(d.open.iter().map(|o| format!("{}: {o}", a.name)));
+        for &s in &d.scales {
+            look.expected_replicates = look.expected_replicates.zip(s).map(|(a, b)| a.max(b));
+        }
     }
+    look.expected_replicates = look.expected_replicates.map(|m| (m * replicates as f64).ceil());
     Ok(look)
 }
 

@@ -69,7 +69,13 @@ pub fn answer(
     let open = unsettled(&rows, &decided, by);
     lines.extend(decision_lines(&decided, &open, level));
     let total = decided.iter().flatten().count();
-    Ok((table, lines, Some(super::Decisions { settled: total - open.len(), total, open })))
+    let scales = rows
+        .iter()
+        .zip(&decided)
+        .filter_map(|(r, d)| d.filter(|d| !d.settled).map(|d| (r.n_pairs as f64, d.pairs_to_settle)))
+        .map(|(n, more)| more.map(|p| 1.0 + p / n))
+        .collect();
+    Ok((table, lines, Some(super::Decisions { settled: total - open.len(), total, open, scales })))
 }
 
 /// Each row's decision (None for a column of no known range, or without

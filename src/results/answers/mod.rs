@@ -56,6 +56,9 @@ pub struct Decisions {
     pub settled: usize,
     pub total: usize,
     pub open: Vec<String>,
+    /// For each open one, the factor on the sample that would settle it if
+    /// the rates seen held (replicates × it); None where none would.
+    pub scales: Vec<Option<f64>>,
 }
 
 impl Decisions {
@@ -81,6 +84,8 @@ impl Decisions {
                 (_, None) => "more episodes cannot settle it at the rates seen".to_string(),
             };
             d.open.push(format!("λ*({h}{} {}){group}: {more}", r.rule, r.target));
+            let scale = r.episodes_to_settle.zip(r.episodes_at_star).filter(|&(_, n)| n > 0.0);
+            d.scales.push(r.lambda_star.and(scale).map(|(more, n)| 1.0 + more / n));
         }
         d
     }
