@@ -389,3 +389,44 @@ fn a_compare_questions_decisions_share_the_error_budget() {
     let e = answers::answer_with(&out, &study.questions(), Check::Verify, "test").err().expect("refused");
     assert!(format!("{e:#}").contains("`detected`, which the comparison does not read"), "{e:#}");
 }
+
+/// A calibrate question of T targets shares the sequences' α among them:
+/// each target's D decisions at 1 − 0.05/(T · D), so that all of the
+/// question's decisions hold together at 95 % (λ* stays at the fixed-n
+/// 95 % bound).
+#[test]
+fn a_calibrate_questions_targets_share_the_error_budget() {
+    let text = TWO_NOISES
+        .replace("target_fa_per_hour = [300]\non = { \"noise.sigma\" = 1e-6 }", "target_fa_per_hour = [300, 1000]");
+    let (out, study) = run("answers_two_targets", &text);
+    answer(&out, &study);
+    let csv = read_csv(&out.join("answers/at_low_noise.csv")).unwrap();
+    let (value, level, star) = (
+        f64_column(&csv, "target_value").unwrap(),
+        f64_column(&csv, "settled_confidence").unwrap(),
+        f64_column(&csv, "lambda_star").unwrap(),
+    );
+    let (noise, h) = (strs(&csv, "noise.sigma").unwrap(), f64_column(&csv, "h").unwrap());
+    for target in [300.0, 1000.0] {
+        let rows: Vec<usize> = (0..csv.height()).filter(|&r| value[r] == Some(target) && star[r].is_some()).collect();
+        let mut decisions: Vec<(String, Option<f64>)> = rows.iter().map(|&r| (noise[r].clone(), h[r])).collect();
+        decisions.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        decisions.dedup();
+        let want = 1.0 - 0.05 / (2.0 * decisions.len() as f64);
+        assert!(!rows.is_empty(), "target {target} has a λ*");
+        for r in rows {
+            assert!((level[r].unwrap() - want).abs() < 1e-15, "target {target}: {:?} vs {want}", level[r]);
+        }
+    }
+    // calibration.csv, one target at a time, keeps each target's whole α.
+    let own = scara_mc::results::calibrate::calibrate_table(
+        &scara_mc::results::table::read_parquet(&out.join("detection.parquet")).unwrap(),
+        scara_mc::results::calibrate::Target::PerHour(300.0),
+        0.95,
+    )
+    .unwrap()
+    .0;
+    let d =
+        scara_mc::results::calibrate::one_per_decision(own.iter()).iter().filter(|r| r.lambda_star.is_some()).count();
+    assert!(own.iter().filter_map(|r| r.settled_confidence).all(|c| (c - (1.0 - 0.05 / d as f64)).abs() < 1e-15));
+}

@@ -259,6 +259,19 @@ pub fn calibrate_table(
     target: Target,
     confidence: f64,
 ) -> anyhow::Result<(Vec<CalibrationRow>, Vec<String>)> {
+    calibrate_table_sharing(df, target, confidence, 1.0)
+}
+
+/// [`calibrate_table`] with the target's decisions on sequences given only
+/// `share` of α = 1 − confidence (a question of T targets gives each 1/T,
+/// so that all its decisions hold together at the confidence); λ* and the
+/// fixed-n bounds are at the confidence as before.
+pub fn calibrate_table_sharing(
+    df: &DataFrame,
+    target: Target,
+    confidence: f64,
+    share: f64,
+) -> anyhow::Result<(Vec<CalibrationRow>, Vec<String>)> {
     // The swept fields sit between `case` and `rule`.
     let group_fields = group_fields(df)?;
     let t = read_table(df, &group_fields)?;
@@ -398,7 +411,7 @@ pub fn calibrate_table(
             }
         }
     }
-    settle(&mut rows, &decisions, target, confidence);
+    settle(&mut rows, &decisions, target, 1.0 - (1.0 - confidence) * share);
     Ok((rows, group_fields))
 }
 

@@ -195,7 +195,7 @@ fn calibration(det: &DataFrame, targets: &[crate::model::evaluate::Target]) -> a
     let mut rows: Vec<(CalibrationRow, f64)> = Vec::new();
     let mut fields = Vec::new();
     for &t in targets {
-        let (r, g) = calibrate::calibrate_table(det, t, CONFIDENCE)?;
+        let (r, g) = calibrate::calibrate_table_sharing(det, t, CONFIDENCE, 1.0 / targets.len() as f64)?;
         rows.extend(r.into_iter().map(|r| (r, CONFIDENCE)));
         fields = g;
     }

@@ -6,7 +6,7 @@ use polars::prelude::*;
 
 use super::CONFIDENCE;
 use crate::model::evaluate::Target;
-use crate::results::calibrate::{CalibrationRow, calibrate_table, group_fields};
+use crate::results::calibrate::{CalibrationRow, calibrate_table_sharing, group_fields};
 use crate::results::table::distinct;
 use crate::results::text::{self, heading, num, wrap};
 
@@ -23,8 +23,12 @@ type Key = (Vec<(String, String)>, String, Option<u32>);
 
 pub(super) fn answer(det: &DataFrame, targets: &[Target]) -> anyhow::Result<super::Answered> {
     let fields = group_fields(det)?;
-    let per_target: Vec<Vec<CalibrationRow>> =
-        targets.iter().map(|&t| calibrate_table(det, t, CONFIDENCE).map(|r| r.0)).collect::<anyhow::Result<_>>()?;
+    // The sequences' α shared by the targets too (λ* is at the confidence).
+    let share = 1.0 / targets.len() as f64;
+    let per_target: Vec<Vec<CalibrationRow>> = targets
+        .iter()
+        .map(|&t| calibrate_table_sharing(det, t, CONFIDENCE, share).map(|r| r.0))
+        .collect::<anyhow::Result<_>>()?;
     // The rows of the answer: (group, rule, h), in the first target's order.
     let keys: Vec<Key> = distinct(per_target.iter().flatten().map(|r| (r.group.clone(), r.rule.clone(), r.h)));
     let cases: Vec<String> = distinct(per_target.iter().flatten().filter_map(|r| r.fault_case.clone()));
