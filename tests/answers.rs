@@ -430,3 +430,65 @@ fn a_calibrate_questions_targets_share_the_error_budget() {
         scara_mc::results::calibrate::one_per_decision(own.iter()).iter().filter(|r| r.lambda_star.is_some()).count();
     assert!(own.iter().filter_map(|r| r.settled_confidence).all(|c| (c - (1.0 - 0.05 / d as f64)).abs() < 1e-15));
 }
+
+/// `half_width = { detection_prob = W }` makes detection at each λ* a
+/// decision: its beta-binomial sequence, at 1 − 0.05 · ½ / E for the
+/// target's E such rows (the λ* decisions get the other half of α), is
+/// settled within ±W.
+#[test]
+fn detection_at_lambda_star_is_decided_within_its_half_width() {
+    use scara_mc::results::stats::beta_binomial_cs;
+    use scara_mc::results::table::read_parquet;
+    let question = "target_fa_per_hour = [300]\non = { \"noise.sigma\" = 1e-6 }";
+    let text = TWO_NOISES.replace(question, "target_fa_per_hour = [300]\nhalf_width = { detection_prob = 0.04 }");
+    let (out, study) = run("answers_half_width", &text);
+    let got = answer(&out, &study);
+    let csv = read_csv(&out.join("answers/at_low_noise.csv")).unwrap();
+    let det = read_parquet(&out.join("detection.parquet")).unwrap();
+    let dcol = |n: &str| f64_column(&det, n).unwrap();
+    let (dh, dl, dx, dn, dnoise) =
+        (dcol("h"), dcol("lambda"), dcol("n_detected"), dcol("n_faulty"), strs(&det, "noise.sigma").unwrap());
+    let dcase = strs(&det, "case").unwrap();
+    let (h, star, half, level) = (
+        f64_column(&csv, "h").unwrap(),
+        f64_column(&csv, "lambda_star").unwrap(),
+        f64_column(&csv, "detection_settle_half_width").unwrap(),
+        f64_column(&csv, "settled_confidence").unwrap(),
+    );
+    let (noise, case) = (strs(&csv, "noise.sigma").unwrap(), strs(&csv, "fault_case").unwrap());
+    let settled: Vec<Option<bool>> = csv.column("detection_settled").unwrap().bool().unwrap().iter().collect();
+    let decided: Vec<usize> = (0..csv.height()).filter(|&r| half[r].is_some()).collect();
+    let e = decided.len();
+    assert!(e > 0, "detection is decided at some λ*");
+    // The λ* decisions have the other half of α: one per group and h.
+    let mut lambda_decisions: Vec<(&String, Option<f64>)> =
+        (0..csv.height()).filter(|&r| star[r].is_some()).map(|r| (&noise[r], h[r])).collect();
+    lambda_decisions.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    lambda_decisions.dedup();
+    let want = 1.0 - 0.05 * 0.5 / lambda_decisions.len() as f64;
+    for r in (0..csv.height()).filter(|&r| star[r].is_some()) {
+        assert!((level[r].unwrap() - want).abs() < 1e-15, "row {r}: {:?} vs {want}", level[r]);
+    }
+    let mut done = 0;
+    for r in decided {
+        let i = (0..det.height())
+            .find(|&i| dh[i] == h[r] && dl[i] == star[r] && dnoise[i] == noise[r] && dcase[i] == case[r])
+            .expect("the detection row at λ*");
+        let (lo, hi) = beta_binomial_cs(dx[i].unwrap() as u64, dn[i].unwrap() as u64, 1.0 - 0.05 * 0.5 / e as f64);
+        assert!((half[r].unwrap() - (hi - lo) / 2.0).abs() < 1e-12, "row {r}");
+        assert_eq!(settled[r], Some((hi - lo) / 2.0 <= 0.04), "row {r}");
+        done += ((hi - lo) / 2.0 <= 0.04) as usize;
+    }
+    let line = got[0].lines.iter().find(|l| l.contains("detection at λ* within ±0.04")).expect("printed");
+    assert!(line.contains(&format!("{done} of {e}")), "{line}");
+    // Only detection_prob, in (0, 0.5], and not on a reference group.
+    for (bad, want) in [
+        ("half_width = { false_alarm_prob = 0.1 }", "settles detection_prob at λ*"),
+        ("half_width = { detection_prob = 0.7 }", "a half-width in (0, 0.5]"),
+        ("half_width = { detection_prob = 0.1 }\non = { \"noise.sigma\" = 1e-6 }", "takes no `half_width`"),
+    ] {
+        let text = TWO_NOISES.replace(question, &format!("target_fa_per_hour = [300]\n{bad}"));
+        let e = crate::support::refused_study(&text, "bad");
+        assert!(e.contains(want), "{want}: {e}");
+    }
+}

@@ -75,8 +75,10 @@ pub struct CalibrationRow {
     /// The beta-binomial confidence sequence for the detection probability
     /// at λ* (at the confidence): valid however often it was looked at.
     pub detection_prob_cs: Option<(f64, f64)>,
-    /// Detected runs at λ* (how many delays the delay columns rest on).
+    /// Detected runs at λ* (how many delays the delay columns rest on),
+    /// of the faulty runs there.
     pub n_detected: Option<f64>,
+    pub n_faulty: Option<f64>,
     /// Why there is no λ*: what the target needs.
     pub note: String,
 }
@@ -370,6 +372,7 @@ pub fn calibrate_table_sharing(
                 detection: [None; 11],
                 detection_prob_cs: None,
                 n_detected: None,
+                n_faulty: None,
                 note,
             };
             let first_row = rows.len();
@@ -401,6 +404,7 @@ pub fn calibrate_table_sharing(
                 if let Some(i) = at {
                     row.detection = DETECTION_COLUMNS.map(|c| t.num(c, i));
                     row.n_detected = t.num("n_detected", i);
+                    row.n_faulty = t.num("n_faulty", i);
                     row.detection_prob_cs = row
                         .n_detected
                         .zip(t.num("n_faulty", i))

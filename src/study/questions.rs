@@ -22,6 +22,10 @@ pub struct Question {
     /// Names its answer file, `answers/NAME.csv`.
     pub name: String,
     pub ask: Ask,
+    /// `half_width = { detection_prob = W }` of a calibrate or trade-off
+    /// question: detection at each λ* is settled once its anytime-valid
+    /// interval is at most ±W (None: detection is no decision).
+    pub detection_half_width: Option<Real>,
 }
 
 /// `(field, value)` conditions, values written as the tables write them.
@@ -111,6 +115,7 @@ struct QuestionTable {
     by: Option<Vec<String>>,
     columns: Option<Vec<String>>,
     resolution: Option<Value>,
+    half_width: Option<toml::Table>,
 }
 
 /// The study's questions from its `question` entry (None: it asks none).
@@ -161,6 +166,12 @@ fn question(t: QuestionTable, fields: &[String], evaluated: bool) -> Result<Ques
                 return Err(("kind", format!("a `{}` question reads the one-pass evaluation: add [evaluate]", t.kind)));
             }
             let targets = targets(&t.target_fa_per_hour, &t.target_fap)?;
+            if t.half_width.is_some() && t.on.is_some() {
+                return Err((
+                    "half_width",
+                    "a calibrate question read on a reference group (`on`) takes no `half_width`".into(),
+                ));
+            }
             if t.kind == "calibrate" {
                 Ask::Calibrate { targets, on: conditions("on", t.on, fields, true)? }
             } else {
@@ -171,6 +182,7 @@ fn question(t: QuestionTable, fields: &[String], evaluated: bool) -> Result<Ques
         "compare" => {
             unused(&[("target_fa_per_hour", t.target_fa_per_hour.is_some())])?;
             unused(&[("target_fap", t.target_fap.is_some()), ("on", t.on.is_some())])?;
+            unused(&[("half_width", t.half_width.is_some())])?;
             let a = conditions("a", t.a, fields, false)?;
             let b = conditions("b", t.b, fields, false)?;
             if a.is_empty() || b.is_empty() {
@@ -187,7 +199,32 @@ fn question(t: QuestionTable, fields: &[String], evaluated: bool) -> Result<Ques
             return Err(("kind", format!("`{other}` is not a kind of question: calibrate, compare or trade-off")));
         }
     };
-    Ok(Question { name: t.name, ask })
+    let detection_half_width = detection_half_width(t.half_width)?;
+    Ok(Question { name: t.name, ask, detection_half_width })
+}
+
+/// `half_width = { detection_prob = W }`, W in (0, 0.5].
+fn detection_half_width(table: Option<toml::Table>) -> Result<Option<Real>, Refusal> {
+    let Some(table) = table else { return Ok(None) };
+    let mut width = None;
+    for (column, v) in table {
+        if column != "detection_prob" {
+            return Err((
+                "half_width",
+                format!(
+                    "`{column}`: half_width settles detection_prob at λ* (the false alarms are settled by λ* itself)"
+                ),
+            ));
+        }
+        let w = v.as_float().or(v.as_integer().map(|i| i as Real));
+        match w {
+            Some(w) if w > 0.0 && w <= 0.5 => width = Some(w),
+            _ => {
+                return Err(("half_width", format!("detection_prob = {v}: a half-width in (0, 0.5] of a probability")));
+            }
+        }
+    }
+    Ok(width)
 }
 
 /// A name that can name a file: letters, digits, `_`, `-` and `.`, not
@@ -258,7 +295,11 @@ fn known(what: &'static str, field: &str, fields: &[String]) -> Result<(), Refus
 /// The question a study with `[evaluate]` and no `[[question]]` is asked:
 /// λ*(h) per group for its targets.
 pub fn default_for(targets: &[Target]) -> Question {
-    Question { name: "lambda_star".into(), ask: Ask::Calibrate { targets: targets.to_vec(), on: Vec::new() } }
+    Question {
+        name: "lambda_star".into(),
+        ask: Ask::Calibrate { targets: targets.to_vec(), on: Vec::new() },
+        detection_half_width: None,
+    }
 }
 
 #[cfg(test)]

@@ -66,6 +66,13 @@ impl Decisions {
         self.settled == self.total
     }
 
+    fn absorb(&mut self, o: Decisions) {
+        self.settled += o.settled;
+        self.total += o.total;
+        self.open.extend(o.open);
+        self.scales.extend(o.scales);
+    }
+
     /// λ*(h) of each target, group and rule: settled where the row says
     /// so; a row without λ* (no grid λ meets the target yet) is unsettled.
     fn of_calibration<'a>(rows: impl Iterator<Item = &'a CalibrationRow>) -> Decisions {
@@ -128,9 +135,11 @@ fn answer_all(dir: &Path, questions: &[Question]) -> anyhow::Result<Vec<Answer>>
                 }
                 let det = detection.as_ref().expect("read above");
                 match ask {
-                    Ask::Calibrate { targets, on } if on.is_empty() => calibration(det, targets),
+                    Ask::Calibrate { targets, on } if on.is_empty() => {
+                        calibration(det, targets, q.detection_half_width)
+                    }
                     Ask::Calibrate { targets, on } => reference::answer(det, targets, on).map(|(t, l)| (t, l, None)),
-                    Ask::TradeOff { targets } => tradeoff::answer(det, targets),
+                    Ask::TradeOff { targets } => tradeoff::answer(det, targets, q.detection_half_width),
                     Ask::Compare { .. } => unreachable!("answered above"),
                 }
             }
@@ -191,18 +200,115 @@ pub fn targets_in_words(targets: &[crate::model::evaluate::Target]) -> String {
 }
 
 /// λ*(h) per group: calibration.csv's rows for these targets.
-fn calibration(det: &DataFrame, targets: &[crate::model::evaluate::Target]) -> anyhow::Result<Answered> {
+fn calibration(
+    det: &DataFrame,
+    targets: &[crate::model::evaluate::Target],
+    half_width: Option<f64>,
+) -> anyhow::Result<Answered> {
+    let share = share_per_target(targets.len(), half_width);
     let mut rows: Vec<(CalibrationRow, f64)> = Vec::new();
     let mut fields = Vec::new();
     for &t in targets {
-        let (r, g) = calibrate::calibrate_table_sharing(det, t, CONFIDENCE, 1.0 / targets.len() as f64)?;
+        let (r, g) = calibrate::calibrate_table_sharing(det, t, CONFIDENCE, share)?;
         rows.extend(r.into_iter().map(|r| (r, CONFIDENCE)));
         fields = g;
     }
-    let table = calibrate::rows_frame(&rows, &fields)?;
+    let mut table = calibrate::rows_frame(&rows, &fields)?;
     let rows: Vec<CalibrationRow> = rows.into_iter().map(|r| r.0).collect();
-    let decisions = Decisions::of_calibration(rows.iter());
-    Ok((table, calibrate::format_grouped(&rows, CONFIDENCE, false), Some(decisions)))
+    let mut decisions = Decisions::of_calibration(rows.iter());
+    let mut lines = calibrate::format_grouped(&rows, CONFIDENCE, false);
+    if let Some(w) = half_width {
+        let detection = DetectionDecisions::of(&rows, w, share);
+        table.hstack_mut(&detection.columns())?;
+        lines.push(detection.line(w));
+        decisions.absorb(detection.decisions);
+    }
+    Ok((table, lines, Some(decisions)))
+}
+
+/// The share of α each target's λ* decisions get: 1/T of the question's,
+/// half of it where detection at λ* is decided too (the other half).
+pub(super) fn share_per_target(targets: usize, half_width: Option<f64>) -> f64 {
+    let split = if half_width.is_some() { 0.5 } else { 1.0 };
+    split / targets.max(1) as f64
+}
+
+/// `half_width = { detection_prob = W }`: detection at each λ* (one
+/// decision per row with a faulty case there), settled once its
+/// beta-binomial sequence is within ±W; each target's E such decisions
+/// share that target's half of α, each at 1 − 0.05 · share / E.
+pub(super) struct DetectionDecisions {
+    /// Per row: the half-width at its level and whether it is settled.
+    per_row: Vec<Option<(f64, bool)>>,
+    decisions: Decisions,
+}
+
+impl DetectionDecisions {
+    pub(super) fn of(rows: &[CalibrationRow], w: f64, share: f64) -> DetectionDecisions {
+        use crate::results::stats::{beta_binomial_cs, least_scale};
+        let counts = |r: &CalibrationRow| {
+            r.lambda_star?;
+            r.fault_case.as_ref()?;
+            r.n_detected.zip(r.n_faulty).filter(|&(_, n)| n > 0.0)
+        };
+        let mut d = Decisions::default();
+        let per_row = rows
+            .iter()
+            .map(|r| {
+                let (x, n) = counts(r)?;
+                let e = rows.iter().filter(|o| o.target == r.target && counts(o).is_some()).count();
+                let level = 1.0 - (1.0 - CONFIDENCE) * share / e as f64;
+                let half = |m: f64| {
+                    let (lo, hi) = beta_binomial_cs((x * m).round() as u64, (n * m).round() as u64, level);
+                    (hi - lo) / 2.0
+                };
+                let settled = half(1.0) <= w;
+                d.total += 1;
+                if settled {
+                    d.settled += 1;
+                } else {
+                    let m = least_scale(|m| half(m) <= w, 1e9, 50);
+                    let group =
+                        if r.group.is_empty() { String::new() } else { format!(" at {}", text::heading(&r.group)) };
+                    let h = r.h.map(|h| format!("h = {h}, ")).unwrap_or_default();
+                    let more = m.map(|m| format!("about {:.0} more faulty runs", n * m - n)).unwrap_or_default();
+                    let case = r.fault_case.as_deref().unwrap_or_default();
+                    d.open.push(format!(
+                        "detection of {case} at λ*({h}{} {}){group}: ±{:.3}, not yet ±{w}; {more}",
+                        r.rule,
+                        r.target,
+                        half(1.0)
+                    ));
+                    d.scales.push(m);
+                }
+                Some((half(1.0), settled))
+            })
+            .collect();
+        DetectionDecisions { per_row, decisions: d }
+    }
+
+    /// `detection_settled` and `detection_settle_half_width`, per row.
+    fn columns(&self) -> [Column; 2] {
+        [
+            Column::new("detection_settled".into(), self.per_row.iter().map(|p| p.map(|p| p.1)).collect::<Vec<_>>()),
+            Column::new(
+                "detection_settle_half_width".into(),
+                self.per_row.iter().map(|p| p.map(|p| p.0)).collect::<Vec<_>>(),
+            ),
+        ]
+    }
+
+    pub(super) fn line(&self, w: f64) -> String {
+        let d = &self.decisions;
+        text::fit(&format!(
+            "  detection at λ* within ±{w} on anytime-valid sequences: {} of {} (half of α; the λ* decisions the other half)",
+            d.settled, d.total
+        ))
+    }
+
+    pub(super) fn into_decisions(self) -> Decisions {
+        self.decisions
+    }
 }
 
 /// The answers of `dir` as `run` and `answer` print them.

@@ -21,10 +21,10 @@ fn target_label(t: Target) -> String {
 /// A row of the answer: the group's fields, the rule and h.
 type Key = (Vec<(String, String)>, String, Option<u32>);
 
-pub(super) fn answer(det: &DataFrame, targets: &[Target]) -> anyhow::Result<super::Answered> {
+pub(super) fn answer(det: &DataFrame, targets: &[Target], half_width: Option<f64>) -> anyhow::Result<super::Answered> {
     let fields = group_fields(det)?;
     // The sequences' α shared by the targets too (λ* is at the confidence).
-    let share = 1.0 / targets.len() as f64;
+    let share = super::share_per_target(targets.len(), half_width);
     let per_target: Vec<Vec<CalibrationRow>> = targets
         .iter()
         .map(|&t| calibrate_table_sharing(det, t, CONFIDENCE, share).map(|r| r.0))
@@ -90,5 +90,12 @@ pub(super) fn answer(det: &DataFrame, targets: &[Target]) -> anyhow::Result<supe
         }
         lines.extend(t.lines(4));
     }
-    Ok((table, lines, Some(super::Decisions::of_calibration(per_target.iter().flatten()))))
+    let mut decisions = super::Decisions::of_calibration(per_target.iter().flatten());
+    if let Some(w) = half_width {
+        let rows: Vec<CalibrationRow> = per_target.into_iter().flatten().collect();
+        let detection = super::DetectionDecisions::of(&rows, w, share);
+        lines.push(detection.line(w));
+        decisions.absorb(detection.into_decisions());
+    }
+    Ok((table, lines, Some(decisions)))
 }
