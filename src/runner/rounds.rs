@@ -126,9 +126,9 @@ fn look_at(answered: &Answered, replicates: u32, seconds: f64) -> anyhow::Result
         let Some(d) = &a.decisions else { continue };
         look.settled += d.settled;
         look.decisions += d.total;
-        look.open.extend(d.open.iter().map(|o| format!("{}: {o}", a.name)));
-        for &s in &d.scales {
-            look.expected_replicates = look.expected_replicates.zip(s).map(|(a, b)| a.max(b));
+        for o in &d.open {
+            look.open.push(format!("{}: {}", a.name, o.what));
+            look.expected_replicates = look.expected_replicates.zip(o.scale).map(|(a, b)| a.max(b));
         }
     }
     look.expected_replicates = look.expected_replicates.map(|m| (m * replicates as f64).ceil());

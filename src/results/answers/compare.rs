@@ -11,6 +11,7 @@ use std::path::Path;
 use polars::prelude::*;
 
 use super::CONFIDENCE;
+use super::{Decisions, Unsettled};
 use crate::results::compare::{self, Comparison, Filter, SEQUENCE_PLANNED_PAIRS};
 use crate::results::stats::{least_scale, normal_mixture_cs};
 use crate::study::questions::{Conditions, Resolution};
@@ -66,16 +67,9 @@ pub fn answer(
     ])?;
     let shown = compare::format_rows(&rows, &fa, &fb, by, Some(compare::PRINTED_LINES));
     let mut lines: Vec<String> = shown.lines().map(str::to_string).collect();
-    let open = unsettled(&rows, &decided, by);
-    lines.extend(decision_lines(&decided, &open, level));
-    let total = decided.iter().flatten().count();
-    let scales = rows
-        .iter()
-        .zip(&decided)
-        .filter_map(|(r, d)| d.filter(|d| !d.settled).map(|d| (r.n_pairs as f64, d.pairs_to_settle)))
-        .map(|(n, more)| more.map(|p| 1.0 + p / n))
-        .collect();
-    Ok((table, lines, Some(super::Decisions { settled: total - open.len(), total, open, scales })))
+    let decisions = counted(&rows, &decided, by);
+    lines.extend(decision_lines(&decisions, level));
+    Ok((table, lines, Some(decisions)))
 }
 
 /// Each row's decision (None for a column of no known range, or without
@@ -108,55 +102,58 @@ pub fn decisions(rows: &[Comparison], resolution: &Resolution) -> anyhow::Result
 /// differences, so taken as the nearest whole number).
 fn decide(mean: f64, n: u64, level: f64, resolution: Option<f64>) -> Decision {
     let cs_at = |n: u64| normal_mixture_cs((mean * n as f64).round(), n, RANGE, level, SEQUENCE_PLANNED_PAIRS);
-    let settles = |n: u64| {
-        let (lo, hi) = cs_at(n);
-        lo > 0.0 || hi < 0.0 || resolution.is_some_and(|r| (hi - lo) / 2.0 <= r)
-    };
-    let settled = settles(n);
+    let settles = |(lo, hi): (f64, f64)| lo > 0.0 || hi < 0.0 || resolution.is_some_and(|r| (hi - lo) / 2.0 <= r);
+    let cs = cs_at(n);
+    let settled = settles(cs);
     let scaled = |m: f64| (n as f64 * m).ceil();
     let pairs_to_settle = match settled {
         true => Some(0.0),
-        false => least_scale(|m| settles(scaled(m) as u64), 1e9, 50).map(|m| scaled(m) - n as f64),
+        false => least_scale(|m| settles(cs_at(scaled(m) as u64)), 1e9, 50).map(|m| scaled(m) - n as f64),
     };
-    Decision { cs: cs_at(n), settled, pairs_to_settle }
+    Decision { cs, settled, pairs_to_settle }
 }
 
-/// The unsettled decisions in words: the column and group, and the pairs
-/// each needs.
-fn unsettled(rows: &[Comparison], decided: &[Option<Decision>], by: &[String]) -> Vec<String> {
-    let open = rows.iter().zip(decided).filter_map(|(r, d)| Some((r, d.as_ref().filter(|d| !d.settled)?)));
-    open.map(|(r, d)| {
-        let group: Vec<String> = by.iter().zip(&r.by).map(|(k, v)| format!("{k} = {v}")).collect();
-        let at = if group.is_empty() { String::new() } else { format!(" at {}", group.join(", ")) };
-        let more = match d.pairs_to_settle {
-            Some(p) => format!("about {p:.0} more pairs"),
-            None => "no difference seen, so no number of pairs settles its sign".into(),
-        };
-        format!("{}{at}: {more}", r.column)
-    })
-    .collect()
+/// The decisions counted, each unsettled one in words (the column and
+/// group, and the pairs it needs) with the factor on the pairs it needs.
+fn counted(rows: &[Comparison], decided: &[Option<Decision>], by: &[String]) -> Decisions {
+    let mut out = Decisions::default();
+    for (r, d) in rows.iter().zip(decided) {
+        let Some(d) = d else { continue };
+        out.count((!d.settled).then(|| {
+            let group: Vec<String> = by.iter().zip(&r.by).map(|(k, v)| format!("{k} = {v}")).collect();
+            let at = if group.is_empty() { String::new() } else { format!(" at {}", group.join(", ")) };
+            let more = match d.pairs_to_settle {
+                Some(p) => format!("about {p:.0} more pairs"),
+                None => "no difference seen, so no number of pairs settles its sign".into(),
+            };
+            let scale = d.pairs_to_settle.map(|p| 1.0 + p / r.n_pairs as f64);
+            Unsettled { what: format!("{}{at}: {more}", r.column), scale }
+        }));
+    }
+    out
 }
 
 /// The decisions as printed: how many are settled, at what level, and the
 /// first unsettled ones.
-fn decision_lines(decided: &[Option<Decision>], open: &[String], level: f64) -> Vec<String> {
-    let total = decided.iter().flatten().count();
-    if total == 0 {
+fn decision_lines(d: &Decisions, level: f64) -> Vec<String> {
+    if d.total == 0 {
         return vec!["anytime-valid: no 0/1 column to decide (the others' intervals are fixed-n)".into()];
     }
     let said = format!(
-        "anytime-valid: {} of {total} differences of 0/1 columns settled (each sequence at {:.2} %, \
-         Bonferroni over {total}: all hold together at {:.0} %)",
-        total - open.len(),
+        "anytime-valid: {} of {} differences of 0/1 columns settled (each sequence at {:.2} %, \
+         Bonferroni over {}: all hold together at {:.0} %)",
+        d.settled,
+        d.total,
         100.0 * level,
+        d.total,
         100.0 * CONFIDENCE
     );
     let mut lines = crate::results::text::wrap(&said, 2);
-    lines.extend(open.iter().take(NAMED).map(|o| format!("  not settled: {o}")));
-    if open.len() > NAMED {
+    lines.extend(d.open.iter().take(NAMED).map(|o| format!("  not settled: {}", o.what)));
+    if d.open.len() > NAMED {
         lines.push(format!(
             "  and {} more not settled (the answer's csv: settled, pairs_to_settle)",
-            open.len() - NAMED
+            d.open.len() - NAMED
         ));
     }
     lines

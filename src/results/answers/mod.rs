@@ -23,8 +23,12 @@ use super::text;
 use crate::study::questions::{Ask, Question};
 
 mod compare;
+mod decisions;
 mod reference;
 mod tradeoff;
+
+pub use decisions::{Decisions, Unsettled};
+use decisions::{DetectionDecisions, share_per_target};
 
 pub use crate::results::folder::ANSWERS;
 
@@ -47,55 +51,6 @@ pub struct Answer {
     /// Its decisions on anytime-valid sequences; None for a kind not
     /// decided on them (a calibrate question on a reference group).
     pub decisions: Option<Decisions>,
-}
-
-/// An answer's decisions on anytime-valid sequences (docs/MODEL.md §11.7):
-/// how many are settled of how many, and each unsettled one in words.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct Decisions {
-    pub settled: usize,
-    pub total: usize,
-    pub open: Vec<String>,
-    /// For each open one, the factor on the sample that would settle it if
-    /// the rates seen held (replicates × it); None where none would.
-    pub scales: Vec<Option<f64>>,
-}
-
-impl Decisions {
-    pub fn all_settled(&self) -> bool {
-        self.settled == self.total
-    }
-
-    fn absorb(&mut self, o: Decisions) {
-        self.settled += o.settled;
-        self.total += o.total;
-        self.open.extend(o.open);
-        self.scales.extend(o.scales);
-    }
-
-    /// λ*(h) of each target, group and rule: settled where the row says
-    /// so; a row without λ* (no grid λ meets the target yet) is unsettled.
-    fn of_calibration<'a>(rows: impl Iterator<Item = &'a CalibrationRow>) -> Decisions {
-        let mut d = Decisions::default();
-        for r in calibrate::one_per_decision(rows) {
-            d.total += 1;
-            if r.settled == Some(true) {
-                d.settled += 1;
-                continue;
-            }
-            let group = if r.group.is_empty() { String::new() } else { format!(" at {}", text::heading(&r.group)) };
-            let h = r.h.map(|h| format!("h = {h}, ")).unwrap_or_default();
-            let more = match (r.lambda_star, r.episodes_to_settle) {
-                (None, _) => "no λ in the grid meets it yet".to_string(),
-                (_, Some(e)) => format!("about {e:.0} more fault-free episodes"),
-                (_, None) => "more episodes cannot settle it at the rates seen".to_string(),
-            };
-            d.open.push(format!("λ*({h}{} {}){group}: {more}", r.rule, r.target));
-            let scale = r.episodes_to_settle.zip(r.episodes_at_star).filter(|&(_, n)| n > 0.0);
-            d.scales.push(r.lambda_star.and(scale).map(|(more, n)| 1.0 + more / n));
-        }
-        d
-    }
 }
 
 /// Answers `questions` from DIR's tables (checked against its ledger as
@@ -221,94 +176,9 @@ fn calibration(
         let detection = DetectionDecisions::of(&rows, w, share);
         table.hstack_mut(&detection.columns())?;
         lines.push(detection.line(w));
-        decisions.absorb(detection.decisions);
+        decisions.absorb(detection.into_decisions());
     }
     Ok((table, lines, Some(decisions)))
-}
-
-/// The share of α each target's λ* decisions get: 1/T of the question's,
-/// half of it where detection at λ* is decided too (the other half).
-pub(super) fn share_per_target(targets: usize, half_width: Option<f64>) -> f64 {
-    let split = if half_width.is_some() { 0.5 } else { 1.0 };
-    split / targets.max(1) as f64
-}
-
-/// `half_width = { detection_prob = W }`: detection at each λ* (one
-/// decision per row with a faulty case there), settled once its
-/// beta-binomial sequence is within ±W; each target's E such decisions
-/// share that target's half of α, each at 1 − 0.05 · share / E.
-pub(super) struct DetectionDecisions {
-    /// Per row: the half-width at its level and whether it is settled.
-    per_row: Vec<Option<(f64, bool)>>,
-    decisions: Decisions,
-}
-
-impl DetectionDecisions {
-    pub(super) fn of(rows: &[CalibrationRow], w: f64, share: f64) -> DetectionDecisions {
-        use crate::results::stats::{beta_binomial_cs, least_scale};
-        let counts = |r: &CalibrationRow| {
-            r.lambda_star?;
-            r.fault_case.as_ref()?;
-            r.n_detected.zip(r.n_faulty).filter(|&(_, n)| n > 0.0)
-        };
-        let mut d = Decisions::default();
-        let per_row = rows
-            .iter()
-            .map(|r| {
-                let (x, n) = counts(r)?;
-                let e = rows.iter().filter(|o| o.target == r.target && counts(o).is_some()).count();
-                let level = 1.0 - (1.0 - CONFIDENCE) * share / e as f64;
-                let half = |m: f64| {
-                    let (lo, hi) = beta_binomial_cs((x * m).round() as u64, (n * m).round() as u64, level);
-                    (hi - lo) / 2.0
-                };
-                let settled = half(1.0) <= w;
-                d.total += 1;
-                if settled {
-                    d.settled += 1;
-                } else {
-                    let m = least_scale(|m| half(m) <= w, 1e9, 50);
-                    let group =
-                        if r.group.is_empty() { String::new() } else { format!(" at {}", text::heading(&r.group)) };
-                    let h = r.h.map(|h| format!("h = {h}, ")).unwrap_or_default();
-                    let more = m.map(|m| format!("about {:.0} more faulty runs", n * m - n)).unwrap_or_default();
-                    let case = r.fault_case.as_deref().unwrap_or_default();
-                    d.open.push(format!(
-                        "detection of {case} at λ*({h}{} {}){group}: ±{:.3}, not yet ±{w}; {more}",
-                        r.rule,
-                        r.target,
-                        half(1.0)
-                    ));
-                    d.scales.push(m);
-                }
-                Some((half(1.0), settled))
-            })
-            .collect();
-        DetectionDecisions { per_row, decisions: d }
-    }
-
-    /// `detection_settled` and `detection_settle_half_width`, per row.
-    fn columns(&self) -> [Column; 2] {
-        [
-            Column::new("detection_settled".into(), self.per_row.iter().map(|p| p.map(|p| p.1)).collect::<Vec<_>>()),
-            Column::new(
-                "detection_settle_half_width".into(),
-                self.per_row.iter().map(|p| p.map(|p| p.0)).collect::<Vec<_>>(),
-            ),
-        ]
-    }
-
-    pub(super) fn line(&self, w: f64) -> String {
-        let d = &self.decisions;
-        text::fit(&format!(
-            "  detection at λ* within ±{w} on anytime-valid sequences: {} of {} (half of α; the λ* decisions the other half)",
-            d.settled, d.total
-        ))
-    }
-
-    pub(super) fn into_decisions(self) -> Decisions {
-        self.decisions
-    }
 }
 
 /// The answers of `dir` as `run` and `answer` print them.
