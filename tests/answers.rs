@@ -10,7 +10,7 @@ use statrs::distribution::{Beta, Binomial, ContinuousCDF, DiscreteCDF, Gamma};
 
 /// Two noise levels (the reference 1e-6, and 1e-5, which alarms far more at
 /// the reference's thresholds), a fault-free and a bias case, a small grid.
-const TWO_NOISES: &str = r#"
+pub const TWO_NOISES: &str = r#"
 [study]
 seed = 77
 replicates = 1000
@@ -160,7 +160,7 @@ fn a_reference_calibration_is_the_reference_groups_lambda_read_off_every_group()
 
 /// Every stuck-sensor run loses control (the true error passes §10.2's
 /// bound within a second of the onset); fault-free runs never do.
-const STUCK: &str = r#"
+pub const STUCK: &str = r#"
 [study]
 seed = 5
 replicates = 40

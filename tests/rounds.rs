@@ -8,38 +8,12 @@ use scara_mc::study::{Stop, Study};
 
 use crate::support::{parse_study, refused_study};
 
-/// Every stuck-sensor run loses control and no fault-free one does: the
-/// compare question's loss of control is settled after a few dozen pairs.
-const STUCK: &str = r#"
-[study]
-seed = 5
-replicates = 400
-stop = "when_answered"
-check_every = 10
-episode = 3.0
-[noise]
-sigma = 1e-6
-[residual]
-weights = "builtin:increment"
-[controller]
-switching = "never"
-[fault]
-joints = [1, 2]
-onset = 1.0
-[[case]]
-name = "fault-free"
-fault.type = "none"
-[[case]]
-name = "stuck"
-fault.type = "stuck"
-
-[[question]]
-name = "stuck_against_fault_free"
-kind = "compare"
-a = { case = "fault-free" }
-b = { case = "stuck" }
-columns = ["rms_err_post_xyz"]
-"#;
+/// answers.rs's stuck study (every stuck run loses control, no fault-free
+/// one does), 400 replicates at most in rounds from 10: its compare
+/// question's loss of control is settled after a few dozen pairs.
+fn stuck() -> String {
+    crate::answers::STUCK.replace("replicates = 40", "replicates = 400\nstop = \"when_answered\"\ncheck_every = 10")
+}
 
 fn options(out: &std::path::Path, threads: usize) -> RunOptions {
     RunOptions { threads, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out) }
@@ -53,7 +27,7 @@ fn decided(looks: &[Look]) -> Vec<(u32, usize, usize, Vec<String>)> {
 #[test]
 fn a_run_stops_at_its_first_settled_round_which_is_that_many_replicates_run_fixed() {
     let dir = crate::scratch("rounds_stuck");
-    let study = parse_study(STUCK, "stuck").unwrap();
+    let study = parse_study(&stuck(), "stuck").unwrap();
     assert_eq!(study.stop, Stop::WhenAnswered { rounds: vec![10, 20, 40, 80, 160, 320, 400] });
     let (done, looks) = run_to_stop(&study, &options(&dir.join("two"), 2), |_| {}).unwrap();
     let last = looks.last().unwrap();
@@ -70,7 +44,7 @@ fn a_run_stops_at_its_first_settled_round_which_is_that_many_replicates_run_fixe
     let (_, one) = run_to_stop(&study, &options(&dir.join("one"), 1), |_| {}).unwrap();
     assert_eq!(decided(&one), decided(&looks));
     // The folder is the fixed run's of the stopping round's replicates.
-    let fixed_text = STUCK
+    let fixed_text = stuck()
         .replace("replicates = 400", &format!("replicates = {}", last.replicates))
         .replace("stop = \"when_answered\"\ncheck_every = 10\n", "");
     let fixed = parse_study(&fixed_text, "stuck").unwrap();
@@ -99,7 +73,7 @@ fn a_run_stops_at_its_first_settled_round_which_is_that_many_replicates_run_fixe
 #[test]
 fn a_resumed_run_continues_its_round_and_stops_where_the_whole_run_does() {
     let dir = crate::scratch("rounds_resume");
-    let study = parse_study(STUCK, "stuck").unwrap();
+    let study = parse_study(&stuck(), "stuck").unwrap();
     // Chunks of 20: round 1 (2 cells × 10) is one chunk, round 2 two.
     let chunked = |d: &str| RunOptions { chunk: Some(20), ..options(&dir.join(d), 2) };
     let (_, whole) = run_to_stop(&study, &chunked("whole"), |_| {}).unwrap();
@@ -126,41 +100,18 @@ fn a_resumed_run_continues_its_round_and_stops_where_the_whole_run_does() {
 /// the fixed-n bounds on the same counts.
 #[test]
 fn a_trade_off_stops_early_at_the_lambda_stars_of_the_full_run() {
-    let text = r#"
-[study]
-seed = 77
-replicates = 32000
-stop = "when_answered"
-check_every = 2000
-episode = 2.0
-[residual]
-weights = "builtin:increment"
-[controller]
-switching = "never"
-[fault]
-joints = { one_of = [1, 2, 3] }
-onset = 1.2
-magnitude = 1e-3
-[[case]]
-name = "fault-free"
-fault.type = "none"
-[[case]]
-name = "bias"
-fault.type = "bias"
-[sweep]
-noise.sigma = [1e-6, 1e-5]
-[evaluate]
-h = [1, 3]
-lambda = [3, 5, 10, 20, 50]
-alarms = false
-
-[[question]]
-name = "tradeoff"
-kind = "trade-off"
-target_fa_per_hour = [300]
-"#;
+    // answers.rs's two noise levels on a coarse grid, asked for the trade-off.
+    let text = crate::answers::TWO_NOISES
+        .replace("replicates = 1000", "replicates = 32000\nstop = \"when_answered\"\ncheck_every = 2000")
+        .replace(
+            "lambda = [3, 3.2, 3.4, 3.6, 3.8, 4, 5, 6, 8, 10, 14, 20, 30, 50, 80]",
+            "lambda = [3, 5, 10, 20, 50]\nalarms = false",
+        )
+        .replace("kind = \"calibrate\"", "kind = \"trade-off\"")
+        .replace("on = { \"noise.sigma\" = 1e-6 }\n", "")
+        .replace("name = \"at_low_noise\"", "name = \"tradeoff\"");
     let dir = crate::scratch("rounds_tradeoff");
-    let study = parse_study(text, "tradeoff").unwrap();
+    let study = parse_study(&text, "tradeoff").unwrap();
     let (_, looks) = run_to_stop(&study, &options(&dir.join("seq"), 2), |_| {}).unwrap();
     let last = looks.last().unwrap();
     assert!(last.replicates < 32000 && last.settled == last.decisions, "{looks:?}");
@@ -185,7 +136,7 @@ target_fa_per_hour = [300]
 /// study's first ones: the key is cell · R + replicate with the full R.
 #[test]
 fn a_rounds_runs_meet_the_full_studys_draws() {
-    let text = STUCK.replace("seed = 5", "seed = 5\ncommon_random_numbers = false");
+    let text = stuck().replace("seed = 5", "seed = 5\ncommon_random_numbers = false");
     let study = parse_study(&text, "stuck").unwrap();
     let round = study.round(20);
     for (cell, r) in [(0u32, 0u32), (0, 19), (1, 0), (1, 7)] {
@@ -199,14 +150,15 @@ fn a_rounds_runs_meet_the_full_studys_draws() {
 
 #[test]
 fn a_stop_without_questions_or_with_bad_rounds_is_refused() {
-    let plain = STUCK[..STUCK.find("[[question]]").unwrap()].to_string();
+    let stuck = stuck();
+    let plain = stuck[..stuck.find("[[question]]").unwrap()].to_string();
     let cases = [
         (plain.clone(), "but it asks none"),
-        (STUCK.replace("check_every = 10", "check_every = [20, 10]"), "rise from at least 1"),
-        (STUCK.replace("check_every = 10", "check_every = [10, 500]"), "beyond the 400 replicates"),
-        (STUCK.replace("check_every = 10", "check_every = 0"), "a first round of 0"),
-        (STUCK.replace("stop = \"when_answered\"\n", ""), "sets the rounds of stop"),
-        (STUCK.replace("stop = \"when_answered\"", "stop = \"sometime\""), "unknown variant"),
+        (stuck.replace("check_every = 10", "check_every = [20, 10]"), "rise from at least 1"),
+        (stuck.replace("check_every = 10", "check_every = [10, 500]"), "beyond the 400 replicates"),
+        (stuck.replace("check_every = 10", "check_every = 0"), "a first round of 0"),
+        (stuck.replace("stop = \"when_answered\"\n", ""), "sets the rounds of stop"),
+        (stuck.replace("stop = \"when_answered\"", "stop = \"sometime\""), "unknown variant"),
     ];
     for (text, want) in cases {
         let e = refused_study(&text, "stuck");
