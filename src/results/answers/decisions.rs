@@ -29,10 +29,6 @@ pub struct Unsettled {
 }
 
 impl Decisions {
-    pub fn all_settled(&self) -> bool {
-        self.settled == self.total
-    }
-
     /// Counts one decision, unsettled with `open` where that is Some.
     pub(super) fn count(&mut self, open: Option<Unsettled>) {
         self.total += 1;
