@@ -6,6 +6,7 @@ mod cli;
 mod clock;
 mod closed_loop;
 mod compare;
+mod confseq;
 mod detector;
 mod direct;
 mod draws;
