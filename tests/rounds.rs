@@ -84,15 +84,20 @@ fn a_resumed_run_continues_its_round_and_stops_where_the_whole_run_does() {
     assert_eq!(seen, [10], "stopped in the second round");
     let resumed = RunOptions { resume: true, ..chunked("cut") };
     let (_, after) = run_to_stop(&study, &resumed, |_| {}).unwrap();
-    assert_eq!(decided(&after), decided(&whole[1..]), "the looks from the resumed round on");
+    assert_eq!(decided(&after), decided(&whole), "every look, the one before the interrupt included");
     for f in ["summary.csv", "runs.parquet", "answers/stuck_against_fault_free.csv"] {
         let read = |d: &str| std::fs::read(dir.join(d).join(f)).unwrap();
         assert!(read("whole") == read("cut"), "{f} differs from the uninterrupted run's");
     }
     let rounds: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.join("cut/rounds.json")).unwrap()).unwrap();
-    assert_eq!(rounds["looks_from_round"], 2);
+    assert_eq!(rounds["resumed_at_round"], 2);
     assert_eq!(rounds["stopped_at_replicates"], whole.last().unwrap().replicates);
+    let recorded: Vec<u32> =
+        rounds["looks"].as_array().unwrap().iter().map(|l| l["replicates"].as_u64().unwrap() as u32).collect();
+    assert_eq!(recorded, whole.iter().map(|l| l.replicates).collect::<Vec<_>>());
+    let run: u64 = whole.iter().map(|l| l.replicates as u64).sum();
+    assert_eq!(rounds["replicates_run"], run);
 }
 
 /// A trade-off on a coarse λ grid: settled before its most replicates, at

@@ -92,6 +92,11 @@ pub struct Manifest {
     /// ([`crate::results::ledger`]). Empty until a run publishes.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub published: BTreeMap<String, Published>,
+    /// For a round of a `stop = "when_answered"` run: the looks after the
+    /// rounds before it, kept here so that a resumed run's rounds.json has
+    /// every look, not only those after the interrupt.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub earlier_looks: Vec<serde_json::Value>,
 }
 
 /// One published file: its SHA-256, the command that wrote it, and whether
@@ -130,6 +135,7 @@ impl Manifest {
             alarms_inline_file: None,
             sources: Vec::new(),
             published: BTreeMap::new(),
+            earlier_looks: Vec::new(),
         }
     }
 

@@ -56,6 +56,7 @@ pub(super) fn open_folder(study: &Study, opts: &RunOptions) -> anyhow::Result<fo
         eprintln!("note: kept what is not scara-mc's in {}: {}", out.display(), contents.foreign_list());
     }
     fresh.study_copy = contents.study != StudyFile::TheStudy;
+    fresh.earlier_looks = opts.earlier_looks.clone();
     io::create_own_dir(&out.join("parts"))?;
     Ok(fresh)
 }

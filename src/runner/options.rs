@@ -30,6 +30,9 @@ pub struct RunOptions {
     pub yes: bool,
     /// Print nothing but errors (`run --quiet` prints only the answers).
     pub quiet: bool,
+    /// For a round of a `when_answered` run: the looks before it, kept in
+    /// its fresh manifest ([`folder::Manifest::earlier_looks`]).
+    pub earlier_looks: Vec<serde_json::Value>,
 }
 
 impl RunOptions {
@@ -47,6 +50,7 @@ impl RunOptions {
             estimate: false,
             yes: false,
             quiet: false,
+            earlier_looks: Vec::new(),
         }
     }
 }

@@ -7,7 +7,8 @@
 //! sequences need), and its folder is the fixed run's of b_k replicates. A
 //! round starts from nothing, so the rounds cost Σ b_k replicates, less
 //! than twice the stopping round's when each doubles the one before.
-//! `rounds.json` records every look.
+//! `rounds.json` records every look; each round's manifest keeps the looks
+//! before it, so that a resumed run's record has them too.
 
 use super::*;
 use crate::results::answers::{self, Answer};
@@ -45,7 +46,7 @@ pub fn run_and_answer(study: &Study, opts: &RunOptions) -> anyhow::Result<Answer
 }
 
 /// One look of a `when_answered` run.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Look {
     /// Replicates per cell run at this look.
     pub replicates: u32,
@@ -79,20 +80,21 @@ pub fn run_to_stop(
              split one yet (run it whole; --resume continues it after an interrupt)"
         );
     }
-    let first = if opts.resume { resumed_round(study, &opts.out, rounds)? } else { 0 };
-    let mut looks = Vec::new();
+    let (first, mut looks) = if opts.resume { resumed_round(study, &opts.out, rounds)? } else { (0, Vec::new()) };
     for (k, &b) in rounds.iter().enumerate().skip(first) {
         let t = Instant::now();
         // A resume continues its round; each round after replaces the one before it.
         let resume = opts.resume && k == first;
-        let round_opts = RunOptions { resume, force: !resume && (opts.force || k > first), ..opts.clone() };
+        let earlier_looks = looks.iter().map(serde_json::to_value).collect::<Result<_, _>>()?;
+        let force = !resume && (opts.force || k > first);
+        let round_opts = RunOptions { resume, force, earlier_looks, ..opts.clone() };
         let answered = run_and_answer(&study.round(b), &round_opts)?;
         let look = look_at(&answered, b, t.elapsed().as_secs_f64())?;
         said(&look);
         let done = look.settled == look.decisions || k + 1 == rounds.len();
         looks.push(look);
         if done {
-            write_looks(study, &opts.out, rounds, first, &looks)?;
+            write_looks(study, &opts.out, rounds, opts.resume.then_some(first + 1), &looks)?;
             return Ok((answered, looks));
         }
     }
@@ -100,17 +102,27 @@ pub fn run_to_stop(
 }
 
 /// The round the run in `out` is of (its manifest's instances, cells ×
-/// b_k), for a resume to continue.
-fn resumed_round(study: &Study, out: &Path, rounds: &[u32]) -> anyhow::Result<usize> {
+/// b_k), for a resume to continue, and the looks before it.
+fn resumed_round(study: &Study, out: &Path, rounds: &[u32]) -> anyhow::Result<(usize, Vec<Look>)> {
     let m = folder::Manifest::load(out).with_context(|| format!("{} holds no run to resume", out.display()))?;
     let cells = study.cells.len() as u64;
-    rounds.iter().position(|&b| b as u64 * cells == m.instances).with_context(|| {
+    let k = rounds.iter().position(|&b| b as u64 * cells == m.instances).with_context(|| {
         format!(
             "cannot resume the run in {}: its {} instances are no round of this study ({cells} cells × {rounds:?} replicates)",
             out.display(),
             m.instances
         )
-    })
+    })?;
+    let looks: Vec<Look> = m.earlier_looks.into_iter().map(serde_json::from_value).collect::<Result<_, _>>()?;
+    if looks.len() != k || looks.iter().zip(rounds).any(|(l, &b)| l.replicates != b) {
+        bail!(
+            "cannot resume the run in {}: its manifest keeps {} looks before round {} of {rounds:?}",
+            out.display(),
+            looks.len(),
+            k + 1
+        );
+    }
+    Ok((k, looks))
 }
 
 /// The look after a round: its answers' decisions, counted over every
@@ -136,7 +148,13 @@ fn look_at(answered: &Answered, replicates: u32, seconds: f64) -> anyhow::Result
 }
 
 /// Writes rounds.json, recorded in the folder's ledger as `run` wrote it.
-fn write_looks(study: &Study, out: &Path, rounds: &[u32], first: usize, looks: &[Look]) -> anyhow::Result<()> {
+fn write_looks(
+    study: &Study,
+    out: &Path,
+    rounds: &[u32],
+    resumed_at: Option<usize>,
+    looks: &[Look],
+) -> anyhow::Result<()> {
     let last = looks.last().expect("a look");
     let record = serde_json::json!({
         "stop": "when_answered",
@@ -144,11 +162,12 @@ fn write_looks(study: &Study, out: &Path, rounds: &[u32], first: usize, looks: &
         "rounds": rounds,
         "stopped_at_replicates": last.replicates,
         "all_settled": last.settled == last.decisions,
-        "unused_rounds": &rounds[first + looks.len()..],
+        "unused_rounds": &rounds[looks.len()..],
         "replicates_run": looks.iter().map(|l| l.replicates as u64).sum::<u64>(),
-        // A resumed run looks again from the round it continued (1-based);
-        // the looks before it are not kept across the interrupt.
-        "looks_from_round": first + 1,
+        // The round a resumed run continued (1-based; null for a run that
+        // was not resumed): the looks before it are from before the
+        // interrupt, kept in the round's manifest.
+        "resumed_at_round": resumed_at,
         "looks": looks,
     });
     let path = out.join(ROUNDS);
