@@ -170,3 +170,32 @@ fn a_stop_without_questions_or_with_bad_rounds_is_refused() {
         assert!(e.contains(want), "{want}: {e}");
     }
 }
+
+/// `run` prints after each unsettled look where the rates seen say it will
+/// stop, and it stops there (every stuck pair has B − A = 1, so the first
+/// look's prediction holds).
+#[test]
+fn each_look_prints_the_round_it_expects_to_stop_at() {
+    let dir = crate::scratch("rounds_expected_line");
+    let path = dir.join("stuck.toml");
+    std::fs::write(&path, stuck()).unwrap();
+    let out = crate::support::binary()
+        .args(["run", "--backend", "cpu", "--precision", "f32", "--out"])
+        .arg(dir.join("out"))
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let err = String::from_utf8(out.stderr).unwrap().replace("\n    ", " ");
+    let stopped: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("out/rounds.json")).unwrap()).unwrap();
+    let stop = stopped["stopped_at_replicates"].as_u64().unwrap();
+    let looks = stopped["looks"].as_array().unwrap();
+    assert!(looks.len() > 1, "{err}");
+    let expecting = err.lines().filter(|l| l.starts_with("round of")).filter(|l| l.contains("0 of 1 decisions"));
+    let expected: Vec<&str> = expecting.collect();
+    assert_eq!(expected.len(), looks.len() - 1, "{err}");
+    for line in expected {
+        assert!(line.contains(&format!("expected to stop at the round of {stop},")), "{line}");
+    }
+}
