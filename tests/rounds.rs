@@ -62,6 +62,19 @@ fn a_run_stops_at_its_first_settled_round_which_is_that_many_replicates_run_fixe
     let run: u64 = looks.iter().map(|l| l.replicates as u64).sum();
     assert_eq!(rounds["replicates_run"], run);
     scara_mc::results::ledger::verify(&dir.join("two")).expect("rounds.json is in the ledger");
+    // The report says where it stopped and which intervals are anytime-valid.
+    let report = std::fs::read_to_string(scara_mc::results::report::write_report(&dir.join("two")).unwrap()).unwrap();
+    let stopped =
+        format!("stopped at {} of at most 400 replicates per cell after {} looks", last.replicates, looks.len());
+    assert!(report.contains("<h2>Stopped when answered</h2>") && report.contains(&stopped), "{stopped}");
+    assert!(report.contains("are anytime-valid confidence sequences"));
+    for l in &looks {
+        let row = format!("<tr><td>{}</td><td>{} of {}</td>", l.replicates, l.settled, l.decisions);
+        assert!(report.contains(&row), "a row per look: {row}");
+    }
+    let fixed_report =
+        std::fs::read_to_string(scara_mc::results::report::write_report(&dir.join("fixed")).unwrap()).unwrap();
+    assert!(!fixed_report.contains("Stopped when answered"), "a fixed run has no looks");
     // --shard does not split one yet, and says so.
     let shard = RunOptions { shard: (1, 2), ..options(&dir.join("shard"), 2) };
     let e = run_to_stop(&study, &shard, |_| {}).err().expect("refused");

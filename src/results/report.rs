@@ -341,7 +341,7 @@ pub fn write_report_with(dir: &Path, check: Check) -> anyhow::Result<PathBuf> {
     let names: Vec<&str> = plots::INPUTS
         .into_iter()
         .chain(ANSWERS.map(|a| a.0))
-        .chain(["power.csv"])
+        .chain(["power.csv", crate::results::folder::ROUNDS])
         .chain(answered.iter().map(String::as_str))
         .chain(printed.iter().map(String::as_str))
         .collect();
@@ -371,6 +371,59 @@ fn questions(dir: &Path) -> Vec<crate::study::questions::Question> {
     crate::study::Study::questions_in(&text, "study.toml").unwrap_or_default()
 }
 
+/// Which of an answer's intervals hold at every look (docs/MODEL.md §11.5.1).
+const ANYTIME_VALID: &str = "Columns named <code>…_cs_lo</code> and <code>…_cs_hi</code> are anytime-valid \
+    confidence sequences: they cover at their level at every look at once, so they stay valid however often the \
+    table was looked at and wherever the run stopped. The other intervals (<code>_lo</code>, <code>_hi</code>) are \
+    fixed-n: valid for one look at a sample size fixed in advance.";
+
+/// A `stop = "when_answered"` run's looks (rounds.json): where it stopped,
+/// whether every decision was settled, and each look's count.
+fn rounds_html(dir: &Path) -> anyhow::Result<String> {
+    let path = dir.join(crate::results::folder::ROUNDS);
+    let Ok(text) = crate::io::read_input_text(&path, crate::io::MAX_TABLE_BYTES) else { return Ok(String::new()) };
+    let r: serde_json::Value = serde_json::from_str(&text).context("parsing rounds.json")?;
+    let n = |v: &serde_json::Value| v.as_u64().map_or("-".to_string(), |x| x.to_string());
+    let looks = r["looks"].as_array().cloned().unwrap_or_default();
+    let verdict = match r["all_settled"].as_bool() {
+        Some(true) => "every decision settled",
+        _ => "not every decision settled; the open ones are listed in the last look",
+    };
+    let mut h = String::new();
+    write!(
+        h,
+        "<h2>Stopped when answered</h2><p>A sequential run (<code>stop = \"when_answered\"</code>): stopped at {} \
+         of at most {} replicates per cell after {} looks, {verdict}; {} replicates per cell were run over its \
+         rounds (<code>rounds.json</code>). Its decisions are taken on anytime-valid sequences, so they hold at \
+         their level although the run looked after every round.</p>",
+        n(&r["stopped_at_replicates"]),
+        n(&r["max_replicates"]),
+        looks.len(),
+        n(&r["replicates_run"]),
+    )?;
+    h.push_str(
+        "<table><tr><th>replicates per cell</th><th>decisions settled</th><th>expected stop</th><th>seconds</th></tr>",
+    );
+    for l in &looks {
+        write!(
+            h,
+            "<tr><td>{}</td><td>{} of {}</td><td>{}</td><td>{:.1}</td></tr>",
+            n(&l["replicates"]),
+            n(&l["settled"]),
+            n(&l["decisions"]),
+            l["expected_replicates"].as_f64().map_or("none at the rates seen".to_string(), |e| format!("{e:.0}")),
+            l["seconds"].as_f64().unwrap_or(f64::NAN)
+        )?;
+    }
+    h.push_str("</table>");
+    if let Some(open) = looks.last().and_then(|l| l["open"].as_array()).filter(|o| !o.is_empty()) {
+        let items: Vec<String> =
+            open.iter().filter_map(|o| o.as_str()).map(|o| format!("<li>{}</li>", escape(o))).collect();
+        write!(h, "<p>Not settled at the last look:</p><ul>{}</ul>", items.join(""))?;
+    }
+    Ok(h)
+}
+
 /// The rows an answer's table shows before the rest are folded away.
 const ANSWER_ROWS: usize = 25;
 
@@ -382,6 +435,9 @@ fn answers_html(dir: &Path) -> anyhow::Result<String> {
     for file in answer_files(dir) {
         let name = file.trim_start_matches("answers/").trim_end_matches(".csv");
         let df = crate::results::table::read_csv(&dir.join(&file))?;
+        if !h.contains(ANYTIME_VALID) && df.get_column_names().iter().any(|c| c.contains("_cs_")) {
+            write!(h, "<p>{ANYTIME_VALID}</p>")?;
+        }
         let what = asked.iter().find(|q| q.name == name).map(crate::results::answers::describe).unwrap_or_default();
         write!(h, "<h2>Question: {}</h2><p>{}.</p>", escape(name), escape(&what))?;
         // The answer as `run` printed it, then its table (the first rows, folded).
@@ -439,6 +495,7 @@ fn report_html(dir: &Path, inputs: &Inputs) -> anyhow::Result<PathBuf> {
         write!(h, "<h2>Loss of control</h2><pre class=\"answer\">{}</pre>", escape(&lost.join("\n")))?;
     }
     h.push_str(&answers_html(dir)?);
+    h.push_str(&rounds_html(dir)?);
     for (file, title, what) in ANSWERS {
         let path = dir.join(file);
         if path.exists() {
