@@ -59,6 +59,7 @@ fn a_run_stops_at_its_first_settled_round_which_is_that_many_replicates_run_fixe
         serde_json::from_slice(&std::fs::read(dir.join("two/rounds.json")).unwrap()).unwrap();
     assert_eq!(rounds["stopped_at_replicates"], last.replicates);
     assert_eq!(rounds["all_settled"], true);
+    assert_eq!(rounds["decisions"][0]["settled_at_replicates"], last.replicates, "it settled at the stop");
     let run: u64 = looks.iter().map(|l| l.replicates as u64).sum();
     assert_eq!(rounds["replicates_run"], run);
     scara_mc::results::ledger::verify(&dir.join("two")).expect("rounds.json is in the ledger");
@@ -141,6 +142,20 @@ fn a_trade_off_stops_early_at_the_lambda_stars_of_the_full_run() {
         scara_mc::results::table::f64_column(&csv, "lambda_star@fa_per_hour=300").unwrap()
     };
     assert_eq!(star("seq"), star("full"), "the settled λ*(h) are the full run's");
+    // rounds.json gives each decision's round: the look from which on it
+    // stayed settled, every one of them by the stop.
+    let rounds: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("seq/rounds.json")).unwrap()).unwrap();
+    let decisions = rounds["decisions"].as_array().unwrap();
+    assert_eq!(decisions.len(), last.decisions);
+    for d in decisions {
+        let at = d["settled_at_replicates"].as_u64().expect("settled") as u32;
+        let name = d["decision"].as_str().unwrap().to_string();
+        let from = looks.iter().position(|l| l.replicates == at).expect("a look's replicates");
+        assert!(looks[from..].iter().all(|l| l.settled_decisions.contains(&name)), "{name} settled from {at} on");
+        assert!(from == 0 || !looks[from - 1].settled_decisions.contains(&name), "{name} not settled before {at}");
+    }
+    assert!(decisions.iter().any(|d| d["settled_at_replicates"] != last.replicates), "some settle before the stop");
     let cal = scara_mc::results::table::read_csv(&dir.join("seq/calibration.csv")).unwrap();
     let col = |n: &str| scara_mc::results::table::f64_column(&cal, n).unwrap();
     for (cs, fixed) in col("false_alarms_per_hour_cs_hi").iter().zip(col("false_alarms_per_hour_hi")) {

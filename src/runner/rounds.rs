@@ -55,6 +55,9 @@ pub struct Look {
     pub decisions: usize,
     /// The unsettled ones in words, `question: decision`.
     pub open: Vec<String>,
+    /// The settled ones by name, `question: decision`.
+    #[serde(default)]
+    pub settled_decisions: Vec<String>,
     /// The replicates per cell at which every decision would be settled
     /// if the rates seen held (the largest need among them); None where
     /// some would not be at any.
@@ -132,12 +135,20 @@ fn look_at(answered: &Answered, replicates: u32, seconds: f64) -> anyhow::Result
         Ok(a) => a,
         Err(e) => bail!("round of {replicates} replicates: its questions were not answered, so it cannot stop: {e:#}"),
     };
-    let mut look =
-        Look { replicates, settled: 0, decisions: 0, open: Vec::new(), expected_replicates: Some(1.0), seconds };
+    let mut look = Look {
+        replicates,
+        settled: 0,
+        decisions: 0,
+        open: Vec::new(),
+        settled_decisions: Vec::new(),
+        expected_replicates: Some(1.0),
+        seconds,
+    };
     for a in answers {
         let Some(d) = &a.decisions else { continue };
         look.settled += d.settled;
         look.decisions += d.total;
+        look.settled_decisions.extend(d.named.iter().filter(|n| n.1).map(|(n, _)| format!("{}: {n}", a.name)));
         for o in &d.open {
             look.open.push(format!("{}: {}", a.name, o.what));
             look.expected_replicates = look.expected_replicates.zip(o.scale).map(|(a, b)| a.max(b));
@@ -145,6 +156,20 @@ fn look_at(answered: &Answered, replicates: u32, seconds: f64) -> anyhow::Result
     }
     look.expected_replicates = look.expected_replicates.map(|m| (m * replicates as f64).ceil());
     Ok(look)
+}
+
+/// Every decision of the last look with the replicates per cell of the
+/// look from which on it stayed settled; the open ones (in words, with
+/// what they need, as in `open`) with null: the round each decision
+/// settled at.
+fn settled_at(looks: &[Look]) -> Vec<serde_json::Value> {
+    let last = looks.last().expect("a look");
+    let settled = last.settled_decisions.iter().map(|d| {
+        let from = looks.iter().rposition(|l| !l.settled_decisions.contains(d)).map_or(0, |i| i + 1);
+        serde_json::json!({ "decision": d, "settled_at_replicates": looks[from].replicates })
+    });
+    let open = last.open.iter().map(|o| serde_json::json!({ "decision": o, "settled_at_replicates": null }));
+    settled.chain(open).collect()
 }
 
 /// Writes rounds.json, recorded in the folder's ledger as `run` wrote it.
@@ -168,6 +193,7 @@ fn write_looks(
         // was not resumed): the looks before it are from before the
         // interrupt, kept in the round's manifest.
         "resumed_at_round": resumed_at,
+        "decisions": settled_at(looks),
         "looks": looks,
     });
     let path = out.join(ROUNDS);

@@ -119,16 +119,18 @@ fn counted(rows: &[Comparison], decided: &[Option<Decision>], by: &[String]) -> 
     let mut out = Decisions::default();
     for (r, d) in rows.iter().zip(decided) {
         let Some(d) = d else { continue };
-        out.count((!d.settled).then(|| {
-            let group: Vec<String> = by.iter().zip(&r.by).map(|(k, v)| format!("{k} = {v}")).collect();
-            let at = if group.is_empty() { String::new() } else { format!(" at {}", group.join(", ")) };
+        let group: Vec<String> = by.iter().zip(&r.by).map(|(k, v)| format!("{k} = {v}")).collect();
+        let at = if group.is_empty() { String::new() } else { format!(" at {}", group.join(", ")) };
+        let name = format!("{}{at}", r.column);
+        let open = (!d.settled).then(|| {
             let more = match d.pairs_to_settle {
                 Some(p) => format!("about {p:.0} more pairs"),
                 None => "no difference seen, so no number of pairs settles its sign".into(),
             };
             let scale = d.pairs_to_settle.map(|p| 1.0 + p / r.n_pairs as f64);
-            Unsettled { what: format!("{}{at}: {more}", r.column), scale }
-        }));
+            Unsettled { what: format!("{name}: {more}"), scale }
+        });
+        out.count(name, open);
     }
     out
 }

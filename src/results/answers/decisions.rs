@@ -16,6 +16,9 @@ pub struct Decisions {
     pub settled: usize,
     pub total: usize,
     pub open: Vec<Unsettled>,
+    /// Every decision by name, and whether it is settled (a `when_answered`
+    /// run records the round each settled at).
+    pub named: Vec<(String, bool)>,
 }
 
 /// One unsettled decision.
@@ -29,9 +32,10 @@ pub struct Unsettled {
 }
 
 impl Decisions {
-    /// Counts one decision, unsettled with `open` where that is Some.
-    pub(super) fn count(&mut self, open: Option<Unsettled>) {
+    /// Counts the decision `name`, unsettled with `open` where that is Some.
+    pub(super) fn count(&mut self, name: String, open: Option<Unsettled>) {
         self.total += 1;
+        self.named.push((name, open.is_none()));
         match open {
             Some(o) => self.open.push(o),
             None => self.settled += 1,
@@ -42,6 +46,7 @@ impl Decisions {
         self.settled += o.settled;
         self.total += o.total;
         self.open.extend(o.open);
+        self.named.extend(o.named);
     }
 
     /// λ*(h) of each target, group and rule: settled where the row says
@@ -49,6 +54,7 @@ impl Decisions {
     pub(super) fn of_calibration<'a>(rows: impl Iterator<Item = &'a CalibrationRow>) -> Decisions {
         let mut d = Decisions::default();
         for r in calibrate::one_per_decision(rows) {
+            let name = lambda_star_label(r);
             let open = (r.settled != Some(true)).then(|| {
                 let more = match (r.lambda_star, r.episodes_to_settle) {
                     (None, _) => "no λ in the grid meets it yet".to_string(),
@@ -57,9 +63,9 @@ impl Decisions {
                 };
                 let scale = r.episodes_to_settle.zip(r.episodes_at_star).filter(|&(_, n)| n > 0.0);
                 let scale = r.lambda_star.and(scale).map(|(more, n)| 1.0 + more / n);
-                Unsettled { what: format!("{}: {more}", lambda_star_label(r)), scale }
+                Unsettled { what: format!("{name}: {more}"), scale }
             });
-            d.count(open);
+            d.count(name, open);
         }
         d
     }
@@ -113,14 +119,14 @@ impl DetectionDecisions {
                 };
                 let now = half(1.0);
                 let settled = now <= w;
-                d.count((!settled).then(|| {
+                let case = r.fault_case.as_deref().unwrap_or_default();
+                let name = format!("detection of {case} at {}", lambda_star_label(r));
+                let open = (!settled).then(|| {
                     let scale = least_scale(|m| half(m) <= w, 1e9, 50);
                     let more = scale.map(|m| format!("about {:.0} more faulty runs", n * m - n)).unwrap_or_default();
-                    let case = r.fault_case.as_deref().unwrap_or_default();
-                    let what =
-                        format!("detection of {case} at {}: ±{now:.3}, not yet ±{w}; {more}", lambda_star_label(r));
-                    Unsettled { what, scale }
-                }));
+                    Unsettled { what: format!("{name}: ±{now:.3}, not yet ±{w}; {more}"), scale }
+                });
+                d.count(name, open);
                 Some((now, settled))
             })
             .collect();
