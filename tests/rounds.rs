@@ -40,9 +40,12 @@ fn a_run_stops_at_its_first_settled_round_which_is_that_many_replicates_run_fixe
     assert_eq!(Some(&last.replicates), rounds.iter().find(|&&b| b >= expected), "expected {expected}");
     assert_eq!(last.expected_replicates, Some(last.replicates as f64));
     assert!(done.answers.is_ok());
-    // The same looks on one thread.
+    // The same looks on one thread, and in chunks of 7.
     let (_, one) = run_to_stop(&study, &options(&dir.join("one"), 1), |_| {}).unwrap();
     assert_eq!(decided(&one), decided(&looks));
+    let sevens = RunOptions { chunk: Some(7), ..options(&dir.join("sevens"), 2) };
+    let (_, chunked) = run_to_stop(&study, &sevens, |_| {}).unwrap();
+    assert_eq!(decided(&chunked), decided(&looks), "the looks do not depend on the chunking");
     // The folder is the fixed run's of the stopping round's replicates.
     let fixed_text = stuck()
         .replace("replicates = 400", &format!("replicates = {}", last.replicates))
