@@ -257,7 +257,7 @@ fn memory(study: &Study, chunk: u64, chunks: u64, sizes: &PartSizes, gpu: bool) 
     base + two_chunks as u64 + sketch + kept as u64
 }
 
-fn duration(s: f64) -> String {
+pub fn duration(s: f64) -> String {
     match s {
         s if s >= 2.0 * 86_400.0 => format!("{:.1} days", s / 86_400.0),
         s if s >= 2.0 * 3600.0 => format!("{:.1} h", s / 3600.0),

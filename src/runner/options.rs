@@ -33,6 +33,10 @@ pub struct RunOptions {
     /// For a round of a `when_answered` run: the looks before it, kept in
     /// its fresh manifest ([`folder::Manifest::earlier_looks`]).
     pub earlier_looks: Vec<serde_json::Value>,
+    /// For the first round of a `when_answered` run: the instances of
+    /// every round to the most, over this round's, so that its estimate
+    /// also says what the run takes if no round settles it.
+    pub rounds_scale: Option<f64>,
 }
 
 impl RunOptions {
@@ -51,6 +55,7 @@ impl RunOptions {
             yes: false,
             quiet: false,
             earlier_looks: Vec::new(),
+            rounds_scale: None,
         }
     }
 }

@@ -171,6 +171,12 @@ fn estimate_run(
     let estimate = Estimate::probe(study, prepared, pool, plan)?;
     if !opts.quiet {
         eprintln!("{estimate}");
+        if let Some(m) = opts.rounds_scale {
+            eprintln!(
+                "          every round to the most, if none settles the questions: about {}",
+                crate::estimate::duration(estimate.seconds * m)
+            );
+        }
     }
     if let Some(short) = estimate.shortfall(&opts.out) {
         if !opts.yes {

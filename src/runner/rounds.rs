@@ -90,7 +90,10 @@ pub fn run_to_stop(
         let resume = opts.resume && k == first;
         let earlier_looks = looks.iter().map(serde_json::to_value).collect::<Result<_, _>>()?;
         let force = !resume && (opts.force || k > first);
-        let round_opts = RunOptions { resume, force, earlier_looks, ..opts.clone() };
+        // The rounds from this one to the most, over this one's replicates.
+        let to_the_most = rounds[k..].iter().map(|&r| r as f64).sum::<f64>() / b as f64;
+        let rounds_scale = (k == first && !resume).then_some(to_the_most);
+        let round_opts = RunOptions { resume, force, earlier_looks, rounds_scale, ..opts.clone() };
         let answered = run_and_answer(&study.round(b), &round_opts)?;
         let look = look_at(&answered, b, t.elapsed().as_secs_f64())?;
         said(&look);
