@@ -162,28 +162,24 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
 /// A look of a `when_answered` run as it is made.
 fn look_lines(study: &Study, look: &runner::Look) -> Vec<String> {
     let scara_mc::study::Stop::WhenAnswered { rounds } = &study.stop else { return Vec::new() };
-    let per_replicate = look.seconds / look.replicates as f64;
     // The rounds left at this round's pace (what stopping here saves), and
     // where the rates seen so far say the run will stop.
-    let after = |last: u64| -> u64 {
-        rounds.iter().map(|&b| b as u64).filter(|&b| b > look.replicates as u64 && b <= last).sum()
-    };
-    let left = after(u64::MAX);
+    let later = |last: u64| rounds.iter().copied().filter(move |&b| b > look.replicates && b as u64 <= last);
+    let seconds = |last: u64| -> f64 { later(last).map(|b| look.round_seconds(b)).sum() };
+    let left: u64 = later(u64::MAX).map(u64::from).sum();
     let mut line = format!(
         "round of {} replicates per cell (of at most {}): {} of {} decisions settled in {:.1} s",
         look.replicates, study.replicates, look.settled, look.decisions, look.seconds
     );
     if left > 0 && look.settled < look.decisions {
-        line += &format!(
-            "; the rounds left, {left} replicates, would take about {:.0} s at this pace",
-            per_replicate * left as f64
-        );
+        line +=
+            &format!("; the rounds left, {left} replicates, would take about {:.0} s at this pace", seconds(u64::MAX));
         line += &match look.expected_replicates.map(|e| e as u64) {
             Some(e) => match rounds.iter().map(|&b| b as u64).find(|&b| b >= e) {
                 Some(b) => format!(
                     "; at the rates seen every decision settles by about {e} replicates per cell: expected to stop at \
                      the round of {b}, about {:.0} s more",
-                    per_replicate * after(b) as f64
+                    seconds(b)
                 ),
                 None => format!(
                     "; at the rates seen they need about {e} replicates per cell, more than the most: expected to run \

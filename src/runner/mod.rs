@@ -42,6 +42,8 @@ use signals::*;
 pub struct RunReport {
     pub instances: usize,
     pub seconds: f64,
+    /// Of `seconds`, the simulation's (the part that grows with the instances).
+    pub simulation_seconds: f64,
     /// The printed summary; empty for a shard (its folder holds parts only).
     pub summary_text: String,
     pub note: String,

@@ -123,6 +123,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         return Ok(RunReport {
             instances: computed,
             seconds: start.elapsed().as_secs_f64(),
+            simulation_seconds: ran.sim_seconds,
             note,
             ..Default::default()
         });
@@ -148,6 +149,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     Ok(RunReport {
         instances: computed,
         seconds: start.elapsed().as_secs_f64(),
+        simulation_seconds: ran.sim_seconds,
         summary_text: written.summary_text,
         warnings: written.warnings,
         lost_control: written.lost_control,

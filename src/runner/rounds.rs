@@ -62,8 +62,20 @@ pub struct Look {
     /// if the rates seen held (the largest need among them); None where
     /// some would not be at any.
     pub expected_replicates: Option<f64>,
-    /// The round's run and answers, s.
+    /// The round's run and answers, s, and of them the simulation's.
     pub seconds: f64,
+    #[serde(default)]
+    pub simulation_seconds: f64,
+}
+
+impl Look {
+    /// What a round of `b` replicates per cell takes at this look's pace:
+    /// its simulation in proportion to the replicates, the rest of its
+    /// cost (starting, writing, answering) once per round, as this one's.
+    pub fn round_seconds(&self, b: u32) -> f64 {
+        let sim = self.simulation_seconds.min(self.seconds);
+        (self.seconds - sim) + sim * b as f64 / self.replicates as f64
+    }
 }
 
 /// Runs the study to its stop: once for `at_replicates`, round by round
@@ -146,6 +158,7 @@ fn look_at(answered: &Answered, replicates: u32, seconds: f64) -> anyhow::Result
         settled_decisions: Vec::new(),
         expected_replicates: Some(1.0),
         seconds,
+        simulation_seconds: answered.report.simulation_seconds,
     };
     for a in answers {
         let Some(d) = &a.decisions else { continue };

@@ -108,6 +108,7 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     Ok(RunReport {
         instances: study.instance_count(),
         seconds: start.elapsed().as_secs_f64(),
+        simulation_seconds: 0.0,
         summary_text: written.summary_text,
         warnings: written.warnings,
         lost_control: written.lost_control,
