@@ -224,6 +224,7 @@ fn each_look_prints_the_round_it_expects_to_stop_at() {
     let looks = stopped["looks"].as_array().unwrap();
     assert!(looks.len() > 1, "{err}");
     assert_eq!(err.matches("every round to the most, if none settles the questions: about").count(), 1, "{err}");
+    assert_eq!(err.matches("estimate: about").count(), 1, "later rounds are priced by their looks: {err}");
     let expecting = err.lines().filter(|l| l.starts_with("round of")).filter(|l| l.contains("0 of 1 decisions"));
     let expected: Vec<&str> = expecting.collect();
     assert_eq!(expected.len(), looks.len() - 1, "{err}");

@@ -171,7 +171,9 @@ fn estimate_run(
         return Ok(None);
     }
     let estimate = Estimate::probe(study, prepared, pool, plan)?;
-    if !opts.quiet {
+    // A later round of a `when_answered` run is priced by the look before
+    // it; its estimate still guards the disk and memory it needs.
+    if !opts.quiet && opts.earlier_looks.is_empty() {
         eprintln!("{estimate}");
         if let Some(m) = opts.rounds_scale {
             eprintln!(
