@@ -172,8 +172,10 @@ fn estimate_run(
     }
     let estimate = Estimate::probe(study, prepared, pool, plan)?;
     // A later round of a `when_answered` run is priced by the look before
-    // it; its estimate still guards the disk and memory it needs.
-    if !opts.quiet && opts.earlier_looks.is_empty() {
+    // it (a resumed one is not); its estimate still guards the disk and
+    // memory it needs.
+    let later_round = !opts.earlier_looks.is_empty() && !opts.resume;
+    if !opts.quiet && !later_round {
         eprintln!("{estimate}");
         if let Some(m) = opts.rounds_scale {
             eprintln!(
