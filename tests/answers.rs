@@ -492,3 +492,47 @@ fn detection_at_lambda_star_is_decided_within_its_half_width() {
         assert!(e.contains(want), "{want}: {e}");
     }
 }
+
+/// A compare question may state a range for a column of no known range
+/// (`range = { COLUMN = W }`: every paired difference B − A lies in an
+/// interval of width W): the column then gets the normal-mixture sequence
+/// at that width and is a decision like a 0/1 column's, sharing the
+/// Bonferroni level; a range the differences seen do not fit is refused.
+#[test]
+fn a_stated_range_makes_a_continuous_column_a_decision() {
+    use scara_mc::results::stats::normal_mixture_cs;
+    let bias = STUCK.replace("fault.type = \"stuck\"", "fault.type = \"bias\"\nfault.magnitude = 1e-3");
+    let text = bias.replace(
+        "columns = [\"rms_err_post_xyz\"]",
+        "columns = [\"rms_err_post_xyz\"]\nrange = { rms_err_post_xyz = 0.5 }\nresolution = { rms_err_post_xyz = 0.2 }",
+    );
+    let (out, study) = run("answers_stated_range", &text);
+    answer(&out, &study);
+    let csv = read_csv(&out.join("answers/stuck_against_fault_free.csv")).unwrap();
+    let column = strs(&csv, "column").unwrap();
+    let col = |n: &str| f64_column(&csv, n).unwrap();
+    let e = column.iter().position(|c| c == "rms_err_post_xyz").unwrap();
+    let (n, mean) = (col("n_pairs")[e].unwrap(), col("mean_diff")[e].unwrap());
+    assert!(n == 40.0 && mean != 0.0, "40 pairs that differ: {n}, {mean}");
+    let level = 1.0 - 0.05 / 2.0; // loss_of_control and rms_err_post_xyz
+    assert_eq!(col("settle_confidence")[e], Some(level));
+    // The sum of the differences as it is (not rounded to a whole number).
+    let (l, h) = normal_mixture_cs(n * mean, n as u64, 0.5, level, 1000);
+    let (lo, hi) = (col("settle_cs_lo")[e].unwrap(), col("settle_cs_hi")[e].unwrap());
+    assert!((lo - l).abs() < 1e-12 && (hi - h).abs() < 1e-12, "[{lo}, {hi}] against [{l}, {h}]");
+    let settled: Vec<Option<bool>> = csv.column("settled").unwrap().bool().unwrap().iter().collect();
+    assert_eq!(settled[e], Some(l > 0.0 || h < 0.0 || (h - l) / 2.0 <= 0.2));
+    // Refused: a range the differences do not fit, one for a 0/1 column,
+    // one for a column not compared.
+    for (range, why) in [
+        ("{ rms_err_post_xyz = 1e-12 }", "the stated range does not hold"),
+        ("{ detected = 1.0 }", "`detected`, which the comparison does not read"),
+        ("{ loss_of_control = 2.0 }", "a 0/1 column, whose range is known"),
+    ] {
+        let bad = bias
+            .replace("columns = [\"rms_err_post_xyz\"]", &format!("columns = [\"rms_err_post_xyz\"]\nrange = {range}"));
+        let (out, study) = run("answers_bad_range", &bad);
+        let e = answers::answer_with(&out, &study.questions(), Check::Verify, "test").err().expect("refused");
+        assert!(format!("{e:#}").contains(why), "{range}: {e:#}");
+    }
+}

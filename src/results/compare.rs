@@ -129,6 +129,9 @@ pub struct Comparison {
     pub mean_diff_cs_lo: Option<f64>,
     pub mean_diff_cs_hi: Option<f64>,
     pub sign_settled: Option<bool>,
+    /// The widest minus the narrowest difference seen (not in compare.csv):
+    /// what a stated range must cover.
+    pub diff_spread: Option<f64>,
 }
 
 /// The 95 % percentile bootstrap interval of the mean of `d` (2,000
@@ -419,6 +422,10 @@ fn compare_pairs(
         mean_diff_cs_lo: cs.map(|c| c.0),
         mean_diff_cs_hi: cs.map(|c| c.1),
         sign_settled: cs.map(|(lo, hi)| lo > 0.0 || hi < 0.0),
+        diff_spread: (!da.is_empty()).then(|| {
+            let (lo, hi) = da.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &d| (l.min(d), h.max(d)));
+            hi - lo
+        }),
     }
 }
 

@@ -39,8 +39,17 @@ pub enum Ask {
     Calibrate { targets: Vec<Target>, on: Conditions },
     /// The paired comparison of the runs `b` against the runs `a`, within
     /// equal values of `by`, over `columns` (empty: the default columns);
-    /// `resolution` settles a difference by its width.
-    Compare { a: Conditions, b: Conditions, by: Vec<String>, columns: Vec<String>, resolution: Resolution },
+    /// `resolution` settles a difference by its width; `ranges` states,
+    /// for columns of no known range, the width of an interval every
+    /// paired difference B − A lies in (so they get a sequence too).
+    Compare {
+        a: Conditions,
+        b: Conditions,
+        by: Vec<String>,
+        columns: Vec<String>,
+        resolution: Resolution,
+        ranges: Vec<(String, Real)>,
+    },
     /// Per group: λ*(h) and detection at it, rows h, one column per target.
     TradeOff { targets: Vec<Target> },
 }
@@ -62,10 +71,11 @@ impl Ask {
 }
 
 /// A compare question's `resolution`: the half-width at which the
-/// anytime-valid sequence of a 0/1 column's B − A settles it even where it
-/// does not exclude 0 (the difference is then known to be that small):
-/// one for every column (`resolution = 0.01`) or per column (`resolution =
-/// { loss_of_control = 0.01 }`). Empty: only the sign settles.
+/// anytime-valid sequence of a column's B − A (a 0/1 column's, or one with
+/// a stated `range`) settles it even where it does not exclude 0 (the
+/// difference is then known to be that small), in the column's unit: one
+/// for every column (`resolution = 0.01`) or per column (`resolution = {
+/// loss_of_control = 0.01 }`). Empty: only the sign settles.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Resolution {
     pub every: Option<Real>,
@@ -85,8 +95,8 @@ impl Resolution {
                 Value::Integer(i) => *i as Real,
                 _ => return Err(("resolution", format!("{at}must be a number (a half-width of B − A)"))),
             };
-            if !(x > 0.0 && x <= 1.0) {
-                return Err(("resolution", format!("{at}{x} is not a half-width in (0, 1] of B − A ∈ [−1, 1]")));
+            if !(x > 0.0 && x.is_finite()) {
+                return Err(("resolution", format!("{at}{x} is not a half-width of B − A (a positive number)")));
             }
             Ok(x)
         };
@@ -99,6 +109,25 @@ impl Resolution {
             Some(v) => Ok(Resolution { every: Some(width(&v, "")?), by_column: Vec::new() }),
         }
     }
+}
+
+/// A compare question's `range = { COLUMN = W, ... }`: for each column of
+/// no known range, the width W > 0 (in the column's unit) of an interval
+/// that every paired difference B − A lies in, as the user states it.
+fn ranges(table: Option<toml::Table>) -> Result<Vec<(String, Real)>, Refusal> {
+    let mut out = Vec::new();
+    for (column, v) in table.unwrap_or_default() {
+        let w = match v {
+            Value::Float(x) => x,
+            Value::Integer(i) => i as Real,
+            _ => return Err(("range", format!("`{column}`: must be a number (the width of B − A's range)"))),
+        };
+        if !(w > 0.0 && w.is_finite()) {
+            return Err(("range", format!("`{column}`: {w} is not a width (a positive number)")));
+        }
+        out.push((column, w));
+    }
+    Ok(out)
 }
 
 /// A `[[question]]` table as written.
@@ -115,6 +144,7 @@ struct QuestionTable {
     by: Option<Vec<String>>,
     columns: Option<Vec<String>>,
     resolution: Option<Value>,
+    range: Option<toml::Table>,
     half_width: Option<toml::Table>,
 }
 
@@ -162,6 +192,7 @@ fn question(t: QuestionTable, fields: &[String], evaluated: bool) -> Result<Ques
         "calibrate" | "trade-off" => {
             unused(&[("a", t.a.is_some()), ("b", t.b.is_some()), ("by", t.by.is_some())])?;
             unused(&[("columns", t.columns.is_some()), ("resolution", t.resolution.is_some())])?;
+            unused(&[("range", t.range.is_some())])?;
             if !evaluated {
                 return Err(("kind", format!("a `{}` question reads the one-pass evaluation: add [evaluate]", t.kind)));
             }
@@ -193,7 +224,8 @@ fn question(t: QuestionTable, fields: &[String], evaluated: bool) -> Result<Ques
                 known("by", f, fields)?;
             }
             let resolution = Resolution::read(t.resolution)?;
-            Ask::Compare { a, b, by, columns: t.columns.unwrap_or_default(), resolution }
+            let ranges = ranges(t.range)?;
+            Ask::Compare { a, b, by, columns: t.columns.unwrap_or_default(), resolution, ranges }
         }
         other => {
             return Err(("kind", format!("`{other}` is not a kind of question: calibrate, compare or trade-off")));
@@ -358,7 +390,7 @@ mod tests {
             (
                 "[[question]]\nname = \"x\"\nkind = \"compare\"\na = { case = \"p\" }\nb = { case = \"q\" }\nresolution = 0",
                 false,
-                "not a half-width in (0, 1]",
+                "is not a half-width of B − A",
             ),
             (
                 "[[question]]\nname = \"x\"\nkind = \"compare\"\na = { case = \"p\" }\nb = { case = \"q\" }\nresolution = { detected = \"small\" }",
@@ -385,6 +417,7 @@ mod tests {
             by: vec!["noise.sigma".into()],
             columns: vec!["detected".into()],
             resolution: Resolution { every: None, by_column: vec![("detected".into(), 0.02)] },
+            ranges: Vec::new(),
         };
         assert_eq!(q[0].ask, want);
     }

@@ -83,7 +83,9 @@ fn answer_all(dir: &Path, questions: &[Question]) -> anyhow::Result<Vec<Answer>>
     for q in questions {
         let file = folder.join(format!("{}.csv", q.name));
         let answered = match &q.ask {
-            Ask::Compare { a, b, by, columns, resolution } => compare::answer(dir, (a, b), by, columns, resolution),
+            Ask::Compare { a, b, by, columns, resolution, ranges } => {
+                compare::answer(dir, (a, b), by, columns, (resolution, ranges))
+            }
             ask => {
                 if detection.is_none() {
                     detection = Some(read_detection(dir).with_context(|| format!("question `{}`", q.name))?);
