@@ -407,7 +407,7 @@ pub fn calibrate_table_sharing(
                     row.n_faulty = t.num("n_faulty", i);
                     row.detection_prob_cs = row
                         .n_detected
-                        .zip(t.num("n_faulty", i))
+                        .zip(row.n_faulty)
                         .filter(|&(_, n)| n > 0.0)
                         .map(|(x, n)| beta_binomial_cs(x as u64, n as u64, confidence));
                 }

@@ -89,17 +89,7 @@ impl Resolution {
     }
 
     fn read(value: Option<Value>) -> Result<Resolution, Refusal> {
-        let width = |v: &Value, at: &str| -> Result<Real, Refusal> {
-            let x = match v {
-                Value::Float(x) => *x,
-                Value::Integer(i) => *i as Real,
-                _ => return Err(("resolution", format!("{at}must be a number (a half-width of B − A)"))),
-            };
-            if !(x > 0.0 && x.is_finite()) {
-                return Err(("resolution", format!("{at}{x} is not a half-width of B − A (a positive number)")));
-            }
-            Ok(x)
-        };
+        let width = |v: &Value, at: &str| positive("resolution", v, at, "a half-width of B − A");
         match value {
             None => Ok(Resolution::default()),
             Some(Value::Table(t)) => {
@@ -115,19 +105,26 @@ impl Resolution {
 /// no known range, the width W > 0 (in the column's unit) of an interval
 /// that every paired difference B − A lies in, as the user states it.
 fn ranges(table: Option<toml::Table>) -> Result<Vec<(String, Real)>, Refusal> {
-    let mut out = Vec::new();
-    for (column, v) in table.unwrap_or_default() {
-        let w = match v {
-            Value::Float(x) => x,
-            Value::Integer(i) => i as Real,
-            _ => return Err(("range", format!("`{column}`: must be a number (the width of B − A's range)"))),
-        };
-        if !(w > 0.0 && w.is_finite()) {
-            return Err(("range", format!("`{column}`: {w} is not a width (a positive number)")));
-        }
-        out.push((column, w));
+    let width = |(c, v): (String, Value)| {
+        let w = positive("range", &v, &format!("`{c}`: "), "the width of B − A's range")?;
+        Ok((c, w))
+    };
+    table.unwrap_or_default().into_iter().map(width).collect()
+}
+
+/// A TOML number (an integer read as a float).
+fn number(v: &Value) -> Option<Real> {
+    v.as_float().or(v.as_integer().map(|i| i as Real))
+}
+
+/// A positive, finite number of field `field`, `what` in words; `at` names
+/// the entry of a table.
+fn positive(field: &'static str, v: &Value, at: &str, what: &str) -> Result<Real, Refusal> {
+    match number(v) {
+        Some(x) if x > 0.0 && x.is_finite() => Ok(x),
+        Some(x) => Err((field, format!("{at}{x} is not {what} (a positive number)"))),
+        None => Err((field, format!("{at}must be a number ({what})"))),
     }
-    Ok(out)
 }
 
 /// A `[[question]]` table as written.
@@ -248,8 +245,7 @@ fn detection_half_width(table: Option<toml::Table>) -> Result<Option<Real>, Refu
                 ),
             ));
         }
-        let w = v.as_float().or(v.as_integer().map(|i| i as Real));
-        match w {
+        match number(&v) {
             Some(w) if w > 0.0 && w <= 0.5 => width = Some(w),
             _ => {
                 return Err(("half_width", format!("detection_prob = {v}: a half-width in (0, 0.5] of a probability")));

@@ -2,9 +2,10 @@
 //! loss of control first among its columns, and its decisions (docs/MODEL.md
 //! §11.7): for each 0/1 column and group (and each column with a stated
 //! `range`), whether the sign of B − A is settled on an anytime-valid
-//! sequence, or its width within the question's `resolution`. The question's decisions share the error budget
-//! (Bonferroni: each sequence at 1 − 0.05/D for D decisions), so that all of
-//! them hold together at 95 % however often the answer was looked at.
+//! sequence, or its width within the question's `resolution`. The
+//! question's decisions share the error budget (Bonferroni: each sequence
+//! at 1 − 0.05/D for D decisions), so that all of them hold together at
+//! 95 % however often the answer was looked at.
 
 use std::path::Path;
 

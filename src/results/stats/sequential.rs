@@ -102,9 +102,9 @@ pub fn normal_mixture_rho(v0: f64, alpha: f64) -> f64 {
 }
 
 /// The least scale m ≥ 1 of a sample's counts (every count times m, the
-/// estimates held) at which `ok` holds (it holds from some m on): how much
-/// more sampling settles a decision: doubled from 2 until it does (None past `most`), then
-/// `halvings` bisection steps.
+/// estimates held) at which `ok` holds (it holds from some m on), so how
+/// much more sampling settles a decision: doubled from 2 until it does
+/// (None past `most`), then `halvings` bisection steps.
 pub fn least_scale(ok: impl Fn(f64) -> bool, most: f64, halvings: u32) -> Option<f64> {
     let mut hi = 2.0;
     while !ok(hi) {
