@@ -20,9 +20,13 @@ const PROBE_GPU: u32 = 16_384;
 /// Times the probe is simulated; the second fastest is kept.
 const PROBE_TIMINGS: usize = 5;
 
-/// Values a summary column keeps exactly per cell before it buckets them
-/// ([`crate::results::summary`]'s sketch).
-const SKETCH_EXACT: u64 = 65_536;
+/// Runs a cell may have for its summary columns to keep their values
+/// exactly ([`crate::results::summary`]'s sketch); a larger cell buckets
+/// them from the first run.
+const SKETCH_EXACT: u64 = crate::results::stats::Sketch::EXACT_MAX as u64;
+/// A bucket-form sketch: its page table (4096 pointers) and ten pages of
+/// 512 counts (a column's values span a few binades).
+const SKETCH_BUCKET_BYTES: u64 = 4096 * 8 + 10 * 512 * 8;
 
 /// Memory the process holds whatever the study (binary, thread stacks,
 /// polars' and the engine's tables): about 40 MB measured on the CPU
@@ -227,6 +231,10 @@ fn cells_per_chunk(study: &Study, chunk: u64) -> f64 {
 fn encoded_size(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> anyhow::Result<(u64, u64, usize)> {
     let mut runs = aggregate::runs_frame(study, instances, outcomes)?;
     let columns = runs.width();
+    if !study.write_runs {
+        // What a study that keeps no rows stores: its cells' summary states.
+        runs = crate::results::summary::SummaryTable::new(study).states_frame(&runs)?;
+    }
     let mut tally =
         study.context.evaluate.as_ref().map(|_| Tally::of(study, instances, outcomes).frame()).transpose()?;
     let mut alarms = detection::alarms_frame(study, instances, outcomes)?;
@@ -251,7 +259,10 @@ fn memory(study: &Study, chunk: u64, chunks: u64, sizes: &PartSizes, gpu: bool) 
     let two_chunks = 2.0 * (chunk as f64 * (in_memory as f64 + 3.0 * sizes.per_instance) + per_chunk);
     let replicates = study.replicates as u64;
     let open_cells = (chunk / replicates.max(1) + 2).min(study.cells.len() as u64);
-    let sketch = open_cells * replicates.min(SKETCH_EXACT) * sizes.columns as u64 * 8;
+    // A cell of more than EXACT_MAX runs keeps its sketches in bucket form
+    // from the first run: a page table and a few pages of counts each.
+    let per_sketch = if replicates <= SKETCH_EXACT { replicates * 8 } else { SKETCH_BUCKET_BYTES };
+    let sketch = open_cells * per_sketch * sizes.columns as u64;
     let kept = chunks as f64 * (MANIFEST_BYTES_PER_CHUNK + FOOTER_MEMORY_FACTOR * sizes.chunk_bytes(study, chunk));
     let base = if gpu { BASE_MEMORY_GPU } else { BASE_MEMORY_CPU };
     base + two_chunks as u64 + sketch + kept as u64

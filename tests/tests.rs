@@ -26,6 +26,7 @@ mod report;
 mod resume;
 mod rng;
 mod rounds;
+mod rows;
 mod sequential;
 mod study;
 mod support;

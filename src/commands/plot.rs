@@ -20,6 +20,12 @@ pub fn run(a: PlotArgs) -> anyhow::Result<()> {
     for f in &files {
         println!("{}", f.display());
     }
+    if !scara_mc::results::table::RunColumns::kept(dir) {
+        eprintln!(
+            "note: {} keeps no runs.parquet ([output] runs = false): the figures drawn per run (power curves, the gain trade-off, switching regret) and power.csv are left out",
+            dir.display()
+        );
+    }
     if !files.iter().any(|f| f.extension().is_some_and(|e| e == "svg")) {
         eprintln!("note: no figure drawn: {}", plots::WHAT_FIGURES_NEED);
     }

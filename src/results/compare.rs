@@ -179,6 +179,12 @@ pub fn compare_with(
     columns: &[String],
     check: Check,
 ) -> anyhow::Result<Vec<Comparison>> {
+    if !crate::results::table::RunColumns::kept(dir) && dir.join(crate::results::folder::RUN_JSON).exists() {
+        bail!(
+            "{} keeps no runs.parquet (its study has [output] runs = false): a comparison pairs runs, so run the study with runs = true",
+            dir.display()
+        );
+    }
     let mut inputs = Inputs::open(dir, &["runs.parquet"], check)?;
     let rows = ledger::guarded(dir, || compare_rows(dir, a, b, by, columns))?;
     inputs.record(&[dir.join(COMPARE)], "compare")?;

@@ -132,6 +132,10 @@ impl Drop for GrowingFile {
 pub struct ChunkParts<'f> {
     pub chunk: u64,
     pub runs: (&'f DataFrame, polars_buffer::Buffer<u8>),
+    /// The chunk's cells' summary states, where the study keeps no rows
+    /// (the runs part is then these states; the summary merges them
+    /// rather than summarising the rows again).
+    pub states: Option<&'f DataFrame>,
     pub tally: Option<(Tally, polars_buffer::Buffer<u8>)>,
     pub alarms: Option<polars_buffer::Buffer<u8>>,
 }
@@ -156,7 +160,8 @@ impl<'a> Summaries<'a> {
     pub fn new(study: &'a Study, out: Option<&Path>) -> anyhow::Result<Summaries<'a>> {
         let evaluates = study.context.evaluate.is_some();
         let files = match out {
-            Some(dir) => {
+            // A study that keeps no rows grows no file.
+            Some(dir) if study.write_runs => {
                 let mut runs = GrowingFile::create(&dir.join("runs.parquet"))?;
                 runs.keep_unfinished = true;
                 let alarms = match evaluates && study.write_alarms {
@@ -169,7 +174,7 @@ impl<'a> Summaries<'a> {
                 };
                 Some((runs, alarms))
             }
-            None => None,
+            _ => None,
         };
         Ok(Summaries {
             runs: SummaryTable::new(study),
@@ -183,7 +188,10 @@ impl<'a> Summaries<'a> {
     /// growing files (None without files).
     pub fn push(&mut self, parts: ChunkParts) -> anyhow::Result<Option<InlinePart>> {
         let (runs, runs_bytes) = parts.runs;
-        self.push_runs(runs)?;
+        match parts.states {
+            Some(states) => self.diverged += self.runs.push_states(states)? as usize,
+            None => self.push_runs(runs)?,
+        }
         let mut stored = None;
         if let Some((runs_file, alarms_file)) = self.files.as_mut() {
             let range = runs_file.append(runs_bytes, true)?;
@@ -247,13 +255,19 @@ pub fn finalize(
     let evaluates = study.context.evaluate.is_some();
     let summaries = match known {
         Some(mut s) => {
-            let (runs, alarms) = s.files.take().context("summaries gathered without their files")?;
-            runs.finish(publication)?;
-            if let Some(a) = alarms {
-                a.finish(publication)?;
+            match s.files.take() {
+                Some((runs, alarms)) => {
+                    runs.finish(publication)?;
+                    if let Some(a) = alarms {
+                        a.finish(publication)?;
+                    }
+                }
+                None if study.write_runs => bail!("summaries gathered without their files"),
+                None => {}
             }
             s
         }
+        None if !study.write_runs => summaries_from_states(study, parts, bar)?,
         None => {
             let mut s = Summaries::new(study, None)?;
             // runs.parquet as a run that writes every part grows it: each
@@ -290,6 +304,26 @@ pub fn finalize(
         publication.write(&out.join(detection::DETECTION_CSV), &table::csv_bytes(&mut detection)?)?;
     }
     Ok((summary, diverged))
+}
+
+/// The summaries of a study that keeps no rows, from its parts (each
+/// chunk's runs part its cells' summary states, read in chunk order).
+fn summaries_from_states<'a>(study: &'a Study, parts: &[PartRef], bar: &ProgressBar) -> anyhow::Result<Summaries<'a>> {
+    let mut s = Summaries::new(study, None)?;
+    for p in parts {
+        let decode = |bytes: Vec<u8>, what: &str| {
+            ParquetReader::new(Cursor::new(bytes))
+                .finish()
+                .map_err(anyhow::Error::from)
+                .with_context(|| format!("decoding the {what} part of chunk {} in {}", p.chunk, p.dir.display()))
+        };
+        s.diverged += s.runs.push_states(&decode(p.read(PartKind::Runs)?, "runs")?)? as usize;
+        if study.context.evaluate.is_some() {
+            s.push_tally(Tally::from_frame(study, &decode(p.read(PartKind::Tally)?, "tally")?)?)?;
+        }
+        bar.inc(1);
+    }
+    Ok(s)
 }
 
 /// The bytes of a part to copy, and of one to keep after it unlisted.

@@ -97,6 +97,11 @@ pub struct Manifest {
     /// every look, not only those after the interrupt.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub earlier_looks: Vec<serde_json::Value>,
+    /// Set once a finished run of a study that keeps no rows (`[output]
+    /// runs = false`) has removed its parts: its done chunks are published
+    /// in the tables, not kept as parts.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub parts_removed: bool,
 }
 
 /// One published file: its SHA-256, the command that wrote it, and whether
@@ -136,6 +141,7 @@ impl Manifest {
             sources: Vec::new(),
             published: BTreeMap::new(),
             earlier_looks: Vec::new(),
+            parts_removed: false,
         }
     }
 

@@ -279,7 +279,8 @@ pub fn verify_folder(dir: &Path) -> anyhow::Result<Verified> {
 fn check_parts(dir: &Path, m: &Manifest, ok: &mut Vec<String>, bad: &mut Vec<String>) {
     // An aggregate's parts are its shards'; a finished run's inline
     // parts are inside runs.parquet, checked whole with the ledger.
-    let own = m.done.iter().filter(|_| m.sources.is_empty()).map(|&c| m.part(dir, c));
+    // A finished run that keeps no rows has removed its parts.
+    let own = m.done.iter().filter(|_| m.sources.is_empty() && !m.parts_removed).map(|&c| m.part(dir, c));
     for part in own.filter(|p| !(m.is_published() && p.inline.is_some())) {
         let sums = part.sums.clone();
         let kinds = [

@@ -22,7 +22,7 @@ const GROUPED_ELSEWHERE: [&str; 4] = ["fault.magnitude", "fault.type", "detector
 pub fn power_table(dir: &Path) -> anyhow::Result<Option<DataFrame>> {
     let cells = CellTable::read(dir)?;
     let kind = cells.strs("fault_type")?;
-    if kind.iter().all(|k| k == "none") {
+    if kind.iter().all(|k| k == "none") || !RunColumns::kept(dir) {
         return Ok(None);
     }
     let runs = RunColumns::read(&dir.join("runs.parquet"), &["fault_magnitude", "detected", "detection_delay"])?;

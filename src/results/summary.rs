@@ -8,6 +8,7 @@
 
 use std::collections::BTreeMap;
 
+use anyhow::Context as _;
 use polars::prelude::*;
 
 use crate::Real;
@@ -23,7 +24,7 @@ use crate::study::Study;
 const OUTCOMES: [&str; 4] = ["false_alarm", "fault_free", "detected", "missed"];
 
 /// One column's mean and p95 over the runs that have it.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 struct ColumnStats {
     n: u64,
     sum: ExactSum,
@@ -31,6 +32,17 @@ struct ColumnStats {
 }
 
 impl ColumnStats {
+    /// For a column of at most `n` values (the sketch's form, [`Sketch::for_values`]).
+    fn for_values(n: u64) -> ColumnStats {
+        ColumnStats { sketch: Sketch::for_values(n), ..ColumnStats::default() }
+    }
+
+    fn merge(&mut self, o: &ColumnStats) {
+        self.n += o.n;
+        self.sum.merge(o.sum);
+        self.sketch.merge(&o.sketch);
+    }
+
     fn add(&mut self, x: f64) {
         self.n += 1;
         self.sum.add(x);
@@ -42,10 +54,12 @@ impl ColumnStats {
     }
 }
 
-/// What the summary row of one cell is made of.
-#[derive(Clone, Debug)]
+/// What the summary row of one cell is made of: its state, which a runs
+/// part stores without the identity where the study keeps no rows.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 struct CellStats {
     /// The cell's identity columns, from its first run.
+    #[serde(skip)]
     identity: DataFrame,
     detection: SettingTally,
     errors: Vec<ColumnStats>,
@@ -64,12 +78,14 @@ struct CellStats {
 }
 
 impl CellStats {
-    fn new(identity: DataFrame) -> CellStats {
+    /// A cell of `replicates` runs, none added yet.
+    fn new(identity: DataFrame, replicates: u32) -> CellStats {
+        let column = ColumnStats::for_values(replicates as u64);
         CellStats {
             identity,
             detection: SettingTally::default(),
-            errors: vec![ColumnStats::default(); error_columns().len()],
-            lost_after_onset: ColumnStats::default(),
+            errors: vec![column.clone(); error_columns().len()],
+            lost_after_onset: column,
             n_post: 0,
             outcome_n: [0; 4],
             outcome_sum: [ExactSum::default(); 4],
@@ -77,6 +93,25 @@ impl CellStats {
             z_sq: [ExactSum::default(); 6],
             lag_weight: [0; 6],
             lag_sum: [ExactSum::default(); 6],
+        }
+    }
+
+    /// Adds `o`'s runs (of the same cell): every count and sum exact, the
+    /// sketches order-free, so the result is that of adding its rows.
+    fn merge(&mut self, o: &CellStats) {
+        self.detection.merge(&o.detection);
+        self.errors.iter_mut().zip(&o.errors).for_each(|(a, b)| a.merge(b));
+        self.lost_after_onset.merge(&o.lost_after_onset);
+        self.n_post += o.n_post;
+        for i in 0..4 {
+            self.outcome_n[i] += o.outcome_n[i];
+            self.outcome_sum[i].merge(o.outcome_sum[i]);
+        }
+        for j in 0..6 {
+            self.z_weight[j] += o.z_weight[j];
+            self.z_sq[j].merge(o.z_sq[j]);
+            self.lag_weight[j] += o.lag_weight[j];
+            self.lag_sum[j].merge(o.lag_sum[j]);
         }
     }
 }
@@ -242,13 +277,65 @@ impl<'a> SummaryTable<'a> {
             let stats = match self.open.entry(cell) {
                 std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
                 std::collections::btree_map::Entry::Vacant(e) => {
-                    e.insert(CellStats::new(runs.slice(rows.start as i64, 1).select(names.iter().map(|s| s.as_str()))?))
+                    let identity = runs.slice(rows.start as i64, 1).select(names.iter().map(|s| s.as_str()))?;
+                    e.insert(CellStats::new(identity, self.study.replicates))
                 }
             };
             cols.add_rows(rows, stats, ts);
         }
         let last = cols.cell.iter().copied().max().unwrap_or(first);
         self.close_below(last)
+    }
+
+    /// What a runs part holds where the study keeps no rows (`[output]
+    /// runs = false`): for each cell of the runs part `runs`, one row with
+    /// `cell`, the identity columns and `state`, the cell's statistics of
+    /// those runs (postcard-encoded). [`SummaryTable::push_states`] takes
+    /// them as [`SummaryTable::push`] takes the rows, to the same bytes.
+    pub fn states_frame(&self, runs: &DataFrame) -> anyhow::Result<DataFrame> {
+        let cols = PartColumns::of(runs)?;
+        let names = self.identity_names();
+        let (mut firsts, mut states) = (Vec::new(), Vec::new());
+        for (_, rows) in cell_runs(&cols.cell) {
+            let mut stats = CellStats::new(DataFrame::empty(), self.study.replicates);
+            cols.add_rows(rows.clone(), &mut stats, self.study.context.ts);
+            states.push(postcard::to_stdvec(&stats)?);
+            firsts.push(rows.start as IdxSize);
+        }
+        let mut picked = vec!["cell"];
+        picked.extend(names.iter().map(|s| s.as_str()));
+        let mut frame = runs.select(picked)?.take(&IdxCa::from_vec("first".into(), firsts))?;
+        let state = BinaryChunked::from_iter_values("state".into(), states.iter().map(|v| v.as_slice()));
+        frame.with_column(state.into_column())?;
+        Ok(frame)
+    }
+
+    /// Takes the next runs part of a study that keeps no rows (a
+    /// [`SummaryTable::states_frame`], parts in instance order); returns
+    /// how many of its runs lost control.
+    pub fn push_states(&mut self, states: &DataFrame) -> anyhow::Result<u64> {
+        let cells: Vec<u32> = states.column("cell")?.u32()?.into_no_null_iter().collect();
+        let Some(&first) = cells.first() else { return Ok(0) };
+        self.close_below(first)?;
+        self.finished.check_open(first, "runs")?;
+        let names = self.identity_names();
+        let bytes = states.column("state")?.binary()?;
+        let mut diverged = 0;
+        for (i, (&cell, b)) in cells.iter().zip(bytes.iter()).enumerate() {
+            let b = b.context("a cell's summary state is missing")?;
+            let mut stats: CellStats = postcard::from_bytes(b).context("decoding a cell's summary state")?;
+            diverged += stats.detection.n_diverged;
+            match self.open.entry(cell) {
+                std::collections::btree_map::Entry::Occupied(e) => e.into_mut().merge(&stats),
+                std::collections::btree_map::Entry::Vacant(e) => {
+                    stats.identity = states.slice(i as i64, 1).select(names.iter().map(|s| s.as_str()))?;
+                    e.insert(stats);
+                }
+            }
+        }
+        let last = cells.iter().copied().max().unwrap_or(first);
+        self.close_below(last)?;
+        Ok(diverged)
     }
 
     /// Makes the rows of the open cells below `cell`.

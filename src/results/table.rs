@@ -186,6 +186,13 @@ pub struct RunColumns {
 }
 
 impl RunColumns {
+    /// Whether `dir` keeps runs.parquet (a study with `[output] runs =
+    /// false` keeps no per-instance rows, and the figures and tables drawn
+    /// from them are left out).
+    pub fn kept(dir: &Path) -> bool {
+        dir.join("runs.parquet").exists()
+    }
+
     pub fn read(path: &Path, names: &[&str]) -> anyhow::Result<RunColumns> {
         let column = |name: &str| -> anyhow::Result<DataFrame> {
             let f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;

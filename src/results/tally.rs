@@ -18,7 +18,7 @@ use crate::results::stats::{Histogram, clopper_pearson, garwood, hazard_split_co
 use crate::study::Study;
 
 /// The counts of one (cell, setting).
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct SettingTally {
     pub n_faulty: u64,
     pub n_diverged: u64,
@@ -32,7 +32,7 @@ pub struct SettingTally {
 }
 
 impl SettingTally {
-    fn merge(&mut self, o: &SettingTally) {
+    pub(crate) fn merge(&mut self, o: &SettingTally) {
         self.n_faulty += o.n_faulty;
         self.n_diverged += o.n_diverged;
         self.n_alarm_within_deadline += o.n_alarm_within_deadline;

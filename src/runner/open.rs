@@ -74,6 +74,12 @@ pub(super) fn resume_folder(
         bail!("{} holds no run to resume (no {}); run without --resume", out.display(), folder::MANIFEST);
     }
     let mut m = folder::Manifest::load(out)?;
+    if m.parts_removed {
+        bail!(
+            "{} holds a finished run that keeps no rows ([output] runs = false): its parts were removed once its tables were published, so there is nothing to resume (run with --force to start over)",
+            out.display()
+        );
+    }
     // The chunk size is the folder's; everything else must match.
     if let Some(c) = opts.chunk.filter(|&c| c != m.chunk_size) {
         eprintln!(

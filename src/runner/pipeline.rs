@@ -106,7 +106,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     let bar = progress_bar(todo_instances, opts.progress, "instances");
     let mut writer = ChunkWriter::new(study, out, manifest)?;
     let ran = run_chunks(study, opts, &prepared, &pool, &bar, &todo, &mut writer)?;
-    let stored_inline = writer.summaries.is_some();
+    let stored_inline = writer.summaries.as_ref().is_some_and(|s| s.file_names().is_some());
     let (mut manifest, summaries) = writer.finish()?;
     if ran.stopped {
         bar.abandon();
@@ -143,6 +143,9 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         manifest.alarms_inline_file = manifest.alarms_inline_file.as_ref().map(|_| detection::ALARMS.into());
     }
     publish_with_meta(publication, meta, out, &mut manifest, "run")?;
+    if !study.write_runs {
+        remove_state_parts(study, out, &mut manifest)?;
+    }
     // parts/ stays only where it holds parts (a resumed run's); removing a
     // folder with files in it fails, harmlessly.
     let _ = std::fs::remove_dir(out.join("parts"));
@@ -156,6 +159,28 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         note: String::new(),
     })
 }
+
+/// Removes a published run's parts where the study keeps no rows (`[output]
+/// runs = false`): they hold each cell's summary state, as large as the rows
+/// of a small cell, and the published tables say all they can. The manifest
+/// records it first, so a folder is never left listing parts it lacks.
+fn remove_state_parts(study: &Study, out: &Path, manifest: &mut folder::Manifest) -> anyhow::Result<()> {
+    manifest.parts_removed = true;
+    manifest.save(out)?;
+    for c in manifest.own_chunks() {
+        for kind in PartKind::of(study) {
+            let path = kind.path(out, c);
+            match std::fs::remove_file(&path) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io::explain(e, "removing", &path)),
+                _ => {}
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Output past which the estimate suggests a study keep no rows: 4 GB.
+const ROWS_WORTH_A_NOTE: u64 = 4_000_000_000;
 
 /// The estimate of time, disk and memory, printed before the chunks run
 /// (unless `--quiet`); a run the machine is short for is refused unless
@@ -177,6 +202,11 @@ fn estimate_run(
     let later_round = !opts.earlier_looks.is_empty() && !opts.resume;
     if !opts.quiet && !later_round {
         eprintln!("{estimate}");
+        if study.write_runs && estimate.output_bytes > ROWS_WORTH_A_NOTE {
+            eprintln!(
+                "          most of that output is a row per instance (runs.parquet); `[output] runs = false` keeps every table without them"
+            );
+        }
         if let Some(m) = opts.rounds_scale {
             eprintln!(
                 "          every round to the most, if none settles the questions: about {}",
@@ -280,23 +310,37 @@ impl<'a> ChunkWriter<'a> {
     fn write(&mut self, (c, instances, outcomes): ChunkOutcomes) -> anyhow::Result<()> {
         let study = self.study;
         let mut runs = aggregate::runs_frame(study, &instances, &outcomes)?;
+        // A study that keeps no rows stores its cells' summary states instead.
+        let mut states = (!study.write_runs).then(|| SummaryTable::new(study).states_frame(&runs)).transpose()?;
         let tally = study.context.evaluate.is_some().then(|| Tally::of(study, &instances, &outcomes));
         let mut tally_frame = tally.as_ref().map(|t| t.frame()).transpose()?;
         let mut alarms = detection::alarms_frame(study, &instances, &outcomes)?;
-        let mut frames = vec![(PartKind::Runs, &mut runs)];
+        let runs_part = match states.as_mut() {
+            Some(states) => states,
+            None => &mut runs,
+        };
+        let mut frames = vec![(PartKind::Runs, runs_part)];
         frames.extend(tally_frame.as_mut().map(|f| (PartKind::Tally, f)));
         frames.extend(alarms.as_mut().map(|f| (PartKind::Alarms, f)));
         let mut encoded = EncodedChunk::encode(c, &self.manifest.range(c), frames)?;
         let sums = encoded.sums();
         match self.summaries.as_mut() {
-            // The parts are stored in the growing final files only.
+            // The parts are stored in the growing final files only, where
+            // there are any (a study that keeps no rows has none).
             Some(s) => {
+                let grows = s.file_names().is_some();
+                if !grows {
+                    encoded.write_files(self.out)?;
+                }
                 let runs_bytes = encoded.take(PartKind::Runs).context("a chunk has its runs part")?.into();
                 let tally = tally.zip(encoded.take(PartKind::Tally)).map(|(t, b)| (t, b.into()));
                 let alarms = encoded.take(PartKind::Alarms).map(Into::into);
-                let parts = ChunkParts { chunk: c, runs: (&runs, runs_bytes), tally, alarms };
-                let stored = s.push(parts)?.context("a whole run's final files grow with its parts")?;
-                self.manifest.inline.push(stored);
+                let parts = ChunkParts { chunk: c, runs: (&runs, runs_bytes), states: states.as_ref(), tally, alarms };
+                match s.push(parts)? {
+                    Some(stored) => self.manifest.inline.push(stored),
+                    None if grows => bail!("a whole run's final files grow with its parts"),
+                    None => {}
+                }
             }
             None => encoded.write_files(self.out)?,
         }
@@ -527,8 +571,9 @@ pub(super) fn write_results(
     }
     let mut summary_text = aggregate::format_summary(study, &summary)?;
     if diverged > 0 {
+        let step = if study.write_runs { ", `diverged_step` in runs.parquet" } else { "" };
         summary_text.push_str(&format!(
-            "{diverged} of {} runs lost control (`loss_of_control_prob` in summary.csv, `diverged_step` in runs.parquet)\n",
+            "{diverged} of {} runs lost control (`loss_of_control_prob` in summary.csv{step})\n",
             study.instance_count()
         ));
     }

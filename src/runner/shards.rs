@@ -24,6 +24,12 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
         dirs.iter().map(|d| FolderLock::acquire(d, false)).collect::<anyhow::Result<_>>()?;
     let manifests: Vec<folder::Manifest> =
         dirs.iter().map(|d| folder::Manifest::load(d)).collect::<anyhow::Result<_>>()?;
+    if let Some((d, _)) = dirs.iter().zip(&manifests).find(|(_, m)| m.parts_removed) {
+        bail!(
+            "{} holds a finished run that keeps no rows ([output] runs = false): its parts were removed once its tables were published, so it has nothing to merge (its tables are the run's)",
+            d.display()
+        );
+    }
     let first = &manifests[0];
     for (d, m) in dirs.iter().zip(&manifests).skip(1) {
         if let Some(why) = first.mismatch(m) {

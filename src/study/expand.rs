@@ -13,6 +13,7 @@ pub(super) struct Expanded {
     base: Value,
     pub sweep_keys: Vec<String>,
     pub evaluate: Option<EvaluateSection>,
+    pub output: OutputSection,
     pub questions: Vec<questions::Question>,
 }
 
@@ -41,6 +42,14 @@ pub(super) fn read(text: &str, file: &str) -> Result<Expanded, StudyError> {
             err(&field, plain(&e.into_inner().to_string()))
         })?),
     };
+    let output: OutputSection = match root.remove("output") {
+        None => OutputSection::default(),
+        Some(v) => serde_path_to_error::deserialize(v).map_err(|e| {
+            let path = e.path().to_string();
+            let field = if path == "." { "output".to_string() } else { format!("output.{path}") };
+            err(&field, plain(&e.into_inner().to_string()))
+        })?,
+    };
     let fields: Vec<String> =
         std::iter::once("case".to_string()).chain(leaves.iter().map(|(k, _)| k.clone())).collect();
     let questions =
@@ -68,6 +77,7 @@ pub(super) fn read(text: &str, file: &str) -> Result<Expanded, StudyError> {
         base: Value::Table(root),
         sweep_keys: leaves.iter().map(|(k, _)| k.clone()).collect(),
         evaluate,
+        output,
         questions,
     })
 }

@@ -117,6 +117,11 @@ pub struct Study {
     pub deadline: Real,
     /// `[evaluate] alarms` (default true): alarms.parquet is written.
     pub write_alarms: bool,
+    /// `[output] runs` (default true): runs.parquet is written. Without it
+    /// no per-instance row is kept (no alarms.parquet either), and each
+    /// chunk's runs part holds its cells' summary states instead
+    /// (docs/MODEL.md §10.4).
+    pub write_runs: bool,
     /// `[evaluate] targets` (default 1, 10 and 100 false alarms per hour):
     /// what `run` calibrates λ*(h) for; empty without `[evaluate]`.
     pub targets: Vec<Target>,
@@ -271,6 +276,7 @@ impl Study {
         let sweep_keys = expanded.sweep_keys;
         let evaluate = expanded.evaluate;
         let asked = expanded.questions;
+        let write_runs = expanded.output.runs.unwrap_or(true);
         let first = &cells[0].config.study;
         // Study-wide settings must not differ between cells.
         for c in &cells {
@@ -307,7 +313,14 @@ impl Study {
         if total > u32::MAX as u64 {
             return Err(err("", "study.replicates", format!("{total} instances exceed the limit of {}", u32::MAX)));
         }
-        let evaluate_section_alarms = evaluate.as_ref().is_some_and(|e| e.alarms.unwrap_or(true));
+        if !write_runs && evaluate.as_ref().is_some_and(|e| e.alarms == Some(true)) {
+            return Err(err(
+                "",
+                "evaluate.alarms",
+                "alarms.parquet holds a row per instance and setting, and [output] runs = false keeps no per-instance rows: drop `alarms = true`, or set runs = true".into(),
+            ));
+        }
+        let evaluate_section_alarms = write_runs && evaluate.as_ref().is_some_and(|e| e.alarms.unwrap_or(true));
         let targets = match evaluate.as_ref().map(|e| e.targets.as_ref()) {
             None => Vec::new(),
             Some(None) => Target::DEFAULT.to_vec(),
@@ -332,6 +345,7 @@ impl Study {
             trace: first.trace,
             deadline: first.deadline,
             write_alarms: evaluate_section_alarms,
+            write_runs,
             targets,
             episode: first.episode,
             t_arm: first.t_arm,
@@ -342,6 +356,7 @@ impl Study {
             sigma_r_pending: false,
         };
         study.check_stop().map_err(|e| e.in_file(file, ""))?;
+        study.check_rows().map_err(|e| e.in_file(file, ""))?;
         study.sigma_r_pending = study.cells.iter().any(Cell::measures_sigma_r);
         study.warnings = study.net_mismatches();
         study.mbar_warnings = study.mbar_out_of_range();
@@ -408,6 +423,21 @@ impl Study {
     pub fn round(&self, replicates: u32) -> Study {
         assert!(replicates >= 1 && replicates <= self.replicates, "a round within the study's replicates");
         Study { replicates, trace: self.trace.min(replicates), ..self.clone() }
+    }
+
+    /// Refuses `[output] runs = false` where a question pairs runs (a
+    /// compare question reads them from runs.parquet).
+    fn check_rows(&self) -> Result<(), FieldError> {
+        match self.asked.iter().find(|q| matches!(q.ask, questions::Ask::Compare { .. })) {
+            Some(q) if !self.write_runs => Err(FieldError::new(
+                "output.runs",
+                format!(
+                    "question {:?} compares runs paired by their random numbers, which it reads from runs.parquet, and runs = false keeps none: set runs = true",
+                    q.name
+                ),
+            )),
+            _ => Ok(()),
+        }
     }
 
     /// Refuses a `when_answered` study whose questions have nothing to settle.

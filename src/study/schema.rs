@@ -543,6 +543,15 @@ pub(super) struct EvaluateSection {
     pub(super) targets: Option<TargetsSection>,
 }
 
+/// `[output]`: which per-instance rows a run keeps (study-wide).
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct OutputSection {
+    /// Whether runs.parquet (a row per instance) is written (default
+    /// true); without it a chunk's parts carry each cell's summary state.
+    pub(super) runs: Option<bool>,
+}
+
 /// `[evaluate] targets = { fa_per_hour = [...] }` or `{ fap = [...] }`.
 #[derive(Clone, Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]

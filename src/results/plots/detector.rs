@@ -174,6 +174,9 @@ pub(super) fn detector_group(
     }];
 
     // Power curves: detection probability against magnitude, per fault type, at the middle λ.
+    if !RunColumns::kept(dir) {
+        return Ok(figs);
+    }
     if runs.is_none() {
         *runs = Some(RunColumns::read(&dir.join("runs.parquet"), &["fault_magnitude", "detected"])?);
     }

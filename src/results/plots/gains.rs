@@ -7,6 +7,9 @@ use super::*;
 /// magnitude.
 pub(super) fn gain_figures(study: &str, cells: &CellTable, dir: &Path) -> anyhow::Result<Vec<Figure>> {
     let names = cells.names();
+    if !RunColumns::kept(dir) {
+        return Ok(Vec::new()); // every figure here is drawn per run
+    }
     if names.iter().any(|n| n == "controller.switching") {
         return switching_figures(study, cells, dir); // paired against never switching instead
     }

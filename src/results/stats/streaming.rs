@@ -6,7 +6,7 @@ use super::*;
 /// Counts of whole-number values (control steps), dense by value: the
 /// state of the streaming statistics, exactly mergeable (integer sums do
 /// not depend on the order they are added in).
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Histogram(pub(super) Vec<u64>);
 
 impl Histogram {
@@ -88,7 +88,7 @@ impl Histogram {
 /// 2^-64, in an i128: sums up to ±9.2·10^18), so that it does not depend on
 /// the order the values come in: each value is truncated toward zero to a
 /// multiple of 2^-64 (5.4·10^-20) once, and the additions are exact.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct ExactSum(i128);
 
 impl ExactSum {
@@ -131,14 +131,18 @@ impl ExactSum {
     }
 }
 
-/// Quantiles of a stream in bounded memory. Up to [`Sketch::EXACT_MAX`]
-/// values it keeps them, and its quantiles are exact; beyond, counts per
-/// bucket of the values' f64 bits (sign, exponent and the top 9 mantissa
-/// bits), so a bucket spans a relative width of at most 2^-9 and its
-/// midpoint is within 2^-10 (0.098 %) of every value in it; zero has a
-/// bucket of its own. Which form holds depends only on how many values
-/// there are, and both merge in any order to the same quantiles.
-#[derive(Clone, Debug, Default)]
+/// Quantiles of a stream in bounded memory. In exact form it keeps the
+/// values, and its quantiles are exact; in bucket form, counts per bucket
+/// of the values' f64 bits (sign, exponent and the top 9 mantissa bits),
+/// so a bucket spans a relative width of at most 2^-9 and its midpoint is
+/// within 2^-10 (0.098 %) of every value in it; zero has a bucket of its
+/// own. The form is chosen by how many values may come
+/// ([`Sketch::for_values`]: exact for at most [`Sketch::EXACT_MAX`]), so
+/// that a part of the stream is summarised in the form of the whole; an
+/// exact sketch given more than EXACT_MAX values turns into buckets. Both
+/// merge in any order to the same quantiles.
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
+#[serde(into = "SketchState", from = "SketchState")]
 pub struct Sketch {
     /// The values, while there are at most EXACT_MAX.
     exact: Vec<f64>,
@@ -169,6 +173,9 @@ impl Buckets {
     fn add(&mut self, key: i64, count: u64) {
         if self.pages.is_empty() {
             self.pages.resize(Self::PAGES, None); // in use from here on
+        }
+        if count == 0 {
+            return;
         }
         if key == 0 {
             self.zeros += count;
@@ -209,7 +216,44 @@ impl Buckets {
     }
 }
 
+/// A sketch as stored (a runs part's summary state): its values, or its
+/// buckets' (key, count) ascending.
+#[derive(serde::Serialize, serde::Deserialize)]
+enum SketchState {
+    Exact(Vec<f64>),
+    Buckets(Vec<(i64, u64)>),
+}
+
+impl From<Sketch> for SketchState {
+    fn from(s: Sketch) -> SketchState {
+        if s.is_bucketed() { SketchState::Buckets(s.buckets.iter().collect()) } else { SketchState::Exact(s.exact) }
+    }
+}
+
+impl From<SketchState> for Sketch {
+    fn from(s: SketchState) -> Sketch {
+        match s {
+            SketchState::Exact(exact) => Sketch { exact, buckets: Buckets::default() },
+            SketchState::Buckets(counts) => {
+                let mut sketch = Sketch::for_values(u64::MAX);
+                counts.into_iter().for_each(|(key, count)| sketch.buckets.add(key, count));
+                sketch
+            }
+        }
+    }
+}
+
 impl Sketch {
+    /// A sketch for a stream of at most `n` values: exact for n at most
+    /// EXACT_MAX, in bucket form from the first value otherwise.
+    pub fn for_values(n: u64) -> Sketch {
+        let mut s = Sketch::default();
+        if n > Self::EXACT_MAX as u64 {
+            s.buckets.pages.resize(Buckets::PAGES, None);
+        }
+        s
+    }
+
     /// The most values kept exactly.
     pub const EXACT_MAX: usize = 1 << 16;
     const DROPPED_BITS: u32 = 52 - 9;
@@ -266,7 +310,10 @@ impl Sketch {
 
     pub fn merge(&mut self, o: &Sketch) {
         self.exact.extend_from_slice(&o.exact);
-        self.buckets.merge(&o.buckets);
+        if o.is_bucketed() {
+            self.buckets.merge(&o.buckets);
+            self.buckets.add(0, 0); // bucket form even if o had no value
+        }
         self.spill();
     }
 
@@ -463,6 +510,39 @@ mod sketch_tests {
             }
             let plain: f64 = v.iter().sum();
             assert!((fwd.value() - plain).abs() <= 1e-9 * v.iter().map(|x| x.abs()).sum::<f64>());
+        }
+    }
+
+    /// A sketch made for more than EXACT_MAX values is in bucket form from
+    /// its first, so a few values of a large stream are bucketed as the
+    /// whole stream would be; parts in that form, stored and read back,
+    /// merge to the whole's quantiles, and so do exact parts.
+    #[test]
+    fn a_sketch_for_many_values_is_bucketed_from_the_first() {
+        let v = values(30_000);
+        let mut few = Sketch::for_values(Sketch::EXACT_MAX as u64 + 1);
+        assert!(few.is_bucketed() && few.quantile(0.5).is_none(), "bucket form, empty");
+        v[..10].iter().for_each(|&x| few.add(x));
+        let mut by_count = Sketch::default();
+        v[..10].iter().for_each(|&x| by_count.add(x));
+        assert!(few.is_bucketed() && !by_count.is_bucketed());
+        let (sorted_q, bucket_q) = (by_count.quantile(0.5).unwrap(), few.quantile(0.5).unwrap());
+        assert!(sorted_q != bucket_q && (sorted_q - bucket_q).abs() <= sorted_q.abs() / 1024.0);
+        for n in [Sketch::EXACT_MAX as u64, u64::MAX] {
+            let mut whole = Sketch::for_values(n);
+            v.iter().for_each(|&x| whole.add(x));
+            let mut merged = Sketch::for_values(n);
+            for part in v.chunks(7001) {
+                let mut s = Sketch::for_values(n);
+                part.iter().for_each(|&x| s.add(x));
+                let back: Sketch = postcard::from_bytes(&postcard::to_stdvec(&s).unwrap()).unwrap();
+                assert_eq!(back.is_bucketed(), s.is_bucketed());
+                merged.merge(&back);
+            }
+            assert_eq!(merged.n(), v.len() as u64);
+            for q in [0.0, 0.05, 0.5, 0.95, 1.0] {
+                assert_eq!(merged.quantile(q), whole.quantile(q), "n {n} q {q}");
+            }
         }
     }
 }

@@ -1,0 +1,166 @@
+//! `[output] runs = false`: a run that keeps no per-instance rows writes the
+//! same summary and detection tables, byte for byte, as the run with rows,
+//! fresh, resumed after an interrupt and from shards; its parts carry each
+//! cell's summary state, small where the cell is large; its folder is a
+//! small share of the one with rows and is vouched for by `verify`.
+
+use std::path::{Path, PathBuf};
+
+use scara_mc::engine::{Backend, Engine};
+use scara_mc::results::folder::{Manifest, PartKind};
+use scara_mc::results::ledger::{FolderState, verify_folder};
+use scara_mc::runner::{RunOptions, aggregate_shards, run_study};
+use scara_mc::study::Study;
+
+use crate::support::refused_study;
+
+const TABLES: [&str; 4] = ["summary.parquet", "summary.csv", "detection.parquet", "detection.csv"];
+
+fn without_rows(text: &str) -> String {
+    format!("{text}\n[output]\nruns = false\n")
+}
+
+fn opts(out: &Path, chunk: u64) -> RunOptions {
+    RunOptions { chunk: Some(chunk), threads: 2, ..RunOptions::new(Backend::Cpu(Engine::CpuF32), out) }
+}
+
+fn load(dir: &Path, name: &str, text: &str) -> Study {
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    Study::load(&path).unwrap()
+}
+
+fn assert_same(a: &Path, b: &Path, files: &[&str]) {
+    for f in files {
+        let (x, y) = (std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap());
+        assert!(x == y, "{f} differs between {} and {}", a.display(), b.display());
+    }
+}
+
+/// The bytes of every file under `dir`.
+fn folder_bytes(dir: &Path) -> u64 {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .map(|p| if p.is_dir() { folder_bytes(&p) } else { std::fs::metadata(&p).unwrap().len() })
+        .sum()
+}
+
+#[test]
+fn a_run_without_rows_writes_the_tables_of_the_run_with_them() {
+    let dir = crate::scratch("rows_mixed");
+    // Every rule, staggered onsets, stuck sensors that lose control; 36
+    // cells of 6 runs in chunks of 25, so cells straddle chunks.
+    let text = crate::evaluate::MIXED.replace("replicates = 30", "replicates = 6");
+    let with = load(&dir, "with.toml", &text);
+    let without = load(&dir, "without.toml", &without_rows(&text));
+    assert!(with.write_alarms && !without.write_alarms, "no alarm rows either");
+    let rows = dir.join("rows");
+    run_study(&with, &opts(&rows, 25)).unwrap();
+
+    let fresh = dir.join("fresh");
+    let report = run_study(&without, &opts(&fresh, 25)).unwrap();
+    assert_same(&rows, &fresh, &TABLES);
+    // The printed summary too, but for where to find the rows.
+    let printed = run_study(&with, &opts(&dir.join("rows2"), 25)).unwrap().summary_text;
+    assert!(printed.contains("`diverged_step` in runs.parquet"), "some runs lose control");
+    assert_eq!(report.summary_text, printed.replace(", `diverged_step` in runs.parquet", ""));
+    for gone in ["runs.parquet", "alarms.parquet", "parts"] {
+        assert!(!fresh.join(gone).exists(), "{gone} is not kept");
+    }
+    let run_json = std::fs::read_to_string(fresh.join("run.json")).unwrap();
+    assert!(!run_json.contains("runs.parquet"), "run.json lists no runs.parquet");
+    let verified = verify_folder(&fresh).unwrap();
+    assert_eq!(verified.state, FolderState::Finished, "{:?}", verified.lines);
+    assert!(Manifest::load(&fresh).unwrap().parts_removed);
+
+    // Interrupted after 3 chunks, resumed and interrupted again at once,
+    // one state part lost: the same tables.
+    let cut = dir.join("cut");
+    run_study(&without, &RunOptions { stop_after: Some(3), ..opts(&cut, 25) }).unwrap_err();
+    run_study(&without, &RunOptions { resume: true, stop_after: Some(0), ..opts(&cut, 25) }).unwrap_err();
+    std::fs::remove_file(PartKind::Runs.path(&cut, 1)).unwrap();
+    let resumed = run_study(&without, &RunOptions { resume: true, ..opts(&cut, 25) }).unwrap();
+    assert_eq!(resumed.instances, without.instance_count() - 50, "chunks 0 and 2 kept, chunk 1 redone");
+    assert_same(&rows, &cut, &TABLES);
+
+    // Three shards merged by `aggregate`: the same tables.
+    let shards: Vec<PathBuf> = (1..=3u64).map(|k| dir.join(format!("shard{k}"))).collect();
+    for (k, d) in shards.iter().enumerate() {
+        run_study(&without, &RunOptions { shard: (k as u64 + 1, 3), ..opts(d, 25) }).unwrap();
+    }
+    let merged = dir.join("merged");
+    aggregate_shards(&shards, &merged, false, false).unwrap();
+    assert_same(&rows, &merged, &TABLES);
+    assert!(!merged.join("runs.parquet").exists());
+
+    // A finished run without rows has removed its parts: nothing to resume
+    // or merge, said so.
+    let again = run_study(&without, &RunOptions { resume: true, ..opts(&fresh, 25) }).unwrap_err();
+    assert!(format!("{again:#}").contains("keeps no rows"), "{again:#}");
+    let merge = aggregate_shards(std::slice::from_ref(&fresh), &dir.join("m2"), false, false).unwrap_err();
+    assert!(format!("{merge:#}").contains("nothing to merge"), "{merge:#}");
+}
+
+/// A short study of two cells, one larger than a sketch keeps exactly.
+const LARGE: &str = r#"
+[study]
+seed = 5
+replicates = 70000
+episode = 0.1
+t_arm = 0.0
+[noise]
+sigma = 2e-5
+[residual]
+weights = "builtin:increment"
+[detector]
+lambda = 5.0
+[fault]
+type = "bias"
+joints = { one_of = [1, 2, 3] }
+magnitude = { log_uniform = [1e-4, 1e-2] }
+onset = { uniform = [0.02, 0.08] }
+[sweep]
+detector.h = [1, 3]
+"#;
+
+/// A cell of more runs than [`Sketch::EXACT_MAX`] is sketched in bucket
+/// form from its first run (docs/MODEL.md §11.1), so a chunk's summary
+/// state is a few buckets per column, not the chunk's values: the state
+/// parts are a small share of the rows, and the tables still match.
+#[test]
+fn a_large_cell_keeps_small_state_parts_and_the_same_tables() {
+    let dir = crate::scratch("rows_large");
+    let with = load(&dir, "with.toml", LARGE);
+    let without = load(&dir, "without.toml", &without_rows(LARGE));
+    let (rows, fresh, cut) = (dir.join("rows"), dir.join("fresh"), dir.join("cut"));
+    let chunk = 16384;
+    run_study(&with, &opts(&rows, chunk)).unwrap();
+    run_study(&without, &opts(&fresh, chunk)).unwrap();
+    assert_same(&rows, &fresh, &TABLES[..2]);
+    run_study(&without, &RunOptions { stop_after: Some(4), ..opts(&cut, chunk) }).unwrap_err();
+    let row_bytes = std::fs::metadata(rows.join("runs.parquet")).unwrap().len() as f64;
+    let state_bytes: u64 = (0..4).map(|c| std::fs::metadata(PartKind::Runs.path(&cut, c)).unwrap().len()).sum();
+    let share = state_bytes as f64 / (row_bytes * 4.0 * chunk as f64 / with.instance_count() as f64);
+    assert!(share < 0.10, "the state parts are {:.1} % of the rows they stand for", 100.0 * share);
+    run_study(&without, &RunOptions { resume: true, ..opts(&cut, chunk) }).unwrap();
+    assert_same(&rows, &cut, &TABLES[..2]);
+    let share = folder_bytes(&fresh) as f64 / folder_bytes(&rows) as f64;
+    assert!(share <= 0.10, "the folder without rows is {:.1} % of the one with them", 100.0 * share);
+}
+
+#[test]
+fn a_study_without_rows_refuses_what_needs_them() {
+    let base =
+        "[study]\nseed = 1\nreplicates = 4\n[residual]\nweights = \"builtin:increment\"\n[fault]\ntype = \"none\"\n";
+    let compare = format!(
+        "{base}[sweep]\ndetector.h = [1, 2]\n[[question]]\nname = \"h\"\nkind = \"compare\"\na = {{ \"detector.h\" = 1 }}\nb = {{ \"detector.h\" = 2 }}\n"
+    );
+    let why = refused_study(&without_rows(&compare), "compare");
+    assert!(why.contains("output.runs") && why.contains("runs.parquet"), "{why}");
+    let alarms = format!("{base}[evaluate]\nh = [1]\nlambda = [4.0]\nalarms = true\n");
+    let why = refused_study(&without_rows(&alarms), "alarms");
+    assert!(why.contains("evaluate.alarms"), "{why}");
+    let typo = refused_study(&format!("{base}[output]\nrows = false\n"), "typo");
+    assert!(typo.contains("output"), "{typo}");
+}
