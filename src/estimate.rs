@@ -162,6 +162,10 @@ impl std::fmt::Display for Estimate {
 struct PartSizes {
     /// Bytes of the runs and alarms parts per instance, and per chunk.
     per_instance: f64,
+    /// Where a study keeps no rows and its cells sketch in bucket form: the
+    /// most bytes one cell's state takes in a chunk, however many runs of
+    /// it the chunk holds ([`state_cap`]).
+    state_cap: Option<f64>,
     per_chunk: f64,
     /// Bytes of one cell's tally rows in a chunk's tally part.
     tally_per_cell: f64,
@@ -201,6 +205,7 @@ impl PartSizes {
         let settings = outcomes.iter().map(|o| o.evaluated.len()).max().unwrap_or(0);
         Ok(PartSizes {
             per_instance,
+            state_cap: state_cap(study, instances, outcomes)?,
             per_chunk: (one as f64 - per_instance).max(0.0),
             tally_per_cell: all_tally as f64 / cells as f64,
             chunk_seconds,
@@ -216,7 +221,16 @@ impl PartSizes {
 
     /// The study's output in `chunks` chunks of `chunk` instances.
     fn output(&self, study: &Study, total: u64, chunk: u64, chunks: u64) -> u64 {
-        (self.per_instance * total as f64 + self.chunk_bytes(study, chunk) * chunks as f64) as u64
+        let per_run = match self.state_cap {
+            // The pieces of a cell in a chunk: at most one per chunk and
+            // one more per cell boundary, each capped.
+            Some(cap) => {
+                let pieces = (chunks + study.cells.len() as u64 - 1) as f64;
+                pieces * (self.per_instance * total as f64 / pieces).min(cap)
+            }
+            None => self.per_instance * total as f64,
+        };
+        (per_run + self.chunk_bytes(study, chunk) * chunks as f64) as u64
     }
 }
 
@@ -224,6 +238,36 @@ impl PartSizes {
 /// inside (a cell's replicates are consecutive).
 fn cells_per_chunk(study: &Study, chunk: u64) -> f64 {
     (chunk / (study.replicates as u64).max(1) + 2).min(study.cells.len() as u64) as f64
+}
+
+/// Bytes an encoded bucket (its key and count, postcard varints) takes.
+const BUCKET_BYTES: f64 = 6.0;
+
+/// The most bytes a cell's summary state takes in one chunk where the study
+/// keeps no rows and its cells are larger than a sketch keeps exactly: each
+/// column's sketch holds at most 512 buckets per binade its values span,
+/// and the span is the probe's, widened by a binade each way. None for a
+/// study with rows, or with cells of exact sketches (their state grows
+/// with their runs).
+fn state_cap(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> anyhow::Result<Option<f64>> {
+    if study.write_runs || study.replicates as u64 <= SKETCH_EXACT {
+        return Ok(None);
+    }
+    let runs = aggregate::runs_frame(study, instances, outcomes)?;
+    let mut buckets = 0.0;
+    for name in crate::results::table::error_columns() {
+        let values: Vec<f64> = runs.column(&name)?.f64()?.iter().flatten().filter(|x| x.is_finite()).collect();
+        // Each sign its own binades, and the zero bucket.
+        for side in [1.0, -1.0] {
+            let exponents =
+                values.iter().filter(|&&x| x * side > 0.0).map(|x| ((x.abs().to_bits() >> 52) & 0x7ff) as i64);
+            if let (Some(lo), Some(hi)) = (exponents.clone().min(), exponents.max()) {
+                buckets += 512.0 * (hi - lo + 3) as f64;
+            }
+        }
+        buckets += 1.0;
+    }
+    Ok(Some(buckets * BUCKET_BYTES))
 }
 
 /// Bytes of the runs and alarms parts of `instances` as one chunk, bytes of

@@ -136,13 +136,19 @@ fn a_large_cell_keeps_small_state_parts_and_the_same_tables() {
     let (rows, fresh, cut) = (dir.join("rows"), dir.join("fresh"), dir.join("cut"));
     let chunk = 16384;
     run_study(&with, &opts(&rows, chunk)).unwrap();
-    run_study(&without, &opts(&fresh, chunk)).unwrap();
+    run_study(&without, &RunOptions { estimate: true, quiet: true, ..opts(&fresh, chunk) }).unwrap();
     assert_same(&rows, &fresh, &TABLES[..2]);
     run_study(&without, &RunOptions { stop_after: Some(4), ..opts(&cut, chunk) }).unwrap_err();
     let row_bytes = std::fs::metadata(rows.join("runs.parquet")).unwrap().len() as f64;
     let state_bytes: u64 = (0..4).map(|c| std::fs::metadata(PartKind::Runs.path(&cut, c)).unwrap().len()).sum();
     let share = state_bytes as f64 / (row_bytes * 4.0 * chunk as f64 / with.instance_count() as f64);
     assert!(share < 0.10, "the state parts are {:.1} % of the rows they stand for", 100.0 * share);
+    // The estimate bounds the parts from above, within a few times: a
+    // bucket-form cell's state stops growing with its runs.
+    let run_json: serde_json::Value = serde_json::from_slice(&std::fs::read(fresh.join("run.json")).unwrap()).unwrap();
+    let estimated = run_json["estimate"]["output_bytes"].as_f64().unwrap();
+    let parts = state_bytes as f64 / 4.0 * with.instance_count().div_ceil(chunk as usize) as f64;
+    assert!(estimated >= parts && estimated <= 4.0 * parts, "estimated {estimated} B for {parts} B of parts");
     run_study(&without, &RunOptions { resume: true, ..opts(&cut, chunk) }).unwrap();
     assert_same(&rows, &cut, &TABLES[..2]);
     let share = folder_bytes(&fresh) as f64 / folder_bytes(&rows) as f64;
