@@ -102,6 +102,53 @@ fn a_run_without_rows_writes_the_tables_of_the_run_with_them() {
     assert!(format!("{merge:#}").contains("nothing to merge"), "{merge:#}");
 }
 
+/// `runs = { sample = 2 }`: runs.parquet holds each cell's first two
+/// replicates, the rows the full run has for them, and the tables are the
+/// full run's; fresh, resumed and from shards alike.
+#[test]
+fn a_run_keeping_a_sample_of_rows_keeps_those_rows_and_every_table() {
+    use scara_mc::results::table::read_parquet;
+    let dir = crate::scratch("rows_sample");
+    let text = crate::evaluate::MIXED.replace("replicates = 30", "replicates = 6");
+    let with = load(&dir, "with.toml", &text);
+    let sampled = load(&dir, "sample.toml", &format!("{text}\n[output]\nruns = {{ sample = 2 }}\n"));
+    assert_eq!(sampled.sample_runs, Some(2));
+    let capped = load(&dir, "capped.toml", &format!("{text}\n[output]\nruns = {{ sample = 100 }}\n"));
+    assert_eq!(capped.sample_runs, Some(6), "a sample is at most the cell's replicates");
+    let (rows, fresh, cut, merged) = (dir.join("rows"), dir.join("fresh"), dir.join("cut"), dir.join("merged"));
+    run_study(&with, &opts(&rows, 25)).unwrap();
+    run_study(&sampled, &opts(&fresh, 25)).unwrap();
+    assert_same(&rows, &fresh, &TABLES);
+    let all = read_parquet(&rows.join("runs.parquet")).unwrap();
+    let want = scara_mc::results::aggregate::first_replicates(&all, 2).unwrap();
+    let got = read_parquet(&fresh.join("runs.parquet")).unwrap();
+    assert_eq!(got.height(), 36 * 2);
+    assert!(got.equals_missing(&want), "the sample is the full run's rows of replicates 0 and 1");
+    for gone in ["alarms.parquet", "parts"] {
+        assert!(!fresh.join(gone).exists(), "{gone} is not kept");
+    }
+    assert_eq!(verify_folder(&fresh).unwrap().state, FolderState::Finished);
+    // In chunks of 3, every other chunk keeps no sampled row: an empty part.
+    let small = dir.join("small");
+    run_study(&sampled, &opts(&small, 3)).unwrap();
+    assert!(read_parquet(&small.join("runs.parquet")).unwrap().equals_missing(&want));
+    assert_same(&rows, &small, &TABLES);
+
+    run_study(&sampled, &RunOptions { stop_after: Some(4), ..opts(&cut, 25) }).unwrap_err();
+    std::fs::remove_file(PartKind::Sample.path(&cut, 2)).unwrap();
+    run_study(&sampled, &RunOptions { resume: true, ..opts(&cut, 25) }).unwrap();
+    assert_same(&fresh, &cut, &["runs.parquet"]);
+    assert_same(&rows, &cut, &TABLES);
+
+    let shards: Vec<PathBuf> = (1..=2u64).map(|k| dir.join(format!("shard{k}"))).collect();
+    for (k, d) in shards.iter().enumerate() {
+        run_study(&sampled, &RunOptions { shard: (k as u64 + 1, 2), ..opts(d, 25) }).unwrap();
+    }
+    aggregate_shards(&shards, &merged, false, false).unwrap();
+    assert_same(&fresh, &merged, &["runs.parquet"]);
+    assert_same(&rows, &merged, &TABLES);
+}
+
 /// A short study of two cells, one larger than a sketch keeps exactly.
 const LARGE: &str = r#"
 [study]
@@ -169,4 +216,11 @@ fn a_study_without_rows_refuses_what_needs_them() {
     assert!(why.contains("evaluate.alarms"), "{why}");
     let typo = refused_study(&format!("{base}[output]\nrows = false\n"), "typo");
     assert!(typo.contains("output"), "{typo}");
+    for bad in ["{ sample = 0 }", "\"some\"", "{ sample = 2, every = 3 }", "{ sample = 1.5 }"] {
+        let why = refused_study(&format!("{base}[output]\nruns = {bad}\n"), "bad");
+        assert!(why.contains("output.runs") && why.contains("sample = N"), "{bad}: {why}");
+    }
+    let sampled = format!("{}[output]\nruns = {{ sample = 2 }}\n", compare);
+    let why = refused_study(&sampled, "compare_sample");
+    assert!(why.contains("only a sample"), "{why}");
 }

@@ -20,6 +20,14 @@ pub fn run(a: PlotArgs) -> anyhow::Result<()> {
     for f in &files {
         println!("{}", f.display());
     }
+    let kept =
+        std::fs::read(dir.join("run.json")).ok().and_then(|t| serde_json::from_slice::<serde_json::Value>(&t).ok());
+    if let Some(n) = kept.as_ref().and_then(|v| v["runs_rows"]["sample"].as_u64()) {
+        eprintln!(
+            "note: {} keeps a sample of its rows ([output] runs = {{ sample = {n} }}): the figures drawn per run and power.csv show each cell's first {n} replicates, the tables every run",
+            dir.display()
+        );
+    }
     if !scara_mc::results::table::RunColumns::kept(dir) {
         eprintln!(
             "note: {} keeps no runs.parquet ([output] runs = false): the figures drawn per run (power curves, the gain trade-off, switching regret) and power.csv are left out",

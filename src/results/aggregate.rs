@@ -227,6 +227,13 @@ fn end_columns(_: &Study, _: &[Instance], o: &[Outcome]) -> PolarsResult<Vec<Col
     Ok(cols)
 }
 
+/// The rows of the runs frame `runs` whose replicate is below `n`: what a
+/// study with `[output] runs = { sample = N }` keeps.
+pub fn first_replicates(runs: &DataFrame, n: u32) -> PolarsResult<DataFrame> {
+    let keep = runs.column("replicate")?.u32()?.lt(n);
+    runs.filter(&keep)
+}
+
 /// The case and the swept values of each of `cells` (one row each): the
 /// columns that say which cell a row belongs to.
 pub fn cell_identity(study: &Study, cells: &[u32]) -> Vec<Column> {

@@ -292,6 +292,9 @@ pub fn finalize(
             s
         }
     };
+    if study.sample_runs.is_some() {
+        sample_file(parts, out)?.finish(publication)?;
+    }
     let diverged = summaries.diverged;
     let mut summary = summaries.runs.finish()?;
     aggregate::add_excess_detection(&mut summary, study, &[])?;
@@ -324,6 +327,23 @@ fn summaries_from_states<'a>(study: &'a Study, parts: &[PartRef], bar: &Progress
         bar.inc(1);
     }
     Ok(s)
+}
+
+/// runs.parquet of a study that keeps a sample of its rows: each chunk's
+/// sample part that holds a row, appended whole in chunk order.
+fn sample_file(parts: &[PartRef], out: &Path) -> anyhow::Result<GrowingFile> {
+    let mut file = GrowingFile::create(&out.join("runs.parquet"))?;
+    for p in parts {
+        let bytes = p.read(PartKind::Sample)?;
+        let rows = ParquetReader::new(Cursor::new(bytes.as_slice()))
+            .num_rows()
+            .map_err(anyhow::Error::from)
+            .with_context(|| format!("reading the sample part of chunk {} in {}", p.chunk, p.dir.display()))?;
+        if rows > 0 {
+            file.append(bytes.into(), true)?;
+        }
+    }
+    Ok(file)
 }
 
 /// The bytes of a part to copy, and of one to keep after it unlisted.

@@ -319,6 +319,9 @@ pub enum PartKind {
     Runs,
     Tally,
     Alarms,
+    /// The rows a study keeps of each cell's first replicates (`[output]
+    /// runs = { sample = N }`); always a file of its own.
+    Sample,
 }
 
 impl PartKind {
@@ -332,6 +335,9 @@ impl PartKind {
         if evaluates && study.write_alarms {
             kinds.push(PartKind::Alarms);
         }
+        if study.sample_runs.is_some() {
+            kinds.push(PartKind::Sample);
+        }
         kinds
     }
 
@@ -340,6 +346,7 @@ impl PartKind {
             PartKind::Runs => "runs",
             PartKind::Tally => "tally",
             PartKind::Alarms => "alarms",
+            PartKind::Sample => "sample",
         }
     }
 
@@ -394,6 +401,7 @@ impl EncodedChunk {
             runs: of(PartKind::Runs).unwrap_or_default(),
             tally: of(PartKind::Tally),
             alarms: of(PartKind::Alarms),
+            sample: of(PartKind::Sample),
         }
     }
 
@@ -421,6 +429,8 @@ pub struct PartSums {
     pub tally: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub alarms: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sample: Option<String>,
 }
 
 impl PartSums {
@@ -429,6 +439,7 @@ impl PartSums {
             PartKind::Runs => Some(&self.runs),
             PartKind::Tally => self.tally.as_deref(),
             PartKind::Alarms => self.alarms.as_deref(),
+            PartKind::Sample => self.sample.as_deref(),
         }
     }
 }
@@ -482,6 +493,7 @@ impl PartRef {
             PartKind::Runs => &self.inline,
             PartKind::Tally => &self.tally,
             PartKind::Alarms => &self.alarms,
+            PartKind::Sample => &None,
         };
         match stored {
             Some((file, range)) => (file.clone(), Some(range.clone())),

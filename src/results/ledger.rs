@@ -287,6 +287,7 @@ fn check_parts(dir: &Path, m: &Manifest, ok: &mut Vec<String>, bad: &mut Vec<Str
             Some(PartKind::Runs),
             sums.as_ref().and_then(|s| s.tally.as_ref()).map(|_| PartKind::Tally),
             sums.as_ref().and_then(|s| s.alarms.as_ref()).map(|_| PartKind::Alarms),
+            sums.as_ref().and_then(|s| s.sample.as_ref()).map(|_| PartKind::Sample),
         ];
         for kind in kinds.into_iter().flatten() {
             match part.read(kind) {

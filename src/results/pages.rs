@@ -175,9 +175,14 @@ pub fn part_bytes(
     use rayon::prelude::*;
     df.rechunk_mut();
     let schema = df.schema().to_arrow(CompatLevel::newest());
+    // An empty part (a chunk that keeps no sampled row) is written plain:
+    // polars cannot dictionary-encode an empty boolean column.
+    let empty = df.height() == 0;
     let encodings: Vec<Vec<Encoding>> = schema
         .iter_values()
-        .map(|f| vec![if f.dtype == ArrowDataType::Float64 { Encoding::Plain } else { Encoding::RleDictionary }])
+        .map(|f| {
+            vec![if empty || f.dtype == ArrowDataType::Float64 { Encoding::Plain } else { Encoding::RleDictionary }]
+        })
         .collect();
     let names: Vec<&PlSmallStr> = schema.iter_names().collect();
     let options = write_options();

@@ -315,6 +315,7 @@ impl<'a> ChunkWriter<'a> {
         let tally = study.context.evaluate.is_some().then(|| Tally::of(study, &instances, &outcomes));
         let mut tally_frame = tally.as_ref().map(|t| t.frame()).transpose()?;
         let mut alarms = detection::alarms_frame(study, &instances, &outcomes)?;
+        let mut sample = study.sample_runs.map(|n| aggregate::first_replicates(&runs, n)).transpose()?;
         let runs_part = match states.as_mut() {
             Some(states) => states,
             None => &mut runs,
@@ -322,6 +323,7 @@ impl<'a> ChunkWriter<'a> {
         let mut frames = vec![(PartKind::Runs, runs_part)];
         frames.extend(tally_frame.as_mut().map(|f| (PartKind::Tally, f)));
         frames.extend(alarms.as_mut().map(|f| (PartKind::Alarms, f)));
+        frames.extend(sample.as_mut().map(|f| (PartKind::Sample, f)));
         let mut encoded = EncodedChunk::encode(c, &self.manifest.range(c), frames)?;
         let sums = encoded.sums();
         match self.summaries.as_mut() {
@@ -538,6 +540,12 @@ pub(super) fn run_meta(study: &Study, manifest: &folder::Manifest, tables_second
         "cells": study.cells.len(),
         "chunks": manifest.chunks,
         "chunk_size": manifest.chunk_size,
+        // The rows runs.parquet keeps ([output] runs).
+        "runs_rows": match (study.write_runs, study.sample_runs) {
+            (true, _) => serde_json::json!("all"),
+            (false, Some(n)) => serde_json::json!({ "sample": n }),
+            (false, None) => serde_json::json!("none"),
+        },
         "tables_seconds": tables_seconds,
     })
 }
@@ -571,7 +579,11 @@ pub(super) fn write_results(
     }
     let mut summary_text = aggregate::format_summary(study, &summary)?;
     if diverged > 0 {
-        let step = if study.write_runs { ", `diverged_step` in runs.parquet" } else { "" };
+        let step = match (study.write_runs, study.sample_runs) {
+            (true, _) => ", `diverged_step` in runs.parquet",
+            (false, Some(_)) => ", `diverged_step` in runs.parquet for the sampled runs",
+            (false, None) => "",
+        };
         summary_text.push_str(&format!(
             "{diverged} of {} runs lost control (`loss_of_control_prob` in summary.csv{step})\n",
             study.instance_count()

@@ -122,6 +122,10 @@ pub struct Study {
     /// chunk's runs part holds its cells' summary states instead
     /// (docs/MODEL.md §10.4).
     pub write_runs: bool,
+    /// `[output] runs = { sample = N }`: runs.parquet keeps each cell's
+    /// first N replicates (N at most `replicates`); `write_runs` is then
+    /// false, the tables made from the summary states as without rows.
+    pub sample_runs: Option<u32>,
     /// `[evaluate] targets` (default 1, 10 and 100 false alarms per hour):
     /// what `run` calibrates λ*(h) for; empty without `[evaluate]`.
     pub targets: Vec<Target>,
@@ -276,7 +280,12 @@ impl Study {
         let sweep_keys = expanded.sweep_keys;
         let evaluate = expanded.evaluate;
         let asked = expanded.questions;
-        let write_runs = expanded.output.runs.unwrap_or(true);
+        let rows = expanded.output.rows().map_err(|e| e.in_file(file, ""))?;
+        let write_runs = rows == schema::Rows::All;
+        let sample_runs = match rows {
+            schema::Rows::Sample(n) => Some(n.min(cells[0].config.study.replicates)),
+            _ => None,
+        };
         let first = &cells[0].config.study;
         // Study-wide settings must not differ between cells.
         for c in &cells {
@@ -317,7 +326,7 @@ impl Study {
             return Err(err(
                 "",
                 "evaluate.alarms",
-                "alarms.parquet holds a row per instance and setting, and [output] runs = false keeps no per-instance rows: drop `alarms = true`, or set runs = true".into(),
+                "alarms.parquet holds a row per instance and setting, and [output] runs = false or { sample = N } keeps no alarm rows: drop `alarms = true`, or set runs = true".into(),
             ));
         }
         let evaluate_section_alarms = write_runs && evaluate.as_ref().is_some_and(|e| e.alarms.unwrap_or(true));
@@ -346,6 +355,7 @@ impl Study {
             deadline: first.deadline,
             write_alarms: evaluate_section_alarms,
             write_runs,
+            sample_runs,
             targets,
             episode: first.episode,
             t_arm: first.t_arm,
@@ -422,7 +432,8 @@ impl Study {
     /// study (the key stride stays), traces at most that many.
     pub fn round(&self, replicates: u32) -> Study {
         assert!(replicates >= 1 && replicates <= self.replicates, "a round within the study's replicates");
-        Study { replicates, trace: self.trace.min(replicates), ..self.clone() }
+        let sample_runs = self.sample_runs.map(|n| n.min(replicates));
+        Study { replicates, trace: self.trace.min(replicates), sample_runs, ..self.clone() }
     }
 
     /// Refuses `[output] runs = false` where a question pairs runs (a
@@ -432,8 +443,14 @@ impl Study {
             Some(q) if !self.write_runs => Err(FieldError::new(
                 "output.runs",
                 format!(
-                    "question {:?} compares runs paired by their random numbers, which it reads from runs.parquet, and runs = false keeps none: set runs = true",
-                    q.name
+                    "question {:?} compares runs paired by their random numbers, which it reads from runs.parquet, and runs = {} keeps {}: set runs = true",
+                    q.name,
+                    if self.sample_runs.is_some() { "{ sample = N }" } else { "false" },
+                    if self.sample_runs.is_some() {
+                        "only a sample, on which the answer would not be the study's"
+                    } else {
+                        "none"
+                    }
                 ),
             )),
             _ => Ok(()),

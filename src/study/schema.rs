@@ -547,9 +547,35 @@ pub(super) struct EvaluateSection {
 #[derive(Clone, Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub(super) struct OutputSection {
-    /// Whether runs.parquet (a row per instance) is written (default
-    /// true); without it a chunk's parts carry each cell's summary state.
-    pub(super) runs: Option<bool>,
+    /// Which rows runs.parquet keeps: `true` (every instance, the
+    /// default), `false` (none), or `{ sample = N }` (each cell's first N
+    /// replicates); where it keeps fewer than all, a chunk's parts carry
+    /// each cell's summary state ([`OutputSection::rows`]).
+    pub(super) runs: Option<toml::Value>,
+}
+
+/// The rows a study keeps in runs.parquet (`[output] runs`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Rows {
+    All,
+    None,
+    /// Each cell's first N replicates.
+    Sample(u32),
+}
+
+impl OutputSection {
+    pub(super) fn rows(&self) -> Result<Rows, FieldError> {
+        let bad = || FieldError::new("output.runs", "must be true, false or { sample = N } with N a whole number ≥ 1");
+        match &self.runs {
+            None | Some(toml::Value::Boolean(true)) => Ok(Rows::All),
+            Some(toml::Value::Boolean(false)) => Ok(Rows::None),
+            Some(toml::Value::Table(t)) if t.len() == 1 => match t.get("sample") {
+                Some(toml::Value::Integer(n)) if *n >= 1 && *n <= u32::MAX as i64 => Ok(Rows::Sample(*n as u32)),
+                _ => Err(bad()),
+            },
+            Some(_) => Err(bad()),
+        }
+    }
 }
 
 /// `[evaluate] targets = { fa_per_hour = [...] }` or `{ fap = [...] }`.
