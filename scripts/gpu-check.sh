@@ -6,7 +6,7 @@
 # There:        bash scripts/gpu-check.sh        (device call: carry ["device-pack"],
 #                                                  timeout_s 590)
 # Rehearsal on lavapipe here, the same script at small sizes:
-#   SIZES="2000 4000" STUDY_REPLICATES=400 OUT=/tmp/gpu-check bash scripts/gpu-check.sh
+#   SIZES="2000 4000" STUDY_REPLICATES=400 EVAL_REPLICATES=500 OUT=/tmp/gpu-check bash scripts/gpu-check.sh
 #
 # Steps, each under its own timeout, all of them inside BUDGET_S (565 s: a
 # step that would overrun it gets what is left, or is skipped):
@@ -36,7 +36,12 @@
 #             simulated alone (`bench study`, twice in one process, the
 #             second kept), then run end to end with run.json's split; the
 #             host share is the run's wall time less its compile and less
-#             the simulation alone, on the same nets.
+#             the simulation alone, on the same nets;
+#   evaluate  studies/evaluate_million.toml (10^6 instances x 300 settings x
+#             200 steps, [output] runs = false): the simulation alone, then
+#             run end to end on the GPU and on the f32 CPU engine: wall
+#             time, host share, readback bytes per instance (EVAL_REPLICATES
+#             shrinks it per case).
 # Files in $OUT (default gpu-check-out/): summary.txt (one line per step and
 # the figures, always in this order), log.txt (everything), run.json (the
 # study's), tests.log.
@@ -229,6 +234,49 @@ if step "study $(grep '^replicates' "$study")" 100 "$BIN" run "$study" --backend
 else
     note "study: (no figures)"
 fi
+
+# -- evaluate: the trade-off at scale (10^6 instances x 300 settings x 200
+# steps, no rows), end to end on the GPU beside the f32 CPU engine: the
+# wall time, the host's share (wall less compile less the simulation
+# alone), and the evaluation's readback per instance. EVAL_REPLICATES
+# shrinks it (per case) for a rehearsal.
+eval_study=studies/evaluate_million.toml
+if [ -n "${EVAL_REPLICATES:-}" ]; then
+    eval_study="$out/evaluate-small.toml"
+    sed "s/^replicates = .*/replicates = $EVAL_REPLICATES/" studies/evaluate_million.toml >"$eval_study"
+fi
+mark=$(wc -l <"$log")
+step "evaluate simulation only" 60 "$BIN" bench study "$eval_study" --backend gpu --adapter "$adapter"
+figures "evaluate simulation only" "$mark" "^gpu(-first)? "
+eval_sim=$(tail -n +"$((mark + 1))" "$log" | awk '$1 == "gpu" { print $2; exit }')
+for engine in gpu cpu-f32; do
+    case $engine in
+        gpu) opts=(--backend gpu --adapter "$adapter") ;;
+        *) opts=(--backend cpu --precision f32 --threads 0) ;;
+    esac
+    rm -rf "$out/evaluate"
+    if step "evaluate $engine $(grep '^replicates' "$eval_study")" 120 "$BIN" run "$eval_study" "${opts[@]}" --out "$out/evaluate" --quiet --yes; then
+        json_number() { grep -m1 "\"$1\"" "$out/evaluate/run.json" | sed 's/.*: *//; s/,$//'; }
+        n=$(json_number instances_computed)
+        wall=$(json_number wall_seconds)
+        sim=$(json_number simulation_seconds)
+        echo "evaluate $engine: instances $n, wall $wall s, simulation in the run $sim s, instance-steps/s $(json_number instance_steps_per_second)" >>"$summary"
+        if [ "$engine" = gpu ]; then
+            compile=$(json_number gpu_compile_seconds_total)
+            evaluation=$(json_number evaluation)
+            outcomes=$(json_number outcomes)
+            awk -v e="${evaluation:-0}" -v o="${outcomes:-0}" -v n="$n" \
+                'BEGIN { printf "evaluate gpu: readback per instance: evaluation %.1f B, outcomes %.1f B\n", e / n, o / n }' >>"$summary"
+            if [ -n "$eval_sim" ]; then
+                awk -v w="$wall" -v c="${compile:-0}" -v s="$eval_sim" \
+                    'BEGIN { printf "evaluate gpu: host share %.3f s = wall %.3f s - compile %.3f s - simulation alone %.3f s\n", w - c - s, w, c, s }' >>"$summary"
+            fi
+        fi
+    else
+        note "evaluate $engine: (no figures)"
+    fi
+done
+rm -rf "$out/evaluate" "$out/evaluate-small.toml"
 rm -rf "$out/study" "$out/scratch" "$out/million-small.toml"
 note "total $(($(date +%s) - began)) s of the $budget s budget"
 
