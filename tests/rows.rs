@@ -149,6 +149,39 @@ fn a_run_keeping_a_sample_of_rows_keeps_those_rows_and_every_table() {
     assert_same(&rows, &merged, &TABLES);
 }
 
+/// A `when_answered` trade-off that keeps no rows stops at the round the
+/// one with rows stops at, with the same looks and tables; interrupted
+/// after a finished round (its parts removed), it runs that round again.
+#[test]
+fn a_sequential_run_without_rows_stops_where_the_one_with_them_does() {
+    use scara_mc::runner::{Look, run_and_answer, run_to_stop};
+    let text = crate::answers::TWO_NOISES
+        .replace("replicates = 1000", "replicates = 8000\nstop = \"when_answered\"\ncheck_every = 1000")
+        .replace("lambda = [3, 3.2, 3.4, 3.6, 3.8, 4, 5, 6, 8, 10, 14, 20, 30, 50, 80]", "lambda = [3, 5, 10, 20, 50]")
+        .replace("kind = \"calibrate\"", "kind = \"trade-off\"")
+        .replace("on = { \"noise.sigma\" = 1e-6 }\n", "")
+        .replace("name = \"at_low_noise\"", "name = \"tradeoff\"");
+    let dir = crate::scratch("rows_rounds");
+    let with = load(&dir, "with.toml", &text.replace("[evaluate]", "[evaluate]\nalarms = false"));
+    let without = load(&dir, "without.toml", &without_rows(&text));
+    let decided = |looks: &[Look]| -> Vec<(u32, usize, usize)> {
+        looks.iter().map(|l| (l.replicates, l.settled, l.decisions)).collect()
+    };
+    let (rows, fresh, cut) = (dir.join("rows"), dir.join("fresh"), dir.join("cut"));
+    let (_, with_looks) = run_to_stop(&with, &opts(&rows, 4000), |_| {}).unwrap();
+    let (_, looks) = run_to_stop(&without, &opts(&fresh, 4000), |_| {}).unwrap();
+    assert!(looks.len() >= 2, "more than one round: {looks:?}");
+    assert_eq!(decided(&looks), decided(&with_looks));
+    let tables = [TABLES.as_slice(), &["calibration.csv", "answers/tradeoff.csv"]].concat();
+    assert_same(&rows, &fresh, &tables);
+    // Killed once the first round was published and answered.
+    run_and_answer(&without.round(1000), &opts(&cut, 4000)).unwrap();
+    assert!(Manifest::load(&cut).unwrap().parts_removed);
+    let (_, resumed) = run_to_stop(&without, &RunOptions { resume: true, ..opts(&cut, 4000) }, |_| {}).unwrap();
+    assert_eq!(decided(&resumed), decided(&looks));
+    assert_same(&fresh, &cut, &tables);
+}
+
 /// A short study of two cells, one larger than a sketch keeps exactly.
 const LARGE: &str = r#"
 [study]

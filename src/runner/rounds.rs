@@ -96,12 +96,15 @@ pub fn run_to_stop(
         );
     }
     let (first, mut looks) = if opts.resume { resumed_round(study, &opts.out, rounds)? } else { (0, Vec::new()) };
+    // A round of a study that keeps no rows, finished before the interrupt,
+    // has removed its parts: it is run again rather than resumed.
+    let again = opts.resume && folder::Manifest::load(&opts.out).is_ok_and(|m| m.parts_removed);
     for (k, &b) in rounds.iter().enumerate().skip(first) {
         let t = Instant::now();
         // A resume continues its round; each round after replaces the one before it.
-        let resume = opts.resume && k == first;
+        let resume = opts.resume && k == first && !again;
         let earlier_looks = looks.iter().map(serde_json::to_value).collect::<Result<_, _>>()?;
-        let force = !resume && (opts.force || k > first);
+        let force = !resume && (opts.force || k > first || again);
         // The rounds from this one to the most, over this one's replicates.
         let to_the_most = rounds[k..].iter().map(|&r| r as f64).sum::<f64>() / b as f64;
         let rounds_scale = (k == first && !resume).then_some(to_the_most);
