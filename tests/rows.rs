@@ -147,6 +147,30 @@ fn a_run_keeping_a_sample_of_rows_keeps_those_rows_and_every_table() {
     aggregate_shards(&shards, &merged, false, false).unwrap();
     assert_same(&fresh, &merged, &["runs.parquet"]);
     assert_same(&rows, &merged, &TABLES);
+
+    // An interrupted sample run started over with --force: its sample
+    // parts are the tool's own, removed, not kept as the user's.
+    let forced = dir.join("forced");
+    // (in chunks of 7, so the run after it, in 9 chunks of 25, writes over
+    // none of its chunks 9 to 11)
+    run_study(&sampled, &RunOptions { stop_after: Some(12), ..opts(&forced, 7) }).unwrap_err();
+    assert!(PartKind::Sample.path(&forced, 11).exists());
+    run_study(&sampled, &RunOptions { force: true, ..opts(&forced, 25) }).unwrap();
+    assert!(!forced.join("parts").exists(), "no part left behind");
+    assert_same(&rows, &forced, &TABLES);
+
+    // A compare question asked of the sample afterwards is refused: its
+    // answer would be the sample's.
+    let ask = "[[question]]\nname = \"gen\"\nkind = \"compare\"\na = { \"residual.generator\" = \"series_parallel\" }\nb = { \"residual.generator\" = \"parallel\" }\nby = [\"case\", \"detector.rule\"]\n";
+    let questions = Study::questions_in(&format!("{text}\n{ask}"), "ask.toml").unwrap();
+    let check = scara_mc::results::ledger::Check::Verify;
+    let why = match scara_mc::results::answers::answer_with(&fresh, &questions, check, "answer") {
+        Ok(_) => panic!("a compare question answered on a sample"),
+        Err(e) => e,
+    };
+    assert!(format!("{why:#}").contains("would be the sample's"), "{why:#}");
+    let answered = scara_mc::results::answers::answer_with(&rows, &questions, check, "answer");
+    assert!(answered.is_ok(), "the folder with every row answers it: {:?}", answered.err());
 }
 
 /// A `when_answered` trade-off that keeps no rows stops at the round the

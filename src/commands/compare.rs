@@ -39,6 +39,12 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
         compare::with_loss_of_control(&a.columns)
     };
     let rows = compare::compare_with(dir, &a.a, &a.b, by, &columns, check(a.no_verify))?;
+    if let Some(n) = scara_mc::results::table::RunColumns::sample(dir) {
+        eprintln!(
+            "note: {} keeps a sample of its rows ([output] runs = {{ sample = {n} }}): these pairs are each cell's first {n} replicates, not every run",
+            dir.display()
+        );
+    }
     let limit = (!a.all).then_some(compare::PRINTED_LINES);
     print!("{}", compare::format_rows(&rows, &a.a, &a.b, by, limit));
     println!("{}", dir.join("compare.csv").display());

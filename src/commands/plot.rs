@@ -20,9 +20,7 @@ pub fn run(a: PlotArgs) -> anyhow::Result<()> {
     for f in &files {
         println!("{}", f.display());
     }
-    let kept =
-        std::fs::read(dir.join("run.json")).ok().and_then(|t| serde_json::from_slice::<serde_json::Value>(&t).ok());
-    if let Some(n) = kept.as_ref().and_then(|v| v["runs_rows"]["sample"].as_u64()) {
+    if let Some(n) = scara_mc::results::table::RunColumns::sample(dir) {
         eprintln!(
             "note: {} keeps a sample of its rows ([output] runs = {{ sample = {n} }}): the figures drawn per run and power.csv show each cell's first {n} replicates, the tables every run",
             dir.display()

@@ -179,12 +179,6 @@ pub fn compare_with(
     columns: &[String],
     check: Check,
 ) -> anyhow::Result<Vec<Comparison>> {
-    if !crate::results::table::RunColumns::kept(dir) && dir.join(crate::results::folder::RUN_JSON).exists() {
-        bail!(
-            "{} keeps no runs.parquet (its study has [output] runs = false): a comparison pairs runs, so run the study with runs = true",
-            dir.display()
-        );
-    }
     let mut inputs = Inputs::open(dir, &["runs.parquet"], check)?;
     let rows = ledger::guarded(dir, || compare_rows(dir, a, b, by, columns))?;
     inputs.record(&[dir.join(COMPARE)], "compare")?;
@@ -213,6 +207,12 @@ pub const PRINTED_LINES: usize = 40;
 /// sides' and `by` fields and the compared columns (a 10^7-run folder is
 /// not read whole).
 pub fn read_runs(dir: &Path, a: &Filter, b: &Filter, by: &[String], columns: &[String]) -> anyhow::Result<DataFrame> {
+    if !crate::results::table::RunColumns::kept(dir) && dir.join(crate::results::folder::RUN_JSON).exists() {
+        bail!(
+            "{} keeps no runs.parquet (its study has [output] runs = false): a comparison pairs runs, so run the study with runs = true",
+            dir.display()
+        );
+    }
     let path = dir.join("runs.parquet");
     let open = || std::fs::File::open(&path).with_context(|| format!("opening {}", path.display()));
     let schema = ParquetReader::new(open()?).schema()?;

@@ -601,7 +601,8 @@ pub fn is_temp(name: &str) -> bool {
 pub fn is_part_name(name: &str) -> bool {
     let Some(stem) = name.strip_suffix(".parquet") else { return false };
     let Some((kind, chunk)) = stem.split_once('-') else { return false };
-    ["runs", "tally", "alarms"].contains(&kind) && chunk.len() >= 6 && chunk.bytes().all(|b| b.is_ascii_digit())
+    let kinds = [PartKind::Runs, PartKind::Tally, PartKind::Alarms, PartKind::Sample].map(PartKind::name);
+    kinds.contains(&kind) && chunk.len() >= 6 && chunk.bytes().all(|b| b.is_ascii_digit())
 }
 
 /// Removes the temporary files in `dir` (what a killed run was writing).

@@ -530,7 +530,11 @@ fn report_html(dir: &Path, inputs: &Inputs) -> anyhow::Result<PathBuf> {
     }
     let power = dir.join("power.csv");
     if power.exists() {
-        h.push_str("<h2>Detection by fault magnitude</h2><p>Per case, h and λ, with 95 % Clopper–Pearson intervals (<code>power.csv</code>).</p>");
+        h.push_str("<h2>Detection by fault magnitude</h2><p>Per case, h and λ, with 95 % Clopper–Pearson intervals (<code>power.csv</code>).");
+        if let Some(n) = crate::results::table::RunColumns::sample(dir) {
+            write!(h, " From the sample runs.parquet keeps, each cell's first {n} replicates, not every run.")?;
+        }
+        h.push_str("</p>");
         h.push_str(&html_table(&crate::results::table::read_csv(&power)?));
     }
     h.push_str("<h2>Every summary column</h2><details><summary>summary.csv as written (SI units)</summary>");

@@ -193,6 +193,13 @@ impl RunColumns {
         dir.join("runs.parquet").exists()
     }
 
+    /// N where `dir`'s runs.parquet keeps only each cell's first N
+    /// replicates (`[output] runs = { sample = N }`, run.json's `runs_rows`).
+    pub fn sample(dir: &Path) -> Option<u64> {
+        let text = std::fs::read(dir.join("run.json")).ok()?;
+        serde_json::from_slice::<serde_json::Value>(&text).ok()?["runs_rows"]["sample"].as_u64()
+    }
+
     pub fn read(path: &Path, names: &[&str]) -> anyhow::Result<RunColumns> {
         let column = |name: &str| -> anyhow::Result<DataFrame> {
             let f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;

@@ -44,6 +44,12 @@ pub fn answer(
     columns: &[String],
     (resolution, ranges): (&Resolution, &[(String, f64)]),
 ) -> anyhow::Result<super::Answered> {
+    if let Some(n) = crate::results::table::RunColumns::sample(dir) {
+        anyhow::bail!(
+            "{}'s runs.parquet keeps only each cell's first {n} replicates ([output] runs = {{ sample = {n} }}): a compare question's answer would be the sample's, not the study's; run the study with runs = true",
+            dir.display()
+        );
+    }
     let (fa, fb) = (Filter(a.to_vec()), Filter(b.to_vec()));
     let columns = match columns.is_empty() {
         true => compare::DEFAULT_COLUMNS.iter().map(|c| c.to_string()).collect(),
