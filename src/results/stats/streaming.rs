@@ -169,14 +169,16 @@ impl Buckets {
         self.pages.is_empty()
     }
 
+    /// Puts the sketch in bucket form (in use from here on, values or not).
+    fn start(&mut self) {
+        if self.pages.is_empty() {
+            self.pages.resize(Self::PAGES, None);
+        }
+    }
+
     /// Adds `count` to bucket `key` ([`Sketch::key`]).
     fn add(&mut self, key: i64, count: u64) {
-        if self.pages.is_empty() {
-            self.pages.resize(Self::PAGES, None); // in use from here on
-        }
-        if count == 0 {
-            return;
-        }
+        self.start();
         if key == 0 {
             self.zeros += count;
             return;
@@ -249,7 +251,7 @@ impl Sketch {
     pub fn for_values(n: u64) -> Sketch {
         let mut s = Sketch::default();
         if n > Self::EXACT_MAX as u64 {
-            s.buckets.pages.resize(Buckets::PAGES, None);
+            s.buckets.start();
         }
         s
     }
@@ -311,8 +313,8 @@ impl Sketch {
     pub fn merge(&mut self, o: &Sketch) {
         self.exact.extend_from_slice(&o.exact);
         if o.is_bucketed() {
+            self.buckets.start(); // bucket form even if o had no value
             self.buckets.merge(&o.buckets);
-            self.buckets.add(0, 0); // bucket form even if o had no value
         }
         self.spill();
     }
