@@ -250,7 +250,7 @@ const BUCKET_BYTES: f64 = 6.0;
 /// study with rows, or with cells of exact sketches (their state grows
 /// with their runs).
 fn state_cap(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> anyhow::Result<Option<f64>> {
-    if study.write_runs || study.replicates as u64 <= SKETCH_EXACT {
+    if study.write_runs() || study.replicates as u64 <= SKETCH_EXACT {
         return Ok(None);
     }
     let runs = aggregate::runs_frame(study, instances, outcomes)?;
@@ -275,7 +275,7 @@ fn state_cap(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> any
 fn encoded_size(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> anyhow::Result<(u64, u64, usize)> {
     let mut runs = aggregate::runs_frame(study, instances, outcomes)?;
     let columns = runs.width();
-    if !study.write_runs {
+    if !study.write_runs() {
         // What a study that keeps no rows stores: its cells' summary states.
         runs = crate::results::summary::SummaryTable::new(study).states_frame(&runs)?;
     }

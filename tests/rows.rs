@@ -112,9 +112,9 @@ fn a_run_keeping_a_sample_of_rows_keeps_those_rows_and_every_table() {
     let text = crate::evaluate::MIXED.replace("replicates = 30", "replicates = 6");
     let with = load(&dir, "with.toml", &text);
     let sampled = load(&dir, "sample.toml", &format!("{text}\n[output]\nruns = {{ sample = 2 }}\n"));
-    assert_eq!(sampled.sample_runs, Some(2));
+    assert_eq!(sampled.sample_runs(), Some(2));
     let capped = load(&dir, "capped.toml", &format!("{text}\n[output]\nruns = {{ sample = 100 }}\n"));
-    assert_eq!(capped.sample_runs, Some(6), "a sample is at most the cell's replicates");
+    assert_eq!(capped.sample_runs(), Some(6), "a sample is at most the cell's replicates");
     let (rows, fresh, cut, merged) = (dir.join("rows"), dir.join("fresh"), dir.join("cut"), dir.join("merged"));
     run_study(&with, &opts(&rows, 25)).unwrap();
     run_study(&sampled, &opts(&fresh, 25)).unwrap();

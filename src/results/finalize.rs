@@ -161,7 +161,7 @@ impl<'a> Summaries<'a> {
         let evaluates = study.context.evaluate.is_some();
         let files = match out {
             // A study that keeps no rows grows no file.
-            Some(dir) if study.write_runs => {
+            Some(dir) if study.write_runs() => {
                 let mut runs = GrowingFile::create(&dir.join("runs.parquet"))?;
                 runs.keep_unfinished = true;
                 let alarms = match evaluates && study.write_alarms {
@@ -262,12 +262,12 @@ pub fn finalize(
                         a.finish(publication)?;
                     }
                 }
-                None if study.write_runs => bail!("summaries gathered without their files"),
+                None if study.write_runs() => bail!("summaries gathered without their files"),
                 None => {}
             }
             s
         }
-        None if !study.write_runs => summaries_from_states(study, parts, bar)?,
+        None if !study.write_runs() => summaries_from_states(study, parts, bar)?,
         None => {
             let mut s = Summaries::new(study, None)?;
             // runs.parquet as a run that writes every part grows it: each
@@ -292,7 +292,7 @@ pub fn finalize(
             s
         }
     };
-    if study.sample_runs.is_some() {
+    if study.sample_runs().is_some() {
         sample_file(parts, out)?.finish(publication)?;
     }
     let diverged = summaries.diverged;

@@ -335,7 +335,7 @@ impl PartKind {
         if evaluates && study.write_alarms {
             kinds.push(PartKind::Alarms);
         }
-        if study.sample_runs.is_some() {
+        if study.sample_runs().is_some() {
             kinds.push(PartKind::Sample);
         }
         kinds

@@ -20,7 +20,7 @@ use crate::results::ledger::{Contents, StudyFile};
 use crate::results::summary::SummaryTable;
 use crate::results::tally::Tally;
 use crate::results::{aggregate, detection};
-use crate::study::Study;
+use crate::study::{Rows, Study};
 
 mod open;
 mod options;

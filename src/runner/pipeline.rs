@@ -143,7 +143,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         manifest.alarms_inline_file = manifest.alarms_inline_file.as_ref().map(|_| detection::ALARMS.into());
     }
     publish_with_meta(publication, meta, out, &mut manifest, "run")?;
-    if !study.write_runs {
+    if !study.write_runs() {
         remove_state_parts(study, out, &mut manifest)?;
     }
     // parts/ stays only where it holds parts (a resumed run's); removing a
@@ -202,7 +202,7 @@ fn estimate_run(
     let later_round = !opts.earlier_looks.is_empty() && !opts.resume;
     if !opts.quiet && !later_round {
         eprintln!("{estimate}");
-        if study.write_runs && estimate.output_bytes > ROWS_WORTH_A_NOTE {
+        if study.write_runs() && estimate.output_bytes > ROWS_WORTH_A_NOTE {
             eprintln!(
                 "          most of that output is a row per instance (runs.parquet); `[output] runs = false` keeps every table without them"
             );
@@ -311,11 +311,11 @@ impl<'a> ChunkWriter<'a> {
         let study = self.study;
         let mut runs = aggregate::runs_frame(study, &instances, &outcomes)?;
         // A study that keeps no rows stores its cells' summary states instead.
-        let mut states = (!study.write_runs).then(|| SummaryTable::new(study).states_frame(&runs)).transpose()?;
+        let mut states = (!study.write_runs()).then(|| SummaryTable::new(study).states_frame(&runs)).transpose()?;
         let tally = study.context.evaluate.is_some().then(|| Tally::of(study, &instances, &outcomes));
         let mut tally_frame = tally.as_ref().map(|t| t.frame()).transpose()?;
         let mut alarms = detection::alarms_frame(study, &instances, &outcomes)?;
-        let mut sample = study.sample_runs.map(|n| aggregate::first_replicates(&runs, n)).transpose()?;
+        let mut sample = study.sample_runs().map(|n| aggregate::first_replicates(&runs, n)).transpose()?;
         let runs_part = match states.as_mut() {
             Some(states) => states,
             None => &mut runs,
@@ -541,10 +541,10 @@ pub(super) fn run_meta(study: &Study, manifest: &folder::Manifest, tables_second
         "chunks": manifest.chunks,
         "chunk_size": manifest.chunk_size,
         // The rows runs.parquet keeps ([output] runs).
-        "runs_rows": match (study.write_runs, study.sample_runs) {
-            (true, _) => serde_json::json!("all"),
-            (false, Some(n)) => serde_json::json!({ "sample": n }),
-            (false, None) => serde_json::json!("none"),
+        "runs_rows": match study.rows {
+            Rows::All => serde_json::json!("all"),
+            Rows::Sample(n) => serde_json::json!({ "sample": n }),
+            Rows::None => serde_json::json!("none"),
         },
         "tables_seconds": tables_seconds,
     })
@@ -579,10 +579,10 @@ pub(super) fn write_results(
     }
     let mut summary_text = aggregate::format_summary(study, &summary)?;
     if diverged > 0 {
-        let step = match (study.write_runs, study.sample_runs) {
-            (true, _) => ", `diverged_step` in runs.parquet",
-            (false, Some(_)) => ", `diverged_step` in runs.parquet for the sampled runs",
-            (false, None) => "",
+        let step = match study.rows {
+            Rows::All => ", `diverged_step` in runs.parquet",
+            Rows::Sample(_) => ", `diverged_step` in runs.parquet for the sampled runs",
+            Rows::None => "",
         };
         summary_text.push_str(&format!(
             "{diverged} of {} runs lost control (`loss_of_control_prob` in summary.csv{step})\n",

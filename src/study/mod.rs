@@ -54,7 +54,7 @@ pub use carried::LambdaSpec;
 pub use nets::{BUILTIN_ABSOLUTE, BUILTIN_CLASSIFIER, BUILTIN_INCREMENT};
 use nets::{load_classifier, load_predictor};
 use schema::*;
-pub use schema::{JointParam, Joints, Param, PerJoint, Start};
+pub use schema::{JointParam, Joints, Param, PerJoint, Rows, Start};
 use validate::{Check, validate};
 pub(crate) use validate::{check_clock, check_fixed_arm};
 
@@ -117,15 +117,11 @@ pub struct Study {
     pub deadline: Real,
     /// `[evaluate] alarms` (default true): alarms.parquet is written.
     pub write_alarms: bool,
-    /// `[output] runs` (default true): runs.parquet is written. Without it
-    /// no per-instance row is kept (no alarms.parquet either), and each
+    /// `[output] runs` (default every row): which rows runs.parquet keeps.
+    /// Short of every row, no alarms.parquet is written either, and each
     /// chunk's runs part holds its cells' summary states instead
-    /// (docs/MODEL.md §10.4).
-    pub write_runs: bool,
-    /// `[output] runs = { sample = N }`: runs.parquet keeps each cell's
-    /// first N replicates (N at most `replicates`); `write_runs` is then
-    /// false, the tables made from the summary states as without rows.
-    pub sample_runs: Option<u32>,
+    /// (docs/MODEL.md §10.4); a sample is at most `replicates`.
+    pub rows: Rows,
     /// `[evaluate] targets` (default 1, 10 and 100 false alarms per hour):
     /// what `run` calibrates λ*(h) for; empty without `[evaluate]`.
     pub targets: Vec<Target>,
@@ -280,12 +276,11 @@ impl Study {
         let sweep_keys = expanded.sweep_keys;
         let evaluate = expanded.evaluate;
         let asked = expanded.questions;
-        let rows = expanded.output.rows().map_err(|e| e.in_file(file, ""))?;
-        let write_runs = rows == schema::Rows::All;
-        let sample_runs = match rows {
-            schema::Rows::Sample(n) => Some(n.min(cells[0].config.study.replicates)),
-            _ => None,
+        let rows = match expanded.output.rows().map_err(|e| e.in_file(file, ""))? {
+            Rows::Sample(n) => Rows::Sample(n.min(cells[0].config.study.replicates)),
+            r => r,
         };
+        let write_runs = rows == Rows::All;
         let first = &cells[0].config.study;
         // Study-wide settings must not differ between cells.
         for c in &cells {
@@ -354,8 +349,7 @@ impl Study {
             trace: first.trace,
             deadline: first.deadline,
             write_alarms: evaluate_section_alarms,
-            write_runs,
-            sample_runs,
+            rows,
             targets,
             episode: first.episode,
             t_arm: first.t_arm,
@@ -432,21 +426,37 @@ impl Study {
     /// study (the key stride stays), traces at most that many.
     pub fn round(&self, replicates: u32) -> Study {
         assert!(replicates >= 1 && replicates <= self.replicates, "a round within the study's replicates");
-        let sample_runs = self.sample_runs.map(|n| n.min(replicates));
-        Study { replicates, trace: self.trace.min(replicates), sample_runs, ..self.clone() }
+        let rows = match self.rows {
+            Rows::Sample(n) => Rows::Sample(n.min(replicates)),
+            r => r,
+        };
+        Study { replicates, trace: self.trace.min(replicates), rows, ..self.clone() }
+    }
+
+    /// Whether runs.parquet keeps every row (`[output] runs = true`).
+    pub fn write_runs(&self) -> bool {
+        self.rows == Rows::All
+    }
+
+    /// N of `[output] runs = { sample = N }`.
+    pub fn sample_runs(&self) -> Option<u32> {
+        match self.rows {
+            Rows::Sample(n) => Some(n),
+            _ => None,
+        }
     }
 
     /// Refuses `[output] runs = false` where a question pairs runs (a
     /// compare question reads them from runs.parquet).
     fn check_rows(&self) -> Result<(), FieldError> {
         match self.asked.iter().find(|q| matches!(q.ask, questions::Ask::Compare { .. })) {
-            Some(q) if !self.write_runs => Err(FieldError::new(
+            Some(q) if !self.write_runs() => Err(FieldError::new(
                 "output.runs",
                 format!(
                     "question {:?} compares runs paired by their random numbers, which it reads from runs.parquet, and runs = {} keeps {}: set runs = true",
                     q.name,
-                    if self.sample_runs.is_some() { "{ sample = N }" } else { "false" },
-                    if self.sample_runs.is_some() {
+                    if self.sample_runs().is_some() { "{ sample = N }" } else { "false" },
+                    if self.sample_runs().is_some() {
                         "only a sample, on which the answer would not be the study's"
                     } else {
                         "none"
