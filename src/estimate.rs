@@ -44,10 +44,8 @@ pub struct Plan {
     /// Instances the engine simulates together (a short block is padded to
     /// it: the f32 engine's lanes), 1 where none are padded.
     pub block: u64,
-    /// A resume (parts already there), and whether final files of an
-    /// earlier finish are there too.
+    /// A resume (the done chunks' parts already there).
     pub resume: bool,
-    pub finished_before: bool,
 }
 
 /// A run's cost, from a probe (recorded in run.json as `estimate`, beside
@@ -75,7 +73,7 @@ impl Estimate {
     /// Times a probe of the study's first instances on `prepared` and
     /// sizes their parts.
     pub fn probe(study: &Study, prepared: &Prepared, pool: &rayon::ThreadPool, plan: Plan) -> anyhow::Result<Estimate> {
-        let Plan { todo, chunk, gpu, block, resume, finished_before } = plan;
+        let Plan { todo, chunk, gpu, block, resume } = plan;
         let total = study.instance_count() as u64;
         // At most a sixteenth of the study (64 instances at least, where it
         // has them): a small study would otherwise be simulated twice.
@@ -100,10 +98,13 @@ impl Estimate {
         let sizes = PartSizes::of(study, &instances, &outcomes)?;
         let chunks = total.div_ceil(chunk.max(1));
         let output_bytes = sizes.output(study, total, chunk, chunks);
-        let disk_bytes = match (resume, finished_before) {
-            (false, _) => output_bytes,
-            (true, false) => 2 * output_bytes,
-            (true, true) => 3 * output_bytes,
+        // A fresh run keeps its parts inside the growing final files; a
+        // resume writes its new chunks' parts beside the parts already
+        // there, then the final files anew (those of an earlier finish
+        // are already on the disk until they are replaced).
+        let disk_bytes = match resume {
+            false => output_bytes,
+            true => output_bytes + (output_bytes as f64 * todo as f64 / total.max(1) as f64) as u64,
         };
         let instance_steps = todo as f64 * study.context.steps as f64;
         let todo_chunks = todo.div_ceil(chunk.max(1));
@@ -293,7 +294,8 @@ fn encoded_size(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> 
 /// Peak memory: the base; two chunks in memory (one simulating, one being
 /// written: instances, outcomes with their evaluated alarms, and their
 /// frames, about three times their encoded size); the summary's exact
-/// values of the cells open at once; and what each chunk keeps to the end
+/// values of the cells open at once (every cell in a round after the
+/// first, [`Study::cells_recur`]); and what each chunk keeps to the end
 /// (its manifest entry, its parts' footers).
 fn memory(study: &Study, chunk: u64, chunks: u64, sizes: &PartSizes, gpu: bool) -> u64 {
     let in_memory = std::mem::size_of::<Instance>()
@@ -302,7 +304,11 @@ fn memory(study: &Study, chunk: u64, chunks: u64, sizes: &PartSizes, gpu: bool) 
     let per_chunk = 3.0 * sizes.chunk_bytes(study, chunk);
     let two_chunks = 2.0 * (chunk as f64 * (in_memory as f64 + 3.0 * sizes.per_instance) + per_chunk);
     let replicates = study.replicates as u64;
-    let open_cells = (chunk / replicates.max(1) + 2).min(study.cells.len() as u64);
+    // A round after the first holds every cell open to its end.
+    let open_cells = match study.cells_recur() {
+        true => study.cells.len() as u64,
+        false => (chunk / replicates.max(1) + 2).min(study.cells.len() as u64),
+    };
     // A cell of more than EXACT_MAX runs keeps its sketches in bucket form
     // from the first run: a page table and a few pages of counts each.
     let per_sketch = if replicates <= SKETCH_EXACT { replicates * 8 } else { SKETCH_BUCKET_BYTES };

@@ -451,6 +451,14 @@ fn a_resumed_one_pass_run_writes_the_same_bytes() {
     let tables = ["runs.parquet", "summary.csv", "detection.parquet", "detection.csv"];
     same(&whole, &cut, &tables);
     same(&whole, &cut, &["alarms.parquet"]);
+    // The resumed run's parts now lie in its final files alone (the tally
+    // parts unlisted in runs.parquet, the alarm parts in alarms.parquet),
+    // each where the manifest says: `aggregate` reads them there.
+    assert!(!cut.join("parts").exists(), "the part files went once the final files held them");
+    let from_cut = dir.join("from_cut");
+    scara_mc::runner::aggregate_shards(std::slice::from_ref(&cut), &from_cut, false, false).unwrap();
+    same(&whole, &from_cut, &tables);
+    same(&whole, &from_cut, &["alarms.parquet"]);
     // `aggregate` of the whole run reads the parts inside its final files.
     let merged = dir.join("merged");
     scara_mc::runner::aggregate_shards(std::slice::from_ref(&whole), &merged, false, false).unwrap();

@@ -73,6 +73,15 @@ fn a_resumed_run_writes_the_same_bytes_as_an_uninterrupted_one() {
     assert_eq!(report.instances, study.instance_count() - 30, "only the missing chunks are computed");
     assert!(!store.exists(), "the parts were taken out of the unfinished file, and it was removed");
     assert_same_results(&whole, &cut);
+    // Once published, the resumed run too keeps each part once, inside
+    // runs.parquet, and a resume of it finds them there.
+    let resumed = Manifest::load(&cut).unwrap();
+    assert_eq!(resumed.inline.len() as u64, resumed.chunks);
+    assert!(!cut.join("parts").exists(), "the part files went once runs.parquet held them");
+    scara_mc::results::ledger::verify(&cut).unwrap();
+    let again = run_study(&study, &RunOptions { resume: true, ..opts(&cut, 10) }).unwrap();
+    assert_eq!(again.instances, 0);
+    assert_same_results(&whole, &cut);
     // `aggregate` reads the parts inside a whole run's runs.parquet.
     let merged = dir.join("merged");
     scara_mc::runner::aggregate_shards(std::slice::from_ref(&whole), &merged, false, false).unwrap();

@@ -1,6 +1,8 @@
 //! `[study] stop = "when_answered"` (docs/MODEL.md §9.6): rounds of the
 //! study's first replicates, stopped at the first whose decisions are all
-//! settled; each round's folder is the fixed run's of that many replicates.
+//! settled; each round continues the one before it (only its new
+//! replicates are simulated), and its tables are the fixed run's of that
+//! many replicates.
 
 use scara_mc::engine::{Backend, Engine};
 use scara_mc::runner::{Look, RunOptions, run_to_stop};
@@ -46,26 +48,40 @@ fn a_run_stops_at_its_first_settled_round_which_is_that_many_replicates_run_fixe
     let sevens = RunOptions { chunk: Some(7), ..options(&dir.join("sevens"), 2) };
     let (_, chunked) = run_to_stop(&study, &sevens, |_| {}).unwrap();
     assert_eq!(decided(&chunked), decided(&looks), "the looks do not depend on the chunking");
-    // The folder is the fixed run's of the stopping round's replicates.
+    // Each round after the first simulated only its new replicates.
+    for (l, before) in looks.iter().skip(1).zip(&looks) {
+        assert_eq!(l.simulated_replicates, l.replicates - before.replicates, "{l:?}");
+    }
+    let run_json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("two/run.json")).unwrap()).unwrap();
+    let new = 2 * (last.replicates - looks[looks.len() - 2].replicates) as u64;
+    assert_eq!(run_json["instances_computed"], new, "the last round simulated its new replicates alone");
+    assert_eq!(run_json["instances"], 2 * last.replicates as u64);
+    // The tables are the fixed run's of the stopping round's replicates,
+    // and runs.parquet holds its rows, the rounds' in turn.
     let fixed_text = stuck()
         .replace("replicates = 400", &format!("replicates = {}", last.replicates))
         .replace("stop = \"when_answered\"\ncheck_every = 10\n", "");
     let fixed = parse_study(&fixed_text, "stuck").unwrap();
     assert_eq!(fixed.stop, Stop::AtReplicates);
     run_to_stop(&fixed, &options(&dir.join("fixed"), 2), |_| {}).unwrap();
-    for f in ["summary.csv", "runs.parquet", "answers/stuck_against_fault_free.csv"] {
+    for f in ["summary.csv", "summary.parquet", "answers/stuck_against_fault_free.csv"] {
         let read = |d: &str| std::fs::read(dir.join(d).join(f)).unwrap();
         assert!(read("two") == read("fixed"), "{f} differs from the fixed run's");
     }
+    assert_eq!(rows_by_replicate(&dir.join("two")), rows_by_replicate(&dir.join("fixed")));
     // rounds.json says where it stopped, and verify vouches for it.
     let rounds: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.join("two/rounds.json")).unwrap()).unwrap();
     assert_eq!(rounds["stopped_at_replicates"], last.replicates);
     assert_eq!(rounds["all_settled"], true);
     assert_eq!(rounds["decisions"][0]["settled_at_replicates"], last.replicates, "it settled at the stop");
-    let run: u64 = looks.iter().map(|l| l.replicates as u64).sum();
-    assert_eq!(rounds["replicates_run"], run);
+    assert_eq!(rounds["replicates_run"], last.replicates, "each round continued the one before");
     scara_mc::results::ledger::verify(&dir.join("two")).expect("rounds.json is in the ledger");
+    // Each chunk is kept once: inside runs.parquet, not also in parts/.
+    let m = scara_mc::results::folder::Manifest::load(&dir.join("two")).unwrap();
+    assert_eq!(m.inline.len() as u64, m.chunks);
+    assert!(!dir.join("two/parts").exists(), "a finished run leaves no parts/");
     // The report says where it stopped and which intervals are anytime-valid.
     let report = std::fs::read_to_string(scara_mc::results::report::write_report(&dir.join("two")).unwrap()).unwrap();
     let stopped =
@@ -85,20 +101,36 @@ fn a_run_stops_at_its_first_settled_round_which_is_that_many_replicates_run_fixe
     assert!(e.to_string().contains("--shard does not split one yet"), "{e}");
 }
 
+/// runs.parquet's rows by cell and replicate, without the instance index
+/// (a sequential run's instance order is its rounds').
+fn rows_by_replicate(dir: &std::path::Path) -> polars::prelude::DataFrame {
+    let runs = scara_mc::results::table::read_parquet(&dir.join("runs.parquet")).unwrap();
+    let runs = runs.drop("index").unwrap();
+    runs.sort(["cell", "replicate"], Default::default()).unwrap()
+}
+
 /// Interrupted in its second round and resumed, a run ends in the folder
 /// of the run that was not interrupted.
 #[test]
 fn a_resumed_run_continues_its_round_and_stops_where_the_whole_run_does() {
     let dir = crate::scratch("rounds_resume");
-    let study = parse_study(&stuck(), "stuck").unwrap();
-    // Chunks of 20: round 1 (2 cells × 10) is one chunk, round 2 two.
+    let text = stuck().replace("check_every = 10", "check_every = [10, 40]");
+    let study = parse_study(&text, "stuck").unwrap();
+    // Chunks of 20: round 1 (2 cells × 10) is one chunk, round 2 adds
+    // three (2 cells × 30 new replicates).
     let chunked = |d: &str| RunOptions { chunk: Some(20), ..options(&dir.join(d), 2) };
     let (_, whole) = run_to_stop(&study, &chunked("whole"), |_| {}).unwrap();
+    assert!(whole.len() >= 2, "the whole run goes past round 1: {whole:?}");
     let cut = RunOptions { stop_after: Some(1), ..chunked("cut") };
     let mut seen = Vec::new();
     let e = run_to_stop(&study, &cut, |l| seen.push(l.replicates)).err().expect("interrupted");
     assert!(e.downcast_ref::<scara_mc::runner::Interrupted>().is_some(), "{e}");
     assert_eq!(seen, [10], "stopped in the second round");
+    let m = scara_mc::results::folder::Manifest::load(&dir.join("cut")).unwrap();
+    assert_eq!((m.instances, m.done.len()), (80, 2), "round 2's manifest: round 1's chunk and one more done");
+    // Round 1's files are there, but nothing vouches for them as this run's.
+    let why = scara_mc::results::ledger::verify(&dir.join("cut")).unwrap_err().to_string();
+    assert!(why.contains("lacks run.json") && why.contains("resume the run"), "{why}");
     let resumed = RunOptions { resume: true, ..chunked("cut") };
     let (_, after) = run_to_stop(&study, &resumed, |_| {}).unwrap();
     assert_eq!(decided(&after), decided(&whole), "every look, the one before the interrupt included");
@@ -113,8 +145,7 @@ fn a_resumed_run_continues_its_round_and_stops_where_the_whole_run_does() {
     let recorded: Vec<u32> =
         rounds["looks"].as_array().unwrap().iter().map(|l| l["replicates"].as_u64().unwrap() as u32).collect();
     assert_eq!(recorded, whole.iter().map(|l| l.replicates).collect::<Vec<_>>());
-    let run: u64 = whole.iter().map(|l| l.replicates as u64).sum();
-    assert_eq!(rounds["replicates_run"], run);
+    assert_eq!(rounds["replicates_run"], whole.last().unwrap().replicates);
 }
 
 /// A trade-off on a coarse λ grid: settled before its most replicates, at
@@ -175,13 +206,42 @@ fn a_rounds_runs_meet_the_full_studys_draws() {
     let text = stuck().replace("seed = 5", "seed = 5\ncommon_random_numbers = false");
     let study = parse_study(&text, "stuck").unwrap();
     let round = study.round(20);
-    for (cell, r) in [(0u32, 0u32), (0, 19), (1, 0), (1, 7)] {
-        let (a, b) = (round.instance(cell * 20 + r), study.instance(cell * 400 + r));
+    for (cell, r) in [(0u32, 0u32), (0, 19), (1, 0), (1, 7), (1, 12)] {
+        let (a, b) = (round.instance(round.index_of(cell, r)), study.instance(cell * 400 + r));
         assert_eq!(a.rng_key, b.rng_key);
         assert_eq!(a.fault.onset, b.fault.onset);
         assert_eq!(a.plant.payload, b.plant.payload);
         assert_eq!(a.rng_key, cell * 400 + r);
+        assert_eq!((a.cell, a.replicate), (cell, r));
     }
+}
+
+/// A round's instances are the rounds' before it, then its new
+/// replicates cell by cell: round 1 (10 per cell) is round 2's first
+/// instances, and round 2's next are replicates 10 to 19 of cell 0, then
+/// of cell 1.
+#[test]
+fn a_rounds_instances_are_the_round_before_then_its_new_replicates() {
+    let study = parse_study(&stuck(), "stuck").unwrap();
+    let (one, two) = (study.round(10), study.round(20));
+    let ends = |s: &Study| s.round_ends().collect::<Vec<_>>();
+    assert_eq!((ends(&one), ends(&two)), (vec![10], vec![10, 20]));
+    let order: Vec<(u32, u32)> = (0..40).map(|i| two.cell_and_replicate(i)).collect();
+    let expected: Vec<(u32, u32)> = [(0, 0..10), (1, 0..10), (0, 10..20), (1, 10..20)]
+        .into_iter()
+        .flat_map(|(c, rs)| rs.map(move |r| (c, r)))
+        .collect();
+    assert_eq!(order, expected);
+    for i in 0..20 {
+        assert_eq!(one.instance(i).rng_key, two.instance(i).rng_key, "round 1 is round 2's first instances");
+    }
+    for (i, &(c, r)) in expected.iter().enumerate() {
+        assert_eq!(two.index_of(c, r), i as u32);
+    }
+    // A study run at its replicates keeps one block, cell-major.
+    let fixed = parse_study(crate::answers::STUCK, "stuck").unwrap();
+    assert_eq!(ends(&fixed), vec![fixed.replicates]);
+    assert_eq!(fixed.cell_and_replicate(fixed.replicates + 3), (1, 3));
 }
 
 #[test]

@@ -198,6 +198,13 @@ fn a_sequential_run_without_rows_stops_where_the_one_with_them_does() {
     assert_eq!(decided(&looks), decided(&with_looks));
     let tables = [TABLES.as_slice(), &["calibration.csv", "answers/tradeoff.csv"]].concat();
     assert_same(&rows, &fresh, &tables);
+    assert!(Manifest::load(&fresh).unwrap().parts_removed, "the parts go once the run has stopped");
+    // The tables are the fixed run's of the stopping round's replicates.
+    let b = looks.last().unwrap().replicates;
+    let fixed = Study { stop: scara_mc::study::Stop::AtReplicates, ..without.round(b) };
+    let fixed = Study { earlier_rounds: Vec::new(), ..fixed };
+    run_and_answer(&fixed, &opts(&dir.join("fixed"), 4000)).unwrap();
+    assert_same(&fresh, &dir.join("fixed"), &tables);
     // Killed once the first round was published and answered.
     run_and_answer(&without.round(1000), &opts(&cut, 4000)).unwrap();
     assert!(Manifest::load(&cut).unwrap().parts_removed);
@@ -257,6 +264,19 @@ fn a_large_cell_keeps_small_state_parts_and_the_same_tables() {
     assert_same(&rows, &cut, &TABLES[..2]);
     let share = folder_bytes(&fresh) as f64 / folder_bytes(&rows) as f64;
     assert!(share <= 0.10, "the folder without rows is {:.1} % of the one with them", 100.0 * share);
+    // In rounds of 30,000 and 70,000 replicates, the second continuing the
+    // first: round 1's states are exact sketches, round 2's in bucket form,
+    // and the merged tables are still the fixed run's.
+    let seq = Study { stop: scara_mc::study::Stop::WhenAnswered { rounds: vec![30000, 70000] }, ..without.clone() };
+    let rounds = dir.join("rounds");
+    let round = |b: u32, extend: bool| {
+        let o = RunOptions { resume: extend, extend, keep_parts: true, ..opts(&rounds, chunk) };
+        run_study(&seq.round(b), &o).unwrap()
+    };
+    assert_eq!(round(30000, false).instances, 60000);
+    assert_eq!(round(70000, true).instances, 80000, "round 2 simulates its new replicates alone");
+    assert_same(&rows, &rounds, &TABLES[..2]);
+    assert!(!Manifest::load(&rounds).unwrap().parts_removed, "a round keeps its parts for the next");
 }
 
 #[test]

@@ -81,12 +81,11 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         4,
     ));
     if let scara_mc::study::Stop::WhenAnswered { rounds } = &study.stop {
-        let most: u64 = rounds.iter().map(|&b| b as u64).sum();
         say(&text::wrap(
             &format!(
-                "stop = \"when_answered\": rounds of {rounds:?} replicates per cell, each run from the start, until the \
-                 questions are settled: at most {most} replicates per cell in all, {:.1}× a fixed run of {}",
-                most as f64 / study.replicates as f64,
+                "stop = \"when_answered\": rounds of {rounds:?} replicates per cell, each continuing the one before \
+                 it, until the questions are settled: at most the {} replicates per cell of a fixed run, and a look \
+                 after each round",
                 study.replicates
             ),
             4,
@@ -164,9 +163,12 @@ fn look_lines(study: &Study, look: &runner::Look) -> Vec<String> {
     let scara_mc::study::Stop::WhenAnswered { rounds } = &study.stop else { return Vec::new() };
     // The rounds left at this round's pace (what stopping here saves), and
     // where the rates seen so far say the run will stop.
-    let later = |last: u64| rounds.iter().copied().filter(move |&b| b > look.replicates && b as u64 <= last);
-    let seconds = |last: u64| -> f64 { later(last).map(|b| look.round_seconds(b)).sum() };
-    let left: u64 = later(u64::MAX).map(u64::from).sum();
+    let later = |last: u64| {
+        let from = std::iter::once(look.replicates).chain(rounds.iter().copied().filter(|&b| b > look.replicates));
+        from.clone().zip(from.skip(1)).filter(move |&(_, b)| b as u64 <= last)
+    };
+    let seconds = |last: u64| -> f64 { later(last).map(|(a, b)| look.round_seconds(a, b)).sum() };
+    let left = (study.replicates - look.replicates) as u64;
     let mut line = format!(
         "round of {} replicates per cell (of at most {}): {} of {} decisions settled in {:.1} s",
         look.replicates, study.replicates, look.settled, look.decisions, look.seconds

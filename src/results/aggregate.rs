@@ -266,7 +266,7 @@ pub fn cells_frame(study: &Study) -> PolarsResult<DataFrame> {
     ));
     cols.push(Column::new(
         "fault_type".into(),
-        cells.iter().map(|&c| study.instance(c * study.replicates).fault.kind.name().to_string()).collect::<Vec<_>>(),
+        cells.iter().map(|&c| study.instance(study.index_of(c, 0)).fault.kind.name().to_string()).collect::<Vec<_>>(),
     ));
     DataFrame::new(cells.len(), cols)
 }
@@ -282,7 +282,7 @@ fn count_column(df: &DataFrame, name: &str) -> PolarsResult<Vec<f64>> {
 /// drawn fields compared by their distributions); None where the group has
 /// no fault-free cell or several.
 pub fn fault_free_partners(study: &Study) -> Vec<Option<u32>> {
-    let first: Vec<Instance> = (0..study.cells.len() as u32).map(|c| study.instance(c * study.replicates)).collect();
+    let first: Vec<Instance> = (0..study.cells.len() as u32).map(|c| study.instance(study.index_of(c, 0))).collect();
     let key = |i: usize| {
         let mut x = first[i];
         x.fault = crate::model::faults::FaultParams::none(0.0, 0);

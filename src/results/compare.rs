@@ -301,6 +301,13 @@ fn pairs(runs: &DataFrame, a: &Filter, b: &Filter, by: &[String]) -> anyhow::Res
     }
     let mut groups: Vec<_> = groups.into_iter().collect();
     groups.sort_by(|x, y| numeric_order(&x.0, &y.0));
+    // Each group's pairs in the order of their replicates, whatever the
+    // rows' order (a sequential run's rounds come in turn): the means and
+    // sequences then do not depend on it.
+    let replicate_of = |i: usize| replicate[i].parse::<u64>().ok();
+    for (_, pairs) in &mut groups {
+        pairs.sort_by_key(|&(_, j)| replicate_of(j));
+    }
     Ok(groups)
 }
 

@@ -16,7 +16,7 @@ use polars::prelude::*;
 
 use crate::io::{self, Hashed, Publication};
 use crate::results::detection::ALARMS;
-use crate::results::folder::{InlinePart, PartKind, PartRef};
+use crate::results::folder::{ByteRange, InlinePart, PartKind, PartRef};
 use crate::results::summary::SummaryTable;
 use crate::results::tally::{DetectionTable, Tally};
 use crate::results::{aggregate, detection, pages, table};
@@ -242,8 +242,7 @@ impl<'a> Summaries<'a> {
 /// (gathered while the parts were made, with the files grown in `out`) the
 /// files only get their footers; otherwise the parts are read back (each
 /// checked, [`PartRef::read`]), summarised and copied. Every file is staged
-/// in `publication`, published by the caller. Returns the summary and the
-/// number of diverged runs.
+/// in `publication`, published by the caller.
 pub fn finalize(
     study: &Study,
     parts: &[PartRef],
@@ -251,8 +250,9 @@ pub fn finalize(
     bar: &ProgressBar,
     known: Option<Summaries>,
     publication: &mut Publication,
-) -> anyhow::Result<(DataFrame, usize)> {
+) -> anyhow::Result<Finalized> {
     let evaluates = study.context.evaluate.is_some();
+    let mut copied = None;
     let summaries = match known {
         Some(mut s) => {
             match s.files.take() {
@@ -283,12 +283,18 @@ pub fn finalize(
                 }
                 Ok(())
             };
-            copy_parts(parts, &runs, &out.join("runs.parquet"), read, bar)?.finish(publication)?;
+            let (file, mut placed) = copy_parts(parts, &runs, &out.join("runs.parquet"), read, bar)?;
+            file.finish(publication)?;
             if evaluates && study.write_alarms {
                 let alarms = |p: &PartRef| Ok((p.read(PartKind::Alarms)?, None));
                 let quiet = &ProgressBar::hidden();
-                copy_parts(parts, &alarms, &out.join(ALARMS), &mut |_, _| Ok(()), quiet)?.finish(publication)?;
+                let (file, alarms) = copy_parts(parts, &alarms, &out.join(ALARMS), &mut |_, _| Ok(()), quiet)?;
+                file.finish(publication)?;
+                for (p, a) in placed.iter_mut().zip(alarms) {
+                    p.alarms = Some(ByteRange { offset: a.offset, length: a.length });
+                }
             }
+            copied = Some(placed);
             s
         }
     };
@@ -306,7 +312,17 @@ pub fn finalize(
         publication.write(&out.join(detection::DETECTION), &table::parquet_bytes(&mut detection)?)?;
         publication.write(&out.join(detection::DETECTION_CSV), &table::csv_bytes(&mut detection)?)?;
     }
-    Ok((summary, diverged))
+    Ok(Finalized { summary, diverged, copied })
+}
+
+/// What [`finalize`] made besides the staged files.
+pub struct Finalized {
+    pub summary: DataFrame,
+    /// The runs that lost control.
+    pub diverged: usize,
+    /// Where the parts it copied into runs.parquet (and alarms.parquet)
+    /// lie there, by chunk (None where it copied none).
+    pub copied: Option<Vec<InlinePart>>,
 }
 
 /// The summaries of a study that keeps no rows, from its parts (each
@@ -358,29 +374,38 @@ type ReadPart<'r> = dyn FnMut(&DataFrame, Option<&[u8]>) -> anyhow::Result<()> +
 /// second file's bytes). A bounded channel keeps at most two parts in memory.
 /// Returns the file unfinished: only a copy that read every part is
 /// finished (and published); one that failed is removed when dropped.
+/// With it, where each part (and the second file after it) now lies.
 fn copy_parts(
     parts: &[PartRef],
     bytes: &(dyn Fn(&PartRef) -> anyhow::Result<PartBytes> + Sync),
     dest: &Path,
     read: &mut ReadPart,
     bar: &ProgressBar,
-) -> anyhow::Result<GrowingFile> {
+) -> anyhow::Result<(GrowingFile, Vec<InlinePart>)> {
     use polars_buffer::Buffer;
     if parts.is_empty() {
         bail!("no parts to aggregate");
     }
     let file = GrowingFile::create(dest)?;
-    std::thread::scope(|scope| -> anyhow::Result<GrowingFile> {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<(Buffer<u8>, Option<Buffer<u8>>)>(1);
-        let writer = scope.spawn(move || -> anyhow::Result<GrowingFile> {
-            let mut file = file;
-            for (bytes, unlisted) in rx {
-                file.append(bytes, true)?;
+    std::thread::scope(|scope| -> anyhow::Result<(GrowingFile, Vec<InlinePart>)> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(u64, Buffer<u8>, Option<Buffer<u8>>)>(1);
+        let writer = scope.spawn(move || -> anyhow::Result<(GrowingFile, Vec<InlinePart>)> {
+            let (mut file, mut placed) = (file, Vec::new());
+            for (chunk, bytes, unlisted) in rx {
+                let range = file.append(bytes, true)?;
+                let mut p = InlinePart {
+                    chunk,
+                    offset: range.start,
+                    length: range.end - range.start,
+                    tally: None,
+                    alarms: None,
+                };
                 if let Some(b) = unlisted {
-                    file.append(b, false)?;
+                    p.tally = Some(file.append(b, false)?.into());
                 }
+                placed.push(p);
             }
-            Ok(file)
+            Ok((file, placed))
         });
         let mut result = Ok(());
         for p in parts {
@@ -391,7 +416,7 @@ fn copy_parts(
                     .finish()
                     .map_err(anyhow::Error::from)
                     .with_context(|| format!("decoding the part of chunk {} in {}", p.chunk, p.dir.display()))?;
-                if tx.send((listed, unlisted.clone())).is_err() {
+                if tx.send((p.chunk, listed, unlisted.clone())).is_err() {
                     return Ok(()); // the writer failed: its error is reported below
                 }
                 read(&part, unlisted.as_ref().map(|b| b.as_slice()))

@@ -102,6 +102,12 @@ pub struct Manifest {
     /// in the tables, not kept as parts.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub parts_removed: bool,
+    /// For a round of a `when_answered` run past its first: the instances
+    /// at the end of each block of its instance order, one per round
+    /// ([`Study::instance_blocks`]). Chunks never straddle two, so a
+    /// round's chunks are the next round's first ones. Empty: one block.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub blocks: Vec<u64>,
 }
 
 /// One published file: its SHA-256, the command that wrote it, and whether
@@ -117,6 +123,8 @@ pub struct Published {
 impl Manifest {
     pub fn new(study: &Study, chunk_size: u64, shard: (u64, u64), backend: &str) -> Manifest {
         let instances = study.instance_count() as u64;
+        let blocks = study.instance_blocks();
+        let blocks = if blocks.len() > 1 { blocks } else { Vec::new() };
         Manifest {
             format: FORMAT.into(),
             tool_version: env!("CARGO_PKG_VERSION").into(),
@@ -129,7 +137,7 @@ impl Manifest {
             seed: study.seed,
             instances,
             chunk_size,
-            chunks: instances.div_ceil(chunk_size.max(1)),
+            chunks: chunk_count(&blocks, instances, chunk_size),
             shard,
             backend: backend.into(),
             adapter: None,
@@ -142,7 +150,13 @@ impl Manifest {
             published: BTreeMap::new(),
             earlier_looks: Vec::new(),
             parts_removed: false,
+            blocks,
         }
+    }
+
+    /// The blocks of the instance order, as the ends of their instances.
+    fn block_ends(&self) -> Vec<u64> {
+        if self.blocks.is_empty() { vec![self.instances] } else { self.blocks.clone() }
     }
 
     /// Whether the folder's final files are published (the ledger lists run.json).
@@ -235,10 +249,34 @@ impl Manifest {
         (0..self.chunks).filter(|c| c % self.shard.1 == self.shard.0 - 1)
     }
 
-    /// The instance indices of chunk `c`.
+    /// The instance indices of chunk `c`: the chunks of each block in turn,
+    /// `chunk_size` instances each but the block's last.
     pub fn range(&self, c: u64) -> std::ops::Range<u32> {
-        let start = c * self.chunk_size;
-        start as u32..((c + 1) * self.chunk_size).min(self.instances) as u32
+        let (mut first, mut begin) = (0, 0);
+        for end in self.block_ends() {
+            let n = (end - begin).div_ceil(self.chunk_size);
+            if c < first + n {
+                let start = begin + (c - first) * self.chunk_size;
+                return start as u32..(start + self.chunk_size).min(end) as u32;
+            }
+            (first, begin) = (first + n, end);
+        }
+        panic!("chunk {c} beyond the run's {}", self.chunks)
+    }
+
+    /// Makes this manifest the larger round `round`'s (a manifest made for
+    /// it, [`Manifest::new`]) in this one's chunk size, where this one's
+    /// blocks are its first ones: the chunks done stay done, and the rest
+    /// of the round's chunks follow them. None where they are not.
+    pub fn extend_to(&mut self, round: &Manifest) -> Option<()> {
+        let (mine, theirs) = (self.block_ends(), round.block_ends());
+        if theirs.len() <= mine.len() || theirs[..mine.len()] != mine[..] {
+            return None;
+        }
+        self.blocks = theirs;
+        self.instances = round.instances;
+        self.chunks = chunk_count(&self.blocks, self.instances, self.chunk_size);
+        Some(())
     }
 
     pub fn load(dir: &Path) -> anyhow::Result<Manifest> {
@@ -254,6 +292,10 @@ impl Manifest {
             || m.shard.0 == 0
             || m.shard.0 > m.shard.1
             || m.done.iter().chain(m.sums.iter().map(|s| &s.chunk)).any(|&c| c >= m.chunks)
+            || m.blocks.first() == Some(&0)
+            || m.blocks.windows(2).any(|w| w[0] >= w[1])
+            || m.blocks.last().is_some_and(|&e| e != m.instances)
+            || m.chunks != chunk_count(&m.blocks, m.instances, m.chunk_size)
         {
             bail!(
                 "{}: inconsistent chunking or shard (chunk size {}, shard {}/{}, done chunks beyond {})",
@@ -289,6 +331,7 @@ impl Manifest {
         check("git commit", self.git_commit.clone(), other.git_commit.clone());
         check("instances", self.instances.to_string(), other.instances.to_string());
         check("chunk size", self.chunk_size.to_string(), other.chunk_size.to_string());
+        check("rounds (instance blocks)", format!("{:?}", self.block_ends()), format!("{:?}", other.block_ends()));
         check("backend", self.backend.clone(), other.backend.clone());
         // Two GPU models may round sin/cos differently: their parts would not mix.
         let adapter = |m: &Manifest| {
@@ -297,6 +340,17 @@ impl Manifest {
         check("GPU adapter", adapter(self), adapter(other));
         (!diffs.is_empty()).then(|| diffs.join("; "))
     }
+}
+
+/// How many chunks of `chunk_size` the blocks ending at `blocks` (empty:
+/// one block of `instances`) make, none straddling two.
+fn chunk_count(blocks: &[u64], instances: u64, chunk_size: u64) -> u64 {
+    let size = chunk_size.max(1);
+    if blocks.is_empty() {
+        return instances.div_ceil(size);
+    }
+    let mut begin = 0;
+    blocks.iter().map(|&end| (end - std::mem::replace(&mut begin, end)).div_ceil(size)).sum()
 }
 
 /// The SHA-256 of every net a study uses, in its context's order.

@@ -254,7 +254,7 @@ pub struct SummaryTable<'a> {
 
 impl<'a> SummaryTable<'a> {
     pub fn new(study: &'a Study) -> SummaryTable<'a> {
-        SummaryTable { study, open: BTreeMap::new(), finished: FinishedCells::default() }
+        SummaryTable { study, open: BTreeMap::new(), finished: FinishedCells::of(study) }
     }
 
     /// The identity columns a summary row starts with, after `cell`.

@@ -212,20 +212,30 @@ fn add_instance(cell: &mut [SettingTally], inst: &Instance, o: &Outcome, ts: Rea
 
 /// The rows of the cells a streaming table has finished, in cell order:
 /// what the detection table and the summary share. Cells are contiguous in
-/// instance order, so a cell is finished once a part of a later one arrives.
-#[derive(Default)]
+/// instance order, so a cell is finished once a part of a later one
+/// arrives; in a round after the first, whose blocks each hold every cell
+/// ([`Study::cells_recur`]), only at the end.
 pub struct FinishedCells {
     rows: Vec<DataFrame>,
+    recur: bool,
 }
 
 impl FinishedCells {
-    /// Makes the rows of the `open` cells below `bound` with `make`.
+    pub fn of(study: &Study) -> FinishedCells {
+        FinishedCells { rows: Vec::new(), recur: study.cells_recur() }
+    }
+
+    /// Makes the rows of the `open` cells below `bound` with `make` (all
+    /// of them at the end, `bound` = u32::MAX).
     pub fn close_below<S>(
         &mut self,
         open: &mut BTreeMap<u32, S>,
         bound: u32,
         mut make: impl FnMut(u32, S) -> PolarsResult<DataFrame>,
     ) -> anyhow::Result<()> {
+        if self.recur && bound < u32::MAX {
+            return Ok(());
+        }
         let done: Vec<u32> = open.keys().copied().filter(|&c| c < bound).collect();
         for c in done {
             let state = open.remove(&c).expect("listed above");
@@ -266,7 +276,7 @@ pub struct DetectionTable<'a> {
 
 impl<'a> DetectionTable<'a> {
     pub fn new(study: &'a Study) -> DetectionTable<'a> {
-        DetectionTable { study, open: Tally::default(), finished: FinishedCells::default() }
+        DetectionTable { study, open: Tally::default(), finished: FinishedCells::of(study) }
     }
 
     /// Takes the next chunk's tally.

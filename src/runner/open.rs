@@ -88,6 +88,23 @@ pub(super) fn resume_folder(
             m.chunk_size
         );
     }
+    // The next round of a `when_answered` run continues the one before
+    // it: its chunks done stay, the new replicates' chunks follow.
+    if opts.extend {
+        m.extend_to(&fresh).with_context(|| {
+            format!(
+                "cannot continue the run in {} into a round of {} instances: its {} instances are not this round's first",
+                out.display(),
+                fresh.instances,
+                m.instances
+            )
+        })?;
+        m.earlier_looks = opts.earlier_looks.clone();
+        // Until this round publishes, the folder is unfinished: its files
+        // are the round before's, which run.json no longer vouches for as
+        // this run's (verify and the readers then say to resume).
+        m.published.remove(folder::RUN_JSON);
+    }
     fresh.chunk_size = m.chunk_size;
     fresh.chunks = m.chunks;
     if let Some(why) = m.mismatch(&fresh) {

@@ -37,6 +37,13 @@ pub struct RunOptions {
     /// every round to the most, over this round's, so that its estimate
     /// also says what the run takes if no round settles it.
     pub rounds_scale: Option<f64>,
+    /// With `resume`, for a round of a `when_answered` run after the
+    /// first: continue the folder's finished round into this larger one,
+    /// its chunks kept and only the new replicates simulated.
+    pub extend: bool,
+    /// Keep the parts of a study that keeps no rows once its tables are
+    /// published (a round, which the next continues).
+    pub keep_parts: bool,
 }
 
 impl RunOptions {
@@ -51,6 +58,8 @@ impl RunOptions {
             shard: (1, 1),
             progress: false,
             stop_after: None,
+            extend: false,
+            keep_parts: false,
             estimate: false,
             yes: false,
             quiet: false,

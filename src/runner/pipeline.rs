@@ -10,6 +10,8 @@ pub(super) struct Written {
     pub(super) warnings: Vec<crate::results::warnings::Warning>,
     pub(super) lost_control: Vec<String>,
     pub(super) seconds: f64,
+    /// Where the parts copied into the final files lie in them.
+    pub(super) copied: Option<Vec<crate::results::folder::InlinePart>>,
 }
 
 /// A bar on stderr counting `len` units named by `unit` (hidden unless `show`).
@@ -74,7 +76,6 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     io::create_dir(out)?;
     // One writer per folder, from here until this function returns.
     let _lock = FolderLock::acquire(out, true)?;
-    let finished_before = out.join("runs.parquet").exists();
     let manifest = open_folder(study, opts)?;
     let resume = resume_command(study, opts);
     let _stop = StopWatch::start(format!(
@@ -97,7 +98,6 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         gpu: matches!(opts.backend, Backend::Gpu(_)),
         block: if let Backend::Cpu(Engine::CpuF32) = opts.backend { crate::engine::simd::LANES as u64 } else { 1 },
         resume: opts.resume,
-        finished_before,
     };
     let estimated = estimate_run(study, opts, &prepared, &pool, plan)?;
     // The manifest first: a copy is then always known to be the tool's.
@@ -142,8 +142,20 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
         manifest.inline_file = Some("runs.parquet".into());
         manifest.alarms_inline_file = manifest.alarms_inline_file.as_ref().map(|_| detection::ALARMS.into());
     }
+    // Parts copied from parts/ (a resumed run, a later round) are kept
+    // once, where the published files hold them.
+    let copied = written.copied.filter(|_| !stored_inline);
+    if let Some(placed) = &copied {
+        manifest.inline = placed.clone();
+        manifest.inline_file = Some("runs.parquet".into());
+        let alarms = study.context.evaluate.is_some() && study.write_alarms;
+        manifest.alarms_inline_file = alarms.then(|| detection::ALARMS.into());
+    }
     publish_with_meta(publication, meta, out, &mut manifest, "run")?;
-    if !study.write_runs() {
+    if let Some(placed) = copied {
+        remove_part_files(study, out, placed.iter().map(|p| p.chunk))?;
+    }
+    if !study.write_runs() && !opts.keep_parts {
         remove_state_parts(study, out, &mut manifest)?;
     }
     // parts/ stays only where it holds parts (a resumed run's); removing a
@@ -164,10 +176,15 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
 /// runs = false`): they hold each cell's summary state, as large as the rows
 /// of a small cell, and the published tables say all they can. The manifest
 /// records it first, so a folder is never left listing parts it lacks.
-fn remove_state_parts(study: &Study, out: &Path, manifest: &mut folder::Manifest) -> anyhow::Result<()> {
+pub(super) fn remove_state_parts(study: &Study, out: &Path, manifest: &mut folder::Manifest) -> anyhow::Result<()> {
     manifest.parts_removed = true;
     manifest.save(out)?;
-    for c in manifest.own_chunks() {
+    remove_part_files(study, out, manifest.own_chunks())
+}
+
+/// Removes the files in parts/ of `chunks` (those there are).
+fn remove_part_files(study: &Study, out: &Path, chunks: impl Iterator<Item = u64>) -> anyhow::Result<()> {
+    for c in chunks {
         for kind in PartKind::of(study) {
             let path = kind.path(out, c);
             match std::fs::remove_file(&path) {
@@ -199,7 +216,7 @@ fn estimate_run(
     // A later round of a `when_answered` run is priced by the look before
     // it (a resumed one is not); its estimate still guards the disk and
     // memory it needs.
-    let later_round = !opts.earlier_looks.is_empty() && !opts.resume;
+    let later_round = !opts.earlier_looks.is_empty() && (!opts.resume || opts.extend);
     if !opts.quiet && !later_round {
         eprintln!("{estimate}");
         if study.write_runs() && estimate.output_bytes > ROWS_WORTH_A_NOTE {
@@ -567,11 +584,12 @@ pub(super) fn write_results(
     // summaries as it went has only footers left to write.
     let reads_parts = known.is_none() && parts.len() > 1;
     let bar = progress_bar(parts.len() as u64, progress && reads_parts, "parts into runs.parquet and the summary");
-    let (summary, diverged) = finalize::finalize(study, parts, out, &bar, known, publication)?;
+    let finalize::Finalized { summary, diverged, copied } =
+        finalize::finalize(study, parts, out, &bar, known, publication)?;
     bar.finish_and_clear();
     if study.trace > 0 {
         let instances: Vec<Instance> = (0..study.cells.len() as u32)
-            .flat_map(|c| (0..study.trace).map(move |r| c * study.replicates + r))
+            .flat_map(|c| (0..study.trace).map(move |r| study.index_of(c, r)))
             .map(|i| study.instance(i))
             .collect();
         let mut traces = crate::results::traces::trace_frame(study, &instances)?;
@@ -595,5 +613,5 @@ pub(super) fn write_results(
     let text = crate::results::warnings::file_text(&warnings);
     publication.write(&out.join(folder::WARNINGS), text.as_bytes())?;
     let lost_control = aggregate::loss_of_control_lines(&summary)?;
-    Ok(Written { summary_text, warnings, lost_control, seconds: t.elapsed().as_secs_f64() })
+    Ok(Written { summary_text, warnings, lost_control, seconds: t.elapsed().as_secs_f64(), copied })
 }

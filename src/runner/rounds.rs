@@ -2,11 +2,12 @@
 //! (docs/MODEL.md §9.6): the study run in rounds, round k its first b_k
 //! replicates per cell, until every question's decisions are settled on
 //! anytime-valid sequences, or the last round, `replicates`, has run. A
-//! round is a whole run of the study cut to b_k ([`Study::round`]): its
-//! runs are the full study's first ones (so the looks are nested, as the
-//! sequences need), and its folder is the fixed run's of b_k replicates. A
-//! round starts from nothing, so the rounds cost Σ b_k replicates, less
-//! than twice the stopping round's when each doubles the one before.
+//! round is a run of the study cut to b_k ([`Study::round`]): its runs are
+//! the full study's first ones (so the looks are nested, as the sequences
+//! need), and its tables are the fixed run's of b_k replicates. A round
+//! continues the one before it in the same folder: its instances are the
+//! earlier rounds' followed by its new replicates, so only those are
+//! simulated and the rounds cost the stopping round's b_k replicates.
 //! `rounds.json` records every look; each round's manifest keeps the looks
 //! before it, so that a resumed run's record has them too.
 
@@ -66,15 +67,21 @@ pub struct Look {
     pub seconds: f64,
     #[serde(default)]
     pub simulation_seconds: f64,
+    /// The replicates per cell this look's round simulated in this
+    /// invocation: its new ones (all of them where it started from
+    /// nothing; fewer where it continued after an interrupt).
+    #[serde(default)]
+    pub simulated_replicates: u32,
 }
 
 impl Look {
-    /// What a round of `b` replicates per cell takes at this look's pace:
-    /// its simulation in proportion to the replicates, the rest of its
-    /// cost (starting, writing, answering) once per round, as this one's.
-    pub fn round_seconds(&self, b: u32) -> f64 {
+    /// What the round from `from` to `to` replicates per cell takes at
+    /// this look's pace: its simulation in proportion to its new
+    /// replicates, the rest of its cost (starting, writing, answering)
+    /// once per round, as this one's.
+    pub fn round_seconds(&self, from: u32, to: u32) -> f64 {
         let sim = self.simulation_seconds.min(self.seconds);
-        (self.seconds - sim) + sim * b as f64 / self.replicates as f64
+        (self.seconds - sim) + sim * (to - from) as f64 / self.simulated_replicates.max(1) as f64
     }
 }
 
@@ -99,23 +106,32 @@ pub fn run_to_stop(
     // A round of a study that keeps no rows, finished before the interrupt,
     // has removed its parts: it is run again rather than resumed.
     let again = opts.resume && folder::Manifest::load(&opts.out).is_ok_and(|m| m.parts_removed);
+    // Every round in the chunks the whole study would take (a round's are
+    // the next one's first), so the last stays within the chunk limit.
+    let chunk = opts.chunk.or_else(|| (!opts.resume || again).then(|| default_chunk(study, &opts.backend)));
     for (k, &b) in rounds.iter().enumerate().skip(first) {
         let t = Instant::now();
-        // A resume continues its round; each round after replaces the one before it.
-        let resume = opts.resume && k == first && !again;
+        // A resume continues its round; each round after continues the one before it.
+        let extend = k > first;
+        let resume = (opts.resume && k == first && !again) || extend;
         let earlier_looks = looks.iter().map(serde_json::to_value).collect::<Result<_, _>>()?;
-        let force = !resume && (opts.force || k > first || again);
-        // The rounds from this one to the most, over this one's replicates.
-        let to_the_most = rounds[k..].iter().map(|&r| r as f64).sum::<f64>() / b as f64;
-        let rounds_scale = (k == first && !resume).then_some(to_the_most);
-        let round_opts = RunOptions { resume, force, earlier_looks, rounds_scale, ..opts.clone() };
+        let force = !resume && (opts.force || again);
+        // The replicates to the most, over this round's.
+        let rounds_scale = (k == first && !resume).then_some(study.replicates as f64 / b as f64);
+        let round_opts =
+            RunOptions { resume, force, extend, chunk, keep_parts: true, earlier_looks, rounds_scale, ..opts.clone() };
         let answered = run_and_answer(&study.round(b), &round_opts)?;
-        let look = look_at(&answered, b, t.elapsed().as_secs_f64())?;
+        let look = look_at(&answered, b, study.cells.len(), t.elapsed().as_secs_f64())?;
         said(&look);
         let done = look.settled == look.decisions || k + 1 == rounds.len();
         looks.push(look);
         if done {
             write_looks(study, &opts.out, rounds, opts.resume.then_some(first + 1), &looks)?;
+            if !study.write_runs() {
+                // The parts the next round would have continued from go now.
+                let mut m = folder::Manifest::load(&opts.out)?;
+                super::pipeline::remove_state_parts(&study.round(b), &opts.out, &mut m)?;
+            }
             return Ok((answered, looks));
         }
     }
@@ -148,7 +164,7 @@ fn resumed_round(study: &Study, out: &Path, rounds: &[u32]) -> anyhow::Result<(u
 
 /// The look after a round: its answers' decisions, counted over every
 /// question. A round whose questions were not answered cannot be looked at.
-fn look_at(answered: &Answered, replicates: u32, seconds: f64) -> anyhow::Result<Look> {
+fn look_at(answered: &Answered, replicates: u32, cells: usize, seconds: f64) -> anyhow::Result<Look> {
     let answers = match &answered.answers {
         Ok(a) => a,
         Err(e) => bail!("round of {replicates} replicates: its questions were not answered, so it cannot stop: {e:#}"),
@@ -162,6 +178,7 @@ fn look_at(answered: &Answered, replicates: u32, seconds: f64) -> anyhow::Result
         expected_replicates: Some(1.0),
         seconds,
         simulation_seconds: answered.report.simulation_seconds,
+        simulated_replicates: (answered.report.instances / cells.max(1)) as u32,
     };
     for a in answers {
         let Some(d) = &a.decisions else { continue };
@@ -207,7 +224,8 @@ fn write_looks(
         "stopped_at_replicates": last.replicates,
         "all_settled": last.settled == last.decisions,
         "unused_rounds": &rounds[looks.len()..],
-        "replicates_run": looks.iter().map(|l| l.replicates as u64).sum::<u64>(),
+        // Each round continues the one before it: the stopping round's.
+        "replicates_run": last.replicates,
         // The round a resumed run continued (1-based; null for a run that
         // was not resumed): the looks before it are from before the
         // interrupt, kept in the round's manifest.

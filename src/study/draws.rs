@@ -1,18 +1,49 @@
 //! A study's instances, drawn lazily from a global index: cell-major,
-//! replicate-minor, every per-instance draw from the counter generator keyed
-//! by the instance's random-number key (docs/MODEL.md §9.4–9.5).
+//! replicate-minor (within each block of a round's order), every
+//! per-instance draw from the counter generator keyed by the instance's
+//! random-number key (docs/MODEL.md §9.4–9.6).
 
 use super::*;
 
 impl Study {
-    /// The instance with global index `index`: cell-major, replicate-minor.
+    /// The cell and replicate of instance `index`: in block j of the
+    /// instance order (replicates r_{j−1} ≤ r < r_j of every cell,
+    /// [`Study::round_ends`]), cell-major, replicate-minor.
+    pub fn cell_and_replicate(&self, index: u32) -> (u32, u32) {
+        let cells = self.cells.len() as u64;
+        let (mut start, mut at) = (0u32, index as u64);
+        for end in self.round_ends() {
+            let width = (end - start) as u64;
+            if at < cells * width {
+                return ((at / width) as u32, start + (at % width) as u32);
+            }
+            at -= cells * width;
+            start = end;
+        }
+        panic!("instance {index} beyond the study's {} instances", self.instance_count())
+    }
+
+    /// The index of replicate `replicate` of cell `cell`
+    /// ([`Study::cell_and_replicate`] inverted).
+    pub fn index_of(&self, cell: u32, replicate: u32) -> u32 {
+        let cells = self.cells.len() as u32;
+        let mut start = 0;
+        for end in self.round_ends() {
+            if replicate < end {
+                return cells * start + cell * (end - start) + (replicate - start);
+            }
+            start = end;
+        }
+        panic!("replicate {replicate} beyond the study's {}", self.replicates)
+    }
+
+    /// The instance with global index `index` ([`Study::cell_and_replicate`]).
     /// Per-instance draws come from the setup stream of its random-number
     /// key: the replicate (common random numbers) or cell · R + replicate
     /// (the index, but for a round's R: [`Study::key_stride`]).
     pub fn instance(&self, index: u32) -> Instance {
         assert!(!self.sigma_r_pending, "a study's σ̂_r is measured (Study::measure_sigma_r) before it draws instances");
-        let cell_idx = index / self.replicates;
-        let replicate = index % self.replicates;
+        let (cell_idx, replicate) = self.cell_and_replicate(index);
         let cell = &self.cells[cell_idx as usize];
         let c = &cell.config;
         let ts = self.context.ts;

@@ -109,6 +109,13 @@ pub struct Study {
     /// random numbers: `replicates`, also in a round of fewer
     /// ([`Study::round`]), so a round's runs are the full study's first ones.
     pub key_stride: u32,
+    /// The replicates per cell at the end of each block of the instance
+    /// order before the last, which ends at `replicates`: none (one block,
+    /// every cell's replicates in turn) but in a round past the first of a
+    /// `when_answered` run, whose instances are its rounds' in turn, each
+    /// round's new replicates cell by cell (docs/MODEL.md §9.6), so that a
+    /// round is the next one's first instances ([`Study::instance`]).
+    pub earlier_rounds: Vec<u32>,
     /// When a run ends.
     pub stop: Stop,
     /// Replicates traced per cell (the first ones).
@@ -345,6 +352,7 @@ impl Study {
             seed: first.seed,
             replicates: first.replicates,
             key_stride: first.replicates,
+            earlier_rounds: Vec::new(),
             stop,
             trace: first.trace,
             deadline: first.deadline,
@@ -423,14 +431,41 @@ impl Study {
 
     /// The study cut to its first `replicates` per cell (a round of a
     /// `when_answered` run): each run meets the draws it meets in the full
-    /// study (the key stride stays), traces at most that many.
+    /// study (the key stride stays), traces at most that many. Its
+    /// instances come in blocks, one per round of the study's up to this
+    /// one ([`Study::round_ends`]), so the rounds before it are its first
+    /// instances and a run of it continues theirs.
     pub fn round(&self, replicates: u32) -> Study {
         assert!(replicates >= 1 && replicates <= self.replicates, "a round within the study's replicates");
         let rows = match self.rows {
             Rows::Sample(n) => Rows::Sample(n.min(replicates)),
             r => r,
         };
-        Study { replicates, trace: self.trace.min(replicates), rows, ..self.clone() }
+        let earlier: &[u32] = match &self.stop {
+            Stop::WhenAnswered { rounds } => rounds,
+            Stop::AtReplicates => &[],
+        };
+        let earlier_rounds = earlier.iter().copied().filter(|&b| b < replicates).collect();
+        Study { replicates, earlier_rounds, trace: self.trace.min(replicates), rows, ..self.clone() }
+    }
+
+    /// The replicates per cell at the end of each block of the instance
+    /// order ([`Study::earlier_rounds`], then `replicates`).
+    pub fn round_ends(&self) -> impl Iterator<Item = u32> + '_ {
+        self.earlier_rounds.iter().copied().chain([self.replicates])
+    }
+
+    /// The instances at the end of each block of the instance order
+    /// ([`Study::round_ends`] × cells).
+    pub fn instance_blocks(&self) -> Vec<u64> {
+        self.round_ends().map(|b| b as u64 * self.cells.len() as u64).collect()
+    }
+
+    /// Whether a cell's runs come in more than one stretch of the
+    /// instance order (a round after the first): the tables then hold
+    /// every cell open to the end.
+    pub fn cells_recur(&self) -> bool {
+        !self.earlier_rounds.is_empty()
     }
 
     /// Whether runs.parquet keeps every row (`[output] runs = true`).
