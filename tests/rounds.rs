@@ -95,10 +95,47 @@ fn a_run_stops_at_its_first_settled_round_which_is_that_many_replicates_run_fixe
     let fixed_report =
         std::fs::read_to_string(scara_mc::results::report::write_report(&dir.join("fixed")).unwrap()).unwrap();
     assert!(!fixed_report.contains("Stopped when answered"), "a fixed run has no looks");
-    // --shard does not split one yet, and says so.
-    let shard = RunOptions { shard: (1, 2), ..options(&dir.join("shard"), 2) };
-    let e = run_to_stop(&study, &shard, |_| {}).err().expect("refused");
-    assert!(e.to_string().contains("--shard does not split one yet"), "{e}");
+}
+
+/// Shards of a sequential run each run their chunks of the whole study;
+/// `aggregate` replays the rounds from their parts and stops where the
+/// single run does, with its tables and runs.parquet byte for byte, the
+/// chunks past the stop counted as unused.
+#[test]
+fn shards_of_a_sequential_run_aggregate_to_the_single_runs_stop() {
+    let dir = crate::scratch("rounds_shards");
+    let study = parse_study(&stuck(), "stuck").unwrap();
+    let chunked = |d: &str| RunOptions { chunk: Some(20), ..options(&dir.join(d), 2) };
+    let (_, single) = run_to_stop(&study, &chunked("single"), |_| {}).unwrap();
+    let stop = single.last().unwrap().replicates;
+    assert!(stop < 400, "it stops before the most: {single:?}");
+    let shards: Vec<std::path::PathBuf> = (1..=3u64).map(|k| dir.join(format!("shard{k}"))).collect();
+    for (k, d) in shards.iter().enumerate() {
+        let o = RunOptions { shard: (k as u64 + 1, 3), chunk: Some(20), ..options(d, 2) };
+        let (done, looks) = run_to_stop(&study, &o, |_| {}).unwrap();
+        assert!(looks.is_empty() && done.report.note.contains("shard"), "a shard answers nothing");
+    }
+    let merged = dir.join("merged");
+    let report = scara_mc::runner::aggregate_shards(&shards, &merged, false, false).unwrap();
+    assert!(report.note.contains(&format!("stopped at {stop} of at most 400")), "{}", report.note);
+    for f in ["summary.csv", "summary.parquet", "runs.parquet", "answers/stuck_against_fault_free.csv"] {
+        let read = |d: &std::path::Path| std::fs::read(d.join(f)).unwrap();
+        assert!(read(&merged) == read(&dir.join("single")), "{f} differs from the single run's");
+    }
+    let rounds = |d: &std::path::Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(d.join("rounds.json")).unwrap()).unwrap()
+    };
+    let (a, b) = (rounds(&merged), rounds(&dir.join("single")));
+    for key in ["stopped_at_replicates", "all_settled", "decisions", "replicates_run", "unused_rounds"] {
+        assert_eq!(a[key], b[key], "{key}");
+    }
+    // The whole study is 2 cells × 400 replicates in chunks of 20 (per round's block).
+    let whole = scara_mc::results::folder::Manifest::load(&shards[0]).unwrap().chunks;
+    let used = scara_mc::results::folder::Manifest::load(&merged).unwrap().chunks;
+    assert_eq!(a["unused_chunks"], whole - used);
+    assert!(whole > used);
+    assert_eq!(b["unused_chunks"], 0);
+    scara_mc::results::ledger::verify(&merged).expect("rounds.json and the answers are in the ledger");
 }
 
 /// runs.parquet's rows by cell and replicate, without the instance index

@@ -23,6 +23,9 @@ pub fn run(a: AggregateArgs) -> anyhow::Result<()> {
     let (dirs, out) = (&a.dirs, a.out.as_path());
     let report = runner::aggregate_shards(dirs, out, a.force, true)?;
     print!("{}", report.summary_text);
+    if !report.note.is_empty() {
+        eprintln!("{}", report.note);
+    }
     eprintln!("{} shards merged in {:.2} s; results in {}", dirs.len(), report.seconds, out.display());
     let calibrate_hint = if out.join(scara_mc::results::detection::DETECTION).exists() {
         format!("scara-mc calibrate {} --target-fa-per-hour 1,10,100; ", out.display())

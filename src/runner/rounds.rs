@@ -11,6 +11,7 @@
 //! `rounds.json` records every look; each round's manifest keeps the looks
 //! before it, so that a resumed run's record has them too.
 
+use super::shards::{Shards, merge_parts};
 use super::*;
 use crate::results::answers::{self, Answer};
 use crate::results::calibrate;
@@ -32,18 +33,23 @@ pub struct Answered {
 /// }` reads) and answers its questions. A shard answers nothing.
 pub fn run_and_answer(study: &Study, opts: &RunOptions) -> anyhow::Result<Answered> {
     let report = run_study(study, opts)?;
-    let mut answered = Answered { report, answers: Ok(Vec::new()), notes: Vec::new() };
     if opts.shard.1 > 1 {
-        return Ok(answered);
+        return Ok(Answered { report, answers: Ok(Vec::new()), notes: Vec::new() });
     }
-    let out = &opts.out;
+    Ok(answer_run(study, report, &opts.out, "run"))
+}
+
+/// The answers to a finished run's questions, written into `out` by the
+/// command `by`, and calibration.csv for its `[evaluate]` targets.
+fn answer_run(study: &Study, report: RunReport, out: &Path, by: &str) -> Answered {
+    let mut answered = Answered { report, answers: Ok(Vec::new()), notes: Vec::new() };
     if !study.targets.is_empty()
-        && let Err(e) = calibrate::calibrate_with(out, &study.targets, answers::CONFIDENCE, Check::Verify, "run")
+        && let Err(e) = calibrate::calibrate_with(out, &study.targets, answers::CONFIDENCE, Check::Verify, by)
     {
         answered.notes.push(format!("note: no calibration.csv written: {e:#}"));
     }
-    answered.answers = answers::answer_with(out, &study.questions(), Check::Verify, "run");
-    Ok(answered)
+    answered.answers = answers::answer_with(out, &study.questions(), Check::Verify, by);
+    answered
 }
 
 /// One look of a `when_answered` run.
@@ -96,19 +102,17 @@ pub fn run_to_stop(
     let Stop::WhenAnswered { rounds } = &study.stop else {
         return Ok((run_and_answer(study, opts)?, Vec::new()));
     };
-    if opts.shard.1 > 1 {
-        bail!(
-            "a study with stop = \"when_answered\" decides after each round on the whole of it: --shard does not \
-             split one yet (run it whole; --resume continues it after an interrupt)"
-        );
-    }
-    let (first, mut looks) = if opts.resume { resumed_round(study, &opts.out, rounds)? } else { (0, Vec::new()) };
-    // A round of a study that keeps no rows, finished before the interrupt,
-    // has removed its parts: it is run again rather than resumed.
     let again = opts.resume && folder::Manifest::load(&opts.out).is_ok_and(|m| m.parts_removed);
     // Every round in the chunks the whole study would take (a round's are
     // the next one's first), so the last stays within the chunk limit.
     let chunk = opts.chunk.or_else(|| (!opts.resume || again).then(|| default_chunk(study, &opts.backend)));
+    if opts.shard.1 > 1 {
+        // A shard runs its chunks of the whole study in its rounds' order;
+        // `aggregate` replays the rounds from the parts.
+        let whole = study.round(study.replicates);
+        return Ok((run_and_answer(&whole, &RunOptions { chunk, ..opts.clone() })?, Vec::new()));
+    }
+    let (first, mut looks) = if opts.resume { resumed_round(study, &opts.out, rounds)? } else { (0, Vec::new()) };
     for (k, &b) in rounds.iter().enumerate().skip(first) {
         let t = Instant::now();
         // A resume continues its round; each round after continues the one before it.
@@ -126,7 +130,7 @@ pub fn run_to_stop(
         let done = look.settled == look.decisions || k + 1 == rounds.len();
         looks.push(look);
         if done {
-            write_looks(study, &opts.out, rounds, opts.resume.then_some(first + 1), &looks)?;
+            write_looks(study, &opts.out, rounds, opts.resume.then_some(first + 1), &looks, (0, "run"))?;
             if !study.write_runs() {
                 // The parts the next round would have continued from go now.
                 let mut m = folder::Manifest::load(&opts.out)?;
@@ -136,6 +140,68 @@ pub fn run_to_stop(
         }
     }
     unreachable!("the last round is `replicates`, and it ends the run")
+}
+
+/// `aggregate` of the shards of a `when_answered` run (each ran its chunks
+/// of the whole study in its rounds' order): the rounds replayed from the
+/// parts, round k being the first chunks, those of its replicates, merged,
+/// answered and looked at as the single run does, to the same stop and the
+/// same tables. The chunks past the stop are counted as unused.
+pub(super) fn replay_rounds(
+    study: &Study,
+    rounds: &[u32],
+    parts: &[folder::PartRef],
+    shards: &Shards,
+) -> anyhow::Result<RunReport> {
+    let first = &shards.manifests[0];
+    let cut = |b: u32| folder::Manifest::new(&study.round(b), first.chunk_size, (1, 1), &first.backend);
+    let whole = cut(study.replicates);
+    if (whole.chunks, &whole.blocks) != (first.chunks, &first.blocks) {
+        bail!(
+            "the shards hold {} chunks in blocks ending at {:?}, not this study's rounds in chunks of {} ({} chunks in blocks ending at {:?}): run the shards again",
+            first.chunks,
+            first.blocks,
+            first.chunk_size,
+            whole.chunks,
+            whole.blocks
+        );
+    }
+    let (mut looks, mut before) = (Vec::new(), 0);
+    for (k, &b) in rounds.iter().enumerate() {
+        let t = Instant::now();
+        let round = study.round(b);
+        let mut m = first.clone();
+        let c = cut(b);
+        (m.instances, m.blocks, m.chunks) = (c.instances, c.blocks, c.chunks);
+        let writing = FolderLock::acquire(shards.out, true)?;
+        let mut report = merge_parts(&round, &m, &parts[..m.chunks as usize], shards)?;
+        drop(writing);
+        // What the round adds, as the single run simulated it.
+        report.instances = study.cells.len() * (b - before) as usize;
+        before = b;
+        let answered = answer_run(&round, report, shards.out, "aggregate");
+        let look = look_at(&answered, b, study.cells.len(), t.elapsed().as_secs_f64())?;
+        let done = look.settled == look.decisions || k + 1 == rounds.len();
+        looks.push(look);
+        if done {
+            let unused = first.chunks - m.chunks;
+            write_looks(study, shards.out, rounds, None, &looks, (unused, "aggregate"))?;
+            let mut report = answered.report;
+            report.instances = round.instance_count();
+            report.note = format!(
+                "stopped at {b} of at most {} replicates per cell after {} rounds, as the single run would{} (rounds.json)",
+                study.replicates,
+                looks.len(),
+                if unused > 0 {
+                    format!("; {unused} of the shards' {} chunks were not needed", first.chunks)
+                } else {
+                    String::new()
+                }
+            );
+            return Ok(report);
+        }
+    }
+    unreachable!("the last round is `replicates`, and it ends the replay")
 }
 
 /// The round the run in `out` is of (its manifest's instances, cells ×
@@ -208,13 +274,15 @@ fn settled_at(looks: &[Look]) -> Vec<serde_json::Value> {
     settled.chain(open).collect()
 }
 
-/// Writes rounds.json, recorded in the folder's ledger as `run` wrote it.
+/// Writes rounds.json, recorded in the folder's ledger as the command `by`
+/// wrote it (with the chunks an aggregate's shards ran past the stop).
 fn write_looks(
     study: &Study,
     out: &Path,
     rounds: &[u32],
     resumed_at: Option<usize>,
     looks: &[Look],
+    (unused_chunks, by): (u64, &str),
 ) -> anyhow::Result<()> {
     let last = looks.last().expect("a look");
     let record = serde_json::json!({
@@ -230,10 +298,12 @@ fn write_looks(
         // was not resumed): the looks before it are from before the
         // interrupt, kept in the round's manifest.
         "resumed_at_round": resumed_at,
+        // For an `aggregate` of shards: the chunks they ran past the stop.
+        "unused_chunks": unused_chunks,
         "decisions": settled_at(looks),
         "looks": looks,
     });
     let path = out.join(ROUNDS);
     io::write_atomic(&path, format!("{}\n", serde_json::to_string_pretty(&record)?).as_bytes())?;
-    Inputs::open(out, &[], Check::Verify)?.record(&[path], "run")
+    Inputs::open(out, &[], Check::Verify)?.record(&[path], by)
 }

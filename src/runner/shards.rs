@@ -2,6 +2,7 @@
 //! the files one run would have written.
 
 use super::*;
+use crate::study::Stop;
 
 /// Merges shard folders (`--shard K/N` runs of one study) into `out`: the
 /// same final files one uninterrupted run writes. Refuses shards of
@@ -80,7 +81,7 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
         );
     }
     io::create_dir(out)?;
-    let _writing = FolderLock::acquire(out, true)?;
+    let writing = FolderLock::acquire(out, true)?;
     clear_aggregate_out(out, &study, force)?;
     let parts: Vec<folder::PartRef> = (0..first.chunks)
         .map(|c| {
@@ -88,6 +89,42 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
             manifests[i].part(&dirs[i], c)
         })
         .collect();
+    let shards = Shards { dirs, manifests: &manifests, out, progress };
+    let mut report = match &study.stop {
+        Stop::WhenAnswered { rounds } => {
+            // Each round takes the folder's lock to merge, and leaves it to
+            // be answered, as a run does.
+            drop(writing);
+            super::rounds::replay_rounds(&study, rounds, &parts, &shards)?
+        }
+        Stop::AtReplicates => {
+            let merged = merge_parts(&study, first, &parts, &shards)?;
+            drop(writing);
+            merged
+        }
+    };
+    report.seconds = start.elapsed().as_secs_f64();
+    Ok(report)
+}
+
+/// The shard folders an aggregate reads, and where it writes.
+pub(super) struct Shards<'a> {
+    pub(super) dirs: &'a [PathBuf],
+    pub(super) manifests: &'a [folder::Manifest],
+    pub(super) out: &'a Path,
+    pub(super) progress: bool,
+}
+
+/// Publishes into `out` the final files of `parts` (chunks 0, 1, … of
+/// `study` as `first`, a shard's manifest, describes them), with a
+/// manifest listing them in their shard folders.
+pub(super) fn merge_parts(
+    study: &Study,
+    first: &folder::Manifest,
+    parts: &[folder::PartRef],
+    shards: &Shards,
+) -> anyhow::Result<RunReport> {
+    let Shards { dirs, manifests, out, progress } = *shards;
     let mut merged = first.clone();
     merged.shard = (1, 1);
     merged.done = (0..first.chunks).collect();
@@ -100,20 +137,20 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
     // Saved unpublished first: an aggregate killed while it publishes is
     // then known for what it is, and the next one replaces it.
     merged.save(out)?;
-    write_study_copy(&study, &merged, out)?;
+    write_study_copy(study, &merged, out)?;
     // Every part is checked as it is read; one that fails stops the merge
     // before anything is published, naming its shard and chunk.
     let mut publication = Publication::new();
-    let written = write_results(&study, &parts, out, progress, None, &mut publication)
+    let written = write_results(study, parts, out, progress, None, &mut publication)
         .context("nothing was written; resume the folder named below (`scara-mc run STUDY --out DIR --resume`, with its `--shard K/N`), which computes its damaged chunks again, then aggregate again")?;
-    let mut meta = run_meta(&study, first, written.seconds);
+    let mut meta = run_meta(study, first, written.seconds);
     meta["backend"] = first.backend.clone().into();
     meta["adapters"] = serde_json::to_value(manifests.iter().map(|m| m.adapter.clone()).collect::<Vec<_>>())?;
     meta["shards"] = serde_json::to_value(dirs)?;
     publish_with_meta(publication, meta, out, &mut merged, "aggregate")?;
     Ok(RunReport {
         instances: study.instance_count(),
-        seconds: start.elapsed().as_secs_f64(),
+        seconds: 0.0,
         simulation_seconds: 0.0,
         summary_text: written.summary_text,
         warnings: written.warnings,
