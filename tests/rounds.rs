@@ -57,6 +57,8 @@ fn a_run_stops_at_its_first_settled_round_which_is_that_many_replicates_run_fixe
     let new = 2 * (last.replicates - looks[looks.len() - 2].replicates) as u64;
     assert_eq!(run_json["instances_computed"], new, "the last round simulated its new replicates alone");
     assert_eq!(run_json["instances"], 2 * last.replicates as u64);
+    assert_eq!(run_json["round"]["number"], looks.len(), "run.json names the round");
+    assert_eq!(run_json["round"]["replicates"], last.replicates);
     // The tables are the fixed run's of the stopping round's replicates,
     // and runs.parquet holds its rows, the rounds' in turn.
     let fixed_text = stuck()

@@ -3,6 +3,7 @@
 //! and the final files and run.json published at the end.
 
 use super::*;
+use crate::study::Stop;
 
 /// What [`write_results`] leaves for the terminal.
 pub(super) struct Written {
@@ -564,6 +565,17 @@ pub(super) fn run_meta(study: &Study, manifest: &folder::Manifest, tables_second
             Rows::None => serde_json::json!("none"),
         },
         "tables_seconds": tables_seconds,
+        // A round of a `when_answered` run: which, of how many replicates
+        // per cell (rounds.json, written after its look, says where the
+        // run stopped and when each decision settled).
+        "round": match &study.stop {
+            Stop::WhenAnswered { rounds } => serde_json::json!({
+                "number": study.earlier_rounds.len() + 1,
+                "replicates": study.replicates,
+                "rounds": rounds,
+            }),
+            Stop::AtReplicates => serde_json::Value::Null,
+        },
     })
 }
 
