@@ -431,6 +431,33 @@ fn gpu_runs_are_bit_identical() {
     assert!(meta.contains("\"backend\": \"gpu\"") && meta.contains("\"adapter\""), "{meta}");
 }
 
+/// A sequential run (`stop = "when_answered"`) on the GPU makes the looks
+/// of the f32 CPU engine and stops at the same round with the same answer:
+/// its rounds continue each other on the device as on the CPU. (Its
+/// decisions are on loss of control, a count; the tracking columns differ
+/// in their last digits between the engines, as the parity test allows.)
+#[test]
+fn a_sequential_run_on_the_gpu_stops_where_the_cpu_does() {
+    use scara_mc::engine::{Backend, Engine};
+    use scara_mc::runner::{RunOptions, run_to_stop};
+    let text = crate::answers::STUCK
+        .replace("replicates = 40", "replicates = 400\nstop = \"when_answered\"\ncheck_every = 10");
+    let study = crate::support::parse_study(&text, "stuck").unwrap();
+    let gpu = Backend::Gpu(std::sync::Arc::new(open_gpu()));
+    let (on_gpu, on_cpu) = (crate::scratch("gpu_rounds"), crate::scratch("cpu_rounds"));
+    let run = |backend: Backend, out: &std::path::Path| {
+        let opts = RunOptions { chunk: Some(20), threads: 2, ..RunOptions::new(backend, out) };
+        let (_, looks) = run_to_stop(&study, &opts, |_| {}).unwrap();
+        looks.iter().map(|l| (l.replicates, l.settled, l.decisions, l.simulated_replicates)).collect::<Vec<_>>()
+    };
+    let looks = run(gpu, &on_gpu);
+    assert!(looks.len() > 1, "more than one round: {looks:?}");
+    assert_eq!(looks, run(Backend::Cpu(Engine::CpuF32), &on_cpu));
+    let f = "answers/stuck_against_fault_free.csv";
+    let read = |d: &std::path::Path| std::fs::read(d.join(f)).unwrap();
+    assert!(read(&on_gpu) == read(&on_cpu), "{f} differs between the GPU and the f32 CPU engine");
+}
+
 /// The workgroup size changes nothing either: every invocation simulates
 /// its own instance, and the weights reach workgroup memory whole.
 #[test]
