@@ -96,7 +96,8 @@ impl Estimate {
         let typical = timings[1];
         let rate = (n as f64 * study.context.steps as f64) / typical.max(1e-9);
         let sizes = PartSizes::of(study, &instances, &outcomes)?;
-        let chunks = total.div_ceil(chunk.max(1));
+        // Chunks are cut within each block of a round's instance order.
+        let chunks = crate::results::folder::chunk_count(&study.instance_blocks(), total, chunk);
         let output_bytes = sizes.output(study, total, chunk, chunks);
         // A fresh run keeps its parts inside the growing final files; a
         // resume writes its new chunks' parts beside the parts already
@@ -236,9 +237,12 @@ impl PartSizes {
 }
 
 /// Cells a chunk touches at most: those it fills and the two its ends fall
-/// inside (a cell's replicates are consecutive).
+/// inside (a cell's replicates in a block are consecutive; the narrowest
+/// block of a round's order has the most cells per chunk).
 fn cells_per_chunk(study: &Study, chunk: u64) -> f64 {
-    (chunk / (study.replicates as u64).max(1) + 2).min(study.cells.len() as u64) as f64
+    let ends: Vec<u32> = study.round_ends().collect();
+    let narrowest = ends.iter().zip([0].iter().chain(&ends)).map(|(&e, &b)| e - b).min().unwrap_or(1);
+    (chunk / (narrowest as u64).max(1) + 2).min(study.cells.len() as u64) as f64
 }
 
 /// Bytes an encoded bucket (its key and count, postcard varints) takes.

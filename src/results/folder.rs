@@ -344,7 +344,7 @@ impl Manifest {
 
 /// How many chunks of `chunk_size` the blocks ending at `blocks` (empty:
 /// one block of `instances`) make, none straddling two.
-fn chunk_count(blocks: &[u64], instances: u64, chunk_size: u64) -> u64 {
+pub fn chunk_count(blocks: &[u64], instances: u64, chunk_size: u64) -> u64 {
     let size = chunk_size.max(1);
     if blocks.is_empty() {
         return instances.div_ceil(size);
