@@ -62,9 +62,9 @@ pub struct Estimate {
     /// The final files of the whole study.
     pub output_bytes: u64,
     /// Free disk the run needs: the output once (a fresh run stores its
-    /// parts inside the final files); a resume twice (the parts as files of
-    /// their own, and the final files made from them), three times where
-    /// the final files of an earlier finish are still there.
+    /// parts inside the final files); a resume the output and its new
+    /// chunks' share of it again (their parts as files of their own beside
+    /// those already there, then the final files made from them all).
     pub disk_bytes: u64,
     pub memory_bytes: u64,
 }

@@ -137,6 +137,8 @@ fn shards_of_a_sequential_run_aggregate_to_the_single_runs_stop() {
     assert_eq!(a["unused_chunks"], whole - used);
     assert!(whole > used);
     assert_eq!(b["unused_chunks"], 0);
+    let copy = |d: &std::path::Path| scara_mc::results::folder::Manifest::load(d).unwrap().study_copy;
+    assert!(copy(&merged) && copy(&dir.join("single")), "study.toml is the tool's copy in both");
     scara_mc::results::ledger::verify(&merged).expect("rounds.json and the answers are in the ledger");
 }
 

@@ -17,10 +17,11 @@ pub(super) fn open_folder(study: &Study, opts: &RunOptions) -> anyhow::Result<fo
         bail!("--chunk must be at least 1");
     }
     let total = study.instance_count() as u64;
-    if let Some(c) = opts.chunk.filter(|&c| total.div_ceil(c) > MAX_CHUNKS) {
+    let chunks = |c: u64| folder::chunk_count(&study.instance_blocks(), total, c);
+    if let Some(c) = opts.chunk.filter(|&c| chunks(c) > MAX_CHUNKS) {
         bail!(
             "--chunk {c} makes {} chunks of this study's {total} instances, more than {MAX_CHUNKS} (each keeps its footers and manifest entry to the end): use --chunk {} or more, or leave it out",
-            total.div_ceil(c),
+            chunks(c),
             total.div_ceil(MAX_CHUNKS)
         );
     }

@@ -188,16 +188,18 @@ pub(super) fn replay_rounds(
             write_looks(study, shards.out, rounds, None, &looks, (unused, "aggregate"))?;
             let mut report = answered.report;
             report.instances = round.instance_count();
-            report.note = format!(
-                "stopped at {b} of at most {} replicates per cell after {} rounds, as the single run would{} (rounds.json)",
-                study.replicates,
-                looks.len(),
-                if unused > 0 {
-                    format!("; {unused} of the shards' {} chunks were not needed", first.chunks)
-                } else {
-                    String::new()
-                }
-            );
+            let notes: String = answered.notes.iter().map(|n| format!("{n}\n")).collect();
+            report.note = notes
+                + &format!(
+                    "stopped at {b} of at most {} replicates per cell after {} rounds, as the single run would{} (rounds.json)",
+                    study.replicates,
+                    looks.len(),
+                    if unused > 0 {
+                        format!("; {unused} of the shards' {} chunks were not needed", first.chunks)
+                    } else {
+                        String::new()
+                    }
+                );
             return Ok(report);
         }
     }

@@ -89,7 +89,10 @@ pub fn aggregate_shards(dirs: &[PathBuf], out: &Path, force: bool, progress: boo
             manifests[i].part(&dirs[i], c)
         })
         .collect();
-    let shards = Shards { dirs, manifests: &manifests, out, progress };
+    // Whether OUT's study.toml is this aggregate's copy, decided once
+    // (a replay's later rounds find the copy its first wrote).
+    let study_copy = !out.join("study.toml").exists();
+    let shards = Shards { dirs, manifests: &manifests, out, progress, study_copy };
     let mut report = match &study.stop {
         Stop::WhenAnswered { rounds } => {
             // Each round takes the folder's lock to merge, and leaves it to
@@ -113,6 +116,8 @@ pub(super) struct Shards<'a> {
     pub(super) manifests: &'a [folder::Manifest],
     pub(super) out: &'a Path,
     pub(super) progress: bool,
+    /// Whether the study.toml in `out` is the aggregate's copy.
+    pub(super) study_copy: bool,
 }
 
 /// Publishes into `out` the final files of `parts` (chunks 0, 1, … of
@@ -124,7 +129,7 @@ pub(super) fn merge_parts(
     parts: &[folder::PartRef],
     shards: &Shards,
 ) -> anyhow::Result<RunReport> {
-    let Shards { dirs, manifests, out, progress } = *shards;
+    let Shards { dirs, manifests, out, progress, study_copy } = *shards;
     let mut merged = first.clone();
     merged.shard = (1, 1);
     merged.done = (0..first.chunks).collect();
@@ -133,7 +138,7 @@ pub(super) fn merge_parts(
     (merged.inline, merged.inline_file, merged.alarms_inline_file) = (Vec::new(), None, None);
     merged.sources = dirs.iter().map(|d| std::path::absolute(d).unwrap_or_else(|_| d.clone())).collect();
     merged.published.clear();
-    merged.study_copy = !out.join("study.toml").exists();
+    merged.study_copy = study_copy;
     // Saved unpublished first: an aggregate killed while it publishes is
     // then known for what it is, and the next one replaces it.
     merged.save(out)?;
