@@ -338,7 +338,7 @@ fn an_aggregate_stopped_while_publishing_is_redone_without_force() {
     rewrite_json(&merged.join("manifest.json"), "published");
     assert!(!verify_cli(&merged).status.success());
     let st = agg();
-    assert!(st.status.success() && text(&st).contains("stopped before it finished publishing"), "{}", text(&st));
+    assert!(st.status.success() && text(&st).contains("stopped before it finished (publishing"), "{}", text(&st));
     assert!(std::fs::read(merged.join("detection.parquet")).unwrap() == whole);
     assert!(verify_cli(&merged).status.success());
 }

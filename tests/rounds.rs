@@ -140,6 +140,16 @@ fn shards_of_a_sequential_run_aggregate_to_the_single_runs_stop() {
     let copy = |d: &std::path::Path| scara_mc::results::folder::Manifest::load(d).unwrap().study_copy;
     assert!(copy(&merged) && copy(&dir.join("single")), "study.toml is the tool's copy in both");
     scara_mc::results::ledger::verify(&merged).expect("rounds.json and the answers are in the ledger");
+    // An aggregate stopped between two rounds' looks says so, and the next
+    // aggregate replaces it without --force.
+    let mut m = scara_mc::results::folder::Manifest::load(&merged).unwrap();
+    m.replaying = true;
+    m.save(&merged).unwrap();
+    let why = scara_mc::results::ledger::verify(&merged).unwrap_err().to_string();
+    assert!(why.contains("stopped before it found its stop"), "{why}");
+    scara_mc::runner::aggregate_shards(&shards, &merged, false, false).unwrap();
+    scara_mc::results::ledger::verify(&merged).unwrap();
+    assert!(!scara_mc::results::folder::Manifest::load(&merged).unwrap().replaying);
 }
 
 /// runs.parquet's rows by cell and replicate, without the instance index

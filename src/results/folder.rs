@@ -108,6 +108,11 @@ pub struct Manifest {
     /// round's chunks are the next round's first ones. Empty: one block.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub blocks: Vec<u64>,
+    /// Set while `aggregate` replays the rounds of a `when_answered` run
+    /// (each round published, then answered and looked at), cleared once
+    /// its stop is written: a folder left with it set was stopped midway.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub replaying: bool,
 }
 
 /// One published file: its SHA-256, the command that wrote it, and whether
@@ -151,6 +156,7 @@ impl Manifest {
             earlier_looks: Vec::new(),
             parts_removed: false,
             blocks,
+            replaying: false,
         }
     }
 

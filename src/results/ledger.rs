@@ -231,6 +231,11 @@ pub fn verify_folder(dir: &Path) -> anyhow::Result<Verified> {
     let m = Manifest::load(dir)?;
     let (mut ok, mut bad, mut notes) = (Vec::new(), Vec::new(), Vec::new());
     check_parts(dir, &m, &mut ok, &mut bad);
+    if m.replaying {
+        bad.push(
+            "an aggregate replaying the rounds of a stop = \"when_answered\" run was stopped before it found its stop: its files are an earlier round's; aggregate the shards again".to_string(),
+        );
+    }
     if m.published.is_empty() {
         let stray: Vec<&str> =
             [RUN_JSON, "summary.parquet", "runs.parquet"].into_iter().filter(|f| dir.join(f).exists()).collect();

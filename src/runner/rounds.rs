@@ -186,6 +186,9 @@ pub(super) fn replay_rounds(
         if done {
             let unused = first.chunks - m.chunks;
             write_looks(study, shards.out, rounds, None, &looks, (unused, "aggregate"))?;
+            let mut m = folder::Manifest::load(shards.out)?;
+            m.replaying = false;
+            m.save(shards.out)?;
             let mut report = answered.report;
             report.instances = round.instance_count();
             let notes: String = answered.notes.iter().map(|n| format!("{n}\n")).collect();

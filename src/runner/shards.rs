@@ -139,6 +139,7 @@ pub(super) fn merge_parts(
     merged.sources = dirs.iter().map(|d| std::path::absolute(d).unwrap_or_else(|_| d.clone())).collect();
     merged.published.clear();
     merged.study_copy = study_copy;
+    merged.replaying = matches!(study.stop, Stop::WhenAnswered { .. });
     // Saved unpublished first: an aggregate killed while it publishes is
     // then known for what it is, and the next one replaces it.
     merged.save(out)?;
@@ -211,7 +212,8 @@ pub(super) fn shards_study(dirs: &[PathBuf], manifests: &[folder::Manifest]) -> 
 /// `force`, cleared of scara-mc's own files (others are kept and named).
 pub(super) fn clear_aggregate_out(out: &Path, study: &Study, force: bool) -> anyhow::Result<()> {
     let contents = Contents::of(out, study)?;
-    let stopped = contents.manifest.as_ref().is_some_and(|m| !m.is_published() && !m.sources.is_empty());
+    let stopped =
+        contents.manifest.as_ref().is_some_and(|m| (!m.is_published() || m.replaying) && !m.sources.is_empty());
     let empty = contents.own.is_empty() && contents.foreign.is_empty() && contents.manifest.is_none();
     if !contents.foreign.is_empty() && !force {
         bail!(
@@ -229,7 +231,7 @@ pub(super) fn clear_aggregate_out(out: &Path, study: &Study, force: bool) -> any
     contents.check_study_place(out)?;
     if stopped {
         eprintln!(
-            "note: {} holds an aggregate that was stopped before it finished publishing; it is made again",
+            "note: {} holds an aggregate that was stopped before it finished (publishing, or replaying rounds); it is made again",
             out.display()
         );
     }
