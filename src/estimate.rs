@@ -240,8 +240,7 @@ impl PartSizes {
 /// inside (a cell's replicates in a block are consecutive; the narrowest
 /// block of a round's order has the most cells per chunk).
 fn cells_per_chunk(study: &Study, chunk: u64) -> f64 {
-    let ends: Vec<u32> = study.round_ends().collect();
-    let narrowest = ends.iter().zip([0].iter().chain(&ends)).map(|(&e, &b)| e - b).min().unwrap_or(1);
+    let narrowest = study.round_blocks().map(|b| b.len()).min().unwrap_or(1);
     (chunk / (narrowest as u64).max(1) + 2).min(study.cells.len() as u64) as f64
 }
 

@@ -16,7 +16,7 @@ use polars::prelude::*;
 
 use crate::io::{self, Hashed, Publication};
 use crate::results::detection::ALARMS;
-use crate::results::folder::{ByteRange, InlinePart, PartKind, PartRef};
+use crate::results::folder::{InlinePart, PartKind, PartRef};
 use crate::results::summary::SummaryTable;
 use crate::results::tally::{DetectionTable, Tally};
 use crate::results::{aggregate, detection, pages, table};
@@ -194,14 +194,7 @@ impl<'a> Summaries<'a> {
         }
         let mut stored = None;
         if let Some((runs_file, alarms_file)) = self.files.as_mut() {
-            let range = runs_file.append(runs_bytes, true)?;
-            let mut p = InlinePart {
-                chunk: parts.chunk,
-                offset: range.start,
-                length: range.end - range.start,
-                tally: None,
-                alarms: None,
-            };
+            let mut p = InlinePart::at(parts.chunk, runs_file.append(runs_bytes, true)?);
             if let Some((_, bytes)) = &parts.tally {
                 p.tally = Some(runs_file.append(bytes.clone(), false)?.into());
             }
@@ -291,7 +284,7 @@ pub fn finalize(
                 let (file, alarms) = copy_parts(parts, &alarms, &out.join(ALARMS), &mut |_, _| Ok(()), quiet)?;
                 file.finish(publication)?;
                 for (p, a) in placed.iter_mut().zip(alarms) {
-                    p.alarms = Some(ByteRange { offset: a.offset, length: a.length });
+                    p.alarms = Some((a.offset..a.offset + a.length).into());
                 }
             }
             copied = Some(placed);
@@ -392,14 +385,7 @@ fn copy_parts(
         let writer = scope.spawn(move || -> anyhow::Result<(GrowingFile, Vec<InlinePart>)> {
             let (mut file, mut placed) = (file, Vec::new());
             for (chunk, bytes, unlisted) in rx {
-                let range = file.append(bytes, true)?;
-                let mut p = InlinePart {
-                    chunk,
-                    offset: range.start,
-                    length: range.end - range.start,
-                    tally: None,
-                    alarms: None,
-                };
+                let mut p = InlinePart::at(chunk, file.append(bytes, true)?);
                 if let Some(b) = unlisted {
                     p.tally = Some(file.append(b, false)?.into());
                 }

@@ -519,6 +519,13 @@ pub struct InlinePart {
     pub alarms: Option<ByteRange>,
 }
 
+impl InlinePart {
+    /// A runs part at `range` of the file, without a tally or alarm part.
+    pub fn at(chunk: u64, range: std::ops::Range<u64>) -> InlinePart {
+        InlinePart { chunk, offset: range.start, length: range.end - range.start, tally: None, alarms: None }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ByteRange {
     pub offset: u64,

@@ -149,7 +149,7 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     if let Some(placed) = &copied {
         manifest.inline = placed.clone();
         manifest.inline_file = Some("runs.parquet".into());
-        let alarms = study.context.evaluate.is_some() && study.write_alarms;
+        let alarms = placed.iter().any(|p| p.alarms.is_some());
         manifest.alarms_inline_file = alarms.then(|| detection::ALARMS.into());
     }
     publish_with_meta(publication, meta, out, &mut manifest, "run")?;
@@ -159,8 +159,8 @@ pub fn run_study(study: &Study, opts: &RunOptions) -> anyhow::Result<RunReport> 
     if !study.write_runs() && !opts.keep_parts {
         remove_state_parts(study, out, &mut manifest)?;
     }
-    // parts/ stays only where it holds parts (a resumed run's); removing a
-    // folder with files in it fails, harmlessly.
+    // parts/ stays only where it holds parts (a round's states, kept for
+    // the next); removing a folder with files in it fails, harmlessly.
     let _ = std::fs::remove_dir(out.join("parts"));
     Ok(RunReport {
         instances: computed,

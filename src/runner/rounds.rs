@@ -102,6 +102,8 @@ pub fn run_to_stop(
     let Stop::WhenAnswered { rounds } = &study.stop else {
         return Ok((run_and_answer(study, opts)?, Vec::new()));
     };
+    // A study that keeps no rows removes its parts once the run has
+    // stopped: a resume of such a folder runs its last round again.
     let again = opts.resume && folder::Manifest::load(&opts.out).is_ok_and(|m| m.parts_removed);
     // Every round in the chunks the whole study would take (a round's are
     // the next one's first), so the last stays within the chunk limit.
@@ -125,7 +127,8 @@ pub fn run_to_stop(
         let round_opts =
             RunOptions { resume, force, extend, chunk, keep_parts: true, earlier_looks, rounds_scale, ..opts.clone() };
         let answered = run_and_answer(&study.round(b), &round_opts)?;
-        let look = look_at(&answered, b, study.cells.len(), t.elapsed().as_secs_f64())?;
+        let simulated = (answered.report.instances / study.cells.len().max(1)) as u32;
+        let look = look_at(&answered, b, simulated, t.elapsed().as_secs_f64())?;
         said(&look);
         let done = look.settled == look.decisions || k + 1 == rounds.len();
         looks.push(look);
@@ -174,13 +177,12 @@ pub(super) fn replay_rounds(
         let c = cut(b);
         (m.instances, m.blocks, m.chunks) = (c.instances, c.blocks, c.chunks);
         let writing = FolderLock::acquire(shards.out, true)?;
-        let mut report = merge_parts(&round, &m, &parts[..m.chunks as usize], shards)?;
+        let report = merge_parts(&round, &m, &parts[..m.chunks as usize], shards)?;
         drop(writing);
-        // What the round adds, as the single run simulated it.
-        report.instances = study.cells.len() * (b - before) as usize;
-        before = b;
         let answered = answer_run(&round, report, shards.out, "aggregate");
-        let look = look_at(&answered, b, study.cells.len(), t.elapsed().as_secs_f64())?;
+        // The replicates the round adds, as the single run simulated them.
+        let look = look_at(&answered, b, b - before, t.elapsed().as_secs_f64())?;
+        before = b;
         let done = look.settled == look.decisions || k + 1 == rounds.len();
         looks.push(look);
         if done {
@@ -190,7 +192,6 @@ pub(super) fn replay_rounds(
             m.replaying = false;
             m.save(shards.out)?;
             let mut report = answered.report;
-            report.instances = round.instance_count();
             let notes: String = answered.notes.iter().map(|n| format!("{n}\n")).collect();
             report.note = notes
                 + &format!(
@@ -235,7 +236,7 @@ fn resumed_round(study: &Study, out: &Path, rounds: &[u32]) -> anyhow::Result<(u
 
 /// The look after a round: its answers' decisions, counted over every
 /// question. A round whose questions were not answered cannot be looked at.
-fn look_at(answered: &Answered, replicates: u32, cells: usize, seconds: f64) -> anyhow::Result<Look> {
+fn look_at(answered: &Answered, replicates: u32, simulated_replicates: u32, seconds: f64) -> anyhow::Result<Look> {
     let answers = match &answered.answers {
         Ok(a) => a,
         Err(e) => bail!("round of {replicates} replicates: its questions were not answered, so it cannot stop: {e:#}"),
@@ -249,7 +250,7 @@ fn look_at(answered: &Answered, replicates: u32, cells: usize, seconds: f64) -> 
         expected_replicates: Some(1.0),
         seconds,
         simulation_seconds: answered.report.simulation_seconds,
-        simulated_replicates: (answered.report.instances / cells.max(1)) as u32,
+        simulated_replicates,
     };
     for a in answers {
         let Some(d) = &a.decisions else { continue };

@@ -11,14 +11,13 @@ impl Study {
     /// [`Study::round_ends`]), cell-major, replicate-minor.
     pub fn cell_and_replicate(&self, index: u32) -> (u32, u32) {
         let cells = self.cells.len() as u64;
-        let (mut start, mut at) = (0u32, index as u64);
-        for end in self.round_ends() {
-            let width = (end - start) as u64;
+        let mut at = index as u64;
+        for block in self.round_blocks() {
+            let width = block.len() as u64;
             if at < cells * width {
-                return ((at / width) as u32, start + (at % width) as u32);
+                return ((at / width) as u32, block.start + (at % width) as u32);
             }
             at -= cells * width;
-            start = end;
         }
         panic!("instance {index} beyond the study's {} instances", self.instance_count())
     }
@@ -27,14 +26,9 @@ impl Study {
     /// ([`Study::cell_and_replicate`] inverted).
     pub fn index_of(&self, cell: u32, replicate: u32) -> u32 {
         let cells = self.cells.len() as u32;
-        let mut start = 0;
-        for end in self.round_ends() {
-            if replicate < end {
-                return cells * start + cell * (end - start) + (replicate - start);
-            }
-            start = end;
-        }
-        panic!("replicate {replicate} beyond the study's {}", self.replicates)
+        let block = self.round_blocks().find(|b| b.contains(&replicate));
+        let Some(b) = block else { panic!("replicate {replicate} beyond the study's {}", self.replicates) };
+        cells * b.start + cell * b.len() as u32 + (replicate - b.start)
     }
 
     /// The instance with global index `index` ([`Study::cell_and_replicate`]).

@@ -455,6 +455,13 @@ impl Study {
         self.earlier_rounds.iter().copied().chain([self.replicates])
     }
 
+    /// The replicates of each block of the instance order, in turn
+    /// (b_{j−1}..b_j of [`Study::round_ends`], from 0).
+    pub fn round_blocks(&self) -> impl Iterator<Item = std::ops::Range<u32>> + '_ {
+        let starts = std::iter::once(0).chain(self.earlier_rounds.iter().copied());
+        starts.zip(self.round_ends()).map(|(a, b)| a..b)
+    }
+
     /// The instances at the end of each block of the instance order
     /// ([`Study::round_ends`] × cells).
     pub fn instance_blocks(&self) -> Vec<u64> {
