@@ -6,7 +6,7 @@
 # There:        bash scripts/gpu-check.sh        (device call: carry ["device-pack"],
 #                                                  timeout_s 590)
 # Rehearsal on lavapipe here, the same script at small sizes:
-#   SIZES="2000 4000" STUDY_REPLICATES=400 EVAL_REPLICATES=500 OUT=/tmp/gpu-check bash scripts/gpu-check.sh
+#   SIZES="2000 4000" STUDY_REPLICATES=400 EVAL_REPLICATES=5000 OUT=/tmp/gpu-check bash scripts/gpu-check.sh
 #
 # Steps, each under its own timeout, all of them inside BUDGET_S (565 s: a
 # step that would overrun it gets what is left, or is skipped):
@@ -265,8 +265,9 @@ for engine in gpu cpu-f32; do
             compile=$(json_number gpu_compile_seconds_total)
             evaluation=$(json_number evaluation)
             outcomes=$(json_number outcomes)
-            awk -v e="${evaluation:-0}" -v o="${outcomes:-0}" -v n="$n" \
-                'BEGIN { printf "evaluate gpu: readback per instance: evaluation %.1f B, outcomes %.1f B\n", e / n, o / n }' >>"$summary"
+            tallied=$(json_number chunks_tallied_on_device)
+            awk -v e="${evaluation:-0}" -v o="${outcomes:-0}" -v n="$n" -v t="${tallied:-?}" \
+                'BEGIN { printf "evaluate gpu: readback per instance: evaluation %.1f B, outcomes %.1f B (chunks tallied on the device: %s)\n", e / n, o / n, t }' >>"$summary"
             if [ -n "$eval_sim" ]; then
                 awk -v w="$wall" -v c="${compile:-0}" -v s="$eval_sim" \
                     'BEGIN { printf "evaluate gpu: host share %.3f s = wall %.3f s - compile %.3f s - simulation alone %.3f s\n", w - c - s, w, c, s }' >>"$summary"

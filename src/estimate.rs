@@ -6,7 +6,7 @@
 use std::path::Path;
 use std::time::Instant;
 
-use crate::engine::Prepared;
+use crate::engine::{Prepared, Tallying};
 use crate::io::bytes;
 use crate::model::instance::{Instance, Outcome};
 use crate::results::folder::{EncodedChunk, PartKind};
@@ -85,11 +85,14 @@ impl Estimate {
         // of three was off by 1.8x in two of three CI runs on a shared
         // 2-core VM), while the fastest alone is a best case the run does
         // not keep up.
+        // The parts are sized from the outcomes' own alarms, so the probe
+        // keeps them (and its tally is the host's).
+        let tallying = Tallying { deadline: study.deadline, keep_alarms: true };
         let mut timings = Vec::with_capacity(PROBE_TIMINGS);
         let mut outcomes = Vec::new();
         for _ in 0..PROBE_TIMINGS {
             let t = Instant::now();
-            outcomes = pool.install(|| prepared.run(&instances, &|_| {}))?.0;
+            outcomes = pool.install(|| prepared.run(&instances, Some(&tallying), &|_| {}))?.outcomes;
             timings.push(t.elapsed().as_secs_f64());
         }
         timings.sort_by(f64::total_cmp);

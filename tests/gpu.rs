@@ -8,7 +8,7 @@ use std::mem::{offset_of, size_of};
 use scara_mc::bench::gpu::{OccupancyPoint, occupancy_knee};
 use scara_mc::engine::gpu::{self, Gpu, GpuError, shader_source, stamp_seconds};
 use scara_mc::engine::lanes::run_batch as run_batch32;
-use scara_mc::engine::layout::{Globals32, Params32, State32, StepRow32};
+use scara_mc::engine::layout::{Globals32, Params32, State32, StepRow32, TallyKey32};
 use scara_mc::model::instance::Outcome;
 use scara_mc::study::Study;
 
@@ -311,6 +311,7 @@ fn shader_structs_match_the_rust_layout() {
         ("State", state, size_of::<State32>()),
         ("StepRow", rows, size_of::<StepRow32>()),
         ("Globals", globals, size_of::<Globals32>()),
+        ("TallyKey", fields!(TallyKey32 { bins, deadline_end }), size_of::<TallyKey32>()),
     ] {
         let (wgsl, span) = wgsl_struct(&module, name);
         assert_eq!(rust, wgsl, "{name}: Rust (field, offset) against WGSL");
@@ -632,4 +633,106 @@ fn gpu_readback_bytes_are_counted_in_run_json() {
     let (n_h, n_lambda, h_max) = (3u64, 4u64, 3u64);
     let words = 3 + 3 + 6 + 6 * h_max + n_h + n_h * n_lambda;
     assert_eq!(bytes["evaluation"].as_u64(), Some(n * words * 4), "{bytes}");
+}
+
+/// The evaluate parity study (every fault type, both generators, the three
+/// rules) with a quill that falls (loss of control in every run of its
+/// cells), detectors armed at 0, 0.3 and 1.2 s, at `control_period`.
+fn tally_study(control_period: f64) -> Study {
+    let text = crate::evaluate::MIXED
+        .replace("replicates = 30", "replicates = 6")
+        .replace("[study]\n", &format!("[study]\ncontrol_period = {control_period}\n"))
+        .replace("[sweep]\n", "[[case]]\nname = \"quill lost\"\nfault.type = \"loss_of_effectiveness\"\nfault.joints = [3]\nfault.magnitude = 1.0\n[sweep]\nstudy.t_arm = [0.0, 0.3, 1.2]\n");
+    Study::from_text(&text, "tally.toml", &repo().join("studies"), "tally").unwrap()
+}
+
+/// The device's tally pass counts what the host counts from the same
+/// evaluation words, bin for bin: every rule, staggered arming, runs that
+/// lose control, at 10 and 5 ms, with batches that split cells (their
+/// counts meet in the one buffer of bins).
+#[test]
+fn gpu_tally_on_the_device_equals_the_host_count() {
+    use scara_mc::engine::Tallying;
+    use scara_mc::engine::gpu::TallyPlace;
+    use scara_mc::engine::tables::Tables32;
+    use scara_mc::results::tally::Tally;
+    let mut gpu = open_gpu();
+    gpu.tally_place = TallyPlace::Device;
+    for (ts, batch) in [(0.01, usize::MAX), (0.01, 100), (0.005, 256)] {
+        let study = tally_study(ts);
+        let instances = study.instances();
+        let ctx = &study.context;
+        let lost = study.cells.iter().filter(|c| c.case == "quill lost").count();
+        assert!(lost >= 9, "{lost} cells that lose control");
+        gpu.batch_limit = batch;
+        let tallying = Tallying { deadline: 0.3, keep_alarms: true };
+        let run = gpu.run_with(&instances, &Tables32::new(ctx), Some(&tallying), &|_| {}).unwrap();
+        assert_eq!(run.config.chunks_tallied_on_device, 1);
+        let device = run.tally.expect("the device counted");
+        let host = Tally::count(ctx, tallying.deadline, &instances, &run.outcomes);
+        assert_eq!(device.cells.len(), study.cells.len());
+        let diverged: u64 = host.cells.values().map(|s| s[0].n_diverged).sum();
+        let detected: u64 = host.cells.values().flat_map(|s| s.iter().map(|t| t.delays().n())).sum();
+        let in_time: u64 = host.cells.values().flat_map(|s| s.iter().map(|t| t.n_alarm_within_deadline)).sum();
+        assert!(diverged > 0 && detected > 0 && in_time > 0, "{diverged} lost, {detected} detected, {in_time} in time");
+        for (cell, settings) in &host.cells {
+            assert_eq!(&device.cells[cell], settings, "t_s {ts}, batches of {batch}: cell {cell}");
+        }
+        assert_eq!(device, host);
+    }
+}
+
+/// A study of 16,000 fault-free runs evaluating 10 h × 30 λ = 300 settings
+/// and keeping no rows: on the GPU its tally is counted on the device, so
+/// the evaluation reads back one chunk's bins, under 16 bytes per
+/// instance, and every table is the one the host's count of the same
+/// alarms gives, byte for byte.
+#[test]
+fn gpu_tally_reads_back_bins_and_leaves_the_tables_unchanged() {
+    use scara_mc::engine::Backend;
+    use scara_mc::engine::gpu::TallyPlace;
+    use scara_mc::runner::{RunOptions, run_study};
+    let lambda = "[2, 2.5, 3, 3.5, 4, 4.5, 5, 5.5, 6, 7, 8, 9, 10, 12, 14, 16, 18, 20, 25, 30, 35, 40, 50, 60, 70, 80, 100, 120, 150, 200]";
+    let text = format!(
+        "[study]\nseed = 9\nreplicates = 16000\nepisode = 0.5\nt_arm = 0.1\n[residual]\ngenerator = \"iid\"\n\
+         [controller]\nswitching = \"never\"\n[evaluate]\nh = {{ from = 1, to = 10, step = 1 }}\nlambda = {lambda}\n\
+         alarms = false\n[output]\nruns = false\n"
+    );
+    let dir = crate::scratch("gpu_tally_bins");
+    std::fs::write(dir.join("t.toml"), text).unwrap();
+    let study = Study::load(&dir.join("t.toml")).unwrap();
+    let n = study.instance_count() as u64;
+    let mut metas = Vec::new();
+    for (place, name) in [(TallyPlace::Auto, "device"), (TallyPlace::Host, "host")] {
+        let mut gpu = open_gpu();
+        gpu.tally_place = place;
+        let out = dir.join(name);
+        run_study(&study, &RunOptions { threads: 2, ..RunOptions::new(Backend::Gpu(std::sync::Arc::new(gpu)), &out) })
+            .unwrap();
+        let meta: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();
+        metas.push(meta);
+    }
+    let (device, host) = (&metas[0], &metas[1]);
+    let steps = 50u64;
+    let bins = 4 * (2 + 300 * (1 + 4 * steps));
+    let chunks = device["dispatch"]["chunks_tallied_on_device"].as_u64().unwrap();
+    assert!(chunks >= 1, "{}", device["dispatch"]);
+    assert_eq!(
+        device["gpu_readback_bytes"]["evaluation"].as_u64(),
+        Some(chunks * bins),
+        "{}",
+        device["gpu_readback_bytes"]
+    );
+    let per_instance = (chunks * bins) as f64 / n as f64;
+    assert!(per_instance <= 16.0, "{per_instance} bytes per instance");
+    let words = 3 + 3 + 6 + 6 * 10 + 10 + 300;
+    assert_eq!(host["gpu_readback_bytes"]["evaluation"].as_u64(), Some(n * words * 4));
+    assert_eq!(host["dispatch"]["chunks_tallied_on_device"].as_u64(), Some(0));
+    // (calibrate and the answers read detection.parquet.)
+    for f in ["detection.parquet", "detection.csv", "summary.parquet", "summary.csv"] {
+        let (a, b) =
+            (std::fs::read(dir.join("device").join(f)).unwrap(), std::fs::read(dir.join("host").join(f)).unwrap());
+        assert!(a == b, "{f} differs between the device's tally and the host's");
+    }
 }

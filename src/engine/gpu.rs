@@ -6,7 +6,9 @@
 //! holds one set of weights, and each group is cut into batches that fit the
 //! adapter's buffer limits and its 65,535 workgroups per dimension. Results
 //! do not depend on the batching: every instance's numbers are its own
-//! (no atomics, no reductions across invocations).
+//! (no atomics, no reductions across invocations). The one exception is
+//! the tally pass ([`super::gpu_tally`]): integer atomic sums, the same in
+//! any order.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -14,16 +16,18 @@ use std::time::{Duration, Instant};
 
 use wgpu::util::DeviceExt;
 
-use super::layout::{Globals32, NO_STEP, Params32, State32};
+use super::gpu_tally::TallyBins;
+use super::layout::{Globals32, NO_STEP, Params32, State32, TallyKey32};
 use super::tables::Tables32;
-use super::{NetKey, groups_by_nets};
+use super::{NetKey, Tallying, groups_by_nets};
 use crate::model::detector::Rule;
 use crate::model::evaluate::{EvalAlarm, EvalGrid};
 use crate::model::instance::{Context, Instance, Outcome};
+use crate::results::tally::Tally;
 
 /// The simulation shader but for its `mulhilo` ([`shader_source`] appends
 /// it), one file per stage as src/engine/lanes.rs has them, in their order.
-const STAGES: [&str; 13] = [
+const STAGES: [&str; 14] = [
     include_str!("../../shaders/stages/layout.wgsl"),
     include_str!("../../shaders/stages/math.wgsl"),
     include_str!("../../shaders/stages/mlp.wgsl"),
@@ -37,6 +41,7 @@ const STAGES: [&str; 13] = [
     include_str!("../../shaders/stages/predict.wgsl"),
     include_str!("../../shaders/stages/integrate.wgsl"),
     include_str!("../../shaders/stages/main.wgsl"),
+    include_str!("../../shaders/stages/tally.wgsl"),
 ];
 /// Philox's 32×32 → 64-bit product from 16-bit halves (every adapter).
 const MULHILO_INT32: &str = include_str!("../../shaders/mulhilo_int32.wgsl");
@@ -175,6 +180,10 @@ pub struct Gpu {
     /// Compiled pipelines by net shape (predictor inputs, hidden, outputs,
     /// increment, classifier hidden), features and workgroup size.
     pipelines: std::sync::Mutex<HashMap<[u32; 10], wgpu::ComputePipeline>>,
+    /// The tally pass's pipelines, by workgroup size.
+    tally_pipelines: std::sync::Mutex<HashMap<u32, wgpu::ComputePipeline>>,
+    /// Where a chunk's detection tally is counted (tests force each place).
+    pub tally_place: TallyPlace,
     /// Largest batch a run may use (tests lower it to check that batching
     /// does not change results).
     pub batch_limit: usize,
@@ -208,6 +217,22 @@ pub struct DispatchConfig {
     pub int64_multiply: bool,
     /// Pipelines compiled in this run (cached ones are not counted).
     pub pipelines_compiled: usize,
+    /// Chunks whose detection tally the device counted (the others' the
+    /// host counted from their evaluation words).
+    pub chunks_tallied_on_device: usize,
+}
+
+/// Where a chunk's detection tally is counted.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TallyPlace {
+    /// On the device where its bins read back fewer bytes than the
+    /// evaluation words would and the outcomes need no alarms of their own.
+    Auto,
+    /// On the device wherever its bins fit one buffer (the words too where
+    /// the outcomes keep their alarms: the tests compare the two counts).
+    Device,
+    /// On the host, from the evaluation words.
+    Host,
 }
 
 /// Where the time went, s.
@@ -227,8 +252,11 @@ pub struct Timing {
     pub timestamp_instance_steps: f64,
     /// Timestamp pairs refused (t0 = 0, t1 ≤ t0, or longer than the wall time).
     pub timestamps_rejected: u32,
-    /// Copying the accumulators back and mapping them.
+    /// Copying the accumulators back and mapping them (the tally's bins
+    /// included).
     pub readback: f64,
+    /// The tally passes, wall clock.
+    pub tally: f64,
 }
 
 /// The bytes a run read back from the device (run.json's
@@ -242,7 +270,11 @@ pub struct ReadbackBytes {
 
 /// A finished GPU run.
 pub struct GpuRun {
+    /// In instance order; `evaluated` is empty where the device counted the
+    /// tally and the outcomes were not asked to keep their alarms.
     pub outcomes: Vec<Outcome>,
+    /// The device's tally of the run's instances, where it counted one.
+    pub tally: Option<Tally>,
     pub config: DispatchConfig,
     pub timing: Timing,
     pub readback: ReadbackBytes,
@@ -268,6 +300,7 @@ impl RunInfo {
         c.min_steps_per_dispatch = c.min_steps_per_dispatch.min(l.min_steps_per_dispatch);
         c.max_steps_per_dispatch = c.max_steps_per_dispatch.max(l.max_steps_per_dispatch);
         c.pipelines_compiled += l.pipelines_compiled;
+        c.chunks_tallied_on_device += l.chunks_tallied_on_device;
         self.readback.outcomes += later.readback.outcomes;
         self.readback.evaluation += later.readback.evaluation;
         let (t, l) = (&mut self.timing, later.timing);
@@ -281,6 +314,7 @@ impl RunInfo {
         t.timestamp_instance_steps += l.timestamp_instance_steps;
         t.timestamps_rejected += l.timestamps_rejected;
         t.readback += l.readback;
+        t.tally += l.tally;
     }
 }
 
@@ -362,6 +396,8 @@ impl Gpu {
             int64,
             module,
             pipelines: Default::default(),
+            tally_pipelines: Default::default(),
+            tally_place: TallyPlace::Auto,
             batch_limit: 0,
             dispatch_seconds: 0.2,
             workgroup,
@@ -384,187 +420,274 @@ impl Gpu {
 
     /// Simulates `instances` and returns their outcomes in order (builds
     /// the study's f32 tables first; a run of many chunks prepares them once
-    /// through [`super::Backend::prepare`]).
+    /// through [`super::Backend::prepare`]). The outcomes keep their one-pass
+    /// alarms; nothing is tallied.
     pub fn run(&self, instances: &[Instance], ctx: &Context, progress: &dyn Fn(usize)) -> Result<GpuRun, GpuError> {
-        self.run_with(instances, &Tables32::new(ctx), progress)
+        self.run_with(instances, &Tables32::new(ctx), None, progress)
     }
 
-    /// Simulates `instances` on the study's f32 `tables`. `progress` gets a
+    /// Simulates `instances` on the study's f32 `tables`, and with
+    /// `tallying` counts their detection tally on the device where
+    /// [`Gpu::tally_place`] says ([`Gpu::device_tally`]). `progress` gets a
     /// count of instances' worth of finished work after every dispatch; the
     /// counts add up to `instances.len()`.
     pub fn run_with(
         &self,
         instances: &[Instance],
         tables: &Tables32,
+        tallying: Option<&Tallying>,
         progress: &dyn Fn(usize),
     ) -> Result<GpuRun, GpuError> {
         // The shader's arrays are sized for these shapes, unchecked (RUNTIME_CHECKS).
         check_shapes(tables)?;
         let start = Instant::now();
-        let (step_rows, fine) = (
-            self.storage("step rows", bytemuck::cast_slice(&tables.step_rows)),
-            self.storage("stages", bytemuck::cast_slice(&padded_fine(&tables.fine))),
-        );
-        let mut timing = Timing { upload: start.elapsed().as_secs_f64(), ..Timing::default() };
-        let mut readback = ReadbackBytes::default();
-        let mut config = DispatchConfig {
-            workgroup: self.workgroup,
-            min_steps_per_dispatch: u32::MAX,
-            int64_multiply: self.int64,
-            ..DispatchConfig::default()
+        let shared = Shared {
+            step_rows: self.storage("step rows", bytemuck::cast_slice(&tables.step_rows)),
+            fine: self.storage("stages", bytemuck::cast_slice(&padded_fine(&tables.fine))),
+            eval: EvalLayout::of(tables.evaluate.as_ref()),
+            tally: self.device_tally(instances, tables, tallying)?,
         };
-        let mut blocks: Vec<(Vec<usize>, Vec<Outcome>)> = Vec::new();
-        // Steps per dispatch, adapted to the measured speed (results do not depend on it).
-        let mut chunk_steps = 8u32;
-
-        let eval = EvalLayout::of(tables.evaluate.as_ref());
-        let grid_buf = self.storage("evaluated settings", bytemuck::cast_slice(&eval.grid));
+        let keep_alarms = shared.eval.stride > 0 && (shared.tally.is_none() || tallying.is_some_and(|t| t.keep_alarms));
+        let mut run = RunRecord {
+            timing: Timing { upload: start.elapsed().as_secs_f64(), ..Timing::default() },
+            readback: ReadbackBytes::default(),
+            config: DispatchConfig {
+                workgroup: self.workgroup,
+                min_steps_per_dispatch: u32::MAX,
+                int64_multiply: self.int64,
+                ..DispatchConfig::default()
+            },
+            // Steps per dispatch, adapted to the measured speed (results do not depend on it).
+            chunk_steps: 8,
+        };
+        let grid_buf = self.storage("evaluated settings", bytemuck::cast_slice(&shared.eval.grid));
         // The evaluation buffer is one binding too: it bounds the batch.
-        let eval_cap = match eval.stride {
+        let eval_cap = match shared.eval.stride {
             0 => usize::MAX,
-            w => {
-                (self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size) / (4 * w as u64)) as usize
-            }
+            w => (self.binding_limit() / (4 * w as u64)) as usize,
         };
         let batch = self.batch_limit.clamp(1, self.max_batch()).min(eval_cap.max(1));
         let groups = groups_by_nets(instances, batch);
         let n_batches = groups.len();
+        let mut blocks: Vec<(Vec<usize>, Vec<Outcome>)> = Vec::new();
         for (b, (key, members)) in groups.into_iter().enumerate() {
-            let words = weights(tables, key);
-            let t0 = Instant::now();
-            let params: Vec<Params32> = members.iter().map(|&i| Params32::from_instance(&instances[i])).collect();
-            let features = Features {
-                eval: eval.stride > 0,
-                cusum: params.iter().any(|p| p.rule == Rule::Cusum as u32),
-                classifier: key.1.is_some(),
-                disturbance: params.iter().any(Params32::disturbed),
+            let name = format!("batch {} of {n_batches} ({} instances)", b + 1, members.len());
+            let batch = Batch { key, members: &members, name: &name, grid: &grid_buf, keep_alarms };
+            let converted = self.run_batch(instances, tables, &shared, batch, &mut run, progress)?;
+            blocks.push((members, converted));
+        }
+        if run.config.dispatches == 0 {
+            run.config.min_steps_per_dispatch = 0;
+        }
+        let tally = match &shared.tally {
+            Some((plan, bins)) => {
+                let t = Instant::now();
+                let words: Vec<u32> = self.read_buffer(bins, plan.bytes(), "the chunk's tally")?;
+                run.readback.evaluation += plan.bytes();
+                run.config.chunks_tallied_on_device += 1;
+                let tally = plan.tally(&words);
+                run.timing.readback += t.elapsed().as_secs_f64();
+                Some(tally)
+            }
+            None => None,
+        };
+        let outcomes = super::in_instance_order(blocks, instances.len());
+        let RunRecord { config, timing, readback, .. } = run;
+        Ok(GpuRun { outcomes, tally, config, timing, readback })
+    }
+
+    /// The bins of `instances`' tally on the device, zeroed, where
+    /// `tallying` asks for a tally and [`Gpu::tally_place`] puts it here:
+    /// `Auto` where the outcomes need no alarms of their own and the bins
+    /// are fewer bytes than the evaluation words (a chunk's cells hold more
+    /// than about 4 · steps runs each), `Device` wherever they fit one
+    /// binding. Every bin counts instances of this chunk, fewer than 2^32.
+    fn device_tally(
+        &self,
+        instances: &[Instance],
+        tables: &Tables32,
+        tallying: Option<&Tallying>,
+    ) -> Result<Option<(TallyBins, wgpu::Buffer)>, GpuError> {
+        let (Some(t), Some(grid)) = (tallying, tables.evaluate.as_ref()) else { return Ok(None) };
+        let asked = match self.tally_place {
+            TallyPlace::Host => false,
+            TallyPlace::Auto => !t.keep_alarms,
+            TallyPlace::Device => true,
+        };
+        if !asked || instances.is_empty() || instances.len() >= u32::MAX as usize {
+            return Ok(None);
+        }
+        let Some(plan) = TallyBins::plan(instances, grid, tables.steps, tables.ts64, t.deadline) else {
+            return Ok(None);
+        };
+        let words_bytes = instances.len() as u64 * 4 * EvalLayout::of(Some(grid)).stride as u64;
+        let fits = plan.bytes() <= self.binding_limit();
+        if !fits || (self.tally_place == TallyPlace::Auto && plan.bytes() > words_bytes) {
+            return Ok(None);
+        }
+        // wgpu hands out every new buffer zeroed.
+        let bins = self.buffer("tally bins", plan.bytes(), wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC);
+        Ok(Some((plan, bins)))
+    }
+
+    /// The largest buffer one binding may hold.
+    fn binding_limit(&self) -> u64 {
+        self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size)
+    }
+
+    /// One batch: uploaded, advanced through every step in dispatches of
+    /// `run.chunk_steps`, tallied on the device where the run has bins,
+    /// and read back as outcomes in the batch's order.
+    fn run_batch(
+        &self,
+        instances: &[Instance],
+        tables: &Tables32,
+        shared: &Shared,
+        batch: Batch,
+        run: &mut RunRecord,
+        progress: &dyn Fn(usize),
+    ) -> Result<Vec<Outcome>, GpuError> {
+        let Batch { key, members, name: batch_name, grid: grid_buf, keep_alarms } = batch;
+        let eval = &shared.eval;
+        let words = weights(tables, key);
+        let t0 = Instant::now();
+        let params: Vec<Params32> = members.iter().map(|&i| Params32::from_instance(&instances[i])).collect();
+        let features = Features {
+            eval: eval.stride > 0,
+            cusum: params.iter().any(|p| p.rule == Rule::Cusum as u32),
+            classifier: key.1.is_some(),
+            disturbance: params.iter().any(Params32::disturbed),
+        };
+        let tp = Instant::now();
+        let (pipeline, compiled) = self.pipeline(tables, key, features, words.len())?;
+        run.config.pipelines_compiled += compiled as usize;
+        let compile = tp.elapsed().as_secs_f64();
+        run.timing.compile += compile;
+        let params_buf = self.storage("params", bytemuck::cast_slice(&params));
+        let weights_buf = self.storage("weights", bytemuck::cast_slice(&words));
+        let state_bytes = (members.len() * std::mem::size_of::<State32>()) as u64;
+        let states = self.buffer("states", state_bytes, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC);
+        let eval_init: Vec<u32> = members.iter().flat_map(|&i| eval.initial(instances[i].detector.rule)).collect();
+        let evals = self.storage_rw("evaluation", bytemuck::cast_slice(&eval_init));
+        let globals_buf = self.buffer(
+            "globals",
+            std::mem::size_of::<Globals32>() as u64,
+            wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        );
+        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("simulate"),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &[
+                entry(0, &globals_buf),
+                entry(1, &params_buf),
+                entry(2, &states),
+                entry(3, &shared.step_rows),
+                entry(4, &shared.fine),
+                entry(5, &weights_buf),
+                entry(6, grid_buf),
+                entry(7, &evals),
+            ],
+        });
+        run.timing.upload += t0.elapsed().as_secs_f64() - compile;
+
+        let t1 = Instant::now();
+        let groups_x = (members.len() as u32).div_ceil(self.workgroup);
+        let mut done = 0u32;
+        let mut reported = 0usize;
+        while done < tables.steps {
+            let n = run.chunk_steps.min(tables.steps - done);
+            let globals = Globals32 {
+                seed_lo: tables.seed as u32,
+                seed_hi: (tables.seed >> 32) as u32,
+                ts: tables.ts,
+                steps: tables.steps,
+                substeps: tables.substeps,
+                fine_rows: tables.fine_rows,
+                count: members.len() as u32,
+                step_begin: done,
+                step_end: done + n,
+                eval_stride: eval.stride,
+                eval_h: eval.n_h,
+                eval_lambda: eval.n_lambda,
+                eval_cusum: eval.n_cusum,
+                eval_h_max: eval.h_max,
+                _pad0: 0,
+                _pad1: 0,
             };
-            let tp = Instant::now();
-            let (pipeline, compiled) = self.pipeline(tables, key, features, words.len())?;
-            let pipeline = &pipeline;
-            config.pipelines_compiled += compiled as usize;
-            let compile = tp.elapsed().as_secs_f64();
-            timing.compile += compile;
-            let params_buf = self.storage("params", bytemuck::cast_slice(&params));
-            let weights_buf = self.storage("weights", bytemuck::cast_slice(&words));
-            let state_bytes = (members.len() * std::mem::size_of::<State32>()) as u64;
-            let states = self.buffer("states", state_bytes, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC);
-            let eval_init: Vec<u32> = members.iter().flat_map(|&i| eval.initial(instances[i].detector.rule)).collect();
-            let evals = self.storage_rw("evaluation", bytemuck::cast_slice(&eval_init));
-            let globals_buf = self.buffer(
-                "globals",
-                std::mem::size_of::<Globals32>() as u64,
-                wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            );
+            self.queue.write_buffer(&globals_buf, 0, bytemuck::bytes_of(&globals));
+            let tc = Instant::now();
+            let what = format!("{batch_name}, dispatch {} (steps {done}–{})", run.config.dispatches + 1, done + n);
+            let stamps = self.dispatch(&pipeline, &bind, groups_x, &what)?;
+            let wall = tc.elapsed().as_secs_f64();
+            run.timed(stamps, self.queue.get_timestamp_period() as f64, wall, members.len() as f64 * n as f64);
+            run.config.dispatches += 1;
+            run.config.min_steps_per_dispatch = run.config.min_steps_per_dispatch.min(n);
+            run.config.max_steps_per_dispatch = run.config.max_steps_per_dispatch.max(n);
+            done += n;
+            let now = members.len() * done as usize / tables.steps as usize;
+            progress(now - reported);
+            reported = now;
+            // Aim the next dispatch at `dispatch_seconds`, growing at most 4× at a time.
+            let per_step = wall / n as f64;
+            let want = (self.dispatch_seconds / per_step.max(1e-9)).clamp(1.0, 4.0 * n as f64);
+            run.chunk_steps = (want as u32).clamp(1, tables.steps);
+        }
+        run.timing.compute += t1.elapsed().as_secs_f64();
+
+        if let Some((plan, bins)) = &shared.tally {
+            let t = Instant::now();
+            let keys: Vec<TallyKey32> = members.iter().map(|&i| plan.keys[i]).collect();
+            let keys_buf = self.storage("tally keys", bytemuck::cast_slice(&keys));
+            let tally = self.tally_pipeline()?;
             let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("simulate"),
-                layout: &pipeline.get_bind_group_layout(0),
+                label: Some("tally"),
+                layout: &tally.get_bind_group_layout(0),
                 entries: &[
                     entry(0, &globals_buf),
                     entry(1, &params_buf),
                     entry(2, &states),
-                    entry(3, &step_rows),
-                    entry(4, &fine),
-                    entry(5, &weights_buf),
-                    entry(6, &grid_buf),
                     entry(7, &evals),
+                    entry(8, &keys_buf),
+                    entry(9, bins),
                 ],
             });
-            timing.upload += t0.elapsed().as_secs_f64() - compile;
-            let batch_name = format!("batch {} of {n_batches} ({} instances)", b + 1, members.len());
-
-            let t1 = Instant::now();
-            let groups_x = (members.len() as u32).div_ceil(self.workgroup);
-            let mut done = 0u32;
-            let mut reported = 0usize;
-            while done < tables.steps {
-                let n = chunk_steps.min(tables.steps - done);
-                let globals = Globals32 {
-                    seed_lo: tables.seed as u32,
-                    seed_hi: (tables.seed >> 32) as u32,
-                    ts: tables.ts,
-                    steps: tables.steps,
-                    substeps: tables.substeps,
-                    fine_rows: tables.fine_rows,
-                    count: members.len() as u32,
-                    step_begin: done,
-                    step_end: done + n,
-                    eval_stride: eval.stride,
-                    eval_h: eval.n_h,
-                    eval_lambda: eval.n_lambda,
-                    eval_cusum: eval.n_cusum,
-                    eval_h_max: eval.h_max,
-                    _pad0: 0,
-                    _pad1: 0,
-                };
-                self.queue.write_buffer(&globals_buf, 0, bytemuck::bytes_of(&globals));
-                let tc = Instant::now();
-                let what = format!("{batch_name}, dispatch {} (steps {done}–{})", config.dispatches + 1, done + n);
-                let stamps = self.dispatch(pipeline, &bind, groups_x, &what)?;
-                let wall = tc.elapsed().as_secs_f64();
-                if let Some(pair) = stamps {
-                    let total = timing.compute_timestamps.get_or_insert(0.0);
-                    match stamp_seconds(pair, self.queue.get_timestamp_period() as f64, wall) {
-                        Some(s) => {
-                            *total += s;
-                            timing.timestamp_instance_steps += members.len() as f64 * n as f64;
-                        }
-                        None => timing.timestamps_rejected += 1,
-                    }
-                }
-                config.dispatches += 1;
-                config.min_steps_per_dispatch = config.min_steps_per_dispatch.min(n);
-                config.max_steps_per_dispatch = config.max_steps_per_dispatch.max(n);
-                done += n;
-                let now = members.len() * done as usize / tables.steps as usize;
-                progress(now - reported);
-                reported = now;
-                // Aim the next dispatch at `dispatch_seconds`, growing at most 4× at a time.
-                let per_step = wall / n as f64;
-                let want = (self.dispatch_seconds / per_step.max(1e-9)).clamp(1.0, 4.0 * n as f64);
-                chunk_steps = (want as u32).clamp(1, tables.steps);
-            }
-            timing.compute += t1.elapsed().as_secs_f64();
-
-            let t2 = Instant::now();
-            let back = self.read_states(&states, state_bytes, &batch_name)?;
-            readback.outcomes += state_bytes;
-            let alarms: Vec<u32> = if eval.stride > 0 {
-                let bytes = (eval_init.len() * 4) as u64;
-                readback.evaluation += bytes;
-                self.read_buffer::<u32>(&evals, bytes, &batch_name)?
-            } else {
-                Vec::new()
-            };
-            // Converted on the rayon pool (about 0.2 s of one core per 10^6
-            // outcomes on the CPU engine's machine); placed after the last batch.
-            let converted: Vec<Outcome> = {
-                use rayon::prelude::*;
-                members
-                    .par_iter()
-                    .zip(&back)
-                    .enumerate()
-                    .map(|(m, (&i, s))| {
-                        let evaluated = if eval.stride > 0 {
-                            let words = &alarms[m * eval.stride as usize..(m + 1) * eval.stride as usize];
-                            eval.alarms(words, instances[i].detector.rule)
-                        } else {
-                            Vec::new()
-                        };
-                        tables.outcome(&instances[i], s, evaluated)
-                    })
-                    .collect()
-            };
-            timing.readback += t2.elapsed().as_secs_f64();
-            config.batches += 1;
-            config.max_batch = config.max_batch.max(members.len());
-            blocks.push((members, converted));
+            self.dispatch(&tally, &bind, groups_x, &format!("{batch_name}, tally"))?;
+            run.timing.tally += t.elapsed().as_secs_f64();
         }
-        if config.dispatches == 0 {
-            config.min_steps_per_dispatch = 0;
-        }
-        let outcomes = super::in_instance_order(blocks, instances.len());
-        Ok(GpuRun { outcomes, config, timing, readback })
+
+        let t2 = Instant::now();
+        let back = self.read_states(&states, state_bytes, batch_name)?;
+        run.readback.outcomes += state_bytes;
+        let alarms: Vec<u32> = if keep_alarms {
+            let bytes = (eval_init.len() * 4) as u64;
+            run.readback.evaluation += bytes;
+            self.read_buffer::<u32>(&evals, bytes, batch_name)?
+        } else {
+            Vec::new()
+        };
+        // Converted on the rayon pool (about 0.2 s of one core per 10^6
+        // outcomes on the CPU engine's machine); placed after the last batch.
+        let converted: Vec<Outcome> = {
+            use rayon::prelude::*;
+            members
+                .par_iter()
+                .zip(&back)
+                .enumerate()
+                .map(|(m, (&i, s))| {
+                    let evaluated = if keep_alarms {
+                        let words = &alarms[m * eval.stride as usize..(m + 1) * eval.stride as usize];
+                        eval.alarms(words, instances[i].detector.rule)
+                    } else {
+                        Vec::new()
+                    };
+                    tables.outcome(&instances[i], s, evaluated)
+                })
+                .collect()
+        };
+        run.timing.readback += t2.elapsed().as_secs_f64();
+        run.config.batches += 1;
+        run.config.max_batch = run.config.max_batch.max(members.len());
+        Ok(converted)
     }
 
     pub(crate) fn buffer(&self, label: &str, size: u64, usage: wgpu::BufferUsages) -> wgpu::Buffer {
@@ -594,9 +717,7 @@ impl Gpu {
 
     /// The pipeline for a (predictor, classifier) pair whose weights take
     /// `weight_words`, compiled once per shape, and whether this call
-    /// compiled it. The driver's compiler runs
-    /// inside out-of-memory, internal and validation scopes, so a failure
-    /// comes back with its reason instead of losing the device unexplained.
+    /// compiled it ([`Gpu::compile`]).
     fn pipeline(
         &self,
         tables: &Tables32,
@@ -636,15 +757,52 @@ impl Gpu {
             ("HAS_DISTURBANCE", features.disturbance as u8 as f64),
         ];
         let started = Instant::now();
+        let compiled = self.compile("main", &constants).map_err(|reason| {
+            let shape = format!(
+                "a {}-{}-{} predictor{} with a classifier of {} hidden units, workgroup {}",
+                pred.inputs,
+                pred.hidden,
+                pred.outputs,
+                if *increment { " (increment)" } else { "" },
+                cls_hidden,
+                self.workgroup
+            );
+            GpuError::Pipeline { shape, reason }
+        })?;
+        cache.insert(shape, compiled.clone());
+        *self.compiled_seconds.lock().expect("compile time lock") += started.elapsed().as_secs_f64();
+        Ok((compiled, true))
+    }
+
+    /// The tally pass's pipeline ([`TallyBins`]), compiled once per workgroup size.
+    fn tally_pipeline(&self) -> Result<wgpu::ComputePipeline, GpuError> {
+        let mut cache = self.tally_pipelines.lock().expect("pipeline cache lock");
+        if let Some(p) = cache.get(&self.workgroup) {
+            return Ok(p.clone());
+        }
+        let started = Instant::now();
+        let compiled = self.compile("tally", &[("WORKGROUP", self.workgroup as f64)]).map_err(|reason| {
+            GpuError::Pipeline { shape: format!("the tally pass, workgroup {}", self.workgroup), reason }
+        })?;
+        cache.insert(self.workgroup, compiled.clone());
+        *self.compiled_seconds.lock().expect("compile time lock") += started.elapsed().as_secs_f64();
+        Ok(compiled)
+    }
+
+    /// Compiles the shader's entry point `entry` with override `constants`
+    /// inside out-of-memory, internal and validation scopes, so a failure
+    /// comes back with the driver's reason instead of losing the device
+    /// unexplained.
+    fn compile(&self, entry: &str, constants: &[(&str, f64)]) -> Result<wgpu::ComputePipeline, String> {
         let scopes = [wgpu::ErrorFilter::OutOfMemory, wgpu::ErrorFilter::Internal, wgpu::ErrorFilter::Validation]
             .map(|f| self.device.push_error_scope(f));
         let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some("simulate"),
+            label: Some(entry),
             layout: None,
             module: &self.module,
-            entry_point: Some("main"),
+            entry_point: Some(entry),
             compilation_options: wgpu::PipelineCompilationOptions {
-                constants: &constants,
+                constants,
                 zero_initialize_workgroup_memory: false,
             },
             cache: None,
@@ -656,21 +814,10 @@ impl Gpu {
             .filter_map(|scope| pollster::block_on(scope.pop()))
             .map(|e| e.to_string())
             .collect();
-        if let Some(reason) = self.fault().or(if reasons.is_empty() { None } else { Some(reasons.join("; ")) }) {
-            let shape = format!(
-                "a {}-{}-{} predictor{} with a classifier of {} hidden units, workgroup {}",
-                pred.inputs,
-                pred.hidden,
-                pred.outputs,
-                if *increment { " (increment)" } else { "" },
-                cls_hidden,
-                self.workgroup
-            );
-            return Err(GpuError::Pipeline { shape, reason });
+        match self.fault().or(if reasons.is_empty() { None } else { Some(reasons.join("; ")) }) {
+            Some(reason) => Err(reason),
+            None => Ok(pipeline),
         }
-        cache.insert(shape, pipeline.clone());
-        *self.compiled_seconds.lock().expect("compile time lock") += started.elapsed().as_secs_f64();
-        Ok((pipeline, true))
     }
 
     /// Seconds this device has spent compiling pipelines since it opened
@@ -795,6 +942,52 @@ impl Gpu {
         };
         buffer.unmap();
         Ok(out)
+    }
+}
+
+/// What every batch of a run shares: the reference tables, the evaluation's
+/// layout and the chunk's tally bins, where the device counts them.
+struct Shared {
+    step_rows: wgpu::Buffer,
+    fine: wgpu::Buffer,
+    eval: EvalLayout,
+    tally: Option<(TallyBins, wgpu::Buffer)>,
+}
+
+/// One batch: instances of one pair of nets.
+struct Batch<'a> {
+    key: NetKey,
+    members: &'a [usize],
+    /// The batch as errors name it.
+    name: &'a str,
+    grid: &'a wgpu::Buffer,
+    /// Whether the outcomes keep their one-pass alarms (the words are read back).
+    keep_alarms: bool,
+}
+
+/// What a run records as its batches go, and the dispatch length it has
+/// adapted to.
+struct RunRecord {
+    timing: Timing,
+    readback: ReadbackBytes,
+    config: DispatchConfig,
+    chunk_steps: u32,
+}
+
+impl RunRecord {
+    /// Counts a dispatch's timestamp pair (`period_ns` a tick) where it
+    /// passes [`stamp_seconds`]'s checks against the `wall` time.
+    fn timed(&mut self, stamps: Option<[u64; 2]>, period_ns: f64, wall: f64, instance_steps: f64) {
+        let Some(pair) = stamps else { return };
+        let t = &mut self.timing;
+        let total = t.compute_timestamps.get_or_insert(0.0);
+        match stamp_seconds(pair, period_ns, wall) {
+            Some(s) => {
+                *total += s;
+                t.timestamp_instance_steps += instance_steps;
+            }
+            None => t.timestamps_rejected += 1,
+        }
     }
 }
 

@@ -281,6 +281,18 @@ pub struct Globals32 {
     pub _pad1: u32,
 }
 
+/// Where one instance's counts go in the device's tally
+/// (shaders/stages/tally.wgsl, laid out by [`super::gpu_tally`]).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
+pub struct TallyKey32 {
+    /// The first word of its cell's bins.
+    pub bins: u32,
+    /// [`crate::model::instance::deadline_end`]: an alarm at k is within
+    /// the deadline when k_f ≤ k < this.
+    pub deadline_end: u32,
+}
+
 /// Reinterprets `LANES` structs of 4-byte words as one struct of lane
 /// vectors with the same fields in the same order (word f of lane l goes to
 /// word f·LANES + l), and back. This is how the lanes engine gathers its

@@ -15,9 +15,12 @@
 
 use std::sync::Arc;
 
+use crate::Real;
 use crate::model::instance::{Context, Instance, Outcome};
+use crate::results::tally::Tally;
 
 pub mod gpu;
+pub mod gpu_tally;
 pub mod lane_eval;
 pub mod lanes;
 pub mod layout;
@@ -137,29 +140,59 @@ pub struct Prepared<'a> {
     tables: Option<Tables32>,
 }
 
+/// What a run of a study with `[evaluate]` counts besides its outcomes:
+/// the detection tally (docs/MODEL.md §11.4), for the deadline D.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tallying {
+    pub deadline: Real,
+    /// Whether each outcome must keep its one-pass alarms too
+    /// (`Outcome::evaluated`, for alarms.parquet or the host's count).
+    pub keep_alarms: bool,
+}
+
+/// A chunk's outcomes in instance order and, where the GPU counted it, the
+/// chunk's tally (then the outcomes may leave `evaluated` empty); the host
+/// counts the rest from the outcomes ([`Simulated::tally`]).
+pub struct Simulated {
+    pub outcomes: Vec<Outcome>,
+    pub tally: Option<Tally>,
+    /// What the GPU recorded of its dispatches.
+    pub info: Option<gpu::RunInfo>,
+}
+
+impl Simulated {
+    /// The chunk's tally: the device's, or counted here from the outcomes'
+    /// alarms (None when the study evaluates nothing).
+    pub fn tally(&mut self, ctx: &Context, deadline: Real, instances: &[Instance]) -> Option<Tally> {
+        ctx.evaluate.as_ref()?;
+        Some(self.tally.take().unwrap_or_else(|| Tally::count(ctx, deadline, instances, &self.outcomes)))
+    }
+}
+
 impl Prepared<'_> {
     /// Outcomes of `instances`, in their order (CPU engines on the current
-    /// rayon pool), and what the GPU recorded of its dispatches.
+    /// rayon pool), what the GPU recorded of its dispatches and, on the GPU
+    /// with `tallying`, the tally it counted where that reads back less.
     pub fn run(
         &self,
         instances: &[Instance],
+        tallying: Option<&Tallying>,
         progress: &(dyn Fn(usize) + Sync),
-    ) -> Result<(Vec<Outcome>, Option<gpu::RunInfo>), GpuError> {
+    ) -> Result<Simulated, GpuError> {
         let tables = || self.tables.as_ref().expect("prepared with f32 tables");
+        let cpu = |outcomes| Simulated { outcomes, tally: None, info: None };
         Ok(match self.backend {
-            Backend::Cpu(Engine::CpuF64) => (reference::run_batch(instances, self.ctx, progress), None),
-            Backend::Cpu(Engine::CpuF32) => (lanes::run(instances, tables(), progress), None),
+            Backend::Cpu(Engine::CpuF64) => cpu(reference::run_batch(instances, self.ctx, progress)),
+            Backend::Cpu(Engine::CpuF32) => cpu(lanes::run(instances, tables(), progress)),
             Backend::Gpu(g) => {
-                let run = g.run_with(instances, tables(), progress)?;
-                (
-                    run.outcomes,
-                    Some(gpu::RunInfo {
-                        adapter: g.adapter.clone(),
-                        config: run.config,
-                        timing: run.timing,
-                        readback: run.readback,
-                    }),
-                )
+                let run = g.run_with(instances, tables(), tallying, progress)?;
+                let info = gpu::RunInfo {
+                    adapter: g.adapter.clone(),
+                    config: run.config,
+                    timing: run.timing,
+                    readback: run.readback,
+                };
+                Simulated { outcomes: run.outcomes, tally: run.tally, info: Some(info) }
             }
         })
     }

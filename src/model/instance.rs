@@ -246,6 +246,25 @@ pub fn alarm_within_deadline(fault: &FaultParams, step: Option<u32>, ts: Real, d
     step.is_some_and(|k| k >= fault.onset_step && k as Real * ts <= fault.onset + deadline)
 }
 
+/// The steps k < `end` of 0..`steps` at which k·t_s ≤ t_f + D, as one
+/// integer (the product grows with k, so they are a prefix): an alarm at
+/// k < `steps` is within the deadline exactly when `onset_step ≤ k < end`,
+/// the comparison the device's tally makes (shaders/stages/tally.wgsl)
+/// where it has no f64.
+pub fn deadline_end(fault: &FaultParams, ts: Real, deadline: Real, steps: u32) -> u32 {
+    let limit = fault.onset + deadline;
+    let (mut lo, mut hi) = (0u32, steps);
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if mid as Real * ts <= limit {
+            lo = mid + 1;
+        } else {
+            hi = mid;
+        }
+    }
+    lo
+}
+
 /// The outcome columns from the accumulators: one definition for every backend.
 pub fn finish(inst: &Instance, steps: u32, ts: Real, acc: Accumulated) -> Outcome {
     let fault = inst.fault;
@@ -284,5 +303,37 @@ pub fn finish(inst: &Instance, steps: u32, ts: Real, acc: Accumulated) -> Outcom
         z_steps: acc.consistency.n,
         z_rms,
         z_lag1,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The integer bound says what the f64 comparison says, step for step,
+    /// at onsets and deadlines that fall on, just off and between steps.
+    #[test]
+    fn the_deadline_end_is_the_f64_comparison() {
+        let steps = 400;
+        for ts in [0.01, 0.005, 0.003] {
+            for i in 0..300 {
+                // Every third onset on a step exactly.
+                let drawn = crate::model::rng::uniform(7, i, 0, 0) * 3.0;
+                let onset = if i % 3 == 0 { (drawn / ts).floor() * ts } else { drawn };
+                let step = crate::model::faults::first_step_at(onset, ts);
+                for deadline in [0.0, 0.1, 0.25, 0.3, 0.7 * ts, 1.0, 1e9] {
+                    let fault = FaultParams::none(onset, step);
+                    let end = deadline_end(&fault, ts, deadline, steps);
+                    for k in 0..steps {
+                        let within = k >= fault.onset_step && k < end;
+                        assert_eq!(
+                            alarm_within_deadline(&fault, Some(k), ts, deadline),
+                            within,
+                            "ts {ts} t_f {onset} D {deadline} k {k}"
+                        );
+                    }
+                }
+            }
+        }
     }
 }

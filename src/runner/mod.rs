@@ -9,16 +9,15 @@ use std::time::{Duration, Instant};
 use anyhow::{Context as _, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::engine::{Backend, Engine, Prepared, gpu};
+use crate::engine::{Backend, Engine, Prepared, Simulated, Tallying, gpu};
 use crate::estimate::{Estimate, Plan};
 use crate::io::{self, FolderLock, Publication};
 use crate::model::detector::Rule;
-use crate::model::instance::{Instance, Outcome};
+use crate::model::instance::Instance;
 use crate::results::finalize::{self, ChunkParts, Summaries};
 use crate::results::folder::{self, EncodedChunk, PartKind};
 use crate::results::ledger::{Contents, StudyFile};
 use crate::results::summary::SummaryTable;
-use crate::results::tally::Tally;
 use crate::results::{aggregate, detection};
 use crate::study::{Rows, Study};
 

@@ -32,12 +32,14 @@ pub(super) fn progress_bar(len: u64, show: bool, unit: &str) -> ProgressBar {
 /// Simulates `instances`, in their order, on the prepared backend, with
 /// progress to `bar`.
 pub fn simulate(
+    study: &Study,
     prepared: &Prepared,
     instances: &[Instance],
     pool: &rayon::ThreadPool,
     bar: &ProgressBar,
-) -> anyhow::Result<(Vec<Outcome>, Option<gpu::RunInfo>)> {
-    Ok(pool.install(|| prepared.run(instances, &|n| bar.inc(n as u64)))?)
+) -> anyhow::Result<Simulated> {
+    let tallying = Tallying { deadline: study.deadline, keep_alarms: study.write_alarms };
+    Ok(pool.install(|| prepared.run(instances, Some(&tallying), &|n| bar.inc(n as u64)))?)
 }
 
 /// Simulates every instance of `study` chunk by chunk as `run` does
@@ -53,7 +55,7 @@ pub fn simulate_study(study: &Study, backend: &Backend, threads: usize, chunk: O
     let bar = ProgressBar::hidden();
     for first in (0..total).step_by(chunk as usize) {
         let instances = expand(study, first as u32..(first + chunk).min(total) as u32, &pool);
-        simulate(&prepared, &instances, &pool, &bar)?;
+        simulate(study, &prepared, &instances, &pool, &bar)?;
     }
     Ok(start.elapsed().as_secs_f64())
 }
@@ -277,12 +279,13 @@ fn run_chunks(
         let previous = unwritten.take();
         let (simulated, written) = pool.install(|| {
             rayon::join(
-                || (simulate(prepared, &instances, pool, bar), t.elapsed().as_secs_f64()),
+                || (simulate(study, prepared, &instances, pool, bar), t.elapsed().as_secs_f64()),
                 || previous.map(|p| writer.write(p)).transpose(),
             )
         });
         written?;
-        let ((outcomes, chunk_info), seconds) = (simulated.0?, simulated.1);
+        let (mut simulated, seconds) = (simulated.0?, simulated.1);
+        let chunk_info = simulated.info.take();
         ran.sim_seconds += seconds;
         // run.json's GPU record covers every chunk, not only the last.
         match (&mut ran.info, chunk_info) {
@@ -290,7 +293,7 @@ fn run_chunks(
             (None, more) => ran.info = more,
             (Some(_), None) => {}
         }
-        unwritten = Some((c, instances, outcomes));
+        unwritten = Some((c, instances, simulated));
     }
     if let Some(last) = unwritten {
         writer.write(last)?;
@@ -298,8 +301,9 @@ fn run_chunks(
     Ok(ran)
 }
 
-/// A chunk's number, instances and outcomes, waiting to be written.
-type ChunkOutcomes = (u64, Vec<Instance>, Vec<Outcome>);
+/// A chunk's number, instances and outcomes (the device's tally with them,
+/// where it counted one), waiting to be written.
+type ChunkOutcomes = (u64, Vec<Instance>, Simulated);
 
 /// Turns each finished chunk into its parts, records them in the manifest
 /// and hands it to the saver thread.
@@ -325,12 +329,13 @@ impl<'a> ChunkWriter<'a> {
         Ok(ChunkWriter { study, out, manifest, saver: ManifestSaver::new(out), summaries })
     }
 
-    fn write(&mut self, (c, instances, outcomes): ChunkOutcomes) -> anyhow::Result<()> {
+    fn write(&mut self, (c, instances, mut simulated): ChunkOutcomes) -> anyhow::Result<()> {
         let study = self.study;
+        let tally = simulated.tally(&study.context, study.deadline, &instances);
+        let outcomes = simulated.outcomes;
         let mut runs = aggregate::runs_frame(study, &instances, &outcomes)?;
         // A study that keeps no rows stores its cells' summary states instead.
         let mut states = (!study.write_runs()).then(|| SummaryTable::new(study).states_frame(&runs)).transpose()?;
-        let tally = study.context.evaluate.is_some().then(|| Tally::of(study, &instances, &outcomes));
         let mut tally_frame = tally.as_ref().map(|t| t.frame()).transpose()?;
         let mut alarms = detection::alarms_frame(study, &instances, &outcomes)?;
         let mut sample = study.sample_runs().map(|n| aggregate::first_replicates(&runs, n)).transpose()?;
