@@ -298,15 +298,22 @@ fn encoded_size(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> 
 }
 
 /// Peak memory: the base; two chunks in memory (one simulating, one being
-/// written: instances, outcomes with their evaluated alarms, and their
+/// written: instances, outcomes with their evaluated alarms unless the GPU
+/// counts the tally itself, and their
 /// frames, about three times their encoded size); the summary's exact
 /// values of the cells open at once (every cell in a round after the
 /// first, [`Study::cells_recur`]); and what each chunk keeps to the end
 /// (its manifest entry, its parts' footers).
 fn memory(study: &Study, chunk: u64, chunks: u64, sizes: &PartSizes, gpu: bool) -> u64 {
+    // Where the GPU counts a chunk's tally itself, no outcome keeps its alarms.
+    let cells = cells_per_chunk(study, chunk) as u64;
+    let on_device = gpu
+        && !study.write_alarms
+        && crate::engine::gpu_tally::surely_on_device(cells, sizes.settings, study.context.steps, chunk);
+    let alarms = if on_device { 0 } else { sizes.settings };
     let in_memory = std::mem::size_of::<Instance>()
         + std::mem::size_of::<Outcome>()
-        + sizes.settings * std::mem::size_of::<crate::model::evaluate::EvalAlarm>();
+        + alarms * std::mem::size_of::<crate::model::evaluate::EvalAlarm>();
     let per_chunk = 3.0 * sizes.chunk_bytes(study, chunk);
     let two_chunks = 2.0 * (chunk as f64 * (in_memory as f64 + 3.0 * sizes.per_instance) + per_chunk);
     let replicates = study.replicates as u64;

@@ -636,25 +636,34 @@ fn gpu_readback_bytes_are_counted_in_run_json() {
 }
 
 /// The evaluate parity study (every fault type, both generators, the three
-/// rules) with a quill that falls (loss of control in every run of its
-/// cells), detectors armed at 0, 0.3 and 1.2 s, at `control_period`.
+/// rules) with runs that lose control after the onset (the quill's actuator
+/// lost), before arming (lost at 0.2 s), and before the onset, in faulty
+/// and fault-free runs (torque limits too low to hold the quill), a fault at the episode's
+/// last step, and detectors armed at 0, 0.3 and 1.2 s, at `control_period`.
 fn tally_study(control_period: f64) -> Study {
+    let cases = "[[case]]\nname = \"quill lost\"\nfault.type = \"loss_of_effectiveness\"\nfault.joints = [3]\nfault.magnitude = 1.0\n\
+                 [[case]]\nname = \"quill lost early\"\nfault.type = \"loss_of_effectiveness\"\nfault.joints = [3]\nfault.magnitude = 1.0\nfault.onset = 0.2\n\
+                 [[case]]\nname = \"weak\"\nfault.type = \"none\"\ncontroller.torque_limit = [0.01, 0.01, 0.01]\n\
+                 [[case]]\nname = \"weak biased\"\nfault.type = \"bias\"\nfault.magnitude = 1e-3\ncontroller.torque_limit = [0.01, 0.01, 0.01]\n\
+                 [[case]]\nname = \"late\"\nfault.type = \"bias\"\nfault.magnitude = 1e-2\nfault.onset = 2.995\n";
     let text = crate::evaluate::MIXED
         .replace("replicates = 30", "replicates = 6")
         .replace("[study]\n", &format!("[study]\ncontrol_period = {control_period}\n"))
-        .replace("[sweep]\n", "[[case]]\nname = \"quill lost\"\nfault.type = \"loss_of_effectiveness\"\nfault.joints = [3]\nfault.magnitude = 1.0\n[sweep]\nstudy.t_arm = [0.0, 0.3, 1.2]\n");
+        .replace("[sweep]\n", &format!("{cases}[sweep]\nstudy.t_arm = [0.0, 0.3, 1.2]\n"));
     Study::from_text(&text, "tally.toml", &repo().join("studies"), "tally").unwrap()
 }
 
 /// The device's tally pass counts what the host counts from the same
-/// evaluation words, bin for bin: every rule, staggered arming, runs that
-/// lose control, at 10 and 5 ms, with batches that split cells (their
+/// evaluation words, bin for bin: every rule, staggered arming, false
+/// alarms, runs that lose control after the onset, before arming and in
+/// fault-free runs, at 10 and 5 ms, with batches that split cells (their
 /// counts meet in the one buffer of bins).
 #[test]
 fn gpu_tally_on_the_device_equals_the_host_count() {
     use scara_mc::engine::Tallying;
     use scara_mc::engine::gpu::TallyPlace;
     use scara_mc::engine::tables::Tables32;
+    use scara_mc::model::faults::FaultKind;
     use scara_mc::results::tally::Tally;
     let mut gpu = open_gpu();
     gpu.tally_place = TallyPlace::Device;
@@ -662,19 +671,35 @@ fn gpu_tally_on_the_device_equals_the_host_count() {
         let study = tally_study(ts);
         let instances = study.instances();
         let ctx = &study.context;
-        let lost = study.cells.iter().filter(|c| c.case == "quill lost").count();
-        assert!(lost >= 9, "{lost} cells that lose control");
         gpu.batch_limit = batch;
         let tallying = Tallying { deadline: 0.3, keep_alarms: true };
         let run = gpu.run_with(&instances, &Tables32::new(ctx), Some(&tallying), &|_| {}).unwrap();
         assert_eq!(run.config.chunks_tallied_on_device, 1);
-        let device = run.tally.expect("the device counted");
+        // What the study must hold for the comparison to mean something.
+        let pairs = || instances.iter().zip(&run.outcomes);
+        let lost = |f: &dyn Fn(&scara_mc::model::instance::Instance, u32) -> bool| {
+            pairs().filter(|(i, o)| o.diverged_step.is_some_and(|k| f(i, k))).count()
+        };
+        let before_arming = lost(&|i, k| k < i.detector.arm_step);
+        let fault_free = lost(&|i, _| i.fault.kind == FaultKind::None);
+        let before_onset = lost(&|i, k| i.fault.kind != FaultKind::None && k < i.fault.onset_step);
+        let last_step = instances.iter().filter(|i| i.fault.onset_step + 1 >= ctx.steps).count();
+        eprintln!(
+            "t_s {ts}: lost before arming {before_arming}, fault-free {fault_free}, faulty before the onset {before_onset}; onset at the last step {last_step}"
+        );
+        assert!(before_arming > 0 && fault_free > 0 && before_onset > 0 && last_step > 0);
+        let device = Tally::from_device(&run.tally.expect("the device counted"));
         let host = Tally::count(ctx, tallying.deadline, &instances, &run.outcomes);
         assert_eq!(device.cells.len(), study.cells.len());
-        let diverged: u64 = host.cells.values().map(|s| s[0].n_diverged).sum();
-        let detected: u64 = host.cells.values().flat_map(|s| s.iter().map(|t| t.delays().n())).sum();
-        let in_time: u64 = host.cells.values().flat_map(|s| s.iter().map(|t| t.n_alarm_within_deadline)).sum();
-        assert!(diverged > 0 && detected > 0 && in_time > 0, "{diverged} lost, {detected} detected, {in_time} in time");
+        let sum = |f: &dyn Fn(&scara_mc::results::tally::SettingTally) -> u64| -> u64 {
+            host.cells.values().flat_map(|s| s.iter().map(f)).sum()
+        };
+        let (false_alarms, detected) = (sum(&|t| t.exposure[1].n()), sum(&|t| t.delays().n()));
+        let (in_time, wrong) = (sum(&|t| t.n_alarm_within_deadline), sum(&|t| t.delay[0].n()));
+        eprintln!(
+            "  false alarms {false_alarms}, detected {detected} ({wrong} naming a wrong joint), in time {in_time}"
+        );
+        assert!(false_alarms > 0 && detected > 0 && in_time > 0 && wrong > 0);
         for (cell, settings) in &host.cells {
             assert_eq!(&device.cells[cell], settings, "t_s {ts}, batches of {batch}: cell {cell}");
         }
@@ -724,6 +749,9 @@ fn gpu_tally_reads_back_bins_and_leaves_the_tables_unchanged() {
         "{}",
         device["gpu_readback_bytes"]
     );
+    // The estimate counts no alarms in memory where it is sure of this.
+    assert!(scara_mc::engine::gpu_tally::surely_on_device(1, 300, steps as u32, n / chunks));
+    assert!(!scara_mc::engine::gpu_tally::surely_on_device(1, 300, steps as u32, 100));
     let per_instance = (chunks * bins) as f64 / n as f64;
     assert!(per_instance <= 16.0, "{per_instance} bytes per instance");
     let words = 3 + 3 + 6 + 6 * 10 + 10 + 300;

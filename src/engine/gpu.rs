@@ -16,14 +16,13 @@ use std::time::{Duration, Instant};
 
 use wgpu::util::DeviceExt;
 
-use super::gpu_tally::TallyBins;
+use super::gpu_tally::{DeviceTally, TallyBins};
 use super::layout::{Globals32, NO_STEP, Params32, State32, TallyKey32};
 use super::tables::Tables32;
 use super::{NetKey, Tallying, groups_by_nets};
 use crate::model::detector::Rule;
 use crate::model::evaluate::{EvalAlarm, EvalGrid};
 use crate::model::instance::{Context, Instance, Outcome};
-use crate::results::tally::Tally;
 
 /// The simulation shader but for its `mulhilo` ([`shader_source`] appends
 /// it), one file per stage as src/engine/lanes.rs has them, in their order.
@@ -255,7 +254,8 @@ pub struct Timing {
     /// Copying the accumulators back and mapping them (the tally's bins
     /// included).
     pub readback: f64,
-    /// The tally passes, wall clock.
+    /// The tally passes, wall clock (their keys' upload included, their
+    /// pipeline's compile not).
     pub tally: f64,
 }
 
@@ -274,7 +274,7 @@ pub struct GpuRun {
     /// tally and the outcomes were not asked to keep their alarms.
     pub outcomes: Vec<Outcome>,
     /// The device's tally of the run's instances, where it counted one.
-    pub tally: Option<Tally>,
+    pub tally: Option<DeviceTally>,
     pub config: DispatchConfig,
     pub timing: Timing,
     pub readback: ReadbackBytes,
@@ -479,15 +479,14 @@ impl Gpu {
         if run.config.dispatches == 0 {
             run.config.min_steps_per_dispatch = 0;
         }
-        let tally = match &shared.tally {
+        let tally = match shared.tally {
             Some((plan, bins)) => {
                 let t = Instant::now();
-                let words: Vec<u32> = self.read_buffer(bins, plan.bytes(), "the chunk's tally")?;
+                let words: Vec<u32> = self.read_buffer(&bins, plan.bytes(), "the chunk's tally")?;
                 run.readback.evaluation += plan.bytes();
                 run.config.chunks_tallied_on_device += 1;
-                let tally = plan.tally(&words);
                 run.timing.readback += t.elapsed().as_secs_f64();
-                Some(tally)
+                Some(plan.counted(words))
             }
             None => None,
         };
@@ -514,7 +513,8 @@ impl Gpu {
             TallyPlace::Auto => !t.keep_alarms,
             TallyPlace::Device => true,
         };
-        if !asked || instances.is_empty() || instances.len() >= u32::MAX as usize {
+        // An episode of no steps has no dispatch to give the pass its globals.
+        if !asked || instances.is_empty() || instances.len() >= u32::MAX as usize || tables.steps == 0 {
             return Ok(None);
         }
         let Some(plan) = TallyBins::plan(instances, grid, tables.steps, tables.ts64, t.deadline) else {
@@ -638,7 +638,9 @@ impl Gpu {
             let t = Instant::now();
             let keys: Vec<TallyKey32> = members.iter().map(|&i| plan.keys[i]).collect();
             let keys_buf = self.storage("tally keys", bytemuck::cast_slice(&keys));
-            let tally = self.tally_pipeline()?;
+            let (tally, compiled) = self.tally_pipeline()?;
+            run.config.pipelines_compiled += compiled.is_some() as usize;
+            run.timing.compile += compiled.unwrap_or(0.0);
             let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("tally"),
                 layout: &tally.get_bind_group_layout(0),
@@ -652,7 +654,7 @@ impl Gpu {
                 ],
             });
             self.dispatch(&tally, &bind, groups_x, &format!("{batch_name}, tally"))?;
-            run.timing.tally += t.elapsed().as_secs_f64();
+            run.timing.tally += t.elapsed().as_secs_f64() - compiled.unwrap_or(0.0);
         }
 
         let t2 = Instant::now();
@@ -774,19 +776,21 @@ impl Gpu {
         Ok((compiled, true))
     }
 
-    /// The tally pass's pipeline ([`TallyBins`]), compiled once per workgroup size.
-    fn tally_pipeline(&self) -> Result<wgpu::ComputePipeline, GpuError> {
+    /// The tally pass's pipeline ([`TallyBins`]), compiled once per
+    /// workgroup size, and the seconds this call took to compile it.
+    fn tally_pipeline(&self) -> Result<(wgpu::ComputePipeline, Option<f64>), GpuError> {
         let mut cache = self.tally_pipelines.lock().expect("pipeline cache lock");
         if let Some(p) = cache.get(&self.workgroup) {
-            return Ok(p.clone());
+            return Ok((p.clone(), None));
         }
         let started = Instant::now();
         let compiled = self.compile("tally", &[("WORKGROUP", self.workgroup as f64)]).map_err(|reason| {
             GpuError::Pipeline { shape: format!("the tally pass, workgroup {}", self.workgroup), reason }
         })?;
         cache.insert(self.workgroup, compiled.clone());
-        *self.compiled_seconds.lock().expect("compile time lock") += started.elapsed().as_secs_f64();
-        Ok(compiled)
+        let seconds = started.elapsed().as_secs_f64();
+        *self.compiled_seconds.lock().expect("compile time lock") += seconds;
+        Ok((compiled, Some(seconds)))
     }
 
     /// Compiles the shader's entry point `entry` with override `constants`
@@ -1092,7 +1096,9 @@ impl EvalLayout {
 /// (older Vulkan robustness, Metal, DX12, GL) they rely on the host's
 /// sizes, which give every index the shader forms a place (instances below
 /// `count`, the step and fine rows of each trajectory, the evaluation words
-/// of `EvalLayout`). Integer division keeps its guard against a zero
+/// of `EvalLayout`, a tally key per instance, and the tally's bins, whose
+/// layout `TallyBins::plan` sizes and each histogram index clamped below
+/// `steps`). Integer division keeps its guard against a zero
 /// divisor.
 pub const RUNTIME_CHECKS: wgpu::ShaderRuntimeChecks = wgpu::ShaderRuntimeChecks {
     bounds_checks: false,

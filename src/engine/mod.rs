@@ -17,7 +17,6 @@ use std::sync::Arc;
 
 use crate::Real;
 use crate::model::instance::{Context, Instance, Outcome};
-use crate::results::tally::Tally;
 
 pub mod gpu;
 pub mod gpu_tally;
@@ -152,21 +151,12 @@ pub struct Tallying {
 
 /// A chunk's outcomes in instance order and, where the GPU counted it, the
 /// chunk's tally (then the outcomes may leave `evaluated` empty); the host
-/// counts the rest from the outcomes ([`Simulated::tally`]).
+/// counts the rest from the outcomes.
 pub struct Simulated {
     pub outcomes: Vec<Outcome>,
-    pub tally: Option<Tally>,
+    pub tally: Option<gpu_tally::DeviceTally>,
     /// What the GPU recorded of its dispatches.
     pub info: Option<gpu::RunInfo>,
-}
-
-impl Simulated {
-    /// The chunk's tally: the device's, or counted here from the outcomes'
-    /// alarms (None when the study evaluates nothing).
-    pub fn tally(&mut self, ctx: &Context, deadline: Real, instances: &[Instance]) -> Option<Tally> {
-        ctx.evaluate.as_ref()?;
-        Some(self.tally.take().unwrap_or_else(|| Tally::count(ctx, deadline, instances, &self.outcomes)))
-    }
 }
 
 impl Prepared<'_> {

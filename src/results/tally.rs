@@ -11,6 +11,7 @@ use anyhow::{Context as _, bail};
 use polars::prelude::*;
 
 use crate::Real;
+use crate::engine::gpu_tally::DeviceTally;
 use crate::model::faults::FaultKind;
 use crate::model::instance::{AlarmMeaning, Context, Instance, Outcome, alarm_within_deadline};
 use crate::results::aggregate::cells_frame;
@@ -99,6 +100,35 @@ impl Tally {
             assert_eq!(o.evaluated.len(), grid.len(rule), "one alarm per evaluated setting");
             let cell = t.cells.entry(o.cell).or_insert_with(|| vec![SettingTally::default(); grid.len(rule)]);
             add_instance(cell, inst, o, ctx.ts, ctx.steps, deadline);
+        }
+        t
+    }
+
+    /// The tally the device counted (shaders/stages/tally.wgsl): the same
+    /// integers [`Tally::count`] makes from the same alarms, with only the
+    /// nonzero histogram values added, as counting run by run adds them.
+    pub fn from_device(device: &DeviceTally) -> Tally {
+        let histogram = |words: &[u32]| {
+            let mut h = Histogram::default();
+            for (v, &c) in words.iter().enumerate().filter(|(_, c)| **c > 0) {
+                h.add(v as u32, c as u64);
+            }
+            h
+        };
+        let mut t = Tally::default();
+        for (cell, bins) in device.cells() {
+            let settings = bins
+                .settings
+                .iter()
+                .map(|s| SettingTally {
+                    n_faulty: bins.n_faulty as u64,
+                    n_diverged: bins.n_diverged as u64,
+                    n_alarm_within_deadline: s.within_deadline as u64,
+                    exposure: [histogram(s.histograms[0]), histogram(s.histograms[1])],
+                    delay: [histogram(s.histograms[2]), histogram(s.histograms[3])],
+                })
+                .collect();
+            t.cells.insert(cell, settings);
         }
         t
     }

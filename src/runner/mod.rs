@@ -18,6 +18,7 @@ use crate::results::finalize::{self, ChunkParts, Summaries};
 use crate::results::folder::{self, EncodedChunk, PartKind};
 use crate::results::ledger::{Contents, StudyFile};
 use crate::results::summary::SummaryTable;
+use crate::results::tally::Tally;
 use crate::results::{aggregate, detection};
 use crate::study::{Rows, Study};
 

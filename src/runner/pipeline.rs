@@ -329,9 +329,13 @@ impl<'a> ChunkWriter<'a> {
         Ok(ChunkWriter { study, out, manifest, saver: ManifestSaver::new(out), summaries })
     }
 
-    fn write(&mut self, (c, instances, mut simulated): ChunkOutcomes) -> anyhow::Result<()> {
+    fn write(&mut self, (c, instances, simulated): ChunkOutcomes) -> anyhow::Result<()> {
         let study = self.study;
-        let tally = simulated.tally(&study.context, study.deadline, &instances);
+        // The device's tally where it counted one, else the host's count of the alarms.
+        let tally = study.context.evaluate.is_some().then(|| match &simulated.tally {
+            Some(device) => Tally::from_device(device),
+            None => Tally::of(study, &instances, &simulated.outcomes),
+        });
         let outcomes = simulated.outcomes;
         let mut runs = aggregate::runs_frame(study, &instances, &outcomes)?;
         // A study that keeps no rows stores its cells' summary states instead.
