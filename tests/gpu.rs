@@ -707,6 +707,17 @@ fn gpu_tally_on_the_device_equals_the_host_count() {
     }
 }
 
+/// `replicates` fault-free runs of 50 steps evaluating 10 h × 30 λ = 300
+/// settings, keeping no rows and no alarm rows.
+fn three_hundred_settings(replicates: u32) -> String {
+    let lambda = "[2, 2.5, 3, 3.5, 4, 4.5, 5, 5.5, 6, 7, 8, 9, 10, 12, 14, 16, 18, 20, 25, 30, 35, 40, 50, 60, 70, 80, 100, 120, 150, 200]";
+    format!(
+        "[study]\nseed = 9\nreplicates = {replicates}\nepisode = 0.5\nt_arm = 0.1\n[residual]\ngenerator = \"iid\"\n\
+         [controller]\nswitching = \"never\"\n[evaluate]\nh = {{ from = 1, to = 10, step = 1 }}\nlambda = {lambda}\n\
+         alarms = false\n[output]\nruns = false\n"
+    )
+}
+
 /// A study of 16,000 fault-free runs evaluating 10 h × 30 λ = 300 settings
 /// and keeping no rows: on the GPU its tally is counted on the device, so
 /// the evaluation reads back one chunk's bins, under 16 bytes per
@@ -717,12 +728,7 @@ fn gpu_tally_reads_back_bins_and_leaves_the_tables_unchanged() {
     use scara_mc::engine::Backend;
     use scara_mc::engine::gpu::TallyPlace;
     use scara_mc::runner::{RunOptions, run_study};
-    let lambda = "[2, 2.5, 3, 3.5, 4, 4.5, 5, 5.5, 6, 7, 8, 9, 10, 12, 14, 16, 18, 20, 25, 30, 35, 40, 50, 60, 70, 80, 100, 120, 150, 200]";
-    let text = format!(
-        "[study]\nseed = 9\nreplicates = 16000\nepisode = 0.5\nt_arm = 0.1\n[residual]\ngenerator = \"iid\"\n\
-         [controller]\nswitching = \"never\"\n[evaluate]\nh = {{ from = 1, to = 10, step = 1 }}\nlambda = {lambda}\n\
-         alarms = false\n[output]\nruns = false\n"
-    );
+    let text = three_hundred_settings(16000);
     let dir = crate::scratch("gpu_tally_bins");
     std::fs::write(dir.join("t.toml"), text).unwrap();
     let study = Study::load(&dir.join("t.toml")).unwrap();
@@ -762,5 +768,46 @@ fn gpu_tally_reads_back_bins_and_leaves_the_tables_unchanged() {
         let (a, b) =
             (std::fs::read(dir.join("device").join(f)).unwrap(), std::fs::read(dir.join("host").join(f)).unwrap());
         assert!(a == b, "{f} differs between the device's tally and the host's");
+    }
+}
+
+/// Tallied on the device chunk by chunk, a study without rows resumes after
+/// an interrupt and aggregates from shards to the same tables as its whole
+/// run, and the resumed folder verifies: the tally parts the device's counts
+/// become are the host's.
+#[test]
+fn gpu_tally_parts_resume_and_aggregate_to_the_same_tables() {
+    use scara_mc::engine::Backend;
+    use scara_mc::runner::{RunOptions, aggregate_shards, run_study};
+    let dir = crate::scratch("gpu_tally_resume");
+    std::fs::write(dir.join("t.toml"), three_hundred_settings(8000)).unwrap();
+    let study = Study::load(&dir.join("t.toml")).unwrap();
+    let backend = Backend::Gpu(std::sync::Arc::new(open_gpu()));
+    let opts =
+        |out: &std::path::Path| RunOptions { chunk: Some(2000), threads: 2, ..RunOptions::new(backend.clone(), out) };
+    let (whole, cut) = (dir.join("whole"), dir.join("cut"));
+    run_study(&study, &opts(&whole)).unwrap();
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(whole.join("run.json")).unwrap()).unwrap();
+    assert_eq!(meta["dispatch"]["chunks_tallied_on_device"].as_u64(), Some(4), "{}", meta["dispatch"]);
+    run_study(&study, &RunOptions { stop_after: Some(2), ..opts(&cut) }).unwrap_err();
+    let resumed = run_study(&study, &RunOptions { resume: true, ..opts(&cut) }).unwrap();
+    assert_eq!(resumed.instances, 4000, "the two chunks left");
+    scara_mc::results::ledger::verify_folder(&cut).unwrap();
+    let shards: Vec<std::path::PathBuf> = (1..=2u64).map(|k| dir.join(format!("shard{k}"))).collect();
+    for (k, d) in shards.iter().enumerate() {
+        run_study(&study, &RunOptions { shard: (k as u64 + 1, 2), ..opts(d) }).unwrap();
+    }
+    let merged = dir.join("merged");
+    aggregate_shards(&shards, &merged, false, false).unwrap();
+    for f in ["detection.parquet", "detection.csv", "summary.parquet", "summary.csv"] {
+        let want = std::fs::read(whole.join(f)).unwrap();
+        for other in [&cut, &merged] {
+            assert!(
+                std::fs::read(other.join(f)).unwrap() == want,
+                "{f} of {} differs from the whole run's",
+                other.display()
+            );
+        }
     }
 }
