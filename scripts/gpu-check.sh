@@ -266,8 +266,9 @@ for engine in gpu cpu-f32; do
             evaluation=$(json_number evaluation)
             outcomes=$(json_number outcomes)
             tallied=$(json_number chunks_tallied_on_device)
-            awk -v e="${evaluation:-0}" -v o="${outcomes:-0}" -v n="$n" -v t="${tallied:-?}" \
-                'BEGIN { printf "evaluate gpu: readback per instance: evaluation %.1f B, outcomes %.1f B (chunks tallied on the device: %s)\n", e / n, o / n, t }' >>"$summary"
+            tally_s=$(json_number tally)
+            awk -v e="${evaluation:-0}" -v o="${outcomes:-0}" -v n="$n" -v t="${tallied:-?}" -v ts="${tally_s:-?}" \
+                'BEGIN { printf "evaluate gpu: readback per instance: evaluation %.1f B, outcomes %.1f B (chunks tallied on the device: %s, their tally passes %s s)\n", e / n, o / n, t, ts }' >>"$summary"
             if [ -n "$eval_sim" ]; then
                 awk -v w="$wall" -v c="${compile:-0}" -v s="$eval_sim" \
                     'BEGIN { printf "evaluate gpu: host share %.3f s = wall %.3f s - compile %.3f s - simulation alone %.3f s\n", w - c - s, w, c, s }' >>"$summary"
