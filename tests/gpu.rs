@@ -672,7 +672,7 @@ fn gpu_tally_on_the_device_equals_the_host_count() {
         let instances = study.instances();
         let ctx = &study.context;
         gpu.batch_limit = batch;
-        let tallying = Tallying { deadline: 0.3, keep_alarms: true };
+        let tallying = Tallying { deadline: study.deadline, keep_alarms: true };
         let run = gpu.run_with(&instances, &Tables32::new(ctx), Some(&tallying), &|_| {}).unwrap();
         assert_eq!(run.config.chunks_tallied_on_device, 1);
         // What the study must hold for the comparison to mean something.
@@ -689,7 +689,7 @@ fn gpu_tally_on_the_device_equals_the_host_count() {
         );
         assert!(before_arming > 0 && fault_free > 0 && before_onset > 0 && last_step > 0);
         let device = Tally::from_device(&run.tally.expect("the device counted"));
-        let host = Tally::count(ctx, tallying.deadline, &instances, &run.outcomes);
+        let host = Tally::of(&study, &instances, &run.outcomes);
         assert_eq!(device.cells.len(), study.cells.len());
         let sum = |f: &dyn Fn(&scara_mc::results::tally::SettingTally) -> u64| -> u64 {
             host.cells.values().flat_map(|s| s.iter().map(f)).sum()

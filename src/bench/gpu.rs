@@ -320,11 +320,7 @@ impl FmaPeak for Gpu {
         let threads = max_groups as u64 * 256;
         let sink = self.buffer("sink", threads * 4, wgpu::BufferUsages::STORAGE);
         let settings = self.buffer("settings", 16, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST);
-        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("fma_peak"),
-            layout: &pipeline.get_bind_group_layout(0),
-            entries: &[entry(0, &settings), entry(1, &sink)],
-        });
+        let bind = self.bind("fma_peak", &pipeline, &[entry(0, &settings), entry(1, &sink)]);
         let mut iterations = 16u32;
         loop {
             let words: [u32; 4] = [iterations, 0.999_999_9f32.to_bits(), 1e-7f32.to_bits(), 0];

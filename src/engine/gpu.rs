@@ -441,11 +441,12 @@ impl Gpu {
         // The shader's arrays are sized for these shapes, unchecked (RUNTIME_CHECKS).
         check_shapes(tables)?;
         let start = Instant::now();
+        let eval = EvalLayout::of(tables.evaluate.as_ref());
         let shared = Shared {
             step_rows: self.storage("step rows", bytemuck::cast_slice(&tables.step_rows)),
             fine: self.storage("stages", bytemuck::cast_slice(&padded_fine(&tables.fine))),
-            eval: EvalLayout::of(tables.evaluate.as_ref()),
-            tally: self.device_tally(instances, tables, tallying)?,
+            tally: self.device_tally(instances, tables, &eval, tallying)?,
+            eval,
         };
         let keep_alarms = shared.eval.stride > 0 && (shared.tally.is_none() || tallying.is_some_and(|t| t.keep_alarms));
         let mut run = RunRecord {
@@ -505,6 +506,7 @@ impl Gpu {
         &self,
         instances: &[Instance],
         tables: &Tables32,
+        eval: &EvalLayout,
         tallying: Option<&Tallying>,
     ) -> Result<Option<(TallyBins, wgpu::Buffer)>, GpuError> {
         let (Some(t), Some(grid)) = (tallying, tables.evaluate.as_ref()) else { return Ok(None) };
@@ -520,7 +522,7 @@ impl Gpu {
         let Some(plan) = TallyBins::plan(instances, grid, tables.steps, tables.ts64, t.deadline) else {
             return Ok(None);
         };
-        let words_bytes = instances.len() as u64 * 4 * EvalLayout::of(Some(grid)).stride as u64;
+        let words_bytes = instances.len() as u64 * 4 * eval.stride as u64;
         let fits = plan.bytes() <= self.binding_limit();
         if !fits || (self.tally_place == TallyPlace::Auto && plan.bytes() > words_bytes) {
             return Ok(None);
@@ -574,10 +576,10 @@ impl Gpu {
             std::mem::size_of::<Globals32>() as u64,
             wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         );
-        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("simulate"),
-            layout: &pipeline.get_bind_group_layout(0),
-            entries: &[
+        let bind = self.bind(
+            "simulate",
+            &pipeline,
+            &[
                 entry(0, &globals_buf),
                 entry(1, &params_buf),
                 entry(2, &states),
@@ -587,7 +589,7 @@ impl Gpu {
                 entry(6, grid_buf),
                 entry(7, &evals),
             ],
-        });
+        );
         run.timing.upload += t0.elapsed().as_secs_f64() - compile;
 
         let t1 = Instant::now();
@@ -641,18 +643,15 @@ impl Gpu {
             let (tally, compiled) = self.tally_pipeline()?;
             run.config.pipelines_compiled += compiled.is_some() as usize;
             run.timing.compile += compiled.unwrap_or(0.0);
-            let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("tally"),
-                layout: &tally.get_bind_group_layout(0),
-                entries: &[
-                    entry(0, &globals_buf),
-                    entry(1, &params_buf),
-                    entry(2, &states),
-                    entry(7, &evals),
-                    entry(8, &keys_buf),
-                    entry(9, bins),
-                ],
-            });
+            let entries = [
+                entry(0, &globals_buf),
+                entry(1, &params_buf),
+                entry(2, &states),
+                entry(7, &evals),
+                entry(8, &keys_buf),
+                entry(9, bins),
+            ];
+            let bind = self.bind("tally", &tally, &entries);
             self.dispatch(&tally, &bind, groups_x, &format!("{batch_name}, tally"))?;
             run.timing.tally += t.elapsed().as_secs_f64() - compiled.unwrap_or(0.0);
         }
@@ -690,6 +689,21 @@ impl Gpu {
         run.config.batches += 1;
         run.config.max_batch = run.config.max_batch.max(members.len());
         Ok(converted)
+    }
+
+    /// The bind group of `pipeline`'s group 0 (its layout derived from the
+    /// bindings its entry point uses): `entries`, exactly those.
+    pub(crate) fn bind(
+        &self,
+        label: &str,
+        pipeline: &wgpu::ComputePipeline,
+        entries: &[wgpu::BindGroupEntry],
+    ) -> wgpu::BindGroup {
+        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(label),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries,
+        })
     }
 
     pub(crate) fn buffer(&self, label: &str, size: u64, usage: wgpu::BufferUsages) -> wgpu::Buffer {

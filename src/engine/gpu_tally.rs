@@ -24,9 +24,15 @@ pub struct TallyBins {
     pub keys: Vec<TallyKey32>,
 }
 
-/// Words of one cell's bins: its two counts, then 1 + 4 · steps per setting.
+/// Words of one setting's bins: its alarms within the deadline, then four
+/// histograms of `steps` words.
+fn setting_words(steps: u32) -> usize {
+    1 + 4 * steps as usize
+}
+
+/// Words of one cell's bins: its two counts, then each setting's.
 pub fn cell_words(settings: usize, steps: u32) -> u64 {
-    2 + settings as u64 * (1 + 4 * steps as u64)
+    2 + (settings * setting_words(steps)) as u64
 }
 
 /// Whether a chunk of `instances` touching at most `cells` cells of
@@ -99,8 +105,7 @@ pub struct CellBins<'a> {
 impl DeviceTally {
     /// Every cell of the chunk, in cell order, with its bins.
     pub fn cells(&self) -> impl Iterator<Item = (u32, CellBins<'_>)> {
-        let steps = self.steps as usize;
-        let per_setting = 1 + 4 * steps;
+        let (steps, per_setting) = (self.steps as usize, setting_words(self.steps));
         self.cells.iter().map(move |(&cell, &(settings, first))| {
             let at = &self.words[first as usize..];
             let settings = (0..settings)

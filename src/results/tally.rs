@@ -13,7 +13,7 @@ use polars::prelude::*;
 use crate::Real;
 use crate::engine::gpu_tally::DeviceTally;
 use crate::model::faults::FaultKind;
-use crate::model::instance::{AlarmMeaning, Context, Instance, Outcome, alarm_within_deadline};
+use crate::model::instance::{AlarmMeaning, Instance, Outcome, alarm_within_deadline};
 use crate::results::aggregate::cells_frame;
 use crate::results::stats::{Histogram, clopper_pearson, garwood, hazard_split_counts, km_median_counts};
 use crate::study::Study;
@@ -77,35 +77,32 @@ impl Tally {
     /// Pieces of 2,048 instances are counted on the rayon pool's idle
     /// workers and merged (integer sums: the same counts in any order).
     pub fn of(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> Tally {
-        Tally::count(&study.context, study.deadline, instances, outcomes)
-    }
-
-    /// [`Tally::of`] from what it uses of a study: the context and the
-    /// deadline D (the GPU's tally pass is held to this).
-    pub fn count(ctx: &Context, deadline: Real, instances: &[Instance], outcomes: &[Outcome]) -> Tally {
         use rayon::prelude::*;
         const PIECE: usize = 2048;
-        let pieces = instances.par_chunks(PIECE).zip(outcomes.par_chunks(PIECE));
-        pieces.map(|(i, o)| Tally::of_piece(ctx, deadline, i, o)).reduce(Tally::default, |mut a, b| {
-            a.merge(b);
-            a
-        })
+        instances.par_chunks(PIECE).zip(outcomes.par_chunks(PIECE)).map(|(i, o)| Tally::of_piece(study, i, o)).reduce(
+            Tally::default,
+            |mut a, b| {
+                a.merge(b);
+                a
+            },
+        )
     }
 
-    fn of_piece(ctx: &Context, deadline: Real, instances: &[Instance], outcomes: &[Outcome]) -> Tally {
+    fn of_piece(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> Tally {
         let mut t = Tally::default();
-        let Some(grid) = ctx.evaluate.as_ref() else { return t };
+        let Some(grid) = study.context.evaluate.as_ref() else { return t };
+        let (ts, steps) = (study.context.ts, study.context.steps);
         for (inst, o) in instances.iter().zip(outcomes) {
             let rule = inst.detector.rule;
             assert_eq!(o.evaluated.len(), grid.len(rule), "one alarm per evaluated setting");
             let cell = t.cells.entry(o.cell).or_insert_with(|| vec![SettingTally::default(); grid.len(rule)]);
-            add_instance(cell, inst, o, ctx.ts, ctx.steps, deadline);
+            add_instance(cell, inst, o, ts, steps, study.deadline);
         }
         t
     }
 
     /// The tally the device counted (shaders/stages/tally.wgsl): the same
-    /// integers [`Tally::count`] makes from the same alarms, with only the
+    /// integers [`Tally::of`] makes from the same alarms, with only the
     /// nonzero histogram values added, as counting run by run adds them.
     pub fn from_device(device: &DeviceTally) -> Tally {
         let histogram = |words: &[u32]| {
