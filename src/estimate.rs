@@ -11,7 +11,7 @@ use crate::io::bytes;
 use crate::model::instance::{Instance, Outcome};
 use crate::results::folder::{EncodedChunk, PartKind};
 use crate::results::tally::Tally;
-use crate::results::{aggregate, detection};
+use crate::results::{detection, runs};
 use crate::study::Study;
 
 /// Instances in the probe: enough to time the engine past its start-up.
@@ -260,7 +260,7 @@ fn state_cap(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> any
     if study.write_runs() || study.replicates as u64 <= SKETCH_EXACT {
         return Ok(None);
     }
-    let runs = aggregate::runs_frame(study, instances, outcomes)?;
+    let runs = runs::runs_frame(study, instances, outcomes)?;
     let mut buckets = 0.0;
     for name in crate::results::table::error_columns() {
         let values: Vec<f64> = runs.column(&name)?.f64()?.iter().flatten().filter(|x| x.is_finite()).collect();
@@ -280,7 +280,7 @@ fn state_cap(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> any
 /// Bytes of the runs and alarms parts of `instances` as one chunk, bytes of
 /// its tally part, and the runs frame's column count.
 fn encoded_size(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> anyhow::Result<(u64, u64, usize)> {
-    let mut runs = aggregate::runs_frame(study, instances, outcomes)?;
+    let mut runs = runs::runs_frame(study, instances, outcomes)?;
     let columns = runs.width();
     if !study.write_runs() {
         // What a study that keeps no rows stores: its cells' summary states.

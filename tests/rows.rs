@@ -120,7 +120,7 @@ fn a_run_keeping_a_sample_of_rows_keeps_those_rows_and_every_table() {
     run_study(&sampled, &opts(&fresh, 25)).unwrap();
     assert_same(&rows, &fresh, &TABLES);
     let all = read_parquet(&rows.join("runs.parquet")).unwrap();
-    let want = scara_mc::results::aggregate::first_replicates(&all, 2).unwrap();
+    let want = scara_mc::results::runs::first_replicates(&all, 2).unwrap();
     let got = read_parquet(&fresh.join("runs.parquet")).unwrap();
     assert_eq!(got.height(), 36 * 2);
     assert!(got.equals_missing(&want), "the sample is the full run's rows of replicates 0 and 1");

@@ -185,28 +185,35 @@ impl<'a> Summaries<'a> {
     }
 
     /// Takes the next chunk's parts; returns where they now lie in the
-    /// growing files (None without files).
+    /// growing files (None without files). The summary and the files take
+    /// them side by side (the appends' hashing and writing are as long as
+    /// the summary), so a chunk written while no other work waits, as the
+    /// last one is, takes both workers.
     pub fn push(&mut self, parts: ChunkParts) -> anyhow::Result<Option<InlinePart>> {
-        let (runs, runs_bytes) = parts.runs;
-        match parts.states {
-            Some(states) => self.diverged += self.runs.push_states(states)? as usize,
-            None => self.push_runs(runs)?,
-        }
-        let mut stored = None;
-        if let Some((runs_file, alarms_file)) = self.files.as_mut() {
-            let mut p = InlinePart::at(parts.chunk, runs_file.append(runs_bytes, true)?);
-            if let Some((_, bytes)) = &parts.tally {
-                p.tally = Some(runs_file.append(bytes.clone(), false)?.into());
+        let ChunkParts { chunk, runs: (runs, runs_bytes), states, tally, alarms } = parts;
+        let (tally, tally_bytes) = tally.unzip();
+        let Summaries { runs: table, detection, diverged, files } = self;
+        let summarise = || -> anyhow::Result<()> {
+            match states {
+                Some(states) => *diverged += table.push_states(states)? as usize,
+                None => add_runs(table, diverged, runs)?,
             }
-            if let (Some(file), Some(bytes)) = (alarms_file.as_mut(), parts.alarms) {
+            tally.map_or(Ok(()), |t| add_tally(detection, t))
+        };
+        let store = || -> anyhow::Result<Option<InlinePart>> {
+            let Some((runs_file, alarms_file)) = files.as_mut() else { return Ok(None) };
+            let mut p = InlinePart::at(chunk, runs_file.append(runs_bytes, true)?);
+            if let Some(bytes) = tally_bytes {
+                p.tally = Some(runs_file.append(bytes, false)?.into());
+            }
+            if let (Some(file), Some(bytes)) = (alarms_file.as_mut(), alarms) {
                 p.alarms = Some(file.append(bytes, true)?.into());
             }
-            stored = Some(p);
-        }
-        if let Some((tally, _)) = parts.tally {
-            self.push_tally(tally)?;
-        }
-        Ok(stored)
+            Ok(Some(p))
+        };
+        let (summarised, stored) = rayon::join(summarise, store);
+        summarised?;
+        stored
     }
 
     /// The growing files' (temporary) names: runs, alarms (None without files).
@@ -215,15 +222,25 @@ impl<'a> Summaries<'a> {
     }
 
     fn push_runs(&mut self, runs: &DataFrame) -> anyhow::Result<()> {
-        self.diverged += runs.column("diverged")?.bool()?.sum().unwrap_or(0) as usize;
-        self.runs.push(runs)
+        add_runs(&mut self.runs, &mut self.diverged, runs)
     }
 
     fn push_tally(&mut self, tally: Tally) -> anyhow::Result<()> {
-        match self.detection.as_mut() {
-            Some(d) => d.push(tally),
-            None => Ok(()),
-        }
+        add_tally(&mut self.detection, tally)
+    }
+}
+
+/// Adds a runs part to the summary and its lost runs to `diverged`.
+fn add_runs(table: &mut SummaryTable, diverged: &mut usize, runs: &DataFrame) -> anyhow::Result<()> {
+    *diverged += runs.column("diverged")?.bool()?.sum().unwrap_or(0) as usize;
+    table.push(runs)
+}
+
+/// Adds a tally to the detection table (where the study evaluates).
+fn add_tally(detection: &mut Option<DetectionTable>, tally: Tally) -> anyhow::Result<()> {
+    match detection.as_mut() {
+        Some(d) => d.push(tally),
+        None => Ok(()),
     }
 }
 

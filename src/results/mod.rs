@@ -18,6 +18,7 @@ pub mod pages;
 pub mod plots;
 pub mod power;
 pub mod report;
+pub mod runs;
 pub mod stats;
 pub mod summary;
 pub mod table;

@@ -19,7 +19,7 @@ use crate::results::folder::{self, EncodedChunk, PartKind};
 use crate::results::ledger::{Contents, StudyFile};
 use crate::results::summary::SummaryTable;
 use crate::results::tally::Tally;
-use crate::results::{aggregate, detection};
+use crate::results::{aggregate, detection, runs};
 use crate::study::{Rows, Study};
 
 mod open;

@@ -337,12 +337,12 @@ impl<'a> ChunkWriter<'a> {
             None => Tally::of(study, &instances, &simulated.outcomes),
         });
         let outcomes = simulated.outcomes;
-        let mut runs = aggregate::runs_frame(study, &instances, &outcomes)?;
+        let mut runs = runs::runs_frame(study, &instances, &outcomes)?;
         // A study that keeps no rows stores its cells' summary states instead.
         let mut states = (!study.write_runs()).then(|| SummaryTable::new(study).states_frame(&runs)).transpose()?;
         let mut tally_frame = tally.as_ref().map(|t| t.frame()).transpose()?;
         let mut alarms = detection::alarms_frame(study, &instances, &outcomes)?;
-        let mut sample = study.sample_runs().map(|n| aggregate::first_replicates(&runs, n)).transpose()?;
+        let mut sample = study.sample_runs().map(|n| runs::first_replicates(&runs, n)).transpose()?;
         let runs_part = match states.as_mut() {
             Some(states) => states,
             None => &mut runs,
