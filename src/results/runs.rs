@@ -6,8 +6,9 @@
 //! is 712 bytes, so a chunk's outcomes (46 MB at 65,536) outgrow the
 //! cache, and a pass per column read each of them from memory once per
 //! column. On 65,536 instances of studies/million_short.toml, one thread,
-//! that took 33 ms against 29 ms in blocks of 256 rows (medians of 25
-//! interleaved pairs; AMD EPYC, 2 cores, 2026-12-24).
+//! medians of 25 interleaved pairs, three times: 40.4, 39.9 and 46.5 ms a
+//! pass per column over the chunk, 32.1, 33.0 and 40.4 ms in blocks of 256
+//! rows with the next block prefetched (2-core AMD EPYC, 2026-12-24).
 
 use polars::prelude::*;
 
@@ -23,16 +24,24 @@ use crate::study::{Drawable, Study};
 pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -> PolarsResult<DataFrame> {
     assert_eq!(instances.len(), outcomes.len());
     let n = outcomes.len();
-    let blocks = || instances.chunks(BLOCK).zip(outcomes.chunks(BLOCK));
+    let blocks: Vec<_> = instances.chunks(BLOCK).zip(outcomes.chunks(BLOCK)).collect();
+    let next = |k: usize| blocks.get(k + 1).copied().unwrap_or_default();
     let (identity, results) = rayon::join(
         || {
             let mut rows = IdentityRows::new(study, n);
-            blocks().for_each(|(inst, o)| rows.extend(study, inst, o));
+            for (k, &(inst, o)) in blocks.iter().enumerate() {
+                prefetch(next(k).0);
+                prefetch(next(k).1);
+                rows.extend(study, inst, o);
+            }
             rows.columns(study, outcomes)
         },
         || {
             let mut rows = OutcomeRows::new(n);
-            blocks().for_each(|(_, o)| rows.extend(o));
+            for (k, &(_, o)) in blocks.iter().enumerate() {
+                prefetch(next(k).1);
+                rows.extend(o);
+            }
             rows.columns()
         },
     );
@@ -324,6 +333,23 @@ impl OutcomeRows {
         ]);
         cols.extend(z_columns().iter().zip(self.z).map(|(name, v)| v.column::<Float64Type>(name)));
         cols
+    }
+}
+
+/// Asks the processor to bring `items` into its cache while the block
+/// before them is filled: a pass per column over a block strides through
+/// its outcomes, which the hardware prefetches less well than it streams
+/// them (no effect off x86-64).
+fn prefetch<T>(items: &[T]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T1, _mm_prefetch};
+        let start = items.as_ptr() as *const i8;
+        for offset in (0..std::mem::size_of_val(items)).step_by(64) {
+            // SAFETY: a prefetch hint reads nothing and cannot fault, and
+            // every address lies within `items`.
+            unsafe { _mm_prefetch::<_MM_HINT_T1>(start.add(offset)) };
+        }
     }
 }
 
