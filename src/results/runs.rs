@@ -6,9 +6,10 @@
 //! is 712 bytes, so a chunk's outcomes (46 MB at 65,536) outgrow the
 //! cache, and a pass per column read each of them from memory once per
 //! column. On 65,536 instances of studies/million_short.toml, one thread,
-//! medians of 25 interleaved pairs, three times: 40.4, 39.9 and 46.5 ms a
-//! pass per column over the chunk, 32.1, 33.0 and 40.4 ms in blocks of 256
-//! rows with the next block prefetched (2-core AMD EPYC, 2026-12-24).
+//! medians of 25 interleaved pairs, three times: 35.3, 34.9 and 36.4 ms a
+//! pass per column over the chunk (the builder before this module), 21.5,
+//! 22.1 and 22.7 ms in blocks of 256 rows with the next block prefetched and
+//! each column's values appended in one stretch (2-core AMD EPYC, 2026-12-24).
 
 use polars::prelude::*;
 
@@ -83,30 +84,25 @@ impl<T: Copy + Default> Values<T> {
         }
     }
 
-    fn extend_opt(&mut self, values: impl Iterator<Item = Option<T>>) {
-        values.for_each(|v| self.push_opt(v));
-    }
-
-    #[inline]
-    fn push_opt(&mut self, v: Option<T>) {
-        match (v, self.valid.as_mut()) {
-            (Some(x), None) => self.data.push(x),
-            (v, Some(mask)) => {
-                self.data.push(v.unwrap_or_default());
-                mask.push(v.is_some());
-            }
-            (None, None) => self.first_null(),
+    /// Appends values or nulls: the values in one stretch, and the mask
+    /// from a second reading only where there is a null (a push per value,
+    /// with its checks, was most of the cost of the outcome columns).
+    fn extend_opt<I: Iterator<Item = Option<T>> + Clone>(&mut self, values: I) {
+        let start = self.data.len();
+        let mut nulls = false;
+        self.data.extend(values.clone().map(|v| {
+            nulls |= v.is_none();
+            v.unwrap_or_default()
+        }));
+        if nulls || self.valid.is_some() {
+            let capacity = self.data.capacity();
+            let mask = self.valid.get_or_insert_with(|| {
+                let mut m = Vec::with_capacity(capacity);
+                m.resize(start, true);
+                m
+            });
+            mask.extend(values.map(|v| v.is_some()));
         }
-    }
-
-    /// A null in a column that had none: every row before it is valid.
-    #[cold]
-    fn first_null(&mut self) {
-        let mut mask = Vec::with_capacity(self.data.capacity());
-        mask.resize(self.data.len(), true);
-        mask.push(false);
-        self.data.push(T::default());
-        self.valid = Some(mask);
     }
 }
 
@@ -372,4 +368,42 @@ fn columns_of<const N: usize>(
 
 fn joints_label(mask: u32) -> String {
     (0..3).filter(|j| mask & (1 << j) != 0).map(|j| (j + 1).to_string()).collect::<Vec<_>>().join(",")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The values and nulls read back from `v`, as one vector of options.
+    fn read_back(v: Values<u32>) -> Vec<Option<u32>> {
+        let column = v.column::<UInt32Type>("x");
+        column.u32().unwrap().iter().collect()
+    }
+
+    #[test]
+    fn values_keep_every_null_wherever_it_falls_across_blocks() {
+        let blocks: [&[Option<u32>]; 5] =
+            [&[Some(1), Some(2)], &[Some(3)], &[None, Some(5), None], &[Some(7), Some(8)], &[None]];
+        let mut v = Values::new(2);
+        for b in blocks {
+            v.extend_opt(b.iter().copied());
+        }
+        assert_eq!(read_back(v), blocks.concat());
+        // A null in the first row, a null-free column, and nulls only.
+        for rows in [vec![None, Some(1), Some(2)], vec![Some(4), Some(5)], vec![None, None]] {
+            let mut v = Values::new(0);
+            v.extend_opt(rows.iter().copied());
+            let nulls = rows.iter().any(Option::is_none);
+            assert_eq!(v.valid.is_some(), nulls, "a mask only where there is a null");
+            assert_eq!(read_back(v), rows);
+        }
+    }
+
+    #[test]
+    fn plain_values_after_a_null_are_marked_valid() {
+        let mut v = Values::new(4);
+        v.extend_opt([Some(1), None].into_iter());
+        v.extend([3, 4].into_iter());
+        assert_eq!(read_back(v), vec![Some(1), None, Some(3), Some(4)]);
+    }
 }
