@@ -185,18 +185,10 @@ impl<'a> PartColumns<'a> {
                 d.delay[(self.isolation_correct[r] == Some(true)) as usize].add(k - k_f, 1);
             }
         }
-        let slice = |col: &Float64Chunked| col.slice(rows.start as i64, rows.len());
         for (stats, col) in c.errors.iter_mut().zip(&self.errors) {
-            let part = slice(col);
-            // A column without nulls in one piece (as a run builds it) is read
-            // as a slice, without a validity check per value.
-            match part.cont_slice() {
-                Ok(values) => values.iter().for_each(|&x| stats.add(x)),
-                Err(_) => part.iter().flatten().for_each(|x| stats.add(x)),
-            }
+            each_value(col, rows.clone(), |_, x| stats.add(x));
         }
-        for (r, err) in rows.clone().zip(slice(self.post).iter()) {
-            let Some(err) = err else { continue };
+        each_value(self.post, rows.clone(), |r, err| {
             let (fa, faulty, det) = (self.false_alarm[r], self.faulty[r], self.detected[r]);
             let o = if fa {
                 0
@@ -210,23 +202,30 @@ impl<'a> PartColumns<'a> {
             c.n_post += 1;
             c.outcome_n[o] += 1;
             c.outcome_sum[o].add(err);
-        }
+        });
         for j in 0..6 {
-            for (r, rms) in rows.clone().zip(slice(self.z_rms[j]).iter()) {
-                if let Some(rms) = rms {
-                    let n = self.z_steps[r];
-                    c.z_weight[j] += n as u64;
-                    c.z_sq[j].add(n as f64 * rms * rms);
-                }
-            }
-            for (r, lag) in rows.clone().zip(slice(self.z_lag[j]).iter()) {
-                if let Some(lag) = lag {
-                    let n = self.z_steps[r];
-                    c.lag_weight[j] += n as u64;
-                    c.lag_sum[j].add(n as f64 * lag);
-                }
-            }
+            each_value(self.z_rms[j], rows.clone(), |r, rms| {
+                let n = self.z_steps[r];
+                c.z_weight[j] += n as u64;
+                c.z_sq[j].add(n as f64 * rms * rms);
+            });
+            each_value(self.z_lag[j], rows.clone(), |r, lag| {
+                let n = self.z_steps[r];
+                c.lag_weight[j] += n as u64;
+                c.lag_sum[j].add(n as f64 * lag);
+            });
         }
+    }
+}
+
+/// Calls `f(row, value)` for each row of `rows` where `col` has a value. A
+/// column without nulls in one piece (as a run builds it) is read as a
+/// slice, without the iterator's validity check per value.
+fn each_value(col: &Float64Chunked, rows: std::ops::Range<usize>, mut f: impl FnMut(usize, f64)) {
+    let part = col.slice(rows.start as i64, rows.len());
+    match part.cont_slice() {
+        Ok(values) => rows.zip(values).for_each(|(r, &x)| f(r, x)),
+        Err(_) => rows.zip(part.iter()).for_each(|(r, x)| x.into_iter().for_each(|x| f(r, x))),
     }
 }
 
