@@ -6,7 +6,8 @@
 //! is 712 bytes, so a chunk's outcomes (46 MB at 65,536) outgrow the
 //! cache, and a pass per column read each of them from memory once per
 //! column. On 65,536 instances of studies/million_short.toml, one thread,
-//! medians of 25 interleaved pairs, three times: 35.3, 34.9 and 36.4 ms a
+//! in a one-off harness timing both builders on the same outcomes, medians
+//! of 25 interleaved pairs, three times: 35.3, 34.9 and 36.4 ms a
 //! pass per column over the chunk (the builder before this module), 21.5,
 //! 22.1 and 22.7 ms in blocks of 256 rows with the next block prefetched and
 //! each column's values appended in one stretch (2-core AMD EPYC, 2026-12-24).
@@ -35,7 +36,7 @@ pub fn runs_frame(study: &Study, instances: &[Instance], outcomes: &[Outcome]) -
                 prefetch(next(k).1);
                 rows.extend(study, inst, o);
             }
-            rows.columns(study, outcomes)
+            rows.columns(study)
         },
         || {
             let mut rows = OutcomeRows::new(n);
@@ -63,8 +64,8 @@ pub fn first_replicates(runs: &DataFrame, n: u32) -> PolarsResult<DataFrame> {
     runs.filter(&keep)
 }
 
-/// A column's values as they are pushed row by row, and which of them are
-/// null: a validity mask only once a null appears (a column without nulls
+/// A column's values as they are appended block by block, and which of
+/// them are null: a validity mask only once a null appears (a column without nulls
 /// is taken as it is; the builder behind `from_iter_options` costs several
 /// times more per value).
 struct Values<T> {
@@ -161,6 +162,7 @@ struct OutcomeRows {
 
 impl IdentityRows {
     fn new(study: &Study, n: usize) -> IdentityRows {
+        let drawn_fields = study.drawn_fields();
         IdentityRows {
             index: Values::new(n),
             cell: Values::new(n),
@@ -175,8 +177,8 @@ impl IdentityRows {
             fault_onset: Values::new(n),
             payload: Values::new(n),
             noise_sigma_q1: Values::new(n),
-            drawn_fields: study.drawn_fields(),
-            drawn: study.drawn_fields().iter().map(|_| Values::new(n)).collect(),
+            drawn: drawn_fields.iter().map(|_| Values::new(n)).collect(),
+            drawn_fields,
             alarm_time: Values::new(n),
             alarm_step: Values::new(n),
             false_alarm: Vec::with_capacity(n),
@@ -188,6 +190,7 @@ impl IdentityRows {
             switch_time: Values::new(n),
         }
     }
+
     /// Appends the rows of `inst` and `o`, column by column: a block's
     /// instances and outcomes stay in cache while each column takes its
     /// values, and each column is written in one stretch.
@@ -232,19 +235,21 @@ impl IdentityRows {
     }
 
     /// The columns in runs.parquet's order.
-    fn columns(self, study: &Study, outcomes: &[Outcome]) -> PolarsResult<Vec<Column>> {
+    fn columns(self, study: &Study) -> PolarsResult<Vec<Column>> {
+        // The cell's identity and rule: built once per cell of the chunk, then
+        // gathered row by row (no string per row), by the cells already
+        // gathered (the outcomes are not read again).
+        let cells = &self.cell.data;
+        let first = cells.iter().copied().min().unwrap_or(0);
+        let last = cells.iter().copied().max().unwrap_or(0);
+        let present: Vec<u32> = (first..=last).collect();
+        let rows = IdxCa::from_vec("".into(), cells.iter().map(|&c| (c - first) as IdxSize).collect());
         let mut cols = vec![
             self.index.column::<UInt32Type>("index"),
             self.cell.column::<UInt32Type>("cell"),
             self.replicate.column::<UInt32Type>("replicate"),
             self.rng_key.column::<UInt32Type>("rng_key"),
         ];
-        // The cell's identity and rule: built once per cell of the chunk, then
-        // gathered row by row (no string per row).
-        let first = outcomes.iter().map(|r| r.cell).min().unwrap_or(0);
-        let last = outcomes.iter().map(|r| r.cell).max().unwrap_or(0);
-        let present: Vec<u32> = (first..=last).collect();
-        let rows = IdxCa::from_vec("".into(), outcomes.iter().map(|r| (r.cell - first) as IdxSize).collect());
         let mut per_cell = cell_identity(study, &present);
         per_cell.push(Column::new(
             "rule".into(),
@@ -290,12 +295,12 @@ impl IdentityRows {
 impl OutcomeRows {
     fn new(n: usize) -> OutcomeRows {
         OutcomeRows {
-            errors: (0..25).map(|_| Values::new(n)).collect(),
+            errors: error_columns().iter().map(|_| Values::new(n)).collect(),
             diverged: Vec::with_capacity(n),
             diverged_step: Values::new(n),
             fault_free_exposure: Values::new(n),
             z_steps: Values::new(n),
-            z: (0..12).map(|_| Values::new(n)).collect(),
+            z: z_columns().iter().map(|_| Values::new(n)).collect(),
         }
     }
 
@@ -319,7 +324,7 @@ impl OutcomeRows {
 
     /// The columns in runs.parquet's order, after [`IdentityRows::columns`].
     fn columns(self) -> Vec<Column> {
-        let mut cols = Vec::with_capacity(41);
+        let mut cols = Vec::new();
         cols.extend(error_columns().iter().zip(self.errors).map(|(name, v)| v.column::<Float64Type>(name)));
         cols.extend([
             flags("diverged", self.diverged),
