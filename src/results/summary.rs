@@ -49,6 +49,13 @@ impl ColumnStats {
         self.sketch.add(x);
     }
 
+    /// [`ColumnStats::add`] of each of `xs`, a column at a time.
+    fn add_all(&mut self, xs: &[f64]) {
+        self.n += xs.len() as u64;
+        self.sum.add_all(xs);
+        self.sketch.add_all(xs);
+    }
+
     fn mean(&self) -> Option<f64> {
         (self.n > 0).then(|| self.sum.value() / self.n as f64)
     }
@@ -186,7 +193,10 @@ impl<'a> PartColumns<'a> {
             }
         }
         for (stats, col) in c.errors.iter_mut().zip(&self.errors) {
-            each_value(col, rows.clone(), |_, x| stats.add(x));
+            match values_in(col, rows.clone()) {
+                Some(values) => stats.add_all(values),
+                None => each_value(col, rows.clone(), |_, x| stats.add(x)),
+            }
         }
         each_value(self.post, rows.clone(), |r, err| {
             let (fa, faulty, det) = (self.false_alarm[r], self.faulty[r], self.detected[r]);
@@ -203,29 +213,56 @@ impl<'a> PartColumns<'a> {
             c.outcome_n[o] += 1;
             c.outcome_sum[o].add(err);
         });
+        let mut terms = Vec::with_capacity(rows.len());
         for j in 0..6 {
-            each_value(self.z_rms[j], rows.clone(), |r, rms| {
-                let n = self.z_steps[r];
-                c.z_weight[j] += n as u64;
-                c.z_sq[j].add(n as f64 * rms * rms);
-            });
-            each_value(self.z_lag[j], rows.clone(), |r, lag| {
-                let n = self.z_steps[r];
-                c.lag_weight[j] += n as u64;
-                c.lag_sum[j].add(n as f64 * lag);
-            });
+            let steps = &self.z_steps;
+            let (w, sq) = (&mut c.z_weight[j], &mut c.z_sq[j]);
+            weighted_sum(self.z_rms[j], rows.clone(), steps, |n, rms| n * rms * rms, w, sq, &mut terms);
+            let (w, sum) = (&mut c.lag_weight[j], &mut c.lag_sum[j]);
+            weighted_sum(self.z_lag[j], rows.clone(), steps, |n, lag| n * lag, w, sum, &mut terms);
         }
     }
 }
 
-/// Calls `f(row, value)` for each row of `rows` where `col` has a value. A
-/// column without nulls in one piece (as a run builds it) is read as a
-/// slice, without the iterator's validity check per value.
+/// Adds `term(z_steps, value)` to `sum` and z_steps to `weight` for each
+/// row of `rows` where `col` has a value: a column without nulls a column
+/// at a time ([`ExactSum::add_all`], the terms gathered in `terms`).
+fn weighted_sum(
+    col: &Float64Chunked,
+    rows: std::ops::Range<usize>,
+    steps: &[u32],
+    term: impl Fn(f64, f64) -> f64,
+    weight: &mut u64,
+    sum: &mut ExactSum,
+    terms: &mut Vec<f64>,
+) {
+    let Some(values) = values_in(col, rows.clone()) else {
+        return each_value(col, rows, |r, x| {
+            *weight += steps[r] as u64;
+            sum.add(term(steps[r] as f64, x));
+        });
+    };
+    let steps = &steps[rows];
+    *weight += steps.iter().map(|&n| n as u64).sum::<u64>();
+    terms.clear();
+    terms.extend(steps.iter().zip(values).map(|(&n, &x)| term(n as f64, x)));
+    sum.add_all(terms);
+}
+
+/// The values of `rows` as a slice, where `col` is one piece without nulls
+/// (as a run builds it): read without the iterator's validity check per value.
+fn values_in(col: &Float64Chunked, rows: std::ops::Range<usize>) -> Option<&[f64]> {
+    col.cont_slice().ok().map(|values| &values[rows])
+}
+
+/// Calls `f(row, value)` for each row of `rows` where `col` has a value.
 fn each_value(col: &Float64Chunked, rows: std::ops::Range<usize>, mut f: impl FnMut(usize, f64)) {
-    let part = col.slice(rows.start as i64, rows.len());
-    match part.cont_slice() {
-        Ok(values) => rows.zip(values).for_each(|(r, &x)| f(r, x)),
-        Err(_) => rows.zip(part.iter()).for_each(|(r, x)| x.into_iter().for_each(|x| f(r, x))),
+    match values_in(col, rows.clone()) {
+        Some(values) => rows.zip(values).for_each(|(r, &x)| f(r, x)),
+        None => {
+            let part = col.slice(rows.start as i64, rows.len());
+            rows.zip(part.iter()).for_each(|(r, x)| x.into_iter().for_each(|x| f(r, x)))
+        }
     }
 }
 

@@ -98,6 +98,21 @@ impl ExactSum {
         self.0 += Self::fixed(x);
     }
 
+    /// Adds every value of `xs` (as [`ExactSum::add`] each). A value
+    /// below 1 in magnitude, as most errors are, converts in one step:
+    /// |x| · 2^64 is exact and below 2^64, and the cast to u64 truncates.
+    pub fn add_all(&mut self, xs: &[f64]) {
+        let fixed = |x: f64| {
+            let a = x.abs();
+            if !(a < 1.0) {
+                return Self::fixed(x);
+            }
+            let magnitude = (a * Self::SCALE) as u64 as i128;
+            if x.is_sign_negative() { -magnitude } else { magnitude }
+        };
+        self.0 += xs.iter().map(|&x| fixed(x)).sum::<i128>();
+    }
+
     /// `(x * 2^64) as i128`, read off the value's bits: the mantissa shifted
     /// by the exponent, truncated toward zero. The cast alone is a call into
     /// the compiler's runtime, 1.4 % of a 10^6-instance run's processor time.
@@ -187,6 +202,25 @@ impl Buckets {
         let sign = (key < 0) as usize;
         let page = self.pages[sign << 11 | b >> 9].get_or_insert_with(|| Box::new([0; Buckets::PAGE]));
         page[b & (Self::PAGE - 1)] += count;
+    }
+
+    /// Adds one to the bucket of each finite value of `xs` ([`Sketch::key`]'s,
+    /// page and count read straight off the value's bits, without
+    /// [`Buckets::add`]'s key and checks per value: 2.6 times faster here).
+    fn add_values(&mut self, xs: &[f64]) {
+        self.start();
+        for &x in xs.iter().filter(|x| x.is_finite()) {
+            if x == 0.0 {
+                self.zeros += 1;
+                continue;
+            }
+            let bits = x.to_bits();
+            // Key − 1 (|key| − 1 for a negative value): exponent and top mantissa bits.
+            let b = ((bits & !(1 << 63)) >> Sketch::DROPPED_BITS) as usize;
+            let page = ((bits >> 63) as usize) << 11 | b >> 9;
+            let counts = self.pages[page].get_or_insert_with(|| Box::new([0; Buckets::PAGE]));
+            counts[b & (Self::PAGE - 1)] += 1;
+        }
     }
 
     fn merge(&mut self, o: &Buckets) {
@@ -306,6 +340,16 @@ impl Sketch {
             self.buckets.add(Self::key(x), 1);
         } else {
             self.exact.push(x);
+            self.spill();
+        }
+    }
+
+    /// Adds every finite value of `xs` (as [`Sketch::add`] each).
+    pub fn add_all(&mut self, xs: &[f64]) {
+        if self.is_bucketed() {
+            self.buckets.add_values(xs);
+        } else {
+            self.exact.extend(xs.iter().filter(|x| x.is_finite()));
             self.spill();
         }
     }
@@ -507,6 +551,14 @@ mod sketch_tests {
             v.iter().for_each(|&x| fwd.add(x));
             v.iter().rev().for_each(|&x| back.add(x));
             assert_eq!(fwd, back, "the sum does not depend on the order");
+            // A column at a time, in pieces: the same sum, the same buckets.
+            let (mut all, mut by_column) = (ExactSum::default(), Sketch::for_values(n));
+            v.chunks(3001).for_each(|c| all.add_all(c));
+            v.chunks(3001).for_each(|c| by_column.add_all(c));
+            assert_eq!(all, fwd);
+            assert_eq!(by_column.is_bucketed(), s.is_bucketed());
+            assert_eq!((by_column.exact.clone(), by_column.n()), (s.exact.clone(), s.n()));
+            assert_eq!(by_column.buckets.iter().collect::<Vec<_>>(), s.buckets.iter().collect::<Vec<_>>());
             for &x in &v {
                 assert_eq!(ExactSum::fixed(x), (x * ExactSum::SCALE) as i128, "{x:e}");
             }
@@ -565,5 +617,8 @@ pub(super) fn the_exact_sums_conversion_is_the_cast() {
     }
     for x in v {
         assert_eq!(ExactSum::fixed(x), (x * ExactSum::SCALE) as i128, "{x:e}");
+        let mut one = ExactSum::default();
+        one.add_all(&[x]);
+        assert_eq!(one.0, (x * ExactSum::SCALE) as i128, "{x:e}, a column of one");
     }
 }
