@@ -12,6 +12,7 @@ use std::ops::Range;
 
 use anyhow::{Context as _, bail};
 use polars::prelude::{ArrowDataType, CompatLevel, DataFrame, PlSmallStr, PolarsError, SchemaExt};
+use polars_arrow::array::{Array, DictionaryArray, PrimitiveArray, Utf8ViewArray};
 use polars_parquet::parquet::FallibleStreamingIterator;
 use polars_parquet::parquet::page::{CompressedPage, Page};
 use polars_parquet::parquet::write::compress;
@@ -28,6 +29,43 @@ use polars_parquet_format::thrift::protocol::{TCompactInputProtocol, TCompactOut
 /// found where another should be is recognised. The files made of parts
 /// leave it out of their own footer.
 pub const PART_KEY: &str = "scara-mc.part";
+
+/// A string column as the dictionary polars' Parquet writer makes of it
+/// (distinct values in the order first met, keys into them, the nulls'
+/// validity), found by comparing each value with the one before instead of
+/// hashing every value twice (the writer's estimate of the distinct count,
+/// then its dictionary). None for another column, or one with more distinct
+/// values than a part's identity columns have (the writer then decides by
+/// its estimate, as before): the pages written are the same either way.
+fn string_dictionary(array: &dyn Array) -> Option<DictionaryArray<u32>> {
+    let strings = array.as_any().downcast_ref::<Utf8ViewArray>()?;
+    // Far below the share of distinct values (3/4) past which the writer
+    // gives up on a dictionary.
+    let most = (strings.len() / 4).min(64);
+    let (mut distinct, mut keys) = (Vec::<&str>::new(), Vec::with_capacity(strings.len()));
+    let mut last: Option<(&str, u32)> = None;
+    for value in strings.iter() {
+        let key = match (value, last) {
+            (None, _) => 0,
+            (Some(s), Some((l, k))) if l == s => k,
+            (Some(s), _) => {
+                let k = match distinct.iter().position(|&d| d == s) {
+                    Some(i) => i as u32,
+                    None if distinct.len() < most => {
+                        distinct.push(s);
+                        distinct.len() as u32 - 1
+                    }
+                    None => return None,
+                };
+                last = Some((s, k));
+                k
+            }
+        };
+        keys.push(key);
+    }
+    let keys = PrimitiveArray::new(ArrowDataType::UInt32, keys.into(), strings.validity().cloned());
+    DictionaryArray::try_from_keys(keys, Utf8ViewArray::from_slice_values(&distinct).boxed(), false).ok()
+}
 
 /// How parts and the files made of them are written: as polars writes
 /// Parquet (version 1 pages, min/max/null-count statistics), with LZ4;
@@ -166,11 +204,23 @@ fn thrift_footer(bytes: &[u8]) -> anyhow::Result<ThriftFileMetaData> {
 /// and gets min/max statistics where `min_max` says (readers skip row groups
 /// by them, which pays for the columns clustered by instance, such as the
 /// cell and swept values, and never for outcomes that vary run to run).
-/// `label` is kept in the footer under [`PART_KEY`].
+/// `label` is kept in the footer under [`PART_KEY`]. String columns are
+/// handed to the writer as their dictionaries ([`string_dictionary`]).
 pub fn part_bytes(
     df: &mut DataFrame,
     min_max: &(dyn Fn(&str) -> bool + Sync),
     label: Option<&str>,
+) -> anyhow::Result<Vec<u8>> {
+    encode_part(df, min_max, label, true)
+}
+
+/// [`part_bytes`], the string columns' dictionaries made by the writer
+/// itself unless `strings_by_hand`.
+fn encode_part(
+    df: &mut DataFrame,
+    min_max: &(dyn Fn(&str) -> bool + Sync),
+    label: Option<&str>,
+    strings_by_hand: bool,
 ) -> anyhow::Result<Vec<u8>> {
     use rayon::prelude::*;
     df.rechunk_mut();
@@ -202,6 +252,11 @@ pub fn part_bytes(
                     (options.statistics.min_value, options.statistics.max_value) = (false, false);
                 }
                 let mut pages = Vec::new();
+                let dictionary = match encoding[0] {
+                    Encoding::RleDictionary if strings_by_hand => string_dictionary(array.as_ref()),
+                    _ => None,
+                };
+                let array = dictionary.as_ref().map_or(array.as_ref(), |d| d as &dyn Array);
                 for leaf in array_to_columns(array, field.clone(), options, encoding)? {
                     for page in leaf {
                         pages.push(page?);
@@ -389,5 +444,39 @@ mod tests {
         assert_eq!(super::part_label(&merged[first.start as usize..first.end as usize]).as_deref(), Some("chunk 7"));
         let whole = ParquetReader::new(std::io::Cursor::new(merged)).finish().unwrap();
         assert_eq!(whole.height(), 2 * df.height());
+    }
+
+    /// A string column handed to the writer as its dictionary gives the
+    /// bytes the writer's own dictionary gives: values first met out of
+    /// order, nulls among them, long values (kept outside the views), a
+    /// column of nulls only, one value only; and a column of many distinct
+    /// values is left to the writer.
+    #[test]
+    fn string_columns_as_dictionaries_give_the_writers_bytes() {
+        let n = 5000usize;
+        let words = ["zeta", "a rather long case name past twelve bytes", "alpha", "", "mid"];
+        let runs: Vec<Option<&str>> = (0..n).map(|i| (i % 17 != 3).then_some(words[(i / 300) % 5])).collect();
+        let scattered: Vec<Option<&str>> = (0..n).map(|i| (i % 11 != 0).then_some(words[(i * 7) % 5])).collect();
+        let nulls: Vec<Option<&str>> = vec![None; n];
+        let one = vec!["only"; n];
+        let distinct: Vec<String> = (0..n).map(|i| format!("case {i}")).collect();
+        let mut df = df!(
+            "runs" => runs, "scattered" => scattered, "nulls" => nulls, "one" => one,
+            "distinct" => distinct, "cell" => (0..n as u32).map(|i| i / 900).collect::<Vec<_>>()
+        )
+        .unwrap();
+        for min_max in [true, false] {
+            let by_hand = super::encode_part(&mut df, &|_| min_max, Some("p"), true).unwrap();
+            let by_writer = super::encode_part(&mut df, &|_| min_max, Some("p"), false).unwrap();
+            assert!(by_hand == by_writer, "min/max {min_max}: the bytes differ");
+            let back = ParquetReader::new(std::io::Cursor::new(&by_hand)).finish().unwrap();
+            assert!(back.equals_missing(&df));
+        }
+        let column =
+            |name: &str| df.column(name).unwrap().as_materialized_series().rechunk().to_arrow(0, CompatLevel::newest());
+        let dictionary = super::string_dictionary(column("runs").as_ref()).expect("few distinct values");
+        assert_eq!(dictionary.values().len(), 5, "each value once, nulls not among them");
+        assert!(super::string_dictionary(column("distinct").as_ref()).is_none());
+        assert!(super::string_dictionary(column("cell").as_ref()).is_none(), "strings only");
     }
 }
