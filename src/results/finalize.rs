@@ -211,7 +211,8 @@ impl<'a> Summaries<'a> {
             }
             Ok(Some(p))
         };
-        let (summarised, stored) = rayon::join(summarise, store);
+        // The appends first: their write-back then starts before the summary.
+        let (stored, summarised) = rayon::join(store, summarise);
         summarised?;
         stored
     }
