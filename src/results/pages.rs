@@ -31,16 +31,18 @@ use polars_parquet_format::thrift::protocol::{TCompactInputProtocol, TCompactOut
 pub const PART_KEY: &str = "scara-mc.part";
 
 /// A string column as the dictionary polars' Parquet writer makes of it
-/// (distinct values in the order first met, keys into them, the nulls'
-/// validity), found by comparing each value with the one before instead of
+/// (distinct values in the order first met, keys into them, nulls left
+/// out), found by comparing each value with the one before instead of
 /// hashing every value twice (the writer's estimate of the distinct count,
-/// then its dictionary). None for another column, or one with more distinct
-/// values than a part's identity columns have (the writer then decides by
-/// its estimate, as before): the pages written are the same either way.
+/// then its dictionary). None for another column, or one with more than
+/// min(len/4, 64) distinct values: the writer then decides as before.
+/// Where it is Some, the writer would have made this dictionary too: it
+/// writes plain pages instead only for more than 128 values of which it
+/// estimates over 3/4 distinct, and its estimate of at most 65 distinct
+/// values (64, and the nulls, which it hashes as "") stays far below 3/4
+/// of 129.
 fn string_dictionary(array: &dyn Array) -> Option<DictionaryArray<u32>> {
     let strings = array.as_any().downcast_ref::<Utf8ViewArray>()?;
-    // Far below the share of distinct values (3/4) past which the writer
-    // gives up on a dictionary.
     let most = (strings.len() / 4).min(64);
     let (mut distinct, mut keys) = (Vec::<&str>::new(), Vec::with_capacity(strings.len()));
     let mut last: Option<(&str, u32)> = None;

@@ -249,10 +249,14 @@ fn weighted_sum(
     sum.add_all(terms);
 }
 
-/// The values of `rows` as a slice, where `col` is one piece without nulls
-/// (as a run builds it): read without the iterator's validity check per value.
+/// The values of `rows` as a slice, where `col` is in one piece (as a run
+/// builds it) and has no null among them: read without the iterator's
+/// validity check per value.
 fn values_in(col: &Float64Chunked, rows: std::ops::Range<usize>) -> Option<&[f64]> {
-    col.cont_slice().ok().map(|values| &values[rows])
+    let [_] = col.chunks().as_slice() else { return None };
+    let array = col.downcast_iter().next()?;
+    let clean = array.validity().is_none_or(|v| v.null_count_range(rows.start, rows.len()) == 0);
+    clean.then(|| &array.values()[rows])
 }
 
 /// Calls `f(row, value)` for each row of `rows` where `col` has a value.

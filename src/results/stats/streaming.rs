@@ -551,14 +551,24 @@ mod sketch_tests {
             v.iter().for_each(|&x| fwd.add(x));
             v.iter().rev().for_each(|&x| back.add(x));
             assert_eq!(fwd, back, "the sum does not depend on the order");
-            // A column at a time, in pieces: the same sum, the same buckets.
-            let (mut all, mut by_column) = (ExactSum::default(), Sketch::for_values(n));
-            v.chunks(3001).for_each(|c| all.add_all(c));
-            v.chunks(3001).for_each(|c| by_column.add_all(c));
-            assert_eq!(all, fwd);
-            assert_eq!(by_column.is_bucketed(), s.is_bucketed());
-            assert_eq!((by_column.exact.clone(), by_column.n()), (s.exact.clone(), s.n()));
-            assert_eq!(by_column.buckets.iter().collect::<Vec<_>>(), s.buckets.iter().collect::<Vec<_>>());
+            // A column at a time, in pieces, values no sketch keeps among
+            // them: the same sum, the same buckets; a sketch made without a
+            // size turns into buckets inside one of the pieces.
+            let mut w = v.clone();
+            w.extend([f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -0.0, 5e-324, -f64::MIN_POSITIVE, 0.5, -0.999]);
+            let (mut by_value, mut all) = (ExactSum::default(), ExactSum::default());
+            w.iter().filter(|x| x.is_finite()).for_each(|&x| by_value.add(x));
+            w.chunks(3001).for_each(|c| all.add_all(&c.iter().copied().filter(|x| x.is_finite()).collect::<Vec<_>>()));
+            assert_eq!(all, by_value);
+            for mut by_column in [Sketch::for_values(n), Sketch::default()] {
+                let mut one_by_one = by_column.clone();
+                w.iter().for_each(|&x| one_by_one.add(x));
+                w.chunks(3001).for_each(|c| by_column.add_all(c));
+                assert_eq!(by_column.is_bucketed(), one_by_one.is_bucketed());
+                assert_eq!((&by_column.exact, by_column.n()), (&one_by_one.exact, one_by_one.n()));
+                let buckets = |s: &Sketch| s.buckets.iter().collect::<Vec<_>>();
+                assert_eq!(buckets(&by_column), buckets(&one_by_one));
+            }
             for &x in &v {
                 assert_eq!(ExactSum::fixed(x), (x * ExactSum::SCALE) as i128, "{x:e}");
             }
