@@ -23,19 +23,32 @@ done
 echo "study $study; options ${opts[*]}"
 # in_run_sim_s: run.json's simulation_seconds, the simulation's share of the
 # run as it ran beside the writing (so slowed by it where cores are shared).
-printf "%-6s %14s %12s %12s %14s\n" pair simulation_s run_wall_s host_share_s in_run_sim_s
+# host_cpu_s: the run's processor time (user + system, the whole process)
+# minus that of `bench study`: the writing's work, which the wall time
+# shows only in part where it overlaps the simulation, and which a machine
+# whose speed drifts scatters less than the wall time.
+printf "%-6s %14s %12s %12s %14s %11s\n" pair simulation_s run_wall_s host_share_s in_run_sim_s host_cpu_s
 shares=()
+cpus=()
+TIMEFORMAT='%U %S'
 for ((k = 1; k <= pairs; k++)); do
-    sim=$("$bin" bench study "$study" "${bench_opts[@]}" | awk 'NR > 1 { print $2; exit }')
+    sim_cpu=$({ time "$bin" bench study "$study" "${bench_opts[@]}" >"$out/bench.txt" 2>/dev/null; } 2>&1)
+    sim=$(awk 'NR > 1 { print $2; exit }' "$out/bench.txt")
     rm -rf "$out/run"
-    "$bin" run "$study" --out "$out/run" --quiet "${opts[@]}" >/dev/null 2>&1
+    run_cpu=$({ time "$bin" run "$study" --out "$out/run" --quiet "${opts[@]}" >/dev/null 2>&1; } 2>&1)
     wall=$(grep '"wall_seconds"' "$out/run/run.json" | tr -dc '0-9.')
     in_run=$(grep '"simulation_seconds"' "$out/run/run.json" | tr -dc '0-9.')
     share=$(echo "$wall - $sim" | bc -l)
+    cpu=$(echo "$run_cpu $sim_cpu" | awk '{ print $1 + $2 - $3 - $4 }')
     shares+=("$share")
-    printf "%-6s %14.3f %12.3f %12.3f %14.3f\n" "$k" "$sim" "$wall" "$share" "$in_run"
+    cpus+=("$cpu")
+    printf "%-6s %14.3f %12.3f %12.3f %14.3f %11.3f\n" "$k" "$sim" "$wall" "$share" "$in_run" "$cpu"
 done
 # The pairs scatter (the simulation alone varies from run to run): say how much.
-printf "%s\n" "${shares[@]}" | sort -g | awk '{ v[NR] = $1 } END {
-    m = (NR % 2) ? v[(NR + 1) / 2] : (v[NR / 2] + v[NR / 2 + 1]) / 2
-    printf "host share over %d pairs: median %.3f s, range %.3f to %.3f s\n", NR, m, v[1], v[NR] }'
+summarise() {
+    sort -g | awk -v what="$1" '{ v[NR] = $1 } END {
+        m = (NR % 2) ? v[(NR + 1) / 2] : (v[NR / 2] + v[NR / 2 + 1]) / 2
+        printf "%s over %d pairs: median %.3f s, range %.3f to %.3f s\n", what, NR, m, v[1], v[NR] }'
+}
+printf "%s\n" "${shares[@]}" | summarise "host share"
+printf "%s\n" "${cpus[@]}" | summarise "host processor time"
