@@ -198,10 +198,16 @@ impl Buckets {
             self.zeros += count;
             return;
         }
-        let b = key.unsigned_abs() as usize - 1; // exponent · 2^9 + mantissa bits
-        let sign = (key < 0) as usize;
-        let page = self.pages[sign << 11 | b >> 9].get_or_insert_with(|| Box::new([0; Buckets::PAGE]));
-        page[b & (Self::PAGE - 1)] += count;
+        *self.count(key < 0, key.unsigned_abs() as usize - 1) += count;
+    }
+
+    /// The count of the nonzero bucket with sign `negative` and `b` =
+    /// |key| − 1 (exponent · 2^9 + top mantissa bits), its page made on
+    /// first use. The sketch must be in bucket form ([`Buckets::start`]).
+    #[inline]
+    fn count(&mut self, negative: bool, b: usize) -> &mut u64 {
+        let page = self.pages[(negative as usize) << 11 | b >> 9].get_or_insert_with(|| Box::new([0; Buckets::PAGE]));
+        &mut page[b & (Self::PAGE - 1)]
     }
 
     /// Adds one to the bucket of each finite value of `xs` ([`Sketch::key`]'s,
@@ -215,11 +221,8 @@ impl Buckets {
                 continue;
             }
             let bits = x.to_bits();
-            // Key − 1 (|key| − 1 for a negative value): exponent and top mantissa bits.
-            let b = ((bits & !(1 << 63)) >> Sketch::DROPPED_BITS) as usize;
-            let page = ((bits >> 63) as usize) << 11 | b >> 9;
-            let counts = self.pages[page].get_or_insert_with(|| Box::new([0; Buckets::PAGE]));
-            counts[b & (Self::PAGE - 1)] += 1;
+            // |key| − 1: the exponent and top mantissa bits of |x|.
+            *self.count(bits >> 63 == 1, ((bits & !(1 << 63)) >> Sketch::DROPPED_BITS) as usize) += 1;
         }
     }
 
