@@ -7,7 +7,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::anyhow;
-use sha2::{Digest, Sha256};
+
+use crate::checksum::{FileHash, FileHasher, file_checksum};
 
 /// Writes `bytes` to a temporary file beside `path`, syncs it, then renames
 /// it over `path`: readers see the old file or the new one, never a part.
@@ -171,86 +172,26 @@ pub fn explain(e: std::io::Error, doing: &str, path: &Path) -> anyhow::Error {
     }
 }
 
-/// The SHA-256 of `bytes`, as lower-case hex.
-pub fn sha256(bytes: &[u8]) -> String {
-    hex(&Sha256::digest(bytes))
-}
-
-pub fn hex(digest: &[u8]) -> String {
-    digest.iter().map(|b| format!("{b:02x}")).collect()
-}
-
-/// A run part's checksum, as the manifest records it: `xxh3-128:` and the
-/// XXH3-128 of `bytes` in hex. It catches a part damaged on disk at a tenth
-/// of SHA-256's cost (each part is hashed again as bytes of the final file,
-/// whose SHA-256 the ledger keeps); it does not vouch against a deliberate
-/// edit, which could rewrite the manifest as well.
-pub fn part_checksum(bytes: &[u8]) -> String {
-    format!("{PART_CHECKSUM}{:032x}", xxhash_rust::xxh3::xxh3_128(bytes))
-}
-
-const PART_CHECKSUM: &str = "xxh3-128:";
-
-/// Whether `bytes` match a part checksum the manifest recorded: one of
-/// [`part_checksum`]'s, or a bare SHA-256 (what folders written before
-/// XXH3 part checksums record).
-pub fn part_checksum_matches(bytes: &[u8], recorded: &str) -> bool {
-    match recorded.starts_with(PART_CHECKSUM) {
-        true => part_checksum(bytes) == recorded,
-        false => sha256(bytes) == recorded,
-    }
-}
-
-/// The SHA-256 of a file's bytes, read in pieces.
-pub fn sha256_file(path: &Path) -> anyhow::Result<String> {
+/// The checksum of the file at `path` in the form of `hash`, read in
+/// pieces: [`FileHash::of`] a recorded checksum gives the one to compare
+/// it with.
+pub fn checksum_file(path: &Path, hash: FileHash) -> anyhow::Result<String> {
     use std::io::Read;
     let mut f = std::fs::File::open(path).map_err(|e| explain(e, "reading", path))?;
-    let mut h = Sha256::new();
+    let mut h = FileHasher::new(hash);
     let mut buf = vec![0u8; 1 << 20];
     loop {
         let n = f.read(&mut buf).map_err(|e| explain(e, "reading", path))?;
         if n == 0 {
-            return Ok(hex(&h.finalize()));
+            return Ok(h.finish());
         }
         h.update(&buf[..n]);
     }
 }
 
-/// A writer that hashes what passes through it (a file's SHA-256 as it is
-/// written, instead of reading it back).
-pub struct Hashed<W> {
-    pub inner: W,
-    hash: Sha256,
-    /// Seconds spent writing and hashing (run.json's `publish_seconds`).
-    pub write_seconds: f64,
-    pub hash_seconds: f64,
-}
-
-impl<W: Write> Hashed<W> {
-    pub fn new(inner: W) -> Hashed<W> {
-        Hashed { inner, hash: Sha256::new(), write_seconds: 0.0, hash_seconds: 0.0 }
-    }
-
-    /// The writer and the SHA-256 of everything written to it.
-    pub fn finish(self) -> (W, String) {
-        (self.inner, hex(&self.hash.finalize()))
-    }
-}
-
-impl<W: Write> Write for Hashed<W> {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        let t = std::time::Instant::now();
-        let n = self.inner.write(buf)?;
-        let written = t.elapsed().as_secs_f64();
-        self.hash.update(&buf[..n]);
-        self.write_seconds += written;
-        self.hash_seconds += t.elapsed().as_secs_f64() - written;
-        Ok(n)
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.inner.flush()
-    }
+/// The SHA-256 of the file at `path` (the study's identity).
+pub fn sha256_file(path: &Path) -> anyhow::Result<String> {
+    checksum_file(path, FileHash::Sha256)
 }
 
 /// Final files written in full under temporary names, then renamed into
@@ -275,13 +216,14 @@ pub struct PublishTiming {
     pub small_files: f64,
 }
 
-/// One staged file: its temporary path, its destination, its SHA-256, and
+/// One staged file: its temporary path, its destination, its checksum
+/// ([`file_checksum`]), and
 /// whether the temporary file is kept when not published (it holds parts a
 /// resume reads back).
 struct Staged {
     tmp: PathBuf,
     dest: PathBuf,
-    sha256: String,
+    checksum: String,
     keep: bool,
 }
 
@@ -295,29 +237,29 @@ impl Publication {
         let t = std::time::Instant::now();
         let tmp = temp_beside(dest);
         write_file(&tmp, bytes, true)?;
-        self.add(tmp, dest, sha256(bytes), false);
+        self.add(tmp, dest, file_checksum(bytes), false);
         self.timing.small_files += t.elapsed().as_secs_f64();
         Ok(())
     }
 
     /// Takes a file written (and synced) elsewhere, to be renamed to `dest`;
     /// with `keep`, it stays under its temporary name when not published.
-    pub fn add(&mut self, tmp: PathBuf, dest: &Path, sha256: String, keep: bool) {
-        self.staged.push(Staged { tmp, dest: dest.to_path_buf(), sha256, keep });
+    pub fn add(&mut self, tmp: PathBuf, dest: &Path, checksum: String, keep: bool) {
+        self.staged.push(Staged { tmp, dest: dest.to_path_buf(), checksum, keep });
     }
 
-    /// Each staged file's name with its SHA-256, in the order staged.
+    /// Each staged file's name with its checksum, in the order staged.
     pub fn staged(&self) -> Vec<(String, String)> {
-        self.staged.iter().map(|s| (file_name(&s.dest), s.sha256.clone())).collect()
+        self.staged.iter().map(|s| (file_name(&s.dest), s.checksum.clone())).collect()
     }
 
     /// Renames every staged file into place, in the order staged; returns
-    /// each destination's file name with its SHA-256.
+    /// each destination's file name with its checksum.
     pub fn commit(mut self) -> anyhow::Result<Vec<(String, String)>> {
         let mut published = Vec::new();
         for s in std::mem::take(&mut self.staged) {
             rename(&s.tmp, &s.dest)?;
-            published.push((file_name(&s.dest), s.sha256));
+            published.push((file_name(&s.dest), s.checksum));
         }
         Ok(published)
     }

@@ -13,6 +13,7 @@
 pub type Real = f64;
 
 pub mod bench;
+pub mod checksum;
 pub mod engine;
 pub mod error;
 pub mod estimate;

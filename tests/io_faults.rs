@@ -98,7 +98,7 @@ fn damaged_parts_in_the_growing_files_are_computed_again() {
 
 #[test]
 fn part_checksums_are_xxh3_128_and_older_sha256_ones_are_still_checked() {
-    use scara_mc::io::{part_checksum, part_checksum_matches};
+    use scara_mc::checksum::{part_checksum, part_checksum_matches};
     // XXH3-128 of no bytes, and SHA-256 of "abc", as their authors publish them.
     assert_eq!(part_checksum(b""), "xxh3-128:99aa06d3014798d86001c324468d497f");
     let abc = "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad";
@@ -115,7 +115,7 @@ fn part_checksums_are_xxh3_128_and_older_sha256_ones_are_still_checked() {
         let mut m = Manifest::load(s).unwrap();
         for sums in &mut m.sums {
             assert!(sums.runs.starts_with("xxh3-128:"), "{}", sums.runs);
-            let sha = |kind: PartKind| scara_mc::io::sha256(&std::fs::read(kind.path(s, sums.chunk)).unwrap());
+            let sha = |kind: PartKind| scara_mc::checksum::sha256(&std::fs::read(kind.path(s, sums.chunk)).unwrap());
             sums.runs = sha(PartKind::Runs);
             sums.tally = sums.tally.as_ref().map(|_| sha(PartKind::Tally));
             sums.alarms = sums.alarms.as_ref().map(|_| sha(PartKind::Alarms));

@@ -103,6 +103,57 @@ fn verify_covers_run_json_calibration_and_every_published_file() {
     fails_after("unlisted", &|d| rewrite_json(&d.join("manifest.json"), "published"), "lists no published file");
 }
 
+/// The ledger records each file's BLAKE3 (the study's copy: the SHA-256 of
+/// the study that ran, as the manifest names it), and a folder written
+/// before BLAKE3 (each entry a bare SHA-256 under `sha256`, run.json's list
+/// likewise) still verifies and is still held to its bytes.
+#[test]
+fn ledger_checksums_are_blake3_and_older_sha256_ledgers_still_hold() {
+    let (dir, _, out) = finished("ledger_blake3");
+    let json = |path: &Path| serde_json::from_slice::<serde_json::Value>(&std::fs::read(path).unwrap()).unwrap();
+    let blake3 = |path: &Path| format!("blake3:{}", blake3::hash(&std::fs::read(path).unwrap()).to_hex());
+    let sha256 = |path: &Path| scara_mc::checksum::sha256(&std::fs::read(path).unwrap());
+    let manifest = json(&out.join("manifest.json"));
+    let published = manifest["published"].as_object().unwrap();
+    assert!(published.len() >= 7, "{published:?}");
+    let expected = |name: &str| match name {
+        "study.toml" => sha256(&out.join(name)),
+        _ => blake3(&out.join(name)),
+    };
+    assert_eq!(manifest["study_sha256"].as_str(), Some(sha256(&out.join("study.toml")).as_str()));
+    for (name, record) in published {
+        assert_eq!(record["checksum"].as_str().unwrap(), expected(name), "{name}");
+    }
+    for (name, listed) in json(&out.join("run.json"))["files"].as_object().unwrap() {
+        assert_eq!(listed.as_str().unwrap(), expected(name), "run.json's {name}");
+    }
+
+    // The same folder as an older version wrote it.
+    let old = dir.join("old");
+    copy_folder(&out, &old);
+    copy_folder(&out.join("answers"), &old.join("answers"));
+    let mut run_json = json(&old.join("run.json"));
+    for (name, listed) in run_json["files"].as_object_mut().unwrap() {
+        *listed = sha256(&old.join(name)).into();
+    }
+    std::fs::write(old.join("run.json"), serde_json::to_vec_pretty(&run_json).unwrap()).unwrap();
+    let mut manifest = json(&old.join("manifest.json"));
+    for (name, record) in manifest["published"].as_object_mut().unwrap() {
+        *record = serde_json::json!({ "sha256": sha256(&old.join(name)), "by": record["by"] });
+    }
+    std::fs::write(old.join("manifest.json"), serde_json::to_vec_pretty(&manifest).unwrap()).unwrap();
+    let st = verify_cli(&old);
+    assert!(st.status.success() && text(&st).contains("ok       run.json"), "{}", text(&st));
+    let st = binary().arg("report").arg(&old).output().unwrap();
+    assert!(st.status.success(), "{}", text(&st));
+    // Its SHA-256s still hold it to its bytes.
+    flip(&old.join("summary.parquet"), 100);
+    let st = verify_cli(&old);
+    assert!(!st.status.success() && text(&st).contains("summary.parquet"), "{}", text(&st));
+    let st = binary().arg("report").arg(&old).output().unwrap();
+    assert!(!st.status.success() && text(&st).contains("summary.parquet"), "{}", text(&st));
+}
+
 /// Empties the object `key` of the JSON file `path`.
 fn rewrite_json(path: &Path, key: &str) {
     let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();

@@ -14,7 +14,8 @@ use anyhow::{Context as _, bail};
 use indicatif::ProgressBar;
 use polars::prelude::*;
 
-use crate::io::{self, Hashed, Publication};
+use crate::checksum::Hashed;
+use crate::io::{self, Publication};
 use crate::results::detection::ALARMS;
 use crate::results::folder::{InlinePart, PartKind, PartRef};
 use crate::results::summary::SummaryTable;
@@ -102,17 +103,17 @@ impl GrowingFile {
     }
 
     /// Writes the footer, syncs the file and stages it in `publication`
-    /// (with its SHA-256) to be renamed into place with the others.
+    /// (with its checksum) to be renamed into place with the others.
     pub fn finish(mut self, publication: &mut Publication) -> anyhow::Result<()> {
         let file = self.concat.take().expect("not finished").finish()?;
         let Some(file) = file else { bail!("no parts for {}", self.dest.display()) };
         publication.timing.write += file.write_seconds;
         publication.timing.hash += file.hash_seconds;
-        let (file, sha256) = file.finish();
+        let (file, checksum) = file.finish();
         let t = std::time::Instant::now();
         file.sync_all().map_err(|e| io::explain(e, "writing", &self.tmp))?;
         publication.timing.sync += t.elapsed().as_secs_f64();
-        publication.add(self.tmp.clone(), &self.dest, sha256, self.keep_unfinished);
+        publication.add(self.tmp.clone(), &self.dest, checksum, self.keep_unfinished);
         Ok(())
     }
 }

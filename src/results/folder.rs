@@ -2,7 +2,7 @@
 //! instances and per kind (runs, and for a study with `[evaluate]` its
 //! tally and alarms), written as the chunk completes, and `manifest.json`
 //! (what ran, with what, which chunks are done, where their parts are and
-//! the SHA-256 of each part's bytes). The final files are made from the
+//! the checksum of each part's bytes). The final files are made from the
 //! parts ([`crate::results::finalize`]).
 //!
 //! A part is a file of its own, `parts/runs-NNNNNN.parquet`, or, in a run
@@ -25,10 +25,10 @@ use anyhow::{Context as _, bail};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::io;
 use crate::results::detection::ALARMS;
 use crate::results::{detection, pages};
 use crate::study::Study;
+use crate::{checksum, io};
 
 pub const MANIFEST: &str = "manifest.json";
 const FORMAT: &str = "scara-mc-output";
@@ -68,7 +68,7 @@ pub struct Manifest {
     /// Chunks whose part is written, ascending.
     pub done: Vec<u64>,
     /// The checksum of each done chunk's parts as written
-    /// ([`io::part_checksum`]), by chunk, ascending.
+    /// ([`checksum::part_checksum`]), by chunk, ascending.
     #[serde(default)]
     pub sums: Vec<PartSums>,
     /// The done chunks whose runs part lies inside `inline_file` rather
@@ -88,7 +88,7 @@ pub struct Manifest {
     pub sources: Vec<PathBuf>,
     /// Every file published into the folder, by its path there (run.json,
     /// the final files, and what calibrate, plot, report and compare wrote),
-    /// with its SHA-256: what `verify` and every reader check
+    /// with its checksum: what `verify` and every reader check
     /// ([`crate::results::ledger`]). Empty until a run publishes.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub published: BTreeMap<String, Published>,
@@ -115,11 +115,14 @@ pub struct Manifest {
     pub replaying: bool,
 }
 
-/// One published file: its SHA-256, the command that wrote it, and whether
-/// that command read its inputs unchecked (`--no-verify`).
+/// One published file: its checksum ([`checksum::file_checksum`]; a bare
+/// SHA-256 in folders written before BLAKE3, under the older field name),
+/// the command that wrote it, and whether that command read its inputs
+/// unchecked (`--no-verify`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Published {
-    pub sha256: String,
+    #[serde(alias = "sha256")]
+    pub checksum: String,
     pub by: String,
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub unverified: bool,
@@ -170,10 +173,10 @@ impl Manifest {
         self.published.contains_key(RUN_JSON)
     }
 
-    /// Records files a command published (path in the folder, SHA-256).
+    /// Records files a command published (path in the folder, checksum).
     pub fn publish(&mut self, files: impl IntoIterator<Item = (String, String)>, by: &str, unverified: bool) {
-        for (name, sha256) in files {
-            self.published.insert(name, Published { sha256, by: by.into(), unverified });
+        for (name, checksum) in files {
+            self.published.insert(name, Published { checksum, by: by.into(), unverified });
         }
     }
 
@@ -368,7 +371,7 @@ pub fn weights_sha256(study: &Study) -> String {
     for c in &study.context.classifiers {
         h.update(serde_json::to_vec(c).expect("weights serialise"));
     }
-    io::hex(&h.finalize())
+    checksum::hex(&h.finalize())
 }
 
 /// The kinds of part a chunk has: its runs (always), its tally (the
@@ -455,7 +458,7 @@ impl EncodedChunk {
 
     /// The checksum of each part, for the manifest.
     pub fn sums(&self) -> PartSums {
-        let of = |k: PartKind| self.parts.iter().find(|p| p.0 == k).map(|p| io::part_checksum(&p.1));
+        let of = |k: PartKind| self.parts.iter().find(|p| p.0 == k).map(|p| checksum::part_checksum(&p.1));
         PartSums {
             chunk: self.chunk,
             runs: of(PartKind::Runs).unwrap_or_default(),
@@ -480,7 +483,7 @@ impl EncodedChunk {
     }
 }
 
-/// The checksums of a chunk's parts as they were written ([`io::part_checksum`]).
+/// The checksums of a chunk's parts as they were written ([`checksum::part_checksum`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PartSums {
     pub chunk: u64,
@@ -594,7 +597,7 @@ impl PartRef {
         let Some(expected) = self.sums.as_ref().and_then(|s| s.of(kind)) else {
             bail!("{what}: the manifest records no checksum for it");
         };
-        if !io::part_checksum_matches(&bytes, expected) {
+        if !checksum::part_checksum_matches(&bytes, expected) {
             bail!("{what}: its bytes do not match the checksum the manifest recorded when it was written (damaged)");
         }
         let label = kind.label(self.chunk, &self.instances);
@@ -684,7 +687,7 @@ pub fn remove_temps(dir: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The file that lists a finished folder's final files with their SHA-256
-/// (under `files`); published last. The manifest's ledger holds its own
-/// SHA-256, so it does not vouch for itself.
+/// The file that lists a finished folder's final files with their
+/// checksums (under `files`); published last. The manifest's ledger holds
+/// its own checksum, so it does not vouch for itself.
 pub const RUN_JSON: &str = "run.json";

@@ -2,8 +2,8 @@
 //!
 //! The manifest's ledger ([`Manifest::published`]) lists every file a
 //! command published into the folder (run.json and the final files,
-//! calibration.csv, the figures, the report, compare.csv) with its SHA-256
-//! and the command that wrote it. run.json is one of them: nothing in the
+//! calibration.csv, the figures, the report, compare.csv) with its checksum
+//! ([`checksum::file_checksum`]) and the command that wrote it. run.json is one of them: nothing in the
 //! folder vouches for itself. Here:
 //!
 //! - [`Contents`]: which files a run may replace or remove, only its own,
@@ -19,6 +19,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, bail};
 
+use crate::checksum::{self, FileHash};
 use crate::io::{self, FolderLock};
 use crate::results::folder::{MANIFEST, Manifest, OWN_FILES, PartKind, Published, RUN_JSON, is_part_name, is_temp};
 use crate::study::Study;
@@ -160,7 +161,7 @@ fn study_file(path: &Path, study: &Study, manifest: Option<&Manifest>) -> StudyF
     let bytes = io::read_input(path, io::MAX_STUDY_BYTES).ok();
     // Our unchanged copy stays ours, even when this run's study has the same text.
     let unchanged_copy =
-        manifest.is_some_and(|m| m.study_copy && bytes.as_ref().is_some_and(|b| io::sha256(b) == m.study_sha256));
+        manifest.is_some_and(|m| m.study_copy && bytes.as_ref().is_some_and(|b| checksum::sha256(b) == m.study_sha256));
     if same_file(path, &study.path) {
         StudyFile::TheStudy
     } else if unchanged_copy {
@@ -222,7 +223,7 @@ pub fn verify_folder(dir: &Path) -> anyhow::Result<Verified> {
     if !dir.join(MANIFEST).exists() {
         if dir.join(RUN_JSON).exists() {
             bail!(
-                "{} has a run.json but no {MANIFEST}: the manifest holds run.json's SHA-256, so nothing vouches for these files; copy manifest.json with them",
+                "{} has a run.json but no {MANIFEST}: the manifest holds run.json's checksum, so nothing vouches for these files; copy manifest.json with them",
                 dir.display()
             );
         }
@@ -320,9 +321,9 @@ fn check_published(dir: &Path, m: &Manifest, ok: &mut Vec<String>, bad: &mut Vec
         .and_then(|v| v["files"].as_object().cloned());
     match listed {
         Some(files) if !files.is_empty() => {
-            for (name, sha) in files {
-                if m.published.get(&name).is_none_or(|r| Some(r.sha256.as_str()) != sha.as_str()) {
-                    bad.push(format!("{RUN_JSON} lists {name} with a SHA-256 the manifest does not record"));
+            for (name, listed) in files {
+                if m.published.get(&name).is_none_or(|r| Some(r.checksum.as_str()) != listed.as_str()) {
+                    bad.push(format!("{RUN_JSON} lists {name} with a checksum the manifest does not record"));
                 }
             }
         }
@@ -335,10 +336,10 @@ fn check_published(dir: &Path, m: &Manifest, ok: &mut Vec<String>, bad: &mut Vec
 /// (unreadable, its bytes changed, or written from unchecked inputs); None
 /// when it is. `verify` and the readers judge a file alike.
 fn unvouched(dir: &Path, name: &str, record: &Published) -> Option<String> {
-    match io::sha256_file(&dir.join(name)) {
+    match io::checksum_file(&dir.join(name), FileHash::of(&record.checksum)) {
         Err(e) => Some(format!("{e:#}")),
-        Ok(h) if h != record.sha256 => Some(format!(
-            "{name}: its bytes do not match the SHA-256 recorded when `{}` wrote it (damaged or edited)",
+        Ok(h) if h != record.checksum => Some(format!(
+            "{name}: its bytes do not match the checksum recorded when `{}` wrote it (damaged or edited)",
             record.by
         )),
         Ok(_) if record.unverified => Some(format!(
@@ -453,7 +454,7 @@ impl Inputs {
         let mut named = Vec::new();
         for f in files {
             let name = f.strip_prefix(&self.dir).unwrap_or(f).to_string_lossy().into_owned();
-            named.push((name, io::sha256_file(f)?));
+            named.push((name, io::checksum_file(f, FileHash::Blake3)?));
         }
         m.publish(named, by, self.unverified());
         m.save(&self.dir)?;

@@ -461,7 +461,7 @@ fn answers_html(dir: &Path) -> anyhow::Result<String> {
 fn study_text(dir: &Path) -> String {
     let text = crate::io::read_input_text(&dir.join("study.toml"), crate::io::MAX_STUDY_BYTES).unwrap_or_default();
     let ran = crate::results::folder::Manifest::load(dir).map(|m| m.study_sha256).unwrap_or_default();
-    match crate::io::sha256(text.as_bytes()) == ran {
+    match crate::checksum::sha256(text.as_bytes()) == ran {
         true => text,
         false => format!(
             "(study.toml is not the text that ran: its SHA-256 is not the manifest's {ran}; it was edited since, or is missing)\n\n{text}"

@@ -432,8 +432,8 @@ fn add_run_record(
 }
 
 /// Publishes the staged final files and run.json (`meta` with each staged
-/// file's SHA-256 under `files`), run.json last, then records them all in
-/// the manifest's ledger (run.json's SHA-256 included, so it is vouched
+/// file's checksum under `files`), run.json last, then records them all in
+/// the manifest's ledger (run.json's checksum included, so it is vouched
 /// for by the manifest, not by itself) and saves it.
 pub(super) fn publish_with_meta(
     mut publication: Publication,

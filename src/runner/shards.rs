@@ -177,7 +177,7 @@ pub(super) fn shards_study(dirs: &[PathBuf], manifests: &[folder::Manifest]) -> 
     let copies = dirs.iter().zip(manifests).map(|(d, m)| (d.join("study.toml"), m.study_copy));
     for (path, is_copy) in copies.chain([(first.study_path.clone(), false)]) {
         match io::read_input(&path, io::MAX_STUDY_BYTES) {
-            Ok(bytes) if io::sha256(&bytes) == first.study_sha256 => {
+            Ok(bytes) if crate::checksum::sha256(&bytes) == first.study_sha256 => {
                 found.get_or_insert((path, bytes));
             }
             Ok(_) if is_copy => edited.push(path.display().to_string()),

@@ -426,7 +426,7 @@ impl Study {
 
     /// The SHA-256 of the study's text as parsed ([`Study::source`]).
     pub fn sha256(&self) -> String {
-        crate::io::sha256(self.source.as_bytes())
+        crate::checksum::sha256(self.source.as_bytes())
     }
 
     /// The study cut to its first `replicates` per cell (a round of a
