@@ -101,16 +101,19 @@ impl ExactSum {
     /// Adds every value of `xs` (as [`ExactSum::add`] each). A value
     /// below 1 in magnitude, as most errors are, converts in one step:
     /// |x| · 2^64 is exact and below 2^64, and the cast to u64 truncates.
+    /// Where the processor has AVX2, values below 2^32 eight at a time
+    /// ([`FixedParts`]).
     pub fn add_all(&mut self, xs: &[f64]) {
-        let fixed = |x: f64| {
-            let a = x.abs();
-            if !(a < 1.0) {
-                return Self::fixed(x);
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // Sums of at most 2^20 halves below 2^32 each stay below 2^52.
+            for block in xs.chunks(1 << 20) {
+                // SAFETY: the processor has AVX2 (checked just now).
+                self.0 += unsafe { fixed_sum_avx2(block) };
             }
-            let magnitude = (a * Self::SCALE) as u64 as i128;
-            if x.is_sign_negative() { -magnitude } else { magnitude }
-        };
-        self.0 += xs.iter().map(|&x| fixed(x)).sum::<i128>();
+            return;
+        }
+        self.0 += fixed_sum(xs);
     }
 
     /// `(x * 2^64) as i128`, read off the value's bits: the mantissa shifted
@@ -143,6 +146,85 @@ impl ExactSum {
 
     pub fn value(self) -> f64 {
         self.0 as f64 / Self::SCALE
+    }
+}
+
+/// The sum of [`ExactSum::fixed`] over `xs`, a value at a time: a value
+/// below 1 in magnitude in one cast.
+fn fixed_sum(xs: &[f64]) -> i128 {
+    let fixed = |x: f64| {
+        let a = x.abs();
+        if !(a < 1.0) {
+            return ExactSum::fixed(x);
+        }
+        let magnitude = (a * ExactSum::SCALE) as u64 as i128;
+        if x.is_sign_negative() { -magnitude } else { magnitude }
+    };
+    xs.iter().map(|&x| fixed(x)).sum()
+}
+
+/// [`fixed_sum`] of at most 2^20 values, [`FixedParts::LANES`] at a time
+/// where all of them are below 2^32 in magnitude (the others a value at a
+/// time).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn fixed_sum_avx2(xs: &[f64]) -> i128 {
+    let mut parts = FixedParts::default();
+    let mut rest = 0;
+    let mut blocks = xs.chunks_exact(FixedParts::LANES);
+    for block in &mut blocks {
+        let block: &[f64; FixedParts::LANES] = block.try_into().expect("a whole block");
+        match block.iter().fold(true, |within, x| within & (x.abs() < FixedParts::TWO_32)) {
+            true => parts.add(block),
+            false => rest += fixed_sum(block),
+        }
+    }
+    rest + fixed_sum(blocks.remainder()) + parts.total()
+}
+
+/// Values below 2^32 in magnitude summed in [`ExactSum`]'s fixed point
+/// without the scalar conversions: |x| · 2^64 (below 2^96) split into three
+/// parts of 32 bits, each found as a float that is an integer below 2^32,
+/// read off its bits, and added with the value's sign in lanes of i64.
+/// With `a` = |x|: the top part is trunc(a), the middle trunc(r) with r =
+/// (a − trunc(a)) · 2^32, the bottom trunc((r − trunc(r)) · 2^32). Each
+/// step is exact (a float's fractional part is a float, and scaling by 2^32
+/// neither overflows nor underflows here), so the parts are those of
+/// trunc(a · 2^64), the cast's. What the compiler turns into vector
+/// arithmetic (at most 2^20 values a call: each lane's sum stays below 2^52).
+#[derive(Default)]
+struct FixedParts {
+    /// The bottom, middle and top parts' sums, by lane.
+    sums: [[i64; FixedParts::LANES]; 3],
+}
+
+impl FixedParts {
+    const LANES: usize = 8;
+    const TWO_32: f64 = 4_294_967_296.0;
+
+    #[inline(always)]
+    fn add(&mut self, xs: &[f64; FixedParts::LANES]) {
+        // An integer v in [0, 2^52) as the bits of v + 2^52 less those of 2^52.
+        const TWO_52: f64 = 4_503_599_627_370_496.0;
+        let int = |v: f64| ((v + TWO_52).to_bits() - TWO_52.to_bits()) as i64;
+        for (k, &x) in xs.iter().enumerate() {
+            let a = x.abs();
+            let top = a.trunc();
+            let r = (a - top) * Self::TWO_32;
+            let middle = r.trunc();
+            let bottom = ((r - middle) * Self::TWO_32).trunc();
+            // 0 for a positive value, −1 for a negative one: p ^ s − s is ±p.
+            let sign = 0i64.wrapping_sub((x.to_bits() >> 63) as i64);
+            for (sum, part) in self.sums.iter_mut().zip([bottom, middle, top]) {
+                sum[k] += (int(part) ^ sign) - sign;
+            }
+        }
+    }
+
+    fn total(&self) -> i128 {
+        let sum = |lanes: &[i64; FixedParts::LANES]| lanes.iter().map(|&v| v as i128).sum::<i128>();
+        let [bottom, middle, top] = self.sums.each_ref().map(sum);
+        (top << 64) + (middle << 32) + bottom
     }
 }
 
@@ -628,10 +710,32 @@ pub(super) fn the_exact_sums_conversion_is_the_cast() {
     for x in v.clone() {
         v.extend([-x, f64::from_bits(x.to_bits() + 1), f64::from_bits(x.to_bits().saturating_sub(1))]);
     }
-    for x in v {
+    for &x in &v {
         assert_eq!(ExactSum::fixed(x), (x * ExactSum::SCALE) as i128, "{x:e}");
         let mut one = ExactSum::default();
         one.add_all(&[x]);
         assert_eq!(one.0, (x * ExactSum::SCALE) as i128, "{x:e}, a column of one");
+        // Sixteen of it: two blocks of [`FixedParts`] where |x| < 2^32.
+        let mut sixteen = ExactSum::default();
+        sixteen.add_all(&[x; 16]);
+        assert_eq!(sixteen.0, 16 * (x * ExactSum::SCALE) as i128, "{x:e}, sixteen");
+    }
+    // Columns of every length up to 70, of values below 2^32 in magnitude
+    // of every exponent and sign, a value of 2^32 or more, an infinity or a
+    // NaN now and then (the block they fall in is added a value at a time),
+    // and a column longer than the 2^20 that one block of sums holds.
+    let small: Vec<f64> = v.iter().copied().filter(|x| x.abs() < 4_294_967_296.0).collect();
+    let mut column: Vec<f64> = (0..(1 << 20) + 77).map(|i| small[(i * 7919) % small.len()]).collect();
+    for (i, x) in column.iter_mut().enumerate().filter(|(i, _)| i % 1013 == 5) {
+        *x = [4_294_967_296.0, -3.5e12, f64::INFINITY, f64::NAN][i % 4];
+    }
+    let cast = |xs: &[f64]| xs.iter().map(|&x| (x * ExactSum::SCALE) as i128).sum::<i128>();
+    for len in (0..=70).chain([1 << 20, (1 << 20) + 77]) {
+        for start in [0, 3, 1000] {
+            let xs = &column[start.min(column.len() - len)..][..len];
+            let mut sum = ExactSum::default();
+            sum.add_all(xs);
+            assert_eq!(sum.0, cast(xs), "{len} values from {start}");
+        }
     }
 }
