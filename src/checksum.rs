@@ -1,9 +1,11 @@
 //! The checksums a folder keeps, each in the form its record names:
 //!
 //! - a published file's (the ledger in manifest.json, run.json's `files`):
-//!   `blake3:` and the BLAKE3 of its bytes, or in folders written before
-//!   BLAKE3 a bare SHA-256; both are cryptographic, so a ledger whose own
-//!   hash a user keeps vouches for every file it lists;
+//!   `blake3:` and the BLAKE3 of its bytes; a bare SHA-256 for the study's
+//!   copy (the SHA-256 of the study that ran, `study_sha256`) and, in
+//!   folders written before BLAKE3, for every file. Both are cryptographic,
+//!   so a ledger whose own hash a user keeps vouches for every file it
+//!   lists;
 //! - a run part's (manifest.json's `sums`): `xxh3-128:` and the XXH3-128 of
 //!   its bytes, or in older folders a bare SHA-256; it catches damage, not a
 //!   deliberate edit (the part's bytes reach a final file the ledger covers);
@@ -63,16 +65,19 @@ const FILE_CHECKSUM: &str = "blake3:";
 pub enum FileHash {
     /// [`file_checksum`]'s: `blake3:` and 64 hex digits.
     Blake3,
-    /// A bare SHA-256 in hex: what folders written before BLAKE3 record.
+    /// A bare SHA-256, 64 hex digits: the study's copy, and every file in
+    /// folders written before BLAKE3.
     Sha256,
 }
 
 impl FileHash {
-    /// The hash a recorded checksum was taken with, read off its form.
-    pub fn of(recorded: &str) -> FileHash {
-        match recorded.starts_with(FILE_CHECKSUM) {
-            true => FileHash::Blake3,
-            false => FileHash::Sha256,
+    /// The hash a recorded checksum was taken with, read off its form;
+    /// None for a form neither takes (a damaged or later manifest).
+    pub fn of(recorded: &str) -> Option<FileHash> {
+        let hex64 = |h: &str| h.len() == 64 && h.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b));
+        match recorded.strip_prefix(FILE_CHECKSUM) {
+            Some(h) => hex64(h).then_some(FileHash::Blake3),
+            None => hex64(recorded).then_some(FileHash::Sha256),
         }
     }
 }
@@ -162,7 +167,10 @@ mod tests {
         assert_eq!(file_checksum(b""), empty);
         assert_eq!(file_checksum(b"abc"), "blake3:6437b3ac38465133ffb63b75273a8db548c558465d79db03fd359c6cd5bd9d85");
         let abc = "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad";
-        assert_eq!((FileHash::of(empty), FileHash::of(abc)), (FileHash::Blake3, FileHash::Sha256));
+        assert_eq!((FileHash::of(empty), FileHash::of(abc)), (Some(FileHash::Blake3), Some(FileHash::Sha256)));
+        for unknown in ["", "blake3:", &abc[1..], &abc.to_uppercase(), &format!("sha512:{abc}"), &empty[..70]] {
+            assert_eq!(FileHash::of(unknown), None, "{unknown}");
+        }
         assert_eq!(FileHasher::new(FileHash::Sha256).chain(b"ab").chain(b"c").finish(), abc);
     }
 

@@ -146,12 +146,31 @@ fn ledger_checksums_are_blake3_and_older_sha256_ledgers_still_hold() {
     assert!(st.status.success() && text(&st).contains("ok       run.json"), "{}", text(&st));
     let st = binary().arg("report").arg(&old).output().unwrap();
     assert!(st.status.success(), "{}", text(&st));
+    // The report's own entry joins them in BLAKE3; the manifest saved again
+    // keeps the older entries' SHA-256s, under the new field name.
+    let st = verify_cli(&old);
+    assert!(st.status.success() && text(&st).contains("ok       report.html"), "{}", text(&st));
+    for (name, record) in json(&old.join("manifest.json"))["published"].as_object().unwrap() {
+        let want = if name == "report.html" { blake3(&old.join(name)) } else { sha256(&old.join(name)) };
+        assert_eq!(record["checksum"].as_str(), Some(want.as_str()), "{name}");
+        assert!(record.get("sha256").is_none(), "{name}");
+    }
     // Its SHA-256s still hold it to its bytes.
     flip(&old.join("summary.parquet"), 100);
     let st = verify_cli(&old);
     assert!(!st.status.success() && text(&st).contains("summary.parquet"), "{}", text(&st));
     let st = binary().arg("report").arg(&old).output().unwrap();
     assert!(!st.status.success() && text(&st).contains("summary.parquet"), "{}", text(&st));
+    // A checksum in a form this version does not know is named as such.
+    let mut manifest = json(&out.join("manifest.json"));
+    manifest["published"]["summary.csv"]["checksum"] = "sha512:00".into();
+    std::fs::write(out.join("manifest.json"), serde_json::to_vec_pretty(&manifest).unwrap()).unwrap();
+    let st = verify_cli(&out);
+    assert!(
+        !st.status.success() && text(&st).contains("summary.csv: the manifest records its checksum in a form"),
+        "{}",
+        text(&st)
+    );
 }
 
 /// Empties the object `key` of the JSON file `path`.

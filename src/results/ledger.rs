@@ -336,7 +336,13 @@ fn check_published(dir: &Path, m: &Manifest, ok: &mut Vec<String>, bad: &mut Vec
 /// (unreadable, its bytes changed, or written from unchecked inputs); None
 /// when it is. `verify` and the readers judge a file alike.
 fn unvouched(dir: &Path, name: &str, record: &Published) -> Option<String> {
-    match io::checksum_file(&dir.join(name), FileHash::of(&record.checksum)) {
+    let Some(hash) = FileHash::of(&record.checksum) else {
+        return Some(format!(
+            "{name}: the manifest records its checksum in a form this version does not know ({}); a later scara-mc may have written it",
+            record.checksum
+        ));
+    };
+    match io::checksum_file(&dir.join(name), hash) {
         Err(e) => Some(format!("{e:#}")),
         Ok(h) if h != record.checksum => Some(format!(
             "{name}: its bytes do not match the checksum recorded when `{}` wrote it (damaged or edited)",

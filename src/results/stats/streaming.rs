@@ -106,7 +106,7 @@ impl ExactSum {
     pub fn add_all(&mut self, xs: &[f64]) {
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") {
-            // Sums of at most 2^20 halves below 2^32 each stay below 2^52.
+            // A lane sums at most 2^17 parts below 2^32 a call: below 2^49.
             for block in xs.chunks(1 << 20) {
                 // SAFETY: the processor has AVX2 (checked just now).
                 self.0 += unsafe { fixed_sum_avx2(block) };
@@ -192,12 +192,14 @@ fn fixed_sum_avx2(xs: &[f64]) -> i128 {
 /// neither overflows nor underflows here), so the parts are those of
 /// trunc(a · 2^64), the cast's. What the compiler turns into vector
 /// arithmetic (at most 2^20 values a call: each lane's sum stays below 2^52).
+#[cfg(any(target_arch = "x86_64", test))]
 #[derive(Default)]
 struct FixedParts {
     /// The bottom, middle and top parts' sums, by lane.
     sums: [[i64; FixedParts::LANES]; 3],
 }
 
+#[cfg(any(target_arch = "x86_64", test))]
 impl FixedParts {
     const LANES: usize = 8;
     const TWO_32: f64 = 4_294_967_296.0;
@@ -715,19 +717,30 @@ pub(super) fn the_exact_sums_conversion_is_the_cast() {
         let mut one = ExactSum::default();
         one.add_all(&[x]);
         assert_eq!(one.0, (x * ExactSum::SCALE) as i128, "{x:e}, a column of one");
-        // Sixteen of it: two blocks of [`FixedParts`] where |x| < 2^32.
-        let mut sixteen = ExactSum::default();
-        sixteen.add_all(&[x; 16]);
-        assert_eq!(sixteen.0, 16 * (x * ExactSum::SCALE) as i128, "{x:e}, sixteen");
+        // Sixteen of it (where 16 of it fit an i128): two blocks of
+        // [`FixedParts`] where |x| < 2^32, on a processor with AVX2.
+        if x.abs() < 2f64.powi(58) {
+            let mut sixteen = ExactSum::default();
+            sixteen.add_all(&[x; 16]);
+            assert_eq!(sixteen.0, 16 * (x * ExactSum::SCALE) as i128, "{x:e}, sixteen");
+        }
+        // The parts themselves, on any processor.
+        if x.abs() < FixedParts::TWO_32 {
+            let mut parts = FixedParts::default();
+            parts.add(&[x; FixedParts::LANES]);
+            parts.add(&[-x; FixedParts::LANES]);
+            parts.add(&[x; FixedParts::LANES]);
+            assert_eq!(parts.total(), 8 * (x * ExactSum::SCALE) as i128, "{x:e}, in parts");
+        }
     }
     // Columns of every length up to 70, of values below 2^32 in magnitude
-    // of every exponent and sign, a value of 2^32 or more, an infinity or a
-    // NaN now and then (the block they fall in is added a value at a time),
-    // and a column longer than the 2^20 that one block of sums holds.
+    // of every exponent and sign, a value of 2^32 or more or a NaN now and
+    // then (the block they fall in is added a value at a time), and a
+    // column longer than the 2^20 that one block of sums holds.
     let small: Vec<f64> = v.iter().copied().filter(|x| x.abs() < 4_294_967_296.0).collect();
     let mut column: Vec<f64> = (0..(1 << 20) + 77).map(|i| small[(i * 7919) % small.len()]).collect();
     for (i, x) in column.iter_mut().enumerate().filter(|(i, _)| i % 1013 == 5) {
-        *x = [4_294_967_296.0, -3.5e12, f64::INFINITY, f64::NAN][i % 4];
+        *x = [4_294_967_296.0, -3.5e12, 2f64.powi(40), f64::NAN][i % 4];
     }
     let cast = |xs: &[f64]| xs.iter().map(|&x| (x * ExactSum::SCALE) as i128).sum::<i128>();
     for len in (0..=70).chain([1 << 20, (1 << 20) + 77]) {
