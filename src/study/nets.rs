@@ -97,17 +97,24 @@ impl Study {
     /// stable along their reference on their nominal arm
     /// ([`stable_mbar_scale`](crate::model::controller::stable_mbar_scale)):
     /// (cell label, what and the range). Cells sharing arm, M̄ and reference
-    /// are checked once.
+    /// are checked once: cells in a row mostly share all three, so each is
+    /// compared with the one before it first, and given a text key (a
+    /// tenth of loading 200,000 cases when every cell had one) only where
+    /// it differs.
     pub(super) fn mbar_out_of_range(&self) -> Vec<(String, String)> {
-        let mut seen: Vec<(String, u32)> = Vec::new();
+        let mut seen = std::collections::HashSet::new();
+        let mut before = None;
         let mut out = Vec::new();
         for cell in &self.cells {
-            let key =
-                (format!("{:?}{:?}", cell.config.plant.arm(), cell.config.controller.mbar.nominal()), cell.trajectory);
-            if seen.contains(&key) {
+            let (arm, mbar) = (cell.config.plant.arm(), cell.config.controller.mbar.nominal());
+            let key = Some((arm, mbar, cell.trajectory));
+            if key == before {
                 continue;
             }
-            seen.push(key);
+            before = key;
+            if !seen.insert((format!("{arm:?}{mbar:?}"), cell.trajectory)) {
+                continue;
+            }
             if let Some(why) = self.mbar_outside(cell) {
                 out.push((cell.label(), why));
             }
