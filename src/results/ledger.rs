@@ -3,8 +3,8 @@
 //! The manifest's ledger ([`Manifest::published`]) lists every file a
 //! command published into the folder (run.json and the final files,
 //! calibration.csv, the figures, the report, compare.csv) with its checksum
-//! ([`checksum::file_checksum`]) and the command that wrote it. run.json is one of them: nothing in the
-//! folder vouches for itself. Here:
+//! ([`checksum::file_checksum`]) and the command that wrote it. run.json is
+//! one of them: nothing in the folder vouches for itself. Here:
 //!
 //! - [`Contents`]: which files a run may replace or remove, only its own,
 //!   known by name and by the manifest; the user's study file never.

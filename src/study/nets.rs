@@ -98,9 +98,9 @@ impl Study {
     /// ([`stable_mbar_scale`](crate::model::controller::stable_mbar_scale)):
     /// (cell label, what and the range). Cells sharing arm, M̄ and reference
     /// are checked once: cells in a row mostly share all three, so each is
-    /// compared with the one before it first, and given a text key (a
-    /// tenth of loading 200,000 cases when every cell had one) only where
-    /// it differs.
+    /// compared with the one before it first, and given a text key (14 %
+    /// of the samples of loading 200,000 cases when every cell had one)
+    /// only where it differs.
     pub(super) fn mbar_out_of_range(&self) -> Vec<(String, String)> {
         let mut seen = std::collections::HashSet::new();
         let mut before = None;

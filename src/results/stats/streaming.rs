@@ -191,7 +191,7 @@ fn fixed_sum_avx2(xs: &[f64]) -> i128 {
 /// step is exact (a float's fractional part is a float, and scaling by 2^32
 /// neither overflows nor underflows here), so the parts are those of
 /// trunc(a · 2^64), the cast's. What the compiler turns into vector
-/// arithmetic (at most 2^20 values a call: each lane's sum stays below 2^52).
+/// arithmetic (at most 2^20 values a call: each lane's sum stays below 2^49).
 #[cfg(any(target_arch = "x86_64", test))]
 #[derive(Default)]
 struct FixedParts {
